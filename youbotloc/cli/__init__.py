@@ -1,0 +1,89 @@
+"""The ``youbotloc`` command.
+
+Each subcommand lives in its own module under :mod:`youbotloc.cli` with a
+``register(subparsers)`` function that adds its parser and sets ``func(args, ctx) -> int``.
+User errors (:class:`~youbotloc.errors.YoubotlocError`) print one line to stderr and exit 2;
+``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from youbotloc import __version__
+from youbotloc.errors import YoubotlocError
+
+#: subcommand -> module (imported when the parser is built; modules import heavy things lazily)
+COMMANDS = {
+    "demo": "youbotloc.cli.demo",
+    "sim": "youbotloc.cli.sim",
+    "plugins": "youbotloc.cli.plugins",
+    "doctor": "youbotloc.cli.doctor",
+    "arm-pose": "youbotloc.cli.arm_pose",
+    "timesync": "youbotloc.cli.timesync",
+    "shim": "youbotloc.cli.shim",
+    "record": "youbotloc.cli.record",
+    "bag": "youbotloc.cli.bag",
+    "dataset": "youbotloc.cli.dataset",
+    "train": "youbotloc.cli.train",
+    "evaluate": "youbotloc.cli.evaluate",
+    "export": "youbotloc.cli.export",
+    "run": "youbotloc.cli.run",
+}
+
+EXIT_USER_ERROR = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="youbotloc",
+        description="Vision-based localization of a KUKA youBot: drivers, recording, "
+                    "datasets, training and the live runtime.",
+    )
+    parser.add_argument("--version", action="version", version=f"youbotloc {__version__}")
+    parser.add_argument("-c", "--config", metavar="FILE",
+                        help="robot set-up YAML (default: the embedded simulated youBot)")
+    parser.add_argument("--debug", action="store_true",
+                        help="debug logging and full tracebacks")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in COMMANDS.values():
+        importlib.import_module(module_name).register(sub)
+    return parser
+
+
+def _setup_logging(debug: bool) -> None:
+    level = logging.DEBUG if debug else logging.INFO
+    fmt = "%(levelname)s %(name)s: %(message)s" if debug else "%(message)s"
+    logging.basicConfig(level=level, format=fmt, stream=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``youbotloc`` command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.debug)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return EXIT_USER_ERROR
+    try:
+        return int(args.func(args) or 0)
+    except YoubotlocError as err:
+        if args.debug:
+            raise
+        print(f"youbotloc {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print(f"youbotloc {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into `head` and closed early
+        sys.stderr.close()
+        return 0
+
+
+def run() -> None:
+    """Console-script wrapper."""
+    sys.exit(main())

@@ -1,0 +1,40 @@
+"""Helpers shared by subcommands: loading the config, making the device context."""
+
+from __future__ import annotations
+
+import argparse
+
+from youbotloc.clock import Clock
+from youbotloc.config import Config, load_config
+from youbotloc.registry import DeviceContext
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The config named by ``--config``, or the embedded simulated default."""
+    return load_config(getattr(args, "config", None))
+
+
+def context_from_args(args: argparse.Namespace, clock: Clock | None = None) -> DeviceContext:
+    """A :class:`DeviceContext` for the set-up ``--config`` names.
+
+    For a fully simulated set-up in virtual time the simulation supplies the clock
+    (``youbotloc.sim.make_context``); otherwise the host monotonic clock.
+    """
+    cfg = config_from_args(args)
+    return make_context(cfg, clock)
+
+
+def make_context(cfg: Config, clock: Clock | None = None) -> DeviceContext:
+    """Context for ``cfg``: a virtual clock when every device is simulated and the simulation
+    does not run in real time, else the host monotonic clock."""
+    if clock is None and uses_virtual_time(cfg):
+        from youbotloc.clock import VirtualClock
+        from youbotloc.sim.world import SIM_EPOCH_NS
+        clock = VirtualClock(SIM_EPOCH_NS)
+    return DeviceContext(cfg, clock)
+
+
+def uses_virtual_time(cfg: Config) -> bool:
+    """True when base, arm and camera are all ``sim`` and ``sim.realtime`` is false."""
+    return (not cfg.sim.realtime
+            and all(s.plugin == "sim" for s in (cfg.base, cfg.arm, cfg.camera)))

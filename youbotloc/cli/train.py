@@ -1,0 +1,16 @@
+"""``youbotloc train``: placeholder until its issue lands."""
+
+from __future__ import annotations
+
+import argparse
+
+from youbotloc.errors import UsageError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="(not built yet)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    raise UsageError("'train' is not built yet")

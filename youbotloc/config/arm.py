@@ -1,0 +1,37 @@
+"""The ``arm_poses:``, ``arm_safety:`` and ``camera_mount:`` sections."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+Joints5 = tuple[float, float, float, float, float]
+
+#: Named poses in driver/URDF joint angles (rad). ``candle`` is straight up (reference §4.3);
+#: ``rest`` is folded near the calibration stops; ``viewing`` looks forward and slightly down.
+DEFAULT_POSES: dict[str, Joints5] = {
+    "viewing": (2.9496, 0.60, -1.80, 2.75, 2.9234),
+    "candle": (2.9496, 1.1345, -2.5482, 1.7890, 2.9234),
+    "rest": (0.11, 0.11, -0.12, 0.12, 0.21),
+}
+
+
+@dataclass(frozen=True)
+class ArmSafetyConfig:
+    """Limits for ``arm-pose go`` and the pose guard."""
+
+    margin_rad: float = field(default=0.05, metadata={"min": 0.0, "max": 0.5})
+    max_speed_rad_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 3.0})
+    tolerance_rad: float = field(default=0.02, metadata={"gt": 0.0, "max": 0.5})
+    move_timeout_s: float = field(default=30.0, metadata={"gt": 0.0, "max": 600.0})
+
+
+@dataclass(frozen=True)
+class MountConfig:
+    """The camera's pose on the gripper, ``T_link5_cam`` (the 3D-printed link).
+
+    ``xyz`` in metres; ``rpy`` roll, pitch, yaw in radians (URDF convention, fixed axes XYZ).
+    The camera frame is the optical frame: z forward out of the lens, x right, y down.
+    """
+
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.10)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -1,0 +1,132 @@
+"""The interfaces every device plugin implements.
+
+Each plugin class has a ``Config`` dataclass (its ``params``) and is made as
+``Plugin(config, ctx)`` by :func:`youbotloc.registry.create`. Devices are context managers:
+``open()`` acquires the hardware, ``close()`` releases it and is safe to call twice.
+
+Stamps: every sample carries ``t_ns`` and the name of the clock it was read on. Local devices
+stamp on ``ctx.clock`` (the host clock); a remote source (shim, ROS 2, the simulated youBot PC)
+stamps on the remote clock, named ``"remote"``, and the timesync model converts.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, ClassVar
+
+from youbotloc.types import BaseSample, Frame, JointState, PoseEstimate
+
+
+class Device(abc.ABC):
+    """Open/close and context management shared by all plugins."""
+
+    kind: ClassVar[str] = ""
+    Config: ClassVar[type | None] = None
+
+    @classmethod
+    def check_available(cls) -> str | None:
+        """``None`` if the plugin can run here, else why not (missing SDK and the extra)."""
+        return None
+
+    def open(self) -> None:  # noqa: B027 - optional hook
+        """Acquire the device. Default: nothing to do."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the device; idempotent."""
+
+    def __enter__(self) -> Device:
+        self.open()
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def describe(self) -> dict[str, Any]:
+        """Facts for session metadata and ``doctor`` (mode, firmware, port...)."""
+        return {"plugin": type(self).__name__}
+
+
+class BaseDriver(Device):
+    """The omnidirectional base: wheel encoders, odometry, optional velocity commands."""
+
+    kind = "base"
+
+    @abc.abstractmethod
+    def read(self) -> BaseSample:
+        """Read the encoders once, stamp the read, update and return odometry."""
+
+    def set_velocity(self, vx: float, vy: float, wz: float) -> None:
+        """Command a body twist (m/s, m/s, rad/s). Must be repeated before the command timeout."""
+        raise NotImplementedError(f"{type(self).__name__} does not take velocity commands")
+
+    def stop(self) -> None:
+        """Stop the wheels now."""
+
+
+class ArmDriver(Device):
+    """The 5-axis arm. Angles are driver/URDF joint positions in radians."""
+
+    kind = "arm"
+    joint_count: ClassVar[int] = 5
+
+    @abc.abstractmethod
+    def read(self) -> JointState:
+        """Read the joint angles once, stamped."""
+
+    @abc.abstractmethod
+    def command_positions(self, q: Sequence[float]) -> None:
+        """Send one position set-point for every joint (radians). No limit checks here:
+        callers go through :mod:`youbotloc.arm_pose` which refuses unsafe targets first."""
+
+    def limits(self) -> Sequence[tuple[float, float]]:
+        """Joint limits (rad) this arm enforces; default the reference's driver limits."""
+        from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD  # core-level constants
+        return DRIVER_LIMITS_RAD
+
+    def is_calibrated(self) -> bool:
+        return self.read().calibrated
+
+    def stop(self) -> None:
+        """Hold the current position / stop moving."""
+
+
+@dataclass
+class CameraStats:
+    """Counts since open: frames delivered, repeated, dropped by the device, reconnects."""
+
+    new: int = 0
+    duplicate: int = 0
+    dropped: int = 0
+    reconnects: int = 0
+    last_age_ns: int = 0
+
+
+class Camera(Device):
+    """A camera whose capture runs on its own thread; consumers take the newest frame."""
+
+    kind = "camera"
+
+    @abc.abstractmethod
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        """The newest frame with ``seq > newer_than``, waiting up to ``timeout_s`` (on the
+        driver's clock) for one; ``None`` on timeout. Never returns a frame twice when
+        ``newer_than`` is the last ``seq`` seen."""
+
+    @property
+    @abc.abstractmethod
+    def stats(self) -> CameraStats:
+        """Counters so far."""
+
+
+class PoseSink(Device):
+    """Where the runtime publishes poses."""
+
+    kind = "sink"
+
+    @abc.abstractmethod
+    def publish(self, pose: PoseEstimate) -> None:
+        """Publish one pose. Must not block for long: slow sinks drop, they never queue."""

@@ -1,0 +1,137 @@
+"""Stamped samples that flow from drivers to the recorder and the runtime.
+
+Every sample has ``t_ns`` (int nanoseconds) and ``clock``, the name of the clock ``t_ns`` was
+read on (see :mod:`youbotloc.clock`). All lengths are metres, all angles radians.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+WHEEL_ORDER = ("LF", "RF", "LB", "RB")
+ARM_JOINTS = ("arm_joint_1", "arm_joint_2", "arm_joint_3", "arm_joint_4", "arm_joint_5")
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """A planar pose: x, y in metres, yaw in radians (counter-clockwise, X forward, Y left)."""
+
+    x: float
+    y: float
+    yaw: float
+
+
+@dataclass(frozen=True, slots=True)
+class WheelState:
+    """The four wheel encoders at one read, in the order LF, RF, LB, RB.
+
+    ``ticks`` are the raw int32 encoder counts; ``angle_rad`` the unwrapped wheel angles after
+    the gear ratio; ``velocity_rad_s`` wheel angular velocities; ``error_flags`` the raw motor
+    controller flags (see ``drivers.ethercat`` for the bit names).
+    """
+
+    t_ns: int
+    clock: str
+    ticks: tuple[int, int, int, int]
+    angle_rad: tuple[float, float, float, float]
+    velocity_rad_s: tuple[float, float, float, float]
+    error_flags: tuple[int, int, int, int] = (0, 0, 0, 0)
+
+
+@dataclass(frozen=True, slots=True)
+class Odometry:
+    """Integrated wheel odometry in the odom frame, with the body twist."""
+
+    t_ns: int
+    clock: str
+    x: float
+    y: float
+    yaw: float
+    vx: float = 0.0
+    vy: float = 0.0
+    wz: float = 0.0
+
+    @property
+    def pose(self) -> Pose2D:
+        return Pose2D(self.x, self.y, self.yaw)
+
+
+@dataclass(frozen=True, slots=True)
+class BaseSample:
+    """One read of the base: encoders plus odometry, and (simulation only) the true pose.
+
+    ``ground_truth`` stands in for an external label source (motion capture, ZED visual
+    odometry); it is stamped on ``ground_truth_clock``, normally the host clock.
+    """
+
+    wheels: WheelState
+    odometry: Odometry
+    ground_truth: Pose2D | None = None
+    ground_truth_t_ns: int | None = None
+    ground_truth_clock: str | None = None
+
+    @property
+    def t_ns(self) -> int:
+        return self.wheels.t_ns
+
+    @property
+    def clock(self) -> str:
+        return self.wheels.clock
+
+
+@dataclass(frozen=True, slots=True)
+class JointState:
+    """The five arm joints: driver/URDF angles in radians, velocities in rad/s."""
+
+    t_ns: int
+    clock: str
+    position_rad: tuple[float, ...]
+    velocity_rad_s: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    error_flags: tuple[int, ...] = (0, 0, 0, 0, 0)
+    calibrated: bool = True
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Frame:
+    """One camera image (the configured eye), BGR uint8 ``(h, w, 3)``.
+
+    ``stamp_source`` says where ``t_ns`` came from: ``"v4l2_buffer"`` (start of exposure, mapped
+    to the host clock), ``"dequeue"`` (host time at read), ``"sim"``, or ``"file"`` (replay).
+    ``dropped_before`` counts frames the driver knows it lost since the previous frame.
+    """
+
+    t_ns: int
+    clock: str
+    seq: int
+    image: np.ndarray
+    stamp_source: str
+    right: np.ndarray | None = None
+    dropped_before: int = 0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class PoseEstimate:
+    """A pose published by the runtime.
+
+    ``t_ns`` is the capture time of the frame it came from (host clock); ``latency_ns`` the time
+    from capture to publication; ``covariance`` the 3x3 (x, y, yaw) covariance, row-major.
+    ``source`` is ``"cnn"`` for a raw model output or ``"fused"`` for the filter's output.
+    """
+
+    t_ns: int
+    clock: str
+    x: float
+    y: float
+    yaw: float
+    covariance: tuple[float, ...] = (0.0,) * 9
+    latency_ns: int = 0
+    source: str = "cnn"
+    frame_seq: int = -1
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
