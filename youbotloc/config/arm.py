@@ -7,9 +7,10 @@ from dataclasses import dataclass, field
 Joints5 = tuple[float, float, float, float, float]
 
 #: Named poses in driver/URDF joint angles (rad). ``candle`` is straight up (reference §4.3);
-#: ``rest`` is folded near the calibration stops; ``viewing`` looks forward and slightly down.
+#: ``rest`` is folded near the calibration stops; ``viewing`` puts the camera about 0.41 m
+#: above ``base_link``, looking forward and 6 degrees down (with the default mount).
 DEFAULT_POSES: dict[str, Joints5] = {
-    "viewing": (2.9496, 0.60, -1.80, 2.75, 2.9234),
+    "viewing": (2.9496, 0.65, -1.85, 3.25, 2.9234),
     "candle": (2.9496, 1.1345, -2.5482, 1.7890, 2.9234),
     "rest": (0.11, 0.11, -0.12, 0.12, 0.21),
 }
