@@ -1,0 +1,145 @@
+"""Plugin registry: built-ins, entry points from a separately installed distribution, errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from youbotloc import registry
+from youbotloc.config import PluginSpec, loads_config
+from youbotloc.errors import ConfigError, PluginError
+from youbotloc.registry import DeviceContext
+
+
+def test_unknown_kind_and_name() -> None:
+    with pytest.raises(PluginError, match="unknown device kind"):
+        registry.names("toaster")
+    with pytest.raises(PluginError, match=r"unknown camera plugin 'nope' \(available: .*sim"):
+        registry.load("camera", "nope")
+
+
+def test_missing_module_is_reported_not_raised(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(registry.BUILTINS["camera"], "ghost", "youbotloc_ghost_mod:Cam")
+    infos = {i.name: i for i in registry.available("camera")}
+    assert not infos["ghost"].available
+    assert "youbotloc_ghost_mod" in infos["ghost"].reason
+
+
+def test_missing_sdk_names_the_extra(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    (tmp_path / "needs_soem.py").write_text("import pysoem_not_here as pysoem\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(registry._EXTRAS, "pysoem_not_here", "ethercat")
+    monkeypatch.setitem(registry.BUILTINS["base"], "soemtest", "needs_soem:X")
+    with pytest.raises(PluginError, match=r"pip install 'youbotloc\[ethercat\]'"):
+        registry.load("base", "soemtest")
+
+
+@dataclass(frozen=True)
+class _EchoConfig:
+    gain: float = field(default=1.0, metadata={"gt": 0})
+
+
+class _Echo:
+    Config = _EchoConfig
+
+    def __init__(self, config: _EchoConfig, ctx: DeviceContext) -> None:
+        self.config, self.ctx = config, ctx
+
+
+def test_create_checks_params_with_file_and_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(registry.BUILTINS["sink"], "echo", f"{__name__}:_Echo")
+    cfg = loads_config("sinks:\n  - plugin: echo\n    params:\n      gain: -2\n", "r.yaml")
+    ctx = DeviceContext(cfg)
+    with pytest.raises(ConfigError, match=r"r\.yaml:4: sinks\[0\]\.params\.gain: must be > 0"):
+        registry.create_sinks(ctx)
+    cfg = loads_config("sinks:\n  - plugin: echo\n    params: {gain: 3}\n", "r.yaml")
+    (sink,) = registry.create_sinks(DeviceContext(cfg))
+    assert isinstance(sink, _Echo) and sink.config.gain == 3.0
+    bad = loads_config("sinks:\n  - plugin: echo\n    params: {gian: 3}\n", "r.yaml")
+    with pytest.raises(ConfigError, match=r"sinks\[0\]\.params\.gian: unknown key"):
+        registry.create_sinks(DeviceContext(bad))
+
+
+def test_unknown_plugin_in_config_names_the_line() -> None:
+    cfg = loads_config("name: x\ncamera:\n  plugin: zedd\n", "r.yaml")
+    with pytest.raises(ConfigError, match=r"r\.yaml:3: camera\.plugin: .*unknown camera plugin"):
+        registry.create("camera", cfg.camera, DeviceContext(cfg))
+
+
+def test_shared_objects_are_made_once() -> None:
+    ctx = DeviceContext()
+    made = []
+    a = ctx.shared("w", lambda: made.append(1) or object())
+    b = ctx.shared("w", lambda: made.append(1) or object())
+    assert a is b and made == [1]
+    assert ctx.peek("w") is a and ctx.peek("other") is None
+
+
+@pytest.fixture(scope="module")
+def external_dist(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Build and install a separate distribution that only declares an entry point."""
+    src = tmp_path_factory.mktemp("extcam_src")
+    (src / "extcam_pkg").mkdir()
+    (src / "extcam_pkg" / "__init__.py").write_text(textwrap.dedent("""\
+        from dataclasses import dataclass
+
+        @dataclass(frozen=True)
+        class Config:
+            fps: float = 5.0
+
+        class ExtCam:
+            Config = Config
+
+            def __init__(self, config, ctx):
+                self.config = config
+        """))
+    (src / "pyproject.toml").write_text(textwrap.dedent("""\
+        [build-system]
+        requires = ["setuptools>=61"]
+        build-backend = "setuptools.build_meta"
+
+        [project]
+        name = "youbotloc-extcam-test"
+        version = "1.0"
+
+        [project.entry-points."youbotloc.camera"]
+        extcam = "extcam_pkg:ExtCam"
+
+        [tool.setuptools]
+        packages = ["extcam_pkg"]
+        """))
+    target = tmp_path_factory.mktemp("extcam_site")
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                    "--no-build-isolation", "--no-index", "--target", str(target), str(src)],
+                   check=True, capture_output=True)
+    return target
+
+
+def test_external_plugin_found_by_entry_point_alone(external_dist: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(external_dist))
+    import importlib
+
+    importlib.invalidate_caches()
+    assert "extcam" in registry.names("camera")
+    assert "extcam" not in registry.BUILTINS["camera"]
+    info = {i.name: i for i in registry.available("camera")}["extcam"]
+    assert info.available and info.origin == "youbotloc-extcam-test"
+    cfg = loads_config("camera:\n  plugin: extcam\n  params: {fps: 12}\n", "r.yaml")
+    cam = registry.create("camera", cfg.camera, DeviceContext(cfg))
+    assert type(cam).__name__ == "ExtCam" and cam.config.fps == 12.0
+    # and the CLI lists it
+    from youbotloc.cli import main
+
+    assert main(["plugins", "--kind", "camera"]) == 0
+
+
+def test_plugin_spec_requires_name() -> None:
+    with pytest.raises(ConfigError, match="must not be empty"):
+        loads_config("camera:\n  plugin: ''\n", "r.yaml")
+    assert PluginSpec("sim").params == {}

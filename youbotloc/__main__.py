@@ -1,0 +1,5 @@
+"""``python -m youbotloc`` is the ``youbotloc`` command."""
+
+from youbotloc.cli import run
+
+run()
