@@ -31,7 +31,7 @@ def config_checks(cfg: Config) -> list[Check]:
         try:
             cls = registry.load(kind, spec.plugin)
             reason = cls.check_available() if hasattr(cls, "check_available") else None
-        except Exception as err:  # noqa: BLE001 - doctor reports, never crashes
+        except Exception as err:  # doctor reports, never crashes
             out.append(Check(f"{kind} plugin {spec.plugin}", "fail", str(err),
                              "install the extra named above or choose another plugin"))
             continue
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     for provider in _providers():
         try:
             checks = provider(cfg)
-        except Exception as err:  # noqa: BLE001 - a broken check must not hide the others
+        except Exception as err:  # a broken check must not hide the others
             checks = [Check(getattr(provider, "__module__", "check"), "fail",
                             f"the check itself failed: {err}")]
         for c in checks:

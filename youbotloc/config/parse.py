@@ -179,7 +179,8 @@ def convert(tp: Any, value: Any, path: KeyPath, src: Source,
         raise src.error(path, f"expected {_type_name(tp)}, got {value!r}")
     if origin is Literal:
         allowed = typing.get_args(tp)
-        if value not in allowed or isinstance(value, bool) != any(isinstance(a, bool) for a in allowed):
+        bool_ok = isinstance(value, bool) == any(isinstance(a, bool) for a in allowed)
+        if value not in allowed or not bool_ok:
             raise src.error(path, f"expected {_type_name(tp)}, got {value!r}")
         return value
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):

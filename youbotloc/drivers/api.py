@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 from youbotloc.types import BaseSample, Frame, JointState, PoseEstimate
 
 
-class Device(abc.ABC):
+class Device(abc.ABC):  # noqa: B024 - hooks are optional, kinds add abstract methods
     """Open/close and context management shared by all plugins."""
 
     kind: ClassVar[str] = ""
