@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from youbotloc.config.arm import MountConfig
 from youbotloc.types import Pose2D
 
 #: (origin xyz, origin rpy, axis) per URDF joint, base_link first (fixed arm_joint_0).
@@ -128,3 +129,22 @@ def camera_pose_2d(t_world_cam: np.ndarray) -> Pose2D:
 def base_to_camera_2d(pose: Pose2D, t_base_cam: np.ndarray) -> Pose2D:
     """Move a base-centre pose to the camera (the thesis's TF step)."""
     return camera_pose_2d(base_in_world(pose) @ t_base_cam)
+
+
+def mount_from_config(mount: MountConfig) -> np.ndarray:
+    """``T_link5_cam`` from the ``camera_mount:`` section."""
+    return mount_transform(mount.xyz, mount.rpy)
+
+
+def matrix_to_rpy(t: np.ndarray) -> tuple[float, float, float]:
+    """URDF roll, pitch, yaw of a rotation (inverse of :func:`rpy_matrix`; pitch in
+    ``[-pi/2, pi/2]``)."""
+    r = np.asarray(t)[:3, :3]
+    pitch = math.asin(max(-1.0, min(1.0, -float(r[2, 0]))))
+    if abs(math.cos(pitch)) > 1e-9:
+        roll = math.atan2(float(r[2, 1]), float(r[2, 2]))
+        yaw = math.atan2(float(r[1, 0]), float(r[0, 0]))
+    else:  # gimbal lock: put everything into yaw
+        roll = 0.0
+        yaw = math.atan2(-float(r[0, 1]), float(r[1, 1]))
+    return roll, pitch, yaw

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 Joints5 = tuple[float, float, float, float, float]
 
@@ -18,12 +19,32 @@ DEFAULT_POSES: dict[str, Joints5] = {
 
 @dataclass(frozen=True)
 class ArmSafetyConfig:
-    """Limits for ``arm-pose go`` and the pose guard."""
+    """Limits for ``arm-pose go`` and the pose guard.
+
+    Every target must lie inside the joint limits shrunk by ``margin_rad`` on both sides. The
+    limits are the intersection of what the arm driver enforces (its tick limits, by default
+    the reference's driver values) and the table named by ``limits`` (``driver``: the
+    ``youbot-manipulator.cfg`` tick limits, ``urdf``: ``limits.urdf.xacro``), or ``limits_rad``
+    (five ``[lower, upper]`` pairs, radians) when given.
+    """
 
     margin_rad: float = field(default=0.05, metadata={"min": 0.0, "max": 0.5})
     max_speed_rad_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 3.0})
+    max_accel_rad_s2: float = field(default=1.0, metadata={"gt": 0.0, "max": 20.0})
     tolerance_rad: float = field(default=0.02, metadata={"gt": 0.0, "max": 0.5})
     move_timeout_s: float = field(default=30.0, metadata={"gt": 0.0, "max": 600.0})
+    #: a joint further than this from its commanded trajectory aborts the move (0: no check).
+    max_tracking_error_rad: float = field(default=0.5, metadata={"min": 0.0, "max": 6.3})
+    command_rate_hz: float = field(default=50.0, metadata={"gt": 0.0, "max": 1000.0})
+    limits: Literal["driver", "urdf"] = "driver"
+    limits_rad: tuple[tuple[float, float], ...] | None = field(
+        default=None, metadata={"min_len": 5, "max_len": 5})
+
+    def validate(self) -> None:
+        if self.limits_rad is not None:
+            for i, (lo, hi) in enumerate(self.limits_rad):
+                if not lo < hi:
+                    raise ValueError(f"limits_rad[{i}]: lower {lo} must be below upper {hi}")
 
 
 @dataclass(frozen=True)
