@@ -1,23 +1,40 @@
-"""The ``train:`` section: model architecture and training settings."""
+"""The ``train:`` section: model architecture and training settings (``youbotloc train``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """How ``youbotloc train`` builds and fits the pose network.
+
+    ``architecture`` names an entry of :data:`youbotloc.model.nets.ARCHITECTURES` and
+    ``arch_params`` its parameters. Augmentation (``augment``) is off by default; its strengths
+    are ``brightness``/``contrast`` (relative) and ``shift`` / ``zoom`` (fractions of the image).
+    """
+
     architecture: str = "thesis"
+    arch_params: dict[str, Any] = field(default_factory=dict)
     input_width: int = field(default=336, metadata={"min": 16, "max": 4096})
     input_height: int = field(default=188, metadata={"min": 16, "max": 4096})
     yaw_encoding: Literal["degrees", "cos_sin"] = "degrees"
     batch_size: int = field(default=8, metadata={"min": 1, "max": 4096})
     epochs: int = field(default=30, metadata={"min": 1, "max": 10000})
     learning_rate: float = field(default=1e-3, metadata={"gt": 0.0, "max": 1.0})
+    weight_decay: float = field(default=0.0, metadata={"min": 0.0, "max": 1.0})
     patience: int = field(default=3, metadata={"min": 1, "max": 1000})
     split: Literal["time_block", "random"] = "time_block"
     augment: bool = False
+    brightness: float = field(default=0.25, metadata={"min": 0.0, "max": 1.0})
+    contrast: float = field(default=0.25, metadata={"min": 0.0, "max": 1.0})
+    shift: float = field(default=0.04, metadata={"min": 0.0, "max": 0.5})
+    zoom: float = field(default=0.05, metadata={"min": 0.0, "max": 0.5})
     workers: int = field(default=0, metadata={"min": 0, "max": 64})
+    #: keep decoded, resized frames in a cache file (``$YOUBOTLOC_CACHE`` or ~/.cache/youbotloc)
+    cache: bool = True
+    #: mixed precision on CUDA
+    amp: bool = True
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"

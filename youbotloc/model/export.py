@@ -1,0 +1,110 @@
+"""ONNX export of a model file, checked numerically against torch in onnxruntime.
+
+The model's metadata travels in the ONNX file's ``metadata_props`` under ``youbotloc_meta``
+(JSON), so the runtime can check input size, normalisation and camera without the ``.pt`` file.
+The graph has one input ``image`` (N, 3, H, W) float32 with a dynamic batch axis and one output
+``pose`` (N, 3|4) in label units (decode it with :func:`youbotloc.model.preprocess.decode_output`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from youbotloc.errors import ModelError
+
+log = logging.getLogger(__name__)
+
+INPUT_NAME = "image"
+OUTPUT_NAME = "pose"
+DEFAULT_OPSET = 17
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """Where the ONNX file went and how closely onnxruntime reproduces torch."""
+
+    path: Path
+    max_abs_diff: float | None
+    opset: int
+
+
+def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = DEFAULT_OPSET,
+                check: bool = True, atol: float = 1e-2, overwrite: bool = False) -> ExportResult:
+    """Export ``model_path`` (.pt) to ``onnx_path``; with ``check`` compare torch/onnxruntime.
+
+    Args:
+        atol: largest allowed absolute difference of the outputs (label units: cm / degrees).
+        overwrite: replace an existing ``onnx_path``.
+
+    Raises:
+        ModelError: the model cannot be read or exported, or the outputs differ beyond ``atol``.
+    """
+    import torch
+
+    from youbotloc.model.io import META_KEY, load_model
+    onnx_path = Path(onnx_path)
+    if onnx_path.exists() and not overwrite:
+        raise ModelError(f"{onnx_path}: already exists (pass --overwrite to replace it)")
+    try:
+        import onnx
+    except ImportError as err:  # pragma: no cover
+        raise ModelError("export needs onnx: pip install 'youbotloc[onnx]'") from err
+    loaded = load_model(model_path)
+    meta, module = loaded.meta, loaded.module.float().eval()
+    w, h = meta.input_size
+    gen = torch.Generator().manual_seed(0)
+    sample = torch.randn(2, 3, h, w, generator=gen)
+    onnx_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = onnx_path.with_name(onnx_path.name + ".tmp")
+    try:
+        with torch.no_grad():
+            torch.onnx.export(module, (sample,), str(tmp), input_names=[INPUT_NAME],
+                              output_names=[OUTPUT_NAME], opset_version=opset,
+                              dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+                              dynamo=False)
+        proto = onnx.load(str(tmp))
+        del proto.metadata_props[:]
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = META_KEY, meta.to_json()
+        proto.producer_name = "youbotloc"
+        onnx.checker.check_model(proto)
+        onnx.save(proto, str(tmp))
+    except ModelError:
+        raise
+    except Exception as err:  # torch.onnx raises many kinds
+        tmp.unlink(missing_ok=True)
+        raise ModelError(f"{model_path}: ONNX export failed: {err}") from err
+    diff = None
+    if check:
+        try:
+            diff = compare_onnx(module, tmp, sample.numpy())
+        except Exception:
+            tmp.unlink(missing_ok=True)
+            raise
+        if not diff <= atol:
+            tmp.unlink(missing_ok=True)
+            raise ModelError(f"ONNX output differs from torch by {diff:.3g} (> {atol})")
+    os.replace(tmp, onnx_path)
+    log.info("exported %s -> %s (opset %d, max |torch - onnxruntime| = %s)", model_path,
+             onnx_path, opset, "unchecked" if diff is None else f"{diff:.2e}")
+    return ExportResult(onnx_path, diff, opset)
+
+
+def compare_onnx(module: object, onnx_path: str | Path, batch: np.ndarray) -> float:
+    """Largest absolute difference between torch ``module`` and the ONNX file on ``batch``."""
+    import torch
+    try:
+        import onnxruntime as ort
+    except ImportError as err:  # pragma: no cover
+        raise ModelError("the export check needs onnxruntime: pip install 'youbotloc[onnx]'") \
+            from err
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {INPUT_NAME: batch.astype(np.float32)})[0]
+    with torch.no_grad():
+        ref = module(torch.from_numpy(batch.astype(np.float32))).numpy()  # type: ignore[operator]
+    return float(np.max(np.abs(got - ref)))
