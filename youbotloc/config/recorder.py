@@ -18,5 +18,8 @@ class RecorderConfig:
     queue_frames: int = field(default=64, metadata={"min": 2, "max": 10000})
     base_rate_hz: float = field(default=100.0, metadata={"gt": 0.0, "max": 2000.0})
     arm_rate_hz: float = field(default=10.0, metadata={"gt": 0.0, "max": 1000.0})
+    #: refuse to start with less free disk than this.
     min_free_disk_mb: float = field(default=500.0, metadata={"min": 0.0})
+    #: stop cleanly (keeping everything written) when free disk falls below this.
+    stop_free_disk_mb: float = field(default=100.0, metadata={"min": 0.0})
     fsync_interval_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 60.0})

@@ -1,0 +1,134 @@
+"""A tiny simulated robot for recorder/dataset tests (independent of ``youbotloc.sim``).
+
+The robot drives a circle at constant speed; its PC's clock is a :class:`DriftingClock` ahead
+of the host clock. The base stamps encoder reads on that remote clock (like the real youBot PC)
+and carries the true pose on the host clock; the camera renders a frame whose brightness
+encodes the true x, so images are distinguishable; the fake SNTP client measures the remote
+clock exactly as an NTP exchange with zero network delay would.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from youbotloc.clock import NS_PER_S, DriftingClock, VirtualClock
+from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.timesync.client import Measurement
+from youbotloc.types import BaseSample, Frame, JointState, Odometry, Pose2D, WheelState
+
+VIEWING_Q = (2.9496, 0.65, -1.85, 3.25, 2.9234)
+
+
+class FakeWorld:
+    """Circle of ``radius_m`` at ``speed_m_s``; remote clock ``offset_s`` ahead."""
+
+    def __init__(self, *, start_ns: int = 1_000 * NS_PER_S, offset_s: float = 0.35,
+                 drift_ppm: float = 20.0, radius_m: float = 2.0, speed_m_s: float = 0.5,
+                 odom_scale: float = 1.0) -> None:
+        self.clock = VirtualClock(start_ns)
+        self.t0 = start_ns
+        self.remote = DriftingClock(self.clock, offset_ns=int(offset_s * NS_PER_S),
+                                    drift_ppm=drift_ppm, epoch_ns=start_ns)
+        self.radius = radius_m
+        self.speed = speed_m_s
+        self.odom_scale = odom_scale
+
+    def pose(self, t_host_ns: int) -> Pose2D:
+        a = self.speed / self.radius * (t_host_ns - self.t0) / NS_PER_S
+        return Pose2D(self.radius * math.sin(a), self.radius * (1 - math.cos(a)),
+                      math.atan2(math.sin(a), math.cos(a)))
+
+
+class FakeBase(BaseDriver):
+    def __init__(self, world: FakeWorld, *, fail_every: int = 0) -> None:
+        self.w = world
+        self.n = 0
+        self.fail_every = fail_every
+        self.commands: list[tuple[float, float, float]] = []
+
+    def read(self) -> BaseSample:
+        from youbotloc.errors import DeviceTimeoutError
+        self.n += 1
+        if self.fail_every and self.n % self.fail_every == 0:
+            raise DeviceTimeoutError("fake base: no reply")
+        t = self.w.clock.now_ns()
+        p = self.w.pose(t)
+        tr = self.w.remote.from_base(t)
+        k = self.w.odom_scale
+        ticks = (self.n, -self.n, self.n, -self.n)
+        wheels = WheelState(tr, "remote", ticks, (0.1, -0.1, 0.1, -0.1), (1.0, -1.0, 1.0, -1.0))
+        odo = Odometry(tr, "remote", p.x * k, p.y * k, p.yaw, self.w.speed, 0.0,
+                       self.w.speed / self.w.radius)
+        return BaseSample(wheels, odo, ground_truth=p, ground_truth_t_ns=t,
+                          ground_truth_clock=self.w.clock.name)
+
+    def set_velocity(self, vx: float, vy: float, wz: float) -> None:
+        self.commands.append((vx, vy, wz))
+
+
+class FakeArm(ArmDriver):
+    def __init__(self, world: FakeWorld, q: Sequence[float] = VIEWING_Q) -> None:
+        self.w = world
+        self.q = tuple(q)
+
+    def read(self) -> JointState:
+        return JointState(self.w.clock.now_ns(), self.w.clock.name, self.q)
+
+    def command_positions(self, q: Sequence[float]) -> None:
+        self.q = tuple(q)
+
+
+class FakeCamera(Camera):
+    """Frames at ``fps`` in virtual time; ``latest`` sleeps on the clock to the next one."""
+
+    def __init__(self, world: FakeWorld, *, fps: float = 30.0, width: int = 64,
+                 height: int = 48, drop_every: int = 0) -> None:
+        self.w = world
+        self.period = int(NS_PER_S / fps)
+        self.width, self.height = width, height
+        self.seq = -1
+        self.drop_every = drop_every
+        self._stats = CameraStats()
+        self._next = world.clock.now_ns()
+        self.fps = fps
+
+    def describe(self) -> dict[str, object]:
+        return {"plugin": "FakeCamera", "mode": "FAKE", "eye": "left", "width": self.width,
+                "height": self.height, "fps": self.fps, "calibration": {"fx": 350.0}}
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        while True:
+            self.w.clock.sleep_until_ns(self._next)
+            t = self._next
+            self._next += self.period
+            self.seq += 1
+            if self.drop_every and self.seq % self.drop_every == 0:
+                self._stats.dropped += 1
+                continue
+            break
+        self._stats.new += 1
+        p = self.w.pose(t)
+        img = np.full((self.height, self.width, 3), int(128 + 50 * p.x) % 256, np.uint8)
+        img[: self.height // 4, : self.width // 4] = self.seq % 256
+        return Frame(t, self.w.clock.name, self.seq, img, "sim")
+
+    @property
+    def stats(self) -> CameraStats:
+        return self._stats
+
+
+class FakeSntp:
+    """Answers like an NTP exchange with the remote clock over a zero-delay network."""
+
+    def __init__(self, world: FakeWorld) -> None:
+        self.w = world
+
+    def burst(self, n: int = 4) -> Measurement:
+        t = self.w.clock.now_ns()
+        r = self.w.remote.from_base(t)
+        return Measurement(t1_unix_ns=t, t2_unix_ns=r, t3_unix_ns=r, t4_unix_ns=t, t_mono_ns=t,
+                           realtime_minus_mono_ns=0, offset_ns=r - t, delay_ns=0, stratum=1,
+                           ref_id="FAKE", server="fake")

@@ -1,0 +1,666 @@
+"""``youbotloc record``: run base, arm and camera together and write a session folder.
+
+Threads (each one that waits on the clock is a :meth:`VirtualClock.participant`, so a fully
+simulated recording runs in virtual time):
+
+* camera: takes every new frame from the driver and puts it on a bounded queue (real time: a
+  full queue drops the frame and counts it as ``rec_dropped``; virtual time: it waits, which
+  holds the simulated clock until the encoders catch up);
+* encoders (``recorder.encode_workers``, not participants): JPEG/PNG encode, write the frame
+  file atomically, append its row to ``frames.csv``;
+* base and arm: read at ``recorder.base_rate_hz`` / ``arm_rate_hz``, append rows; a failing
+  read is logged to ``events.jsonl`` and retried with backoff;
+* clock link: measures the remote clock (``youbotloc.timesync``) and logs every measurement;
+* drive (optional): sends velocity commands along a route;
+* the calling thread: status line, disk probe, periodic fsync, the stop condition.
+
+See :mod:`youbotloc.record.session` for the files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import platform
+import queue
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from youbotloc import __version__
+from youbotloc.clock import NS_PER_S, Clock, Rate, RealtimeClock, s_to_ns
+from youbotloc.config import Config
+from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera
+from youbotloc.errors import SessionError, UsageError, YoubotlocError
+from youbotloc.record import session as fmt
+from youbotloc.record.clocksync import ClockLink
+from youbotloc.record.status import RecordStatus
+from youbotloc.record.writers import (
+    CsvAppender,
+    DiskFullError,
+    FileSystem,
+    JsonlAppender,
+    write_json_atomic,
+)
+from youbotloc.registry import DeviceContext
+from youbotloc.types import BaseSample, Frame, JointState
+
+log = logging.getLogger(__name__)
+
+StatusCallback = Callable[[RecordStatus], None]
+
+#: (duration_s, vx m/s, vy m/s, wz rad/s): one leg of a driven route.
+DriveLeg = tuple[float, float, float, float]
+
+
+@dataclass
+class Devices:
+    """The drivers a recording uses (made from the config when not given)."""
+
+    base: BaseDriver | None = None
+    arm: ArmDriver | None = None
+    camera: Camera | None = None
+
+
+def shuttle_route(length_m: float, speed_m_s: float, yaw_rate_rad_s: float) -> list[DriveLeg]:
+    """Forward ``length_m``, turn 180 degrees on the spot, repeat: the thesis's lab corridor."""
+    turn = math.pi / yaw_rate_rad_s
+    return [(length_m / speed_m_s, speed_m_s, 0.0, 0.0), (turn, 0.0, 0.0, yaw_rate_rad_s)]
+
+
+def parse_drive(spec: str | Sequence[DriveLeg] | None, cfg: Config) -> list[DriveLeg] | None:
+    """``none``/``None``: no commands; ``route``: :func:`shuttle_route` from ``sim:`` geometry;
+    ``vel:VX,VY,WZ``: one constant twist; or a list of legs."""
+    if spec is None:
+        return None
+    if not isinstance(spec, str):
+        legs = [tuple(float(v) for v in leg) for leg in spec]
+        if not legs or any(len(leg) != 4 or leg[0] <= 0 for leg in legs):
+            raise UsageError("a drive route is a list of (duration_s > 0, vx, vy, wz)")
+        return legs  # type: ignore[return-value]
+    if spec == "none":
+        return None
+    if spec == "route":
+        return shuttle_route(cfg.sim.path_length_m, cfg.sim.speed_m_s, cfg.sim.yaw_rate_rad_s)
+    if spec.startswith("vel:"):
+        try:
+            vx, vy, wz = (float(v) for v in spec[4:].split(","))
+        except ValueError as err:
+            raise UsageError(f"--drive {spec!r}: expected vel:VX,VY,WZ (m/s, m/s, rad/s)") \
+                from err
+        return [(3600.0, vx, vy, wz)]
+    raise UsageError(f"--drive {spec!r}: expected none, route or vel:VX,VY,WZ")
+
+
+@dataclass
+class _Item:
+    index: int
+    frame: Frame
+    cam_new: int
+    cam_dup: int
+    cam_dropped: int
+    rec_dropped: int
+
+
+@dataclass
+class _Counters:
+    frames: int = 0
+    rec_dropped: int = 0
+    cam_dropped: int = 0
+    base: int = 0
+    joints: int = 0
+    gt: int = 0
+    bytes: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def _versions() -> dict[str, str]:
+    out = {"youbotloc": __version__, "python": platform.python_version(),
+           "numpy": np.__version__, "platform": platform.platform()}
+    with contextlib.suppress(Exception):
+        import cv2
+        out["opencv"] = cv2.__version__
+    return out
+
+
+def encode_image(image: np.ndarray, image_format: str, jpeg_quality: int,
+                 scale: float = 1.0) -> bytes:
+    """Encode a BGR frame to JPEG or PNG bytes, resized by ``scale`` first."""
+    import cv2
+    if scale != 1.0:
+        h, w = image.shape[:2]
+        image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))),
+                           interpolation=cv2.INTER_AREA)
+    if image_format == "png":
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    if not ok:
+        raise SessionError(f"could not encode a {image.shape} frame as {image_format}")
+    return buf.tobytes()
+
+
+class Recorder:
+    """One recording. Use :func:`record_session` unless you need :meth:`request_stop` from
+    another thread (signal handlers do).
+
+    Args:
+        cfg: the set-up (``recorder:`` section, devices, ``timesync:``).
+        ctx: the device context (its clock stamps everything local).
+        out_dir: the session folder to create; must not exist (or be empty).
+        devices: drivers to use instead of making them from the config.
+        fs: the filesystem boundary (tests inject a fake that fills up).
+        drive: route legs for the base, or ``None``.
+        status: called about once a second with a :class:`RecordStatus`.
+        clock_link: the remote-clock measurer (default from ``cfg.timesync``).
+    """
+
+    def __init__(self, cfg: Config, ctx: DeviceContext, out_dir: str | Path, *,
+                 devices: Devices | None = None, fs: FileSystem | None = None,
+                 drive: list[DriveLeg] | None = None, status: StatusCallback | None = None,
+                 clock_link: ClockLink | None = None, status_interval_s: float = 1.0) -> None:
+        self.cfg = cfg
+        self.rc = cfg.recorder
+        self.ctx = ctx
+        self.clock: Clock = ctx.clock
+        self.out = Path(out_dir)
+        self.fs = fs or FileSystem()
+        self.devices = devices
+        self.drive = drive
+        self.status_cb = status
+        self.status_interval_s = status_interval_s
+        self._clock_link = clock_link
+        self._stop = threading.Event()
+        self.stop_reason = ""
+        self._c = _Counters()
+        self._queue: queue.Queue[_Item | None] = queue.Queue(maxsize=self.rc.queue_frames)
+        self._errors: list[BaseException] = []
+        self._app: dict[str, Any] = {}
+        self.meta: dict[str, Any] = {}
+
+    # -- control -------------------------------------------------------------------------
+    def request_stop(self, reason: str = "stopped") -> None:
+        """Ask the recording to finish cleanly (thread- and signal-safe)."""
+        if not self._stop.is_set():
+            self.stop_reason = reason
+            self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    # -- setup ---------------------------------------------------------------------------
+    def _prepare_folder(self) -> None:
+        if self.out.exists() and (not self.out.is_dir() or any(self.out.iterdir())):
+            raise SessionError(f"{self.out}: already exists; refusing to overwrite a session "
+                               "(choose another --out)")
+        parent = self.out.parent
+        for old in fmt.unfinished_sessions(parent) if parent.is_dir() else []:
+            log.warning("session %s is unfinished (its recorder was killed or is still "
+                        "running); it can still be built with 'youbotloc dataset build'", old)
+        self.out.mkdir(parents=True, exist_ok=True)
+        free = self.fs.free_bytes(self.out)
+        need = int(self.rc.min_free_disk_mb * 1024 * 1024)
+        if free < need:
+            with contextlib.suppress(OSError):
+                self.out.rmdir()
+            raise SessionError(f"{self.out}: only {free / 2**20:.0f} MB free, the recorder "
+                               f"needs recorder.min_free_disk_mb = {self.rc.min_free_disk_mb:g}")
+        (self.out / fmt.FRAMES_DIR).mkdir()
+        (self.out / fmt.MARKER_FILE).write_text(
+            f"recording since host_mono {self.clock.now_ns()} pid {os.getpid()}\n")
+
+    def _open_files(self, with_gt: bool) -> None:
+        o, fs = self.out, self.fs
+        self._app["frames"] = CsvAppender(fs, o / fmt.FRAMES_FILE, fmt.FRAME_COLUMNS)
+        self._app["base"] = CsvAppender(fs, o / fmt.BASE_FILE, fmt.BASE_COLUMNS)
+        self._app["joints"] = CsvAppender(fs, o / fmt.JOINTS_FILE, fmt.JOINT_COLUMNS)
+        if with_gt:
+            self._app["gt"] = CsvAppender(fs, o / fmt.GROUND_TRUTH_FILE,
+                                          fmt.GROUND_TRUTH_COLUMNS)
+        self._app["clock"] = JsonlAppender(fs, o / fmt.CLOCK_FILE)
+        self._app["events"] = JsonlAppender(fs, o / fmt.EVENTS_FILE)
+
+    def event(self, kind: str, message: str, **extra: Any) -> None:
+        """Note something in ``events.jsonl`` (and the log)."""
+        level = logging.WARNING if kind in ("error", "disk_full", "gap") else logging.INFO
+        log.log(level, "%s: %s", kind, message)
+        app = self._app.get("events")
+        if app is None:
+            return
+        try:
+            app.write({"t_ns": self.clock.now_ns(), "clock": self.clock.name, "kind": kind,
+                       "message": message, **extra})
+        except DiskFullError:
+            self.request_stop("disk_full")
+        except YoubotlocError as err:
+            log.warning("cannot write event: %s", err)
+
+    def _write(self, name: str, row: Sequence[Any]) -> None:
+        try:
+            self._app[name].write(row)
+        except DiskFullError:
+            self.request_stop("disk_full")
+            raise
+
+    # -- threads -------------------------------------------------------------------------
+    def _guard(self, name: str, body: Callable[[], None], participate: bool = True) -> None:
+        cm = self.clock.participant() if (participate and self.clock.is_virtual) \
+            else contextlib.nullcontext()
+        try:
+            with cm:  # type: ignore[attr-defined]
+                body()
+        except DiskFullError:
+            self.request_stop("disk_full")
+        except BaseException as err:
+            log.debug("%s thread failed", name, exc_info=True)
+            self._errors.append(err)
+            self.event("error", f"{name}: {err}")
+            self.request_stop("error")
+
+    def _camera_loop(self, cam: Camera) -> None:
+        last = -1
+        idx = 0
+        missing_since: int | None = None
+        virtual = self.clock.is_virtual
+        while not self._stop.is_set():
+            f = cam.latest(1.0, newer_than=last)
+            if f is None:
+                if missing_since is None:
+                    missing_since = self.clock.now_ns()
+                    self.event("gap", "no camera frame for 1 s")
+                continue
+            if missing_since is not None:
+                self.event("gap_end", "camera frames again",
+                           gap_s=(self.clock.now_ns() - missing_since) / NS_PER_S)
+                missing_since = None
+            last = f.seq
+            st = cam.stats
+            item = _Item(idx, f, st.new, st.duplicate, st.dropped, self._c.rec_dropped)
+            if virtual:
+                while not self._stop.is_set():
+                    try:
+                        self._queue.put(item, timeout=0.05)
+                        break
+                    except queue.Full:
+                        continue
+                else:
+                    break
+            else:
+                try:
+                    self._queue.put_nowait(item)
+                except queue.Full:
+                    with self._c.lock:
+                        self._c.rec_dropped += 1
+                    if self._c.rec_dropped in (1, 10, 100) or self._c.rec_dropped % 1000 == 0:
+                        self.event("rec_drop", "encode queue full, frame dropped",
+                                   total=self._c.rec_dropped)
+                    continue
+            idx += 1
+
+    def _encode_loop(self) -> None:
+        ext = "png" if self.rc.image_format == "png" else "jpg"
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._stop.is_set() and self.stop_reason == "disk_full":
+                continue  # drain without writing
+            f = item.frame
+            data = encode_image(f.image, self.rc.image_format, self.rc.jpeg_quality,
+                                self.rc.image_scale)
+            name = f"{fmt.FRAMES_DIR}/{item.index:06d}.{ext}"
+            try:
+                self.fs.write_file(self.out / name, data)
+            except OSError as err:
+                if err.errno in (28, 122):  # ENOSPC, EDQUOT
+                    with contextlib.suppress(OSError):
+                        (self.out / (name + ".tmp")).unlink()
+                    self.request_stop("disk_full")
+                    continue
+                raise SessionError(f"{name}: cannot write: {err}") from err
+            h, w = f.image.shape[:2]
+            sc = self.rc.image_scale
+            if sc != 1.0:
+                w, h = max(1, round(w * sc)), max(1, round(h * sc))
+            try:
+                self._write("frames", [name, f.t_ns, f.clock, f.seq, f.stamp_source,
+                                       f.dropped_before, item.cam_new, item.cam_dup,
+                                       item.cam_dropped, item.rec_dropped, w, h])
+            except DiskFullError:
+                continue
+            with self._c.lock:
+                self._c.frames += 1
+                self._c.bytes += len(data)
+                self._c.cam_dropped = item.cam_dropped
+
+    def _to_local(self, t_ns: int, clock: str) -> int:
+        if clock == self.clock.name:
+            return t_ns
+        return self.link.to_local(t_ns)
+
+    def _poll_loop(self, name: str, hz: float, read: Callable[[], None]) -> None:
+        rate = Rate(self.clock, hz)
+        failures = 0
+        while not self._stop.is_set():
+            try:
+                read()
+                if failures:
+                    self.event("reconnect", f"{name} reads again after {failures} failure(s)")
+                failures = 0
+            except DiskFullError:
+                raise
+            except YoubotlocError as err:
+                failures += 1
+                if failures in (1, 10) or failures % 100 == 0:
+                    self.event("error", f"{name} read failed ({failures}x): {err}")
+                self.clock.sleep(min(2.0, 0.05 * 2 ** min(failures, 6)))
+                continue
+            rate.sleep()
+
+    def _read_base(self, base: BaseDriver) -> None:
+        s: BaseSample = base.read()
+        w, o = s.wheels, s.odometry
+        t_read = self.clock.now_ns()
+        self._write("base", [w.t_ns, w.clock, self._to_local(w.t_ns, w.clock), t_read,
+                             *w.ticks, *(f"{v:.9g}" for v in w.angle_rad),
+                             *(f"{v:.9g}" for v in w.velocity_rad_s), *w.error_flags,
+                             f"{o.x:.9g}", f"{o.y:.9g}", f"{o.yaw:.9g}",
+                             f"{o.vx:.6g}", f"{o.vy:.6g}", f"{o.wz:.6g}"])
+        with self._c.lock:
+            self._c.base += 1
+        if s.ground_truth is not None and "gt" in self._app:
+            g = s.ground_truth
+            t = s.ground_truth_t_ns if s.ground_truth_t_ns is not None else w.t_ns
+            clk = s.ground_truth_clock or w.clock
+            self._write("gt", [t, clk, f"{g.x:.9g}", f"{g.y:.9g}", f"{g.yaw:.9g}"])
+            with self._c.lock:
+                self._c.gt += 1
+
+    def _read_arm(self, arm: ArmDriver) -> None:
+        j: JointState = arm.read()
+        q = list(j.position_rad) + [0.0] * (5 - len(j.position_rad))
+        v = list(j.velocity_rad_s) + [0.0] * (5 - len(j.velocity_rad_s))
+        self._write("joints", [j.t_ns, j.clock, self._to_local(j.t_ns, j.clock),
+                               *(f"{x:.9g}" for x in q[:5]), *(f"{x:.6g}" for x in v[:5]),
+                               int(j.calibrated)])
+        with self._c.lock:
+            self._c.joints += 1
+        self._joint_q.append(q[:5])
+        if len(self._joint_q) > 4096:
+            del self._joint_q[:2048]
+
+    def _drive_loop(self, base: BaseDriver, legs: list[DriveLeg]) -> None:
+        period = s_to_ns(0.1)
+        try:
+            while not self._stop.is_set():
+                for dur, vx, vy, wz in legs:
+                    end = self.clock.now_ns() + s_to_ns(dur)
+                    while not self._stop.is_set() and self.clock.now_ns() < end:
+                        base.set_velocity(vx, vy, wz)
+                        self.clock.sleep_ns(period)
+                    if self._stop.is_set():
+                        break
+        except NotImplementedError as err:
+            self.event("error", f"cannot drive: {err}")
+        finally:
+            with contextlib.suppress(Exception):
+                base.stop()
+
+    # -- main ----------------------------------------------------------------------------
+    def _make_devices(self) -> Devices:
+        from youbotloc.registry import create
+        d = self.devices or Devices()
+        return Devices(
+            base=d.base if d.base is not None else create("base", self.cfg.base, self.ctx),
+            arm=d.arm if d.arm is not None else create("arm", self.cfg.arm, self.ctx),
+            camera=d.camera if d.camera is not None else create("camera", self.cfg.camera,
+                                                                 self.ctx))
+
+    def _start_meta(self, dev: Devices) -> dict[str, Any]:
+        from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
+        cam_desc = dev.camera.describe() if dev.camera else {}
+        q = None
+        if dev.arm is not None:
+            try:
+                q = [float(v) for v in dev.arm.read().position_rad][:5]
+            except YoubotlocError as err:
+                self.event("error", f"arm not readable at start: {err}")
+        m = self.cfg.camera_mount
+        meta: dict[str, Any] = {
+            "format": fmt.FORMAT, "version": fmt.VERSION, "name": self.out.name,
+            "state": "recording", "host": socket.gethostname(), "pid": os.getpid(),
+            "argv": sys.argv, "software": _versions(), "config": self.cfg.to_dict(),
+            "config_file": str(self.cfg.path) if self.cfg.path else None,
+            "devices": {k: (getattr(dev, k).describe() if getattr(dev, k) else None)
+                        for k in ("base", "arm", "camera")},
+            "camera": {"mode": cam_desc.get("mode"), "eye": cam_desc.get("eye", "left"),
+                       "width": cam_desc.get("width"), "height": cam_desc.get("height"),
+                       "fps": cam_desc.get("fps"),
+                       "calibration": cam_desc.get("calibration"),
+                       "image_format": self.rc.image_format,
+                       "jpeg_quality": self.rc.jpeg_quality, "image_scale": self.rc.image_scale},
+            "arm": {"q": q, "q_at": "start"},
+            "camera_mount": {"xyz": list(m.xyz), "rpy": list(m.rpy)},
+            "camera_in_base": None if q is None else
+            camera_in_base(q, mount_transform(m.xyz, m.rpy)).round(9).tolist(),
+            "timesync": {"remote": self.cfg.timesync.remote},
+            "start": {"host_mono_ns": self.clock.now_ns(), "clock": self.clock.name,
+                      "host_realtime_ns": RealtimeClock().now_ns(),
+                      "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
+            "drive": self.drive,
+        }
+        return meta
+
+    def status(self) -> RecordStatus:
+        """The current :class:`RecordStatus`."""
+        now = self.clock.now_ns()
+        with self._c.lock:
+            frames, rec, cam, base, joints, nbytes = (self._c.frames, self._c.rec_dropped,
+                                                       self._c.cam_dropped, self._c.base,
+                                                       self._c.joints, self._c.bytes)
+        t0, f0 = self._last_status
+        fps = (frames - f0) / ((now - t0) / NS_PER_S) if now > t0 else 0.0
+        self._last_status = (now, frames)
+        try:
+            free = self.fs.free_bytes(self.out)
+        except OSError:
+            free = 0
+        csv_bytes = sum(getattr(a, "bytes", 0) for a in self._app.values())
+        return RecordStatus((now - self._t0) / NS_PER_S, frames, fps, cam, rec,
+                            self._queue.qsize(), base, joints, self.link.offset_ms,
+                            nbytes + csv_bytes, free)
+
+    def run(self, duration_s: float | None = None) -> Path:
+        """Record until ``duration_s`` passes on the clock or :meth:`request_stop`.
+
+        Returns the session folder. Raises :class:`SessionError` before anything is recorded
+        (folder exists, disk too full); errors during recording stop it cleanly, are noted in
+        ``events.jsonl`` and ``session.json``, and are re-raised after the files are closed.
+        """
+        if duration_s is not None and duration_s <= 0:
+            raise UsageError("--duration must be positive")
+        self._prepare_folder()
+        dev = self._make_devices()
+        opened: list[Any] = []
+        threads: list[threading.Thread] = []
+        self._joint_q: list[list[float]] = []
+        # the calling thread takes part in virtual time from the start, so threads spawned
+        # one after the other all begin at the same simulated instant
+        part = contextlib.ExitStack()
+        if self.clock.is_virtual:
+            part.enter_context(self.clock.participant())  # type: ignore[attr-defined]
+        try:
+            for d in (dev.base, dev.arm, dev.camera):
+                if d is not None:
+                    d.open()
+                    opened.append(d)
+            self._open_files(with_gt=dev.base is not None)
+            self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
+            self.link.attach(self._app["clock"], self.event)
+            self.meta = self._start_meta(dev)
+            write_json_atomic(self.out / fmt.META_FILE, self.meta, self.fs)
+            self._t0 = self.clock.now_ns()
+            self._last_status = (self._t0, 0)
+            self.event("start", "recording started", duration_s=duration_s)
+
+            def spawn(name: str, fn: Callable[[], None], participate: bool = True) -> None:
+                th = threading.Thread(target=self._guard, args=(name, fn, participate),
+                                      name=f"rec-{name}", daemon=True)
+                threads.append(th)
+                th.start()
+
+            workers: list[threading.Thread] = []
+            for i in range(self.rc.encode_workers):
+                th = threading.Thread(target=self._guard, args=(f"encode{i}", self._encode_loop,
+                                                                 False),
+                                      name=f"rec-encode{i}", daemon=True)
+                workers.append(th)
+                th.start()
+            self.link.start()
+            cam, base, arm = dev.camera, dev.base, dev.arm
+            if cam is not None:
+                spawn("camera", lambda: self._camera_loop(cam))
+            if base is not None:
+                spawn("base", lambda: self._poll_loop("base", self.rc.base_rate_hz,
+                                                      lambda: self._read_base(base)))
+                if self.drive:
+                    legs = self.drive
+                    spawn("drive", lambda: self._drive_loop(base, legs))
+            if arm is not None:
+                spawn("arm", lambda: self._poll_loop("arm", self.rc.arm_rate_hz,
+                                                     lambda: self._read_arm(arm)))
+            self._main_loop(duration_s)
+        finally:
+            self.request_stop(self.stop_reason or "stopped")
+            part.close()  # sleepers must see the stop: time may jump freely now
+            for th in threads:
+                th.join(timeout=10.0)
+            if hasattr(self, "link"):
+                self.link.stop()
+            if "frames" in self._app:
+                for _ in range(self.rc.encode_workers):
+                    self._queue.put(None)
+                for th in workers if "workers" in locals() else []:
+                    th.join(timeout=30.0)
+            for d in reversed(opened):
+                try:
+                    d.close()
+                except Exception as err:
+                    log.warning("closing %s failed: %s", type(d).__name__, err)
+            self._finish()
+        if self._errors and self.stop_reason == "error":
+            err = self._errors[0]
+            if isinstance(err, YoubotlocError):
+                raise err
+            raise SessionError(f"recording stopped by an error: {err}") from err
+        return self.out
+
+    def _main_loop(self, duration_s: float | None) -> None:
+        end = None if duration_s is None else self._t0 + s_to_ns(duration_s)
+        step = s_to_ns(min(self.status_interval_s, self.rc.fsync_interval_s))
+        stop_free = int(self.rc.stop_free_disk_mb * 1024 * 1024)
+        next_status = self._t0 + s_to_ns(self.status_interval_s)
+        if True:
+            while not self._stop.is_set():
+                now = self.clock.now_ns()
+                if end is not None and now >= end:
+                    self.request_stop("duration")
+                    break
+                wake = now + step if end is None else min(now + step, end)
+                if self.clock.is_virtual:
+                    self.clock.sleep_until_ns(wake)
+                else:
+                    self._stop.wait(max(0.0, (wake - self.clock.now_ns()) / NS_PER_S))
+                for a in list(self._app.values()):
+                    a.sync()
+                try:
+                    free = self.fs.free_bytes(self.out)
+                except OSError:
+                    free = stop_free + 1
+                if free < stop_free:
+                    self.event("disk_full", f"only {free / 2**20:.0f} MB free "
+                               f"(recorder.stop_free_disk_mb = {self.rc.stop_free_disk_mb:g})")
+                    self.request_stop("disk_full")
+                    break
+                if self.clock.now_ns() >= next_status:
+                    next_status += s_to_ns(self.status_interval_s)
+                    if self.status_cb is not None:
+                        self.status_cb(self.status())
+
+    def _finish(self) -> None:
+        reason = self.stop_reason or "stopped"
+        state = {"disk_full": "disk_full", "error": "error"}.get(reason, "finished")
+        with self._c.lock:
+            counts = {"frames": self._c.frames, "rec_dropped": self._c.rec_dropped,
+                      "cam_dropped": self._c.cam_dropped, "base_samples": self._c.base,
+                      "joint_samples": self._c.joints, "ground_truth_samples": self._c.gt,
+                      "frame_bytes": self._c.bytes}
+        if "events" in self._app:
+            self.event("stop", f"recording stopped ({reason})", **counts)
+        if getattr(self, "_joint_q", None):
+            med = np.median(np.asarray(self._joint_q), axis=0)
+            self.meta.setdefault("arm", {})["q_median"] = [float(v) for v in med]
+            if self.meta["arm"].get("q") is None:
+                self.meta["arm"]["q"] = [float(v) for v in med]
+                self.meta["arm"]["q_at"] = "median"
+        for a in self._app.values():
+            a.close()
+        if not self.meta:
+            return
+        self.meta.update(state=state, stop_reason=reason, counts=counts,
+                         clock_offset_ms=getattr(self, "link", None) and self.link.offset_ms,
+                         end={"host_mono_ns": self.clock.now_ns(), "clock": self.clock.name,
+                              "host_realtime_ns": RealtimeClock().now_ns(),
+                              "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        try:
+            write_json_atomic(self.out / fmt.META_FILE, self.meta, self.fs)
+        except SessionError as err:
+            log.error("could not write the final session.json (%s); the session reads as "
+                      "unfinished but every frame written is kept", err)
+            return
+        with contextlib.suppress(FileNotFoundError):
+            (self.out / fmt.MARKER_FILE).unlink()
+        log.info("session %s: %s, %d frames (%d dropped by the camera, %d by the recorder)",
+                 self.out, state, counts["frames"], counts["cam_dropped"],
+                 counts["rec_dropped"])
+
+
+def record_session(cfg: Config, ctx: DeviceContext, out_dir: str | Path,
+                   duration_s: float | None, drive: str | Sequence[DriveLeg] | None = "none",
+                   status: StatusCallback | None = None, *, devices: Devices | None = None,
+                   fs: FileSystem | None = None, clock_link: ClockLink | None = None,
+                   stop: threading.Event | None = None) -> Path:
+    """Record one session and return its folder.
+
+    Args:
+        cfg: the set-up.
+        ctx: device context (from :func:`youbotloc.cli.common.make_context`).
+        out_dir: the new session folder (refused if it exists and is not empty).
+        duration_s: seconds on ``ctx.clock``, or ``None`` until ``stop`` is set.
+        drive: ``"none"``, ``"route"``, ``"vel:VX,VY,WZ"`` or a list of legs.
+        status: called about once a second with a :class:`RecordStatus`.
+        devices: drivers to use instead of creating them from the config.
+        fs: filesystem boundary (tests).
+        clock_link: remote-clock measurer (default from ``cfg.timesync``).
+        stop: an event that ends the recording cleanly when set (signal handlers).
+    """
+    rec = Recorder(cfg, ctx, out_dir, devices=devices, fs=fs, drive=parse_drive(drive, cfg),
+                   status=status, clock_link=clock_link)
+    if stop is not None:
+        def watch() -> None:
+            while not rec.stopping:
+                if stop.wait(0.05):
+                    rec.request_stop("stopped")
+                    return
+        threading.Thread(target=watch, name="rec-stopwatch", daemon=True).start()
+    return rec.run(duration_s)

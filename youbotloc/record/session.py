@@ -1,0 +1,330 @@
+"""The session folder: what ``youbotloc record`` (and ``bag import``) writes, and its reader.
+
+A session is a folder::
+
+    SESSION/
+      session.json     metadata: config, versions, devices, camera mode and calibration, arm pose,
+                       camera mount, start/end times, counts, state (written at start, rewritten
+                       atomically at the end)
+      RECORDING        marker: present while recording; still there => the recorder was killed
+      frames/000000.jpg ...          the camera frames (JPEG or PNG)
+      frames.csv       file,t_ns,clock,seq,stamp_source,dropped_before,cam_new,cam_duplicate,
+                       cam_dropped,rec_dropped,width,height
+      base.csv         t_ns,clock,t_local_ns,t_read_ns, ticks/angle/velocity/error per wheel
+                       (LF,RF,LB,RB), x,y,yaw,vx,vy,wz (odometry)
+      joints.csv       t_ns,clock,t_local_ns,q1..q5,v1..v5,calibrated
+      ground_truth.csv t_ns,clock,x,y,yaw        (simulation or an imported label topic)
+      clock.jsonl      every clock-offset measurement (``youbotloc.timesync.write_measurement``)
+      events.jsonl     {"t_ns", "clock", "kind", "message", ...}: gaps, reconnects, errors, stops
+
+Times: ``t_ns`` is the sample's own stamp on the clock named in ``clock`` (``host_mono`` for
+local devices, ``remote`` for the youBot PC); ``t_local_ns`` is that stamp corrected to
+``host_mono`` with the clock model known at the time (``-1`` when none was known yet;
+``dataset build`` refits the model from ``clock.jsonl`` anyway); ``t_read_ns`` the host time
+the recorder received the sample. Frame ``t_ns`` is always the capture time on ``host_mono``.
+
+Every file is append-only and flushed per row: after a crash the reader drops a torn last line
+and frames whose file is missing, and :attr:`Session.finished` is false.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from youbotloc.errors import SessionError
+from youbotloc.types import WHEEL_ORDER
+
+log = logging.getLogger(__name__)
+
+FORMAT = "youbotloc-session"
+VERSION = 1
+META_FILE = "session.json"
+MARKER_FILE = "RECORDING"
+FRAMES_DIR = "frames"
+FRAMES_FILE = "frames.csv"
+BASE_FILE = "base.csv"
+JOINTS_FILE = "joints.csv"
+GROUND_TRUTH_FILE = "ground_truth.csv"
+CLOCK_FILE = "clock.jsonl"
+EVENTS_FILE = "events.jsonl"
+
+FRAME_COLUMNS = ("file", "t_ns", "clock", "seq", "stamp_source", "dropped_before", "cam_new",
+                 "cam_duplicate", "cam_dropped", "rec_dropped", "width", "height")
+_W = [w.lower() for w in WHEEL_ORDER]
+BASE_COLUMNS = (("t_ns", "clock", "t_local_ns", "t_read_ns")
+                + tuple(f"ticks_{w}" for w in _W) + tuple(f"angle_{w}" for w in _W)
+                + tuple(f"vel_{w}" for w in _W) + tuple(f"err_{w}" for w in _W)
+                + ("x", "y", "yaw", "vx", "vy", "wz"))
+JOINT_COLUMNS = (("t_ns", "clock", "t_local_ns")
+                 + tuple(f"q{i}" for i in range(1, 6)) + tuple(f"v{i}" for i in range(1, 6))
+                 + ("calibrated",))
+GROUND_TRUTH_COLUMNS = ("t_ns", "clock", "x", "y", "yaw")
+
+_STR_COLUMNS = {"file", "clock", "stamp_source"}
+_INT_SUFFIXES = ("_ns",)
+_INT_COLUMNS = {"seq", "dropped_before", "cam_new", "cam_duplicate", "cam_dropped",
+                "rec_dropped", "width", "height", "calibrated"} | {f"ticks_{w}" for w in _W} \
+    | {f"err_{w}" for w in _W}
+
+
+def _dtype(col: str) -> str:
+    if col in _STR_COLUMNS:
+        return "str"
+    if col in _INT_COLUMNS or col.endswith(_INT_SUFFIXES):
+        return "int"
+    return "float"
+
+
+def read_table(path: Path, columns: Sequence[str]) -> tuple[dict[str, np.ndarray], int]:
+    """Read a session CSV into numpy columns, tolerating a torn last line (a crash).
+
+    Returns the columns and the number of rows dropped as torn. A malformed row that is not the
+    last one is corruption and raises :class:`SessionError` naming the file and line.
+    """
+    cols: dict[str, list[Any]] = {c: [] for c in columns}
+    kinds = [_dtype(c) for c in columns]
+    torn = 0
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        return _to_arrays(cols, columns), 0
+    text = raw.decode("utf-8", errors="replace")
+    complete = text.endswith("\n")
+    lines = text.split("\n")
+    if complete:
+        lines = lines[:-1]
+    if not lines:
+        return _to_arrays(cols, columns), 0
+    header = next(csv.reader([lines[0]]), [])
+    if tuple(header) != tuple(columns):
+        if not complete and len(lines) == 1:  # torn header: nothing written yet
+            return _to_arrays(cols, columns), 0
+        raise SessionError(f"{path}: expected columns {','.join(columns)}, got {header}")
+    body = lines[1:]
+    for lineno, rec in enumerate(csv.reader(body), start=2):
+        last = lineno == len(body) + 1
+        if last and not complete:
+            torn += 1
+            continue
+        try:
+            if len(rec) != len(columns):
+                raise ValueError(f"expected {len(columns)} fields, got {len(rec)}")
+            vals = [v if k == "str" else (int(v) if k == "int" else float(v))
+                    for v, k in zip(rec, kinds)]
+        except ValueError as err:
+            if last:
+                torn += 1
+                continue
+            raise SessionError(f"{path}:{lineno}: {err}") from err
+        for c, v in zip(columns, vals):
+            cols[c].append(v)
+    return _to_arrays(cols, columns), torn
+
+
+def _to_arrays(cols: dict[str, list[Any]], columns: Sequence[str]) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for c in columns:
+        k = _dtype(c)
+        dt: Any = object if k == "str" else (np.int64 if k == "int" else np.float64)
+        out[c] = np.asarray(cols[c], dtype=dt) if cols[c] else np.zeros(0, dtype=dt)
+    return out
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """Every object in a JSON-lines file, skipping a torn last line."""
+    out: list[dict[str, Any]] = []
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        return out
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as err:
+            if i >= len(lines) - 2:
+                continue
+            raise SessionError(f"{path}:{i + 1}: corrupt line: {err}") from err
+        if isinstance(obj, dict):
+            out.append(obj)
+    return out
+
+
+def is_session(path: str | Path) -> bool:
+    """True if ``path`` looks like a session folder."""
+    p = Path(path)
+    return (p / META_FILE).is_file() or (p / FRAMES_FILE).is_file()
+
+
+def unfinished_sessions(root: str | Path) -> list[Path]:
+    """Sessions directly under ``root`` (or ``root`` itself) whose recorder did not finish."""
+    r = Path(root)
+    cands = [r] + (sorted(p for p in r.iterdir() if p.is_dir()) if r.is_dir() else [])
+    return [p for p in cands if (p / MARKER_FILE).exists()]
+
+
+class Session:
+    """A session folder opened for reading (also a session still being written or one whose
+    recorder was killed). Tables load lazily as dicts of numpy columns.
+
+    Attributes:
+        path: the folder.
+        meta: ``session.json`` (empty dict when it was never written).
+        finished: false when the recorder did not stop cleanly.
+    """
+
+    def __init__(self, path: Path, meta: dict[str, Any], finished: bool) -> None:
+        self.path = path
+        self.meta = meta
+        self.finished = finished
+        self.torn_rows = 0
+
+    @classmethod
+    def open(cls, path: str | Path) -> Session:
+        """Open a session folder; :class:`SessionError` if it is not one."""
+        p = Path(path)
+        if not p.is_dir():
+            raise SessionError(f"{p}: no such session folder")
+        if not is_session(p):
+            raise SessionError(f"{p}: not a youbotloc session (no {META_FILE} or {FRAMES_FILE})")
+        meta: dict[str, Any] = {}
+        mp = p / META_FILE
+        if mp.is_file():
+            try:
+                meta = json.loads(mp.read_text(encoding="utf-8"))
+            except (json.JSONDecodeError, UnicodeDecodeError) as err:
+                raise SessionError(f"{mp}: corrupt metadata: {err}") from err
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+                raise SessionError(f"{mp}: not a youbotloc session file")
+            if int(meta.get("version", 0)) > VERSION:
+                raise SessionError(f"{mp}: session version {meta.get('version')} is newer than "
+                                   f"this youbotloc reads ({VERSION}); upgrade youbotloc")
+        finished = not (p / MARKER_FILE).exists() and meta.get("state") in (
+            "finished", "disk_full", "error")
+        return cls(p, meta, finished)
+
+    @property
+    def name(self) -> str:
+        return str(self.meta.get("name") or self.path.name)
+
+    @property
+    def state(self) -> str:
+        """``finished``, ``disk_full``, ``error``, or ``unfinished`` (killed / still running)."""
+        return str(self.meta.get("state")) if self.finished else "unfinished"
+
+    def _table(self, fname: str, columns: Sequence[str]) -> dict[str, np.ndarray]:
+        cols, torn = read_table(self.path / fname, columns)
+        if torn:
+            log.info("%s: dropped %d torn row(s) at the end", self.path / fname, torn)
+            self.torn_rows += torn
+        return cols
+
+    @functools.cached_property
+    def frames(self) -> dict[str, np.ndarray]:
+        """The frame index, sorted by capture time, without rows whose file is missing."""
+        cols = self._table(FRAMES_FILE, FRAME_COLUMNS)
+        if cols["file"].size:
+            exists = np.array([(self.path / f).is_file() for f in cols["file"]], dtype=bool)
+            if not exists.all():
+                log.info("%s: %d frame file(s) listed but missing", self.path,
+                         int((~exists).sum()))
+            order = np.argsort(cols["t_ns"][exists], kind="stable")
+            cols = {k: v[exists][order] for k, v in cols.items()}
+        return cols
+
+    @functools.cached_property
+    def base(self) -> dict[str, np.ndarray]:
+        """Base samples (encoders + odometry), in stamp order."""
+        return _sorted(self._table(BASE_FILE, BASE_COLUMNS))
+
+    @functools.cached_property
+    def joints(self) -> dict[str, np.ndarray]:
+        """Arm joint states, in stamp order."""
+        return _sorted(self._table(JOINTS_FILE, JOINT_COLUMNS))
+
+    @functools.cached_property
+    def ground_truth(self) -> dict[str, np.ndarray] | None:
+        """True poses (simulation / imported label topic) or ``None`` when not recorded."""
+        if not (self.path / GROUND_TRUTH_FILE).is_file():
+            return None
+        return _sorted(self._table(GROUND_TRUTH_FILE, GROUND_TRUTH_COLUMNS))
+
+    def events(self) -> list[dict[str, Any]]:
+        """Everything noted in ``events.jsonl``."""
+        return read_jsonl(self.path / EVENTS_FILE)
+
+    def frame_path(self, i: int) -> Path:
+        """The image file of frame row ``i``."""
+        return self.path / str(self.frames["file"][i])
+
+    def clock_measurements(self) -> list[Any]:
+        """The clock-offset measurements in ``clock.jsonl`` (timesync's measurement objects)."""
+        path = self.path / CLOCK_FILE
+        if not path.is_file():
+            return []
+        from youbotloc.record.clocksync import read_measurements
+        return read_measurements(path)
+
+    def clock_model(self) -> Any:
+        """The remote-to-host clock model refitted from ``clock.jsonl`` (``None`` without
+        measurements; then remote stamps can only use the recorded ``t_local_ns``)."""
+        ms = self.clock_measurements()
+        if not ms:
+            return None
+        from youbotloc.record.clocksync import fit_clock_model
+        return fit_clock_model(ms)
+
+    @property
+    def arm_pose(self) -> tuple[float, float, float, float, float] | None:
+        """The arm pose during the recording (rad): the metadata's, else the joints' median."""
+        q = (self.meta.get("arm") or {}).get("q")
+        if q is not None and len(q) == 5:
+            return tuple(float(v) for v in q)  # type: ignore[return-value]
+        j = self.joints
+        if j["t_ns"].size:
+            return tuple(float(np.median(j[f"q{i}"])) for i in range(1, 6))  # type: ignore
+        return None
+
+    @property
+    def camera(self) -> dict[str, Any]:
+        """Camera facts: mode, eye, width, height, fps, calibration (from the metadata)."""
+        return dict(self.meta.get("camera") or {})
+
+    def span_ns(self) -> tuple[int, int] | None:
+        """First and last frame capture time (host_mono) or ``None`` without frames."""
+        t = self.frames["t_ns"]
+        return (int(t[0]), int(t[-1])) if t.size else None
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for ``dataset info`` / logs."""
+        span = self.span_ns()
+        return {"name": self.name, "state": self.state, "frames": int(self.frames["t_ns"].size),
+                "base_samples": int(self.base["t_ns"].size),
+                "joint_samples": int(self.joints["t_ns"].size),
+                "ground_truth": None if self.ground_truth is None
+                else int(self.ground_truth["t_ns"].size),
+                "duration_s": 0.0 if span is None else (span[1] - span[0]) / 1e9}
+
+
+def _sorted(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    t = cols["t_ns"]
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        order = np.argsort(t, kind="stable")
+        return {k: v[order] for k, v in cols.items()}
+    return cols
+
+
+def finite_or(v: float, default: float = 0.0) -> float:
+    """``v`` if finite else ``default`` (for JSON metadata)."""
+    return v if math.isfinite(v) else default
