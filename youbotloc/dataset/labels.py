@@ -1,0 +1,297 @@
+"""Label sources: where the pose of each frame comes from.
+
+* ``odometry``: the session's wheel odometry (``base.csv``), its remote stamps corrected to the
+  host clock with the clock model refitted from ``clock.jsonl``;
+* ``ground_truth``: the simulator's true pose (``ground_truth.csv``) or an imported label topic;
+* ``external``: a pose log: CSV (``t``/``t_ns``/``time``/``timestamp`` column, ``x``, ``y`` and
+  ``yaw`` (rad), ``yaw_deg`` or a quaternion ``qx,qy,qz,qw``), a TUM trajectory
+  (``timestamp tx ty tz qx qy qz qw``, seconds) or a bag topic (``nav_msgs/Odometry``,
+  ``geometry_msgs/PoseStamped`` / ``PoseWithCovarianceStamped``), e.g. ZED visual odometry or
+  motion capture.
+
+Every source gives a :class:`LabelTrack` on the frames' clock (``host_mono``).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from youbotloc.errors import DatasetError, SessionError
+from youbotloc.record.session import Session
+
+log = logging.getLogger(__name__)
+
+LabelSource = Literal["ground_truth", "odometry", "external"]
+
+
+@dataclass(frozen=True)
+class LabelTrack:
+    """Poses over time, on the frames' clock. ``frame`` says what they locate: ``base``
+    (base_link centre) or ``camera``."""
+
+    t_ns: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    source: str
+    frame: str = "base"
+    correction: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.size)
+
+    def sorted(self) -> LabelTrack:
+        order = np.argsort(self.t_ns, kind="stable")
+        t = self.t_ns[order]
+        keep = np.ones(t.size, dtype=bool)
+        keep[1:] = np.diff(t) > 0  # duplicate stamps: keep the first
+        o = order[keep]
+        return LabelTrack(self.t_ns[o], self.x[o], self.y[o], self.yaw[o], self.source,
+                          self.frame, self.correction)
+
+
+@dataclass(frozen=True)
+class ExternalLabels:
+    """An external pose log.
+
+    Attributes:
+        path: the file (CSV, TUM) or bag (ROS 1 ``.bag``, ROS 2 folder or ``.mcap``).
+        format: ``csv``, ``tum``, ``bag``, or ``auto`` (from the name).
+        topic: the pose topic, for bags.
+        clock: what its times are on: ``host_mono`` (the frames' clock), ``host_realtime``
+            (Unix time; mapped with the session's recorded realtime-minus-monotonic), or
+            ``bag`` (header stamps of a bag the session was imported from: same clock).
+        time_offset_s: added to every external time after the mapping (manual alignment).
+        frame: ``base`` or ``camera``: what the poses locate.
+    """
+
+    path: Path
+    format: Literal["auto", "csv", "tum", "bag"] = "auto"
+    topic: str | None = None
+    clock: Literal["host_mono", "host_realtime", "bag"] = "host_mono"
+    time_offset_s: float = 0.0
+    frame: Literal["base", "camera"] = "base"
+
+
+def yaw_from_quaternion(qx: np.ndarray, qy: np.ndarray, qz: np.ndarray,
+                        qw: np.ndarray) -> np.ndarray:
+    """Heading (rotation about z) of quaternions, rad in (-pi, pi]."""
+    return np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+def _frames_clock(session: Session) -> str:
+    c = session.frames["clock"]
+    return str(c[0]) if c.size else "host_mono"
+
+
+def _to_frames_clock(session: Session, t: np.ndarray, clock: str, t_local: np.ndarray | None,
+                     *, correct: bool) -> tuple[np.ndarray, dict[str, Any]]:
+    """Stamps on ``clock`` mapped to the frames' clock; returns them and how it was done."""
+    fclock = _frames_clock(session)
+    if clock == fclock or not correct:
+        method = "none" if clock == fclock else "disabled"
+        return t.astype(np.int64), {"method": method, "from_clock": clock, "to_clock": fclock}
+    try:
+        model = session.clock_model()
+    except SessionError:
+        raise
+    except Exception as err:
+        log.warning("%s: clock model fit failed (%s); using the recorded corrections",
+                    session.path, err)
+        model = None
+    if model is not None:
+        ms = session.clock_measurements()
+        out = np.asarray(model.to_local_array(t.astype(np.int64)), dtype=np.int64)
+        info: dict[str, Any] = {"method": "clock_model", "from_clock": clock, "to_clock": fclock,
+                                "measurements": len(ms)}
+        if t.size:
+            info["offset_ms_start"] = float(t[0] - out[0]) / 1e6
+            info["offset_ms_end"] = float(t[-1] - out[-1]) / 1e6
+        return out, info
+    if t_local is not None and t_local.size and np.all(t_local >= 0):
+        return t_local.astype(np.int64), {"method": "recorded", "from_clock": clock,
+                                          "to_clock": fclock}
+    log.warning("%s: no clock measurements; %s stamps used uncorrected", session.path, clock)
+    return t.astype(np.int64), {"method": "uncorrected", "from_clock": clock, "to_clock": fclock}
+
+
+def odometry_track(session: Session, *, correct: bool = True) -> LabelTrack:
+    """The session's wheel odometry on the frames' clock."""
+    b = session.base
+    if b["t_ns"].size == 0:
+        raise DatasetError(f"{session.path}: no base samples for odometry labels")
+    clock = str(b["clock"][0])
+    t, info = _to_frames_clock(session, b["t_ns"], clock, b["t_local_ns"], correct=correct)
+    return LabelTrack(t, b["x"], b["y"], b["yaw"], "odometry", "base", info).sorted()
+
+
+def ground_truth_track(session: Session, *, correct: bool = True) -> LabelTrack:
+    """The simulator's true pose (or an imported label topic) on the frames' clock."""
+    g = session.ground_truth
+    if g is None or g["t_ns"].size == 0:
+        raise DatasetError(f"{session.path}: no ground truth recorded (only simulated or "
+                           "imported sessions have one); use --labels odometry or external")
+    clock = str(g["clock"][0])
+    t, info = _to_frames_clock(session, g["t_ns"], clock, None, correct=correct)
+    return LabelTrack(t, g["x"], g["y"], g["yaw"], "ground_truth", "base", info).sorted()
+
+
+_T_COLS = ("t_ns", "t", "time", "timestamp", "stamp", "%time", "field.header.stamp")
+
+
+def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_ns, x, y, yaw)`` from a CSV with a header. Times: integer ns (``t_ns``,
+    ``%time``: rostopic echo -p), or seconds (float) otherwise."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read: {err}") from err
+    if len(rows) < 2:
+        raise DatasetError(f"{path}: no pose rows")
+    header = [h.strip().lower() for h in rows[0]]
+    idx = {h: i for i, h in enumerate(header)}
+
+    def col(*names: str) -> int | None:
+        for n in names:
+            for h, i in idx.items():
+                if h == n or h.endswith("." + n) or h.endswith("/" + n):
+                    return i
+        return None
+    it = next((idx[c] for c in _T_COLS if c in idx), None)
+    ix, iy = col("x", "x_m", "position.x"), col("y", "y_m", "position.y")
+    if it is None or ix is None or iy is None:
+        raise DatasetError(f"{path}: needs a time column ({', '.join(_T_COLS[:4])}) and x, y "
+                           f"columns; got {','.join(rows[0])}")
+    iyaw, iyd = col("yaw", "yaw_rad", "theta"), col("yaw_deg")
+    iq = [col(n) for n in ("qx", "qy", "qz", "qw")]
+    if iq[0] is None:
+        iq = [col(f"orientation.{n}") for n in "xyzw"]
+    if iyaw is None and iyd is None and any(i is None for i in iq):
+        raise DatasetError(f"{path}: needs yaw (rad), yaw_deg, or qx,qy,qz,qw columns")
+    tname = header[it]
+    t_list: list[int] = []
+    data: list[list[float]] = []
+    for lineno, r in enumerate(rows[1:], start=2):
+        if not r or all(not c.strip() for c in r):
+            continue
+        try:
+            ts = r[it].strip()
+            t_list.append(int(ts) if tname in ("t_ns", "%time") or
+                          (ts.isdigit() and len(ts) > 13) else int(round(float(ts) * 1e9)))
+            if iyaw is not None:
+                yaw = float(r[iyaw])
+            elif iyd is not None:
+                yaw = math.radians(float(r[iyd]))
+            else:
+                qx, qy, qz, qw = (float(r[i]) for i in iq)  # type: ignore[index]
+                yaw = float(yaw_from_quaternion(np.float64(qx), np.float64(qy), np.float64(qz),
+                                                np.float64(qw)))
+            data.append([float(r[ix]), float(r[iy]), yaw])
+        except (ValueError, IndexError) as err:
+            raise DatasetError(f"{path}:{lineno}: {err}") from err
+    a = np.asarray(data, dtype=np.float64).reshape(-1, 3)
+    return np.asarray(t_list, dtype=np.int64), a[:, 0], a[:, 1], a[:, 2]
+
+
+def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_ns, x, y, yaw)`` from a TUM trajectory: ``timestamp tx ty tz qx qy qz qw``."""
+    t_list, rows = [], []
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read: {err}") from err
+    for lineno, line in enumerate(lines, start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.replace(",", " ").split()
+        if len(parts) != 8:
+            raise DatasetError(f"{path}:{lineno}: a TUM line has 8 fields "
+                               "(timestamp tx ty tz qx qy qz qw), got {len(parts)}")
+        try:
+            v = [float(p) for p in parts]
+        except ValueError as err:
+            raise DatasetError(f"{path}:{lineno}: {err}") from err
+        t_list.append(int(round(v[0] * 1e9)))
+        rows.append(v[1:])
+    if not rows:
+        raise DatasetError(f"{path}: no poses")
+    a = np.asarray(rows)
+    yaw = yaw_from_quaternion(a[:, 3], a[:, 4], a[:, 5], a[:, 6])
+    return np.asarray(t_list, dtype=np.int64), a[:, 0], a[:, 1], yaw
+
+
+def read_bag_poses(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                     np.ndarray]:
+    """``(t_ns, x, y, yaw)`` of a pose topic in a ROS 1 / ROS 2 bag (header stamps)."""
+    from youbotloc.record.bag import iter_messages, pose_of
+    t_list, rows = [], []
+    for t_ns, msg, msgtype in iter_messages(path, [topic]):
+        p = pose_of(msg, msgtype)
+        if p is None:
+            raise DatasetError(f"{path}: topic {topic} has type {msgtype}, not a pose "
+                               "(nav_msgs/Odometry, geometry_msgs/PoseStamped, ...)")
+        stamp, x, y, yaw = p
+        t_list.append(stamp if stamp > 0 else t_ns)
+        rows.append((x, y, yaw))
+    if not rows:
+        raise DatasetError(f"{path}: no messages on {topic}")
+    a = np.asarray(rows)
+    return np.asarray(t_list, dtype=np.int64), a[:, 0], a[:, 1], a[:, 2]
+
+
+def external_track(ext: ExternalLabels, session: Session) -> LabelTrack:
+    """An external pose log mapped to the session's frames' clock."""
+    p = Path(ext.path)
+    fmt_ = ext.format
+    if fmt_ == "auto":
+        if p.is_dir() or p.suffix in (".bag", ".mcap", ".db3"):
+            fmt_ = "bag"
+        elif p.suffix in (".tum", ".txt"):
+            fmt_ = "tum"
+        else:
+            fmt_ = "csv"
+    if not p.exists():
+        raise DatasetError(f"{p}: no such label file")
+    if fmt_ == "bag":
+        if not ext.topic:
+            raise DatasetError(f"{p}: a bag label source needs a topic (--label-topic)")
+        t, x, y, yaw = read_bag_poses(p, ext.topic)
+    elif fmt_ == "tum":
+        t, x, y, yaw = read_tum(p)
+    else:
+        t, x, y, yaw = read_pose_csv(p)
+    info: dict[str, Any] = {"method": "external", "from_clock": ext.clock,
+                            "time_offset_s": ext.time_offset_s}
+    if ext.clock == "host_realtime":
+        start = session.meta.get("start") or {}
+        if "host_realtime_ns" not in start or "host_mono_ns" not in start:
+            raise DatasetError(f"{session.path}: session metadata lacks start times; cannot "
+                               "map host_realtime label times")
+        d = int(start["host_realtime_ns"]) - int(start["host_mono_ns"])
+        t = t - d
+        info["realtime_minus_mono_ns"] = d
+    t = t + int(round(ext.time_offset_s * 1e9))
+    return LabelTrack(t, x, y, yaw, f"external:{p.name}", ext.frame, info).sorted()
+
+
+def track_for(session: Session, source: str, external: ExternalLabels | None = None, *,
+              correct: bool = True) -> LabelTrack:
+    """The label track of ``source`` for one session."""
+    if source == "odometry":
+        return odometry_track(session, correct=correct)
+    if source == "ground_truth":
+        return ground_truth_track(session, correct=correct)
+    if source == "external":
+        if external is None:
+            raise DatasetError("label source 'external' needs a pose log (--labels-file)")
+        return external_track(external, session)
+    raise DatasetError(f"unknown label source {source!r} (ground_truth, odometry, external)")
