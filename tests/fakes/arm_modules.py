@@ -49,7 +49,8 @@ class FakeArm(ArmDriver):
         self.velocity = [0.0] * 5
         self.calibrated = self.config.calibrated
         self.error_flags = [0] * 5
-        self.stalled: set[int] = {self.config.stall_joint} if self.config.stall_joint >= 0 else set()
+        stall = self.config.stall_joint
+        self.stalled: set[int] = {stall} if stall >= 0 else set()
         self.commands: list[tuple[float, ...]] = []
         self.stops = 0
         self.opened = self.closed = 0

@@ -155,8 +155,8 @@ def format_show(r: ShowReport) -> str:
     for j, name in enumerate(ARM_JOINTS):
         flags = int(s.error_flags[j]) if j < len(s.error_flags) else 0
         names = ", ".join(flag_names(flags)) or "-"
-        lines.append(f"{name:<13} {s.position_rad[j]:+11.4f} {math.degrees(s.position_rad[j]):+8.2f}"
-                     f"     {names}")
+        q = s.position_rad[j]
+        lines.append(f"{name:<13} {q:+11.4f} {math.degrees(q):+8.2f}     {names}")
     errors = error_report(s)
     if errors:
         lines.append(f"MOTOR ERRORS: {errors}")

@@ -32,7 +32,7 @@ def arm_checks(cfg: Config) -> list[Check]:
         arm = create("arm", cfg.arm, DeviceContext(cfg))
         with arm:
             state = arm.read()
-    except Exception as err:  # noqa: BLE001 - doctor reports, never crashes
+    except Exception as err:  # doctor reports, never crashes
         return [Check(f"arm ({cfg.arm.plugin}) readable", "fail", str(err),
                       "check the arm section of the config, cabling and power")]
     out = [Check(f"arm ({cfg.arm.plugin}) readable", "ok")]
