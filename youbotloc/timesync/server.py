@@ -130,8 +130,9 @@ class NtpServer:
             reply = self.handle(data, t2)
             if reply is None:
                 continue
+            self.stats.replies += 1
             try:
                 sock.sendto(reply, addr)
-                self.stats.replies += 1
             except OSError as err:
+                self.stats.replies -= 1
                 log.debug("NTP reply to %s failed: %s", addr, err)
