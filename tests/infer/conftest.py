@@ -1,0 +1,169 @@
+"""Shared pieces for the runtime tests: a camera that produces numbered frames on its own
+thread, a base and an arm that answer from scripts, and a backend whose output is a known
+function of the image (so each pose can be traced back to its frame)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from youbotloc.clock import Clock, MonotonicClock
+from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.infer.backends import Backend, ModelFacts, RuntimeModel
+from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
+
+W, H = 64, 36  # camera frames
+IW, IH = 32, 18  # model input
+
+
+def frame_value(seq: int) -> int:
+    return 20 + seq % 200
+
+
+class NumberedCamera(Camera):
+    """Frames at ``fps`` (host monotonic clock), every pixel = :func:`frame_value` (seq)."""
+
+    def __init__(self, fps: float = 100.0, clock: Clock | None = None, size: tuple[int, int] =
+                 (W, H), stop_after: int | None = None) -> None:
+        self.fps, self.clock, self.size = fps, clock or MonotonicClock(), size
+        self.stop_after = stop_after
+        self._cond = threading.Condition()
+        self._frame: Frame | None = None
+        self._stats = CameraStats()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.opened = self.closed = 0
+
+    def open(self) -> None:
+        self.opened += 1
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        seq = 0
+        period = 1.0 / self.fps
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            if self.stop_after is not None and seq >= self.stop_after:
+                return
+            img = np.full((self.size[1], self.size[0], 3), frame_value(seq), np.uint8)
+            f = Frame(self.clock.now_ns(), self.clock.name, seq, img, "sim")
+            with self._cond:
+                self._frame = f
+                self._stats.new += 1
+                self._cond.notify_all()
+            seq += 1
+            t_next += period
+            time.sleep(max(0.0, t_next - time.monotonic()))
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            while self._frame is None or self._frame.seq <= newer_than:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._frame
+
+    @property
+    def stats(self) -> CameraStats:
+        return self._stats
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(1.0)
+            self._thread = None
+            self.closed += 1
+
+
+class ValueBackend(Backend):
+    """Output (cm, cm, deg) = (100 * mean pixel, -100 * mean pixel, 0): with the identity
+    normalisation below, x_m is the frame's pixel value / 255."""
+
+    name = "value"
+
+    def __init__(self, delay_s: float = 0.0) -> None:
+        self.delay_s = delay_s
+        self.calls = 0
+
+    def infer(self, x: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        if self.delay_s:
+            time.sleep(self.delay_s)
+        m = float(x.mean())
+        return np.array([[100.0 * m, -100.0 * m, 10.0]], np.float32)
+
+
+def value_facts(arm_pose: tuple[float, ...] | None = None, camera: dict[str, Any] | None = None
+                ) -> ModelFacts:
+    raw = {"input_width": IW, "input_height": IH, "mean": (0.0, 0.0, 0.0),
+           "std": (1.0, 1.0, 1.0), "yaw_encoding": "degrees"}
+    return ModelFacts(IW, IH, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), "degrees",
+                      camera if camera is not None else {"mode": "sim", "eye": "left",
+                                                         "width": W, "height": H},
+                      arm_pose, raw)
+
+
+def value_model(delay_s: float = 0.0, **kw: Any) -> RuntimeModel:
+    return RuntimeModel(ValueBackend(delay_s), value_facts(**kw))
+
+
+class LineBase(BaseDriver):
+    """Odometry of a robot driving along +x at ``speed`` m/s from t0 (host monotonic)."""
+
+    def __init__(self, speed: float = 0.5, clock: Clock | None = None) -> None:
+        self.speed, self.clock = speed, clock or MonotonicClock()
+        self.t0: int | None = None
+        self.reads = 0
+
+    def read(self) -> BaseSample:
+        t = self.clock.now_ns()
+        if self.t0 is None:
+            self.t0 = t
+        self.reads += 1
+        x = self.speed * (t - self.t0) / 1e9
+        w = WheelState(t, self.clock.name, (0, 0, 0, 0), (0.0,) * 4, (0.0,) * 4)
+        return BaseSample(w, Odometry(t, self.clock.name, x, 0.0, 0.0, self.speed))
+
+
+@dataclass
+class ScriptArm(ArmDriver):
+    q: tuple[float, ...] = (2.9496, 0.65, -1.85, 3.25, 2.9234)
+
+    def read(self) -> JointState:
+        return JointState(time.monotonic_ns(), "host_mono", self.q)
+
+    def command_positions(self, q: Any) -> None:
+        self.q = tuple(q)
+
+
+@pytest.fixture
+def camera() -> NumberedCamera:
+    return NumberedCamera()
+
+
+def make_model_file(path: Any, *, width: int = W, height: int = H, input_size: tuple[int, int]
+                    = (64, 36), camera: dict[str, Any] | None = None,
+                    arm_pose: tuple[float, ...] | None = None, seed: int = 0) -> Any:
+    """A tiny thesis network saved as a real youbotloc model file (random weights)."""
+    import torch
+
+    from youbotloc.model.io import ModelMeta, save_model
+    from youbotloc.model.nets import build
+    torch.manual_seed(seed)
+    params = {"filters": 4, "dense": [8, 8]}
+    module = build("thesis", dict(params, outputs=3), input_size, pretrained=False)
+    meta = ModelMeta(architecture="thesis", input_width=input_size[0],
+                     input_height=input_size[1], arch_params=params,
+                     camera=camera if camera is not None else
+                     {"mode": "sim", "eye": "left", "width": width, "height": height},
+                     arm_viewing_pose=arm_pose)
+    return save_model(path, module, meta)

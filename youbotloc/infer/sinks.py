@@ -1,0 +1,377 @@
+"""Where the runtime's poses go: JSON lines, UDP datagrams, ROS 2 topics and TF.
+
+Every sink writes on its own thread behind a one-pose-per-stream slot: :meth:`publish` never
+blocks, and when the output is slower than the runtime the older pose is replaced by the newer
+one and counted in :attr:`BackgroundSink.dropped` (a slow sink drops, it never queues).
+
+Streams: a pose's ``source`` is ``"cnn"`` (a raw model output) or ``"fused"`` (the odometry
+filter). The runtime sets :attr:`BackgroundSink.primary_source` before ``open()``: ``"fused"``
+when fusion is on, else ``"cnn"``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import logging
+import math
+import socket
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, ClassVar, Literal
+
+from youbotloc.clock import Clock
+from youbotloc.drivers.api import PoseSink
+from youbotloc.errors import ConfigError, DeviceIOError, PluginError
+from youbotloc.types import Pose2D, PoseEstimate
+
+log = logging.getLogger(__name__)
+
+SOURCES = ("cnn", "fused")
+
+
+def pose_record(pose: PoseEstimate) -> dict[str, Any]:
+    """The JSON object of one pose (the JSON-lines and UDP format)."""
+    d = pose.to_dict()
+    d["covariance"] = list(d["covariance"])
+    return d
+
+
+class BackgroundSink(PoseSink):
+    """Base of the built-in sinks: a writer thread fed through a newest-only slot per stream.
+
+    Subclasses implement :meth:`_open`, :meth:`_write` and optionally :meth:`_write_map_odom`
+    and :meth:`_close`; ``_write`` runs only on the writer thread.
+    """
+
+    primary_source: str = "cnn"
+    #: how long close() waits for the writer to finish the poses still in the slot.
+    close_timeout_s: ClassVar[float] = 2.0
+
+    def __init__(self, sources: tuple[str, ...] = SOURCES) -> None:
+        self.sources = sources
+        self._cond = threading.Condition()
+        self._slot: dict[str, Any] = {}
+        self._thread: threading.Thread | None = None
+        self._stop = False
+        self.published = 0
+        self.dropped = 0
+        self.errors = 0
+
+    def open(self) -> None:
+        if self._thread is not None:
+            return
+        self._open()
+        self._stop = False
+        self._thread = threading.Thread(target=self._loop, name=f"sink-{type(self).__name__}",
+                                        daemon=True)
+        self._thread.start()
+
+    def _put(self, key: str, item: Any) -> None:
+        with self._cond:
+            if key in self._slot:
+                self.dropped += 1
+            self._slot[key] = item
+            self._cond.notify()
+
+    def publish(self, pose: PoseEstimate) -> None:
+        if pose.source in self.sources:
+            self._put(pose.source, pose)
+
+    def publish_map_odom(self, t_ns: int, map_odom: Pose2D) -> None:
+        """The filter's ``map -> odom`` transform at odometry time ``t_ns`` (host clock)."""
+        self._put("map_odom", (t_ns, map_odom))
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._slot and not self._stop:
+                    self._cond.wait()
+                if not self._slot and self._stop:
+                    return
+                items = list(self._slot.items())
+                self._slot.clear()
+            for key, item in items:
+                try:
+                    if key == "map_odom":
+                        self._write_map_odom(*item)
+                    else:
+                        self._write(item)
+                        self.published += 1
+                except Exception as err:  # a failing output must not stop the runtime
+                    self.errors += 1
+                    if self.errors in (1, 10, 100) or self.errors % 1000 == 0:
+                        log.warning("%s: write failed (%d so far): %s",
+                                    type(self).__name__, self.errors, err)
+
+    def close(self) -> None:
+        t = self._thread
+        if t is not None:
+            with self._cond:
+                self._stop = True
+                self._cond.notify()
+            t.join(self.close_timeout_s)
+            self._thread = None
+        self._close()
+
+    # hooks
+    def _open(self) -> None:
+        """Acquire the output (writer thread not yet running)."""
+
+    def _write(self, pose: PoseEstimate) -> None:
+        raise NotImplementedError
+
+    def _write_map_odom(self, t_ns: int, map_odom: Pose2D) -> None:
+        """Default: the transform is not part of this output."""
+
+    def _close(self) -> None:
+        """Release the output; idempotent."""
+
+    def describe(self) -> dict[str, Any]:
+        return {"plugin": type(self).__name__, "published": self.published,
+                "dropped": self.dropped, "errors": self.errors}
+
+
+def _check_sources(sources: tuple[str, ...]) -> None:
+    bad = [s for s in sources if s not in SOURCES]
+    if bad:
+        raise ConfigError(f"sink sources: unknown stream {bad[0]!r} (streams: cnn, fused)")
+
+
+class JsonLinesSink(BackgroundSink):
+    """One JSON object per line (:func:`pose_record`) to stdout (``path: "-"``) or a file.
+
+    Example line::
+
+        {"t_ns": 1234, "clock": "host_mono", "x": 1.2, "y": 0.4, "yaw": 0.1,
+         "covariance": [...9 values...], "latency_ns": 8100000, "source": "cnn", "frame_seq": 17}
+    """
+
+    @dataclass(frozen=True)
+    class Config:
+        path: str = "-"
+        #: append to an existing file (false: refuse to overwrite one).
+        append: bool = True
+        sources: tuple[str, ...] = SOURCES
+
+    def __init__(self, config: Config, ctx: Any = None) -> None:
+        _check_sources(config.sources)
+        super().__init__(config.sources)
+        self.config = config
+        self._fh: IO[str] | None = None
+
+    def _open(self) -> None:
+        if self.config.path == "-":
+            self._fh = sys.stdout
+            return
+        p = Path(self.config.path)
+        if p.exists() and not self.config.append:
+            raise DeviceIOError(f"jsonl sink: {p} exists (set append: true to add to it)")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = p.open("a", encoding="utf-8")
+        except OSError as err:
+            raise DeviceIOError(f"jsonl sink: cannot open {p}: {err}") from err
+
+    def _write(self, pose: PoseEstimate) -> None:
+        assert self._fh is not None
+        self._fh.write(json.dumps(pose_record(pose), separators=(",", ":")) + "\n")
+        self._fh.flush()
+
+    def _close(self) -> None:
+        if self._fh is not None and self._fh is not sys.stdout:
+            self._fh.close()
+        self._fh = None
+
+
+class UdpSink(BackgroundSink):
+    """One JSON datagram per pose (:func:`pose_record`) to ``host:port``."""
+
+    @dataclass(frozen=True)
+    class Config:
+        host: str = "127.0.0.1"
+        port: int = field(default=5600, metadata={"min": 1, "max": 65535})
+        sources: tuple[str, ...] = SOURCES
+
+    def __init__(self, config: Config, ctx: Any = None) -> None:
+        _check_sources(config.sources)
+        super().__init__(config.sources)
+        self.config = config
+        self._sock: socket.socket | None = None
+        self._addr: tuple[Any, ...] | None = None
+
+    def _open(self) -> None:
+        try:
+            info = socket.getaddrinfo(self.config.host, self.config.port, type=socket.SOCK_DGRAM)
+        except OSError as err:
+            raise ConfigError(f"udp sink: cannot resolve {self.config.host!r}: {err}") from err
+        family, _, _, _, addr = info[0]
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._addr = addr
+
+    def _write(self, pose: PoseEstimate) -> None:
+        assert self._sock is not None and self._addr is not None
+        data = json.dumps(pose_record(pose), separators=(",", ":")).encode()
+        try:
+            self._sock.sendto(data, self._addr)
+        except BlockingIOError:
+            self.dropped += 1
+        except ConnectionRefusedError:
+            pass  # nobody listening (ICMP port unreachable from an earlier datagram)
+
+    def _close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+ROS2_HINT = ("the ros2 sink needs rclpy, tf2_ros and geometry_msgs, which come with ROS 2: "
+             "install ros-<distro>-rclpy ros-<distro>-tf2-ros ros-<distro>-geometry-msgs "
+             "(apt) and run 'source /opt/ros/<distro>/setup.bash' before youbotloc")
+
+
+def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+
+
+def covariance_6x6(cov3: tuple[float, ...], planar_var: float = 1e-6) -> list[float]:
+    """The ROS 6x6 (x, y, z, roll, pitch, yaw) covariance from our 3x3 (x, y, yaw)."""
+    out = [0.0] * 36
+    idx = (0, 1, 5)
+    for i, a in enumerate(idx):
+        for j, b in enumerate(idx):
+            out[a * 6 + b] = float(cov3[i * 3 + j])
+    for k in (2, 3, 4):
+        out[k * 6 + k] = planar_var
+    return out
+
+
+class Ros2Sink(BackgroundSink):
+    """ROS 2: ``geometry_msgs/PoseWithCovarianceStamped`` and a TF transform.
+
+    The primary stream (fused when fusion is on) goes to ``topic``, raw CNN poses to
+    ``raw_topic`` (empty: not published). ``tf`` picks the transform: ``map_odom`` (from the
+    filter; without fusion it falls back to ``map_base_link``), ``map_base_link``, or ``none``.
+    Stamps are on the ROS clock: the node's ``now`` minus the pose's age on the host clock.
+    rclpy is imported only when this sink opens.
+    """
+
+    @dataclass(frozen=True)
+    class Config:
+        node_name: str = field(default="youbotloc", metadata={"min_len": 1})
+        topic: str = field(default="youbotloc/pose", metadata={"min_len": 1})
+        raw_topic: str = "youbotloc/pose_raw"
+        frame_id: str = field(default="map", metadata={"min_len": 1})
+        odom_frame: str = field(default="odom", metadata={"min_len": 1})
+        base_frame: str = field(default="base_link", metadata={"min_len": 1})
+        tf: Literal["map_odom", "map_base_link", "none"] = "map_odom"
+        qos_depth: int = field(default=10, metadata={"min": 1, "max": 1000})
+
+    @classmethod
+    def check_available(cls) -> str | None:
+        for mod in ("rclpy", "geometry_msgs", "tf2_ros", "builtin_interfaces"):
+            try:
+                if importlib.util.find_spec(mod) is None:
+                    return f"{mod} not found: {ROS2_HINT}"
+            except (ImportError, ValueError):
+                return f"{mod} not importable: {ROS2_HINT}"
+        return None
+
+    def __init__(self, config: Config, ctx: Any = None) -> None:
+        super().__init__(SOURCES)
+        self.config = config
+        self._clock: Clock | None = getattr(ctx, "clock", None)
+        self._node: Any = None
+        self._owns_init = False
+        self._warned_tf = False
+
+    def _open(self) -> None:
+        try:
+            rclpy = importlib.import_module("rclpy")
+            node_mod = importlib.import_module("rclpy.node")
+            gmsg = importlib.import_module("geometry_msgs.msg")
+            tf2_ros = importlib.import_module("tf2_ros")
+            time_msg = importlib.import_module("builtin_interfaces.msg")
+        except ImportError as err:
+            raise PluginError(f"{ROS2_HINT} ({err})") from err
+        self._rclpy, self._gmsg, self._time_cls = rclpy, gmsg, time_msg.Time
+        if not rclpy.ok():
+            rclpy.init(args=None)
+            self._owns_init = True
+        c = self.config
+        self._node = node_mod.Node(c.node_name)
+        self._pub = self._node.create_publisher(gmsg.PoseWithCovarianceStamped, c.topic,
+                                                c.qos_depth)
+        self._raw_pub = (self._node.create_publisher(gmsg.PoseWithCovarianceStamped,
+                                                     c.raw_topic, c.qos_depth)
+                         if c.raw_topic and self.primary_source != "cnn" else None)
+        self._tf = tf2_ros.TransformBroadcaster(self._node) if c.tf != "none" else None
+        log.info("ros2 sink: publishing on %s%s", c.topic,
+                 f" and {c.raw_topic}" if self._raw_pub is not None else "")
+
+    def _stamp(self, t_ns: int, clock_name: str, latency_ns: int) -> Any:
+        ros_now = self._node.get_clock().now().nanoseconds
+        if self._clock is not None and clock_name == self._clock.name:
+            age = max(0, self._clock.now_ns() - t_ns)
+        else:
+            age = max(0, latency_ns)
+        t = ros_now - age
+        return self._time_cls(sec=int(t // 1_000_000_000), nanosec=int(t % 1_000_000_000))
+
+    def _write(self, pose: PoseEstimate) -> None:
+        g = self._gmsg
+        msg = g.PoseWithCovarianceStamped()
+        msg.header.stamp = self._stamp(pose.t_ns, pose.clock, pose.latency_ns)
+        msg.header.frame_id = self.config.frame_id
+        msg.pose.pose.position.x = float(pose.x)
+        msg.pose.pose.position.y = float(pose.y)
+        msg.pose.pose.position.z = 0.0
+        qx, qy, qz, qw = _yaw_quaternion(pose.yaw)
+        o = msg.pose.pose.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        msg.pose.covariance = covariance_6x6(pose.covariance)
+        if pose.source == self.primary_source:
+            self._pub.publish(msg)
+            tf_mode = self.config.tf
+            if tf_mode == "map_base_link" or (tf_mode == "map_odom" and pose.source == "cnn"):
+                if tf_mode == "map_odom" and not self._warned_tf:
+                    log.warning("ros2 sink: tf map_odom needs fusion; publishing map -> %s",
+                                self.config.base_frame)
+                    self._warned_tf = True
+                self._send_tf(msg.header.stamp, self.config.base_frame,
+                              Pose2D(pose.x, pose.y, pose.yaw))
+        elif self._raw_pub is not None:
+            self._raw_pub.publish(msg)
+
+    def _write_map_odom(self, t_ns: int, map_odom: Pose2D) -> None:
+        if self._tf is None or self.config.tf != "map_odom":
+            return
+        clock_name = self._clock.name if self._clock is not None else ""
+        self._send_tf(self._stamp(t_ns, clock_name, 0), self.config.odom_frame, map_odom)
+
+    def _send_tf(self, stamp: Any, child: str, p: Pose2D) -> None:
+        if self._tf is None:
+            return
+        t = self._gmsg.TransformStamped()
+        t.header.stamp = stamp
+        t.header.frame_id = self.config.frame_id
+        t.child_frame_id = child
+        t.transform.translation.x = float(p.x)
+        t.transform.translation.y = float(p.y)
+        t.transform.translation.z = 0.0
+        qx, qy, qz, qw = _yaw_quaternion(p.yaw)
+        r = t.transform.rotation
+        r.x, r.y, r.z, r.w = qx, qy, qz, qw
+        self._tf.sendTransform(t)
+
+    def _close(self) -> None:
+        if self._node is not None:
+            self._node.destroy_node()
+            self._node = None
+            if self._owns_init:
+                self._rclpy.try_shutdown()
+                self._owns_init = False
