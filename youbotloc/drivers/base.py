@@ -451,9 +451,19 @@ class EthercatBase(WheelBase):
         self.master = master
 
     def _close_backend(self) -> None:
-        if self.master is not None:
-            self.master.close()
-            self.master = None
+        master, self.master = self.master, None
+        if master is None:
+            return
+        try:  # leave the wheels at zero velocity: send it for a few cycles before closing
+            cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
+            for pos in cfg.slaves:
+                master.write_output(pos, SlaveOutput(0, ControllerMode.VELOCITY_CONTROL))
+            for _ in range(3):
+                master.wait_cycle(0.1)
+        except Exception as err:
+            log.warning("could not send the final stop over EtherCAT: %s", err)
+        finally:
+            master.close()
 
     def _read_raw(self) -> RawWheels:
         assert self.master is not None

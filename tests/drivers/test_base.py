@@ -1,0 +1,217 @@
+"""Base drivers on fake TMCL modules (pty, virtual CAN) and the fake EtherCAT master."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import uuid
+from collections.abc import Iterator
+
+import pytest
+
+from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
+from tests.fakes.tmcl_module import (
+    CanTmclServer,
+    PtyTmclServer,
+    ScriptedBaseMotion,
+    youbot_base_modules,
+)
+from youbotloc.clock import MonotonicClock, VirtualClock
+from youbotloc.config import PluginSpec, loads_config
+from youbotloc.drivers import mecanum
+from youbotloc.drivers.base import EthercatBase, TmclSerialBase
+from youbotloc.drivers.tmcl import Command
+from youbotloc.errors import (
+    ConfigError,
+    DeviceIOError,
+    DeviceStatusError,
+    DeviceTimeoutError,
+    SafetyError,
+)
+from youbotloc.registry import DeviceContext, create
+
+SCRIPT = [(1.0, 0.3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.6), (1.0, 0.1, -0.2, 0.3), (0.5, 0.0, 0.0, 0.0)]
+
+
+@pytest.fixture
+def vclock() -> VirtualClock:
+    return VirtualClock(5_000_000_000)
+
+
+def _serial_base(vclock: VirtualClock, motion: ScriptedBaseMotion | None = None, **params: object
+                 ) -> Iterator[tuple[TmclSerialBase, object]]:
+    bus = youbot_base_modules(motion, time_fn=lambda: vclock.now_ns() / 1e9)
+    with PtyTmclServer(bus) as srv:
+        p = {"transport": {"port": srv.port, "baudrate": 115200, "reply_timeout_s": 0.05},
+             **params}
+        base = create("base", PluginSpec("tmcl_serial", p), DeviceContext(clock=vclock))
+        with base:
+            yield base, bus
+
+
+def _assert_pose_close(odo: object, true: object, tol: float = 3e-3) -> None:
+    assert abs(odo.x - true.x) < tol, (odo, true)  # type: ignore[attr-defined]
+    assert abs(odo.y - true.y) < tol, (odo, true)  # type: ignore[attr-defined]
+    assert abs(odo.yaw - true.yaw) < tol, (odo, true)  # type: ignore[attr-defined]
+
+
+def test_serial_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:
+    motion = ScriptedBaseMotion(SCRIPT, t0=5.0)
+    for base, _ in _serial_base(vclock, motion, rate_hz=100.0):
+        samples = list(base.samples(count=360))
+        true = motion.true_pose(vclock.now_ns() / 1e9)
+        _assert_pose_close(samples[-1].odometry, true)
+        assert true.yaw == pytest.approx(0.9) and true.x > 0.3
+        # twist from the velocities during the first segment
+        mid = samples[50]
+        assert mid.odometry.vx == pytest.approx(0.3, abs=2e-3)
+        assert mid.odometry.wz == pytest.approx(0.0, abs=2e-3)
+        # stamps: host clock, strictly increasing, 10 ms apart
+        ts = [s.t_ns for s in samples]
+        assert all(b > a for a, b in zip(ts, ts[1:]))
+        assert samples[1].t_ns - samples[0].t_ns == pytest.approx(10_000_000, abs=1_000_000)
+        assert samples[0].clock == "host_mono" and samples[0].odometry.clock == "host_mono"
+        assert samples[0].wheels.error_flags == (0, 0, 0, 0)
+
+
+def test_can_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:
+    motion = ScriptedBaseMotion(SCRIPT[:2], t0=5.0)
+    bus = youbot_base_modules(motion, time_fn=lambda: vclock.now_ns() / 1e9)
+    ch = f"base-{uuid.uuid4().hex[:8]}"
+    with CanTmclServer(bus, ch):
+        p = {"transport": {"interface": "virtual", "channel": ch}}
+        with create("base", PluginSpec("tmcl_can", p), DeviceContext(clock=vclock)) as base:
+            last = list(base.samples(count=220))[-1]
+    _assert_pose_close(last.odometry, motion.true_pose(vclock.now_ns() / 1e9))
+
+
+def test_encoder_wrap_around(vclock: VirtualClock) -> None:
+    geo = mecanum.DEFAULT_GEOMETRY
+    near = (1 << 31) - 20_000
+    motion = ScriptedBaseMotion([(2.0, 0.4, 0.0, 0.0)], t0=5.0,
+                                initial_ticks=(-near, near, -near, near))
+    for base, _ in _serial_base(vclock, motion):
+        samples = list(base.samples(count=150))
+        ticks = [s.wheels.ticks[1] for s in samples]
+        assert max(ticks) > (1 << 31) - 20_000 and min(ticks) < 0  # RF wrapped
+        assert base.stats.wraps >= 2
+        angles = [s.wheels.angle_rad[1] for s in samples]
+        assert all(b >= a for a, b in zip(angles, angles[1:]))  # unwrapped: no jump
+        _assert_pose_close(samples[-1].odometry, motion.true_pose(samples[-1].t_ns / 1e9))
+    assert geo.ticks_to_rad(geo.rad_to_ticks(1.0)) == pytest.approx(1.0)
+
+
+def test_velocity_command_and_timeout(vclock: VirtualClock, caplog: pytest.LogCaptureFixture
+                                      ) -> None:
+    for base, bus in _serial_base(vclock, None, command_timeout_s=0.2):
+        base.set_velocity(0.2, 0.0, 0.0)
+        rors = [r for m in bus.modules.values() for r in m.requests if r.command == Command.ROR]
+        expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
+                    for w in mecanum.inverse(0.2, 0.0, 0.0)]
+        assert [r.value for r in rors] == expected
+        vclock.advance(100_000_000)
+        s = base.read()
+        assert s.odometry.vx == pytest.approx(0.2, abs=2e-3)
+        with caplog.at_level(logging.WARNING):
+            vclock.advance(300_000_000)
+            base.read()
+        assert "stopping the wheels" in caplog.text
+        assert base.stats.command_timeouts == 1
+        assert all(any(r.command == Command.MST for r in m.requests)
+                   for m in bus.modules.values())
+        vclock.advance(100_000_000)
+        assert base.read().odometry.vx == pytest.approx(0.0, abs=1e-9)
+        with pytest.raises(SafetyError, match="max_linear_m_s"):
+            base.set_velocity(2.0, 0.0, 0.0)
+        with pytest.raises(SafetyError, match="finite"):
+            base.set_velocity(math.nan, 0.0, 0.0)
+
+
+def test_motor_fault_flags_surface_and_stop(vclock: VirtualClock,
+                                            caplog: pytest.LogCaptureFixture) -> None:
+    for base, bus in _serial_base(vclock, None, error_flags_param=200):
+        base.set_velocity(0.1, 0.0, 0.0)
+        bus[2].axes[0].params[200] = 0x1 | 0x8000  # OVER_CURRENT on RF
+        with caplog.at_level(logging.WARNING):
+            s = base.read()
+        assert s.wheels.error_flags[1] == 0x8001
+        assert base.faults["RF"] == ["OVER_CURRENT"] and base.faults["LF"] == []
+        assert "wheel RF: motor controller fault OVER_CURRENT" in caplog.text
+        assert any(r.command == Command.MST for r in bus[1].requests)  # stopped on fault
+    for base, bus in _serial_base(vclock, None, error_flags_param=200, fail_on_fault=True):
+        bus[4].axes[0].params[200] = 0x20000
+        with pytest.raises(DeviceStatusError, match="RB: I2T_EXCEEDED"):
+            base.read()
+
+
+def test_read_timeout_is_clear_and_does_not_hang(vclock: VirtualClock) -> None:
+    for base, bus in _serial_base(vclock, None):
+        bus[3].faults.silent = 10
+        t0 = time.monotonic()
+        with pytest.raises(DeviceTimeoutError, match="module 3"):
+            base.read()
+        assert time.monotonic() - t0 < 2.0
+        bus[3].faults.silent = 0
+        base.read()
+
+
+def test_bad_params_are_config_errors() -> None:
+    cfg = loads_config("base:\n  plugin: tmcl_serial\n  params:\n    rate_hz: 0\n", "robot.yaml")
+    with pytest.raises(ConfigError, match=r"robot.yaml:4: base.params.rate_hz: must be >= 1"):
+        create("base", cfg.base, DeviceContext(cfg))
+    cfg = loads_config("base:\n  plugin: ethercat\n  params:\n    transport: {iface: x}\n",
+                       "r.yaml")
+    with pytest.raises(ConfigError, match="unknown key"):
+        create("base", cfg.base, DeviceContext(cfg))
+    cfg = loads_config("base:\n  plugin: tmcl_can\n  params:\n    geometry:\n"
+                       "      wheel_radius_m: 0.05\n      gear_ratio: 0.04\n", "r.yaml")
+    base = create("base", cfg.base, DeviceContext(cfg))
+    assert base.geo.wheel_radius_m == 0.05 and base.geo.ticks_per_round == 4000
+
+
+@pytest.fixture
+def ethercat_net(monkeypatch: pytest.MonkeyPatch) -> FakeSoemNetwork:
+    net = FakeSoemNetwork.youbot_base()
+    monkeypatch.setattr(EthercatBase, "pysoem_module", net.module)
+    monkeypatch.setattr(EthercatBase, "check_permissions", False)
+    return net
+
+
+def _ecat(params: dict[str, object] | None = None) -> EthercatBase:
+    p = {"transport": {"interface": "eth3", "cycle_hz": 500.0}, **(params or {})}
+    return create("base", PluginSpec("ethercat", p), DeviceContext(clock=MonotonicClock()))
+
+
+def test_ethercat_base_odometry_and_commands(ethercat_net: FakeSoemNetwork) -> None:
+    t0 = time.monotonic() + 0.05
+    motion = ScriptedBaseMotion([(0.3, 0.2, 0.1, 0.4)], t0=t0)
+    ethercat_net.motion = lambda pos, t: motion.wheel(pos - 1, t)
+    with _ecat() as base:
+        samples = list(base.samples(count=50, rate_hz=100.0))
+        last = samples[-1]
+        true = motion.true_pose(time.monotonic())
+        assert samples[0].t_ns <= last.t_ns
+        _assert_pose_close(last.odometry, true, tol=5e-3)
+        ethercat_net.motion = None
+        base.set_velocity(0.0, 0.0, 0.5)
+        assert base.master is not None and base.master.wait_cycle(1.0)
+        base.master.wait_cycle(1.0)
+        expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
+                    for w in mecanum.inverse(0.0, 0.0, 0.5)]
+        assert [m.outputs_seen[-1] for m in ethercat_net.motors] == [(v, 2) for v in expected]
+        ethercat_net.motors[0].error_flags = 0x10000
+        base.master.wait_cycle(1.0)
+        base.master.wait_cycle(1.0)
+        s = base.read()
+        assert s.wheels.error_flags[0] == 0x10000 and base.faults["LF"] == ["TIMEOUT"]
+    assert [m.outputs_seen[-1] for m in ethercat_net.motors] == [(0, 2)] * 4
+
+
+def test_ethercat_base_missing_slave(ethercat_net: FakeSoemNetwork) -> None:
+    ethercat_net.motors = ethercat_net.motors[:3]
+    ethercat_net.motors.append(FakeMotor(name="TMCM-KR-841"))
+    with pytest.raises(DeviceIOError, match="slave 4 on eth3 is 'TMCM-KR-841'"):
+        _ecat().open()
+    with pytest.raises(DeviceIOError, match="slave 5 missing"):
+        _ecat({"slaves": [1, 2, 3, 5], "slave_names": []}).open()
