@@ -1,0 +1,73 @@
+"""A short measurement window against an NTP server: what ``timesync check`` and ``doctor``
+report (offset, delay, jitter, stratum, drift, and the local chronyd's view beside them)."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from typing import Any
+
+from youbotloc.clock import Clock, s_to_ns
+from youbotloc.errors import TimeSyncError
+from youbotloc.timesync.chrony import ChronyTracking
+from youbotloc.timesync.client import Measurement, SntpClient
+from youbotloc.timesync.errors import KissOfDeathError
+from youbotloc.timesync.model import ClockModel
+
+
+def jitter_ns(offsets: list[int]) -> float:
+    """RMS of successive offset differences (0 for fewer than two)."""
+    if len(offsets) < 2:
+        return 0.0
+    d = [b - a for a, b in zip(offsets, offsets[1:])]
+    return math.sqrt(sum(x * x for x in d) / len(d))
+
+
+def check(client: SntpClient, clock: Clock, *, count: int, interval_s: float, burst: int,
+          max_offset_ms: float, chrony: ChronyTracking | None = None) -> dict[str, Any]:
+    """Measure and summarise (the ``timesync check`` report as plain data).
+
+    Raises:
+        TimeSyncError: no sample succeeded (the last error).
+    """
+    samples: list[Measurement] = []
+    errors: list[str] = []
+    last: TimeSyncError | None = None
+    t_next = clock.now_ns()
+    for i in range(count):
+        if i:
+            t_next += s_to_ns(interval_s)
+            clock.sleep_until_ns(t_next)
+        try:
+            samples.append(client.burst(burst))
+        except TimeSyncError as err:
+            if isinstance(err, KissOfDeathError):
+                raise
+            errors.append(str(err))
+            last = err
+    if not samples:
+        assert last is not None
+        raise last
+    best = min(samples, key=lambda m: m.delay_ns)
+    offsets = [m.offset_ns for m in samples]
+    model = ClockModel.fit(samples, min_drift_span_s=min(1.0, interval_s * (count - 1) / 2),
+                           sigma_floor_ns=1_000.0)
+    span_ns = samples[-1].t_mono_ns - samples[0].t_mono_ns
+    ok = abs(best.offset_ns) <= max_offset_ms * 1e6
+    return {
+        "server": best.server, "stratum": best.stratum, "ref_id": best.ref_id,
+        "samples": [m.to_dict() for m in samples], "lost": len(errors), "errors": errors,
+        "offset_ns": best.offset_ns, "median_offset_ns": int(statistics.median(offsets)),
+        "delay_ns": best.delay_ns, "median_delay_ns": int(statistics.median(
+            m.delay_ns for m in samples)),
+        "jitter_ns": jitter_ns(offsets),
+        "drift_ppm": model.drift_ppm if model.drift != 0.0 else None,
+        "drift_sigma_ppm": model.drift_sigma * 1e6, "window_s": span_ns / 1e9,
+        "root_dispersion_ns": best.root_dispersion_ns,
+        "chrony": None if chrony is None else {
+            "ref_id": chrony.ref_id, "name": chrony.name, "stratum": chrony.stratum,
+            "ntp_offset_ns": chrony.ntp_offset_ns, "system_time_s": chrony.system_time_ns / 1e9,
+            "last_offset_ns": chrony.last_offset_ns, "rms_offset_ns": chrony.rms_offset_ns,
+            "frequency_ppm": chrony.frequency_ppm, "leap": chrony.leap},
+        "max_offset_ms": max_offset_ms, "ok": ok,
+    }
