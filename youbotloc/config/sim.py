@@ -15,7 +15,7 @@ class SimConfig:
     #: stand still and follow velocity commands only.
     route: Literal["shuttle", "loop", "none"] = "shuttle"
     #: lab floor plan, metres (the thesis's real lab path was about 11 m x 1.5 m).
-    room_length_m: float = field(default=12.0, metadata={"gt": 2.0, "max": 100.0})
+    room_length_m: float = field(default=13.0, metadata={"gt": 2.0, "max": 100.0})
     room_width_m: float = field(default=3.0, metadata={"gt": 1.0, "max": 50.0})
     room_height_m: float = field(default=2.6, metadata={"gt": 1.0, "max": 10.0})
     path_length_m: float = field(default=11.0, metadata={"gt": 0.5, "max": 100.0})

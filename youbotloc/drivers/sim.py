@@ -1,0 +1,392 @@
+"""The simulated youBot: ``sim`` backends of the base, arm and camera kinds.
+
+All three share one :class:`~youbotloc.sim.world.SimWorld` through the device context, so the
+camera sees where the base really is and how the arm really stands. Base and arm samples are
+stamped on the simulated youBot PC's clock (``"remote"``), as they would be when they come from
+the youBot PC through the shim; ground truth and camera frames on the host clock (``ctx.clock``).
+
+In virtual time (``sim.realtime: false`` with every device simulated) the camera's capture
+thread is a participant of the :class:`~youbotloc.clock.VirtualClock`; so must be every other
+thread that waits on the clock while the simulation runs, or time will race ahead of it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
+from youbotloc.clock import s_to_ns
+from youbotloc.drivers import mecanum
+from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.drivers.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
+from youbotloc.errors import ConfigError, DeviceIOError, SafetyError
+from youbotloc.registry import DeviceContext
+from youbotloc.sim.render import ZED_BASELINE_M, ZED_HFOV_DEG, Imager, Intrinsics, Renderer
+from youbotloc.sim.world import SimWorld, get_world
+from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
+
+log = logging.getLogger(__name__)
+
+#: the fastest twist the simulated base accepts (the youBot's own limits are about 0.8 m/s)
+MAX_LINEAR_M_S = 2.0
+MAX_ANGULAR_RAD_S = 4.0
+
+
+def _wrap_int32(v: int) -> int:
+    return ((v + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+
+
+class SimBase(BaseDriver):
+    """The simulated mecanum base: encoder ticks from the true motion, with slip and noise.
+
+    Odometry is integrated from the ticks exactly as the real driver does it, so it drifts
+    from the ground truth (``BaseSample.ground_truth``) by the wheels' slip.
+    """
+
+    @dataclass(frozen=True)
+    class Config(BaseGeometry):
+        """``base.params`` of the ``sim`` plugin: the kinematic constants plus:"""
+
+        #: stop when no velocity command came for this long (like the youBot driver)
+        command_timeout_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 10.0})
+        #: ``true``: odometry starts at the true pose (odom frame = world frame); ``zero``:
+        #: at (0, 0, 0) like a real base
+        odom_start: Literal["true", "zero"] = "true"
+
+    def __init__(self, config: SimBase.Config | None, ctx: DeviceContext) -> None:
+        self.config = config or SimBase.Config()
+        self.ctx = ctx
+        self.world: SimWorld = get_world(ctx)
+        with self.world.lock:
+            self.world.base.geometry = self.config
+            self.world.base.command_timeout_ns = s_to_ns(self.config.command_timeout_s)
+        rng = self.world.rng("base.encoders")
+        self._rng = rng
+        self._offsets = [int(v) for v in rng.integers(-(1 << 31), (1 << 31) - 1, 4)]
+        self._last_raw: list[int] | None = None
+        self._acc = [0, 0, 0, 0]
+        self._odom = OdometryIntegrator(self.config)
+
+    def read(self) -> BaseSample:
+        """Read the encoders now: raw int32 ticks, unwrapped angles, odometry, ground truth."""
+        geo = self.config
+        sim = self.world.sim
+        t = self.ctx.clock.now_ns()
+        with self.world.lock:
+            angles, vel = self.world.base.wheels(t)
+            truth = self.world.base.pose(t)
+        t_remote = self.world.remote_clock.from_base(t)
+        noise = (self._rng.normal(0.0, sim.encoder_noise_ticks, 4) if sim.encoder_noise_ticks
+                 else np.zeros(4))
+        raw = [_wrap_int32(int(round(geo.rad_to_ticks(float(angles[i]), i) + noise[i]))
+                           + self._offsets[i]) for i in range(4)]
+        if self._last_raw is None:
+            if self.config.odom_start == "true":
+                self._odom.reset(truth)
+        else:
+            self._acc = [a + unwrap_int32(p, r) for a, p, r in zip(self._acc, self._last_raw, raw)]
+        self._last_raw = raw
+        wheel_angles = tuple(geo.ticks_to_rad(self._acc[i], i) for i in range(4))
+        pose = self._odom.update(wheel_angles)  # type: ignore[arg-type]
+        w = tuple(float(v) for v in vel)
+        vx, vy, wz = mecanum.forward(w, geo)  # type: ignore[arg-type]
+        clock = self.world.remote_clock.name
+        return BaseSample(
+            wheels=WheelState(t_remote, clock, tuple(raw), wheel_angles, w),  # type: ignore[arg-type]
+            odometry=Odometry(t_remote, clock, pose.x, pose.y, pose.yaw, vx, vy, wz),
+            ground_truth=truth, ground_truth_t_ns=t, ground_truth_clock=self.ctx.clock.name)
+
+    def set_velocity(self, vx: float, vy: float, wz: float) -> None:
+        """Drive this body twist (m/s, m/s, rad/s); the route stops for good on the first one.
+
+        Raises:
+            SafetyError: not finite, or faster than the base can go.
+        """
+        v = (float(vx), float(vy), float(wz))
+        if not all(math.isfinite(c) for c in v):
+            raise SafetyError(f"velocity command must be finite, got {v}")
+        if math.hypot(v[0], v[1]) > MAX_LINEAR_M_S or abs(v[2]) > MAX_ANGULAR_RAD_S:
+            raise SafetyError(f"velocity command {v} exceeds {MAX_LINEAR_M_S} m/s or "
+                              f"{MAX_ANGULAR_RAD_S} rad/s")
+        with self.world.lock:
+            self.world.base.command(*v, self.ctx.clock.now_ns())
+
+    def stop(self) -> None:
+        """Command zero velocity (the base decelerates at its acceleration limit)."""
+        with self.world.lock:
+            if self.world.base.commanded:
+                self.world.base.command(0.0, 0.0, 0.0, self.ctx.clock.now_ns())
+
+    def describe(self) -> dict[str, Any]:
+        return {"plugin": "SimBase", "route": self.world.sim.route, "seed": self.world.sim.seed,
+                "wheel_slip": self.world.sim.wheel_slip}
+
+
+class SimArm(ArmDriver):
+    """The simulated 5-axis arm: joints move toward their targets at a limited speed and never
+    leave the driver's joint limits (out-of-range targets are clamped, with a warning)."""
+
+    @dataclass(frozen=True)
+    class Config:
+        """``arm.params`` of the ``sim`` plugin."""
+
+        #: named pose (``arm_poses``) the arm stands in when the simulation starts
+        start_pose: str = "viewing"
+        #: per-joint speed limit, rad/s
+        max_speed_rad_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 5.0})
+        #: read noise on the joint angles, rad (standard deviation)
+        noise_rad: float = field(default=0.0, metadata={"min": 0.0, "max": 0.1})
+
+    def __init__(self, config: SimArm.Config | None, ctx: DeviceContext) -> None:
+        from youbotloc.sim.world import SimArmModel
+
+        self.config = config or SimArm.Config()
+        self.ctx = ctx
+        self.world: SimWorld = get_world(ctx)
+        poses = ctx.config.arm_poses
+        if self.config.start_pose not in poses:
+            raise ConfigError(f"arm.params.start_pose: unknown pose {self.config.start_pose!r} "
+                              f"(arm_poses has: {', '.join(sorted(poses))})")
+        with self.world.lock:
+            self.world.arm = SimArmModel(poses[self.config.start_pose], ctx.clock.now_ns(),
+                                         self.config.max_speed_rad_s)
+        self._rng = self.world.rng("arm.noise")
+
+    def read(self) -> JointState:
+        """The joint angles and velocities now, stamped on the youBot PC's clock."""
+        t = self.ctx.clock.now_ns()
+        with self.world.lock:
+            q, dq = self.world.arm.state(t)
+        if self.config.noise_rad:
+            q = q + self._rng.normal(0.0, self.config.noise_rad, 5)
+        return JointState(self.world.remote_clock.from_base(t), self.world.remote_clock.name,
+                          tuple(float(v) for v in q), tuple(float(v) for v in dq))
+
+    def command_positions(self, q: Sequence[float]) -> None:
+        """Move every joint toward ``q`` (rad) at the speed limit.
+
+        Raises:
+            SafetyError: not five finite numbers.
+        """
+        qs = [float(v) for v in q]
+        if len(qs) != 5 or not all(math.isfinite(v) for v in qs):
+            raise SafetyError(f"arm command needs 5 finite joint angles, got {list(q)}")
+        with self.world.lock:
+            self.world.arm.command(qs, self.ctx.clock.now_ns())
+
+    def limits(self) -> Sequence[tuple[float, float]]:
+        return DRIVER_LIMITS_RAD
+
+    def stop(self) -> None:
+        with self.world.lock:
+            self.world.arm.stop(self.ctx.clock.now_ns())
+
+    def describe(self) -> dict[str, Any]:
+        return {"plugin": "SimArm", "max_speed_rad_s": self.config.max_speed_rad_s}
+
+
+class SimCamera(Camera):
+    """The simulated ZED: renders the world from the camera's true pose on a capture thread.
+
+    Frames come at ``fps`` with Gaussian jitter (``sim.frame_jitter_ms``), optionally dropped
+    (``sim.frame_drop_prob``), stamped at capture on the host clock. ``Frame.image`` is the
+    configured eye; with ``stereo: true`` the right eye comes in ``Frame.right``.
+    """
+
+    @dataclass(frozen=True)
+    class Config:
+        """``camera.params`` of the ``sim`` plugin."""
+
+        fps: float = field(default=30.0, metadata={"gt": 0.0, "max": 100.0})
+        #: the side-by-side image size of the ZED mode (VGA: 1344 x 376, two 672 x 376 eyes)
+        resolution: tuple[int, int] = (1344, 376)
+        #: render this much smaller directly (0.5: 336 x 188 per eye, the model's input)
+        scale: float = field(default=1.0, metadata={"gt": 0.0, "max": 1.0})
+        eye: Literal["left", "right"] = "left"
+        #: also render the right eye into ``Frame.right`` (needs ``eye: left``)
+        stereo: bool = False
+        hfov_deg: float = field(default=ZED_HFOV_DEG, metadata={"gt": 10.0, "max": 170.0})
+        baseline_m: float = field(default=ZED_BASELINE_M, metadata={"min": 0.0, "max": 1.0})
+
+    def __init__(self, config: SimCamera.Config | None, ctx: DeviceContext) -> None:
+        self.config = cfg = config or SimCamera.Config()
+        if cfg.resolution[0] < 4 or cfg.resolution[1] < 2:
+            raise ConfigError(f"camera.params.resolution: too small: {list(cfg.resolution)}")
+        if cfg.stereo and cfg.eye != "left":
+            raise ConfigError("camera.params.stereo: the right eye comes in Frame.right; "
+                              "set eye: left with stereo: true")
+        self.ctx = ctx
+        self.clock = ctx.clock
+        self.world: SimWorld = get_world(ctx)
+        w = max(2, int(round(cfg.resolution[0] / 2 * cfg.scale)))
+        h = max(2, int(round(cfg.resolution[1] * cfg.scale)))
+        self.intrinsics = Intrinsics.from_hfov(w, h, cfg.hfov_deg)
+        self._renderer = Renderer(self.world.scene, self.intrinsics)
+        self._imager = Imager(w, h, self.world.sim.sensor_noise, self.world.sim.seed)
+        self._buf = np.empty((h, w, 3), np.uint8)
+        self._rng = self.world.rng("camera.timing")
+        self._cond = threading.Condition()
+        self._frame: Frame | None = None
+        self._next_ns: int | None = None
+        self._stats = CameraStats()
+        self._returned_seq = -1
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._seq = 0
+
+    # -- rendering (also used directly by tests and the bench) -------------------------------
+    def render_at(self, t_ns: int, key: int = 0) -> tuple[np.ndarray, np.ndarray | None, float]:
+        """The configured eye (and the right eye when stereo) as captured at host time ``t_ns``,
+        with exposure and noise; ``key`` picks the noise. Returns ``(image, right, gain)``."""
+        cfg = self.config
+        gain = self.world.exposure(t_ns)
+        offset = cfg.baseline_m if cfg.eye == "right" else 0.0
+        img = self._renderer.render(self.world.camera_pose(t_ns, offset), out=self._buf)
+        image = self._imager.apply(img, gain, 2 * key)
+        right = None
+        if cfg.stereo:
+            img = self._renderer.render(self.world.camera_pose(t_ns, cfg.baseline_m),
+                                        out=self._buf)
+            right = self._imager.apply(img, gain, 2 * key + 1)
+        return image, right, gain
+
+    # -- capture thread ----------------------------------------------------------------------
+    def open(self) -> None:
+        """Start capturing."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._stop.clear()
+        self._error = None
+        self._t_open = self.clock.now_ns()
+        self._thread = threading.Thread(target=self._run, name="sim-camera", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        part = self.clock.participant() if self.clock.is_virtual else contextlib.nullcontext()
+        try:
+            with part:  # type: ignore[attr-defined]
+                self._capture_loop()
+        except BaseException as err:  # reported through latest()
+            log.exception("sim camera thread failed")
+            self._error = err
+        finally:
+            with self._cond:
+                self._next_ns = None
+                self._cond.notify_all()
+
+    def _capture_loop(self) -> None:
+        sim = self.world.sim
+        period = s_to_ns(1.0 / self.config.fps)
+        jitter_ns = s_to_ns(sim.frame_jitter_ms / 1000.0)
+        slot = 0
+        dropped_since = 0
+        while not self._stop.is_set():
+            slot += 1
+            nominal = self._t_open + slot * period
+            j = int(self._rng.normal(0.0, jitter_ns)) if jitter_ns else 0
+            j = max(-period // 3, min(period // 3, j))
+            t_cap = nominal + j
+            with self._cond:
+                self._next_ns = t_cap
+                self._cond.notify_all()
+            if self._stop.is_set():
+                break
+            self.clock.sleep_until_ns(t_cap)
+            if self._stop.is_set():
+                break
+            now = self.clock.now_ns()
+            late = (now - t_cap) // period
+            if late >= 1:  # the capture thread fell behind: those frames are lost
+                slot += int(late)
+                dropped_since += int(late)
+                self._stats.dropped += int(late)
+                t_cap = now
+            if sim.frame_drop_prob and self._rng.random() < sim.frame_drop_prob:
+                dropped_since += 1
+                self._stats.dropped += 1
+                continue
+            image, right, gain = self.render_at(t_cap, key=slot)
+            pose = self.world.base_pose(t_cap)
+            frame = Frame(t_ns=t_cap, clock=self.clock.name, seq=self._seq, image=image,
+                          stamp_source="sim", right=right, dropped_before=dropped_since,
+                          meta={"exposure": gain, "eye": self.config.eye,
+                                "sim_base_pose": (pose.x, pose.y, pose.yaw)})
+            dropped_since = 0
+            with self._cond:
+                self._frame = frame
+                self._seq += 1
+                self._stats.new += 1
+                self._next_ns = None
+                self._cond.notify_all()
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        """The newest frame with ``seq > newer_than``, waiting up to ``timeout_s`` on the
+        host clock (virtual or real) for one; ``None`` on timeout.
+
+        Raises:
+            DeviceIOError: the camera is not open or its capture thread failed.
+        """
+        clock = self.clock
+        deadline = clock.now_ns() + s_to_ns(timeout_s)
+        with self._cond:
+            while True:
+                f = self._frame
+                if f is not None and f.seq > newer_than:
+                    if f.seq <= self._returned_seq:
+                        self._stats.duplicate += 1
+                    self._returned_seq = max(self._returned_seq, f.seq)
+                    self._stats.last_age_ns = clock.now_ns() - f.t_ns
+                    return f
+                if self._error is not None:
+                    raise DeviceIOError(f"sim camera failed: {self._error}") from self._error
+                if self._thread is None or not self._thread.is_alive():
+                    raise DeviceIOError("sim camera is not open")
+                now = clock.now_ns()
+                if now >= deadline:
+                    return None
+                nxt = self._next_ns
+                if nxt is None or now >= nxt:
+                    # the capture thread is rendering: no clock time passes meanwhile
+                    self._cond.wait(0.05)
+                    continue
+                self._cond.release()
+                try:
+                    clock.sleep_until_ns(min(deadline, nxt))
+                finally:
+                    self._cond.acquire()
+
+    @property
+    def stats(self) -> CameraStats:
+        return self._stats
+
+    def close(self) -> None:
+        """Stop the capture thread (in virtual time this lets the clock reach the pending
+        capture time, at most one frame period)."""
+        thread = self._thread
+        if thread is None:
+            return
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        while thread.is_alive():
+            with self._cond:
+                nxt = self._next_ns
+            if self.clock.is_virtual and nxt is not None and self.clock.now_ns() < nxt:
+                self.clock.sleep_until_ns(nxt)
+            thread.join(timeout=0.05)
+        self._thread = None
+
+    def describe(self) -> dict[str, Any]:
+        i = self.intrinsics
+        return {"plugin": "SimCamera", "fps": self.config.fps, "width": i.width,
+                "height": i.height, "fx": i.fx, "fy": i.fy, "cx": i.cx, "cy": i.cy,
+                "eye": self.config.eye, "stereo": self.config.stereo}
