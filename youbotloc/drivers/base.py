@@ -39,6 +39,7 @@ from youbotloc.drivers.ethercat import (
     EthercatMaster,
     SlaveOutput,
     fault_names,
+    shared_master,
 )
 from youbotloc.drivers.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
 from youbotloc.drivers.tmcl import AxisParam, Command
@@ -432,11 +433,8 @@ class EthercatBase(WheelBase):
     def _open_backend(self) -> None:
         cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
         t = cfg.transport
-        master = EthercatMaster(t.interface, cycle_hz=t.cycle_hz,
-                                receive_timeout_us=t.receive_timeout_us,
-                                max_wkc_errors=t.max_wkc_errors, state_timeout_s=t.state_timeout_s,
-                                clock=self.clock, pysoem_module=self.pysoem_module,
-                                check_permissions=self.check_permissions)
+        master = shared_master(self.ctx, t, pysoem_module=self.pysoem_module,
+                               check_permissions=self.check_permissions)
         master.open()
         try:
             master.find_slaves(cfg.slaves, cfg.slave_names)

@@ -18,6 +18,8 @@ youbot_driver's rate), checking the working counter every cycle. Drivers use::
         inp = m.read_input(1)          # SlaveInput of the newest cycle
         t_ns = m.input_t_ns            # host clock time of that cycle's receive
 
+Base and arm share one bus: plugins get the master with ``shared_master(ctx, config)``
+(one per interface per device context, reference-counted ``open``/``close``).
 Slave positions are 1-based as in SOEM and ``youbot-base.cfg`` (``BaseLeftFront = 1``).
 TMCL over the EtherCAT mailbox (§2.4) is not used: pysoem offers no raw mailbox write.
 """
@@ -287,6 +289,7 @@ class EthercatMaster:
         self._thread: threading.Thread | None = None
         self._slaves: list[SlaveInfo] = []
         self._new_cycle = threading.Condition(self._lock)
+        self._users = 0
 
     # -- open / close -----------------------------------------------------------------------
 
@@ -305,8 +308,13 @@ class EthercatMaster:
         return self._master is not None
 
     def open(self) -> None:
-        """Open the interface, find the slaves, go to OP and start the cycle thread."""
+        """Open the interface, find the slaves, go to OP and start the cycle thread.
+
+        Opening an open master only counts one more user (base and arm share one bus, see
+        :func:`shared_master`); each user calls :meth:`close` once.
+        """
         if self._master is not None:
+            self._users += 1
             return
         ps = self._module()
         if self._check_permissions and not has_cap_net_raw():
@@ -349,6 +357,7 @@ class EthercatMaster:
             self._safe_close(master)
             raise DeviceIOError(f"EtherCAT set-up on {self.interface} failed: {err}") from err
         self._master = master
+        self._users = 1
         self._failure = None
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"ethercat-{self.interface}",
@@ -376,6 +385,9 @@ class EthercatMaster:
         """Stop the cycle, take the slaves back to INIT and close the interface."""
         master = self._master
         if master is None:
+            return
+        self._users -= 1
+        if self._users > 0:
             return
         self._stop.set()
         if self._thread is not None:
@@ -532,3 +544,20 @@ class EthercatMaster:
                 "cycle_hz": self.cycle_hz,
                 "slaves": [f"{s.position}:{s.name}" for s in self._slaves],
                 "stats": dict(vars(self.stats))}
+
+
+def shared_master(ctx: Any, config: EthercatConfig, *, pysoem_module: Any = None,
+                  check_permissions: bool = True) -> EthercatMaster:
+    """The one :class:`EthercatMaster` of ``config.interface`` in this device context.
+
+    The youBot's base and arm controllers sit on the same bus, so the base and arm plugins
+    share one master (one cycle thread): each calls ``open()`` and ``close()`` on it once.
+    """
+    def make() -> EthercatMaster:
+        return EthercatMaster(config.interface, cycle_hz=config.cycle_hz,
+                              receive_timeout_us=config.receive_timeout_us,
+                              max_wkc_errors=config.max_wkc_errors,
+                              state_timeout_s=config.state_timeout_s, clock=ctx.clock,
+                              pysoem_module=pysoem_module, check_permissions=check_permissions)
+    master: EthercatMaster = ctx.shared(f"ethercat:{config.interface}", make)
+    return master
