@@ -34,9 +34,19 @@ class FusionConfig:
 
 @dataclass(frozen=True)
 class PoseGuardConfig:
-    mode: Literal["refuse", "warn", "off"] = "refuse"
+    """Is the camera still where the model was trained from? ``refuse``: do not start (and
+    withhold poses while the arm is away), ``warn``: log only, ``off``. YAML reads a bare
+    ``off`` as false, which is taken to mean ``off``."""
+
+    mode: Literal["refuse", "warn", "off"] | bool = "refuse"
     tolerance_rad: float = field(default=0.05, metadata={"gt": 0.0, "max": 1.0})
     check_interval_s: float = field(default=1.0, metadata={"gt": 0.0})
+
+    def __post_init__(self) -> None:
+        if self.mode is False:
+            object.__setattr__(self, "mode", "off")
+        elif self.mode not in ("refuse", "warn", "off"):
+            raise ValueError(f"mode: expected 'refuse', 'warn' or 'off', got {self.mode!r}")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,552 @@
+"""The live pose runtime: camera -> preprocessing -> model -> pose, for every newest frame.
+
+* The camera driver keeps only its newest frame. With ``runtime.overlap`` a grab thread takes
+  it and preprocesses it into one of three preallocated buffers while the model runs on the
+  previous one; a one-slot mailbox between them means a slow model never builds a backlog:
+  frames it could not take are dropped and counted (``dropped_stale``).
+* Each pose carries the frame's capture time (``t_ns``, host clock) and the end-to-end latency
+  (capture to publication).
+* With fusion on, an odometry thread reads the base at ``fusion.odom_rate_hz`` and publishes the
+  :class:`~youbotloc.infer.fusion.OdomFusion` estimate; CNN poses are its absolute fixes (and
+  are still published raw when ``publish_raw``).
+* Sinks are plugins (:mod:`youbotloc.infer.sinks`); systemd is told READY after the first pose,
+  STATUS with fps and latency, WATCHDOG from the main loop and STOPPING on the way out.
+
+Under a virtual clock (the fully simulated robot) everything that waits on the clock takes part
+in virtual time, and the pipeline runs synchronously on the main thread.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from youbotloc import registry
+from youbotloc.clock import Clock, Rate, s_to_ns
+from youbotloc.config import Config
+from youbotloc.errors import DeviceError, DeviceTimeoutError, ModelError, SafetyError
+from youbotloc.infer.backends import RuntimeModel, open_model
+from youbotloc.infer.fusion import OdomFusion
+from youbotloc.infer.notify import Notifier
+from youbotloc.types import Frame, Pose2D, PoseEstimate
+
+log = logging.getLogger(__name__)
+
+PoseCallback = Callable[[PoseEstimate], None]
+
+
+@dataclass
+class RunSummary:
+    """What a run did. Latencies are capture-to-publication, in milliseconds."""
+
+    poses: int = 0               # raw CNN poses computed
+    fused: int = 0               # fused poses published
+    frames_seen: int = 0         # frames taken from the camera
+    dropped_stale: int = 0       # frames never processed because newer ones came first
+    camera_dropped: int = 0      # frames the camera driver itself lost
+    rejected_fixes: int = 0      # CNN fixes the fusion gate refused
+    guard_blocked: int = 0       # poses withheld because the arm left the viewing pose
+    sink_dropped: int = 0        # poses a slow sink replaced by newer ones
+    seconds: float = 0.0         # run time on the runtime's clock
+    wall_seconds: float = 0.0
+    fps: float = 0.0             # CNN poses per second (runtime clock)
+    latency_mean_ms: float = 0.0
+    latency_p50_ms: float = 0.0
+    latency_p95_ms: float = 0.0
+    latency_max_ms: float = 0.0
+    backend: str = ""
+    stop_reason: str = ""
+    latencies_ms: list[float] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        del d["latencies_ms"]
+        return d
+
+    def line(self) -> str:
+        return (f"{self.poses} poses in {self.seconds:.1f} s ({self.fps:.1f} fps), latency "
+                f"{self.latency_mean_ms:.1f} ms mean / {self.latency_p95_ms:.1f} ms p95, "
+                f"{self.dropped_stale} stale frames dropped, {self.fused} fused, "
+                f"{self.rejected_fixes} fixes rejected")
+
+
+class _Mailbox:
+    """One slot: put replaces (and returns) the item not yet taken."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: Any = None
+        self.closed = False
+
+    def put(self, item: Any) -> Any:
+        with self._cond:
+            old, self._item = self._item, item
+            self._cond.notify()
+            return old
+
+    def get(self, timeout: float) -> Any:
+        with self._cond:
+            if self._item is None and not self.closed:
+                self._cond.wait(timeout)
+            item, self._item = self._item, None
+            return item
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+
+@contextmanager
+def _participating(clock: Clock) -> Iterator[None]:
+    part = getattr(clock, "participant", None)
+    if clock.is_virtual and part is not None:
+        with part():
+            yield
+    else:
+        yield
+
+
+def guard_deviation(q: Sequence[float], reference: Sequence[float]) -> float:
+    """Largest joint difference (rad) between the arm and the model's viewing pose."""
+    return max(abs(float(a) - float(b)) for a, b in zip(q, reference))
+
+
+class Runtime:
+    """The running pipeline over devices that are already made (not yet opened).
+
+    Args:
+        cfg: the set-up (``runtime`` section used).
+        clock: the host clock every stamp is on (``ctx.clock``).
+        model: the loaded model.
+        camera: a :class:`~youbotloc.drivers.api.Camera`.
+        sinks: pose sinks.
+        base: the base driver, needed for fusion.
+        arm: the arm driver, for the pose guard (``None``: guard off).
+        fusion: fuse with odometry (needs ``base``).
+        notifier: systemd notifier (default: from the environment).
+        on_pose: called with every published pose (raw and fused), on the publishing thread.
+        stop_event: set it to end the run cleanly.
+    """
+
+    first_frame_timeout_s = 10.0
+    grab_timeout_s = 0.25
+
+    def __init__(self, cfg: Config, clock: Clock, model: RuntimeModel, camera: Any,
+                 sinks: Sequence[Any], *, base: Any = None, arm: Any = None,
+                 fusion: bool = False, notifier: Notifier | None = None,
+                 on_pose: PoseCallback | None = None,
+                 stop_event: threading.Event | None = None) -> None:
+        self.cfg = cfg
+        self.rc = cfg.runtime
+        self.clock = clock
+        self.model = model
+        self.camera = camera
+        self.sinks = list(sinks)
+        self.base = base
+        self.arm = arm
+        self.fusion = OdomFusion(self.rc.fusion) if fusion else None
+        if fusion and base is None:
+            raise ModelError("fusion needs a base driver for odometry")
+        self.notifier = notifier if notifier is not None else Notifier()
+        self.on_pose = on_pose
+        self.stop_event = stop_event or threading.Event()
+        self.summary = RunSummary(backend=model.backend.describe())
+        self._lock = threading.Lock()
+        self._guard_ref: tuple[float, ...] | None = None
+        self._guard_ok = True
+        self._last_seq = -1
+        self._errors: list[BaseException] = []
+        self._odom_warned = False
+        self._stopping_sent = False
+
+    # -- publishing ----------------------------------------------------------------------
+    def _publish(self, pose: PoseEstimate) -> None:
+        for s in self.sinks:
+            try:
+                s.publish(pose)
+            except Exception as err:  # a broken third-party sink must not stop the loop
+                log.warning("sink %s failed: %s", type(s).__name__, err)
+        if self.on_pose is not None:
+            self.on_pose(pose)
+
+    # -- pose guard ----------------------------------------------------------------------
+    def _guard_setup(self) -> None:
+        mode = self.rc.pose_guard.mode
+        if mode == "off" or self.arm is None:
+            return
+        ref = self.model.facts.arm_viewing_pose
+        if ref is None:
+            ref = tuple(self.cfg.arm_poses["viewing"])
+            log.warning("the model does not record its arm viewing pose: checking against the "
+                        "config's 'viewing' pose")
+        self._guard_ref = ref
+        dev = self._guard_read()
+        if dev is not None and dev > self.rc.pose_guard.tolerance_rad:
+            msg = (f"the arm is {dev:.3f} rad away from the pose the model was trained at "
+                   f"(tolerance {self.rc.pose_guard.tolerance_rad}): run "
+                   "'youbotloc arm-pose go viewing' first")
+            if mode == "refuse":
+                raise SafetyError(msg)
+            log.warning("%s", msg)
+            self._guard_ok = False
+
+    def _guard_read(self) -> float | None:
+        assert self._guard_ref is not None
+        try:
+            q = self.arm.read().position_rad
+        except DeviceError as err:
+            log.warning("pose guard: cannot read the arm: %s", err)
+            return None
+        return guard_deviation(q, self._guard_ref)
+
+    def _guard_poll(self) -> None:
+        if self._guard_ref is None:
+            return
+        dev = self._guard_read()
+        if dev is None:
+            return
+        ok = dev <= self.rc.pose_guard.tolerance_rad
+        if ok != self._guard_ok:
+            if ok:
+                log.info("pose guard: the arm is back at the viewing pose")
+            else:
+                log.error("pose guard: the arm moved %.3f rad off the viewing pose%s", dev,
+                          ": poses withheld" if self.rc.pose_guard.mode == "refuse" else "")
+        self._guard_ok = ok
+
+    def _withheld(self) -> bool:
+        return not self._guard_ok and self.rc.pose_guard.mode == "refuse"
+
+    # -- odometry thread -----------------------------------------------------------------
+    def _odom_time(self, t_ns: int, clock_name: str) -> int:
+        if clock_name == self.clock.name:
+            return t_ns
+        if not self._odom_warned:
+            log.info("odometry stamps are on clock %r: using receipt time on %r", clock_name,
+                     self.clock.name)
+            self._odom_warned = True
+        return self.clock.now_ns()
+
+    def _odom_loop(self) -> None:
+        assert self.fusion is not None
+        errors_in_row = 0
+        try:
+            with _participating(self.clock):
+                rate = Rate(self.clock, self.rc.fusion.odom_rate_hz)
+                while not self.stop_event.is_set():
+                    try:
+                        sample = self.base.read()
+                        errors_in_row = 0
+                    except DeviceError as err:
+                        errors_in_row += 1
+                        if errors_in_row in (1, 10) or errors_in_row % 100 == 0:
+                            log.warning("odometry read failed (%d in a row): %s",
+                                        errors_in_row, err)
+                        rate.sleep()
+                        continue
+                    od = sample.odometry
+                    t = self._odom_time(od.t_ns, od.clock)
+                    fused = self.fusion.add_odometry(t, Pose2D(od.x, od.y, od.yaw))
+                    if fused is not None and not self._withheld():
+                        now = self.clock.now_ns()
+                        pose = PoseEstimate(t, self.clock.name, fused.pose.x, fused.pose.y,
+                                            fused.pose.yaw, fused.covariance,
+                                            max(0, now - t), "fused", -1)
+                        with self._lock:
+                            self.summary.fused += 1
+                        for s in self.sinks:
+                            pm = getattr(s, "publish_map_odom", None)
+                            if pm is not None:
+                                pm(t, fused.map_odom)
+                        self._publish(pose)
+                    rate.sleep()
+        except BaseException as err:
+            self._errors.append(err)
+            self.stop_event.set()
+
+    # -- frames --------------------------------------------------------------------------
+    def _take(self, timeout_s: float) -> tuple[Frame, int] | None:
+        frame = self.camera.latest(timeout_s, newer_than=self._last_seq)
+        if frame is None:
+            return None
+        t_recv = self.clock.now_ns()
+        if self._last_seq >= 0 and frame.seq > self._last_seq + 1:
+            self.summary.dropped_stale += frame.seq - self._last_seq - 1
+        self._last_seq = frame.seq
+        self.summary.frames_seen += 1
+        return frame, t_recv
+
+    def _grab_loop(self, mailbox: _Mailbox, free: list[np.ndarray]) -> None:
+        try:
+            while not self.stop_event.is_set():
+                got = self._take(self.grab_timeout_s)
+                if got is None:
+                    continue
+                frame, t_recv = got
+                with self._lock:
+                    buf = free.pop()
+                self.model.preprocess(frame.image, buf)
+                old = mailbox.put((frame, t_recv, buf))
+                if old is not None:
+                    with self._lock:
+                        self.summary.dropped_stale += 1
+                        free.append(old[2])
+        except BaseException as err:
+            self._errors.append(err)
+            self.stop_event.set()
+        finally:
+            mailbox.close()
+
+    def _process(self, frame: Frame, t_recv: int, buf: np.ndarray) -> PoseEstimate:
+        out = self.model.backend.infer(buf)
+        x, y, yaw = self.model.decode(out)
+        now = self.clock.now_ns()
+        t0 = frame.t_ns if frame.clock == self.clock.name else t_recv
+        f = self.rc.fusion
+        cov = (f.cnn_sigma_xy_m ** 2, 0.0, 0.0, 0.0, f.cnn_sigma_xy_m ** 2, 0.0,
+               0.0, 0.0, f.cnn_sigma_yaw_rad ** 2)
+        return PoseEstimate(t0, self.clock.name, x, y, yaw, cov, max(0, now - t0), "cnn",
+                            frame.seq)
+
+    def _handle_pose(self, pose: PoseEstimate) -> None:
+        s = self.summary
+        s.poses += 1
+        s.latencies_ms.append(pose.latency_ns / 1e6)
+        if self.fusion is not None:
+            res = self.fusion.add_fix(pose.t_ns, Pose2D(pose.x, pose.y, pose.yaw))
+            if res.outcome == "rejected":
+                s.rejected_fixes += 1
+                log.debug("fix rejected (d2 %.1f)", res.mahalanobis2)
+        if self._withheld():
+            s.guard_blocked += 1
+            return
+        if self.fusion is None or self.rc.publish_raw:
+            self._publish(pose)
+
+    # -- status --------------------------------------------------------------------------
+    def _status_text(self, window: list[float], window_s: float) -> str:
+        s = self.summary
+        fps = len(window) / window_s if window_s > 0 else 0.0
+        lat = float(np.mean(window)) if window else 0.0
+        p95 = float(np.percentile(window, 95)) if window else 0.0
+        txt = (f"{fps:.1f} fps, latency {lat:.1f} ms (p95 {p95:.1f}), "
+               f"{s.dropped_stale} stale dropped")
+        if self.fusion is not None:
+            txt += f", fusion {'on' if self.fusion.initialized else 'waiting'}, " \
+                   f"{s.rejected_fixes} fixes rejected"
+        if self._withheld():
+            txt += ", ARM OFF VIEWING POSE: poses withheld"
+        return txt
+
+    # -- main ----------------------------------------------------------------------------
+    def run(self, seconds: float | None = None) -> RunSummary:
+        """Run until ``seconds`` (runtime clock) pass or :attr:`stop_event` is set."""
+        with ExitStack() as stack:
+            self.camera.open()
+            stack.callback(self.camera.close)
+            for s in self.sinks:
+                if hasattr(s, "primary_source"):
+                    s.primary_source = "fused" if self.fusion is not None else "cnn"
+                s.open()
+                stack.callback(s.close)
+            if self.arm is not None:
+                self.arm.open()
+                stack.callback(self.arm.close)
+            if self.base is not None:
+                self.base.open()
+                stack.callback(self.base.close)
+            stack.callback(self._finish_notify)
+            with _participating(self.clock):
+                self._guard_setup()
+                self._run_loop(seconds, stack)
+        if self._errors:
+            raise self._errors[0]
+        return self._summarise()
+
+    def _finish_notify(self) -> None:
+        if not self._stopping_sent:
+            self._stopping_sent = True
+            self.notifier.stopping()
+
+    def _run_loop(self, seconds: float | None, stack: ExitStack) -> None:
+        clock, rc, s = self.clock, self.rc, self.summary
+        wall0 = time.monotonic()
+        if self.fusion is not None:
+            ot = threading.Thread(target=self._odom_loop, name="odometry", daemon=True)
+            ot.start()
+            stack.callback(ot.join, 5.0)
+            stack.callback(self.stop_event.set)  # LIFO: runs before the join
+        first = self._take(self.first_frame_timeout_s)
+        if first is None:
+            raise DeviceTimeoutError(f"the camera gave no frame in {self.first_frame_timeout_s:.0f}"
+                                     " s")
+        frame, t_recv = first
+        h, w = frame.image.shape[:2]
+        self.model.facts.check_frame(w, h)
+        fast = self.model.check_preprocessing(frame.image)
+        log.info("model %s (%s), input %dx%d from %dx%d frames, %s preprocessing",
+                 self.model.path, self.model.backend.describe(), self.model.facts.input_width,
+                 self.model.facts.input_height, w, h, "fast" if fast else "reference")
+        bufs = [self.model.preprocessor.new_buffer() for _ in range(3)]
+        t_start = clock.now_ns()
+        t_end = t_start + s_to_ns(seconds) if seconds is not None else None
+        first_pose = self._process(frame, t_recv, self.model.preprocess(frame.image, bufs[0]))
+        self._handle_pose(first_pose)
+        self.notifier.ready(status=f"running: {self.model.backend.describe()}")
+
+        overlap = rc.overlap and not clock.is_virtual
+        mailbox = _Mailbox()
+        free = list(bufs)  # grab thread takes, main loop gives back (3: one each + mailbox)
+        if overlap:
+            gt = threading.Thread(target=self._grab_loop, args=(mailbox, free), name="grab",
+                                  daemon=True)
+            gt.start()
+            stack.callback(gt.join, 5.0)
+            stack.callback(self.stop_event.set)
+
+        wd_ns = self.notifier.watchdog_interval_ns if rc.watchdog else 0
+        status_ns = s_to_ns(rc.status_interval_s)
+        guard_ns = s_to_ns(rc.pose_guard.check_interval_s)
+        stall_ns = s_to_ns(rc.stall_timeout_s)
+        now = clock.now_ns()
+        next_wd, next_status, next_guard = now, now + status_ns, now + guard_ns
+        last_frame_ns = now
+        window: list[float] = []
+        window_t0 = now
+        if wd_ns:
+            self.notifier.watchdog()
+            next_wd = now + wd_ns
+        while not self.stop_event.is_set():
+            now = clock.now_ns()
+            if t_end is not None and now >= t_end:
+                s.stop_reason = "time"
+                break
+            if overlap:
+                item = mailbox.get(self.grab_timeout_s)
+                if item is None and mailbox.closed:
+                    break
+            else:
+                got = self._take(self.grab_timeout_s)
+                item = None
+                if got is not None:
+                    item = (got[0], got[1], self.model.preprocess(got[0].image, bufs[0]))
+            now = clock.now_ns()
+            if item is not None:
+                frame, t_recv, buf = item
+                pose = self._process(frame, t_recv, buf)
+                if overlap:
+                    with self._lock:
+                        free.append(buf)
+                self._handle_pose(pose)
+                window.append(pose.latency_ns / 1e6)
+                last_frame_ns = now = clock.now_ns()
+            elif now - last_frame_ns > stall_ns:
+                raise DeviceTimeoutError(f"the camera gave no frame for {rc.stall_timeout_s:g} s")
+            if wd_ns and now >= next_wd:
+                self.notifier.watchdog()
+                next_wd = now + wd_ns
+            if now >= next_guard:
+                self._guard_poll()
+                next_guard = now + guard_ns
+            if now >= next_status:
+                txt = self._status_text(window, (now - window_t0) / 1e9)
+                self.notifier.status(txt)
+                log.info("%s", txt)
+                window, window_t0, next_status = [], now, now + status_ns
+        else:
+            s.stop_reason = s.stop_reason or "stopped"
+        self._finish_notify()
+        s.seconds = (clock.now_ns() - t_start) / 1e9
+        s.wall_seconds = time.monotonic() - wall0
+
+    def _summarise(self) -> RunSummary:
+        s = self.summary
+        lat = np.asarray(s.latencies_ms) if s.latencies_ms else np.zeros(1)
+        s.latency_mean_ms = float(lat.mean())
+        s.latency_p50_ms = float(np.percentile(lat, 50))
+        s.latency_p95_ms = float(np.percentile(lat, 95))
+        s.latency_max_ms = float(lat.max())
+        s.fps = s.poses / s.seconds if s.seconds > 0 else 0.0
+        s.camera_dropped = int(getattr(getattr(self.camera, "stats", None), "dropped", 0) or 0)
+        if self.fusion is not None:
+            s.rejected_fixes = self.fusion.rejected
+        s.sink_dropped = sum(int(getattr(k, "dropped", 0)) for k in self.sinks)
+        return s
+
+
+@contextmanager
+def stop_on_signals(stop_event: threading.Event,
+                    signums: Sequence[int] = (signal.SIGTERM, signal.SIGINT)) -> Iterator[None]:
+    """Turn SIGTERM/SIGINT into ``stop_event.set()`` for the block (main thread only).
+
+    A second SIGINT while stopping raises :class:`KeyboardInterrupt` as usual.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        if stop_event.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        log.info("%s: stopping", signal.Signals(signum).name)
+        stop_event.set()
+
+    old = {n: signal.signal(n, handler) for n in signums}
+    try:
+        yield
+    finally:
+        for n, h in old.items():
+            signal.signal(n, h)
+
+
+def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | None = None, *,
+             seconds: float | None = None, fusion: bool | None = None,
+             on_pose: PoseCallback | None = None, backend: str | None = None,
+             device: str | None = None, stop_event: threading.Event | None = None,
+             notifier: Notifier | None = None) -> RunSummary:
+    """Load the model, make the devices and sinks the config names, and run the live loop.
+
+    Args:
+        cfg: the set-up (``camera``, ``base`` and ``arm`` sections, ``sinks``, ``runtime``).
+        ctx: the device context (``youbotloc.cli.common.make_context(cfg)``).
+        model_path: the model file (default ``runtime.model``): torch or ONNX.
+        seconds: stop after this long on ``ctx.clock`` (default: until stopped).
+        fusion: fuse with odometry (default ``runtime.fusion.enabled``).
+        on_pose: called with every published pose (raw ``"cnn"`` and ``"fused"``).
+        backend: ``torch``, ``onnxruntime`` or ``auto`` (default ``runtime.backend``).
+        device: ``cpu``, ``cuda`` or ``auto`` (default ``runtime.device``).
+        stop_event: set it from another thread (or a signal handler) to stop cleanly.
+        notifier: the systemd notifier (default: from ``NOTIFY_SOCKET``).
+
+    Returns:
+        the :class:`RunSummary` (poses, drops, fps, latency).
+    """
+    rc = cfg.runtime
+    model = open_model(model_path if model_path is not None else rc.model,
+                       backend or rc.backend, device or rc.device, rc.fp16, rc.threads)
+    try:
+        use_fusion = rc.fusion.enabled if fusion is None else fusion
+        camera = registry.create("camera", cfg.camera, ctx)
+        base = registry.create("base", cfg.base, ctx) if use_fusion else None
+        arm = registry.create("arm", cfg.arm, ctx) if rc.pose_guard.mode != "off" else None
+        sinks = [registry.create("sink", s, ctx, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
+        rt = Runtime(cfg, ctx.clock, model, camera, sinks, base=base, arm=arm,
+                     fusion=use_fusion, notifier=notifier, on_pose=on_pose,
+                     stop_event=stop_event)
+        summary = rt.run(seconds)
+    finally:
+        model.close()
+    log.info("%s", summary.line())
+    return summary
