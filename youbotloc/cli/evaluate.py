@@ -1,16 +1,43 @@
-"""``youbotloc evaluate``: placeholder until its issue lands."""
+"""``youbotloc evaluate MODEL DATASET``: errors against ground truth and the lookup baseline."""
 
 from __future__ import annotations
 
 import argparse
-
-from youbotloc.errors import UsageError
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="(not built yet)")
+    p = sub.add_parser(
+        "evaluate", help="measure a model's errors on a dataset, beside a lookup baseline",
+        description="Run MODEL on DATASET's evaluation frames and report position and yaw "
+                    "errors (mean, median, std, percentiles, shares within 5 cm/2 deg and "
+                    "10 cm/5 deg) beside a nearest-neighbour lookup of the training frames. "
+                    "Writes report.json, predictions.csv and plots to --out.")
+    p.add_argument("model", help="model file (.pt)")
+    p.add_argument("dataset", help="dataset folder")
+    p.add_argument("--split", default="auto",
+                   choices=["auto", "time_block", "random", "all"],
+                   help="which frames: the validation rows of a split, or all (default: the "
+                        "model's own split on its training dataset, else all)")
+    p.add_argument("--reference", metavar="DATASET",
+                   help="with --split all: the training dataset, used as the lookup database")
+    p.add_argument("--out", metavar="DIR", help="report folder (default: MODEL.eval/)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UsageError("'evaluate' is not built yet")
+    import json
+
+    from youbotloc.model.evaluate import evaluate, format_report
+    out = Path(args.out) if args.out else Path(args.model).with_suffix(".eval")
+    ev = evaluate(args.model, args.dataset, split=args.split, reference=args.reference,
+                  out_dir=out, plots=not args.no_plots, device=args.device)
+    if args.json:
+        print(json.dumps(ev.report, indent=1, sort_keys=True))
+    else:
+        print(format_report(ev.report))
+        print(f"report: {out / 'report.json'}")
+    return 0

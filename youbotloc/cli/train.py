@@ -1,16 +1,95 @@
-"""``youbotloc train``: placeholder until its issue lands."""
+"""``youbotloc train DATASET --out MODEL``: fit the pose network (torch imported lazily)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import logging
 
+from youbotloc.cli.common import config_from_args
 from youbotloc.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``336x188`` -> (336, 188)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from err
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError("input size must be at least 16x16")
+    return w, h
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train", help="(not built yet)")
+    p = sub.add_parser(
+        "train", help="train the pose network on a dataset",
+        description="Train the pose CNN on DATASET and write the best checkpoint to MODEL "
+                    "(plus MODEL.last.pt to resume, MODEL.log.csv and MODEL.curves.png). "
+                    "Settings come from the config's train: section; options override them.")
+    p.add_argument("dataset", help="dataset folder (youbotloc dataset build)")
+    p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.pt)")
+    p.add_argument("--arch", dest="architecture", help="architecture (thesis, cnn_bn, "
+                   "efficientnet_lite0, hybrid)")
+    p.add_argument("--arch-params", metavar="JSON", help='architecture parameters, e.g. '
+                   '\'{"pool": "global"}\'')
+    p.add_argument("--input-size", type=parse_size, metavar="WxH", help="network input size")
+    p.add_argument("--yaw-encoding", choices=["degrees", "cos_sin"])
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", dest="learning_rate", type=float, help="Adam learning rate")
+    p.add_argument("--patience", type=int, help="epochs without improvement before stopping")
+    p.add_argument("--split", choices=["time_block", "random"])
+    p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
+                   help="photometric and small geometric augmentation")
+    p.add_argument("--workers", type=int, help="data loader worker processes")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--resume", action="store_true", help="continue from MODEL.last.pt")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
+    p.add_argument("--threads", type=int, default=0,
+                   help="CPU threads for torch (default: torch's choice)")
     p.set_defaults(func=run)
 
 
+def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """The ``train:`` section with command-line overrides applied (and checked)."""
+    from youbotloc.config import parse_mapping
+    cfg = config_from_args(args).train
+    over = {k: getattr(args, k) for k in ("architecture", "yaw_encoding", "epochs",
+                                          "batch_size", "learning_rate", "patience", "split",
+                                          "augment", "workers", "seed", "device")
+            if getattr(args, k, None) is not None}
+    if args.input_size:
+        over["input_width"], over["input_height"] = args.input_size
+    if args.arch_params:
+        try:
+            ap = json.loads(args.arch_params)
+        except json.JSONDecodeError as err:
+            raise UsageError(f"--arch-params: not valid JSON: {err}") from err
+        if not isinstance(ap, dict):
+            raise UsageError("--arch-params: expected a JSON object")
+        over["arch_params"] = ap
+    if not over:
+        return cfg
+    return parse_mapping(type(cfg), {**dataclasses.asdict(cfg), **over}, "command line")
+
+
 def run(args: argparse.Namespace) -> int:
-    raise UsageError("'train' is not built yet")
+    cfg = train_config(args)
+    import torch
+
+    from youbotloc.model.train import side_paths, train
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    res = train(args.dataset, args.out, cfg, resume=args.resume, overwrite=args.overwrite)
+    side = side_paths(res.model_path)
+    print(f"best epoch {res.best_epoch}: validation {res.val_pos_err_m:.3f} m, "
+          f"{res.val_yaw_err_deg:.2f} deg (loss {res.best_val_loss:.3f}); "
+          f"{res.epochs_run} epochs in {res.seconds:.0f} s"
+          f"{', stopped early' if res.stopped_early else ''}")
+    print(f"model: {res.model_path}\nlog: {side['log']}\ncurves: {side['curves']}")
+    return 0

@@ -1,0 +1,125 @@
+"""A tiny ray-cast lab for model tests: images whose content depends on the camera pose.
+
+The room is a rectangle ``[0, L] x [0, W]`` with blocky, seeded wall textures, a tiled floor and
+a plain ceiling; the camera sits at ``cam_h`` metres looking horizontally. One column is one
+ray (a 2.5-D ray caster), so a 96x54 frame takes well under a millisecond. Used when the
+simulator's renderer (``youbotloc.sim``) is not wanted or not there.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from youbotloc.dataset.format import DatasetWriter, LabelRow, random_split, time_block_split
+
+
+class Room:
+    """Seeded room: ``render(x, y, yaw_rad)`` -> BGR uint8 image."""
+
+    def __init__(self, length: float = 12.0, width: float = 3.0, height: float = 2.6,
+                 cam_h: float = 0.6, fov_deg: float = 90.0, seed: int = 0,
+                 cell_m: float = 0.25) -> None:
+        self.L, self.W, self.H, self.cam_h = length, width, height, cam_h
+        self.fov = math.radians(fov_deg)
+        self.cell = cell_m
+        rng = np.random.default_rng(seed)
+        self.walls = [(0, length), (0, width), (0, length), (0, width)]  # y=0, x=L, y=W, x=0
+        self.perim = 2 * (length + width)
+        nu = int(math.ceil(self.perim / cell_m)) + 1
+        nz = int(math.ceil(height / cell_m)) + 1
+        base = rng.integers(40, 220, size=(1, nu, 3))
+        jitter = rng.integers(-35, 36, size=(nz, nu, 3))
+        self.tex = np.clip(base + jitter, 0, 255).astype(np.uint8)
+        self.tex[0] = 60  # skirting board
+        self.floor = np.array([[150, 150, 160], [110, 115, 120]], np.uint8)
+
+    def render(self, x: float, y: float, yaw: float, width: int, height: int,
+               gain: float = 1.0, noise: float = 0.0,
+               rng: np.random.Generator | None = None) -> np.ndarray:
+        f = (width / 2) / math.tan(self.fov / 2)
+        cx, cy = (width - 1) / 2, (height - 1) / 2
+        cols = np.arange(width)
+        rel = np.arctan((cx - cols) / f)
+        a = yaw + rel
+        dx, dy = np.cos(a), np.sin(a)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = np.where(dx > 0, (self.L - x) / dx, np.where(dx < 0, -x / dx, np.inf))
+            ty = np.where(dy > 0, (self.W - y) / dy, np.where(dy < 0, -y / dy, np.inf))
+        hit_x = tx < ty  # hits an x = const wall
+        t = np.minimum(tx, ty)
+        px, py = x + t * dx, y + t * dy
+        u = np.where(hit_x, np.where(dx > 0, self.L + py, 2 * self.L + self.W + (self.W - py)),
+                     np.where(dy < 0, px, self.L + self.W + (self.L - px)))
+        dperp = np.maximum(t * np.cos(rel), 1e-3)
+        rows = np.arange(height)[:, None]
+        z = self.cam_h + (cy - rows) * dperp[None, :] / f
+        img = np.empty((height, width, 3), np.uint8)
+        wall = (z >= 0) & (z <= self.H)
+        ui = np.clip((u / self.cell).astype(np.int64), 0, self.tex.shape[1] - 1)
+        zi = np.clip((z / self.cell).astype(np.int64), 0, self.tex.shape[0] - 1)
+        img[wall] = self.tex[zi, np.broadcast_to(ui, z.shape)][wall]
+        img[(z > self.H)] = (200, 200, 195)
+        floor = z < 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = self.cam_h * f / np.maximum(rows - cy, 1e-3) / np.cos(rel)[None, :]
+        fx = x + d * np.cos(a)[None, :]
+        fy = y + d * np.sin(a)[None, :]
+        checker = ((np.floor(fx / 0.5) + np.floor(fy / 0.5)) % 2).astype(np.int64)
+        img[floor] = self.floor[checker[floor]]
+        out = img.astype(np.float32) * gain
+        if noise > 0:
+            out += (rng or np.random.default_rng()).normal(0, noise, out.shape)
+        return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def shuttle(n: int, fps: float = 5.0, seed: int = 0, length: float = 12.0,
+            width: float = 3.0, speed: float = 0.3) -> np.ndarray:
+    """(n, 4) of t_s, x, y, yaw_rad: back and forth along the room, weaving and turning."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fps
+    span = length - 1.5
+    s = (t * speed) % (2 * span)
+    going = s < span
+    x = 0.75 + np.where(going, s, 2 * span - s)
+    phase = rng.uniform(0, 2 * np.pi, size=64)
+    lap = np.minimum((t * speed // span).astype(int), 63)
+    y = width / 2 + 0.6 * np.sin(2 * np.pi * x / 4.0 + phase[lap])
+    yaw = np.where(going, 0.0, np.pi) + 0.5 * np.sin(0.35 * t + phase[lap])
+    yaw = np.remainder(yaw + np.pi, 2 * np.pi) - np.pi
+    return np.stack([t, x, y, yaw], axis=1)
+
+
+def write_dataset(root: str | Path, n: int = 300, width: int = 64, height: int = 48,
+                  fps: float = 5.0, seed: int = 0, block_s: float = 20.0, gap_s: float = 2.0,
+                  camera: dict | None = None, noise: float = 2.0, speed: float = 0.3) -> Path:
+    """A dataset folder with ``n`` ray-cast frames on a shuttle route, both splits written."""
+    root = Path(root)
+    room = Room(seed=seed)
+    traj = shuttle(n, fps, seed, speed=speed)
+    rng = np.random.default_rng(seed + 1)
+    t0 = 1_000_000_000_000
+    with DatasetWriter(root) as w:
+        for i, (ts, x, y, yaw) in enumerate(traj):
+            img = room.render(x, y, yaw, width, height, gain=float(rng.uniform(0.9, 1.1)),
+                              noise=noise, rng=rng)
+            rel = f"images/{i:06d}.png"
+            cv2.imwrite(str(root / rel), img)
+            w.add(LabelRow(rel, t0 + int(ts * 1e9), float(x), float(y),
+                           math.degrees(float(yaw)), "s0", i))
+        t_ns = t0 + (traj[:, 0] * 1e9).astype(np.int64)
+        tr, va = time_block_split(t_ns, block_s=block_s, gap_s=gap_s)
+        w.write_split("time_block", tr, va, {"block_s": block_s, "gap_s": gap_s})
+        tr, va = random_split(n, seed=seed)
+        w.write_split("random", tr, va, {"val_fraction": 0.1})
+        w.write_manifest({
+            "camera": camera or {"mode": "sim", "eye": "left", "width": width,
+                                 "height": height},
+            "image": {"width": width, "height": height},
+            "arm_viewing_pose": [2.9496, 0.65, -1.85, 3.25, 2.9234],
+            "label_source": "ground_truth", "frames": n,
+        })
+    return root

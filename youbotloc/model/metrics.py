@@ -1,0 +1,75 @@
+"""Pose error metrics and the nearest-neighbour lookup baseline (pure numpy).
+
+Position error is the Euclidean distance in metres (thesis eq. 4.2); yaw error is the absolute
+difference taken the short way round the circle, in degrees (eq. 4.3, 4.4), so 179 deg against
+-179 deg is 2 deg, not 358.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+#: (within_m, within_deg) thresholds reported as shares of frames
+THRESHOLDS = ((0.05, 2.0), (0.10, 5.0))
+THUMB_SIZE = (32, 24)
+
+
+def yaw_error_deg(pred_deg: np.ndarray, true_deg: np.ndarray) -> np.ndarray:
+    """|pred - true| the short way round, in degrees, in [0, 180]."""
+    d = np.remainder(np.asarray(pred_deg, np.float64) - np.asarray(true_deg, np.float64), 360.0)
+    return np.minimum(d, 360.0 - d)
+
+
+def position_error_m(pred_xy: np.ndarray, true_xy: np.ndarray) -> np.ndarray:
+    """Euclidean distance per row between (N, 2) arrays, metres."""
+    return np.hypot(*(np.asarray(pred_xy, np.float64) - np.asarray(true_xy, np.float64)).T)
+
+
+def summarise(pos_err_m: np.ndarray, yaw_err_deg: np.ndarray) -> dict[str, Any]:
+    """Mean, median, std and 50/90/99th percentiles of both errors, and threshold shares."""
+    p = np.asarray(pos_err_m, np.float64)
+    y = np.asarray(yaw_err_deg, np.float64)
+    out: dict[str, Any] = {"frames": int(p.size)}
+    if p.size == 0:
+        return out
+    for name, e in (("position_m", p), ("yaw_deg", y)):
+        out[name] = {"mean": float(e.mean()), "median": float(np.median(e)),
+                     "std": float(e.std()),
+                     **{f"p{q}": float(np.percentile(e, q)) for q in (50, 90, 99)}}
+    for m, d in THRESHOLDS:
+        out[f"within_{round(m * 100)}cm_{d:g}deg"] = float(np.mean((p <= m) & (y <= d)))
+    return out
+
+
+def thumbnails(rgb_u8: np.ndarray, size: tuple[int, int] = THUMB_SIZE) -> np.ndarray:
+    """(N, H, W, 3) RGB uint8 -> (N, w*h) grey thumbnails, zero-mean, unit-norm (float32)."""
+    out = np.empty((len(rgb_u8), size[0] * size[1]), np.float32)
+    for i, im in enumerate(rgb_u8):
+        g = cv2.cvtColor(np.ascontiguousarray(im), cv2.COLOR_RGB2GRAY)
+        out[i] = cv2.resize(g, size, interpolation=cv2.INTER_AREA).reshape(-1)
+    return unit_rows(out)
+
+
+def unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows centred and scaled to unit length (cosine similarity = dot product)."""
+    v = np.asarray(v, np.float32)
+    v = v - v.mean(axis=1, keepdims=True)
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return v / np.maximum(n, 1e-8)
+
+
+def nearest(db: np.ndarray, query: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Index into ``db`` of the most similar row (largest dot product) for each query row."""
+    idx = np.empty(len(query), np.int64)
+    for s in range(0, len(query), chunk):
+        idx[s:s + chunk] = np.argmax(query[s:s + chunk] @ db.T, axis=1)
+    return idx
+
+
+def lookup_baseline(db_vecs: np.ndarray, db_pose: np.ndarray, query_vecs: np.ndarray
+                    ) -> np.ndarray:
+    """Pose (N, 3: x_m, y_m, yaw_deg) of the nearest database frame for each query."""
+    return np.asarray(db_pose)[nearest(db_vecs, query_vecs)]
