@@ -69,9 +69,11 @@ def test_fit_recovers_offset_and_drift_despite_outliers() -> None:
 def test_uncertainty_covers_the_error() -> None:
     ms = scripted(outlier_every=0, noise_ns=20_000)
     m = ClockModel.fit(ms)
-    errs = [abs(m.to_local(t) - true_local(t)) for t in range(X0 + 2_500_000_000,
-                                                               X0 + 240 * 10 ** 9, 10 ** 10)]
-    assert max(errs) < 3 * m.uncertainty_ns
+    for t in range(X0 + 2_500_000_000, X0 + 240 * 10 ** 9, 10 ** 10):
+        t_local = round(true_local(t))
+        assert abs(m.to_local(t) - t_local) < 4 * m.uncertainty_at(t_local) + 2
+    assert 1_000 < m.uncertainty_ns < 4_000  # 20 us / sqrt(120)
+    assert m.asymmetry_bound_ns == m.min_delay_ns // 2
     assert m.residual_sigma_ns == pytest.approx(20_000, rel=0.25)
     assert m.uncertainty_at(X0 + 10 ** 13) > m.uncertainty_ns  # extrapolation is less certain
 

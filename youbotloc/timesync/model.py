@@ -51,9 +51,11 @@ class ClockModel:
         drift: d(remote - mono)/d(mono), dimensionless (``drift_ppm`` = drift * 1e6; positive:
             the remote clock runs fast).
         ref_mono_ns: the ``host_mono`` time the offset refers to (median of the measurements).
-        uncertainty_ns: 1-sigma error of a corrected stamp inside the measured window: the fit's
-            standard error combined with the unobservable path asymmetry (taken uniform within
-            +-half the smallest round trip).
+        uncertainty_ns: 1-sigma statistical error of a corrected stamp at ``ref_mono_ns`` (the
+            fit's standard error; see :meth:`uncertainty_at` elsewhere). It assumes the network
+            path is symmetric on average, which NTP cannot check.
+        asymmetry_bound_ns: half the smallest round trip used: the worst-case extra error if the
+            path were entirely one-sided.
         residual_sigma_ns: robust scatter of the used measurements about the fit.
         drift_sigma: standard error of ``drift``.
         n_used: measurements used in the fit.
@@ -76,6 +78,7 @@ class ClockModel:
     t_first_mono_ns: int = 0
     t_last_mono_ns: int = 0
     min_delay_ns: int = 0
+    asymmetry_bound_ns: int = 0
 
     @property
     def drift_ppm(self) -> float:
@@ -197,7 +200,6 @@ class ClockModel:
         sxx = float(np.sum((x[used] - xm) ** 2)) if nu else 0.0
         drift_sigma = math.sqrt(s2 / sxx) if fit_slope and sxx > 0 else 0.0
         min_delay = float(delay[used].min()) if nu else float(delay.min())
-        asym = min_delay / (2.0 * math.sqrt(3.0))
         se_centre = math.sqrt(s2 / max(nu, 1))
         if nu <= 1:  # a single sample: nothing but its own round trip bounds the error
             se_centre = min_delay / 2.0
@@ -207,11 +209,11 @@ class ClockModel:
         ntp = np.array([m.offset_ns for m in ms], dtype=np.float64)[used]
         model = cls(
             offset_ns=offset, drift=float(b), ref_mono_ns=x_ref,
-            uncertainty_ns=math.hypot(se_centre, asym), residual_sigma_ns=resid_sigma,
+            uncertainty_ns=se_centre, residual_sigma_ns=resid_sigma,
             drift_sigma=drift_sigma, n_used=nu, n_total=n,
             ntp_offset_ns=int(round(float(np.mean(ntp)))) if nu else 0,
             t_first_mono_ns=int(x_int[0]), t_last_mono_ns=int(x_int[-1]),
-            min_delay_ns=int(min_delay))
+            min_delay_ns=int(min_delay), asymmetry_bound_ns=int(min_delay // 2))
         if nu < n:
             log.debug("clock model: %d of %d measurements rejected as outliers", n - nu, n)
         return model
