@@ -118,6 +118,10 @@ class ClockModel:
         t = int(t_local_ns)
         return t + self.offset_ns + int(round(self.drift * (t - self.ref_mono_ns)))
 
+    def remote_minus_local_ns(self, t_local_ns: int) -> int:
+        """The fitted remote-minus-``host_mono`` offset at ``t_local_ns``."""
+        return self.to_remote(t_local_ns) - int(t_local_ns)
+
     def uncertainty_at(self, t_local_ns: int) -> float:
         """1-sigma error of a corrected stamp at ``t_local_ns``: grows with the distance from the
         measured window's centre through the drift's uncertainty."""
