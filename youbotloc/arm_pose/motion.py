@@ -193,7 +193,7 @@ def move_to(arm: ArmDriver, target: Sequence[float], safety: ArmSafetyConfig, cl
         raise SafetyError(f"timeout must be positive, got {timeout}")
     tol = safety.tolerance_rad
     goal = np.asarray(plan.target)
-    log.info("moving arm: %.2f s trajectory, peak %.3f rad/s", traj.duration_s,
+    log.debug("moving arm: %.2f s trajectory, peak %.3f rad/s", traj.duration_s,
              max(traj.peak_speed_rad_s))
     rate = Rate(clock, safety.command_rate_hz)
     frames = 0
