@@ -132,3 +132,33 @@ class FakeSntp:
         return Measurement(t1_unix_ns=t, t2_unix_ns=r, t3_unix_ns=r, t4_unix_ns=t, t_mono_ns=t,
                            realtime_minus_mono_ns=0, offset_ns=r - t, delay_ns=0, stratum=1,
                            ref_id="FAKE", server="fake")
+
+
+def recorder_config(**recorder: object) -> object:
+    """The default config with the disk thresholds off (tests run on any disk) and overrides."""
+    import dataclasses
+
+    from youbotloc.config import default_config
+    cfg = default_config()
+    opts = {"min_free_disk_mb": 0.0, "stop_free_disk_mb": 0.0, **recorder}
+    rc = dataclasses.replace(cfg.recorder, **opts)  # type: ignore[arg-type]
+    return dataclasses.replace(cfg, recorder=rc)
+
+
+def record_fake(out: object, duration_s: float | None = 5.0, *, world: FakeWorld | None = None,
+                cfg: object = None, fs: object = None, base: object = None, camera: object = None,
+                sync: bool = True, stop: object = None, drive: object = "none",
+                status: object = None) -> object:
+    """Record a session of the fake world in virtual time; returns the session folder."""
+    from youbotloc.record.clocksync import ClockLink
+    from youbotloc.record.recorder import Devices, record_session
+    from youbotloc.registry import DeviceContext
+    w = world or FakeWorld()
+    cfg = cfg or recorder_config()
+    ctx = DeviceContext(cfg, w.clock)  # type: ignore[arg-type]
+    link = ClockLink(FakeSntp(w) if sync else None, w.clock, 2.0, 4)
+    return record_session(cfg, ctx, out, duration_s, drive=drive,  # type: ignore[arg-type]
+                          status=status,  # type: ignore[arg-type]
+                          devices=Devices(base or FakeBase(w), FakeArm(w),  # type: ignore
+                                          camera or FakeCamera(w)),
+                          fs=fs, clock_link=link, stop=stop)  # type: ignore[arg-type]

@@ -1,16 +1,95 @@
-"""``youbotloc record``: placeholder until its issue lands."""
+"""``youbotloc record``: record a session (frames, odometry, joints, clock offsets, metadata)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
 
-from youbotloc.errors import UsageError
+from youbotloc.cli.common import config_from_args, make_context
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("record", help="(not built yet)")
+    p = sub.add_parser(
+        "record", help="record a session: frames, odometry, joints, clock offsets, metadata",
+        description="Run the base, arm and camera of the set-up together and write a session "
+                    "folder. Ctrl-C (SIGINT) or SIGTERM finishes cleanly within seconds; a "
+                    "killed recording still builds into a dataset.")
+    p.add_argument("--out", metavar="SESSION",
+                   help="new session folder (default: recorder.out_dir/session-UTCDATE-TIME)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="seconds to record (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--drive", default="none", metavar="PLAN",
+                   help="drive the base: none (default), route (shuttle along sim.path_length_m"
+                        "), or vel:VX,VY,WZ (m/s, m/s, rad/s)")
+    p.add_argument("--format", choices=("jpeg", "png"), help="frame format (recorder."
+                                                            "image_format)")
+    p.add_argument("--quality", type=int, metavar="Q", help="JPEG quality 1-100 (recorder."
+                                                            "jpeg_quality)")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=run)
 
 
+def _status_printer(quiet: bool) -> Any:
+    if quiet:
+        return None
+    from youbotloc.record.status import format_status
+    tty = sys.stderr.isatty()
+    last = [0.0]
+
+    def show(st: Any) -> None:
+        line = format_status(st)
+        if tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif time.monotonic() - last[0] >= 10.0:
+            last[0] = time.monotonic()
+            log.info("%s", line)
+    return show
+
+
 def run(args: argparse.Namespace) -> int:
-    raise UsageError("'record' is not built yet")
+    from youbotloc.errors import UsageError
+    from youbotloc.record.recorder import record_session
+
+    cfg = config_from_args(args)
+    rc = cfg.recorder
+    if args.format:
+        rc = dataclasses.replace(rc, image_format=args.format)
+    if args.quality is not None:
+        if not 1 <= args.quality <= 100:
+            raise UsageError("--quality must be 1..100")
+        rc = dataclasses.replace(rc, jpeg_quality=args.quality)
+    cfg = dataclasses.replace(cfg, recorder=rc)
+    out = Path(args.out) if args.out else Path(rc.out_dir) / time.strftime(
+        "session-%Y%m%d-%H%M%S", time.gmtime())
+    ctx = make_context(cfg)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        if stop.is_set():  # second Ctrl-C: give up waiting
+            raise KeyboardInterrupt
+        log.info("\n%s: finishing the session...", signal.Signals(signum).name)
+        stop.set()
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        path = record_session(cfg, ctx, out, args.duration, drive=args.drive,
+                              status=_status_printer(args.quiet), stop=stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if not args.quiet and sys.stderr.isatty():
+            print(file=sys.stderr)
+    from youbotloc.record.session import Session
+    s = Session.open(path)
+    summ = s.summary()
+    print(f"{path}: {s.state}, {summ['frames']} frames, {summ['base_samples']} base samples, "
+          f"{summ['joint_samples']} joint samples, {summ['duration_s']:.1f} s")
+    return 0 if s.state in ("finished",) else 1

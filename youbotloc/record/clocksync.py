@@ -1,15 +1,14 @@
 """The recorder's link to the remote clock: measure it, log every measurement, correct stamps.
 
 During a recording :class:`ClockLink` runs an SNTP burst (``youbotloc.timesync``) every
-``timesync.interval_s`` and appends each measurement to ``clock.jsonl`` as one JSON object
-(:meth:`youbotloc.timesync.client.Measurement.to_dict`). The live correction (``t_local_ns`` in
-``base.csv``/``joints.csv``) uses a fit of the measurements so far; ``dataset build`` refits
+``timesync.interval_s`` and appends each measurement to ``clock.jsonl`` (timesync's clock-log
+line, :func:`youbotloc.timesync.model.write_measurement`). The live correction (``t_local_ns`` in
+``base.csv``/``joints.csv``) uses a fit of the last 30 measurements; ``dataset build`` refits
 all of them with :func:`fit_clock_model`.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -21,6 +20,7 @@ import numpy as np
 from youbotloc.clock import Clock
 from youbotloc.config import Config
 from youbotloc.errors import SessionError, TimeSyncError, YoubotlocError
+from youbotloc.record.writers import DiskFullError
 from youbotloc.registry import DeviceContext
 
 log = logging.getLogger(__name__)
@@ -30,75 +30,26 @@ class LocalModel(Protocol):
     def to_local_array(self, t_remote_ns: np.ndarray) -> np.ndarray: ...
 
 
-class LinearClockModel:
-    """``remote - host_mono = a + b (t_mono - t0)``, fitted by least squares (weighted towards
-    the exchanges with the shortest round trip); a single measurement gives a pure offset.
-
-    Used when :mod:`youbotloc.timesync.model` is not available.
-    """
-
-    def __init__(self, a_ns: float, b: float, t0_ns: int) -> None:
-        self.a_ns = float(a_ns)
-        self.b = float(b)
-        self.t0_ns = int(t0_ns)
-
-    @classmethod
-    def fit(cls, ms: Sequence[Any]) -> LinearClockModel:
-        if not ms:
-            raise TimeSyncError("no clock measurements to fit")
-        t = np.array([m.t_mono_ns for m in ms], dtype=np.float64)
-        y = np.array([m.remote_minus_mono_ns for m in ms], dtype=np.float64)
-        d = np.array([max(m.delay_ns, 1) for m in ms], dtype=np.float64)
-        t0 = int(t[0])
-        if len(ms) == 1 or np.ptp(t) < 1e6:
-            w = 1.0 / d
-            return cls(float(np.sum(w * y) / np.sum(w)), 0.0, t0)
-        # reject outliers against the median, then weighted linear fit
-        med = np.median(y)
-        mad = np.median(np.abs(y - med)) * 1.4826 + 1e3
-        keep = np.abs(y - med) < 6 * mad + 0.5 * np.ptp(y)
-        x = (t[keep] - t0) / 1e9
-        w = 1.0 / d[keep]
-        A = np.stack([np.ones_like(x), x], axis=1) * np.sqrt(w)[:, None]
-        sol, *_ = np.linalg.lstsq(A, y[keep] * np.sqrt(w), rcond=None)
-        return cls(float(sol[0]), float(sol[1]) / 1e9, t0)
-
-    def offset_ns(self, t_mono_ns: float) -> float:
-        return self.a_ns + self.b * (t_mono_ns - self.t0_ns)
-
-    def to_local(self, t_remote_ns: int) -> int:
-        return int(round((t_remote_ns - self.a_ns + self.b * self.t0_ns) / (1.0 + self.b)))
-
-    def to_local_array(self, t_remote_ns: np.ndarray) -> np.ndarray:
-        t = np.asarray(t_remote_ns, dtype=np.float64)
-        return np.round((t - self.a_ns + self.b * self.t0_ns) / (1.0 + self.b)).astype(np.int64)
-
-
 def fit_clock_model(ms: Sequence[Any]) -> LocalModel:
-    """The timesync helper's ``ClockModel.fit`` when present, else :class:`LinearClockModel`."""
-    try:
-        from youbotloc.timesync.model import ClockModel  # type: ignore[import-not-found]
-    except ImportError:
-        return LinearClockModel.fit(ms)
-    return ClockModel.fit(list(ms))  # type: ignore[no-any-return]
+    """Refit the whole log with :meth:`youbotloc.timesync.model.ClockModel.fit` (robust
+    offset + drift)."""
+    from youbotloc.timesync.model import ClockModel
+    return ClockModel.fit(list(ms))
 
 
 def write_measurement(f: Any, m: Any) -> None:
-    """Append one measurement as a JSON line to the text file ``f``."""
-    f.write(json.dumps(m.to_dict(), sort_keys=True, separators=(",", ":")) + "\n")
+    """Append one measurement to ``clock.jsonl`` (timesync's clock-log line format)."""
+    from youbotloc.timesync.model import write_measurement as _write
+    _write(f, m)
 
 
 def read_measurements(path: str | Path) -> list[Any]:
-    """The measurements in a ``clock.jsonl``, tolerating a torn last line."""
-    from youbotloc.record.session import read_jsonl
-    from youbotloc.timesync.client import Measurement
-    out = []
-    for i, obj in enumerate(read_jsonl(Path(path))):
-        try:
-            out.append(Measurement.from_dict(obj))
-        except TimeSyncError as err:
-            raise SessionError(f"{path}: measurement {i + 1}: {err}") from err
-    return out
+    """The measurements in a ``clock.jsonl`` (a torn last line is skipped)."""
+    from youbotloc.timesync.model import read_measurements as _read
+    try:
+        return _read(path)
+    except TimeSyncError as err:
+        raise SessionError(f"{path}: {err}") from err
 
 
 class ClockLink:
@@ -119,12 +70,14 @@ class ClockLink:
         self.interval_s = interval_s
         self.burst = burst
         self.measurements: list[Any] = []
-        self._model: LinearClockModel | None = None
+        self._model: Any = None
+        self._last_offset_ns: int | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sink: Any = None
         self._event: Callable[..., None] = lambda kind, msg, **kw: None
+        self._on_full: Callable[[], None] | None = None
         self.failures = 0
 
     @classmethod
@@ -134,10 +87,13 @@ class ClockLink:
         client = make_client(cfg.timesync, ctx)
         return cls(client, ctx.clock, cfg.timesync.interval_s, cfg.timesync.burst)
 
-    def attach(self, sink: Any, event: Callable[..., None]) -> None:
-        """Where measurements go (a :class:`JsonlAppender`) and how events are noted."""
+    def attach(self, sink: Any, event: Callable[..., None],
+               on_disk_full: Callable[[], None] | None = None) -> None:
+        """Where measurements go (a :class:`JsonlAppender`), how events are noted, and what
+        to do when the disk is full."""
         self._sink = sink
         self._event = event
+        self._on_full = on_disk_full
 
     @property
     def identity(self) -> bool:
@@ -148,9 +104,9 @@ class ClockLink:
     def offset_ms(self) -> float | None:
         """Latest fitted remote-minus-local offset (ms); ``None`` before a measurement."""
         with self._lock:
-            if self._model is None:
+            if self._last_offset_ns is None:
                 return 0.0 if self.client is None else None
-            return self._model.offset_ns(self.clock.now_ns()) / 1e6
+            return self._last_offset_ns / 1e6
 
     def to_local(self, t_remote_ns: int) -> int:
         """A remote stamp on the host clock with the model so far; -1 before a measurement."""
@@ -168,11 +124,20 @@ class ClockLink:
                 self._event("timesync", f"clock measurement failed ({self.failures}x): {err}")
             return
         if self._sink is not None:
-            write_measurement(self._sink.text_writer(), m)
+            try:
+                write_measurement(self._sink.text_writer(), m)
+            except DiskFullError:
+                if self._on_full is not None:
+                    self._on_full()
+                return
         with self._lock:
             self.measurements.append(m)
             recent = self.measurements[-30:]
-            self._model = LinearClockModel.fit(recent)
+            self._last_offset_ns = int(m.remote_minus_mono_ns)
+            try:
+                self._model = fit_clock_model(recent)
+            except TimeSyncError as err:
+                log.debug("live clock fit failed: %s", err)
 
     def _loop(self) -> None:
         ctx = self.clock.participant() if self.clock.is_virtual else None

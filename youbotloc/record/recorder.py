@@ -56,6 +56,9 @@ from youbotloc.types import BaseSample, Frame, JointState
 
 log = logging.getLogger(__name__)
 
+RESERVE_FILE = ".reserve"
+RESERVE_BYTES = 256 * 1024
+
 StatusCallback = Callable[[RecordStatus], None]
 
 #: (duration_s, vx m/s, vy m/s, wz rad/s): one leg of a driven route.
@@ -216,6 +219,8 @@ class Recorder:
             raise SessionError(f"{self.out}: only {free / 2**20:.0f} MB free, the recorder "
                                f"needs recorder.min_free_disk_mb = {self.rc.min_free_disk_mb:g}")
         (self.out / fmt.FRAMES_DIR).mkdir()
+        # space held back so the final session.json can be written on a full disk
+        self.fs.write_file(self.out / RESERVE_FILE, b"\0" * RESERVE_BYTES)
         (self.out / fmt.MARKER_FILE).write_text(
             f"recording since host_mono {self.clock.now_ns()} pid {os.getpid()}\n")
 
@@ -506,7 +511,8 @@ class Recorder:
                     opened.append(d)
             self._open_files(with_gt=dev.base is not None)
             self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
-            self.link.attach(self._app["clock"], self.event)
+            self.link.attach(self._app["clock"], self.event,
+                             lambda: self.request_stop("disk_full"))
             self.meta = self._start_meta(dev)
             write_json_atomic(self.out / fmt.META_FILE, self.meta, self.fs)
             self._t0 = self.clock.now_ns()
@@ -615,6 +621,7 @@ class Recorder:
                 self.meta["arm"]["q_at"] = "median"
         for a in self._app.values():
             a.close()
+        self.fs.remove(self.out / RESERVE_FILE)
         if not self.meta:
             return
         self.meta.update(state=state, stop_reason=reason, counts=counts,

@@ -50,6 +50,13 @@ class FileSystem:
             f.write(data)
         os.replace(tmp, path)
 
+    def remove(self, path: Path) -> None:
+        """Delete ``path`` (missing is fine)."""
+        try:
+            os.unlink(path)
+        except FileNotFoundError:
+            pass
+
     def free_bytes(self, path: Path) -> int:
         """Free space for an unprivileged user on the filesystem holding ``path``."""
         return int(shutil.disk_usage(path).free)

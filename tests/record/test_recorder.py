@@ -1,0 +1,190 @@
+"""The recorder: crash safety (SIGKILL, SIGTERM), a full disk, device errors, driving."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.fakes.fs import FillingFileSystem
+from tests.fakes.record_world import FakeBase, FakeWorld, record_fake, recorder_config
+from youbotloc.errors import SessionError, UsageError
+from youbotloc.record import session as fmt
+from youbotloc.record.recorder import parse_drive, shuttle_route
+from youbotloc.record.session import Session
+from youbotloc.record.status import format_status
+
+REPO = Path(__file__).resolve().parents[2]
+
+CHILD = textwrap.dedent("""
+    import signal, sys, threading
+    sys.path.insert(0, {repo!r})
+    from tests.fakes.record_world import record_fake
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    record_fake({out!r}, None, stop=stop)
+    print("clean exit", flush=True)
+""")
+
+
+def _start_child(out: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-c", CHILD.format(repo=str(REPO), out=str(out))],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_frames(out: Path, n: int, proc: subprocess.Popen[str], timeout_s: float = 20) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        f = out / fmt.FRAMES_FILE
+        if f.exists() and f.read_bytes().count(b"\n") > n:
+            return
+        time.sleep(0.05)
+    raise AssertionError("the child recorded too few frames in time")
+
+
+def test_sigkill_mid_write_leaves_a_session_that_builds(tmp_path) -> None:
+    from youbotloc.dataset.build import build_dataset
+    out = tmp_path / "killed"
+    proc = _start_child(out)
+    try:
+        _wait_frames(out, 150, proc)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    s = Session.open(out)
+    assert not s.finished and s.state == "unfinished"
+    assert (out / fmt.MARKER_FILE).exists()
+    n = s.frames["t_ns"].size
+    assert n >= 150
+    # every listed frame is complete; at most the in-flight ones are missing
+    listed = (out / fmt.FRAMES_FILE).read_bytes().count(b"\n") - 1
+    assert listed - n <= 1
+    # what was lost is at most the last second: the base log reaches the last frame's time
+    assert s.ground_truth is not None
+    assert s.ground_truth["t_ns"][-1] >= s.frames["t_ns"][-1] - 1_000_000_000
+    summary = build_dataset([out], tmp_path / "ds", label_source="ground_truth")
+    assert summary.unfinished == ["killed"]
+    assert summary.kept >= n - 2  # the last frame(s) may lie past the last label sample
+    # and the next recording notices the unfinished one
+    import logging
+    records: list[logging.LogRecord] = []
+    h = logging.Handler()
+    h.emit = records.append  # type: ignore[method-assign]
+    logging.getLogger("youbotloc.record.recorder").addHandler(h)
+    try:
+        record_fake(tmp_path / "next", 0.2)
+    finally:
+        logging.getLogger("youbotloc.record.recorder").removeHandler(h)
+    assert any("unfinished" in r.getMessage() for r in records)
+
+
+def test_sigterm_finishes_cleanly_within_seconds(tmp_path) -> None:
+    out = tmp_path / "termed"
+    proc = _start_child(out)
+    _wait_frames(out, 30, proc)
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=15)
+    assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == 0, stderr
+    assert "clean exit" in stdout
+    s = Session.open(out)
+    assert s.finished and s.state == "finished"
+    assert s.meta["stop_reason"] == "stopped"
+    assert s.meta["counts"]["frames"] == s.frames["t_ns"].size
+
+
+def test_enospc_stops_cleanly_and_keeps_what_was_written(tmp_path) -> None:
+    """The disk fills while the free-space probe still says there is room (stale probe):
+    the writers hit ENOSPC through the fake filesystem boundary (tests/fakes/fs.py)."""
+    fs = FillingFileSystem(budget=600_000, report_free=10**12)
+    out = record_fake(tmp_path / "full", 60.0, fs=fs)
+    assert fs.enospc >= 1
+    s = Session.open(out)
+    assert s.finished and s.state == "disk_full"
+    assert s.meta["stop_reason"] == "disk_full"
+    n = s.frames["t_ns"].size
+    assert 10 < n < 1800
+    assert not list((out / "frames").glob("*.tmp"))
+    # everything listed is readable and builds
+    from youbotloc.dataset.build import build_dataset
+    assert build_dataset([out], tmp_path / "ds").kept >= n - 2
+
+
+def test_low_free_disk_stops_before_the_disk_is_full(tmp_path) -> None:
+    cfg = recorder_config(stop_free_disk_mb=1.0)
+    fs = FillingFileSystem(budget=1_600_000)  # the probe reports the real budget left
+    out = record_fake(tmp_path / "low", 60.0, fs=fs, cfg=cfg)
+    s = Session.open(out)
+    assert s.state == "disk_full"
+    assert fs.enospc == 0  # stopped by the probe, before any write failed
+    assert any(e["kind"] == "disk_full" for e in s.events())
+
+
+def test_refuses_to_start_on_a_full_disk(tmp_path) -> None:
+    cfg = recorder_config(min_free_disk_mb=500.0)
+    with pytest.raises(SessionError, match="min_free_disk_mb"):
+        record_fake(tmp_path / "s", 1.0, cfg=cfg, fs=FillingFileSystem(budget=10_000_000))
+    assert not (tmp_path / "s").exists()
+
+
+def test_base_read_failures_are_logged_and_retried(tmp_path) -> None:
+    w = FakeWorld()
+    out = record_fake(tmp_path / "s", 3.0, world=w, base=FakeBase(w, fail_every=50))
+    s = Session.open(out)
+    assert s.finished
+    errors = [e for e in s.events() if e["kind"] == "error"]
+    assert errors and "no reply" in errors[0]["message"]
+    assert any(e["kind"] == "reconnect" for e in s.events())
+    assert s.base["t_ns"].size > 250
+
+
+def test_status_callback_reports(tmp_path) -> None:
+    seen = []
+    record_fake(tmp_path / "s", 3.0, status=seen.append)
+    assert len(seen) >= 2
+    st = seen[-1]
+    assert st.fps == pytest.approx(30.0, abs=1.5)
+    assert st.offset_ms == pytest.approx(350.0, abs=0.5)
+    assert st.frames >= 60 and st.rec_dropped == 0
+    line = format_status(st)
+    assert "fps" in line and "+350.0" in line and "free" in line
+
+
+def test_drive_sends_velocity_commands(tmp_path) -> None:
+    w = FakeWorld()
+    base = FakeBase(w)
+    record_fake(tmp_path / "s", 2.0, world=w, base=base, drive="vel:0.2,0,0.1")
+    assert len(base.commands) >= 15
+    assert base.commands[0] == (0.2, 0.0, 0.1)
+
+
+def test_parse_drive() -> None:
+    from youbotloc.config import default_config
+    cfg = default_config()
+    assert parse_drive("none", cfg) is None
+    legs = parse_drive("route", cfg)
+    assert legs == shuttle_route(cfg.sim.path_length_m, cfg.sim.speed_m_s,
+                                 cfg.sim.yaw_rate_rad_s)
+    assert legs[1][0] * legs[1][3] == pytest.approx(np.pi)
+    with pytest.raises(UsageError):
+        parse_drive("fly", cfg)
+    with pytest.raises(UsageError):
+        parse_drive("vel:1,2", cfg)
+
+
+def test_camera_drops_are_counted_per_frame(tmp_path) -> None:
+    from tests.fakes.record_world import FakeCamera
+    w = FakeWorld()
+    out = record_fake(tmp_path / "s", 2.0, world=w, camera=FakeCamera(w, drop_every=10))
+    fr = Session.open(out).frames
+    assert fr["cam_dropped"][-1] >= 5
+    assert np.all(np.diff(fr["cam_dropped"]) >= 0)
+    assert np.all(fr["rec_dropped"] == 0)

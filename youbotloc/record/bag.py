@@ -1,0 +1,468 @@
+"""Sessions to and from ROS bags (``rosbags``: no ROS installation needed).
+
+Export (:func:`export_session`) writes a ROS 2 bag with MCAP storage and standard messages:
+
+=================  ===================================  ====================================
+topic              type                                 stamp (header and bag time)
+=================  ===================================  ====================================
+/camera/image/compressed  sensor_msgs/msg/CompressedImage  frame capture time (host_mono)
+  (or /camera/image        sensor_msgs/msg/Image, ``raw``)
+/odom              nav_msgs/msg/Odometry                corrected local time of the read
+/joint_states      sensor_msgs/msg/JointState           corrected local time
+/ground_truth      nav_msgs/msg/Odometry (if recorded)  its stamp on host_mono
+=================  ===================================  ====================================
+
+``--out FILE.mcap`` gives one MCAP file (``ros2 bag info FILE.mcap``, Foxglove); any other name a
+rosbag2 folder (``metadata.yaml`` + ``.mcap``).
+
+Import (:func:`import_bag`) reads a ROS 1 ``.bag`` or a ROS 2 bag (folder, ``.mcap``, ``.db3``)
+with an image topic and an odometry topic (and optionally a label topic) into a session folder,
+every stamp on the bag's header clock (named ``bag``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from youbotloc import __version__
+from youbotloc.errors import SessionError
+from youbotloc.record import session as fmt
+from youbotloc.record.session import Session
+from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
+from youbotloc.types import ARM_JOINTS
+
+log = logging.getLogger(__name__)
+
+IMAGE_TOPIC = "/camera/image/compressed"
+RAW_IMAGE_TOPIC = "/camera/image"
+ODOM_TOPIC = "/odom"
+JOINTS_TOPIC = "/joint_states"
+GROUND_TRUTH_TOPIC = "/ground_truth"
+BAG_CLOCK = "bag"
+
+
+def _typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _stamp(ts: Any, t_ns: int) -> Any:
+    return ts.types["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000),
+                                                   nanosec=int(t_ns % 1_000_000_000))
+
+
+def _header(ts: Any, t_ns: int, frame_id: str) -> Any:
+    return ts.types["std_msgs/msg/Header"](stamp=_stamp(ts, t_ns), frame_id=frame_id)
+
+
+def _odometry_msg(ts: Any, t_ns: int, frame_id: str, child: str, x: float, y: float,
+                  yaw: float, vx: float = 0.0, vy: float = 0.0, wz: float = 0.0) -> Any:
+    T = ts.types
+    cov = np.zeros(36, dtype=np.float64)
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                      w=math.cos(yaw / 2)))
+    twist = T["geometry_msgs/msg/Twist"](
+        linear=T["geometry_msgs/msg/Vector3"](x=float(vx), y=float(vy), z=0.0),
+        angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(wz)))
+    return T["nav_msgs/msg/Odometry"](
+        header=_header(ts, t_ns, frame_id), child_frame_id=child,
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()))
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    out: Path
+    messages: dict[str, int]
+
+
+def _local_times(sess: Session, t: np.ndarray, clock: str, t_local: np.ndarray | None
+                 ) -> np.ndarray:
+    fclock = str(sess.frames["clock"][0]) if sess.frames["clock"].size else "host_mono"
+    if clock == fclock or t.size == 0:
+        return t
+    model = sess.clock_model()
+    if model is not None:
+        return np.asarray(model.to_local_array(t), dtype=np.int64)
+    if t_local is not None and np.all(t_local >= 0):
+        return t_local
+    log.warning("%s: no clock measurements; %s stamps exported uncorrected", sess.path, clock)
+    return t
+
+
+def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
+                   overwrite: bool = False) -> ExportSummary:
+    """Write a session as a ROS 2 bag with MCAP storage.
+
+    Args:
+        session: the session folder.
+        out: ``FILE.mcap`` (one file) or a folder name (a rosbag2 bag).
+        raw: ``sensor_msgs/Image`` (bgr8, decoded) instead of ``CompressedImage``.
+        overwrite: replace an existing ``out``.
+    """
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+
+    sess = Session.open(session)
+    out = Path(out)
+    if out.exists():
+        if not overwrite:
+            raise SessionError(f"{out}: already exists (choose another --out or --overwrite)")
+        shutil.rmtree(out) if out.is_dir() else out.unlink()
+    if not sess.finished:
+        log.warning("session %s is unfinished; exporting what was written", sess.path)
+    ts = _typestore()
+    single = out.suffix == ".mcap"
+    bagdir = Path(tempfile.mkdtemp(prefix=".export-", dir=out.parent or ".")) / "bag" \
+        if single else out
+    counts: dict[str, int] = {}
+    events: list[tuple[int, int, str, int]] = []  # (t, order, kind, row)
+    fr = sess.frames
+    for i, t in enumerate(fr["t_ns"]):
+        events.append((int(t), 0, "image", i))
+    b = sess.base
+    tb = _local_times(sess, b["t_ns"], str(b["clock"][0]) if b["clock"].size else "",
+                      b["t_local_ns"])
+    for i, t in enumerate(tb):
+        events.append((int(t), 1, "odom", i))
+    j = sess.joints
+    tj = _local_times(sess, j["t_ns"], str(j["clock"][0]) if j["clock"].size else "",
+                      j["t_local_ns"])
+    for i, t in enumerate(tj):
+        events.append((int(t), 2, "joints", i))
+    g = sess.ground_truth
+    tg = np.zeros(0, np.int64)
+    if g is not None:
+        tg = _local_times(sess, g["t_ns"], str(g["clock"][0]) if g["clock"].size else "", None)
+        for i, t in enumerate(tg):
+            events.append((int(t), 3, "gt", i))
+    events.sort()
+    T = ts.types
+    try:
+        with Writer(bagdir, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+            img_type = "sensor_msgs/msg/Image" if raw else "sensor_msgs/msg/CompressedImage"
+            conns = {
+                "image": w.add_connection(RAW_IMAGE_TOPIC if raw else IMAGE_TOPIC, img_type,
+                                          typestore=ts),
+                "odom": w.add_connection(ODOM_TOPIC, "nav_msgs/msg/Odometry", typestore=ts),
+                "joints": w.add_connection(JOINTS_TOPIC, "sensor_msgs/msg/JointState",
+                                           typestore=ts),
+            }
+            if g is not None:
+                conns["gt"] = w.add_connection(GROUND_TRUTH_TOPIC, "nav_msgs/msg/Odometry",
+                                               typestore=ts)
+            for t, _, kind, i in events:
+                if kind == "image":
+                    path = sess.frame_path(i)
+                    data = path.read_bytes()
+                    if raw:
+                        import cv2
+                        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                        if img is None:
+                            raise SessionError(f"{path}: cannot decode image")
+                        h, wd = img.shape[:2]
+                        msg = T["sensor_msgs/msg/Image"](
+                            header=_header(ts, t, "camera_optical_frame"), height=h, width=wd,
+                            encoding="bgr8", is_bigendian=0, step=wd * 3,
+                            data=np.ascontiguousarray(img).reshape(-1))
+                        mtype = "sensor_msgs/msg/Image"
+                    else:
+                        msg = T["sensor_msgs/msg/CompressedImage"](
+                            header=_header(ts, t, "camera_optical_frame"),
+                            format="png" if path.suffix == ".png" else "jpeg",
+                            data=np.frombuffer(data, dtype=np.uint8))
+                        mtype = "sensor_msgs/msg/CompressedImage"
+                elif kind == "odom":
+                    msg = _odometry_msg(ts, t, "odom", "base_footprint", b["x"][i], b["y"][i],
+                                        b["yaw"][i], b["vx"][i], b["vy"][i], b["wz"][i])
+                    mtype = "nav_msgs/msg/Odometry"
+                elif kind == "joints":
+                    msg = T["sensor_msgs/msg/JointState"](
+                        header=_header(ts, t, ""), name=list(ARM_JOINTS),
+                        position=np.array([j[f"q{k}"][i] for k in range(1, 6)]),
+                        velocity=np.array([j[f"v{k}"][i] for k in range(1, 6)]),
+                        effort=np.zeros(0))
+                    mtype = "sensor_msgs/msg/JointState"
+                else:
+                    assert g is not None
+                    msg = _odometry_msg(ts, t, "world", "base_footprint", g["x"][i], g["y"][i],
+                                        g["yaw"][i])
+                    mtype = "nav_msgs/msg/Odometry"
+                w.write(conns[kind], t, ts.serialize_cdr(msg, mtype))
+                counts[kind] = counts.get(kind, 0) + 1
+        if single:
+            mcaps = sorted(bagdir.glob("*.mcap"))
+            if len(mcaps) != 1:
+                raise SessionError(f"{bagdir}: expected one .mcap file, found {len(mcaps)}")
+            os.replace(mcaps[0], out)
+    finally:
+        if single:
+            shutil.rmtree(bagdir.parent, ignore_errors=True)
+    return ExportSummary(out, counts)
+
+
+# -- reading ---------------------------------------------------------------------------------
+def iter_messages(path: str | Path,
+                  topics: Sequence[str]) -> Iterator[tuple[int, str, Any, str]]:
+    """``(bag time ns, topic, message, msgtype)`` for ``topics`` of a ROS 1 or ROS 2 bag, in time
+    order. A bare ``.mcap`` file is read as a one-file rosbag2 bag."""
+    from rosbags.highlevel import AnyReader
+    with _readable(path) as p:
+        try:
+            reader = AnyReader([p], default_typestore=_typestore())
+            reader.open()
+        except Exception as err:
+            raise SessionError(f"{path}: cannot read bag: {err}") from err
+        try:
+            known = {c.topic: c.msgtype for c in reader.connections}
+            missing = [t for t in topics if t not in known]
+            if missing:
+                listing = ", ".join(f"{t} ({m})" for t, m in sorted(known.items()))
+                raise SessionError(f"{path}: no topic {', '.join(missing)} (topics: {listing})")
+            conns = [c for c in reader.connections if c.topic in topics]
+            for conn, t_ns, raw in reader.messages(connections=conns):
+                yield int(t_ns), conn.topic, reader.deserialize(raw, conn.msgtype), conn.msgtype
+        finally:
+            reader.close()
+
+
+@contextlib.contextmanager
+def _readable(path: str | Path) -> Iterator[Path]:
+    """A path rosbags' AnyReader opens: a bare ``.mcap`` file gets a temporary bag folder."""
+    p = Path(path)
+    if not p.exists():
+        raise SessionError(f"{p}: no such bag")
+    if not (p.is_file() and p.suffix in (".mcap", ".db3")):
+        yield p
+        return
+    tmp = Path(tempfile.mkdtemp(prefix=".bagread-"))
+    try:
+        os.symlink(p.resolve(), tmp / p.name)
+        _write_min_metadata(tmp, p)
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_min_metadata(folder: Path, file: Path) -> None:
+    """A ``metadata.yaml`` so rosbags opens a bare MCAP/SQLite file as a bag, from the file's
+    own summary (MCAP) - rosbags needs topic list and counts."""
+    if file.suffix != ".mcap":
+        raise SessionError(f"{file}: open a .db3 bag through its folder (with metadata.yaml)")
+    from mcap.reader import make_reader
+    with open(file, "rb") as f:
+        r = make_reader(f)
+        summ = r.get_summary()
+        if summ is None:
+            raise SessionError(f"{file}: MCAP file has no summary section")
+        counts = summ.statistics.channel_message_counts if summ.statistics else {}
+        start = summ.statistics.message_start_time if summ.statistics else 0
+        end = summ.statistics.message_end_time if summ.statistics else 0
+        topics = []
+        for cid, ch in summ.channels.items():
+            schema = summ.schemas.get(ch.schema_id)
+            topics.append({"topic_metadata": {
+                "name": ch.topic, "type": schema.name if schema else "",
+                "serialization_format": ch.message_encoding or "cdr",
+                "offered_qos_profiles": ""}, "message_count": int(counts.get(cid, 0))})
+    meta = {"rosbag2_bagfile_information": {
+        "version": 8, "storage_identifier": "mcap", "relative_file_paths": [file.name],
+        "duration": {"nanoseconds": int(end - start)},
+        "starting_time": {"nanoseconds_since_epoch": int(start)},
+        "message_count": int(sum(counts.values())), "topics_with_message_count": topics,
+        "compression_format": "", "compression_mode": "", "files": [
+            {"path": file.name, "starting_time": {"nanoseconds_since_epoch": int(start)},
+             "duration": {"nanoseconds": int(end - start)},
+             "message_count": int(sum(counts.values()))}],
+        "custom_data": {}, "ros_distro": "humble"}}
+    import yaml
+    (folder / "metadata.yaml").write_text(yaml.safe_dump(meta))
+
+
+def _msg_stamp(msg: Any) -> int:
+    h = getattr(msg, "header", None)
+    if h is None:
+        return 0
+    s = h.stamp
+    return int(s.sec) * 1_000_000_000 + int(getattr(s, "nanosec", getattr(s, "nsec", 0)))
+
+
+def pose_of(msg: Any, msgtype: str) -> tuple[int, float, float, float] | None:
+    """``(header stamp ns, x, y, yaw)`` of a pose-carrying message, else ``None``."""
+    name = msgtype.split("/")[-1]
+    if name == "Odometry" or name == "PoseWithCovarianceStamped":
+        pose = msg.pose.pose
+    elif name == "PoseStamped":
+        pose = msg.pose
+    elif name == "TransformStamped":
+        tr = msg.transform
+        q = tr.rotation
+        return (_msg_stamp(msg), float(tr.translation.x), float(tr.translation.y),
+                _yaw(q.x, q.y, q.z, q.w))
+    else:
+        return None
+    q = pose.orientation
+    return _msg_stamp(msg), float(pose.position.x), float(pose.position.y), \
+        _yaw(q.x, q.y, q.z, q.w)
+
+
+def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+def _image_bytes(msg: Any, msgtype: str) -> tuple[bytes, str, int, int]:
+    """Encoded image bytes, extension, width, height of an image message."""
+    import cv2
+    if msgtype.endswith("CompressedImage"):
+        data = bytes(msg.data)
+        fmt_ = str(msg.format).lower()
+        ext = "png" if "png" in fmt_ else "jpg"
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise SessionError(f"compressed image ({msg.format}) cannot be decoded")
+        if "jpeg" in fmt_ or "jpg" in fmt_ or "png" in fmt_:
+            if "rgb" in fmt_ and "bgr" not in fmt_:  # e.g. "rgb8; jpeg compressed bgr8"
+                pass
+            return data, ext, img.shape[1], img.shape[0]
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        return buf.tobytes(), "jpg", img.shape[1], img.shape[0]
+    h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).lower()
+    buf = np.asarray(msg.data, dtype=np.uint8)
+    chans = {"bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4, "mono8": 1}
+    if enc not in chans:
+        raise SessionError(f"image encoding {msg.encoding!r} not supported (bgr8, rgb8, bgra8, "
+                           "rgba8, mono8)")
+    c = chans[enc]
+    step = int(msg.step) or w * c
+    img = buf.reshape(h, step)[:, : w * c].reshape(h, w, c)
+    conv = {"rgb8": cv2.COLOR_RGB2BGR, "bgra8": cv2.COLOR_BGRA2BGR,
+            "rgba8": cv2.COLOR_RGBA2BGR, "mono8": cv2.COLOR_GRAY2BGR}.get(enc)
+    if conv is not None:
+        img = cv2.cvtColor(img, conv)
+    ok, out = cv2.imencode(".jpg", np.ascontiguousarray(img), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    return out.tobytes(), "jpg", w, h
+
+
+@dataclass(frozen=True)
+class ImportSummary:
+    out: Path
+    frames: int
+    odometry: int
+    labels: int
+
+
+def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic: str,
+               label_topic: str | None = None,
+               arm_q: Sequence[float] | None = None,
+               camera_mount: dict[str, Any] | None = None) -> ImportSummary:
+    """Convert a bag into a session folder (stamps on the bag's header clock, named ``bag``).
+
+    Args:
+        bag: ROS 1 ``.bag``, ROS 2 bag folder, or ``.mcap`` file.
+        out: the new session folder (refused if it exists and is not empty).
+        image_topic: ``sensor_msgs/Image`` or ``CompressedImage``.
+        odom_topic: ``nav_msgs/Odometry`` (or a pose topic): becomes ``base.csv``.
+        label_topic: a pose topic (ZED visual odometry, motion capture): ``ground_truth.csv``.
+        arm_q: the arm pose during the recording (rad), for moving labels to the camera.
+        camera_mount: ``{"xyz": [...], "rpy": [...]}`` of the camera on the gripper.
+    """
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise SessionError(f"{out}: already exists; refusing to overwrite a session")
+    topics = [image_topic, odom_topic] + ([label_topic] if label_topic else [])
+    if len(set(topics)) != len(topics):
+        raise SessionError("image, odometry and label topics must differ")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / fmt.FRAMES_DIR).mkdir()
+    (out / fmt.MARKER_FILE).write_text(f"importing {bag}\n")
+    fs = FileSystem()
+    frames = CsvAppender(fs, out / fmt.FRAMES_FILE, fmt.FRAME_COLUMNS)
+    base = CsvAppender(fs, out / fmt.BASE_FILE, fmt.BASE_COLUMNS)
+    CsvAppender(fs, out / fmt.JOINTS_FILE, fmt.JOINT_COLUMNS).close()
+    gt = CsvAppender(fs, out / fmt.GROUND_TRUTH_FILE, fmt.GROUND_TRUTH_COLUMNS) \
+        if label_topic else None
+    events = JsonlAppender(fs, out / fmt.EVENTS_FILE)
+    n_img = n_odo = n_lab = 0
+    size: tuple[int, int] | None = None
+    t_first = t_last = None
+    meta: dict[str, Any] = {
+        "format": fmt.FORMAT, "version": fmt.VERSION, "name": out.name, "state": "importing",
+        "source": {"bag": str(Path(bag).resolve()), "image_topic": image_topic,
+                   "odom_topic": odom_topic, "label_topic": label_topic},
+        "software": {"youbotloc": __version__},
+        "arm": {"q": None if arm_q is None else [float(v) for v in arm_q],
+                "q_at": "given at import"},
+        "camera_mount": camera_mount or {"xyz": [0.0, 0.0, 0.10], "rpy": [0.0, 0.0, 0.0]},
+    }
+    try:
+        for t_bag, topic, msg, mtype in iter_messages(bag, topics):
+            stamp = _msg_stamp(msg) or t_bag
+            t_first = stamp if t_first is None else min(t_first, stamp)
+            t_last = stamp if t_last is None else max(t_last, stamp)
+            if topic == image_topic:
+                if not mtype.endswith("Image"):
+                    raise SessionError(f"{bag}: {image_topic} is {mtype}, not an image")
+                data, ext, w, h = _image_bytes(msg, mtype)
+                size = size or (w, h)
+                name = f"{fmt.FRAMES_DIR}/{n_img:06d}.{ext}"
+                fs.write_file(out / name, data)
+                frames.write([name, stamp, BAG_CLOCK, n_img, "bag", 0, n_img + 1, 0, 0, 0, w, h])
+                n_img += 1
+                continue
+            p = pose_of(msg, mtype)
+            if p is None:
+                raise SessionError(f"{bag}: {mtype} is not a pose message")
+            _, x, y, yaw = p
+            if gt is not None and topic == label_topic:
+                gt.write([stamp, BAG_CLOCK, f"{x:.9g}", f"{y:.9g}", f"{yaw:.9g}"])
+                n_lab += 1
+            else:
+                tw = getattr(getattr(msg, "twist", None), "twist", None)
+                vx = float(tw.linear.x) if tw is not None else 0.0
+                vy = float(tw.linear.y) if tw is not None else 0.0
+                wz = float(tw.angular.z) if tw is not None else 0.0
+                base.write([stamp, BAG_CLOCK, stamp, t_bag, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+                            0, 0, 0, 0, f"{x:.9g}", f"{y:.9g}", f"{yaw:.9g}", vx, vy, wz])
+                n_odo += 1
+    finally:
+        for a in (frames, base, gt, events):
+            if a is not None:
+                a.close()
+    if n_img == 0:
+        raise SessionError(f"{bag}: no images on {image_topic}")
+    meta.update(state="finished", counts={"frames": n_img, "base_samples": n_odo,
+                                          "ground_truth_samples": n_lab},
+                camera={"mode": "bag", "eye": "left", "width": size[0] if size else None,
+                        "height": size[1] if size else None},
+                start={"host_mono_ns": t_first, "clock": BAG_CLOCK},
+                end={"host_mono_ns": t_last, "clock": BAG_CLOCK},
+                imported_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+    write_json_atomic(out / fmt.META_FILE, meta)
+    (out / fmt.MARKER_FILE).unlink()
+    return ImportSummary(out, n_img, n_odo, n_lab)
+
+
+
+def list_topics(path: str | Path) -> list[tuple[str, str, int]]:
+    """``(topic, msgtype, message count)`` of every topic in a bag."""
+    from rosbags.highlevel import AnyReader
+    with _readable(path) as p:
+        try:
+            with AnyReader([p], default_typestore=_typestore()) as r:
+                return sorted((c.topic, c.msgtype, int(c.msgcount)) for c in r.connections)
+        except Exception as err:
+            raise SessionError(f"{path}: cannot read bag: {err}") from err
