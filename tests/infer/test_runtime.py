@@ -173,7 +173,7 @@ def test_pose_guard_refuses_to_start_off_the_viewing_pose() -> None:
     arm = ScriptArm((2.9496, 0.95, -1.85, 3.25, 2.9234))
     rt, col = make_rt(cfg_with("runtime: {pose_guard: {mode: refuse}}"),
                       RuntimeModel(ValueBackend(), value_facts(arm_pose=ref)), arm=arm)
-    with pytest.raises(SafetyError, match=r"0.300 rad away .* arm-pose go viewing"):
+    with pytest.raises(SafetyError, match=r"arm_joint_2 off by \+0.3000 rad.*arm-pose go viewing"):
         rt.run(seconds=0.3)
     assert col.poses == []
 

@@ -1,16 +1,96 @@
-"""``youbotloc run``: placeholder until its issue lands."""
+"""``youbotloc run``: the live pose runtime (camera -> model -> pose sinks)."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import logging
+import threading
+from pathlib import Path
 
+from youbotloc.cli.common import config_from_args, make_context
+from youbotloc.config import PluginSpec
 from youbotloc.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+
+def _udp(text: str) -> PluginSpec:
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return PluginSpec("udp", {"host": host.strip("[]"), "port": int(port)})
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="(not built yet)")
+    p = sub.add_parser(
+        "run", help="run the live pose runtime (camera -> model -> ROS 2 / JSON / UDP)",
+        description="Load the trained model, check it against the camera and the arm pose, and "
+                    "publish a pose for every newest frame (optionally fused with wheel "
+                    "odometry) to the configured sinks, until --seconds pass or SIGTERM/Ctrl-C. "
+                    "Under systemd (Type=notify) it reports READY, STATUS and WATCHDOG.")
+    p.add_argument("--model", type=Path, help="model file, .pt or .onnx (default runtime.model)")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: run until "
+                   "stopped)")
+    p.add_argument("--backend", choices=["auto", "torch", "onnxruntime"])
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--fp16", action=argparse.BooleanOptionalAction, default=None,
+                   help="half precision on the GPU")
+    p.add_argument("--fusion", action=argparse.BooleanOptionalAction, default=None,
+                   help="fuse with wheel odometry (default runtime.fusion.enabled)")
+    p.add_argument("--pose-guard", choices=["refuse", "warn", "off"],
+                   help="arm pose check (default runtime.pose_guard.mode)")
+    p.add_argument("--threads", type=int, help="inference threads (0: library default)")
+    out = p.add_argument_group("sinks (any of these replace the configured sinks)")
+    out.add_argument("--jsonl", metavar="PATH", help="JSON lines to PATH ('-': stdout)")
+    out.add_argument("--udp", metavar="HOST:PORT", type=_udp, action="append",
+                     help="JSON datagrams to HOST:PORT (repeatable)")
+    out.add_argument("--ros2", action="store_true", help="ROS 2 topic and TF (needs rclpy)")
+    out.add_argument("--no-sinks", action="store_true", help="publish nothing (benchmarks)")
+    p.add_argument("--summary", metavar="PATH", type=Path,
+                   help="write the run summary (poses, drops, fps, latency) as JSON")
     p.set_defaults(func=run)
 
 
+def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    cfg = config_from_args(args)
+    rc = cfg.runtime
+    if args.seconds is not None and args.seconds <= 0:
+        raise UsageError("--seconds must be positive")
+    if args.threads is not None and args.threads < 0:
+        raise UsageError("--threads must be >= 0")
+    changes = {k: getattr(args, k) for k in ("backend", "device", "fp16", "threads")
+               if getattr(args, k) is not None}
+    if args.model is not None:
+        changes["model"] = args.model
+    if args.fusion is not None:
+        changes["fusion"] = dataclasses.replace(rc.fusion, enabled=args.fusion)
+    if args.pose_guard is not None:
+        changes["pose_guard"] = dataclasses.replace(rc.pose_guard, mode=args.pose_guard)
+    cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(rc, **changes))
+    sinks: list[PluginSpec] = []
+    if args.jsonl:
+        sinks.append(PluginSpec("jsonl", {"path": args.jsonl}))
+    sinks += args.udp or []
+    if args.ros2:
+        sinks.append(PluginSpec("ros2", {}))
+    if args.no_sinks and sinks:
+        raise UsageError("--no-sinks cannot be combined with --jsonl/--udp/--ros2")
+    if sinks or args.no_sinks:
+        cfg = dataclasses.replace(cfg, sinks=sinks)
+    return cfg
+
+
 def run(args: argparse.Namespace) -> int:
-    raise UsageError("'run' is not built yet")
+    from youbotloc.infer.runtime import run_live, stop_on_signals
+    cfg = _apply(args)
+    ctx = make_context(cfg)
+    stop = threading.Event()
+    with stop_on_signals(stop):
+        summary = run_live(cfg, ctx, cfg.runtime.model, seconds=args.seconds,
+                           stop_event=stop)
+    if args.summary is not None:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
+    return 0

@@ -118,11 +118,6 @@ def _participating(clock: Clock) -> Iterator[None]:
         yield
 
 
-def guard_deviation(q: Sequence[float], reference: Sequence[float]) -> float:
-    """Largest joint difference (rad) between the arm and the model's viewing pose."""
-    return max(abs(float(a) - float(b)) for a, b in zip(q, reference))
-
-
 class Runtime:
     """The running pipeline over devices that are already made (not yet opened).
 
@@ -164,7 +159,7 @@ class Runtime:
         self.stop_event = stop_event or threading.Event()
         self.summary = RunSummary(backend=model.backend.describe())
         self._lock = threading.Lock()
-        self._guard_ref: tuple[float, ...] | None = None
+        self._guard: Any = None
         self._guard_ok = True
         self._last_seq = -1
         self._errors: list[BaseException] = []
@@ -186,45 +181,33 @@ class Runtime:
         mode = self.rc.pose_guard.mode
         if mode == "off" or self.arm is None:
             return
+        from youbotloc.arm_pose.guard import PoseGuard
         ref = self.model.facts.arm_viewing_pose
         if ref is None:
             ref = tuple(self.cfg.arm_poses["viewing"])
             log.warning("the model does not record its arm viewing pose: checking against the "
                         "config's 'viewing' pose")
-        self._guard_ref = ref
-        dev = self._guard_read()
-        if dev is not None and dev > self.rc.pose_guard.tolerance_rad:
-            msg = (f"the arm is {dev:.3f} rad away from the pose the model was trained at "
-                   f"(tolerance {self.rc.pose_guard.tolerance_rad}): run "
-                   "'youbotloc arm-pose go viewing' first")
+        self._guard = PoseGuard.from_config(self.arm, ref, self.rc.pose_guard, self.clock)
+        res = self._guard_read()
+        if res is not None and not res.ok:
             if mode == "refuse":
-                raise SafetyError(msg)
-            log.warning("%s", msg)
+                raise SafetyError(f"pose guard: {res.message}")
             self._guard_ok = False
 
-    def _guard_read(self) -> float | None:
-        assert self._guard_ref is not None
+    def _guard_read(self) -> Any:
+        assert self._guard is not None
         try:
-            q = self.arm.read().position_rad
+            return self._guard.check_state(self.arm.read())
         except DeviceError as err:
             log.warning("pose guard: cannot read the arm: %s", err)
             return None
-        return guard_deviation(q, self._guard_ref)
 
     def _guard_poll(self) -> None:
-        if self._guard_ref is None:
+        if self._guard is None:
             return
-        dev = self._guard_read()
-        if dev is None:
-            return
-        ok = dev <= self.rc.pose_guard.tolerance_rad
-        if ok != self._guard_ok:
-            if ok:
-                log.info("pose guard: the arm is back at the viewing pose")
-            else:
-                log.error("pose guard: the arm moved %.3f rad off the viewing pose%s", dev,
-                          ": poses withheld" if self.rc.pose_guard.mode == "refuse" else "")
-        self._guard_ok = ok
+        res = self._guard_read()
+        if res is not None:
+            self._guard_ok = bool(res.ok)
 
     def _withheld(self) -> bool:
         return not self._guard_ok and self.rc.pose_guard.mode == "refuse"
@@ -359,6 +342,8 @@ class Runtime:
             for s in self.sinks:
                 if hasattr(s, "primary_source"):
                     s.primary_source = "fused" if self.fusion is not None else "cnn"
+                if hasattr(s, "synchronous") and self.clock.is_virtual:
+                    s.synchronous = True
                 s.open()
                 stack.callback(s.close)
             if self.arm is not None:

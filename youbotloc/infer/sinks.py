@@ -48,6 +48,9 @@ class BackgroundSink(PoseSink):
     """
 
     primary_source: str = "cnn"
+    #: write on the caller's thread instead (the runtime sets it under a virtual clock, where
+    #: simulated time outruns any writer thread and dropping would only lose data).
+    synchronous: bool = False
     #: how long close() waits for the writer to finish the poses still in the slot.
     close_timeout_s: ClassVar[float] = 2.0
 
@@ -65,12 +68,18 @@ class BackgroundSink(PoseSink):
         if self._thread is not None:
             return
         self._open()
+        if self.synchronous:
+            return
         self._stop = False
         self._thread = threading.Thread(target=self._loop, name=f"sink-{type(self).__name__}",
                                         daemon=True)
         self._thread.start()
 
     def _put(self, key: str, item: Any) -> None:
+        if self.synchronous:
+            with self._cond:
+                self._deliver(key, item)
+            return
         with self._cond:
             if key in self._slot:
                 self.dropped += 1
@@ -95,17 +104,20 @@ class BackgroundSink(PoseSink):
                 items = list(self._slot.items())
                 self._slot.clear()
             for key, item in items:
-                try:
-                    if key == "map_odom":
-                        self._write_map_odom(*item)
-                    else:
-                        self._write(item)
-                        self.published += 1
-                except Exception as err:  # a failing output must not stop the runtime
-                    self.errors += 1
-                    if self.errors in (1, 10, 100) or self.errors % 1000 == 0:
-                        log.warning("%s: write failed (%d so far): %s",
-                                    type(self).__name__, self.errors, err)
+                self._deliver(key, item)
+
+    def _deliver(self, key: str, item: Any) -> None:
+        try:
+            if key == "map_odom":
+                self._write_map_odom(*item)
+            else:
+                self._write(item)
+                self.published += 1
+        except Exception as err:  # a failing output must not stop the runtime
+            self.errors += 1
+            if self.errors in (1, 10, 100) or self.errors % 1000 == 0:
+                log.warning("%s: write failed (%d so far): %s", type(self).__name__,
+                            self.errors, err)
 
     def close(self) -> None:
         t = self._thread
