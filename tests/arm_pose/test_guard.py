@@ -89,3 +89,9 @@ def test_bad_arguments() -> None:
         PoseGuard(None, VIEW, 0.05).check([1.0, 2.0])
     with pytest.raises(UsageError):
         PoseGuard(None, VIEW, 0.05).poll()
+
+
+def test_yaml_off_is_mode_off() -> None:
+    cfg = loads_config("runtime: {pose_guard: {mode: off}}\n").runtime.pose_guard
+    g = PoseGuard.from_config(None, VIEW, cfg)
+    assert g.mode == "off" and g.check([0.0] * 5).ok

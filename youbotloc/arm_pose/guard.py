@@ -107,7 +107,8 @@ class PoseGuard:
     def from_config(cls, arm: ArmDriver | None, reference_q: Sequence[float],
                     cfg: PoseGuardConfig, clock: Clock | None = None) -> PoseGuard:
         """A guard with ``cfg.runtime.pose_guard``'s mode, tolerance and interval."""
-        return cls(arm, reference_q, cfg.tolerance_rad, cfg.mode, clock=clock,
+        mode: GuardMode = "off" if cfg.mode is False else cfg.mode  # type: ignore[assignment]
+        return cls(arm, reference_q, cfg.tolerance_rad, mode, clock=clock,
                    check_interval_s=cfg.check_interval_s)
 
     def check(self, q: Sequence[float], *, calibrated: bool = True, t_ns: int | None = None,

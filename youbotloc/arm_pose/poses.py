@@ -15,6 +15,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from youbotloc.config import DEFAULT_POSES, loads_config
 from youbotloc.errors import ConfigError, UsageError
@@ -86,7 +87,8 @@ def guess_indent(text: str) -> tuple[int, int]:
         item = _ITEM_LINE.match(line)
         content = _CONTENT_LINE.match(line)
         if parent is not None:
-            indent = len((item or content).group(1)) if (item or content) else 0
+            m = item or content
+            indent = len(m.group(1)) if m is not None else 0
             if item and offset is None and indent >= parent:
                 offset = indent - parent
             elif not item and mapping is None and indent > parent:
@@ -149,12 +151,12 @@ def save_pose(path: str | Path, name: str, q: Sequence[float], *,
         doc = CommentedMap()
     if not isinstance(doc, dict):
         raise ConfigError(f"{p}: expected a mapping at the top level")
-    poses = doc.get("arm_poses")
+    poses: Any = doc.get("arm_poses")
     previous: tuple[float, ...] | None = None
     if poses is None:
         poses = CommentedMap()
-        for k, v in DEFAULT_POSES.items():
-            poses[k] = _flow_seq(v)
+        for default_name, default_q in DEFAULT_POSES.items():
+            poses[default_name] = _flow_seq(default_q)
         doc["arm_poses"] = poses
     elif not isinstance(poses, dict):
         raise ConfigError(f"{p}: arm_poses: expected a mapping")
