@@ -6,7 +6,8 @@ chrony's own view.
    ``--minutes`` of virtual time, fit the clock model, and compare the residual error of
    corrected stamps against the truth with: no correction, a single-offset correction (first
    measurement only, no drift), the live model (fitted on what was known at each stamp), and
-   the offline refit (what ``dataset build`` does from ``clock.jsonl``). A second run adds
+   the offline refit (what ``dataset build`` does from ``clock.jsonl``), and a plain least-squares
+   fit without outlier rejection. A second run adds
    queued packets (outliers) to show the robust fit's effect.
 2. Loopback chrony (if chronyd and faketime are installed): a chronyd server under
    ``faketime +2.5s`` and a chronyd client of it. Our SNTP offsets (single and burst-of-4) are
@@ -91,6 +92,7 @@ def sim_run(minutes: float, interval_s: float, burst: int, queued: float) -> dic
         "first offset": stats_us((t_remote - first) - truth),
         "live model": stats_us(live_local - truth),
         "offline refit": stats_us(offline.to_local_array(t_remote) - truth),
+        "plain lsq": stats_us(ClockModel.fit(ms, 1e12).to_local_array(t_remote) - truth),
         "_model": (offline.drift_ppm, cfg.sim.remote_clock_drift_ppm, offline.uncertainty_ns,
                    offline.n_used, offline.n_total),
     }
@@ -101,7 +103,7 @@ def print_sim(title: str, res: dict[str, tuple]) -> None:
     print(f"  {'correction':14s} {'median us':>12s} {'p95 us':>12s} {'max us':>12s} "
           f"{'ratio (median vs offline)':>26s}")
     base = max(res["offline refit"][0], 1e-3)
-    for k in ("none", "first offset", "live model", "offline refit"):
+    for k in ("none", "first offset", "plain lsq", "live model", "offline refit"):
         med, p95, mx = res[k]
         print(f"  {k:14s} {med:12.1f} {p95:12.1f} {mx:12.1f} {med / base:26.1f}x")
     d, dtrue, unc, nu, nt = res["_model"]
