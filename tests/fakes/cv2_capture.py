@@ -89,6 +89,7 @@ class FakeZed:
         self.modes = dict(modes or (ZED_USB3_MODES if usb3 else ZED_USB2_MODES))
         self.formats = formats
         self.timestamps = timestamps
+        self.stamp_offset_ns = 0          # buffer times on another clock (old kernels: realtime)
         self.jitter_ns = jitter_ns
         self.rng = random.Random(seed)
         self.serial = serial
@@ -151,11 +152,14 @@ class FakeV4l2:
         self.captures: list[FakeVideoCapture] = []
         self.busy: set[str] = set()
 
-    def plug(self, node: str, dev: FakeZed) -> None:
+    def plug(self, node: str, dev: FakeZed, *aliases: str) -> None:
+        """Plug ``dev`` in as ``node`` (and ``aliases``, e.g. the same node under a fake /dev);
+        a device plugged again moves to the new node."""
         for n, d in list(self.nodes.items()):
             if d is dev:
                 del self.nodes[n]
-        self.nodes[node] = dev
+        for n in (node, *aliases):
+            self.nodes[n] = dev
         dev.replug()
 
     def unplug(self, dev: FakeZed) -> None:
@@ -318,7 +322,7 @@ class FakeVideoCapture:
             k, t = self._queue.pop(0)
             if k in dev.repeat:
                 self._repeat_pending = (k, t)
-        self.pos_msec = t / 1e6
+        self.pos_msec = (t + dev.stamp_offset_ns) / 1e6
         dev.handed.append(Handed(k, t, *dev.size))
         raw = dev.yuyv(k, dev.size)
         if dev.fourcc == "MJPG":

@@ -284,9 +284,7 @@ class ThreadedCamera(Camera):
             self._events.append(ev)
 
     def _run(self) -> None:
-        participate = self.clock.participant() if self.clock.is_virtual else \
-            contextlib.nullcontext()
-        with participate:  # type: ignore[attr-defined]
+        with _participation(self.clock):
             try:
                 self._loop()
             except BaseException as err:  # handed to the consumer by latest()
@@ -427,6 +425,17 @@ class ThreadedCamera(Camera):
         with self._cond:
             while not taken():
                 self._cond.wait(0.1)
+
+
+def _participation(clock: Clock) -> contextlib.AbstractContextManager[Any]:
+    """``participant()`` of the virtual clock under ``clock`` (through ``DriftingClock.base``)."""
+    c: Any = clock
+    while c is not None and clock.is_virtual:
+        part = getattr(c, "participant", None)
+        if callable(part):
+            return part()  # type: ignore[no-any-return]
+        c = getattr(c, "base", None)
+    return contextlib.nullcontext()
 
 
 # ==================================================================================================
@@ -794,7 +803,8 @@ class V4l2Camera(ThreadedCamera):
                 image = self._maps.apply(image, cfg.eye)
                 if right is not None:
                     right = image if cfg.eye == "right" else self._maps.apply(right, "right")
-            dropped = lost + self._estimate_dropped(t_ns, source)
+            # the spacing already covers frames lost to decode errors; never count them twice
+            dropped = max(lost, self._estimate_dropped(t_ns, source))
             self._last_stamp_source = source
             return Captured(image=image, t_ns=t_ns, stamp_source=source, right=right,
                             dropped_before=dropped,
