@@ -36,7 +36,7 @@ from youbotloc.clock import MonotonicClock, RealtimeClock, VirtualClock
 from youbotloc.config import default_config
 from youbotloc.timesync.client import Measurement, SntpClient
 from youbotloc.timesync.model import ClockModel
-from youbotloc.timesync.transport import UdpTransport
+from youbotloc.timesync.transport import Transport, UdpTransport
 
 
 class QueuedTransport:
@@ -66,7 +66,7 @@ def sim_run(minutes: float, interval_s: float, burst: int, queued: float) -> dic
     cfg = default_config()
     clock = VirtualClock(SIM_EPOCH_NS)
     world = SimWorld.from_config(cfg, clock)
-    transport = world.ntp_transport()
+    transport: Transport = world.ntp_transport()
     if queued:
         transport = QueuedTransport(transport, clock, queued, 15.0)
     client = SntpClient(transport, clock, clock, server="sim")
@@ -85,7 +85,7 @@ def sim_run(minutes: float, interval_s: float, burst: int, queued: float) -> dic
     truth = np.array([remote.to_base(int(r)) for r in t_remote], dtype=np.int64)
     first = ms[0].remote_minus_mono_ns
     starts = [s for s, _ in live]
-    live_local = np.array([live[max(0, np.searchsorted(starts, int(t), "right") - 1)][1]
+    live_local = np.array([live[max(0, int(np.searchsorted(starts, int(t), "right")) - 1)][1]
                            .to_local(int(r)) for t, r in zip(t_host, t_remote)], dtype=np.int64)
     return {
         "none": stats_us(t_remote - truth),

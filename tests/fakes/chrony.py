@@ -17,6 +17,7 @@ import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Self
 
 import pytest
 
@@ -68,7 +69,7 @@ class Chronyd:
             cmd = [shutil.which("faketime") or "faketime", "-f", self.faketime, *cmd]
         return cmd
 
-    def start(self) -> Chronyd:
+    def start(self) -> Self:
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.conf.write_text("\n".join(self.lines) + "\n")
         env = dict(os.environ)
@@ -109,8 +110,9 @@ class Chronyd:
             self._log.close()
             self._log = None  # type: ignore[assignment]
 
-    def __enter__(self) -> Chronyd:
-        return self.start()
+    def __enter__(self) -> Self:
+        self.start()
+        return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
@@ -127,7 +129,7 @@ class ChronyServer(Chronyd):
             f"local stratum {stratum}", "cmdport 0", "bindcmdaddress /",
         ], faketime=faketime, name=name)
 
-    def start(self) -> ChronyServer:
+    def start(self) -> Self:
         super().start()
         self.wait_ready()
         return self
