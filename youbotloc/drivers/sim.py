@@ -138,7 +138,7 @@ class SimArm(ArmDriver):
     class Config:
         """``arm.params`` of the ``sim`` plugin."""
 
-        #: named pose (``arm_poses``) the arm stands in when the simulation starts
+        #: named pose (``arm_poses``) the arm stands in when the simulated world is made
         start_pose: str = "viewing"
         #: per-joint speed limit, rad/s
         max_speed_rad_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 5.0})
@@ -146,8 +146,6 @@ class SimArm(ArmDriver):
         noise_rad: float = field(default=0.0, metadata={"min": 0.0, "max": 0.1})
 
     def __init__(self, config: SimArm.Config | None, ctx: DeviceContext) -> None:
-        from youbotloc.sim.world import SimArmModel
-
         self.config = config or SimArm.Config()
         self.ctx = ctx
         self.world: SimWorld = get_world(ctx)
@@ -155,9 +153,10 @@ class SimArm(ArmDriver):
         if self.config.start_pose not in poses:
             raise ConfigError(f"arm.params.start_pose: unknown pose {self.config.start_pose!r} "
                               f"(arm_poses has: {', '.join(sorted(poses))})")
+        # the world put the arm at start_pose when it was made; creating (or re-creating) the
+        # driver does not move it
         with self.world.lock:
-            self.world.arm = SimArmModel(poses[self.config.start_pose], ctx.clock.now_ns(),
-                                         self.config.max_speed_rad_s)
+            self.world.arm.speed = self.config.max_speed_rad_s
         self._rng = self.world.rng("arm.noise")
 
     def read(self) -> JointState:

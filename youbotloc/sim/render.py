@@ -174,7 +174,8 @@ class Imager:
         shape = (self.BANK, height + self.MARGIN, width + self.MARGIN, 3)
         self._bank = None
         if sensor_noise > 0:
-            self._bank = np.clip(rng.normal(128.0, sensor_noise, shape), 0, 255).astype(np.uint8)
+            self._bank = np.clip(np.rint(rng.normal(128.0, sensor_noise, shape)), 0, 255).astype(
+                np.uint8)
         self.width, self.height = width, height
 
     def apply(self, img: np.ndarray, gain: float, key: int) -> np.ndarray:

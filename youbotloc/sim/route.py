@@ -36,8 +36,12 @@ def _progress(t: float, duration: float, ramp: float) -> tuple[float, float]:
     h = 1.0 / (duration - ramp)  # cruise rate so that the whole integrates to 1
 
     def up(tt: float) -> tuple[float, float]:
-        return (h * (tt / 2.0 - ramp / (2.0 * math.pi) * math.sin(math.pi * tt / ramp)),
-                h * (1.0 - math.cos(math.pi * tt / ramp)) / 2.0)
+        x = math.pi * tt / ramp
+        if x < 1e-3:  # series: avoids cancellation (and a negative result) near the start
+            p = h * ramp / (2.0 * math.pi) * (x ** 3 / 6.0 - x ** 5 / 120.0)
+        else:
+            p = h * (tt / 2.0 - ramp / (2.0 * math.pi) * math.sin(x))
+        return max(0.0, p), h * (1.0 - math.cos(x)) / 2.0
 
     if t < ramp:
         return up(t)

@@ -69,7 +69,7 @@ class Quad:
         m = np.zeros((4, 3))
         m[:3, 0] = du
         m[:3, 1] = dv
-        m[:3, 2] = self.origin - PAD * du - PAD * dv
+        m[:3, 2] = self.origin - (PAD - 0.5) * (du + dv)  # texel centres at integer coordinates
         m[3, 2] = 1.0
         return m
 

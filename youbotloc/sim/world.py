@@ -102,7 +102,7 @@ class SimBaseModel:
         self.t0_ns = t0_ns
         self.geometry = geometry or mecanum.DEFAULT_GEOMETRY
         self._rng = _rng(sim.seed, "base.slip")
-        self._bias = self._rng.normal(0.0, sim.wheel_slip * 0.5, 4)
+        self._bias = self._rng.normal(0.0, sim.wheel_slip * 0.35, 4)
         self._ou = np.zeros(4)
         self._ou_a = math.exp(-STEP_NS / NS_PER_S / SLIP_TAU_S)
         start = route.start if route is not None else Pose2D(0.0, 0.0, 0.0)
@@ -231,7 +231,7 @@ class SimArmModel:
         self.limits = np.array(limits, dtype=float)
         q = self._clamp(np.asarray(start, dtype=float))
         self.speed = float(max_speed_rad_s)
-        self._hist: list[tuple[int, np.ndarray, np.ndarray]] = [(t_ns, q, q)]
+        self._hist: list[tuple[int, np.ndarray, np.ndarray, float]] = [(t_ns, q, q, self.speed)]
         self._times = [t_ns]
 
     def _clamp(self, q: np.ndarray) -> np.ndarray:
@@ -240,17 +240,23 @@ class SimArmModel:
         return np.clip(q, self.limits[:, 0], self.limits[:, 1])
 
     def _at(self, i: int, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        t0, q0, target = self._hist[i]
+        t0, q0, target, speed = self._hist[i]
         dt = max(0, t_ns - t0) / NS_PER_S
         delta = target - q0
-        step = np.clip(delta, -self.speed * dt, self.speed * dt)
+        step = np.clip(delta, -speed * dt, speed * dt)
         moving = np.abs(delta - step) > 1e-12
-        return q0 + step, np.where(moving, np.sign(delta) * self.speed, 0.0)
+        return q0 + step, np.where(moving, np.sign(delta) * speed, 0.0)
 
     def state(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles and velocities at host time ``t_ns``."""
         i = max(0, bisect.bisect_right(self._times, t_ns) - 1)
         return self._at(i, t_ns)
+
+    def reset(self, q: Sequence[float], t_ns: int) -> None:
+        """Put the joints at ``q`` (clamped) at ``t_ns``, standing still: a fresh start."""
+        q0 = self._clamp(np.asarray(q, dtype=float))
+        self._hist = [(t_ns, q0, q0, self.speed)]
+        self._times = [t_ns]
 
     def target(self) -> np.ndarray:
         return self._hist[-1][2].copy()
@@ -264,7 +270,7 @@ class SimArmModel:
                         np.round(want, 4).tolist(), np.round(target, 4).tolist())
         t_ns = max(t_ns, self._times[-1])
         q_now, _ = self.state(t_ns)
-        self._hist.append((t_ns, q_now, target))
+        self._hist.append((t_ns, q_now, target, self.speed))
         self._times.append(t_ns)
         if len(self._hist) > 256:
             del self._hist[:128], self._times[:128]
@@ -317,11 +323,15 @@ class SimWorld:
 
     @classmethod
     def from_config(cls, cfg: Config, clock: Clock) -> SimWorld:
-        """The world for a whole set-up (its ``sim``, ``camera_mount`` and ``viewing`` pose)."""
-        if "viewing" not in cfg.arm_poses:
-            raise ConfigError("arm_poses: the simulated arm needs a 'viewing' pose")
-        return cls(cfg.sim, clock=clock, mount=cfg.camera_mount,
-                   arm_start=cfg.arm_poses["viewing"])
+        """The world for a whole set-up: its ``sim`` and ``camera_mount`` sections; the arm
+        starts in the sim arm's ``start_pose`` (default ``viewing``)."""
+        start = "viewing"
+        if cfg.arm.plugin == "sim":
+            start = str(cfg.arm.params.get("start_pose", start))
+        if start not in cfg.arm_poses:
+            raise ConfigError(f"arm.params.start_pose: unknown pose {start!r} (arm_poses has: "
+                              f"{', '.join(sorted(cfg.arm_poses))})")
+        return cls(cfg.sim, clock=clock, mount=cfg.camera_mount, arm_start=cfg.arm_poses[start])
 
     @property
     def lock(self) -> threading.RLock:

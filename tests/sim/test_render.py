@@ -1,0 +1,128 @@
+"""The renderer: geometry against an independent ray cast, determinism, sane images."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_transform
+from youbotloc.config.arm import DEFAULT_POSES, MountConfig
+from youbotloc.config.sim import SimConfig
+from youbotloc.sim.render import Imager, Intrinsics, Renderer, raycast_reference
+from youbotloc.sim.scene import build_scene
+from youbotloc.types import Pose2D
+
+W, H = 168, 94
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return build_scene(SimConfig())
+
+
+@pytest.fixture(scope="module")
+def renderer(scene):
+    return Renderer(scene, Intrinsics.from_hfov(W, H))
+
+
+def cam_pose(pose: Pose2D, q=DEFAULT_POSES["viewing"]) -> np.ndarray:
+    m = MountConfig()
+    return base_in_world(pose) @ camera_in_base(q, mount_transform(m.xyz, m.rpy))
+
+
+POSES = [Pose2D(0.0, -0.75, 0.0), Pose2D(4.0, 0.0, 0.4), Pose2D(9.5, 0.75, math.pi),
+         Pose2D(6.0, 0.2, math.pi / 2), Pose2D(2.0, -0.5, -2.0)]
+
+
+def test_intrinsics_give_the_zed_field_of_view() -> None:
+    k = Intrinsics.from_hfov(672, 376, 90.0)
+    assert k.fx == pytest.approx(336.0)
+    assert k.fy == k.fx
+    assert 2 * math.degrees(math.atan(188 / k.fy)) == pytest.approx(58.4, abs=0.5)
+
+
+@pytest.mark.parametrize("pose", POSES)
+def test_fast_renderer_matches_the_ray_cast(scene, renderer, pose: Pose2D) -> None:
+    t = cam_pose(pose)
+    fast = renderer.render(t).astype(int)
+    ref = raycast_reference(scene, renderer.intrinsics, t).astype(int)
+    diff = np.abs(fast - ref).max(axis=2)
+    # bilinear vs nearest texels differ a little at edges; geometry errors would differ a lot
+    assert np.mean(diff) < 11
+    assert np.mean(diff > 60) < 0.05
+
+
+def test_near_plane_clipping_when_looking_down_at_the_floor(scene, renderer) -> None:
+    # camera just above the floor looking steeply down: the floor tile under it crosses the
+    # near plane and must be clipped, not folded
+    t = np.eye(4)
+    t[:3, :3] = np.array([[0.0, -1.0, 0.0], [-0.5, 0.0, -0.866], [0.866, 0.0, -0.5]]).T
+    t[:3, 3] = (3.0, 0.0, 0.3)
+    fast = renderer.render(t).astype(int)
+    ref = raycast_reference(scene, renderer.intrinsics, t).astype(int)
+    assert np.mean(np.abs(fast - ref).max(axis=2) > 60) < 0.06
+
+
+def test_different_poses_give_different_images(renderer) -> None:
+    imgs = [renderer.render(cam_pose(p)).astype(int) for p in POSES]
+    for i in range(len(imgs)):
+        for j in range(i + 1, len(imgs)):
+            assert np.mean(np.abs(imgs[i] - imgs[j])) > 10, (i, j)
+    # even a small move changes the view
+    a = renderer.render(cam_pose(Pose2D(5.0, 0.0, 0.0))).astype(int)
+    b = renderer.render(cam_pose(Pose2D(5.1, 0.0, 0.0))).astype(int)
+    c = renderer.render(cam_pose(Pose2D(5.0, 0.0, 0.03))).astype(int)
+    assert np.mean(np.abs(a - b)) > 2 and np.mean(np.abs(a - c)) > 2
+
+
+def test_same_pose_and_seed_give_the_same_image(renderer) -> None:
+    t = cam_pose(POSES[1])
+    a = renderer.render(t).copy()
+    b = Renderer(build_scene(SimConfig()), Intrinsics.from_hfov(W, H)).render(t)
+    np.testing.assert_array_equal(a, b)
+    other = Renderer(build_scene(SimConfig(seed=1)), Intrinsics.from_hfov(W, H)).render(t)
+    assert np.mean(np.abs(a.astype(int) - other)) > 5  # another seed, another world
+
+
+def test_moving_the_arm_moves_the_view(renderer) -> None:
+    pose = Pose2D(3.0, 0.0, 0.0)
+    q = list(DEFAULT_POSES["viewing"])
+    a = renderer.render(cam_pose(pose, q)).astype(int)
+    q[0] += 0.3  # turn the arm about its vertical axis
+    b = renderer.render(cam_pose(pose, q)).astype(int)
+    q2 = list(DEFAULT_POSES["viewing"])
+    q2[3] += 0.2  # tilt the wrist
+    c = renderer.render(cam_pose(pose, q2)).astype(int)
+    assert np.mean(np.abs(a - b)) > 10
+    assert np.mean(np.abs(a - c)) > 5
+
+
+@pytest.mark.parametrize("pose", POSES)
+def test_images_have_sane_statistics(renderer, pose: Pose2D) -> None:
+    img = renderer.render(cam_pose(pose))
+    grey = img.mean(axis=2)
+    assert 50 < grey.mean() < 220
+    assert grey.std() > 15  # not blank or uniform
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500
+    # structure at many places: the image's quarters are not flat either
+    for part in (grey[: H // 2, : W // 2], grey[: H // 2, W // 2:], grey[H // 2:, : W // 2],
+                 grey[H // 2:, W // 2:]):
+        assert part.std() > 4
+    # no background showing through (seams between quads are covered)
+    assert np.mean(np.all(img == (150, 155, 160), axis=2)) < 0.002
+
+
+def test_imager_is_deterministic_per_key_and_adds_the_configured_noise() -> None:
+    img = np.full((H, W, 3), 100, np.uint8)
+    im = Imager(W, H, sensor_noise=3.0, seed=7)
+    a, b, c = im.apply(img, 1.0, 5), im.apply(img, 1.0, 5), im.apply(img, 1.0, 6)
+    np.testing.assert_array_equal(a, b)
+    assert np.any(a != c)
+    assert a.astype(float).std() == pytest.approx(3.0, rel=0.15)
+    assert a.mean() == pytest.approx(100, abs=0.5)
+    bright = im.apply(img, 1.2, 5)
+    assert bright.mean() == pytest.approx(120, abs=0.6)
+    clean = Imager(W, H, sensor_noise=0.0, seed=7).apply(img, 0.5, 1)
+    assert np.all(clean == 50)
