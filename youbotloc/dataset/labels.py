@@ -234,7 +234,7 @@ def read_bag_poses(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, np.n
     """``(t_ns, x, y, yaw)`` of a pose topic in a ROS 1 / ROS 2 bag (header stamps)."""
     from youbotloc.record.bag import iter_messages, pose_of
     t_list, rows = [], []
-    for t_ns, msg, msgtype in iter_messages(path, [topic]):
+    for t_ns, _topic, msg, msgtype in iter_messages(path, [topic]):
         p = pose_of(msg, msgtype)
         if p is None:
             raise DatasetError(f"{path}: topic {topic} has type {msgtype}, not a pose "
