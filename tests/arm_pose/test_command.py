@@ -182,3 +182,15 @@ def test_save_needs_a_file(capsys: pytest.CaptureFixture[str],
 def test_no_action_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["arm-pose"]) == 2
     assert "list" in capsys.readouterr().err
+
+
+def test_against_the_simulated_arm_out_of_the_box(capsys: pytest.CaptureFixture[str],
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    from youbotloc.cli import common
+    monkeypatch.undo()  # the real context: a virtual clock for the all-sim default set-up
+    assert common.uses_virtual_time(load_config(None))
+    assert main(["arm-pose", "go", "candle", "--yes"]) == 0
+    out = capsys.readouterr().out
+    assert "reached 'candle'" in out
+    assert main(["arm-pose", "show", "--json"]) == 0  # a fresh sim starts at viewing again
+    assert json.loads(capsys.readouterr().out)["at_pose"] == "viewing"
