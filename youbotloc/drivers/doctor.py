@@ -1,0 +1,194 @@
+"""``youbotloc doctor`` checks for the base/arm links: ports, buses, permissions, the shim.
+
+Each check says what is wrong and how to fix it; nothing here moves a motor (serial modules
+are only asked for a global parameter, the shim only gets a HELLO).
+"""
+
+from __future__ import annotations
+
+import grp
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+from youbotloc.config import Config, PluginSpec
+from youbotloc.doctor import Check
+
+SYS_NET = Path("/sys/class/net")
+
+
+def _transport(spec: PluginSpec) -> dict[str, Any]:
+    t = spec.params.get("transport", {}) if isinstance(spec.params, dict) else {}
+    return t if isinstance(t, dict) else {}
+
+
+def _serial_checks(kind: str, spec: PluginSpec, probe: bool) -> list[Check]:
+    from youbotloc.drivers.transport import SerialTransportConfig
+    t = _transport(spec)
+    port = str(t.get("port", SerialTransportConfig.port))
+    name = f"{kind} serial port {port}"
+    if "://" in port:
+        return [Check(name, "skip", "a pyserial URL; not checked")]
+    if not os.path.exists(port):
+        return [Check(name, "fail", "does not exist",
+                      "plug in the RS-485/USB adapter; list candidates with "
+                      "'ls /dev/serial/by-id/' and set transport.port")]
+    if not os.access(port, os.R_OK | os.W_OK):
+        try:
+            group = grp.getgrgid(os.stat(port).st_gid).gr_name
+        except (KeyError, OSError):
+            group = "dialout"
+        return [Check(name, "fail", "no read/write permission",
+                      f"sudo usermod -aG {group} $USER, then log in again")]
+    out = [Check(name, "ok")]
+    if probe:
+        out.append(_probe_serial(kind, port, t))
+    return out
+
+
+def _probe_serial(kind: str, port: str, t: dict[str, Any]) -> Check:
+    from youbotloc.drivers.tmcl import Command, GlobalParam
+    from youbotloc.drivers.transport import SerialTmclTransport
+    from youbotloc.errors import YoubotlocError
+    modules = [1]
+    baud = int(t.get("baudrate", 9600))
+    name = f"{kind} TMCL module on {port} at {baud} baud"
+    try:
+        with SerialTmclTransport(port, baudrate=baud, reply_timeout_s=0.2, retries=0) as tr:
+            for m in modules:
+                tr.request(m, Command.GGP, GlobalParam.SERIAL_ADDRESS, 0)
+    except YoubotlocError as err:
+        return Check(name, "fail", str(err),
+                     "check power, the module address and the baud rate (global parameter 65; "
+                     "sources disagree between 9600 and 115200)")
+    return Check(name, "ok", "module 1 answers")
+
+
+def _can_checks(kind: str, spec: PluginSpec) -> list[Check]:
+    t = _transport(spec)
+    iface = str(t.get("interface", "socketcan"))
+    channel = str(t.get("channel", "can0"))
+    name = f"{kind} CAN {iface} {channel}"
+    if iface == "socketcan":
+        d = SYS_NET / channel
+        if not d.exists():
+            return [Check(name, "fail", "no such network interface",
+                          "load the adapter's driver (e.g. modprobe peak_usb / gs_usb) and check "
+                          "'ip link'")]
+        state = (d / "operstate").read_text().strip() if (d / "operstate").exists() else "?"
+        flags = (d / "flags").read_text().strip() if (d / "flags").exists() else "0x0"
+        if state == "down" or not int(flags, 16) & 1:
+            bitrate = t.get("bitrate") or 1000000
+            return [Check(name, "fail", f"interface is {state}",
+                          f"sudo ip link set {channel} up type can bitrate {bitrate}")]
+        return [Check(name, "ok", f"state {state}")]
+    try:
+        import can
+        can.BusABC  # noqa: B018 - python-can importable
+        from can.interfaces import BACKENDS
+    except ImportError as err:
+        return [Check(name, "fail", f"python-can missing: {err}", "pip install python-can")]
+    if iface not in BACKENDS:
+        return [Check(name, "fail", f"python-can has no interface {iface!r}",
+                      f"choose one of: {', '.join(sorted(BACKENDS))}")]
+    return [Check(name, "ok", "interface known to python-can (not opened)")]
+
+
+def _ethercat_checks(kind: str, spec: PluginSpec) -> list[Check]:
+    from youbotloc.drivers.ethercat import PERMISSION_HINT, has_cap_net_raw
+    t = _transport(spec)
+    iface = str(t.get("interface", "eth0"))
+    out = []
+    try:
+        import pysoem  # noqa: F401
+    except ImportError:
+        out.append(Check(f"{kind} EtherCAT pysoem", "fail", "pysoem is not installed",
+                         "pip install 'youbotloc[ethercat]'"))
+    if not (SYS_NET / iface).exists():
+        out.append(Check(f"{kind} EtherCAT interface {iface}", "fail", "no such interface",
+                         "set transport.interface to the port the youBot is cabled to "
+                         "('ip link' lists them)"))
+    else:
+        out.append(Check(f"{kind} EtherCAT interface {iface}", "ok"))
+    if has_cap_net_raw():
+        out.append(Check(f"{kind} EtherCAT CAP_NET_RAW", "ok"))
+    else:
+        out.append(Check(f"{kind} EtherCAT CAP_NET_RAW", "fail",
+                         "this process cannot open raw sockets", PERMISSION_HINT))
+    return out
+
+
+def _shim_check(kind: str, spec: PluginSpec, timeout_s: float = 1.0) -> Check:
+    from youbotloc.drivers import shim
+    host = str(spec.params.get("host", "127.0.0.1"))
+    port = int(spec.params.get("port", shim.DEFAULT_PORT))
+    name = f"{kind} shim at {host}:{port}"
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        family, _, _, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+    except OSError as err:
+        return Check(name, "fail", str(err), "set host to the youBot PC's address")
+    try:
+        sock.connect(addr)
+        sock.settimeout(0.1)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                sock.send(shim.encode_packet(shim.PacketType.HELLO, 0, 0, b"doctor"))
+                data = sock.recv(2048)
+            except TimeoutError:
+                continue
+            except OSError:
+                time.sleep(0.1)
+                continue
+            try:
+                pkt = shim.decode_packet(data)
+            except Exception as err:
+                return Check(name, "fail", f"answers, but not in shim format v{shim.VERSION}: "
+                                           f"{err}", "run the same youbotloc version on both")
+            sock.send(shim.encode_packet(shim.PacketType.BYE, 0, 0))
+            return Check(name, "ok", f"streaming (first packet type {pkt.type})")
+        return Check(name, "fail", f"no packet within {timeout_s:.0f} s",
+                     "start 'youbotloc shim --bind <youBot PC address>' on the youBot PC "
+                     "and check the firewall for UDP port " + str(port))
+    finally:
+        sock.close()
+
+
+def _ros2_check(kind: str) -> Check:
+    from youbotloc.drivers.ros2 import Ros2Base
+    reason = Ros2Base.check_available()
+    if reason:
+        return Check(f"{kind} ROS 2", "fail", reason, "source /opt/ros/<distro>/setup.bash")
+    return Check(f"{kind} ROS 2", "ok")
+
+
+def checks_for(kind: str, spec: PluginSpec, *, probe: bool = True) -> list[Check]:
+    """The link checks for one device section (``base`` or ``arm``)."""
+    p = spec.plugin
+    if p == "tmcl_serial":
+        return _serial_checks(kind, spec, probe)
+    if p == "tmcl_can":
+        return _can_checks(kind, spec)
+    if p == "ethercat":
+        return _ethercat_checks(kind, spec)
+    if p == "shim":
+        return [_shim_check(kind, spec)]
+    if p == "ros2":
+        return [_ros2_check(kind)]
+    return []
+
+
+def doctor_checks(cfg: Config) -> list[Check]:
+    """Checks for the base and arm links the config names."""
+    out = checks_for("base", cfg.base)
+    same_link = (cfg.arm.plugin == cfg.base.plugin
+                 and _transport(cfg.arm) == _transport(cfg.base)
+                 and cfg.arm.params.get("host") == cfg.base.params.get("host")
+                 and cfg.arm.params.get("port") == cfg.base.params.get("port"))
+    if not same_link:
+        out += checks_for("arm", cfg.arm)
+    return out
