@@ -712,3 +712,23 @@ def test_doctor_checks_a_replay_source(tmp_path):
     checks = _checks(f"camera:\n  plugin: replay\n  params:\n    path: {root}\n",
                      tmp_path / "x", tmp_path / "x")
     assert checks["replay source"].status == "warn"
+
+
+# --- real hardware (opt-in) -------------------------------------------------------------------
+
+@pytest.mark.hardware
+@pytest.mark.skipif(os.environ.get("YOUBOTLOC_HARDWARE") != "1",
+                    reason="needs a camera: YOUBOTLOC_HARDWARE=1 [YOUBOTLOC_CAMERA=/dev/videoN]")
+def test_real_camera():
+    params = {"device": os.environ.get("YOUBOTLOC_CAMERA") or None,
+              "mode": os.environ.get("YOUBOTLOC_CAMERA_MODE", "VGA"), "fps": 30}
+    cam = V4l2Camera(parse_mapping(V4l2CameraConfig, params), DeviceContext())
+    with cam:
+        frames = take(cam, 60, timeout=3.0)
+        stats = cam.stats
+    times = [f.t_ns for f in frames]
+    assert times == sorted(times)
+    period = float(np.median(np.diff(times)))
+    assert abs(period - 1e9 / 30) < 0.2e9 / 30
+    assert all(f.meta["age_ns"] < 100_000_000 for f in frames)
+    assert stats.stamps_v4l2 > 0, "the V4L2 backend gave no buffer timestamps"

@@ -141,7 +141,7 @@ def fourcc_code(text: str) -> int:
     """``"YUYV"`` -> the V4L2/OpenCV fourcc integer."""
     if len(text) != 4:
         raise ValueError(f"a fourcc has 4 characters, got {text!r}")
-    return int(cv2.VideoWriter_fourcc(*text))
+    return sum((ord(c) & 0xFF) << (8 * i) for i, c in enumerate(text))
 
 
 def fourcc_text(code: float | int) -> str:
