@@ -193,3 +193,22 @@ def test_log_corrupt_middle_line_is_an_error(tmp_path: Path) -> None:
     path.write_text('{"v": 99}\n{"v": 99}\n')
     with pytest.raises(TimeSyncError, match="version"):
         read_measurements(path)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(-10 ** 13, 10 ** 13), st.floats(-300.0, 300.0),
+       st.integers(10, 60), st.integers(1, 30))
+def test_noise_free_fit_recovers_truth(offset: int, drift_ppm: float, n: int,
+                                       step_s: int) -> None:
+    host, remote, tr = make(offset_ns=offset, drift_ppm=drift_ppm)
+    c = SntpClient(tr, host, host)
+    ms = []
+    for _ in range(n):
+        ms.append(c.measure())
+        host.advance(step_s * 10 ** 9)
+    m = ClockModel.fit(ms)
+    assert m.n_used == n
+    assert m.drift_ppm == pytest.approx(drift_ppm, abs=1e-3)
+    for t_host in (ms[0].t_mono_ns, host.now_ns()):
+        t_r = remote.from_base(t_host)
+        assert abs(m.to_local(t_r) - t_host) <= 50  # ns: rounding of the 200 us round trips
