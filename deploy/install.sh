@@ -1,0 +1,203 @@
+#!/usr/bin/env bash
+# Install youbotloc as a system service on the Jetson (or the shim on the youBot PC).
+# Idempotent: run it again after 'git pull' to update; an existing /etc/youbotloc/robot.yaml and
+# model are kept unless you pass new ones.
+#
+#   sudo deploy/install.sh --model models/lab.pt            # Jetson: runtime service
+#   sudo deploy/install.sh --shim                           # youBot PC: the shim service
+#
+# Options:
+#   --model FILE     model (.pt or .onnx) to install into /var/lib/youbotloc/models/
+#   --config FILE    robot.yaml to install (default: deploy/robot.yaml, only if none is there)
+#   --force-config   replace an existing /etc/youbotloc/robot.yaml (the old one is kept as .bak)
+#   --shim           install and start youbotloc-shim.service instead of youbotloc.service
+#   --ethercat MODE  auto (default: when robot.yaml uses the ethercat plugin), yes or no:
+#                    give the runtime CAP_NET_RAW through a drop-in
+#   --no-start       install and enable, but do not (re)start the service
+#   --prefix DIR     where the virtualenv goes (default /opt/youbotloc)
+#   --root DIR       stage everything below DIR: no user, pip, udevadm or systemctl (packaging
+#                    and tests)
+#   --no-venv        skip the virtualenv (with --root, or to manage it yourself)
+#
+# Torch: on a Jetson, JetPack's CUDA build of torch (and onnxruntime-gpu) are system packages;
+# the virtualenv is made with --system-site-packages so they are used, and pip is never asked
+# to install torch or onnxruntime when one already imports.
+set -euo pipefail
+
+here="$(cd "$(dirname "$0")" && pwd)"
+src="$(cd "$here/.." && pwd)"
+prefix=/opt/youbotloc
+root=""
+model=""
+config=""
+force_config=0
+shim=0
+ethercat=auto
+start=1
+venv=1
+user=youbotloc
+py="${PYTHON:-python3}"
+
+die() { echo "install.sh: error: $*" >&2; exit 2; }
+say() { echo "install.sh: $*"; }
+
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --model) model="${2:?--model needs a file}"; shift ;;
+        --config) config="${2:?--config needs a file}"; shift ;;
+        --force-config) force_config=1 ;;
+        --shim) shim=1 ;;
+        --ethercat) ethercat="${2:?--ethercat needs auto, yes or no}"; shift ;;
+        --no-start) start=0 ;;
+        --prefix) prefix="${2:?}"; shift ;;
+        --root) root="${2:?}"; shift ;;
+        --no-venv) venv=0 ;;
+        -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
+        *) die "unknown option $1 (see --help)" ;;
+    esac
+    shift
+done
+case "$ethercat" in auto|yes|no) ;; *) die "--ethercat must be auto, yes or no" ;; esac
+[ -z "$model" ] || [ -f "$model" ] || die "model file $model not found"
+[ -z "$config" ] || [ -f "$config" ] || die "config file $config not found"
+if [ -z "$root" ] && [ "$(id -u)" != 0 ]; then
+    die "run as root (sudo), or stage with --root DIR"
+fi
+staged() { [ -n "$root" ]; }
+
+etc="$root/etc/youbotloc"
+state="$root/var/lib/youbotloc"
+units="$root/etc/systemd/system"
+rules="$root/etc/udev/rules.d"
+venvdir="$root$prefix/venv"
+
+# 1. the system user (owns /var/lib/youbotloc; video and dialout for the camera and serial)
+if ! staged; then
+    if ! id -u "$user" >/dev/null 2>&1; then
+        say "creating system user $user"
+        useradd --system --user-group --home-dir /var/lib/youbotloc --no-create-home \
+            --shell /usr/sbin/nologin --comment "youbotloc runtime" "$user"
+    fi
+    for g in video dialout; do
+        getent group "$g" >/dev/null && usermod -a -G "$g" "$user"
+    done
+fi
+
+# 2. folders
+install -d -m 0750 "$etc" "$state" "$state/models" "$state/sessions"
+install -d -m 0755 "$units" "$rules"
+if ! staged; then
+    chown root:"$user" "$etc"
+    chown "$user:$user" "$state" "$state/models" "$state/sessions"
+fi
+
+# 3. the virtualenv, keeping JetPack's torch / onnxruntime
+if [ "$venv" = 1 ]; then
+    if [ ! -x "$venvdir/bin/python" ]; then
+        say "creating $venvdir (with system site packages: JetPack torch stays in use)"
+        "$py" -m venv --system-site-packages "$venvdir"
+    fi
+    pip=("$venvdir/bin/python" -m pip --disable-pip-version-check -q)
+    extras=""
+    if "$venvdir/bin/python" -c "import onnxruntime" 2>/dev/null; then
+        say "keeping onnxruntime $("$venvdir/bin/python" -c 'import onnxruntime as o; print(o.__version__, o.get_available_providers())')"
+        "${pip[@]}" install "onnx>=1.15"
+    else
+        extras="onnx"
+    fi
+    if grep -Eq '^[[:space:]]*plugin:[[:space:]]*ethercat' "${config:-$here/robot.yaml}" 2>/dev/null \
+        || [ "$ethercat" = yes ]; then
+        extras="${extras:+$extras,}ethercat"
+    fi
+    say "installing youbotloc from $src${extras:+ [$extras]}"
+    "${pip[@]}" install --upgrade "$src${extras:+[$extras]}"
+    if "$venvdir/bin/python" -c "import torch" 2>/dev/null; then
+        say "torch $("$venvdir/bin/python" -c 'import torch; print(torch.__version__, "cuda" if torch.cuda.is_available() else "cpu")')"
+    elif [ "$shim" = 0 ]; then
+        say "WARNING: no torch in $venvdir: use an .onnx model (youbotloc export) or install the JetPack torch wheel" >&2
+    fi
+fi
+
+# 4. config and model
+cfg_dst="$etc/robot.yaml"
+if [ -e "$cfg_dst" ] && [ "$force_config" = 0 ]; then
+    [ -z "$config" ] || say "keeping existing $cfg_dst (pass --force-config to replace it)"
+else
+    if [ -e "$cfg_dst" ]; then cp -p "$cfg_dst" "$cfg_dst.bak"; say "old config saved as $cfg_dst.bak"; fi
+    install -m 0640 "${config:-$here/robot.yaml}" "$cfg_dst"
+    say "installed $cfg_dst"
+fi
+staged || chown root:"$user" "$cfg_dst"
+if [ -n "$model" ]; then
+    ext="${model##*.}"
+    dst="$state/models/model.$ext"
+    if ! cmp -s "$model" "$dst" 2>/dev/null; then
+        install -m 0640 "$model" "$dst"
+        say "installed model $dst"
+    fi
+    staged || chown "$user:$user" "$dst"
+    if [ "$ext" != pt ] && grep -q '^  model: /var/lib/youbotloc/models/model.pt' "$cfg_dst"; then
+        sed -i "s|^  model: /var/lib/youbotloc/models/model.pt|  model: /var/lib/youbotloc/models/model.$ext|" "$cfg_dst"
+    fi
+fi
+
+# 5. units, drop-ins and udev rules (only rewritten when they changed)
+put() {  # put SRC DST MODE
+    if ! cmp -s "$1" "$2" 2>/dev/null; then install -m "$3" "$1" "$2"; say "installed $2"; changed=1; fi
+}
+changed=0
+if [ "$prefix" != /opt/youbotloc ]; then
+    tmpd="$(mktemp -d)"; trap 'rm -rf "$tmpd"' EXIT
+    for u in youbotloc.service youbotloc-record@.service youbotloc-shim.service; do
+        sed "s|/opt/youbotloc/venv|$prefix/venv|g" "$here/$u" > "$tmpd/$u"
+    done
+    unitsrc="$tmpd"
+else
+    unitsrc="$here"
+fi
+for u in youbotloc.service youbotloc-record@.service youbotloc-shim.service; do
+    put "$unitsrc/$u" "$units/$u" 0644
+done
+dropin="$units/youbotloc.service.d"
+want_ethercat=0
+if [ "$ethercat" = yes ] || { [ "$ethercat" = auto ] && grep -Eq '^[[:space:]]*plugin:[[:space:]]*ethercat' "$cfg_dst"; }; then
+    want_ethercat=1
+fi
+if [ "$want_ethercat" = 1 ]; then
+    install -d -m 0755 "$dropin"
+    put "$here/ethercat.conf" "$dropin/ethercat.conf" 0644
+elif [ -e "$dropin/ethercat.conf" ]; then
+    rm -f "$dropin/ethercat.conf"; rmdir "$dropin" 2>/dev/null || true
+    say "removed the EtherCAT drop-in (robot.yaml does not use ethercat)"; changed=1
+fi
+rules_changed=0
+if ! cmp -s "$here/99-youbotloc.rules" "$rules/99-youbotloc.rules" 2>/dev/null; then
+    install -m 0644 "$here/99-youbotloc.rules" "$rules/99-youbotloc.rules"
+    say "installed $rules/99-youbotloc.rules"; rules_changed=1
+fi
+
+if staged; then
+    say "staged into $root (no user, udev or systemd changes)"
+    exit 0
+fi
+
+# 6. activate
+if [ "$rules_changed" = 1 ] && command -v udevadm >/dev/null; then
+    udevadm control --reload
+    udevadm trigger --subsystem-match=video4linux --subsystem-match=tty --subsystem-match=net || true
+fi
+systemctl daemon-reload
+service=youbotloc.service
+[ "$shim" = 1 ] && service=youbotloc-shim.service
+if [ "$shim" = 0 ]; then
+    "$venvdir/bin/youbotloc" -c "$cfg_dst" plugins >/dev/null \
+        || die "$cfg_dst does not load: fix it, then run install.sh again"
+fi
+systemctl enable "$service"
+if [ "$start" = 1 ]; then
+    systemctl restart "$service"
+    say "started $service: follow it with  journalctl -u ${service%.service} -f"
+    systemctl --no-pager --lines=0 status "$service" || true
+else
+    say "enabled $service (not started)"
+fi

@@ -1,0 +1,101 @@
+"""deploy/install.sh and uninstall.sh, staged into a temporary root (no root rights needed)."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
+
+
+def sh(*args: str, ok: bool = True) -> subprocess.CompletedProcess[str]:
+    r = subprocess.run(["bash", *args], capture_output=True, text=True, timeout=60)
+    if ok:
+        assert r.returncode == 0, r.stdout + r.stderr
+    return r
+
+
+def tree(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def model(tmp_path: Path) -> Path:
+    p = tmp_path / "lab.onnx"
+    p.write_bytes(b"fake onnx bytes")
+    return p
+
+
+def test_scripts_parse() -> None:
+    for s in ("install.sh", "uninstall.sh"):
+        sh("-n", str(DEPLOY / s))
+    if shutil.which("shellcheck"):
+        r = subprocess.run(["shellcheck", "-S", "warning", str(DEPLOY / "install.sh"),
+                            str(DEPLOY / "uninstall.sh")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout
+
+
+def test_install_is_idempotent_and_keeps_the_users_config(tmp_path: Path, model: Path) -> None:
+    root = tmp_path / "root"
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--model", str(model))
+    first = tree(root)
+    assert "etc/systemd/system/youbotloc.service" in first
+    assert "etc/udev/rules.d/99-youbotloc.rules" in first
+    assert "var/lib/youbotloc/models/model.onnx" in first
+    cfg = root / "etc/youbotloc/robot.yaml"
+    # an .onnx model: the freshly installed config points at it
+    assert "model: /var/lib/youbotloc/models/model.onnx" in cfg.read_text()
+    r = sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--model", str(model))
+    assert tree(root) == first
+    assert "installed" not in r.stdout  # nothing rewritten the second time
+    cfg.write_text(cfg.read_text() + "# my edit\n")
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv",
+       "--config", str(DEPLOY / "robot.yaml"))
+    assert cfg.read_text().endswith("# my edit\n")
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--force-config")
+    assert not cfg.read_text().endswith("# my edit\n")
+    assert (cfg.parent / "robot.yaml.bak").read_text().endswith("# my edit\n")
+
+
+def test_ethercat_config_gets_the_cap_net_raw_dropin(tmp_path: Path) -> None:
+    root = tmp_path / "root"
+    cfg = tmp_path / "ecat.yaml"
+    cfg.write_text((DEPLOY / "robot.yaml").read_text().replace(
+        "base:\n  plugin: shim", "base:\n  plugin: ethercat", 1))
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--config", str(cfg))
+    dropin = root / "etc/systemd/system/youbotloc.service.d/ethercat.conf"
+    assert dropin.read_text() == (DEPLOY / "ethercat.conf").read_text()
+    # back to a config without EtherCAT: the capability goes away again
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--force-config")
+    assert not dropin.exists()
+
+
+def test_custom_prefix_rewrites_exec_start(tmp_path: Path) -> None:
+    root = tmp_path / "root"
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--prefix", "/srv/ybl")
+    unit = (root / "etc/systemd/system/youbotloc.service").read_text()
+    assert "ExecStart=/srv/ybl/venv/bin/youbotloc " in unit and "/opt/youbotloc" not in unit
+
+
+def test_bad_arguments(tmp_path: Path) -> None:
+    r = sh(str(DEPLOY / "install.sh"), "--root", str(tmp_path), "--model", "/nope.pt", ok=False)
+    assert r.returncode == 2 and "not found" in r.stderr
+    r = sh(str(DEPLOY / "install.sh"), "--bogus", ok=False)
+    assert r.returncode == 2 and "unknown option" in r.stderr
+
+
+def test_uninstall_keeps_data_unless_purged(tmp_path: Path, model: Path) -> None:
+    root = tmp_path / "root"
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--model", str(model))
+    sh(str(DEPLOY / "uninstall.sh"), "--root", str(root))
+    left = tree(root)
+    assert not any(k.startswith(("etc/systemd", "etc/udev")) for k in left)
+    assert "etc/youbotloc/robot.yaml" in left and "var/lib/youbotloc/models/model.onnx" in left
+    sh(str(DEPLOY / "uninstall.sh"), "--root", str(root))  # again: nothing to do, no error
+    sh(str(DEPLOY / "uninstall.sh"), "--root", str(root), "--purge")
+    assert tree(root) == {}
