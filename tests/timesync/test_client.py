@@ -162,3 +162,24 @@ def test_make_client_sim_uses_world_transport() -> None:
     c = make_client(TimesyncConfig(remote="sim"), ctx)
     assert c is not None and c.server == "sim"
     assert c.measure().offset_ns == 42_000
+
+
+def test_negative_round_trip() -> None:
+    host, _, tr = make()
+    # zero network delay and a hold time: a fast remote clock makes the round trip -0.x ns
+    tr.remote.drift_ppm = 500.0
+    tr.queue([Step(out_ns=0, back_ns=0, hold_ns=1_000_000)])
+    assert SntpClient(tr, host, host).measure().delay_ns == 0
+    tr.remote.drift_ppm = 0.0
+    host.advance(10 ** 9)
+
+    class Broken:
+        name = "broken"
+
+        def exchange(self, request: bytes, timeout_s: float) -> bytes | None:
+            from youbotloc.timesync import sntp
+            t = host.now_ns()
+            return sntp.build_reply(request, t, t + 5_000_000_000)  # holds 5 s, returns at once
+
+    with pytest.raises(BadReplyError, match="negative round trip"):
+        SntpClient(Broken(), host, host).measure()

@@ -104,6 +104,9 @@ class SntpClient:
         server: a name for the server in measurements; default the transport's ``name``.
     """
 
+    #: a round trip this far below zero is rounding (0 is used); further is a broken server.
+    max_negative_delay_ns = 1_000_000
+
     def __init__(self, transport: Transport, realtime_clock: Clock, mono_clock: Clock, *,
                  timeout_s: float = 0.5, server: str | None = None) -> None:
         self.transport = transport
@@ -138,6 +141,8 @@ class SntpClient:
         # the request carries t1 rounded to 0.23 ns; use what was sent, for exactness
         t1 = sntp.ntp_to_unix_ns(sntp.unix_ns_to_ntp(r1), r1)
         offset, delay = sntp.offset_delay(t1, reply.t2_unix_ns, reply.t3_unix_ns, r4)
+        if -self.max_negative_delay_ns <= delay < 0:
+            delay = 0  # clock granularity or the server's drift over its hold time
         if delay < 0:
             raise BadReplyError(f"NTP reply from {self.server} gives a negative round trip "
                                 f"({delay} ns): the server's timestamps are inconsistent")
