@@ -698,9 +698,11 @@ def test_bad_frames_index(tmp_path, text, match):
 
 
 def test_frames_index_reader_keeps_extra_columns(tmp_path):
-    (tmp_path / "frames.csv").write_text("file,t_ns,seq\nframes/0.jpg,12,0\n")
+    (tmp_path / "frames.csv").write_text("file,t_ns,clock,seq\nframes/0.jpg,12,host_mono,0\n")
     ((path, t, extra),) = read_frames_index(tmp_path / "frames.csv")
-    assert path == tmp_path / "frames/0.jpg" and t == 12 and extra == {"seq": "0"}
+    assert path == tmp_path / "frames/0.jpg" and t == 12
+    assert extra == {"clock": "host_mono", "seq": "0"}
+    assert plan_replay(tmp_path).source_clock == "host_mono"
 
 
 def test_doctor_checks_a_replay_source(tmp_path):

@@ -940,7 +940,7 @@ def read_frames_index(csv_path: Path) -> list[tuple[Path, int, dict[str, str]]]:
     """Read a session's ``frames.csv``: ``(image path, t_ns, other columns)`` per row.
 
     ``file`` is relative to the folder of ``frames.csv``; ``t_ns`` is the capture time on the
-    recording host's monotonic clock.
+    clock named by the optional ``clock`` column (default ``host_mono`` of the recording host).
 
     Raises:
         SessionError: no ``file``/``t_ns`` header, or a row whose ``t_ns`` is not an integer.
@@ -1013,7 +1013,8 @@ def plan_replay(path: str | Path, fps: float | None = None) -> ReplayPlan:
         items = tuple(ReplayItem(i, rows[j][1], rows[j][0]) for i, j in enumerate(order))
         if fps is not None:
             log.info("%s: using the recorded capture times; fps %g is ignored", index, fps)
-        return ReplayPlan(kind="images", path=p, items=items, source_clock=HOST_MONO,
+        clock = (rows[0][2].get("clock") or "").strip() or HOST_MONO
+        return ReplayPlan(kind="images", path=p, items=items, source_clock=clock,
                           fps=_rate_of(items) or DEFAULT_FOLDER_FPS, index_file=index)
     assert folder is not None
     files = sorted((f for f in folder.iterdir() if f.is_file()
