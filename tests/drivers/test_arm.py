@@ -151,6 +151,21 @@ def test_stalled_joint_times_out(vclock: VirtualClock) -> None:
             motion.move_to(arm, NEAR, safety, vclock)
 
 
+def test_ctrl_c_during_serial_move_holds_every_joint(vclock: VirtualClock) -> None:
+    mods = _mods(vclock)
+    with _serial_arm(vclock, mods) as arm:
+        def progress(fraction: float, state: object) -> None:
+            if fraction > 0.3:
+                raise KeyboardInterrupt
+
+        with pytest.raises(KeyboardInterrupt):
+            motion.move_to(arm, NEAR, SAFETY, vclock, progress=progress)
+        for j in range(5):  # the stop's MVP ABS is each joint's reading at the stop
+            assert abs(mods.axis(j).target - mods.joint_ticks(j)) <= 1
+        q = arm.read().position_rad
+        assert not np.allclose(q, NEAR, atol=0.01) and not np.allclose(q, VIEW, atol=0.01)
+
+
 def test_module_that_stops_answering_is_a_clear_error(vclock: VirtualClock) -> None:
     mods = _mods(vclock)
     with _serial_arm(vclock, mods) as arm:
@@ -229,6 +244,21 @@ def test_ethercat_arm_reads_holds_and_moves(arm_net: FakeSoemNetwork) -> None:
         fast = ArmSafetyConfig(max_speed_rad_s=2.0, max_accel_rad_s2=10.0, tolerance_rad=0.005)
         result = motion.move_to(arm, target, fast, arm.clock)
         assert result.max_residual_rad <= 0.005
+
+
+def test_ethercat_out_of_limit_target_sends_no_set_point(arm_net: FakeSoemNetwork) -> None:
+    with _ecat_arm() as arm:
+        arm.master.wait_cycle(1.0)
+        arm.master.wait_cycle(1.0)
+        holds = [m.outputs_seen[-1] for m in arm_net.motors[4:]]
+        for m in arm_net.motors[4:]:
+            m.outputs_seen.clear()
+        with pytest.raises(SafetyError, match="arm_joint_1"):
+            motion.move_to(arm, (6.0, *VIEW[1:]), SAFETY, arm.clock)
+        arm.master.wait_cycle(1.0)
+        arm.master.wait_cycle(1.0)
+        for m, hold in zip(arm_net.motors[4:], holds):
+            assert m.outputs_seen and set(m.outputs_seen) == {hold}  # only the hold image
 
 
 def test_ethercat_error_flags_and_uncalibrated(arm_net: FakeSoemNetwork) -> None:
