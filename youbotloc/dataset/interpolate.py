@@ -20,8 +20,8 @@ REASONS = {OK: "ok", BEFORE: "before_labels", AFTER: "after_labels", GAP: "label
 
 def wrap_rad(a: np.ndarray | float) -> np.ndarray:
     """Angles folded into (-pi, pi]."""
-    w = np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
-    return np.where(w <= -np.pi, w + 2 * np.pi, w)
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
+    return w
 
 
 def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray,
@@ -36,40 +36,36 @@ def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.n
     tq = np.asarray(t_query, dtype=np.int64)
     t = np.asarray(t, dtype=np.int64)
     n = t.size
-    reason = np.full(tq.shape, OK, dtype=np.int8)
-    ox = np.full(tq.shape, np.nan)
-    oy = np.full(tq.shape, np.nan)
-    oyaw = np.full(tq.shape, np.nan)
     if n == 0:
-        reason[:] = BEFORE
-        return ox, oy, oyaw, reason
-    if n > 1 and np.any(np.diff(t) < 0):
+        nan = np.full(tq.shape, np.nan)
+        return nan, nan.copy(), nan.copy(), np.full(tq.shape, BEFORE, dtype=np.int8)
+    if n > 1 and np.any(t[1:] < t[:-1]):
         raise ValueError("label times must be sorted")
-    # i1 = first sample with t >= tq; i0 = i1 - 1 (or the exact sample)
-    i1 = np.searchsorted(t, tq, side="left")
-    exact = (i1 < n) & (t[np.minimum(i1, n - 1)] == tq)
-    before = (i1 == 0) & ~exact
-    after = i1 >= n
-    reason[before] = BEFORE
-    reason[after] = AFTER
-    inner = ~(before | after | exact)
-    j1 = np.clip(i1, 1, n - 1)
-    j0 = j1 - 1
-    dt = t[j1] - t[j0]
-    gap = inner & (dt > max_gap_ns)
-    reason[gap] = GAP
-    use = inner & ~gap
-    a = np.zeros(tq.shape)
-    a[use] = (tq[use] - t[j0[use]]) / dt[use].astype(np.float64)
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     yaw = np.asarray(yaw, dtype=np.float64)
-    ox[use] = x[j0[use]] + a[use] * (x[j1[use]] - x[j0[use]])
-    oy[use] = y[j0[use]] + a[use] * (y[j1[use]] - y[j0[use]])
-    dyaw = wrap_rad(yaw[j1[use]] - yaw[j0[use]])
-    oyaw[use] = wrap_rad(yaw[j0[use]] + a[use] * dyaw)
-    ie = np.minimum(i1[exact], n - 1)
-    ox[exact], oy[exact], oyaw[exact] = x[ie], y[ie], wrap_rad(yaw[ie])
+    if n == 1:
+        hit = tq == t[0]
+        reason = np.where(hit, OK, np.where(tq < t[0], BEFORE, AFTER)).astype(np.int8)
+        ox = np.where(hit, x[0], np.nan)
+        oy = np.where(hit, y[0], np.nan)
+        return ox, oy, np.where(hit, wrap_rad(yaw[0]), np.nan), reason
+    # neighbours j0 < j1 with t[j0] <= tq <= t[j1] (clipped at the ends, flagged below)
+    j1 = np.clip(np.searchsorted(t, tq, side="left"), 1, n - 1)
+    j0 = j1 - 1
+    t0, t1 = t[j0], t[j1]
+    a = (tq - t0) / (t1 - t0).astype(np.float64)
+    ox = x[j0] + a * (x[j1] - x[j0])
+    oy = y[j0] + a * (y[j1] - y[j0])
+    oyaw = wrap_rad(yaw[j0] + a * wrap_rad(yaw[j1] - yaw[j0]))
+    reason = np.zeros(tq.shape, dtype=np.int8)
+    reason[(t1 - t0 > max_gap_ns) & (tq != t0) & (tq != t1)] = GAP
+    reason[tq < t[0]] = BEFORE
+    reason[tq > t[-1]] = AFTER
+    bad = reason != OK
+    ox[bad] = np.nan
+    oy[bad] = np.nan
+    oyaw[bad] = np.nan
     return ox, oy, oyaw, reason
 
 

@@ -1,0 +1,46 @@
+"""The time-correction sign end to end in the simulated world (``youbotloc.sim``): the sim base
+stamps odometry on the simulated youBot PC's clock (ahead by ``sim.remote_clock_offset_s``);
+labels built with the clock correction are closer to the simulator's ground truth."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("youbotloc.drivers.sim")
+pytest.importorskip("youbotloc.sim.world")
+
+
+def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path) -> None:
+    from youbotloc.cli.common import make_context
+    from youbotloc.config import default_config
+    from youbotloc.dataset.build import build_dataset
+    from youbotloc.dataset.format import Dataset
+    from youbotloc.record.recorder import record_session
+
+    cfg = default_config()
+    cfg = dataclasses.replace(cfg, recorder=dataclasses.replace(
+        cfg.recorder, min_free_disk_mb=0.0, stop_free_disk_mb=0.0))
+    ctx = make_context(cfg)
+    assert ctx.clock.is_virtual
+    sess = record_session(cfg, ctx, tmp_path / "sim", 8.0)
+    kw = dict(to_camera=False, plot=False)
+    build_dataset([sess], tmp_path / "gt", label_source="ground_truth", **kw)
+    c = build_dataset([sess], tmp_path / "c", label_source="odometry", **kw)
+    build_dataset([sess], tmp_path / "r", label_source="odometry", time_correction=False, **kw)
+    off = cfg.sim.remote_clock_offset_s * 1e3
+    assert c.time_correction[0]["offset_ms_start"] == pytest.approx(off, abs=2.0)
+    g = Dataset.open(tmp_path / "gt").labels
+
+    def err(path):
+        lab = Dataset.open(path).labels
+        common = np.intersect1d(g["t_ns"], lab["t_ns"])
+        gi, li = np.searchsorted(g["t_ns"], common), np.searchsorted(lab["t_ns"], common)
+        return float(np.mean(np.hypot(g["x_m"][gi] - lab["x_m"][li],
+                                      g["y_m"][gi] - lab["y_m"][li])))
+    e_c, e_r = err(tmp_path / "c"), err(tmp_path / "r")
+    assert e_c < e_r
+    # the uncorrected error is about speed * offset larger
+    assert e_r - e_c > 0.3 * cfg.sim.speed_m_s * cfg.sim.remote_clock_offset_s
