@@ -1,0 +1,176 @@
+"""``youbotloc doctor`` checks for the live runtime: inference backend, sinks, and the installed
+systemd service (unit, user, config, state, restarts, the runtime's own STATUS line).
+
+The model file itself is checked by :mod:`youbotloc.model.doctor`.
+"""
+
+from __future__ import annotations
+
+import grp
+import importlib.util
+import os
+import pwd
+import shutil
+import subprocess
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from youbotloc import registry
+from youbotloc.config import Config
+from youbotloc.doctor import Check
+
+SERVICE = "youbotloc.service"
+UNIT_DIRS = (Path("/etc/systemd/system"), Path("/lib/systemd/system"),
+             Path("/usr/lib/systemd/system"))
+INSTALL_HINT = "sudo deploy/install.sh --model MODEL (see docs/runtime.md)"
+
+Runner = Callable[[Sequence[str]], "subprocess.CompletedProcess[str]"]
+
+
+def _run(cmd: Sequence[str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(list(cmd), capture_output=True, text=True, timeout=10, check=False)
+
+
+def backend_checks(cfg: Config) -> list[Check]:
+    """Which backend ``runtime.backend``/``device`` will get here, and whether it can."""
+    rc = cfg.runtime
+    out: list[Check] = []
+    have_ort = importlib.util.find_spec("onnxruntime") is not None
+    have_torch = importlib.util.find_spec("torch") is not None
+    if have_ort:
+        import onnxruntime as ort
+        prov = ort.get_available_providers()
+        gpu = [p for p in prov if p in ("TensorrtExecutionProvider", "CUDAExecutionProvider")]
+        status = "ok" if gpu or rc.device != "cuda" else "fail"
+        out.append(Check("runtime backend onnxruntime", status,
+                         f"{ort.__version__}, providers {', '.join(prov)}",
+                         "" if status == "ok" else "install onnxruntime-gpu (JetPack wheel on "
+                         "the Jetson) or set runtime.device: cpu"))
+    elif rc.backend == "onnxruntime":
+        out.append(Check("runtime backend onnxruntime", "fail", "onnxruntime is not installed",
+                         "pip install 'youbotloc[onnx]' (onnxruntime-gpu on the Jetson)"))
+    if rc.backend == "torch" or (rc.backend == "auto" and not have_ort) or \
+            cfg.runtime.model.suffix != ".onnx":
+        if not have_torch:
+            status = "fail" if (rc.backend == "torch" or not have_ort) else "warn"
+            out.append(Check("runtime backend torch", status, "torch is not installed",
+                             "install the JetPack torch wheel (Jetson) or the CPU build, or "
+                             "use an exported .onnx model"))
+        elif rc.backend == "torch" or rc.device == "cuda":
+            import torch
+            cuda = torch.cuda.is_available()
+            status = "fail" if rc.device == "cuda" and not cuda else "ok"
+            out.append(Check("runtime backend torch", status,
+                             f"{torch.__version__}, {'CUDA' if cuda else 'CPU only'}",
+                             "" if status == "ok" else "CPU-only torch on a GPU machine: "
+                             "install JetPack's torch (never the PyPI wheel on a Jetson)"))
+    return out
+
+
+def sink_checks(cfg: Config) -> list[Check]:
+    out = []
+    for i, spec in enumerate(cfg.sinks):
+        name = f"sink {spec.plugin} (sinks[{i}])"
+        try:
+            cls = registry.load("sink", spec.plugin)
+            registry.plugin_config(cls, spec.params, cfg.source, ("sinks", i, "params"))
+            check = getattr(cls, "check_available", None)
+            reason = check() if callable(check) else None
+        except Exception as err:  # doctor reports, never crashes
+            out.append(Check(name, "fail", str(err), "fix the sink's plugin name or params"))
+            continue
+        out.append(Check(name, "fail" if reason else "ok", reason or "",
+                         "install what is named above, or remove the sink" if reason else ""))
+    if not cfg.sinks:
+        out.append(Check("sinks", "warn", "no sinks configured: poses go nowhere",
+                         "add a sink (ros2, jsonl, udp) to the config"))
+    return out
+
+
+def _unit_path(unit_dirs: Sequence[Path]) -> Path | None:
+    for d in unit_dirs:
+        if (d / SERVICE).is_file():
+            return d / SERVICE
+    return None
+
+
+def _show(run: Runner) -> dict[str, str]:
+    r = run(["systemctl", "show", SERVICE, "--no-pager", "-p",
+             "LoadState,ActiveState,SubState,UnitFileState,NRestarts,StatusText,ExecMainStatus,"
+             "Result,WatchdogUSec,User"])
+    out = {}
+    for line in r.stdout.splitlines():
+        k, _, v = line.partition("=")
+        out[k] = v
+    return out
+
+
+def service_checks(cfg: Config, *, run: Runner = _run, unit_dirs: Sequence[Path] = UNIT_DIRS,
+                   systemd_running: bool | None = None) -> list[Check]:
+    """Is the runtime installed as a service, healthy, and set up the way install.sh does it."""
+    unit = _unit_path(unit_dirs)
+    if unit is None:
+        return [Check("service youbotloc", "skip", "not installed as a service",
+                      INSTALL_HINT)]
+    out = []
+    text = unit.read_text(errors="replace")
+    exec_line = next((ln.split("=", 1)[1] for ln in text.splitlines()
+                      if ln.startswith("ExecStart=")), "")
+    exe = exec_line.split()[0] if exec_line else ""
+    if not exe or not os.access(exe, os.X_OK):
+        out.append(Check("service executable", "fail", f"{exe or 'no ExecStart'} is missing",
+                         "run deploy/install.sh again (it creates the virtualenv)"))
+    else:
+        out.append(Check("service executable", "ok", exe))
+    cfg_path = Path("/etc/youbotloc/robot.yaml")
+    if "-c " in exec_line:
+        cfg_path = Path(exec_line.split("-c ", 1)[1].split()[0])
+    if not cfg_path.is_file():
+        out.append(Check("service config", "fail", f"{cfg_path} missing",
+                         f"copy your robot.yaml to {cfg_path}"))
+    else:
+        out.append(Check("service config", "ok", str(cfg_path)))
+    try:
+        pw = pwd.getpwnam("youbotloc")
+        groups = {g.gr_name for g in grp.getgrall() if "youbotloc" in g.gr_mem}
+        missing = {"video", "dialout"} - groups
+        out.append(Check("service user youbotloc", "warn" if missing else "ok",
+                         f"home {pw.pw_dir}" + (f", not in {', '.join(sorted(missing))}"
+                                                if missing else ""),
+                         "sudo usermod -a -G video,dialout youbotloc" if missing else ""))
+    except KeyError:
+        out.append(Check("service user youbotloc", "fail", "no such user", INSTALL_HINT))
+    uses_ecat = any(s.plugin == "ethercat" for s in (cfg.base, cfg.arm))
+    dropin = unit.parent / f"{SERVICE}.d" / "ethercat.conf"
+    if uses_ecat and not dropin.is_file():
+        out.append(Check("service CAP_NET_RAW", "fail", "the config uses EtherCAT but the "
+                         "service has no CAP_NET_RAW", "sudo deploy/install.sh (adds the "
+                         "ethercat.conf drop-in)"))
+    if systemd_running is None:
+        systemd_running = Path("/run/systemd/system").is_dir() and bool(shutil.which("systemctl"))
+    if not systemd_running:
+        out.append(Check("service state", "skip", "systemd is not running here"))
+        return out
+    st = _show(run)
+    active, sub = st.get("ActiveState", "?"), st.get("SubState", "?")
+    restarts = int(st.get("NRestarts", "0") or 0)
+    if active == "active":
+        detail = f"running ({sub})" + (f": {st['StatusText']}" if st.get("StatusText") else "")
+        out.append(Check("service state", "warn" if restarts else "ok",
+                         detail + (f", restarted {restarts} times" if restarts else ""),
+                         "see why: journalctl -u youbotloc -b" if restarts else ""))
+    elif active in ("activating", "reloading"):
+        out.append(Check("service state", "warn", f"{active} ({sub})",
+                         "wait for the model to load; journalctl -u youbotloc -f"))
+    else:
+        enabled = st.get("UnitFileState", "")
+        out.append(Check("service state", "fail" if active == "failed" else "warn",
+                         f"{active} ({st.get('Result', '')}), {enabled}",
+                         "journalctl -u youbotloc -b -n 50; then sudo systemctl restart "
+                         "youbotloc"))
+    return out
+
+
+def doctor_checks(cfg: Config) -> list[Check]:
+    """All runtime checks (registered in :data:`youbotloc.cli.doctor.PROVIDERS`)."""
+    return backend_checks(cfg) + sink_checks(cfg) + service_checks(cfg)
