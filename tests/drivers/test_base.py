@@ -189,9 +189,10 @@ def test_ethercat_base_odometry_and_commands(ethercat_net: FakeSoemNetwork) -> N
     ethercat_net.motion = lambda pos, t: motion.wheel(pos - 1, t)
     with _ecat() as base:
         samples = list(base.samples(count=50, rate_hz=100.0))
-        last = samples[-1]
-        true = motion.true_pose(time.monotonic())
-        assert samples[0].t_ns <= last.t_ns
+        assert base.master is not None and base.master.wait_cycle(1.0)
+        last = base.read()
+        true = motion.true_pose(last.t_ns / 1e9)
+        assert samples[0].t_ns <= samples[-1].t_ns <= last.t_ns
         _assert_pose_close(last.odometry, true, tol=5e-3)
         ethercat_net.motion = None
         base.set_velocity(0.0, 0.0, 0.5)

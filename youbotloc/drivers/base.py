@@ -34,6 +34,7 @@ from youbotloc.drivers import mecanum
 from youbotloc.drivers.api import BaseDriver
 from youbotloc.drivers.ethercat import (
     BASE_SLAVE_NAMES,
+    FAULT_MASK,
     ControllerMode,
     EthercatConfig,
     EthercatMaster,
@@ -214,6 +215,8 @@ class WheelBase(BaseDriver):
         return BaseSample(wheels, odo)
 
     def _check_flags(self, flags: Quad) -> None:
+        if flags == self._last_flags and not any(f & FAULT_MASK for f in flags):
+            return  # the common case, kept cheap
         faults = [(i, fault_names(f)) for i, f in enumerate(flags) if fault_names(f)]
         if tuple(flags) != self._last_flags:
             for i, names in faults:

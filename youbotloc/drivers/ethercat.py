@@ -103,9 +103,13 @@ def flag_names(flags: int) -> list[str]:
     return out
 
 
+FAULT_MASK = int(FAULT_FLAGS)
+
+
 def fault_names(flags: int) -> list[str]:
     """Names of the set fault bits only (:data:`FAULT_FLAGS`)."""
-    return flag_names(flags & int(FAULT_FLAGS))
+    masked = flags & FAULT_MASK
+    return flag_names(masked) if masked else []
 
 
 @dataclass(frozen=True, slots=True)
