@@ -204,7 +204,7 @@ def test_config_error_names_file_line_and_key():
 
 def test_registry_creates_it_with_cv2_videocapture(world, monkeypatch):
     monkeypatch.setattr(cv2, "VideoCapture", world.bus.capture)
-    cam = registry.create("camera", PluginSpec("v4l2", {"device": "0"}), world.ctx)
+    cam = registry.create("camera", PluginSpec("v4l2", {"device": 0}), world.ctx)
     assert isinstance(cam, V4l2Camera)
     assert V4l2Camera.check_available() is None
     with world.clock.participant():
@@ -502,7 +502,7 @@ def test_doctor_lists_cameras_and_checks_the_v4l2_setup(tmp_path):
 
 def test_doctor_fails_hd720_on_usb2_and_a_missing_calibration(tmp_path):
     sys_root, dev_root = _tree(tmp_path)
-    checks = _checks("camera:\n  plugin: v4l2\n  params:\n    serial: '222'\n    mode: HD720\n"
+    checks = _checks("camera:\n  plugin: v4l2\n  params:\n    serial: 222\n    mode: HD720\n"
                      f"    calibration: {tmp_path}\n", sys_root, dev_root)
     assert checks["camera USB speed"].status == "fail"
     assert "USB 3" in checks["camera USB speed"].fix

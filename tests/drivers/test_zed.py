@@ -296,3 +296,14 @@ def test_rectify_maps_from_a_real_file_undistort():
     # alpha=0 keeps only valid pixels: the rectified corner samples inside the source image
     assert 1 < maps.left[0][0, 0] < 100 and 1 < maps.left[1][0, 0] < 100
     assert maps.p_right[0, 3] / maps.p_right[0, 0] == pytest.approx(-0.1199, abs=1e-3)
+
+
+def test_decode_accepts_a_two_channel_yuyv_mat():
+    """Some OpenCV builds hand raw YUYV out as an (h, w, 2) Mat instead of 1 x N bytes."""
+    raw = np.random.default_rng(5).integers(0, 256, (4, 16, 2), dtype=np.uint8)
+    a, _ = zed.decode_eyes(raw, width=16, height=4, pixel_format="YUYV", sbs=True, eye="left")
+    b, _ = zed.decode_eyes(raw.reshape(1, -1), width=16, height=4, pixel_format="YUYV",
+                           sbs=True, eye="left")
+    assert np.array_equal(a, b)
+    with pytest.raises(ProtocolError, match="expected \\(4, 32, 2\\)"):
+        zed.decode_eyes(raw, width=32, height=4, pixel_format="YUYV", sbs=True, eye="left")

@@ -470,8 +470,8 @@ class V4l2CameraConfig:
         reconnect_initial_s / reconnect_max_s / reconnect_factor: the backoff.
     """
 
-    device: str | None = None
-    serial: str | None = None
+    device: int | str | None = None
+    serial: int | str | None = None
     mode: str = "VGA"
     fps: float = field(default=30.0, metadata={"gt": 0.0, "max": 1000.0})
     pixel_format: Literal["YUYV", "MJPG"] = "YUYV"
@@ -564,7 +564,7 @@ class V4l2Camera(ThreadedCamera):
         self._cap: Any = None
         self._node: str = ""
         self._info: discovery.VideoDevice | None = None
-        self._serial: str | None = config.serial
+        self._serial: str | None = None if config.serial is None else str(config.serial)
         self._negotiated: dict[str, Any] = {}
         self._calib: zed.ZedCalibration | None = None
         self._maps: zed.RectifyMaps | None = None
@@ -587,7 +587,7 @@ class V4l2Camera(ThreadedCamera):
     # --- device resolution -------------------------------------------------------------------
     def _resolve(self) -> tuple[Any, str]:
         """(what to hand ``VideoCapture``, the node name for messages)."""
-        dev = (self.config.device or "").strip()
+        dev = "" if self.config.device is None else str(self.config.device).strip()
         if not dev:
             found = discovery.find_zed(self._sysfs_root, self._dev_root, self._serial)
             if found is None:

@@ -51,7 +51,7 @@ def _v4l2_checks(cfg: Config, sysfs_root: Path, dev_root: Path) -> list[Check]:
         return [bad]
     out: list[Check] = []
     mode = params.zed_mode()
-    device = (params.device or "").strip()
+    device = "" if params.device is None else str(params.device).strip()
     info: discovery.VideoDevice | None
     if device:
         node = str(dev_root / f"video{int(device)}") if device.isdigit() else (
@@ -65,7 +65,8 @@ def _v4l2_checks(cfg: Config, sysfs_root: Path, dev_root: Path) -> list[Check]:
         what = info.describe() if info else node
         out.append(Check("camera device", "ok", what))
     else:
-        info = discovery.find_zed(sysfs_root, dev_root, params.serial)
+        serial = None if params.serial is None else str(params.serial)
+        info = discovery.find_zed(sysfs_root, dev_root, serial)
         if info is None:
             want = f" with serial {params.serial}" if params.serial else ""
             out.append(Check("camera device", "fail", f"no ZED{want} found (USB vendor 2b03)",
@@ -103,7 +104,7 @@ def _calibration_check(params: Any, mode: zed.ZedMode | None,
                        info: discovery.VideoDevice | None) -> Check:
     if params.calibration is None:
         return Check("camera calibration", "skip", "none configured (frames are not rectified)")
-    serial = params.serial or (info.serial if info else None)
+    serial = str(params.serial) if params.serial is not None else (info.serial if info else None)
     try:
         calib = zed.load_calibration(params.calibration, serial)
         if mode is None:

@@ -246,7 +246,8 @@ def decode_eyes(buf: np.ndarray, *, width: int, height: int, pixel_format: str, 
         if not sbs:
             return bgr, None
         left, right = split_sbs(bgr)
-        return (left if eye == "left" else right), (right if both else None)
+        chosen = np.ascontiguousarray(left if eye == "left" else right)
+        return chosen, (np.ascontiguousarray(right) if both else None)
     flat = buf.reshape(-1) if buf.ndim == 2 and buf.shape[0] == 1 else buf
     if pixel_format == "MJPG":
         decoded = cv2.imdecode(np.ascontiguousarray(flat).reshape(-1), cv2.IMREAD_COLOR)
