@@ -184,10 +184,11 @@ def _ecat(params: dict[str, object] | None = None) -> EthercatBase:
 
 
 def test_ethercat_base_odometry_and_commands(ethercat_net: FakeSoemNetwork) -> None:
-    t0 = time.monotonic() + 0.05
-    motion = ScriptedBaseMotion([(0.3, 0.2, 0.1, 0.4)], t0=t0)
-    ethercat_net.motion = lambda pos, t: motion.wheel(pos - 1, t)
+    motion = ScriptedBaseMotion([(0.3, 0.2, 0.1, 0.4)])
     with _ecat() as base:
+        base.read()  # odometry starts here; the wheels start moving after it
+        motion.t0 = time.monotonic() + 0.02
+        ethercat_net.motion = lambda pos, t: motion.wheel(pos - 1, t)
         samples = list(base.samples(count=50, rate_hz=100.0))
         assert base.master is not None and base.master.wait_cycle(1.0)
         last = base.read()
