@@ -688,13 +688,19 @@ def test_replay_registry_and_path_errors(tmp_path):
 
 @pytest.mark.parametrize("text,match", [
     ("name,time\na.png,1\n", r"frames.csv:1: expected columns file,t_ns"),
-    ("file,t_ns\na.png,1\nb.png,1.5e9\n", r"frames.csv:3: t_ns '1.5e9' is not an integer"),
+    ("file,t_ns\na.png,1\nb.png,1.5e9\nc.png,3\n", r"frames.csv:3: t_ns '1.5e9' is not an "
+     "integer"),
     ("file,t_ns\n", "no frames listed"),
 ])
 def test_bad_frames_index(tmp_path, text, match):
     (tmp_path / "frames.csv").write_text(text)
     with pytest.raises(SessionError, match=match):
         plan_replay(tmp_path)
+
+
+def test_torn_last_line_of_a_killed_recording_is_dropped(tmp_path):
+    (tmp_path / "frames.csv").write_text("file,t_ns\nframes/0.jpg,10\nframes/1.jpg,20\nframes/2.j")
+    assert [t for _, t, _ in read_frames_index(tmp_path / "frames.csv")] == [10, 20]
 
 
 def test_frames_index_reader_keeps_extra_columns(tmp_path):

@@ -330,10 +330,7 @@ class ThreadedCamera(Camera):
 
     def _sleep_s(self, seconds: float) -> bool:
         """Sleep on the clock unless stopped; True when stopped."""
-        if self.clock.is_virtual:
-            self.clock.sleep(seconds)
-            return self._stop.is_set()
-        return self._stop.wait(seconds)
+        return self._sleep_until(self.clock.now_ns() + s_to_ns(seconds))
 
     def _recover(self, err: BaseException) -> None:
         lost_at = self._last_t_ns if self._last_t_ns is not None else self.clock.now_ns()
@@ -941,36 +938,41 @@ def read_frames_index(csv_path: Path) -> list[tuple[Path, int, dict[str, str]]]:
 
     ``file`` is relative to the folder of ``frames.csv``; ``t_ns`` is the capture time on the
     clock named by the optional ``clock`` column (default ``host_mono`` of the recording host).
+    A torn last line (the recorder was killed mid-write) is dropped with a warning.
 
     Raises:
-        SessionError: no ``file``/``t_ns`` header, or a row whose ``t_ns`` is not an integer.
+        SessionError: no ``file``/``t_ns`` header, or a row (not the last) whose ``t_ns`` is not
+            an integer.
     """
-    out = []
     try:
-        with open(csv_path, newline="", encoding="utf-8") as fh:
+        with open(csv_path, newline="", encoding="utf-8", errors="replace") as fh:
             reader = csv.DictReader(fh)
             cols = reader.fieldnames or []
             if "file" not in cols or "t_ns" not in cols:
                 raise SessionError(f"{csv_path}:1: expected columns file,t_ns, got "
                                    f"{','.join(cols) or 'nothing'}")
-            for row in reader:
-                line = reader.line_num
-                name, t = (row.get("file") or "").strip(), (row.get("t_ns") or "").strip()
-                if not name and not t:
-                    continue
-                try:
-                    t_ns = int(t)
-                except ValueError as err:
-                    raise SessionError(f"{csv_path}:{line}: t_ns {t!r} is not an integer "
-                                       f"(nanoseconds)") from err
-                if not name:
-                    raise SessionError(f"{csv_path}:{line}: empty file name")
-                extra = {k: v for k, v in row.items() if k not in ("file", "t_ns") and k}
-                out.append((csv_path.parent / name, t_ns, extra))
+            rows = [(reader.line_num, row) for row in reader]
     except OSError as err:
         raise SessionError(f"{csv_path}: cannot read: {err}") from err
     except csv.Error as err:
         raise SessionError(f"{csv_path}: not a CSV file: {err}") from err
+    out = []
+    for i, (line, row) in enumerate(rows):
+        name, t = (row.get("file") or "").strip(), (row.get("t_ns") or "").strip()
+        if not name and not t:
+            continue
+        problem = "" if name else "empty file name"
+        try:
+            t_ns = int(t)
+        except ValueError:
+            problem = f"t_ns {t!r} is not an integer (nanoseconds)"
+        if problem:
+            if i == len(rows) - 1:
+                log.warning("%s:%d: torn last line dropped (%s)", csv_path, line, problem)
+                break
+            raise SessionError(f"{csv_path}:{line}: {problem}")
+        extra = {k: v for k, v in row.items() if k not in ("file", "t_ns") and k}
+        out.append((csv_path.parent / name, t_ns, extra))
     return out
 
 
