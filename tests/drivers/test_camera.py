@@ -480,6 +480,13 @@ def test_serial_picks_the_zed_and_its_calibration_for_rectification(world):
     assert f.image.shape == (376, 672, 3) and luma(f.image) == LEFT_BGR
 
 
+def test_bad_calibration_fails_open_before_the_camera_is_opened(world):
+    (world.tmp / "SN12345.conf").write_text("[STEREO]\nBaseline=120\n")
+    with pytest.raises(ConfigError, match="not a ZED calibration file"):
+        make(world, device=None, calibration=str(world.tmp)).open()
+    assert world.bus.captures == []
+
+
 def _checks(cfg_text, sys_root, dev_root):
     cfg = loads_config(cfg_text, "robot.yaml")
     return {c.name: c for c in camera_doctor.doctor_checks(cfg, sysfs_root=sys_root,

@@ -609,6 +609,10 @@ class V4l2Camera(ThreadedCamera):
     def _connect(self) -> None:
         target, node = self._resolve()
         self._node = node
+        if self._info is not None and self._info.serial and not self._serial:
+            self._serial = self._info.serial
+        if self.config.calibration is not None and self._calib is None:
+            self._load_calibration()  # before opening: a bad file leaves nothing open
         try:
             cap = self._factory(target, cv2.CAP_V4L2)
         except Exception as err:  # cv2 raises cv2.error or SystemError
@@ -633,10 +637,6 @@ class V4l2Camera(ThreadedCamera):
         self._cap = cap
         self._last_buffer_ns = None
         self._offset_ns = self._measure_offset()
-        if self._info is not None and self._info.serial and not self._serial:
-            self._serial = self._info.serial
-        if self.config.calibration is not None and self._calib is None:
-            self._load_calibration()
         log.info("camera %s: %s", node, self._negotiated)
 
     def _configure(self, cap: Any) -> None:
