@@ -9,6 +9,8 @@ import uuid
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
 from tests.fakes.tmcl_module import (
@@ -217,3 +219,18 @@ def test_ethercat_base_missing_slave(ethercat_net: FakeSoemNetwork) -> None:
         _ecat().open()
     with pytest.raises(DeviceIOError, match="slave 5 missing"):
         _ecat({"slaves": [1, 2, 3, 5], "slave_names": []}).open()
+
+
+finite = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+@given(finite, finite, finite)
+def test_mecanum_forward_inverts_inverse(vx: float, vy: float, wz: float) -> None:
+    w = mecanum.inverse(vx, vy, wz)
+    assert mecanum.forward(w) == pytest.approx((vx, vy, wz), abs=1e-9)
+
+
+@given(st.integers(-(1 << 31), (1 << 31) - 1), st.integers(-(1 << 30), 1 << 30))
+def test_unwrap_int32(start: int, step: int) -> None:
+    end = (start + step + (1 << 31)) % (1 << 32) - (1 << 31)
+    assert mecanum.unwrap_int32(start, end) == step

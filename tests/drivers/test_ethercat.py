@@ -161,3 +161,20 @@ def test_working_counter_errors_then_link_lost() -> None:
             m.wait_cycle(0.2)
         with pytest.raises(DeviceIOError, match="link on eth7 lost: working counter 0 < 12"):
             m.read_input(1)
+
+
+def test_shared_master_is_reference_counted() -> None:
+    from youbotloc.registry import DeviceContext
+    net = FakeSoemNetwork.youbot_base()
+    ctx = DeviceContext()
+    cfg = ethercat.EthercatConfig(interface="eth5", cycle_hz=200.0)
+    a = ethercat.shared_master(ctx, cfg, pysoem_module=net.module, check_permissions=False)
+    b = ethercat.shared_master(ctx, cfg, pysoem_module=net.module, check_permissions=False)
+    assert a is b
+    a.open()
+    b.open()
+    assert len(net.masters) == 1
+    a.close()
+    assert a.is_open and a.wait_cycle(1.0)
+    b.close()
+    assert not a.is_open
