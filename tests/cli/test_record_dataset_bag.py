@@ -1,0 +1,79 @@
+"""The ``record``, ``dataset`` and ``bag`` subcommands end to end (exit codes, messages)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.fakes.record_world import record_fake
+from youbotloc.cli import main
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory):
+    return record_fake(tmp_path_factory.mktemp("cli") / "s", 3.0)
+
+
+def test_dataset_build_and_info(session, tmp_path, capsys) -> None:
+    out = tmp_path / "ds"
+    rc = main(["dataset", "build", str(session), "--out", str(out), "--keep", "0:2",
+               "--image-size", "32x24", "--no-plot"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "label source: ground_truth" in text
+    assert "kept" in text and "window" in text
+    assert main(["dataset", "info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["frames"] == 61 and info["image"]["width"] == 32  # 60 x 33.333333 ms < 2 s
+    assert main(["dataset", "info", str(session)]) == 0
+    assert "frames: 91" in capsys.readouterr().out
+
+
+def test_dataset_build_errors_are_one_line(session, tmp_path, capsys) -> None:
+    (tmp_path / "ds").mkdir()
+    (tmp_path / "ds" / "x").write_text("")
+    rc = main(["dataset", "build", str(session), "--out", str(tmp_path / "ds")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "already exists" in err and "Traceback" not in err
+    rc = main(["dataset", "build", str(tmp_path / "nope"), "--out", str(tmp_path / "d2")])
+    assert rc == 2 and "no such session" in capsys.readouterr().err
+    rc = main(["dataset", "build", str(session), "--out", str(tmp_path / "d3"),
+               "--keep", "abc"])
+    assert rc == 2 and "START:END" in capsys.readouterr().err
+    rc = main(["dataset", "build", str(session), "--out", str(tmp_path / "d4"),
+               "--labels", "external"])
+    assert rc == 2 and "--labels-file" in capsys.readouterr().err
+
+
+def test_bag_export_import_topics(session, tmp_path, capsys) -> None:
+    bag = tmp_path / "s.mcap"
+    assert main(["bag", "export", str(session), "--out", str(bag)]) == 0
+    assert "91 image" in capsys.readouterr().out
+    assert main(["bag", "topics", str(bag)]) == 0
+    assert "/odom\tnav_msgs/msg/Odometry\t301" in capsys.readouterr().out
+    assert main(["bag", "import", str(bag), "--out", str(tmp_path / "imp"), "--image-topic",
+                 "/camera/image/compressed", "--odom-topic", "/odom"]) == 0
+    assert "91 frames" in capsys.readouterr().out
+    rc = main(["bag", "export", str(session), "--out", str(bag)])
+    assert rc == 2 and "already exists" in capsys.readouterr().err
+    rc = main(["bag", "import", str(bag), "--out", str(tmp_path / "imp2"), "--image-topic",
+               "/nope", "--odom-topic", "/odom"])
+    assert rc == 2 and "no topic /nope" in capsys.readouterr().err
+
+
+def test_record_with_the_simulator(tmp_path, capsys) -> None:
+    pytest.importorskip("youbotloc.drivers.sim")
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text("recorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
+    out = tmp_path / "rec"
+    assert main(["-c", str(cfg), "record", "--out", str(out), "--duration", "1",
+                 "--quiet", "--quality", "80"]) == 0
+    assert "finished, 30 frames" in capsys.readouterr().out
+    meta = json.loads((out / "session.json").read_text())
+    assert meta["config"]["recorder"]["jpeg_quality"] == 80
+    rc = main(["-c", str(cfg), "record", "--out", str(out), "--duration", "1", "--quiet"])
+    assert rc == 2 and "refusing to overwrite" in capsys.readouterr().err
+    rc = main(["-c", str(cfg), "record", "--out", str(tmp_path / "r2"), "--duration", "1",
+               "--drive", "fly"])
+    assert rc == 2 and "--drive" in capsys.readouterr().err
