@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.drivers.test_zed import CONF
 from tests.fakes.cv2_capture import (
     HD720,
+    SAMPLE_CONF,
     VGA,
     FakeV4l2,
     FakeZed,
@@ -467,7 +467,7 @@ def test_serial_picks_the_zed_and_its_calibration_for_rectification(world):
     world.bus.plug(str(world.dev_root / "video4"), world.dev)
     calib = world.tmp / "calib"
     calib.mkdir()
-    (calib / "SN222.conf").write_text(CONF)
+    (calib / "SN222.conf").write_text(SAMPLE_CONF)
     with world.clock.participant():
         with make(world, device=None, serial="222", calibration=str(calib),
                   rectify=True) as cam:
@@ -495,7 +495,7 @@ def _checks(cfg_text, sys_root, dev_root):
 
 def test_doctor_lists_cameras_and_checks_the_v4l2_setup(tmp_path):
     sys_root, dev_root = _tree(tmp_path)
-    (tmp_path / "SN111.conf").write_text(CONF)
+    (tmp_path / "SN111.conf").write_text(SAMPLE_CONF)
     checks = _checks(f"camera:\n  plugin: v4l2\n  params:\n    calibration: {tmp_path}\n",
                      sys_root, dev_root)
     assert checks["cameras found"].status == "ok"
