@@ -262,6 +262,8 @@ class Ros2Base(_Ros2Device, BaseDriver):
         with self._lock:
             wheels = self._wheels
         geo = self.config.geometry
+        angles: tuple[float, ...]
+        vel: tuple[float, ...]
         if wheels is None:
             angles, vel = (0.0,) * 4, (0.0,) * 4
         else:

@@ -49,7 +49,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from youbotloc.drivers import tmcl
 from youbotloc.drivers.tmcl import TmclReply, TmclRequest
@@ -62,6 +62,8 @@ from youbotloc.errors import (
 )
 
 log = logging.getLogger(__name__)
+
+_T = TypeVar("_T", bound="Transport")
 
 __all__ = [
     "CanTmclTransport", "CanTransportConfig", "SerialTmclTransport",
@@ -118,7 +120,7 @@ class Transport(abc.ABC):
     @abc.abstractmethod
     def _close(self) -> None: ...
 
-    def __enter__(self) -> Transport:
+    def __enter__(self: _T) -> _T:
         self.open()
         return self
 
