@@ -19,6 +19,7 @@ PROVIDERS = [
     "youbotloc.drivers.doctor:doctor_checks",
     "youbotloc.drivers.camera_doctor:doctor_checks",
     "youbotloc.timesync.doctor:doctor_checks",
+    "youbotloc.record.doctor:doctor_checks",
     "youbotloc.arm_pose.doctor:doctor_checks",
     "youbotloc.model.doctor:doctor_checks",
     "youbotloc.infer.doctor:doctor_checks",
