@@ -47,7 +47,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from youbotloc.clock import REMOTE, Clock, Rate, s_to_ns
+from youbotloc.clock import REMOTE, Clock, MonotonicClock, Rate, s_to_ns
 from youbotloc.drivers.api import ArmDriver, BaseDriver
 from youbotloc.errors import (
     DeviceIOError,
@@ -244,6 +244,8 @@ class ShimServer:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._error: BaseException | None = None
+        # pace on a monotonic clock: the stamp clock (realtime) may be stepped by NTP
+        self._pace: Clock = clock if clock.is_virtual else MonotonicClock()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -377,9 +379,9 @@ class ShimServer:
             self._send(addr, PacketType.STATUS, f"command refused: {err}".encode()[:MAX_PAYLOAD])
 
     def _run(self) -> None:
-        rate = Rate(self.clock, self.rate_hz)
+        rate = Rate(self._pace, self.rate_hz)
         arm_period = s_to_ns(1.0 / self.arm_rate_hz)
-        next_arm = self.clock.now_ns()
+        next_arm = self._pace.now_ns()
         backoff_until = 0.0
         try:
             while not self._stop.is_set():
@@ -390,8 +392,8 @@ class ShimServer:
                             s = self.base.read()
                             self._broadcast(PacketType.BASE, encode_base(s), s.t_ns)
                             self.stats.base_sent += 1
-                        if self.arm is not None and self.clock.now_ns() >= next_arm:
-                            next_arm += arm_period
+                        if self.arm is not None and self._pace.now_ns() >= next_arm:
+                            next_arm = max(next_arm + arm_period, self._pace.now_ns())
                             j = self.arm.read()
                             self._broadcast(PacketType.ARM, encode_arm(j), j.t_ns)
                             self.stats.arm_sent += 1

@@ -466,6 +466,8 @@ class CanTransportConfig:
     module_ids: dict[str, int] = field(default_factory=dict)
     reply_timeout_s: float = field(default=0.05, metadata={"gt": 0.0, "max": 10.0})
     retries: int = field(default=1, metadata={"min": 0, "max": 10})
+    #: extra keyword arguments for ``can.Bus`` (e.g. ``{tty_baudrate: 115200}`` for slcan)
+    options: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         for k, v in self.module_ids.items():
@@ -476,8 +478,8 @@ class CanTransportConfig:
         return CanTmclTransport(self.channel, interface=self.interface, bitrate=self.bitrate,
                                 host_id=self.host_id,
                                 module_ids={int(k): v for k, v in self.module_ids.items()},
-                                bus=bus, reply_timeout_s=self.reply_timeout_s,
-                                retries=self.retries)
+                                bus=bus, bus_kwargs=self.options,
+                                reply_timeout_s=self.reply_timeout_s, retries=self.retries)
 
 
 def __getattr__(name: str) -> Any:
