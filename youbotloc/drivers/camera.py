@@ -1105,7 +1105,7 @@ class ReplayCamera(ThreadedCamera):
             if not ok:
                 return
             pos = float(cap.get(cv2.CAP_PROP_POS_MSEC))
-            if self.config.fps is None and pos > last_pos and (i > 0 or pos == 0):
+            if self.config.fps is None and (i == 0 or pos > last_pos):  # container times
                 t_src = int(round(pos * 1e6))
             else:
                 t_src = int(round(i * 1e9 / plan.fps))
