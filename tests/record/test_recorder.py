@@ -188,3 +188,22 @@ def test_camera_drops_are_counted_per_frame(tmp_path) -> None:
     assert fr["cam_dropped"][-1] >= 5
     assert np.all(np.diff(fr["cam_dropped"]) >= 0)
     assert np.all(fr["rec_dropped"] == 0)
+
+
+def test_an_encoder_failure_stops_the_recording_and_keeps_the_files(tmp_path) -> None:
+    from tests.fakes.record_world import FakeCamera
+    from youbotloc.types import Frame
+
+    class BadCamera(FakeCamera):
+        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+            f = super().latest(timeout_s, newer_than=newer_than)
+            if f is not None and f.seq == 20:
+                return Frame(f.t_ns, f.clock, f.seq, np.zeros((0, 0, 3), np.uint8), "sim")
+            return f
+    w = FakeWorld()
+    with pytest.raises(SessionError, match="stopped by an error"):
+        record_fake(tmp_path / "s", 10.0, world=w, camera=BadCamera(w))
+    s = Session.open(tmp_path / "s")
+    assert s.finished and s.state == "error"
+    assert 10 <= s.frames["t_ns"].size < 300
+    assert any(e["kind"] == "error" and "encode" in e["message"] for e in s.events())

@@ -553,11 +553,7 @@ class Recorder:
                 th.join(timeout=10.0)
             if hasattr(self, "link"):
                 self.link.stop()
-            if "frames" in self._app:
-                for _ in range(self.rc.encode_workers):
-                    self._queue.put(None)
-                for th in workers if "workers" in locals() else []:
-                    th.join(timeout=30.0)
+            self._stop_workers(workers if "workers" in locals() else [])
             for d in reversed(opened):
                 try:
                     d.close()
@@ -570,6 +566,32 @@ class Recorder:
                 raise err
             raise SessionError(f"recording stopped by an error: {err}") from err
         return self.out
+
+    def _stop_workers(self, workers: list[threading.Thread]) -> None:
+        """Let the encoders finish the queue, then end them (a dead encoder cannot block)."""
+        deadline = time.monotonic() + 30.0
+        pending = len(workers)
+        while pending and time.monotonic() < deadline:
+            if not any(th.is_alive() for th in workers):
+                break
+            try:
+                self._queue.put(None, timeout=0.1)
+                pending -= 1
+            except queue.Full:
+                continue
+        for th in workers:
+            th.join(timeout=max(0.1, deadline - time.monotonic()))
+        dropped = 0
+        while True:  # frames left behind by dead encoders
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            dropped += item is not None
+        if dropped:
+            with self._c.lock:
+                self._c.rec_dropped += dropped
+            log.warning("%d queued frame(s) were not written", dropped)
 
     def _main_loop(self, duration_s: float | None) -> None:
         end = None if duration_s is None else self._t0 + s_to_ns(duration_s)
