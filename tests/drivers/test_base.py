@@ -108,10 +108,13 @@ def test_velocity_command_and_timeout(vclock: VirtualClock, caplog: pytest.LogCa
                                       ) -> None:
     for base, bus in _serial_base(vclock, None, command_timeout_s=0.2):
         base.set_velocity(0.2, 0.0, 0.0)
-        rors = [r for m in bus.modules.values() for r in m.requests if r.command == Command.ROR]
+        rot = [(r.command, r.value) for m in bus.modules.values() for r in m.requests
+               if r.command in (Command.ROR, Command.ROL)]
         expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
                     for w in mecanum.inverse(0.2, 0.0, 0.0)]
-        assert [r.value for r in rors] == expected
+        assert expected[0] < 0 < expected[1]  # LF turns backwards for +x
+        assert rot == [(Command.ROR if v >= 0 else Command.ROL, abs(v)) for v in expected]
+        assert [bus[a].axes[0].velocity_rpm for a in (1, 2, 3, 4)] == expected
         vclock.advance(100_000_000)
         s = base.read()
         assert s.odometry.vx == pytest.approx(0.2, abs=2e-3)
@@ -234,3 +237,20 @@ def test_mecanum_forward_inverts_inverse(vx: float, vy: float, wz: float) -> Non
 def test_unwrap_int32(start: int, step: int) -> None:
     end = (start + step + (1 << 31)) % (1 << 32) - (1 << 31)
     assert mecanum.unwrap_int32(start, end) == step
+
+
+@pytest.mark.hardware
+def test_real_base_reads() -> None:
+    """Opt-in: YOUBOTLOC_HARDWARE=1 YOUBOTLOC_BASE_PLUGIN=tmcl_serial|tmcl_can|ethercat and
+    YOUBOTLOC_BASE_DEVICE=/dev/ttyUSB0 | can0 | eth0. Reads only; nothing moves."""
+    import os
+    if os.environ.get("YOUBOTLOC_HARDWARE") != "1":
+        pytest.skip("real hardware: set YOUBOTLOC_HARDWARE=1 and YOUBOTLOC_BASE_DEVICE")
+    plugin = os.environ.get("YOUBOTLOC_BASE_PLUGIN", "tmcl_serial")
+    dev = os.environ["YOUBOTLOC_BASE_DEVICE"]
+    key = {"tmcl_serial": "port", "tmcl_can": "channel", "ethercat": "interface"}[plugin]
+    base = create("base", PluginSpec(plugin, {"transport": {key: dev}}),
+                  DeviceContext(clock=MonotonicClock()))
+    with base:
+        samples = list(base.samples(count=20))
+    assert all(b.t_ns > a.t_ns for a, b in zip(samples, samples[1:]))

@@ -314,7 +314,7 @@ class TmclBase(WheelBase):
 
     A read is GAP 1 (actual position) for the four wheels, stamped at the midpoint of those
     four round trips, then GAP 3 (actual velocity) and, if configured, the flags parameter.
-    Velocity commands are ROR with the signed motor rpm; stop is MST.
+    Velocity commands are ROR (ROL when negative) with the motor rpm; stop is MST.
     """
 
     transport: TmclTransport
@@ -351,8 +351,10 @@ class TmclBase(WheelBase):
         return RawWheels(ticks, rpm, flags, (t0 + t1) // 2)  # type: ignore[arg-type]
 
     def _send_rpm(self, rpm: Quad) -> None:
+        # ROR with the speed, ROL for negative speeds: firmwares differ on signed ROR values
         for (m, mot), v in zip(self._wheels(), rpm):
-            self.transport.request(m, Command.ROR, 0, mot, int(v))
+            cmd = Command.ROR if v >= 0 else Command.ROL
+            self.transport.request(m, cmd, 0, mot, abs(int(v)))
 
     def _stop_backend(self) -> None:
         for m, mot in self._wheels():
