@@ -264,7 +264,7 @@ def test_slow_consumer_gets_the_newest_frame_never_a_stale_one(world):
     assert max(ages) < PERIOD_30 + 5_000_000  # never a frame from the V4L2 queue backlog
     assert stats.skipped >= 15  # frames replaced before anybody took them
     assert world.dev.device_dropped == 0  # the thread kept the V4L2 buffers free
-    assert stats.last_age_ns == ages[-1] or stats.last_age_ns >= 0
+    assert stats.last_age_ns == ages[-1]
 
 
 def test_latest_does_not_block_and_times_out_on_the_clock(world):
