@@ -88,8 +88,8 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet and sys.stderr.isatty():
             print(file=sys.stderr)
     from youbotloc.record.session import Session
-    s = Session.open(path)
-    summ = s.summary()
-    print(f"{path}: {s.state}, {summ['frames']} frames, {summ['base_samples']} base samples, "
+    sess = Session.open(path)
+    summ = sess.summary()
+    print(f"{path}: {sess.state}, {summ['frames']} frames, {summ['base_samples']} base samples, "
           f"{summ['joint_samples']} joint samples, {summ['duration_s']:.1f} s")
-    return 0 if s.state in ("finished",) else 1
+    return 0 if sess.state == "finished" else 1

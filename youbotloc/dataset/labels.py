@@ -80,9 +80,10 @@ class ExternalLabels:
     frame: Literal["base", "camera"] = "base"
 
 
-def yaw_from_quaternion(qx: np.ndarray, qy: np.ndarray, qz: np.ndarray,
-                        qw: np.ndarray) -> np.ndarray:
+def yaw_from_quaternion(qx: np.ndarray | float, qy: np.ndarray | float,
+                        qz: np.ndarray | float, qw: np.ndarray | float) -> np.ndarray:
     """Heading (rotation about z) of quaternions, rad in (-pi, pi]."""
+    qx, qy, qz, qw = (np.asarray(v, dtype=np.float64) for v in (qx, qy, qz, qw))
     return np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
@@ -192,8 +193,7 @@ def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
                 yaw = math.radians(float(r[iyd]))
             else:
                 qx, qy, qz, qw = (float(r[i]) for i in iq)  # type: ignore[index]
-                yaw = float(yaw_from_quaternion(np.float64(qx), np.float64(qy), np.float64(qz),
-                                                np.float64(qw)))
+                yaw = float(yaw_from_quaternion(qx, qy, qz, qw))
             data.append([float(r[ix]), float(r[iy]), yaw])
         except (ValueError, IndexError) as err:
             raise DatasetError(f"{path}:{lineno}: {err}") from err

@@ -140,7 +140,8 @@ class ClockLink:
                 log.debug("live clock fit failed: %s", err)
 
     def _loop(self) -> None:
-        ctx = self.clock.participant() if self.clock.is_virtual else None
+        from youbotloc.clock import VirtualClock
+        ctx = self.clock.participant() if isinstance(self.clock, VirtualClock) else None
         if ctx is not None:
             ctx.__enter__()
         try:

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
-from youbotloc.clock import NS_PER_S, Clock, Rate, RealtimeClock, s_to_ns
+from youbotloc.clock import NS_PER_S, Clock, Rate, RealtimeClock, VirtualClock, s_to_ns
 from youbotloc.config import Config
 from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera
 from youbotloc.errors import SessionError, UsageError, YoubotlocError
@@ -126,6 +126,14 @@ class _Counters:
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
+def participation(clock: Clock) -> contextlib.AbstractContextManager[None]:
+    """``clock.participant()`` for a :class:`VirtualClock` (so simulated time waits for this
+    thread), else a no-op."""
+    if isinstance(clock, VirtualClock):
+        return clock.participant()
+    return contextlib.nullcontext()
+
+
 def _versions() -> dict[str, str]:
     out = {"youbotloc": __version__, "python": platform.python_version(),
            "numpy": np.__version__, "platform": platform.platform()}
@@ -189,6 +197,9 @@ class Recorder:
         self._errors: list[BaseException] = []
         self._app: dict[str, Any] = {}
         self.meta: dict[str, Any] = {}
+        self._t0 = 0
+        self._last_status: tuple[int, int] = (0, 0)
+        self._joint_q: list[list[float]] = []
 
     # -- control -------------------------------------------------------------------------
     def request_stop(self, reason: str = "stopped") -> None:
@@ -259,10 +270,9 @@ class Recorder:
 
     # -- threads -------------------------------------------------------------------------
     def _guard(self, name: str, body: Callable[[], None], participate: bool = True) -> None:
-        cm = self.clock.participant() if (participate and self.clock.is_virtual) \
-            else contextlib.nullcontext()
+        cm = participation(self.clock) if participate else contextlib.nullcontext()
         try:
-            with cm:  # type: ignore[attr-defined]
+            with cm:
                 body()
         except DiskFullError:
             self.request_stop("disk_full")
@@ -498,12 +508,11 @@ class Recorder:
         dev = self._make_devices()
         opened: list[Any] = []
         threads: list[threading.Thread] = []
-        self._joint_q: list[list[float]] = []
+        self._joint_q = []
         # the calling thread takes part in virtual time from the start, so threads spawned
         # one after the other all begin at the same simulated instant
         part = contextlib.ExitStack()
-        if self.clock.is_virtual:
-            part.enter_context(self.clock.participant())  # type: ignore[attr-defined]
+        part.enter_context(participation(self.clock))
         try:
             for d in (dev.base, dev.arm, dev.camera):
                 if d is not None:
@@ -561,10 +570,10 @@ class Recorder:
                     log.warning("closing %s failed: %s", type(d).__name__, err)
             self._finish()
         if self._errors and self.stop_reason == "error":
-            err = self._errors[0]
-            if isinstance(err, YoubotlocError):
-                raise err
-            raise SessionError(f"recording stopped by an error: {err}") from err
+            first = self._errors[0]
+            if isinstance(first, YoubotlocError):
+                raise first
+            raise SessionError(f"recording stopped by an error: {first}") from first
         return self.out
 
     def _stop_workers(self, workers: list[threading.Thread]) -> None:
