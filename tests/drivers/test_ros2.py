@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import pytest
 
@@ -65,7 +66,7 @@ def test_receive_stamps_and_yaw_wrap(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_in_order_and_malformed_dropped(monkeypatch: pytest.MonkeyPatch) -> None:
     ros = install(monkeypatch)
-    base, _, _ = _make()
+    base, _, _ = _make({"mode": "queue"})
     with base:
         bad = ros.odometry(T0, 0, 0, 0)
         bad.pose.pose.position = None
@@ -94,3 +95,15 @@ def test_yaw_of_quaternion() -> None:
     for yaw in (0.0, 1.0, -2.5, math.pi - 1e-9):
         q = N(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
         assert ros2.yaw_of(q) == pytest.approx(yaw)
+
+
+def test_latest_mode(monkeypatch: pytest.MonkeyPatch) -> None:
+    ros = install(monkeypatch)
+    base, _, _ = _make({"joint_states_topic": ""})
+    with base:
+        for i in range(5):
+            ros.publish("/odom", ros.odometry(T0 + i, float(i), 0, 0))
+        deadline = time.monotonic() + 2
+        while base.queue.received < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert base.read().odometry.x == 4.0 and base.queue.skipped == 4

@@ -138,8 +138,18 @@ def _plugins(port: int, **extra: object) -> tuple[BaseDriver, ArmDriver]:
             create("arm", PluginSpec("shim", params), ctx))
 
 
+def test_latest_mode_skips_to_the_newest(server: ShimServer) -> None:
+    base, _ = _plugins(server.address[1])
+    with base:
+        a = base.read()
+        time.sleep(0.2)  # ~40 samples arrive meanwhile
+        b = base.read()
+        assert b.odometry.x > a.odometry.x + 5
+        assert base.stats.skipped >= 5  # type: ignore[attr-defined]
+
+
 def test_stream_base_and_arm(server: ShimServer) -> None:
-    base, arm = _plugins(server.address[1])
+    base, arm = _plugins(server.address[1], mode="queue")
     assert base.link is arm.link  # type: ignore[attr-defined]
     with base, arm:
         s1, s2, s3 = base.read(), base.read(), base.read()
@@ -196,7 +206,7 @@ def test_malformed_and_foreign_packets_to_client_are_dropped() -> None:
     fake.bind(("127.0.0.1", 0))
     fake.settimeout(2.0)
     try:
-        base, _ = _plugins(fake.getsockname()[1])
+        base, _ = _plugins(fake.getsockname()[1], mode="queue")
         with base:
             data, addr = fake.recvfrom(2048)
             assert shim.decode_packet(data).type == PacketType.HELLO

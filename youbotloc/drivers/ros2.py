@@ -135,6 +135,7 @@ class _Queue:
         self.cond = threading.Condition()
         self.received = 0
         self.dropped = 0
+        self.skipped = 0
 
     def put(self, item: Any) -> None:
         with self.cond:
@@ -144,7 +145,7 @@ class _Queue:
             self.received += 1
             self.cond.notify_all()
 
-    def take(self, timeout_s: float, what: str) -> Any:
+    def take(self, timeout_s: float, what: str, latest: bool = False) -> Any:
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while not self.q:
@@ -153,6 +154,11 @@ class _Queue:
                     raise DeviceTimeoutError(f"no {what} message for {timeout_s:.1f} s (is "
                                              f"youbot_driver running and ROS_DOMAIN_ID set?)")
                 self.cond.wait(remaining)
+            if latest:
+                item = self.q.pop()
+                self.skipped += len(self.q)
+                self.q.clear()
+                return item
             return self.q.popleft()
 
 
@@ -170,6 +176,8 @@ class Ros2BaseConfig:
     stamp: Literal["header", "receive"] = "header"
     read_timeout_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 600.0})
     queue: int = field(default=512, metadata={"min": 1})
+    #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
+    mode: Literal["latest", "queue"] = "latest"
     geometry: BaseGeometry = field(default_factory=BaseGeometry)
 
 
@@ -183,6 +191,8 @@ class Ros2ArmConfig:
     stamp: Literal["header", "receive"] = "header"
     read_timeout_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 600.0})
     queue: int = field(default=512, metadata={"min": 1})
+    #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
+    mode: Literal["latest", "queue"] = "latest"
 
 
 class _Ros2Device:
@@ -276,7 +286,8 @@ class Ros2Base(_Ros2Device, BaseDriver):
 
     def read(self) -> BaseSample:
         sample: BaseSample = self.queue.take(self.config.read_timeout_s,
-                                             f"Odometry on {self.config.odom_topic}")
+                                             f"Odometry on {self.config.odom_topic}",
+                                             self.config.mode == "latest")
         return sample
 
     def describe(self) -> dict[str, Any]:
@@ -327,7 +338,8 @@ class Ros2Arm(_Ros2Device, ArmDriver):
 
     def read(self) -> JointState:
         state: JointState = self.queue.take(self.config.read_timeout_s,
-                                            f"arm JointState on {self.config.joint_states_topic}")
+                                            f"arm JointState on {self.config.joint_states_topic}",
+                                            self.config.mode == "latest")
         return state
 
     def command_positions(self, q: Sequence[float]) -> None:

@@ -45,7 +45,7 @@ import time
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 from youbotloc.clock import REMOTE, Clock, MonotonicClock, Rate, s_to_ns
 from youbotloc.drivers.api import ArmDriver, BaseDriver
@@ -430,6 +430,10 @@ class ShimConfig:
     gap_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 600.0})
     #: samples kept for read() before the oldest are dropped
     queue: int = field(default=512, metadata={"min": 1, "max": 100_000})
+    #: ``latest``: read() returns the newest sample not yet returned (older ones are counted
+    #: in ``stats.skipped``), like a local driver polled at its own rate; ``queue``: every
+    #: sample in order (the caller must read at least as fast as the shim streams)
+    mode: Literal["latest", "queue"] = "latest"
 
 
 @dataclass
@@ -438,6 +442,7 @@ class LinkStats:
     bad: int = 0
     lost: int = 0  # sequence gaps
     dropped: int = 0  # queue overflow
+    skipped: int = 0  # older samples passed over by read() in ``latest`` mode
     drops: int = 0  # link drops
     gaps: list[tuple[int, int]] = field(default_factory=list)  # (last before, first after), ns
     last_status: str = ""
@@ -597,8 +602,9 @@ class ShimLink:
         with self._cond:
             self._last_seq.clear()
 
-    def take(self, ptype: int, timeout_s: float, what: str) -> Any:
-        """The oldest queued sample of ``ptype``, waiting up to ``timeout_s`` (real time)."""
+    def take(self, ptype: int, timeout_s: float, what: str, latest: bool = False) -> Any:
+        """The oldest (``latest``: newest) queued sample of ``ptype``, waiting up to
+        ``timeout_s`` (real time) for one."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             q = self._queues[ptype]
@@ -611,6 +617,11 @@ class ShimLink:
                     raise DeviceTimeoutError(f"no {what} sample from shim {self.where} for "
                                              f"{timeout_s:.1f} s{extra}")
                 self._cond.wait(remaining)
+            if latest:
+                item = q.pop()
+                self.stats.skipped += len(q)
+                q.clear()
+                return item
             return q.popleft()
 
 
@@ -622,8 +633,9 @@ def _link(ctx: Any, config: ShimConfig) -> ShimLink:
 class ShimBase(BaseDriver):
     """``shim`` base: samples from ``youbotloc shim`` on the youBot PC (stamped ``remote``).
 
-    ``read()`` returns the oldest sample not yet returned, in order, waiting up to
-    ``read_timeout_s``. ``set_velocity`` forwards a twist (the shim must allow commands).
+    ``read()`` returns the newest sample not yet returned (``mode: queue``: every sample in
+    order), waiting up to ``read_timeout_s`` for one. ``set_velocity`` forwards a twist (the
+    shim must allow commands).
     """
 
     Config = ShimConfig
@@ -644,7 +656,8 @@ class ShimBase(BaseDriver):
             self.link.close()
 
     def read(self) -> BaseSample:
-        sample: BaseSample = self.link.take(PacketType.BASE, self.config.read_timeout_s, "base")
+        sample: BaseSample = self.link.take(PacketType.BASE, self.config.read_timeout_s, "base",
+                                            self.config.mode == "latest")
         return sample
 
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
@@ -685,7 +698,8 @@ class ShimArm(ArmDriver):
             self.link.close()
 
     def read(self) -> JointState:
-        state: JointState = self.link.take(PacketType.ARM, self.config.read_timeout_s, "arm")
+        state: JointState = self.link.take(PacketType.ARM, self.config.read_timeout_s, "arm",
+                                           self.config.mode == "latest")
         return state
 
     def command_positions(self, q: Sequence[float]) -> None:
