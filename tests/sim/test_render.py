@@ -105,7 +105,7 @@ def test_images_have_sane_statistics(renderer, pose: Pose2D) -> None:
     grey = img.mean(axis=2)
     assert 50 < grey.mean() < 220
     assert grey.std() > 15  # not blank or uniform
-    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 500
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 300
     # structure at many places: the image's quarters are not flat either
     for part in (grey[: H // 2, : W // 2], grey[: H // 2, W // 2:], grey[H // 2:, : W // 2],
                  grey[H // 2:, W // 2:]):

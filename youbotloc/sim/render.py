@@ -150,6 +150,17 @@ class Renderer:
         cv2.copyTo(tmp, mask, roi)
 
 
+_M64 = (1 << 64) - 1
+
+
+def _mix64(x: int) -> int:
+    """splitmix64's finaliser: a cheap, well-mixed integer hash."""
+    x = (x + 0x9E3779B97F4A7C15) & _M64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
+    return x ^ (x >> 31)
+
+
 class Imager:
     """Exposure changes and sensor noise on top of a rendered image, deterministic per key.
 
@@ -182,9 +193,8 @@ class Imager:
         """``img`` scaled by ``gain`` plus this key's noise, as a new uint8 image."""
         if self._bank is None:
             return cv2.convertScaleAbs(img, alpha=gain)
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x7E, key & 0xFFFFFFFF,
-                                                            key >> 32]))
-        b, dy, dx = (int(v) for v in rng.integers(0, (self.BANK, self.MARGIN, self.MARGIN)))
+        h = _mix64(_mix64(self.seed) ^ key)
+        b, dy, dx = h % self.BANK, (h >> 16) % self.MARGIN, (h >> 32) % self.MARGIN
         noise = self._bank[b, dy:dy + self.height, dx:dx + self.width]
         return cv2.addWeighted(img, gain, noise, 1.0, -128.0)
 
@@ -201,21 +211,22 @@ def raycast_reference(scene: Scene, intrinsics: Intrinsics,
     uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     d_cam = np.stack([(uu - intrinsics.cx) / intrinsics.fx, (vv - intrinsics.cy) / intrinsics.fy,
                       np.ones_like(uu)], axis=-1).reshape(-1, 3)
-    d = d_cam @ t_world_cam[:3, :3].T
+    d = (d_cam @ t_world_cam[:3, :3].T).astype(np.float32)
     cam = t_world_cam[:3, 3]
-    best = np.full(len(d), np.inf)
+    best = np.full(len(d), np.inf, np.float32)
     idx = np.full(len(d), -1)
-    aa = np.zeros(len(d))
-    bb = np.zeros(len(d))
+    aa = np.zeros(len(d), np.float32)
+    bb = np.zeros(len(d), np.float32)
     for i, q in enumerate(scene.quads):
         n = np.cross(q.u, q.v)
-        denom = d @ n
+        rel0 = cam - q.origin
+        # one matrix product gives, per pixel, d.n, d.u/|u|^2 and d.v/|v|^2
+        m = np.stack([n, q.u / (q.u @ q.u), q.v / (q.v @ q.v)], axis=1).astype(np.float32)
+        dn, du, dv = (d @ m).T
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((q.origin - cam) @ n) / denom
-        p = cam + t[:, None] * d
-        rel = p - q.origin
-        a = rel @ q.u / (q.u @ q.u)
-        b = rel @ q.v / (q.v @ q.v)
+            t = np.float32(-(rel0 @ n)) / dn
+        a = np.float32(rel0 @ q.u / (q.u @ q.u)) + t * du
+        b = np.float32(rel0 @ q.v / (q.v @ q.v)) + t * dv
         hit = (t > NEAR_M) & (t < best) & (a >= 0) & (a < 1) & (b >= 0) & (b < 1)
         best[hit] = t[hit]
         idx[hit] = i

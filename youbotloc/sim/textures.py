@@ -85,6 +85,27 @@ class Palette:
             yy = int(th - (0.9 + 0.1 * zi) * m)
             stripe = tuple(int(c) for c in np.clip(paint * 0.6, 0, 255))
             _rect(tex, 0, yy, tw, yy + int(0.05 * m), stripe)
+        # lower-wall structure the camera (0.4 m up, looking slightly down) sees most of
+        low = rng.random()
+        if kind in ("plain", "poster", "notice", "whiteboard") and low < 0.35:
+            # wainscot: a darker lower panel with vertical joints
+            top = th - int(float(rng.uniform(0.8, 1.1)) * m)
+            tone = tuple(int(c) for c in np.clip(paint * float(rng.uniform(0.55, 0.8)), 0, 255))
+            _rect(tex, 0, top, tw, th, tone)
+            cv2.line(tex, (0, top), (tw, top), (60, 60, 60), 2)
+            pitch = int(float(rng.uniform(0.3, 0.6)) * m)
+            for x in range(pitch // 2, tw, pitch):
+                cv2.line(tex, (x, top + 4), (x, th), tuple(int(c * 0.8) for c in tone), 1)
+        elif low < 0.6:
+            # a cable duct with sockets
+            y = th - int(float(rng.uniform(0.2, 0.45)) * m)
+            _rect(tex, 0, y, tw, y + int(0.06 * m), (205, 208, 210))
+            cv2.line(tex, (0, y), (tw, y), (120, 120, 120), 1)
+            for _ in range(int(rng.integers(1, 4))):
+                x = int(rng.integers(0, max(1, tw - 16)))
+                _rect(tex, x, y - 2, x + 14, y + int(0.06 * m) + 2, (240, 240, 240))
+                _rect(tex, x + 4, y + 3, x + 6, y + 5, (40, 40, 40))
+                _rect(tex, x + 8, y + 3, x + 10, y + 5, (40, 40, 40))
         draw = getattr(self, f"_draw_{kind}", None)
         if draw is not None:
             draw(tex, m, paint)
@@ -141,7 +162,7 @@ class Palette:
                 continue
             x = int((k + 0.5) * tw / n - pw / 2 + rng.integers(-5, 6))
             x = min(max(2, x), tw - pw - 2)
-            y = int(th - 1.5 * m - ph / 2 + rng.integers(-10, 10))
+            y = int(th - float(rng.uniform(1.15, 1.6)) * m - ph / 2)
             tex[y:y + ph, x:x + pw] = cv2.resize(p, (pw, ph), interpolation=cv2.INTER_AREA)
             _rect(tex, x - 1, y - 1, x + pw, y + ph, (40, 40, 40), 1)
 

@@ -308,6 +308,7 @@ class SimWorld:
         self.arm = SimArmModel(arm_start if arm_start is not None else DEFAULT_POSES["viewing"],
                                t0)
         self.t_link5_cam = mount_transform(self.mount.xyz, self.mount.rpy)
+        self._cam_cache: tuple[bytes, np.ndarray] | None = None
         # The youBot PC keeps Unix time. A virtual host clock already reads Unix time (it starts
         # at SIM_EPOCH_NS); a real monotonic one does not, so add its distance to CLOCK_REALTIME.
         to_unix = 0
@@ -359,7 +360,11 @@ class SimWorld:
         with self._lock:
             pose = self.base.pose(t_ns)
             q = self.arm.state(t_ns)[0]
-        t = base_in_world(pose) @ camera_in_base(q, self.t_link5_cam)
+        key = q.tobytes()
+        cached = self._cam_cache
+        if cached is None or cached[0] != key:  # the arm mostly stands still: reuse its FK
+            cached = self._cam_cache = (key, camera_in_base(q, self.t_link5_cam))
+        t = base_in_world(pose) @ cached[1]
         if eye_offset_m:
             t = t.copy()
             t[:3, 3] += t[:3, 0] * eye_offset_m

@@ -1,0 +1,310 @@
+"""The ``sim`` plugins through the registry: base odometry drift, arm motion, camera thread."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from youbotloc import registry
+from youbotloc.clock import NS_PER_S, Rate, VirtualClock, s_to_ns
+from youbotloc.config import PluginSpec, loads_config
+from youbotloc.drivers.sim import SimArm, SimBase, SimCamera
+from youbotloc.errors import ConfigError, DeviceIOError, SafetyError
+from youbotloc.registry import DeviceContext
+from youbotloc.sim.world import SIM_EPOCH_NS
+
+SMALL_CAM = {"scale": 0.25}
+
+
+def make(yaml: str = "", **sim) -> DeviceContext:
+    text = yaml
+    if sim:
+        text += "sim:\n" + "".join(f"  {k}: {v}\n" for k, v in sim.items())
+    cfg = loads_config(text or "{}\n")
+    return DeviceContext(cfg, VirtualClock(SIM_EPOCH_NS))
+
+
+def drive(ctx: DeviceContext, seconds: float, hz: float = 50.0):
+    base = registry.create("base", ctx.config.base, ctx)
+    rate = Rate(ctx.clock, hz)
+    out = [base.read()]
+    for _ in range(int(seconds * hz)):
+        rate.sleep()
+        out.append(base.read())
+    return base, out
+
+
+def err(s) -> tuple[float, float]:
+    o, g = s.odometry, s.ground_truth
+    return math.hypot(o.x - g.x, o.y - g.y), abs(math.remainder(o.yaw - g.yaw, 2 * math.pi))
+
+
+def test_registry_makes_the_sim_plugins() -> None:
+    ctx = make()
+    assert isinstance(registry.create("base", ctx.config.base, ctx), SimBase)
+    assert isinstance(registry.create("arm", ctx.config.arm, ctx), SimArm)
+    cam = registry.create("camera", PluginSpec("sim", SMALL_CAM), ctx)
+    assert isinstance(cam, SimCamera)
+    assert (cam.intrinsics.width, cam.intrinsics.height) == (168, 94)
+
+
+def test_bad_params_name_the_key() -> None:
+    ctx = make()
+    with pytest.raises(ConfigError, match="fps"):
+        registry.create("camera", PluginSpec("sim", {"fps": -1}), ctx)
+    with pytest.raises(ConfigError, match="colour"):
+        registry.create("camera", PluginSpec("sim", {"colour": 1}), ctx)
+    with pytest.raises(ConfigError, match="stereo"):
+        registry.create("camera", PluginSpec("sim", {"stereo": True, "eye": "right"}), ctx)
+    with pytest.raises(ConfigError, match="wheel_radius_m"):
+        registry.create("base", PluginSpec("sim", {"wheel_radius_m": 0}), ctx)
+
+
+def test_base_samples_are_stamped_on_the_remote_clock_and_truth_on_the_host() -> None:
+    ctx = make(remote_clock_offset_s=0.35, remote_clock_drift_ppm=0.0)
+    _, samples = drive(ctx, 1.0)
+    s = samples[-1]
+    assert s.clock == "remote" and s.odometry.clock == "remote"
+    assert s.ground_truth_clock == ctx.clock.name
+    assert s.t_ns - s.ground_truth_t_ns == s_to_ns(0.35)
+    assert s.ground_truth_t_ns == ctx.clock.now_ns()
+    assert all(-(1 << 31) <= t < (1 << 31) for t in s.wheels.ticks)
+
+
+def test_odometry_drifts_and_the_drift_grows_with_distance() -> None:
+    ctx = make(wheel_slip=0.02, encoder_noise_ticks=2.0)
+    base, samples = drive(ctx, 120.0, hz=25.0)
+    world = base.world
+    assert world.base.distance_m > 25
+    early = [err(s)[0] for s in samples[: len(samples) // 10]]
+    late = [err(s)[0] for s in samples[-len(samples) // 10:]]
+    assert max(early) < 0.2
+    assert np.mean(late) > 3 * np.mean(early)
+    assert np.mean(late) > 0.05  # visibly off after tens of metres
+
+
+def test_no_slip_no_noise_gives_near_exact_odometry() -> None:
+    ctx = make(wheel_slip=0.0, encoder_noise_ticks=0.0)
+    _, samples = drive(ctx, 120.0, hz=25.0)
+    worst = max(err(s)[0] for s in samples)
+    worst_yaw = max(err(s)[1] for s in samples)
+    assert worst < 0.01 and worst_yaw < 0.005
+
+
+def test_encoder_counters_wrap_like_int32_and_odometry_does_not_notice() -> None:
+    ctx = make(wheel_slip=0.0, encoder_noise_ticks=0.0)
+    base = registry.create("base", ctx.config.base, ctx)
+    # driving forward LF and LB count down, RF and RB up (mecanum inverse kinematics)
+    edge = (1 << 31) - 50_000
+    base._offsets = [-edge, edge, -edge, edge]
+    rate = Rate(ctx.clock, 50.0)
+    wraps = 0
+    prev = base.read().wheels.ticks
+    for _ in range(1000):
+        rate.sleep()
+        s = base.read()
+        wraps += sum(abs(a - b) > 1 << 31 for a, b in zip(prev, s.wheels.ticks))
+        prev = s.wheels.ticks
+    assert wraps == 4
+    assert err(s)[0] < 0.01
+
+
+def test_velocity_commands_drive_the_base_and_time_out() -> None:
+    ctx = make(route="none")
+    base = registry.create("base", PluginSpec("sim", {"command_timeout_s": 0.3}), ctx)
+    s0 = base.read()
+    rate = Rate(ctx.clock, 20.0)
+    for _ in range(40):  # 2 s forward at 0.25 m/s
+        base.set_velocity(0.25, 0.0, 0.0)
+        rate.sleep()
+    s1 = base.read()
+    assert s1.ground_truth.x - s0.ground_truth.x == pytest.approx(0.5, abs=0.05)
+    assert s1.odometry.vx == pytest.approx(0.25, rel=0.1)
+    ctx.clock.sleep(2.0)  # no more commands: it stops after the timeout
+    s2 = base.read()
+    ctx.clock.sleep(1.0)
+    s3 = base.read()
+    assert s3.ground_truth == s2.ground_truth
+    assert s2.ground_truth.x - s1.ground_truth.x < 0.25 * 0.3 + 0.05
+    with pytest.raises(SafetyError):
+        base.set_velocity(float("nan"), 0, 0)
+    with pytest.raises(SafetyError):
+        base.set_velocity(5.0, 0, 0)
+
+
+def test_sim_arm_moves_toward_the_target_at_limited_speed() -> None:
+    ctx = make()
+    arm = registry.create("arm", PluginSpec("sim", {"max_speed_rad_s": 0.4}), ctx)
+    with arm:
+        j0 = arm.read()
+        assert j0.clock == "remote" and j0.calibrated
+        target = list(j0.position_rad)
+        target[1] += 0.8
+        target[2] -= 0.2
+        arm.command_positions(target)
+        ctx.clock.sleep(1.0)
+        j1 = arm.read()
+        assert j1.position_rad[1] - j0.position_rad[1] == pytest.approx(0.4, abs=1e-9)
+        assert j1.position_rad[2] == pytest.approx(target[2], abs=1e-9)
+        assert j1.velocity_rad_s[1] == pytest.approx(0.4)
+        ctx.clock.sleep(1.5)
+        assert arm.read().position_rad == pytest.approx(target)
+        lims = arm.limits()
+        arm.command_positions([lo - 1 for lo, _ in lims])
+        ctx.clock.sleep(30.0)
+        q = arm.read().position_rad
+        assert q == pytest.approx([lo for lo, _ in lims])
+        with pytest.raises(SafetyError):
+            arm.command_positions([0.0] * 4)
+
+
+def test_arm_driver_creation_does_not_move_the_arm() -> None:
+    ctx = make()
+    arm = registry.create("arm", ctx.config.arm, ctx)
+    arm.command_positions(ctx.config.arm_poses["candle"])
+    ctx.clock.sleep(20.0)
+    registry.create("arm", ctx.config.arm, ctx)  # e.g. a second command opening it again
+    assert arm.read().position_rad == pytest.approx(ctx.config.arm_poses["candle"])
+
+
+def collect(ctx: DeviceContext, cam: SimCamera, seconds: float) -> list:
+    frames = []
+    seq = -1
+    end = ctx.clock.now_ns() + s_to_ns(seconds)
+    with ctx.clock.participant():
+        cam.open()
+        try:
+            while ctx.clock.now_ns() < end:
+                f = cam.latest(0.5, newer_than=seq)
+                if f is not None:
+                    frames.append(f)
+                    seq = f.seq
+        finally:
+            cam.close()
+    return frames
+
+
+def test_camera_in_virtual_time_delivers_the_configured_fps_with_jitter() -> None:
+    ctx = make(frame_jitter_ms=2.0)
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 20, **SMALL_CAM}), ctx)
+    frames = collect(ctx, cam, 5.0)
+    assert len(frames) == pytest.approx(100, abs=2)
+    assert [f.seq for f in frames] == list(range(len(frames)))
+    t = np.array([f.t_ns for f in frames], dtype=np.int64)
+    dt = np.diff(t) / 1e6
+    assert np.mean(dt) == pytest.approx(50.0, abs=0.5)
+    assert 1.5 < np.std(dt) < 4.5  # two frames' jitter of 2 ms each: about 2.8 ms
+    assert all(f.clock == ctx.clock.name and f.stamp_source == "sim" for f in frames)
+    assert frames[0].image.shape == (94, 168, 3) and frames[0].image.dtype == np.uint8
+    assert cam.stats.new == len(frames) and cam.stats.dropped == 0
+
+
+def test_camera_drops_are_counted() -> None:
+    ctx = make(frame_drop_prob=0.2)
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 30, **SMALL_CAM}), ctx)
+    frames = collect(ctx, cam, 6.0)
+    dropped = sum(f.dropped_before for f in frames)
+    assert 0.1 < dropped / (dropped + len(frames)) < 0.3
+    assert cam.stats.dropped >= dropped  # plus any dropped after the last delivered frame
+    assert cam.stats.dropped - dropped < 10
+
+
+def test_camera_frames_follow_the_robot_and_the_arm() -> None:
+    ctx = make()
+    arm = registry.create("arm", ctx.config.arm, ctx)
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 10, **SMALL_CAM}), ctx)
+    frames = collect(ctx, cam, 3.0)
+    assert np.mean(np.abs(frames[0].image.astype(int) - frames[-1].image)) > 3
+    q = list(ctx.config.arm_poses["viewing"])
+    q[0] += 0.6
+    arm.command_positions(q)
+    moved = collect(ctx, cam, 2.0)
+    a, b = cam.render_at(frames[-1].t_ns, 1)[0], moved[-1].image
+    assert np.mean(np.abs(a.astype(int) - b)) > 10
+    assert moved[-1].meta["sim_base_pose"][0] > frames[0].meta["sim_base_pose"][0]
+
+
+def test_stereo_frames_and_scale() -> None:
+    ctx = make()
+    cam = registry.create("camera", PluginSpec("sim", {"stereo": True, "scale": 0.5}), ctx)
+    assert (cam.intrinsics.width, cam.intrinsics.height) == (336, 188)
+    f = collect(ctx, cam, 0.1)[-1]
+    assert f.right is not None and f.right.shape == f.image.shape == (188, 336, 3)
+    assert np.mean(np.abs(f.image.astype(int) - f.right)) > 2  # 12 cm apart: not the same
+
+
+def test_camera_render_is_deterministic_for_time_and_seed() -> None:
+    a = registry.create("camera", PluginSpec("sim", SMALL_CAM), make())
+    b = registry.create("camera", PluginSpec("sim", SMALL_CAM), make())
+    t = SIM_EPOCH_NS + 7 * NS_PER_S
+    np.testing.assert_array_equal(a.render_at(t, 3)[0], b.render_at(t, 3)[0])
+
+
+def test_several_participant_threads_share_virtual_time() -> None:
+    ctx = make()
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 25, **SMALL_CAM}), ctx)
+    base = registry.create("base", ctx.config.base, ctx)
+    base_times: list[int] = []
+    frames: list = []
+    stop_at = ctx.clock.now_ns() + s_to_ns(4.0)
+
+    def base_loop() -> None:
+        with ctx.clock.participant():
+            rate = Rate(ctx.clock, 100.0)
+            while ctx.clock.now_ns() < stop_at:
+                base_times.append(base.read().ground_truth_t_ns)
+                rate.sleep()
+
+    def cam_loop() -> None:
+        with ctx.clock.participant():
+            seq = -1
+            while ctx.clock.now_ns() < stop_at:
+                f = cam.latest(0.2, newer_than=seq)
+                if f is not None:
+                    frames.append(f)
+                    seq = f.seq
+
+    with ctx.clock.participant():
+        cam.open()
+        threads = [threading.Thread(target=base_loop), threading.Thread(target=cam_loop)]
+        for th in threads:
+            th.start()
+        while any(th.is_alive() for th in threads):
+            ctx.clock.sleep(0.1)
+        cam.close()
+    assert len(base_times) == pytest.approx(400, abs=3)
+    assert np.all(np.diff(base_times) == s_to_ns(0.01))
+    assert len(frames) == pytest.approx(100, abs=2)
+
+
+def test_latest_times_out_and_refuses_when_closed() -> None:
+    ctx = make()
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 2, **SMALL_CAM}), ctx)
+    with pytest.raises(DeviceIOError, match="not open"):
+        cam.latest(0.1)
+    with ctx.clock.participant():
+        cam.open()
+        t0 = ctx.clock.now_ns()
+        assert cam.latest(0.1) is None  # next frame is 0.5 s away
+        assert ctx.clock.now_ns() - t0 == s_to_ns(0.1)
+        f = cam.latest(1.0)
+        assert f is not None and f.seq == 0
+        assert cam.latest(0.0) is f  # newer_than=-1 returns the newest again...
+        assert cam.stats.duplicate == 1  # ...and counts it as a duplicate
+        cam.close()
+    cam.close()  # idempotent
+
+
+def test_realtime_camera_runs_on_the_monotonic_clock() -> None:
+    from youbotloc.clock import MonotonicClock
+    cfg = loads_config("sim: {realtime: true}\n")
+    ctx = DeviceContext(cfg, MonotonicClock())
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 40, **SMALL_CAM}), ctx)
+    with cam:
+        f1 = cam.latest(1.0)
+        f2 = cam.latest(1.0, newer_than=f1.seq)
+    assert f1 is not None and f2 is not None
+    assert 10e6 < f2.t_ns - f1.t_ns < 80e6
