@@ -8,6 +8,8 @@ from collections.abc import Iterator
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.fakes.tmcl_module import CanTmclServer, FakeTmclBus, FakeTmclModule, PtyTmclServer
 from youbotloc.drivers.tmcl import AxisParam, Command, Status
@@ -193,3 +195,41 @@ def test_config_blocks_make_transports() -> None:
     assert c.can_id(3) == 0x33 and c.can_id(4) == 4 and c.host_id == 2
     with pytest.raises(ValueError):
         CanTransportConfig(module_ids={"x": 1}).validate()
+
+
+class _ScriptedPort:
+    """A pyserial stand-in that answers every write with scripted bytes (for fuzzing)."""
+
+    def __init__(self, replies: list[bytes]) -> None:
+        self.replies = replies
+        self.buf = b""
+        self.timeout = 0.0
+
+    def write(self, data: bytes) -> int:
+        self.buf += self.replies.pop(0) if self.replies else b""
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def read(self, n: int) -> bytes:
+        out, self.buf = self.buf[:n], self.buf[n:]
+        return out
+
+    def reset_input_buffer(self) -> None:
+        self.buf = b""
+
+    def close(self) -> None:
+        pass
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.binary(max_size=20), min_size=1, max_size=3))
+def test_fuzzed_serial_replies_give_clean_errors(replies: list[bytes]) -> None:
+    t = SerialTmclTransport("fuzz", reply_timeout_s=0.001, retries=1,
+                            serial_factory=lambda *a, **k: _ScriptedPort(list(replies)))
+    with t:
+        try:
+            t.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0)
+        except (DeviceTimeoutError, ProtocolError, DeviceStatusError):
+            pass
