@@ -1,0 +1,221 @@
+"""Live runtime throughput, latency and memory against the bare model forward pass.
+
+    python bench/runtime.py                # thesis network at 336x188, torch and onnxruntime
+    python bench/runtime.py --seconds 10 --backends onnxruntime
+
+For each backend, in a fresh child process (so peak memory is that backend's alone):
+
+* **bare**: the model's forward pass alone on preprocessed frames, batch 1, back to back;
+* **live, free-running camera**: the whole runtime (newest frame -> preprocessing on the grab
+  thread -> model -> pose) with a camera that always has a new frame: pipeline fps over bare
+  fps is the pipeline overhead ratio (aim >= 0.95);
+* **live, 100 fps camera**: a camera thread delivering ZED VGA frames (672x376 per eye) at
+  100 fps: does the runtime keep up (fps, stale frames dropped, capture-to-pose latency)?
+* peak resident memory of the child process (``ru_maxrss``).
+
+The model has random weights (speed does not depend on them); frames are rendered once by the
+simulated ZED.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+# -- helpers used in the child ---------------------------------------------------------------
+
+class BenchCamera:
+    """Replays frames; ``fps=0``: a new frame is ready whenever asked (free-running)."""
+
+    def __init__(self, frames: list[np.ndarray], fps: float) -> None:
+        from youbotloc.clock import MonotonicClock
+        from youbotloc.drivers.api import CameraStats
+        self.frames, self.fps, self.clock = frames, fps, MonotonicClock()
+        self._stats = CameraStats()
+        self._cond = threading.Condition()
+        self._frame: Any = None
+        self._seq = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _make(self) -> Any:
+        from youbotloc.types import Frame
+        f = Frame(self.clock.now_ns(), self.clock.name, self._seq,
+                  self.frames[self._seq % len(self.frames)], "sim")
+        self._seq += 1
+        self._stats.new += 1
+        return f
+
+    def open(self) -> None:
+        if self.fps > 0:
+            self._thread = threading.Thread(target=self._loop, daemon=True)
+            self._thread.start()
+
+    def _loop(self) -> None:
+        period = 1.0 / self.fps
+        t = time.perf_counter()
+        while not self._stop.is_set():
+            f = self._make()
+            with self._cond:
+                self._frame = f
+                self._cond.notify_all()
+            t += period
+            time.sleep(max(0.0, t - time.perf_counter()))
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
+        if self.fps <= 0:
+            return self._make()
+        end = time.perf_counter() + timeout_s
+        with self._cond:
+            while self._frame is None or self._frame.seq <= newer_than:
+                left = end - time.perf_counter()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._frame
+
+    @property
+    def stats(self) -> Any:
+        return self._stats
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(1.0)
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory (VmHWM: unlike ru_maxrss it is not inherited from
+    the parent across fork + exec)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def child(backend: str, model_path: str, frames_path: str, seconds: float, iters: int) -> None:
+    from youbotloc.clock import MonotonicClock
+    from youbotloc.config import loads_config
+    from youbotloc.infer.backends import open_model
+    from youbotloc.infer.notify import Notifier
+    from youbotloc.infer.runtime import Runtime
+
+    frames = list(np.load(frames_path)["frames"])
+    model = open_model(model_path, backend=backend, device="cpu")
+    xs = [model.preprocess(f) for f in frames]
+    for x in xs[:5]:
+        model.backend.infer(x)  # warm-up
+    t0 = time.perf_counter()
+    for i in range(iters):
+        model.backend.infer(xs[i % len(xs)])
+    bare_s = (time.perf_counter() - t0) / iters
+    t0 = time.perf_counter()
+    for i in range(iters):
+        model.preprocess(frames[i % len(frames)], xs[0])
+    pre_s = (time.perf_counter() - t0) / iters
+    cfg = loads_config("runtime: {pose_guard: {mode: 'off'}, fusion: {enabled: false}}\n")
+    out: dict[str, Any] = {"backend": model.backend.describe(), "bare_ms": bare_s * 1e3,
+                           "bare_fps": 1.0 / bare_s, "preprocess_ms": pre_s * 1e3}
+    for name, fps in (("free", 0.0), ("cam100", 100.0)):
+        rt = Runtime(cfg, MonotonicClock(), model, BenchCamera(frames, fps), [],
+                     notifier=Notifier({}))
+        s = rt.run(seconds=seconds)
+        out[name] = {"fps": s.fps, "latency_mean_ms": s.latency_mean_ms,
+                     "latency_p95_ms": s.latency_p95_ms, "dropped_stale": s.dropped_stale,
+                     "frames": s.frames_seen, "poses": s.poses}
+    out["peak_rss_mb"] = peak_rss_mb()
+    out["torch_imported"] = "torch" in sys.modules
+    print(json.dumps(out))
+
+
+# -- parent ----------------------------------------------------------------------------------
+
+def prepare(tmp: Path, n_frames: int) -> tuple[Path, Path, Path]:
+    import torch
+
+    from youbotloc.cli.common import make_context
+    from youbotloc.config import default_config
+    from youbotloc.drivers.sim import SimCamera
+    from youbotloc.model.export import export_onnx
+    from youbotloc.model.io import ModelMeta, save_model
+    from youbotloc.model.nets import build
+    torch.manual_seed(0)
+    module = build("thesis", {"outputs": 3}, (336, 188), pretrained=False)
+    meta = ModelMeta(architecture="thesis", input_width=336, input_height=188,
+                     camera={"mode": "VGA", "eye": "left", "width": 672, "height": 376})
+    pt = save_model(tmp / "thesis.pt", module, meta)
+    onnx_path = tmp / "thesis.onnx"
+    export_onnx(pt, onnx_path)
+    cfg = default_config()
+    cam = SimCamera(None, make_context(cfg))
+    t0 = cam.clock.now_ns()
+    frames = [cam.render_at(t0 + i * 100_000_000, key=i)[0].copy() for i in range(n_frames)]
+    fp = tmp / "frames.npz"
+    np.savez(fp, frames=np.stack(frames))
+    return pt, onnx_path, fp
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=6.0, help="each live run (default 6)")
+    ap.add_argument("--iters", type=int, default=200, help="bare forward passes (default 200)")
+    ap.add_argument("--backends", default="torch,onnxruntime")
+    ap.add_argument("--child", nargs=4, metavar=("BACKEND", "MODEL", "FRAMES", "SECONDS"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        b, m, f, s = args.child
+        child(b, m, f, float(s), args.iters)
+        return 0
+    with tempfile.TemporaryDirectory() as d:
+        pt, onnx_path, fp = prepare(Path(d), 24)
+        results = []
+        for b in args.backends.split(","):
+            model = onnx_path if b == "onnxruntime" else pt
+            r = subprocess.run([sys.executable, __file__, "--iters", str(args.iters), "--child",
+                                b, str(model), str(fp), str(args.seconds)],
+                               capture_output=True, text=True, check=False)
+            if r.returncode != 0:
+                print(r.stderr, file=sys.stderr)
+                return 1
+            results.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    print(f"thesis network, input 336x188 from 672x376 frames, batch 1, "
+          f"{sys.platform}, {len(__import__('os').sched_getaffinity(0))} CPUs")
+    hdr = (f"{'backend':<20} {'bare ms':>8} {'bare fps':>9} {'pre ms':>7} | {'live fps':>8} "
+           f"{'ratio':>6} {'lat ms':>7} | {'@100fps':>7} {'lat ms':>7} {'p95':>6} {'drop%':>6} "
+           f"| {'RSS MB':>7}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in results:
+        free, cam = r["free"], r["cam100"]
+        ratio = free["fps"] / r["bare_fps"]
+        drop = 100.0 * cam["dropped_stale"] / max(1, cam["frames"] + cam["dropped_stale"])
+        print(f"{r['backend']:<20} {r['bare_ms']:>8.2f} {r['bare_fps']:>9.1f} "
+              f"{r['preprocess_ms']:>7.2f} | {free['fps']:>8.1f} {ratio:>6.3f} "
+              f"{free['latency_mean_ms']:>7.2f} | {cam['fps']:>7.1f} {cam['latency_mean_ms']:>7.2f}"
+              f" {cam['latency_p95_ms']:>6.2f} {drop:>6.1f} | {r['peak_rss_mb']:>7.0f}")
+    print("ratio = live pipeline fps / bare forward fps (free-running camera; aim >= 0.95); "
+          "@100fps = a 100 fps camera (ZED VGA): delivered fps, capture-to-pose latency, "
+          "stale frames dropped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
