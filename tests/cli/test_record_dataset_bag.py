@@ -77,3 +77,37 @@ def test_record_with_the_simulator(tmp_path, capsys) -> None:
     rc = main(["-c", str(cfg), "record", "--out", str(tmp_path / "r2"), "--duration", "1",
                "--drive", "fly"])
     assert rc == 2 and "--drive" in capsys.readouterr().err
+
+
+def test_record_cli_finishes_cleanly_on_sigint(tmp_path) -> None:
+    """The real command, in a child process, on the simulator: Ctrl-C finishes the session."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    pytest.importorskip("youbotloc.drivers.sim")
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text("recorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
+    out = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-c", "from youbotloc.cli import run; run()",
+                             "-c", str(cfg), "record", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            f = out / "frames.csv"
+            if f.exists() and f.read_bytes().count(b"\n") > 20:
+                break
+            assert proc.poll() is None, proc.communicate()[1]
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == 0, stderr
+    assert "finished" in stdout
+    meta = json.loads((out / "session.json").read_text())
+    assert meta["state"] == "finished" and not (out / "RECORDING").exists()
