@@ -122,13 +122,14 @@ class FakeTmclModule:
         with self._lock:
             self.requests.append(req)
             self._advance()
-            status, value = self._execute(req)
-            if self.faults.status is not None:
-                status = self.faults.status
+            if self.faults.status is not None:  # a refused command is not executed
+                status, value = self.faults.status, 0
                 if self.faults.status_count:
                     self.faults.status_count -= 1
                     if not self.faults.status_count:
                         self.faults.status = None
+            else:
+                status, value = self._execute(req)
             return TmclReply(self.host_address, self.address, status, req.command, value)
 
     def _execute(self, req: TmclRequest) -> tuple[int, int]:
