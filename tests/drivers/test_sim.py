@@ -250,9 +250,11 @@ def test_several_participant_threads_share_virtual_time() -> None:
     base_times: list[int] = []
     frames: list = []
     stop_at = ctx.clock.now_ns() + s_to_ns(4.0)
+    start = threading.Barrier(3)  # time cannot pass before every participant has joined
 
     def base_loop() -> None:
         with ctx.clock.participant():
+            start.wait()
             rate = Rate(ctx.clock, 100.0)
             while ctx.clock.now_ns() < stop_at:
                 base_times.append(base.read().ground_truth_t_ns)
@@ -260,6 +262,7 @@ def test_several_participant_threads_share_virtual_time() -> None:
 
     def cam_loop() -> None:
         with ctx.clock.participant():
+            start.wait()
             seq = -1
             while ctx.clock.now_ns() < stop_at:
                 f = cam.latest(0.2, newer_than=seq)
@@ -272,6 +275,7 @@ def test_several_participant_threads_share_virtual_time() -> None:
         threads = [threading.Thread(target=base_loop), threading.Thread(target=cam_loop)]
         for th in threads:
             th.start()
+        start.wait()
         while any(th.is_alive() for th in threads):
             ctx.clock.sleep(0.1)
         cam.close()

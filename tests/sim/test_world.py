@@ -93,16 +93,24 @@ def test_ntp_exchange_from_a_thread_in_virtual_time() -> None:
     pytest.importorskip("youbotloc.timesync.sntp")
     w = world(network_delay_ms=5.0, network_jitter_ms=0.0)
     out = []
+    ticks = []
 
     def client() -> None:
         with w.clock.participant():
             out.append(_ntp_offset(w))
 
-    with w.clock.participant():
-        th = threading.Thread(target=client)
+    def ticker() -> None:  # another participant, sleeping in 1 ms steps like a control loop
+        with w.clock.participant():
+            for _ in range(100):
+                w.clock.sleep(0.001)
+                ticks.append(w.clock.now_ns())
+
+    threads = [threading.Thread(target=ticker), threading.Thread(target=client)]
+    for th in threads:
         th.start()
-        w.clock.sleep(0.1)  # this participant sleeps; the exchange's waits can run
-        th.join(5)
+    for th in threads:
+        th.join(10)
+    assert len(ticks) == 100
     assert out and out[0] is not None
     assert out[0][1] == pytest.approx(10e6, abs=1e3)
 
