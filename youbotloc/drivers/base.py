@@ -16,7 +16,8 @@ Plugins (``base: {plugin: NAME, params: ...}``):
 * ``ethercat`` (:class:`EthercatBase`): ``transport: {interface, cycle_hz, ...}``,
   ``slaves`` (positions, default 1..4) and the accepted slave names.
 
-``read()`` reads once; ``samples()`` yields reads at ``rate_hz`` on the context clock.
+``read()`` reads once; ``samples()`` yields reads at ``rate_hz`` on the context clock. The
+command timeout is checked by a watchdog thread (real clocks) and before every read.
 """
 
 from __future__ import annotations

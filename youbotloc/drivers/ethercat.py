@@ -280,6 +280,8 @@ class EthercatMaster:
         self.max_wkc_errors = max_wkc_errors
         self.state_timeout_s = state_timeout_s
         self.clock = clock or MonotonicClock()
+        # the bus runs in real time even when stamps are read on a virtual clock
+        self._pace: Clock = MonotonicClock() if self.clock.is_virtual else self.clock
         self._pysoem = pysoem_module
         self._check_permissions = check_permissions
         self.stats = MasterStats()
@@ -495,7 +497,7 @@ class EthercatMaster:
 
     def _run(self) -> None:
         period = s_to_ns(1.0 / self.cycle_hz)
-        nxt = self.clock.now_ns()
+        nxt = self._pace.now_ns()
         master = self._master
         slaves = list(master.slaves)
         while not self._stop.is_set():
@@ -530,12 +532,12 @@ class EthercatMaster:
                     self._input_t_ns = t
                     self._new_cycle.notify_all()
             nxt += period
-            now = self.clock.now_ns()
+            now = self._pace.now_ns()
             if now > nxt:
                 self.stats.overruns += 1
                 nxt = now
             else:
-                self.clock.sleep_until_ns(nxt)
+                self._pace.sleep_until_ns(nxt)
 
     def _fail(self, err: DeviceIOError) -> None:
         log.error("%s", err)
