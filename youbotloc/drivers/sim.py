@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
-from youbotloc.clock import s_to_ns
+from youbotloc.clock import VirtualClock, s_to_ns
 from youbotloc.drivers import mecanum
 from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
 from youbotloc.drivers.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
@@ -270,9 +270,10 @@ class SimCamera(Camera):
         self._thread.start()
 
     def _run(self) -> None:
-        part = self.clock.participant() if self.clock.is_virtual else contextlib.nullcontext()
+        clock = self.clock
+        part = clock.participant() if isinstance(clock, VirtualClock) else contextlib.nullcontext()
         try:
-            with part:  # type: ignore[attr-defined]
+            with part:
                 self._capture_loop()
         except BaseException as err:  # reported through latest()
             log.exception("sim camera thread failed")

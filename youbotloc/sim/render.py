@@ -113,7 +113,7 @@ class Renderer:
             d = np.linalg.norm(sc.corners[obj].mean(axis=1) - cam, axis=1)
             order += [obj[j] for j in np.argsort(-d)]
         for i in order:
-            self._draw(img, i, pc[i], z[i], homs[i])
+            self._draw(img, int(i), pc[i], z[i], homs[i])
         return img
 
     def _draw(self, img: np.ndarray, i: int, pc: np.ndarray, z: np.ndarray,

@@ -252,7 +252,7 @@ class SimArmModel:
         i = max(0, bisect.bisect_right(self._times, t_ns) - 1)
         return self._at(i, t_ns)
 
-    def reset(self, q: Sequence[float], t_ns: int) -> None:
+    def reset(self, q: Sequence[float] | np.ndarray, t_ns: int) -> None:
         """Put the joints at ``q`` (clamped) at ``t_ns``, standing still: a fresh start."""
         q0 = self._clamp(np.asarray(q, dtype=float))
         self._hist = [(t_ns, q0, q0, self.speed)]
@@ -261,7 +261,7 @@ class SimArmModel:
     def target(self) -> np.ndarray:
         return self._hist[-1][2].copy()
 
-    def command(self, q: Sequence[float], t_ns: int) -> np.ndarray:
+    def command(self, q: Sequence[float] | np.ndarray, t_ns: int) -> np.ndarray:
         """Move toward ``q`` from ``t_ns``; returns the (clamped) target."""
         want = np.asarray(q, dtype=float)
         target = self._clamp(want)
