@@ -109,25 +109,52 @@ def read_table(path: Path, columns: Sequence[str]) -> tuple[dict[str, np.ndarray
         if not complete and len(lines) == 1:  # torn header: nothing written yet
             return _to_arrays(cols, columns), 0
         raise SessionError(f"{path}: expected columns {','.join(columns)}, got {header}")
-    body = lines[1:]
-    for lineno, rec in enumerate(csv.reader(body), start=2):
-        last = lineno == len(body) + 1
-        if last and not complete:
-            torn += 1
+    rows = list(csv.reader(lines[1:]))
+    if rows and not complete:  # torn: the process died in the middle of this row
+        rows.pop()
+        torn += 1
+    if rows and not _row_ok(rows[-1], kinds):  # a last row written in part, then flushed
+        rows.pop()
+        torn += 1
+    if not rows:
+        return _to_arrays(cols, columns), torn
+    if any(len(r) != len(columns) for r in rows):
+        bad = next(i for i, r in enumerate(rows) if len(r) != len(columns))
+        raise SessionError(f"{path}:{bad + 2}: expected {len(columns)} fields, "
+                           f"got {len(rows[bad])}")
+    out: dict[str, np.ndarray] = {}
+    for j, (c, k) in enumerate(zip(columns, kinds)):
+        raw_col = [r[j] for r in rows]
+        if k == "str":
+            out[c] = np.asarray(raw_col, dtype=object)
             continue
         try:
-            if len(rec) != len(columns):
-                raise ValueError(f"expected {len(columns)} fields, got {len(rec)}")
-            vals = [v if k == "str" else (int(v) if k == "int" else float(v))
-                    for v, k in zip(rec, kinds)]
-        except ValueError as err:
-            if last:
-                torn += 1
-                continue
-            raise SessionError(f"{path}:{lineno}: {err}") from err
-        for c, v in zip(columns, vals):
-            cols[c].append(v)
-    return _to_arrays(cols, columns), torn
+            if k == "int":
+                out[c] = np.array([int(v) for v in raw_col], dtype=np.int64)
+            else:
+                out[c] = np.array([float(v) for v in raw_col], dtype=np.float64)
+        except ValueError:  # find the line for the message
+            for i, v in enumerate(raw_col):
+                try:
+                    int(v) if k == "int" else float(v)
+                except ValueError as err:
+                    raise SessionError(f"{path}:{i + 2}: {c}: {err}") from err
+            raise
+    return out, torn
+
+
+def _row_ok(rec: list[str], kinds: Sequence[str]) -> bool:
+    if len(rec) != len(kinds):
+        return False
+    try:
+        for v, k in zip(rec, kinds):
+            if k == "int":
+                int(v)
+            elif k == "float":
+                float(v)
+    except ValueError:
+        return False
+    return True
 
 
 def _to_arrays(cols: dict[str, list[Any]], columns: Sequence[str]) -> dict[str, np.ndarray]:
