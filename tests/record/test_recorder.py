@@ -207,3 +207,28 @@ def test_an_encoder_failure_stops_the_recording_and_keeps_the_files(tmp_path) ->
     assert s.finished and s.state == "error"
     assert 10 <= s.frames["t_ns"].size < 300
     assert any(e["kind"] == "error" and "encode" in e["message"] for e in s.events())
+
+
+def test_a_device_that_fails_to_open_leaves_no_session(tmp_path) -> None:
+    from youbotloc.errors import DeviceIOError
+    w = FakeWorld()
+
+    class DeadBase(FakeBase):
+        def open(self) -> None:
+            raise DeviceIOError("no such port /dev/ttyUSB0")
+    with pytest.raises(DeviceIOError, match="ttyUSB0"):
+        record_fake(tmp_path / "s", 1.0, world=w, base=DeadBase(w))
+    assert not (tmp_path / "s").exists()
+
+
+def test_timesync_sim_without_a_simulated_pc_is_a_clear_error(tmp_path) -> None:
+    from tests.fakes.record_world import FakeArm, FakeCamera
+    from youbotloc.errors import TimeSyncError
+    from youbotloc.record.recorder import Devices, record_session
+    from youbotloc.registry import DeviceContext
+    w = FakeWorld()
+    cfg = recorder_config()
+    with pytest.raises(TimeSyncError, match="timesync.remote"):
+        record_session(cfg, DeviceContext(cfg, w.clock), tmp_path / "s", 1.0,
+                       devices=Devices(FakeBase(w), FakeArm(w), FakeCamera(w)))
+    assert not (tmp_path / "s").exists()

@@ -25,6 +25,7 @@ import math
 import os
 import platform
 import queue
+import shutil
 import socket
 import sys
 import threading
@@ -514,12 +515,12 @@ class Recorder:
         part = contextlib.ExitStack()
         part.enter_context(participation(self.clock))
         try:
+            self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
             for d in (dev.base, dev.arm, dev.camera):
                 if d is not None:
                     d.open()
                     opened.append(d)
             self._open_files(with_gt=dev.base is not None)
-            self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
             self.link.attach(self._app["clock"], self.event,
                              lambda: self.request_stop("disk_full"))
             self.meta = self._start_meta(dev)
@@ -653,7 +654,8 @@ class Recorder:
         for a in self._app.values():
             a.close()
         self.fs.remove(self.out / RESERVE_FILE)
-        if not self.meta:
+        if not self.meta:  # failed before recording began: leave no half-made session behind
+            shutil.rmtree(self.out, ignore_errors=True)
             return
         self.meta.update(state=state, stop_reason=reason, counts=counts,
                          clock_offset_ms=getattr(self, "link", None) and self.link.offset_ms,
