@@ -312,3 +312,34 @@ def test_realtime_camera_runs_on_the_monotonic_clock() -> None:
         f2 = cam.latest(1.0, newer_than=f1.seq)
     assert f1 is not None and f2 is not None
     assert 10e6 < f2.t_ns - f1.t_ns < 80e6
+
+
+def _run_once(seed: int) -> tuple[list, list]:
+    ctx = make(seed=seed, frame_drop_prob=0.1, frame_jitter_ms=3.0)
+    base = registry.create("base", ctx.config.base, ctx)
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 15, **SMALL_CAM}), ctx)
+    samples, frames = [], []
+    with ctx.clock.participant():
+        cam.open()
+        rate = Rate(ctx.clock, 30.0)
+        seq = -1
+        for _ in range(60):
+            samples.append(base.read())
+            f = cam.latest(0.0, newer_than=seq)
+            if f is not None:
+                frames.append(f)
+                seq = f.seq
+            rate.sleep()
+        cam.close()
+    return samples, frames
+
+
+def test_a_whole_run_is_deterministic_given_the_seed() -> None:
+    (s1, f1), (s2, f2), (s3, _) = _run_once(4), _run_once(4), _run_once(5)
+    assert [s.wheels.ticks for s in s1] == [s.wheels.ticks for s in s2]
+    assert [s.odometry for s in s1] == [s.odometry for s in s2]
+    assert [(f.t_ns, f.seq, f.dropped_before) for f in f1] == [
+        (f.t_ns, f.seq, f.dropped_before) for f in f2]
+    for a, b in zip(f1, f2):
+        np.testing.assert_array_equal(a.image, b.image)
+    assert [s.wheels.ticks for s in s1] != [s.wheels.ticks for s in s3]

@@ -231,6 +231,7 @@ class SimCamera(Camera):
         self._renderer = Renderer(self.world.scene, self.intrinsics)
         self._imager = Imager(w, h, self.world.sim.sensor_noise, self.world.sim.seed)
         self._buf = np.empty((h, w, 3), np.uint8)
+        self._render_lock = threading.Lock()
         self._rng = self.world.rng("camera.timing")
         self._cond = threading.Condition()
         self._frame: Frame | None = None
@@ -249,13 +250,14 @@ class SimCamera(Camera):
         cfg = self.config
         gain = self.world.exposure(t_ns)
         offset = cfg.baseline_m if cfg.eye == "right" else 0.0
-        img = self._renderer.render(self.world.camera_pose(t_ns, offset), out=self._buf)
-        image = self._imager.apply(img, gain, 2 * key)
-        right = None
-        if cfg.stereo:
-            img = self._renderer.render(self.world.camera_pose(t_ns, cfg.baseline_m),
-                                        out=self._buf)
-            right = self._imager.apply(img, gain, 2 * key + 1)
+        with self._render_lock:  # the renderer's buffers are reused
+            img = self._renderer.render(self.world.camera_pose(t_ns, offset), out=self._buf)
+            image = self._imager.apply(img, gain, 2 * key)
+            right = None
+            if cfg.stereo:
+                img = self._renderer.render(self.world.camera_pose(t_ns, cfg.baseline_m),
+                                            out=self._buf)
+                right = self._imager.apply(img, gain, 2 * key + 1)
         return image, right, gain
 
     # -- capture thread ----------------------------------------------------------------------

@@ -309,6 +309,7 @@ class SimWorld:
                                t0)
         self.t_link5_cam = mount_transform(self.mount.xyz, self.mount.rpy)
         self._cam_cache: tuple[bytes, np.ndarray] | None = None
+        self._transports = 0
         # The youBot PC keeps Unix time. A virtual host clock already reads Unix time (it starts
         # at SIM_EPOCH_NS); a real monotonic one does not, so add its distance to CLOCK_REALTIME.
         to_unix = 0
@@ -386,7 +387,10 @@ class SimWorld:
     def ntp_transport(self) -> SimNtpTransport:
         """A transport that answers SNTP requests as the youBot PC would."""
         from youbotloc.sim.ntp import SimNtpTransport
-        return SimNtpTransport(self, self.rng(f"ntp.{id(object())}"))
+        with self._lock:
+            n = self._transports
+            self._transports += 1
+        return SimNtpTransport(self, self.rng(f"ntp.{n}"))
 
 
 def get_world(ctx: DeviceContext) -> SimWorld:
