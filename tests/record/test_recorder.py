@@ -232,3 +232,19 @@ def test_timesync_sim_without_a_simulated_pc_is_a_clear_error(tmp_path) -> None:
         record_session(cfg, DeviceContext(cfg, w.clock), tmp_path / "s", 1.0,
                        devices=Devices(FakeBase(w), FakeArm(w), FakeCamera(w)))
     assert not (tmp_path / "s").exists()
+
+
+def test_drive_route_leaves_a_self_driving_sim_base_alone(tmp_path) -> None:
+    w = FakeWorld()
+
+    class SelfDriving(FakeBase):
+        def describe(self) -> dict[str, object]:
+            return {"plugin": "SimBase", "route": "shuttle"}
+    base = SelfDriving(w)
+    out = record_fake(tmp_path / "a", 1.0, world=w, base=base, drive="route")
+    assert base.commands == []
+    assert any(e["kind"] == "drive" for e in Session.open(out).events())
+    w2 = FakeWorld()
+    plain = FakeBase(w2)
+    record_fake(tmp_path / "b", 1.0, world=w2, base=plain, drive="route")
+    assert plain.commands and plain.commands[0] == (0.3, 0.0, 0.0)  # sim.speed_m_s forward

@@ -76,6 +76,13 @@ class BuildSummary:
     time_correction: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
 
+    def line(self) -> str:
+        """One line: kept, rejected, span."""
+        rej = sum(self.rejected.values())
+        return (f"{self.kept} of {self.total} frames labelled ({self.label_source}, "
+                f"{self.label_frame} frame), {rej} rejected, {self.span_s / 60:.1f} min "
+                f"-> {self.out}")
+
     def format(self) -> str:
         """The summary printed by the CLI."""
         lines = [f"dataset {self.out}: {self.kept} of {self.total} frames kept "

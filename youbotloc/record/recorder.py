@@ -135,6 +135,15 @@ def participation(clock: Clock) -> contextlib.AbstractContextManager[None]:
     return contextlib.nullcontext()
 
 
+def _follows_own_route(base: BaseDriver) -> bool:
+    """True for a simulated base that already drives ``sim.route`` by itself."""
+    try:
+        route = base.describe().get("route")
+    except Exception:
+        return False
+    return route is not None and route != "none"
+
+
 def _versions() -> dict[str, str]:
     out = {"youbotloc": __version__, "python": platform.python_version(),
            "numpy": np.__version__, "platform": platform.platform()}
@@ -172,6 +181,8 @@ class Recorder:
         devices: drivers to use instead of making them from the config.
         fs: the filesystem boundary (tests inject a fake that fills up).
         drive: route legs for the base, or ``None``.
+        drive_name: how ``drive`` was asked for (``route``: a simulated base that follows
+            ``sim.route`` by itself is left to it).
         status: called about once a second with a :class:`RecordStatus`.
         clock_link: the remote-clock measurer (default from ``cfg.timesync``).
     """
@@ -179,7 +190,8 @@ class Recorder:
     def __init__(self, cfg: Config, ctx: DeviceContext, out_dir: str | Path, *,
                  devices: Devices | None = None, fs: FileSystem | None = None,
                  drive: list[DriveLeg] | None = None, status: StatusCallback | None = None,
-                 clock_link: ClockLink | None = None, status_interval_s: float = 1.0) -> None:
+                 clock_link: ClockLink | None = None, status_interval_s: float = 1.0,
+                 drive_name: str = "") -> None:
         self.cfg = cfg
         self.rc = cfg.recorder
         self.ctx = ctx
@@ -188,6 +200,7 @@ class Recorder:
         self.fs = fs or FileSystem()
         self.devices = devices
         self.drive = drive
+        self.drive_name = drive_name
         self.status_cb = status
         self.status_interval_s = status_interval_s
         self._clock_link = clock_link
@@ -549,7 +562,10 @@ class Recorder:
             if base is not None:
                 spawn("base", lambda: self._poll_loop("base", self.rc.base_rate_hz,
                                                       lambda: self._read_base(base)))
-                if self.drive:
+                if self.drive and self.drive_name == "route" and _follows_own_route(base):
+                    self.event("drive", "the base follows its own route (sim.route); no "
+                               "velocity commands sent")
+                elif self.drive:
                     legs = self.drive
                     spawn("drive", lambda: self._drive_loop(base, legs))
             if arm is not None:
@@ -695,7 +711,8 @@ def record_session(cfg: Config, ctx: DeviceContext, out_dir: str | Path,
         stop: an event that ends the recording cleanly when set (signal handlers).
     """
     rec = Recorder(cfg, ctx, out_dir, devices=devices, fs=fs, drive=parse_drive(drive, cfg),
-                   status=status, clock_link=clock_link)
+                   status=status, clock_link=clock_link,
+                   drive_name=drive if isinstance(drive, str) else "legs")
     if stop is not None:
         def watch() -> None:
             while not rec.stopping:

@@ -241,6 +241,10 @@ class Session:
             "finished", "disk_full", "error")
         return cls(p, meta, finished)
 
+    def __len__(self) -> int:
+        """The number of frames."""
+        return int(self.frames["t_ns"].size)
+
     @property
     def name(self) -> str:
         return str(self.meta.get("name") or self.path.name)
