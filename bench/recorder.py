@@ -172,7 +172,8 @@ def record(fps: float, seconds: float, workers: int, root: Path,
             "rec_dropped": c["rec_dropped"], "cam_dropped": c["cam_dropped"],
             "written_fps": c["frames"] / wall, "queue_max": qmax[0],
             "rss_first": samples[0] if samples else rss_mb(),
-            "rss_last": samples[-1] if samples else rss_mb(), "mb_s": size / wall / 2**20}
+            "rss_last": samples[-1] if samples else rss_mb(),
+            "rss_max": max(samples) if samples else rss_mb(), "mb_s": size / wall / 2**20}
 
 
 def main() -> None:
