@@ -84,7 +84,6 @@ class Renderer:
         self._textures = [q.texture for q in scene.quads]
         self._shell_idx = np.flatnonzero(scene.shell_mask)
         self._obj_idx = np.flatnonzero(~scene.shell_mask)
-        self._obj_centres = scene.corners[self._obj_idx].mean(axis=1)
         self._tmp = np.empty((intrinsics.height, intrinsics.width, 3), np.uint8)
         self._mask = np.empty((intrinsics.height, intrinsics.width), np.uint8)
 
@@ -105,22 +104,42 @@ class Renderer:
         pc = np.einsum("ij,nkj->nki", t_cw[:3, :3], sc.corners) + t_cw[:3, 3]  # (N, 4, 3)
         z = pc[..., 2]
         front = np.einsum("nj,nj->n", sc.normals, cam - sc.corners[:, 0]) > 1e-9
-        visible = front & (z.max(axis=1) > NEAR_M)
+        ahead = z >= NEAR_M
+        straddle = front & ahead.any(axis=1) & ~ahead.all(axis=1)
+        whole = front & ahead.all(axis=1)
+        # bounding boxes of the quads wholly in front, all at once; off-screen ones are culled
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uvw = pc @ self.K.T
+            uv = uvw[..., :2] / uvw[..., 2:3]
+        lo = np.floor(uv.min(axis=1)).astype(np.int64)
+        hi = np.ceil(uv.max(axis=1)).astype(np.int64) + 1
+        box = np.concatenate([np.maximum(lo, 0), np.minimum(hi, (w, h))], axis=1)  # x0 y0 x1 y1
+        on_screen = (box[:, 2] > box[:, 0]) & (box[:, 3] > box[:, 1])
+        draw = (whole & on_screen) | straddle
         homs = np.einsum("ij,njk->nik", self.K @ t_cw[:3], sc.maps)  # texture px -> image px
-        order = [i for i in self._shell_idx if visible[i]]
-        obj = [i for i in self._obj_idx if visible[i]]
+        order = [int(i) for i in self._shell_idx if draw[i]]
+        obj = [int(i) for i in self._obj_idx if draw[i]]
         if obj:
             d = np.linalg.norm(sc.corners[obj].mean(axis=1) - cam, axis=1)
             order += [obj[j] for j in np.argsort(-d)]
+        boxes = box.tolist()
         for i in order:
-            self._draw(img, int(i), pc[i], z[i], homs[i])
+            if straddle[i]:
+                self._draw_clipped(img, i, pc[i], homs[i])
+            else:
+                x0, y0, x1, y1 = boxes[i]
+                hs = homs[i].copy()
+                hs[0] -= x0 * hs[2]
+                hs[1] -= y0 * hs[2]
+                cv2.warpPerspective(self._textures[i], hs, (x1 - x0, y1 - y0),
+                                    dst=img[y0:y1, x0:x1], flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_TRANSPARENT)
         return img
 
-    def _draw(self, img: np.ndarray, i: int, pc: np.ndarray, z: np.ndarray,
-              hom: np.ndarray) -> None:
+    def _draw_clipped(self, img: np.ndarray, i: int, pc: np.ndarray, hom: np.ndarray) -> None:
+        """A quad that crosses the near plane: clip it, warp, composite through its mask."""
         w, h = self.intrinsics.width, self.intrinsics.height
-        straddle = bool((z < NEAR_M).any())
-        poly = _clip_near(pc, NEAR_M) if straddle else pc
+        poly = _clip_near(pc, NEAR_M)
         if len(poly) < 3:
             return
         uv = (poly @ self.K.T)
@@ -131,14 +150,11 @@ class Renderer:
         y1 = min(h, int(math.ceil(uv[:, 1].max())) + 1)
         if x1 <= x0 or y1 <= y0:
             return
-        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        hs = shift @ hom
+        hs = hom.copy()
+        hs[0] -= x0 * hs[2]
+        hs[1] -= y0 * hs[2]
         roi = img[y0:y1, x0:x1]
         size = (x1 - x0, y1 - y0)
-        if not straddle:
-            cv2.warpPerspective(self._textures[i], hs, size, dst=roi, flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_TRANSPARENT)
-            return
         tmp = self._tmp[: size[1], : size[0]]
         tmp[:] = roi
         cv2.warpPerspective(self._textures[i], hs, size, dst=tmp, flags=cv2.INTER_LINEAR,
