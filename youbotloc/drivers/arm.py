@@ -56,6 +56,7 @@ from youbotloc.drivers.ethercat import (
     EthercatMaster,
     SlaveOutput,
     fault_names,
+    shared_master,
 )
 from youbotloc.drivers.tmcl import (
     CALIBRATED_FLAG_INDEX,
@@ -428,6 +429,11 @@ class EthercatArm(JointArm):
     thread; each read takes the images of one cycle, stamped at its receive. The process data
     carries no speed limit: the trajectory from :mod:`youbotloc.arm_pose.motion` is the only
     one, so never send far targets directly.
+
+    The base's wheel controllers (slaves 1-4) are on the same bus, so the arm takes the
+    device context's :func:`~youbotloc.drivers.ethercat.shared_master` of its
+    ``transport.interface`` (one pysoem master, one cycle thread for both plugins; the first
+    plugin to open it sets the transport settings).
     """
 
     Config = EthercatArmConfig
@@ -457,11 +463,9 @@ class EthercatArm(JointArm):
     def _open_backend(self) -> None:
         cfg: EthercatArmConfig = self.config  # type: ignore[assignment]
         t = cfg.transport
-        master = EthercatMaster(t.interface, cycle_hz=t.cycle_hz,
-                                receive_timeout_us=t.receive_timeout_us,
-                                max_wkc_errors=t.max_wkc_errors, state_timeout_s=t.state_timeout_s,
-                                clock=self.clock, pysoem_module=self.pysoem_module,
-                                check_permissions=self.check_permissions)
+        # one master per interface per device context: the base's wheels are on this bus too
+        master = shared_master(self.ctx, t, pysoem_module=self.pysoem_module,
+                               check_permissions=self.check_permissions)
         master.open()
         try:
             master.find_slaves(cfg.slaves, cfg.slave_names)
@@ -479,9 +483,11 @@ class EthercatArm(JointArm):
         self.master = master
 
     def _close_backend(self) -> None:
-        if self.master is not None:
-            self.master.close()
-            self.master = None
+        # one user less on the shared master; the bus stops when the base is closed too.
+        # While the base keeps it running the joints hold their last set-point.
+        master, self.master = self.master, None
+        if master is not None:
+            master.close()
 
     def _read_raw(self) -> RawJoints:
         assert self.master is not None

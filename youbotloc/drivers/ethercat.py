@@ -362,6 +362,10 @@ class EthercatMaster:
         except Exception as err:
             self._safe_close(master)
             raise DeviceIOError(f"EtherCAT set-up on {self.interface} failed: {err}") from err
+        with self._lock:  # a reopened (shared) master never sends an earlier session's set-points
+            self._outputs = {}
+            self._inputs = {}
+            self._input_t_ns = 0
         self._master = master
         self._users = 1
         self._failure = None
