@@ -134,9 +134,10 @@ def test_killed_session_reads_as_unfinished(tmp_path) -> None:
     out = record_fake(tmp_path / "s", 1.0)
     (out / fmt.MARKER_FILE).write_text("recording\n")  # as if the recorder never finished
     (out / "frames" / "000003.jpg").unlink()  # the frame being written when killed
+    (out / "frames" / "000005.jpg").write_bytes(b"")  # lost by a power cut before writeback
     s = Session.open(out)
     assert not s.finished and s.state == "unfinished"
-    assert s.frames["t_ns"].size == 30  # the listed frame whose file is gone is skipped
+    assert s.frames["t_ns"].size == 29  # listed frames whose file is gone or empty are skipped
     assert unfinished_sessions(tmp_path) == [out]
 
 

@@ -263,12 +263,13 @@ class Session:
 
     @functools.cached_property
     def frames(self) -> dict[str, np.ndarray]:
-        """The frame index, sorted by capture time, without rows whose file is missing."""
+        """The frame index, sorted by capture time, without rows whose file is missing or
+        empty (a crash or power loss)."""
         cols = self._table(FRAMES_FILE, FRAME_COLUMNS)
         if cols["file"].size:
-            exists = np.array([(self.path / f).is_file() for f in cols["file"]], dtype=bool)
+            exists = np.array([_nonempty(self.path / f) for f in cols["file"]], dtype=bool)
             if not exists.all():
-                log.info("%s: %d frame file(s) listed but missing", self.path,
+                log.info("%s: %d frame file(s) listed but missing or empty", self.path,
                          int((~exists).sum()))
             order = np.argsort(cols["t_ns"][exists], kind="stable")
             cols = {k: v[exists][order] for k, v in cols.items()}
@@ -346,6 +347,13 @@ class Session:
                 "ground_truth": None if self.ground_truth is None
                 else int(self.ground_truth["t_ns"].size),
                 "duration_s": 0.0 if span is None else (span[1] - span[0]) / 1e9}
+
+
+def _nonempty(path: Path) -> bool:
+    try:
+        return path.stat().st_size > 0
+    except OSError:
+        return False
 
 
 def _sorted(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
