@@ -337,10 +337,11 @@ class RuntimeModel:
         reference if they differ. Returns True when the fast path is used."""
         if not self._checked:
             self._checked = True
-            if self._ref_pre is not None:
+            ref = self._ref_pre
+            if ref is not None:
                 raw = self.facts.raw
                 try:
-                    ok = self.preprocessor.matches(lambda im: self._ref_pre(im, raw), image)
+                    ok = self.preprocessor.matches(lambda im: ref(im, raw), image)
                 except Exception as err:  # reference needs a real ModelMeta
                     log.debug("reference preprocess unusable here: %s", err)
                     ok = True

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from youbotloc import registry
 from youbotloc.config import Config
-from youbotloc.doctor import Check
+from youbotloc.doctor import Check, Status
 
 SERVICE = "youbotloc.service"
 UNIT_DIRS = (Path("/etc/systemd/system"), Path("/lib/systemd/system"),
@@ -41,7 +41,7 @@ def backend_checks(cfg: Config) -> list[Check]:
         import onnxruntime as ort
         prov = ort.get_available_providers()
         gpu = [p for p in prov if p in ("TensorrtExecutionProvider", "CUDAExecutionProvider")]
-        status = "ok" if gpu or rc.device != "cuda" else "fail"
+        status: Status = "ok" if gpu or rc.device != "cuda" else "fail"
         out.append(Check("runtime backend onnxruntime", status,
                          f"{ort.__version__}, providers {', '.join(prov)}",
                          "" if status == "ok" else "install onnxruntime-gpu (JetPack wheel on "
