@@ -126,3 +126,41 @@ def test_imager_is_deterministic_per_key_and_adds_the_configured_noise() -> None
     assert bright.mean() == pytest.approx(120, abs=0.6)
     clean = Imager(W, H, sensor_noise=0.0, seed=7).apply(img, 0.5, 1)
     assert np.all(clean == 50)
+
+
+def test_images_carry_the_pose() -> None:
+    """Nearest-neighbour retrieval on tiny, brightness-normalised grey images finds the place:
+    the frames hold enough structure to localize from (a CNN is trained on them later)."""
+    import cv2
+
+    from youbotloc import registry
+    from youbotloc.clock import VirtualClock, s_to_ns
+    from youbotloc.config import PluginSpec, default_config
+    from youbotloc.registry import DeviceContext
+    from youbotloc.sim.world import SIM_EPOCH_NS
+
+    ctx = DeviceContext(default_config(), VirtualClock(SIM_EPOCH_NS))
+    cam = registry.create("camera", PluginSpec("sim", {"scale": 0.125}), ctx)
+    rng = np.random.default_rng(0)
+
+    def data(ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        feats, poses = [], []
+        for k, t in enumerate(ts):
+            t_ns = SIM_EPOCH_NS + s_to_ns(float(t))
+            g = cv2.cvtColor(cam.render_at(t_ns, k)[0], cv2.COLOR_BGR2GRAY).astype(np.float32)
+            g = cv2.resize(g, (42, 24), interpolation=cv2.INTER_AREA).ravel()
+            feats.append((g - g.mean()) / (g.std() + 1e-6))
+            p = cam.world.base_pose(t_ns)
+            poses.append((p.x, p.y, p.yaw))
+        return np.array(feats), np.array(poses)
+
+    x_train, p_train = data(rng.uniform(0, 1200, 900))
+    x_test, p_test = data(rng.uniform(1200, 1500, 100))  # later on the route: other passes
+    d = (x_test ** 2).sum(1)[:, None] - 2 * x_test @ x_train.T + (x_train ** 2).sum(1)[None]
+    nn = d.argmin(axis=1)
+    err = np.hypot(*(p_test[:, :2] - p_train[nn, :2]).T)
+    yaw_err = np.abs(np.remainder(p_test[:, 2] - p_train[nn, 2] + np.pi, 2 * np.pi) - np.pi)
+    chance = np.hypot(*(p_test[:, :2] - p_train[rng.integers(0, len(p_train), 100), :2]).T)
+    assert np.median(err) < 0.3
+    assert np.median(np.degrees(yaw_err)) < 5
+    assert np.median(chance) > 2.5

@@ -38,3 +38,14 @@ class SimConfig:
     sensor_noise: float = field(default=2.0, metadata={"min": 0.0, "max": 50.0})
     #: run in virtual time (as fast as the computer allows) or pace to the wall clock.
     realtime: bool = False
+
+    def validate(self) -> None:
+        """The path must fit in the room, with room for the robot and its camera."""
+        if self.path_length_m + 1.0 > self.room_length_m:
+            raise ValueError(f"path_length_m ({self.path_length_m:g}) must be at least 1 m "
+                             f"shorter than room_length_m ({self.room_length_m:g}): the camera "
+                             "reaches 0.4 m ahead of the base when it turns at the ends")
+        if self.path_width_m + 0.8 > self.room_width_m:
+            raise ValueError(f"path_width_m ({self.path_width_m:g}) must be at least 0.8 m "
+                             f"narrower than room_width_m ({self.room_width_m:g}): the base is "
+                             "0.38 m wide")
