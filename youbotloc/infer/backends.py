@@ -19,6 +19,7 @@ import importlib
 import json
 import logging
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -379,6 +380,17 @@ class RuntimeModel:
         self.backend.close()
 
 
+def cache_dir() -> Path:
+    """Where exported ONNX files and TensorRT engines go when not beside the model:
+    ``$XDG_CACHE_HOME/youbotloc`` (the service sets it to ``/var/cache/youbotloc``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "youbotloc"
+
+
+def _writable_dir(d: Path) -> bool:
+    return d.is_dir() and os.access(d, os.W_OK)
+
+
 def _onnx_sibling(model_path: Path) -> Path | None:
     """An up-to-date ``.onnx`` beside a torch model file, exported on demand."""
     onnx_path = model_path.with_suffix(".onnx")
@@ -388,7 +400,7 @@ def _onnx_sibling(model_path: Path) -> Path | None:
     fn = getattr(export, "export_onnx", None) if export is not None else None
     if fn is None:
         return None
-    for target in (onnx_path, Path.home() / ".cache" / "youbotloc" / onnx_path.name):
+    for target in (onnx_path, cache_dir() / onnx_path.name):
         try:
             if target.exists() and target.stat().st_mtime >= model_path.stat().st_mtime:
                 return target
@@ -437,8 +449,8 @@ def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
     if onnx_path is not None:
         meta_dict = read_onnx_meta(onnx_path)
         facts = ModelFacts.from_meta(_meta_from_dict(meta_dict))
-        ob = OnnxBackend(onnx_path, device, fp16, threads,
-                         cache_dir=onnx_path.parent if is_onnx else None)
+        trt_cache = onnx_path.parent if _writable_dir(onnx_path.parent) else cache_dir()
+        ob = OnnxBackend(onnx_path, device, fp16, threads, cache_dir=trt_cache)
         shape = ob.input_shape()
         if len(shape) == 4 and all(isinstance(s, int) for s in shape[2:]) and \
                 (shape[3], shape[2]) != (facts.input_width, facts.input_height):
