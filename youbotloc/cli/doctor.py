@@ -16,6 +16,7 @@ from youbotloc.doctor import Check
 
 PROVIDERS = [
     "youbotloc.cli.doctor:config_checks",
+    "youbotloc.sim.doctor:doctor_checks",
     "youbotloc.drivers.doctor:doctor_checks",
     "youbotloc.drivers.camera_doctor:doctor_checks",
     "youbotloc.timesync.doctor:doctor_checks",

@@ -1,0 +1,69 @@
+"""``youbotloc doctor`` checks for the simulated youBot (only when some device is ``sim``)."""
+
+from __future__ import annotations
+
+import time
+
+from youbotloc.config import Config
+from youbotloc.doctor import Check, Status
+
+#: below this rendering rate at the model's input size, recording in virtual time is slow
+MIN_FPS = 150.0
+
+
+def doctor_checks(cfg: Config) -> list[Check]:
+    """The simulated world builds, its camera renders sane frames, and how fast."""
+    sims = [k for k in ("base", "arm", "camera") if getattr(cfg, k).plugin == "sim"]
+    if not sims:
+        return []
+    import numpy as np
+
+    from youbotloc import registry
+    from youbotloc.cli.common import make_context, uses_virtual_time
+    from youbotloc.config import PluginSpec
+    from youbotloc.sim.world import get_world
+
+    out: list[Check] = []
+    try:
+        ctx = make_context(cfg)
+        world = get_world(ctx)
+    except Exception as err:  # doctor reports, never crashes
+        return [Check("sim world", "fail", str(err), "fix the sim: section of the config")]
+    mode = "virtual time" if uses_virtual_time(cfg) else "real time"
+    route: str = cfg.sim.route
+    if world.route is not None:
+        route += (f" ({world.route.length_m():.0f} m in {world.route.duration / 60:.0f} min "
+                  "before it repeats)")
+    out.append(Check("sim world", "ok",
+                     f"{', '.join(sims)} simulated in {mode}; seed {cfg.sim.seed}, route "
+                     f"{route}, {len(world.scene.quads)} textured faces, youBot PC clock "
+                     f"{cfg.sim.remote_clock_offset_s:+.3f} s"))
+    if cfg.camera.plugin != "sim":
+        return out
+    try:
+        params = dict(cfg.camera.params)
+        params["scale"] = min(1.0, 672.0 / float(params.get("resolution", (1344, 376))[0]))
+        params["stereo"] = False
+        cam = registry.create("camera", PluginSpec("sim", params), ctx, ("camera",))
+        times = [world.t0_ns + int(k * 3e9) for k in range(30)]
+        cam.render_at(times[0], 0)
+        t0 = time.perf_counter()
+        imgs = [cam.render_at(t, k)[0] for k, t in enumerate(times)]
+        fps = len(times) / (time.perf_counter() - t0)
+    except Exception as err:
+        return out + [Check("sim camera", "fail", str(err), "check camera.params")]
+    grey = np.stack(imgs).mean(axis=3)
+    if grey.std() < 10 or not 30 < grey.mean() < 225:
+        out.append(Check("sim camera", "fail",
+                         f"frames look blank (mean {grey.mean():.0f}, std {grey.std():.1f})",
+                         "check camera_mount and the arm's start_pose: is the camera inside "
+                         "the room and looking into it?"))
+    else:
+        out.append(Check("sim camera", "ok", f"frames look like the lab (mean grey "
+                                             f"{grey.mean():.0f}, contrast {grey.std():.0f})"))
+    status: Status = "ok" if fps >= MIN_FPS else "warn"
+    out.append(Check("sim rendering rate", status,
+                     f"{fps:.0f} frames/s at 336x188 on this machine",
+                     "" if status == "ok" else "a busy or slow machine: recording in virtual "
+                     "time will take longer; lower camera fps or scale"))
+    return out
