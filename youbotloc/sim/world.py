@@ -60,7 +60,10 @@ ACCEL_M_S2 = 1.0
 ACCEL_RAD_S2 = 2.0
 #: how close the base centre may come to a wall
 WALL_MARGIN_M = 0.35
-#: slip time constant (seconds) of the varying part of each wheel's slip
+#: each wheel's slip = a fixed bias (std SLIP_BIAS * wheel_slip) plus a part varying with time
+#: constant SLIP_TAU_S (std SLIP_VARYING * wheel_slip)
+SLIP_BIAS = 0.35
+SLIP_VARYING = 0.7
 SLIP_TAU_S = 3.0
 
 
@@ -102,7 +105,7 @@ class SimBaseModel:
         self.t0_ns = t0_ns
         self.geometry = geometry or mecanum.DEFAULT_GEOMETRY
         self._rng = _rng(sim.seed, "base.slip")
-        self._bias = self._rng.normal(0.0, sim.wheel_slip * 0.35, 4)
+        self._bias = self._rng.normal(0.0, SLIP_BIAS * sim.wheel_slip, 4)
         self._ou = np.zeros(4)
         self._ou_a = math.exp(-STEP_NS / NS_PER_S / SLIP_TAU_S)
         start = route.start if route is not None else Pose2D(0.0, 0.0, 0.0)
@@ -156,7 +159,7 @@ class SimBaseModel:
         ideal = np.array(mecanum.inverse(twist[0], twist[1], twist[2], self.geometry))
         if self.sim.wheel_slip > 0:
             self._ou = self._ou * self._ou_a + self._rng.normal(
-                0.0, self.sim.wheel_slip * math.sqrt(1 - self._ou_a ** 2), 4)
+                0.0, SLIP_VARYING * self.sim.wheel_slip * math.sqrt(1 - self._ou_a ** 2), 4)
             measured = ideal * (1.0 + self._bias + self._ou)
         else:
             measured = ideal
