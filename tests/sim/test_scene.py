@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from youbotloc.config.sim import SimConfig
-from youbotloc.sim.scene import PAD, build_scene
+from youbotloc.sim.scene import PAD, _make_scene, build_scene
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,8 @@ def test_textures_are_padded_and_uint8(scene) -> None:
 
 
 def test_scene_is_deterministic_per_seed() -> None:
-    a, b, c = build_scene(SimConfig(seed=2)), build_scene(SimConfig(seed=2)), build_scene(
+    # built twice from scratch (not from the cache)
+    a, b, c = _make_scene(SimConfig(seed=2)), _make_scene(SimConfig(seed=2)), _make_scene(
         SimConfig(seed=3))
     assert [q.name for q in a.quads] == [q.name for q in b.quads]
     for qa, qb in zip(a.quads, b.quads):
@@ -82,3 +83,11 @@ def test_small_rooms_build() -> None:
     s = build_scene(SimConfig(room_length_m=3.0, room_width_m=1.5, path_length_m=1.0,
                               path_width_m=0.0))
     assert s.quads
+
+
+def test_worlds_with_the_same_plan_share_one_read_only_scene() -> None:
+    a = build_scene(SimConfig(seed=9, speed_m_s=0.2))
+    assert build_scene(SimConfig(seed=9, wheel_slip=0.0)) is a  # motion params do not matter
+    assert build_scene(SimConfig(seed=9, room_height_m=3.0)) is not a
+    with pytest.raises(ValueError):
+        a.quads[0].texture[0, 0] = 0

@@ -267,6 +267,8 @@ class SimCamera(Camera):
             return
         self._stop.clear()
         self._error = None
+        with self._cond:
+            self._frame = None  # a reopened camera does not hand out a frame from before
         self._t_open = self.clock.now_ns()
         self._thread = threading.Thread(target=self._run, name="sim-camera", daemon=True)
         self._thread.start()

@@ -12,6 +12,7 @@ that is drawn) is the one the normal ``v x u`` points to.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -93,6 +94,9 @@ class Scene:
     light_x: tuple[float, ...]
 
     def __post_init__(self) -> None:
+        for q in self.quads:
+            for arr in (q.texture, q.origin, q.u, q.v):
+                arr.setflags(write=False)
         corners = np.stack([q.corners() for q in self.quads])
         normals = np.stack([q.normal for q in self.quads])
         maps = np.stack([q.texture_map() for q in self.quads])
@@ -149,7 +153,23 @@ def _lit(tex: np.ndarray, col_gain: np.ndarray, top_boost: float = 0.12) -> np.n
 
 
 def build_scene(sim: SimConfig) -> Scene:
-    """The lab for ``sim`` (deterministic for ``sim.seed``).
+    """The lab for ``sim`` (deterministic for ``sim.seed``), shared between worlds with the
+    same seed and floor plan (a scene is immutable: its textures are read-only)."""
+    return _build_scene(sim.seed, sim.room_length_m, sim.room_width_m, sim.room_height_m,
+                        sim.path_length_m, sim.path_width_m)
+
+
+@functools.lru_cache(maxsize=4)
+def _build_scene(seed: int, room_length_m: float, room_width_m: float, room_height_m: float,
+                 path_length_m: float, path_width_m: float) -> Scene:
+    sim = SimConfig(seed=seed, room_length_m=room_length_m, room_width_m=room_width_m,
+                    room_height_m=room_height_m, path_length_m=path_length_m,
+                    path_width_m=path_width_m)
+    return _make_scene(sim)
+
+
+def _make_scene(sim: SimConfig) -> Scene:
+    """Build the lab (see :func:`build_scene`).
 
     Long walls are cut into segments 0.9 to 1.9 m wide, each with its own procedurally generated
     look (doors, shelves, posters, whiteboards, windows, brick, notice boards...); a small pool
