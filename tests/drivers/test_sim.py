@@ -343,3 +343,15 @@ def test_a_whole_run_is_deterministic_given_the_seed() -> None:
     for a, b in zip(f1, f2):
         np.testing.assert_array_equal(a.image, b.image)
     assert [s.wheels.ticks for s in s1] != [s.wheels.ticks for s in s3]
+
+
+def test_no_frames_are_lost_when_the_opener_sleeps_right_away() -> None:
+    ctx = make()
+    cam = registry.create("camera", PluginSpec("sim", {"fps": 30, **SMALL_CAM}), ctx)
+    with ctx.clock.participant():
+        cam.open()
+        ctx.clock.sleep(1.0)  # the capture thread already takes part: time waits for it
+        f = cam.latest(0.0)
+        cam.close()
+    assert cam.stats.dropped == 0
+    assert f is not None and f.seq == cam.stats.new - 1 and cam.stats.new in (29, 30)

@@ -240,6 +240,7 @@ class SimCamera(Camera):
         self._returned_seq = -1
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._started = threading.Event()
         self._error: BaseException | None = None
         self._seq = 0
 
@@ -270,19 +271,25 @@ class SimCamera(Camera):
         with self._cond:
             self._frame = None  # a reopened camera does not hand out a frame from before
         self._t_open = self.clock.now_ns()
+        self._started.clear()
         self._thread = threading.Thread(target=self._run, name="sim-camera", daemon=True)
         self._thread.start()
+        # in virtual time the thread must take part before the caller's next sleep, or the
+        # clock could jump past the first frames
+        self._started.wait(5.0)
 
     def _run(self) -> None:
         clock = self.clock
         part = clock.participant() if isinstance(clock, VirtualClock) else contextlib.nullcontext()
         try:
             with part:
+                self._started.set()
                 self._capture_loop()
         except BaseException as err:  # reported through latest()
             log.exception("sim camera thread failed")
             self._error = err
         finally:
+            self._started.set()
             with self._cond:
                 self._next_ns = None
                 self._cond.notify_all()
