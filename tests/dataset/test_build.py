@@ -190,3 +190,21 @@ def test_window_and_size_parsing() -> None:
     assert parse_image_size("336x188") == (336, 188)
     with pytest.raises(UsageError):
         parse_image_size("336")
+
+
+def test_external_labels_from_a_bag_topic(rec, tmp_path) -> None:
+    """E.g. motion capture recorded into a bag: here the session's own exported ground truth,
+    whose stamps are on host_mono like the frames."""
+    from youbotloc.record.bag import export_session
+    sess, world = rec
+    export_session(sess, tmp_path / "s.mcap")
+    ext = ExternalLabels(tmp_path / "s.mcap", topic="/ground_truth")
+    s = build_dataset([sess], tmp_path / "d", label_source="external", external=ext,
+                      to_camera=False)
+    assert s.kept == 181
+    lab = Dataset.open(tmp_path / "d").labels
+    p = world.pose(int(lab["t_ns"][40]))
+    assert (lab["x_m"][40], lab["y_m"][40]) == pytest.approx((p.x, p.y), abs=1e-4)
+    with pytest.raises(DatasetError, match="needs a topic"):
+        build_dataset([sess], tmp_path / "e", label_source="external",
+                      external=ExternalLabels(tmp_path / "s.mcap"))
