@@ -355,3 +355,19 @@ def test_no_frames_are_lost_when_the_opener_sleeps_right_away() -> None:
         cam.close()
     assert cam.stats.dropped == 0
     assert f is not None and f.seq == cam.stats.new - 1 and cam.stats.new in (29, 30)
+
+
+def test_stop_halts_a_base_on_its_route() -> None:
+    ctx = make()
+    base = registry.create("base", ctx.config.base, ctx)
+    ctx.clock.sleep(10.0)
+    moving = base.read()
+    assert math.hypot(moving.odometry.vx, moving.odometry.vy) > 0.1
+    base.stop()
+    ctx.clock.sleep(1.0)  # 0.3 m/s at 1 m/s^2: stopped within 0.3 s
+    a = base.read()
+    ctx.clock.sleep(5.0)
+    b = base.read()
+    assert a.ground_truth == b.ground_truth
+    assert math.hypot(a.ground_truth.x - moving.ground_truth.x,
+                      a.ground_truth.y - moving.ground_truth.y) < 0.1

@@ -120,10 +120,10 @@ class SimBase(BaseDriver):
             self.world.base.command(*v, self.ctx.clock.now_ns())
 
     def stop(self) -> None:
-        """Command zero velocity (the base decelerates at its acceleration limit)."""
+        """Stop now: zero velocity (decelerating at the acceleration limit); a base that was
+        following its route leaves it for good, as on the first velocity command."""
         with self.world.lock:
-            if self.world.base.commanded:
-                self.world.base.command(0.0, 0.0, 0.0, self.ctx.clock.now_ns())
+            self.world.base.command(0.0, 0.0, 0.0, self.ctx.clock.now_ns())
 
     def describe(self) -> dict[str, Any]:
         return {"plugin": "SimBase", "route": self.world.sim.route, "seed": self.world.sim.seed,
