@@ -167,3 +167,11 @@ def test_import_missing_topic_lists_the_topics(tmp_path) -> None:
     _ros1_bag(tmp_path / "b.bag", n=2)
     with pytest.raises(SessionError, match=r"no topic /nope .*topics: /odom"):
         import_bag(tmp_path / "b.bag", tmp_path / "s", image_topic="/nope", odom_topic="/odom")
+
+
+def test_truncated_mcap_is_a_clear_error(session, tmp_path) -> None:
+    export_session(session, tmp_path / "s.mcap")
+    data = (tmp_path / "s.mcap").read_bytes()
+    (tmp_path / "t.mcap").write_bytes(data[: len(data) // 2])
+    with pytest.raises(SessionError, match="t.mcap"):
+        list_topics(tmp_path / "t.mcap")

@@ -266,15 +266,34 @@ def _write_min_metadata(folder: Path, file: Path) -> None:
     from mcap.reader import make_reader
     with open(file, "rb") as f:
         r = make_reader(f)
-        summ = r.get_summary()
-        if summ is None:
-            raise SessionError(f"{file}: MCAP file has no summary section")
-        counts = summ.statistics.channel_message_counts if summ.statistics else {}
-        start = summ.statistics.message_start_time if summ.statistics else 0
-        end = summ.statistics.message_end_time if summ.statistics else 0
+        try:
+            summ = r.get_summary()
+        except Exception:
+            summ = None
+        if summ is not None and summ.statistics is not None:
+            counts = dict(summ.statistics.channel_message_counts)
+            start = summ.statistics.message_start_time
+            end = summ.statistics.message_end_time
+            channels, schemas = summ.channels, summ.schemas
+        else:  # a file without a summary (a writer that was killed): scan it
+            counts, channels, schemas = {}, {}, {}
+            start, end = 2**63 - 1, 0
+            try:
+                for schema, ch, msg in r.iter_messages():
+                    counts[ch.id] = counts.get(ch.id, 0) + 1
+                    channels[ch.id] = ch
+                    if schema is not None:
+                        schemas[schema.id] = schema
+                    start, end = min(start, msg.log_time), max(end, msg.log_time)
+            except Exception as err:
+                if not counts:
+                    raise SessionError(f"{file}: not a readable MCAP file (truncated? the "
+                                       f"writer may have been killed): {err!r}") from err
+                log.warning("%s: MCAP file ends early (%s); using what was read", file, err)
+            start = 0 if start > end else start
         topics = []
-        for cid, ch in summ.channels.items():
-            schema = summ.schemas.get(ch.schema_id)
+        for cid, ch in channels.items():
+            schema = schemas.get(ch.schema_id)
             topics.append({"topic_metadata": {
                 "name": ch.topic, "type": schema.name if schema else "",
                 "serialization_format": ch.message_encoding or "cdr",
