@@ -19,17 +19,19 @@ def doctor_checks(cfg: Config) -> list[Check]:
     import numpy as np
 
     from youbotloc import registry
-    from youbotloc.cli.common import make_context, uses_virtual_time
+    from youbotloc.clock import Clock, MonotonicClock, VirtualClock
     from youbotloc.config import PluginSpec
-    from youbotloc.sim.world import get_world
+    from youbotloc.sim.world import SIM_EPOCH_NS, get_world
 
     out: list[Check] = []
+    virtual = len(sims) == 3 and not cfg.sim.realtime  # as the CLI's make_context decides
+    clock: Clock = VirtualClock(SIM_EPOCH_NS) if virtual else MonotonicClock()
     try:
-        ctx = make_context(cfg)
+        ctx = registry.DeviceContext(cfg, clock)
         world = get_world(ctx)
     except Exception as err:  # doctor reports, never crashes
         return [Check("sim world", "fail", str(err), "fix the sim: section of the config")]
-    mode = "virtual time" if uses_virtual_time(cfg) else "real time"
+    mode = "virtual time" if virtual else "real time"
     route: str = cfg.sim.route
     if world.route is not None:
         route += (f" ({world.route.length_m():.0f} m in {world.route.duration / 60:.0f} min "
