@@ -6,11 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_transform
 from youbotloc.config.arm import DEFAULT_POSES, MountConfig
 from youbotloc.config.sim import SimConfig
-from youbotloc.sim.render import Imager, Intrinsics, Renderer, raycast_reference
+from youbotloc.sim.render import NEAR_M, Imager, Intrinsics, Renderer, _clip_near, raycast_reference
 from youbotloc.sim.scene import build_scene
 from youbotloc.types import Pose2D
 
@@ -164,3 +166,29 @@ def test_images_carry_the_pose() -> None:
     assert np.median(err) < 0.3
     assert np.median(np.degrees(yaw_err)) < 5
     assert np.median(chance) > 2.5
+
+
+_pt = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_pt, min_size=3, max_size=6))
+def test_near_clipping_keeps_exactly_the_part_in_front(pts) -> None:
+    poly = np.array(pts, dtype=float)
+    out = _clip_near(poly, NEAR_M)
+    if (poly[:, 2] >= NEAR_M).all():
+        np.testing.assert_array_equal(out, poly)
+    elif (poly[:, 2] < NEAR_M).all():
+        assert len(out) == 0
+    else:
+        assert len(out) >= 2
+        assert np.all(out[:, 2] >= NEAR_M - 1e-9)
+        # every kept point lies on the polygon's boundary: a vertex or on an edge
+        for p in out:
+            on_edge = False
+            for i in range(len(poly)):
+                a, b = poly[i], poly[(i + 1) % len(poly)]
+                ab = b - a
+                t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-300), 0, 1)
+                on_edge |= bool(np.linalg.norm(a + t * ab - p) < 1e-6)
+            assert on_edge

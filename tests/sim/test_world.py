@@ -7,6 +7,8 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
 from youbotloc.clock import NS_PER_S, MonotonicClock, VirtualClock, s_to_ns
@@ -15,7 +17,7 @@ from youbotloc.config.arm import DEFAULT_POSES
 from youbotloc.config.sim import SimConfig
 from youbotloc.errors import ConfigError
 from youbotloc.registry import DeviceContext
-from youbotloc.sim.world import SIM_EPOCH_NS, STEP_NS, SimArmModel, SimWorld, get_world
+from youbotloc.sim.world import SIM_EPOCH_NS, STEP_NS, SimArmModel, SimWorld, _arc, get_world
 
 
 def world(**kw) -> SimWorld:
@@ -249,3 +251,21 @@ def test_get_world_is_shared_and_uses_the_start_pose() -> None:
     bad = loads_config("arm: {plugin: sim, params: {start_pose: nowhere}}\n")
     with pytest.raises(ConfigError, match="start_pose"):
         get_world(DeviceContext(bad, VirtualClock(SIM_EPOCH_NS)))
+
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(-10, 10), st.floats(-1, 1), st.floats(-1, 1),
+       st.floats(-3, 3), st.floats(0.0, 2.0))
+def test_arc_is_the_exact_integral_of_a_constant_twist(x, y, a, vx, vy, w, dt) -> None:
+    got = _arc((x, y, a), (vx, vy, w), dt)
+    # fine Euler midpoint integration as the reference
+    n = 2000
+    px, py, pa = x, y, a
+    h = dt / n
+    for _ in range(n):
+        am = pa + w * h / 2
+        px += (math.cos(am) * vx - math.sin(am) * vy) * h
+        py += (math.sin(am) * vx + math.cos(am) * vy) * h
+        pa += w * h
+    assert got == pytest.approx((px, py, pa), abs=1e-6)
