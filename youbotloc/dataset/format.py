@@ -68,9 +68,14 @@ class DatasetWriter:
 
     def __init__(self, root: str | Path, *, overwrite: bool = False) -> None:
         self.root = Path(root)
-        if self.root.exists() and any(self.root.iterdir()) and not overwrite:
-            raise DatasetError(f"{self.root}: already exists and is not empty "
-                               "(choose another --out or pass --overwrite)")
+        if self.root.exists() and any(self.root.iterdir()):
+            if not overwrite:
+                raise DatasetError(f"{self.root}: already exists and is not empty "
+                                   "(choose another --out or pass --overwrite)")
+            if not (self.root / MANIFEST_FILE).is_file():
+                raise DatasetError(f"{self.root}: not empty and not a youbotloc dataset; "
+                                   "refusing to overwrite it even with --overwrite")
+            _clear_dataset(self.root)
         (self.root / IMAGES_DIR).mkdir(parents=True, exist_ok=True)
         (self.root / SPLITS_DIR).mkdir(exist_ok=True)
         self._f = open(self.root / LABELS_FILE, "w", newline="", encoding="utf-8")
@@ -119,6 +124,16 @@ class DatasetWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _clear_dataset(root: Path) -> None:
+    """Remove what a previous build wrote (only the dataset's own files), so no stale image or
+    split survives an ``--overwrite``."""
+    import shutil
+    for name in (IMAGES_DIR, SPLITS_DIR):
+        shutil.rmtree(root / name, ignore_errors=True)
+    for name in (LABELS_FILE, MANIFEST_FILE, "trajectory.png"):
+        (root / name).unlink(missing_ok=True)
 
 
 def _write_json(path: Path, doc: Any) -> None:
