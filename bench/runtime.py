@@ -5,10 +5,12 @@
 
 For each backend, in a fresh child process (so peak memory is that backend's alone):
 
-* **bare**: the model's forward pass alone on preprocessed frames, batch 1, back to back;
-* **live, free-running camera**: the whole runtime (newest frame -> preprocessing on the grab
-  thread -> model -> pose) with a camera that always has a new frame: pipeline fps over bare
-  fps is the pipeline overhead ratio (aim >= 0.95);
+* **bare**: the model's forward pass alone on preprocessed frames, batch 1, back to back,
+  measured in short slices interleaved with the live runs (the ratio is the median over
+  slices, so a machine shared with other work does not skew it);
+* **live, fast camera** (250 fps, faster than the model): the whole runtime (newest frame ->
+  preprocessing -> model -> pose), with preprocessing overlapped on the grab thread and
+  sequential on the main thread: pipeline fps over bare fps is the overhead ratio (aim >= 0.95);
 * **live, 100 fps camera**: a camera thread delivering ZED VGA frames (672x376 per eye) at
   100 fps: does the runtime keep up (fps, stale frames dropped, capture-to-pose latency)?
 * peak resident memory of the child process (``ru_maxrss``).
@@ -33,6 +35,8 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the "fast camera": faster than any backend here, so the model limits the live fps
+FAST_FPS = 250.0
 sys.path.insert(0, str(ROOT))
 
 
@@ -110,7 +114,8 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def child(backend: str, model_path: str, frames_path: str, seconds: float, iters: int) -> None:
+def child(backend: str, model_path: str, frames_path: str, seconds: float, iters: int,
+          rounds: int) -> None:
     from youbotloc.clock import MonotonicClock
     from youbotloc.config import loads_config
     from youbotloc.infer.backends import open_model
@@ -124,22 +129,45 @@ def child(backend: str, model_path: str, frames_path: str, seconds: float, iters
         model.backend.infer(x)  # warm-up
     t0 = time.perf_counter()
     for i in range(iters):
-        model.backend.infer(xs[i % len(xs)])
-    bare_s = (time.perf_counter() - t0) / iters
-    t0 = time.perf_counter()
-    for i in range(iters):
         model.preprocess(frames[i % len(frames)], xs[0])
     pre_s = (time.perf_counter() - t0) / iters
-    cfg = loads_config("runtime: {pose_guard: {mode: 'off'}, fusion: {enabled: false}}\n")
-    out: dict[str, Any] = {"backend": model.backend.describe(), "bare_ms": bare_s * 1e3,
-                           "bare_fps": 1.0 / bare_s, "preprocess_ms": pre_s * 1e3}
-    for name, fps in (("free", 0.0), ("cam100", 100.0)):
-        rt = Runtime(cfg, MonotonicClock(), model, BenchCamera(frames, fps), [],
-                     notifier=Notifier({}))
-        s = rt.run(seconds=seconds)
-        out[name] = {"fps": s.fps, "latency_mean_ms": s.latency_mean_ms,
-                     "latency_p95_ms": s.latency_p95_ms, "dropped_stale": s.dropped_stale,
-                     "frames": s.frames_seen, "poses": s.poses}
+
+    def bare(duration: float) -> float:
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < duration:
+            model.backend.infer(xs[n % len(xs)])
+            n += 1
+        return n / (time.perf_counter() - t0)
+
+    def live(fps: float, overlap: bool, duration: float) -> dict[str, Any]:
+        cfg = loads_config("runtime: {pose_guard: {mode: 'off'}, fusion: {enabled: false}, "
+                           f"overlap: {str(overlap).lower()}}}\n")
+        cam = BenchCamera(frames, fps)
+        rt = Runtime(cfg, MonotonicClock(), model, cam, [], notifier=Notifier({}))
+        s = rt.run(seconds=duration)
+        return {"fps": s.fps, "latency_mean_ms": s.latency_mean_ms,
+                "latency_p95_ms": s.latency_p95_ms, "poses": s.poses,
+                "camera_frames": cam.stats.new}
+
+    # the machine may be shared: interleave short bare and live slices and pair them
+    bare_fps, r_overlap, r_seq = [], [], []
+    slice_s = max(1.0, seconds / rounds)
+    for _ in range(rounds):
+        b = bare(slice_s)
+        lo = live(FAST_FPS, True, slice_s)["fps"]
+        ls = live(FAST_FPS, False, slice_s)["fps"]
+        b2 = bare(slice_s)
+        bm = (b + b2) / 2
+        bare_fps.append(bm)
+        r_overlap.append(lo / bm)
+        r_seq.append(ls / bm)
+    med_bare = float(np.median(bare_fps))
+    out: dict[str, Any] = {"backend": model.backend.describe(), "bare_fps": med_bare,
+                           "bare_ms": 1e3 / med_bare, "preprocess_ms": pre_s * 1e3,
+                           "ratio_overlap": float(np.median(r_overlap)),
+                           "ratio_seq": float(np.median(r_seq)),
+                           "ratios_overlap": r_overlap, "ratios_seq": r_seq}
+    out["cam100"] = live(100.0, True, seconds)
     out["peak_rss_mb"] = peak_rss_mb()
     out["torch_imported"] = "torch" in sys.modules
     print(json.dumps(out))
@@ -174,22 +202,26 @@ def prepare(tmp: Path, n_frames: int) -> tuple[Path, Path, Path]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=6.0, help="each live run (default 6)")
-    ap.add_argument("--iters", type=int, default=200, help="bare forward passes (default 200)")
+    ap.add_argument("--seconds", type=float, default=5.0,
+                    help="time per measurement kind and backend (default 5)")
+    ap.add_argument("--iters", type=int, default=100, help="preprocessing runs timed (100)")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="interleaved bare/live slices; the median ratio is reported (5)")
     ap.add_argument("--backends", default="torch,onnxruntime")
     ap.add_argument("--child", nargs=4, metavar=("BACKEND", "MODEL", "FRAMES", "SECONDS"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         b, m, f, s = args.child
-        child(b, m, f, float(s), args.iters)
+        child(b, m, f, float(s), args.iters, args.rounds)
         return 0
     with tempfile.TemporaryDirectory() as d:
         pt, onnx_path, fp = prepare(Path(d), 24)
         results = []
         for b in args.backends.split(","):
             model = onnx_path if b == "onnxruntime" else pt
-            r = subprocess.run([sys.executable, __file__, "--iters", str(args.iters), "--child",
+            r = subprocess.run([sys.executable, __file__, "--iters", str(args.iters),
+                                "--rounds", str(args.rounds), "--child",
                                 b, str(model), str(fp), str(args.seconds)],
                                capture_output=True, text=True, check=False)
             if r.returncode != 0:
@@ -199,21 +231,25 @@ def main() -> int:
     print(f"thesis network, input 336x188 from 672x376 frames, batch 1, "
           f"{sys.platform}, {len(__import__('os').sched_getaffinity(0))} CPUs")
     hdr = (f"{'backend':<20} {'bare ms':>8} {'bare fps':>9} {'pre ms':>7} | {'live fps':>8} "
-           f"{'ratio':>6} {'lat ms':>7} | {'@100fps':>7} {'lat ms':>7} {'p95':>6} {'drop%':>6} "
-           f"| {'RSS MB':>7}")
+           f"{'ratio':>6} {'seq fps':>8} {'ratio':>6} | {'@100fps':>7} {'lat ms':>7} "
+           f"{'p95':>6} {'drop%':>6} | {'RSS MB':>7}")
     print(hdr)
     print("-" * len(hdr))
     for r in results:
-        free, cam = r["free"], r["cam100"]
-        ratio = free["fps"] / r["bare_fps"]
-        drop = 100.0 * cam["dropped_stale"] / max(1, cam["frames"] + cam["dropped_stale"])
+        cam = r["cam100"]
+        drop = 100.0 * (1.0 - cam["poses"] / max(1, cam["camera_frames"]))
         print(f"{r['backend']:<20} {r['bare_ms']:>8.2f} {r['bare_fps']:>9.1f} "
-              f"{r['preprocess_ms']:>7.2f} | {free['fps']:>8.1f} {ratio:>6.3f} "
-              f"{free['latency_mean_ms']:>7.2f} | {cam['fps']:>7.1f} {cam['latency_mean_ms']:>7.2f}"
-              f" {cam['latency_p95_ms']:>6.2f} {drop:>6.1f} | {r['peak_rss_mb']:>7.0f}")
-    print("ratio = live pipeline fps / bare forward fps (free-running camera; aim >= 0.95); "
-          "@100fps = a 100 fps camera (ZED VGA): delivered fps, capture-to-pose latency, "
-          "stale frames dropped")
+              f"{r['preprocess_ms']:>7.2f} | {r['bare_fps'] * r['ratio_overlap']:>8.1f} "
+              f"{r['ratio_overlap']:>6.3f} {r['bare_fps'] * r['ratio_seq']:>8.1f} "
+              f"{r['ratio_seq']:>6.3f} | {cam['fps']:>7.1f} "
+              f"{cam['latency_mean_ms']:>7.2f} {cam['latency_p95_ms']:>6.2f} {drop:>6.1f} | "
+              f"{r['peak_rss_mb']:>7.0f}")
+        print(f"{'':<20} ratios per slice: overlap "
+              f"{' '.join(f'{x:.2f}' for x in r['ratios_overlap'])}; sequential "
+              f"{' '.join(f'{x:.2f}' for x in r['ratios_seq'])}")
+    print(f"ratio = live fps / bare forward fps with a {FAST_FPS:g} fps camera (aim >= 0.95), "
+          "preprocessing overlapped (live) or sequential (seq); @100fps = a 100 fps camera "
+          "(ZED VGA): pose fps, capture-to-pose latency, % of camera frames not processed")
     return 0
 
 

@@ -1,9 +1,10 @@
 """The live pose runtime: camera -> preprocessing -> model -> pose, for every newest frame.
 
 * The camera driver keeps only its newest frame. With ``runtime.overlap`` a grab thread takes
-  it and preprocesses it into one of three preallocated buffers while the model runs on the
-  previous one; a one-slot mailbox between them means a slow model never builds a backlog:
-  frames it could not take are dropped and counted (``dropped_stale``).
+  it just before the model finishes the previous one (from running means of both times) and
+  preprocesses it into one of three preallocated buffers; a one-slot mailbox between them
+  means a slow model never builds a backlog: frames it could not take are dropped and counted
+  (``dropped_stale``).
 * Each pose carries the frame's capture time (``t_ns``, host clock) and the end-to-end latency
   (capture to publication).
 * With fusion on, an odometry thread reads the base at ``fusion.odom_rate_hz`` and publishes the
@@ -100,7 +101,16 @@ class _Mailbox:
             if self._item is None and not self.closed:
                 self._cond.wait(timeout)
             item, self._item = self._item, None
+            if item is not None:
+                self._cond.notify_all()
             return item
+
+    def wait_empty(self, timeout: float) -> bool:
+        """Wait until the item has been taken; True when empty."""
+        with self._cond:
+            if self._item is not None and not self.closed:
+                self._cond.wait(timeout)
+            return self._item is None
 
     def close(self) -> None:
         with self._cond:
@@ -165,6 +175,12 @@ class Runtime:
         self._errors: list[BaseException] = []
         self._odom_warned = False
         self._stopping_sent = False
+        # just-in-time preprocessing (perf_counter seconds): when the model call in progress
+        # started, and running means of the model call and of preprocessing
+        self._infer_start: float | None = None
+        self._ema_infer_s = 0.0
+        self._ema_pre_s = 0.0
+        self._infer_done = threading.Event()
 
     # -- publishing ----------------------------------------------------------------------
     def _publish(self, pose: PoseEstimate) -> None:
@@ -272,15 +288,33 @@ class Runtime:
         return frame, t_recv
 
     def _grab_loop(self, mailbox: _Mailbox, free: list[np.ndarray]) -> None:
+        """Prepare the next input just in time: when the model is about to finish the current
+        frame, take the newest camera frame and preprocess it, so it is both as fresh as a
+        sequential loop would take it and ready the moment the model is free. A frame is
+        preprocessed once per model call, not once per camera frame."""
         try:
             while not self.stop_event.is_set():
+                if not mailbox.wait_empty(self.grab_timeout_s):
+                    continue
+                with self._lock:
+                    start, infer_s, pre_s = self._infer_start, self._ema_infer_s, self._ema_pre_s
+                if start is not None:
+                    wake = start + infer_s - pre_s - 0.0005
+                    delay = wake - time.perf_counter()
+                    if delay > 0:
+                        self._infer_done.wait(min(delay, self.grab_timeout_s))
+                        continue  # re-check: the model may have finished early
                 got = self._take(self.grab_timeout_s)
                 if got is None:
                     continue
                 frame, t_recv = got
                 with self._lock:
                     buf = free.pop()
+                t0 = time.perf_counter()
                 self.model.preprocess(frame.image, buf)
+                dt = time.perf_counter() - t0
+                with self._lock:
+                    self._ema_pre_s += 0.1 * (dt - self._ema_pre_s)
                 old = mailbox.put((frame, t_recv, buf))
                 if old is not None:
                     with self._lock:
@@ -387,7 +421,12 @@ class Runtime:
         bufs = [self.model.preprocessor.new_buffer() for _ in range(3)]
         t_start = clock.now_ns()
         t_end = t_start + s_to_ns(seconds) if seconds is not None else None
-        first_pose = self._process(frame, t_recv, self.model.preprocess(frame.image, bufs[0]))
+        t_pre = time.perf_counter()
+        x0 = self.model.preprocess(frame.image, bufs[0])
+        t_inf = time.perf_counter()
+        first_pose = self._process(frame, t_recv, x0)
+        self._ema_pre_s = t_inf - t_pre
+        self._ema_infer_s = time.perf_counter() - t_inf
         self._handle_pose(first_pose)
         self.notifier.ready(status=f"running: {self.model.backend.describe()}")
 
@@ -430,7 +469,16 @@ class Runtime:
             now = clock.now_ns()
             if item is not None:
                 frame, t_recv, buf = item
+                t_inf = time.perf_counter()
+                with self._lock:
+                    self._infer_start = t_inf
+                    self._infer_done.clear()
                 pose = self._process(frame, t_recv, buf)
+                with self._lock:
+                    dt = time.perf_counter() - t_inf
+                    self._ema_infer_s += 0.1 * (dt - self._ema_infer_s)
+                    self._infer_start = None
+                    self._infer_done.set()
                 if overlap:
                     with self._lock:
                         free.append(buf)
