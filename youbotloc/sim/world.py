@@ -120,7 +120,6 @@ class SimBaseModel:
         self._twists: list[tuple[float, float, float]] = []
         self._wvel: list[np.ndarray] = []
         self._angles: list[np.ndarray] = [np.zeros(4)]
-        self._yaw_lap = 0.0
         self.distance_m = 0.0
 
     # -- grid -------------------------------------------------------------------------------
