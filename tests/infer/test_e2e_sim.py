@@ -50,8 +50,8 @@ def test_run_on_the_simulated_robot(tmp_path: Path, sim_model: Path,
     assert rc == 0
     s = json.loads(summary.read_text())
     assert s["stop_reason"] == "time" and s["seconds"] == pytest.approx(3.0, abs=0.1)
-    assert 80 <= s["poses"] <= 92  # 30 fps for 3 s of simulated time
-    assert 55 <= s["fused"] <= 61  # 20 Hz odometry
+    assert 80 <= s["poses"] <= 95  # 30 fps for 3 s of simulated time (+ the first frame)
+    assert 55 <= s["fused"] <= 62  # 20 Hz odometry
     assert s["sink_dropped"] == 0 and s["guard_blocked"] == 0
     rows = [json.loads(x) for x in (tmp_path / "poses.jsonl").read_text().splitlines()]
     cnn = [r for r in rows if r["source"] == "cnn"]

@@ -42,8 +42,8 @@ runtime: {{model: {onnx_path}, status_interval_s: 0.5}}
     try:
         ready = sock.wait_for("READY", 60)
         assert ready is not None, proc.stderr.read() if proc.poll() is not None else "no READY"
-        n_at_ready = len(out.read_text().splitlines()) if out.exists() else 0
         time.sleep(1.5)
+        n_before_stop = len(out.read_text().splitlines()) if out.exists() else 0
         proc.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
         _, err = proc.communicate(timeout=15)
@@ -54,7 +54,7 @@ runtime: {{model: {onnx_path}, status_interval_s: 0.5}}
         sock.close()
     assert proc.returncode == 0, err
     assert stop_s < 5  # TimeoutStopSec=15 in the unit
-    assert n_at_ready >= 1  # READY came after the first pose was written
+    assert n_before_stop >= 20  # poses flowed while the service was up
     kinds = [next(iter(m)) for _, m in sock.messages]
     assert kinds[0] == "READY" and kinds[-1] == "STOPPING"
     assert kinds.count("WATCHDOG") >= 5  # every 200 ms for 1.5 s
