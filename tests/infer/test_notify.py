@@ -66,3 +66,21 @@ def test_a_vanished_socket_does_not_raise(tmp_path: Path) -> None:
     n = Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone")})
     assert n.enabled
     assert not n.ready()
+
+
+def test_keepalive_pings_during_startup_work(tmp_path: Path) -> None:
+    import time
+    s = NotifySocket(tmp_path / "ka", watchdog_usec=100_000)
+    try:
+        n = Notifier(s.env)
+        with n.keepalive():
+            time.sleep(0.32)  # e.g. loading the model
+        time.sleep(0.1)
+        count = len(s.with_key("WATCHDOG"))
+        assert 4 <= count <= 7  # every 50 ms
+        time.sleep(0.15)
+        assert len(s.with_key("WATCHDOG")) == count  # stopped with the block
+    finally:
+        s.close()
+    with Notifier({}).keepalive():  # no watchdog: nothing happens
+        pass

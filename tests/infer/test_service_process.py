@@ -56,7 +56,8 @@ runtime: {{model: {onnx_path}, status_interval_s: 0.5}}
     assert stop_s < 5  # TimeoutStopSec=15 in the unit
     assert n_before_stop >= 20  # poses flowed while the service was up
     kinds = [next(iter(m)) for _, m in sock.messages]
-    assert kinds[0] == "READY" and kinds[-1] == "STOPPING"
+    # start-up (model load, first frame) pings the watchdog too, then READY, ..., STOPPING
+    assert [k for k in kinds if k != "WATCHDOG"][0] == "READY" and kinds[-1] == "STOPPING"
     assert kinds.count("WATCHDOG") >= 5  # every 200 ms for 1.5 s
     assert any("fps" in m.get("STATUS", "") for _, m in sock.messages[1:])
     s = json.loads((tmp_path / "s.json").read_text())

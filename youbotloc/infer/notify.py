@@ -9,10 +9,12 @@ Outside systemd every call is a no-op.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
-from collections.abc import Mapping
+import threading
+from collections.abc import Iterator, Mapping
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +81,28 @@ class Notifier:
 
     def stopping(self) -> bool:
         return self.notify(stopping=1)
+
+    @contextlib.contextmanager
+    def keepalive(self) -> Iterator[None]:
+        """Ping the watchdog from a helper thread for the block: for start-up work that cannot
+        ping itself (loading the model, building a TensorRT engine), which ``TimeoutStartSec``
+        bounds instead. No-op when the watchdog is off."""
+        interval = self.watchdog_interval_ns / 1e9
+        if interval <= 0:
+            yield
+            return
+        done = threading.Event()
+
+        def loop() -> None:
+            while not done.wait(interval):
+                self.watchdog()
+        t = threading.Thread(target=loop, name="sd-watchdog-startup", daemon=True)
+        t.start()
+        try:
+            yield
+        finally:
+            done.set()
+            t.join(1.0)
 
     def close(self) -> None:
         if self._sock is not None:

@@ -388,8 +388,11 @@ class Runtime:
                 stack.callback(self.base.close)
             stack.callback(self._finish_notify)
             with _participating(self.clock):
-                self._guard_setup()
-                self._run_loop(seconds, stack)
+                self._start_odometry(stack)  # odometry flows before the first fix
+                with self.notifier.keepalive():
+                    self._guard_setup()
+                    first = self._take(self.first_frame_timeout_s)
+                self._run_loop(first, seconds, stack)
         if self._errors:
             raise self._errors[0]
         return self._summarise()
@@ -399,15 +402,17 @@ class Runtime:
             self._stopping_sent = True
             self.notifier.stopping()
 
-    def _run_loop(self, seconds: float | None, stack: ExitStack) -> None:
-        clock, rc, s = self.clock, self.rc, self.summary
-        wall0 = time.monotonic()
+    def _start_odometry(self, stack: ExitStack) -> None:
         if self.fusion is not None:
             ot = threading.Thread(target=self._odom_loop, name="odometry", daemon=True)
             ot.start()
             stack.callback(ot.join, 5.0)
             stack.callback(self.stop_event.set)  # LIFO: runs before the join
-        first = self._take(self.first_frame_timeout_s)
+
+    def _run_loop(self, first: tuple[Frame, int] | None, seconds: float | None,
+                  stack: ExitStack) -> None:
+        clock, rc, s = self.clock, self.rc, self.summary
+        wall0 = time.monotonic()
         if first is None:
             raise DeviceTimeoutError(f"the camera gave no frame in {self.first_frame_timeout_s:.0f}"
                                      " s")
@@ -567,8 +572,10 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
         the :class:`RunSummary` (poses, drops, fps, latency).
     """
     rc = cfg.runtime
-    model = open_model(model_path if model_path is not None else rc.model,
-                       backend or rc.backend, device or rc.device, rc.fp16, rc.threads)
+    notifier = notifier if notifier is not None else Notifier()
+    with notifier.keepalive():
+        model = open_model(model_path if model_path is not None else rc.model,
+                           backend or rc.backend, device or rc.device, rc.fp16, rc.threads)
     try:
         use_fusion = rc.fusion.enabled if fusion is None else fusion
         camera = registry.create("camera", cfg.camera, ctx)
