@@ -8,6 +8,7 @@ the way the generated Python classes do (assigning a str to a float field raises
 
 from __future__ import annotations
 
+import importlib.machinery
 import sys
 import threading
 import time
@@ -186,7 +187,7 @@ def install(monkeypatch: Any) -> FakeRos:
     def mod(name: str, **attrs: Any) -> types.ModuleType:
         m = types.ModuleType(name)
         m.__dict__.update(attrs)
-        m.__spec__ = None
+        m.__spec__ = importlib.machinery.ModuleSpec(name, None)
         monkeypatch.setitem(sys.modules, name, m)
         return m
 

@@ -36,7 +36,13 @@ import numpy as np
 from youbotloc import registry
 from youbotloc.clock import Clock, Rate, s_to_ns
 from youbotloc.config import Config
-from youbotloc.errors import DeviceError, DeviceTimeoutError, ModelError, SafetyError
+from youbotloc.errors import (
+    DeviceError,
+    DeviceTimeoutError,
+    ModelError,
+    PluginError,
+    SafetyError,
+)
 from youbotloc.infer.backends import RuntimeModel, open_model
 from youbotloc.infer.fusion import OdomFusion
 from youbotloc.infer.notify import Notifier
@@ -572,6 +578,12 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
         the :class:`RunSummary` (poses, drops, fps, latency).
     """
     rc = cfg.runtime
+    sinks = [registry.create("sink", s, ctx, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
+    for spec, sink in zip(cfg.sinks, sinks):  # fail before the (slow) model load
+        check = getattr(type(sink), "check_available", None)
+        reason = check() if callable(check) else None
+        if reason:
+            raise PluginError(f"sink {spec.plugin}: {reason}")
     notifier = notifier if notifier is not None else Notifier()
     with notifier.keepalive():
         model = open_model(model_path if model_path is not None else rc.model,
@@ -581,7 +593,6 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
         camera = registry.create("camera", cfg.camera, ctx)
         base = registry.create("base", cfg.base, ctx) if use_fusion else None
         arm = registry.create("arm", cfg.arm, ctx) if rc.pose_guard.mode != "off" else None
-        sinks = [registry.create("sink", s, ctx, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
         rt = Runtime(cfg, ctx.clock, model, camera, sinks, base=base, arm=arm,
                      fusion=use_fusion, notifier=notifier, on_pose=on_pose,
                      stop_event=stop_event)
