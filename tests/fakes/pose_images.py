@@ -35,7 +35,7 @@ class Room:
         jitter = rng.integers(-35, 36, size=(nz, nu, 3))
         self.tex = np.clip(base + jitter, 0, 255).astype(np.uint8)
         self.tex[0] = 60  # skirting board
-        self.floor = np.array([[150, 150, 160], [110, 115, 120]], np.uint8)
+        self.floor = rng.integers(70, 190, size=(64, 16, 1)).repeat(3, axis=2).astype(np.uint8)
 
     def render(self, x: float, y: float, yaw: float, width: int, height: int,
                gain: float = 1.0, noise: float = 0.0,
@@ -68,12 +68,26 @@ class Room:
             d = self.cam_h * f / np.maximum(rows - cy, 1e-3) / np.cos(rel)[None, :]
         fx = x + d * np.cos(a)[None, :]
         fy = y + d * np.sin(a)[None, :]
-        checker = ((np.floor(fx / 0.5) + np.floor(fy / 0.5)) % 2).astype(np.int64)
-        img[floor] = self.floor[checker[floor]]
+        tx = np.floor(fx / 0.5).astype(np.int64) % self.floor.shape[0]
+        ty = np.floor(fy / 0.5).astype(np.int64) % self.floor.shape[1]
+        img[floor] = self.floor[tx[floor], ty[floor]]  # tiles of seeded grey levels
         out = img.astype(np.float32) * gain
         if noise > 0:
             out += (rng or np.random.default_rng()).normal(0, noise, out.shape)
         return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def smooth_image(x: float, y: float, yaw: float, width: int, height: int, length: float,
+                 room_width: float) -> np.ndarray:
+    """A plain synthetic frame whose content depends smoothly on the pose: red ramps with x,
+    green with y, a blue sinusoid whose phase is the yaw. Easy to learn, for quick tests."""
+    c = np.linspace(0.0, 1.0, width)[None, :]
+    r = np.linspace(0.0, 1.0, height)[:, None]
+    img = np.empty((height, width, 3), np.float64)
+    img[..., 2] = 30 + 190 * (x / length) * (0.5 + 0.5 * c) + 0 * r
+    img[..., 1] = 30 + 190 * (y / room_width) * (0.5 + 0.5 * r) + 0 * c
+    img[..., 0] = 128 + 100 * np.sin(2 * np.pi * c + yaw) + 0 * r
+    return np.clip(img, 0, 255).astype(np.uint8)
 
 
 def shuttle(n: int, fps: float = 5.0, seed: int = 0, length: float = 12.0,
@@ -95,17 +109,24 @@ def shuttle(n: int, fps: float = 5.0, seed: int = 0, length: float = 12.0,
 
 def write_dataset(root: str | Path, n: int = 300, width: int = 64, height: int = 48,
                   fps: float = 5.0, seed: int = 0, block_s: float = 20.0, gap_s: float = 2.0,
-                  camera: dict | None = None, noise: float = 2.0, speed: float = 0.3) -> Path:
-    """A dataset folder with ``n`` ray-cast frames on a shuttle route, both splits written."""
+                  camera: dict | None = None, noise: float = 2.0, speed: float = 0.3,
+                  length: float = 12.0, kind: str = "room") -> Path:
+    """A dataset folder with ``n`` frames on a shuttle route, both splits written.
+
+    ``kind``: ``room`` (ray-cast lab) or ``smooth`` (:func:`smooth_image`, quick to learn).
+    """
     root = Path(root)
-    room = Room(seed=seed)
-    traj = shuttle(n, fps, seed, speed=speed)
+    room = Room(length=length, seed=seed)
+    traj = shuttle(n, fps, seed, length=length, speed=speed)
     rng = np.random.default_rng(seed + 1)
     t0 = 1_000_000_000_000
     with DatasetWriter(root) as w:
         for i, (ts, x, y, yaw) in enumerate(traj):
-            img = room.render(x, y, yaw, width, height, gain=float(rng.uniform(0.9, 1.1)),
-                              noise=noise, rng=rng)
+            if kind == "smooth":
+                img = smooth_image(x, y, yaw, width, height, length, room.W)
+            else:
+                img = room.render(x, y, yaw, width, height, gain=float(rng.uniform(0.9, 1.1)),
+                                  noise=noise, rng=rng)
             rel = f"images/{i:06d}.png"
             cv2.imwrite(str(root / rel), img)
             w.add(LabelRow(rel, t0 + int(ts * 1e9), float(x), float(y),

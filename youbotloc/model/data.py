@@ -29,6 +29,21 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "youbotloc"
 
 
+def cache_key(ds: Dataset) -> str:
+    """Names a dataset's frames: its manifest, labels table, folder and the table's mtime
+    (a rebuilt dataset in the same folder gets a new key)."""
+    import hashlib
+    h = hashlib.sha256(ds.manifest_hash.encode())
+    labels = ds.root / "labels.csv"
+    try:
+        h.update(labels.read_bytes())
+        h.update(str(labels.resolve()).encode())
+        h.update(str(labels.stat().st_mtime_ns).encode())
+    except OSError:
+        pass
+    return h.hexdigest()[:24]
+
+
 def _decode(ds: Dataset, i: int, width: int, height: int) -> np.ndarray:
     path = ds.image_path(i)
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -41,7 +56,7 @@ def load_frames(ds: Dataset, width: int, height: int, *, cache: bool = True,
                 threads: int = 0) -> np.ndarray:
     """Every frame of ``ds`` as RGB uint8 (N, height, width, 3), from the cache when present."""
     n = len(ds)
-    path = cache_dir() / f"{ds.manifest_hash[:20]}_{n}_{width}x{height}.u8.npy"
+    path = cache_dir() / f"{cache_key(ds)}_{n}_{width}x{height}.u8.npy"
     if cache and path.is_file():
         try:
             arr = np.load(path, mmap_mode="r")

@@ -191,6 +191,7 @@ def save_model(path: str | Path, module: nn.Module, meta: ModelMeta) -> Path:
 
 def _load_raw(path: Path, map_location: Any = "cpu") -> dict[str, Any]:
     import pickle
+    import struct
     import zipfile
 
     import torch
@@ -199,7 +200,7 @@ def _load_raw(path: Path, map_location: Any = "cpu") -> dict[str, Any]:
     try:
         obj = torch.load(path, map_location=map_location, weights_only=True)
     except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, ValueError,
-            KeyError, AttributeError, TypeError, OSError) as err:
+            KeyError, AttributeError, TypeError, OSError, struct.error, IndexError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ModelError(f"{path}: not a readable youbotloc model file (corrupt, truncated or "
                          f"not a safe weights file): {first}") from err

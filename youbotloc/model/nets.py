@@ -221,8 +221,8 @@ class HybridNet(nn.Module):
         if self.outputs == 4:
             return (w * poses).sum(1)
         xy = (w * poses[:, :, :2]).sum(1)
-        r = torch.deg2rad(poses[:, :, 2:3])
-        yaw = torch.rad2deg(torch.atan2((w * torch.sin(r)).sum(1), (w * torch.cos(r)).sum(1)))
+        r = poses[:, :, 2:3] * (math.pi / 180.0)  # no deg2rad: ONNX has no such operator
+        yaw = torch.atan2((w * torch.sin(r)).sum(1), (w * torch.cos(r)).sum(1)) * (180 / math.pi)
         return torch.cat([xy, yaw], dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

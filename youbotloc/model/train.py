@@ -39,6 +39,9 @@ from youbotloc.model.preprocess import decode_output, encode_labels
 
 log = logging.getLogger(__name__)
 
+#: relative decrease of the validation loss that counts as an improvement (early stopping)
+MIN_DELTA = 1e-4
+
 LOG_COLUMNS = ("epoch", "train_loss", "val_loss", "val_pos_err_m", "val_yaw_err_deg", "lr",
                "seconds", "images_per_s", "best")
 
@@ -343,13 +346,11 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
                                      seed=cfg.seed)
     bar = _Progress(progress and rank == 0)
     stopped_early = False
-    epoch = start_epoch - 1
     val_batch = max(cfg.batch_size, 64)
     val_targets = targets[val_rows]
-    for epoch in range(start_epoch, cfg.epochs + 1):
-        if bad >= cfg.patience:
-            stopped_early = True
-            break
+    n_before = len(history)
+    epochs = range(start_epoch, cfg.epochs + 1) if bad < cfg.patience else range(0)
+    for epoch in epochs:
         t0 = time.monotonic()
         if sampler is not None:
             sampler.set_epoch(epoch)
@@ -384,7 +385,7 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         pred = _run_batches(module, frames, targets, val_rows, mean, std, device, val_batch)
         val_loss = float((np.abs(pred - val_targets) * loss_weights(outputs)).sum(1).mean() / 3)
         pos_e, yaw_e = _val_errors(pred, val_targets, meta)
-        improved = val_loss < best_val
+        improved = not math.isfinite(best_val) or val_loss < best_val - MIN_DELTA * abs(best_val)
         if improved:
             best_val, best_epoch, bad = val_loss, epoch, 0
         else:
@@ -413,8 +414,9 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
             torch.save(last, tmp)
             os.replace(tmp, paths["last"])
             _write_log(history, paths["log"])
-    else:
-        stopped_early = bad >= cfg.patience and epoch < cfg.epochs
+        if bad >= cfg.patience:
+            stopped_early = epoch < cfg.epochs
+            break
     if rank == 0 and history:
         _plot_curves(history, paths["curves"])
     seconds = time.monotonic() - t_start
@@ -425,7 +427,7 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         import torch.distributed as dist
         dist.barrier()
     return TrainResult(out, best_epoch, best_val, float(best["val_pos_err_m"]),
-                       float(best["val_yaw_err_deg"]), epoch - start_epoch + 1, stopped_early,
+                       float(best["val_yaw_err_deg"]), len(history) - n_before, stopped_early,
                        seconds, history)
 
 

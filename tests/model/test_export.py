@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+
+from youbotloc.errors import ModelError  # noqa: E402
+from youbotloc.model.export import INPUT_NAME, export_onnx  # noqa: E402
+from youbotloc.model.io import META_KEY, ModelMeta, load_model, read_meta, save_model  # noqa: E402
+from youbotloc.model.nets import build  # noqa: E402
+from youbotloc.model.preprocess import decode_output  # noqa: E402
+
+
+def _model(tmp_path: Path, arch: str, enc: str = "degrees", **params: object) -> Path:
+    meta = ModelMeta(architecture=arch, input_width=64, input_height=48, arch_params=params,
+                     yaw_encoding=enc, camera={"mode": "sim"})
+    net = build(arch, {**params, "outputs": meta.outputs}, meta.input_size)
+    net.set_label_stats(torch.tensor([500.0, 150.0] + [0.0] * (meta.outputs - 2)),
+                        torch.tensor([300.0, 50.0] + [90.0 if meta.outputs == 3 else 1.0]
+                                     * (meta.outputs - 2)))
+    if arch == "hybrid":
+        net.eval()
+        with torch.no_grad():
+            f = net.embed(torch.randn(12, 3, 48, 64))
+        net.set_bank(f, torch.randn(12, meta.outputs) * 100)
+        meta = ModelMeta(**{**meta.__dict__, "arch_params": {**params,
+                                                             **net.arch_params_update()}})
+    return save_model(tmp_path / f"{arch}.pt", net, meta)
+
+
+@pytest.mark.parametrize("arch,enc", [("thesis", "degrees"), ("cnn_bn", "cos_sin"),
+                                      ("hybrid", "degrees")])
+def test_export_matches_torch_and_carries_metadata(tmp_path: Path, arch: str, enc: str) -> None:
+    p = _model(tmp_path, arch, enc)
+    res = export_onnx(p, tmp_path / "m.onnx")
+    assert res.max_abs_diff is not None and res.max_abs_diff < 1e-2
+    proto = onnx.load(str(res.path))
+    props = {e.key: e.value for e in proto.metadata_props}
+    meta = read_meta(p)
+    assert json.loads(props[META_KEY])["architecture"] == arch
+    assert read_meta(res.path) == meta
+    # run it the way the runtime will: batch 1 and batch 5, then decode
+    sess = ort.InferenceSession(str(res.path), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(1).normal(size=(5, 3, 48, 64)).astype(np.float32)
+    got = sess.run(None, {INPUT_NAME: x})[0]
+    with torch.no_grad():
+        ref = load_model(p).module(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(got, ref, atol=1e-2, rtol=1e-4)
+    assert sess.run(None, {INPUT_NAME: x[:1]})[0].shape == (1, meta.outputs)
+    assert decode_output(got, meta).shape == (5, 3)
+
+
+def test_export_refuses_overwrite_and_bad_input(tmp_path: Path) -> None:
+    p = _model(tmp_path, "thesis")
+    export_onnx(p, tmp_path / "m.onnx")
+    with pytest.raises(ModelError, match="exists"):
+        export_onnx(p, tmp_path / "m.onnx")
+    export_onnx(p, tmp_path / "m.onnx", overwrite=True)
+    (tmp_path / "bad.pt").write_bytes(b"junk")
+    with pytest.raises(ModelError):
+        export_onnx(tmp_path / "bad.pt", tmp_path / "bad.onnx")
+    (tmp_path / "plain.onnx").write_bytes(b"junk")
+    with pytest.raises(ModelError):
+        read_meta(tmp_path / "plain.onnx")

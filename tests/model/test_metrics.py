@@ -1,0 +1,64 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from youbotloc.model.metrics import (
+    lookup_baseline,
+    position_error_m,
+    summarise,
+    thumbnails,
+    yaw_error_deg,
+)
+
+
+@pytest.mark.parametrize("pred,true,err", [
+    (179.0, -179.0, 2.0),
+    (-179.0, 179.0, 2.0),
+    (350.0, 10.0, 20.0),
+    (0.0, 180.0, 180.0),
+    (-90.0, 90.0, 180.0),
+    (45.0, -45.0, 90.0),
+    (10.0, 10.0, 0.0),
+    (720.5, 0.0, 0.5),
+    (-170.0, 100.0, 90.0),
+])
+def test_yaw_error_hand_worked(pred: float, true: float, err: float) -> None:
+    assert yaw_error_deg(np.array([pred]), np.array([true]))[0] == pytest.approx(err)
+
+
+@settings(max_examples=100, deadline=None)
+@given(a=st.floats(-1e4, 1e4), b=st.floats(-1e4, 1e4), k=st.integers(-5, 5))
+def test_yaw_error_properties(a: float, b: float, k: int) -> None:
+    e = yaw_error_deg(np.array([a]), np.array([b]))[0]
+    assert 0.0 <= e <= 180.0
+    assert e == pytest.approx(yaw_error_deg(np.array([b]), np.array([a]))[0], abs=1e-6)
+    assert e == pytest.approx(yaw_error_deg(np.array([a + 360.0 * k]), np.array([b]))[0],
+                              abs=1e-6)
+
+
+def test_position_error_and_summary() -> None:
+    pe = position_error_m(np.array([[3.0, 4.0], [0.0, 0.0]]), np.zeros((2, 2)))
+    np.testing.assert_allclose(pe, [5.0, 0.0])
+    s = summarise(np.array([0.01, 0.04, 0.08, 0.5]), np.array([1.0, 3.0, 4.0, 1.0]))
+    assert s["frames"] == 4
+    assert s["position_m"]["mean"] == pytest.approx(0.1575)
+    assert s["position_m"]["median"] == pytest.approx(0.06)
+    assert s["within_5cm_2deg"] == pytest.approx(0.25)
+    assert s["within_10cm_5deg"] == pytest.approx(0.75)
+    assert s["yaw_deg"]["p50"] == pytest.approx(2.0)
+    assert summarise(np.zeros(0), np.zeros(0)) == {"frames": 0}
+
+
+def test_lookup_baseline_finds_the_identical_frame() -> None:
+    rng = np.random.default_rng(0)
+    imgs = rng.integers(0, 255, size=(20, 24, 32, 3), dtype=np.uint8)
+    poses = np.stack([np.arange(20.0), -np.arange(20.0), np.arange(20.0) * 5], axis=1)
+    db = thumbnails(imgs)
+    q = thumbnails(imgs[[3, 17]])
+    np.testing.assert_allclose(lookup_baseline(db, poses, q), poses[[3, 17]])
+    # brightness changes do not move the lookup (zero-mean, unit-norm thumbnails)
+    brighter = np.clip(imgs[[5]].astype(int) // 2 + 40, 0, 255).astype(np.uint8)
+    np.testing.assert_allclose(lookup_baseline(db, poses, thumbnails(brighter)), poses[[5]])
