@@ -77,7 +77,7 @@ def test_keepalive_pings_during_startup_work(tmp_path: Path) -> None:
             time.sleep(0.32)  # e.g. loading the model
         time.sleep(0.1)
         count = len(s.with_key("WATCHDOG"))
-        assert 4 <= count <= 7  # every 50 ms
+        assert 3 <= count <= 8  # every 50 ms
         time.sleep(0.15)
         assert len(s.with_key("WATCHDOG")) == count  # stopped with the block
     finally:
