@@ -103,7 +103,8 @@ def test_every_pose_comes_from_its_frame_with_capture_time_and_latency(tmp_path:
     # grabbed as the run ended are neither processed nor dropped)
     assert s.dropped_stale >= seqs[-1] - seqs[0] + 1 - len(seqs)
     assert s.poses <= s.frames_seen <= s.poses + s.dropped_stale + 2
-    assert 0 < s.latency_mean_ms <= s.latency_p95_ms <= s.latency_max_ms < 100
+    assert 0 < s.latency_p50_ms <= s.latency_p95_ms <= s.latency_max_ms < 100
+    assert 0 < s.latency_mean_ms <= s.latency_max_ms
     assert s.fps > 30
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert len(rows) + sink.dropped == s.poses

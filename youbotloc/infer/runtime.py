@@ -24,6 +24,7 @@ import logging
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
@@ -74,12 +75,19 @@ class RunSummary:
     latency_max_ms: float = 0.0
     backend: str = ""
     stop_reason: str = ""
-    latencies_ms: list[float] = field(default_factory=list, repr=False)
+    #: the most recent latencies (percentiles come from these; bounded for a long-running service)
+    latencies_ms: deque[float] = field(default_factory=lambda: deque(maxlen=100_000),
+                                       repr=False)
+    _lat_sum: float = field(default=0.0, repr=False)
+
+    def add_latency(self, ms: float) -> None:
+        self.latencies_ms.append(ms)
+        self._lat_sum += ms
+        self.latency_max_ms = max(self.latency_max_ms, ms)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        del d["latencies_ms"]
-        return d
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name not in ("latencies_ms", "_lat_sum")}
 
     def line(self) -> str:
         return (f"{self.poses} poses in {self.seconds:.1f} s ({self.fps:.1f} fps), latency "
@@ -346,7 +354,7 @@ class Runtime:
     def _handle_pose(self, pose: PoseEstimate) -> None:
         s = self.summary
         s.poses += 1
-        s.latencies_ms.append(pose.latency_ns / 1e6)
+        s.add_latency(pose.latency_ns / 1e6)
         if self.fusion is not None:
             res = self.fusion.add_fix(pose.t_ns, Pose2D(pose.x, pose.y, pose.yaw))
             if res.outcome == "rejected":
@@ -518,10 +526,9 @@ class Runtime:
     def _summarise(self) -> RunSummary:
         s = self.summary
         lat = np.asarray(s.latencies_ms) if s.latencies_ms else np.zeros(1)
-        s.latency_mean_ms = float(lat.mean())
+        s.latency_mean_ms = s._lat_sum / s.poses if s.poses else 0.0
         s.latency_p50_ms = float(np.percentile(lat, 50))
         s.latency_p95_ms = float(np.percentile(lat, 95))
-        s.latency_max_ms = float(lat.max())
         s.fps = s.poses / s.seconds if s.seconds > 0 else 0.0
         s.camera_dropped = int(getattr(getattr(self.camera, "stats", None), "dropped", 0) or 0)
         if self.fusion is not None:
