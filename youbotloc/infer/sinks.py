@@ -385,5 +385,6 @@ class Ros2Sink(BackgroundSink):
             self._node.destroy_node()
             self._node = None
             if self._owns_init:
-                self._rclpy.try_shutdown()
+                shutdown = getattr(self._rclpy, "try_shutdown", None) or self._rclpy.shutdown
+                shutdown()  # try_shutdown is Humble and later
                 self._owns_init = False
