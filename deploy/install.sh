@@ -141,6 +141,21 @@ if [ -n "$model" ]; then
     fi
 fi
 
+# ROS 2 for the ros2 sink: systemd does not source setup.bash, so keep its environment in
+# /etc/youbotloc/environment (made once from the newest /opt/ros/<distro>; edit it freely)
+envfile="$etc/environment"
+if [ ! -e "$envfile" ]; then
+    ros_setup="$(ls -d "$root"/opt/ros/*/setup.bash 2>/dev/null | sort | tail -n 1 || true)"
+    if [ -n "$ros_setup" ]; then
+        # shellcheck disable=SC1090
+        (set +u; source "$ros_setup" >/dev/null 2>&1; env) \
+            | grep -E '^(PYTHONPATH|LD_LIBRARY_PATH|AMENT_PREFIX_PATH|ROS_[A-Z_]+|RMW_IMPLEMENTATION|CMAKE_PREFIX_PATH)=' \
+            > "$envfile" || true
+        chmod 0640 "$envfile"
+        say "wrote $envfile from $ros_setup (the ros2 sink needs it)"
+    fi
+fi
+
 # 5. units, drop-ins and udev rules (only rewritten when they changed)
 put() {  # put SRC DST MODE
     if ! cmp -s "$1" "$2" 2>/dev/null; then install -m "$3" "$1" "$2"; say "installed $2"; changed=1; fi

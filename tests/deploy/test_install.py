@@ -99,3 +99,20 @@ def test_uninstall_keeps_data_unless_purged(tmp_path: Path, model: Path) -> None
     sh(str(DEPLOY / "uninstall.sh"), "--root", str(root))  # again: nothing to do, no error
     sh(str(DEPLOY / "uninstall.sh"), "--root", str(root), "--purge")
     assert tree(root) == {}
+
+
+def test_ros_environment_is_captured_once(tmp_path: Path) -> None:
+    root = tmp_path / "root"
+    ros = root / "opt/ros/humble"
+    ros.mkdir(parents=True)
+    (ros / "setup.bash").write_text(
+        "export AMENT_PREFIX_PATH=/opt/ros/humble\n"
+        "export PYTHONPATH=/opt/ros/humble/lib/python3.10/site-packages\n"
+        "export ROS_DISTRO=humble\nexport UNRELATED=1\n")
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv")
+    env = (root / "etc/youbotloc/environment").read_text().splitlines()
+    assert "ROS_DISTRO=humble" in env and "AMENT_PREFIX_PATH=/opt/ros/humble" in env
+    assert not any(x.startswith("UNRELATED=") for x in env)
+    (root / "etc/youbotloc/environment").write_text("ROS_DOMAIN_ID=7\n")
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv")
+    assert (root / "etc/youbotloc/environment").read_text() == "ROS_DOMAIN_ID=7\n"
