@@ -17,8 +17,10 @@ from youbotloc.model.nets import build  # noqa: E402
 from youbotloc.model.preprocess import decode_output  # noqa: E402
 
 
-def _model(tmp_path: Path, arch: str, enc: str = "degrees", **params: object) -> Path:
-    meta = ModelMeta(architecture=arch, input_width=64, input_height=48, arch_params=params,
+def _model(tmp_path: Path, arch: str, enc: str = "degrees", size: tuple[int, int] = (64, 48),
+           **params: object) -> Path:
+    meta = ModelMeta(architecture=arch, input_width=size[0], input_height=size[1],
+                     arch_params=params,
                      yaw_encoding=enc, camera={"mode": "sim"})
     net = build(arch, {**params, "outputs": meta.outputs}, meta.input_size)
     net.set_label_stats(torch.tensor([500.0, 150.0] + [0.0] * (meta.outputs - 2)),
@@ -27,17 +29,21 @@ def _model(tmp_path: Path, arch: str, enc: str = "degrees", **params: object) ->
     if arch == "hybrid":
         net.eval()
         with torch.no_grad():
-            f = net.embed(torch.randn(12, 3, 48, 64))
+            f = net.embed(torch.randn(12, 3, size[1], size[0]))
         net.set_bank(f, torch.randn(12, meta.outputs) * 100)
         meta = ModelMeta(**{**meta.__dict__, "arch_params": {**params,
                                                              **net.arch_params_update()}})
     return save_model(tmp_path / f"{arch}.pt", net, meta)
 
 
-@pytest.mark.parametrize("arch,enc", [("thesis", "degrees"), ("cnn_bn", "cos_sin"),
-                                      ("hybrid", "degrees")])
-def test_export_matches_torch_and_carries_metadata(tmp_path: Path, arch: str, enc: str) -> None:
-    p = _model(tmp_path, arch, enc)
+@pytest.mark.parametrize("arch,enc,size", [("thesis", "degrees", (64, 48)),
+                                           ("cnn_bn", "cos_sin", (64, 48)),
+                                           ("cnn_bn", "degrees", (168, 94)),
+                                           ("hybrid", "degrees", (64, 48))])
+def test_export_matches_torch_and_carries_metadata(tmp_path: Path, arch: str, enc: str,
+                                                   size: tuple[int, int]) -> None:
+    p = _model(tmp_path, arch, enc, size)
+    w, h = size
     res = export_onnx(p, tmp_path / "m.onnx")
     assert res.max_abs_diff is not None and res.max_abs_diff < 1e-2
     proto = onnx.load(str(res.path))
@@ -47,7 +53,7 @@ def test_export_matches_torch_and_carries_metadata(tmp_path: Path, arch: str, en
     assert read_meta(res.path) == meta
     # run it the way the runtime will: batch 1 and batch 5, then decode
     sess = ort.InferenceSession(str(res.path), providers=["CPUExecutionProvider"])
-    x = np.random.default_rng(1).normal(size=(5, 3, 48, 64)).astype(np.float32)
+    x = np.random.default_rng(1).normal(size=(5, 3, h, w)).astype(np.float32)
     got = sess.run(None, {INPUT_NAME: x})[0]
     with torch.no_grad():
         ref = load_model(p).module(torch.from_numpy(x)).numpy()

@@ -44,6 +44,14 @@ def test_every_architecture_outputs(name: str, outputs: int) -> None:
     assert net.embed(x).ndim == 2
 
 
+def test_grid_pool_equals_adaptive_average_pooling() -> None:
+    from youbotloc.model.nets import GridPool
+    x = torch.randn(2, 5, 11, 21)
+    for grid in ((3, 4), (11, 21), (1, 1), (4, 25)):
+        torch.testing.assert_close(GridPool((11, 21), grid)(x),
+                                   torch.nn.functional.adaptive_avg_pool2d(x, grid))
+
+
 def test_cnn_bn_global_pooling_is_size_independent() -> None:
     a = build("cnn_bn", {"pool": "global"}, (64, 48))
     b = build("cnn_bn", {"pool": "global"}, (128, 96))

@@ -100,6 +100,28 @@ class ThesisNet(PoseNet):
         return self.dense(self.trunk(x))
 
 
+def _bins(n_in: int, n_out: int) -> torch.Tensor:
+    """(n_out, n_in) averaging matrix with AdaptiveAvgPool's bins."""
+    m = torch.zeros(n_out, n_in)
+    for i in range(n_out):
+        a, b = (i * n_in) // n_out, -((-(i + 1) * n_in) // n_out)
+        m[i, a:b] = 1.0 / (b - a)
+    return m
+
+
+class GridPool(nn.Module):
+    """Adaptive average pooling to a fixed grid for a fixed input size, as two matrix products
+    (ONNX cannot export adaptive pooling whose output does not divide the input)."""
+
+    def __init__(self, in_hw: tuple[int, int], grid: tuple[int, int]) -> None:
+        super().__init__()
+        self.register_buffer("ph", _bins(in_hw[0], grid[0]), persistent=False)
+        self.register_buffer("pw", _bins(in_hw[1], grid[1]), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.ph @ x @ self.pw.t()
+
+
 class CnnBnNet(PoseNet):
     """Conv blocks with batch normalisation, pooled to a small grid (or globally), dropout."""
 
@@ -119,10 +141,13 @@ class CnnBnNet(PoseNet):
             c = co
         if pool == "global":
             layers.append(nn.AdaptiveAvgPool2d(1))
-        elif pool == "grid":
-            layers.append(nn.AdaptiveAvgPool2d(tuple(grid)))
-        else:
+        elif pool != "grid":
             raise ModelError(f"cnn_bn: pool must be 'grid' or 'global', got {pool!r}")
+        if pool == "grid":
+            w, h = input_size
+            with torch.no_grad():
+                fh, fw = nn.Sequential(*layers)(torch.zeros(1, 3, h, w)).shape[2:]
+            layers.append(GridPool((int(fh), int(fw)), (int(grid[0]), int(grid[1]))))
         self.trunk = nn.Sequential(*layers)
         n = _flat_size(self.trunk, input_size)
         self.dense = nn.Sequential(nn.Flatten(), nn.Dropout(dropout), nn.Linear(n, hidden),
