@@ -278,3 +278,31 @@ def test_no_frame_at_all() -> None:
     rt.first_frame_timeout_s = 0.2
     with pytest.raises(DeviceTimeoutError, match="no frame in"):
         rt.run(seconds=1)
+
+
+class OldStampCamera(NumberedCamera):
+    """Frames carrying recorded capture times (a replay with ``timestamps: source``)."""
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
+        import dataclasses
+        f = super().latest(timeout_s, newer_than=newer_than)
+        return None if f is None else dataclasses.replace(f, t_ns=1_000_000 + f.seq,
+                                                          meta={"eye": "left"})
+
+
+def test_recorded_stamps_keep_their_time_and_latency_counts_from_receipt() -> None:
+    rt, col = make_rt(cfg_with(), camera=OldStampCamera())
+    rt.run(seconds=0.3)
+    assert col.poses and all(p.t_ns == 1_000_000 + p.frame_seq for p in col.poses)
+    assert all(0 < p.latency_ns < 100_000_000 for p in col.poses)
+
+
+def test_the_wrong_eye_is_refused() -> None:
+    class RightEye(NumberedCamera):
+        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
+            import dataclasses
+            f = super().latest(timeout_s, newer_than=newer_than)
+            return None if f is None else dataclasses.replace(f, meta={"eye": "right"})
+    rt, col = make_rt(cfg_with(), camera=RightEye())
+    with pytest.raises(ModelError, match="left eye but the camera gives the right eye"):
+        rt.run(seconds=0.3)

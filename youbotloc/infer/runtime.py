@@ -161,6 +161,8 @@ class Runtime:
 
     first_frame_timeout_s = 10.0
     grab_timeout_s = 0.25
+    #: a frame stamp older than this is a recorded time, not a capture just now
+    max_plausible_age_ns = 10_000_000_000
 
     def __init__(self, cfg: Config, clock: Clock, model: RuntimeModel, camera: Any,
                  sinks: Sequence[Any], *, base: Any = None, arm: Any = None,
@@ -345,10 +347,13 @@ class Runtime:
         x, y, yaw = self.model.decode(out)
         now = self.clock.now_ns()
         t0 = frame.t_ns if frame.clock == self.clock.name else t_recv
+        # recorded stamps replayed as they are (replay camera, timestamps: source) are not
+        # "now": the latency is then counted from when the frame was taken from the camera
+        t_lat = t0 if 0 <= now - t0 < self.max_plausible_age_ns else t_recv
         f = self.rc.fusion
         cov = (f.cnn_sigma_xy_m ** 2, 0.0, 0.0, 0.0, f.cnn_sigma_xy_m ** 2, 0.0,
                0.0, 0.0, f.cnn_sigma_yaw_rad ** 2)
-        return PoseEstimate(t0, self.clock.name, x, y, yaw, cov, max(0, now - t0), "cnn",
+        return PoseEstimate(t0, self.clock.name, x, y, yaw, cov, max(0, now - t_lat), "cnn",
                             frame.seq)
 
     def _handle_pose(self, pose: PoseEstimate) -> None:
@@ -433,6 +438,10 @@ class Runtime:
         frame, t_recv = first
         h, w = frame.image.shape[:2]
         self.model.facts.check_frame(w, h)
+        eye, want = frame.meta.get("eye"), self.model.facts.camera.get("eye")
+        if eye and want and eye != want:
+            raise ModelError(f"the model was trained on the {want} eye but the camera gives the "
+                             f"{eye} eye: set camera.params.eye: {want}")
         fast = self.model.check_preprocessing(frame.image)
         log.info("model %s (%s), input %dx%d from %dx%d frames, %s preprocessing",
                  self.model.path, self.model.backend.describe(), self.model.facts.input_width,
