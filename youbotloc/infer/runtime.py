@@ -322,6 +322,8 @@ class Runtime:
                         continue  # re-check: the model may have finished early
                 got = self._take(self.grab_timeout_s)
                 if got is None:
+                    if self._camera_finished():
+                        return  # the mailbox closes: the main loop ends after the last frame
                     continue
                 frame, t_recv = got
                 with self._lock:
@@ -341,6 +343,10 @@ class Runtime:
             self.stop_event.set()
         finally:
             mailbox.close()
+
+    def _camera_finished(self) -> bool:
+        """A finite source (a replayed session or video) delivered its last frame."""
+        return bool(getattr(self.camera, "finished", False))
 
     def _process(self, frame: Frame, t_recv: int, buf: np.ndarray) -> PoseEstimate:
         out = self.model.backend.infer(buf)
@@ -395,7 +401,7 @@ class Runtime:
             for s in self.sinks:
                 if hasattr(s, "primary_source"):
                     s.primary_source = "fused" if self.fusion is not None else "cnn"
-                if hasattr(s, "synchronous") and self.clock.is_virtual:
+                if hasattr(s, "synchronous") and self._offline():
                     s.synchronous = True
                 s.open()
                 stack.callback(s.close)
@@ -415,6 +421,12 @@ class Runtime:
         if self._errors:
             raise self._errors[0]
         return self._summarise()
+
+    def _offline(self) -> bool:
+        """Not bound to real time (virtual clock, or a replay that waits for the consumer):
+        nothing is gained by dropping, so sinks write every pose."""
+        cam_cfg = getattr(self.camera, "config", None)
+        return self.clock.is_virtual or getattr(cam_cfg, "realtime", True) is False
 
     def _finish_notify(self) -> None:
         if not self._stopping_sent:
@@ -488,12 +500,17 @@ class Runtime:
             if overlap:
                 item = mailbox.get(self.grab_timeout_s)
                 if item is None and mailbox.closed:
+                    if self._camera_finished():
+                        s.stop_reason = "end of input"
                     break
             else:
                 got = self._take(self.grab_timeout_s)
                 item = None
                 if got is not None:
                     item = (got[0], got[1], self.model.preprocess(got[0].image, bufs[0]))
+                elif self._camera_finished():
+                    s.stop_reason = "end of input"
+                    break
             now = clock.now_ns()
             if item is not None:
                 frame, t_recv, buf = item

@@ -48,8 +48,8 @@ class BackgroundSink(PoseSink):
     """
 
     primary_source: str = "cnn"
-    #: write on the caller's thread instead (the runtime sets it under a virtual clock, where
-    #: simulated time outruns any writer thread and dropping would only lose data).
+    #: write on the caller's thread instead (the runtime sets it for offline runs: a virtual
+    #: clock, or a replay with ``realtime: false``, where dropping would only lose data).
     synchronous: bool = False
     #: how long close() waits for the writer to finish the poses still in the slot.
     close_timeout_s: ClassVar[float] = 2.0
