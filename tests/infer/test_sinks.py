@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from tests.fakes import rclpy_pub
 from youbotloc.clock import MonotonicClock
@@ -246,3 +248,15 @@ def test_ros2_check_available(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "rclpy", None)
     reason = Ros2Sink.check_available()
     assert reason is not None and "ROS 2" in reason
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@given(st.integers(0, 2**63 - 1), finite, finite, finite, st.tuples(*[finite] * 9),
+       st.integers(0, 10**12), st.sampled_from(["cnn", "fused"]), st.integers(-1, 10**9))
+def test_json_record_round_trip(t: int, x: float, y: float, yaw: float, cov: tuple,  # type: ignore[type-arg]
+                                lat: int, src: str, seq: int) -> None:
+    p = PoseEstimate(t, "host_mono", x, y, yaw, cov, lat, src, seq)
+    row = json.loads(json.dumps(pose_record(p), separators=(",", ":")))
+    back = PoseEstimate(**{k: tuple(v) if k == "covariance" else v for k, v in row.items()})
+    assert back == p
