@@ -45,6 +45,9 @@ class PoseNet(nn.Module):
     fixed output affine. Subclasses set ``self.trunk`` and ``self.head`` (last layer separate)."""
 
     outputs: int
+    out_offset: torch.Tensor
+    out_scale: torch.Tensor
+    fc_out: nn.Module
 
     def __init__(self, outputs: int) -> None:
         super().__init__()
@@ -112,6 +115,9 @@ def _bins(n_in: int, n_out: int) -> torch.Tensor:
 class GridPool(nn.Module):
     """Adaptive average pooling to a fixed grid for a fixed input size, as two matrix products
     (ONNX cannot export adaptive pooling whose output does not divide the input)."""
+
+    ph: torch.Tensor
+    pw: torch.Tensor
 
     def __init__(self, in_hw: tuple[int, int], grid: tuple[int, int]) -> None:
         super().__init__()
@@ -207,6 +213,9 @@ class HybridNet(nn.Module):
     bank (during training) it is the base network's regression.
     """
 
+    bank_feat: torch.Tensor
+    bank_pose: torch.Tensor
+
     def __init__(self, base: PoseNet, bank_size: int = 0, embed_dim: int = 0, k: int = 5,
                  temperature: float = 0.05, blend: float = 0.5) -> None:
         super().__init__()
@@ -279,6 +288,13 @@ def _tuple(v: Any) -> tuple[Any, ...]:
     return tuple(v) if isinstance(v, (list, tuple)) else (v,)
 
 
+def _pair(v: Any) -> tuple[int, int]:
+    t = _tuple(v)
+    if len(t) != 2:
+        raise ModelError(f"expected two values [rows, columns], got {v!r}")
+    return int(t[0]), int(t[1])
+
+
 def _thesis(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
     p = _pop(params, {"filters": 64, "dense": (128, 64)}, "thesis")
     dense = _tuple(p["dense"])
@@ -292,7 +308,7 @@ def _cnn_bn(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> 
     p = _pop(params, {"channels": (32, 64, 96, 128), "pool": "grid", "grid": (3, 4),
                       "hidden": 256, "dropout": 0.3}, "cnn_bn")
     return CnnBnNet(size, int(params.get("outputs", 3)), tuple(int(c) for c in p["channels"]),
-                    str(p["pool"]), tuple(int(g) for g in _tuple(p["grid"])), int(p["hidden"]),
+                    str(p["pool"]), _pair(p["grid"]), int(p["hidden"]),
                     float(p["dropout"]))
 
 

@@ -17,11 +17,16 @@ from youbotloc.errors import ModelError
 
 
 class _MetaLike(Protocol):
-    input_width: int
-    input_height: int
-    mean: tuple[float, float, float]
-    std: tuple[float, float, float]
-    yaw_encoding: str
+    @property
+    def input_width(self) -> int: ...
+    @property
+    def input_height(self) -> int: ...
+    @property
+    def mean(self) -> tuple[float, float, float]: ...
+    @property
+    def std(self) -> tuple[float, float, float]: ...
+    @property
+    def yaw_encoding(self) -> str: ...
 
 
 def resize_rgb(image_bgr: np.ndarray, width: int, height: int) -> np.ndarray:

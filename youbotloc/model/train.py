@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -300,7 +300,7 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
     module.to(device)
     if world > 1 and device.type == "cuda":
         module = torch.nn.SyncBatchNorm.convert_sync_batchnorm(module)
-    net = module
+    net: Any = module
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel as DDP
         net = DDP(module, device_ids=[device.index] if device.type == "cuda" else None)
@@ -339,10 +339,10 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
     fs = FrameSet(frames, targets, train_rows)
     loader_kw: dict[str, Any] = {"batch_size": cfg.batch_size, "num_workers": cfg.workers,
                                  "pin_memory": device.type == "cuda", "drop_last": False}
-    sampler = None
+    sampler: Any = None
     if world > 1:
         from torch.utils.data.distributed import DistributedSampler
-        sampler = DistributedSampler(fs, num_replicas=world, rank=rank, shuffle=True,
+        sampler = DistributedSampler(cast(Any, fs), num_replicas=world, rank=rank, shuffle=True,
                                      seed=cfg.seed)
     bar = _Progress(progress and rank == 0)
     stopped_early = False
@@ -357,7 +357,7 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
             order: Any = sampler
         else:  # a permutation that depends only on (seed, epoch): resume repeats it exactly
             order = np.random.default_rng([cfg.seed, epoch]).permutation(len(fs)).tolist()
-        loader = torch.utils.data.DataLoader(fs, sampler=order, **loader_kw)
+        loader: Any = torch.utils.data.DataLoader(cast(Any, fs), sampler=order, **loader_kw)
         aug = (Augment(cfg.brightness, cfg.contrast, cfg.shift, cfg.zoom,
                        seed=cfg.seed * 100_003 + epoch) if cfg.augment else None)
         net.train()
@@ -438,7 +438,8 @@ def _fill_bank(out: Path, frames: np.ndarray, targets: np.ndarray, rows: np.ndar
 
     from youbotloc.model.io import load_model
     loaded = load_model(out, map_location=device)
-    m, meta = loaded.module, loaded.meta
+    m: Any = loaded.module
+    meta = loaded.meta
     if getattr(m, "bank_size", 0):
         return
     feats = embed_rows(m, frames, rows, meta.mean, meta.std, device)
