@@ -29,7 +29,7 @@ def _model(tmp_path: Path, arch: str, enc: str = "degrees", size: tuple[int, int
     if arch == "hybrid":
         net.eval()
         with torch.no_grad():
-            f = net.embed(torch.randn(12, 3, size[1], size[0]))
+            f = net.key(torch.randn(12, 3, size[1], size[0]))
         net.set_bank(f, torch.randn(12, meta.outputs) * 100)
         meta = ModelMeta(**{**meta.__dict__, "arch_params": {**params,
                                                              **net.arch_params_update()}})

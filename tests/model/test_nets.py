@@ -85,7 +85,7 @@ def test_hybrid_retrieval_returns_bank_pose_and_blends_yaw_short_way() -> None:
     base = build("cnn_bn", {}, (64, 48))
     torch.manual_seed(0)
     x = torch.randn(4, 3, 48, 64)
-    net = HybridNet(base.eval(), k=1, blend=0.0).eval()
+    net = HybridNet(base.eval(), k=1, blend=0.0, retrieval="features").eval()
     with torch.no_grad():
         feats = net.embed(x)
     poses = torch.tensor([[10.0, 20.0, 170.0], [30.0, 40.0, -170.0], [0.0, 0.0, 0.0],
@@ -99,6 +99,45 @@ def test_hybrid_retrieval_returns_bank_pose_and_blends_yaw_short_way() -> None:
     d = (poses[:, 2] - reg[:, 2] + 180) % 360 - 180
     torch.testing.assert_close(out[:, 2], reg[:, 2] + 0.5 * d, atol=1e-3, rtol=0)
     torch.testing.assert_close(out[:, :2], 0.5 * (reg[:, :2] + poses[:, :2]), atol=1e-3, rtol=0)
+
+
+def test_hybrid_rerank_keeps_the_most_similar_candidate_near_the_regression() -> None:
+    torch.manual_seed(0)
+    base = build("thesis", {}, (64, 48)).eval()
+    net = HybridNet(base, k=3, blend=0.0, retrieval="features", mode="rerank", radius_m=1.0,
+                    radius_deg=30.0).eval()
+    x = torch.randn(1, 3, 48, 64)
+    with torch.no_grad():
+        f = net.embed(x)
+        reg = base.last(f)[0]
+    rx, ry, ryaw = (float(v) for v in reg)
+    # bank keys: the query itself (a far-off look-alike), a near copy, a poor match nearby
+    key = torch.nn.functional.normalize(f, dim=1)
+    other = torch.nn.functional.normalize(torch.randn(1, f.shape[1]), dim=1)
+    keys = torch.cat([key, 0.9 * key + 0.1 * other, other])
+    poses = torch.tensor([[rx + 500.0, ry, ryaw], [rx + 30.0, ry - 20.0, ryaw + 10.0],
+                          [rx, ry, ryaw]])
+    net.set_bank(keys, poses)
+    with torch.no_grad():
+        torch.testing.assert_close(net(x)[0], poses[1])
+        # nothing within the gate (all far or turned round): the regression itself
+        net.set_bank(keys, poses + torch.tensor([400.0, 0.0, 90.0]))
+        torch.testing.assert_close(net(x)[0], reg)
+
+
+def test_hybrid_thumbnail_keys_match_the_lookup_baseline() -> None:
+    import numpy as np
+
+    from youbotloc.model.metrics import thumbnails
+    from youbotloc.model.preprocess import normalise_rgb
+    net = build("hybrid", {"base": "thesis"}, (64, 48)).eval()
+    mean, std = default_normalisation("hybrid", {"base": "thesis"})
+    rgb = np.random.default_rng(2).integers(0, 255, (3, 48, 64, 3), dtype=np.uint8)
+    rgb = np.ascontiguousarray(np.repeat(np.repeat(rgb[:, ::2, ::2], 2, 1), 2, 2))  # smooth-ish
+    k = net.key(torch.from_numpy(normalise_rgb(rgb, mean, std))).numpy()
+    ref = thumbnails(rgb)
+    cos = (k * ref).sum(1)
+    assert cos.min() > 0.98, cos
 
 
 @pytest.mark.skipif(lite0_available() is not None, reason="pretrained extra not installed")

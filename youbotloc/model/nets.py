@@ -206,26 +206,49 @@ class Lite0Net(PoseNet):
 
 
 class HybridNet(nn.Module):
-    """Regression plus retrieval: a base network and a bank of training embeddings and poses.
+    """Regression plus retrieval: a base network and a bank of training keys and poses.
 
-    ``forward`` = ``blend * regression + (1 - blend) * soft-kNN pose`` (top ``k`` by cosine
-    similarity, softmax with ``temperature``; yaw blended the short way round). With an empty
-    bank (during training) it is the base network's regression.
+    The key of an image is its embedding (``retrieval: features``) or its 32x24 grey thumbnail
+    (``retrieval: thumbnails``), unit length; the bank holds the keys of every training frame.
+    ``mode: soft`` takes the softmax-weighted (``temperature``) pose of the ``k`` most similar
+    bank frames; ``mode: rerank`` takes, of the ``k`` most similar, the most similar one within
+    ``radius_m`` and ``radius_deg`` of the regression (the regression itself if none is): the
+    regression rules out look-alike places far away, retrieval gives the precision. The output
+    is ``blend * regression + (1 - blend) * retrieved`` (yaw the short way round). With an
+    empty bank (during training) it is the base network's regression.
     """
 
     bank_feat: torch.Tensor
     bank_pose: torch.Tensor
+    thumb_w: torch.Tensor
 
     def __init__(self, base: PoseNet, bank_size: int = 0, embed_dim: int = 0, k: int = 5,
-                 temperature: float = 0.05, blend: float = 0.5) -> None:
+                 temperature: float = 0.05, blend: float = 0.5, retrieval: str = "features",
+                 mode: str = "soft", input_size: tuple[int, int] = (0, 0),
+                 std: tuple[float, float, float] = (1.0, 1.0, 1.0),
+                 radius_m: float = 1.0, radius_deg: float = 30.0) -> None:
         super().__init__()
+        if retrieval not in ("features", "thumbnails"):
+            raise ModelError(f"hybrid: retrieval must be 'features' or 'thumbnails', "
+                             f"got {retrieval!r}")
+        if mode not in ("soft", "rerank"):
+            raise ModelError(f"hybrid: mode must be 'soft' or 'rerank', got {mode!r}")
         self.base = base
         self.outputs = base.outputs
         self.k = int(k)
         self.temperature = float(temperature)
         self.blend = float(blend)
+        self.retrieval = retrieval
+        self.mode = mode
+        self.radius_m = float(radius_m)
+        self.radius_deg = float(radius_deg)
         self.register_buffer("bank_feat", torch.zeros(bank_size, embed_dim))
         self.register_buffer("bank_pose", torch.zeros(bank_size, base.outputs))
+        # grey = 0.299 R + 0.587 G + 0.114 B on the 0..1 scale, from the normalised input
+        rgb = torch.tensor([0.299, 0.587, 0.114]) * torch.tensor(std)
+        self.register_buffer("thumb_w", rgb.view(1, 3, 1, 1), persistent=False)
+        self.thumb_pool = (GridPool((input_size[1], input_size[0]), (24, 32))
+                           if retrieval == "thumbnails" else None)
 
     @property
     def bank_size(self) -> int:
@@ -237,21 +260,22 @@ class HybridNet(nn.Module):
     def set_label_stats(self, offset: torch.Tensor, scale: torch.Tensor) -> None:
         self.base.set_label_stats(offset, scale)
 
-    def set_bank(self, feats: torch.Tensor, poses: torch.Tensor) -> None:
-        """Store (N, D) embeddings and their (N, outputs) poses in label units."""
-        self.bank_feat = F.normalize(feats.detach().float(), dim=1).to(self.bank_feat.device)
+    def key(self, x: torch.Tensor, f: torch.Tensor | None = None) -> torch.Tensor:
+        """Unit-length retrieval keys (N, D) of normalised images ``x`` (``f``: embeddings)."""
+        if self.thumb_pool is None:
+            return F.normalize(self.base.embed(x) if f is None else f, dim=1)
+        g = self.thumb_pool((x * self.thumb_w).sum(1, keepdim=True)).flatten(1)
+        return F.normalize(g - g.mean(1, keepdim=True), dim=1)
+
+    def set_bank(self, keys: torch.Tensor, poses: torch.Tensor) -> None:
+        """Store (N, D) keys (from :meth:`key`) and their (N, outputs) poses in label units."""
+        self.bank_feat = F.normalize(keys.detach().float(), dim=1).to(self.bank_feat.device)
         self.bank_pose = poses.detach().float().to(self.bank_pose.device)
 
     def arch_params_update(self) -> dict[str, Any]:
         return {"bank_size": self.bank_size, "embed_dim": int(self.bank_feat.shape[1])}
 
-    def retrieve(self, f: torch.Tensor) -> torch.Tensor:
-        """Soft nearest-neighbour pose (N, outputs) for embeddings ``f``."""
-        sim = F.normalize(f, dim=1) @ self.bank_feat.t()
-        k = min(self.k, self.bank_size)
-        top, idx = torch.topk(sim, k, dim=1)
-        w = torch.softmax(top / self.temperature, dim=1).unsqueeze(2)
-        poses = self.bank_pose[idx]  # (N, k, outputs)
+    def _circular_mean(self, w: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
         if self.outputs == 4:
             return (w * poses).sum(1)
         xy = (w * poses[:, :, :2]).sum(1)
@@ -259,12 +283,35 @@ class HybridNet(nn.Module):
         yaw = torch.atan2((w * torch.sin(r)).sum(1), (w * torch.cos(r)).sum(1)) * (180 / math.pi)
         return torch.cat([xy, yaw], dim=1)
 
+    def retrieve(self, key: torch.Tensor, reg: torch.Tensor | None = None) -> torch.Tensor:
+        """Retrieved pose (N, outputs) for unit keys; ``reg`` is needed for ``rerank``."""
+        sim = key @ self.bank_feat.t()
+        k = min(self.k, self.bank_size)
+        top, idx = torch.topk(sim, k, dim=1)
+        poses = self.bank_pose[idx]  # (N, k, outputs)
+        if self.mode == "rerank" and reg is not None:
+            d2 = ((poses[:, :, :2] - reg[:, None, :2]) ** 2).sum(2)  # (N, k), cm^2
+            far = d2 > (self.radius_m * 100.0) ** 2
+            if self.outputs == 4:
+                cy = torch.atan2(poses[:, :, 3], poses[:, :, 2]) * (180 / math.pi)
+                ry = torch.atan2(reg[:, 3:4], reg[:, 2:3]) * (180 / math.pi)
+            else:
+                cy, ry = poses[:, :, 2], reg[:, 2:3]
+            dy = torch.abs(torch.remainder(cy - ry + 180.0, 360.0) - 180.0)
+            far = (far | (dy > self.radius_deg)).to(top.dtype)
+            best = torch.argmax(top - 4.0 * far, dim=1)  # most similar within the radius
+            sel = torch.gather(poses, 1, best.view(-1, 1, 1).expand(-1, 1, poses.shape[2]))
+            near_any = (far < 0.5).any(dim=1, keepdim=True)
+            return torch.where(near_any, sel[:, 0], reg)  # none near: trust the regression
+        w = torch.softmax(top / self.temperature, dim=1).unsqueeze(2)
+        return self._circular_mean(w, poses)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         f = self.base.embed(x)
         reg = self.base.last(f)
         if self.bank_size == 0:
             return reg
-        ret = self.retrieve(f)
+        ret = self.retrieve(self.key(x, f), reg)
         b = self.blend
         if self.outputs == 4:
             return b * reg + (1 - b) * ret
@@ -319,8 +366,10 @@ def _lite0(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> P
 
 
 def _hybrid(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> HybridNet:
-    p = _pop(params, {"base": "cnn_bn", "base_params": {}, "k": 5, "temperature": 0.05,
-                      "blend": 0.5, "bank_size": 0, "embed_dim": 0}, "hybrid")
+    p = _pop(params, {"base": "cnn_bn", "base_params": {}, "k": 40, "temperature": 0.05,
+                      "blend": 0.0, "retrieval": "thumbnails", "mode": "rerank",
+                      "radius_m": 1.0, "radius_deg": 30.0, "bank_size": 0, "embed_dim": 0},
+             "hybrid")
     if p["base"] == "hybrid":
         raise ModelError("architecture 'hybrid': base cannot itself be 'hybrid'")
     bp = dict(p["base_params"] or {})
@@ -330,8 +379,10 @@ def _hybrid(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> 
         raise ModelError("architecture 'hybrid': base must be a plain network")
     if not 0.0 <= float(p["blend"]) <= 1.0:
         raise ModelError("architecture 'hybrid': blend must be in [0, 1]")
+    _, std = default_normalisation(str(p["base"]))
     return HybridNet(base, int(p["bank_size"]), int(p["embed_dim"]), int(p["k"]),
-                     float(p["temperature"]), float(p["blend"]))
+                     float(p["temperature"]), float(p["blend"]), str(p["retrieval"]),
+                     str(p["mode"]), size, std, float(p["radius_m"]), float(p["radius_deg"]))
 
 
 #: name -> builder(params, (width, height), pretrained) -> module

@@ -442,8 +442,12 @@ def _fill_bank(out: Path, frames: np.ndarray, targets: np.ndarray, rows: np.ndar
     meta = loaded.meta
     if getattr(m, "bank_size", 0):
         return
-    feats = embed_rows(m, frames, rows, meta.mean, meta.std, device)
-    m.set_bank(torch.from_numpy(feats), torch.from_numpy(targets[rows]))
+    keys = []
+    with torch.no_grad():
+        for s in range(0, len(rows), 64):
+            x = torch.from_numpy(np.ascontiguousarray(frames[rows[s:s + 64]])).to(device)
+            keys.append(m.key(to_input(x, meta.mean, meta.std)).float().cpu())
+    m.set_bank(torch.cat(keys), torch.from_numpy(targets[rows]))
     params = {**meta.arch_params, **m.arch_params_update()}
     save_model(out, m, dataclasses.replace(meta, arch_params=params))
     log.info("hybrid: stored %d training embeddings in %s", len(rows), out)
