@@ -130,7 +130,7 @@ def test_hybrid_thumbnail_keys_match_the_lookup_baseline() -> None:
 
     from youbotloc.model.metrics import thumbnails
     from youbotloc.model.preprocess import normalise_rgb
-    net = build("hybrid", {"base": "thesis"}, (64, 48)).eval()
+    net = build("hybrid", {"base": "thesis", "retrieval": "thumbnails"}, (64, 48)).eval()
     mean, std = default_normalisation("hybrid", {"base": "thesis"})
     rgb = np.random.default_rng(2).integers(0, 255, (3, 48, 64, 3), dtype=np.uint8)
     rgb = np.ascontiguousarray(np.repeat(np.repeat(rgb[:, ::2, ::2], 2, 1), 2, 2))  # smooth-ish

@@ -15,11 +15,13 @@ class TrainConfig:
     are ``brightness``/``contrast`` (relative) and ``shift`` / ``zoom`` (fractions of the image).
     """
 
-    architecture: str = "thesis"
+    #: best on the simulated lab's time-block split (see docs/model.md); ``thesis`` is the
+    #: thesis network
+    architecture: str = "hybrid"
     arch_params: dict[str, Any] = field(default_factory=dict)
     input_width: int = field(default=336, metadata={"min": 16, "max": 4096})
     input_height: int = field(default=188, metadata={"min": 16, "max": 4096})
-    yaw_encoding: Literal["degrees", "cos_sin"] = "degrees"
+    yaw_encoding: Literal["degrees", "cos_sin"] = "cos_sin"
     batch_size: int = field(default=8, metadata={"min": 1, "max": 4096})
     epochs: int = field(default=30, metadata={"min": 1, "max": 10000})
     learning_rate: float = field(default=1e-3, metadata={"gt": 0.0, "max": 1.0})

@@ -366,8 +366,8 @@ def _lite0(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> P
 
 
 def _hybrid(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> HybridNet:
-    p = _pop(params, {"base": "cnn_bn", "base_params": {}, "k": 40, "temperature": 0.05,
-                      "blend": 0.0, "retrieval": "thumbnails", "mode": "rerank",
+    p = _pop(params, {"base": "cnn_bn", "base_params": {}, "k": 3, "temperature": 0.05,
+                      "blend": 0.0, "retrieval": "features", "mode": "soft",
                       "radius_m": 1.0, "radius_deg": 30.0, "bank_size": 0, "embed_dim": 0},
              "hybrid")
     if p["base"] == "hybrid":
