@@ -342,8 +342,20 @@ def _pair(v: Any) -> tuple[int, int]:
     return int(t[0]), int(t[1])
 
 
+#: every architecture's parameters and their defaults
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "thesis": {"filters": 64, "dense": (128, 64)},
+    "cnn_bn": {"channels": (32, 64, 96, 128), "pool": "grid", "grid": (3, 4), "hidden": 256,
+               "dropout": 0.3},
+    "efficientnet_lite0": {"hidden": 256, "dropout": 0.2, "pretrained": True},
+    "hybrid": {"base": "cnn_bn", "base_params": {}, "k": 3, "temperature": 0.05, "blend": 0.0,
+               "retrieval": "features", "mode": "soft", "radius_m": 1.0, "radius_deg": 30.0,
+               "bank_size": 0, "embed_dim": 0},
+}
+
+
 def _thesis(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
-    p = _pop(params, {"filters": 64, "dense": (128, 64)}, "thesis")
+    p = _pop(params, DEFAULTS["thesis"], "thesis")
     dense = _tuple(p["dense"])
     if len(dense) != 2:
         raise ModelError("architecture 'thesis': dense needs two sizes, e.g. [128, 64]")
@@ -352,24 +364,20 @@ def _thesis(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> 
 
 
 def _cnn_bn(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
-    p = _pop(params, {"channels": (32, 64, 96, 128), "pool": "grid", "grid": (3, 4),
-                      "hidden": 256, "dropout": 0.3}, "cnn_bn")
+    p = _pop(params, DEFAULTS["cnn_bn"], "cnn_bn")
     return CnnBnNet(size, int(params.get("outputs", 3)), tuple(int(c) for c in p["channels"]),
                     str(p["pool"]), _pair(p["grid"]), int(p["hidden"]),
                     float(p["dropout"]))
 
 
 def _lite0(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
-    p = _pop(params, {"hidden": 256, "dropout": 0.2, "pretrained": True}, "efficientnet_lite0")
+    p = _pop(params, DEFAULTS["efficientnet_lite0"], "efficientnet_lite0")
     return Lite0Net(size, int(params.get("outputs", 3)), int(p["hidden"]), float(p["dropout"]),
                     pretrained=pretrained and bool(p["pretrained"]))
 
 
 def _hybrid(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> HybridNet:
-    p = _pop(params, {"base": "cnn_bn", "base_params": {}, "k": 3, "temperature": 0.05,
-                      "blend": 0.0, "retrieval": "features", "mode": "soft",
-                      "radius_m": 1.0, "radius_deg": 30.0, "bank_size": 0, "embed_dim": 0},
-             "hybrid")
+    p = _pop(params, DEFAULTS["hybrid"], "hybrid")
     if p["base"] == "hybrid":
         raise ModelError("architecture 'hybrid': base cannot itself be 'hybrid'")
     bp = dict(p["base_params"] or {})
@@ -415,7 +423,20 @@ def build(name: str, params: dict[str, Any] | None, input_size: tuple[int, int],
     w, h = (int(v) for v in input_size)
     if w < 16 or h < 16:
         raise ModelError(f"input size {w}x{h} too small (at least 16x16)")
-    return ARCHITECTURES[name](dict(params or {}), (w, h), pretrained)
+    module = ARCHITECTURES[name](dict(params or {}), (w, h), pretrained)
+    return module
+
+
+def resolve_params(name: str, params: dict[str, Any] | None) -> dict[str, Any]:
+    """``params`` with every default filled in (what a model file records, so a later change
+    of defaults cannot change a trained model)."""
+    if name not in ARCHITECTURES:
+        raise ModelError(f"unknown architecture {name!r}")
+    out = {**DEFAULTS.get(name, {}), **(params or {})}
+    if name == "hybrid":
+        base = str(out.get("base", "cnn_bn"))
+        out["base_params"] = resolve_params(base, dict(out.get("base_params") or {}))
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
 
 def default_normalisation(name: str, params: dict[str, Any] | None = None

@@ -290,7 +290,8 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
     targets = encode_labels(lab["x_m"], lab["y_m"], lab["yaw_deg"], yaw_encoding)
     outputs = targets.shape[1]
 
-    params = dict(cfg.arch_params)
+    from youbotloc.model.nets import resolve_params
+    params = resolve_params(cfg.architecture, dict(cfg.arch_params))
     params["outputs"] = outputs
     module = build(cfg.architecture, params, (w, h), pretrained=state is None)
     mean, std = default_normalisation(cfg.architecture, params)
