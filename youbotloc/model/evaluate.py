@@ -76,6 +76,10 @@ def choose_rows(meta: Any, ds: Dataset, split: str) -> tuple[np.ndarray, np.ndar
     if split == "all":
         return np.arange(len(ds)), None, split
     train, val = ds.split(split)
+    trained_split = meta.train.get("config", {}).get("split")
+    if same and trained_split and trained_split != split:
+        log.warning("model was trained on the %s split of this dataset: %s validation rows "
+                    "may include frames it was trained on", trained_split, split)
     if not same:
         log.warning("model was trained on another dataset: its %s validation rows are not "
                     "necessarily unseen", split)

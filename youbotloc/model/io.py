@@ -58,6 +58,10 @@ class ModelMeta:
         dataset_hash: SHA-256 of the training dataset's manifest.
         camera: ``{mode, eye, width, height}`` of the camera the frames came from.
         arm_viewing_pose: the 5 arm joint angles (rad) the camera was held at, or None.
+        label_frame: what the labels locate: ``camera`` (the camera's planar pose, the
+            thesis's TF step) or ``base`` (the base centre).
+        camera_in_base: ``T_base_cam`` (4x4, row-major, 16 floats) of the training data, so
+            the runtime can move camera poses back to the base; None if unknown.
         train: the training configuration and its outcome (best epoch, validation error).
         versions: library versions at training time.
         created: ISO 8601 UTC time the file was written.
@@ -74,6 +78,8 @@ class ModelMeta:
     dataset_hash: str = ""
     camera: dict[str, Any] = field(default_factory=dict)
     arm_viewing_pose: tuple[float, ...] | None = None
+    label_frame: str = "camera"
+    camera_in_base: tuple[float, ...] | None = None
     train: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     created: str = ""
@@ -127,6 +133,12 @@ class ModelMeta:
                         raise ValueError(f"{k} needs 3 values")
             if kw.get("arm_viewing_pose") is not None:
                 kw["arm_viewing_pose"] = tuple(float(v) for v in kw["arm_viewing_pose"])
+            if kw.get("camera_in_base") is not None:
+                kw["camera_in_base"] = tuple(float(v) for v in kw["camera_in_base"])
+                if len(kw["camera_in_base"]) != 16:
+                    raise ValueError("camera_in_base needs 16 values (a 4x4 matrix)")
+            if kw.get("label_frame", "camera") not in ("camera", "base"):
+                raise ValueError(f"unknown label_frame {kw['label_frame']!r}")
             for k in ("arch_params", "label_units", "camera", "train", "versions"):
                 if k in kw and not isinstance(kw[k], dict):
                     raise ValueError(f"{k} must be a mapping")

@@ -319,6 +319,10 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         dataset_hash=ds.manifest_hash, camera=ds.camera,
         arm_viewing_pose=(tuple(float(v) for v in ds.manifest["arm_viewing_pose"])
                           if ds.manifest.get("arm_viewing_pose") is not None else None),
+        label_frame=str(ds.manifest.get("label_frame") or "camera"),
+        camera_in_base=(tuple(float(v) for v in np.asarray(ds.manifest["camera_in_base"],
+                                                           dtype=float).ravel())
+                        if ds.manifest.get("camera_in_base") is not None else None),
         train={"config": dataclasses.asdict(cfg), "dataset": str(dataset),
                "train_frames": int(len(train_rows)), "val_frames": int(len(val_rows))})
 
