@@ -169,3 +169,17 @@ def test_base_to_camera_2d_moves_pose_to_the_camera() -> None:
     assert math.isclose(cam.y, 2.0 + fwd, abs_tol=1e-9)
     heading = math.atan2(t_base_cam[1, 2], t_base_cam[0, 2])
     assert math.isclose(cam.yaw, math.pi / 2 + heading, abs_tol=1e-9)
+
+
+
+@given(st.floats(-20, 20), st.floats(-20, 20), st.floats(-3.14, 3.14),
+       st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5))
+def test_camera_to_base_2d_inverts_base_to_camera(x: float, y: float, yaw: float,
+                                                  q: list[float]) -> None:
+    t_bc = k.camera_in_base(q, k.mount_transform((0.01, 0.02, 0.1), (0.0, -0.2, 0.1)))
+    if abs(t_bc[2, 2]) > 0.99:  # optical axis vertical: no planar heading
+        return
+    base = Pose2D(x, y, yaw)
+    back = k.camera_to_base_2d(k.base_to_camera_2d(base, t_bc), k.camera_pose_2d(t_bc))
+    assert math.hypot(back.x - x, back.y - y) < 1e-9
+    assert abs(math.remainder(back.yaw - yaw, 2 * math.pi)) < 1e-9

@@ -102,14 +102,16 @@ class ValueBackend(Backend):
         return np.array([[100.0 * m, -100.0 * m, 10.0]], np.float32)
 
 
-def value_facts(arm_pose: tuple[float, ...] | None = None, camera: dict[str, Any] | None = None
+def value_facts(arm_pose: tuple[float, ...] | None = None, camera: dict[str, Any] | None = None,
+                label_frame: str = "base", camera_in_base: tuple[float, ...] | None = None
                 ) -> ModelFacts:
+    """Facts of the value model; its outputs are base poses unless ``label_frame="camera"``."""
     raw = {"input_width": IW, "input_height": IH, "mean": (0.0, 0.0, 0.0),
            "std": (1.0, 1.0, 1.0), "yaw_encoding": "degrees"}
     return ModelFacts(IW, IH, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), "degrees",
                       camera if camera is not None else {"mode": "sim", "eye": "left",
                                                          "width": W, "height": H},
-                      arm_pose, raw)
+                      arm_pose, raw, label_frame, camera_in_base)
 
 
 def value_model(delay_s: float = 0.0, **kw: Any) -> RuntimeModel:

@@ -306,3 +306,33 @@ def test_the_wrong_eye_is_refused() -> None:
     rt, col = make_rt(cfg_with(), camera=RightEye())
     with pytest.raises(ModelError, match="left eye but the camera gives the right eye"):
         rt.run(seconds=0.3)
+
+
+def test_camera_labelled_model_publishes_base_poses() -> None:
+    """A model trained on camera poses (the thesis's TF step) is moved back to base_link with
+    the training data's T_base_cam, so fusion with odometry and ROS get the base pose."""
+    from youbotloc.arm_pose.kinematics import (
+        base_to_camera_2d,
+        camera_in_base,
+        camera_pose_2d,
+        mount_transform,
+    )
+    from youbotloc.config.arm import DEFAULT_POSES
+    from youbotloc.types import Pose2D
+
+    t_bc = camera_in_base(DEFAULT_POSES["viewing"], mount_transform((0, 0, 0.1), (0, 0, 0)))
+    model = RuntimeModel(ValueBackend(0.0), value_facts(
+        label_frame="camera", camera_in_base=tuple(t_bc.ravel())))
+    rt, col = make_rt(cfg_with(), model=model)
+    rt.run(seconds=0.3)
+    assert col.poses
+    off = camera_pose_2d(t_bc)
+    assert off.x > 0.3  # the camera sits well ahead of the base centre
+    for p in col.poses:
+        cam_x = frame_value(p.frame_seq) / 255.0  # what the value model said (camera pose)
+        again = base_to_camera_2d(Pose2D(p.x, p.y, p.yaw), t_bc)
+        assert again.x == pytest.approx(cam_x, abs=1e-6)
+        assert again.y == pytest.approx(-cam_x, abs=1e-6)
+        assert again.yaw == pytest.approx(math.radians(10), abs=1e-6)
+        assert math.hypot(p.x - cam_x, p.y + cam_x) == pytest.approx(math.hypot(off.x, off.y),
+                                                                     abs=1e-6)

@@ -148,3 +148,14 @@ def matrix_to_rpy(t: np.ndarray) -> tuple[float, float, float]:
         roll = 0.0
         yaw = math.atan2(-float(r[0, 1]), float(r[1, 1]))
     return roll, pitch, yaw
+
+
+def camera_to_base_2d(camera: Pose2D, offset: Pose2D) -> Pose2D:
+    """The base pose whose camera is at ``camera``, with the camera at ``offset`` in the base
+    frame (``offset = camera_pose_2d(T_base_cam)``): the inverse of :func:`base_to_camera_2d`
+    in the plane."""
+    yaw = camera.yaw - offset.yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    return Pose2D(camera.x - (c * offset.x - s * offset.y),
+                  camera.y - (s * offset.x + c * offset.y),
+                  math.atan2(math.sin(yaw), math.cos(yaw)))

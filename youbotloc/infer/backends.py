@@ -56,6 +56,8 @@ class ModelFacts:
     camera: dict[str, Any]
     arm_viewing_pose: tuple[float, ...] | None
     raw: Any
+    label_frame: str = "camera"
+    camera_in_base: tuple[float, ...] | None = None
 
     @classmethod
     def from_meta(cls, meta: Any) -> ModelFacts:
@@ -74,8 +76,11 @@ class ModelFacts:
             cam = {k: getattr(cam, k) for k in ("mode", "eye", "width", "height")
                    if hasattr(cam, k)}
         pose = _get(meta, "arm_viewing_pose")
+        t_bc = _get(meta, "camera_in_base")
         return cls(w, h, mean, std, str(_get(meta, "yaw_encoding", "degrees")), dict(cam),
-                   tuple(float(v) for v in pose) if pose is not None else None, meta)
+                   tuple(float(v) for v in pose) if pose is not None else None, meta,
+                   str(_get(meta, "label_frame", "camera") or "camera"),
+                   tuple(float(v) for v in t_bc) if t_bc is not None else None)
 
     def check_frame(self, width: int, height: int) -> None:
         """Refuse frames the model was not trained on (size of the camera image)."""

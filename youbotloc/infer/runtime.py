@@ -197,6 +197,27 @@ class Runtime:
         self._ema_infer_s = 0.0
         self._ema_pre_s = 0.0
         self._infer_done = threading.Event()
+        self._cam_offset = self._camera_offset()
+
+    def _camera_offset(self) -> Pose2D | None:
+        """The camera's planar pose in the base frame when the model locates the camera.
+
+        Published poses are always of ``base_link`` (what ROS users and the fusion with wheel
+        odometry need); a model trained on camera labels (the thesis's TF step) is moved back
+        to the base with the training data's ``T_base_cam``, or with the config's mount at the
+        model's viewing pose for files that do not record it.
+        """
+        facts = self.model.facts
+        if facts.label_frame != "camera":
+            return None
+        from youbotloc.arm_pose.kinematics import camera_in_base, camera_pose_2d, mount_transform
+        if facts.camera_in_base is not None:
+            t_bc = np.asarray(facts.camera_in_base, dtype=float).reshape(4, 4)
+        else:
+            q = facts.arm_viewing_pose or tuple(self.cfg.arm_poses["viewing"])
+            m = self.cfg.camera_mount
+            t_bc = camera_in_base(q, mount_transform(m.xyz, m.rpy))
+        return camera_pose_2d(t_bc)
 
     # -- publishing ----------------------------------------------------------------------
     def _publish(self, pose: PoseEstimate) -> None:
@@ -351,6 +372,10 @@ class Runtime:
     def _process(self, frame: Frame, t_recv: int, buf: np.ndarray) -> PoseEstimate:
         out = self.model.backend.infer(buf)
         x, y, yaw = self.model.decode(out)
+        if self._cam_offset is not None:
+            from youbotloc.arm_pose.kinematics import camera_to_base_2d
+            b = camera_to_base_2d(Pose2D(x, y, yaw), self._cam_offset)
+            x, y, yaw = b.x, b.y, b.yaw
         now = self.clock.now_ns()
         t0 = frame.t_ns if frame.clock == self.clock.name else t_recv
         # recorded stamps replayed as they are (replay camera, timestamps: source) are not

@@ -46,7 +46,7 @@ def main() -> None:
     meta = ModelMeta(architecture="thesis", input_width=w, input_height=h, arch_params=params,
                      yaw_encoding="cos_sin",
                      camera={"mode": "sim", "eye": "left", "width": w, "height": h},
-                     arm_viewing_pose=tuple(cfg.arm_poses["viewing"]))
+                     arm_viewing_pose=tuple(cfg.arm_poses["viewing"]), label_frame="base")
     x = torch.from_numpy(preprocess_batch(imgs, meta))
     y = torch.from_numpy(encode_labels(np.array([p.x for p in poses]),
                                        np.array([p.y for p in poses]),
