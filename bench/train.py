@@ -27,10 +27,11 @@ def main() -> int:
     ap.add_argument("--arch", default="thesis")
     ap.add_argument("--input-size", default="168x94")
     ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--augment", action="store_true")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds; best kept")
     args = ap.parse_args()
 
     import numpy as np
@@ -76,29 +77,42 @@ def main() -> int:
     rows = np.arange(len(ds))
     fs = FrameSet(frames, targets, rows)
     aug = Augment(0.25, 0.25, 0.04, 0.05, seed=0) if args.augment else None
+    print(f"{n_img} images per round, {args.rounds} rounds", file=sys.stderr)
     order = np.random.default_rng(0).permutation(len(fs))
     order = np.resize(order, n_img).tolist()
-    loader = torch.utils.data.DataLoader(fs, batch_size=args.batch_size, sampler=order,
-                                         num_workers=args.workers,
-                                         pin_memory=dev.type == "cuda")
     # warm-up
     xb = torch.from_numpy(np.array(frames[: args.batch_size])).to(dev)
     step(to_input(xb, mean, std), torch.from_numpy(targets[: args.batch_size]).to(dev))
-    t0 = time.perf_counter()
-    for xb, yb in loader:
-        step(to_input(xb.to(dev, non_blocking=True), mean, std, aug), yb.to(dev))
-    if dev.type == "cuda":
-        torch.cuda.synchronize()
-    t_pipe = time.perf_counter() - t0
+
+    def sync() -> None:
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+
+    def run_pipeline() -> float:
+        loader = torch.utils.data.DataLoader(fs, batch_size=args.batch_size, sampler=order,
+                                             num_workers=args.workers,
+                                             pin_memory=dev.type == "cuda")
+        t0 = time.perf_counter()
+        for xb, yb in loader:
+            step(to_input(xb.to(dev, non_blocking=True), mean, std, aug), yb.to(dev))
+        sync()
+        return time.perf_counter() - t0
 
     mem_x = to_input(torch.from_numpy(np.array(frames[: args.batch_size])).to(dev), mean, std)
     mem_y = torch.from_numpy(targets[: args.batch_size]).to(dev)
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        step(mem_x, mem_y)
-    if dev.type == "cuda":
-        torch.cuda.synchronize()
-    t_mem = time.perf_counter() - t0
+
+    def run_memory() -> float:
+        t0 = time.perf_counter()
+        for _ in range(args.steps):
+            step(mem_x, mem_y)
+        sync()
+        return time.perf_counter() - t0
+
+    # alternate the two and keep each one's fastest round: robust to a shared, busy machine
+    t_pipe, t_mem = np.inf, np.inf
+    for _ in range(args.rounds):
+        t_pipe = min(t_pipe, run_pipeline())
+        t_mem = min(t_mem, run_memory())
 
     print(f"device {dev}, {args.arch} at {w}x{h}, batch {args.batch_size}, {args.steps} steps, "
           f"{len(ds)} frames from {root}")
