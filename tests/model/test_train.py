@@ -91,3 +91,12 @@ def test_hybrid_stores_its_retrieval_bank(tiny_dataset: Path, tmp_path: Path) ->
     loaded = load_model(res.model_path)
     n_train = len(Dataset.open(tiny_dataset).split("time_block")[0])
     assert loaded.meta.arch_params["bank_size"] == n_train == loaded.module.bank_size
+
+
+def test_device_choice() -> None:
+    from youbotloc.model.train import pick_device
+    assert pick_device("cpu").type == "cpu"
+    assert pick_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(UsageError, match="CUDA"):
+            pick_device("cuda")
