@@ -1,16 +1,45 @@
-"""``youbotloc demo``: placeholder until its issue lands."""
+"""``youbotloc demo``: the whole pipeline on the simulated youBot, no hardware, no network."""
 
 from __future__ import annotations
 
 import argparse
-
-from youbotloc.errors import UsageError
+import sys
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="(not built yet)")
+    p = sub.add_parser(
+        "demo", help="run the whole pipeline on the simulated youBot",
+        description="Bring the simulated arm to its viewing pose, record a session in virtual "
+                    "time, build a labelled dataset, train the pose CNN, evaluate it on a "
+                    "time-block split and run the live runtime with fusion on and off. "
+                    "About 10 minutes on a 2-core CPU; --quick takes about one.")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for every artefact, refused if not empty (default: "
+                        "./demo-output, or demo-output-2, -3... when that exists)")
+    p.add_argument("--quick", action="store_true", help="one-minute smoke version")
+    p.add_argument("--overwrite", action="store_true", help="reuse a non-empty --out folder")
+    p.add_argument("--seed", type=int, default=0, help="simulation and training seed")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise UsageError("'demo' is not built yet")
+    import dataclasses
+
+    from youbotloc.cli.common import config_from_args
+    from youbotloc.demo import DemoSettings, format_report, run_demo
+
+    settings = DemoSettings.quick() if args.quick else DemoSettings.full()
+    settings = dataclasses.replace(settings, seed=args.seed)
+    cfg = config_from_args(args) if args.config else None
+    out = args.out
+    if out is None:
+        # a second demo run must not fail on (or lose) the first one's output
+        out = Path("demo-output")
+        n = 2
+        while out.exists() and any(out.iterdir()) and not args.overwrite:
+            out = Path(f"demo-output-{n}")
+            n += 1
+    report = run_demo(out, settings, config=cfg, log=sys.stdout, overwrite=args.overwrite)
+    print(format_report(report))
+    return 0
