@@ -10,12 +10,14 @@ name: lab-youbot
 base:
   plugin: shim
   params:
-    listen: 192.168.1.10:47800  # this Jetson's address on the youBot link (never 0.0.0.0 by default)
+    host: 192.168.1.20          # the youBot PC, where `youbotloc shim --bind 192.168.1.20` runs
+    port: 47800
 
 arm:
   plugin: shim
   params:
-    listen: 192.168.1.10:47800
+    host: 192.168.1.20
+    port: 47800
 
 camera:
   plugin: v4l2

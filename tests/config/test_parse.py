@@ -107,3 +107,18 @@ def test_examples_parse() -> None:
     assert files, "examples/ has no configs"
     for f in files:
         assert isinstance(load_config(f), Config)
+
+
+def test_example_plugin_params_match_the_plugins() -> None:
+    """Every device section of every shipped config passes its plugin's own schema."""
+    from youbotloc import registry
+
+    root = Path(__file__).resolve().parents[2]
+    for f in sorted((root / "examples").glob("*.yaml")) + [root / "deploy" / "robot.yaml"]:
+        cfg = load_config(f)
+        specs = [("base", cfg.base, ("base",)), ("arm", cfg.arm, ("arm",)),
+                 ("camera", cfg.camera, ("camera",))]
+        specs += [("sink", s, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
+        for kind, spec, path in specs:
+            cls = registry.load(kind, spec.plugin)
+            registry.plugin_config(cls, spec.params, cfg.source, path + ("params",))
