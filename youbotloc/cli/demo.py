@@ -20,6 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="one-minute smoke version")
     p.add_argument("--overwrite", action="store_true", help="reuse a non-empty --out folder")
     p.add_argument("--seed", type=int, default=0, help="simulation and training seed")
+    p.add_argument("--arch", default="thesis",
+                   help="network to train: thesis (the thesis's CNN, default), cnn_bn, hybrid "
+                        "(the best on the time-block split; about 2 minutes longer)")
     p.set_defaults(func=run)
 
 
@@ -29,8 +32,15 @@ def run(args: argparse.Namespace) -> int:
     from youbotloc.cli.common import config_from_args
     from youbotloc.demo import DemoSettings, format_report, run_demo
 
+    from youbotloc.errors import UsageError
+    from youbotloc.model.nets import ARCHITECTURES
+
+    if args.arch not in ARCHITECTURES:
+        raise UsageError(f"--arch {args.arch!r}: unknown network (choose from "
+                         f"{', '.join(sorted(ARCHITECTURES))})")
     settings = DemoSettings.quick() if args.quick else DemoSettings.full()
-    settings = dataclasses.replace(settings, seed=args.seed)
+    settings = dataclasses.replace(settings, seed=args.seed, architecture=args.arch,
+                                   augment=args.arch != "thesis")
     cfg = config_from_args(args) if args.config else None
     out = args.out
     if out is None:
