@@ -31,7 +31,6 @@ def run(args: argparse.Namespace) -> int:
 
     from youbotloc.cli.common import config_from_args
     from youbotloc.demo import DemoSettings, format_report, run_demo
-
     from youbotloc.errors import UsageError
     from youbotloc.model.nets import ARCHITECTURES
 
