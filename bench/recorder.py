@@ -202,7 +202,7 @@ def main() -> None:
               f"recorder dropped {r['rec_dropped']}, camera dropped {r['cam_dropped']}, "
               f"queue peak {r['queue_max']}, {r['mb_s']:.1f} MB/s; load {fps / rawn:.2f} of "
               f"raw capacity ({fps / raw1:.2f} of one thread); RSS {r['rss_first']:.0f} -> "
-              f"{r['rss_last']:.0f} MB")
+              f"{r['rss_last']:.0f} MB (max {r['rss_max']:.0f})")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS of the whole run: {peak:.0f} MB")
     shutil.rmtree(root, ignore_errors=True)
