@@ -56,7 +56,9 @@ from youbotloc.drivers.ethercat import (
     EthercatMaster,
     SlaveOutput,
     fault_names,
-    shared_master,
+    open_shared_slaves,
+    pysoem_missing,
+    wait_first_cycle,
 )
 from youbotloc.drivers.tmcl import (
     CALIBRATED_FLAG_INDEX,
@@ -66,7 +68,7 @@ from youbotloc.drivers.tmcl import (
     MvpType,
 )
 from youbotloc.drivers.transport import CanTransportConfig, SerialTransportConfig, TmclTransport
-from youbotloc.errors import DeviceIOError, DeviceStatusError, SafetyError
+from youbotloc.errors import DeviceIOError, SafetyError
 from youbotloc.types import JointState
 
 log = logging.getLogger(__name__)
@@ -452,35 +454,23 @@ class EthercatArm(JointArm):
 
     @classmethod
     def check_available(cls) -> str | None:
-        if cls.pysoem_module is not None:
-            return None
-        try:
-            import pysoem  # noqa: F401
-        except ImportError:
-            return "pysoem is not installed (pip install 'youbotloc[ethercat]')"
-        return None
+        return pysoem_missing(cls.pysoem_module)
 
     def _open_backend(self) -> None:
         cfg: EthercatArmConfig = self.config  # type: ignore[assignment]
-        t = cfg.transport
-        # one master per interface per device context: the base's wheels are on this bus too
-        master = shared_master(self.ctx, t, pysoem_module=self.pysoem_module,
-                               check_permissions=self.check_permissions)
-        master.open()
-        try:
-            master.find_slaves(cfg.slaves, cfg.slave_names)
-            if not master.wait_cycle(self.first_cycle_timeout_s):
-                raise DeviceStatusError(f"no good EtherCAT cycle on {t.interface} within "
-                                        f"{self.first_cycle_timeout_s} s")
+
+        def hold(master: EthercatMaster) -> None:
+            wait_first_cycle(master, self.first_cycle_timeout_s)
             _, images = master.read_inputs(cfg.slaves)
             # hold where the joints are: never let a stale output image move them
             for pos, img in zip(cfg.slaves, images):
                 master.write_output(pos, SlaveOutput(img.actual_position,
                                                      ControllerMode.POSITION_CONTROL))
-        except Exception:
-            master.close()
-            raise
-        self.master = master
+
+        # one master per interface per device context: the base's wheels are on this bus too
+        self.master = open_shared_slaves(self.ctx, cfg.transport, cfg.slaves, cfg.slave_names,
+                                         hold, pysoem_module=self.pysoem_module,
+                                         check_permissions=self.check_permissions)
 
     def _close_backend(self) -> None:
         # one user less on the shared master; the bus stops when the base is closed too.

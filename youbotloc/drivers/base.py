@@ -41,7 +41,9 @@ from youbotloc.drivers.ethercat import (
     EthercatMaster,
     SlaveOutput,
     fault_names,
-    shared_master,
+    open_shared_slaves,
+    pysoem_missing,
+    wait_first_cycle,
 )
 from youbotloc.drivers.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
 from youbotloc.drivers.tmcl import AxisParam, Command
@@ -428,31 +430,20 @@ class EthercatBase(WheelBase):
 
     @classmethod
     def check_available(cls) -> str | None:
-        if cls.pysoem_module is not None:
-            return None
-        try:
-            import pysoem  # noqa: F401
-        except ImportError:
-            return "pysoem is not installed (pip install 'youbotloc[ethercat]')"
-        return None
+        return pysoem_missing(cls.pysoem_module)
 
     def _open_backend(self) -> None:
         cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
-        t = cfg.transport
-        master = shared_master(self.ctx, t, pysoem_module=self.pysoem_module,
-                               check_permissions=self.check_permissions)
-        master.open()
-        try:
-            master.find_slaves(cfg.slaves, cfg.slave_names)
+
+        def stand_still(master: EthercatMaster) -> None:
             for pos in cfg.slaves:
                 master.write_output(pos, SlaveOutput(0, ControllerMode.VELOCITY_CONTROL))
-            if not master.wait_cycle(2.0):
-                raise DeviceStatusError(f"no good EtherCAT cycle on {t.interface} within 2 s")
+            wait_first_cycle(master, 2)
             master.read_inputs(cfg.slaves)
-        except Exception:
-            master.close()
-            raise
-        self.master = master
+
+        self.master = open_shared_slaves(self.ctx, cfg.transport, cfg.slaves, cfg.slave_names,
+                                         stand_still, pysoem_module=self.pysoem_module,
+                                         check_permissions=self.check_permissions)
 
     def _close_backend(self) -> None:
         master, self.master = self.master, None

@@ -31,13 +31,19 @@ import logging
 import os
 import struct
 import threading
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
 
 from youbotloc.clock import Clock, MonotonicClock, s_to_ns
-from youbotloc.errors import DeviceIOError, PermissionDeniedError, PluginError, ProtocolError
+from youbotloc.errors import (
+    DeviceIOError,
+    DeviceStatusError,
+    PermissionDeniedError,
+    PluginError,
+    ProtocolError,
+)
 
 log = logging.getLogger(__name__)
 
@@ -571,3 +577,48 @@ def shared_master(ctx: Any, config: EthercatConfig, *, pysoem_module: Any = None
                               pysoem_module=pysoem_module, check_permissions=check_permissions)
     master: EthercatMaster = ctx.shared(f"ethercat:{config.interface}", make)
     return master
+
+
+def pysoem_missing(pysoem_module: Any = None) -> str | None:
+    """Why an EtherCAT plugin cannot run here, or None when it can.
+
+    Args:
+        pysoem_module: an injected pysoem stand-in (tests); when given, nothing is imported.
+    """
+    if pysoem_module is not None:
+        return None
+    try:
+        import pysoem  # noqa: F401
+    except ImportError:
+        return "pysoem is not installed (pip install 'youbotloc[ethercat]')"
+    return None
+
+
+def open_shared_slaves(ctx: Any, config: EthercatConfig, positions: Sequence[int],
+                       names: Iterable[str], prime: Callable[[EthercatMaster], None], *,
+                       pysoem_module: Any = None,
+                       check_permissions: bool = True) -> EthercatMaster:
+    """Open this context's shared master, check ``positions`` and prime their set-points.
+
+    The master is opened once more (see :func:`shared_master`), the slaves at ``positions``
+    are checked against ``names`` and ``prime(master)`` writes the first outputs (and may
+    wait for a cycle). Should any step fail, this plugin's use of the master is closed again
+    and the error raised.
+    """
+    master = shared_master(ctx, config, pysoem_module=pysoem_module,
+                           check_permissions=check_permissions)
+    master.open()
+    try:
+        master.find_slaves(positions, names)
+        prime(master)
+    except Exception:
+        master.close()
+        raise
+    return master
+
+
+def wait_first_cycle(master: EthercatMaster, timeout_s: float) -> None:
+    """Wait for a good cycle; :class:`DeviceStatusError` if none comes within ``timeout_s``."""
+    if not master.wait_cycle(timeout_s):
+        raise DeviceStatusError(f"no good EtherCAT cycle on {master.interface} within "
+                                f"{timeout_s} s")
