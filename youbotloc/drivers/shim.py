@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 from youbotloc.clock import REMOTE, Clock, MonotonicClock, Rate, s_to_ns
-from youbotloc.drivers.api import ArmDriver, BaseDriver
+from youbotloc.drivers.api import ArmDriver, BaseDriver, Device
 from youbotloc.errors import (
     DeviceIOError,
     DeviceTimeoutError,
@@ -630,15 +630,8 @@ def _link(ctx: Any, config: ShimConfig) -> ShimLink:
     return link
 
 
-class ShimBase(BaseDriver):
-    """``shim`` base: samples from ``youbotloc shim`` on the youBot PC (stamped ``remote``).
-
-    ``read()`` returns the newest sample not yet returned (``mode: queue``: every sample in
-    order), waiting up to ``read_timeout_s`` for one. ``set_velocity`` forwards a twist (the
-    shim must allow commands).
-    """
-
-    Config = ShimConfig
+class _ShimDevice(Device):
+    """What the shim base and arm share: one use of the context's :class:`ShimLink`."""
 
     def __init__(self, config: ShimConfig, ctx: Any) -> None:
         self.config = config
@@ -655,9 +648,24 @@ class ShimBase(BaseDriver):
             self._open = False
             self.link.close()
 
+    def _take(self, ptype: int, what: str) -> Any:
+        """The next ``ptype`` sample as ``config.mode`` picks it, within ``read_timeout_s``."""
+        return self.link.take(ptype, self.config.read_timeout_s, what,
+                              self.config.mode == "latest")
+
+
+class ShimBase(_ShimDevice, BaseDriver):
+    """``shim`` base: samples from ``youbotloc shim`` on the youBot PC (stamped ``remote``).
+
+    ``read()`` returns the newest sample not yet returned (``mode: queue``: every sample in
+    order), waiting up to ``read_timeout_s`` for one. ``set_velocity`` forwards a twist (the
+    shim must allow commands).
+    """
+
+    Config = ShimConfig
+
     def read(self) -> BaseSample:
-        sample: BaseSample = self.link.take(PacketType.BASE, self.config.read_timeout_s, "base",
-                                            self.config.mode == "latest")
+        sample: BaseSample = self._take(PacketType.BASE, "base")
         return sample
 
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
@@ -677,29 +685,13 @@ class ShimBase(BaseDriver):
         return {"plugin": "ShimBase", "shim": self.link.where}
 
 
-class ShimArm(ArmDriver):
+class ShimArm(_ShimDevice, ArmDriver):
     """``shim`` arm: joint states from ``youbotloc shim``; commands are forwarded."""
 
     Config = ShimConfig
 
-    def __init__(self, config: ShimConfig, ctx: Any) -> None:
-        self.config = config
-        self.link = _link(ctx, config)
-        self._open = False
-
-    def open(self) -> None:
-        if not self._open:
-            self.link.open()
-            self._open = True
-
-    def close(self) -> None:
-        if self._open:
-            self._open = False
-            self.link.close()
-
     def read(self) -> JointState:
-        state: JointState = self.link.take(PacketType.ARM, self.config.read_timeout_s, "arm",
-                                           self.config.mode == "latest")
+        state: JointState = self._take(PacketType.ARM, "arm")
         return state
 
     def command_positions(self, q: Sequence[float]) -> None:
