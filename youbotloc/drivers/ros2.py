@@ -195,9 +195,44 @@ class Ros2ArmConfig:
     mode: Literal["latest", "queue"] = "latest"
 
 
+#: ``(message type, topic, callback)`` of one subscription
+_Subscription = tuple[Any, str, Callable[[Any], None]]
+
+
 class _Ros2Device:
+    """What the ROS 2 base and arm share: the context's node, a sample queue, subscriptions."""
+
     config: Any
-    ctx: Any
+
+    def __init__(self, config: Any, ctx: Any) -> None:
+        self.config = config
+        self.ctx = ctx
+        self.node = _node(ctx, config.node_name)
+        self.queue = _Queue(config.queue)
+        self._subs: list[Any] = []
+        self._open = False
+
+    def _subscriptions(self, odom_t: Any, js_t: Any) -> list[_Subscription]:
+        """``(message type, topic, callback)`` of each subscription ``open()`` makes."""
+        raise NotImplementedError
+
+    def open(self) -> None:
+        if self._open:
+            return
+        self.node.open()
+        _, odom_t, js_t = _import_ros()
+        for msg_type, topic, callback in self._subscriptions(odom_t, js_t):
+            self._subs.append(self.node.subscribe(msg_type, topic, callback))
+        self._open = True
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self.node.close()
+
+    def _take(self, what: str) -> Any:
+        """The next sample as ``config.mode`` picks it, waiting up to ``read_timeout_s``."""
+        return self.queue.take(self.config.read_timeout_s, what, self.config.mode == "latest")
 
     @classmethod
     def check_available(cls) -> str | None:
@@ -221,30 +256,16 @@ class Ros2Base(_Ros2Device, BaseDriver):
     Config = Ros2BaseConfig
 
     def __init__(self, config: Ros2BaseConfig, ctx: Any) -> None:
-        self.config = config
-        self.ctx = ctx
-        self.node = _node(ctx, config.node_name)
-        self.queue = _Queue(config.queue)
+        super().__init__(config, ctx)
         self._wheels: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._lock = threading.Lock()
-        self._subs: list[Any] = []
-        self._open = False
 
-    def open(self) -> None:
-        if self._open:
-            return
-        self.node.open()
-        _, odom_t, js_t = _import_ros()
-        self._subs.append(self.node.subscribe(odom_t, self.config.odom_topic, self._on_odom))
+    def _subscriptions(self, odom_t: Any, js_t: Any) -> list[_Subscription]:
+        subs: list[_Subscription] = [
+            (odom_t, self.config.odom_topic, self._on_odom)]
         if self.config.joint_states_topic:
-            self._subs.append(self.node.subscribe(js_t, self.config.joint_states_topic,
-                                                  self._on_joints))
-        self._open = True
-
-    def close(self) -> None:
-        if self._open:
-            self._open = False
-            self.node.close()
+            subs.append((js_t, self.config.joint_states_topic, self._on_joints))
+        return subs
 
     def _on_joints(self, msg: Any) -> None:
         names = list(msg.name)
@@ -285,9 +306,7 @@ class Ros2Base(_Ros2Device, BaseDriver):
         self.queue.put(BaseSample(ws, odo))
 
     def read(self) -> BaseSample:
-        sample: BaseSample = self.queue.take(self.config.read_timeout_s,
-                                             f"Odometry on {self.config.odom_topic}",
-                                             self.config.mode == "latest")
+        sample: BaseSample = self._take(f"Odometry on {self.config.odom_topic}")
         return sample
 
     def describe(self) -> dict[str, Any]:
@@ -301,25 +320,8 @@ class Ros2Arm(_Ros2Device, ArmDriver):
 
     Config = Ros2ArmConfig
 
-    def __init__(self, config: Ros2ArmConfig, ctx: Any) -> None:
-        self.config = config
-        self.ctx = ctx
-        self.node = _node(ctx, config.node_name)
-        self.queue = _Queue(config.queue)
-        self._open = False
-
-    def open(self) -> None:
-        if self._open:
-            return
-        self.node.open()
-        _, _, js_t = _import_ros()
-        self.node.subscribe(js_t, self.config.joint_states_topic, self._on_joints)
-        self._open = True
-
-    def close(self) -> None:
-        if self._open:
-            self._open = False
-            self.node.close()
+    def _subscriptions(self, odom_t: Any, js_t: Any) -> list[_Subscription]:
+        return [(js_t, self.config.joint_states_topic, self._on_joints)]
 
     def _on_joints(self, msg: Any) -> None:
         names = list(msg.name)
@@ -337,9 +339,7 @@ class Ros2Arm(_Ros2Device, ArmDriver):
         self.queue.put(JointState(t, clock, pos, vel))
 
     def read(self) -> JointState:
-        state: JointState = self.queue.take(self.config.read_timeout_s,
-                                            f"arm JointState on {self.config.joint_states_topic}",
-                                            self.config.mode == "latest")
+        state: JointState = self._take(f"arm JointState on {self.config.joint_states_topic}")
         return state
 
     def command_positions(self, q: Sequence[float]) -> None:
