@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO
 
 import numpy as np
 
@@ -48,7 +48,7 @@ class DemoSettings:
     live_s: float
     architecture: str = "thesis"
     arch_params: dict[str, Any] = field(default_factory=dict)
-    yaw_encoding: str = "cos_sin"
+    yaw_encoding: Literal["degrees", "cos_sin"] = "cos_sin"
     batch_size: int = 16
     patience: int = 3
     learning_rate: float = 1e-3
