@@ -13,7 +13,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Bring the simulated arm to its viewing pose, record a session in virtual "
                     "time, build a labelled dataset, train the pose CNN, evaluate it on a "
                     "time-block split and run the live runtime with fusion on and off. "
-                    "About 10 minutes on a 2-core CPU; --quick takes about one.")
+                    "A few minutes on a 2-core CPU; --quick takes under one.")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for every artefact, refused if not empty (default: "
                         "./demo-output, or demo-output-2, -3... when that exists)")
