@@ -23,6 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench._timing import rate
 from tests.fakes.arm_modules import youbot_arm_modules
 from tests.fakes.tmcl_module import PtyTmclServer
 from youbotloc.arm_pose import kinematics as k
@@ -53,30 +54,21 @@ def bench_kinematics(n: int) -> None:
     print(f"  speed-up       {t_loop / t_vec:8.1f} x")
 
 
-def _rate(fn, seconds: float) -> float:  # type: ignore[no-untyped-def]
-    n = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        fn()
-        n += 1
-    return n / (time.perf_counter() - t0)
-
-
 def _measure(arm, read_velocity: bool, seconds: float,  # type: ignore[no-untyped-def]
              rows: list[tuple[str, float]]) -> None:
     if read_velocity:
-        raw = _rate(lambda: arm.transport.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0),
+        raw = rate(lambda: arm.transport.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0),
                     seconds)
         rows.append(("raw request round trip", raw))
     label = "read() pos+vel" if read_velocity else "read() positions only"
-    rows.append((label, _rate(arm.read, seconds)))
+    rows.append((label, rate(arm.read, seconds)))
     q = DEFAULT_POSES["viewing"]
 
     def cycle() -> None:
         arm.command_positions(q)
         arm.read()
 
-    rows.append((f"move cycle ({'pos+vel' if read_velocity else 'pos'})", _rate(cycle, seconds)))
+    rows.append((f"move cycle ({'pos+vel' if read_velocity else 'pos'})", rate(cycle, seconds)))
 
 
 def bench_serial(seconds: float) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench._timing import rate
 from tests.fakes.tmcl_module import (
     CanTmclServer,
     PtyTmclServer,
@@ -35,21 +36,12 @@ from youbotloc.drivers.tmcl import AxisParam, Command
 from youbotloc.registry import DeviceContext, create
 
 
-def _rate(fn, seconds: float) -> float:  # type: ignore[no-untyped-def]
-    n = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        fn()
-        n += 1
-    return n / (time.perf_counter() - t0)
-
-
 def bench_transport(name: str, spec: PluginSpec, seconds: float) -> dict[str, float]:
     base = create("base", spec, DeviceContext(clock=MonotonicClock()))
     with base:
         t = base.transport  # type: ignore[attr-defined]
-        raw = _rate(lambda: t.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0), seconds)
-        reads = _rate(base.read, seconds)
+        raw = rate(lambda: t.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0), seconds)
+        reads = rate(base.read, seconds)
         achieved = {}
         for hz in (100.0, 200.0):
             n = max(10, int(hz * seconds / 2))

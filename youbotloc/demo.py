@@ -137,11 +137,6 @@ def demo_config(base: Config | None, settings: DemoSettings) -> Config:
         sim=dataclasses.replace(cfg.sim, seed=settings.seed, realtime=False))
 
 
-def _angle_diff_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = (np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0
-    return np.abs(d)
-
-
 def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None = None,
              log: TextIO | None = None, overwrite: bool = False,
              progress: bool = False) -> DemoReport:
@@ -150,6 +145,7 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     from youbotloc.dataset.build import build_dataset
     from youbotloc.infer.runtime import run_live
     from youbotloc.model.evaluate import evaluate
+    from youbotloc.model.metrics import position_error_m, yaw_error_deg
     from youbotloc.model.train import train
     from youbotloc.record.recorder import record_session
     from youbotloc.sim.world import get_world
@@ -250,9 +246,10 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
             for source in sorted({p.source for p in poses}):
                 sel = [p for p in poses if p.source == source]
                 truth = [world.base_pose(p.t_ns) for p in sel]
-                pos = np.array([math.hypot(p.x - t.x, p.y - t.y) for p, t in zip(sel, truth)])
-                yaw = _angle_diff_deg(np.degrees([p.yaw for p in sel]),
-                                      np.degrees([t.yaw for t in truth]))
+                pos = position_error_m(np.array([(p.x, p.y) for p in sel]),
+                                       np.array([(t.x, t.y) for t in truth]))
+                yaw = yaw_error_deg(np.degrees([p.yaw for p in sel]),
+                                    np.degrees([t.yaw for t in truth]))
                 report.live.append(LiveErrors(
                     fusion, source, len(sel), float(pos.mean()), float(np.median(pos)),
                     float(yaw.mean()), summary.fps, summary.latency_mean_ms,

@@ -35,6 +35,12 @@ from typing import Any
 import numpy as np
 
 from youbotloc import registry
+from youbotloc.arm_pose.kinematics import (
+    camera_in_base,
+    camera_pose_2d,
+    camera_to_base_2d,
+    mount_from_config,
+)
 from youbotloc.clock import Clock, Rate, s_to_ns
 from youbotloc.config import Config
 from youbotloc.errors import (
@@ -210,13 +216,11 @@ class Runtime:
         facts = self.model.facts
         if facts.label_frame != "camera":
             return None
-        from youbotloc.arm_pose.kinematics import camera_in_base, camera_pose_2d, mount_transform
         if facts.camera_in_base is not None:
             t_bc = np.asarray(facts.camera_in_base, dtype=float).reshape(4, 4)
         else:
             q = facts.arm_viewing_pose or tuple(self.cfg.arm_poses["viewing"])
-            m = self.cfg.camera_mount
-            t_bc = camera_in_base(q, mount_transform(m.xyz, m.rpy))
+            t_bc = camera_in_base(q, mount_from_config(self.cfg.camera_mount))
         return camera_pose_2d(t_bc)
 
     # -- publishing ----------------------------------------------------------------------
@@ -373,7 +377,6 @@ class Runtime:
         out = self.model.backend.infer(buf)
         x, y, yaw = self.model.decode(out)
         if self._cam_offset is not None:
-            from youbotloc.arm_pose.kinematics import camera_to_base_2d
             b = camera_to_base_2d(Pose2D(x, y, yaw), self._cam_offset)
             x, y, yaw = b.x, b.y, b.yaw
         now = self.clock.now_ns()

@@ -456,7 +456,7 @@ class Recorder:
                                                                  self.ctx))
 
     def _start_meta(self, dev: Devices) -> dict[str, Any]:
-        from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
+        from youbotloc.arm_pose.kinematics import camera_in_base, mount_from_config
         cam_desc = dev.camera.describe() if dev.camera else {}
         q = None
         if dev.arm is not None:
@@ -481,7 +481,7 @@ class Recorder:
             "arm": {"q": q, "q_at": "start"},
             "camera_mount": {"xyz": list(m.xyz), "rpy": list(m.rpy)},
             "camera_in_base": None if q is None else
-            camera_in_base(q, mount_transform(m.xyz, m.rpy)).round(9).tolist(),
+            camera_in_base(q, mount_from_config(m)).round(9).tolist(),
             "timesync": {"remote": self.cfg.timesync.remote},
             "start": {"host_mono_ns": self.clock.now_ns(), "clock": self.clock.name,
                       "host_realtime_ns": RealtimeClock().now_ns(),

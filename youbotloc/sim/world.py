@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_transform
+from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_from_config
 from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
 from youbotloc.clock import NS_PER_S, Clock, DriftingClock, s_to_ns
 from youbotloc.config import Config
@@ -309,7 +309,7 @@ class SimWorld:
         self.base = SimBaseModel(sim, self.scene, self.route, t0)
         self.arm = SimArmModel(arm_start if arm_start is not None else DEFAULT_POSES["viewing"],
                                t0)
-        self.t_link5_cam = mount_transform(self.mount.xyz, self.mount.rpy)
+        self.t_link5_cam = mount_from_config(self.mount)
         self._cam_cache: tuple[bytes, np.ndarray] | None = None
         self._transports = 0
         # The youBot PC keeps Unix time. A virtual host clock already reads Unix time (it starts
