@@ -54,7 +54,8 @@ class DemoSettings:
     learning_rate: float = 1e-3
     augment: bool = False
     seed: int = 0
-    block_s: float = 20.0
+    #: the time-block split (see ``dataset build --split-pattern``)
+    split_pattern: str = "train:24s,skip:2s,select:6s,skip:2s,test:14s,skip:2s"
     base_rate_hz: float = 100.0
     #: camera rate for the live stage (the ZED's VGA runs at up to 100 fps)
     live_fps: float = 15.0
@@ -209,7 +210,7 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     def dataset_stage() -> str:
         summary = build_dataset([session], dataset, label_source="ground_truth", to_camera=True,
                                 image_size=(settings.input_width, settings.input_height),
-                                block_s=settings.block_s)
+                                split_pattern=settings.split_pattern)
         return summary.line()
 
     stage("dataset build", dataset_stage)

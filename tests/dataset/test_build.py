@@ -122,19 +122,21 @@ def test_rejections_by_reason_and_windows(rec, tmp_path) -> None:
 
 def test_splits_manifest_plot_and_resize(rec, tmp_path) -> None:
     sess, _ = rec
-    s = build_dataset([sess, sess], tmp_path / "d", image_size=(32, 24), block_s=1.0, gap_s=0.1,
-                      val_every=3)
+    s = build_dataset([sess, sess], tmp_path / "d", image_size=(32, 24),
+                      split_pattern="train:1s,skip:0.1s,select:1s,skip:0.1s,test:1s,skip:0.1s")
     d = Dataset.open(tmp_path / "d")
     assert len(d) == 362 and s.sessions == ["run1", "run1_1"]
     assert d.image_size == (32, 24)
     import cv2
     assert cv2.imread(str(d.image_path(0))).shape == (24, 32, 3)
     assert d.camera["width"] == 64 and d.camera["mode"] == "FAKE"
-    tr, va = d.split("random")
-    assert len(tr) + len(va) == 362 and len(va) == 36 and not set(tr) & set(va)
-    tr, va = d.split("time_block")
-    assert len(va) > 0 and not set(tr) & set(va)
-    assert len(tr) + len(va) < 362  # the guard gaps drop frames
+    rs = d.split("random")
+    assert sum(map(len, rs)) == 362 and len(rs.test) == 36 and len(rs.select) == 36
+    assert not set(rs.train) & set(rs.test) and not set(rs.select) & set(rs.test)
+    tb = d.split("time_block")
+    assert len(tb.test) > 0 and len(tb.select) > 0 and not set(tb.train) & set(tb.test)
+    assert sum(map(len, tb)) < 362  # the guard gaps drop frames
+    assert d.split_params("time_block")["unit"] == "s"
     m = d.manifest
     for key in ("image", "camera", "label_source", "label_frame", "sessions", "counts",
                 "arm_viewing_pose", "camera_in_base", "time_correction", "labels_sha256"):

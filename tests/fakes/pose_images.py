@@ -14,7 +14,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from youbotloc.dataset.format import DatasetWriter, LabelRow, random_split, time_block_split
+from youbotloc.dataset.format import (
+    DEFAULT_BLOCK_PATTERN,
+    DatasetWriter,
+    LabelRow,
+    random_split,
+    time_block_split,
+)
 
 
 class Room:
@@ -108,7 +114,7 @@ def shuttle(n: int, fps: float = 5.0, seed: int = 0, length: float = 12.0,
 
 
 def write_dataset(root: str | Path, n: int = 300, width: int = 64, height: int = 48,
-                  fps: float = 5.0, seed: int = 0, block_s: float = 20.0, gap_s: float = 2.0,
+                  fps: float = 5.0, seed: int = 0, pattern: str = DEFAULT_BLOCK_PATTERN,
                   camera: dict | None = None, noise: float = 2.0, speed: float = 0.3,
                   length: float = 12.0, kind: str = "room") -> Path:
     """A dataset folder with ``n`` frames on a shuttle route, both splits written.
@@ -132,10 +138,8 @@ def write_dataset(root: str | Path, n: int = 300, width: int = 64, height: int =
             w.add(LabelRow(rel, t0 + int(ts * 1e9), float(x), float(y),
                            math.degrees(float(yaw)), "s0", i))
         t_ns = t0 + (traj[:, 0] * 1e9).astype(np.int64)
-        tr, va = time_block_split(t_ns, block_s=block_s, gap_s=gap_s)
-        w.write_split("time_block", tr, va, {"block_s": block_s, "gap_s": gap_s})
-        tr, va = random_split(n, seed=seed)
-        w.write_split("random", tr, va, {"val_fraction": 0.1})
+        w.write_split("time_block", time_block_split(t_ns, pattern), {"pattern": pattern})
+        w.write_split("random", random_split(n, seed=seed), {"seed": seed})
         w.write_manifest({
             "camera": camera or {"mode": "sim", "eye": "left", "width": width,
                                  "height": height},

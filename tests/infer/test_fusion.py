@@ -11,7 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from youbotloc.config.runtime import FusionConfig
-from youbotloc.infer.fusion import OdomFusion, compose, inverse, wrap_angle
+from youbotloc.geometry import compose, inverse, wrap_angle
+from youbotloc.infer.fusion import OdomFusion
 from youbotloc.types import Pose2D
 
 coord = st.floats(-50, 50, allow_nan=False)

@@ -24,8 +24,9 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """400 smooth pose-coded frames of 64x48, shuttle route at 1 m/s (about 7 laps over the
     12 m room), 8 s time blocks."""
     root = tmp_path_factory.mktemp("ds") / "tiny"
-    return write_dataset(root, n=400, width=64, height=48, fps=5.0, speed=1.0, block_s=8.0,
-                         gap_s=1.0, kind="smooth")
+    return write_dataset(root, n=400, width=64, height=48, fps=5.0, speed=1.0,
+                         pattern="train:24s,skip:1s,select:6s,skip:1s,test:8s,skip:1s",
+                         kind="smooth")
 
 
 def tiny_config(**kw: object) -> TrainConfig:

@@ -15,7 +15,7 @@ from youbotloc.model.evaluate import evaluate, format_report
 def test_report_metrics_baselines_and_plots(tiny_model: Path, tiny_dataset: Path,
                                             tmp_path: Path) -> None:
     ev = evaluate(tiny_model, tiny_dataset, out_dir=tmp_path / "eval")
-    _, val = Dataset.open(tiny_dataset).split("time_block")
+    val = Dataset.open(tiny_dataset).split("time_block").test
     assert ev.report["split"] == "time_block" and len(ev.rows) == len(val)
     doc = json.loads((tmp_path / "eval" / "report.json").read_text())
     m = doc["model"]

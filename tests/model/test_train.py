@@ -29,7 +29,7 @@ def test_loss_is_mean_absolute_error_in_cm_and_degrees() -> None:
 def test_training_learns_far_better_than_the_mean_pose(tiny_dataset: Path,
                                                        tmp_path: Path) -> None:
     ds = Dataset.open(tiny_dataset)
-    tr, va = ds.split("time_block")
+    tr, va = ds.split("time_block")[:2]  # training reports on the select rows
     lab = ds.labels
     mean_err = np.hypot(lab["x_m"][va] - lab["x_m"][tr].mean(),
                         lab["y_m"][va] - lab["y_m"][tr].mean()).mean()

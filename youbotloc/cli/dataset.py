@@ -44,10 +44,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="largest gap between the label samples around a frame (default 0.1)")
     b.add_argument("--no-time-correction", action="store_true",
                    help="use remote stamps uncorrected (for comparison only)")
-    b.add_argument("--val-fraction", type=float, default=0.1)
+    b.add_argument("--select-fraction", type=float, default=0.1,
+                   help="random split: share of frames that select the model (default 0.1)")
+    b.add_argument("--test-fraction", type=float, default=0.1,
+                   help="random split: share of frames kept for the test (default 0.1)")
     b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--block-s", type=float, default=20.0, help="time-block split block length")
-    b.add_argument("--gap-s", type=float, default=2.0, help="time-block split guard gap")
+    b.add_argument("--split-pattern", default=None, metavar="ROLE:LEN,...",
+                   help="time-block split: one period of segments, e.g. "
+                        "train:160,skip:10,test:30 (frames) or train:60s,skip:2s,select:14s,"
+                        "skip:2s,test:20s,skip:2s (seconds; the default)")
+    b.add_argument("--split-offset", type=float, default=0.0,
+                   help="shift the split pattern's start (its unit)")
     b.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
     b.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
     b.set_defaults(func=run_build)
@@ -59,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_build(args: argparse.Namespace) -> int:
     from youbotloc.dataset.build import Window, build_dataset, parse_image_size
+    from youbotloc.dataset.format import DEFAULT_BLOCK_PATTERN, parse_block_pattern
     from youbotloc.dataset.labels import ExternalLabels
     from youbotloc.errors import UsageError
     from youbotloc.record.session import Session
@@ -84,8 +92,11 @@ def run_build(args: argparse.Namespace) -> int:
         to_camera=not args.base_frame,
         image_size=parse_image_size(args.image_size) if args.image_size else None,
         windows=windows, tolerance_s=args.tolerance, overwrite=args.overwrite,
-        time_correction=not args.no_time_correction, val_fraction=args.val_fraction,
-        seed=args.seed, block_s=args.block_s, gap_s=args.gap_s, plot=not args.no_plot)
+        time_correction=not args.no_time_correction, select_fraction=args.select_fraction,
+        test_fraction=args.test_fraction, seed=args.seed,
+        split_pattern=parse_block_pattern(args.split_pattern or DEFAULT_BLOCK_PATTERN,
+                                          offset=args.split_offset),
+        plot=not args.no_plot)
     print(summary.format())
     return 0
 
@@ -96,13 +107,15 @@ def run_info(args: argparse.Namespace) -> int:
     p = Path(args.path)
     if (p / MANIFEST_FILE).is_file():
         d = Dataset.open(p)
-        tr, va = d.split("time_block")
-        rtr, rva = d.split("random")
+        tb = d.split("time_block")
+        rs = d.split("random")
         info = {"dataset": str(p), "frames": len(d), "image": d.manifest.get("image"),
                 "label_source": d.manifest.get("label_source"),
                 "label_frame": d.manifest.get("label_frame"),
                 "counts": d.manifest.get("counts"),
-                "splits": {"time_block": [len(tr), len(va)], "random": [len(rtr), len(rva)]},
+                "splits": {k: {"train": len(s.train), "select": len(s.select),
+                               "test": len(s.test)}
+                           for k, s in (("time_block", tb), ("random", rs))},
                 "sessions": [s.get("name") for s in d.manifest.get("sessions", [])],
                 "manifest_sha256": d.manifest_hash}
     else:

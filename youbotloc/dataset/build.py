@@ -186,8 +186,9 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                   to_camera: bool = True, image_size: tuple[int, int] | None = None,
                   windows: Sequence[Window] | None = None, tolerance_s: float = 0.1,
                   overwrite: bool = False, time_correction: bool = True,
-                  val_fraction: float = 0.1, seed: int = 0, block_s: float = 20.0,
-                  val_every: int = 5, gap_s: float = 2.0, plot: bool = True,
+                  select_fraction: float = 0.1, test_fraction: float = 0.1, seed: int = 0,
+                  split_pattern: dfmt.BlockPattern | str = dfmt.DEFAULT_BLOCK_PATTERN,
+                  plot: bool = True,
                   workers: int = 2) -> BuildSummary:
     """Build a dataset folder from one or more sessions.
 
@@ -202,8 +203,8 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
         tolerance_s: the largest gap between the two label samples around a frame.
         overwrite: allow writing into a non-empty ``out``.
         time_correction: map remote label stamps to the host clock (off only for comparison).
-        val_fraction, seed: the random split.
-        block_s, val_every, gap_s: the time-block split.
+        select_fraction, test_fraction, seed: the random split.
+        split_pattern: the time-block split (:func:`youbotloc.dataset.format.parse_block_pattern`).
         plot: write ``trajectory.png``.
         workers: threads for resizing images.
 
@@ -212,6 +213,11 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
         SessionError: a session folder is missing or corrupt.
     """
     t_start = time.monotonic()
+    pattern = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
+               else split_pattern)
+    random_fractions = dfmt.random_split(10, select_fraction=select_fraction,
+                                         test_fraction=test_fraction)  # checks them early
+    del random_fractions
     if not sessions:
         raise UsageError("dataset build needs at least one session")
     if tolerance_s <= 0:
@@ -307,18 +313,19 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             if t_k.size:
                 st = t_k - t_k[0] + offset
                 split_t.append(st)
-                offset = int(st[-1]) + int((block_s + 2 * gap_s) * 1e9)
+                # the next session starts a new period of the pattern
+                period_ns = int(pattern.period * 1e9) if pattern.unit == "s" else 1
+                offset = (int(st[-1]) // period_ns + 1) * period_ns
         if jobs:
             with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
                 list(pool.map(lambda j: _resize_to(j[0], j[1], img_wh), jobs))
         n = w.count
-        tr, va = dfmt.random_split(n, val_fraction=val_fraction, seed=seed)
-        w.write_split("random", tr, va, {"val_fraction": val_fraction, "seed": seed})
+        w.write_split("random", dfmt.random_split(n, select_fraction=select_fraction,
+                                                  test_fraction=test_fraction, seed=seed),
+                      {"select_fraction": select_fraction, "test_fraction": test_fraction,
+                       "seed": seed})
         t_split = np.concatenate(split_t) if split_t else np.zeros(0, np.int64)
-        tr, va = dfmt.time_block_split(t_split, block_s=block_s, val_every=val_every,
-                                       gap_s=gap_s)
-        w.write_split("time_block", tr, va, {"block_s": block_s, "val_every": val_every,
-                                             "gap_s": gap_s})
+        w.write_split("time_block", dfmt.time_block_split(t_split, pattern), pattern.to_dict())
         w.close()
         t_all = np.concatenate(all_t)
         summary.kept = n

@@ -8,6 +8,19 @@ A dataset is a folder::
       images/            the frames (hard links to the session's files where possible)
       splits/random.json       {"kind": "random", "train": [rows], "val": [rows], "params": {...}}
       splits/time_block.json   {"kind": "time_block", ...}   (blocks of time with a gap)
+      geometry.csv       optional, one row per label row: depth image, right eye, 6-DoF pose
+      depth/             optional 16-bit depth PNGs (metres = value * manifest depth.scale_m)
+      right/             optional right-eye frames (rectified, same size as images/)
+
+Splits are three-way (version 2): ``train`` rows fit the network, ``select`` rows choose the
+checkpoint and every tuned parameter, ``test`` rows are only ever scored. A version-1 split file
+(``train``/``val``) reads as ``select`` = empty, ``test`` = ``val``.
+
+``geometry.csv`` has the columns ``depth,right,pose``: paths relative to the dataset (empty when
+absent) and ``pose``, the 12 numbers of ``T_map_cam`` (3x4, row-major, space-separated; camera
+optical frame, x right, y down, z forward; map frame z up, metres) or empty when unknown. The
+manifest's ``intrinsics`` (``fx, fy, cx, cy`` at the stored image size, pixels), ``depth``
+(``{"dir", "scale_m"}``) and ``stereo`` (``{"dir", "baseline_m"}``) say what the files mean.
 
 ``t_ns`` is the frame's capture time on the host monotonic clock; ``x_m``/``y_m`` metres and
 ``yaw_deg`` degrees in (-180, 180] of the labelled pose (camera or base, as the manifest says).
@@ -21,22 +34,49 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import astuple, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from youbotloc.errors import DatasetError
 
 FORMAT = "youbotloc-dataset"
-VERSION = 1
+VERSION = 2
 LABELS_FILE = "labels.csv"
 MANIFEST_FILE = "manifest.json"
 SPLITS_DIR = "splits"
 IMAGES_DIR = "images"
 SPLIT_KINDS = ("random", "time_block")
+GEOMETRY_FILE = "geometry.csv"
+GEOMETRY_COLUMNS = ("depth", "right", "pose")
+DEPTH_DIR = "depth"
+RIGHT_DIR = "right"
+ROLES = ("train", "select", "test")
+
+
+class Split(NamedTuple):
+    """Row indices of a three-way split (sorted, disjoint)."""
+
+    train: np.ndarray
+    select: np.ndarray
+    test: np.ndarray
+
+    @property
+    def fit_rows(self) -> np.ndarray:
+        """Rows that training and map building may use (train + select)."""
+        return np.sort(np.concatenate([self.train, self.select]))
+
+
+@dataclass(frozen=True)
+class FrameGeometry:
+    """What a frame carries beyond its planar label (any part may be missing)."""
+
+    depth: str = ""                     # relative path of a 16-bit depth PNG, or ""
+    right: str = ""                     # relative path of the right eye, or ""
+    t_map_cam: np.ndarray | None = None  # 4x4 camera-to-map transform, or None
 
 
 @dataclass(frozen=True)
@@ -82,10 +122,12 @@ class DatasetWriter:
         self._w = csv.writer(self._f)
         self._w.writerow(COLUMNS)
         self.count = 0
+        self._geometry: list[FrameGeometry | None] = []
 
-    def add_image(self, src: str | Path, name: str) -> str:
-        """Place a frame in ``images/`` (hard link, else copy); returns its relative path."""
-        rel = f"{IMAGES_DIR}/{name}"
+    def add_image(self, src: str | Path, name: str, *, folder: str = IMAGES_DIR) -> str:
+        """Place a file in ``folder`` (``images/``, ``depth/``, ``right/``): a hard link, else a
+        byte copy, never a re-encode; returns its path relative to the dataset."""
+        rel = f"{folder}/{name}"
         dst = self.root / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
         if dst.exists():
@@ -97,19 +139,49 @@ class DatasetWriter:
             shutil.copyfile(src, dst)
         return rel
 
-    def add(self, row: LabelRow) -> int:
-        """Append a label row; returns its row index."""
+    def add(self, row: LabelRow, geometry: FrameGeometry | None = None) -> int:
+        """Append a label row (and what the frame carries besides); returns its row index."""
         r = astuple(row)
+        vals = (r[2], r[3], r[4])
+        if not all(math.isfinite(float(v)) for v in vals):
+            raise DatasetError(f"{r[0]}: non-finite label {vals}")
         self._w.writerow([r[0], int(r[1]), f"{r[2]:.6f}", f"{r[3]:.6f}",
                           f"{wrap_deg(r[4]):.4f}", r[5], int(r[6])])
+        self._geometry.append(geometry)
         self.count += 1
         return self.count - 1
 
-    def write_split(self, kind: str, train: Iterable[int], val: Iterable[int],
-                    params: dict[str, Any] | None = None) -> None:
-        doc = {"kind": kind, "train": [int(i) for i in train], "val": [int(i) for i in val],
-               "params": params or {}}
+    def write_split(self, kind: str, split: Split, params: dict[str, Any] | None = None) -> None:
+        """Write a three-way split; the roles must be disjoint and within the rows written."""
+        doc: dict[str, Any] = {"kind": kind, "version": 2, "params": params or {}}
+        seen: set[int] = set()
+        for role, rows in zip(ROLES, split):
+            ids = [int(i) for i in rows]
+            if any(i < 0 or i >= self.count for i in ids):
+                raise DatasetError(f"split {kind!r}: {role} rows out of range")
+            if seen.intersection(ids):
+                raise DatasetError(f"split {kind!r}: {role} rows overlap another role")
+            seen.update(ids)
+            doc[role] = sorted(ids)
         _write_json(self.root / SPLITS_DIR / f"{kind}.json", doc)
+
+    def _write_geometry(self) -> None:
+        if not any(g is not None for g in self._geometry):
+            return
+        tmp = self.root / (GEOMETRY_FILE + ".tmp")
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            wr = csv.writer(f)
+            wr.writerow(GEOMETRY_COLUMNS)
+            for g in self._geometry:
+                g = g or FrameGeometry()
+                pose = ""
+                if g.t_map_cam is not None:
+                    m = np.asarray(g.t_map_cam, np.float64)
+                    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+                        raise DatasetError(f"{g}: pose must be a finite 4x4 matrix")
+                    pose = " ".join(f"{v:.9g}" for v in m[:3].reshape(-1))
+                wr.writerow([g.depth, g.right, pose])
+        os.replace(tmp, self.root / GEOMETRY_FILE)
 
     def write_manifest(self, manifest: dict[str, Any]) -> None:
         doc = {"format": FORMAT, "version": VERSION, **manifest}
@@ -118,6 +190,7 @@ class DatasetWriter:
     def close(self) -> None:
         if not self._f.closed:
             self._f.close()
+            self._write_geometry()
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -130,9 +203,9 @@ def _clear_dataset(root: Path) -> None:
     """Remove what a previous build wrote (only the dataset's own files), so no stale image or
     split survives an ``--overwrite``."""
     import shutil
-    for name in (IMAGES_DIR, SPLITS_DIR):
+    for name in (IMAGES_DIR, SPLITS_DIR, DEPTH_DIR, RIGHT_DIR):
         shutil.rmtree(root / name, ignore_errors=True)
-    for name in (LABELS_FILE, MANIFEST_FILE, "trajectory.png"):
+    for name in (LABELS_FILE, MANIFEST_FILE, GEOMETRY_FILE, "trajectory.png"):
         (root / name).unlink(missing_ok=True)
 
 
@@ -169,7 +242,11 @@ class Dataset:
             raise DatasetError(f"{mpath}: dataset version {manifest.get('version')} is newer "
                                f"than this youbotloc reads ({VERSION}); upgrade youbotloc")
         labels = _read_labels(root / LABELS_FILE)
-        return cls(root, manifest, labels, hashlib.sha256(raw).hexdigest())
+        ds = cls(root, manifest, labels, hashlib.sha256(raw).hexdigest())
+        ds._geometry = _read_geometry(root / GEOMETRY_FILE, len(ds))
+        return ds
+
+    _geometry: list[FrameGeometry] | None = None
 
     def __len__(self) -> int:
         return len(self.labels["t_ns"])
@@ -187,24 +264,117 @@ class Dataset:
     def camera(self) -> dict[str, Any]:
         return dict(self.manifest.get("camera", {}))
 
-    def split(self, kind: str = "time_block") -> tuple[np.ndarray, np.ndarray]:
-        """(train rows, validation rows) of a stored split."""
+    @property
+    def intrinsics(self) -> tuple[float, float, float, float] | None:
+        """``(fx, fy, cx, cy)`` in pixels at the stored image size, or None if unknown."""
+        k = self.manifest.get("intrinsics")
+        if not isinstance(k, dict):
+            return None
+        try:
+            v = tuple(float(k[n]) for n in ("fx", "fy", "cx", "cy"))
+        except (KeyError, TypeError, ValueError) as err:
+            raise DatasetError(f"{self.root}: manifest intrinsics unreadable: {err}") from err
+        if not all(math.isfinite(x) for x in v) or v[0] <= 0 or v[1] <= 0:
+            raise DatasetError(f"{self.root}: manifest intrinsics not positive and finite: {v}")
+        return v  # type: ignore[return-value]
+
+    @property
+    def depth_scale_m(self) -> float | None:
+        """Metres per depth-PNG unit, or None when the dataset has no depth."""
+        d = self.manifest.get("depth")
+        if not isinstance(d, dict):
+            return None
+        scale = float(d.get("scale_m", 0.0))
+        if not math.isfinite(scale) or scale <= 0:
+            raise DatasetError(f"{self.root}: manifest depth.scale_m must be positive")
+        return scale
+
+    @property
+    def stereo_baseline_m(self) -> float | None:
+        """The stereo baseline in metres, or None when the dataset has no right eye."""
+        st = self.manifest.get("stereo")
+        if not isinstance(st, dict):
+            return None
+        b = float(st.get("baseline_m", 0.0))
+        if not math.isfinite(b) or b <= 0:
+            raise DatasetError(f"{self.root}: manifest stereo.baseline_m must be positive")
+        return b
+
+    def geometry(self, i: int) -> FrameGeometry:
+        """Depth, right eye and 6-DoF pose of row ``i`` (empty when the dataset has none)."""
+        if self._geometry is None:
+            return FrameGeometry()
+        return self._geometry[i]
+
+    def split(self, kind: str = "time_block") -> Split:
+        """The three-way split ``(train, select, test)`` stored under ``kind``."""
         if kind not in SPLIT_KINDS:
             raise DatasetError(f"unknown split {kind!r} (splits: {', '.join(SPLIT_KINDS)})")
         path = self.root / SPLITS_DIR / f"{kind}.json"
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))
-            train = np.asarray(doc["train"], dtype=np.int64)
-            val = np.asarray(doc["val"], dtype=np.int64)
+            if "test" in doc:
+                parts = [np.asarray(doc[r], dtype=np.int64) for r in ROLES]
+            else:  # version 1: train / val
+                parts = [np.asarray(doc["train"], dtype=np.int64), np.zeros(0, np.int64),
+                         np.asarray(doc["val"], dtype=np.int64)]
         except FileNotFoundError as err:
             raise DatasetError(f"{path}: split {kind!r} missing from the dataset") from err
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise DatasetError(f"{path}: corrupt split file: {err}") from err
         n = len(self)
-        for name, idx in (("train", train), ("val", val)):
+        for name, idx in zip(ROLES, parts):
+            if idx.ndim != 1:
+                raise DatasetError(f"{path}: {name} rows must be a flat list")
             if idx.size and (idx.min() < 0 or idx.max() >= n):
                 raise DatasetError(f"{path}: {name} rows out of range for {n} labels")
-        return train, val
+        allrows = np.concatenate(parts)
+        if np.unique(allrows).size != allrows.size:
+            raise DatasetError(f"{path}: split roles overlap (a row in two roles)")
+        return Split(*(np.sort(p) for p in parts))
+
+    def split_params(self, kind: str = "time_block") -> dict[str, Any]:
+        """The parameters a split was made with (recorded so a protocol can be reproduced)."""
+        path = self.root / SPLITS_DIR / f"{kind}.json"
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise DatasetError(f"{path}: unreadable split file: {err}") from err
+        params = doc.get("params", {}) if isinstance(doc, dict) else {}
+        return dict(params) if isinstance(params, dict) else {}
+
+
+def _read_geometry(path: Path, n: int) -> list[FrameGeometry] | None:
+    if not path.is_file():
+        return None
+    out: list[FrameGeometry] = []
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(header) != GEOMETRY_COLUMNS:
+            raise DatasetError(f"{path}: expected columns {','.join(GEOMETRY_COLUMNS)}, "
+                               f"got {header}")
+        for lineno, rec in enumerate(reader, start=2):
+            if len(rec) != len(GEOMETRY_COLUMNS):
+                raise DatasetError(f"{path}:{lineno}: expected {len(GEOMETRY_COLUMNS)} fields")
+            depth, right, pose = rec
+            for rel in (depth, right):
+                if rel and (Path(rel).is_absolute() or ".." in Path(rel).parts):
+                    raise DatasetError(f"{path}:{lineno}: path {rel!r} leaves the dataset")
+            t = None
+            if pose.strip():
+                try:
+                    v = np.array([float(x) for x in pose.split()], np.float64)
+                except ValueError as err:
+                    raise DatasetError(f"{path}:{lineno}: pose: {err}") from err
+                if v.size != 12 or not np.all(np.isfinite(v)):
+                    raise DatasetError(f"{path}:{lineno}: pose needs 12 finite numbers")
+                t = np.eye(4)
+                t[:3] = v.reshape(3, 4)
+            out.append(FrameGeometry(depth, right, t))
+    if len(out) != n:
+        raise DatasetError(f"{path}: {len(out)} rows for {n} labels")
+    return out
 
 
 def _read_labels(path: Path) -> dict[str, np.ndarray]:
@@ -241,31 +411,104 @@ def _read_labels(path: Path) -> dict[str, np.ndarray]:
     }
 
 
-def time_block_split(t_ns: Sequence[int] | np.ndarray, *, block_s: float = 20.0,
-                     val_every: int = 5, gap_s: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
-    """Honest split: time is cut into blocks of ``block_s``; every ``val_every``-th block is
-    validation; frames within ``gap_s`` of a train/validation boundary are dropped from both."""
+@dataclass(frozen=True)
+class BlockPattern:
+    """How a time-block split cuts the recording: one period of consecutive segments, repeated.
+
+    ``segments`` are ``(role, length)`` with role ``train``, ``select``, ``test`` or ``skip``
+    (dropped from every role: the guard gap between roles). ``unit`` is ``s`` (lengths are
+    seconds of capture time) or ``frames`` (lengths count frames in time order). ``offset``
+    shifts the pattern's start, in the same unit. Example: the protocol "train on 160 of every
+    200 frames, skip 10, test on 30" is ``train:160,skip:10,test:30`` in frames.
+    """
+
+    segments: tuple[tuple[str, float], ...]
+    unit: str = "s"
+    offset: float = 0.0
+
+    @property
+    def period(self) -> float:
+        return float(sum(length for _, length in self.segments))
+
+    def describe(self) -> str:
+        suffix = "s" if self.unit == "s" else ""
+        return ",".join(f"{r}:{length:g}{suffix}" for r, length in self.segments)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"pattern": self.describe(), "unit": self.unit, "offset": self.offset}
+
+
+#: the default time-block protocol: in every 100 s, 60 s train, 14 s select, 20 s test, with
+#: 2 s guard gaps wherever the role changes
+DEFAULT_BLOCK_PATTERN = "train:60s,skip:2s,select:14s,skip:2s,test:20s,skip:2s"
+
+
+def parse_block_pattern(text: str, *, offset: float = 0.0) -> BlockPattern:
+    """Parse ``role:length[s],...`` (all lengths in seconds with ``s``, or all in frames)."""
+    segs: list[tuple[str, float]] = []
+    units: set[str] = set()
+    for part in str(text).split(","):
+        role, sep, length = part.strip().partition(":")
+        role = role.strip().lower()
+        if not sep or role not in (*ROLES, "skip"):
+            raise DatasetError(f"split pattern {text!r}: each part is ROLE:LENGTH with ROLE "
+                               "train, select, test or skip (e.g. train:160,skip:10,test:30)")
+        length = length.strip().lower()
+        unit = "s" if length.endswith("s") else "frames"
+        units.add(unit)
+        try:
+            v = float(length[:-1] if unit == "s" else length)
+        except ValueError as err:
+            raise DatasetError(f"split pattern {text!r}: {part.strip()!r} has no length") from err
+        if not math.isfinite(v) or v < 0 or (unit == "frames" and v != int(v)):
+            raise DatasetError(f"split pattern {text!r}: bad length in {part.strip()!r}")
+        if v > 0:
+            segs.append((role, v))
+    if len(units) > 1:
+        raise DatasetError(f"split pattern {text!r}: mixes seconds and frames")
+    roles = {r for r, _ in segs}
+    if "train" not in roles or "test" not in roles:
+        raise DatasetError(f"split pattern {text!r}: needs train and test segments")
+    if not math.isfinite(offset) or offset < 0:
+        raise DatasetError(f"split offset must be finite and >= 0, got {offset}")
+    return BlockPattern(tuple(segs), units.pop(), float(offset))
+
+
+def time_block_split(t_ns: Sequence[int] | np.ndarray,
+                     pattern: BlockPattern | str = DEFAULT_BLOCK_PATTERN) -> Split:
+    """Honest split: the recording is cut by a repeating :class:`BlockPattern`, so train,
+    select and test frames come from different stretches of time, with ``skip`` gaps between."""
+    pat = parse_block_pattern(pattern) if isinstance(pattern, str) else pattern
     t = np.asarray(t_ns, dtype=np.int64)
+    empty = np.zeros(0, np.int64)
     if t.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    rel = (t - t.min()) / 1e9
-    block = np.floor(rel / block_s).astype(np.int64)
-    is_val = (block % val_every) == (val_every // 2)
-    pos = rel - block * block_s
-    # distance to the nearest block edge where the role changes
-    prev_val = ((block - 1) % val_every) == (val_every // 2)
-    next_val = ((block + 1) % val_every) == (val_every // 2)
-    near_prev = (pos < gap_s) & (prev_val != is_val)
-    near_next = ((block_s - pos) < gap_s) & (next_val != is_val)
-    keep = ~(near_prev | near_next)
+        return Split(empty, empty, empty)
+    if pat.unit == "s":
+        pos = (t - t.min()) / 1e9
+    else:
+        rank = np.empty(t.size, np.float64)
+        rank[np.argsort(t, kind="stable")] = np.arange(t.size)
+        pos = rank
+    phase = np.mod(pos + pat.offset, pat.period)
+    edges = np.cumsum([length for _, length in pat.segments])
+    seg = np.searchsorted(edges, phase, side="right")
+    seg = np.minimum(seg, len(pat.segments) - 1)
+    roles = np.array([r for r, _ in pat.segments], dtype=object)[seg]
     idx = np.arange(t.size)
-    return idx[keep & ~is_val], idx[keep & is_val]
+    return Split(*(idx[roles == r] for r in ROLES))
 
 
-def random_split(n: int, *, val_fraction: float = 0.1, seed: int = 0) -> tuple[np.ndarray,
-                                                                               np.ndarray]:
-    """The thesis's split: shuffled, 90 % train / 10 % validation."""
+def random_split(n: int, *, select_fraction: float = 0.1, test_fraction: float = 0.1,
+                 seed: int = 0) -> Split:
+    """The thesis's shuffled split (it had no select set; here 80/10/10 by default)."""
+    for name, v in (("select", select_fraction), ("test", test_fraction)):
+        if not (math.isfinite(v) and 0.0 <= v < 1.0):
+            raise DatasetError(f"{name} fraction must be in [0, 1), got {v}")
+    if select_fraction + test_fraction >= 1.0:
+        raise DatasetError("select + test fractions must leave frames to train on")
     rng = np.random.default_rng(seed)
     perm = rng.permutation(n)
-    n_val = max(1, int(round(n * val_fraction))) if n > 1 else 0
-    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    n_test = max(1, int(round(n * test_fraction))) if n > 2 and test_fraction > 0 else 0
+    n_sel = max(1, int(round(n * select_fraction))) if n > 2 and select_fraction > 0 else 0
+    return Split(np.sort(perm[n_test + n_sel:]), np.sort(perm[n_test:n_test + n_sel]),
+                 np.sort(perm[:n_test]))

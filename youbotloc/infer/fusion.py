@@ -29,29 +29,12 @@ from typing import Literal
 import numpy as np
 
 from youbotloc.config.runtime import FusionConfig
+from youbotloc.geometry import compose, wrap_angle
 from youbotloc.types import Pose2D
 
 log = logging.getLogger(__name__)
 
 FixOutcome = Literal["init", "accepted", "rejected", "no_odometry", "too_old"]
-
-
-def wrap_angle(a: float) -> float:
-    """``a`` wrapped into ``(-pi, pi]``."""
-    w = math.atan2(math.sin(a), math.cos(a))
-    return math.pi if w == -math.pi else w
-
-
-def compose(a: Pose2D, b: Pose2D) -> Pose2D:
-    """``a ⊕ b``: the pose ``b`` (given in frame ``a``) expressed in ``a``'s parent frame."""
-    c, s = math.cos(a.yaw), math.sin(a.yaw)
-    return Pose2D(a.x + c * b.x - s * b.y, a.y + s * b.x + c * b.y, wrap_angle(a.yaw + b.yaw))
-
-
-def inverse(a: Pose2D) -> Pose2D:
-    """``⊖a``, so that ``compose(a, inverse(a))`` is the identity."""
-    c, s = math.cos(a.yaw), math.sin(a.yaw)
-    return Pose2D(-c * a.x - s * a.y, s * a.x - c * a.y, wrap_angle(-a.yaw))
 
 
 def _jacobian_offset(o: Pose2D, p: Pose2D) -> np.ndarray:

@@ -75,7 +75,7 @@ def choose_rows(meta: Any, ds: Dataset, split: str) -> tuple[np.ndarray, np.ndar
         split = str(meta.train.get("config", {}).get("split", "time_block")) if same else "all"
     if split == "all":
         return np.arange(len(ds)), None, split
-    train, val = ds.split(split)
+    sp = ds.split(split)
     trained_split = meta.train.get("config", {}).get("split")
     if same and trained_split and trained_split != split:
         log.warning("model was trained on the %s split of this dataset: %s validation rows "
@@ -83,7 +83,7 @@ def choose_rows(meta: Any, ds: Dataset, split: str) -> tuple[np.ndarray, np.ndar
     if not same:
         log.warning("model was trained on another dataset: its %s validation rows are not "
                     "necessarily unseen", split)
-    return val, train, split
+    return sp.test, sp.fit_rows, split
 
 
 def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto",

@@ -264,10 +264,14 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
     ds = Dataset.open(dataset)
     if len(ds) == 0:
         raise DatasetError(f"{dataset}: dataset has no frames")
-    train_rows, val_rows = ds.split(cfg.split)
+    sp = ds.split(cfg.split)
+    # model selection (early stopping, best checkpoint) uses the select rows; test rows are
+    # never read here
+    train_rows, val_rows = sp.train, sp.select
     if len(train_rows) == 0 or len(val_rows) == 0:
-        raise DatasetError(f"{dataset}: split {cfg.split!r} has {len(train_rows)} training and "
-                           f"{len(val_rows)} validation frames; both must be non-empty")
+        raise DatasetError(f"{dataset}: split {cfg.split!r} has {len(train_rows)} train and "
+                           f"{len(val_rows)} select frames; both must be non-empty (rebuild "
+                           "the dataset for a three-way split, or change --split-pattern)")
     if state is not None and state.get("dataset_hash") != ds.manifest_hash:
         raise UsageError(f"{dataset}: not the dataset this run started on (manifest differs)")
 
