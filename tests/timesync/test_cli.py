@@ -139,3 +139,50 @@ def test_check_simulated_youbot_pc(capsys: pytest.CaptureFixture[str]) -> None:
     assert rc == 0 and r["server"] == "sim"
     # delay is the simulated network's; the offset its configured remote clock offset
     assert abs(r["offset_ns"] / 1e9 - cfg.sim.remote_clock_offset_s) < 1e-3
+
+
+def _serve(port: int, **popen: object) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "youbotloc", "timesync", "serve", "--port",
+                             str(port), "--duration", "30"], stderr=subprocess.PIPE, text=True,
+                            **popen)  # type: ignore[call-overload]
+
+
+def _wait_serving(proc: subprocess.Popen[str]) -> None:
+    assert proc.stderr is not None
+    for _ in range(5):  # a log line may come first
+        line = proc.stderr.readline()
+        if "serving NTP" in line:
+            return
+    raise AssertionError(f"no 'serving NTP' line; last: {line!r}")
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_serve_stops_on_signals_with_its_summary(sig: str) -> None:
+    import signal
+    # SIGINT inherited as ignored (nohup, some service managers) must still stop it
+    pre = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sig == "SIGINT" else None
+    proc = _serve(free_udp_port(), preexec_fn=pre)
+    try:
+        _wait_serving(proc)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0
+        assert "answered 0 queries" in err and "Traceback" not in err
+    finally:
+        proc.kill()
+        proc.wait(5)
+
+
+@pytest.mark.parametrize("argv", [["--port", "70000"], ["--port", "-1"],
+                                  ["--duration", "nan"], ["--duration", "inf"],
+                                  ["--duration", "0"]])
+def test_serve_bad_arguments_one_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["timesync", "serve", *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "must" in err
+
+
+@pytest.mark.parametrize("argv", [["--interval", "nan"], ["--timeout", "inf"]])
+def test_check_non_finite_arguments(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["timesync", "check", "127.0.0.1:9", *argv]) == 2
+    assert "must" in capsys.readouterr().err

@@ -183,3 +183,26 @@ def test_negative_round_trip() -> None:
 
     with pytest.raises(BadReplyError, match="negative round trip"):
         SntpClient(Broken(), host, host).measure()
+
+
+def test_check_refuses_a_server_whose_time_goes_backwards() -> None:
+    from youbotloc.timesync.check import check
+
+    class Scripted:
+        """Two exchanges; the second request reaches the server 5 ms (server time) before the
+        first reply left it: the server's clock was stepped back between them."""
+
+        def __init__(self) -> None:
+            s = 10**12
+            self.out = [
+                Measurement(s, s + 100, s + 200, s + 300, 1_000, 0, 0, 300, 8, "LOCL", "x:123"),
+                Measurement(s + 10_000_000, s - 4_999_800, s - 4_999_700, s + 10_000_300,
+                            10_001_000, 0, 0, 300, 8, "LOCL", "x:123"),
+            ]
+
+        def burst(self, n: int) -> Measurement:
+            return self.out.pop(0)
+
+    with pytest.raises(TimeSyncError, match="server time went backwards by 5.000 ms"):
+        check(Scripted(), VirtualClock(), count=2, interval_s=0.0, burst=1,  # type: ignore[arg-type]
+              max_offset_ms=10.0)

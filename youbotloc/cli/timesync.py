@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import threading
 from pathlib import Path
@@ -58,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         description="A minimal NTP server (local stratum, never disciplines the "
                                     "clock). Ports below 1024 need root.")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    s.add_argument("--port", type=int, default=123, help="UDP port (default 123)")
+    s.add_argument("--port", type=int, default=123, help="UDP port (default 123; 0 picks one)")
     s.add_argument("--stratum", type=int, default=8, help="stratum to announce (default 8)")
     s.add_argument("--duration", type=float, default=None,
                    help="stop after this many seconds (default: until Ctrl-C)")
@@ -132,13 +133,13 @@ def run_check(args: argparse.Namespace) -> int:
         raise UsageError("--count must be at least 1")
     if args.burst < 1:
         raise UsageError("--burst must be at least 1")
-    if args.interval < 0:
-        raise UsageError("--interval must not be negative")
+    if not (math.isfinite(args.interval) and args.interval >= 0):
+        raise UsageError("--interval must be a finite number >= 0")
     target = args.target or cfg.timesync.remote
     client, clock = _client_for(target, cfg)
     if args.timeout is not None:
-        if args.timeout <= 0:
-            raise UsageError("--timeout must be positive")
+        if not (math.isfinite(args.timeout) and args.timeout > 0):
+            raise UsageError("--timeout must be a positive number of seconds")
         client.timeout_s = args.timeout
     max_ms = cfg.timesync.max_offset_ms if args.max_offset_ms is None else args.max_offset_ms
     chrony = read_tracking() if target.strip().lower() != "sim" else None
@@ -154,20 +155,26 @@ def run_check(args: argparse.Namespace) -> int:
 # -- serve ------------------------------------------------------------------------------------
 
 def run_serve(args: argparse.Namespace) -> int:
+    from youbotloc.signals import stop_on_signals
     from youbotloc.timesync.server import NtpServer
     if not 1 <= args.stratum <= 15:
         raise UsageError("--stratum must be 1..15")
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port must be 0..65535, got {args.port}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
     srv = NtpServer(RealtimeClock(), host=args.host, port=args.port, stratum=args.stratum)
-    with srv:
+    stop = threading.Event()
+    with srv, stop_on_signals(stop):
         host, port = srv.address
         print(f"serving NTP on {host}:{port} (stratum {args.stratum}); Ctrl-C stops",
               file=sys.stderr, flush=True)
         try:
-            threading.Event().wait(args.duration)
+            stop.wait(args.duration)
         except KeyboardInterrupt:
             pass
     print(f"answered {srv.stats.replies} queries, dropped {srv.stats.bad} bad packets",
-          file=sys.stderr)
+          file=sys.stderr, flush=True)
     return 0
 
 

@@ -48,6 +48,13 @@ def check(client: SntpClient, clock: Clock, *, count: int, interval_s: float, bu
     if not samples:
         assert last is not None
         raise last
+    for a, b in zip(samples, samples[1:]):
+        # each request leaves after the previous reply arrived, so the server's clock must
+        # read later; a step back means it was reset, and no offset from it can be trusted
+        if b.t2_unix_ns < a.t3_unix_ns:
+            raise TimeSyncError(f"{b.server}: server time went backwards by "
+                                f"{(a.t3_unix_ns - b.t2_unix_ns) / 1e6:.3f} ms between two "
+                                "samples (its clock was stepped); measure again later")
     best = min(samples, key=lambda m: m.delay_ns)
     offsets = [m.offset_ns for m in samples]
     model = ClockModel.fit(samples, min_drift_span_s=min(1.0, interval_s * (count - 1) / 2),
