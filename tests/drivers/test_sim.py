@@ -59,6 +59,9 @@ def test_bad_params_name_the_key() -> None:
         registry.create("camera", PluginSpec("sim", {"colour": 1}), ctx)
     with pytest.raises(ConfigError, match="stereo"):
         registry.create("camera", PluginSpec("sim", {"stereo": True, "eye": "right"}), ctx)
+    # larger than the ZED's 2K side-by-side frame (4416 x 1242): refused before any allocation
+    with pytest.raises(ConfigError, match="resolution.*largest mode"):
+        registry.create("camera", PluginSpec("sim", {"resolution": [200000, 100000]}), ctx)
     with pytest.raises(ConfigError, match="wheel_radius_m"):
         registry.create("base", PluginSpec("sim", {"wheel_radius_m": 0}), ctx)
 

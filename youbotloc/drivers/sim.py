@@ -192,6 +192,10 @@ class SimArm(ArmDriver):
         return {"plugin": "SimArm", "max_speed_rad_s": self.config.max_speed_rad_s}
 
 
+#: the ZED's largest side-by-side mode (2K: two 2208 x 1242 eyes); nothing larger is rendered
+MAX_SIDE_BY_SIDE = (4416, 1242)
+
+
 class SimCamera(Camera):
     """The simulated ZED: renders the world from the camera's true pose on a capture thread.
 
@@ -219,6 +223,9 @@ class SimCamera(Camera):
         self.config = cfg = config or SimCamera.Config()
         if cfg.resolution[0] < 4 or cfg.resolution[1] < 2:
             raise ConfigError(f"camera.params.resolution: too small: {list(cfg.resolution)}")
+        if cfg.resolution[0] > MAX_SIDE_BY_SIDE[0] or cfg.resolution[1] > MAX_SIDE_BY_SIDE[1]:
+            raise ConfigError(f"camera.params.resolution: {list(cfg.resolution)} is larger than "
+                              f"the ZED's largest mode {list(MAX_SIDE_BY_SIDE)} (side by side)")
         if cfg.stereo and cfg.eye != "left":
             raise ConfigError("camera.params.stereo: the right eye comes in Frame.right; "
                               "set eye: left with stereo: true")
