@@ -82,6 +82,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and closed early
         sys.stderr.close()
         return 0
+    except OSError as err:
+        # the environment refused: a read-only or full disk, a missing or unwritable path
+        if args.debug:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        what = err.strerror or str(err) or type(err).__name__
+        print(f"youbotloc {args.command}: error: {where}{what}", file=sys.stderr)
+        return EXIT_USER_ERROR
 
 
 def run() -> None:
