@@ -219,97 +219,169 @@ def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
 def iter_messages(path: str | Path,
                   topics: Sequence[str]) -> Iterator[tuple[int, str, Any, str]]:
     """``(bag time ns, topic, message, msgtype)`` for ``topics`` of a ROS 1 or ROS 2 bag, in time
-    order. A bare ``.mcap`` file is read as a one-file rosbag2 bag."""
+    order. A bare ``.mcap`` file is read with the ``mcap`` reader, its CDR messages decoded by
+    the rosbags typestore (types the file's schemas define are registered from them)."""
+    p = _bag_path(path)
+    if p.is_file() and p.suffix == ".mcap":
+        yield from _mcap_messages(p, topics)
+        return
     from rosbags.highlevel import AnyReader
-    with _readable(path) as p:
-        try:
-            reader = AnyReader([p], default_typestore=_typestore())
-            reader.open()
-        except Exception as err:
-            raise SessionError(f"{path}: cannot read bag: {err}") from err
-        try:
-            known = {c.topic: c.msgtype for c in reader.connections}
-            missing = [t for t in topics if t not in known]
-            if missing:
-                listing = ", ".join(f"{t} ({m})" for t, m in sorted(known.items()))
-                raise SessionError(f"{path}: no topic {', '.join(missing)} (topics: {listing})")
-            conns = [c for c in reader.connections if c.topic in topics]
-            for conn, t_ns, raw in reader.messages(connections=conns):
-                yield int(t_ns), conn.topic, reader.deserialize(raw, conn.msgtype), conn.msgtype
-        finally:
-            reader.close()
+    try:
+        reader = AnyReader([p], default_typestore=_typestore())
+        reader.open()
+    except Exception as err:
+        raise SessionError(f"{path}: cannot read bag: {err}") from err
+    try:
+        known = {c.topic: c.msgtype for c in reader.connections}
+        _check_topics(path, topics, known)
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            yield int(t_ns), conn.topic, reader.deserialize(raw, conn.msgtype), conn.msgtype
+    finally:
+        reader.close()
 
 
-@contextlib.contextmanager
-def _readable(path: str | Path) -> Iterator[Path]:
-    """A path rosbags' AnyReader opens: a bare ``.mcap`` file gets a temporary bag folder."""
+def _bag_path(path: str | Path) -> Path:
     p = Path(path)
     if not p.exists():
         raise SessionError(f"{p}: no such bag")
-    if not (p.is_file() and p.suffix in (".mcap", ".db3")):
-        yield p
-        return
-    tmp = Path(tempfile.mkdtemp(prefix=".bagread-"))
-    try:
-        os.symlink(p.resolve(), tmp / p.name)
-        _write_min_metadata(tmp, p)
-        yield tmp
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    if p.is_file() and p.suffix == ".db3":
+        raise SessionError(f"{p}: open a .db3 bag through its folder (with metadata.yaml)")
+    return p
 
 
-def _write_min_metadata(folder: Path, file: Path) -> None:
-    """A ``metadata.yaml`` so rosbags opens a bare MCAP/SQLite file as a bag, from the file's
-    own summary (MCAP) - rosbags needs topic list and counts."""
-    if file.suffix != ".mcap":
-        raise SessionError(f"{file}: open a .db3 bag through its folder (with metadata.yaml)")
-    from mcap.reader import make_reader
-    with open(file, "rb") as f:
-        r = make_reader(f)
+def _check_topics(path: str | Path, topics: Sequence[str], known: dict[str, str]) -> None:
+    missing = [t for t in topics if t not in known]
+    if missing:
+        listing = ", ".join(f"{t} ({m})" for t, m in sorted(known.items())) or "none"
+        raise SessionError(f"{path}: no topic {', '.join(missing)} (topics: {listing})")
+
+
+def _ros2msg_types(name: str, text: str) -> dict[str, Any]:
+    """Type definitions from an MCAP ``ros2msg`` schema: the message, then its dependencies,
+    each after a line of ``=`` and a ``MSG: pkg/Name`` line."""
+    import re
+
+    from rosbags.typesys import get_types_from_msg
+
+    def full(n: str) -> str:
+        parts = n.split("/")
+        return f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else n
+
+    out: dict[str, Any] = {}
+    for i, part in enumerate(re.split(r"^=+\s*$", text, flags=re.M)):
+        body = part.strip("\n")
+        if i:
+            first, _, body = body.partition("\n")
+            if not first.startswith("MSG: "):
+                continue
+            tname = full(first[5:].strip())
+        else:
+            tname = full(name)
+        out.update(get_types_from_msg(body, tname))
+    return out
+
+
+class _McapFile:
+    """A bare MCAP file opened with the ``mcap`` reader: channels, schemas and counts (from its
+    summary, or from a scan when a killed writer left none)."""
+
+    def __init__(self, path: Path) -> None:
+        from mcap.reader import make_reader
+        self.path = path
+        self._f = open(path, "rb")
         try:
-            summ = r.get_summary()
-        except Exception:
+            self.reader = make_reader(self._f)
             summ = None
-        if summ is not None and summ.statistics is not None:
-            counts = dict(summ.statistics.channel_message_counts)
-            start = summ.statistics.message_start_time
-            end = summ.statistics.message_end_time
-            channels, schemas = summ.channels, summ.schemas
-        else:  # a file without a summary (a writer that was killed): scan it
-            counts, channels, schemas = {}, {}, {}
-            start, end = 2**63 - 1, 0
+            with contextlib.suppress(Exception):
+                summ = self.reader.get_summary()
+            if summ is not None and summ.statistics is not None:
+                self.channels = dict(summ.channels)
+                self.schemas = dict(summ.schemas)
+                self.counts = dict(summ.statistics.channel_message_counts)
+                self.scanned = False
+            else:
+                self._scan()
+        except SessionError:
+            self._f.close()
+            raise
+        except Exception as err:  # the mcap package raises several kinds for bad bytes
+            self._f.close()
+            raise SessionError(f"{path}: not a readable MCAP file: {type(err).__name__}: "
+                               f"{err}") from err
+
+    def _scan(self) -> None:
+        from mcap.reader import make_reader
+        self.channels, self.schemas, self.counts = {}, {}, {}
+        self.scanned = True
+        self._f.seek(0)
+        try:
+            for schema, ch, _msg in make_reader(self._f).iter_messages():
+                self.counts[ch.id] = self.counts.get(ch.id, 0) + 1
+                self.channels[ch.id] = ch
+                if schema is not None:
+                    self.schemas[schema.id] = schema
+        except Exception as err:
+            if not self.counts:
+                raise SessionError(f"{self.path}: not a readable MCAP file (empty or truncated? "
+                                   f"the writer may have been killed): {type(err).__name__}: "
+                                   f"{err}") from err
+            log.warning("%s: MCAP file ends early (%s); using what was read", self.path, err)
+        self._f.seek(0)
+
+    def msgtype(self, ch: Any) -> str:
+        schema = self.schemas.get(ch.schema_id)
+        return schema.name if schema is not None else ""
+
+    def topics(self) -> dict[str, str]:
+        return {ch.topic: self.msgtype(ch) for ch in self.channels.values()}
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _mcap_messages(path: Path, topics: Sequence[str]) -> Iterator[tuple[int, str, Any, str]]:
+    from mcap.reader import make_reader
+    ts = _typestore()
+    mf = _McapFile(path)
+    try:
+        _check_topics(path, topics, mf.topics())
+        for ch in mf.channels.values():
+            schema = mf.schemas.get(ch.schema_id)
+            if ch.topic not in topics:
+                continue
+            if ch.message_encoding != "cdr":
+                raise SessionError(f"{path}: topic {ch.topic} is {ch.message_encoding!r}, not "
+                                   "ROS 2 CDR")
+            if schema is not None and schema.name not in ts.types:
+                if schema.encoding != "ros2msg":
+                    raise SessionError(f"{path}: topic {ch.topic}: unknown type {schema.name} "
+                                       f"with a {schema.encoding!r} schema")
+                try:
+                    ts.register(_ros2msg_types(schema.name, schema.data.decode()))
+                except Exception as err:
+                    raise SessionError(f"{path}: topic {ch.topic}: cannot use the schema of "
+                                       f"{schema.name}: {err}") from err
+        mf._f.seek(0)
+        it = make_reader(mf._f).iter_messages(topics=list(topics), log_time_order=True)
+        while True:
             try:
-                for schema, ch, msg in r.iter_messages():
-                    counts[ch.id] = counts.get(ch.id, 0) + 1
-                    channels[ch.id] = ch
-                    if schema is not None:
-                        schemas[schema.id] = schema
-                    start, end = min(start, msg.log_time), max(end, msg.log_time)
+                schema, ch, msg = next(it)
+            except StopIteration:
+                return
             except Exception as err:
-                if not counts:
-                    raise SessionError(f"{file}: not a readable MCAP file (truncated? the "
-                                       f"writer may have been killed): {err!r}") from err
-                log.warning("%s: MCAP file ends early (%s); using what was read", file, err)
-            start = 0 if start > end else start
-        topics = []
-        for cid, ch in channels.items():
-            schema = schemas.get(ch.schema_id)
-            topics.append({"topic_metadata": {
-                "name": ch.topic, "type": schema.name if schema else "",
-                "serialization_format": ch.message_encoding or "cdr",
-                "offered_qos_profiles": ""}, "message_count": int(counts.get(cid, 0))})
-    meta = {"rosbag2_bagfile_information": {
-        "version": 8, "storage_identifier": "mcap", "relative_file_paths": [file.name],
-        "duration": {"nanoseconds": int(end - start)},
-        "starting_time": {"nanoseconds_since_epoch": int(start)},
-        "message_count": int(sum(counts.values())), "topics_with_message_count": topics,
-        "compression_format": "", "compression_mode": "", "files": [
-            {"path": file.name, "starting_time": {"nanoseconds_since_epoch": int(start)},
-             "duration": {"nanoseconds": int(end - start)},
-             "message_count": int(sum(counts.values()))}],
-        "custom_data": {}, "ros_distro": "humble"}}
-    import yaml
-    (folder / "metadata.yaml").write_text(yaml.safe_dump(meta))
+                if mf.scanned:
+                    return  # the scan already warned that the file ends early
+                raise SessionError(f"{path}: MCAP file unreadable past a point: {err}") from err
+            mtype = mf.msgtype(ch)
+            try:
+                decoded = ts.deserialize_cdr(msg.data, mtype)
+            except Exception as err:
+                raise SessionError(f"{path}: a {mtype} message on {ch.topic} does not decode: "
+                                   f"{err}") from err
+            yield int(msg.log_time), ch.topic, decoded, mtype
+    finally:
+        mf.close()
 
 
 def _msg_stamp(msg: Any) -> int:
@@ -405,6 +477,24 @@ def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic
     topics = [image_topic, odom_topic] + ([label_topic] if label_topic else [])
     if len(set(topics)) != len(topics):
         raise SessionError("image, odometry and label topics must differ")
+    existed = out.exists()
+    try:
+        return _import_into(Path(bag), out, topics, image_topic=image_topic,
+                            label_topic=label_topic, odom_topic=odom_topic, arm_q=arm_q,
+                            camera_mount=camera_mount)
+    except BaseException:
+        # nothing half-written: remove what this import made
+        if existed:
+            for child in out.iterdir():
+                shutil.rmtree(child) if child.is_dir() else child.unlink()
+        else:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _import_into(bag: Path, out: Path, topics: list[str], *, image_topic: str,
+                 odom_topic: str, label_topic: str | None, arm_q: Sequence[float] | None,
+                 camera_mount: dict[str, Any] | None) -> ImportSummary:
     out.mkdir(parents=True, exist_ok=True)
     (out / fmt.FRAMES_DIR).mkdir()
     (out / fmt.MARKER_FILE).write_text(f"importing {bag}\n")
@@ -416,6 +506,7 @@ def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic
         if label_topic else None
     events = JsonlAppender(fs, out / fmt.EVENTS_FILE)
     n_img = n_odo = n_lab = 0
+    rejected: dict[str, int] = {}  # non-finite or absurd poses, per topic
     size: tuple[int, int] | None = None
     t_first = t_last = None
     meta: dict[str, Any] = {
@@ -446,6 +537,9 @@ def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic
             if p is None:
                 raise SessionError(f"{bag}: {mtype} is not a pose message")
             _, x, y, yaw = p
+            if not all(math.isfinite(v) and abs(v) < 1e6 for v in (x, y, yaw)):
+                rejected[topic] = rejected.get(topic, 0) + 1
+                continue
             if gt is not None and topic == label_topic:
                 gt.write([stamp, BAG_CLOCK, f"{x:.9g}", f"{y:.9g}", f"{yaw:.9g}"])
                 n_lab += 1
@@ -463,8 +557,12 @@ def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic
                 a.close()
     if n_img == 0:
         raise SessionError(f"{bag}: no images on {image_topic}")
+    for topic, n in rejected.items():
+        log.warning("%s: %d poses on %s were not finite or absurd (|v| >= 1e6); skipped",
+                    bag, n, topic)
     meta.update(state="finished", counts={"frames": n_img, "base_samples": n_odo,
-                                          "ground_truth_samples": n_lab},
+                                          "ground_truth_samples": n_lab,
+                                          "rejected_poses": rejected},
                 camera={"mode": "bag", "eye": "left", "width": size[0] if size else None,
                         "height": size[1] if size else None},
                 start={"host_mono_ns": t_first, "clock": BAG_CLOCK},
@@ -478,10 +576,17 @@ def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic
 
 def list_topics(path: str | Path) -> list[tuple[str, str, int]]:
     """``(topic, msgtype, message count)`` of every topic in a bag."""
-    from rosbags.highlevel import AnyReader
-    with _readable(path) as p:
+    p = _bag_path(path)
+    if p.is_file() and p.suffix == ".mcap":
+        mf = _McapFile(p)
         try:
-            with AnyReader([p], default_typestore=_typestore()) as r:
-                return sorted((c.topic, c.msgtype, int(c.msgcount)) for c in r.connections)
-        except Exception as err:
-            raise SessionError(f"{path}: cannot read bag: {err}") from err
+            return sorted((ch.topic, mf.msgtype(ch), int(mf.counts.get(cid, 0)))
+                          for cid, ch in mf.channels.items())
+        finally:
+            mf.close()
+    from rosbags.highlevel import AnyReader
+    try:
+        with AnyReader([p], default_typestore=_typestore()) as r:
+            return sorted((c.topic, c.msgtype, int(c.msgcount)) for c in r.connections)
+    except Exception as err:
+        raise SessionError(f"{path}: cannot read bag: {err}") from err
