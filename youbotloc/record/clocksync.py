@@ -74,6 +74,8 @@ class ClockLink:
         self._last_offset_ns: int | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        #: the kiss-o'-death code that stopped the measurements, or None
+        self.kiss_of_death: str | None = None
         self._thread: threading.Thread | None = None
         self._sink: Any = None
         self._event: Callable[..., None] = lambda kind, msg, **kw: None
@@ -116,8 +118,20 @@ class ClockLink:
             return -1 if self._model is None else self._model.to_local(t_remote_ns)
 
     def measure_once(self) -> None:
+        if self.kiss_of_death is not None:
+            return
+        from youbotloc.timesync.errors import KissOfDeathError
         try:
             m = self.client.burst(self.burst)
+        except KissOfDeathError as err:
+            # RFC 5905 7.4: a kiss-o'-death means stop sending to this server (RATE: slow
+            # down; DENY/RSTR: go away). Keep the offsets measured so far and stop polling.
+            self.kiss_of_death = err.code
+            self._stop.set()
+            log.warning("clock measurement stopped: %s", err)
+            self._event("timesync", f"clock measurement stopped: {err}; the session keeps the "
+                        f"{len(self.measurements)} measurements taken before it")
+            return
         except YoubotlocError as err:
             self.failures += 1
             if self.failures in (1, 5) or self.failures % 50 == 0:
