@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -91,16 +90,11 @@ def test_fit_session_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_serve_answers(tmp_path: Path) -> None:
-    port = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "youbotloc", "timesync", "serve", "--port",
-                             str(port), "--duration", "5"], stderr=subprocess.PIPE, text=True)
+    proc = _serve()
     try:
-        deadline = time.monotonic() + 10
-        rc = 2
-        while time.monotonic() < deadline and rc != 0:
-            rc = main(["timesync", "check", f"127.0.0.1:{port}", "--count", "1", "--timeout",
-                       "0.2"])
-        assert rc == 0
+        port = _wait_serving(proc)  # the port it bound (0 asked: no reuse race)
+        assert main(["timesync", "check", f"127.0.0.1:{port}", "--count", "1", "--timeout",
+                     "2"]) == 0
     finally:
         proc.kill()
         proc.wait(5)
@@ -141,18 +135,21 @@ def test_check_simulated_youbot_pc(capsys: pytest.CaptureFixture[str]) -> None:
     assert abs(r["offset_ns"] / 1e9 - cfg.sim.remote_clock_offset_s) < 1e-3
 
 
-def _serve(port: int, **popen: object) -> subprocess.Popen[str]:
+def _serve(**popen: object) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", "youbotloc", "timesync", "serve", "--port",
-                             str(port), "--duration", "30"], stderr=subprocess.PIPE, text=True,
+                             "0", "--duration", "30"], stderr=subprocess.PIPE, text=True,
                             **popen)  # type: ignore[call-overload]
 
 
-def _wait_serving(proc: subprocess.Popen[str]) -> None:
+def _wait_serving(proc: subprocess.Popen[str]) -> int:
+    """The port from the server's 'serving NTP on HOST:PORT' line."""
+    import re
     assert proc.stderr is not None
     for _ in range(5):  # a log line may come first
         line = proc.stderr.readline()
-        if "serving NTP" in line:
-            return
+        m = re.search(r"serving NTP on [\d.]+:(\d+)", line)
+        if m:
+            return int(m.group(1))
     raise AssertionError(f"no 'serving NTP' line; last: {line!r}")
 
 
@@ -161,7 +158,7 @@ def test_serve_stops_on_signals_with_its_summary(sig: str) -> None:
     import signal
     # SIGINT inherited as ignored (nohup, some service managers) must still stop it
     pre = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sig == "SIGINT" else None
-    proc = _serve(free_udp_port(), preexec_fn=pre)
+    proc = _serve(preexec_fn=pre)
     try:
         _wait_serving(proc)
         proc.send_signal(getattr(signal, sig))
