@@ -25,6 +25,9 @@ HOST_REALTIME = "host_realtime"
 REMOTE = "remote"
 
 NS_PER_S = 1_000_000_000
+#: 2026-01-01T00:00:00Z in Unix nanoseconds: where the simulated world's virtual host clock
+#: starts, so that it doubles as a realtime (Unix) clock.
+SIM_EPOCH_NS = 1_767_225_600 * NS_PER_S
 
 
 def s_to_ns(seconds: float) -> int:

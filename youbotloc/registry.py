@@ -76,6 +76,16 @@ class DeviceContext:
         self._shared: dict[str, Any] = {}
         self._lock = threading.Lock()
 
+    @classmethod
+    def for_config(cls, cfg: Config, clock: Clock | None = None) -> DeviceContext:
+        """The context for ``cfg``: a virtual clock when every device is simulated and the
+        simulation does not run in real time (:func:`uses_virtual_time`), else the host
+        monotonic clock (or ``clock`` when given)."""
+        if clock is None and uses_virtual_time(cfg):
+            from youbotloc.clock import SIM_EPOCH_NS, VirtualClock
+            clock = VirtualClock(SIM_EPOCH_NS)
+        return cls(cfg, clock)
+
     def shared(self, key: str, factory: Callable[[], T]) -> T:
         """The object stored under ``key``, made by ``factory`` on first use."""
         with self._lock:
@@ -87,6 +97,12 @@ class DeviceContext:
         """The shared object under ``key`` or ``None``."""
         with self._lock:
             return self._shared.get(key)
+
+
+def uses_virtual_time(cfg: Config) -> bool:
+    """True when base, arm and camera are all ``sim`` and ``sim.realtime`` is false."""
+    return (not cfg.sim.realtime
+            and all(s.plugin == "sim" for s in (cfg.base, cfg.arm, cfg.camera)))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -186,9 +186,9 @@ def test_no_action_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_against_the_simulated_arm_out_of_the_box(capsys: pytest.CaptureFixture[str],
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    from youbotloc.cli import common
+    from youbotloc.registry import uses_virtual_time
     monkeypatch.undo()  # the real context: a virtual clock for the all-sim default set-up
-    assert common.uses_virtual_time(load_config(None))
+    assert uses_virtual_time(load_config(None))
     assert main(["arm-pose", "go", "candle", "--yes"]) == 0
     out = capsys.readouterr().out
     assert "reached 'candle'" in out

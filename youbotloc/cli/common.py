@@ -25,16 +25,5 @@ def context_from_args(args: argparse.Namespace, clock: Clock | None = None) -> D
 
 
 def make_context(cfg: Config, clock: Clock | None = None) -> DeviceContext:
-    """Context for ``cfg``: a virtual clock when every device is simulated and the simulation
-    does not run in real time, else the host monotonic clock."""
-    if clock is None and uses_virtual_time(cfg):
-        from youbotloc.clock import VirtualClock
-        from youbotloc.sim.world import SIM_EPOCH_NS
-        clock = VirtualClock(SIM_EPOCH_NS)
-    return DeviceContext(cfg, clock)
-
-
-def uses_virtual_time(cfg: Config) -> bool:
-    """True when base, arm and camera are all ``sim`` and ``sim.realtime`` is false."""
-    return (not cfg.sim.realtime
-            and all(s.plugin == "sim" for s in (cfg.base, cfg.arm, cfg.camera)))
+    """The CLI's context for ``cfg``: :meth:`DeviceContext.for_config`."""
+    return DeviceContext.for_config(cfg, clock)

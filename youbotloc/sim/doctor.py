@@ -24,7 +24,7 @@ def doctor_checks(cfg: Config) -> list[Check]:
     from youbotloc.sim.world import SIM_EPOCH_NS, get_world
 
     out: list[Check] = []
-    virtual = len(sims) == 3 and not cfg.sim.realtime  # as the CLI's make_context decides
+    virtual = len(sims) == 3 and not cfg.sim.realtime  # as DeviceContext.for_config decides
     clock: Clock = VirtualClock(SIM_EPOCH_NS) if virtual else MonotonicClock()
     try:
         ctx = registry.DeviceContext(cfg, clock)

@@ -30,7 +30,7 @@ import numpy as np
 
 from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_from_config
 from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
-from youbotloc.clock import NS_PER_S, Clock, DriftingClock, s_to_ns
+from youbotloc.clock import NS_PER_S, SIM_EPOCH_NS, Clock, DriftingClock, s_to_ns
 from youbotloc.config import Config
 from youbotloc.config.arm import MountConfig
 from youbotloc.config.sim import SimConfig
@@ -47,9 +47,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: 2026-01-01T00:00:00Z in Unix nanoseconds: where the virtual host clock starts, so that it
-#: doubles as a realtime (Unix) clock.
-SIM_EPOCH_NS = 1_767_225_600 * NS_PER_S
+__all__ = ["SIM_EPOCH_NS", "SimWorld", "get_world"]
+
 
 #: base grid step
 STEP_NS = 20_000_000
