@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from youbotloc.config.sim import SimConfig
-from youbotloc.sim.route import _progress, loop, make_route, shuttle, wrap_angle
+from youbotloc.geometry import wrap_angle
+from youbotloc.sim.route import _progress, loop, make_route, shuttle
 
 
 def _sample(route, t_end: float, dt: float = 0.25):

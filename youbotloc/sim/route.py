@@ -16,15 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from youbotloc.config.sim import SimConfig
+from youbotloc.geometry import wrap_angle
 from youbotloc.types import Pose2D
 
 RAMP_S = 1.0
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in ``(-pi, pi]``."""
-    w = math.remainder(a, 2.0 * math.pi)
-    return math.pi if w == -math.pi else w
 
 
 def _progress(t: float, duration: float, ramp: float) -> tuple[float, float]:

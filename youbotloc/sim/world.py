@@ -37,7 +37,8 @@ from youbotloc.config.sim import SimConfig
 from youbotloc.drivers import mecanum
 from youbotloc.drivers.mecanum import BaseGeometry
 from youbotloc.errors import ConfigError
-from youbotloc.sim.route import Route, make_route, wrap_angle
+from youbotloc.geometry import wrap_angle
+from youbotloc.sim.route import Route, make_route
 from youbotloc.sim.scene import Scene, build_scene
 from youbotloc.types import Pose2D
 
