@@ -56,7 +56,7 @@ recorder:
   jpeg_quality: 90
 
 runtime:
-  model: /etc/youbotloc/model.onnx
+  model: /var/lib/youbotloc/models/model.pt   # where deploy/install.sh --model puts it
   backend: auto                 # onnxruntime with TensorRT/CUDA when present, else torch
   fusion:
     enabled: true

@@ -14,7 +14,8 @@ import pytest
 
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
-from youbotloc.infer.backends import Backend, ModelFacts, RuntimeModel
+from youbotloc.infer.backends import Backend, RuntimeModel
+from youbotloc.model.io import ModelMeta
 from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
 
 W, H = 64, 36  # camera frames
@@ -104,18 +105,18 @@ class ValueBackend(Backend):
 
 def value_facts(arm_pose: tuple[float, ...] | None = None, camera: dict[str, Any] | None = None,
                 label_frame: str = "base", camera_in_base: tuple[float, ...] | None = None
-                ) -> ModelFacts:
-    """Facts of the value model; its outputs are base poses unless ``label_frame="camera"``."""
-    raw = {"input_width": IW, "input_height": IH, "mean": (0.0, 0.0, 0.0),
-           "std": (1.0, 1.0, 1.0), "yaw_encoding": "degrees"}
-    return ModelFacts(IW, IH, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), "degrees",
-                      camera if camera is not None else {"mode": "sim", "eye": "left",
-                                                         "width": W, "height": H},
-                      arm_pose, raw, label_frame, camera_in_base)
+                ) -> ModelMeta:
+    """Metadata of the value model; its outputs are base poses unless ``label_frame="camera"``."""
+    return ModelMeta(architecture="value", input_width=IW, input_height=IH,
+                     mean=(0.0, 0.0, 0.0), std=(1.0, 1.0, 1.0), yaw_encoding="degrees",
+                     camera=camera if camera is not None else {"mode": "sim", "eye": "left",
+                                                               "width": W, "height": H},
+                     arm_viewing_pose=arm_pose, label_frame=label_frame,
+                     camera_in_base=camera_in_base)
 
 
 def value_model(delay_s: float = 0.0, **kw: Any) -> RuntimeModel:
-    return RuntimeModel(ValueBackend(delay_s), value_facts(**kw))
+    return RuntimeModel(ValueBackend(delay_s), value_facts(**kw), sha256="ab" * 32)
 
 
 class LineBase(BaseDriver):

@@ -22,7 +22,6 @@ PROVIDERS = [
     "youbotloc.timesync.doctor:doctor_checks",
     "youbotloc.record.doctor:doctor_checks",
     "youbotloc.arm_pose.doctor:doctor_checks",
-    "youbotloc.model.doctor:doctor_checks",
     "youbotloc.infer.doctor:doctor_checks",
 ]
 

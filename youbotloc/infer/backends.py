@@ -2,98 +2,53 @@
 (TensorRT or CUDA provider when present, else CPU), plus the fast frame preprocessor.
 
 A backend takes one preprocessed image ``(1, 3, H, W) float32`` and returns the raw network
-output ``(1, k)``; :class:`RuntimeModel` adds the model's facts (:class:`ModelFacts`, read
-from the model file's metadata), preprocessing and decoding to ``(x_m, y_m, yaw_rad)``.
+output ``(1, k)``; :class:`RuntimeModel` adds the model's metadata
+(:class:`~youbotloc.model.io.ModelMeta`, the one metadata type, checked when it is read),
+preprocessing and decoding (:func:`~youbotloc.model.preprocess.decode_output`, the decoder
+training and evaluation use) to ``(x_m, y_m, yaw_rad)``.
 
-The model file format belongs to :mod:`youbotloc.model` (``io.load_model``, ``io.read_meta``,
-``preprocess.preprocess``, ``preprocess.decode_output``, ``export.export_onnx``; the ONNX file
-carries the metadata as JSON under ``metadata_props["youbotloc_meta"]``). Heavy libraries are
-imported only when a backend is made.
+:func:`open_model` is the one way a model file is opened, checked and run: ``youbotloc run``
+and ``youbotloc doctor`` both call it, so they cannot disagree about a file. A model is known
+by the SHA-256 of its file (:attr:`RuntimeModel.sha256`): the ONNX export of a torch file is
+found and reused by that hash, never by its name or mtime. Heavy libraries are imported only
+when a backend is made.
 """
 
 from __future__ import annotations
 
 import abc
-import dataclasses
-import importlib
-import json
 import logging
 import math
 import os
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from youbotloc.errors import ModelError, PluginError
+from youbotloc.model.io import ModelMeta, file_sha256, load_model, read_onnx
+from youbotloc.model.preprocess import decode_output, preprocess
 
 log = logging.getLogger(__name__)
 
-ONNX_META_KEY = "youbotloc_meta"
+#: decoded positions further than this from the map origin (m) are refused as absurd: the
+#: youBot works in rooms, and a network that says 1 km has failed on this frame
+MAX_POSITION_M = 1000.0
 
 
-def _get(meta: Any, name: str, default: Any = None) -> Any:
-    if isinstance(meta, dict):
-        return meta.get(name, default)
-    return getattr(meta, name, default)
+class OutputRejected(ModelError):  # noqa: N818 - a rejection, not a failure of the run
+    """The network's output for one frame is not a pose: it is dropped and counted.
 
-
-@dataclass(frozen=True)
-class ModelFacts:
-    """What the runtime needs to know about a model, whatever file it came from.
-
-    ``raw`` is the model package's own metadata object (``ModelMeta``) or, when that package
-    cannot rebuild one, the plain dict; it is what ``decode_output`` and ``preprocess`` get.
+    Attributes:
+        reason: ``non_finite`` (NaN or inf) or ``absurd_position`` (beyond
+            :data:`MAX_POSITION_M`).
     """
 
-    input_width: int
-    input_height: int
-    mean: tuple[float, float, float]
-    std: tuple[float, float, float]
-    yaw_encoding: str
-    camera: dict[str, Any]
-    arm_viewing_pose: tuple[float, ...] | None
-    raw: Any
-    label_frame: str = "camera"
-    camera_in_base: tuple[float, ...] | None = None
-
-    @classmethod
-    def from_meta(cls, meta: Any) -> ModelFacts:
-        try:
-            w, h = int(_get(meta, "input_width")), int(_get(meta, "input_height"))
-        except (TypeError, ValueError) as err:
-            raise ModelError(f"model metadata has no input size: {err}") from err
-        mean = tuple(float(v) for v in (_get(meta, "mean") or (0.0, 0.0, 0.0)))
-        std = tuple(float(v) for v in (_get(meta, "std") or (1.0, 1.0, 1.0)))
-        if len(mean) != 3 or len(std) != 3 or any(s <= 0 for s in std):
-            raise ModelError(f"model metadata: bad mean/std {mean}/{std}")
-        cam = _get(meta, "camera") or {}
-        if dataclasses.is_dataclass(cam) and not isinstance(cam, type):
-            cam = dataclasses.asdict(cam)
-        elif not isinstance(cam, dict):
-            cam = {k: getattr(cam, k) for k in ("mode", "eye", "width", "height")
-                   if hasattr(cam, k)}
-        pose = _get(meta, "arm_viewing_pose")
-        t_bc = _get(meta, "camera_in_base")
-        return cls(w, h, mean, std, str(_get(meta, "yaw_encoding", "degrees")), dict(cam),
-                   tuple(float(v) for v in pose) if pose is not None else None, meta,
-                   str(_get(meta, "label_frame", "camera") or "camera"),
-                   tuple(float(v) for v in t_bc) if t_bc is not None else None)
-
-    def check_frame(self, width: int, height: int) -> None:
-        """Refuse frames the model was not trained on (size of the camera image)."""
-        cw, ch = self.camera.get("width"), self.camera.get("height")
-        if cw and ch and (int(cw), int(ch)) != (width, height):
-            raise ModelError(
-                f"the model was trained on {cw}x{ch} {self.camera.get('eye', '')} frames "
-                f"(camera mode {self.camera.get('mode', '?')}) but the camera gives "
-                f"{width}x{height}: configure the camera like the recording, or retrain")
-        model_ar = self.input_width / self.input_height
-        if not cw and abs(width / height - model_ar) / model_ar > 0.15:
-            raise ModelError(f"camera frames {width}x{height} do not fit the model input "
-                             f"{self.input_width}x{self.input_height} (aspect ratio)")
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"model output rejected ({reason}): {detail}")
+        self.reason = reason
 
 
 class FastPreprocessor:
@@ -105,17 +60,15 @@ class FastPreprocessor:
     it against the model package's reference on the first frame (:meth:`matches`).
     """
 
-    def __init__(self, facts: ModelFacts) -> None:
+    def __init__(self, meta: ModelMeta) -> None:
         import cv2
         self._cv2 = cv2
-        self.size = (facts.input_width, facts.input_height)
-        mean = np.asarray(facts.mean, np.float32)
-        std = np.asarray(facts.std, np.float32)
-        # mean/std given on the 0..255 scale or the 0..1 scale
-        unit = 1.0 if float(mean.max()) > 1.5 else 255.0
-        self._scale = (1.0 / (unit * std)).astype(np.float32)
+        self.size = (meta.input_width, meta.input_height)
+        mean = np.asarray(meta.mean, np.float32)  # on the 0..1 scale, like the reference
+        std = np.asarray(meta.std, np.float32)
+        self._scale = (1.0 / (255.0 * std)).astype(np.float32)
         self._bias = (-mean / std).astype(np.float32)
-        self._small = np.empty((facts.input_height, facts.input_width, 3), np.uint8)
+        self._small = np.empty((meta.input_height, meta.input_width, 3), np.uint8)
 
     def new_buffer(self) -> np.ndarray:
         return np.empty((1, 3, self.size[1], self.size[0]), np.float32)
@@ -142,19 +95,6 @@ class FastPreprocessor:
         if ref.shape != mine.shape:
             return False
         return float(np.max(np.abs(ref - mine))) <= tol
-
-
-def fallback_decode(out: np.ndarray, yaw_encoding: str) -> np.ndarray:
-    """Decode ``(N, k)`` outputs when the model package is missing: x, y in centimetres
-    (the thesis's units), yaw in degrees or as (cos, sin)."""
-    out = np.asarray(out, np.float64)
-    xy = out[:, :2] / 100.0
-    if yaw_encoding == "cos_sin":
-        yaw = np.arctan2(out[:, 3], out[:, 2])
-    else:
-        yaw = np.deg2rad(out[:, 2])
-    yaw = np.arctan2(np.sin(yaw), np.cos(yaw))
-    return np.column_stack([xy, yaw])
 
 
 class Backend(abc.ABC):
@@ -283,99 +223,115 @@ class OnnxBackend(Backend):
         return np.asarray(self.session.run(self._out, {self._in: x})[0], np.float32)
 
 
-def read_onnx_meta(path: Path) -> dict[str, Any]:
-    """The youbotloc metadata stored in an ONNX file."""
-    import onnx
-    try:
-        m = onnx.load(str(path), load_external_data=False)
-    except Exception as err:  # protobuf errors
-        raise ModelError(f"{path}: not an ONNX model: {err}") from err
-    for prop in m.metadata_props:
-        if prop.key == ONNX_META_KEY:
-            try:
-                data = json.loads(prop.value)
-            except ValueError as err:
-                raise ModelError(f"{path}: bad {ONNX_META_KEY} metadata: {err}") from err
-            if not isinstance(data, dict):
-                raise ModelError(f"{path}: bad {ONNX_META_KEY} metadata")
-            return data
-    raise ModelError(f"{path}: no {ONNX_META_KEY} metadata: export it with 'youbotloc export'")
+def _short(sha: str) -> str:
+    return sha[:12] if sha else "-"
 
 
-def _model_pkg(name: str) -> Any:
+def check_network(backend: Backend, meta: ModelMeta, where: Path | str,
+                  input_shape: list[Any] | None = None) -> None:
+    """The network takes the input its metadata names and gives the outputs it names.
+
+    Runs one zero image through ``backend``: a static input size other than the metadata's,
+    a network that fails on that size, or an output other than ``(1, meta.outputs)`` is a
+    :class:`ModelError`.
+    """
+    w, h = meta.input_size
+    if input_shape is not None and len(input_shape) == 4 and \
+            all(isinstance(s, int) for s in input_shape[2:]) and \
+            (input_shape[3], input_shape[2]) != (w, h):
+        raise ModelError(f"{where}: network input {input_shape[3]}x{input_shape[2]} does not "
+                         f"match its metadata {w}x{h}")
     try:
-        return importlib.import_module(f"youbotloc.model.{name}")
-    except ModuleNotFoundError as err:
-        if err.name and err.name.startswith("youbotloc.model"):
-            return None
+        out = np.asarray(backend.infer(np.zeros((1, 3, h, w), np.float32)))
+    except ModelError:
         raise
-
-
-def _meta_from_dict(data: dict[str, Any]) -> Any:
-    io = _model_pkg("io")
-    cls = getattr(io, "ModelMeta", None) if io is not None else None
-    for make in (getattr(cls, "from_dict", None), cls):
-        if make is None:
-            continue
-        try:
-            return make(data) if make is not cls else cls(**data)
-        except Exception:  # try the next way to rebuild it
-            continue
-    return data
+    except Exception as err:  # torch / onnxruntime raise their own untyped errors
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ModelError(f"{where}: the network does not run on the {w}x{h} input its "
+                         f"metadata names: {first}") from err
+    if out.shape != (1, meta.outputs):
+        raise ModelError(f"{where}: network output has shape {out.shape}, its metadata "
+                         f"(yaw encoding {meta.yaw_encoding!r}) needs (1, {meta.outputs})")
 
 
 class RuntimeModel:
-    """A loaded model ready for frames: backend + facts + preprocessing + decoding."""
+    """A loaded model ready for frames: backend + metadata + preprocessing + decoding.
 
-    def __init__(self, backend: Backend, facts: ModelFacts, path: Path | None = None) -> None:
+    Attributes:
+        meta: the model's metadata.
+        path: the model file the caller named.
+        sha256: SHA-256 (hex) of that file: the model's identity (logged, in STATUS and in the
+            run summary); ``short_hash`` is its first 12 digits.
+        run_path: the file the backend runs (the ONNX export of a torch file, or ``path``).
+        rejected: network outputs refused so far, by :attr:`OutputRejected.reason`.
+    """
+
+    def __init__(self, backend: Backend, meta: ModelMeta, path: Path | None = None, *,
+                 sha256: str = "", run_path: Path | None = None) -> None:
         self.backend = backend
-        self.facts = facts
+        self.meta = meta
         self.path = path
-        self.preprocessor = FastPreprocessor(facts)
-        pre = _model_pkg("preprocess")
-        self._ref_pre = getattr(pre, "preprocess", None) if pre is not None else None
-        self._ref_decode = getattr(pre, "decode_output", None) if pre is not None else None
+        self.sha256 = sha256
+        self.run_path = run_path if run_path is not None else path
+        self.rejected: Counter[str] = Counter()
+        self.preprocessor = FastPreprocessor(meta)
         self._use_fast = True
         self._checked = False
+
+    @property
+    def facts(self) -> ModelMeta:
+        """The metadata under its old name (the runtime's callers still use it)."""
+        return self.meta
+
+    @property
+    def short_hash(self) -> str:
+        """The first 12 hex digits of :attr:`sha256` (``-`` when not known)."""
+        return _short(self.sha256)
+
+    def describe(self) -> str:
+        return f"{self.path} sha256 {self.short_hash} ({self.backend.describe()})"
 
     def check_preprocessing(self, image: np.ndarray) -> bool:
         """Compare the fast path with the model package's reference once; fall back to the
         reference if they differ. Returns True when the fast path is used."""
         if not self._checked:
             self._checked = True
-            ref = self._ref_pre
-            if ref is not None:
-                raw = self.facts.raw
-                try:
-                    ok = self.preprocessor.matches(lambda im: ref(im, raw), image)
-                except Exception as err:  # reference needs a real ModelMeta
-                    log.debug("reference preprocess unusable here: %s", err)
-                    ok = True
-                if not ok:
-                    log.warning("fast preprocessing differs from the model's reference: "
-                                "using the (slower) reference")
-                    self._use_fast = False
+            if not self.preprocessor.matches(lambda im: preprocess(im, self.meta), image):
+                log.warning("fast preprocessing differs from the model's reference: "
+                            "using the (slower) reference")
+                self._use_fast = False
         return self._use_fast
 
     def preprocess(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         if self._use_fast:
             return self.preprocessor(image, out)
-        assert self._ref_pre is not None
-        x = np.asarray(self._ref_pre(image, self.facts.raw), np.float32)[None]
+        x = preprocess(image, self.meta)[None]
         if out is not None:
             out[...] = x
             return out
         return x
 
     def decode(self, out: np.ndarray) -> tuple[float, float, float]:
-        if self._ref_decode is not None and not isinstance(self.facts.raw, dict):
-            res = np.asarray(self._ref_decode(out, self.facts.raw))
-        else:
-            res = fallback_decode(out, self.facts.yaw_encoding)
-        x, y, yaw = (float(v) for v in res[0, :3])
+        """The network output for one frame as ``(x_m, y_m, yaw_rad)``.
+
+        Raises:
+            OutputRejected: the output is not a usable pose (counted in :attr:`rejected`):
+                skip the frame and count ``err.reason``.
+        """
+        raw = np.asarray(out)
+        if not np.isfinite(raw).all():
+            self._reject("non_finite", f"network output {raw.ravel().tolist()}")
+        x, y, yaw = (float(v) for v in decode_output(raw, self.meta)[0, :3])
         if not all(math.isfinite(v) for v in (x, y, yaw)):
-            raise ModelError("the model produced a non-finite pose")
+            self._reject("non_finite", f"x {x}, y {y}, yaw {yaw}")
+        if max(abs(x), abs(y)) > MAX_POSITION_M:
+            self._reject("absurd_position", f"({x:.3g}, {y:.3g}) m is beyond "
+                                            f"{MAX_POSITION_M:g} m")
         return x, y, yaw
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        raise OutputRejected(reason, detail)
 
     def predict(self, image: np.ndarray) -> tuple[float, float, float]:
         """One frame end to end (no buffers kept): for tests and one-off use."""
@@ -386,36 +342,60 @@ class RuntimeModel:
 
 
 def cache_dir() -> Path:
-    """Where exported ONNX files and TensorRT engines go when not beside the model:
-    ``$XDG_CACHE_HOME/youbotloc`` (the service sets it to ``/var/cache/youbotloc``)."""
+    """Where exported ONNX files and TensorRT engines go: ``$XDG_CACHE_HOME/youbotloc``
+    (the service sets it to ``/var/cache/youbotloc``), else ``~/.cache/youbotloc``."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "youbotloc"
 
 
-def _writable_dir(d: Path) -> bool:
-    return d.is_dir() and os.access(d, os.W_OK)
+def onnx_cache_path(sha256: str) -> Path:
+    """Where the ONNX export of the torch model file with this SHA-256 is cached."""
+    return cache_dir() / "onnx" / f"{sha256}.onnx"
 
 
-def _onnx_sibling(model_path: Path) -> Path | None:
-    """An up-to-date ``.onnx`` beside a torch model file, exported on demand."""
-    onnx_path = model_path.with_suffix(".onnx")
-    if onnx_path.exists() and onnx_path.stat().st_mtime >= model_path.stat().st_mtime:
-        return onnx_path
-    export = _model_pkg("export")
-    fn = getattr(export, "export_onnx", None) if export is not None else None
-    if fn is None:
+def _exported_from(onnx_path: Path, sha256: str) -> bool:
+    """True when ``onnx_path`` is a youbotloc export of the model file with ``sha256``."""
+    try:
+        return read_onnx(onnx_path).source_sha256 == sha256
+    except ModelError as err:
+        log.info("%s: not used: %s", onnx_path, err)
+        return False
+
+
+def _onnx_for(model_path: Path, sha256: str) -> Path | None:
+    """The ONNX export of this torch file's content: a ``.onnx`` beside it that records the
+    same source hash, else the cached export (made now when missing). None when it cannot
+    be exported (the caller falls back to torch)."""
+    from youbotloc.model.export import export_onnx
+    sibling = model_path.with_suffix(".onnx")
+    if sibling.is_file():
+        if _exported_from(sibling, sha256):
+            return sibling
+        log.info("%s was not exported from this %s (sha256 %s): not used", sibling,
+                 model_path.name, _short(sha256))
+    target = onnx_cache_path(sha256)
+    if target.is_file() and _exported_from(target, sha256):
+        return target
+    try:
+        export_onnx(model_path, target, overwrite=True, expect_sha256=sha256)
+    except (ModelError, OSError) as err:
+        log.warning("cannot export %s to ONNX (%s): using torch", model_path, err)
         return None
-    for target in (onnx_path, cache_dir() / onnx_path.name):
-        try:
-            if target.exists() and target.stat().st_mtime >= model_path.stat().st_mtime:
-                return target
-            target.parent.mkdir(parents=True, exist_ok=True)
-            fn(model_path, target, overwrite=True)  # missing or older than the model
-            log.info("exported %s for onnxruntime", target)
-            return target
-        except Exception as err:  # try the next place, then fall back to torch
-            log.debug("export to %s failed: %s", target, err)
-    return None
+    log.info("exported %s (sha256 %s) to %s for onnxruntime", model_path, _short(sha256),
+             target)
+    return target
+
+
+def _trt_cache(onnx_sha256: str) -> Path | None:
+    """A TensorRT engine folder for exactly these ONNX bytes (onnxruntime names engines by
+    the graph, not the weights, so a shared folder would serve another model's engine)."""
+    d = cache_dir() / "tensorrt" / onnx_sha256[:16]
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        log.info("no TensorRT engine cache (%s)", err)
+        return None
+    return d
 
 
 def _ort_available() -> bool:
@@ -425,46 +405,53 @@ def _ort_available() -> bool:
 
 def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
                fp16: bool = True, threads: int = 0) -> RuntimeModel:
-    """Load a model file for the runtime.
+    """Open, check and load a model file for the runtime (and for ``doctor``).
+
+    The metadata is checked (:meth:`ModelMeta.from_dict`), ONNX external data must lie beside
+    the file, and one zero image is run to check the input size and the output shape
+    (:func:`check_network`).
 
     Args:
         path: a torch model file (``youbotloc train`` output) or an exported ``.onnx``.
         backend: ``torch``, ``onnxruntime`` or ``auto`` (onnxruntime when available: an
-            ONNX file is used as is, a torch file is exported beside itself once).
+            ONNX file is used as is; a torch file runs from its ONNX export, found by the
+            file's SHA-256 beside it or in :func:`cache_dir`, exported there once).
         device: ``cpu``, ``cuda`` or ``auto``.
         fp16: half precision on the GPU.
         threads: intra-op threads (0: the library default).
+
+    Raises:
+        ModelError: the file is missing, unreadable, foreign, newer, inconsistent or broken.
     """
     p = Path(path)
-    if not p.exists():
+    if not p.is_file():
         raise ModelError(f"{p}: model file not found (train one with 'youbotloc train' "
                          "or set runtime.model)")
     is_onnx = p.suffix.lower() == ".onnx"
     if backend == "torch" and is_onnx:
         raise ModelError(f"{p}: an ONNX file needs --backend onnxruntime (or auto)")
-    onnx_path: Path | None = p if is_onnx else None
-    if not is_onnx and backend in ("auto", "onnxruntime") and _ort_available():
-        onnx_path = _onnx_sibling(p)
-        if onnx_path is None and backend == "onnxruntime":
-            raise ModelError(f"{p}: cannot export to ONNX for onnxruntime "
-                             "(run 'youbotloc export' or use --backend torch)")
     if backend == "onnxruntime" and not _ort_available():
         raise PluginError("backend onnxruntime: onnxruntime is not installed "
                           "(install it with: pip install 'youbotloc[onnx]')")
+    sha = file_sha256(p)
+    onnx_path: Path | None = p if is_onnx else None
+    if not is_onnx and backend in ("auto", "onnxruntime") and _ort_available():
+        onnx_path = _onnx_for(p, sha)
+        if onnx_path is None and backend == "onnxruntime":
+            raise ModelError(f"{p}: cannot export to ONNX for onnxruntime "
+                             "(run 'youbotloc export' or use --backend torch)")
+    model: RuntimeModel
     if onnx_path is not None:
-        meta_dict = read_onnx_meta(onnx_path)
-        facts = ModelFacts.from_meta(_meta_from_dict(meta_dict))
-        trt_cache = onnx_path.parent if _writable_dir(onnx_path.parent) else cache_dir()
-        ob = OnnxBackend(onnx_path, device, fp16, threads, cache_dir=trt_cache)
-        shape = ob.input_shape()
-        if len(shape) == 4 and all(isinstance(s, int) for s in shape[2:]) and \
-                (shape[3], shape[2]) != (facts.input_width, facts.input_height):
-            raise ModelError(f"{onnx_path}: network input {shape[3]}x{shape[2]} does not match "
-                             f"its metadata {facts.input_width}x{facts.input_height}")
-        return RuntimeModel(ob, facts, p)
-    io = _model_pkg("io")
-    if io is None or not hasattr(io, "load_model"):
-        raise ModelError("the torch backend needs youbotloc.model.io, which is missing")
-    loaded = io.load_model(p)
-    facts = ModelFacts.from_meta(loaded.meta)
-    return RuntimeModel(TorchBackend(loaded.module, device, fp16, threads), facts, p)
+        info = read_onnx(onnx_path)
+        run_sha = sha if onnx_path == p else file_sha256(onnx_path)
+        ob = OnnxBackend(onnx_path, device, fp16, threads, cache_dir=_trt_cache(run_sha))
+        check_network(ob, info.meta, onnx_path, ob.input_shape())
+        model = RuntimeModel(ob, info.meta, p, sha256=sha, run_path=onnx_path)
+    else:
+        loaded = load_model(p)
+        tb = TorchBackend(loaded.module, device, fp16, threads)
+        check_network(tb, loaded.meta, p)
+        model = RuntimeModel(tb, loaded.meta, p, sha256=sha)
+    log.info("model %s sha256 %s: %s%s", p, sha, model.backend.describe(),
+             f" running {onnx_path}" if onnx_path is not None and onnx_path != p else "")
+    return model

@@ -1,13 +1,16 @@
-"""``youbotloc doctor`` checks for the live runtime: inference backend, sinks, and the installed
-systemd service (unit, user, config, state, restarts, the runtime's own STATUS line).
+"""``youbotloc doctor`` checks for the live runtime: the model file, inference backend, sinks,
+and the installed systemd service (unit, user, config, state, restarts, the STATUS line).
 
-The model file itself is checked by :mod:`youbotloc.model.doctor`.
+The model file is opened with :func:`youbotloc.infer.backends.open_model`, the function
+``youbotloc run`` loads it with: every check ``run`` makes of a model file (metadata, external
+data, input size, output shape), doctor makes the same way.
 """
 
 from __future__ import annotations
 
 import grp
 import importlib.util
+import math
 import os
 import pwd
 import shutil
@@ -18,17 +21,81 @@ from pathlib import Path
 from youbotloc import registry
 from youbotloc.config import Config
 from youbotloc.doctor import Check, Status
+from youbotloc.errors import YoubotlocError
+from youbotloc.model.io import ModelMeta
 
 SERVICE = "youbotloc.service"
 UNIT_DIRS = (Path("/etc/systemd/system"), Path("/lib/systemd/system"),
              Path("/usr/lib/systemd/system"))
 INSTALL_HINT = "sudo deploy/install.sh --model MODEL (see docs/runtime.md)"
 
+#: largest arm joint difference (rad) between the model's viewing pose and the config's
+POSE_TOLERANCE_RAD = 0.05
+
 Runner = Callable[[Sequence[str]], "subprocess.CompletedProcess[str]"]
 
 
 def _run(cmd: Sequence[str]) -> subprocess.CompletedProcess[str]:
     return subprocess.run(list(cmd), capture_output=True, text=True, timeout=10, check=False)
+
+
+def _model_fix(path: Path) -> str:
+    if path.suffix.lower() == ".onnx":
+        pt = path.with_suffix(".pt")
+        return (f"train a model with 'youbotloc train DATASET --out {pt}' and export it with "
+                f"'youbotloc export {pt} --onnx {path}', or set runtime.model")
+    return f"train one with 'youbotloc train DATASET --out {path}', or set runtime.model"
+
+
+def model_checks(cfg: Config) -> list[Check]:
+    """The model ``runtime.model`` names opens and runs as ``youbotloc run`` would open it
+    (on the CPU), and matches the configured camera and viewing pose."""
+    from youbotloc.infer.backends import open_model
+    path = cfg.runtime.model
+    name = f"model {path}"
+    if not path.is_file():
+        return [Check(name, "fail", "file not found", _model_fix(path))]
+    try:
+        model = open_model(path, cfg.runtime.backend, "cpu", threads=1)
+    except ImportError as err:
+        return [Check(name, "fail", f"cannot load: {err}", "install torch (see README Install)")]
+    except YoubotlocError as err:
+        return [Check(name, "fail", str(err), "retrain or re-export the model")]
+    try:
+        meta = model.meta
+        ran = f", runs {model.run_path}" if model.run_path != path else ""
+        out = [Check(name, "ok", f"sha256 {model.short_hash}, {meta.architecture}, input "
+                                 f"{meta.input_width}x{meta.input_height}, yaw "
+                                 f"{meta.yaw_encoding}, {model.backend.name}{ran}")]
+    finally:
+        model.close()
+    return out + _camera_checks(cfg, meta)
+
+
+def _camera_checks(cfg: Config, meta: ModelMeta) -> list[Check]:
+    params = cfg.camera.params
+    problems = []
+    for key in ("mode", "eye"):
+        want, have = meta.camera.get(key), params.get(key)
+        if want is not None and have is not None and str(want) != str(have):
+            problems.append(f"camera {key} is {have!r}, model trained with {want!r}")
+    mw, mh = meta.camera.get("width"), meta.camera.get("height")
+    cw, ch = params.get("width"), params.get("height")
+    if mw and mh and cw and ch and abs(mw / mh - cw / ch) > 0.02 * (mw / mh):
+        problems.append(f"camera aspect {cw}x{ch} differs from the model's {mw}x{mh}")
+    out = [Check("model matches camera", "fail" if problems else "ok", "; ".join(problems),
+                 "use the camera settings the model was trained with, or retrain"
+                 if problems else "")]
+    viewing = cfg.arm_poses.get("viewing")
+    if meta.arm_viewing_pose is not None and viewing is not None:
+        worst = max(abs(a - b) for a, b in zip(meta.arm_viewing_pose, viewing))
+        ok = worst <= POSE_TOLERANCE_RAD and len(meta.arm_viewing_pose) == len(viewing)
+        out.append(Check("model viewing pose", "ok" if ok else "warn",
+                         "" if ok else f"arm_poses.viewing differs from the model's by "
+                         f"{math.degrees(worst):.1f} deg",
+                         "" if ok else "set arm_poses.viewing to the pose the data was "
+                         "recorded at, or retrain"))
+    return out
 
 
 def backend_checks(cfg: Config) -> list[Check]:
@@ -173,4 +240,4 @@ def service_checks(cfg: Config, *, run: Runner = _run, unit_dirs: Sequence[Path]
 
 def doctor_checks(cfg: Config) -> list[Check]:
     """All runtime checks (registered in :data:`youbotloc.cli.doctor.PROVIDERS`)."""
-    return backend_checks(cfg) + sink_checks(cfg) + service_checks(cfg)
+    return model_checks(cfg) + backend_checks(cfg) + sink_checks(cfg) + service_checks(cfg)

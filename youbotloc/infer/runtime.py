@@ -80,6 +80,7 @@ class RunSummary:
     latency_p95_ms: float = 0.0
     latency_max_ms: float = 0.0
     backend: str = ""
+    model_sha256: str = ""       # SHA-256 of the model file (RuntimeModel.sha256)
     stop_reason: str = ""
     #: the most recent latencies (percentiles come from these; bounded for a long-running service)
     latencies_ms: deque[float] = field(default_factory=lambda: deque(maxlen=100_000),
@@ -189,7 +190,7 @@ class Runtime:
         self.notifier = notifier if notifier is not None else Notifier()
         self.on_pose = on_pose
         self.stop_event = stop_event or threading.Event()
-        self.summary = RunSummary(backend=model.backend.describe())
+        self.summary = RunSummary(backend=model.backend.describe(), model_sha256=model.sha256)
         self._lock = threading.Lock()
         self._guard: Any = None
         self._guard_ok = True
@@ -412,7 +413,7 @@ class Runtime:
         lat = float(np.mean(window)) if window else 0.0
         p95 = float(np.percentile(window, 95)) if window else 0.0
         txt = (f"{fps:.1f} fps, latency {lat:.1f} ms (p95 {p95:.1f}), "
-               f"{s.dropped_stale} stale dropped")
+               f"{s.dropped_stale} stale dropped, model {self.model.short_hash}")
         if self.fusion is not None:
             txt += f", fusion {'on' if self.fusion.initialized else 'waiting'}, " \
                    f"{s.rejected_fixes} fixes rejected"

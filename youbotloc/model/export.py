@@ -1,7 +1,9 @@
 """ONNX export of a model file, checked numerically against torch in onnxruntime.
 
 The model's metadata travels in the ONNX file's ``metadata_props`` under ``youbotloc_meta``
-(JSON), so the runtime can check input size, normalisation and camera without the ``.pt`` file.
+(JSON), so the runtime can check input size, normalisation and camera without the ``.pt`` file;
+``youbotloc_source_sha256`` names the ``.pt`` file it came from by content (SHA-256), which is
+how the runtime knows an export is the one of the model it was asked to run.
 The graph has one input ``image`` (N, 3, H, W) float32 with a dynamic batch axis and one output
 ``pose`` (N, 3|4) in label units (decode it with :func:`youbotloc.model.preprocess.decode_output`).
 """
@@ -34,19 +36,26 @@ class ExportResult:
 
 
 def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = DEFAULT_OPSET,
-                check: bool = True, atol: float = 1e-2, overwrite: bool = False) -> ExportResult:
+                check: bool = True, atol: float = 1e-2, overwrite: bool = False,
+                expect_sha256: str | None = None) -> ExportResult:
     """Export ``model_path`` (.pt) to ``onnx_path``; with ``check`` compare torch/onnxruntime.
+
+    The ONNX file records the SHA-256 of ``model_path`` (``youbotloc_source_sha256``). It is
+    written under a temporary name and renamed, so a reader never sees half a file.
 
     Args:
         atol: largest allowed absolute difference of the outputs (label units: cm / degrees).
         overwrite: replace an existing ``onnx_path``.
+        expect_sha256: the caller's hash of ``model_path``: refuse if the file is not (or not
+            any more) that one.
 
     Raises:
-        ModelError: the model cannot be read or exported, or the outputs differ beyond ``atol``.
+        ModelError: the model cannot be read or exported, it changed while being exported,
+            or the outputs differ beyond ``atol``.
     """
     import torch
 
-    from youbotloc.model.io import META_KEY, load_model
+    from youbotloc.model.io import META_KEY, SOURCE_KEY, file_sha256, load_model
     onnx_path = Path(onnx_path)
     if onnx_path.exists() and not overwrite:
         raise ModelError(f"{onnx_path}: already exists (pass --overwrite to replace it)")
@@ -54,14 +63,18 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
         import onnx
     except ImportError as err:  # pragma: no cover
         raise ModelError("export needs onnx: pip install 'youbotloc[onnx]'") from err
+    sha = file_sha256(model_path)
+    if expect_sha256 is not None and sha != expect_sha256:
+        raise ModelError(f"{model_path}: changed before it could be exported (sha256 {sha[:12]}, "
+                         f"expected {expect_sha256[:12]})")
     loaded = load_model(model_path)
     meta, module = loaded.meta, loaded.module.float().eval()
     w, h = meta.input_size
     gen = torch.Generator().manual_seed(0)
     sample = torch.randn(2, 3, h, w, generator=gen)
-    onnx_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = onnx_path.with_name(onnx_path.name + ".tmp")
+    tmp = onnx_path.with_name(f".{onnx_path.name}.{os.getpid()}.tmp")
     try:
+        onnx_path.parent.mkdir(parents=True, exist_ok=True)
         with torch.no_grad():
             torch.onnx.export(module, (sample,), str(tmp), input_names=[INPUT_NAME],
                               output_names=[OUTPUT_NAME], opset_version=opset,
@@ -71,11 +84,15 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
         del proto.metadata_props[:]
         entry = proto.metadata_props.add()
         entry.key, entry.value = META_KEY, meta.to_json()
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = SOURCE_KEY, sha
         proto.producer_name = "youbotloc"
         onnx.checker.check_model(proto)
         onnx.save(proto, str(tmp))
-    except ModelError:
-        raise
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
+                         f"{err.strerror or err}") from err
     except Exception as err:  # torch.onnx raises many kinds
         tmp.unlink(missing_ok=True)
         raise ModelError(f"{model_path}: ONNX export failed: {err}") from err
@@ -83,13 +100,24 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
     if check:
         try:
             diff = compare_onnx(module, tmp, sample.numpy())
-        except Exception:
+        except Exception as err:
             tmp.unlink(missing_ok=True)
-            raise
+            if isinstance(err, ModelError):
+                raise
+            raise ModelError(f"{model_path}: onnxruntime cannot run the export: {err}") from err
         if not diff <= atol:
             tmp.unlink(missing_ok=True)
             raise ModelError(f"ONNX output differs from torch by {diff:.3g} (> {atol})")
-    os.replace(tmp, onnx_path)
+    try:
+        if file_sha256(model_path) != sha:
+            raise ModelError(f"{model_path}: changed while it was being exported: export again")
+        os.replace(tmp, onnx_path)
+    except (ModelError, OSError) as err:
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, ModelError):
+            raise
+        raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
+                         f"{err.strerror or err}") from err
     log.info("exported %s -> %s (opset %d, max |torch - onnxruntime| = %s)", model_path,
              onnx_path, opset, "unchecked" if diff is None else f"{diff:.2e}")
     return ExportResult(onnx_path, diff, opset)

@@ -7,13 +7,19 @@ A ``.pt`` model file is a ``torch.save`` of a plain dict::
 It is read back with ``torch.load(weights_only=True)``, so a file cannot run code when loaded.
 The metadata says which architecture to build (:mod:`youbotloc.model.nets`), the input size and
 normalisation, the label units and yaw encoding, the dataset and camera it was trained from and
-the library versions. ONNX exports carry the same JSON in ``metadata_props["youbotloc_meta"]``.
+the library versions. ONNX exports carry the same JSON in ``metadata_props["youbotloc_meta"]``,
+and the SHA-256 of the ``.pt`` file they were exported from under
+``metadata_props["youbotloc_source_sha256"]``.
+
+This module imports neither torch nor numpy at import time: the runtime reads and checks
+metadata (:class:`ModelMeta`, :func:`read_meta`, :func:`read_onnx`) without torch.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import datetime
+import hashlib
 import json
 import logging
 import math
@@ -33,20 +39,52 @@ log = logging.getLogger(__name__)
 FORMAT = "youbotloc-model"
 VERSION = 1
 META_KEY = "youbotloc_meta"
+#: ONNX ``metadata_props`` key: SHA-256 (hex) of the model file the ONNX was exported from.
+SOURCE_KEY = "youbotloc_source_sha256"
 STATE_KEY = "state_dict"
 YAW_ENCODINGS = ("degrees", "cos_sin")
+LABEL_FRAMES = ("camera", "base")
+#: the units of the network outputs, the only ones the decoder reads
+LABEL_UNITS = {"x": "cm", "y": "cm", "yaw": "deg"}
+#: network input sizes outside this range (pixels, each side) are refused as absurd
+MIN_INPUT_PX, MAX_INPUT_PX = 8, 8192
 #: mean/std of RGB on a 0..1 scale: ImageNet statistics (what pretrained backbones expect).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 def _default_units() -> dict[str, str]:
-    return {"x": "cm", "y": "cm", "yaw": "deg"}
+    return dict(LABEL_UNITS)
+
+
+def _format_problem(fmt: Any, version: Any) -> str | None:
+    """Why ``format``/``version`` are not something this youbotloc reads, or None."""
+    if fmt != FORMAT:
+        return f"not a youbotloc model (format {fmt!r}, expected {FORMAT!r})"
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        return f"malformed model metadata: version {version!r} is not a positive integer"
+    if version > VERSION:
+        return (f"model format version {version} is newer than this youbotloc reads "
+                f"({VERSION}); upgrade youbotloc")
+    return None
+
+
+def _finite(values: Any, n: int | None, what: str) -> None:
+    if n is not None and len(values) != n:
+        raise ModelError(f"malformed model metadata: {what} needs {n} values, got {len(values)}")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+               for v in values):
+        raise ModelError(f"malformed model metadata: {what} must be finite numbers, "
+                         f"got {list(values)!r}")
 
 
 @dataclass(frozen=True)
 class ModelMeta:
     """Everything needed to build, feed and check a trained model.
+
+    Every instance is valid (checked in ``__post_init__``): :meth:`from_dict` only turns JSON
+    types into these. Adding a field: give it a default and, if it can be wrong, a line in
+    :meth:`_check`.
 
     Attributes:
         architecture: name in :data:`youbotloc.model.nets.ARCHITECTURES`.
@@ -86,6 +124,50 @@ class ModelMeta:
     format: str = FORMAT
     version: int = VERSION
 
+    def __post_init__(self) -> None:
+        self._check()
+
+    def _check(self) -> None:
+        """Raise :class:`ModelError` naming the first field that is wrong."""
+        problem = _format_problem(self.format, self.version)
+        if problem:
+            raise ModelError(problem)
+        if not isinstance(self.architecture, str) or not self.architecture:
+            raise ModelError("malformed model metadata: architecture must be a name")
+        for k in ("input_width", "input_height"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ModelError(f"malformed model metadata: {k} must be an integer, got {v!r}")
+        if not (MIN_INPUT_PX <= self.input_width <= MAX_INPUT_PX
+                and MIN_INPUT_PX <= self.input_height <= MAX_INPUT_PX):
+            raise ModelError(f"implausible input size {self.input_width}x{self.input_height} "
+                             f"(each side {MIN_INPUT_PX} to {MAX_INPUT_PX} px)")
+        if self.yaw_encoding not in YAW_ENCODINGS:
+            raise ModelError(f"unknown yaw encoding {self.yaw_encoding!r} "
+                             f"(one of {', '.join(YAW_ENCODINGS)})")
+        if self.label_frame not in LABEL_FRAMES:
+            raise ModelError(f"unknown label_frame {self.label_frame!r} "
+                             f"(one of {', '.join(LABEL_FRAMES)})")
+        _finite(self.mean, 3, "mean")
+        _finite(self.std, 3, "std")
+        if any(s <= 0 for s in self.std):
+            raise ModelError(f"normalisation std must be positive, got {list(self.std)}")
+        if self.arm_viewing_pose is not None:
+            _finite(self.arm_viewing_pose, None, "arm_viewing_pose")
+        if self.camera_in_base is not None:
+            _finite(self.camera_in_base, 16, "camera_in_base (a 4x4 matrix)")
+        for k in ("arch_params", "label_units", "camera", "train", "versions"):
+            if not isinstance(getattr(self, k), dict):
+                raise ModelError(f"malformed model metadata: {k} must be a mapping")
+        if self.label_units != LABEL_UNITS:
+            raise ModelError(f"label units {self.label_units} are not the ones this youbotloc "
+                             f"decodes ({LABEL_UNITS})")
+        for k in ("width", "height"):
+            v = self.camera.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v <= 0):
+                raise ModelError(f"malformed model metadata: camera {k} must be a positive "
+                                 f"integer, got {v!r}")
+
     @property
     def outputs(self) -> int:
         """Number of network outputs: 3 (x, y, yaw) or 4 (x, y, cos, sin)."""
@@ -95,6 +177,20 @@ class ModelMeta:
     def input_size(self) -> tuple[int, int]:
         """(width, height) of the network input."""
         return self.input_width, self.input_height
+
+    def check_frame(self, width: int, height: int) -> None:
+        """Refuse camera frames of another size than the model was trained on (the aspect
+        ratio of the input when the model does not record its camera)."""
+        cw, ch = self.camera.get("width"), self.camera.get("height")
+        if cw and ch and (int(cw), int(ch)) != (width, height):
+            raise ModelError(
+                f"the model was trained on {cw}x{ch} {self.camera.get('eye', '')} frames "
+                f"(camera mode {self.camera.get('mode', '?')}) but the camera gives "
+                f"{width}x{height}: configure the camera like the recording, or retrain")
+        model_ar = self.input_width / self.input_height
+        if not cw and abs(width / height - model_ar) / model_ar > 0.15:
+            raise ModelError(f"camera frames {width}x{height} do not fit the model input "
+                             f"{self.input_width}x{self.input_height} (aspect ratio)")
 
     def to_json(self) -> str:
         """The metadata as a JSON string (stored in model and ONNX files)."""
@@ -111,47 +207,108 @@ class ModelMeta:
 
     @classmethod
     def from_dict(cls, doc: Any, where: str = "<meta>") -> ModelMeta:
-        """Build from a plain dict, checking format, version and field types."""
-        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-            raise ModelError(f"{where}: not a youbotloc model (no {FORMAT!r} metadata)")
-        if not isinstance(doc.get("version"), int) or doc["version"] > VERSION:
-            raise ModelError(f"{where}: model format version {doc.get('version')!r} is newer "
-                             f"than this youbotloc reads ({VERSION}); upgrade youbotloc")
+        """Build from a plain (JSON) dict: format and version first, then every field.
+
+        Raises:
+            ModelError: another format, a newer version, a missing or mistyped field, or a
+                value :meth:`_check` refuses (non-finite, absurd, unknown encoding or frame).
+        """
+        if not isinstance(doc, dict):
+            raise ModelError(f"{where}: not a youbotloc model (metadata is not a mapping)")
+        problem = _format_problem(doc.get("format"), doc.get("version"))
+        if problem:  # before the fields: a newer version may have other ones
+            raise ModelError(f"{where}: {problem}")
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(doc) - names)
         if unknown:
             log.warning("%s: ignoring unknown metadata keys %s", where, ", ".join(unknown))
         kw = {k: v for k, v in doc.items() if k in names}
         try:
-            kw["input_width"] = int(kw["input_width"])
-            kw["input_height"] = int(kw["input_height"])
-            kw["architecture"] = str(kw["architecture"])
-            for k in ("mean", "std"):
-                if k in kw:
-                    kw[k] = tuple(float(v) for v in kw[k])
-                    if len(kw[k]) != 3:
-                        raise ValueError(f"{k} needs 3 values")
-            if kw.get("arm_viewing_pose") is not None:
-                kw["arm_viewing_pose"] = tuple(float(v) for v in kw["arm_viewing_pose"])
-            if kw.get("camera_in_base") is not None:
-                kw["camera_in_base"] = tuple(float(v) for v in kw["camera_in_base"])
-                if len(kw["camera_in_base"]) != 16:
-                    raise ValueError("camera_in_base needs 16 values (a 4x4 matrix)")
-            if kw.get("label_frame", "camera") not in ("camera", "base"):
-                raise ValueError(f"unknown label_frame {kw['label_frame']!r}")
-            for k in ("arch_params", "label_units", "camera", "train", "versions"):
-                if k in kw and not isinstance(kw[k], dict):
-                    raise ValueError(f"{k} must be a mapping")
-        except (KeyError, TypeError, ValueError) as err:
+            for k in ("input_width", "input_height"):
+                if isinstance(kw[k], float) and kw[k].is_integer():
+                    kw[k] = int(kw[k])
+            for k in ("mean", "std", "arm_viewing_pose", "camera_in_base"):
+                if kw.get(k) is not None:
+                    if not isinstance(kw[k], (list, tuple)):
+                        raise TypeError(f"{k} must be a list of numbers")
+                    kw[k] = tuple(kw[k])
+            return cls(**kw)
+        except KeyError as err:
+            raise ModelError(f"{where}: malformed model metadata: missing {err}") from err
+        except TypeError as err:
             raise ModelError(f"{where}: malformed model metadata: {err}") from err
-        meta = cls(**kw)
-        if meta.yaw_encoding not in YAW_ENCODINGS:
-            raise ModelError(f"{where}: unknown yaw encoding {meta.yaw_encoding!r}")
-        if meta.input_width < 8 or meta.input_height < 8:
-            raise ModelError(f"{where}: implausible input size {meta.input_size}")
-        if any(s <= 0 or not math.isfinite(s) for s in meta.std):
-            raise ModelError(f"{where}: normalisation std must be positive")
-        return meta
+        except ModelError as err:
+            raise ModelError(f"{where}: {err}") from err
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes: a model's identity, whatever its name or mtime."""
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError as err:
+        raise ModelError(f"{path}: cannot read the model file: {err.strerror or err}") from err
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class OnnxInfo:
+    """What an ONNX file says about itself: its metadata and, when youbotloc exported it,
+    the SHA-256 of the model file it came from (None for files exported before that)."""
+
+    meta: ModelMeta
+    source_sha256: str | None
+
+
+def _external_data_problem(proto: Any, path: Path) -> str | None:
+    """Why the tensors' external data would be read from outside the model's folder."""
+    folder = path.resolve().parent
+    tensors = list(proto.graph.initializer)
+    for node in proto.graph.node:  # Constant nodes carry tensors too
+        tensors += [a.t for a in node.attribute if a.HasField("t")]
+    for t in tensors:
+        if t.data_location != 1:  # onnx.TensorProto.EXTERNAL
+            continue
+        loc = {e.key: e.value for e in t.external_data}.get("location", "")
+        target = (folder / loc).resolve()
+        if not loc or Path(loc).is_absolute() or not target.is_relative_to(folder):
+            return f"tensor {t.name!r} reads external data from {loc!r}, outside {folder}"
+        if not target.is_file():
+            return f"tensor {t.name!r}: external data file {loc!r} is missing"
+    return None
+
+
+def read_onnx(path: str | Path) -> OnnxInfo:
+    """Read and check an exported ``.onnx`` file's youbotloc metadata.
+
+    The graph is parsed without its external data, and any external data it names must lie
+    in the file's own folder.
+
+    Raises:
+        ModelError: missing, not ONNX, no or bad youbotloc metadata, external data elsewhere.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: model file not found")
+    try:
+        import onnx
+    except ImportError as err:  # pragma: no cover
+        raise ModelError("reading ONNX files needs onnx: pip install 'youbotloc[onnx]'") from err
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except Exception as err:  # onnx raises many kinds (DecodeError, ...)
+        raise ModelError(f"{path}: not a readable ONNX file: {err}") from err
+    problem = _external_data_problem(proto, path)
+    if problem:
+        raise ModelError(f"{path}: {problem}")
+    props = {p.key: p.value for p in proto.metadata_props}
+    if META_KEY not in props:
+        raise ModelError(f"{path}: ONNX file has no {META_KEY!r} metadata "
+                         "(export it with 'youbotloc export')")
+    meta = ModelMeta.from_json(props[META_KEY], str(path))
+    return OnnxInfo(meta, props.get(SOURCE_KEY) or None)
 
 
 @dataclass
@@ -227,22 +384,7 @@ def read_meta(path: str | Path) -> ModelMeta:
     """The metadata of a ``.pt`` model file or an exported ``.onnx`` file."""
     path = Path(path)
     if path.suffix.lower() == ".onnx":
-        if not path.is_file():
-            raise ModelError(f"{path}: model file not found")
-        try:
-            import onnx
-        except ImportError as err:  # pragma: no cover
-            raise ModelError("reading ONNX files needs onnx: pip install 'youbotloc[onnx]'") \
-                from err
-        try:
-            proto = onnx.load(str(path), load_external_data=False)
-        except Exception as err:  # onnx raises many kinds (DecodeError, ...)
-            raise ModelError(f"{path}: not a readable ONNX file: {err}") from err
-        props = {p.key: p.value for p in proto.metadata_props}
-        if META_KEY not in props:
-            raise ModelError(f"{path}: ONNX file has no {META_KEY!r} metadata "
-                             "(export it with 'youbotloc export')")
-        return ModelMeta.from_json(props[META_KEY], str(path))
+        return read_onnx(path).meta
     obj = _load_raw(path)
     return ModelMeta.from_json(obj[META_KEY], str(path))
 
