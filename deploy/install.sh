@@ -41,6 +41,31 @@ py="${PYTHON:-python3}"
 die() { echo "install.sh: error: $*" >&2; exit 2; }
 say() { echo "install.sh: $*"; }
 
+# runtime.model of a robot.yaml (block style: a top-level "runtime:" with its keys indented;
+# only keys at the section's own indentation count, not those of fusion: or pose_guard:)
+config_model() {
+    awk '/^[^[:space:]#]/ { inrt = ($0 ~ /^runtime:[[:space:]]*(#.*)?$/); ind = ""; next }
+         inrt && ind == "" && /^[[:space:]]+[^[:space:]#]/ { ind = $0; sub(/[^[:space:]].*/, "", ind) }
+         inrt && index($0, ind "model:") == 1 {
+             v = substr($0, length(ind) + 7); sub(/^[[:space:]]*/, "", v); sub(/[[:space:]]+#.*$/, "", v)
+             gsub(/^["\047]|["\047]$/, "", v); print v; exit }' "$1"
+}
+# the robot.yaml with runtime.model set to $2 (the line replaced, added, or a runtime section
+# appended), comments and everything else kept
+set_config_model() {
+    awk -v m="$2" '
+        function put() { if (!done) { print (ind == "" ? "  " : ind) "model: " m; done = 1 } }
+        /^[^[:space:]#]/ { if (inrt) put(); inrt = ($0 ~ /^runtime:[[:space:]]*(#.*)?$/); ind = ""
+                           if (inrt) seen = 1
+                           print; next }
+        inrt && ind == "" && /^[[:space:]]+[^[:space:]#]/ { ind = $0; sub(/[^[:space:]].*/, "", ind) }
+        inrt && !done && index($0, ind "model:") == 1 {
+            c = ""; if (match($0, /[[:space:]]+#.*$/)) c = substr($0, RSTART)
+            print ind "model: " m c; done = 1; next }
+        { print }
+        END { if (inrt) put(); else if (!seen) { print "runtime:"; print "  model: " m } }' "$1"
+}
+
 while [ $# -gt 0 ]; do
     case "$1" in
         --model) model="${2:?--model needs a file}"; shift ;;
@@ -136,8 +161,19 @@ if [ -n "$model" ]; then
         say "installed model $dst"
     fi
     staged || chown "$user:$user" "$dst"
-    if [ "$ext" != pt ] && grep -q '^  model: /var/lib/youbotloc/models/model.pt' "$cfg_dst"; then
-        sed -i "s|^  model: /var/lib/youbotloc/models/model.pt|  model: /var/lib/youbotloc/models/model.$ext|" "$cfg_dst"
+    # the config runs what was installed: runtime.model names $dst (the service path)
+    run_dst="/var/lib/youbotloc/models/model.$ext"
+    if grep -Eq '^runtime:[[:space:]]*[^[:space:]#]' "$cfg_dst"; then
+        die "$cfg_dst: write runtime as a block (runtime: then indented keys) or set runtime.model: $run_dst yourself"
+    fi
+    was="$(config_model "$cfg_dst")"
+    if [ "$was" != "$run_dst" ]; then
+        tmpcfg="$(mktemp "$cfg_dst.XXXXXX")"
+        set_config_model "$cfg_dst" "$run_dst" > "$tmpcfg"
+        chmod 0640 "$tmpcfg"
+        mv -f "$tmpcfg" "$cfg_dst"
+        staged || chown root:"$user" "$cfg_dst"
+        say "$cfg_dst: runtime.model ${was:-(unset)} -> $run_dst"
     fi
 fi
 

@@ -116,3 +116,57 @@ def test_ros_environment_is_captured_once(tmp_path: Path) -> None:
     (root / "etc/youbotloc/environment").write_text("ROS_DOMAIN_ID=7\n")
     sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv")
     assert (root / "etc/youbotloc/environment").read_text() == "ROS_DOMAIN_ID=7\n"
+
+
+def _runtime_model(cfg: Path) -> str:
+    import yaml
+    return str(yaml.safe_load(cfg.read_text())["runtime"]["model"])
+
+
+def test_the_config_points_at_the_model_installed_last(tmp_path: Path) -> None:
+    """issue 14: --model m.pt after --model m.onnx kept robot.yaml on the old .onnx."""
+    root = tmp_path / "root"
+    cfg = root / "etc/youbotloc/robot.yaml"
+    models = root / "var/lib/youbotloc/models"
+    for name, blob in (("m.onnx", b"onnx"), ("m.pt", b"torch"), ("m.onnx", b"onnx")):
+        (tmp_path / name).write_bytes(blob)
+        r = sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv",
+               "--model", str(tmp_path / name))
+        ext = name.split(".")[1]
+        assert _runtime_model(cfg) == f"/var/lib/youbotloc/models/model.{ext}"
+        assert (models / f"model.{ext}").read_bytes() == blob
+        assert f"runtime.model /var/lib/youbotloc/models/model.{'pt' if ext == 'onnx' else 'onnx'}"\
+               f" -> /var/lib/youbotloc/models/model.{ext}" in r.stdout
+    # comments and the rest of the file are kept
+    assert cfg.read_text().replace("model.onnx", "model.pt") == (DEPLOY / "robot.yaml").read_text()
+
+
+@pytest.mark.parametrize("text", [
+    "name: a\nruntime:\n  backend: auto\n  model: /home/me/old.onnx   # mine\nsinks: []\n",
+    "name: a\nruntime:\n  backend: auto\n\nsinks: []\n",
+    "name: a\nsinks: []\n",
+    "name: a\nruntime:\n  fusion:\n    model: not-this-one\n  model: '/x y/old.pt'\n",
+])
+def test_any_block_config_gets_the_installed_model(tmp_path: Path, model: Path,
+                                                   text: str) -> None:
+    import yaml
+    root = tmp_path / "root"
+    user = tmp_path / "user.yaml"
+    user.write_text(text)
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--config", str(user),
+       "--model", str(model))
+    cfg = root / "etc/youbotloc/robot.yaml"
+    assert _runtime_model(cfg) == "/var/lib/youbotloc/models/model.onnx"
+    got, want = yaml.safe_load(cfg.read_text()), yaml.safe_load(text)
+    want.setdefault("runtime", {})["model"] = "/var/lib/youbotloc/models/model.onnx"
+    assert got == want
+    assert ("# mine" in cfg.read_text()) == ("# mine" in text)
+
+
+def test_a_flow_style_runtime_section_is_an_error_not_a_guess(tmp_path: Path,
+                                                              model: Path) -> None:
+    user = tmp_path / "user.yaml"
+    user.write_text("runtime: {model: /old.pt}\n")
+    r = sh(str(DEPLOY / "install.sh"), "--root", str(tmp_path / "root"), "--no-venv",
+           "--config", str(user), "--model", str(model), ok=False)
+    assert r.returncode == 2 and "runtime.model: /var/lib/youbotloc/models/model.onnx" in r.stderr

@@ -74,3 +74,25 @@ def test_export_refuses_overwrite_and_bad_input(tmp_path: Path) -> None:
     (tmp_path / "plain.onnx").write_bytes(b"junk")
     with pytest.raises(ModelError):
         read_meta(tmp_path / "plain.onnx")
+
+
+def test_export_records_its_source_by_content_and_checks_it(tmp_path: Path) -> None:
+    import hashlib
+
+    from youbotloc.model.io import SOURCE_KEY, read_onnx
+    p = _model(tmp_path, "thesis")
+    want = hashlib.sha256(p.read_bytes()).hexdigest()
+    res = export_onnx(p, tmp_path / "m.onnx", expect_sha256=want)
+    props = {e.key: e.value for e in onnx.load(str(res.path)).metadata_props}
+    assert props[SOURCE_KEY] == want == read_onnx(res.path).source_sha256
+    with pytest.raises(ModelError, match="changed before it could be exported"):
+        export_onnx(p, tmp_path / "n.onnx", expect_sha256="0" * 64)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["m.onnx", "thesis.pt"]
+
+
+def test_export_to_an_unwritable_place_is_one_error_and_leaves_nothing(tmp_path: Path) -> None:
+    p = _model(tmp_path, "thesis")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ModelError, match="cannot write the ONNX file"):
+        export_onnx(p, tmp_path / "file" / "m.onnx")  # a file where a folder should be
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["file", "thesis.pt"]

@@ -95,6 +95,8 @@ def test_bad_metadata_is_refused(tmp_path: Path) -> None:
         load_model(write(json.dumps({**doc, "yaw_encoding": "quaternion"})))
     with pytest.raises(ModelError, match="malformed"):
         load_model(write(json.dumps({k: v for k, v in doc.items() if k != "input_width"})))
+    with pytest.raises(ModelError, match="implausible input size 100000x100000"):
+        load_model(write(json.dumps({**doc, "input_width": 100000, "input_height": 100000})))
     # metadata that names another architecture than the weights are for
     other = dataclasses.replace(meta, architecture="thesis", arch_params={})
     with pytest.raises(ModelError, match="do not fit"):

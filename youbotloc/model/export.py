@@ -10,6 +10,7 @@ The graph has one input ``image`` (N, 3, H, W) float32 with a dynamic batch axis
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass
@@ -33,6 +34,11 @@ class ExportResult:
     path: Path
     max_abs_diff: float | None
     opset: int
+
+
+def _discard(tmp: Path) -> None:
+    with contextlib.suppress(OSError):
+        tmp.unlink(missing_ok=True)
 
 
 def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = DEFAULT_OPSET,
@@ -90,30 +96,30 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
         onnx.checker.check_model(proto)
         onnx.save(proto, str(tmp))
     except OSError as err:
-        tmp.unlink(missing_ok=True)
+        _discard(tmp)
         raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
                          f"{err.strerror or err}") from err
     except Exception as err:  # torch.onnx raises many kinds
-        tmp.unlink(missing_ok=True)
+        _discard(tmp)
         raise ModelError(f"{model_path}: ONNX export failed: {err}") from err
     diff = None
     if check:
         try:
             diff = compare_onnx(module, tmp, sample.numpy())
         except Exception as err:
-            tmp.unlink(missing_ok=True)
+            _discard(tmp)
             if isinstance(err, ModelError):
                 raise
             raise ModelError(f"{model_path}: onnxruntime cannot run the export: {err}") from err
         if not diff <= atol:
-            tmp.unlink(missing_ok=True)
+            _discard(tmp)
             raise ModelError(f"ONNX output differs from torch by {diff:.3g} (> {atol})")
     try:
         if file_sha256(model_path) != sha:
             raise ModelError(f"{model_path}: changed while it was being exported: export again")
         os.replace(tmp, onnx_path)
     except (ModelError, OSError) as err:
-        tmp.unlink(missing_ok=True)
+        _discard(tmp)
         if isinstance(err, ModelError):
             raise
         raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
