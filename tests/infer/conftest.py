@@ -148,6 +148,13 @@ class ScriptArm(ArmDriver):
         self.q = tuple(q)
 
 
+@pytest.fixture(autouse=True)
+def _runtime_cache(tmp_path_factory: pytest.TempPathFactory,
+                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """ONNX exports of test models go to a temporary cache, not the user's ~/.cache."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.getbasetemp() / "xdg"))
+
+
 @pytest.fixture
 def camera() -> NumberedCamera:
     return NumberedCamera()

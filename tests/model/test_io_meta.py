@@ -108,7 +108,8 @@ def test_metadata_and_onnx_models_need_no_torch(tmp_path: Path) -> None:
         "from youbotloc.infer.backends import open_model\n"
         f"meta = read_meta({str(onnx_path)!r})\n"
         f"m = open_model({str(onnx_path)!r}, device='cpu')\n"
-        "print(meta.input_width, m.backend.name, len(m.predict(np.zeros((36, 64, 3), np.uint8))))\n")
+        "pose = m.predict(np.zeros((36, 64, 3), np.uint8))\n"
+        "print(meta.input_width, m.backend.name, len(pose))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                        cwd=Path(__file__).resolve().parents[2])
     assert r.returncode == 0, r.stderr

@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 MAX_POSITION_M = 1000.0
 
 
-class OutputRejected(ModelError):  # noqa: N818 - a rejection, not a failure of the run
+class OutputRejected(ModelError):
     """The network's output for one frame is not a pose: it is dropped and counted.
 
     Attributes:
@@ -168,7 +168,11 @@ def onnx_providers(device: str, fp16: bool, cache_dir: Path | None = None) -> li
     if "TensorrtExecutionProvider" in have:
         opts: dict[str, Any] = {"trt_fp16_enable": bool(fp16)}
         if cache_dir is not None:
-            opts.update(trt_engine_cache_enable=True, trt_engine_cache_path=str(cache_dir))
+            try:
+                cache_dir.mkdir(parents=True, exist_ok=True)
+                opts.update(trt_engine_cache_enable=True, trt_engine_cache_path=str(cache_dir))
+            except OSError as err:
+                log.info("no TensorRT engine cache in %s: %s", cache_dir, err)
         out.append(("TensorrtExecutionProvider", opts))
     if "CUDAExecutionProvider" in have:
         out.append("CUDAExecutionProvider")
@@ -386,16 +390,10 @@ def _onnx_for(model_path: Path, sha256: str) -> Path | None:
     return target
 
 
-def _trt_cache(onnx_sha256: str) -> Path | None:
-    """A TensorRT engine folder for exactly these ONNX bytes (onnxruntime names engines by
+def _trt_cache(onnx_sha256: str) -> Path:
+    """The TensorRT engine folder for exactly these ONNX bytes (onnxruntime names engines by
     the graph, not the weights, so a shared folder would serve another model's engine)."""
-    d = cache_dir() / "tensorrt" / onnx_sha256[:16]
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        log.info("no TensorRT engine cache (%s)", err)
-        return None
-    return d
+    return cache_dir() / "tensorrt" / onnx_sha256[:16]
 
 
 def _ort_available() -> bool:
@@ -452,6 +450,6 @@ def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
         tb = TorchBackend(loaded.module, device, fp16, threads)
         check_network(tb, loaded.meta, p)
         model = RuntimeModel(tb, loaded.meta, p, sha256=sha)
-    log.info("model %s sha256 %s: %s%s", p, sha, model.backend.describe(),
-             f" running {onnx_path}" if onnx_path is not None and onnx_path != p else "")
+    log.info("model %s sha256 %s on %s%s", p, sha, model.backend.describe(),
+             f", from its export {onnx_path}" if onnx_path is not None and onnx_path != p else "")
     return model
