@@ -385,8 +385,6 @@ def _onnx_for(model_path: Path, sha256: str) -> Path | None:
     except (ModelError, OSError) as err:
         log.warning("cannot export %s to ONNX (%s): using torch", model_path, err)
         return None
-    log.info("exported %s (sha256 %s) to %s for onnxruntime", model_path, _short(sha256),
-             target)
     return target
 
 
