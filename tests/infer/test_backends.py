@@ -306,3 +306,20 @@ def test_camera_mismatch_is_refused() -> None:  # ModelMeta.check_frame, used by
     loose.check_frame(W * 2, H * 2)  # no camera facts: only the aspect ratio is checked
     with pytest.raises(ModelError, match="aspect ratio"):
         loose.check_frame(100, 100)
+
+
+def test_a_file_replaced_while_it_loads_is_refused(model_pt: Path, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from youbotloc.infer import backends
+    pt = tmp_path / "m.pt"
+    pt.write_bytes(model_pt.read_bytes())
+    other = make_model_file(tmp_path / "other.pt", seed=5)
+    real = backends.load_model
+
+    def load_then_replace(path: Path) -> object:
+        got = real(path)
+        shutil.copy(other, pt)  # replaced after hashing, before the check
+        return got
+    monkeypatch.setattr(backends, "load_model", load_then_replace)
+    with pytest.raises(ModelError, match="changed while it was being loaded"):
+        open_model(pt, backend="torch", device="cpu")

@@ -448,6 +448,10 @@ def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
         tb = TorchBackend(loaded.module, device, fp16, threads)
         check_network(tb, loaded.meta, p)
         model = RuntimeModel(tb, loaded.meta, p, sha256=sha)
+    loaded_p = onnx_path is None or onnx_path == p  # else the export checked against sha ran
+    if loaded_p and file_sha256(p) != sha:  # the bytes hashed are the bytes loaded
+        model.close()
+        raise ModelError(f"{p}: the file changed while it was being loaded: start again")
     log.info("model %s sha256 %s on %s%s", p, sha, model.backend.describe(),
              f", from its export {onnx_path}" if onnx_path is not None and onnx_path != p else "")
     return model
