@@ -18,7 +18,7 @@ from youbotloc.model.preprocess import (
 )
 
 
-def meta(enc: str = "degrees", w: int = 8, h: int = 6) -> ModelMeta:
+def meta(enc: str = "degrees", w: int = 10, h: int = 8) -> ModelMeta:
     return ModelMeta(architecture="thesis", input_width=w, input_height=h,
                      mean=(0.5, 0.25, 0.0), std=(0.5, 0.25, 1.0), yaw_encoding=enc)
 
@@ -28,7 +28,7 @@ def test_preprocess_resizes_swaps_channels_and_normalises() -> None:
     img[..., 0] = 255  # blue in BGR
     img[..., 2] = 51  # red
     x = preprocess(img, meta())
-    assert x.shape == (3, 6, 8) and x.dtype == np.float32
+    assert x.shape == (3, 8, 10) and x.dtype == np.float32
     np.testing.assert_allclose(x[0], (0.2 - 0.5) / 0.5, atol=1e-6)  # R
     np.testing.assert_allclose(x[1], (0.0 - 0.25) / 0.25, atol=1e-6)  # G
     np.testing.assert_allclose(x[2], 1.0, atol=1e-6)  # B
@@ -36,8 +36,8 @@ def test_preprocess_resizes_swaps_channels_and_normalises() -> None:
 
 def test_preprocess_batch_and_grey_and_bad_input() -> None:
     b = preprocess_batch([np.full((6, 8), 128, np.uint8)] * 3, meta())
-    assert b.shape == (3, 3, 6, 8)
-    assert preprocess_batch([], meta()).shape == (0, 3, 6, 8)
+    assert b.shape == (3, 3, 8, 10)
+    assert preprocess_batch([], meta()).shape == (0, 3, 8, 10)
     with pytest.raises(ModelError):
         preprocess(np.zeros((6, 8, 3), np.float32), meta())
     with pytest.raises(ModelError):
