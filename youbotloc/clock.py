@@ -228,6 +228,17 @@ class DriftingClock(Clock):
         self.base.sleep_until_ns(self.to_base(t_ns))
 
 
+def interval_clock(clock: Clock) -> Clock:
+    """The clock to pace loops and measure timeouts on, next to stamps read on ``clock``.
+
+    A virtual clock is its own (tests and the simulation drive it); any other clock gives
+    :class:`MonotonicClock`, because a realtime clock (``RealtimeClock``, the shim's
+    ``remote`` stamps) can be stepped by NTP, and a step back must not stretch a sleep or a
+    command timeout.
+    """
+    return clock if clock.is_virtual else MonotonicClock()
+
+
 class Rate:
     """Runs a loop at a fixed period on a clock, without accumulating drift.
 

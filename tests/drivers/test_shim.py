@@ -1,35 +1,46 @@
-"""Shim wire format, the youBot-PC server and the Jetson-side plugins over 127.0.0.1."""
+"""The shim server and the Jetson-side plugins over 127.0.0.1: the authenticated link."""
 
 from __future__ import annotations
 
+import logging
 import socket
+import stat
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
+from tests.fakes.shim_peer import FakeClient, FakeShim
 from youbotloc.cli import main
 from youbotloc.clock import REMOTE, MonotonicClock
 from youbotloc.config import PluginSpec
-from youbotloc.drivers import shim
 from youbotloc.drivers.api import ArmDriver, BaseDriver
-from youbotloc.drivers.shim import PacketType, ShimServer
-from youbotloc.errors import DeviceTimeoutError, ProtocolError, SafetyError
+from youbotloc.drivers.shim import (
+    PacketType,
+    ShimServer,
+    encode_arm,
+    encode_base,
+    encode_hello,
+    encode_packet,
+    encode_twist,
+    load_key,
+    write_key,
+)
+from youbotloc.errors import ConfigError, DeviceIOError, DeviceTimeoutError, SafetyError
 from youbotloc.registry import DeviceContext, create
 from youbotloc.types import BaseSample, JointState, Odometry, WheelState
-
-fin = st.floats(allow_nan=False, allow_infinity=False, width=64)
-i32 = st.integers(-(1 << 31), (1 << 31) - 1)
-u32 = st.integers(0, (1 << 32) - 1)
 
 
 def _sample(t: int, x: float) -> BaseSample:
     w = WheelState(t, REMOTE, (1, -2, 3, -4), (0.1, 0.2, 0.3, 0.4), (1.0, 2.0, 3.0, 4.0),
                    (0, 0x10000, 0, 0))
     return BaseSample(w, Odometry(t, REMOTE, x, 2.0, 0.5, 0.1, 0.2, 0.3))
+
+
+def _joints(t: int, n: int = 5) -> JointState:
+    return JointState(t, REMOTE, (0.1,) * n, (0.0,) * n, (0,) * n, True)
 
 
 class CountingBase(BaseDriver):
@@ -63,59 +74,16 @@ class FixedArm(ArmDriver):
         self.commands.append(tuple(q))
 
 
-@given(st.tuples(i32, i32, i32, i32), st.lists(fin, min_size=14, max_size=14),
-       st.tuples(u32, u32, u32, u32), st.integers(-(1 << 63), (1 << 63) - 1), u32)
-def test_base_round_trip(ticks: tuple[int, ...], f: list[float], flags: tuple[int, ...],
-                         t: int, seq: int) -> None:
-    w = WheelState(t, REMOTE, ticks, tuple(f[0:4]), tuple(f[4:8]), flags)  # type: ignore[arg-type]
-    s = BaseSample(w, Odometry(t, REMOTE, *f[8:14]))
-    pkt = shim.decode_packet(shim.encode_packet(PacketType.BASE, seq, t, shim.encode_base(s)))
-    assert (pkt.type, pkt.seq, pkt.t_ns) == (PacketType.BASE, seq, t)
-    assert shim.decode_base(pkt) == s
-
-
-@given(st.lists(fin, min_size=1, max_size=8), st.booleans())
-def test_arm_round_trip(q: list[float], cal: bool) -> None:
-    j = JointState(5, REMOTE, tuple(q), tuple(q), tuple(range(len(q))), cal)
-    pkt = shim.decode_packet(shim.encode_packet(PacketType.ARM, 1, 5, shim.encode_arm(j)))
-    assert shim.decode_arm(pkt) == j
-
-
-def test_header_layout_is_documented() -> None:
-    data = shim.encode_packet(PacketType.HELLO, 7, -1, b"ab")
-    assert data[:4] == b"YBLS" and data[4] == 1 and data[5] == 1
-    assert data[8:12] == b"\x00\x00\x00\x07" and data[12:20] == b"\xff" * 8
-    assert data[20:22] == b"\x00\x02" and data[24:26] == b"ab" and len(data) == 30
-
-
-@given(st.binary(max_size=200))
-def test_fuzzed_datagrams_never_raise_anything_else(data: bytes) -> None:
-    try:
-        pkt = shim.decode_packet(data)
-    except ProtocolError:
-        return
-    for dec in (shim.decode_base, shim.decode_arm, shim.decode_twist, shim.decode_arm_cmd):
-        try:
-            dec(pkt)  # type: ignore[operator]
-        except ProtocolError:
-            pass
-
-
-@given(st.integers(0, 29), st.integers(1, 255))
-def test_any_corruption_is_detected(pos: int, delta: int) -> None:
-    data = bytearray(shim.encode_packet(PacketType.HELLO, 7, 99, b"ab"))
-    data[pos] = (data[pos] + delta) & 0xFF
-    with pytest.raises(ProtocolError):
-        shim.decode_packet(bytes(data))
-
-
-def test_twist_and_arm_cmd_reject_nan() -> None:
-    with pytest.raises(ProtocolError):
-        shim.decode_twist(shim.Packet(5, 0, 0, shim.encode_twist(float("nan"), 0, 0)))
-    assert shim.decode_arm_cmd(shim.Packet(6, 0, 0, shim.encode_arm_cmd([1.0, 2.0]))) == (1, 2)
-
-
 FAST = {"hello_interval_s": 0.05, "read_timeout_s": 0.5, "gap_s": 0.2}
+
+
+def _until(cond: Callable[[], bool], timeout_s: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
 
 
 @pytest.fixture
@@ -124,32 +92,37 @@ def clock() -> MonotonicClock:
 
 
 @pytest.fixture
-def server(clock: MonotonicClock) -> Iterator[ShimServer]:
-    srv = ShimServer(CountingBase(clock), FixedArm(clock), clock=clock, port=0, rate_hz=200,
-                     arm_rate_hz=50, subscriber_timeout_s=1.0, allow_commands=True)
+def key_path(tmp_path: Path) -> Path:
+    return write_key(tmp_path / "shim.key")
+
+
+@pytest.fixture
+def key(key_path: Path) -> bytes:
+    return load_key(key_path)
+
+
+@pytest.fixture
+def server(clock: MonotonicClock, key: bytes) -> Iterator[ShimServer]:
+    srv = ShimServer(CountingBase(clock), FixedArm(clock), clock=clock, key=key, port=0,
+                     rate_hz=200, arm_rate_hz=50, subscriber_timeout_s=1.0,
+                     allow_commands=True)
     with srv:
         yield srv
 
 
-def _plugins(port: int, **extra: object) -> tuple[BaseDriver, ArmDriver]:
+def _plugins(port: int, key_file: Path | None, **extra: object) -> tuple[BaseDriver, ArmDriver]:
     ctx = DeviceContext(clock=MonotonicClock())
-    params = {"port": port, **FAST, **extra}
+    params: dict[str, object] = {"port": port, **FAST, **extra}
+    if key_file is not None:
+        params["key"] = str(key_file)
     return (create("base", PluginSpec("shim", params), ctx),
             create("arm", PluginSpec("shim", params), ctx))
 
 
-def test_latest_mode_skips_to_the_newest(server: ShimServer) -> None:
-    base, _ = _plugins(server.address[1])
-    with base:
-        a = base.read()
-        time.sleep(0.2)  # ~40 samples arrive meanwhile
-        b = base.read()
-        assert b.odometry.x > a.odometry.x + 5
-        assert base.stats.skipped >= 5  # type: ignore[attr-defined]
+# -- the authenticated link end to end ------------------------------------------------------
 
-
-def test_stream_base_and_arm(server: ShimServer) -> None:
-    base, arm = _plugins(server.address[1], mode="queue")
+def test_authenticated_round_trip(server: ShimServer, key_path: Path) -> None:
+    base, arm = _plugins(server.address[1], key_path, mode="queue")
     assert base.link is arm.link  # type: ignore[attr-defined]
     with base, arm:
         s1, s2, s3 = base.read(), base.read(), base.read()
@@ -160,79 +133,286 @@ def test_stream_base_and_arm(server: ShimServer) -> None:
         assert j.position_rad[2] == pytest.approx(-0.3) and j.calibrated and j.clock == REMOTE
         base.set_velocity(0.2, 0.0, 0.1)
         arm.command_positions([0.0, 0.1, -0.1, 0.2, 0.0])
-        deadline = time.monotonic() + 2
-        while (server.stats.commands < 2) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert _until(lambda: server.stats.commands >= 2)
         assert server.base.twists == [(0.2, 0.0, 0.1)]  # type: ignore[union-attr]
         assert server.arm.commands == [(0.0, 0.1, -0.1, 0.2, 0.0)]  # type: ignore[union-attr]
         base.set_velocity(5.0, 0.0, 0.0)  # refused on the youBot PC, reported back
-        deadline = time.monotonic() + 2
-        while "too fast" not in base.stats.last_status and time.monotonic() < deadline:  # type: ignore[attr-defined]
-            time.sleep(0.01)
+        assert _until(lambda: "too fast" in base.stats.last_status)  # type: ignore[attr-defined]
         assert "command refused: too fast" in base.stats.last_status  # type: ignore[attr-defined]
         with pytest.raises(SafetyError):
             arm.command_positions([0.0, 1.0])
         assert server.stats.subscribers == 1
-    assert server.stats.bad == 0
+        assert base.describe()["authenticated"] is True
+        assert base.describe()["stats"]["received"] > 0
+    assert server.stats.bad == 0 and base.stats.bad == 0  # type: ignore[attr-defined]
 
 
-def test_commands_refused_unless_allowed(clock: MonotonicClock) -> None:
-    with ShimServer(CountingBase(clock), None, clock=clock, port=0) as srv:
-        base, _ = _plugins(srv.address[1])
+def test_latest_mode_skips_to_the_newest(server: ShimServer, key_path: Path) -> None:
+    base, _ = _plugins(server.address[1], key_path)
+    with base:
+        a = base.read()
+        assert _until(lambda: base.stats.received > 40)  # type: ignore[attr-defined]
+        b = base.read()
+        assert b.odometry.x > a.odometry.x + 5
+        assert base.stats.skipped >= 5  # type: ignore[attr-defined]
+
+
+def test_wrong_key_is_rejected_and_counted(server: ShimServer, tmp_path: Path) -> None:
+    other = write_key(tmp_path / "other.key")
+    base, _ = _plugins(server.address[1], other)
+    with base:
+        with pytest.raises(DeviceTimeoutError, match="the same key file") as err:
+            base.read()
+    assert "\n" not in str(err.value)
+    assert server.stats.rejected.get("mac", 0) >= 2
+    assert server.stats.subscribers == 0 and server.stats.cookies_sent == 0
+    assert server.stats.base_sent > 0 and base.stats.received == 0  # type: ignore[attr-defined]
+
+
+def test_keyless_client_gets_nothing_from_a_keyed_shim(server: ShimServer) -> None:
+    with FakeClient(server.address) as c:  # the public no-key tag
+        c.hello()
+        assert c.recv(0.3) is None  # not even a cookie: no reflection at all
+    assert server.stats.rejected.get("mac") == 1 and server.stats.cookies_sent == 0
+
+
+def test_a_cookie_before_any_stream(server: ShimServer, key: bytes) -> None:
+    with FakeClient(server.address, key) as c:
+        request = c.hello()
+        got = c.recv(1.0)
+        assert got is not None
+        reply = got[0]
+        assert len(reply) <= len(request)  # no amplification
+        assert c.recv(0.3) is None  # one reply, nothing streamed to an unverified address
+        # a stale or forged cookie is answered with a cookie again, never with samples
+        c.cookie = b"\x01" * 16
+        c.hello()
+        pkt = c.recv_packet(1.0)
+        assert pkt is not None and pkt.type == PacketType.COOKIE
+        c.cookie = None
+        first = c.subscribe()
+        assert first.type in (PacketType.BASE, PacketType.ARM) and first.seq == 1
+    assert server.stats.cookies_sent == 3
+
+
+def test_replayed_twist_is_not_obeyed(server: ShimServer, key: bytes) -> None:
+    with FakeClient(server.address, key) as c:
+        c.subscribe()
+        twist = c.send(PacketType.TWIST, encode_twist(0.1, 0.0, 0.0))
+        assert _until(lambda: server.stats.commands == 1)
+        for _ in range(20):
+            c.sock.sendto(twist, server.address)
+        # an unseen but older number is a stale command: refused too
+        assert c.seq == 2  # HELLO 1, TWIST 2
+        c.send(PacketType.TWIST, encode_twist(0.3, 0.0, 0.0), seq=7)
+        c.send(PacketType.TWIST, encode_twist(0.2, 0.0, 0.0), seq=5)
+        assert _until(lambda: server.stats.rejected.get("late") == 1)
+        assert _until(lambda: server.stats.rejected.get("replay") == 20)
+    assert server.base.twists == [(0.1, 0.0, 0.0), (0.3, 0.0, 0.0)]  # type: ignore[union-attr]
+    assert server.stats.commands == 2 and server.stats.refused_commands == 21
+
+
+def test_commands_only_from_the_subscribed_session(server: ShimServer, key: bytes) -> None:
+    with FakeClient(server.address, key) as c, FakeClient(server.address, key) as spy:
+        c.subscribe()
+        spy.session = c.session  # knows the key and the session, not the address
+        spy.send(PacketType.TWIST, encode_twist(0.1, 0.0, 0.0), seq=50)
+        c.sock.sendto(encode_packet(key, PacketType.TWIST, c.session + 1, 60, 0,
+                                    encode_twist(0.1, 0.0, 0.0)), server.address)
+        assert _until(lambda: server.stats.rejected.get("session") == 2)
+    assert server.base.twists == []  # type: ignore[union-attr]
+
+
+def test_commands_refused_unless_allowed(clock: MonotonicClock, key: bytes,
+                                         key_path: Path) -> None:
+    with ShimServer(CountingBase(clock), None, clock=clock, key=key, port=0) as srv:
+        base, _ = _plugins(srv.address[1], key_path)
         with base:
             base.read()
-            base.set_velocity(0.1, 0.0, 0.0)
-            deadline = time.monotonic() + 2
-            while srv.stats.refused_commands == 0 and time.monotonic() < deadline:
-                time.sleep(0.01)
-            assert srv.stats.refused_commands == 1 and srv.base.twists == []  # type: ignore[union-attr]
+            for _ in range(50):  # a flood of refused commands draws one STATUS per second
+                base.set_velocity(0.1, 0.0, 0.0)
+            assert _until(lambda: srv.stats.refused_commands == 50)
+            assert _until(lambda: "commands are disabled" in base.stats.last_status)  # type: ignore[attr-defined]
+            assert srv.base.twists == []  # type: ignore[union-attr]
+        assert base.stats.status_suppressed == 0  # type: ignore[attr-defined]
 
 
-def test_malformed_packets_to_server_are_counted(server: ShimServer) -> None:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        for junk in (b"hello", b"YBLS" + b"\x00" * 30, shim.encode_packet(99, 0, 0)):
-            sock.sendto(junk, server.address)
-        deadline = time.monotonic() + 2
-        while server.stats.bad < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert server.stats.bad == 3 and server.stats.subscribers == 0
-    finally:
-        sock.close()
+def test_no_key_means_no_commands(clock: MonotonicClock) -> None:
+    with pytest.raises(SafetyError, match="youbotloc shim keygen"):
+        ShimServer(CountingBase(clock), None, clock=clock, port=0, allow_commands=True)
 
 
-def test_malformed_and_foreign_packets_to_client_are_dropped() -> None:
-    fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    fake.bind(("127.0.0.1", 0))
-    fake.settimeout(2.0)
-    try:
-        base, _ = _plugins(fake.getsockname()[1], mode="queue")
+def test_keyless_link_streams_integrity_only(clock: MonotonicClock) -> None:
+    with ShimServer(CountingBase(clock), None, clock=clock, port=0, rate_hz=200) as srv:
+        base, _ = _plugins(srv.address[1], None)
         with base:
-            data, addr = fake.recvfrom(2048)
-            assert shim.decode_packet(data).type == PacketType.HELLO
-            good = shim.encode_packet(PacketType.BASE, 0, 123, shim.encode_base(_sample(123, 1)))
-            bad_crc = good[:-1] + bytes([good[-1] ^ 1])
-            v2 = bytearray(good)
-            v2[4] = 2
-            for d in (b"junk", bad_crc, bytes(v2), shim.encode_packet(PacketType.BASE, 1, 0, b"x"),
-                      good):
-                fake.sendto(d, addr)
-            s = base.read()
-            assert s.t_ns == 123 and s.odometry.x == 1.0
-            assert base.stats.bad == 4  # type: ignore[attr-defined]
-            fake.sendto(good, addr)  # duplicate sequence number: dropped
-            fake.sendto(shim.encode_packet(PacketType.BASE, 5, 456,
-                                           shim.encode_base(_sample(456, 2))), addr)
-            assert base.read().t_ns == 456
-            assert base.stats.lost == 4  # type: ignore[attr-defined]
-    finally:
-        fake.close()
+            assert base.read().clock == REMOTE
+            assert base.describe()["authenticated"] is False
+            base.set_velocity(0.1, 0.0, 0.0)
+            assert _until(lambda: srv.stats.refused_commands == 1)
+        assert srv.base.twists == []  # type: ignore[union-attr]
 
 
-def test_link_drop_and_restart_of_either_side(clock: MonotonicClock) -> None:
-    srv = ShimServer(CountingBase(clock), None, clock=clock, port=0, rate_hz=200).start()
+def test_slots_evict_the_stalest_and_log_each_refusal_once(
+        clock: MonotonicClock, key: bytes, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO, logger="youbotloc.drivers.shim.server")
+    srv = ShimServer(CountingBase(clock), None, clock=clock, key=key, port=0, rate_hz=100,
+                     max_subscribers=2, evict_after_s=0.3, subscriber_timeout_s=5.0)
+    with srv, FakeClient(srv.address, key, "a") as a, FakeClient(srv.address, key, "b") as b, \
+            FakeClient(srv.address, key, "c") as c:
+        a.subscribe()
+        b.subscribe()
+        c.hello()
+        cookie = c.recv_packet(1.0)
+        assert cookie is not None and cookie.type == PacketType.COOKIE
+        c.cookie, c.session, c.seq = cookie.payload, c.session + 1, 0
+        for _ in range(5):  # a and b stay live; c keeps asking
+            a.hello()
+            b.hello()
+            c.hello()
+            time.sleep(0.02)
+        assert _until(lambda: srv.stats.refused_subscribers == 5)
+        refusals = [r for r in caplog.records if "refusing" in r.getMessage()]
+        assert len(refusals) == 1 and "slots full" in refusals[0].getMessage()
+        assert c.recv_packet(0.1, skip=(PacketType.COOKIE,)) is None
+        time.sleep(0.35)  # a and b go quiet: the stalest gives its slot to c
+        b.hello()
+        c.hello()
+        assert _until(lambda: srv.stats.evicted == 1)
+        assert c.recv_packet(1.0) is not None and srv.stats.subscribers == 2
+
+
+def test_client_names_are_sanitised_before_logging(server: ShimServer, key: bytes,
+                                                   caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO, logger="youbotloc.drivers.shim.server")
+    evil = "jetson\nERROR youbotloc: base fault\x1b[2J\x1b[31m" + "x" * 300
+    with FakeClient(server.address, key, evil) as c:
+        c.subscribe()
+    lines = [r.getMessage() for r in caplog.records if "subscribed" in r.getMessage()]
+    assert len(lines) == 1
+    assert "\n" not in lines[0] and "\x1b" not in lines[0] and len(lines[0]) < 150
+    assert "jetson?ERROR youbotloc: base fault?[2J?[31m" in lines[0]
+
+
+def test_old_protocol_version_is_named_once(server: ShimServer,
+                                            caplog: pytest.LogCaptureFixture) -> None:
+    v1_hello = b"YBLS\x01\x01\x00\x00" + b"\0" * 16 + b"youbotloc" + b"\0" * 4
+    with FakeClient(server.address) as c:
+        for _ in range(5):
+            c.sock.sendto(v1_hello, server.address)
+        assert _until(lambda: server.stats.rejected.get("version") == 5)
+        assert c.recv(0.1) is None
+    lines = [r.getMessage() for r in caplog.records if "protocol version 1" in r.getMessage()]
+    assert len(lines) == 1 and "same youbotloc" in lines[0]
+
+
+# -- hostile datagrams at the Jetson side (a hand-driven shim) ------------------------------
+
+@pytest.fixture
+def fake_shim(key: bytes) -> Iterator[FakeShim]:
+    with FakeShim(key) as f:
+        yield f
+
+
+def _linked(fake: FakeShim, key_path: Path, **extra: object) -> BaseDriver:
+    base, _ = _plugins(fake.address[1], key_path, mode="queue", **extra)
+    return base
+
+
+def test_spoofed_and_jumping_sequence_numbers(fake_shim: FakeShim, key: bytes,
+                                              key_path: Path) -> None:
+    base = _linked(fake_shim, key_path)
+    with base:
+        fake_shim.accept()
+        fake_shim.send(PacketType.BASE, encode_base(_sample(10, 1.0)), t_ns=10)
+        assert base.read().odometry.x == 1.0
+        last = fake_shim.seq
+        # a spoofer without the key: seq = last + 0x7FFFFFFF and x = 42
+        fake_shim.send(PacketType.BASE, encode_base(_sample(11, 42.0)), seq=last + 0x7FFFFFFF,
+                       key=b"guess" * 4, t_ns=11)
+        # the real shim, authenticated, but an implausible jump: bounded, refused
+        fake_shim.send(PacketType.BASE, encode_base(_sample(12, 43.0)), seq=last + 0x7FFFFFFF,
+                       t_ns=12)
+        # an old sample replayed, and one of another session
+        replay = fake_shim.send(PacketType.BASE, encode_base(_sample(13, 2.0)), t_ns=13)
+        fake_shim.send_raw(replay)
+        fake_shim.send(PacketType.BASE, encode_base(_sample(14, 44.0)),
+                       session=fake_shim.session ^ 1, t_ns=14)
+        fake_shim.send(PacketType.BASE, encode_base(_sample(15, 3.0)), t_ns=15)
+        assert [base.read().odometry.x, base.read().odometry.x] == [2.0, 3.0]
+        st = base.stats  # type: ignore[attr-defined]
+        assert st.rejected == {"mac": 1, "seq_jump": 1, "replay": 1, "session": 1}
+        # the other-session datagram used number 4 of this one: counted lost (hand-worked)
+        assert st.bad == 4 and st.lost == 1
+
+
+def test_malformed_arm_packets_are_counted_not_fatal(fake_shim: FakeShim,
+                                                     key_path: Path) -> None:
+    base, arm = _plugins(fake_shim.address[1], key_path, mode="queue")
+    with base, arm:
+        fake_shim.accept()
+        fake_shim.send(PacketType.ARM, encode_arm(_joints(1, 0)), t_ns=1)
+        fake_shim.send(PacketType.ARM, encode_arm(_joints(2, 7)), t_ns=2)
+        fake_shim.send(PacketType.ARM, b"\x05\x01", t_ns=3)
+        fake_shim.send(PacketType.ARM, encode_arm(_joints(4, 5)), t_ns=4)
+        j = arm.read()
+        assert j.t_ns == 4 and len(j.position_rad) == 5
+        assert arm.stats.rejected == {"arm_joints": 2, "payload": 1}  # type: ignore[attr-defined]
+
+
+def test_non_finite_and_absurd_odometry_rejected(fake_shim: FakeShim, key_path: Path) -> None:
+    base = _linked(fake_shim, key_path)
+    with base:
+        fake_shim.accept()
+        for i, x in enumerate((float("nan"), 1e300, float("inf"), -1e300)):
+            fake_shim.send(PacketType.BASE, encode_base(_sample(i, x)), t_ns=i)
+        fake_shim.send(PacketType.BASE, encode_base(_sample(9, 0.5)), t_ns=9)
+        s = base.read()
+        assert s.t_ns == 9 and s.odometry.x == 0.5
+        assert base.stats.rejected == {"nonfinite": 2, "absurd": 2}  # type: ignore[attr-defined]
+        assert base.describe()["stats"]["rejected"] == {"nonfinite": 2, "absurd": 2}
+        with pytest.raises(DeviceTimeoutError):
+            base.read()  # nothing bad was queued
+
+
+def test_status_flood_is_rate_limited(fake_shim: FakeShim, key_path: Path,
+                                      caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="youbotloc.drivers.shim.client")
+    base = _linked(fake_shim, key_path)
+    with base:
+        fake_shim.accept()
+        for i in range(1000):
+            fake_shim.send(PacketType.STATUS, f"read failed {i}\n\x1b[31mFAKE".encode())
+            if i % 50 == 0:
+                time.sleep(0.002)  # let the receiver keep up (the kernel drops the rest)
+        fake_shim.send(PacketType.BASE, encode_base(_sample(5, 1.0)), t_ns=5)
+        base.read()
+        st = base.stats  # type: ignore[attr-defined]
+    lines = [r.getMessage() for r in caplog.records if "read failed" in r.getMessage()]
+    assert st.received > 200
+    assert len(lines) == 1 and "\n" not in lines[0] and "\x1b" not in lines[0]
+    assert st.status_suppressed == st.received - 1 - len(lines)  # all STATUS but one, unlogged
+    assert st.last_status.startswith("read failed ") and "\n" not in st.last_status
+
+
+def test_version_mismatch_is_named_in_the_read_error(fake_shim: FakeShim,
+                                                     key_path: Path) -> None:
+    base = _linked(fake_shim, key_path)
+    with base:
+        got = fake_shim.recv(2.0)
+        assert got is not None
+        fake_shim.sock.sendto(b"YBLS\x01\x02" + b"\0" * 30, got[1])
+        with pytest.raises(DeviceTimeoutError, match="speaks protocol version 1, this side "
+                                                     "speaks 2"):
+            base.read()
+
+
+def test_link_drop_and_restart_of_either_side(clock: MonotonicClock, key: bytes,
+                                              key_path: Path) -> None:
+    srv = ShimServer(CountingBase(clock), None, clock=clock, key=key, port=0,
+                     rate_hz=200).start()
     port = srv.address[1]
-    base, _ = _plugins(port)
+    base, _ = _plugins(port, key_path)
     with base:
         base.read()
         srv.stop()
@@ -241,7 +421,8 @@ def test_link_drop_and_restart_of_either_side(clock: MonotonicClock) -> None:
             while True:
                 base.read()
         assert time.monotonic() - t0 < 3.0
-        srv = ShimServer(CountingBase(clock), None, clock=clock, port=port, rate_hz=200).start()
+        srv = ShimServer(CountingBase(clock), None, clock=clock, key=key, port=port,
+                         rate_hz=200).start()
         try:
             s = base.read()  # the client keeps saying hello: the restarted shim streams again
             assert s.odometry.x >= 1
@@ -251,43 +432,128 @@ def test_link_drop_and_restart_of_either_side(clock: MonotonicClock) -> None:
         finally:
             srv.stop()
     # the Jetson side restarts: a new client gets samples from the same server
-    srv = ShimServer(CountingBase(clock), None, clock=clock, port=port, rate_hz=200).start()
+    srv = ShimServer(CountingBase(clock), None, clock=clock, key=key, port=port,
+                     rate_hz=200).start()
     try:
         for _ in range(2):
-            base, _ = _plugins(port)
+            base, _ = _plugins(port, key_path)
             with base:
                 assert base.read().clock == REMOTE
     finally:
         srv.stop()
 
 
+def test_link_drop_without_bye_resubscribes(clock: MonotonicClock, key: bytes,
+                                            key_path: Path) -> None:
+    """The shim pauses longer than gap_s (no BYE): the link starts a new session and the
+    stream goes on, without the new session's numbers looking old."""
+    class PausingBase(CountingBase):
+        pause_until = 0.0
+
+        def read(self) -> BaseSample:
+            while time.monotonic() < self.pause_until:
+                time.sleep(0.01)
+            return super().read()
+
+    hw = PausingBase(clock)
+    with ShimServer(hw, None, clock=clock, key=key, port=0, rate_hz=200) as srv:
+        base, _ = _plugins(srv.address[1], key_path)
+        with base:
+            base.read()
+            sessions = base.stats.sessions  # type: ignore[attr-defined]
+            hw.pause_until = time.monotonic() + 0.4
+            time.sleep(0.45)
+            assert _until(lambda: base.stats.drops == 1)  # type: ignore[attr-defined]
+            x = base.read().odometry.x
+            assert base.read().odometry.x > x
+            assert base.stats.sessions > sessions  # type: ignore[attr-defined]
+
+
 def test_bind_conflict_is_clear(server: ShimServer, clock: MonotonicClock) -> None:
-    with pytest.raises(Exception, match=f"shim cannot bind 127.0.0.1:{server.address[1]}"):
+    with pytest.raises(DeviceIOError, match=f"shim cannot bind 127.0.0.1:{server.address[1]}"):
         ShimServer(None, None, clock=clock, port=server.address[1]).start()
 
 
-def test_cli_shim_streams_sim_base(capsys: pytest.CaptureFixture[str]) -> None:
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
+def test_bad_key_in_plugin_params_is_a_config_error(tmp_path: Path) -> None:
+    key_file = write_key(tmp_path / "k")
+    key_file.chmod(0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        _plugins(47999, key_file)
+
+
+# -- the command line -----------------------------------------------------------------------
+
+def test_cli_keygen(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "shim.key"
+    assert main(["shim", "keygen", "--out", str(out)]) == 0
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600 and len(load_key(out)) == 32
+    assert "mode 0600" in capsys.readouterr().out
+    before = out.read_bytes()
+    assert main(["shim", "keygen", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "never overwritten" in err and len(err.splitlines()) == 1
+    assert out.read_bytes() == before
+
+
+def test_cli_refuses_commands_without_a_key(capsys: pytest.CaptureFixture[str]) -> None:
+    for bind in ("127.0.0.1", "0.0.0.0"):
+        assert main(["shim", "--bind", bind, "--allow-commands", "--no-ntp", "--duration",
+                     "0.1"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "youbotloc shim keygen --out" in err
+
+
+def test_cli_refuses_an_unsafe_key_file(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    key_file = write_key(tmp_path / "k")
+    key_file.chmod(0o604)
+    assert main(["shim", "--key", str(key_file), "--no-ntp", "--duration", "0.1"]) == 2
+    assert "readable by others" in capsys.readouterr().err
+
+
+def test_cli_shim_streams_sim_base_with_the_configs_key(
+        tmp_path: Path, key_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "youbot-pc.yaml"
+    cfg.write_text(f"shim:\n  key: {key_path}\n")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
     rc: list[int] = []
     th = threading.Thread(target=lambda: rc.append(main(
-        ["shim", "--port", str(port), "--no-ntp", "--duration", "1.5", "--rate", "50"])))
+        ["-c", str(cfg), "shim", "--port", str(port), "--no-ntp", "--duration", "1.5",
+         "--rate", "50", "--allow-commands"])))
     th.start()
     try:
-        base, arm = _plugins(port, read_timeout_s=3.0)
+        base, arm = _plugins(port, key_path, read_timeout_s=3.0)
         with base, arm:
             s = base.read()
             assert s.clock == REMOTE
             assert len(arm.read().position_rad) == 5
+            base.set_velocity(0.05, 0.0, 0.0)
     finally:
         th.join(10)
     assert rc == [0]
-    assert "streaming sim base and sim arm on 127.0.0.1:" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "streaming sim base and sim arm on 127.0.0.1:" in out
+    assert "authenticated, commands allowed" in out and "0 packets refused" in out
 
 
-def test_cli_shim_refuses_a_shim_base(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_cli_shim_refuses_a_shim_base(tmp_path: Path) -> None:
     cfg = tmp_path / "robot.yaml"
     cfg.write_text("base:\n  plugin: shim\n")
     assert main(["-c", str(cfg), "shim", "--duration", "0.1"]) == 2
+
+
+@pytest.mark.parametrize("args", [["--duration", "nan"], ["--arm-rate", "nan"],
+                                  ["--rate", "inf"]])
+def test_cli_refuses_non_finite_numbers(args: list[str],
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["shim", "--no-ntp", *args]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_hello_payload_sizes() -> None:
+    """A HELLO always carries a cookie field, so the cookie reply is never the larger."""
+    hello = encode_packet(b"k", PacketType.HELLO, 1, 1, 0, encode_hello("", None))
+    cookie = encode_packet(b"k", PacketType.COOKIE, 1, 1, 0, b"c" * 16)
+    assert len(cookie) <= len(hello) == 36 + 16 + 16

@@ -4,12 +4,17 @@ It reads the base (and the arm) with the plugins of the config's ``base:`` and `
 sections (TMCL serial/CAN, EtherCAT, ...), stamps every sample on this PC's realtime clock
 (clock ``remote`` for the Jetson) and serves them to the Jetson's ``shim`` plugins. The same
 clock is served over NTP so the Jetson can measure and correct the offset.
+
+``youbotloc shim keygen --out PATH`` makes the pre-shared key both sides name (mode 0600).
+Every datagram carries an HMAC made with it; without one the shim streams (integrity only)
+but refuses to start with ``--allow-commands``.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import threading
 import time
@@ -42,10 +47,32 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="arm read rate (20)")
     p.add_argument("--no-arm", action="store_true", help="stream the base only")
     p.add_argument("--allow-commands", action="store_true",
-                   help="obey velocity / arm commands from the Jetson (off by default)")
+                   help="obey velocity / arm commands from the authenticated Jetson (off by "
+                        "default; needs a key)")
+    p.add_argument("--key", default=None, metavar="PATH",
+                   help="pre-shared key file (default: the config's shim.key); make one with "
+                        "'youbotloc shim keygen --out PATH'")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
     p.set_defaults(func=run)
+    sub_shim = p.add_subparsers(dest="shim_command", metavar="keygen")
+    k = sub_shim.add_parser(
+        "keygen", help="make the pre-shared key of the shim link",
+        description="Write a new random key (32 bytes, hex) to PATH with mode 0600; an existing "
+                    "file is never overwritten. Copy it to the Jetson the same way (scp, then "
+                    "chmod 600) and name it in both configs: the shim's 'shim: {key: PATH}' and "
+                    "the Jetson's base/arm 'shim' params 'key: PATH'.")
+    k.add_argument("--out", required=True, metavar="PATH", help="key file to create")
+    k.set_defaults(func=keygen)
+
+
+def keygen(args: argparse.Namespace) -> int:
+    from youbotloc.drivers.shim import write_key
+    path = write_key(args.out)
+    print(f"shim: wrote a new key to {path} (mode 0600); give the same file to the Jetson and "
+          f"name it in both configs (shim.key, and key: in the base/arm shim params)",
+          flush=True)
+    return 0
 
 
 def _check_plugin(kind: str, name: str) -> None:
@@ -58,16 +85,29 @@ def _check_plugin(kind: str, name: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from youbotloc import registry
     from youbotloc.clock import REMOTE, RealtimeClock
-    from youbotloc.drivers.shim import ShimServer
+    from youbotloc.drivers.shim import KEYGEN_HINT, ShimServer, is_loopback, load_key
     from youbotloc.errors import UsageError
 
     if not 1 <= args.port <= 65535:
         raise UsageError(f"--port must be 1..65535, got {args.port}")
     if args.rate is not None and not 1.0 <= args.rate <= 2000.0:
         raise UsageError(f"--rate must be 1..2000 Hz, got {args.rate}")
-    if args.arm_rate <= 0:
-        raise UsageError("--arm-rate must be positive")
+    if not (math.isfinite(args.arm_rate) and 0 < args.arm_rate <= 2000.0):
+        raise UsageError(f"--arm-rate must be 0..2000 Hz, got {args.arm_rate}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0):
+        raise UsageError(f"--duration must be a finite number of seconds, got {args.duration}")
     cfg = config_from_args(args)
+    key_path = args.key if args.key is not None else cfg.shim.key
+    key = load_key(key_path) if key_path else None
+    if key is None and args.allow_commands:
+        raise UsageError(f"--allow-commands needs a key: {KEYGEN_HINT}, then pass --key PATH "
+                         f"(or set shim.key in the config)")
+    if args.bind in ("0.0.0.0", "::", ""):
+        log.warning("shim: binding %s listens on every interface; name the address of the "
+                    "link to the Jetson instead", args.bind or "every address")
+    if key is None and not is_loopback(args.bind):
+        log.warning("shim: no key: anyone who reaches %s can read the stream; commands are "
+                    "refused (%s)", args.bind, KEYGEN_HINT)
     _check_plugin("base", cfg.base.plugin)
     clock = RealtimeClock(name=REMOTE)
     ctx = registry.DeviceContext(cfg, clock)
@@ -100,14 +140,16 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("NTP responder not available in this build; use chronyd")
             else:
                 ntp = NtpServer(clock, host=args.bind, port=args.ntp_port).start()
-        server = ShimServer(base, arm, clock=clock, host=args.bind, port=args.port,
+        server = ShimServer(base, arm, clock=clock, key=key, host=args.bind, port=args.port,
                             rate_hz=rate, arm_rate_hz=args.arm_rate,
-                            allow_commands=args.allow_commands).start()
+                            allow_commands=args.allow_commands,
+                            max_subscribers=cfg.shim.max_subscribers).start()
         host, port = server.address
         ntp_text = f", NTP on {ntp.address[0]}:{ntp.address[1]}" if ntp else ""
         print(f"shim: streaming {cfg.base.plugin} base"
               f"{' and ' + cfg.arm.plugin + ' arm' if arm else ''} on {host}:{port} at "
-              f"{rate:g} Hz{ntp_text}", flush=True)
+              f"{rate:g} Hz{ntp_text}, {'authenticated' if key else 'no key'}"
+              f"{', commands allowed' if args.allow_commands else ''}", flush=True)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         last_log = time.monotonic()
         while not stop.is_set():
@@ -119,8 +161,10 @@ def run(args: argparse.Namespace) -> int:
             if time.monotonic() - last_log >= 10.0:
                 last_log = time.monotonic()
                 log.info("shim: %s", server.stats)
-        print(f"shim: stopped ({server.stats.base_sent} base and {server.stats.arm_sent} arm "
-              f"samples, {server.stats.bad} bad packets)", flush=True)
+        st = server.stats
+        why = ", ".join(f"{k} {v}" for k, v in sorted(st.rejected.items()))
+        print(f"shim: stopped ({st.base_sent} base and {st.arm_sent} arm samples, {st.bad} "
+              f"packets refused{': ' + why if why else ''})", flush=True)
         return 0
     finally:
         if server is not None:

@@ -21,13 +21,15 @@ from youbotloc.config.arm import DEFAULT_POSES, ArmSafetyConfig, Joints5, MountC
 from youbotloc.config.parse import KeyPath, Source, convert, format_path, parse, parse_mapping
 from youbotloc.config.recorder import RecorderConfig
 from youbotloc.config.runtime import FusionConfig, PoseGuardConfig, RuntimeConfig
+from youbotloc.config.shim import ShimServiceConfig
 from youbotloc.config.sim import SimConfig
 from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.config.train import TrainConfig
 
 __all__ = [
     "ArmSafetyConfig", "Config", "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
-    "PoseGuardConfig", "RecorderConfig", "RuntimeConfig", "SimConfig", "Source",
+    "PoseGuardConfig", "RecorderConfig", "RuntimeConfig", "ShimServiceConfig", "SimConfig",
+    "Source",
     "TimesyncConfig", "TrainConfig", "convert", "default_config", "format_path", "load_config",
     "parse", "parse_mapping", "DEFAULT_POSES", "Joints5",
 ]
@@ -62,6 +64,7 @@ class Config:
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    shim: ShimServiceConfig = field(default_factory=ShimServiceConfig)
     source: Source = field(default_factory=lambda: Source(name="<default>"), compare=False,
                            repr=False, metadata={"internal": True})
 

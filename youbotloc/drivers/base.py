@@ -17,7 +17,8 @@ Plugins (``base: {plugin: NAME, params: ...}``):
   ``slaves`` (positions, default 1..4) and the accepted slave names.
 
 ``read()`` reads once; ``samples()`` yields reads at ``rate_hz`` on the context clock. The
-command timeout is checked by a watchdog thread (real clocks) and before every read.
+command timeout is checked by a watchdog thread (real clocks) and before every read, on the
+host monotonic clock whatever clock the samples are stamped on (a virtual clock in tests).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from youbotloc.clock import Clock, Rate, s_to_ns
+from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
 from youbotloc.drivers import mecanum
 from youbotloc.drivers.api import BaseDriver
 from youbotloc.drivers.ethercat import (
@@ -107,6 +108,9 @@ class WheelBase(BaseDriver):
         self.config = config
         self.ctx = ctx
         self.clock: Clock = ctx.clock
+        # command ages are measured on a monotonic clock: an NTP step of a realtime context
+        # clock (the shim's) must not hold a stale command alive past command_timeout_s
+        self._timer: Clock = interval_clock(self.clock)
         self.geo = config.geometry
         self.stats = BaseStats()
         self._odo = OdometryIntegrator(self.geo)
@@ -115,7 +119,7 @@ class WheelBase(BaseDriver):
         self._last_flags: Quad = (0, 0, 0, 0)
         self._is_open = False
         self._io_lock = threading.RLock()
-        self._cmd_t_ns: int | None = None  # time of the last velocity command, None = stopped
+        self._cmd_t_ns: int | None = None  # _timer time of the last command, None = stopped
         self._watchdog: threading.Thread | None = None
         self._watchdog_stop = threading.Event()
 
@@ -261,7 +265,7 @@ class WheelBase(BaseDriver):
         rpm = tuple(int(round(self.geo.rad_s_to_rpm(w[i], i))) for i in range(4))
         with self._io_lock:
             self._send_rpm(rpm)  # type: ignore[arg-type]
-            self._cmd_t_ns = self.clock.now_ns() if any(rpm) else None
+            self._cmd_t_ns = self._timer.now_ns() if any(rpm) else None
 
     def stop(self) -> None:
         """Stop the wheels now."""
@@ -273,7 +277,7 @@ class WheelBase(BaseDriver):
         t = self._cmd_t_ns
         if t is None:
             return
-        if self.clock.now_ns() - t > s_to_ns(self.config.command_timeout_s):
+        if self._timer.now_ns() - t > s_to_ns(self.config.command_timeout_s):
             self.stats.command_timeouts += 1
             log.warning("no base velocity command for %.2f s: stopping the wheels",
                         self.config.command_timeout_s)

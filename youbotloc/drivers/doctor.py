@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import grp
 import os
-import socket
-import time
 from pathlib import Path
 from typing import Any
 
 from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check
+from youbotloc.errors import YoubotlocError
 
 SYS_NET = Path("/sys/class/net")
 
@@ -122,40 +121,18 @@ def _ethercat_checks(kind: str, spec: PluginSpec) -> list[Check]:
 
 def _shim_check(kind: str, spec: PluginSpec, timeout_s: float = 1.0) -> Check:
     from youbotloc.drivers import shim
+    from youbotloc.registry import DeviceContext, create
     host = str(spec.params.get("host", "127.0.0.1"))
-    port = int(spec.params.get("port", shim.DEFAULT_PORT))
+    port = spec.params.get("port", shim.DEFAULT_PORT)
     name = f"{kind} shim at {host}:{port}"
     try:
-        infos = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
-        family, _, _, _, addr = infos[0]
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-    except OSError as err:
-        return Check(name, "fail", str(err), "set host to the youBot PC's address")
-    try:
-        sock.connect(addr)
-        sock.settimeout(0.1)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                sock.send(shim.encode_packet(shim.PacketType.HELLO, 0, 0, b"doctor"))
-                data = sock.recv(2048)
-            except TimeoutError:
-                continue
-            except OSError:
-                time.sleep(0.1)
-                continue
-            try:
-                pkt = shim.decode_packet(data)
-            except Exception as err:
-                return Check(name, "fail", f"answers, but not in shim format v{shim.VERSION}: "
-                                           f"{err}", "run the same youbotloc version on both")
-            sock.send(shim.encode_packet(shim.PacketType.BYE, 0, 0))
-            return Check(name, "ok", f"streaming (first packet type {pkt.type})")
-        return Check(name, "fail", f"no packet within {timeout_s:.0f} s",
-                     "start 'youbotloc shim --bind <youBot PC address>' on the youBot PC "
-                     "and check the firewall for UDP port " + str(port))
-    finally:
-        sock.close()
+        dev = create(kind, spec, DeviceContext())
+        return Check(name, "ok", dev.link.probe(timeout_s))
+    except YoubotlocError as err:
+        return Check(name, "fail", str(err),
+                     "start 'youbotloc shim --bind <youBot PC address> --key PATH' on the youBot "
+                     "PC with the same key file as the 'key' param here, and check the firewall "
+                     f"for UDP port {port}")
 
 
 def _ros2_check(kind: str) -> Check:

@@ -269,7 +269,8 @@ class EthercatMaster:
         receive_timeout_us: receive timeout per cycle.
         max_wkc_errors: consecutive bad working counters before reads fail.
         state_timeout_s: how long to wait for SAFE-OP and OP.
-        clock: paces the cycle and stamps each receive (default host monotonic).
+        clock: stamps each receive (default host monotonic); the cycle is always paced on
+            the host monotonic clock.
         pysoem_module: the pysoem module (tests inject a fake master through it).
         check_permissions: check ``CAP_NET_RAW`` before opening.
     """
@@ -286,8 +287,10 @@ class EthercatMaster:
         self.max_wkc_errors = max_wkc_errors
         self.state_timeout_s = state_timeout_s
         self.clock = clock or MonotonicClock()
-        # the bus runs in real time even when stamps are read on a virtual clock
-        self._pace: Clock = MonotonicClock() if self.clock.is_virtual else self.clock
+        # the bus runs in real time, paced on the monotonic clock whatever the stamps are
+        # read on: a virtual clock does not pass by itself, and a realtime one (the shim's
+        # ``remote``) can be stepped back by NTP, which would stretch a cycle by the step
+        self._pace: Clock = MonotonicClock()
         self._pysoem = pysoem_module
         self._check_permissions = check_permissions
         self.stats = MasterStats()
