@@ -13,6 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
+from tests.fakes.stepped_clock import SteppedRealtimeClock
 from tests.fakes.tmcl_module import (
     CanTmclServer,
     PtyTmclServer,
@@ -213,6 +214,58 @@ def test_ethercat_base_odometry_and_commands(ethercat_net: FakeSoemNetwork) -> N
         s = base.read()
         assert s.wheels.error_flags[0] == 0x10000 and base.faults["LF"] == ["TIMEOUT"]
     assert [m.outputs_seen[-1] for m in ethercat_net.motors] == [(0, 2)] * 4
+
+
+def _wait(cond: object, timeout_s: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond():  # type: ignore[operator]
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+def _ecat_on(clock: SteppedRealtimeClock, **params: object) -> EthercatBase:
+    p = {"transport": {"interface": "eth3", "cycle_hz": 500.0}, **params}
+    return create("base", PluginSpec("ethercat", p), DeviceContext(clock=clock))
+
+
+def _wheels_at(net: FakeSoemNetwork, rpm: list[int]) -> bool:
+    return [m.outputs_seen[-1][0] for m in net.motors] == rpm
+
+
+def test_watchdog_thread_stops_a_stale_command(ethercat_net: FakeSoemNetwork) -> None:
+    """No read after the command: only the watchdog thread can stop the wheels."""
+    clock = SteppedRealtimeClock()
+    expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
+                for w in mecanum.inverse(0.2, 0.0, 0.0)]
+    with _ecat_on(clock, command_timeout_s=0.2) as base:
+        assert base._watchdog is not None and base._watchdog.is_alive()
+        t0 = time.monotonic()
+        base.set_velocity(0.2, 0.0, 0.0)
+        assert _wait(lambda: _wheels_at(ethercat_net, expected))
+        assert _wait(lambda: base.stats.command_timeouts == 1)
+        assert time.monotonic() - t0 >= 0.2  # not before the timeout
+        assert _wait(lambda: _wheels_at(ethercat_net, [0, 0, 0, 0]))
+    assert base._watchdog is None
+
+
+def test_watchdog_survives_a_wall_clock_step_back(ethercat_net: FakeSoemNetwork) -> None:
+    """NTP steps the realtime context clock back an hour right after a command: the
+    wheels still stop within command_timeout_s (monotonic), not an hour later."""
+    clock = SteppedRealtimeClock()
+    with _ecat_on(clock, command_timeout_s=0.2) as base:
+        base.set_velocity(0.0, 0.0, 0.5)
+        clock.step(-3600 * 1_000_000_000)
+        assert _wait(lambda: base.stats.command_timeouts == 1, 3.0)
+        assert _wait(lambda: _wheels_at(ethercat_net, [0, 0, 0, 0]))
+        # and a step forward does not stop a fresh command early
+        base.set_velocity(0.0, 0.0, 0.5)
+        clock.step(7200 * 1_000_000_000)
+        base.read()  # checks the timeout too: 7200 s on the context clock, ~0 s really
+        assert base.stats.command_timeouts == 1
+        # the master kept cycling through both steps
+        assert base.master is not None and base.master.wait_cycle(1.0)
 
 
 def test_ethercat_base_missing_slave(ethercat_net: FakeSoemNetwork) -> None:

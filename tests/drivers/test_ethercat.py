@@ -9,6 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
+from tests.fakes.stepped_clock import SteppedRealtimeClock
 from youbotloc.drivers import ethercat
 from youbotloc.drivers.ethercat import (
     ControllerMode,
@@ -99,6 +100,21 @@ def test_cycle_exchanges_images() -> None:
     master.open.assert_called_once_with("eth7")
     assert master.state == net.module.INIT_STATE
     master.close.assert_called()
+
+
+def test_cycle_is_paced_on_the_monotonic_clock() -> None:
+    """A realtime stamp clock stepped back an hour must not stall the cycle for an hour."""
+    net = FakeSoemNetwork.youbot_base()
+    clock = SteppedRealtimeClock()
+    with _master(net, clock=clock) as m:
+        assert m.wait_cycle(1.0)
+        n = m.stats.cycles
+        clock.step(-3600 * 1_000_000_000)
+        for _ in range(20):
+            assert m.wait_cycle(1.0)
+        assert m.stats.cycles >= n + 20
+        t, _imgs = m.read_inputs([1])
+        assert abs(t - clock.now_ns()) < 1_000_000_000  # stamps follow the stepped clock
 
 
 def test_missing_slave_and_wrong_name() -> None:
