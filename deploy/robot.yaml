@@ -3,13 +3,18 @@
 # 'sudo systemctl restart youbotloc'. Check it with 'youbotloc -c /etc/youbotloc/robot.yaml doctor'.
 name: youbot-lab
 
-# the youBot PC streams base and arm samples (youbotloc-shim.service there)
+# the youBot PC streams base and arm samples (youbotloc-shim.service there). Every datagram
+# is authenticated with the key both machines hold (mode 0600, owned by youbotloc); make it
+# once with 'sudo youbotloc shim keygen --out /etc/youbotloc/shim.key' and copy it over.
 base:
   plugin: shim
-  params: {host: 192.168.10.2, port: 47800}
+  params: {host: 192.168.10.2, port: 47800, key: /etc/youbotloc/shim.key}
 arm:
   plugin: shim
-  params: {host: 192.168.10.2, port: 47800}
+  params: {host: 192.168.10.2, port: 47800, key: /etc/youbotloc/shim.key}
+# read by 'youbotloc shim' when it runs with this file (the youBot PC): the same key
+shim:
+  key: /etc/youbotloc/shim.key
 
 # the ZED as a plain UVC camera: VGA side by side, left eye, like the training recordings
 camera:

@@ -7,17 +7,21 @@ name: lab-youbot
 
 # Base odometry arrives from the youBot PC through the shim. To read the base directly
 # from the Jetson instead, use plugin: ethercat (params: interface: eth0) or tmcl_serial / tmcl_can.
+# The link is authenticated with a pre-shared key (`youbotloc shim keygen --out shim.key`,
+# mode 0600); the youBot PC's config names the same file in its `shim: {key: ...}` section.
 base:
   plugin: shim
   params:
     host: 192.168.1.20          # the youBot PC, where `youbotloc shim --bind 192.168.1.20` runs
     port: 47800
+    key: /etc/youbotloc/shim.key
 
 arm:
   plugin: shim
   params:
     host: 192.168.1.20
     port: 47800
+    key: /etc/youbotloc/shim.key
 
 camera:
   plugin: v4l2

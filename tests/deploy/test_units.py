@@ -108,6 +108,14 @@ def test_ethercat_dropin_adds_only_cap_net_raw() -> None:
 def test_shim_and_recorder_units() -> None:
     shim = {k: v[-1] for k, v in unit_settings("youbotloc-shim.service").items()}
     assert shim["CapabilityBoundingSet"] == "CAP_NET_RAW" and " shim " in shim["ExecStart"] + " "
+    # its example passes --allow-commands, which the shim obeys only with a key: the key too
+    text = (DEPLOY / "youbotloc-shim.service").read_text()
+    example = next(ln for ln in text.splitlines() if "YOUBOTLOC_SHIM_ARGS=" in ln)
+    assert "--allow-commands" in example and "--key /etc/youbotloc/shim.key" in example
+    assert "youbotloc shim keygen --out /etc/youbotloc/shim.key" in text
+    cfg = load_config(DEPLOY / "robot.yaml")
+    assert cfg.shim.key == cfg.base.params["key"] == cfg.arm.params["key"] \
+        == "/etc/youbotloc/shim.key"
     rec = {k: v[-1] for k, v in unit_settings("youbotloc-record@.service").items()}
     assert rec["Type"] == "exec" and rec["Restart"] == "no"
     assert "--out /var/lib/youbotloc/sessions/%i" in rec["ExecStart"]
