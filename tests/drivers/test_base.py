@@ -20,6 +20,7 @@ from tests.fakes.tmcl_module import (
     ScriptedBaseMotion,
     youbot_base_modules,
 )
+from tests.fakes.waiting import wait_until
 from youbotloc.clock import MonotonicClock, VirtualClock
 from youbotloc.config import PluginSpec, loads_config
 from youbotloc.drivers import mecanum
@@ -216,15 +217,6 @@ def test_ethercat_base_odometry_and_commands(ethercat_net: FakeSoemNetwork) -> N
     assert [m.outputs_seen[-1] for m in ethercat_net.motors] == [(0, 2)] * 4
 
 
-def _wait(cond: object, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not cond():  # type: ignore[operator]
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
 def _ecat_on(clock: SteppedRealtimeClock, **params: object) -> EthercatBase:
     p = {"transport": {"interface": "eth3", "cycle_hz": 500.0}, **params}
     return create("base", PluginSpec("ethercat", p), DeviceContext(clock=clock))
@@ -243,10 +235,10 @@ def test_watchdog_thread_stops_a_stale_command(ethercat_net: FakeSoemNetwork) ->
         assert base._watchdog is not None and base._watchdog.is_alive()
         t0 = time.monotonic()
         base.set_velocity(0.2, 0.0, 0.0)
-        assert _wait(lambda: _wheels_at(ethercat_net, expected))
-        assert _wait(lambda: base.stats.command_timeouts == 1)
+        assert wait_until(lambda: _wheels_at(ethercat_net, expected))
+        assert wait_until(lambda: base.stats.command_timeouts == 1)
         assert time.monotonic() - t0 >= 0.2  # not before the timeout
-        assert _wait(lambda: _wheels_at(ethercat_net, [0, 0, 0, 0]))
+        assert wait_until(lambda: _wheels_at(ethercat_net, [0, 0, 0, 0]))
     assert base._watchdog is None
 
 
@@ -257,8 +249,8 @@ def test_watchdog_survives_a_wall_clock_step_back(ethercat_net: FakeSoemNetwork)
     with _ecat_on(clock, command_timeout_s=0.2) as base:
         base.set_velocity(0.0, 0.0, 0.5)
         clock.step(-3600 * 1_000_000_000)
-        assert _wait(lambda: base.stats.command_timeouts == 1, 3.0)
-        assert _wait(lambda: _wheels_at(ethercat_net, [0, 0, 0, 0]))
+        assert wait_until(lambda: base.stats.command_timeouts == 1, 3.0)
+        assert wait_until(lambda: _wheels_at(ethercat_net, [0, 0, 0, 0]))
         # and a step forward does not stop a fresh command early
         base.set_velocity(0.0, 0.0, 0.5)
         clock.step(7200 * 1_000_000_000)

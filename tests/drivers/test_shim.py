@@ -7,12 +7,13 @@ import socket
 import stat
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
 
 from tests.fakes.shim_peer import FakeClient, FakeShim
+from tests.fakes.waiting import wait_until
 from youbotloc.cli import main
 from youbotloc.clock import REMOTE, MonotonicClock
 from youbotloc.config import PluginSpec
@@ -77,15 +78,6 @@ class FixedArm(ArmDriver):
 FAST = {"hello_interval_s": 0.05, "read_timeout_s": 0.5, "gap_s": 0.2}
 
 
-def _until(cond: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
 @pytest.fixture
 def clock() -> MonotonicClock:
     return MonotonicClock(name=REMOTE)
@@ -133,11 +125,11 @@ def test_authenticated_round_trip(server: ShimServer, key_path: Path) -> None:
         assert j.position_rad[2] == pytest.approx(-0.3) and j.calibrated and j.clock == REMOTE
         base.set_velocity(0.2, 0.0, 0.1)
         arm.command_positions([0.0, 0.1, -0.1, 0.2, 0.0])
-        assert _until(lambda: server.stats.commands >= 2)
+        assert wait_until(lambda: server.stats.commands >= 2)
         assert server.base.twists == [(0.2, 0.0, 0.1)]  # type: ignore[union-attr]
         assert server.arm.commands == [(0.0, 0.1, -0.1, 0.2, 0.0)]  # type: ignore[union-attr]
         base.set_velocity(5.0, 0.0, 0.0)  # refused on the youBot PC, reported back
-        assert _until(lambda: "too fast" in base.stats.last_status)  # type: ignore[attr-defined]
+        assert wait_until(lambda: "too fast" in base.stats.last_status)  # type: ignore[attr-defined]
         assert "command refused: too fast" in base.stats.last_status  # type: ignore[attr-defined]
         with pytest.raises(SafetyError):
             arm.command_positions([0.0, 1.0])
@@ -151,7 +143,7 @@ def test_latest_mode_skips_to_the_newest(server: ShimServer, key_path: Path) -> 
     base, _ = _plugins(server.address[1], key_path)
     with base:
         a = base.read()
-        assert _until(lambda: base.stats.received > 40)  # type: ignore[attr-defined]
+        assert wait_until(lambda: base.stats.received > 40)  # type: ignore[attr-defined]
         b = base.read()
         assert b.odometry.x > a.odometry.x + 5
         assert base.stats.skipped >= 5  # type: ignore[attr-defined]
@@ -199,15 +191,15 @@ def test_replayed_twist_is_not_obeyed(server: ShimServer, key: bytes) -> None:
     with FakeClient(server.address, key) as c:
         c.subscribe()
         twist = c.send(PacketType.TWIST, encode_twist(0.1, 0.0, 0.0))
-        assert _until(lambda: server.stats.commands == 1)
+        assert wait_until(lambda: server.stats.commands == 1)
         for _ in range(20):
             c.sock.sendto(twist, server.address)
         # an unseen but older number is a stale command: refused too
         assert c.seq == 2  # HELLO 1, TWIST 2
         c.send(PacketType.TWIST, encode_twist(0.3, 0.0, 0.0), seq=7)
         c.send(PacketType.TWIST, encode_twist(0.2, 0.0, 0.0), seq=5)
-        assert _until(lambda: server.stats.rejected.get("late") == 1)
-        assert _until(lambda: server.stats.rejected.get("replay") == 20)
+        assert wait_until(lambda: server.stats.rejected.get("late") == 1)
+        assert wait_until(lambda: server.stats.rejected.get("replay") == 20)
     assert server.base.twists == [(0.1, 0.0, 0.0), (0.3, 0.0, 0.0)]  # type: ignore[union-attr]
     assert server.stats.commands == 2 and server.stats.refused_commands == 21
 
@@ -219,7 +211,7 @@ def test_commands_only_from_the_subscribed_session(server: ShimServer, key: byte
         spy.send(PacketType.TWIST, encode_twist(0.1, 0.0, 0.0), seq=50)
         c.sock.sendto(encode_packet(key, PacketType.TWIST, c.session + 1, 60, 0,
                                     encode_twist(0.1, 0.0, 0.0)), server.address)
-        assert _until(lambda: server.stats.rejected.get("session") == 2)
+        assert wait_until(lambda: server.stats.rejected.get("session") == 2)
     assert server.base.twists == []  # type: ignore[union-attr]
 
 
@@ -231,8 +223,8 @@ def test_commands_refused_unless_allowed(clock: MonotonicClock, key: bytes,
             base.read()
             for _ in range(50):  # a flood of refused commands draws one STATUS per second
                 base.set_velocity(0.1, 0.0, 0.0)
-            assert _until(lambda: srv.stats.refused_commands == 50)
-            assert _until(lambda: "commands are disabled" in base.stats.last_status)  # type: ignore[attr-defined]
+            assert wait_until(lambda: srv.stats.refused_commands == 50)
+            assert wait_until(lambda: "commands are disabled" in base.stats.last_status)  # type: ignore[attr-defined]
             assert srv.base.twists == []  # type: ignore[union-attr]
         assert base.stats.status_suppressed == 0  # type: ignore[attr-defined]
 
@@ -249,7 +241,7 @@ def test_keyless_link_streams_integrity_only(clock: MonotonicClock) -> None:
             assert base.read().clock == REMOTE
             assert base.describe()["authenticated"] is False
             base.set_velocity(0.1, 0.0, 0.0)
-            assert _until(lambda: srv.stats.refused_commands == 1)
+            assert wait_until(lambda: srv.stats.refused_commands == 1)
         assert srv.base.twists == []  # type: ignore[union-attr]
 
 
@@ -271,14 +263,14 @@ def test_slots_evict_the_stalest_and_log_each_refusal_once(
             b.hello()
             c.hello()
             time.sleep(0.02)
-        assert _until(lambda: srv.stats.refused_subscribers == 5)
+        assert wait_until(lambda: srv.stats.refused_subscribers == 5)
         refusals = [r for r in caplog.records if "refusing" in r.getMessage()]
         assert len(refusals) == 1 and "slots full" in refusals[0].getMessage()
         assert c.recv_packet(0.1, skip=(PacketType.COOKIE,)) is None
         time.sleep(0.35)  # a and b go quiet: the stalest gives its slot to c
         b.hello()
         c.hello()
-        assert _until(lambda: srv.stats.evicted == 1)
+        assert wait_until(lambda: srv.stats.evicted == 1)
         assert c.recv_packet(1.0) is not None and srv.stats.subscribers == 2
 
 
@@ -300,7 +292,7 @@ def test_old_protocol_version_is_named_once(server: ShimServer,
     with FakeClient(server.address) as c:
         for _ in range(5):
             c.sock.sendto(v1_hello, server.address)
-        assert _until(lambda: server.stats.rejected.get("version") == 5)
+        assert wait_until(lambda: server.stats.rejected.get("version") == 5)
         assert c.recv(0.1) is None
     lines = [r.getMessage() for r in caplog.records if "protocol version 1" in r.getMessage()]
     assert len(lines) == 1 and "same youbotloc" in lines[0]
@@ -463,7 +455,7 @@ def test_link_drop_without_bye_resubscribes(clock: MonotonicClock, key: bytes,
             sessions = base.stats.sessions  # type: ignore[attr-defined]
             hw.pause_until = time.monotonic() + 0.4
             time.sleep(0.45)
-            assert _until(lambda: base.stats.drops == 1)  # type: ignore[attr-defined]
+            assert wait_until(lambda: base.stats.drops == 1)  # type: ignore[attr-defined]
             x = base.read().odometry.x
             assert base.read().odometry.x > x
             assert base.stats.sessions > sessions  # type: ignore[attr-defined]
