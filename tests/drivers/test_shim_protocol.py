@@ -222,6 +222,10 @@ def test_load_key_refuses_unsafe_or_bad_files(tmp_path: Path) -> None:
     short.chmod(0o600)
     with pytest.raises(ConfigError, match="is not a key"):
         p.load_key(short)
+    fifo = tmp_path / "fifo.key"
+    os.mkfifo(fifo, 0o600)
+    with pytest.raises(ConfigError, match="not a regular file"):
+        p.load_key(fifo)  # refused, without waiting for a writer
     link = tmp_path / "link.key"
     link.symlink_to(path)
     path.chmod(0o600)

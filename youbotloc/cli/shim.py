@@ -32,7 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "shim", help="youBot PC side: stream base/arm samples to the Jetson and answer NTP",
         description="Read the base (and arm) of the set-up on the youBot PC and stream stamped "
                     "samples over UDP to the Jetson's 'shim' base/arm plugins; also answer "
-                    "NTP queries on the same clock. SIGINT/SIGTERM stop it cleanly.")
+                    "NTP queries on the same clock. Every datagram is authenticated with the "
+                    "key that 'youbotloc shim keygen --out PATH' makes (--key or the config's "
+                    "shim.key). SIGINT/SIGTERM stop it cleanly.")
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST",
                    help="address to bind: the youBot PC's address on the link to the Jetson "
                         "(default 127.0.0.1; 0.0.0.0 only on purpose)")

@@ -288,7 +288,8 @@ def load_key(path: str | Path) -> bytes:
     others, or not a key made by :func:`write_key`."""
     p = Path(path)
     try:
-        fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW)
+        # O_NONBLOCK: a FIFO named as the key must not hang the start (it is refused below)
+        fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except FileNotFoundError:
         raise ConfigError(f"shim key {p} does not exist: {KEYGEN_HINT}") from None
     except OSError as err:
