@@ -461,6 +461,21 @@ def test_link_drop_without_bye_resubscribes(clock: MonotonicClock, key: bytes,
             assert base.stats.sessions > sessions  # type: ignore[attr-defined]
 
 
+def test_doctor_checks_the_key(server: ShimServer, key_path: Path, tmp_path: Path) -> None:
+    from youbotloc.config import loads_config
+    from youbotloc.drivers import doctor
+
+    def check(key_file: Path) -> tuple[str, str]:
+        cfg = loads_config(f"base:\n  plugin: shim\n  params: {{port: {server.address[1]}, "
+                           f"key: {key_file}}}\n")
+        (c,) = doctor.doctor_checks(cfg)
+        return c.status, c.detail
+
+    assert check(key_path) == ("ok", "streaming (authenticated)")
+    status, detail = check(write_key(tmp_path / "other.key"))
+    assert status == "fail" and "the same key file" in detail
+
+
 def test_bind_conflict_is_clear(server: ShimServer, clock: MonotonicClock) -> None:
     with pytest.raises(DeviceIOError, match=f"shim cannot bind 127.0.0.1:{server.address[1]}"):
         ShimServer(None, None, clock=clock, port=server.address[1]).start()

@@ -235,7 +235,10 @@ class ShimLink:
             pkt = decode_packet(self.key, data)
             if pkt.type == PacketType.COOKIE:
                 if pkt.session != self.session or pkt.seq not in self._hellos:
-                    raise PacketError("session", "shim COOKIE: not an answer to our HELLO")
+                    # the answer to an earlier HELLO (two were in flight), or a replay of
+                    # one: harmless, the session it names is over
+                    log.debug("shim %s: a stale COOKIE ignored", self.where)
+                    return False
                 self._cookie = pkt.payload
                 self._new_session()
                 log.debug("shim %s: address cookie received, subscribing", self.where)
