@@ -204,6 +204,22 @@ def test_replayed_twist_is_not_obeyed(server: ShimServer, key: bytes) -> None:
     assert server.stats.commands == 2 and server.stats.refused_commands == 21
 
 
+def test_an_ended_session_cannot_be_replayed_back(clock: MonotonicClock, key: bytes) -> None:
+    """A captured HELLO (with its cookie, within the cookie's lifetime) replayed after the
+    client left brings no stream back to that address."""
+    with ShimServer(CountingBase(clock), None, clock=clock, key=key, port=0, rate_hz=100,
+                    subscriber_timeout_s=0.2) as srv, FakeClient(srv.address, key) as c:
+        c.subscribe()
+        c.seq -= 1
+        hello = c.hello()  # the HELLO that subscribed it, byte for byte
+        assert wait_until(lambda: srv.stats.subscribers == 0, 3.0)  # went silent: forgotten
+        while c.recv(0.05) is not None:
+            pass
+        c.sock.sendto(hello, srv.address)
+        assert wait_until(lambda: srv.stats.rejected.get("replay") == 2)
+        assert c.recv(0.3) is None and srv.stats.subscribers == 0
+
+
 def test_commands_only_from_the_subscribed_session(server: ShimServer, key: bytes) -> None:
     with FakeClient(server.address, key) as c, FakeClient(server.address, key) as spy:
         c.subscribe()

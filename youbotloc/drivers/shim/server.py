@@ -109,8 +109,11 @@ class ShimServer:
     poll_s: ClassVar[float] = 0.0
     #: at most one STATUS reply per subscriber per this many seconds (refused commands)
     status_interval_s: ClassVar[float] = 1.0
-    #: addresses remembered for "logged once" (refused slots, foreign versions)
+    #: addresses remembered for "logged once" (refused slots, foreign versions), and ended
+    #: sessions remembered so that a replayed HELLO cannot bring one back
     max_remembered: ClassVar[int] = 256
+    #: datagrams handled per loop iteration at most: a flood cannot starve the stream
+    max_per_poll: ClassVar[int] = 256
 
     def __init__(self, base: BaseDriver | None, arm: ArmDriver | None, *, clock: Clock,
                  key: bytes | None = None, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
@@ -137,6 +140,7 @@ class ShimServer:
         self.cookies = CookieJar(bucket_s=cookie_bucket_s)
         self._subs: dict[Any, _Peer] = {}
         self._told: collections.OrderedDict[tuple[str, Any], None] = collections.OrderedDict()
+        self._ended: collections.OrderedDict[tuple[Any, int], None] = collections.OrderedDict()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -229,20 +233,20 @@ class ShimServer:
 
     def _once(self, what: str, addr: Any) -> bool:
         """True the first time ``what`` happens for ``addr`` (bounded memory)."""
-        k = (what, addr)
-        if k in self._told:
-            return False
-        self._told[k] = None
-        while len(self._told) > self.max_remembered:
-            self._told.popitem(last=False)
-        return True
+        return _remember(self._told, (what, addr), self.max_remembered)
+
+    def _drop(self, addr: Any) -> None:
+        """Forget a subscriber; its session can never subscribe again."""
+        peer = self._subs.pop(addr, None)
+        if peer is not None:
+            _remember(self._ended, (addr, peer.session), self.max_remembered)
 
     # -- receiving --------------------------------------------------------------------------
 
     def _poll(self) -> None:
         assert self._sock is not None
         now = time.monotonic()
-        while True:
+        for _ in range(self.max_per_poll):
             try:
                 data, addr = self._sock.recvfrom(MAX_DATAGRAM + 1)
             except (BlockingIOError, InterruptedError):
@@ -253,7 +257,7 @@ class ShimServer:
         for addr, peer in list(self._subs.items()):
             if now - peer.last_seen > self.subscriber_timeout_s:
                 log.info("shim: client %s went silent, forgetting it", _where(addr))
-                del self._subs[addr]
+                self._drop(addr)
         self.stats.subscribers = len(self._subs)
 
     def _datagram(self, data: bytes, addr: Any, now: float) -> None:
@@ -284,7 +288,7 @@ class ShimServer:
             peer.last_seen = now
             if pkt.type == PacketType.BYE:
                 log.info("shim: client %s (%s) said goodbye", _where(addr), peer.name)
-                del self._subs[addr]
+                self._drop(addr)
             else:
                 self._command(pkt, addr, now)
         except PacketError as err:
@@ -311,6 +315,8 @@ class ShimServer:
                 self.stats.cookies_sent += 1
                 self._sendto(reply, addr)
             return
+        if (addr, pkt.session) in self._ended:
+            raise PacketError("replay", f"HELLO of session {pkt.session:#x}, which has ended")
         if peer is None and not self._free_slot(addr, now):
             return
         new = _Peer(pkt.session, name, now)
@@ -320,6 +326,7 @@ class ShimServer:
         new.window.accept(pkt.seq)
         if peer is not None:
             log.info("shim: client %s (%s) subscribed again (new session)", _where(addr), name)
+            self._drop(addr)
         else:
             log.info("shim: client %s subscribed (%s)", _where(addr), name)
         self._subs[addr] = new
@@ -333,7 +340,7 @@ class ShimServer:
             log.info("shim: subscriber slots full (%d): dropping %s, silent for %.1f s, for %s",
                      self.max_subscribers, _where(stalest),
                      now - self._subs[stalest].last_seen, _where(addr))
-            del self._subs[stalest]
+            self._drop(stalest)
             self.stats.evicted += 1
             return True
         self.stats.refused_subscribers += 1
@@ -399,6 +406,16 @@ class ShimServer:
     def error(self) -> BaseException | None:
         """What ended the loop, if anything but :meth:`stop`."""
         return self._error
+
+
+def _remember(seen: collections.OrderedDict[Any, None], key: Any, limit: int) -> bool:
+    """Add ``key`` to the bounded ``seen`` (oldest out first); True if it was not there."""
+    if key in seen:
+        return False
+    seen[key] = None
+    while len(seen) > limit:
+        seen.popitem(last=False)
+    return True
 
 
 def _where(addr: Any) -> str:
