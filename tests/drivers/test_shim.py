@@ -518,12 +518,17 @@ def test_cli_keygen(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert out.read_bytes() == before
 
 
-def test_cli_refuses_commands_without_a_key(capsys: pytest.CaptureFixture[str]) -> None:
-    for bind in ("127.0.0.1", "0.0.0.0"):
-        assert main(["shim", "--bind", bind, "--allow-commands", "--no-ntp", "--duration",
-                     "0.1"]) == 2
-        err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and "youbotloc shim keygen --out" in err
+def test_cli_refuses_commands_without_a_key(capsys: pytest.CaptureFixture[str],
+                                            caplog: pytest.LogCaptureFixture) -> None:
+    assert main(["shim", "--allow-commands", "--no-ntp", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "youbotloc shim keygen --out" in err
+    # every interface: a warning first, then the same refusal (nothing is bound)
+    caplog.set_level(logging.WARNING, logger="youbotloc.cli.shim")
+    assert main(["shim", "--bind", "0.0.0.0", "--allow-commands", "--no-ntp"]) == 2
+    assert "--allow-commands needs a key" in capsys.readouterr().err
+    warnings = [r.getMessage() for r in caplog.records if r.name == "youbotloc.cli.shim"]
+    assert len(warnings) == 1 and "binding 0.0.0.0 listens on every interface" in warnings[0]
 
 
 def test_cli_refuses_an_unsafe_key_file(tmp_path: Path,

@@ -98,15 +98,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--arm-rate must be 0..2000 Hz, got {args.arm_rate}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0):
         raise UsageError(f"--duration must be a finite number of seconds, got {args.duration}")
+    if args.bind in ("0.0.0.0", "::", ""):
+        log.warning("shim: binding %s listens on every interface; name the address of the "
+                    "link to the Jetson instead", args.bind or "every address")
     cfg = config_from_args(args)
     key_path = args.key if args.key is not None else cfg.shim.key
     key = load_key(key_path) if key_path else None
     if key is None and args.allow_commands:
         raise UsageError(f"--allow-commands needs a key: {KEYGEN_HINT}, then pass --key PATH "
                          f"(or set shim.key in the config)")
-    if args.bind in ("0.0.0.0", "::", ""):
-        log.warning("shim: binding %s listens on every interface; name the address of the "
-                    "link to the Jetson instead", args.bind or "every address")
     if key is None and not is_loopback(args.bind):
         log.warning("shim: no key: anyone who reaches %s can read the stream; commands are "
                     "refused (%s)", args.bind, KEYGEN_HINT)
