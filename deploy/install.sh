@@ -177,6 +177,24 @@ if [ -n "$model" ]; then
     fi
 fi
 
+# the shim link's pre-shared key (robot.yaml names it in the base/arm shim params and shim.key):
+# made here on the youBot PC (--shim) when missing; the Jetson needs a copy of that same file
+keyfile="$(awk '/^[[:space:]]*#/ {next}
+               /^[[:space:]]*key:[[:space:]]*\//{print $2; exit}
+               /key:[[:space:]]*\// {sub(/.*key:[[:space:]]*/, ""); sub(/[,} ].*/, ""); print; exit}' "$cfg_dst")"
+if [ -n "$keyfile" ] && [ ! -e "$root$keyfile" ]; then
+    if [ "$shim" = 1 ]; then
+        if [ -x "$venvdir/bin/youbotloc" ]; then keygen=("$venvdir/bin/youbotloc")
+        else keygen=(env PYTHONPATH="$src" "$py" -m youbotloc); fi
+        "${keygen[@]}" shim keygen --out "$root$keyfile" >/dev/null \
+            || die "could not make the shim key $root$keyfile"
+        staged || chown "$user:$user" "$root$keyfile"
+        say "made the shim key $root$keyfile (mode 0600): copy it to the Jetson, same path, owner $user"
+    else
+        say "WARNING: $cfg_dst names the shim key $keyfile, which is missing: copy it from the youBot PC (made there by install.sh --shim), mode 0600, owner $user" >&2
+    fi
+fi
+
 # ROS 2 for the ros2 sink: systemd does not source setup.bash, so keep its environment in
 # /etc/youbotloc/environment (made once from the newest /opt/ros/<distro>; edit it freely)
 envfile="$etc/environment"

@@ -170,3 +170,22 @@ def test_a_flow_style_runtime_section_is_an_error_not_a_guess(tmp_path: Path,
     r = sh(str(DEPLOY / "install.sh"), "--root", str(tmp_path / "root"), "--no-venv",
            "--config", str(user), "--model", str(model), ok=False)
     assert r.returncode == 2 and "runtime.model: /var/lib/youbotloc/models/model.onnx" in r.stderr
+
+
+def test_the_shim_install_makes_the_key_and_the_jetson_install_asks_for_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import stat
+    import sys
+    monkeypatch.setenv("PYTHON", sys.executable)
+    pc = tmp_path / "pc"
+    r = sh(str(DEPLOY / "install.sh"), "--root", str(pc), "--no-venv", "--shim")
+    key = pc / "etc/youbotloc/shim.key"
+    assert key.is_file() and stat.S_IMODE(key.stat().st_mode) == 0o600
+    assert "copy it to the Jetson" in r.stdout
+    first = key.read_bytes()
+    sh(str(DEPLOY / "install.sh"), "--root", str(pc), "--no-venv", "--shim")
+    assert key.read_bytes() == first  # an existing key is never replaced
+    jetson = tmp_path / "jetson"
+    r = sh(str(DEPLOY / "install.sh"), "--root", str(jetson), "--no-venv")
+    assert not (jetson / "etc/youbotloc/shim.key").exists()
+    assert "copy it from the youBot PC" in r.stderr
