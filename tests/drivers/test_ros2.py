@@ -1,109 +1,173 @@
-"""ROS 2 source plugins against the fake rclpy (subscription side)."""
+"""ROS 2 source plugins against the real rclpy: a publisher node in another process.
+
+The tests skip only where rclpy is not installed (``tests/ros2_peer.py``); each run has its
+own ROS domain with localhost-only discovery.
+"""
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
-import time
+from types import SimpleNamespace as N
 
 import pytest
 
-from tests.fakes.rclpy_fake import install
+from tests.ros2_peer import T0_NS, Peer, odom_values, ros  # noqa: F401 (fixture)
 from youbotloc.clock import REMOTE, VirtualClock
 from youbotloc.config import PluginSpec
 from youbotloc.drivers import ros2
 from youbotloc.drivers.mecanum import DEFAULT_GEOMETRY
-from youbotloc.errors import DeviceTimeoutError, PluginError, UsageError
+from youbotloc.errors import ConfigError, DeviceTimeoutError, PluginError, UsageError
 from youbotloc.registry import DeviceContext, create
-from youbotloc.types import ARM_JOINTS
 
-T0 = 1_700_000_000_123_456_789
+pytestmark = pytest.mark.timeout(90)
 
 
-def _make(params: dict[str, object] | None = None, ctx: DeviceContext | None = None):  # type: ignore[no-untyped-def]
+def _make(params: dict[str, object] | None = None, arm: dict[str, object] | None = None,
+          ctx: DeviceContext | None = None):  # type: ignore[no-untyped-def]
     ctx = ctx or DeviceContext(clock=VirtualClock(42))
-    p = {"read_timeout_s": 1.0, **(params or {})}
-    return (create("base", PluginSpec("ros2", p), ctx),
-            create("arm", PluginSpec("ros2", {"read_timeout_s": 1.0}), ctx), ctx)
+    return (create("base", PluginSpec("ros2", {"read_timeout_s": 5.0, **(params or {})}), ctx),
+            create("arm", PluginSpec("ros2", {"read_timeout_s": 5.0, **(arm or {})}), ctx), ctx)
 
 
-def test_odometry_and_wheels(monkeypatch: pytest.MonkeyPatch) -> None:
-    ros = install(monkeypatch)
-    base, arm, _ = _make()
+def test_base_and_arm_receive_every_message_from_a_real_publisher(
+        ros: dict[str, str]) -> None:  # noqa: F811
+    base, arm, _ = _make({"mode": "queue"}, {"mode": "queue"})
     with base, arm:
-        assert ros.init_calls == 1 and len(ros.nodes) == 1  # one node shared by both plugins
-        # the wrapper publishes LF and LB negated
-        wheels = [-1.0, 2.0, -3.0, 4.0]
-        ros.publish("/joint_states", ros.joint_state(T0 - 1000, list(ros2.WHEEL_JOINTS),
-                                                     wheels, [-0.5, 0.5, -0.5, 0.5]))
-        ros.publish("/joint_states", ros.joint_state(T0, list(ARM_JOINTS) + ["gripper"],
-                                                     [0.1, 0.2, -0.3, 0.4, 0.5, 0.01]))
-        assert arm.read().position_rad == pytest.approx((0.1, 0.2, -0.3, 0.4, 0.5))
-        ros.publish("/odom", ros.odometry(T0, 1.5, -0.25, 2.0, 0.1, 0.2, 0.3))
-        s = base.read()
-        assert s.t_ns == T0 and s.clock == REMOTE and s.odometry.clock == REMOTE
+        assert base.node is arm.node  # one node for both plugins of a context
+        pub = Peer(ros, "pub", "--count", "40", "--wait-subscribers", "odom,joint_states")
+        try:
+            samples = [base.read() for _ in range(40)]
+            joints = [arm.read() for _ in range(40)]
+        finally:
+            pub.stop()
+        d = base.describe()
+    assert [s.t_ns for s in samples] == [T0_NS + i * 10_000_000 for i in range(40)]
+    for i, s in enumerate(samples):
         o = s.odometry
-        assert (o.x, o.y, o.vx, o.vy, o.wz) == (1.5, -0.25, 0.1, 0.2, 0.3)
-        assert o.yaw == pytest.approx(2.0)
-        assert s.wheels.angle_rad == (1.0, 2.0, 3.0, 4.0)
-        assert s.wheels.velocity_rad_s == (0.5, 0.5, 0.5, 0.5)
-        assert s.wheels.ticks[1] == round(DEFAULT_GEOMETRY.rad_to_ticks(2.0))
-        with pytest.raises(UsageError, match="read-only"):
-            arm.command_positions([0.0] * 5)
-    assert ros.shutdown_calls == 1 and ros.nodes[0].destroyed
+        assert s.clock == REMOTE and o.clock == REMOTE
+        assert o.x == pytest.approx(0.01 * i) and o.y == pytest.approx(-0.02 * i)
+        assert o.yaw == pytest.approx(math.remainder(0.05 * i, 2 * math.pi), abs=1e-9)
+        assert (o.vx, o.vy, o.wz) == (0.1, -0.05, 0.2)
+    # the wrapper publishes LF and LB negated; youbotloc gets them the right way round
+    last = samples[-1].wheels
+    assert last.angle_rad == (1.0, 2.0, 3.0, 4.0) and last.velocity_rad_s == (-0.5, 0.5,
+                                                                              -0.5, 0.5)
+    assert last.ticks[1] == round(DEFAULT_GEOMETRY.rad_to_ticks(2.0))
+    assert [j.t_ns for j in joints] == [s.t_ns for s in samples]
+    assert joints[7].position_rad == pytest.approx((0.107, 0.2, -0.3, 0.4, 0.5))
+    assert d["received"] == 40 and d["dropped"] == 0 and d["incompatible_qos"] == 0
+    with pytest.raises(UsageError, match="read-only"):
+        arm.command_positions([0.0] * 5)
 
 
-def test_receive_stamps_and_yaw_wrap(monkeypatch: pytest.MonkeyPatch) -> None:
-    ros = install(monkeypatch)
-    base, _, ctx = _make({"stamp": "receive", "joint_states_topic": ""})
+def test_late_start_message_loss_and_a_silent_publisher(ros: dict[str, str]) -> None:  # noqa: F811
+    base, _, _ = _make({"mode": "queue", "read_timeout_s": 0.3, "joint_states_topic": ""})
     with base:
-        ros.publish("/odom", ros.odometry(T0, 0.0, 0.0, -3.0))
+        # nobody publishes yet: a clear timeout, and the plugin keeps working afterwards
+        with pytest.raises(DeviceTimeoutError, match=r"no Odometry on /odom message for 0.3 s"
+                                                     r" \(is youbot_driver running"):
+            base.read()
+        # the publisher starts late, loses messages 5-7 and falls silent for 2 s after 20
+        pub = Peer(ros, "pub", "--count", "30", "--wait-subscribers", "odom", "--skip", "5,6,7",
+                   "--pause-after", "20", "--pause-s", "2.0")
+        try:
+            pub.wait_for("matched")
+            got: list[int] = []
+            timeouts = 0
+            while len(got) < 27:
+                try:
+                    s = base.read()
+                except DeviceTimeoutError:
+                    timeouts += 1
+                    assert timeouts < 20, f"stuck after {got}"
+                    continue
+                got.append(round((s.t_ns - T0_NS) / 10_000_000))
+        finally:
+            pub.stop()
+    expect = [i for i in range(30) if i not in (5, 6, 7)]
+    assert got == expect  # in order, nothing doubled, no wait on the lost ones
+    assert timeouts >= 1  # the pause after message 20 was noticed, then reading resumed
+
+
+def test_latest_mode_returns_the_newest_and_counts_the_skipped(
+        ros: dict[str, str]) -> None:  # noqa: F811
+    base, _, _ = _make({"joint_states_topic": "", "stamp": "receive"})
+    with base:
+        pub = Peer(ros, "pub", "--count", "10", "--rate", "200", "--wait-subscribers", "odom")
+        try:
+            pub.wait_for("done")
+        finally:
+            pub.stop()
         s = base.read()
-        assert s.t_ns == 42 and s.clock == ctx.clock.name
-        assert s.odometry.yaw == pytest.approx(-3.0) and s.wheels.ticks == (0, 0, 0, 0)
-        assert "/joint_states" not in ros.subscriptions
+        assert s.odometry.x == pytest.approx(odom_values(9)["x"])
+        assert s.t_ns == 42 and s.clock == VirtualClock(0).name  # stamp: receive: host clock
+        assert base.queue.skipped == 9 and s.wheels.ticks == (0, 0, 0, 0)
 
 
-def test_in_order_and_malformed_dropped(monkeypatch: pytest.MonkeyPatch) -> None:
-    ros = install(monkeypatch)
-    base, _, _ = _make({"mode": "queue"})
-    with base:
-        bad = ros.odometry(T0, 0, 0, 0)
-        bad.pose.pose.position = None
-        for m in [ros.odometry(T0 + 1, 1, 0, 0), bad, ros.odometry(T0 + 2, 2, 0, 0)]:
-            ros.publish("/odom", m)
-        assert [base.read().odometry.x for _ in range(2)] == [1.0, 2.0]
+def test_qos_mismatch_is_said_not_silent(ros: dict[str, str],  # noqa: F811
+                                         caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, "youbotloc.drivers.ros2")
+    pub = Peer(ros, "pub", "--count", "1500", "--rate", "50", "--qos", "best_effort")
+    try:
+        pub.wait_for("ready")
+        base, _, _ = _make({"read_timeout_s": 3.0, "joint_states_topic": ""})
+        with base:
+            with pytest.raises(DeviceTimeoutError) as err:
+                base.read()
+            assert base.describe()["incompatible_qos"] >= 1
+        msg = str(err.value)
+        assert "offers QoS incompatible with this reliable subscription" in msg
+        assert "RELIABILITY" in msg and "set qos: best_effort here" in msg
+        warned = [r.getMessage() for r in caplog.records if "incompatible" in r.getMessage()]
+        assert len(warned) == 1 and warned[0] in msg
+        # the fix it names works: a best-effort subscription takes the best-effort publisher
+        fixed, _, _ = _make({"qos": "best_effort", "joint_states_topic": ""})
+        with fixed:
+            assert fixed.read().odometry.t_ns >= T0_NS
+    finally:
+        pub.stop()
 
 
-def test_timeout_when_nothing_published(monkeypatch: pytest.MonkeyPatch) -> None:
-    install(monkeypatch)
-    base, _, _ = _make({"read_timeout_s": 0.1})
-    with base, pytest.raises(DeviceTimeoutError, match="no Odometry on /odom message"):
-        base.read()
+def test_bad_qos_param_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="qos"):
+        create("base", PluginSpec("ros2", {"qos": "sometimes"}), DeviceContext())
 
 
 def test_missing_rclpy_is_a_clear_plugin_error(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "rclpy", None)
     base, _, _ = _make()
-    with pytest.raises(PluginError, match="source /opt/ros/<distro>/setup.bash"):
+    with pytest.raises(PluginError, match=r"pip install 'youbotloc\[ros2\]'.*source /opt/ros"):
         base.open()
     assert "source /opt/ros" in (ros2.Ros2Base.check_available() or "")
 
 
+def test_wheels_without_their_libraries_get_the_environment_hint(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    err = ImportError("librcl_action.so: cannot open shared object file: No such file")
+    monkeypatch.setattr(ros2, "wheels_installed", lambda: True)
+    assert "LD_LIBRARY_PATH" in ros2.import_failure(err)
+    assert "ros_wheels_bootstrapper" in ros2.import_failure(err)
+    monkeypatch.setattr(ros2, "wheels_installed", lambda: False)
+    assert ros2.import_failure(err).endswith(ros2.HINT)
+
+
+def test_qos_watch_says_each_new_incompatible_peer_once(
+        caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    from tests.fakes import rclpy_pub
+    rclpy_pub.install(monkeypatch)  # qos_policy_name_from_kind without rclpy
+    w = ros2.QosWatch("ros2 sink", "/p", "publisher", "best_effort")
+    for total, change in ((1, 1), (1, 0), (2, 1)):
+        w._on_incompatible(N(total_count=total, total_count_change=change, last_policy_kind=16))
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 2 and w.incompatible == 2
+    assert lines[0] == ("ros2 sink: a subscriber of /p requests QoS this best_effort publisher "
+                        "does not offer (RELIABILITY); it receives nothing: it "
+                        "requests reliable, set qos: reliable here or best-effort there")
+
+
 def test_yaw_of_quaternion() -> None:
-    from types import SimpleNamespace as N
     for yaw in (0.0, 1.0, -2.5, math.pi - 1e-9):
         q = N(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
         assert ros2.yaw_of(q) == pytest.approx(yaw)
-
-
-def test_latest_mode(monkeypatch: pytest.MonkeyPatch) -> None:
-    ros = install(monkeypatch)
-    base, _, _ = _make({"joint_states_topic": ""})
-    with base:
-        for i in range(5):
-            ros.publish("/odom", ros.odometry(T0 + i, float(i), 0, 0))
-        deadline = time.monotonic() + 2
-        while base.queue.received < 5 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert base.read().odometry.x == 4.0 and base.queue.skipped == 4

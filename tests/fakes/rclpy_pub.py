@@ -1,13 +1,19 @@
-"""A fake ROS 2 Python client (rclpy + the message packages the ros2 sink uses).
+"""A fake ROS 2 Python client for what the real one cannot do here: TF.
 
-It records what is published instead of talking DDS. Install it for one test with
-``ros = install(monkeypatch)``; then ``ros.published["youbotloc/pose"]`` is the list of messages
-sent on that topic and ``ros.transforms`` the TF transforms. Messages check their field types
-the way the generated Python classes do (assigning a str to a float field raises).
+``tf2_ros`` is not on PyPI, so the sink's TF output is tested against this fake (rclpy, the
+message packages the ros2 sink uses, and ``tf2_ros``); everything else is tested against the
+real rclpy (``tests/ros2_peer.py``). It records what is published instead of talking DDS.
+Install it for one test with ``ros = install(monkeypatch)``; then
+``ros.published["youbotloc/pose"]`` is the list of messages sent on that topic and
+``ros.transforms`` the TF transforms. Messages check their field types the way the generated
+Python classes do (assigning a str to a float field raises), and
+``tests/infer/test_ros2_sink_real.py`` checks their fields against the real classes
+(:data:`MESSAGES`), and the fake modules' functions against the real signatures.
 """
 
 from __future__ import annotations
 
+import enum
 import importlib.machinery
 import sys
 import threading
@@ -21,6 +27,8 @@ class _Msg:
     """Base of the fake messages: only declared slots, typed like rosidl's Python classes."""
 
     _types: dict[str, Any] = {}
+    #: the real message type, ``package/Name``
+    ros_type = ""
 
     def __init__(self, **kw: Any) -> None:
         for name, tp in self._types.items():
@@ -52,6 +60,7 @@ class _Msg:
 
 
 class Time(_Msg):
+    ros_type = "builtin_interfaces/Time"
     _types = {"sec": int, "nanosec": int}
 
     def __setattr__(self, name: str, value: Any) -> None:
@@ -61,18 +70,22 @@ class Time(_Msg):
 
 
 class Header(_Msg):
+    ros_type = "std_msgs/Header"
     _types = {"stamp": Time, "frame_id": str}
 
 
 class Point(_Msg):
+    ros_type = "geometry_msgs/Point"
     _types = {"x": float, "y": float, "z": float}
 
 
 class Vector3(_Msg):
+    ros_type = "geometry_msgs/Vector3"
     _types = {"x": float, "y": float, "z": float}
 
 
 class Quaternion(_Msg):
+    ros_type = "geometry_msgs/Quaternion"
     _types = {"x": float, "y": float, "z": float, "w": float}
 
     def __init__(self, **kw: Any) -> None:
@@ -82,23 +95,66 @@ class Quaternion(_Msg):
 
 
 class Pose(_Msg):
+    ros_type = "geometry_msgs/Pose"
     _types = {"position": Point, "orientation": Quaternion}
 
 
 class PoseWithCovariance(_Msg):
+    ros_type = "geometry_msgs/PoseWithCovariance"
     _types = {"pose": Pose, "covariance": ("array36", lambda: [0.0] * 36)}
 
 
 class PoseWithCovarianceStamped(_Msg):
+    ros_type = "geometry_msgs/PoseWithCovarianceStamped"
     _types = {"header": Header, "pose": PoseWithCovariance}
 
 
 class Transform(_Msg):
+    ros_type = "geometry_msgs/Transform"
     _types = {"translation": Vector3, "rotation": Quaternion}
 
 
 class TransformStamped(_Msg):
+    ros_type = "geometry_msgs/TransformStamped"
     _types = {"header": Header, "child_frame_id": str, "transform": Transform}
+
+
+class Twist(_Msg):
+    ros_type = "geometry_msgs/Twist"
+    _types = {"linear": Vector3, "angular": Vector3}
+
+
+class TwistWithCovariance(_Msg):
+    ros_type = "geometry_msgs/TwistWithCovariance"
+    _types = {"twist": Twist, "covariance": ("array36", lambda: [0.0] * 36)}
+
+
+class Odometry(_Msg):
+    ros_type = "nav_msgs/Odometry"
+    _types = {"header": Header, "child_frame_id": str, "pose": PoseWithCovariance,
+              "twist": TwistWithCovariance}
+
+
+#: every fake message class, checked field by field against the real ones
+MESSAGES = (Time, Header, Point, Vector3, Quaternion, Pose, PoseWithCovariance,
+            PoseWithCovarianceStamped, Transform, TransformStamped, Twist, TwistWithCovariance,
+            Odometry)
+
+
+def ros_field_types(cls: type[_Msg]) -> dict[str, str]:
+    """The fake's fields as rosidl spells them (``get_fields_and_field_types()``)."""
+    names = {float: "double", str: "string"}
+    out = {}
+    for name, tp in cls._types.items():
+        if isinstance(tp, tuple):
+            out[name] = "double[36]"
+        elif isinstance(tp, type) and issubclass(tp, _Msg):
+            out[name] = tp.ros_type
+        elif tp is int:  # only builtin_interfaces/Time has ints
+            out[name] = "int32" if name == "sec" else "uint32"
+        else:
+            out[name] = names[tp]
+    return out
 
 
 @dataclass
@@ -121,21 +177,46 @@ def install(monkeypatch: Any) -> FakeRos:
     ros = FakeRos()
 
     class RosTime:
-        def __init__(self, nanoseconds: int = 0) -> None:
-            self.nanoseconds = int(nanoseconds)
+        def __init__(self, *, seconds: int = 0, nanoseconds: int = 0) -> None:
+            self.nanoseconds = int(seconds) * 10**9 + int(nanoseconds)
 
         def to_msg(self) -> Time:
             return Time(sec=self.nanoseconds // 10**9, nanosec=self.nanoseconds % 10**9)
 
     class RosClock:
         def now(self) -> RosTime:
-            return RosTime(time.time_ns() + ros.ros_offset_ns)
+            return RosTime(nanoseconds=time.time_ns() + ros.ros_offset_ns)
+
+    class ReliabilityPolicy(enum.IntEnum):
+        RELIABLE = 1
+        BEST_EFFORT = 2
+
+    class HistoryPolicy(enum.IntEnum):
+        KEEP_LAST = 1
+
+    class DurabilityPolicy(enum.IntEnum):
+        VOLATILE = 2
+
+    class QoSProfile:
+        def __init__(self, **kwargs: Any) -> None:
+            if "depth" not in kwargs:
+                raise AssertionError("QoSProfile needs a depth with KEEP_LAST")
+            self.__dict__.update(kwargs)
+
+    def qos_policy_name_from_kind(policy_kind: int) -> str:
+        return {16: "RELIABILITY"}.get(int(policy_kind), "INVALID")
+
+    class PublisherEventCallbacks:
+        def __init__(self, *, deadline: Any = None, liveliness: Any = None,
+                     incompatible_qos: Any = None, incompatible_type: Any = None,
+                     matched: Any = None, use_default_callbacks: bool = True) -> None:
+            self.incompatible_qos = incompatible_qos
 
     class Publisher:
-        def __init__(self, msg_type: type, topic: str, qos: Any) -> None:
-            if not isinstance(qos, int) and qos is None:
+        def __init__(self, msg_type: type, topic: str, qos: Any, events: Any) -> None:
+            if not isinstance(qos, (int, QoSProfile)):
                 raise AssertionError("qos profile or depth required")
-            self.msg_type, self.topic = msg_type, topic
+            self.msg_type, self.topic, self.qos, self.events = msg_type, topic, qos, events
 
         def publish(self, msg: Any) -> None:
             if not isinstance(msg, self.msg_type):
@@ -144,45 +225,75 @@ def install(monkeypatch: Any) -> FakeRos:
             with ros.lock:
                 ros.published.setdefault(self.topic, []).append(msg)
 
+        def get_subscription_count(self) -> int:
+            return 0
+
     class Node:
-        def __init__(self, name: str) -> None:
+        def __init__(self, node_name: str) -> None:
             if not ros.initialized:
                 raise RuntimeError("rclpy.init() has not been called")
-            self.name = name
+            self.name = node_name
             self.destroyed = False
+            self.publishers: list[Publisher] = []
             ros.nodes.append(self)
 
-        def create_publisher(self, msg_type: type, topic: str, qos: Any) -> Publisher:
-            return Publisher(msg_type, topic, qos)
+        def create_publisher(self, msg_type: type, topic: str, qos_profile: Any, *,
+                             event_callbacks: Any = None) -> Publisher:
+            pub = Publisher(msg_type, topic, qos_profile, event_callbacks)
+            self.publishers.append(pub)
+            return pub
+
+        def destroy_publisher(self, publisher: Publisher) -> bool:
+            self.publishers.remove(publisher)
+            return True
 
         def get_clock(self) -> RosClock:
             return RosClock()
 
         def destroy_node(self) -> None:
+            if self.publishers:
+                raise AssertionError("node destroyed with publishers left")
             self.destroyed = True
+
+    class SingleThreadedExecutor:
+        def __init__(self) -> None:
+            self._stop = threading.Event()
+
+        def add_node(self, node: Node) -> bool:
+            return True
+
+        def spin(self) -> None:
+            self._stop.wait()
+
+        def shutdown(self, timeout_sec: float | None = None) -> bool:
+            self._stop.set()
+            return True
 
     class TransformBroadcaster:
         def __init__(self, node: Node) -> None:
             self.node = node
 
-        def sendTransform(self, t: TransformStamped) -> None:
-            if not isinstance(t, TransformStamped):
+        def sendTransform(self, transform: TransformStamped) -> None:
+            if not isinstance(transform, TransformStamped):
                 raise AssertionError("sendTransform needs TransformStamped")
             with ros.lock:
-                ros.transforms.append(t)
+                ros.transforms.append(transform)
 
-    def init(args: Any = None) -> None:
+    def init(*, args: Any = None) -> None:
         if ros.initialized:
             raise RuntimeError("rclpy.init() called twice")
         ros.initialized = True
         ros.init_calls += 1
 
-    def ok() -> bool:
+    def ok(*, context: Any = None) -> bool:
         return ros.initialized
 
-    def try_shutdown() -> None:
+    def try_shutdown(*, context: Any = None) -> None:
         ros.initialized = False
         ros.shutdown_calls += 1
+
+    def create_node(node_name: str) -> Node:
+        return Node(node_name)
 
     def mod(name: str, **attrs: Any) -> types.ModuleType:
         m = types.ModuleType(name)
@@ -191,17 +302,39 @@ def install(monkeypatch: Any) -> FakeRos:
         monkeypatch.setitem(sys.modules, name, m)
         return m
 
-    rclpy = mod("rclpy", init=init, ok=ok, try_shutdown=try_shutdown, shutdown=try_shutdown)
+    rclpy = mod("rclpy", init=init, ok=ok, try_shutdown=try_shutdown, shutdown=try_shutdown,
+                create_node=create_node)
     rclpy.node = mod("rclpy.node", Node=Node)
     rclpy.time = mod("rclpy.time", Time=RosTime)
+    rclpy.executors = mod("rclpy.executors", SingleThreadedExecutor=SingleThreadedExecutor)
+    rclpy.qos = mod("rclpy.qos", QoSProfile=QoSProfile, ReliabilityPolicy=ReliabilityPolicy,
+                    HistoryPolicy=HistoryPolicy, DurabilityPolicy=DurabilityPolicy,
+                    qos_policy_name_from_kind=qos_policy_name_from_kind)
+    rclpy.event_handler = mod("rclpy.event_handler",
+                              PublisherEventCallbacks=PublisherEventCallbacks)
     gm = mod("geometry_msgs")
     gm.msg = mod("geometry_msgs.msg", PoseWithCovarianceStamped=PoseWithCovarianceStamped,
                  PoseWithCovariance=PoseWithCovariance, Pose=Pose, Point=Point,
                  Quaternion=Quaternion, TransformStamped=TransformStamped, Transform=Transform,
-                 Vector3=Vector3)
+                 Vector3=Vector3, Twist=Twist, TwistWithCovariance=TwistWithCovariance)
+    nm = mod("nav_msgs")
+    nm.msg = mod("nav_msgs.msg", Odometry=Odometry)
     bi = mod("builtin_interfaces")
     bi.msg = mod("builtin_interfaces.msg", Time=Time)
     sm = mod("std_msgs")
     sm.msg = mod("std_msgs.msg", Header=Header)
     mod("tf2_ros", TransformBroadcaster=TransformBroadcaster)
     return ros
+
+
+#: ``(fake module, name)`` of every function and class the fake stands in for, whose
+#: signature is checked against the real one
+API = ("rclpy.init", "rclpy.ok", "rclpy.try_shutdown", "rclpy.create_node",
+       "rclpy.node.Node.create_publisher", "rclpy.node.Node.destroy_publisher",
+       "rclpy.node.Node.get_clock", "rclpy.node.Node.destroy_node",
+       "rclpy.executors.SingleThreadedExecutor.add_node",
+       "rclpy.executors.SingleThreadedExecutor.spin",
+       "rclpy.executors.SingleThreadedExecutor.shutdown",
+       "rclpy.event_handler.PublisherEventCallbacks", "rclpy.time.Time",
+       "rclpy.qos.qos_policy_name_from_kind", "tf2_ros.TransformBroadcaster",
+       "tf2_ros.TransformBroadcaster.sendTransform")

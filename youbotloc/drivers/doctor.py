@@ -159,10 +159,10 @@ def _shim_check(kind: str, spec: PluginSpec, timeout_s: float = 1.0) -> Check:
 
 
 def _ros2_check(kind: str) -> Check:
-    from youbotloc.drivers.ros2 import Ros2Base
+    from youbotloc.drivers.ros2 import HINT, Ros2Base
     reason = Ros2Base.check_available()
     if reason:
-        return Check(f"{kind} ROS 2", "fail", reason, "source /opt/ros/<distro>/setup.bash")
+        return Check(f"{kind} ROS 2", "fail", reason, HINT)
     return Check(f"{kind} ROS 2", "ok")
 
 

@@ -9,44 +9,85 @@ youBot PC's ROS time, clock ``"remote"``; the timesync issue corrects it) or, wi
 The youBot ROS wrapper negates the LF and LB wheel positions in ``joint_states``
 (``YouBotOODLWrapper.cpp``); ``negate_wheels`` undoes that before the angles reach youbotloc.
 
-rclpy is imported only when a plugin opens; without ROS 2 sourced the plugin reports
-``source /opt/ros/<distro>/setup.bash``. Both plugins of one context share one node.
+rclpy comes from a sourced ROS 2 (``/opt/ros/<distro>``) or, on Linux x86-64, from the Jazzy
+wheels on PyPI (``pip install 'youbotloc[ros2]'``). Those wheels need ``LD_LIBRARY_PATH`` to
+name their libraries before the interpreter starts; their ``ros_wheels_bootstrapper`` sets it
+and re-executes Python once, at start-up. :func:`import_failure` tells that case apart.
+
+This module also holds what the ROS 2 sink shares with the sources: :class:`Ros2Node` (one
+node and its executor thread per context and node name), :func:`qos_profile`, and
+:class:`QosWatch`, which turns rclpy's incompatible-QoS and message-lost events into one
+clear log line and counters instead of silence. rclpy is imported only when a plugin opens.
 """
 
 from __future__ import annotations
 
 import collections
-import importlib.util
+import importlib
+import importlib.metadata
 import logging
 import math
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import Any, Literal
 
 from youbotloc.clock import REMOTE
 from youbotloc.drivers.api import ArmDriver, BaseDriver
 from youbotloc.drivers.mecanum import BaseGeometry
-from youbotloc.errors import DeviceTimeoutError, PluginError, UsageError
+from youbotloc.errors import DeviceIOError, DeviceTimeoutError, PluginError, UsageError
 from youbotloc.types import ARM_JOINTS, BaseSample, JointState, Odometry, WheelState
 
 log = logging.getLogger(__name__)
 
-HINT = "rclpy comes with ROS 2: source /opt/ros/<distro>/setup.bash first"
+HINT = ("rclpy comes with ROS 2: on Linux x86-64 pip install 'youbotloc[ros2]' (the Jazzy "
+        "wheels), or source /opt/ros/<distro>/setup.bash first")
+#: the PyPI distribution of rclpy's wheel (the ``ros2`` extra pulls it in)
+WHEEL_DIST = "ros-rclpy"
+WHEEL_ENV_HINT = ("the ROS 2 wheels are installed, but their libraries were not on "
+                  "LD_LIBRARY_PATH when Python started: ros_wheels_bootstrapper sets it at "
+                  "start-up, so run the virtualenv's own python or youbotloc (not python -S), "
+                  "and do not set _ROS_WHEELS_BOOTSTRAP_COMPLETE yourself")
 WHEEL_JOINTS = ("wheel_joint_fl", "wheel_joint_fr", "wheel_joint_bl", "wheel_joint_br")
+Reliability = Literal["reliable", "best_effort"]
 
 
-def _import_ros() -> tuple[Any, Any, Any]:
+def wheels_installed() -> bool:
+    """Whether rclpy's PyPI wheel is installed in this environment."""
     try:
-        import rclpy
-        import rclpy.executors
-        from nav_msgs.msg import Odometry as OdometryMsg
-        from sensor_msgs.msg import JointState as JointStateMsg
+        importlib.metadata.version(WHEEL_DIST)
+    except importlib.metadata.PackageNotFoundError:
+        return False
+    return True
+
+
+def import_failure(err: ImportError) -> str:
+    """Why a ROS 2 module did not import, and what to do about it (one line)."""
+    text = str(err)
+    if "shared object" in text and wheels_installed():
+        return f"{text}: {WHEEL_ENV_HINT}"
+    return f"{text}; {HINT}"
+
+
+def import_ros(*names: str) -> list[ModuleType]:
+    """Import the ROS 2 modules ``names``; a :class:`PluginError` with the fix if one fails."""
+    try:
+        return [importlib.import_module(n) for n in names]
     except ImportError as err:
-        raise PluginError(f"ROS 2 plugins need rclpy, nav_msgs and sensor_msgs ({err}); "
-                          f"{HINT}") from err
-    return rclpy, OdometryMsg, JointStateMsg
+        pkgs = ", ".join(sorted({n.split(".")[0] for n in names}))
+        raise PluginError(f"ROS 2 plugins need {pkgs} ({import_failure(err)})") from err
+
+
+def ros_unavailable(*names: str) -> str | None:
+    """``None`` when the ROS 2 modules ``names`` import here, else why not (for doctor)."""
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError as err:
+            return f"{name.split('.')[0]} is not importable: {import_failure(err)}"
+    return None
 
 
 def stamp_ns(msg: Any) -> int:
@@ -60,8 +101,74 @@ def yaw_of(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
+def qos_profile(depth: int, reliability: Reliability) -> Any:
+    """A keep-last ``depth`` QoS profile, reliable or best-effort, volatile."""
+    qos = importlib.import_module("rclpy.qos")
+    rel = (qos.ReliabilityPolicy.RELIABLE if reliability == "reliable"
+           else qos.ReliabilityPolicy.BEST_EFFORT)
+    return qos.QoSProfile(depth=depth, history=qos.HistoryPolicy.KEEP_LAST, reliability=rel,
+                          durability=qos.DurabilityPolicy.VOLATILE)
+
+
+class QosWatch:
+    """The middleware events of one publisher or subscription, said and counted.
+
+    An incompatible QoS (the classic: a best-effort publisher and a reliable subscription)
+    makes DDS deliver nothing, silently. rclpy reports it as an event: this class logs one
+    warning per newly seen incompatible peer, naming the policy and the fix, and keeps the
+    count so a read timeout can say why nothing arrived. Lost messages are counted too.
+    """
+
+    def __init__(self, who: str, topic: str, side: Literal["publisher", "subscription"],
+                 reliability: Reliability) -> None:
+        self.who, self.topic, self.side, self.reliability = who, topic, side, reliability
+        self.incompatible = 0
+        self.policy = ""
+        self.lost = 0
+
+    def message(self) -> str:
+        """The one-line explanation of the last incompatibility seen."""
+        if self.side == "subscription":
+            text = (f"{self.who}: a publisher on {self.topic} offers QoS incompatible with this "
+                    f"{self.reliability} subscription ({self.policy}); no messages arrive "
+                    f"from it")
+            if "RELIABILITY" in self.policy and self.reliability == "reliable":
+                text += ": it publishes best-effort, set qos: best_effort here"
+            return text
+        text = (f"{self.who}: a subscriber of {self.topic} requests QoS this {self.reliability} "
+                f"publisher does not offer ({self.policy}); it receives nothing")
+        if "RELIABILITY" in self.policy and self.reliability == "best_effort":
+            text += ": it requests reliable, set qos: reliable here or best-effort there"
+        return text
+
+    def _on_incompatible(self, info: Any) -> None:
+        qos = importlib.import_module("rclpy.qos")
+        self.policy = str(qos.qos_policy_name_from_kind(info.last_policy_kind))
+        self.incompatible = int(info.total_count)
+        if int(info.total_count_change) > 0:
+            log.warning("%s", self.message())
+
+    def _on_lost(self, info: Any) -> None:
+        before, self.lost = self.lost, int(info.total_count)
+        if before == 0 or self.lost // 100 > before // 100:
+            log.warning("%s: %d messages on %s lost in transport so far", self.who, self.lost,
+                        self.topic)
+
+    def callbacks(self) -> Any:
+        """The ``event_callbacks`` argument for ``create_publisher``/``create_subscription``."""
+        ev = importlib.import_module("rclpy.event_handler")
+        if self.side == "subscription":
+            return ev.SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible,
+                                                 message_lost=self._on_lost)
+        return ev.PublisherEventCallbacks(incompatible_qos=self._on_incompatible)
+
+
 class Ros2Node:
-    """One rclpy node with its executor thread, shared by the ROS 2 plugins of a context."""
+    """One rclpy node with its executor thread, shared by the ROS 2 plugins of a context.
+
+    The executor runs subscription callbacks and the QoS events of publishers and
+    subscriptions alike, so the sink's publishers get their events too.
+    """
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -73,20 +180,30 @@ class Ros2Node:
         self._inited_rclpy = False
         self._rclpy: Any = None
 
+    @property
+    def node(self) -> Any:
+        """The rclpy node (``None`` while closed)."""
+        return self._node
+
     def open(self) -> None:
         with self._lock:
             self._users += 1
             if self._node is not None:
                 return
             try:
-                rclpy, _, _ = _import_ros()
-                if not rclpy.ok():
-                    rclpy.init(args=None)
-                    self._inited_rclpy = True
+                rclpy, _ = import_ros("rclpy", "rclpy.executors")
                 self._rclpy = rclpy
-                self._node = rclpy.create_node(self.name)
-                self._executor = rclpy.executors.SingleThreadedExecutor()
-                self._executor.add_node(self._node)
+                try:
+                    if not rclpy.ok():
+                        rclpy.init(args=None)
+                        self._inited_rclpy = True
+                    self._node = rclpy.create_node(self.name)
+                    self._executor = rclpy.executors.SingleThreadedExecutor()
+                    self._executor.add_node(self._node)
+                except Exception as err:  # RCLError & co: a bad RMW_IMPLEMENTATION, name, ...
+                    self._shutdown_rclpy()
+                    raise DeviceIOError(f"ROS 2: cannot start node {self.name!r}: {err}") \
+                        from err
             except Exception:
                 self._users -= 1
                 raise
@@ -99,9 +216,21 @@ class Ros2Node:
         except Exception as err:
             log.debug("ROS 2 executor stopped: %s", err)
 
-    def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None],
-                  depth: int = 50) -> Any:
-        return self._node.create_subscription(msg_type, topic, callback, depth)
+    def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: Any,
+                  watch: QosWatch | None = None) -> Any:
+        kw = {"event_callbacks": watch.callbacks()} if watch is not None else {}
+        return self._node.create_subscription(msg_type, topic, callback, qos, **kw)
+
+    def publisher(self, msg_type: Any, topic: str, qos: Any,
+                  watch: QosWatch | None = None) -> Any:
+        kw = {"event_callbacks": watch.callbacks()} if watch is not None else {}
+        return self._node.create_publisher(msg_type, topic, qos, **kw)
+
+    def _shutdown_rclpy(self) -> None:
+        if self._inited_rclpy:
+            shutdown = getattr(self._rclpy, "try_shutdown", None) or self._rclpy.shutdown
+            shutdown()  # try_shutdown is Humble and later
+            self._inited_rclpy = False
 
     def close(self) -> None:
         with self._lock:
@@ -116,13 +245,13 @@ class Ros2Node:
             if self._thread is not None:
                 self._thread.join(2.0)
                 self._thread = None
-            if self._inited_rclpy:
-                shutdown = getattr(self._rclpy, "try_shutdown", None) or self._rclpy.shutdown
-                shutdown()
-                self._inited_rclpy = False
+            self._shutdown_rclpy()
 
 
-def _node(ctx: Any, name: str) -> Ros2Node:
+def shared_node(ctx: Any, name: str) -> Ros2Node:
+    """The context's :class:`Ros2Node` called ``name`` (a new one without a context)."""
+    if ctx is None or not hasattr(ctx, "shared"):
+        return Ros2Node(name)
     node: Ros2Node = ctx.shared(f"ros2:{name}", lambda: Ros2Node(name))
     return node
 
@@ -145,14 +274,17 @@ class _Queue:
             self.received += 1
             self.cond.notify_all()
 
-    def take(self, timeout_s: float, what: str, latest: bool = False) -> Any:
+    def take(self, timeout_s: float, what: str, latest: bool = False,
+             why: Callable[[], str] = lambda: "") -> Any:
         deadline = time.monotonic() + timeout_s
         with self.cond:
             while not self.q:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise DeviceTimeoutError(f"no {what} message for {timeout_s:.1f} s (is "
-                                             f"youbot_driver running and ROS_DOMAIN_ID set?)")
+                    reason = why() or ("is youbot_driver running, with the same ROS_DOMAIN_ID "
+                                       "and discovery range?")
+                    raise DeviceTimeoutError(f"no {what} message for {timeout_s:.1f} s "
+                                             f"({reason})")
                 self.cond.wait(remaining)
             if latest:
                 item = self.q.pop()
@@ -178,6 +310,9 @@ class Ros2BaseConfig:
     queue: int = field(default=512, metadata={"min": 1})
     #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
     mode: Literal["latest", "queue"] = "latest"
+    #: ``best_effort`` also takes best-effort publishers (a reliable one cannot)
+    qos: Reliability = "reliable"
+    qos_depth: int = field(default=50, metadata={"min": 1, "max": 10000})
     geometry: BaseGeometry = field(default_factory=BaseGeometry)
 
 
@@ -193,6 +328,9 @@ class Ros2ArmConfig:
     queue: int = field(default=512, metadata={"min": 1})
     #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
     mode: Literal["latest", "queue"] = "latest"
+    #: ``best_effort`` also takes best-effort publishers (a reliable one cannot)
+    qos: Reliability = "reliable"
+    qos_depth: int = field(default=50, metadata={"min": 1, "max": 10000})
 
 
 #: ``(message type, topic, callback)`` of one subscription
@@ -203,12 +341,14 @@ class _Ros2Device:
     """What the ROS 2 base and arm share: the context's node, a sample queue, subscriptions."""
 
     config: Any
+    who = "ros2"
 
     def __init__(self, config: Any, ctx: Any) -> None:
         self.config = config
         self.ctx = ctx
-        self.node = _node(ctx, config.node_name)
+        self.node = shared_node(ctx, config.node_name)
         self.queue = _Queue(config.queue)
+        self.watches: list[QosWatch] = []
         self._subs: list[Any] = []
         self._open = False
 
@@ -219,30 +359,46 @@ class _Ros2Device:
     def open(self) -> None:
         if self._open:
             return
+        _, nav, sensor = import_ros("rclpy.qos", "nav_msgs.msg", "sensor_msgs.msg")
         self.node.open()
-        _, odom_t, js_t = _import_ros()
-        for msg_type, topic, callback in self._subscriptions(odom_t, js_t):
-            self._subs.append(self.node.subscribe(msg_type, topic, callback))
+        try:
+            qos = qos_profile(self.config.qos_depth, self.config.qos)
+            for msg_type, topic, callback in self._subscriptions(nav.Odometry, sensor.JointState):
+                watch = QosWatch(self.who, topic, "subscription", self.config.qos)
+                self.watches.append(watch)
+                self._subs.append(self.node.subscribe(msg_type, topic, callback, qos, watch))
+        except Exception:
+            self.node.close()
+            raise
         self._open = True
 
     def close(self) -> None:
         if self._open:
             self._open = False
+            node = self.node.node
+            for sub in self._subs:
+                if node is not None:
+                    node.destroy_subscription(sub)
+            self._subs.clear()
             self.node.close()
+
+    def _why_silent(self) -> str:
+        bad = [w for w in self.watches if w.incompatible]
+        return bad[0].message() if bad else ""
 
     def _take(self, what: str) -> Any:
         """The next sample as ``config.mode`` picks it, waiting up to ``read_timeout_s``."""
-        return self.queue.take(self.config.read_timeout_s, what, self.config.mode == "latest")
+        return self.queue.take(self.config.read_timeout_s, what, self.config.mode == "latest",
+                               self._why_silent)
+
+    def _counters(self) -> dict[str, int]:
+        return {"received": self.queue.received, "dropped": self.queue.dropped,
+                "skipped": self.queue.skipped, "lost": sum(w.lost for w in self.watches),
+                "incompatible_qos": sum(w.incompatible for w in self.watches)}
 
     @classmethod
     def check_available(cls) -> str | None:
-        for mod in ("rclpy", "nav_msgs", "sensor_msgs"):
-            try:
-                if importlib.util.find_spec(mod) is None:
-                    return f"{mod} is not importable; {HINT}"
-            except (ImportError, ValueError):
-                return f"{mod} is not importable; {HINT}"
-        return None
+        return ros_unavailable("rclpy", "nav_msgs.msg", "sensor_msgs.msg")
 
     def _stamp(self, msg: Any) -> tuple[int, str]:
         if self.config.stamp == "receive":
@@ -254,6 +410,7 @@ class Ros2Base(_Ros2Device, BaseDriver):
     """``ros2`` base: ``nav_msgs/Odometry`` plus the wheel joint states; read-only."""
 
     Config = Ros2BaseConfig
+    who = "ros2 base"
 
     def __init__(self, config: Ros2BaseConfig, ctx: Any) -> None:
         super().__init__(config, ctx)
@@ -311,14 +468,14 @@ class Ros2Base(_Ros2Device, BaseDriver):
 
     def describe(self) -> dict[str, Any]:
         return {"plugin": "Ros2Base", "odom_topic": self.config.odom_topic,
-                "joint_states_topic": self.config.joint_states_topic,
-                "received": self.queue.received, "dropped": self.queue.dropped}
+                "joint_states_topic": self.config.joint_states_topic, **self._counters()}
 
 
 class Ros2Arm(_Ros2Device, ArmDriver):
     """``ros2`` arm: the five arm joints from ``sensor_msgs/JointState``; read-only."""
 
     Config = Ros2ArmConfig
+    who = "ros2 arm"
 
     def _subscriptions(self, odom_t: Any, js_t: Any) -> list[_Subscription]:
         return [(js_t, self.config.joint_states_topic, self._on_joints)]
@@ -348,4 +505,4 @@ class Ros2Arm(_Ros2Device, ArmDriver):
 
     def describe(self) -> dict[str, Any]:
         return {"plugin": "Ros2Arm", "joint_states_topic": self.config.joint_states_topic,
-                "received": self.queue.received, "dropped": self.queue.dropped}
+                **self._counters()}
