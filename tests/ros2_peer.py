@@ -28,8 +28,11 @@ import json
 import math
 import os
 import platform
+import queue
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -82,7 +85,8 @@ def ros() -> Iterator[dict[str, str]]:
 
 
 class Peer:
-    """A peer process (``python -m tests.ros2_peer ...``) with its stdout read line by line."""
+    """A peer process (``python -m tests.ros2_peer ...``) whose stdout a thread keeps reading
+    (so a chatty peer never blocks on a full pipe)."""
 
     def __init__(self, env: dict[str, str], *args: str) -> None:
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -90,17 +94,24 @@ class Peer:
         self.proc = subprocess.Popen([sys.executable, "-m", "tests.ros2_peer", *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                      env=env, cwd=root)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line)
+        self.lines.put("")  # end of output
 
     def readline(self, timeout_s: float = 20.0) -> str:
         """The next stdout line ("" at the end); fails after ``timeout_s``."""
-        import selectors
-        assert self.proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(self.proc.stdout, selectors.EVENT_READ)
-        if not sel.select(timeout_s):
+        try:
+            return self.lines.get(timeout=timeout_s)
+        except queue.Empty:
             self.stop()
-            raise AssertionError(f"peer said nothing for {timeout_s} s: {self.stderr()}")
-        return self.proc.stdout.readline()
+            raise AssertionError(f"peer said nothing for {timeout_s} s: "
+                                 f"{self.stderr()}") from None
 
     def wait_for(self, word: str, timeout_s: float = 20.0) -> None:
         end = time.monotonic() + timeout_s
@@ -113,7 +124,7 @@ class Peer:
         raise AssertionError(f"peer never said {word!r}: {self.stderr()}")
 
     def records(self, timeout_s: float = 20.0) -> list[dict[str, Any]]:
-        """Every JSON line until the peer exits."""
+        """Every JSON line until the peer's output ends."""
         out = []
         end = time.monotonic() + timeout_s
         while True:
@@ -132,8 +143,9 @@ class Peer:
         return self.proc.stderr.read()[-2000:]
 
     def stop(self) -> None:
+        """End the peer (SIGINT first: rclpy shuts down cleanly on it)."""
         if self.proc.poll() is None:
-            self.proc.terminate()
+            self.proc.send_signal(signal.SIGINT)
             try:
                 self.proc.wait(5)
             except subprocess.TimeoutExpired:
@@ -190,7 +202,7 @@ def _sub(args: argparse.Namespace) -> None:
             _qos(args.qos, 1000))
     print("ready", flush=True)
     end = time.monotonic() + args.seconds
-    while time.monotonic() < end:
+    while time.monotonic() < end and rclpy.ok():
         rclpy.spin_once(node, timeout_sec=0.05)
     node.destroy_node()
     rclpy.try_shutdown()
@@ -262,7 +274,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--pause-s", type=float, default=0.0)
     p.add_argument("--linger-s", type=float, default=0.5)
     args = ap.parse_args(argv)
-    (_sub if args.cmd == "sub" else _pub)(args)
+    try:
+        (_sub if args.cmd == "sub" else _pub)(args)
+    except BaseException:
+        import rclpy
+        if rclpy.ok():
+            raise
+        # stopped with SIGINT (Peer.stop): rclpy shut the context down under us
+
+
 
 
 if __name__ == "__main__":

@@ -269,16 +269,6 @@ def install(monkeypatch: Any) -> FakeRos:
             self._stop.set()
             return True
 
-    class TransformBroadcaster:
-        def __init__(self, node: Node) -> None:
-            self.node = node
-
-        def sendTransform(self, transform: TransformStamped) -> None:
-            if not isinstance(transform, TransformStamped):
-                raise AssertionError("sendTransform needs TransformStamped")
-            with ros.lock:
-                ros.transforms.append(transform)
-
     def init(*, args: Any = None) -> None:
         if ros.initialized:
             raise RuntimeError("rclpy.init() called twice")
@@ -323,8 +313,34 @@ def install(monkeypatch: Any) -> FakeRos:
     bi.msg = mod("builtin_interfaces.msg", Time=Time)
     sm = mod("std_msgs")
     sm.msg = mod("std_msgs.msg", Header=Header)
-    mod("tf2_ros", TransformBroadcaster=TransformBroadcaster)
+    _install_tf2_ros(monkeypatch, ros.transforms, TransformStamped, ros.lock)
     return ros
+
+
+def _install_tf2_ros(monkeypatch: Any, sent: list[Any], stamped: type,
+                     lock: threading.Lock) -> None:
+    class TransformBroadcaster:
+        def __init__(self, node: Any) -> None:
+            self.node = node
+
+        def sendTransform(self, transform: Any) -> None:
+            if not isinstance(transform, stamped):
+                raise AssertionError("sendTransform needs TransformStamped")
+            with lock:
+                sent.append(transform)
+
+    m = types.ModuleType("tf2_ros")
+    m.TransformBroadcaster = TransformBroadcaster  # type: ignore[attr-defined]
+    m.__spec__ = importlib.machinery.ModuleSpec("tf2_ros", None)
+    monkeypatch.setitem(sys.modules, "tf2_ros", m)
+
+
+def install_tf2_ros(monkeypatch: Any) -> list[Any]:
+    """Only a fake ``tf2_ros`` (on top of the real rclpy); returns the transforms it is sent."""
+    from geometry_msgs.msg import TransformStamped as RealTransformStamped
+    sent: list[Any] = []
+    _install_tf2_ros(monkeypatch, sent, RealTransformStamped, threading.Lock())
+    return sent
 
 
 #: ``(fake module, name)`` of every function and class the fake stands in for, whose

@@ -1,4 +1,8 @@
-"""Pose sinks: JSON lines, UDP, ROS 2 (through the fake rclpy), and never queueing."""
+"""Pose sinks: JSON lines, UDP, ROS 2 TF (through the fake rclpy), and never queueing.
+
+The ros2 sink's topics, stamps and QoS are tested against the real rclpy in
+``test_ros2_sink.py``; what stays here is TF (``tf2_ros`` is not on PyPI).
+"""
 
 from __future__ import annotations
 
@@ -183,7 +187,7 @@ def ros_sink(ros_cfg: dict | None = None, primary: str = "fused") -> Ros2Sink:  
 def test_ros2_without_rclpy_names_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "rclpy", None)  # import fails
     s = ros_sink()
-    with pytest.raises(PluginError, match=r"ros-<distro>-rclpy.*source /opt/ros"):
+    with pytest.raises(PluginError, match=r"youbotloc\[ros2\].*source /opt/ros"):
         s.open()
 
 
@@ -199,7 +203,7 @@ def test_ros2_publishes_fused_raw_and_map_odom(monkeypatch: pytest.MonkeyPatch) 
     s.publish_map_odom(t_capture, Pose2D(0.5, -0.25, math.pi / 2))
     assert wait_until(lambda: len(ros.transforms) == 1 and "youbotloc/pose_raw" in ros.published)
     s.close()
-    assert ros.nodes[0].destroyed and ros.shutdown_calls == 1
+    assert ros.nodes[0].destroyed and ros.shutdown_calls == 1 and not ros.nodes[0].publishers
     fused = ros.published["youbotloc/pose"]
     assert len(fused) == 1
     m = fused[0]
@@ -228,7 +232,8 @@ def test_ros2_without_fusion_sends_map_base_link(monkeypatch: pytest.MonkeyPatch
     s.publish(pose(0, "cnn"))
     assert wait_until(lambda: len(ros.transforms) == 1)
     s.close()
-    assert list(ros.published) == ["/robot/pose"]  # no raw topic when raw is the primary
+    # no raw topic when raw is the primary
+    assert sorted(ros.published) == ["/robot/pose", "youbotloc/odometry"]
     assert ros.transforms[0].child_frame_id == "base_footprint"
 
 
