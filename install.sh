@@ -31,7 +31,7 @@ fi
 
 extras="onnx"
 if [ "$action" = test ]; then
-    extras="onnx,test,bench,pretrained"
+    extras="onnx,test,bench,pretrained,ros2"
     # The time-sync tests run a real chrony server (and one under faketime); the service tests
     # use systemd-analyze. Install them where we may; without them those tests are skipped.
     missing=()

@@ -13,7 +13,7 @@ runs side by side do not see each other.
 The peer (``python -m tests.ros2_peer sub|pub ...``) is a plain rclpy node:
 
 * ``sub TOPIC:TYPE ...`` prints ``ready`` and then one JSON object per received message
-  (:func:`msg_record`) on stdout;
+  (:func:`msg_record`) on stdout (``--count-only``: only the counts per topic, at the end);
 * ``pub`` publishes ``/odom`` (``nav_msgs/Odometry``) and ``/joint_states`` (wheels, then the
   arm) for message ``i`` = 0..count-1 with the values of :func:`odom_values`, skipping
   ``--skip`` indices (lost messages) and pausing ``--pause-s`` after ``--pause-after``.
@@ -193,17 +193,27 @@ def _sub(args: argparse.Namespace) -> None:
     import rclpy
     rclpy.init()
     node = rclpy.create_node("youbotloc_test_sub")
+    counts: dict[str, int] = {}
+
+    def on_msg(topic: str, msg: Any) -> None:
+        counts[topic] = counts.get(topic, 0) + 1
+        if not args.count_only:
+            print(json.dumps(msg_record(topic, msg)), flush=True)
+
     for spec in args.topics:
         topic, _, type_name = spec.partition(":")
         pkg, _, name = type_name.partition("/")
         cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-        node.create_subscription(
-            cls, topic, lambda m, t=topic: print(json.dumps(msg_record(t, m)), flush=True),
-            _qos(args.qos, 1000))
+        node.create_subscription(cls, topic, lambda m, t=topic: on_msg(t, m),
+                                 _qos(args.qos, 1000))
     print("ready", flush=True)
     end = time.monotonic() + args.seconds
-    while time.monotonic() < end and rclpy.ok():
-        rclpy.spin_once(node, timeout_sec=0.05)
+    try:
+        while time.monotonic() < end and rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        if args.count_only:
+            print(json.dumps({"counts": counts}), flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
 
@@ -263,6 +273,8 @@ def main(argv: list[str] | None = None) -> None:
     s.add_argument("topics", nargs="+", help="TOPIC:pkg/Type")
     s.add_argument("--seconds", type=float, default=10.0)
     s.add_argument("--qos", choices=("reliable", "best_effort"), default="reliable")
+    s.add_argument("--count-only", action="store_true",
+                   help="print only {\"counts\": {topic: n}} when stopped")
     p = sub.add_parser("pub")
     p.add_argument("--count", type=int, default=50)
     p.add_argument("--rate", type=float, default=100.0)
