@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import logging
 import math
+import subprocess
 import sys
+from pathlib import Path
 from types import SimpleNamespace as N
 
 import pytest
@@ -151,6 +153,20 @@ def test_wheels_without_their_libraries_get_the_environment_hint(
     assert "ros_wheels_bootstrapper" in ros2.import_failure(err)
     monkeypatch.setattr(ros2, "wheels_installed", lambda: False)
     assert ros2.import_failure(err).endswith(ros2.HINT)
+
+
+def test_wheels_started_without_the_bootstrapper_say_so_in_one_line(
+        ros: dict[str, str]) -> None:  # noqa: F811
+    if not ros2.wheels_installed():
+        pytest.skip("rclpy is not from the PyPI wheels here")
+    env = {k: v for k, v in ros.items() if k != "LD_LIBRARY_PATH"}
+    env["_ROS_WHEELS_BOOTSTRAP_COMPLETE"] = "1"  # as if the bootstrapper had run
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[2])
+    out = subprocess.run([sys.executable, "-c", "from youbotloc.drivers.ros2 import Ros2Base; "
+                          "print(Ros2Base.check_available())"], env=env, capture_output=True,
+                         text=True, timeout=60, check=True).stdout
+    assert out.count("\n") == 1 and "cannot open shared object file" in out
+    assert ros2.WHEEL_ENV_HINT in out
 
 
 def test_qos_watch_says_each_new_incompatible_peer_once(

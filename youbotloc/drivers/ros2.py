@@ -65,7 +65,7 @@ def wheels_installed() -> bool:
 
 def import_failure(err: ImportError) -> str:
     """Why a ROS 2 module did not import, and what to do about it (one line)."""
-    text = str(err)
+    text = (str(err).splitlines() or [type(err).__name__])[0]  # rclpy adds a paragraph
     if "shared object" in text and wheels_installed():
         return f"{text}: {WHEEL_ENV_HINT}"
     return f"{text}; {HINT}"
