@@ -181,6 +181,19 @@ def test_doctor_says_tf_is_off_without_tf2_ros(monkeypatch: pytest.MonkeyPatch) 
     assert [(x.status, x.detail) for x in c] == [("warn", TF_OFF), ("ok", "")]
 
 
+def test_waiting_for_subscribers_gives_up_with_a_warning(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    rclpy_pub.install(monkeypatch)  # nobody ever subscribes there
+    sink = make_sink({"wait_subscribers_s": 0.2, "raw_topic": ""}, MonotonicClock())
+    t0 = time.monotonic()
+    sink.open()
+    waited = time.monotonic() - t0
+    sink.close()
+    assert waited >= 0.2
+    assert "ros2 sink: no subscriber on /yl/pose, /yl/odometry after 0.2 s; publishing " \
+        "anyway" in caplog.text
+
+
 def test_fake_messages_have_the_real_fields() -> None:
     require_rclpy()
     import importlib
@@ -236,14 +249,13 @@ sinks:
     params: {{path: {tmp_path / 'poses.jsonl'}}}
   - plugin: ros2
     params: {{topic: /yl/pose, raw_topic: /yl/pose_cnn, odom_topic: /yl/odometry,
-              qos_depth: 1000}}
+              qos_depth: 1000, wait_subscribers_s: 20}}
 runtime:
   fusion: {{odom_rate_hz: 20}}
 """)
-    sub = Peer(ros, "sub", *SUB_TOPICS, "--seconds", "40")
+    sub = Peer(ros, "sub", *SUB_TOPICS, "--seconds", "60")
     try:
         sub.wait_for("ready")
-        time.sleep(1.0)  # let the subscriber's participant announce itself first
         rc = main(["-c", str(cfg), "run", "--model", str(model), "--seconds", "4",
                    "--summary", str(tmp_path / "summary.json")])
         assert rc == 0
@@ -257,7 +269,5 @@ runtime:
                           ("/yl/odometry", "fused")):
         want = [(r["x"], r["y"]) for r in jsonl if r["source"] == source]
         got = [(r["x"], r["y"]) for r in rows if r["topic"] == topic]
-        # discovery may miss the first few; from then on every pose, in order, none changed
-        assert len(got) >= 0.8 * len(want), (topic, len(got), len(want))
-        assert got == want[len(want) - len(got):], topic
+        assert got == want, topic  # every pose (the sink waited for discovery), in order
     assert summary["fused"] == len([r for r in jsonl if r["source"] == "fused"])

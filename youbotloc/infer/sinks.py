@@ -18,6 +18,7 @@ import math
 import socket
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, ClassVar, Literal
@@ -304,6 +305,9 @@ class Ros2Sink(BackgroundSink):
         #: reliability the publishers offer (best_effort: reliable subscribers get nothing)
         qos: Literal["reliable", "best_effort"] = "reliable"
         qos_depth: int = field(default=10, metadata={"min": 1, "max": 1000})
+        #: at open, wait up to this long until every topic has a subscriber (0: don't): for
+        #: runs in virtual time or replays, which would publish before discovery is done
+        wait_subscribers_s: float = field(default=0.0, metadata={"min": 0.0, "max": 600.0})
 
     @classmethod
     def check_available(cls) -> str | None:
@@ -359,6 +363,19 @@ class Ros2Sink(BackgroundSink):
             self._close()
             raise
         log.info("ros2 sink: publishing on %s", ", ".join(self.topics()))
+        if self.config.wait_subscribers_s > 0:
+            self._wait_subscribers(self.config.wait_subscribers_s)
+
+    def _wait_subscribers(self, timeout_s: float) -> None:
+        t0 = time.monotonic()
+        while min(self.subscribers().values()) < 1:
+            if time.monotonic() - t0 >= timeout_s:
+                missing = [t for t, n in self.subscribers().items() if n < 1]
+                log.warning("ros2 sink: no subscriber on %s after %.1f s; publishing anyway",
+                            ", ".join(missing), timeout_s)
+                return
+            time.sleep(0.02)
+        log.info("ros2 sink: every topic has a subscriber after %.2f s", time.monotonic() - t0)
 
     def _publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
         watch = QosWatch("ros2 sink", topic, "publisher", self.config.qos)
