@@ -183,6 +183,42 @@ def test_qos_watch_says_each_new_incompatible_peer_once(
                         "requests reliable, set qos: reliable here or best-effort there")
 
 
+def test_qos_events_on_humble_and_on_an_rmw_without_message_lost(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    import types
+    monkeypatch.setitem(sys.modules, "rclpy.event_handler", None)  # Humble: rclpy.qos_event
+
+    class SubscriptionEventCallbacks:  # Humble's keywords (a subset of Jazzy's)
+        def __init__(self, *, deadline: object = None, incompatible_qos: object = None,
+                     liveliness: object = None, message_lost: object = None) -> None:
+            self.incompatible_qos, self.message_lost = incompatible_qos, message_lost
+
+    qos_event = types.ModuleType("rclpy.qos_event")
+    qos_event.SubscriptionEventCallbacks = SubscriptionEventCallbacks  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "rclpy.qos_event", qos_event)
+    watch = ros2.QosWatch("ros2 base", "/odom", "subscription", "reliable")
+
+    class UnsupportedEventTypeError(Exception):
+        pass
+
+    calls: list[object] = []
+
+    def create(topic: str, event_callbacks: object = None) -> str:
+        calls.append(event_callbacks)
+        if getattr(event_callbacks, "message_lost", None) is not None:
+            raise UnsupportedEventTypeError("message lost")
+        return topic
+
+    assert ros2._with_events(create, watch, "/odom") == "/odom"
+    assert [type(c).__name__ for c in calls] == ["SubscriptionEventCallbacks"] * 2
+    assert calls[1].incompatible_qos == watch._on_incompatible  # type: ignore[attr-defined]
+    assert "no QoS events" not in caplog.text
+    monkeypatch.setitem(sys.modules, "rclpy.qos_event", None)  # no events at all
+    assert ros2._with_events(create, watch, "/odom") == "/odom" and calls[-1] is None
+    assert "ros2 base: this RMW reports no QoS events: a QoS mismatch on /odom stays " \
+           "silent" in caplog.text
+
+
 def test_yaw_of_quaternion() -> None:
     for yaw in (0.0, 1.0, -2.5, math.pi - 1e-9):
         q = N(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))

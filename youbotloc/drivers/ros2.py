@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import importlib
 import importlib.metadata
+import inspect
 import logging
 import math
 import threading
@@ -143,7 +144,8 @@ class QosWatch:
 
     def _on_incompatible(self, info: Any) -> None:
         qos = importlib.import_module("rclpy.qos")
-        self.policy = str(qos.qos_policy_name_from_kind(info.last_policy_kind))
+        name = getattr(qos, "qos_policy_name_from_kind", str)
+        self.policy = str(name(info.last_policy_kind))
         self.incompatible = int(info.total_count)
         if int(info.total_count_change) > 0:
             log.warning("%s", self.message())
@@ -154,13 +156,43 @@ class QosWatch:
             log.warning("%s: %d messages on %s lost in transport so far", self.who, self.lost,
                         self.topic)
 
-    def callbacks(self) -> Any:
-        """The ``event_callbacks`` argument for ``create_publisher``/``create_subscription``."""
-        ev = importlib.import_module("rclpy.event_handler")
-        if self.side == "subscription":
-            return ev.SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible,
-                                                 message_lost=self._on_lost)
-        return ev.PublisherEventCallbacks(incompatible_qos=self._on_incompatible)
+    def callbacks(self, lost: bool = True) -> Any:
+        """The ``event_callbacks`` argument for ``create_publisher``/``create_subscription``
+        (``None`` where this rclpy has no such events)."""
+        ev = None
+        for name in ("rclpy.event_handler", "rclpy.qos_event"):  # Iron and later; Humble
+            try:
+                ev = importlib.import_module(name)
+                break
+            except ImportError:
+                continue
+        if ev is None:
+            return None
+        cls = (ev.SubscriptionEventCallbacks if self.side == "subscription"
+               else ev.PublisherEventCallbacks)
+        wanted = {"incompatible_qos": self._on_incompatible}
+        if lost and self.side == "subscription":
+            wanted["message_lost"] = self._on_lost
+        known = inspect.signature(cls).parameters
+        return cls(**{k: v for k, v in wanted.items() if k in known})
+
+
+def _with_events(create: Callable[..., Any], watch: QosWatch | None, *args: Any) -> Any:
+    """``create(*args, event_callbacks=...)``, with fewer events where the RMW lacks some."""
+    if watch is None:
+        return create(*args)
+    for lost in (True, False):
+        events = watch.callbacks(lost)
+        if events is None:
+            break
+        try:
+            return create(*args, event_callbacks=events)
+        except Exception as err:  # UnsupportedEventTypeError: this RMW lacks the event
+            if type(err).__name__ != "UnsupportedEventTypeError":
+                raise
+    log.warning("%s: this RMW reports no QoS events: a QoS mismatch on %s stays silent",
+                watch.who, watch.topic)
+    return create(*args)
 
 
 class Ros2Node:
@@ -218,13 +250,12 @@ class Ros2Node:
 
     def subscribe(self, msg_type: Any, topic: str, callback: Callable[[Any], None], qos: Any,
                   watch: QosWatch | None = None) -> Any:
-        kw = {"event_callbacks": watch.callbacks()} if watch is not None else {}
-        return self._node.create_subscription(msg_type, topic, callback, qos, **kw)
+        return _with_events(self._node.create_subscription, watch, msg_type, topic, callback,
+                            qos)
 
     def publisher(self, msg_type: Any, topic: str, qos: Any,
                   watch: QosWatch | None = None) -> Any:
-        kw = {"event_callbacks": watch.callbacks()} if watch is not None else {}
-        return self._node.create_publisher(msg_type, topic, qos, **kw)
+        return _with_events(self._node.create_publisher, watch, msg_type, topic, qos)
 
     def _shutdown_rclpy(self) -> None:
         if self._inited_rclpy:

@@ -250,8 +250,8 @@ ROS2_HINT = ("the ros2 sink needs rclpy, geometry_msgs and nav_msgs: on Linux x8
 TF_OFF = ("TF is off: tf2_ros is not importable (it is not on PyPI: apt install "
           "ros-<distro>-tf2-ros and source /opt/ros/<distro>/setup.bash for TF); the pose and "
           "odometry topics are published")
-_ROS2_MODULES = ("rclpy", "rclpy.qos", "rclpy.event_handler", "geometry_msgs.msg",
-                 "nav_msgs.msg", "builtin_interfaces.msg")
+_ROS2_MODULES = ("rclpy", "rclpy.qos", "geometry_msgs.msg", "nav_msgs.msg",
+                 "builtin_interfaces.msg")
 
 
 def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -337,7 +337,7 @@ class Ros2Sink(BackgroundSink):
 
     def _open(self) -> None:
         try:
-            _, _, _, gmsg, nmsg, time_msg = import_ros(*_ROS2_MODULES)
+            _, _, gmsg, nmsg, time_msg = import_ros(*_ROS2_MODULES)
         except PluginError as err:
             raise PluginError(f"{ROS2_HINT} ({err})") from err
         self._gmsg, self._nmsg, self._time_cls = gmsg, nmsg, time_msg.Time
