@@ -7,13 +7,12 @@ measured. It serves its clock as it is (``local stratum`` style); it does not di
 from __future__ import annotations
 
 import logging
-import socket
-import threading
 from dataclasses import dataclass
 
 from youbotloc.clock import Clock, RealtimeClock
-from youbotloc.errors import DeviceIOError, ProtocolError
+from youbotloc.errors import ProtocolError
 from youbotloc.timesync import sntp
+from youbotloc.udp import UdpService
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +25,7 @@ class ServerStats:
     bad: int = 0
 
 
-class NtpServer:
+class NtpServer(UdpService):
     """UDP NTP responder.
 
     Args:
@@ -45,23 +44,11 @@ class NtpServer:
                  ref_id: bytes = sntp.LOCAL_REF_ID) -> None:
         if not 1 <= stratum <= 15:
             raise ValueError("stratum must be 1..15 for a server that answers")
+        super().__init__(host, port, what="NTP server")
         self.clock = clock or RealtimeClock()
-        self.host = host
-        self.port = int(port)
         self.stratum = stratum
         self.ref_id = ref_id
         self.stats = ServerStats()
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """``(host, port)`` actually bound (after :meth:`start`)."""
-        if self._sock is None:
-            return self.host, self.port
-        addr = self._sock.getsockname()
-        return str(addr[0]), int(addr[1])
 
     def start(self) -> NtpServer:
         """Bind and start answering.
@@ -69,41 +56,9 @@ class NtpServer:
         Raises:
             DeviceIOError: the address cannot be bound (in use, no permission for port 123).
         """
-        if self._thread is not None:
-            raise RuntimeError("NtpServer already started")
-        family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            sock.bind((self.host, self.port))
-        except OSError as err:
-            sock.close()
-            hint = " (ports below 1024 need root or CAP_NET_BIND_SERVICE)" \
-                if self.port and self.port < 1024 else ""
-            raise DeviceIOError(
-                f"NTP server cannot bind {self.host}:{self.port}: {err.strerror}{hint}") from err
-        sock.settimeout(self.poll_s)
-        self._sock = sock
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="ntp-server", daemon=True)
-        self._thread.start()
+        super().start()
         log.info("NTP server on %s:%d (stratum %d)", *self.address, self.stratum)
         return self
-
-    def stop(self) -> None:
-        """Stop the thread and close the socket."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> NtpServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     def handle(self, request: bytes, t2_unix_ns: int) -> bytes | None:
         """The reply to one datagram received at ``t2_unix_ns`` (``None``: not a client request)."""

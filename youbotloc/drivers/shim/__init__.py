@@ -38,7 +38,8 @@ from youbotloc.drivers.shim.protocol import (
     printable,
     write_key,
 )
-from youbotloc.drivers.shim.server import ServerStats, ShimServer, is_loopback
+from youbotloc.drivers.shim.server import ServerStats, ShimServer
+from youbotloc.udp import is_loopback
 
 __all__ = [
     "DEFAULT_PORT", "KEYGEN_HINT", "LIMITS", "MAGIC", "NO_KEY", "VERSION", "CookieJar",

@@ -12,7 +12,6 @@ from __future__ import annotations
 import collections
 import logging
 import socket
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -40,19 +39,10 @@ from youbotloc.drivers.shim.protocol import (
     printable,
     version_of,
 )
-from youbotloc.errors import DeviceIOError, SafetyError, YoubotlocError
+from youbotloc.errors import SafetyError, YoubotlocError
+from youbotloc.udp import UdpService
 
 log = logging.getLogger(__name__)
-
-
-def udp_socket(host: str) -> socket.socket:
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    return socket.socket(family, socket.SOCK_DGRAM)
-
-
-def is_loopback(host: str) -> bool:
-    """True for an address that only this machine can reach."""
-    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 @dataclass
@@ -89,7 +79,7 @@ class _Peer:
     last_status: float = float("-inf")
 
 
-class ShimServer:
+class ShimServer(UdpService):
     """Reads the base (and arm) and streams samples to subscribers (the youBot PC side).
 
     Args:
@@ -106,7 +96,7 @@ class ShimServer:
             one silent for ``evict_after_s``, else it is refused (logged once per address).
     """
 
-    poll_s: ClassVar[float] = 0.0
+    poll_s: float | None = None  # non-blocking: the loop paces itself
     #: at most one STATUS reply per subscriber per this many seconds (refused commands)
     status_interval_s: ClassVar[float] = 1.0
     #: addresses remembered for "logged once" (refused slots, foreign versions), and ended
@@ -123,13 +113,12 @@ class ShimServer:
                  cookie_bucket_s: float = 30.0) -> None:
         if allow_commands and key is None:
             raise SafetyError(f"the shim obeys commands only with a key: {KEYGEN_HINT}")
+        super().__init__(host, port, what="shim")
         self.base = base
         self.arm = arm
         self.clock = clock
         self.key = key if key is not None else NO_KEY
         self.authenticated = key is not None
-        self.host = host
-        self.port = port
         self.rate_hz = rate_hz
         self.arm_rate_hz = arm_rate_hz
         self.subscriber_timeout_s = subscriber_timeout_s
@@ -141,61 +130,22 @@ class ShimServer:
         self._subs: dict[Any, _Peer] = {}
         self._told: collections.OrderedDict[tuple[str, Any], None] = collections.OrderedDict()
         self._ended: collections.OrderedDict[tuple[Any, int], None] = collections.OrderedDict()
-        self._sock: socket.socket | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._error: BaseException | None = None
         # pace on a monotonic clock: the stamp clock (realtime) may be stepped by NTP
         self._pace: Clock = interval_clock(clock)
 
-    @property
-    def address(self) -> tuple[str, int]:
-        if self._sock is None:
-            return self.host, self.port
-        a = self._sock.getsockname()
-        return str(a[0]), int(a[1])
-
     def start(self) -> ShimServer:
         """Bind and start the loop thread; :class:`DeviceIOError` if the address is taken."""
-        sock = udp_socket(self.host)
-        try:
-            sock.bind((self.host, self.port))
-        except OSError as err:
-            sock.close()
-            raise DeviceIOError(f"shim cannot bind {self.host}:{self.port}: "
-                                f"{err.strerror or err}") from err
-        sock.setblocking(False)
-        self._sock = sock
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="shim-server", daemon=True)
-        self._thread.start()
+        super().start()
         log.info("shim streaming on %s:%d (base %s, arm %s, %s)", *self.address,
                  type(self.base).__name__ if self.base else "none",
                  type(self.arm).__name__ if self.arm else "none",
                  "authenticated" if self.authenticated else "NO KEY: not authenticated")
         return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
-        if self._sock is not None:
-            for addr in list(self._subs):
-                self._send(addr, PacketType.BYE, b"")
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> ShimServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def wait(self, timeout_s: float | None = None) -> None:
-        """Block until the loop ends (``stop`` from another thread) or ``timeout_s`` passes."""
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+    def _before_close(self, sock: socket.socket) -> None:
+        for addr in list(self._subs):
+            self._send(addr, PacketType.BYE, b"")
 
     # -- sending ----------------------------------------------------------------------------
 
@@ -373,7 +323,7 @@ class ShimServer:
 
     # -- loop -------------------------------------------------------------------------------
 
-    def _run(self) -> None:
+    def _serve(self) -> None:
         rate = Rate(self._pace, self.rate_hz)
         arm_period = s_to_ns(1.0 / self.arm_rate_hz)
         next_arm = self._pace.now_ns()
