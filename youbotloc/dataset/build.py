@@ -9,7 +9,6 @@ centre to the camera with the arm kinematics, and write labels, images, splits a
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import time
@@ -25,8 +24,15 @@ from youbotloc import __version__
 from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
 from youbotloc.dataset import format as dfmt
 from youbotloc.dataset.interpolate import REASONS, interpolate_poses, label_gaps
-from youbotloc.dataset.labels import ExternalLabels, LabelTrack, track_for
+from youbotloc.dataset.labels import (
+    ExternalLabels,
+    LabelTrack,
+    frame_source,
+    simulated_arm,
+    track_for,
+)
 from youbotloc.errors import DatasetError, UsageError
+from youbotloc.geometry import planar_to_matrix
 from youbotloc.record.session import Session
 
 log = logging.getLogger(__name__)
@@ -74,6 +80,7 @@ class BuildSummary:
     label_source: str = ""
     label_frame: str = ""
     time_correction: list[dict[str, Any]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
     def line(self) -> str:
@@ -104,6 +111,7 @@ class BuildSummary:
                          f"{', '.join(self.unfinished)}")
         if self.plot:
             lines.append(f"  trajectory plot: {self.plot}")
+        lines.extend(f"  warning: {w}" for w in self.warnings)
         return "\n".join(lines)
 
 
@@ -145,14 +153,6 @@ def _windows_mask(rel_s: np.ndarray, windows: Sequence[Window]) -> np.ndarray:
     return ok
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _resize_to(src: Path, dst: Path, size: tuple[int, int]) -> None:
     import cv2
     img = cv2.imread(str(src), cv2.IMREAD_COLOR)
@@ -181,6 +181,44 @@ def parse_image_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+#: the largest label coordinate (m) taken as a real pose; farther is a corrupt record
+MAX_ABS_LABEL_M = 1.0e4
+
+
+def session_intrinsics(sess: Session) -> tuple[tuple[float, float, float, float],
+                                               tuple[int, int] | None] | None:
+    """``((fx, fy, cx, cy), (width, height) they are for)`` from session.json's camera
+    ``intrinsics`` (or a ``calibration`` with all four), or ``None``."""
+    cam = sess.camera
+    for key in ("intrinsics", "calibration"):
+        k = cam.get(key)
+        if not isinstance(k, dict):
+            continue
+        try:
+            v = tuple(float(k[n]) for n in ("fx", "fy", "cx", "cy"))
+        except (KeyError, TypeError, ValueError):
+            continue
+        if not all(math.isfinite(a) for a in v) or v[0] <= 0 or v[1] <= 0:
+            raise DatasetError(f"{sess.path}: camera {key} not positive and finite: {v}")
+        wh = None
+        if k.get("width") and k.get("height"):
+            wh = (int(k["width"]), int(k["height"]))
+        elif cam.get("width") and cam.get("height"):
+            wh = (int(cam["width"]), int(cam["height"]))
+        return v, wh  # type: ignore[return-value]
+    return None
+
+
+def scale_intrinsics(k: tuple[float, float, float, float], src: tuple[int, int],
+                     dst: tuple[int, int]) -> dict[str, float]:
+    """Intrinsics of an image resized from ``src`` to ``dst`` (width, height), pixel centres
+    at integer coordinates (so ``c' = (c + 0.5) * s - 0.5``)."""
+    sx, sy = dst[0] / src[0], dst[1] / src[1]
+    fx, fy, cx, cy = k
+    return {"fx": fx * sx, "fy": fy * sy, "cx": (cx + 0.5) * sx - 0.5,
+            "cy": (cy + 0.5) * sy - 0.5}
+
+
 def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                   label_source: str = "ground_truth", external: ExternalLabels | None = None,
                   to_camera: bool = True, image_size: tuple[int, int] | None = None,
@@ -191,6 +229,9 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                   plot: bool = True,
                   workers: int = 2) -> BuildSummary:
     """Build a dataset folder from one or more sessions.
+
+    The dataset is written into a temporary sibling of ``out`` and renamed at the end, so a
+    failed build leaves nothing half-written.
 
     Args:
         sessions: session folders (an unfinished one is used as far as it was written).
@@ -215,19 +256,20 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
     t_start = time.monotonic()
     pattern = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                else split_pattern)
-    random_fractions = dfmt.random_split(10, select_fraction=select_fraction,
-                                         test_fraction=test_fraction)  # checks them early
-    del random_fractions
+    dfmt.random_split(10, select_fraction=select_fraction,
+                      test_fraction=test_fraction)  # checks the fractions early
     if not sessions:
         raise UsageError("dataset build needs at least one session")
-    if tolerance_s <= 0:
+    if not (math.isfinite(tolerance_s) and tolerance_s > 0):
         raise UsageError("--tolerance must be positive")
     windows = list(windows or [])
     opened = [Session.open(p) for p in sessions]
     out = Path(out)
+    dfmt.check_out(out, overwrite=overwrite)
     summary = BuildSummary(out=out, label_source=label_source)
     tol_ns = int(round(tolerance_s * 1e9))
-    reasons_total = {name: 0 for code, name in REASONS.items() if code} | {"window": 0}
+    reasons_total = {name: 0 for code, name in REASONS.items() if code} | {
+        "non_finite_label": 0, "absurd_label": 0, "window": 0}
 
     plans = []
     names_seen: dict[str, int] = {}
@@ -249,6 +291,12 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             if code:
                 reasons_total[name] += int(np.sum(reason == code))
         ok = reason == 0
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
+            absurd = finite & ((np.abs(x) > MAX_ABS_LABEL_M) | (np.abs(y) > MAX_ABS_LABEL_M))
+        reasons_total["non_finite_label"] += int(np.sum(ok & ~finite))
+        reasons_total["absurd_label"] += int(np.sum(ok & absurd))
+        ok &= finite & ~absurd
         if windows and tq.size:
             wmask = _windows_mask((tq - tq[0]) / 1e9, windows)
             reasons_total["window"] += int(np.sum(ok & ~wmask))
@@ -258,15 +306,24 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
         summary.max_label_gap_s = max(summary.max_label_gap_s, gmax)
         t_bc, q = _session_transform(sess)
         frame = track.frame
+        t_map_cam = None
+        if frame == "base" and t_bc is not None:
+            t_map_cam = (x, y, yaw)  # base poses before the move: planar(base) @ T_base_cam
         if to_camera and frame == "base":
             if t_bc is None:
                 raise DatasetError(f"{sess.path}: no arm pose recorded; cannot move labels to "
                                    "the camera (pass --base-frame to keep base poses)")
+            fsrc = frame_source(sess)
+            if fsrc in ("replay", "camera") and simulated_arm(sess):
+                summary.warnings.append(
+                    f"{sname}: labels moved to the camera by the simulated arm's pose and "
+                    f"mount, but the frames came from a {fsrc} camera; if the poses already "
+                    "locate the camera pass --labels-frame camera (or --base-frame)")
             x, y, yaw = camera_poses_2d(x, y, yaw, t_bc)
             frame = "camera"
         summary.label_frame = frame
         summary.time_correction.append({"session": sname, **track.correction})
-        plans.append((sess, sname, ok, x, y, yaw, t_bc, q, frame))
+        plans.append((sess, sname, ok, x, y, yaw, t_bc, q, frame, t_map_cam))
 
     frames_kept = sum(int(p[2].sum()) for p in plans)
     summary.rejected = reasons_total
@@ -286,27 +343,61 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
     if image_size is None and len(sizes) > 1:
         raise DatasetError(f"sessions have different image sizes {sorted(sizes)}; pass "
                            "--image-size WxH")
-    img_wh = image_size or (sizes.pop() if sizes else (0, 0))
+    src_wh = sizes.pop() if len(sizes) == 1 else None
+    img_wh = image_size or src_wh or (0, 0)
+
+    # camera facts: intrinsics (scaled to the stored size) and the stereo baseline
+    first_sess = plans[0][0]
+    kin = session_intrinsics(first_sess)
+    intrinsics = None
+    if kin is not None:
+        k, k_wh = kin
+        k_wh = k_wh or src_wh
+        if k_wh and img_wh != (0, 0) and k_wh != img_wh:
+            intrinsics = scale_intrinsics(k, k_wh, img_wh)
+        else:
+            intrinsics = dict(zip(("fx", "fy", "cx", "cy"), k))
+    stereo = (first_sess.camera.get("stereo") or {}) if isinstance(
+        first_sess.camera.get("stereo"), dict) else {}
+    baseline = stereo.get("baseline_m")
 
     all_t: list[np.ndarray] = []
     split_t: list[np.ndarray] = []
     all_xy: list[tuple[np.ndarray, np.ndarray]] = []
     offset = 0
     jobs: list[tuple[Path, Path]] = []
-    with dfmt.DatasetWriter(out, overwrite=overwrite) as w:
-        for sess, sname, ok, x, y, yaw, _t_bc, _q, _frame in plans:
+    n_right = 0
+    with dfmt.staged_dataset(out, overwrite=overwrite) as tmp, \
+            dfmt.DatasetWriter(tmp, overwrite=True) as w:
+        for sess, sname, ok, x, y, yaw, t_bc, _q, _frame, base_xyyaw in plans:
             fr = sess.frames
             idx = np.flatnonzero(ok)
             for i in idx:
+                fname = Path(str(fr["file"][i])).name
                 src = sess.path / str(fr["file"][i])
-                name = f"{sname}/{Path(str(fr['file'][i])).name}"
+                name = f"{sname}/{fname}"
+                right_src = sess.path / dfmt.RIGHT_DIR / fname
+                right_rel = ""
                 if image_size is None:
                     rel = w.add_image(src, name)
+                    if right_src.is_file():
+                        right_rel = w.add_image(right_src, name, folder=dfmt.RIGHT_DIR)
                 else:
                     rel = f"{dfmt.IMAGES_DIR}/{name}"
-                    jobs.append((src, out / rel))
+                    jobs.append((src, tmp / rel))
+                    if right_src.is_file():
+                        right_rel = f"{dfmt.RIGHT_DIR}/{name}"
+                        jobs.append((right_src, tmp / right_rel))
+                n_right += bool(right_rel)
+                t_map = None
+                if base_xyyaw is not None and t_bc is not None:
+                    bx, by, byaw = base_xyyaw
+                    t_map = planar_to_matrix(float(bx[i]), float(by[i]), float(byaw[i])) @ t_bc
+                geo = (dfmt.FrameGeometry(right=right_rel, t_map_cam=t_map)
+                       if (right_rel or t_map is not None) else None)
                 w.add(dfmt.LabelRow(rel, int(fr["t_ns"][i]), float(x[i]), float(y[i]),
-                                    math.degrees(float(yaw[i])), sname, int(fr["seq"][i])))
+                                    math.degrees(float(yaw[i])), sname, int(fr["seq"][i])),
+                      geo)
             t_k = fr["t_ns"][idx]
             all_t.append(t_k)
             all_xy.append((x[idx], y[idx]))
@@ -320,12 +411,22 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
                 list(pool.map(lambda j: _resize_to(j[0], j[1], img_wh), jobs))
         n = w.count
-        w.write_split("random", dfmt.random_split(n, select_fraction=select_fraction,
-                                                  test_fraction=test_fraction, seed=seed),
+        rsplit = dfmt.random_split(n, select_fraction=select_fraction,
+                                   test_fraction=test_fraction, seed=seed)
+        w.write_split("random", rsplit,
                       {"select_fraction": select_fraction, "test_fraction": test_fraction,
                        "seed": seed})
         t_split = np.concatenate(split_t) if split_t else np.zeros(0, np.int64)
-        w.write_split("time_block", dfmt.time_block_split(t_split, pattern), pattern.to_dict())
+        tsplit = dfmt.time_block_split(t_split, pattern)
+        w.write_split("time_block", tsplit, pattern.to_dict())
+        for kind, sp in (("time_block", tsplit), ("random", rsplit)):
+            summary.warnings.extend(dfmt.empty_roles(kind, sp))
+        if n_right and not (isinstance(baseline, (int, float)) and math.isfinite(baseline)
+                            and baseline > 0):
+            summary.warnings.append(f"{n_right} right-eye frames carried but the session "
+                                    "records no stereo baseline_m; the manifest has no stereo")
+        if n_right and n_right < n:
+            summary.warnings.append(f"right eye for {n_right} of {n} frames only")
         w.close()
         t_all = np.concatenate(all_t)
         summary.kept = n
@@ -344,7 +445,8 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                                                       else None),
                        "height": cam.get("height") or (int(fr0["height"][0])
                                                         if fr0["height"].size else None),
-                       "fps": cam.get("fps"), "calibration": cam.get("calibration")},
+                       "fps": cam.get("fps"), "calibration": cam.get("calibration"),
+                       "frame_source": frame_source(first[0])},
             "label_source": label_source,
             "label_frame": summary.label_frame,
             "external": None if external is None else {
@@ -360,25 +462,34 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             "sessions": [{
                 "name": sname, "path": str(sess.path.resolve()), "state": sess.state,
                 "frames": int(sess.frames["t_ns"].size), "kept": int(ok.sum()),
-                "arm_viewing_pose": q,
+                "arm_viewing_pose": q, "frame_source": frame_source(sess),
                 "camera_in_base": None if t_bc is None else np.round(t_bc, 9).tolist(),
-                "frames_csv_sha256": _sha256(sess.path / "frames.csv"),
-                "session_json_sha256": (_sha256(sess.path / "session.json")
+                "frames_csv_sha256": dfmt.file_sha256(sess.path / "frames.csv"),
+                "session_json_sha256": (dfmt.file_sha256(sess.path / "session.json")
                                         if (sess.path / "session.json").is_file() else None),
-            } for sess, sname, ok, _x, _y, _yaw, t_bc, q, _f in plans],
+            } for sess, sname, ok, _x, _y, _yaw, t_bc, q, _f, _b in plans],
             "counts": {"frames": summary.total, "kept": n, "rejected": reasons_total},
             "span_s": summary.span_s,
             "t_ns_range": [int(t_all.min()), int(t_all.max())],
-            "labels_sha256": _sha256(out / dfmt.LABELS_FILE),
+            "labels_sha256": dfmt.file_sha256(tmp / dfmt.LABELS_FILE),
+            "warnings": summary.warnings,
         }
+        if intrinsics is not None:
+            manifest["intrinsics"] = {k_: round(float(v), 9) for k_, v in intrinsics.items()}
+        if n_right and isinstance(baseline, (int, float)) and math.isfinite(baseline) \
+                and baseline > 0:
+            manifest["stereo"] = {"dir": dfmt.RIGHT_DIR, "baseline_m": float(baseline)}
         if plot:
             from youbotloc.dataset.plot import plot_trajectory
             xs = np.concatenate([a for a, _ in all_xy])
             ys = np.concatenate([b for _, b in all_xy])
-            summary.plot = plot_trajectory(out / "trajectory.png", t_all, xs, ys,
-                                           title=f"{out.name}: {n} frames, "
-                                                 f"{label_source} labels ({summary.label_frame})")
+            plot_trajectory(tmp / "trajectory.png", t_all, xs, ys,
+                            title=f"{out.name}: {n} frames, "
+                                  f"{label_source} labels ({summary.label_frame})")
             manifest["plot"] = "trajectory.png"
+            summary.plot = out / "trajectory.png"
         w.write_manifest(manifest)
+    for msg in summary.warnings:
+        log.warning("%s", msg)
     summary.seconds = time.monotonic() - t_start
     return summary

@@ -34,7 +34,9 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Sequence
+import shutil
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import astuple, dataclass, fields
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -108,13 +110,8 @@ class DatasetWriter:
 
     def __init__(self, root: str | Path, *, overwrite: bool = False) -> None:
         self.root = Path(root)
+        check_out(self.root, overwrite=overwrite)
         if self.root.exists() and any(self.root.iterdir()):
-            if not overwrite:
-                raise DatasetError(f"{self.root}: already exists and is not empty "
-                                   "(choose another --out or pass --overwrite)")
-            if not (self.root / MANIFEST_FILE).is_file():
-                raise DatasetError(f"{self.root}: not empty and not a youbotloc dataset; "
-                                   "refusing to overwrite it even with --overwrite")
             _clear_dataset(self.root)
         (self.root / IMAGES_DIR).mkdir(parents=True, exist_ok=True)
         (self.root / SPLITS_DIR).mkdir(exist_ok=True)
@@ -135,7 +132,6 @@ class DatasetWriter:
         try:
             os.link(src, dst)
         except OSError:
-            import shutil
             shutil.copyfile(src, dst)
         return rel
 
@@ -199,14 +195,67 @@ class DatasetWriter:
         self.close()
 
 
+def check_out(out: Path, *, overwrite: bool) -> None:
+    """Refuse a non-empty ``out`` (unless ``overwrite`` and it holds a dataset)."""
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise DatasetError(f"{out}: already exists and is not empty "
+                               "(choose another --out or pass --overwrite)")
+        if not (out / MANIFEST_FILE).is_file():
+            raise DatasetError(f"{out}: not empty and not a youbotloc dataset; "
+                               "refusing to overwrite it even with --overwrite")
+
+
+@contextmanager
+def staged_dataset(out: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
+    """A temporary sibling folder to write a dataset into; on success it replaces ``out`` (the
+    old dataset, with ``overwrite``, is removed only then), on any error it is removed, so a
+    failed build or import leaves ``out`` as it was."""
+    out = Path(out)
+    check_out(out, overwrite=overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+        old = None
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def empty_roles(kind: str, split: Split) -> list[str]:
+    """Warnings for the roles of a split that got no frame (``[]`` when all have some)."""
+    return [f"split {kind}: no {role} frames" for role, rows in zip(ROLES, split)
+            if len(rows) == 0]
+
+
 def _clear_dataset(root: Path) -> None:
     """Remove what a previous build wrote (only the dataset's own files), so no stale image or
     split survives an ``--overwrite``."""
-    import shutil
     for name in (IMAGES_DIR, SPLITS_DIR, DEPTH_DIR, RIGHT_DIR):
         shutil.rmtree(root / name, ignore_errors=True)
     for name in (LABELS_FILE, MANIFEST_FILE, GEOMETRY_FILE, "trajectory.png"):
         (root / name).unlink(missing_ok=True)
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def _write_json(path: Path, doc: Any) -> None:

@@ -133,8 +133,81 @@ def odometry_track(session: Session, *, correct: bool = True) -> LabelTrack:
     return LabelTrack(t, b["x"], b["y"], b["yaw"], "odometry", "base", info).sorted()
 
 
+#: camera plugins (``describe()["plugin"]`` or the config's plugin name) by what they deliver
+_SIM_CAMERAS = {"simcamera", "sim"}
+_REPLAY_CAMERAS = {"replay", "replaycamera"}
+_REAL_CAMERAS = {"v4l2", "v4l2camera", "zed", "zedcamera", "ros2", "ros2camera"}
+_SIM_ARMS = {"simarm", "sim"}
+
+
+def _plugin(session: Session, kind: str) -> str:
+    dev = (session.meta.get("devices") or {}).get(kind) or {}
+    name = dev.get("plugin") if isinstance(dev, dict) else None
+    if not name:
+        cfg = ((session.meta.get("config") or {}).get(kind) or {})
+        name = cfg.get("plugin") if isinstance(cfg, dict) else None
+    return str(name or "").lower()
+
+
+def frame_source(session: Session) -> str:
+    """Where a session's frames came from: ``sim`` (the simulator's renderer), ``bag`` (an
+    imported bag: its label topic belongs to the same frames), ``replay`` (files replayed),
+    ``camera`` (a real camera), or ``unknown`` (a plugin this release does not know)."""
+    if (session.meta.get("source") or {}).get("bag"):
+        return "bag"
+    name = _plugin(session, "camera")
+    if name in _SIM_CAMERAS:
+        return "sim"
+    if name in _REPLAY_CAMERAS:
+        return "replay"
+    if name in _REAL_CAMERAS:
+        return "camera"
+    return "unknown"
+
+
+def simulated_arm(session: Session) -> bool:
+    """True when the session's arm pose came from the simulated arm."""
+    return _plugin(session, "arm") in _SIM_ARMS
+
+
+def auto_label_source(sessions: list[Session], *, external: bool = False) -> str:
+    """What ``--labels auto`` picks: ``external`` when a pose log is given; the simulator's
+    ground truth only when every session's frames came from the simulator (or the bag its
+    label topic came with); wheel odometry when every session has real odometry. Otherwise
+    :class:`DatasetError` says what to pass."""
+    if external:
+        return "external"
+    src = {s.path: frame_source(s) for s in sessions}
+    if all(s.ground_truth is not None and s.ground_truth["t_ns"].size
+           and src[s.path] in ("sim", "bag", "unknown") for s in sessions):
+        return "ground_truth"
+    foreign = [s for s in sessions if src[s.path] in ("replay", "camera")]
+    sim_base = [s for s in foreign if _plugin(s, "base") in ("simbase", "sim")]
+    if sim_base:
+        raise DatasetError(f"{sim_base[0].path}: frames came from a {src[sim_base[0].path]} "
+                           "camera while the base was simulated: neither the simulator's "
+                           "ground truth nor its odometry describes them; pass --labels-file "
+                           "FILE with the frames' poses (or use youbotloc dataset import)")
+    if all(s.base["t_ns"].size for s in sessions):
+        return "odometry"
+    raise DatasetError("no label source fits every session (no ground truth from the "
+                       "simulator, no odometry); pass --labels-file FILE")
+
+
 def ground_truth_track(session: Session, *, correct: bool = True) -> LabelTrack:
-    """The simulator's true pose (or an imported label topic) on the frames' clock."""
+    """The simulator's true pose (or an imported label topic) on the frames' clock.
+
+    Refused for frames that did not come from the simulator (a replay, a real camera): the
+    simulator's pose says nothing about them."""
+    src = frame_source(session)
+    if src in ("replay", "camera"):
+        raise DatasetError(f"{session.path}: frames came from a {src} camera "
+                           f"({_plugin(session, 'camera')}), not the simulator: its ground "
+                           "truth does not label them; pass --labels-file FILE (external) or "
+                           "--labels odometry")
+    if src == "unknown":
+        log.info("%s: camera plugin %r unknown; taking its frames as the simulated world's",
+                 session.path, _plugin(session, "camera"))
     g = session.ground_truth
     if g is None or g["t_ns"].size == 0:
         raise DatasetError(f"{session.path}: no ground truth recorded (only simulated or "
@@ -195,18 +268,33 @@ def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
                 qx, qy, qz, qw = (float(r[i]) for i in iq)  # type: ignore[index]
                 yaw = float(yaw_from_quaternion(qx, qy, qz, qw))
             data.append([float(r[ix]), float(r[iy]), yaw])
-        except (ValueError, IndexError) as err:
+        except (ValueError, IndexError, OverflowError) as err:
             raise DatasetError(f"{path}:{lineno}: {err}") from err
     a = np.asarray(data, dtype=np.float64).reshape(-1, 3)
     return np.asarray(t_list, dtype=np.int64), a[:, 0], a[:, 1], a[:, 2]
 
 
-def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(t_ns, x, y, yaw)`` from a TUM trajectory: ``timestamp tx ty tz qx qy qz qw``."""
+def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(n, 3, 3)`` of unit quaternions ``(n, 4)`` as ``qx, qy, qz, qw``
+    (normalised here; a zero or non-finite quaternion gives NaN)."""
+    q = np.asarray(q, np.float64).reshape(-1, 4)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)
+
+
+def read_tum_poses(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_ns, xyz (n, 3), quaternion (n, 4) qx qy qz qw)`` of a TUM trajectory:
+    ``timestamp tx ty tz qx qy qz qw`` per line (seconds; ``#`` comments)."""
     t_list, rows = [], []
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as err:
+    except (OSError, UnicodeDecodeError) as err:
         raise DatasetError(f"{path}: cannot read: {err}") from err
     for lineno, line in enumerate(lines, start=1):
         s = line.strip()
@@ -215,18 +303,24 @@ def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
         parts = s.replace(",", " ").split()
         if len(parts) != 8:
             raise DatasetError(f"{path}:{lineno}: a TUM line has 8 fields "
-                               "(timestamp tx ty tz qx qy qz qw), got {len(parts)}")
+                               f"(timestamp tx ty tz qx qy qz qw), got {len(parts)}")
         try:
             v = [float(p) for p in parts]
-        except ValueError as err:
+            t_list.append(int(round(v[0] * 1e9)))
+        except (ValueError, OverflowError) as err:
             raise DatasetError(f"{path}:{lineno}: {err}") from err
-        t_list.append(int(round(v[0] * 1e9)))
         rows.append(v[1:])
     if not rows:
         raise DatasetError(f"{path}: no poses")
-    a = np.asarray(rows)
-    yaw = yaw_from_quaternion(a[:, 3], a[:, 4], a[:, 5], a[:, 6])
-    return np.asarray(t_list, dtype=np.int64), a[:, 0], a[:, 1], yaw
+    a = np.asarray(rows, np.float64)
+    return np.asarray(t_list, dtype=np.int64), a[:, :3], a[:, 3:]
+
+
+def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_ns, x, y, yaw)`` from a TUM trajectory: ``timestamp tx ty tz qx qy qz qw``."""
+    t, xyz, q = read_tum_poses(path)
+    yaw = yaw_from_quaternion(q[:, 0], q[:, 1], q[:, 2], q[:, 3])
+    return t, xyz[:, 0], xyz[:, 1], yaw
 
 
 def read_bag_poses(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
