@@ -43,9 +43,11 @@ class Room:
         self.tex[0] = 60  # skirting board
         self.floor = rng.integers(70, 190, size=(64, 16, 1)).repeat(3, axis=2).astype(np.uint8)
 
-    def render(self, x: float, y: float, yaw: float, width: int, height: int,
-               gain: float = 1.0, noise: float = 0.0,
-               rng: np.random.Generator | None = None) -> np.ndarray:
+    def _cast(self, x: float, y: float, yaw: float, width: int, height: int
+              ) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                         np.ndarray]:
+        """One ray per column: focal length, cy, the column's angle and heading, the wall
+        coordinate ``u`` it hits, the forward (optical-axis) distance to it, the row indices."""
         f = (width / 2) / math.tan(self.fov / 2)
         cx, cy = (width - 1) / 2, (height - 1) / 2
         cols = np.arange(width)
@@ -62,6 +64,28 @@ class Room:
                      np.where(dy < 0, px, self.L + self.W + (self.L - px)))
         dperp = np.maximum(t * np.cos(rel), 1e-3)
         rows = np.arange(height)[:, None]
+        return f, cy, rel, a, u, dperp, rows
+
+    def intrinsics(self, width: int, height: int) -> tuple[float, float, float, float]:
+        """``(fx, fy, cx, cy)`` of the pinhole camera :meth:`render` draws."""
+        f = (width / 2) / math.tan(self.fov / 2)
+        return f, f, (width - 1) / 2, (height - 1) / 2
+
+    def depth(self, x: float, y: float, yaw: float, width: int, height: int) -> np.ndarray:
+        """Depth (metres along the optical axis, float64) of every pixel of :meth:`render`."""
+        f, cy, _rel, _a, _u, dperp, rows = self._cast(x, y, yaw, width, height)
+        z = self.cam_h + (cy - rows) * dperp[None, :] / f
+        with np.errstate(divide="ignore", invalid="ignore"):
+            floor = self.cam_h * f / (rows - cy)
+            ceiling = (self.H - self.cam_h) * f / (cy - rows)
+        d = np.broadcast_to(dperp[None, :], z.shape).copy()
+        d = np.where(z < 0, np.broadcast_to(floor, z.shape), d)
+        return np.where(z > self.H, np.broadcast_to(ceiling, z.shape), d)
+
+    def render(self, x: float, y: float, yaw: float, width: int, height: int,
+               gain: float = 1.0, noise: float = 0.0,
+               rng: np.random.Generator | None = None) -> np.ndarray:
+        f, cy, rel, a, u, dperp, rows = self._cast(x, y, yaw, width, height)
         z = self.cam_h + (cy - rows) * dperp[None, :] / f
         img = np.empty((height, width, 3), np.uint8)
         wall = (z >= 0) & (z <= self.H)
@@ -81,6 +105,17 @@ class Room:
         if noise > 0:
             out += (rng or np.random.default_rng()).normal(0, noise, out.shape)
         return np.clip(out, 0, 255).astype(np.uint8)
+
+    def t_world_cam(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """The 4x4 camera-to-room transform (optical frame: x right, y down, z forward) of the
+        camera :meth:`render` draws, written out by hand (room frame z up)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        t = np.eye(4)
+        t[:3, 0] = (s, -c, 0.0)    # image right
+        t[:3, 1] = (0.0, 0.0, -1.0)  # image down
+        t[:3, 2] = (c, s, 0.0)     # optical axis, horizontal at heading yaw
+        t[:3, 3] = (x, y, self.cam_h)
+        return t
 
 
 def smooth_image(x: float, y: float, yaw: float, width: int, height: int, length: float,
@@ -147,4 +182,63 @@ def write_dataset(root: str | Path, n: int = 300, width: int = 64, height: int =
             "arm_viewing_pose": [2.9496, 0.65, -1.85, 3.25, 2.9234],
             "label_source": "ground_truth", "frames": n,
         })
+    return root
+
+
+def quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
+    """A rotation matrix as a unit quaternion ``(qx, qy, qz, qw)`` (Shepperd's method)."""
+    m = np.asarray(r, np.float64)
+    tr = float(np.trace(m))
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s,
+                0.25 * s)
+    i = int(np.argmax(np.diag(m)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+    q = [0.0, 0.0, 0.0, 0.0]
+    q[i] = 0.25 * s
+    q[j] = (m[j, i] + m[i, j]) / s
+    q[k] = (m[k, i] + m[i, k]) / s
+    q[3] = (m[k, j] - m[j, k]) / s
+    return q[0], q[1], q[2], q[3]
+
+
+#: a source world whose "up" is -y: the room frame turned +90 degrees about x
+R_SRC_ROOM_UP_MINUS_Y = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def write_tum_rgbd(root: str | Path, traj: np.ndarray, *, room: Room | None = None,
+                   width: int = 64, height: int = 48, t0_s: float = 1305031102.0,
+                   r_src_room: np.ndarray | None = None, depth_offset_s: float = 0.004,
+                   gt_offset_s: float = 0.005, noise: float = 2.0, seed: int = 0) -> Path:
+    """A TUM RGB-D sequence folder (``rgb/``, ``depth/``, ``rgb.txt``, ``depth.txt``,
+    ``groundtruth.txt``) of the :class:`Room` along ``traj`` rows ``(t_s, x, y, yaw)``.
+
+    Depth PNGs are 16-bit, metres x 5000 (TUM), stamped ``depth_offset_s`` after the colour
+    frame; ground truth ``T_src_cam`` (quaternions) is stamped ``gt_offset_s`` after it, in a
+    source world ``r_src_room @ room`` (default: the room frame itself, z up)."""
+    root = Path(root)
+    room = room or Room()
+    r = np.eye(3) if r_src_room is None else np.asarray(r_src_room, np.float64)
+    rng = np.random.default_rng(seed)
+    (root / "rgb").mkdir(parents=True, exist_ok=True)
+    (root / "depth").mkdir(exist_ok=True)
+    rgb_l, dep_l, gt_l = ["# color images"], ["# depth maps"], ["# timestamp tx ty tz qx qy qz qw"]
+    for ts, x, y, yaw in traj:
+        t = t0_s + float(ts)
+        img = room.render(x, y, yaw, width, height, noise=noise, rng=rng)
+        cv2.imwrite(str(root / "rgb" / f"{t:.6f}.png"), img)
+        rgb_l.append(f"{t:.6f} rgb/{t:.6f}.png")
+        d = room.depth(x, y, yaw, width, height)
+        du = np.where(np.isfinite(d), np.clip(np.round(d * 5000.0), 0, 65535), 0)
+        td = t + depth_offset_s
+        cv2.imwrite(str(root / "depth" / f"{td:.6f}.png"), du.astype(np.uint16))
+        dep_l.append(f"{td:.6f} depth/{td:.6f}.png")
+        m = room.t_world_cam(x, y, yaw)
+        rot, pos = r @ m[:3, :3], r @ m[:3, 3]
+        q = quaternion_xyzw(rot)
+        gt_l.append(f"{t + gt_offset_s:.6f} " + " ".join(f"{v:.9f}" for v in (*pos, *q)))
+    for name, lines in (("rgb.txt", rgb_l), ("depth.txt", dep_l), ("groundtruth.txt", gt_l)):
+        (root / name).write_text("\n".join(lines) + "\n")
     return root

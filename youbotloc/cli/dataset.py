@@ -1,4 +1,5 @@
-"""``youbotloc dataset``: build a labelled dataset from sessions; show a dataset or session."""
+"""``youbotloc dataset``: build a labelled dataset from sessions, import an image sequence with
+poses, show a dataset or session."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("dataset", help="build labelled datasets from sessions",
-                       description="Turn recorded sessions into a labelled dataset.")
+    p = sub.add_parser("dataset", help="build labelled datasets from sessions or import one",
+                       description="Turn recorded sessions into a labelled dataset, or import "
+                                   "an image sequence with poses.")
     dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
     b = dsub.add_parser(
         "build", help="label every frame and write a dataset folder",
@@ -19,8 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--out", required=True, metavar="DATASET")
     b.add_argument("--labels", default="auto",
                    choices=("auto", "ground_truth", "odometry", "external"),
-                   help="label source (auto: ground truth when every session has it, else "
-                        "wheel odometry)")
+                   help="label source (auto: external with --labels-file; the simulator's "
+                        "ground truth only for frames the simulator rendered; else wheel "
+                        "odometry)")
     b.add_argument("--labels-file", metavar="FILE",
                    help="external pose log: CSV, TUM trajectory, or a bag (with --label-topic)")
     b.add_argument("--labels-format", default="auto", choices=("auto", "csv", "tum", "bag"))
@@ -44,6 +47,57 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="largest gap between the label samples around a frame (default 0.1)")
     b.add_argument("--no-time-correction", action="store_true",
                    help="use remote stamps uncorrected (for comparison only)")
+    _split_options(b)
+    b.set_defaults(func=run_build)
+
+    m = dsub.add_parser(
+        "import", help="an image sequence with poses (and depth) straight to a dataset",
+        description="Import a folder (or glob) of frames with a pose log (CSV x/y/yaw, TUM "
+                    "trajectory, or one 4x4 camera-to-world matrix per frame), or a TUM RGB-D "
+                    "sequence folder. No simulated device is involved; frames and depth are "
+                    "hard-linked or copied, never re-encoded.")
+    m.add_argument("images", nargs="?", metavar="IMAGES",
+                   help="image folder or glob ('seq/*.jpg'); not with --tum-rgbd")
+    m.add_argument("--out", required=True, metavar="DATASET")
+    m.add_argument("--tum-rgbd", metavar="DIR",
+                   help="a TUM RGB-D sequence folder (rgb.txt, depth.txt, groundtruth.txt)")
+    m.add_argument("--pattern", metavar="GLOB",
+                   help="only frames whose name matches (e.g. 'rgb_*.png', so depth PNGs in "
+                        "the same folder are not taken as colour frames)")
+    m.add_argument("--poses", metavar="FILE|DIR",
+                   help="pose log: CSV (t, x, y, yaw), TUM trajectory, or a folder of per-frame "
+                        "4x4 camera-to-world matrices matched by file stem")
+    m.add_argument("--poses-format", default="auto", choices=("auto", "csv", "tum", "matrices"))
+    m.add_argument("--depth", metavar="DIR|GLOB", help="16-bit depth PNGs, matched by time")
+    m.add_argument("--depth-pattern", metavar="GLOB", help="only depth files whose name "
+                   "matches (default *.png)")
+    m.add_argument("--depth-scale", type=float, default=None, metavar="M",
+                   help="metres per depth unit (TUM default 1/5000 = 0.0002; required with "
+                        "--depth)")
+    m.add_argument("--intrinsics", metavar="FILE|'fx fy cx cy'",
+                   help="pinhole intrinsics in pixels: a text file with a 3x3 K or four numbers")
+    up = m.add_mutually_exclusive_group()
+    up.add_argument("--up", metavar="AXIS",
+                    help="the pose log's up direction: x, -y, z (default), or three numbers")
+    up.add_argument("--gravity", metavar="'gx gy gz'",
+                    help="the gravity direction in the pose log's world frame (up = -gravity)")
+    m.add_argument("--fps", type=float, default=None,
+                   help="time frames by their name order at this rate (when file names carry "
+                        "no timestamps)")
+    m.add_argument("--max-dt", type=float, default=0.02, metavar="S",
+                   help="largest frame-to-pose (and frame-to-depth) time difference "
+                        "(default 0.02, as TUM's associate.py)")
+    m.add_argument("--labels-frame", default="camera", choices=("base", "camera"),
+                   help="what planar CSV poses locate (default camera)")
+    _split_options(m)
+    m.set_defaults(func=run_import)
+    i = dsub.add_parser("info", help="summary of a dataset or a session folder")
+    i.add_argument("path", metavar="DATASET|SESSION")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=run_info)
+
+
+def _split_options(b: argparse.ArgumentParser) -> None:
     b.add_argument("--select-fraction", type=float, default=0.1,
                    help="random split: share of frames that select the model (default 0.1)")
     b.add_argument("--test-fraction", type=float, default=0.1,
@@ -57,27 +111,46 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="shift the split pattern's start (its unit)")
     b.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
     b.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
-    b.set_defaults(func=run_build)
-    i = dsub.add_parser("info", help="summary of a dataset or a session folder")
-    i.add_argument("path", metavar="DATASET|SESSION")
-    i.add_argument("--json", action="store_true")
-    i.set_defaults(func=run_info)
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from youbotloc.dataset.format import DEFAULT_BLOCK_PATTERN, parse_block_pattern
+    from youbotloc.dataset.importer import (
+        import_dataset,
+        parse_gravity,
+        parse_intrinsics,
+        parse_up,
+    )
+    from youbotloc.errors import UsageError
+
+    if args.tum_rgbd and args.images:
+        raise UsageError("give IMAGES or --tum-rgbd, not both")
+    up = parse_up(args.up) if args.up else parse_gravity(args.gravity) if args.gravity else None
+    summary = import_dataset(
+        args.out, images=args.images, pattern=args.pattern, poses=args.poses,
+        pose_format=args.poses_format, tum_rgbd=args.tum_rgbd, depth=args.depth,
+        depth_pattern=args.depth_pattern, depth_scale_m=args.depth_scale,
+        intrinsics=parse_intrinsics(args.intrinsics) if args.intrinsics else None,
+        up=up, fps=args.fps, max_dt_s=args.max_dt, labels_frame=args.labels_frame,
+        split_pattern=parse_block_pattern(args.split_pattern or DEFAULT_BLOCK_PATTERN,
+                                          offset=args.split_offset),
+        select_fraction=args.select_fraction, test_fraction=args.test_fraction,
+        seed=args.seed, overwrite=args.overwrite, plot=not args.no_plot)
+    print(summary.format())
+    return 0
 
 
 def run_build(args: argparse.Namespace) -> int:
     from youbotloc.dataset.build import Window, build_dataset, parse_image_size
     from youbotloc.dataset.format import DEFAULT_BLOCK_PATTERN, parse_block_pattern
-    from youbotloc.dataset.labels import ExternalLabels
+    from youbotloc.dataset.labels import ExternalLabels, auto_label_source
     from youbotloc.errors import UsageError
     from youbotloc.record.session import Session
 
     label = args.labels
-    if args.labels_file and label == "auto":
-        label = "external"
     if label == "auto":
-        sessions = [Session.open(p) for p in args.sessions]
-        label = "ground_truth" if all(s.ground_truth is not None and s.ground_truth["t_ns"].size
-                                      for s in sessions) else "odometry"
+        label = auto_label_source([Session.open(p) for p in args.sessions],
+                                  external=bool(args.labels_file))
         print(f"label source: {label}")
     external = None
     if label == "external":

@@ -26,6 +26,7 @@ import logging
 import math
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,12 @@ import numpy as np
 
 from youbotloc import __version__
 from youbotloc.dataset import format as dfmt
-from youbotloc.dataset.labels import read_pose_csv, read_tum_poses, rotation_from_quaternion
+from youbotloc.dataset.labels import (
+    read_pose_csv,
+    read_tum_poses,
+    rotation_from_quaternion,
+    seconds_to_ns,
+)
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.geometry import camera_planar, gravity_alignment
 
@@ -145,15 +151,13 @@ def read_file_list(path: Path) -> list[tuple[int, str]]:
         if len(parts) < 2:
             raise DatasetError(f"{path}:{lineno}: expected 'timestamp filename'")
         try:
-            t = float(parts[0])
-            if not math.isfinite(t):
-                raise ValueError("time not finite")
+            t = seconds_to_ns(parts[0])
         except ValueError as err:
             raise DatasetError(f"{path}:{lineno}: {err}") from err
         rel = parts[1]
         if Path(rel).is_absolute() or ".." in Path(rel).parts:
             raise DatasetError(f"{path}:{lineno}: file {rel!r} leaves the sequence folder")
-        out.append((int(round(t * 1e9)), rel))
+        out.append((t, rel))
     return out
 
 
@@ -163,7 +167,7 @@ def stem_time_ns(stem: str) -> int | None:
     if re.fullmatch(r"\d{14,}", stem):
         return int(stem)
     if re.fullmatch(r"\d+(\.\d+)?", stem):
-        return int(round(float(stem) * 1e9))
+        return seconds_to_ns(stem)
     return None
 
 
@@ -435,42 +439,44 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
         dup = next(n for n in names if names.count(n) > 1)
         raise DatasetError(f"two frames named {dup}; import one folder at a time")
 
-    # 2. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
+    # 2. check the image files (decoded once here, never re-encoded)
     n = len(files)
     total = n
     rejected: dict[str, int] = {"no_pose": 0, "non_finite_pose": 0, "absurd_pose": 0,
                                 "not_a_rotation": 0, "no_matrix_file": 0, "bad_matrix": 0,
                                 "unreadable_image": 0, "image_16bit": 0, "size_mismatch": 0,
                                 "duplicate_time": 0}
-    if fmt_name == "matrices":
-        pidx = np.arange(n)
-    else:
-        pidx = associate(frame_t, pose_set.t_ns, max_dt)
     reason = np.full(n, "", dtype=object)
-    reason[pidx < 0] = "no_pose"
-    has = pidx >= 0
-    reason[has] = pose_set.bad[pidx[has]]
-    _, first = np.unique(frame_t, return_index=True)
-    dup_t = np.ones(n, bool)
-    dup_t[first] = False
-    reason[(reason == "") & dup_t] = "duplicate_time"
-    didx = associate(frame_t, depth_t, max_dt) if depth_files else np.full(n, -1)
-
-    # 3. check the image files (decoded once, never re-encoded)
-    import cv2
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        shapes = list(pool.map(_image_kind, files))
     size: tuple[int, int] | None = None
-    for i in np.flatnonzero(reason == ""):
-        img = cv2.imread(str(files[i]), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            reason[i] = "unreadable_image"
+    for i, (why, wh) in enumerate(shapes):
+        if why:
+            reason[i] = why
             continue
-        if img.dtype != np.uint8:
-            reason[i] = "image_16bit"
-            continue
-        wh = (int(img.shape[1]), int(img.shape[0]))
         size = size or wh
         if wh != size:
             reason[i] = "size_mismatch"
+
+    # 3. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
+    ok = reason == ""
+    _, first = np.unique(frame_t[ok], return_index=True)
+    dup = np.ones(int(ok.sum()), bool)
+    dup[first] = False
+    reason[np.flatnonzero(ok)[dup]] = "duplicate_time"
+    ok = reason == ""
+    pidx = np.full(n, -1, np.int64)
+    if fmt_name == "matrices":
+        pidx[ok] = np.flatnonzero(ok)
+    else:
+        pidx[ok] = associate(frame_t[ok], pose_set.t_ns, max_dt)
+    reason[ok & (pidx < 0)] = "no_pose"
+    has = ok & (pidx >= 0)
+    reason[has] = pose_set.bad[pidx[has]]
+    didx = np.full(n, -1, np.int64)
+    if depth_files:
+        ok = reason == ""
+        didx[ok] = associate(frame_t[ok], depth_t, max_dt)
     for r in reason:
         if r:
             rejected[str(r)] = rejected.get(str(r), 0) + 1
@@ -597,6 +603,17 @@ def _matrix_poses(files: list[Path], frame_t: np.ndarray, by_stem: dict[str, Pat
     ps.bad[missing] = "no_matrix_file"
     ps.bad[broken] = "bad_matrix"
     return ps
+
+
+def _image_kind(path: Path) -> tuple[str, tuple[int, int]]:
+    """``(reason, (width, height))`` of a colour frame; reason ``""`` when it is usable."""
+    import cv2
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        return "unreadable_image", (0, 0)
+    if img.dtype != np.uint8:
+        return "image_16bit", (0, 0)
+    return "", (int(img.shape[1]), int(img.shape[0]))
 
 
 def _depth_problem(path: Path, size: tuple[int, int]) -> str:

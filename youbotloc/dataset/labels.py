@@ -15,6 +15,7 @@ Every source gives a :class:`LabelTrack` on the frames' clock (``host_mono``).
 from __future__ import annotations
 
 import csv
+import decimal
 import logging
 import math
 from dataclasses import dataclass, field
@@ -288,6 +289,18 @@ def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
     ], axis=1)
 
 
+def seconds_to_ns(text: str) -> int:
+    """A decimal number of seconds (``1305031102.175304``) as int ns, exactly (no float
+    rounding); :class:`ValueError` when it is not a finite number."""
+    try:
+        d = decimal.Decimal(text.strip())
+    except decimal.InvalidOperation as err:
+        raise ValueError(f"not a time in seconds: {text!r}") from err
+    if not d.is_finite():
+        raise ValueError(f"time not finite: {text!r}")
+    return int((d * 1_000_000_000).to_integral_value(decimal.ROUND_HALF_EVEN))
+
+
 def read_tum_poses(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t_ns, xyz (n, 3), quaternion (n, 4) qx qy qz qw)`` of a TUM trajectory:
     ``timestamp tx ty tz qx qy qz qw`` per line (seconds; ``#`` comments)."""
@@ -306,7 +319,7 @@ def read_tum_poses(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                                f"(timestamp tx ty tz qx qy qz qw), got {len(parts)}")
         try:
             v = [float(p) for p in parts]
-            t_list.append(int(round(v[0] * 1e9)))
+            t_list.append(seconds_to_ns(parts[0]))
         except (ValueError, OverflowError) as err:
             raise DatasetError(f"{path}:{lineno}: {err}") from err
         rows.append(v[1:])
