@@ -175,7 +175,7 @@ def run_build(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from youbotloc.dataset.format import MANIFEST_FILE, Dataset
+    from youbotloc.dataset.format import GEOMETRY_FILE, MANIFEST_FILE, Dataset
     from youbotloc.record.session import Session
     p = Path(args.path)
     if (p / MANIFEST_FILE).is_file():
@@ -190,6 +190,10 @@ def run_info(args: argparse.Namespace) -> int:
                                "test": len(s.test)}
                            for k, s in (("time_block", tb), ("random", rs))},
                 "sessions": [s.get("name") for s in d.manifest.get("sessions", [])],
+                "source": d.manifest.get("source"),
+                "intrinsics": d.intrinsics, "depth_scale_m": d.depth_scale_m,
+                "stereo_baseline_m": d.stereo_baseline_m,
+                "geometry": (d.root / GEOMETRY_FILE).is_file(),
                 "manifest_sha256": d.manifest_hash}
     else:
         s = Session.open(p)
