@@ -104,6 +104,11 @@ def test_association_is_greedy_and_one_to_one() -> None:
     assert associate(np.array([10, 13]), np.array([12]), 5).tolist() == [-1, 0]
     assert associate(np.array([10]), np.array([16]), 5).tolist() == [-1]
     assert associate(np.array([5, 1]), np.array([1, 5]), 0).tolist() == [1, 0]
+    # poses: the nearest, shared (a 10 Hz log serves 30 Hz frames)
+    ta, tb = np.array([0, 33, 66, 100, 133, 500]), np.array([0, 100, 200])
+    assert associate(ta, tb, 50, one_to_one=False).tolist() == [0, 0, 1, 1, 1, -1]
+    assert associate(ta, tb, 50).tolist() == [0, -1, -1, 1, -1, -1]
+    assert associate(np.array([3]), np.array([7]), 5, one_to_one=False).tolist() == [0]
 
 
 def _folder(tmp: Path, traj: np.ndarray, *, t0: float = 100.0, depth: bool = True,

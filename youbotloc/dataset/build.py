@@ -489,7 +489,5 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             manifest["plot"] = "trajectory.png"
             summary.plot = out / "trajectory.png"
         w.write_manifest(manifest)
-    for msg in summary.warnings:
-        log.warning("%s", msg)
     summary.seconds = time.monotonic() - t_start
     return summary

@@ -10,13 +10,14 @@ No session and no simulated device is involved. Inputs:
 
 Frame times come from the lists (TUM), the file stems (numbers: seconds, or integer ns when
 longer than 13 digits) or ``fps`` (frame ``i`` at ``i / fps`` s in name order); they are stored
-as int64 ns on the source's own clock. Frames are matched to poses (and depth) by nearest time
-within ``max_dt_s``, greedily by smallest difference, each sample used once (TUM's
-``associate.py``). 6-DoF poses ``T_src_cam`` (camera optical frame to the source's world) are
-rotated so that the given "up" direction becomes +z (:func:`youbotloc.geometry.gravity_alignment`)
-and projected to planar x, y, yaw with :func:`youbotloc.geometry.camera_planar`; the full
-``T_map_cam`` goes in ``geometry.csv``. Frames and depth images are hard-linked or copied byte
-for byte, never re-encoded. Every frame not kept is counted by reason.
+as int64 ns on the source's own clock. Frames are matched to the nearest pose within
+``max_dt_s`` (a sparse log may serve several frames) and to depth images within ``max_dt_s``
+greedily by smallest difference, each used once (TUM's ``associate.py``). 6-DoF poses
+``T_src_cam`` (camera optical frame to the source's world) are rotated so that the given "up"
+direction becomes +z (:func:`youbotloc.geometry.gravity_alignment`) and projected to planar x,
+y, yaw with :func:`youbotloc.geometry.camera_planar`; the full ``T_map_cam`` goes in
+``geometry.csv``. Frames and depth images are hard-linked or copied byte for byte, never
+re-encoded. Every frame not kept is counted by reason.
 """
 
 from __future__ import annotations
@@ -171,10 +172,12 @@ def stem_time_ns(stem: str) -> int | None:
     return None
 
 
-def associate(ta: np.ndarray, tb: np.ndarray, max_dt_ns: int) -> np.ndarray:
-    """For each time in ``ta`` the index of its partner in ``tb`` (``-1``: none): pairs within
-    ``max_dt_ns`` taken greedily by smallest difference, each ``tb`` used once (TUM's
-    ``associate.py``)."""
+def associate(ta: np.ndarray, tb: np.ndarray, max_dt_ns: int, *,
+              one_to_one: bool = True) -> np.ndarray:
+    """For each time in ``ta`` the index of its partner in ``tb`` (``-1``: none) within
+    ``max_dt_ns``. ``one_to_one``: pairs taken greedily by smallest difference, each ``tb``
+    used once (TUM's ``associate.py``); otherwise each ``ta`` takes its nearest ``tb`` (a
+    sparse pose log may serve several frames)."""
     ta = np.asarray(ta, np.int64)
     tb = np.asarray(tb, np.int64)
     out = np.full(ta.size, -1, np.int64)
@@ -182,6 +185,13 @@ def associate(ta: np.ndarray, tb: np.ndarray, max_dt_ns: int) -> np.ndarray:
         return out
     order = np.argsort(tb, kind="stable")
     tbs = tb[order]
+    if not one_to_one:
+        k = np.searchsorted(tbs, ta)
+        lo, hi = np.clip(k - 1, 0, tbs.size - 1), np.clip(k, 0, tbs.size - 1)
+        j = np.where(np.abs(tbs[lo] - ta) <= np.abs(tbs[hi] - ta), lo, hi)
+        ok = np.abs(tbs[j] - ta) <= max_dt_ns
+        out[ok] = order[j[ok]]
+        return out
     lo = np.searchsorted(tbs, ta - max_dt_ns, side="left")
     hi = np.searchsorted(tbs, ta + max_dt_ns, side="right")
     ia_l: list[np.ndarray] = []
@@ -469,7 +479,7 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     if fmt_name == "matrices":
         pidx[ok] = np.flatnonzero(ok)
     else:
-        pidx[ok] = associate(frame_t[ok], pose_set.t_ns, max_dt)
+        pidx[ok] = associate(frame_t[ok], pose_set.t_ns, max_dt, one_to_one=False)
     reason[ok & (pidx < 0)] = "no_pose"
     has = ok & (pidx >= 0)
     reason[has] = pose_set.bad[pidx[has]]
@@ -549,8 +559,10 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                 "label_source": f"import:{fmt_name}",
                 "label_frame": frame_kind,
                 "projection": _projection(fmt_name, up_v, r_map_src),
-                "association": {"max_dt_s": max_dt_s, "method": "nearest time, greedy by "
-                                "smallest difference, each sample used once"},
+                "association": {"max_dt_s": max_dt_s,
+                                "poses": "nearest time",
+                                "depth": "nearest time, greedy by smallest difference, each "
+                                         "depth image used once (TUM associate.py)"},
                 "clock": clock,
                 "arm_viewing_pose": None,
                 "camera_in_base": None,
@@ -574,8 +586,6 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                                 title=f"{out.name}: {summary.kept} frames, {fmt_name} poses")
                 manifest["plot"] = "trajectory.png"
             w.write_manifest(manifest)
-    for wmsg in warnings:
-        log.warning("%s", wmsg)
     return summary
 
 
