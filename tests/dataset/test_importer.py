@@ -11,6 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.fakes.pose_images import (
     R_SRC_ROOM_UP_MINUS_Y,
@@ -23,6 +25,7 @@ from youbotloc.cli import main
 from youbotloc.dataset import format as dfmt
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.importer import (
+    _six_dof_poses,
     associate,
     import_dataset,
     parse_gravity,
@@ -32,6 +35,7 @@ from youbotloc.dataset.importer import (
     stem_time_ns,
 )
 from youbotloc.errors import DatasetError, UsageError
+from youbotloc.geometry import gravity_alignment
 
 W, H = 48, 36
 PAT = "train:10,skip:1,select:4,skip:1,test:6"
@@ -301,3 +305,62 @@ def test_empty_split_roles_are_warned(tum, tmp_path) -> None:
     s = import_dataset(tmp_path / "ds", tum_rgbd=tum, plot=False)  # 100 s default pattern
     assert "split time_block: no test frames" in s.warnings
     assert "warning: split time_block: no select frames" in s.format()
+
+
+# -- properties -------------------------------------------------------------------------
+#: source worlds by hand: (up axis in the source, R_src_room taking room vectors to the source)
+_WORLDS = {
+    "z": np.eye(3),
+    "-y": R_SRC_ROOM_UP_MINUS_Y,                                        # +90 deg about x
+    "y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),                # -90 deg about x
+    "x": np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),                # +90 deg about y
+}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(sorted(_WORLDS)), st.floats(-5, 5), st.floats(-5, 5),
+       st.floats(-3.1, 3.1), st.floats(-1.2, 1.2))
+def test_projection_recovers_the_room_pose(up: str, x: float, y: float, yaw: float,
+                                           pitch: float) -> None:
+    """A camera at (x, y) heading yaw, pitched, in a source world turned by hand: the planar
+    pose after the up-axis alignment is (x, y, yaw) whatever the pitch."""
+    fwd = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch),
+                    -math.sin(pitch)])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    t_room = np.eye(4)
+    t_room[:3, :3] = np.stack([right, np.cross(fwd, right), fwd], axis=1)
+    t_room[:3, 3] = (x, y, 0.5)
+    r = _WORLDS[up]
+    t_src = np.eye(4)
+    t_src[:3, :3], t_src[:3, 3] = r @ t_room[:3, :3], r @ t_room[:3, 3]
+    ps = _six_dof_poses(np.array([0]), t_src[None], gravity_alignment_of(up))
+    assert ps.bad[0] == ""
+    assert (ps.x[0], ps.y[0]) == pytest.approx((x, y), abs=1e-9)
+    assert math.remainder(ps.yaw[0] - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(ps.t_map_cam[0], t_room, atol=1e-9)
+
+
+def gravity_alignment_of(up: str) -> np.ndarray:
+    return gravity_alignment(parse_up(up))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.integers(0, 200), max_size=25), st.lists(st.integers(0, 200), max_size=25),
+       st.integers(0, 30))
+def test_association_properties(ta: list[int], tb: list[int], max_dt: int) -> None:
+    a, b = np.array(ta, np.int64), np.array(tb, np.int64)
+    m = associate(a, b, max_dt)
+    hit = m[m >= 0]
+    assert len(set(hit.tolist())) == hit.size  # each b used once
+    assert np.all(np.abs(a[m >= 0] - b[hit]) <= max_dt)
+    # maximal: no unmatched a has an unused b within reach
+    free_b = np.setdiff1d(np.arange(b.size), hit)
+    for i in np.flatnonzero(m < 0):
+        assert not np.any(np.abs(b[free_b] - a[i]) <= max_dt)
+    n = associate(a, b, max_dt, one_to_one=False)
+    for i in range(a.size):
+        d = np.abs(b - a[i]) if b.size else np.array([])
+        if d.size and d.min() <= max_dt:
+            assert abs(b[n[i]] - a[i]) == d.min()
+        else:
+            assert n[i] == -1

@@ -471,9 +471,9 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     # 3. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
     ok = reason == ""
     _, first = np.unique(frame_t[ok], return_index=True)
-    dup = np.ones(int(ok.sum()), bool)
-    dup[first] = False
-    reason[np.flatnonzero(ok)[dup]] = "duplicate_time"
+    repeated = np.ones(int(ok.sum()), bool)
+    repeated[first] = False
+    reason[np.flatnonzero(ok)[repeated]] = "duplicate_time"
     ok = reason == ""
     pidx = np.full(n, -1, np.int64)
     if fmt_name == "matrices":
@@ -512,7 +512,7 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     summary = ImportSummary(out=out, source_format=fmt_name, total=total)
     with dfmt.staged_dataset(out, overwrite=overwrite) as tmp:
         with dfmt.DatasetWriter(tmp, overwrite=True) as w:
-            for i in keep:
+            for i in (int(k) for k in keep):
                 rel = w.add_image(files[i], files[i].name)
                 geo_depth = ""
                 if depth_files:
