@@ -254,6 +254,7 @@ class ImportSummary:
 
     out: Path
     source_format: str = ""
+    label_frame: str = "camera"
     total: int = 0
     kept: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
@@ -264,7 +265,7 @@ class ImportSummary:
 
     def format(self) -> str:
         lines = [f"dataset {self.out}: {self.kept} of {self.total} frames imported "
-                 f"({self.source_format} poses, camera frame)"]
+                 f"({self.source_format} poses, {self.label_frame} frame)"]
         for reason, n in sorted(self.rejected.items()):
             if n:
                 lines.append(f"  rejected {n:7d}  {reason}")
@@ -509,7 +510,8 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     # 4. write, into a temporary sibling first
     depth_counts = {"with_depth": 0, "without_depth": 0, "depth_unreadable": 0,
                     "depth_not_16bit": 0, "depth_size_mismatch": 0}
-    summary = ImportSummary(out=out, source_format=fmt_name, total=total)
+    summary = ImportSummary(out=out, source_format=fmt_name, label_frame=frame_kind,
+                            total=total)
     with dfmt.staged_dataset(out, overwrite=overwrite) as tmp:
         with dfmt.DatasetWriter(tmp, overwrite=True) as w:
             for i in (int(k) for k in keep):
