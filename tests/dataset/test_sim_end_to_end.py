@@ -44,3 +44,34 @@ def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path) -> None:
     assert e_c < e_r
     # the uncorrected error is about speed * offset larger
     assert e_r - e_c > 0.3 * cfg.sim.speed_m_s * cfg.sim.remote_clock_offset_s
+
+
+def test_sim_session_build_writes_the_camera_pose(tmp_path) -> None:
+    """geometry.csv of a simulator session: T_map_cam = planar(base) @ T_base_cam, so its
+    planar projection is the camera label and its height is the mount's."""
+    import math
+
+    from youbotloc.cli.common import make_context
+    from youbotloc.config import default_config
+    from youbotloc.dataset.build import build_dataset
+    from youbotloc.dataset.format import Dataset
+    from youbotloc.geometry import camera_planar
+    from youbotloc.record.recorder import record_session
+
+    cfg = default_config()
+    cfg = dataclasses.replace(cfg, recorder=dataclasses.replace(
+        cfg.recorder, min_free_disk_mb=0.0, stop_free_disk_mb=0.0))
+    sess = record_session(cfg, make_context(cfg), tmp_path / "sim", 2.0)
+    s = build_dataset([sess], tmp_path / "d", label_source="ground_truth", plot=False)
+    d = Dataset.open(tmp_path / "d")
+    assert s.kept == len(d) > 30 and d.manifest["camera"]["frame_source"] == "sim"
+    t_bc = np.asarray(d.manifest["camera_in_base"])
+    for i in range(0, len(d), 9):
+        t = d.geometry(i).t_map_cam
+        assert t is not None
+        np.testing.assert_allclose(t[:3, :3].T @ t[:3, :3], np.eye(3), atol=1e-9)
+        assert t[2, 3] == pytest.approx(t_bc[2, 3], abs=1e-9)
+        p = camera_planar(t)
+        assert (p.x, p.y) == pytest.approx((d.labels["x_m"][i], d.labels["y_m"][i]), abs=1e-5)
+        assert math.remainder(math.degrees(p.yaw) - d.labels["yaw_deg"][i], 360) == \
+            pytest.approx(0.0, abs=1e-3)
