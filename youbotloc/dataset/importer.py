@@ -351,6 +351,7 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
         DatasetError: unreadable inputs, or no frame could be kept.
     """
     out = Path(out)
+    dfmt.check_out(out, overwrite=overwrite)  # before any work; checked again when renaming
     pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                 else split_pattern)
     dfmt.random_split(10, select_fraction=select_fraction, test_fraction=test_fraction)
