@@ -1,0 +1,144 @@
+"""Local features (spread over the image by grid bucketing), matching, and the global
+descriptor used for retrieval."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+from youbotloc.localize.errors import MapError
+
+#: size of the grey thumbnail part of the global descriptor
+THUMB = (32, 24)
+#: cells (columns, rows) and orientation bins of the gradient-layout part
+HOG_CELLS = (8, 6)
+HOG_BINS = 8
+
+
+class Extractor:
+    """Detects ``n`` keypoints spread over a ``grid`` and describes them.
+
+    ORB detects three times too many corners, keeps the strongest per grid cell (as ORB-SLAM2
+    buckets them), fills what is left of the budget with the strongest elsewhere, then computes
+    descriptors for the kept ones only.
+    """
+
+    def __init__(self, kind: str, n: int, grid: tuple[int, int] = (8, 5)) -> None:
+        self.kind, self.n, self.grid = kind, int(n), grid
+        self._det: Any
+        if kind == "orb":
+            self._det = cv2.ORB_create(nfeatures=3 * self.n, fastThreshold=10, edgeThreshold=19,
+                                       patchSize=19)
+            self.norm = cv2.NORM_HAMMING
+        elif kind == "sift":
+            self._det = cv2.SIFT_create(nfeatures=3 * self.n)
+            self.norm = cv2.NORM_L2
+        elif kind == "akaze":
+            if not hasattr(cv2, "AKAZE_create"):
+                raise MapError("features akaze: this OpenCV build has no AKAZE (use orb or sift)")
+            self._det = cv2.AKAZE_create()
+            self.norm = cv2.NORM_HAMMING
+        else:
+            raise MapError(f"unknown feature kind {kind!r}")
+
+    def __call__(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(xy float32 (N, 2), descriptors (N, D))`` of one grey image."""
+        kps = self._det.detect(gray, None)
+        kps = bucket(kps, gray.shape[1], gray.shape[0], self.n, self.grid)
+        if not kps:
+            return np.zeros((0, 2), np.float32), self.empty_descriptors()
+        kps, desc = self._det.compute(gray, kps)
+        if desc is None or not kps:
+            return np.zeros((0, 2), np.float32), self.empty_descriptors()
+        xy = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+        return xy, np.ascontiguousarray(desc)
+
+    def empty_descriptors(self) -> np.ndarray:
+        if self.norm == cv2.NORM_L2:
+            return np.zeros((0, 128), np.float32)
+        return np.zeros((0, 32 if self.kind == "orb" else 61), np.uint8)
+
+
+def bucket(kps: Any, width: int, height: int, n: int, grid: tuple[int, int]) -> list[Any]:
+    """At most ``n`` keypoints: the strongest ``n / cells`` of each grid cell first, then the
+    strongest of the rest."""
+    if len(kps) <= n:
+        return list(kps)
+    gx, gy = grid
+    resp = np.array([k.response for k in kps], np.float32)
+    pts = np.array([k.pt for k in kps], np.float32)
+    cx = np.minimum((pts[:, 0] * gx / width).astype(np.int64), gx - 1)
+    cy = np.minimum((pts[:, 1] * gy / height).astype(np.int64), gy - 1)
+    cell = cy * gx + cx
+    order = np.lexsort((-resp, cell))  # by cell, strongest first within a cell
+    sorted_cell = cell[order]
+    first = np.searchsorted(sorted_cell, sorted_cell, side="left")
+    rank = np.arange(order.size) - first
+    quota = max(1, n // (gx * gy))
+    take = order[rank < quota]
+    if take.size < n:
+        rest = np.setdiff1d(order, take, assume_unique=True)
+        rest = rest[np.argsort(-resp[rest], kind="stable")][: n - take.size]
+        take = np.concatenate([take, rest])
+    return [kps[i] for i in take[:n]]
+
+
+def ratio_matches(matcher: Any, q_desc: np.ndarray, db_desc: np.ndarray, ratio: float,
+                  mutual: bool = False) -> np.ndarray:
+    """``(M, 2)`` index pairs (query, database) passing Lowe's ratio test (and, with
+    ``mutual``, whose database feature's best query match is the same feature)."""
+    if len(q_desc) < 2 or len(db_desc) < 2:
+        return np.zeros((0, 2), np.int64)
+    knn = matcher.knnMatch(q_desc, db_desc, k=2)
+    pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn
+             if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    if not pairs:
+        return np.zeros((0, 2), np.int64)
+    out = np.array(pairs, np.int64)
+    # one database feature may be claimed by several query features: keep none of those
+    _, inv, counts = np.unique(out[:, 1], return_inverse=True, return_counts=True)
+    out = out[counts[inv] == 1]
+    if mutual and len(out):
+        back = np.full(len(out), -1, np.int64)
+        for m in matcher.match(db_desc[out[:, 1]], q_desc):
+            back[m.queryIdx] = m.trainIdx
+        out = out[back == out[:, 0]]
+    return out
+
+
+def global_descriptor(gray: np.ndarray) -> np.ndarray:
+    """Unit-norm retrieval descriptor of one grey image (float32).
+
+    Two halves of equal weight: a zero-mean 32 x 24 thumbnail (what the lookup baseline uses)
+    and a gradient-layout histogram (8 orientations in 8 x 6 cells, each cell normalised), which
+    keeps where edges of each direction lie and so separates the two driving directions of a
+    corridor whose thumbnails look alike.
+    """
+    g = gray.astype(np.float32)
+    th = cv2.resize(g, THUMB, interpolation=cv2.INTER_AREA).reshape(-1)
+    th = th - th.mean()
+    th /= max(float(np.linalg.norm(th)), 1e-6)
+    small = cv2.resize(g, (HOG_CELLS[0] * 16, HOG_CELLS[1] * 16), interpolation=cv2.INTER_AREA)
+    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3)
+    mag, ang = cv2.cartToPolar(gx, gy)
+    b = np.minimum((ang * (HOG_BINS / (2 * np.pi))).astype(np.int64), HOG_BINS - 1)
+    cy = np.repeat(np.arange(HOG_CELLS[1]), 16)[:, None]
+    cx = np.repeat(np.arange(HOG_CELLS[0]), 16)[None, :]
+    idx = ((cy * HOG_CELLS[0] + cx) * HOG_BINS + b).reshape(-1)
+    hog = np.bincount(idx, weights=np.sqrt(mag).reshape(-1),
+                      minlength=HOG_CELLS[0] * HOG_CELLS[1] * HOG_BINS).astype(np.float32)
+    hog = hog.reshape(-1, HOG_BINS)
+    hog /= np.maximum(np.linalg.norm(hog, axis=1, keepdims=True), 1e-6)
+    hog = hog.reshape(-1) - hog.mean()
+    hog /= max(float(np.linalg.norm(hog)), 1e-6)
+    return (np.concatenate([th, hog]) / np.sqrt(2.0)).astype(np.float32)
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """A uint8 grey image from BGR (or grey) input."""
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)

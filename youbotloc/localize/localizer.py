@@ -1,0 +1,278 @@
+"""Single-frame localization against a map: retrieval, several geometric verifications, PnP,
+strict acceptance. See docs/localize.md for the method and the calibrated thresholds."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from youbotloc.arm_pose.kinematics import camera_to_base_2d
+from youbotloc.geometry import camera_planar, wrap_angle
+from youbotloc.localize.api import GeometricFix
+from youbotloc.localize.config import LocalizerConfig, MapConfig
+from youbotloc.localize.errors import MapError
+from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches, to_gray
+from youbotloc.localize.mapfile import load_map
+from youbotloc.localize.pnp import PnPResult, planar_cov, pose_distance, solve
+from youbotloc.types import Pose2D
+
+
+@dataclass
+class _Candidate:
+    keyframe: int
+    matches: int
+    res: PnPResult
+    pose: Pose2D | None = None
+
+
+class MapLocalizer:
+    """Localizes rectified frames of the map's eye and size against a map file.
+
+    Use :meth:`open`. ``label_frame`` says what the poses locate (``camera`` or ``base``),
+    ``sha256`` is the map file's hash (pin it in the runtime config), ``image_size`` the
+    (width, height) it expects, ``rows`` the dataset rows it was built from.
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], meta: dict[str, Any], sha256: str,
+                 config: LocalizerConfig, path: Path | None = None) -> None:
+        self.path = path
+        self.meta = meta
+        self.sha256 = sha256
+        self.config = config
+        self.label_frame = str(meta.get("label_frame", "camera"))
+        if self.label_frame not in ("camera", "base"):
+            raise MapError(f"{path}: map label_frame {self.label_frame!r} unknown")
+        size = meta.get("image_size") or [0, 0]
+        self.image_size = (int(size[0]), int(size[1]))
+        kin = meta.get("intrinsics") or {}
+        try:
+            fx, fy, cx, cy = (float(kin[n]) for n in ("fx", "fy", "cx", "cy"))
+        except (KeyError, TypeError, ValueError) as err:
+            raise MapError(f"{path}: map intrinsics unreadable") from err
+        self.K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        self.rows = np.asarray(meta.get("rows", []), np.int64)
+        self.keyframe_rows = arrays["kf_rows"]
+        self.dataset_sha256 = str((meta.get("dataset") or {}).get("manifest_sha256", ""))
+        self.split_kind = meta.get("split_kind")
+        self.map_config = MapConfig.from_dict(dict(meta.get("config") or {}))
+        self._kf_label = arrays["kf_label"]
+        self._kf_global = arrays["kf_global"]
+        self._start = arrays["kf_start"]
+        self._kp = arrays["kp"]
+        self._desc = arrays["desc"]
+        self._xyz = arrays["xyz"].astype(np.float64)
+        t_bc = meta.get("t_base_cam")
+        self._offset: Pose2D | None = None
+        if self.label_frame == "base":
+            if t_bc is None:
+                raise MapError(f"{path}: base-frame map without the camera mount (t_base_cam)")
+            self._offset = camera_planar(np.asarray(t_bc, np.float64))
+        self._ext = Extractor(self.map_config.features, config.n_features,
+                              tuple(self.map_config.grid))  # type: ignore[arg-type]
+        self._matcher = cv2.BFMatcher(self._ext.norm)
+        if config.threads is not None:
+            cv2.setNumThreads(int(config.threads))
+
+    @classmethod
+    def open(cls, path: str | Path, *, expect_sha256: str | None = None,
+             config: LocalizerConfig | None = None) -> MapLocalizer:
+        """Load and check a map file (:class:`MapError` with one line when it is refused)."""
+        arrays, meta, sha = load_map(path, expect_sha256)
+        return cls(arrays, meta, sha, config or LocalizerConfig(), Path(path))
+
+    @property
+    def keyframes(self) -> int:
+        return len(self._kf_label)
+
+    def close(self) -> None:
+        """Release the map's arrays."""
+        self._kp = self._desc = self._xyz = np.zeros((0, 2))
+
+    def __enter__(self) -> MapLocalizer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- conversions --------------------------------------------------------------------
+    def to_label(self, t_map_cam: np.ndarray) -> Pose2D:
+        """The planar pose in the map's label frame of a camera pose."""
+        cam = camera_planar(t_map_cam)
+        if self._offset is None:
+            return cam
+        return camera_to_base_2d(cam, self._offset)
+
+    # -- localization -------------------------------------------------------------------
+    def localize(self, image_bgr: np.ndarray, *, prior: Pose2D | None = None,
+                 prior_cov: np.ndarray | None = None) -> GeometricFix:
+        """Localize one rectified frame; a rejected frame has no pose (see REJECT_REASONS)."""
+        t0 = time.perf_counter()
+        fix = self._localize(image_bgr, prior, prior_cov)
+        ms = (time.perf_counter() - t0) * 1e3
+        return GeometricFix(**{**fix.__dict__, "compute_ms": ms})
+
+    def _localize(self, image: np.ndarray, prior: Pose2D | None,
+                  prior_cov: np.ndarray | None) -> GeometricFix:
+        cfg = self.config
+        img = np.asarray(image)
+        if img.ndim not in (2, 3) or img.dtype != np.uint8:
+            raise MapError(f"localize: expected a uint8 image, got {img.dtype} {img.shape}")
+        w, h = self.image_size
+        if (w, h) != (0, 0) and img.shape[:2] != (h, w):
+            raise MapError(f"localize: image is {img.shape[1]}x{img.shape[0]}, the map was "
+                           f"built at {w}x{h}")
+        if prior is not None and not all(math.isfinite(v) for v in (prior.x, prior.y,
+                                                                     prior.yaw)):
+            prior, prior_cov = None, None
+        gate = self._gate(prior_cov)
+        gray = to_gray(img)
+        xy, desc = self._ext(gray)
+        if len(xy) < cfg.min_matches:
+            return GeometricFix(False, "too_few_matches", matches=0)
+        order = self._retrieve(gray, prior, gate)
+        if order.size == 0:
+            return GeometricFix(False, "no_candidates")
+        places = self._places(order)
+        cands: list[_Candidate] = []
+        for n, kf in enumerate(places):
+            c = self._verify(kf, xy, desc)
+            cands.append(c)
+            good = [x for x in cands if x.res.ok]
+            if (n + 1 >= cfg.min_places and good
+                    and max(x.res.inliers for x in good) >= cfg.early_exit_inliers
+                    and self._margin_ok(good)):
+                break
+        return self._decide(cands, prior, prior_cov, gate, len(cands))
+
+    def _gate(self, prior_cov: np.ndarray | None) -> tuple[float, float]:
+        """(metres, radians) around the prior that retrieval keeps."""
+        cfg = self.config
+        if prior_cov is not None:
+            c = np.asarray(prior_cov, np.float64)
+            if c.shape == (3, 3) and np.all(np.isfinite(c)):
+                sxy = math.sqrt(max(float(np.max(np.linalg.eigvalsh(c[:2, :2]))), 0.0))
+                syaw = math.sqrt(max(float(c[2, 2]), 0.0))
+                return (max(cfg.prior_min_m, cfg.prior_sigmas * sxy),
+                        max(math.radians(cfg.prior_min_deg), cfg.prior_sigmas * syaw))
+        return cfg.prior_gate_m, math.radians(cfg.prior_gate_deg)
+
+    def _retrieve(self, gray: np.ndarray, prior: Pose2D | None,
+                  gate: tuple[float, float]) -> np.ndarray:
+        score = self._kf_global @ global_descriptor(gray)
+        keep = np.ones(len(score), bool)
+        if prior is not None:
+            lab = self._kf_label
+            d = np.hypot(lab[:, 0] - prior.x, lab[:, 1] - prior.y)
+            a = np.abs(np.angle(np.exp(1j * (lab[:, 2] - prior.yaw))))
+            keep = (d <= gate[0]) & (a <= gate[1])
+        idx = np.flatnonzero(keep)
+        order = idx[np.argsort(-score[idx], kind="stable")]
+        return order[: self.config.top_k]
+
+    def _places(self, order: np.ndarray) -> list[int]:
+        """The best-ranked keyframe of each distinct place, in rank order."""
+        cfg = self.config
+        lab = self._kf_label
+        chosen: list[int] = []
+        for kf in order:
+            p = lab[kf]
+            far = True
+            for c in chosen:
+                q = lab[c]
+                if (math.hypot(p[0] - q[0], p[1] - q[1]) < cfg.place_sep_m
+                        and abs(wrap_angle(p[2] - q[2])) < math.radians(cfg.place_sep_deg)):
+                    far = False
+                    break
+            if far:
+                chosen.append(int(kf))
+                if len(chosen) >= cfg.places:
+                    break
+        return chosen
+
+    def _verify(self, kf: int, xy: np.ndarray, desc: np.ndarray) -> _Candidate:
+        cfg = self.config
+        s, e = int(self._start[kf]), int(self._start[kf + 1])
+        m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
+        if len(m) < cfg.min_matches:
+            return _Candidate(kf, len(m), PnPResult(False, "too_few_matches"))
+        res = solve(self._xyz[s:e][m[:, 1]], xy[m[:, 0]], self.K, ransac_px=cfg.ransac_px,
+                    iters=cfg.ransac_iters, usac=cfg.usac, min_inliers=cfg.min_inliers)
+        pose = self.to_label(res.t_map_cam) if res.ok else None
+        return _Candidate(kf, len(m), res, pose)
+
+    def _margin_ok(self, good: list[_Candidate]) -> bool:
+        """No other verified place comes close to the best one's support."""
+        best = max(good, key=lambda c: c.res.inliers)
+        return not self._rival(best, good)
+
+    def _rival(self, best: _Candidate, cands: list[_Candidate]) -> _Candidate | None:
+        cfg = self.config
+        assert best.pose is not None
+        for c in cands:
+            if c is best or not c.res.ok or c.pose is None:
+                continue
+            d, a = pose_distance(c.pose, best.pose)
+            if ((d > cfg.ambiguity_m or a > math.radians(cfg.ambiguity_deg))
+                    and c.res.inliers >= cfg.ambiguity_ratio * best.res.inliers):
+                return c
+        return None
+
+    def _decide(self, cands: list[_Candidate], prior: Pose2D | None,
+                prior_cov: np.ndarray | None, gate: tuple[float, float],
+                n_verified: int) -> GeometricFix:
+        cfg = self.config
+        good = [c for c in cands if c.res.ok]
+        if not good:
+            best_m = max(cands, key=lambda c: c.matches)
+            reasons = [c.res.reason for c in cands]
+            reason = ("too_few_matches" if all(r == "too_few_matches" for r in reasons)
+                      else next(r for r in ("degenerate", "non_finite", "too_few_inliers")
+                                if r in reasons))
+            return GeometricFix(False, reason, matches=best_m.matches, keyframe=best_m.keyframe,
+                                candidates=n_verified)
+        best = max(good, key=lambda c: c.res.inliers)
+        res = best.res
+        common = {"inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
+                  "keyframe": best.keyframe, "candidates": n_verified}
+        if res.inliers < cfg.min_inliers:
+            return GeometricFix(False, "too_few_inliers", **common)
+        if res.inliers < cfg.min_inlier_share * best.matches:
+            return GeometricFix(False, "low_inlier_share", **common)
+        if not res.reproj_px <= cfg.max_reproj_px:
+            return GeometricFix(False, "reprojection", **common)
+        if self._rival(best, good) is not None:
+            return GeometricFix(False, "ambiguous", **common)
+        assert best.pose is not None and res.cov6 is not None
+        t = res.t_map_cam
+        assert res.rvec is not None and res.tvec is not None
+        cov = cfg.cov_scale * planar_cov(res.rvec, res.tvec, res.cov6, self.to_label)
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(cov))):
+            return GeometricFix(False, "non_finite", **common)
+        if prior is not None and not self._agrees(best.pose, cov, prior, prior_cov, gate):
+            return GeometricFix(False, "far_from_prior", **common)
+        return GeometricFix(True, None, best.pose, cov, t, **common)
+
+    def _agrees(self, pose: Pose2D, cov: np.ndarray, prior: Pose2D,
+                prior_cov: np.ndarray | None, gate: tuple[float, float]) -> bool:
+        d, a = pose_distance(pose, prior)
+        if prior_cov is not None:
+            c = np.asarray(prior_cov, np.float64)
+            if c.shape == (3, 3) and np.all(np.isfinite(c)):
+                r = np.array([pose.x - prior.x, pose.y - prior.y, wrap_angle(pose.yaw - prior.yaw)])
+                s = c + cov
+                try:
+                    chi2 = float(r @ np.linalg.solve(s, r))
+                except np.linalg.LinAlgError:
+                    return False
+                # a floor of a third of the retrieval gate's minimum, so an over-confident
+                # prior does not reject a fix a few centimetres away
+                floor_m = self.config.prior_min_m / 3
+                floor_rad = math.radians(self.config.prior_min_deg) / 3
+                return chi2 <= self.config.prior_chi2 or (d <= floor_m and a <= floor_rad)
+        return d <= gate[0] and a <= gate[1]
