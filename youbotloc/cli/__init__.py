@@ -31,6 +31,7 @@ COMMANDS = {
     "dataset": "youbotloc.cli.dataset",
     "train": "youbotloc.cli.train",
     "evaluate": "youbotloc.cli.evaluate",
+    "map": "youbotloc.cli.map",
     "export": "youbotloc.cli.export",
     "run": "youbotloc.cli.run",
 }

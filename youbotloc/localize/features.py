@@ -10,11 +10,9 @@ import numpy as np
 
 from youbotloc.localize.errors import MapError
 
-#: size of the grey thumbnail part of the global descriptor
-THUMB = (32, 24)
-#: cells (columns, rows) and orientation bins of the gradient-layout part
-HOG_CELLS = (8, 6)
-HOG_BINS = 8
+#: (width, height) of the retrieval thumbnails, and the query window's width in columns
+THUMB = (40, 24)
+WINDOW = 26
 
 
 class Extractor:
@@ -109,32 +107,48 @@ def ratio_matches(matcher: Any, q_desc: np.ndarray, db_desc: np.ndarray, ratio: 
 
 
 def global_descriptor(gray: np.ndarray) -> np.ndarray:
-    """Unit-norm retrieval descriptor of one grey image (float32).
+    """The retrieval map of one grey image (float32, flat): a 40 x 24 thumbnail of the image
+    and one of its gradient magnitude, each divided by its mean (exposure drops out).
 
-    Two halves of equal weight: a zero-mean 32 x 24 thumbnail (what the lookup baseline uses)
-    and a gradient-layout histogram (8 orientations in 8 x 6 cells, each cell normalised), which
-    keeps where edges of each direction lie and so separates the two driving directions of a
-    corridor whose thumbnails look alike.
+    Retrieval (:class:`Retrieval`) compares the query's central 32 columns with every
+    horizontal position of a keyframe's 40, so a heading that differs by up to about 11
+    degrees still lines up; the gradient half keeps where the edges are.
     """
     g = gray.astype(np.float32)
-    th = cv2.resize(g, THUMB, interpolation=cv2.INTER_AREA).reshape(-1)
-    th = th - th.mean()
-    th /= max(float(np.linalg.norm(th)), 1e-6)
-    small = cv2.resize(g, (HOG_CELLS[0] * 16, HOG_CELLS[1] * 16), interpolation=cv2.INTER_AREA)
-    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3)
-    mag, ang = cv2.cartToPolar(gx, gy)
-    b = np.minimum((ang * (HOG_BINS / (2 * np.pi))).astype(np.int64), HOG_BINS - 1)
-    cy = np.repeat(np.arange(HOG_CELLS[1]), 16)[:, None]
-    cx = np.repeat(np.arange(HOG_CELLS[0]), 16)[None, :]
-    idx = ((cy * HOG_CELLS[0] + cx) * HOG_BINS + b).reshape(-1)
-    hog = np.bincount(idx, weights=np.sqrt(mag).reshape(-1),
-                      minlength=HOG_CELLS[0] * HOG_CELLS[1] * HOG_BINS).astype(np.float32)
-    hog = hog.reshape(-1, HOG_BINS)
-    hog /= np.maximum(np.linalg.norm(hog, axis=1, keepdims=True), 1e-6)
-    hog = hog.reshape(-1) - hog.mean()
-    hog /= max(float(np.linalg.norm(hog)), 1e-6)
-    return (np.concatenate([th, hog]) / np.sqrt(2.0)).astype(np.float32)
+    th = cv2.resize(g, THUMB, interpolation=cv2.INTER_AREA)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    mag = cv2.resize(cv2.magnitude(gx, gy), THUMB, interpolation=cv2.INTER_AREA)
+    out = [m / max(float(m.mean()), 1e-3) for m in (th, mag)]
+    return np.concatenate([m.reshape(-1) for m in out]).astype(np.float32)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = v - v.mean(axis=-1, keepdims=True)
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-6)
+
+
+class Retrieval:
+    """Shift-tolerant normalised cross-correlation of :func:`global_descriptor` maps."""
+
+    def __init__(self, maps: np.ndarray) -> None:
+        w, h = THUMB
+        k = len(maps)
+        m = np.asarray(maps, np.float32).reshape(k, 2, h, w)
+        shifts = w - WINDOW + 1
+        win = np.stack([m[..., s:s + WINDOW] for s in range(shifts)], axis=1)  # k,S,2,h,WIN
+        win = _unit(win.reshape(k, shifts, 2, h * WINDOW))
+        self._win = np.ascontiguousarray(win.reshape(k * shifts, 2 * h * WINDOW))
+        self._k, self._s = k, shifts
+
+    def scores(self, query_map: np.ndarray) -> np.ndarray:
+        """Similarity in [-1, 1] of the query to each keyframe (best shift)."""
+        w, h = THUMB
+        q = np.asarray(query_map, np.float32).reshape(2, h, w)
+        off = (w - WINDOW) // 2
+        qv = _unit(q[..., off:off + WINDOW].reshape(2, h * WINDOW)).reshape(-1)
+        sc = (self._win @ qv) / 2.0
+        return np.asarray(sc.reshape(self._k, self._s).max(axis=1))
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

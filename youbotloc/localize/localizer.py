@@ -17,7 +17,13 @@ from youbotloc.geometry import camera_planar, wrap_angle
 from youbotloc.localize.api import GeometricFix
 from youbotloc.localize.config import LocalizerConfig, MapConfig
 from youbotloc.localize.errors import MapError
-from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches, to_gray
+from youbotloc.localize.features import (
+    Extractor,
+    Retrieval,
+    global_descriptor,
+    ratio_matches,
+    to_gray,
+)
 from youbotloc.localize.mapfile import load_map
 from youbotloc.localize.pnp import PnPResult, planar_cov, pose_distance, solve
 from youbotloc.types import Pose2D
@@ -62,7 +68,7 @@ class MapLocalizer:
         self.split_kind = meta.get("split_kind")
         self.map_config = MapConfig.from_dict(dict(meta.get("config") or {}))
         self._kf_label = arrays["kf_label"]
-        self._kf_global = arrays["kf_global"]
+        self._retrieval = Retrieval(arrays["kf_global"])
         self._start = arrays["kf_start"]
         self._kp = arrays["kp"]
         self._desc = arrays["desc"]
@@ -89,6 +95,10 @@ class MapLocalizer:
     @property
     def keyframes(self) -> int:
         return len(self._kf_label)
+
+    @property
+    def points(self) -> int:
+        return len(self._kp)
 
     def close(self) -> None:
         """Release the map's arrays."""
@@ -164,7 +174,7 @@ class MapLocalizer:
 
     def _retrieve(self, gray: np.ndarray, prior: Pose2D | None,
                   gate: tuple[float, float]) -> np.ndarray:
-        score = self._kf_global @ global_descriptor(gray)
+        score = self._retrieval.scores(global_descriptor(gray))
         keep = np.ones(len(score), bool)
         if prior is not None:
             lab = self._kf_label

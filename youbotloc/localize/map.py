@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -142,7 +144,8 @@ def select_keyframes(poses: list[np.ndarray], cfg: MapConfig) -> list[int]:
 
 
 def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfig | None = None,
-              split_kind: str | None = None, overwrite: bool = False) -> MapInfo:
+              split_kind: str | None = None, overwrite: bool = False,
+              workers: int = 2) -> MapInfo:
     """Build a map from ``rows`` (the fit rows of a split) of ``dataset`` into ``out``.
 
     Raises:
@@ -172,10 +175,18 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
         lab = label_pose(ds, int(rows[0]))
         t_base_cam = np.linalg.inv(planar_to_matrix(lab.x, lab.y, lab.yaw)) @ poses[0]
     kmat = np.array([[k[0], 0, k[2]], [0, k[1], k[3]], [0, 0, 1.0]])
-    ext = Extractor(cfg.features, cfg.n_features, cfg.grid)
-    stereo = points3d.StereoDepth(cfg.sgbm_disparities, lr_check_px=cfg.lr_check_px) \
-        if source == "stereo" else None
-    matcher = cv2.BFMatcher(ext.norm)
+    local = threading.local()  # OpenCV detectors and SGBM keep buffers: one set per thread
+
+    def tools() -> tuple[Extractor, points3d.StereoDepth | None, Any]:
+        if not hasattr(local, "ext"):
+            local.ext = Extractor(cfg.features, cfg.n_features, cfg.grid)
+            local.stereo = points3d.StereoDepth(cfg.sgbm_disparities,
+                                                lr_check_px=cfg.lr_check_px) \
+                if source == "stereo" else None
+            local.matcher = cv2.BFMatcher(local.ext.norm)
+        return local.ext, local.stereo, local.matcher
+
+    tools()  # unknown feature kinds fail here, before any work
     kf_sel = select_keyframes(poses, cfg)
     w, h = ds.image_size
     kf_rows: list[int] = []
@@ -185,28 +196,38 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
     kps: list[np.ndarray] = []
     descs: list[np.ndarray] = []
     xyzs: list[np.ndarray] = []
-    for j in kf_sel:
+    def one(j: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         i = int(rows[j])
         gray = _read(ds.image_path(i))
         if (w, h) != (0, 0) and gray.shape[:2] != (h, w):
             raise MapError(f"{ds.image_path(i)}: {gray.shape[1]}x{gray.shape[0]}, the manifest "
                            f"says {w}x{h}")
+        ext, stereo, matcher = tools()
         xy, desc = ext(gray)
         pts = _points(ds, i, j, source, gray, xy, desc, k, kmat, cfg, stereo, ext, matcher,
                       rows, poses)
         ok = np.all(np.isfinite(pts), axis=1)
         if int(ok.sum()) < cfg.min_points:
-            continue
+            return None
         t = poses[j]
         xyz_map = pts[ok] @ t[:3, :3].T + t[:3, 3]
+        return i, global_descriptor(gray), xy[ok], desc[ok], xyz_map.astype(np.float32)
+
+    # OpenCV releases the GIL: two workers keep both cores busy; results stay in row order
+    with ThreadPoolExecutor(max_workers=max(1, min(workers, 8))) as pool:
+        results = list(pool.map(one, kf_sel))
+    for j, r in zip(kf_sel, results):
+        if r is None:
+            continue
+        i, glob, xy, desc, xyz = r
         lab = label_pose(ds, i)
         kf_rows.append(i)
-        kf_t.append(t)
+        kf_t.append(poses[j])
         kf_lab.append((lab.x, lab.y, lab.yaw))
-        kf_glob.append(global_descriptor(gray))
-        kps.append(xy[ok])
-        descs.append(desc[ok])
-        xyzs.append(xyz_map.astype(np.float32))
+        kf_glob.append(glob)
+        kps.append(xy)
+        descs.append(desc)
+        xyzs.append(xyz)
     if not kf_rows:
         raise MapError(f"{ds.root}: no keyframe had {cfg.min_points} features with 3D "
                        f"({source}); the map would be empty")
@@ -222,7 +243,7 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
         "xyz": np.concatenate(xyzs).astype(np.float32),
     }
     if w == 0:
-        h, w = gray.shape[:2]
+        h, w = _read(ds.image_path(kf_rows[0])).shape[:2]
     meta: dict[str, Any] = {
         "dataset": {"path": str(Path(ds.root).resolve()), "manifest_sha256": ds.manifest_hash,
                     "labels_sha256": ds.manifest.get("labels_sha256")},

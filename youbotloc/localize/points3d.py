@@ -41,29 +41,21 @@ def from_depth(depth_u16: np.ndarray, scale_m: float, xy: np.ndarray,
 
 
 class StereoDepth:
-    """SGBM disparity on a rectified pair with a left-right consistency check."""
+    """SGBM disparity on a rectified pair, with SGBM's own left-right consistency check
+    (``disp12MaxDiff``: the right-to-left disparity must agree within ``lr_check_px``)."""
 
     def __init__(self, disparities: int = 144, block: int = 5, lr_check_px: float = 1.0) -> None:
-        self.lr = lr_check_px
         self._sgbm = cv2.StereoSGBM_create(
             minDisparity=0, numDisparities=disparities, blockSize=block,
-            P1=8 * block * block, P2=32 * block * block, disp12MaxDiff=-1,
+            P1=8 * block * block, P2=32 * block * block,
+            disp12MaxDiff=max(1, int(round(lr_check_px))),
             uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
             mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """Left-eye disparity in pixels (float32); NaN where the check fails or no match."""
-        dl = self._sgbm.compute(left, right).astype(np.float32) / 16.0
-        dr = cv2.flip(self._sgbm.compute(cv2.flip(right, 1), cv2.flip(left, 1)), 1)
-        dr = dr.astype(np.float32) / 16.0
-        h, w = dl.shape
-        xs = np.arange(w, dtype=np.float32)[None, :]
-        xr = np.rint(xs - dl).astype(np.int64)
-        valid = (dl > 0) & (xr >= 0) & (xr < w)
-        rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
-        back = dr[rows, np.clip(xr, 0, w - 1)]
-        valid &= np.abs(back - dl) <= self.lr
-        return np.where(valid, dl, np.float32(np.nan))
+        """Left-eye disparity in pixels (float32); NaN where there is no consistent match."""
+        d = self._sgbm.compute(left, right).astype(np.float32) / 16.0
+        return np.where(d > 0, d, np.float32(np.nan))
 
     def points(self, left: np.ndarray, right: np.ndarray, xy: np.ndarray,
                k: tuple[float, float, float, float], baseline_m: float, min_m: float,

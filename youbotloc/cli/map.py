@@ -1,0 +1,122 @@
+"""``youbotloc map build|info|localize``: the feature map for geometric localization."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "map", help="build, inspect and test the feature map for geometric localization",
+        description="Build a map of keyframes with 3D local features from a dataset's fit rows "
+                    "(train + select of a split, never test), show what a map holds, or "
+                    "localize a dataset's test rows against it. See docs/localize.md.")
+    msub = p.add_subparsers(dest="map_command", metavar="COMMAND", required=True)
+
+    b = msub.add_parser("build", help="build a map from a dataset's fit rows",
+                        description="Keyframes, local features and a 3D point per feature "
+                                    "(depth images, else the stereo right eye, else two-view "
+                                    "triangulation), from the fit rows of --split.")
+    b.add_argument("dataset", help="dataset folder")
+    b.add_argument("--out", required=True, metavar="MAP", help="map file to write (.npz)")
+    b.add_argument("--split", default="time_block", choices=["time_block", "random", "all"],
+                   help="build from this split's fit rows (all: every row; such a map cannot "
+                        "be scored on this dataset)")
+    b.add_argument("--features", default="orb", choices=["orb", "sift", "akaze"])
+    b.add_argument("--n-features", type=int, default=1000, help="features per keyframe")
+    b.add_argument("--depth-source", default="auto", choices=["auto", "depth", "stereo", "mono"])
+    b.add_argument("--keyframe-dist", type=float, default=0.10, metavar="M",
+                   help="a new keyframe at least this far from the others (or turned)")
+    b.add_argument("--keyframe-angle", type=float, default=8.0, metavar="DEG")
+    b.add_argument("--max-keyframes", type=int, default=3000)
+    b.add_argument("--overwrite", action="store_true", help="replace an existing map file")
+    b.set_defaults(func=run_build)
+
+    i = msub.add_parser("info", help="what a map holds and what it was built from")
+    i.add_argument("map", help="map file")
+    i.add_argument("--sha256", metavar="HEX", help="refuse unless the file has this hash")
+    i.set_defaults(func=run_info)
+
+    lo = msub.add_parser("localize", help="localize a dataset's test rows with a map",
+                         description="Localize each test row of --split (single frames, no "
+                                     "prior) and print geometric statistics: mean, median, "
+                                     "p95, shares within 5 cm / 5 deg and 3 cm / 1 deg, wrong "
+                                     "fixes accepted (> 0.3 m) and rejections by reason.")
+    lo.add_argument("map", help="map file")
+    lo.add_argument("dataset", help="dataset folder")
+    lo.add_argument("--split", default="time_block", choices=["time_block", "random"])
+    lo.add_argument("--every", type=int, default=1, metavar="N", help="every N-th test row")
+    lo.add_argument("--threads", type=int, default=None, help="OpenCV threads")
+    lo.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    lo.set_defaults(func=run_localize)
+
+
+def run_build(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from youbotloc.dataset.format import Dataset
+    from youbotloc.errors import UsageError
+    from youbotloc.localize.config import MapConfig
+    from youbotloc.localize.map import build_map
+
+    ds = Dataset.open(args.dataset)
+    if args.n_features < 50 or args.max_keyframes < 1:
+        raise UsageError("--n-features must be >= 50 and --max-keyframes >= 1")
+    rows = np.arange(len(ds)) if args.split == "all" else ds.split(args.split).fit_rows
+    cfg = MapConfig(features=args.features, n_features=args.n_features,
+                    depth_source=args.depth_source, keyframe_dist_m=args.keyframe_dist,
+                    keyframe_angle_deg=args.keyframe_angle, max_keyframes=args.max_keyframes)
+    info = build_map(ds, rows, Path(args.out), config=cfg, split_kind=args.split,
+                     overwrite=args.overwrite)
+    print(info.describe())
+    print(f"build time {info.seconds_per_1000_frames:.1f} s per 1000 frames")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from youbotloc.localize.localizer import MapLocalizer
+
+    loc = MapLocalizer.open(args.map, expect_sha256=args.sha256)
+    m = loc.meta
+    d = m.get("dataset") or {}
+    rows = loc.rows
+    print(f"map {args.map}: format {m.get('format')} v{m.get('version')}, sha256 {loc.sha256}")
+    print(f"  built {m.get('built_utc')} from {d.get('path')} (manifest sha256 "
+          f"{str(d.get('manifest_sha256'))[:16]}...), split {m.get('split_kind')}, "
+          f"{rows.size} rows")
+    print(f"  {loc.keyframes} keyframes, {loc.points} points, {m.get('features')} features, "
+          f"3D from {m.get('depth_source')}, image {loc.image_size[0]}x{loc.image_size[1]}, "
+          f"label frame {loc.label_frame}")
+    return 0
+
+
+def run_localize(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from youbotloc.dataset.format import Dataset
+    from youbotloc.errors import UsageError
+    from youbotloc.localize.config import LocalizerConfig
+    from youbotloc.localize.evaluate import fix_stats, format_stats, localize_rows
+    from youbotloc.localize.localizer import MapLocalizer
+
+    if args.every < 1:
+        raise UsageError("--every must be >= 1")
+    ds = Dataset.open(args.dataset)
+    rows = ds.split(args.split).test[:: args.every]
+    if rows.size == 0:
+        raise UsageError(f"split {args.split!r} has no test rows")
+    loc = MapLocalizer.open(args.map, config=LocalizerConfig(threads=args.threads))
+    fixes = localize_rows(loc, ds, rows)
+    lab = ds.labels
+    truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
+    stats = fix_stats(fixes, truth)
+    if args.json:
+        print(json.dumps(stats, indent=1, sort_keys=True))
+    else:
+        print(f"{args.map} on {rows.size} test rows of {args.dataset} ({args.split}), "
+              "single frames, no prior:")
+        print(format_stats(stats))
+    return 0
