@@ -10,6 +10,8 @@ from youbotloc.localize.errors import MapError
 
 #: local feature kinds (AKAZE only where the OpenCV build has it)
 FEATURES = ("orb", "sift", "akaze")
+#: RANSAC flavours of :func:`youbotloc.localize.pnp.solve`
+RANSAC_METHODS = ("ap3p", "sqpnp", "epnp", "magsac")
 #: where the 3D point of a map feature comes from (``auto``: depth, else stereo, else mono)
 DEPTH_SOURCES = ("auto", "depth", "stereo", "mono")
 
@@ -101,12 +103,16 @@ class LocalizerConfig:
             ``place_sep_deg`` apart), are verified geometrically.
         min_places: verify at least this many places (when retrieval offers them) unless the
             first is decisive (``early_exit_inliers``).
-        early_exit_inliers: stop verifying after a candidate with this many inliers, when the
-            next place's retrieval score is clearly lower (``early_exit_score_gap``).
+        early_exit_inliers: after ``min_places``, stop once the best candidate has this many
+            inliers. A place whose ratio-test matches are fewer than ``ambiguity_ratio`` times
+            the best inliers can neither win nor be a rival: its PnP is skipped.
         ratio: Lowe's ratio test.
         mutual: also require the keyframe's best match to be the query feature.
         ransac_px: RANSAC / inlier reprojection threshold, pixels.
-        ransac_iters: RANSAC iterations; ``usac``: use cv2.USAC_MAGSAC, else EPnP RANSAC.
+        ransac_iters: RANSAC iterations.
+        ransac_method: the minimal solver inside RANSAC (:data:`RANSAC_METHODS`): ``ap3p``
+            (fastest; the refinement makes every method equally exact), ``sqpnp``, ``epnp``,
+            or ``magsac`` (cv2.USAC_MAGSAC, about 7x slower here).
         min_matches: fewer ratio-test matches: ``too_few_matches``.
         min_inliers, min_inlier_share: acceptance (calibrated on sim data: docs/localize.md).
         max_reproj_px: RMS reprojection gate of the refined pose.
@@ -122,15 +128,14 @@ class LocalizerConfig:
 
     n_features: int = 1000
     top_k: int = 40
-    places: int = 4
-    min_places: int = 2
-    early_exit_inliers: int = 250
-    early_exit_score_gap: float = 0.0
+    places: int = 5
+    min_places: int = 3
+    early_exit_inliers: int = 150
     ratio: float = 0.8
     mutual: bool = False
     ransac_px: float = 2.0
     ransac_iters: int = 300
-    usac: bool = True
+    ransac_method: str = "ap3p"
     min_matches: int = 40
     min_inliers: int = 60
     min_inlier_share: float = 0.25
@@ -155,5 +160,8 @@ class LocalizerConfig:
             raise MapError("localizer: ratio in (0, 1], min_inlier_share in [0, 1]")
         if self.places < 1 or self.top_k < 1 or self.min_inliers < 6 or self.min_matches < 6:
             raise MapError("localizer: places, top_k >= 1; min_inliers, min_matches >= 6")
+        if self.ransac_method not in RANSAC_METHODS:
+            raise MapError(f"localizer ransac_method {self.ransac_method!r}: choose one of "
+                           f"{', '.join(RANSAC_METHODS)}")
         if not self.ransac_px > 0 or not self.max_reproj_px > 0 or not self.cov_scale > 0:
             raise MapError("localizer: ransac_px, max_reproj_px and cov_scale must be > 0")

@@ -129,7 +129,6 @@ class MapLocalizer:
 
     def _localize(self, image: np.ndarray, prior: Pose2D | None,
                   prior_cov: np.ndarray | None) -> GeometricFix:
-        cfg = self.config
         img = np.asarray(image)
         if img.ndim not in (2, 3) or img.dtype != np.uint8:
             raise MapError(f"localize: expected a uint8 image, got {img.dtype} {img.shape}")
@@ -140,24 +139,51 @@ class MapLocalizer:
         if prior is not None and not all(math.isfinite(v) for v in (prior.x, prior.y,
                                                                      prior.yaw)):
             prior, prior_cov = None, None
-        gate = self._gate(prior_cov)
         gray = to_gray(img)
         xy, desc = self._ext(gray)
+        return self._localize_features(xy, desc, global_descriptor(gray), prior, prior_cov)
+
+    def localize_features(self, xy: np.ndarray, desc: np.ndarray, global_map: np.ndarray, *,
+                          prior: Pose2D | None = None,
+                          prior_cov: np.ndarray | None = None) -> GeometricFix:
+        """Localize from features already extracted (pixels ``xy`` (N, 2), descriptors of
+        the map's kind, and :func:`~youbotloc.localize.features.global_descriptor` of the
+        grey image): what :meth:`localize` does after extraction."""
+        t0 = time.perf_counter()
+        xy = np.asarray(xy, np.float32).reshape(-1, 2)
+        desc = np.ascontiguousarray(desc)
+        if len(desc) != len(xy) or desc.dtype != self._desc.dtype or (
+                len(desc) and desc.shape[1:] != self._desc.shape[1:]):
+            raise MapError(f"localize: {len(xy)} keypoints with descriptors {desc.dtype} "
+                           f"{desc.shape} do not fit the map's {self._desc.dtype} "
+                           f"{self._desc.shape[1:]}")
+        if prior is not None and not all(math.isfinite(v) for v in (prior.x, prior.y,
+                                                                     prior.yaw)):
+            prior, prior_cov = None, None
+        fix = self._localize_features(xy, desc, global_map, prior, prior_cov)
+        return GeometricFix(**{**fix.__dict__, "compute_ms": (time.perf_counter() - t0) * 1e3})
+
+    def _localize_features(self, xy: np.ndarray, desc: np.ndarray, global_map: np.ndarray,
+                           prior: Pose2D | None, prior_cov: np.ndarray | None) -> GeometricFix:
+        cfg = self.config
+        gate = self._gate(prior_cov)
         if len(xy) < cfg.min_matches:
             return GeometricFix(False, "too_few_matches", matches=0)
-        order = self._retrieve(gray, prior, gate)
+        order = self._retrieve(global_map, prior, gate)
         if order.size == 0:
             return GeometricFix(False, "no_candidates")
         places = self._places(order)
         cands: list[_Candidate] = []
+        best: _Candidate | None = None
         for n, kf in enumerate(places):
-            c = self._verify(kf, xy, desc)
-            cands.append(c)
-            good = [x for x in cands if x.res.ok]
-            if (n + 1 >= cfg.min_places and good
-                    and max(x.res.inliers for x in good) >= cfg.early_exit_inliers
-                    and self._margin_ok(good)):
+            if (best is not None and n >= cfg.min_places
+                    and best.res.inliers >= cfg.early_exit_inliers):
                 break
+            c = self._verify(kf, xy, desc,
+                             0 if best is None else cfg.ambiguity_ratio * best.res.inliers)
+            cands.append(c)
+            if c.res.ok and (best is None or c.res.inliers > best.res.inliers):
+                best = c
         return self._decide(cands, prior, prior_cov, gate, len(cands))
 
     def _gate(self, prior_cov: np.ndarray | None) -> tuple[float, float]:
@@ -172,9 +198,9 @@ class MapLocalizer:
                         max(math.radians(cfg.prior_min_deg), cfg.prior_sigmas * syaw))
         return cfg.prior_gate_m, math.radians(cfg.prior_gate_deg)
 
-    def _retrieve(self, gray: np.ndarray, prior: Pose2D | None,
+    def _retrieve(self, global_map: np.ndarray, prior: Pose2D | None,
                   gate: tuple[float, float]) -> np.ndarray:
-        score = self._retrieval.scores(global_descriptor(gray))
+        score = self._retrieval.scores(global_map)
         keep = np.ones(len(score), bool)
         if prior is not None:
             lab = self._kf_label
@@ -205,21 +231,19 @@ class MapLocalizer:
                     break
         return chosen
 
-    def _verify(self, kf: int, xy: np.ndarray, desc: np.ndarray) -> _Candidate:
+    def _verify(self, kf: int, xy: np.ndarray, desc: np.ndarray, bound: float) -> _Candidate:
+        """Match to keyframe ``kf`` and solve; a keyframe with fewer matches than ``bound``
+        cannot have enough inliers to matter and is not solved."""
         cfg = self.config
         s, e = int(self._start[kf]), int(self._start[kf + 1])
         m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
-        if len(m) < cfg.min_matches:
+        if len(m) < max(cfg.min_matches, bound):
             return _Candidate(kf, len(m), PnPResult(False, "too_few_matches"))
         res = solve(self._xyz[s:e][m[:, 1]], xy[m[:, 0]], self.K, ransac_px=cfg.ransac_px,
-                    iters=cfg.ransac_iters, usac=cfg.usac, min_inliers=cfg.min_inliers)
+                    iters=cfg.ransac_iters, method=cfg.ransac_method,
+                    min_inliers=cfg.min_inliers)
         pose = self.to_label(res.t_map_cam) if res.ok else None
         return _Candidate(kf, len(m), res, pose)
-
-    def _margin_ok(self, good: list[_Candidate]) -> bool:
-        """No other verified place comes close to the best one's support."""
-        best = max(good, key=lambda c: c.res.inliers)
-        return not self._rival(best, good)
 
     def _rival(self, best: _Candidate, cands: list[_Candidate]) -> _Candidate | None:
         cfg = self.config

@@ -52,7 +52,7 @@ def t_map_cam_of(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 
 
 def solve(obj: np.ndarray, img: np.ndarray, k: np.ndarray, *, ransac_px: float,
-          iters: int, usac: bool, min_inliers: int = 6) -> PnPResult:
+          iters: int, method: str = "ap3p", min_inliers: int = 6) -> PnPResult:
     """RANSAC PnP on ``obj`` (N, 3) map points and ``img`` (N, 2) pixels, then Levenberg-
     Marquardt on the inliers, re-selection of inliers at the refined pose and a second
     refinement. ``reason`` on failure: ``too_few_inliers``, ``degenerate``, ``non_finite``."""
@@ -62,15 +62,12 @@ def solve(obj: np.ndarray, img: np.ndarray, k: np.ndarray, *, ransac_px: float,
         return PnPResult(False, "too_few_inliers")
     if _degenerate(obj, img):
         return PnPResult(False, "degenerate")
+    flags = {"ap3p": cv2.SOLVEPNP_AP3P, "sqpnp": cv2.SOLVEPNP_SQPNP,
+             "epnp": cv2.SOLVEPNP_EPNP, "magsac": cv2.USAC_MAGSAC}[method]
     try:
-        if usac:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                obj, img, k, None, iterationsCount=int(iters), reprojectionError=ransac_px,
-                confidence=0.999, flags=cv2.USAC_MAGSAC)
-        else:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                obj, img, k, None, iterationsCount=int(iters), reprojectionError=ransac_px,
-                confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            obj, img, k, None, iterationsCount=int(iters), reprojectionError=ransac_px,
+            confidence=0.999, flags=flags)
     except cv2.error:
         return PnPResult(False, "degenerate")
     if not ok or inl is None or len(inl) < min(min_inliers, 6):

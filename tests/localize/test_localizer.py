@@ -1,0 +1,142 @@
+"""The localizer on synthetic maps: exact fixes, every rejection reason that matters, priors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.localize import synth
+from youbotloc.geometry import camera_planar
+from youbotloc.localize.api import REJECT_REASONS
+from youbotloc.localize.config import LocalizerConfig
+from youbotloc.localize.errors import MapError
+from youbotloc.localize.localizer import MapLocalizer
+from youbotloc.types import Pose2D
+
+PLACES = [(1.0, 0.0, 0.0), (5.0, 0.0, 0.0), (9.0, 0.0, math.pi)]
+
+
+def _place_points(rng: np.random.Generator, x: float, y: float, yaw: float) -> np.ndarray:
+    pts = synth.random_points(rng, 900, (0.0, 0.0))
+    c, s = math.cos(yaw), math.sin(yaw)
+    xy = pts[:, :2] @ np.array([[c, s], [-s, c]]) + (x, y)
+    return np.column_stack([xy, pts[:, 2]])
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    rng = np.random.default_rng(0)
+    kfs = []
+    pts_all, desc_all = [], []
+    for n, (x, y, yaw) in enumerate(PLACES):
+        pts = _place_points(rng, x, y, yaw)
+        desc = synth.descriptors(rng, len(pts))
+        kfs.append((synth.camera(x, y, yaw), pts, desc, n))
+        pts_all.append(pts)
+        desc_all.append(desc)
+    path = tmp_path_factory.mktemp("map") / "synthetic.npz"
+    sha = synth.write_map(path, kfs)
+    return {"path": path, "sha": sha, "pts": pts_all, "desc": desc_all}
+
+
+def _query(world: dict, place: int, t_map_cam: np.ndarray, *, bits: int = 12,
+           seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    uv, ok = synth.project(t_map_cam, world["pts"][place])
+    desc = synth.flip_bits(rng, world["desc"][place][ok], bits)
+    return uv[ok], desc
+
+
+def test_exact_fix_and_its_reported_numbers(world: dict) -> None:
+    loc = MapLocalizer.open(world["path"], expect_sha256=world["sha"])
+    truth = synth.camera(5.15, 0.08, 0.05)   # 15 cm and 3 degrees from keyframe 1
+    xy, desc = _query(world, 1, truth)
+    fix = loc.localize_features(xy, desc, synth.gmap(1))
+    assert fix.accepted, fix.reason
+    assert fix.reason is None and fix.keyframe == 1
+    want = camera_planar(truth)
+    assert fix.pose is not None and fix.t_map_cam is not None and fix.cov is not None
+    assert math.hypot(fix.pose.x - want.x, fix.pose.y - want.y) < 1e-3      # sub-millimetre
+    assert abs(math.degrees(fix.pose.yaw - want.yaw)) < 0.01
+    assert np.linalg.norm(fix.t_map_cam[:3, 3] - truth[:3, 3]) < 1e-3
+    assert fix.inliers > 500 and fix.matches >= fix.inliers and fix.reproj_px < 0.01
+    assert fix.candidates >= 1 and fix.compute_ms > 0
+    assert fix.cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(fix.cov) >= 0)
+    assert loc.label_frame == "camera" and loc.image_size == (synth.W, synth.H)
+
+
+def test_blank_wall_and_three_matches_are_rejected(world: dict) -> None:
+    loc = MapLocalizer.open(world["path"])
+    wall = np.full((synth.H, synth.W, 3), 128, np.uint8)
+    fix = loc.localize(wall)
+    assert not fix.accepted and fix.reason == "too_few_matches" and fix.pose is None
+    xy, desc = _query(world, 1, synth.camera(5.0, 0.0, 0.0))
+    fix = loc.localize_features(xy[:3], desc[:3], synth.gmap(1))
+    assert fix.reason == "too_few_matches" and fix.pose is None and fix.cov is None
+
+
+def test_look_alike_places_are_ambiguous(tmp_path: Path) -> None:
+    """Two places with the same points relative to their keyframes and the same descriptors
+    (a repeated poster): both verify with equal support, so the frame is rejected."""
+    rng = np.random.default_rng(3)
+    pts = _place_points(rng, 1.0, 0.0, 0.0)
+    desc = synth.descriptors(rng, len(pts))
+    twin = pts + (6.0, 0.0, 0.0)
+    path = tmp_path / "twins.npz"
+    synth.write_map(path, [(synth.camera(1.0, 0.0, 0.0), pts, desc, 7),
+                           (synth.camera(7.0, 0.0, 0.0), twin, desc, 7)])
+    loc = MapLocalizer.open(path)
+    uv, ok = synth.project(synth.camera(1.1, 0.0, 0.02), pts)
+    fix = loc.localize_features(uv[ok], desc[ok], synth.gmap(7))
+    assert not fix.accepted and fix.reason == "ambiguous" and fix.pose is None
+    assert fix.candidates == 2
+    # the prior picks the right one of the twins
+    fix = loc.localize_features(uv[ok], desc[ok], synth.gmap(7), prior=Pose2D(1.0, 0.0, 0.0))
+    assert fix.accepted and fix.pose is not None and abs(fix.pose.x - 1.1) < 1e-3
+
+
+def test_prior_gates_retrieval_and_acceptance(world: dict) -> None:
+    loc = MapLocalizer.open(world["path"])
+    truth = synth.camera(5.0, 0.0, 0.0)
+    xy, desc = _query(world, 1, truth)
+    g = synth.gmap(1)
+    far = loc.localize_features(xy, desc, g, prior=Pose2D(20.0, 0.0, 0.0))
+    assert far.reason == "no_candidates"
+    tight = np.diag([0.05 ** 2, 0.05 ** 2, math.radians(2) ** 2])
+    off = loc.localize_features(xy, desc, g, prior=Pose2D(5.25, 0.0, 0.0), prior_cov=tight)
+    assert off.reason == "far_from_prior" and off.pose is None
+    near = loc.localize_features(xy, desc, g, prior=Pose2D(5.02, 0.0, 0.0), prior_cov=tight)
+    assert near.accepted
+    loose = loc.localize_features(xy, desc, g, prior=Pose2D(5.8, 0.0, 0.0))  # 1 m gate
+    assert loose.accepted
+
+
+def test_wrong_matches_are_rejected_by_inlier_share(world: dict) -> None:
+    """Query descriptors of place 1 at pixels that belong to nothing: matches, no geometry."""
+    loc = MapLocalizer.open(world["path"], config=LocalizerConfig(min_inliers=60))
+    xy, desc = _query(world, 1, synth.camera(5.0, 0.0, 0.0))
+    rng = np.random.default_rng(9)
+    shuffled = xy[rng.permutation(len(xy))]
+    fix = loc.localize_features(shuffled, desc, synth.gmap(1))
+    assert not fix.accepted and fix.reason in ("too_few_inliers", "low_inlier_share")
+    assert fix.reason in REJECT_REASONS
+
+
+def test_wrong_image_size_and_bad_descriptors_are_refused(world: dict) -> None:
+    loc = MapLocalizer.open(world["path"])
+    with pytest.raises(MapError, match="672x376"):
+        loc.localize(np.zeros((188, 336, 3), np.uint8))
+    with pytest.raises(MapError, match="descriptors"):
+        loc.localize_features(np.zeros((5, 2)), np.zeros((5, 128), np.float32), synth.gmap(0))
+
+
+def test_config_is_validated() -> None:
+    with pytest.raises(MapError):
+        LocalizerConfig(ratio=1.5)
+    with pytest.raises(MapError):
+        LocalizerConfig(ransac_method="lmeds")
+    with pytest.raises(MapError):
+        LocalizerConfig(max_reproj_px=float("nan"))
