@@ -1,0 +1,128 @@
+"""End to end on the simulator: a stereo dataset, a map from its fit rows, the CLI, and the
+3D sources against known geometry."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.localize import synth
+from youbotloc.dataset.format import Dataset
+from youbotloc.localize import points3d
+from youbotloc.localize.config import MapConfig
+from youbotloc.localize.errors import MapError
+from youbotloc.localize.evaluate import fix_stats, localize_rows
+from youbotloc.localize.localizer import MapLocalizer
+from youbotloc.localize.map import build_map
+from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    root = tmp_path_factory.mktemp("sim")
+    ds_path = make_sim_dataset(root / "ds", SimDataSpec(
+        frames=48, period_s=0.4, scale=0.5, split_pattern="train:5,test:1"))
+    ds = Dataset.open(ds_path)
+    split = ds.split("time_block")
+    info = build_map(ds, split.fit_rows, root / "map.npz", split_kind="time_block",
+                     config=MapConfig(n_features=600))
+    return {"root": root, "ds": ds, "split": split, "info": info}
+
+
+def test_sim_dataset_has_what_the_map_needs(sim: dict) -> None:
+    ds = sim["ds"]
+    assert ds.intrinsics is not None and ds.stereo_baseline_m == pytest.approx(0.12)
+    assert ds.image_size == (336, 188) and ds.manifest["label_frame"] == "base"
+    g = ds.geometry(3)
+    assert g.right and g.t_map_cam is not None and (ds.root / g.right).is_file()
+
+
+def test_stereo_map_localizes_test_rows_at_millimetres(sim: dict) -> None:
+    ds, split, info = sim["ds"], sim["split"], sim["info"]
+    assert info.keyframes >= 5 and info.points > 1000 and info.depth_source == "stereo"
+    loc = MapLocalizer.open(info.path, expect_sha256=info.sha256)
+    assert loc.label_frame == "base" and set(loc.rows) == set(split.fit_rows)
+    rows = split.test
+    fixes = localize_rows(loc, ds, rows)
+    lab = ds.labels
+    truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
+    s = fix_stats(fixes, truth)
+    assert s["accepted"] >= 0.8 * len(rows), s
+    assert s["wrong_fixes"] == 0
+    assert s["accepted_errors"]["position_m"]["median"] < 0.01     # truth: the sim's own pose
+    assert s["accepted_errors"]["yaw_deg"]["median"] < 0.5
+
+
+def test_map_holding_test_rows_is_refused(sim: dict) -> None:
+    ds = sim["ds"]
+    path = sim["root"] / "all.npz"
+    rows = np.arange(1, len(ds), 2)   # includes test rows 5, 11, ...
+    build_map(ds, rows, path, config=MapConfig(n_features=300, keyframe_dist_m=0.5))
+    loc = MapLocalizer.open(path)
+    assert set(loc.rows) == set(rows)
+    with pytest.raises(MapError, match="built from"):
+        localize_rows(loc, ds, sim["split"].test)
+    with pytest.raises(MapError, match="already exists"):
+        build_map(ds, rows, path)
+
+
+def test_cli_build_info_localize(sim: dict, capsys: pytest.CaptureFixture[str]) -> None:
+    from youbotloc.cli import main
+
+    out = sim["root"] / "cli.npz"
+    ds = str(sim["ds"].root)
+    assert main(["map", "build", ds, "--out", str(out), "--n-features", "300",
+                 "--keyframe-dist", "0.4"]) == 0
+    assert main(["map", "info", str(out)]) == 0
+    assert "keyframes" in capsys.readouterr().out
+    assert main(["map", "localize", str(out), ds, "--every", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "wrong fixes" in text and "rejections by reason" in text
+    assert main(["map", "build", ds, "--out", str(out)]) == 2          # exists
+    assert "already exists" in capsys.readouterr().err
+    out.write_bytes(b"PK\x03\x04 not really")
+    assert main(["map", "info", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not a valid map" in err and "\n" not in err
+
+
+def test_build_refuses_a_dataset_without_intrinsics(tmp_path: Path) -> None:
+    from youbotloc.dataset.format import DatasetWriter, LabelRow
+
+    img = tmp_path / "a.png"
+    import cv2
+    cv2.imwrite(str(img), np.zeros((10, 10, 3), np.uint8))
+    with DatasetWriter(tmp_path / "ds") as w:
+        w.add(LabelRow(w.add_image(img, "a.png"), 0, 0.0, 0.0, 0.0, "s", 0))
+        w.write_manifest({"image": {"width": 10, "height": 10}})
+    with pytest.raises(MapError, match="intrinsics"):
+        build_map(Dataset.open(tmp_path / "ds"), np.array([0]), tmp_path / "m.npz")
+
+
+def test_depth_image_points_are_exact() -> None:
+    k = (synth.FX, synth.FY, synth.CX, synth.CY)
+    depth = np.full((synth.H, synth.W), 2500, np.uint16)       # a wall 2.5 m ahead
+    depth[:, :100] = 0                                         # no depth there
+    xy = np.array([[335.5, 187.5], [500.0, 100.0], [50.0, 50.0]], np.float32)
+    pts = points3d.from_depth(depth, 0.001, xy, k, 0.2, 10.0)
+    assert np.allclose(pts[0], (0.0, 0.0, 2.5))
+    assert np.allclose(pts[1], ((500.0 - 335.5) * 2.5 / 336.0, (100.0 - 187.5) * 2.5 / 336.0, 2.5))
+    assert np.all(np.isnan(pts[2]))
+
+
+def test_two_view_triangulation_is_exact() -> None:
+    rng = np.random.default_rng(0)
+    t_a = synth.camera(0.0, 0.0, 0.0)
+    t_b = synth.camera(0.3, 0.05, math.radians(3))
+    pts = synth.random_points(rng, 200, (0.0, 0.0))
+    uv_a, ok_a = synth.project(t_a, pts)
+    uv_b, ok_b = synth.project(t_b, pts)
+    ok = ok_a & ok_b
+    got = points3d.triangulate(uv_a[ok], uv_b[ok], t_a, t_b, synth.K, 0.2, 20.0)
+    good = np.all(np.isfinite(got), axis=1)
+    assert good.mean() > 0.8
+    want = (pts[ok] - t_a[:3, 3]) @ t_a[:3, :3]                 # in camera a's frame
+    assert np.allclose(got[good], want[good], atol=1e-6)
