@@ -140,3 +140,19 @@ def test_config_is_validated() -> None:
         LocalizerConfig(ransac_method="lmeds")
     with pytest.raises(MapError):
         LocalizerConfig(max_reproj_px=float("nan"))
+
+
+def test_matches_bunched_on_one_poster_are_degenerate(tmp_path: Path) -> None:
+    """300 good matches, all on a 0.3 m poster 3 m ahead: the inliers cover 1 or 2 of the 40
+    image cells, so the fix is refused (a repeated poster elsewhere would verify as well)."""
+    rng = np.random.default_rng(4)
+    n = 300
+    pts = np.column_stack([np.full(n, 3.0), rng.uniform(-0.15, 0.15, n),
+                           rng.uniform(0.25, 0.55, n)])
+    desc = synth.descriptors(rng, n)
+    path = tmp_path / "poster.npz"
+    synth.write_map(path, [(synth.camera(0.0, 0.0, 0.0), pts, desc, 2)])
+    loc = MapLocalizer.open(path)
+    uv, ok = synth.project(synth.camera(0.05, 0.0, 0.0), pts)
+    fix = loc.localize_features(uv[ok], desc[ok], synth.gmap(2))
+    assert fix.reason == "degenerate" and fix.inliers > 250 and fix.pose is None

@@ -116,6 +116,8 @@ class LocalizerConfig:
         min_matches: fewer ratio-test matches: ``too_few_matches``.
         min_inliers, min_inlier_share: acceptance (calibrated on sim data: docs/localize.md).
         max_reproj_px: RMS reprojection gate of the refined pose.
+        min_inlier_cells: share of an 8 x 5 image grid the inliers must reach; fewer is
+            ``degenerate`` (matches bunched on one poster or one corner do not fix a pose).
         ambiguity_ratio: a second place whose pose is ``ambiguity_m`` / ``ambiguity_deg`` away
             and has at least this share of the best inliers makes the frame ``ambiguous``.
         prior_gate_m, prior_gate_deg: without ``prior_cov``, keyframes and the fix must lie
@@ -140,6 +142,7 @@ class LocalizerConfig:
     min_inliers: int = 60
     min_inlier_share: float = 0.25
     max_reproj_px: float = 1.5
+    min_inlier_cells: float = 0.2
     ambiguity_ratio: float = 0.6
     ambiguity_m: float = 0.3
     ambiguity_deg: float = 10.0
@@ -151,7 +154,7 @@ class LocalizerConfig:
     prior_min_m: float = 0.3
     prior_min_deg: float = 10.0
     prior_chi2: float = 16.27
-    cov_scale: float = 1.0
+    cov_scale: float = 6.0
     threads: int | None = None
 
     def __post_init__(self) -> None:

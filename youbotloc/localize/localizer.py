@@ -280,6 +280,8 @@ class MapLocalizer:
             return GeometricFix(False, "low_inlier_share", **common)
         if not res.reproj_px <= cfg.max_reproj_px:
             return GeometricFix(False, "reprojection", **common)
+        if res.cells < cfg.min_inlier_cells:
+            return GeometricFix(False, "degenerate", **common)
         if self._rival(best, good) is not None:
             return GeometricFix(False, "ambiguous", **common)
         assert best.pose is not None and res.cov6 is not None

@@ -31,6 +31,7 @@ class PnPResult:
     inlier_idx: np.ndarray | None = None
     reproj_px: float = float("nan")
     cov6: np.ndarray | None = None
+    cells: float = 0.0  # share of an 8 x 5 image grid holding at least one inlier
 
     @property
     def inliers(self) -> int:
@@ -97,7 +98,17 @@ def solve(obj: np.ndarray, img: np.ndarray, k: np.ndarray, *, ransac_px: float,
     if not np.all(np.isfinite(jtj)) or np.linalg.cond(jtj) > 1e14:
         return PnPResult(False, "degenerate")
     cov6 = s2 * np.linalg.inv(jtj)
-    return PnPResult(True, None, rvec.reshape(3), tvec.reshape(3), idx, rms, cov6)
+    return PnPResult(True, None, rvec.reshape(3), tvec.reshape(3), idx, rms, cov6,
+                     grid_coverage(img[idx], k))
+
+
+def grid_coverage(uv: np.ndarray, k: np.ndarray, grid: tuple[int, int] = (8, 5)) -> float:
+    """Share of the cells of a ``grid`` over the image (size from the principal point) that
+    hold at least one of the pixels ``uv``: matches on one poster cover few cells."""
+    w, h = 2 * k[0, 2] + 1, 2 * k[1, 2] + 1
+    cx = np.clip((uv[:, 0] * grid[0] / w).astype(np.int64), 0, grid[0] - 1)
+    cy = np.clip((uv[:, 1] * grid[1] / h).astype(np.int64), 0, grid[1] - 1)
+    return float(np.unique(cy * grid[0] + cx).size) / (grid[0] * grid[1])
 
 
 def _reproj(obj: np.ndarray, img: np.ndarray, k: np.ndarray, rvec: np.ndarray,
