@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench._timing import rate  # noqa: E402
+from bench._timing import rate
 
 TARGETS = {"median_m": 0.01, "within_3cm_1deg": 0.95, "wrong_fix_rate": 0.005, "rate": 15.0}
 

@@ -27,11 +27,11 @@ class Extractor:
         self.kind, self.n, self.grid = kind, int(n), grid
         self._det: Any
         if kind == "orb":
-            self._det = cv2.ORB_create(nfeatures=3 * self.n, fastThreshold=10, edgeThreshold=19,
-                                       patchSize=19)
+            self._det = cv2.ORB_create(  # type: ignore[attr-defined]
+                nfeatures=3 * self.n, fastThreshold=10, edgeThreshold=19, patchSize=19)
             self.norm = cv2.NORM_HAMMING
         elif kind == "sift":
-            self._det = cv2.SIFT_create(nfeatures=3 * self.n)
+            self._det = cv2.SIFT_create(nfeatures=3 * self.n)  # type: ignore[attr-defined]
             self.norm = cv2.NORM_L2
         elif kind == "akaze":
             if not hasattr(cv2, "AKAZE_create"):

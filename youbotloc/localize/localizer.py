@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -125,7 +125,7 @@ class MapLocalizer:
         t0 = time.perf_counter()
         fix = self._localize(image_bgr, prior, prior_cov)
         ms = (time.perf_counter() - t0) * 1e3
-        return GeometricFix(**{**fix.__dict__, "compute_ms": ms})
+        return replace(fix, compute_ms=ms)
 
     def _localize(self, image: np.ndarray, prior: Pose2D | None,
                   prior_cov: np.ndarray | None) -> GeometricFix:
@@ -161,7 +161,7 @@ class MapLocalizer:
                                                                      prior.yaw)):
             prior, prior_cov = None, None
         fix = self._localize_features(xy, desc, global_map, prior, prior_cov)
-        return GeometricFix(**{**fix.__dict__, "compute_ms": (time.perf_counter() - t0) * 1e3})
+        return replace(fix, compute_ms=(time.perf_counter() - t0) * 1e3)
 
     def _localize_features(self, xy: np.ndarray, desc: np.ndarray, global_map: np.ndarray,
                            prior: Pose2D | None, prior_cov: np.ndarray | None) -> GeometricFix:
@@ -272,8 +272,9 @@ class MapLocalizer:
                                 candidates=n_verified)
         best = max(good, key=lambda c: c.res.inliers)
         res = best.res
-        common = {"inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
-                  "keyframe": best.keyframe, "candidates": n_verified}
+        common: dict[str, Any] = {
+            "inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
+            "keyframe": best.keyframe, "candidates": n_verified}
         if res.inliers < cfg.min_inliers:
             return GeometricFix(False, "too_few_inliers", **common)
         if res.inliers < cfg.min_inlier_share * best.matches:

@@ -25,7 +25,7 @@ from youbotloc.geometry import camera_planar, inverse, planar_to_matrix
 from youbotloc.localize import points3d
 from youbotloc.localize.config import MapConfig
 from youbotloc.localize.errors import MapError
-from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches, to_gray
+from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches
 from youbotloc.localize.mapfile import VERSION, save_map
 from youbotloc.types import Pose2D
 
@@ -232,7 +232,7 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
         raise MapError(f"{ds.root}: no keyframe had {cfg.min_points} features with 3D "
                        f"({source}); the map would be empty")
     sizes = np.array([len(x) for x in kps], np.int64)
-    arrays = {
+    arrays: dict[str, np.ndarray] = {
         "kf_rows": np.array(kf_rows, np.int64),
         "kf_t_map_cam": np.array(kf_t, np.float64),
         "kf_label": np.array(kf_lab, np.float64),

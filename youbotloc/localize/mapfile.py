@@ -45,7 +45,8 @@ def save_map(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) ->
     meta = dict(meta, format=FORMAT, version=VERSION, content_sha256=content_hash(arrays))
     buf = io.BytesIO()
     header = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), np.uint8)
-    np.savez(buf, meta=header, **arrays)
+    members: dict[str, Any] = {"meta": header, **arrays}
+    np.savez(buf, allow_pickle=False, **members)
     data = buf.getvalue()
     tmp = path.with_name(path.name + ".tmp")
     try:

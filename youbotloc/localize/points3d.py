@@ -45,7 +45,7 @@ class StereoDepth:
     (``disp12MaxDiff``: the right-to-left disparity must agree within ``lr_check_px``)."""
 
     def __init__(self, disparities: int = 144, block: int = 5, lr_check_px: float = 1.0) -> None:
-        self._sgbm = cv2.StereoSGBM_create(
+        self._sgbm = cv2.StereoSGBM_create(  # type: ignore[attr-defined]
             minDisparity=0, numDisparities=disparities, blockSize=block,
             P1=8 * block * block, P2=32 * block * block,
             disp12MaxDiff=max(1, int(round(lr_check_px))),
