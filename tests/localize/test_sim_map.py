@@ -126,3 +126,21 @@ def test_two_view_triangulation_is_exact() -> None:
     assert good.mean() > 0.6  # the rest: under 1 degree of parallax (forward motion)
     want = (pts[ok] - t_a[:3, 3]) @ t_a[:3, :3]                 # in camera a's frame
     assert np.allclose(got[good], want[good], atol=1e-6)
+
+
+def test_priors_through_localize_rows(sim: dict) -> None:
+    from youbotloc.types import Pose2D
+
+    ds, split, info = sim["ds"], sim["split"], sim["info"]
+    loc = MapLocalizer.open(info.path)
+    rows = split.test[:4]
+    lab = ds.labels
+    near = [Pose2D(float(lab["x_m"][i]) + 0.05, float(lab["y_m"][i]),
+                   math.radians(float(lab["yaw_deg"][i]))) for i in rows]
+    far = [Pose2D(p.x + 50.0, p.y, p.yaw) for p in near]
+    good = localize_rows(loc, ds, rows, priors=near)
+    assert sum(f.accepted for f in good) >= 3
+    bad = localize_rows(loc, ds, rows, priors=list(far))
+    assert all(f.reason == "no_candidates" and f.pose is None for f in bad)
+    with pytest.raises(MapError, match="priors"):
+        localize_rows(loc, ds, rows, priors=near[:2])
