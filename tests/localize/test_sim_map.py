@@ -144,3 +144,22 @@ def test_priors_through_localize_rows(sim: dict) -> None:
     assert all(f.reason == "no_candidates" and f.pose is None for f in bad)
     with pytest.raises(MapError, match="priors"):
         localize_rows(loc, ds, rows, priors=near[:2])
+
+
+def test_mono_map_by_triangulation(sim: dict) -> None:
+    """No right eye used: points triangulated between posed neighbouring fit frames."""
+    ds, split = sim["ds"], sim["split"]
+    info = build_map(ds, split.fit_rows, sim["root"] / "mono.npz",
+                     config=MapConfig(n_features=600, depth_source="mono", min_points=30))
+    assert info.depth_source == "mono" and info.points > 500
+    # at 336 x 188 only about 50 points per keyframe triangulate: relaxed gates for them
+    from youbotloc.localize.config import LocalizerConfig
+    loc = MapLocalizer.open(info.path, config=LocalizerConfig(
+        min_matches=10, min_inliers=8, min_inlier_share=0.2, min_inlier_cells=0.1))
+    rows = split.test
+    fixes = localize_rows(loc, ds, rows)
+    lab = ds.labels
+    truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
+    s = fix_stats(fixes, truth)
+    assert s["accepted"] >= 2 and s["wrong_fixes"] == 0, s
+    assert s["accepted_errors"]["position_m"]["median"] < 0.05

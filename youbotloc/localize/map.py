@@ -293,22 +293,25 @@ def _points(ds: Dataset, i: int, j: int, source: str, gray: np.ndarray, xy: np.n
         b = ds.stereo_baseline_m
         assert b is not None and stereo is not None
         return stereo.points(gray, right, xy, k, b, cfg.min_depth_m, cfg.max_depth_m)
-    # mono: triangulate with the next fit frame 0.1 to 0.6 m away, looking the same way
+    # mono: triangulate with the furthest of the next fit frames that is at most 0.6 m away
+    # and looks the same way (more baseline, more parallax), at least 0.1 m away
     t_a = poses[j]
+    best_jj, best_d = -1, 0.0
     for jj in range(j + 1, min(len(poses), j + 60)):
         t_b = poses[jj]
         dist = float(np.linalg.norm(t_b[:3, 3] - t_a[:3, 3]))
         if dist > 0.6 or float(t_a[:3, 2] @ t_b[:3, 2]) < math.cos(math.radians(25)):
             break
-        if dist < 0.1:
-            continue
-        xy_b, desc_b = ext(_read(ds.image_path(int(rows[jj]))))
-        m = ratio_matches(matcher, desc, desc_b, 0.8, mutual=True)
-        if len(m) < cfg.min_points:
-            break
-        pts = points3d.triangulate(xy[m[:, 0]], xy_b[m[:, 1]], t_a, t_b, kmat,
-                                   cfg.min_depth_m, cfg.max_depth_m)
-        out = nan.copy()
-        out[m[:, 0]] = pts
-        return out
-    return nan
+        if dist >= 0.1 and dist > best_d:
+            best_jj, best_d = jj, dist
+    if best_jj < 0:
+        return nan
+    xy_b, desc_b = ext(_read(ds.image_path(int(rows[best_jj]))))
+    m = ratio_matches(matcher, desc, desc_b, 0.8, mutual=True)
+    if len(m) < 8:
+        return nan
+    pts = points3d.triangulate(xy[m[:, 0]], xy_b[m[:, 1]], t_a, poses[best_jj], kmat,
+                               cfg.min_depth_m, cfg.max_depth_m)
+    out = nan.copy()
+    out[m[:, 0]] = pts
+    return out
