@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "record", help="record a session: frames, odometry, joints, clock offsets, metadata",
         description="Run the base, arm and camera of the set-up together and write a session "
                     "folder. Ctrl-C (SIGINT) or SIGTERM finishes cleanly within seconds; a "
-                    "killed recording still builds into a dataset.")
+                    "killed recording still builds into a dataset. A finite camera source "
+                    "(replay) ends the recording when it ends.")
     p.add_argument("--out", metavar="SESSION",
                    help="new session folder (default: recorder.out_dir/session-UTCDATE-TIME)")
     p.add_argument("--duration", type=float, metavar="S",
@@ -34,6 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                             "image_format)")
     p.add_argument("--quality", type=int, metavar="Q", help="JPEG quality 1-100 (recorder."
                                                             "jpeg_quality)")
+    p.add_argument("--no-base", action="store_true",
+                   help="record without the base (camera, and arm unless --no-arm, only); a "
+                        "replay camera never starts the simulated base")
+    p.add_argument("--no-arm", action="store_true",
+                   help="record without the arm; a replay camera never starts the simulated arm")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=run)
 
@@ -81,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         path = record_session(cfg, ctx, out, args.duration, drive=args.drive,
-                              status=_status_printer(args.quiet), stop=stop)
+                              status=_status_printer(args.quiet), stop=stop,
+                              base=not args.no_base, arm=not args.no_arm)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -14,7 +14,9 @@ dequeue (``"dequeue"``); replay stamps ``"file"``.
 
 Frame ``meta`` keys: ``age_ns`` (capture to hand-out), ``t_dequeue_ns``, ``gap_before_ns``
 (first frame after a reconnect: time since the last frame before the loss), and for replay
-``source_t_ns``, ``source_clock``, ``file``, ``index``, ``loop``.
+``source_t_ns``, ``source_clock``, ``file``, ``index``, ``loop`` and, when the frame is a JPEG
+or 8-bit PNG file shown as it is, ``source_bytes`` and ``source_format`` (``"jpeg"``/``"png"``:
+the recorder stores those bytes instead of encoding the image again).
 """
 
 from __future__ import annotations
@@ -881,6 +883,10 @@ class ReplayCameraConfig:
     Attributes:
         path: a recorded session folder (``frames.csv`` + ``frames/``), its ``frames/`` folder or
             ``frames.csv``, a plain image folder (sorted by name), or a video file.
+        pattern: for a plain image folder, a glob relative to ``path`` that picks the frames
+            (``"*.jpg"``, ``"rgb/*.png"``); default every image file in the folder. A folder
+            that mixes image kinds (colour JPEGs beside depth PNGs) without a pattern is
+            replayed with a warning.
         fps: frame rate for an image folder without ``frames.csv`` (default 15) or to override a
             video's own rate.
         realtime: pace frames by their capture times (times ``1/speed``); false: as fast as the
@@ -889,12 +895,14 @@ class ReplayCameraConfig:
         loop: start again at the end (else the camera is ``finished``).
         eye / layout / both_eyes: ``layout: auto`` splits frames whose size is a ZED
             side-by-side size (1344x376, 2560x720, ...) and keeps ``eye``.
-        timestamps: ``replay`` stamps frames on ``ctx.clock`` as they are replayed (capture
-            spacing kept); ``source`` gives the recorded times themselves (clock ``host_mono``
+        timestamps: ``replay`` stamps frames on ``ctx.clock``, starting when the consumer first
+            asks for a frame and keeping the source's spacing (divided by ``speed``) and order,
+            also with ``realtime: false`` (the stamps then run ahead of the clock); ``source`` gives the recorded times themselves (clock ``host_mono``
             of the recording for ``frames.csv``, ``file`` otherwise).
     """
 
     path: Path
+    pattern: str | None = None
     fps: float | None = field(default=None, metadata={"gt": 0.0, "max": 10000.0})
     realtime: bool = True
     speed: float = field(default=1.0, metadata={"gt": 0.0, "max": 1000.0})
@@ -976,16 +984,19 @@ def read_frames_index(csv_path: Path) -> list[tuple[Path, int, dict[str, str]]]:
     return out
 
 
-def plan_replay(path: str | Path, fps: float | None = None) -> ReplayPlan:
+def plan_replay(path: str | Path, fps: float | None = None, *,
+                pattern: str | None = None) -> ReplayPlan:
     """Work out what ``path`` holds (see :class:`ReplayCameraConfig`), without reading images.
 
     Raises:
-        ConfigError: the path does not exist or holds no images.
+        ConfigError: the path does not exist, holds no images, or ``pattern`` matches none.
         SessionError: a ``frames.csv`` that cannot be read.
     """
     p = Path(path).expanduser()
     if not p.exists():
         raise ConfigError(f"replay: {p} does not exist")
+    if pattern is not None:
+        return _plan_pattern(p, pattern, fps)
     index: Path | None = None
     folder: Path | None = None
     if p.is_file():
@@ -1026,9 +1037,57 @@ def plan_replay(path: str | Path, fps: float | None = None) -> ReplayPlan:
     if not files:
         raise ConfigError(f"replay: {folder} holds no images ({', '.join(IMAGE_SUFFIXES)}) "
                           f"and no {INDEX_NAME}")
+    kinds = sorted({_suffix_kind(f) for f in files})
+    if len(kinds) > 1:
+        log.warning("replay: %s mixes %s files; every one is replayed as a frame (set "
+                    "camera.params.pattern, e.g. '*%s', to pick the colour frames)", folder,
+                    " and ".join(kinds), files[0].suffix)
+    return _plan_files(folder, files, fps)
+
+
+def _suffix_kind(f: Path) -> str:
+    s = f.suffix.lower()
+    return ".jpg" if s == ".jpeg" else ".tif" if s == ".tiff" else s
+
+
+def _plan_files(folder: Path, files: list[Path], fps: float | None) -> ReplayPlan:
     rate = fps or DEFAULT_FOLDER_FPS
     items = tuple(ReplayItem(i, int(round(i * 1e9 / rate)), f) for i, f in enumerate(files))
     return ReplayPlan(kind="images", path=folder, items=items, source_clock="file", fps=rate)
+
+
+def _plan_pattern(p: Path, pattern: str, fps: float | None) -> ReplayPlan:
+    """The image files under folder ``p`` that the glob ``pattern`` matches, in name order."""
+    if not p.is_dir():
+        raise ConfigError(f"replay: pattern {pattern!r} needs a folder, and {p} is not one")
+    if Path(pattern).is_absolute() or ".." in Path(pattern).parts:
+        raise ConfigError(f"replay: pattern {pattern!r} must be relative to {p}")
+    files = sorted((f for f in p.glob(pattern) if f.is_file()
+                    and f.suffix.lower() in IMAGE_SUFFIXES), key=_natural_key)
+    if not files:
+        raise ConfigError(f"replay: pattern {pattern!r} matches no image files in {p}")
+    return _plan_files(p, files, fps)
+
+
+def encoded_format(data: bytes) -> str | None:
+    """``"jpeg"`` or ``"png"`` (8 bits per channel) when ``data`` is such a file, else None."""
+    if data[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 25 and data[24] == 8:
+        return "png"
+    return None
+
+
+def _read_image_file(path: Path) -> tuple[np.ndarray | None, dict[str, Any]]:
+    """A frame file as BGR (``None`` when unreadable) and, for a JPEG or 8-bit PNG, its bytes
+    (``source_bytes``/``source_format``: the recorder stores them as they are)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None, {}
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+    kind = encoded_format(data) if img is not None else None
+    return img, ({"source_bytes": data, "source_format": kind} if kind else {})
 
 
 def _rate_of(items: tuple[ReplayItem, ...]) -> float | None:
@@ -1061,14 +1120,35 @@ class ReplayCamera(ThreadedCamera):
         self._loop_span_ns = 0
         self._pending_lost = 0
         self._count = 0
+        self._asked = threading.Event()
+        self._started = False
+        self._last_stamp: int | None = None
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        """As :meth:`ThreadedCamera.latest`; the first call starts the replay's time line."""
+        self._asked.set()
+        return super().latest(timeout_s, newer_than=newer_than)
+
+    def _wait_first_request(self) -> bool:
+        """Hold the first frame until a consumer asks for one; True when stopped first."""
+        while not self._asked.is_set():
+            if self._stop.is_set():
+                return True
+            if self.clock.is_virtual:
+                self.clock.sleep_ns(self.VIRTUAL_POLL_NS)
+            else:
+                self._stop.wait(0.01)
+        return self._stop.is_set()
 
     def _connect(self) -> None:
-        self._plan = plan_replay(self.config.path, self.config.fps)
+        self._plan = plan_replay(self.config.path, self.config.fps, pattern=self.config.pattern)
         if self._plan.kind == "video":
             self._open_video()
         self._t0_replay = self.clock.now_ns()
         self._t0_src = None
         self._loop_n = 0
+        self._started = False
+        self._last_stamp = None
         self._iter = self._frames()
 
     def _open_video(self) -> None:
@@ -1094,8 +1174,8 @@ class ReplayCamera(ThreadedCamera):
         if plan.kind == "images":
             for item in plan.items:
                 assert item.file is not None
-                img = cv2.imread(str(item.file), cv2.IMREAD_COLOR)
-                yield img, item.t_src_ns, {"file": str(item.file), "index": item.index}
+                img, meta = _read_image_file(item.file)
+                yield img, item.t_src_ns, {"file": str(item.file), "index": item.index, **meta}
             return
         cap = self._video
         i = 0
@@ -1148,17 +1228,25 @@ class ReplayCamera(ThreadedCamera):
                 self._pending_lost += 1
                 log.warning("replay: cannot read %s; skipped", meta.get("file"))
                 continue
+            if not self._started:
+                if self._wait_first_request():
+                    return None
+                self._started = True
+                self._t0_replay = self.clock.now_ns() - int(round(rel / self.config.speed))
             self._count += 1
             due = self._t0_replay + int(round(rel / self.config.speed))
             if self.config.realtime and self._sleep_until(due):
                 return None
-            if self.config.timestamps == "source":
-                t_ns = self._t0_src + rel
-            elif self.config.realtime:
-                t_ns = due
-            else:
-                t_ns = self.clock.now_ns()
+            # replay stamps keep the source's spacing and order in both modes (without
+            # realtime they run ahead of the clock): never the time the frame was read
+            t_ns = self._t0_src + rel if self.config.timestamps == "source" else due
+            if self._last_stamp is not None and t_ns <= self._last_stamp:
+                t_ns = self._last_stamp + 1  # a source time that steps back keeps the order
+            self._last_stamp = t_ns
             image, right = self._split(img)
+            if image is not img:  # a side-by-side frame was split: the file is not this image
+                meta.pop("source_bytes", None)
+                meta.pop("source_format", None)
             lost, self._pending_lost = self._pending_lost, 0
             meta.update(source_t_ns=t_src, source_clock=plan.source_clock, loop=self._loop_n)
             return Captured(image=image, t_ns=t_ns, stamp_source="file", right=right,

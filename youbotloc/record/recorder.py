@@ -88,8 +88,9 @@ def parse_drive(spec: str | Sequence[DriveLeg] | None, cfg: Config) -> list[Driv
         return None
     if not isinstance(spec, str):
         legs = [tuple(float(v) for v in leg) for leg in spec]
-        if not legs or any(len(leg) != 4 or leg[0] <= 0 for leg in legs):
-            raise UsageError("a drive route is a list of (duration_s > 0, vx, vy, wz)")
+        if not legs or any(len(leg) != 4 or not leg[0] > 0
+                           or not all(math.isfinite(v) for v in leg) for leg in legs):
+            raise UsageError("a drive route is a list of finite (duration_s > 0, vx, vy, wz)")
         return legs  # type: ignore[return-value]
     if spec == "none":
         return None
@@ -101,6 +102,8 @@ def parse_drive(spec: str | Sequence[DriveLeg] | None, cfg: Config) -> list[Driv
         except ValueError as err:
             raise UsageError(f"--drive {spec!r}: expected vel:VX,VY,WZ (m/s, m/s, rad/s)") \
                 from err
+        if not all(math.isfinite(v) for v in (vx, vy, wz)):
+            raise UsageError(f"--drive {spec!r}: velocities must be finite numbers")
         return [(3600.0, vx, vy, wz)]
     raise UsageError(f"--drive {spec!r}: expected none, route or vel:VX,VY,WZ")
 
@@ -124,6 +127,8 @@ class _Counters:
     joints: int = 0
     gt: int = 0
     bytes: int = 0
+    passthrough: int = 0
+    right: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -133,6 +138,40 @@ def participation(clock: Clock) -> contextlib.AbstractContextManager[None]:
     if isinstance(clock, VirtualClock):
         return clock.participant()
     return contextlib.nullcontext()
+
+
+def drive_limits(base: BaseDriver) -> tuple[float, float] | None:
+    """(max linear m/s, max angular rad/s) the base accepts, when it says: its config's
+    ``max_linear_m_s``/``max_angular_rad_s`` or its module's ``MAX_LINEAR_M_S``/
+    ``MAX_ANGULAR_RAD_S`` (the simulated base)."""
+    cfg = getattr(base, "config", None)
+    lin, ang = getattr(cfg, "max_linear_m_s", None), getattr(cfg, "max_angular_rad_s", None)
+    if lin is None or ang is None:
+        mod = sys.modules.get(type(base).__module__)
+        lin, ang = getattr(mod, "MAX_LINEAR_M_S", None), getattr(mod, "MAX_ANGULAR_RAD_S", None)
+    if isinstance(lin, (int, float)) and isinstance(ang, (int, float)):
+        return float(lin), float(ang)
+    return None
+
+
+def check_drive(legs: list[DriveLeg] | None, base: BaseDriver | None) -> None:
+    """Refuse, before anything is recorded, a drive plan the base would refuse mid-recording.
+
+    Raises:
+        UsageError: a drive plan without a base, or a twist over the base's limits.
+    """
+    if not legs:
+        return
+    if base is None:
+        raise UsageError("--drive needs a base; this recording has none (--no-base, or a "
+                         "replay camera)")
+    lim = drive_limits(base)
+    if lim is None:
+        return
+    for _dur, vx, vy, wz in legs:
+        if math.hypot(vx, vy) > lim[0] or abs(wz) > lim[1]:
+            raise UsageError(f"--drive: twist ({vx:g}, {vy:g}, {wz:g}) exceeds the base's "
+                             f"limits ({lim[0]:g} m/s, {lim[1]:g} rad/s)")
 
 
 def _follows_own_route(base: BaseDriver) -> bool:
@@ -170,6 +209,41 @@ def encode_image(image: np.ndarray, image_format: str, jpeg_quality: int,
     return buf.tobytes()
 
 
+def camera_geometry(cam: Camera | None, desc: dict[str, Any], scale: float = 1.0
+                    ) -> dict[str, Any]:
+    """session.json ``camera`` keys for what the camera object reports: ``intrinsics``
+    (``fx, fy, cx, cy, width, height`` of the recorded left eye, scaled by ``scale``) when it
+    knows them, and ``stereo: {"baseline_m"}`` when its frames carry the right eye."""
+    out: dict[str, Any] = {}
+    intr = desc.get("intrinsics") if isinstance(desc.get("intrinsics"), dict) else desc
+    try:
+        k = {n: float(intr[n]) for n in ("fx", "fy", "cx", "cy", "width", "height")}
+    except (KeyError, TypeError, ValueError):
+        k = {}
+    if k and all(math.isfinite(v) for v in k.values()):
+        w = max(1, round(k["width"] * scale))
+        h = max(1, round(k["height"] * scale))
+        sx, sy = w / k["width"], h / k["height"]
+        # pixel centres: a scaled image's principal point moves by half a pixel's change
+        out["intrinsics"] = {"fx": k["fx"] * sx, "fy": k["fy"] * sy,
+                             "cx": (k["cx"] + 0.5) * sx - 0.5, "cy": (k["cy"] + 0.5) * sy - 0.5,
+                             "width": w, "height": h}
+    if desc.get("stereo") is True or desc.get("both_eyes") is True:
+        b = desc.get("baseline_m")
+        if b is None:
+            b = getattr(getattr(cam, "config", None), "baseline_m", None)
+        try:
+            baseline = float(b)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            baseline = math.nan
+        if math.isfinite(baseline) and baseline > 0:
+            out["stereo"] = {"baseline_m": baseline}
+        else:
+            log.warning("the camera delivers a right eye but reports no baseline; "
+                        "session.json records no stereo baseline")
+    return out
+
+
 class Recorder:
     """One recording. Use :func:`record_session` unless you need :meth:`request_stop` from
     another thread (signal handlers do).
@@ -185,13 +259,16 @@ class Recorder:
             ``sim.route`` by itself is left to it).
         status: called about once a second with a :class:`RecordStatus`.
         clock_link: the remote-clock measurer (default from ``cfg.timesync``).
+        base, arm: false records without that device (``--no-base``/``--no-arm``). With a
+            replay camera, a simulated base and arm are never started: their ground truth
+            would not describe the replayed frames.
     """
 
     def __init__(self, cfg: Config, ctx: DeviceContext, out_dir: str | Path, *,
                  devices: Devices | None = None, fs: FileSystem | None = None,
                  drive: list[DriveLeg] | None = None, status: StatusCallback | None = None,
                  clock_link: ClockLink | None = None, status_interval_s: float = 1.0,
-                 drive_name: str = "") -> None:
+                 drive_name: str = "", base: bool = True, arm: bool = True) -> None:
         self.cfg = cfg
         self.rc = cfg.recorder
         self.ctx = ctx
@@ -201,6 +278,7 @@ class Recorder:
         self.devices = devices
         self.drive = drive
         self.drive_name = drive_name
+        self.use_base, self.use_arm = base, arm
         self.status_cb = status
         self.status_interval_s = status_interval_s
         self._clock_link = clock_link
@@ -214,6 +292,7 @@ class Recorder:
         self._t0 = 0
         self._last_status: tuple[int, int] = (0, 0)
         self._joint_q: list[list[float]] = []
+        self._right_dir = False
 
     # -- control -------------------------------------------------------------------------
     def request_stop(self, reason: str = "stopped") -> None:
@@ -235,19 +314,38 @@ class Recorder:
         for old in fmt.unfinished_sessions(parent) if parent.is_dir() else []:
             log.warning("session %s is unfinished (its recorder was killed or is still "
                         "running); it can still be built with 'youbotloc dataset build'", old)
-        self.out.mkdir(parents=True, exist_ok=True)
-        free = self.fs.free_bytes(self.out)
-        need = int(self.rc.min_free_disk_mb * 1024 * 1024)
-        if free < need:
+        existed = self.out.is_dir()
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise SessionError(f"{self.out}: cannot create the session folder: "
+                               f"{err.strerror or err}") from err
+        try:
+            free = self.fs.free_bytes(self.out)
+            need = int(self.rc.min_free_disk_mb * 1024 * 1024)
+            if free < need:
+                raise SessionError(f"{self.out}: only {free / 2**20:.0f} MB free, the recorder "
+                                   f"needs recorder.min_free_disk_mb = "
+                                   f"{self.rc.min_free_disk_mb:g}")
+            (self.out / fmt.FRAMES_DIR).mkdir()
+            # space held back so the final session.json can be written on a full disk
+            self.fs.write_file(self.out / RESERVE_FILE, b"\0" * RESERVE_BYTES)
+            (self.out / fmt.MARKER_FILE).write_text(
+                f"recording since host_mono {self.clock.now_ns()} pid {os.getpid()}\n")
+        except (OSError, SessionError) as err:
+            # leave nothing half-made behind: no RECORDING marker, no .reserve
+            for name in (fmt.MARKER_FILE, RESERVE_FILE, RESERVE_FILE + ".tmp"):
+                with contextlib.suppress(OSError):
+                    (self.out / name).unlink()
             with contextlib.suppress(OSError):
-                self.out.rmdir()
-            raise SessionError(f"{self.out}: only {free / 2**20:.0f} MB free, the recorder "
-                               f"needs recorder.min_free_disk_mb = {self.rc.min_free_disk_mb:g}")
-        (self.out / fmt.FRAMES_DIR).mkdir()
-        # space held back so the final session.json can be written on a full disk
-        self.fs.write_file(self.out / RESERVE_FILE, b"\0" * RESERVE_BYTES)
-        (self.out / fmt.MARKER_FILE).write_text(
-            f"recording since host_mono {self.clock.now_ns()} pid {os.getpid()}\n")
+                (self.out / fmt.FRAMES_DIR).rmdir()
+            if not existed:
+                with contextlib.suppress(OSError):
+                    self.out.rmdir()
+            if isinstance(err, SessionError):
+                raise
+            raise SessionError(f"{self.out}: cannot write the session: "
+                               f"{err.strerror or err}") from err
 
     def _open_files(self, with_gt: bool) -> None:
         o, fs = self.out, self.fs
@@ -262,7 +360,8 @@ class Recorder:
 
     def event(self, kind: str, message: str, **extra: Any) -> None:
         """Note something in ``events.jsonl`` (and the log)."""
-        level = logging.WARNING if kind in ("error", "disk_full", "gap") else logging.INFO
+        level = (logging.WARNING if kind in ("error", "disk_full", "gap", "camera_disconnected",
+                                             "camera_reconnect_failed") else logging.INFO)
         log.log(level, "%s: %s", kind, message)
         app = self._app.get("events")
         if app is None:
@@ -302,8 +401,15 @@ class Recorder:
         missing_since: int | None = None
         virtual = self.clock.is_virtual
         while not self._stop.is_set():
+            self._camera_events(cam)
             f = cam.latest(1.0, newer_than=last)
             if f is None:
+                if getattr(cam, "finished", False):  # a finite source (replay) has ended
+                    self._camera_events(cam)
+                    self.event("camera_end", "the camera source ended; recording stops",
+                               frames=idx)
+                    self.request_stop("camera_end")
+                    return
                 if missing_since is None:
                     missing_since = self.clock.now_ns()
                     self.event("gap", "no camera frame for 1 s")
@@ -337,7 +443,6 @@ class Recorder:
             idx += 1
 
     def _encode_loop(self) -> None:
-        ext = "png" if self.rc.image_format == "png" else "jpg"
         while True:
             item = self._queue.get()
             if item is None:
@@ -345,18 +450,16 @@ class Recorder:
             if self._stop.is_set() and self.stop_reason == "disk_full":
                 continue  # drain without writing
             f = item.frame
-            data = encode_image(f.image, self.rc.image_format, self.rc.jpeg_quality,
-                                self.rc.image_scale)
+            data, image_format = self._frame_bytes(f)
+            ext = "png" if image_format == "png" else "jpg"
             name = f"{fmt.FRAMES_DIR}/{item.index:06d}.{ext}"
-            try:
-                self.fs.write_file(self.out / name, data)
-            except OSError as err:
-                if err.errno in (28, 122):  # ENOSPC, EDQUOT
-                    with contextlib.suppress(OSError):
-                        (self.out / (name + ".tmp")).unlink()
-                    self.request_stop("disk_full")
-                    continue
-                raise SessionError(f"{name}: cannot write: {err}") from err
+            files = [(name, data)]
+            if f.right is not None:  # the right eye: same file name, same encoding
+                right = encode_image(f.right, image_format, self.rc.jpeg_quality,
+                                     self.rc.image_scale)
+                files.append((f"{fmt.RIGHT_DIR}/{Path(name).name}", right))
+            if not self._write_frame_files(files):
+                continue
             h, w = f.image.shape[:2]
             sc = self.rc.image_scale
             if sc != 1.0:
@@ -369,8 +472,48 @@ class Recorder:
                 continue
             with self._c.lock:
                 self._c.frames += 1
-                self._c.bytes += len(data)
+                self._c.bytes += sum(len(d) for _, d in files)
                 self._c.cam_dropped = item.cam_dropped
+                self._c.passthrough += data is f.meta.get("source_bytes")
+                self._c.right += f.right is not None
+
+    def _frame_bytes(self, f: Frame) -> tuple[bytes, str]:
+        """The bytes to store for ``f`` and their format: a replayed JPEG/PNG file as it is
+        (never encoded again) when it is stored unscaled, else ``recorder.image_format``."""
+        src, kind = f.meta.get("source_bytes"), f.meta.get("source_format")
+        if isinstance(src, bytes) and kind in ("jpeg", "png") and self.rc.image_scale == 1.0:
+            return src, str(kind)
+        return (encode_image(f.image, self.rc.image_format, self.rc.jpeg_quality,
+                             self.rc.image_scale), self.rc.image_format)
+
+    def _write_frame_files(self, files: list[tuple[str, bytes]]) -> bool:
+        """Write each (relative name, bytes) atomically; False on a full disk (stop)."""
+        for name, data in files:
+            if name.startswith(fmt.RIGHT_DIR + "/") and not self._right_dir:
+                (self.out / fmt.RIGHT_DIR).mkdir(exist_ok=True)
+                self._right_dir = True
+            try:
+                self.fs.write_file(self.out / name, data)
+            except OSError as err:
+                if err.errno in (28, 122):  # ENOSPC, EDQUOT
+                    with contextlib.suppress(OSError):
+                        (self.out / (name + ".tmp")).unlink()
+                    self.request_stop("disk_full")
+                    return False
+                raise SessionError(f"{name}: cannot write: {err}") from err
+        return True
+
+    def _camera_events(self, cam: Camera) -> None:
+        """The camera's own events (disconnected, reconnected, stamp fallbacks, end) into
+        ``events.jsonl``, as ``camera_<kind>``."""
+        pop = getattr(cam, "pop_events", None)
+        if not callable(pop):
+            return
+        for ev in pop():
+            extra = {"camera_t_ns": ev.t_ns, "camera_clock": ev.clock}
+            if ev.gap_ns is not None:
+                extra["gap_s"] = ev.gap_ns / NS_PER_S
+            self.event(f"camera_{ev.kind}", ev.detail or ev.kind, **extra)
 
     def _to_local(self, t_ns: int, clock: str) -> int:
         if clock == self.clock.name:
@@ -446,12 +589,29 @@ class Recorder:
                 base.stop()
 
     # -- main ----------------------------------------------------------------------------
+    def wanted(self) -> tuple[bool, bool]:
+        """Whether the recording uses a base and an arm (see the ``base``/``arm`` args)."""
+        base, arm = self.use_base, self.use_arm
+        d = self.devices or Devices()
+        if self.cfg.camera.plugin == "replay" and d.camera is None:
+            if base and d.base is None and self.cfg.base.plugin == "sim":
+                log.info("replay camera: the simulated base is not started (its poses would "
+                         "not describe the replayed frames)")
+                base = False
+            if arm and d.arm is None and self.cfg.arm.plugin == "sim":
+                log.info("replay camera: the simulated arm is not started")
+                arm = False
+        return base, arm
+
     def _make_devices(self) -> Devices:
         from youbotloc.registry import create
         d = self.devices or Devices()
+        use_base, use_arm = self.wanted()
         return Devices(
-            base=d.base if d.base is not None else create("base", self.cfg.base, self.ctx),
-            arm=d.arm if d.arm is not None else create("arm", self.cfg.arm, self.ctx),
+            base=None if not use_base else d.base if d.base is not None
+            else create("base", self.cfg.base, self.ctx),
+            arm=None if not use_arm else d.arm if d.arm is not None
+            else create("arm", self.cfg.arm, self.ctx),
             camera=d.camera if d.camera is not None else create("camera", self.cfg.camera,
                                                                  self.ctx))
 
@@ -477,7 +637,8 @@ class Recorder:
                        "fps": cam_desc.get("fps"),
                        "calibration": cam_desc.get("calibration"),
                        "image_format": self.rc.image_format,
-                       "jpeg_quality": self.rc.jpeg_quality, "image_scale": self.rc.image_scale},
+                       "jpeg_quality": self.rc.jpeg_quality, "image_scale": self.rc.image_scale,
+                       **camera_geometry(dev.camera, cam_desc, self.rc.image_scale)},
             "arm": {"q": q, "q_at": "start"},
             "camera_mount": {"xyz": list(m.xyz), "rpy": list(m.rpy)},
             "camera_in_base": None if q is None else
@@ -516,10 +677,12 @@ class Recorder:
         (folder exists, disk too full); errors during recording stop it cleanly, are noted in
         ``events.jsonl`` and ``session.json``, and are re-raised after the files are closed.
         """
-        if duration_s is not None and duration_s <= 0:
-            raise UsageError("--duration must be positive")
-        self._prepare_folder()
+        if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+            raise UsageError(f"--duration must be a positive number of seconds, got "
+                             f"{duration_s!r}")
         dev = self._make_devices()
+        check_drive(self.drive, dev.base)
+        self._prepare_folder()
         opened: list[Any] = []
         threads: list[threading.Thread] = []
         self._joint_q = []
@@ -658,7 +821,8 @@ class Recorder:
             counts = {"frames": self._c.frames, "rec_dropped": self._c.rec_dropped,
                       "cam_dropped": self._c.cam_dropped, "base_samples": self._c.base,
                       "joint_samples": self._c.joints, "ground_truth_samples": self._c.gt,
-                      "frame_bytes": self._c.bytes}
+                      "frame_bytes": self._c.bytes, "frames_stored_as_source": self._c.passthrough,
+                      "right_frames": self._c.right}
         if "events" in self._app:
             self.event("stop", f"recording stopped ({reason})", **counts)
         if getattr(self, "_joint_q", None):
@@ -695,7 +859,8 @@ def record_session(cfg: Config, ctx: DeviceContext, out_dir: str | Path,
                    duration_s: float | None, drive: str | Sequence[DriveLeg] | None = "none",
                    status: StatusCallback | None = None, *, devices: Devices | None = None,
                    fs: FileSystem | None = None, clock_link: ClockLink | None = None,
-                   stop: threading.Event | None = None) -> Path:
+                   stop: threading.Event | None = None, base: bool = True,
+                   arm: bool = True) -> Path:
     """Record one session and return its folder.
 
     Args:
@@ -709,10 +874,11 @@ def record_session(cfg: Config, ctx: DeviceContext, out_dir: str | Path,
         fs: filesystem boundary (tests).
         clock_link: remote-clock measurer (default from ``cfg.timesync``).
         stop: an event that ends the recording cleanly when set (signal handlers).
+        base, arm: false records without that device (see :class:`Recorder`).
     """
     rec = Recorder(cfg, ctx, out_dir, devices=devices, fs=fs, drive=parse_drive(drive, cfg),
                    status=status, clock_link=clock_link,
-                   drive_name=drive if isinstance(drive, str) else "legs")
+                   drive_name=drive if isinstance(drive, str) else "legs", base=base, arm=arm)
     if stop is not None:
         def watch() -> None:
             while not rec.stopping:

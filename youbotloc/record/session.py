@@ -7,7 +7,12 @@ A session is a folder::
                        camera mount, start/end times, counts, state (written at start, rewritten
                        atomically at the end)
       RECORDING        marker: present while recording; still there => the recorder was killed
-      frames/000000.jpg ...          the camera frames (JPEG or PNG)
+      frames/000000.jpg ...          the camera frames (JPEG or PNG; a replayed JPEG/PNG file is
+                       stored as it is, so one session may hold both)
+      right/000000.jpg ...           optional: the right eye of a stereo camera, same file name
+                       and encoding as the left frame; session.json "camera" then has
+                       "stereo": {"baseline_m"} and "intrinsics": {fx, fy, cx, cy, width, height}
+                       of the recorded (rectified) left eye
       frames.csv       file,t_ns,clock,seq,stamp_source,dropped_before,cam_new,cam_duplicate,
                        cam_dropped,rec_dropped,width,height
       base.csv         t_ns,clock,t_local_ns,t_read_ns, ticks/angle/velocity/error per wheel
@@ -50,6 +55,7 @@ VERSION = 1
 META_FILE = "session.json"
 MARKER_FILE = "RECORDING"
 FRAMES_DIR = "frames"
+RIGHT_DIR = "right"
 FRAMES_FILE = "frames.csv"
 BASE_FILE = "base.csv"
 JOINTS_FILE = "joints.csv"
@@ -299,6 +305,24 @@ class Session:
     def frame_path(self, i: int) -> Path:
         """The image file of frame row ``i``."""
         return self.path / str(self.frames["file"][i])
+
+    def right_path(self, i: int) -> Path | None:
+        """The right-eye file of frame row ``i`` (``right/<same name>``), or ``None`` when the
+        session has no right eye for it."""
+        p = self.path / RIGHT_DIR / Path(str(self.frames["file"][i])).name
+        return p if _nonempty(p) else None
+
+    @property
+    def stereo_baseline_m(self) -> float | None:
+        """The stereo baseline (m) recorded in session.json, or ``None`` for a mono session."""
+        st = self.camera.get("stereo")
+        if not isinstance(st, dict):
+            return None
+        try:
+            b = float(st.get("baseline_m"))  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            return None
+        return b if math.isfinite(b) and b > 0 else None
 
     def clock_measurements(self) -> list[Any]:
         """The clock-offset measurements in ``clock.jsonl`` (timesync's measurement objects)."""
