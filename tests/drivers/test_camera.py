@@ -747,3 +747,56 @@ def test_real_camera():
     assert abs(period - 1e9 / 30) < 0.2e9 / 30
     assert all(f.meta["age_ns"] < 100_000_000 for f in frames)
     assert stats.stamps_v4l2 > 0, "the V4L2 backend gave no buffer timestamps"
+
+
+# --- replay traps (issue 13) ------------------------------------------------------------------
+
+def test_pattern_picks_the_colour_frames_of_a_mixed_folder(tmp_path, caplog):
+    folder = tmp_path / "seq"
+    _folder(folder, 3, names=["0.jpg", "1.jpg", "2.jpg"])
+    for i in range(3):
+        cv2.imwrite(str(folder / f"{i}.png"), np.full((48, 64), 1000 * i, np.uint16))
+    with caplog.at_level("WARNING"):
+        assert len(plan_replay(folder).items) == 6  # every image file, with a warning
+    assert "mixes .jpg and .png" in caplog.text and "pattern" in caplog.text
+    plan = plan_replay(folder, pattern="*.jpg")
+    assert [i.file.name for i in plan.items] == ["0.jpg", "1.jpg", "2.jpg"]
+    with pytest.raises(ConfigError, match="matches no image"):
+        plan_replay(folder, pattern="*.bmp")
+    with pytest.raises(ConfigError, match="relative"):
+        plan_replay(folder, pattern="../*.jpg")
+    clock = VirtualClock(T0)
+    with clock.participant():
+        with replay(DeviceContext(clock=clock), path=str(folder), pattern="*.jpg") as cam:
+            assert len(drain(cam)) == 3
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_replay_stamps_keep_the_source_spacing_from_the_first_request(tmp_path, realtime):
+    times = [5_000_000_000, 5_033_000_000, 5_066_000_000, 5_166_000_000, 5_199_000_000]
+    root = _session(tmp_path / "s", times)
+    clock = VirtualClock(T0)
+    with clock.participant():
+        with replay(DeviceContext(clock=clock), path=str(root), realtime=realtime) as cam:
+            clock.sleep(2.5)  # the consumer starts late (devices still opening)
+            asked = clock.now_ns()
+            frames = drain(cam)
+    t = [f.t_ns for f in frames]
+    assert t[0] >= asked and t[0] - asked < 10_000_000
+    assert np.diff(t).tolist() == np.diff(times).tolist()
+
+
+def test_replayed_files_carry_their_bytes_unless_split(tmp_path):
+    _folder(tmp_path / "imgs", 2, names=["a.jpg", "b.png"])
+    clock = VirtualClock(T0)
+    with clock.participant():
+        with replay(DeviceContext(clock=clock), path=str(tmp_path / "imgs")) as cam:
+            frames = drain(cam)
+    assert [f.meta["source_format"] for f in frames] == ["jpeg", "png"]
+    assert [f.meta["source_bytes"] for f in frames] == [
+        (tmp_path / "imgs" / n).read_bytes() for n in ("a.jpg", "b.png")]
+    cv2.imwrite(str(tmp_path / "sbs.jpg"), np.zeros((VGA[1], VGA[0], 3), np.uint8))
+    with clock.participant():
+        with replay(DeviceContext(clock=clock), path=str(tmp_path / "sbs.jpg")) as cam:
+            f = drain(cam)[0]
+    assert f.image.shape == (376, 672, 3) and "source_bytes" not in f.meta

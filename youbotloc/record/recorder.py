@@ -691,7 +691,12 @@ class Recorder:
         part = contextlib.ExitStack()
         part.enter_context(participation(self.clock))
         try:
-            self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
+            if self._clock_link is None and dev.base is None and dev.arm is None:
+                # camera only: no remote (youBot PC) stamps to correct, nothing to measure
+                ts = self.cfg.timesync
+                self.link = ClockLink(None, self.clock, ts.interval_s, ts.burst)
+            else:
+                self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
             for d in (dev.base, dev.arm, dev.camera):
                 if d is not None:
                     d.open()
