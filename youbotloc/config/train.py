@@ -13,6 +13,8 @@ class TrainConfig:
     ``architecture`` names an entry of :data:`youbotloc.model.nets.ARCHITECTURES` and
     ``arch_params`` its parameters. Augmentation (``augment``) is off by default; its strengths
     are ``brightness``/``contrast`` (relative) and ``shift`` / ``zoom`` (fractions of the image).
+    ``split`` names the dataset's split: ``train`` rows fit the network, ``select`` rows pick
+    the checkpoint and the hybrid's retrieval settings, ``test`` rows are never read.
     """
 
     #: best on the simulated lab's time-block split (see docs/model.md); ``thesis`` is the
@@ -38,5 +40,9 @@ class TrainConfig:
     cache: bool = True
     #: mixed precision on CUDA
     amp: bool = True
+    #: compute the pretrained backbone's features once and train only the head (minutes on a
+    #: CPU instead of hours; ``efficientnet_lite0`` or a hybrid on it). False fine-tunes end to
+    #: end. Augmentation does not apply to cached features.
+    freeze_backbone: bool = False
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"

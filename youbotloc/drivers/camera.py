@@ -897,8 +897,9 @@ class ReplayCameraConfig:
             side-by-side size (1344x376, 2560x720, ...) and keeps ``eye``.
         timestamps: ``replay`` stamps frames on ``ctx.clock``, starting when the consumer first
             asks for a frame and keeping the source's spacing (divided by ``speed``) and order,
-            also with ``realtime: false`` (the stamps then run ahead of the clock); ``source`` gives the recorded times themselves (clock ``host_mono``
-            of the recording for ``frames.csv``, ``file`` otherwise).
+            also with ``realtime: false`` (the stamps then run ahead of the clock); ``source``
+            gives the recorded times themselves (clock ``host_mono`` of the recording for
+            ``frames.csv``, ``file`` otherwise).
     """
 
     path: Path

@@ -57,9 +57,24 @@ class PoseNet(nn.Module):
         self.register_buffer("out_offset", torch.zeros(outputs))
         self.register_buffer("out_scale", torch.ones(outputs))
 
+    #: True when ``features`` is a pretrained backbone worth freezing (``freeze_backbone``)
+    pretrained_backbone = False
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The convolutional part (the backbone), (N, ...)."""
+        raise NotImplementedError
+
+    def head(self, f: torch.Tensor) -> torch.Tensor:
+        """Backbone features -> the embedding before the last linear layer, (N, D)."""
+        raise NotImplementedError
+
+    def backbone_modules(self) -> list[nn.Module]:
+        """The modules :meth:`features` runs (frozen by ``freeze_backbone``)."""
+        raise NotImplementedError
+
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """Features before the last linear layer, (N, D)."""
-        raise NotImplementedError
+        return self.head(self.features(x))
 
     def last(self, f: torch.Tensor) -> torch.Tensor:
         """Last layer plus the output affine: features -> outputs in label units."""
@@ -74,10 +89,28 @@ class PoseNet(nn.Module):
         self.out_scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
 
 
-def _flat_size(trunk: nn.Module, input_size: tuple[int, int]) -> int:
+#: the largest dense layer (weights) an architecture may ask for: 200 M weights = 800 MB
+MAX_DENSE_WEIGHTS = 200_000_000
+
+
+def _flat_size(trunk: nn.Module, input_size: tuple[int, int], name: str = "network") -> int:
     w, h = input_size
-    with torch.no_grad():
-        return int(trunk(torch.zeros(1, 3, h, w)).flatten(1).shape[1])
+    try:
+        with torch.no_grad():
+            return int(trunk(torch.zeros(1, 3, h, w)).flatten(1).shape[1])
+    except RuntimeError as err:  # a feature map shrank below a kernel
+        raise ModelError(f"input {w}x{h} is too small for the {name} network (its feature "
+                         "maps shrink below the kernel size); use a larger --input-size") \
+            from err
+
+
+def _dense(n_in: int, n_out: int, name: str) -> nn.Linear:
+    """``nn.Linear(n_in, n_out)``, refused before allocation when it would be absurdly big."""
+    if n_in * n_out > MAX_DENSE_WEIGHTS:
+        raise ModelError(f"architecture {name!r}: a {n_in} x {n_out} dense layer "
+                         f"({n_in * n_out:.3g} weights) is too big (at most "
+                         f"{MAX_DENSE_WEIGHTS:.0e}); lower the filters or the input size")
+    return nn.Linear(n_in, n_out)
 
 
 class ThesisNet(PoseNet):
@@ -92,15 +125,22 @@ class ThesisNet(PoseNet):
             layers += [nn.Conv2d(c, filters, 3), nn.ReLU(inplace=True), nn.MaxPool2d(2)]
             c = filters
         self.trunk = nn.Sequential(*layers)
-        n = _flat_size(self.trunk, input_size)
+        n = _flat_size(self.trunk, input_size, "thesis")
         if n <= 0:
             raise ModelError(f"input {input_size} too small for the thesis network")
-        self.dense = nn.Sequential(nn.Flatten(), nn.Linear(n, dense[0]), nn.ReLU(inplace=True),
-                                   nn.Linear(dense[0], dense[1]), nn.ReLU(inplace=True))
+        self.dense = nn.Sequential(nn.Flatten(), _dense(n, dense[0], "thesis"),
+                                   nn.ReLU(inplace=True), _dense(dense[0], dense[1], "thesis"),
+                                   nn.ReLU(inplace=True))
         self.fc_out = nn.Linear(dense[1], outputs)
 
-    def embed(self, x: torch.Tensor) -> torch.Tensor:
-        return self.dense(self.trunk(x))
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        return self.trunk(x)
+
+    def head(self, f: torch.Tensor) -> torch.Tensor:
+        return self.dense(f)
+
+    def backbone_modules(self) -> list[nn.Module]:
+        return [self.trunk]
 
 
 def _bins(n_in: int, n_out: int) -> torch.Tensor:
@@ -151,17 +191,27 @@ class CnnBnNet(PoseNet):
             raise ModelError(f"cnn_bn: pool must be 'grid' or 'global', got {pool!r}")
         if pool == "grid":
             w, h = input_size
-            with torch.no_grad():
-                fh, fw = nn.Sequential(*layers)(torch.zeros(1, 3, h, w)).shape[2:]
+            try:
+                with torch.no_grad():
+                    fh, fw = nn.Sequential(*layers)(torch.zeros(1, 3, h, w)).shape[2:]
+            except RuntimeError as err:
+                raise ModelError(f"input {w}x{h} is too small for the cnn_bn network; use a "
+                                 "larger --input-size") from err
             layers.append(GridPool((int(fh), int(fw)), (int(grid[0]), int(grid[1]))))
         self.trunk = nn.Sequential(*layers)
-        n = _flat_size(self.trunk, input_size)
-        self.dense = nn.Sequential(nn.Flatten(), nn.Dropout(dropout), nn.Linear(n, hidden),
+        n = _flat_size(self.trunk, input_size, "cnn_bn")
+        self.dense = nn.Sequential(nn.Flatten(), nn.Dropout(dropout), _dense(n, hidden, "cnn_bn"),
                                    nn.BatchNorm1d(hidden), nn.ReLU(inplace=True))
         self.fc_out = nn.Linear(hidden, outputs)
 
-    def embed(self, x: torch.Tensor) -> torch.Tensor:
-        return self.dense(self.trunk(x))
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        return self.trunk(x)
+
+    def head(self, f: torch.Tensor) -> torch.Tensor:
+        return self.dense(f)
+
+    def backbone_modules(self) -> list[nn.Module]:
+        return [self.trunk]
 
 
 def lite0_available() -> str | None:
@@ -200,9 +250,16 @@ class Lite0Net(PoseNet):
                                    nn.ReLU(inplace=True))
         self.fc_out = nn.Linear(hidden, outputs)
 
-    def embed(self, x: torch.Tensor) -> torch.Tensor:
-        f = self.backbone.extract_features(x)
-        return self.dense(F.adaptive_avg_pool2d(f, 1))
+    pretrained_backbone = True
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        return F.adaptive_avg_pool2d(self.backbone.extract_features(x), 1)
+
+    def head(self, f: torch.Tensor) -> torch.Tensor:
+        return self.dense(f)
+
+    def backbone_modules(self) -> list[nn.Module]:
+        return [self.backbone]
 
 
 class HybridNet(nn.Module):
@@ -311,7 +368,12 @@ class HybridNet(nn.Module):
         reg = self.base.last(f)
         if self.bank_size == 0:
             return reg
-        ret = self.retrieve(self.key(x, f), reg)
+        return self.answer(reg, self.key(x, f))
+
+    def answer(self, reg: torch.Tensor, key: torch.Tensor) -> torch.Tensor:
+        """The output from the regression ``reg`` and the retrieval keys ``key`` with the
+        current ``k``, ``mode`` and ``blend`` (training tunes them on the select rows)."""
+        ret = self.retrieve(key, reg)
         b = self.blend
         if self.outputs == 4:
             return b * reg + (1 - b) * ret
@@ -329,6 +391,24 @@ def _pop(params: dict[str, Any], allowed: dict[str, Any], name: str) -> dict[str
         raise ModelError(f"architecture {name!r}: unknown parameter(s) {', '.join(unknown)} "
                          f"(known: {', '.join(sorted(allowed))}, outputs, label_norm)")
     return {k: params.get(k, v) for k, v in allowed.items()}
+
+
+def _count(v: Any, what: str, lo: int, hi: int) -> int:
+    """A whole number in [lo, hi] (JSON may give 64.0), else a one-line ModelError."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+            or v != int(v) or not lo <= int(v) <= hi:
+        raise ModelError(f"{what} must be a whole number in {lo}..{hi}, got {v!r}")
+    return int(v)
+
+
+def _real(v: Any, what: str, lo: float, hi: float, *, lo_open: bool = False) -> float:
+    """A finite number in [lo, hi] ((lo, hi] with ``lo_open``), else a one-line ModelError."""
+    ok = (not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+          and (lo < v if lo_open else lo <= v) and v <= hi)
+    if not ok:
+        raise ModelError(f"{what} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], "
+                         f"got {v!r}")
+    return float(v)
 
 
 def _tuple(v: Any) -> tuple[Any, ...]:
@@ -350,7 +430,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "efficientnet_lite0": {"hidden": 256, "dropout": 0.2, "pretrained": True},
     "hybrid": {"base": "cnn_bn", "base_params": {}, "k": 3, "temperature": 0.05, "blend": 0.0,
                "retrieval": "features", "mode": "soft", "radius_m": 1.0, "radius_deg": 30.0,
-               "bank_size": 0, "embed_dim": 0},
+               "bank_size": 0, "embed_dim": 0, "tune": True},
 }
 
 
@@ -359,20 +439,31 @@ def _thesis(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> 
     dense = _tuple(p["dense"])
     if len(dense) != 2:
         raise ModelError("architecture 'thesis': dense needs two sizes, e.g. [128, 64]")
-    return ThesisNet(size, int(params.get("outputs", 3)), int(p["filters"]),
-                     (int(dense[0]), int(dense[1])))
+    return ThesisNet(size, int(params.get("outputs", 3)),
+                     _count(p["filters"], "thesis: filters", 1, 4096),
+                     (_count(dense[0], "thesis: dense", 1, 65536),
+                      _count(dense[1], "thesis: dense", 1, 65536)))
 
 
 def _cnn_bn(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
     p = _pop(params, DEFAULTS["cnn_bn"], "cnn_bn")
-    return CnnBnNet(size, int(params.get("outputs", 3)), tuple(int(c) for c in p["channels"]),
-                    str(p["pool"]), _pair(p["grid"]), int(p["hidden"]),
-                    float(p["dropout"]))
+    channels = _tuple(p["channels"])
+    if not 1 <= len(channels) <= 8:
+        raise ModelError("cnn_bn: channels needs 1 to 8 sizes, e.g. [32, 64, 96, 128]")
+    grid = _pair(p["grid"])
+    return CnnBnNet(size, int(params.get("outputs", 3)),
+                    tuple(_count(c, "cnn_bn: channels", 1, 4096) for c in channels),
+                    str(p["pool"]), (_count(grid[0], "cnn_bn: grid", 1, 64),
+                                     _count(grid[1], "cnn_bn: grid", 1, 64)),
+                    _count(p["hidden"], "cnn_bn: hidden", 1, 65536),
+                    _real(p["dropout"], "cnn_bn: dropout", 0.0, 0.95))
 
 
 def _lite0(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
     p = _pop(params, DEFAULTS["efficientnet_lite0"], "efficientnet_lite0")
-    return Lite0Net(size, int(params.get("outputs", 3)), int(p["hidden"]), float(p["dropout"]),
+    return Lite0Net(size, int(params.get("outputs", 3)),
+                    _count(p["hidden"], "efficientnet_lite0: hidden", 1, 65536),
+                    _real(p["dropout"], "efficientnet_lite0: dropout", 0.0, 0.95),
                     pretrained=pretrained and bool(p["pretrained"]))
 
 
@@ -385,12 +476,15 @@ def _hybrid(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> 
     base = build(str(p["base"]), bp, size, pretrained=pretrained)
     if not isinstance(base, PoseNet):  # pragma: no cover
         raise ModelError("architecture 'hybrid': base must be a plain network")
-    if not 0.0 <= float(p["blend"]) <= 1.0:
-        raise ModelError("architecture 'hybrid': blend must be in [0, 1]")
+    _real(p["blend"], "architecture 'hybrid': blend", 0.0, 1.0)
     _, std = default_normalisation(str(p["base"]))
-    return HybridNet(base, int(p["bank_size"]), int(p["embed_dim"]), int(p["k"]),
-                     float(p["temperature"]), float(p["blend"]), str(p["retrieval"]),
-                     str(p["mode"]), size, std, float(p["radius_m"]), float(p["radius_deg"]))
+    return HybridNet(base, _count(p["bank_size"], "hybrid: bank_size", 0, 10_000_000),
+                     _count(p["embed_dim"], "hybrid: embed_dim", 0, 65536),
+                     _count(p["k"], "hybrid: k", 1, 10_000),
+                     _real(p["temperature"], "hybrid: temperature", 0.0, 100.0, lo_open=True),
+                     float(p["blend"]), str(p["retrieval"]), str(p["mode"]), size, std,
+                     _real(p["radius_m"], "hybrid: radius_m", 0.0, 1000.0, lo_open=True),
+                     _real(p["radius_deg"], "hybrid: radius_deg", 0.0, 180.0, lo_open=True))
 
 
 #: name -> builder(params, (width, height), pretrained) -> module
@@ -423,7 +517,13 @@ def build(name: str, params: dict[str, Any] | None, input_size: tuple[int, int],
     w, h = (int(v) for v in input_size)
     if w < 16 or h < 16:
         raise ModelError(f"input size {w}x{h} too small (at least 16x16)")
-    module = ARCHITECTURES[name](dict(params or {}), (w, h), pretrained)
+    try:
+        module = ARCHITECTURES[name](dict(params or {}), (w, h), pretrained)
+    except (TypeError, ValueError) as err:  # a parameter of the wrong kind
+        raise ModelError(f"architecture {name!r}: bad parameter: {err}") from err
+    except (RuntimeError, MemoryError) as err:  # allocation failed
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ModelError(f"architecture {name!r} at {w}x{h} cannot be built: {first}") from err
     return module
 
 

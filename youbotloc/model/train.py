@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import logging
 import math
 import os
@@ -136,15 +137,125 @@ def _ddp_info() -> tuple[int, int]:
 def _run_batches(module: Any, frames: np.ndarray, targets: np.ndarray, rows: np.ndarray,
                  mean: Any, std: Any, device: Any, batch: int) -> np.ndarray:
     """Outputs (len(rows), k) of ``module`` in eval mode."""
+    return _predict(lambda x: module(to_input(x, mean, std)), frames, rows, device, batch,
+                    targets.shape[1])
+
+
+def _predict(fn: Callable[[Any], Any], data: np.ndarray, rows: np.ndarray, device: Any,
+             batch: int, k: int) -> np.ndarray:
+    """``fn`` on ``data[rows]`` in batches, no gradients: (len(rows), k) float32."""
     import torch
     outs = []
     with torch.no_grad():
         for s in range(0, len(rows), batch):
-            r = rows[s:s + batch]
-            x = torch.from_numpy(np.ascontiguousarray(frames[r])).to(device)
-            outs.append(module(to_input(x, mean, std)).float().cpu().numpy())
-    k = targets.shape[1]
+            x = torch.from_numpy(np.ascontiguousarray(data[rows[s:s + batch]])).to(device)
+            outs.append(fn(x).float().cpu().numpy())
     return np.concatenate(outs) if outs else np.zeros((0, k), np.float32)
+
+
+def epoch_batches(order: list[int], batch: int) -> list[list[int]]:
+    """``order`` cut into batches of ``batch``; a last batch of one joins the one before it
+    (batch normalisation cannot train on a single frame), so every frame is used."""
+    out = [order[i:i + batch] for i in range(0, len(order), batch)]
+    if len(out) > 1 and len(out[-1]) == 1:
+        out[-2] = out[-2] + out.pop()
+    return out
+
+
+def check_batches(n_train: int, batch: int, world: int, batch_norm: bool) -> None:
+    """Refuse, before the first epoch, a run that would form a batch of one with batch
+    normalisation (``ValueError: Expected more than 1 value per channel``).
+
+    Raises:
+        UsageError: too few training frames per process, or ``batch_size`` 1 with batch norm.
+    """
+    if not batch_norm:
+        return
+    per_rank = n_train // max(world, 1)
+    if batch < 2:
+        raise UsageError("train.batch_size 1 cannot train a network with batch normalisation "
+                         "(cnn_bn, hybrid on cnn_bn): use --batch-size 2 or more")
+    if per_rank < 2:
+        raise UsageError(f"{n_train} training frame(s) for {world} process(es): batch "
+                         "normalisation needs at least 2 per batch")
+
+
+def aspect_text(w: int, h: int) -> str:
+    """``640x480 (4:3)``."""
+    g = math.gcd(int(w), int(h)) or 1
+    return f"{w}x{h} ({w // g}:{h // g})"
+
+
+def fit_input_size(cfg: TrainConfig, image_size: tuple[int, int], *, auto: bool) -> TrainConfig:
+    """Match the network input's aspect to the dataset's images.
+
+    ``auto`` (no input size was asked for): the default width at the dataset's aspect, said in
+    the log. Otherwise a different aspect is refused: ``evaluate`` and ``run`` would refuse the
+    model anyway.
+
+    Raises:
+        UsageError: an asked-for input size whose aspect differs from the images'.
+    """
+    from youbotloc.model.evaluate import ASPECT_TOLERANCE
+    dw, dh = image_size
+    w, h = cfg.input_width, cfg.input_height
+    if not dw or not dh or abs(w / h - dw / dh) <= ASPECT_TOLERANCE * (w / h):
+        return cfg
+    if auto:
+        nh = max(16, int(round(w * dh / dw / 2)) * 2)
+        log.warning("dataset images are %s, the default input %s is not: training at %dx%d "
+                    "(the default width at the dataset's aspect; --input-size sets another)",
+                    aspect_text(dw, dh), aspect_text(w, h), w, nh)
+        return dataclasses.replace(cfg, input_height=nh)
+    raise UsageError(f"input size {aspect_text(w, h)} does not match the dataset's images "
+                     f"{aspect_text(dw, dh)}; evaluate and run would refuse the model. Pass "
+                     f"--input-size {w}x{max(16, int(round(w * dh / dw)))} (or leave it out)")
+
+
+def check_output(out: Path, need_bytes: int) -> None:
+    """Before training: the model's folder exists or can be made, takes a file, and has room.
+
+    Raises:
+        UsageError: the folder cannot be written or has less than ``need_bytes`` free.
+    """
+    import shutil
+    import tempfile
+    folder = out.parent if str(out.parent) else Path(".")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{out.name}.", suffix=".probe"):
+            pass
+        free = shutil.disk_usage(folder).free
+    except OSError as err:
+        raise UsageError(f"{out}: cannot write the model there ({err.strerror or err}); "
+                         "choose another --out before training") from err
+    if free < need_bytes:
+        raise UsageError(f"{out}: only {free / 2**20:.0f} MB free, training needs about "
+                         f"{need_bytes / 2**20:.0f} MB for the model and its state")
+
+
+def _save_or_rescue(write: Callable[[Path], Any], path: Path) -> None:
+    """Write ``path`` with ``write``; on a failure remove the temporary file, keep the
+    checkpoint in the cache folder instead and stop with one line saying where it is."""
+    try:
+        write(path)
+        return
+    except OSError as err:
+        reason = err.strerror or str(err)
+    for tmp in (path.with_name(path.name + ".tmp"),):
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+    from youbotloc.model.data import cache_dir
+    rescue = cache_dir() / "rescued" / path.name
+    try:
+        rescue.parent.mkdir(parents=True, exist_ok=True)
+        write(rescue)
+    except OSError as err2:
+        raise ModelError(f"{path}: cannot write ({reason}), and not to {rescue} either "
+                         f"({err2.strerror or err2})") from err2
+    raise ModelError(f"{path}: cannot write ({reason}); the checkpoint was kept at {rescue}")
 
 
 def embed_rows(module: Any, frames: np.ndarray, rows: np.ndarray, mean: Any, std: Any,
@@ -227,18 +338,26 @@ def _set_rng_state(st: dict[str, Any]) -> None:
 
 def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: bool = False,
           overwrite: bool = False, progress: bool = True,
-          on_epoch: Callable[[dict[str, float]], None] | None = None) -> TrainResult:
+          on_epoch: Callable[[dict[str, float]], None] | None = None,
+          auto_input_size: bool = False) -> TrainResult:
     """Train a pose network on ``dataset`` and write the best model to ``out``.
+
+    The split's ``train`` rows fit the network; its ``select`` rows pick the best epoch (early
+    stopping) and, for a hybrid, ``k``, ``mode`` and ``blend``; its ``test`` rows are never
+    read. The reported errors are those of the saved model on the select rows.
 
     Args:
         cfg: the ``train:`` section (architecture, input size, optimiser, split, ...).
         resume: continue from ``OUT.last.pt`` (same config; ``epochs`` and ``patience`` may grow).
         overwrite: replace an existing ``out`` instead of refusing.
         on_epoch: called with each epoch's log row (tests, notebooks).
+        auto_input_size: no input size was asked for: use the dataset's aspect if the
+            configured one differs (else a different aspect is refused).
 
     Raises:
         DatasetError: the dataset or its split is unusable.
-        ModelError / UsageError: bad architecture, existing output, nothing to resume.
+        ModelError / UsageError: bad architecture, existing or unwritable output, nothing to
+            resume, a batch of one with batch normalisation, a loss that is not finite.
     """
     import torch
 
@@ -265,8 +384,8 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
     if len(ds) == 0:
         raise DatasetError(f"{dataset}: dataset has no frames")
     sp = ds.split(cfg.split)
-    # model selection (early stopping, best checkpoint) uses the select rows; test rows are
-    # never read here
+    # model selection (early stopping, best checkpoint, the hybrid's settings) uses the
+    # select rows; test rows are never read here
     train_rows, val_rows = sp.train, sp.select
     if len(train_rows) == 0 or len(val_rows) == 0:
         raise DatasetError(f"{dataset}: split {cfg.split!r} has {len(train_rows)} train and "
@@ -274,30 +393,58 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
                            "the dataset for a three-way split, or change --split-pattern)")
     if state is not None and state.get("dataset_hash") != ds.manifest_hash:
         raise UsageError(f"{dataset}: not the dataset this run started on (manifest differs)")
+    if state is None:
+        cfg = fit_input_size(cfg, ds.image_size, auto=auto_input_size)
+    lab = ds.labels
+    targets = encode_labels(lab["x_m"], lab["y_m"], lab["yaw_deg"], cfg.yaw_encoding)
+    bad_rows = np.flatnonzero(~np.isfinite(targets).all(axis=1))
+    if bad_rows.size:
+        raise DatasetError(f"{dataset}: {bad_rows.size} label row(s) are not finite (first: row "
+                           f"{int(bad_rows[0])}); rebuild the dataset")
+    outputs = targets.shape[1]
 
     device = pick_device(cfg.device)
-    log.info("training %s (%dx%d, yaw %s) on %s: %d training, %d validation frames (%s split), "
-             "%s", cfg.architecture, cfg.input_width, cfg.input_height, cfg.yaw_encoding,
-             dataset, len(train_rows), len(val_rows), cfg.split, device)
+    w, h = cfg.input_width, cfg.input_height
+    from youbotloc.model.nets import resolve_params
+    params = resolve_params(cfg.architecture, dict(cfg.arch_params))
+    params["outputs"] = outputs
+    # the network is built (and its sizes checked) before any frame is decoded
+    torch.manual_seed(cfg.seed)
+    module = build(cfg.architecture, params, (w, h), pretrained=state is None)
+    base_net: Any = getattr(module, "base", module)
+    frozen = cfg.freeze_backbone
+    if frozen and not getattr(base_net, "pretrained_backbone", False):
+        raise UsageError(f"train.freeze_backbone needs a pretrained backbone "
+                         f"(efficientnet_lite0, or hybrid with base efficientnet_lite0); "
+                         f"{cfg.architecture!r} has none")
+    if frozen and world > 1:
+        raise UsageError("train.freeze_backbone runs in one process (the head trains in "
+                         "minutes); start it without torchrun")
+    fixed = ({id(y) for b in base_net.backbone_modules() for y in b.modules()} if frozen
+             else set())
+    has_bn = any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and id(m) not in fixed
+                 for m in module.modules())
+    check_batches(len(train_rows), cfg.batch_size, world, has_bn)
+    n_param_bytes = sum(p.numel() * p.element_size() for p in module.parameters())
+    n_param_bytes += sum(b.numel() * b.element_size() for b in module.buffers())
+    if rank == 0:
+        # model + resume state (weights, two Adam moments) + the hybrid's bank, with margin
+        bank = len(train_rows) * 4 * (outputs + int(params.get("embed_dim") or 256))
+        check_output(out, 4 * n_param_bytes + bank + 16 * 2**20)
+
+    log.info("training %s (%dx%d, yaw %s%s) on %s: %d train, %d select frames (%s split; "
+             "%d test frames not read), %s", cfg.architecture, w, h, cfg.yaw_encoding,
+             ", frozen backbone" if frozen else "", dataset, len(train_rows), len(val_rows),
+             cfg.split, len(sp.test), device)
     if world > 1:
         import torch.distributed as dist
         if not dist.is_initialized():
             dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         if device.type == "cuda":
             torch.cuda.set_device(device)
-    torch.manual_seed(cfg.seed)
 
-    w, h = cfg.input_width, cfg.input_height
     frames = load_frames(ds, w, h, cache=cfg.cache)
-    lab = ds.labels
     yaw_encoding = cfg.yaw_encoding
-    targets = encode_labels(lab["x_m"], lab["y_m"], lab["yaw_deg"], yaw_encoding)
-    outputs = targets.shape[1]
-
-    from youbotloc.model.nets import resolve_params
-    params = resolve_params(cfg.architecture, dict(cfg.arch_params))
-    params["outputs"] = outputs
-    module = build(cfg.architecture, params, (w, h), pretrained=state is None)
     mean, std = default_normalisation(cfg.architecture, params)
     if params.get("label_norm", True):
         off, scale = label_stats(targets[train_rows], outputs)
@@ -305,17 +452,42 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
     module.to(device)
     if world > 1 and device.type == "cuda":
         module = torch.nn.SyncBatchNorm.convert_sync_batchnorm(module)
+        base_net = getattr(module, "base", module)
     net: Any = module
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel as DDP
         net = DDP(module, device_ids=[device.index] if device.type == "cuda" else None)
 
-    opt = torch.optim.Adam(module.parameters(), lr=cfg.learning_rate,
-                           weight_decay=cfg.weight_decay)
+    feats: np.ndarray | None = None
+    if frozen:
+        for m in base_net.backbone_modules():
+            m.requires_grad_(False)
+        if cfg.augment:
+            log.warning("augment does not apply with freeze_backbone (the backbone's features "
+                        "are computed once); training the head without it")
+        feats = backbone_features(base_net, frames, sp.fit_rows, mean, std, device,
+                                  max(cfg.batch_size, 32))
+    trainable = [p for p in module.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
     use_amp = cfg.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     lw = torch.from_numpy(loss_weights(outputs)).to(device)
 
+    def forward(xb: Any, aug: Augment | None) -> Any:
+        if frozen:
+            return base_net.last(base_net.head(xb))
+        return net(to_input(xb, mean, std, aug))
+
+    def predict(rows: np.ndarray) -> np.ndarray:
+        module.eval()
+        if feats is not None:
+            return _predict(lambda f: base_net.last(base_net.head(f)), feats, rows, device,
+                            val_batch, outputs)
+        return _run_batches(module, frames, targets, rows, mean, std, device, val_batch)
+
+    split_info = {"kind": cfg.split, "params": ds.split_params(cfg.split),
+                  "rows": {"train": int(len(train_rows)), "select": int(len(val_rows)),
+                           "test": int(len(sp.test))}}
     meta = ModelMeta(
         architecture=cfg.architecture, arch_params={k: v for k, v in params.items()
                                                     if k != "outputs"},
@@ -328,7 +500,8 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
                                                            dtype=float).ravel())
                         if ds.manifest.get("camera_in_base") is not None else None),
         train={"config": dataclasses.asdict(cfg), "dataset": str(dataset),
-               "train_frames": int(len(train_rows)), "val_frames": int(len(val_rows))})
+               "split": split_info, "train_frames": int(len(train_rows)),
+               "select_frames": int(len(val_rows)), "val_frames": int(len(val_rows))})
 
     history: list[dict[str, float]] = []
     start_epoch, best_val, best_epoch, bad = 1, math.inf, 0, 0
@@ -345,9 +518,9 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         log.info("resuming from epoch %d (best %.3f at epoch %d)", start_epoch - 1, best_val,
                  best_epoch)
 
-    fs = FrameSet(frames, targets, train_rows)
-    loader_kw: dict[str, Any] = {"batch_size": cfg.batch_size, "num_workers": cfg.workers,
-                                 "pin_memory": device.type == "cuda", "drop_last": False}
+    fs = FrameSet(feats if feats is not None else frames, targets, train_rows)
+    loader_kw: dict[str, Any] = {"num_workers": cfg.workers,
+                                 "pin_memory": device.type == "cuda"}
     sampler: Any = None
     if world > 1:
         from torch.utils.data.distributed import DistributedSampler
@@ -363,23 +536,28 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         t0 = time.monotonic()
         if sampler is not None:
             sampler.set_epoch(epoch)
-            order: Any = sampler
+            order: list[int] = list(sampler)
         else:  # a permutation that depends only on (seed, epoch): resume repeats it exactly
             order = np.random.default_rng([cfg.seed, epoch]).permutation(len(fs)).tolist()
-        loader: Any = torch.utils.data.DataLoader(cast(Any, fs), sampler=order, **loader_kw)
+        loader: Any = torch.utils.data.DataLoader(
+            cast(Any, fs), batch_sampler=epoch_batches(order, cfg.batch_size), **loader_kw)
         aug = (Augment(cfg.brightness, cfg.contrast, cfg.shift, cfg.zoom,
-                       seed=cfg.seed * 100_003 + epoch) if cfg.augment else None)
+                       seed=cfg.seed * 100_003 + epoch) if cfg.augment and not frozen else None)
         net.train()
+        if frozen:
+            for m in base_net.backbone_modules():
+                m.eval()
         tot, n_seen = 0.0, 0
         for bi, (xb, yb) in enumerate(loader):
             xb = xb.to(device, non_blocking=True)
             yb = yb.to(device, non_blocking=True)
             with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-                pred = net(to_input(xb, mean, std, aug))
+                pred = forward(xb, aug)
             loss = pose_loss(pred.float(), yb, lw)
             if not torch.isfinite(loss):
-                raise ModelError(f"training diverged at epoch {epoch} (loss {loss.item()}); "
-                                 "lower train.learning_rate")
+                raise ModelError(f"the training loss is {loss.item()} at epoch {epoch}, batch "
+                                 f"{bi + 1}: the labels are finite, so the optimiser diverged; "
+                                 f"lower train.learning_rate (now {cfg.learning_rate:g})")
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)
@@ -390,10 +568,12 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
                 bar.update(epoch, cfg.epochs, n_seen, len(fs) // world, tot / n_seen)
         bar.close()
         train_s = time.monotonic() - t0
-        module.eval()
-        pred = _run_batches(module, frames, targets, val_rows, mean, std, device, val_batch)
+        pred = predict(val_rows)
         val_loss = float((np.abs(pred - val_targets) * loss_weights(outputs)).sum(1).mean() / 3)
         pos_e, yaw_e = _val_errors(pred, val_targets, meta)
+        if not math.isfinite(val_loss):
+            raise ModelError(f"the select loss is not finite at epoch {epoch}: the optimiser "
+                             f"diverged; lower train.learning_rate (now {cfg.learning_rate:g})")
         improved = not math.isfinite(best_val) or val_loss < best_val - MIN_DELTA * abs(best_val)
         if improved:
             best_val, best_epoch, bad = val_loss, epoch, 0
@@ -404,59 +584,146 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
                "lr": opt.param_groups[0]["lr"], "seconds": time.monotonic() - t0,
                "images_per_s": n_seen / max(train_s, 1e-9), "best": int(improved)}
         history.append(row)
-        log.info("epoch %d/%d: train %.3f  val %.3f  val error %.3f m %.2f deg  %.0f img/s%s",
-                 epoch, cfg.epochs, row["train_loss"], val_loss, pos_e, yaw_e,
+        log.info("epoch %d/%d: train %.3f  select %.3f  select error %.3f m %.2f deg  "
+                 "%.0f img/s%s", epoch, cfg.epochs, row["train_loss"], val_loss, pos_e, yaw_e,
                  row["images_per_s"], "  *best" if improved else "")
         if on_epoch is not None:
             on_epoch(row)
         if rank == 0:
             if improved:
-                save_model(out, module, dataclasses.replace(meta, train={
+                best_meta = dataclasses.replace(meta, train={
                     **meta.train, "best_epoch": best_epoch, "best_val_loss": best_val,
-                    "val_pos_err_m": pos_e, "val_yaw_err_deg": yaw_e}))
+                    "val_pos_err_m": pos_e, "val_yaw_err_deg": yaw_e})
+                _save_or_rescue(functools.partial(save_model, module=module, meta=best_meta),
+                                out)
             last = {"model": module.state_dict(), "optimizer": opt.state_dict(),
                     "scaler": scaler.state_dict() if use_amp else {}, "epoch": epoch,
                     "best_val": best_val, "best_epoch": best_epoch, "bad_epochs": bad,
                     "history": history, "rng": _rng_state(), "config": dataclasses.asdict(cfg),
                     "dataset_hash": ds.manifest_hash}
-            tmp = paths["last"].with_name(paths["last"].name + ".tmp")
-            torch.save(last, tmp)
-            os.replace(tmp, paths["last"])
+            _save_or_rescue(functools.partial(_save_state, last), paths["last"])
             _write_log(history, paths["log"])
         if bad >= cfg.patience:
             stopped_early = epoch < cfg.epochs
             break
     if rank == 0 and history:
         _plot_curves(history, paths["curves"])
-    seconds = time.monotonic() - t_start
     best = next(hh for hh in history if hh["epoch"] == best_epoch) if best_epoch else history[-1]
+    sel_pos, sel_yaw, sel_loss = (float(best["val_pos_err_m"]), float(best["val_yaw_err_deg"]),
+                                  float(best_val))
     if rank == 0 and hasattr(module, "set_bank"):
-        _fill_bank(out, frames, targets, train_rows, device)
+        sel_pos, sel_yaw, sel_loss = _finish_hybrid(out, frames, targets, train_rows, val_rows,
+                                                    device, feats)
     if world > 1:
         import torch.distributed as dist
         dist.barrier()
-    return TrainResult(out, best_epoch, best_val, float(best["val_pos_err_m"]),
-                       float(best["val_yaw_err_deg"]), len(history) - n_before, stopped_early,
-                       seconds, history)
+    seconds = time.monotonic() - t_start
+    return TrainResult(out, best_epoch, sel_loss, sel_pos, sel_yaw, len(history) - n_before,
+                       stopped_early, seconds, history)
 
 
-def _fill_bank(out: Path, frames: np.ndarray, targets: np.ndarray, rows: np.ndarray,
-               device: Any) -> None:
-    """Hybrid models: store the best checkpoint's training embeddings and poses in it."""
+def _save_state(state: dict[str, Any], path: Path) -> None:
+    import torch
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def backbone_features(net: Any, frames: np.ndarray, rows: np.ndarray, mean: Any, std: Any,
+                      device: Any, batch: int = 32) -> np.ndarray:
+    """The frozen backbone's features of ``frames[rows]``, computed once: (N, D) float32 with
+    zeros in rows not asked for."""
+    t0 = time.monotonic()
+    for m in net.backbone_modules():
+        m.eval()
+    got = _predict(lambda x: net.features(to_input(x, mean, std)).flatten(1), frames, rows,
+                   device, batch, 0)
+    out = np.zeros((len(frames), got.shape[1]), np.float32)
+    out[rows] = got
+    dt = time.monotonic() - t0
+    log.info("frozen backbone: features of %d frames computed once in %.0f s (%.0f images/s)",
+             len(rows), dt, len(rows) / max(dt, 1e-9))
+    return out
+
+
+#: the hybrid's retrieval settings tried on the select rows: (mode, k) and blend
+HYBRID_MODES = (("soft", 1), ("soft", 3), ("soft", 5), ("soft", 10), ("rerank", 5),
+                ("rerank", 10), ("rerank", 20), ("rerank", 40))
+HYBRID_BLENDS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def _finish_hybrid(out: Path, frames: np.ndarray, targets: np.ndarray, train_rows: np.ndarray,
+                   select_rows: np.ndarray, device: Any, feats: np.ndarray | None
+                   ) -> tuple[float, float, float]:
+    """Hybrid models: store the best checkpoint's training keys and poses in it, pick ``mode``,
+    ``k`` and ``blend`` on the select rows (``tune: true``; never on test rows), save, and
+    return the saved model's (position m, yaw deg, loss) on the select rows: what it answers."""
     import torch
 
     from youbotloc.model.io import load_model
     loaded = load_model(out, map_location=device)
     m: Any = loaded.module
     meta = loaded.meta
-    if getattr(m, "bank_size", 0):
-        return
-    keys = []
+    m.eval()
+
+    def keys_and_reg(rows: np.ndarray) -> tuple[Any, Any]:
+        ks, rs = [], []
+        with torch.no_grad():
+            for s in range(0, len(rows), 64):
+                r = rows[s:s + 64]
+                x = torch.from_numpy(np.ascontiguousarray(frames[r])).to(device)
+                xin = to_input(x, meta.mean, meta.std)
+                if feats is not None:
+                    f = m.base.head(torch.from_numpy(feats[r]).to(device))
+                else:
+                    f = m.base.embed(xin)
+                ks.append(m.key(xin, f).float())
+                rs.append(m.base.last(f).float())
+        return torch.cat(ks), torch.cat(rs)
+
+    if not getattr(m, "bank_size", 0):
+        keys, _ = keys_and_reg(train_rows)
+        m.set_bank(keys, torch.from_numpy(targets[train_rows]).to(device))
+        log.info("hybrid: stored %d training embeddings", len(train_rows))
+    sk, sreg = keys_and_reg(select_rows)
+    st = targets[select_rows]
+    lw = loss_weights(targets.shape[1])
+
+    def score() -> float:
+        with torch.no_grad():
+            pred = m.answer(sreg, sk).cpu().numpy()
+        return float((np.abs(pred - st) * lw).sum(1).mean() / 3)
+
+    reg_loss = float((np.abs(sreg.cpu().numpy() - st) * lw).sum(1).mean() / 3)
+    chosen = (m.mode, m.k, m.blend)
+    if bool(meta.arch_params.get("tune", True)):
+        best = (score(), chosen)  # the configured settings win ties
+        for mode, k in HYBRID_MODES:
+            for blend in HYBRID_BLENDS:
+                m.mode, m.k, m.blend = mode, k, blend
+                sc = score()
+                if sc < best[0] - 1e-9:
+                    best = (sc, (mode, k, blend))
+        chosen = best[1]
+        m.mode, m.k, m.blend = chosen
+        log.info("hybrid: picked mode %s, k %d, blend %.2f on the %d select frames (of %d "
+                 "settings)", chosen[0], chosen[1], chosen[2], len(select_rows),
+                 len(HYBRID_MODES) * len(HYBRID_BLENDS) + 1)
     with torch.no_grad():
-        for s in range(0, len(rows), 64):
-            x = torch.from_numpy(np.ascontiguousarray(frames[rows[s:s + 64]])).to(device)
-            keys.append(m.key(to_input(x, meta.mean, meta.std)).float().cpu())
-    m.set_bank(torch.cat(keys), torch.from_numpy(targets[rows]))
-    params = {**meta.arch_params, **m.arch_params_update()}
-    save_model(out, m, dataclasses.replace(meta, arch_params=params))
-    log.info("hybrid: stored %d training embeddings in %s", len(rows), out)
+        pred = m.answer(sreg, sk).cpu().numpy()
+    loss = float((np.abs(pred - st) * lw).sum(1).mean() / 3)
+    pos, yaw = _val_errors(pred, st, meta)
+    rpos, ryaw = _val_errors(sreg.cpu().numpy(), st, meta)
+    params = {**meta.arch_params, **m.arch_params_update(), "mode": chosen[0], "k": chosen[1],
+              "blend": chosen[2]}
+    train_info = {**meta.train, "regression_pos_err_m": rpos, "regression_yaw_err_deg": ryaw,
+                  "regression_val_loss": reg_loss, "val_pos_err_m": pos,
+                  "val_yaw_err_deg": yaw, "best_val_loss": loss,
+                  "answer": "hybrid retrieval blend (the saved model's output)",
+                  "tuned_on": "select"}
+    _save_or_rescue(lambda p: save_model(p, m, dataclasses.replace(
+        meta, arch_params=params, train=train_info)), out)
+    log.info("saved model (hybrid, %s k=%d blend %.2f) on the select frames: %.3f m, %.2f deg "
+             "(its regression head alone: %.3f m, %.2f deg)", chosen[0], chosen[1], chosen[2],
+             pos, yaw, rpos, ryaw)
+    return pos, yaw, loss
