@@ -45,6 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", choices=["time_block", "random"])
     p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
                    help="photometric and small geometric augmentation")
+    p.add_argument("--freeze-backbone", dest="freeze_backbone",
+                   action=argparse.BooleanOptionalAction, default=None,
+                   help="compute the pretrained backbone's features once and train only the head "
+                        "(efficientnet_lite0: minutes instead of hours on a CPU); "
+                        "--no-freeze-backbone fine-tunes end to end")
     p.add_argument("--workers", type=int, help="data loader worker processes")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
@@ -61,7 +66,8 @@ def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     cfg = config_from_args(args).train
     over = {k: getattr(args, k) for k in ("architecture", "yaw_encoding", "epochs",
                                           "batch_size", "learning_rate", "patience", "split",
-                                          "augment", "workers", "seed", "device")
+                                          "augment", "workers", "seed", "device",
+                                          "freeze_backbone")
             if getattr(args, k, None) is not None}
     if args.input_size:
         over["input_width"], over["input_height"] = args.input_size
@@ -78,6 +84,14 @@ def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     return parse_mapping(type(cfg), {**dataclasses.asdict(cfg), **over}, "command line")
 
 
+def input_size_given(args: argparse.Namespace) -> bool:
+    """True when --input-size or the config file's train.input_width/height set the size."""
+    if args.input_size:
+        return True
+    lines = config_from_args(args).source.lines
+    return ("train", "input_width") in lines or ("train", "input_height") in lines
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = train_config(args)
     import torch
@@ -85,10 +99,12 @@ def run(args: argparse.Namespace) -> int:
     from youbotloc.model.train import side_paths, train
     if args.threads:
         torch.set_num_threads(args.threads)
-    res = train(args.dataset, args.out, cfg, resume=args.resume, overwrite=args.overwrite)
+    res = train(args.dataset, args.out, cfg, resume=args.resume, overwrite=args.overwrite,
+                auto_input_size=not input_size_given(args))
     side = side_paths(res.model_path)
-    print(f"best epoch {res.best_epoch}: validation {res.val_pos_err_m:.3f} m, "
-          f"{res.val_yaw_err_deg:.2f} deg (loss {res.best_val_loss:.3f}); "
+    print(f"best epoch {res.best_epoch}: the saved model on the select frames "
+          f"{res.val_pos_err_m:.3f} m, {res.val_yaw_err_deg:.2f} deg "
+          f"(loss {res.best_val_loss:.3f}); "
           f"{res.epochs_run} epochs in {res.seconds:.0f} s"
           f"{', stopped early' if res.stopped_early else ''}")
     print(f"model: {res.model_path}\nlog: {side['log']}\ncurves: {side['curves']}")

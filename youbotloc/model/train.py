@@ -158,7 +158,8 @@ def epoch_batches(order: list[int], batch: int) -> list[list[int]]:
     (batch normalisation cannot train on a single frame), so every frame is used."""
     out = [order[i:i + batch] for i in range(0, len(order), batch)]
     if len(out) > 1 and len(out[-1]) == 1:
-        out[-2] = out[-2] + out.pop()
+        last = out.pop()
+        out[-1] = out[-1] + last
     return out
 
 
