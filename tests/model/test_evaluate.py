@@ -21,7 +21,7 @@ def test_report_metrics_baselines_and_plots(tiny_model: Path, tiny_dataset: Path
     m = doc["model"]
     assert m["frames"] == len(val)
     assert m["position_m"]["mean"] == pytest.approx(float(ev.pos_err.mean()))
-    assert set(m["position_m"]) == {"mean", "median", "std", "p50", "p90", "p99"}
+    assert set(m["position_m"]) == {"mean", "median", "std", "p50", "p90", "p95", "p99"}
     assert 0.0 <= m["within_5cm_2deg"] <= m["within_10cm_5deg"] <= 1.0
     assert set(doc["baselines"]) == {"lookup_thumbnails_32x24", "lookup_model_features"}
     assert doc["model_vs_lookup_position"] > 0
@@ -30,6 +30,8 @@ def test_report_metrics_baselines_and_plots(tiny_model: Path, tiny_dataset: Path
     lines = (tmp_path / "eval" / "predictions.csv").read_text().splitlines()
     assert len(lines) == len(val) + 1
     assert "thumbnail lookup" in format_report(doc)
+    assert doc["scored_rows"] == f"the {len(val)} test rows of the time_block split"
+    assert "fit rows (train + select)" in doc["lookup_database"]
 
 
 def test_other_dataset_all_frames_with_reference(tiny_model: Path, tiny_dataset: Path,

@@ -62,3 +62,14 @@ def test_lookup_baseline_finds_the_identical_frame() -> None:
     # brightness changes do not move the lookup (zero-mean, unit-norm thumbnails)
     brighter = np.clip(imgs[[5]].astype(int) // 2 + 40, 0, 255).astype(np.uint8)
     np.testing.assert_allclose(lookup_baseline(db, poses, thumbnails(brighter)), poses[[5]])
+
+
+def test_summary_p95_five_cm_five_deg_and_non_finite_rows() -> None:
+    pos = np.array([0.01, 0.04, 0.08, 0.5, np.nan])
+    yaw = np.array([1.0, 3.0, 4.0, 1.0, 2.0])
+    s = summarise(pos, yaw)
+    # hand-worked: linear interpolation at 0.95 * 3 = 2.85 between 0.08 and 0.5
+    assert s["position_m"]["p95"] == pytest.approx(0.08 + 0.85 * 0.42)
+    assert s["within_5cm_5deg"] == pytest.approx(0.5)  # rows 0 and 1 of the 4 finite ones
+    assert s["frames"] == 4 and s["non_finite"] == 1
+    assert summarise(np.array([np.inf]), np.array([1.0])) == {"frames": 0, "non_finite": 1}

@@ -9,19 +9,28 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate", help="measure a model's errors on a dataset, beside a lookup baseline",
-        description="Run MODEL on DATASET's evaluation frames and report position and yaw "
-                    "errors (mean, median, std, percentiles, shares within 5 cm/2 deg and "
-                    "10 cm/5 deg) beside a nearest-neighbour lookup of the training frames. "
-                    "Writes report.json, predictions.csv and plots to --out.")
-    p.add_argument("model", help="model file (.pt)")
+        description="Run MODEL on the test rows of DATASET's split (or every frame of another "
+                    "dataset) and report position and yaw errors (mean, median, std, "
+                    "percentiles, shares within 5 cm/2 deg, 5 cm/5 deg and 10 cm/5 deg) beside "
+                    "a nearest-neighbour lookup of the split's fit rows (train + select). With "
+                    "--map, also the geometric localizer and the single-frame fusion on the "
+                    "same rows. Writes report.json, predictions.csv and plots to --out.")
+    p.add_argument("model", help="model file (.pt, or an exported .onnx)")
     p.add_argument("dataset", help="dataset folder")
     p.add_argument("--split", default="auto",
                    choices=["auto", "time_block", "random", "all"],
-                   help="which frames: the validation rows of a split, or all (default: the "
+                   help="which frames: the test rows of a split, or all (default: the "
                         "model's own split on its training dataset, else all)")
     p.add_argument("--reference", metavar="DATASET",
                    help="with --split all: the training dataset, used as the lookup database")
-    p.add_argument("--out", metavar="DIR", help="report folder (default: MODEL.eval/)")
+    p.add_argument("--out", metavar="DIR", help="report folder (default: MODEL.eval/, e.g. "
+                                                "models/lab.pt.eval/)")
+    p.add_argument("--predictions", metavar="CSV",
+                   help="write the per-frame predictions and errors here (default: "
+                        "OUT/predictions.csv)")
+    p.add_argument("--map", metavar="MAP", dest="map_path",
+                   help="a map file (youbotloc map build): also score the geometric "
+                        "localizer and the fusion on the same rows")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
@@ -32,12 +41,14 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from youbotloc.model.evaluate import evaluate, format_report
-    out = Path(args.out) if args.out else Path(args.model).with_suffix(".eval")
+    out = Path(args.out) if args.out else Path(args.model + ".eval")
     ev = evaluate(args.model, args.dataset, split=args.split, reference=args.reference,
-                  out_dir=out, plots=not args.no_plots, device=args.device)
+                  out_dir=out, plots=not args.no_plots, device=args.device,
+                  map_path=args.map_path, predictions=args.predictions)
     if args.json:
         print(json.dumps(ev.report, indent=1, sort_keys=True))
     else:
         print(format_report(ev.report))
-        print(f"report: {out / 'report.json'}")
+        print(f"report: {out / 'report.json'}\npredictions: "
+              f"{args.predictions or out / 'predictions.csv'}")
     return 0

@@ -13,7 +13,9 @@ import cv2
 import numpy as np
 
 #: (within_m, within_deg) thresholds reported as shares of frames
-THRESHOLDS = ((0.05, 2.0), (0.10, 5.0))
+THRESHOLDS = ((0.05, 2.0), (0.05, 5.0), (0.10, 5.0))
+#: percentiles reported for both errors
+PERCENTILES = (50, 90, 95, 99)
 THUMB_SIZE = (32, 24)
 
 
@@ -29,16 +31,25 @@ def position_error_m(pred_xy: np.ndarray, true_xy: np.ndarray) -> np.ndarray:
 
 
 def summarise(pos_err_m: np.ndarray, yaw_err_deg: np.ndarray) -> dict[str, Any]:
-    """Mean, median, std and 50/90/99th percentiles of both errors, and threshold shares."""
-    p = np.asarray(pos_err_m, np.float64)
-    y = np.asarray(yaw_err_deg, np.float64)
-    out: dict[str, Any] = {"frames": int(p.size)}
+    """Mean, median, std and 50/90/95/99th percentiles of both errors, and the shares of
+    frames within 5 cm and 2 deg, 5 cm and 5 deg, 10 cm and 5 deg.
+
+    Only frames whose two errors are finite are scored; the others are counted in
+    ``non_finite`` (never averaged), so the summary holds no NaN.
+    """
+    p = np.asarray(pos_err_m, np.float64).reshape(-1)
+    y = np.asarray(yaw_err_deg, np.float64).reshape(-1)
+    ok = np.isfinite(p) & np.isfinite(y)
+    out: dict[str, Any] = {"frames": int(ok.sum())}
+    if not ok.all():
+        out["non_finite"] = int((~ok).sum())
+        p, y = p[ok], y[ok]
     if p.size == 0:
         return out
     for name, e in (("position_m", p), ("yaw_deg", y)):
         out[name] = {"mean": float(e.mean()), "median": float(np.median(e)),
                      "std": float(e.std()),
-                     **{f"p{q}": float(np.percentile(e, q)) for q in (50, 90, 99)}}
+                     **{f"p{q}": float(np.percentile(e, q)) for q in PERCENTILES}}
     for m, d in THRESHOLDS:
         out[f"within_{round(m * 100)}cm_{d:g}deg"] = float(np.mean((p <= m) & (y <= d)))
     return out
