@@ -200,10 +200,10 @@ def test_a_map_built_from_a_test_row_is_refused(tiny_model: Path, tiny_dataset: 
 def test_evaluate_with_a_real_map(tmp_path: Path) -> None:
     """The whole path with mapcore's localizer: a small simulated stereo dataset, a map from
     its fit rows, a quickly trained model, and ``evaluate --map`` on the test rows."""
+    from tests.model.conftest import tiny_config
     from youbotloc.localize.map import build_map
     from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
     from youbotloc.model.train import train
-    from tests.model.conftest import tiny_config
     root = make_sim_dataset(tmp_path / "sim", SimDataSpec(
         frames=90, period_s=0.5, scale=0.5,
         split_pattern="train:10s,skip:1s,select:3s,skip:1s,test:5s,skip:1s"))

@@ -151,7 +151,7 @@ def _open(model_path: Path, device: str) -> _Model:
 
     from youbotloc.model.io import load_model
     loaded = load_model(model_path, map_location=device)
-    module = loaded.module
+    module: Any = loaded.module
 
     def run(fn: Callable[[Any], Any]) -> Callable[[np.ndarray], np.ndarray]:
         def call(x: np.ndarray) -> np.ndarray:
@@ -279,7 +279,7 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
         lookup = _baselines(model, ds, frames, rows, db_rows, reference, truth, report, batch)
         ev = Evaluation(rows, (lab["t_ns"][rows] - lab["t_ns"].min()) / 1e9, truth, pred, pe, ye,
                         report, lookup=lookup)
-        if localizer is not None:
+        if localizer is not None and map_path is not None:
             _score_map(ev, localizer, ds, map_path)
     finally:
         if localizer is not None:

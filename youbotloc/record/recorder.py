@@ -215,7 +215,8 @@ def camera_geometry(cam: Camera | None, desc: dict[str, Any], scale: float = 1.0
     (``fx, fy, cx, cy, width, height`` of the recorded left eye, scaled by ``scale``) when it
     knows them, and ``stereo: {"baseline_m"}`` when its frames carry the right eye."""
     out: dict[str, Any] = {}
-    intr = desc.get("intrinsics") if isinstance(desc.get("intrinsics"), dict) else desc
+    intr: dict[str, Any] = (desc["intrinsics"] if isinstance(desc.get("intrinsics"), dict)
+                            else desc)
     try:
         k = {n: float(intr[n]) for n in ("fx", "fy", "cx", "cy", "width", "height")}
     except (KeyError, TypeError, ValueError):
