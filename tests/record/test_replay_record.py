@@ -177,3 +177,45 @@ def test_unwritable_output_is_one_error_and_leaves_nothing(tmp_path) -> None:
                     fs=FillingFileSystem(budget=100_000))
     assert not (tmp_path / "full").exists()
     assert not list(tmp_path.rglob(fmt.MARKER_FILE))
+
+
+def test_camera_geometry_scales_with_the_stored_size() -> None:
+    from youbotloc.record.recorder import camera_geometry
+    desc = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480,
+            "stereo": True, "baseline_m": 0.12}
+    g = camera_geometry(None, desc, 0.5)
+    # pixel centres: a centred principal point stays centred, (320 - 1) / 2
+    assert g["intrinsics"] == {"fx": 250.0, "fy": 250.0, "cx": 159.5, "cy": 119.5,
+                               "width": 320, "height": 240}
+    assert g["stereo"] == {"baseline_m": 0.12}
+    assert camera_geometry(None, {"width": 640}, 1.0) == {}
+
+
+def test_camera_events_reach_events_jsonl(tmp_path) -> None:
+    from tests.fakes.record_world import FakeCamera
+    from youbotloc.drivers.camera import CameraEvent
+    w = FakeWorld()
+
+    class Flaky(FakeCamera):
+        """Reports a loss and a reconnect once, after ten frames were asked for."""
+
+        def __init__(self, world: FakeWorld) -> None:
+            super().__init__(world)
+            self.asked = 0
+            self.sent = False
+
+        def pop_events(self) -> list[CameraEvent]:
+            if self.sent or self.asked <= 10:
+                return []
+            self.sent = True
+            return [CameraEvent(w.clock.now_ns(), "host_mono", "disconnected", "unplugged"),
+                    CameraEvent(w.clock.now_ns(), "host_mono", "reconnected",
+                                "after 2 attempt(s)", 1_500_000_000)]
+
+        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1):  # type: ignore
+            self.asked += 1
+            return super().latest(timeout_s, newer_than=newer_than)
+    out = record_fake(tmp_path / "s", 1.0, world=w, camera=Flaky(w))
+    ev = {e["kind"]: e for e in Session.open(out).events()}
+    assert ev["camera_disconnected"]["message"] == "unplugged"
+    assert ev["camera_reconnected"]["gap_s"] == pytest.approx(1.5)
