@@ -505,12 +505,14 @@ class Recorder:
         return True
 
     def _camera_events(self, cam: Camera) -> None:
-        """The camera's own events (disconnected, reconnected, stamp fallbacks, end) into
-        ``events.jsonl``, as ``camera_<kind>``."""
+        """The camera's own events (disconnected, reconnect_failed, reconnected, stamp
+        fallbacks) into ``events.jsonl``, as ``camera_<kind>``."""
         pop = getattr(cam, "pop_events", None)
         if not callable(pop):
             return
         for ev in pop():
+            if ev.kind == "end":  # the recorder's own camera_end event says it, once
+                continue
             extra = {"camera_t_ns": ev.t_ns, "camera_clock": ev.clock}
             if ev.gap_ns is not None:
                 extra["gap_s"] = ev.gap_ns / NS_PER_S
