@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("/tmp/youbotloc-accuracy"))
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    w, h = (int(v) for v in args.size.lower().split("x"))
+    from youbotloc.types import parse_size
+    w, h = parse_size(args.size)
     rows = []
     t_all = time.monotonic()
     for arch in args.arch.split(","):

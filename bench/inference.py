@@ -47,8 +47,8 @@ def main() -> int:
     from youbotloc.model.io import ModelMeta, save_model
     from youbotloc.model.nets import build, default_normalisation, lite0_available
     from youbotloc.model.preprocess import preprocess
-
-    w, h = (int(v) for v in args.input_size.split("x"))
+    from youbotloc.types import parse_size
+    w, h = parse_size(args.input_size)
     frame = np.random.default_rng(0).integers(0, 255, (376, 672, 3), dtype=np.uint8)
     so = ort.SessionOptions()
     so.intra_op_num_threads = args.threads

@@ -52,7 +52,8 @@ def main() -> int:
         root = write_dataset(Path(tmp.name) / "ds", n=400, width=336, height=188, fps=5.0,
                              speed=0.6)
     ds = Dataset.open(root)
-    w, h = (int(v) for v in args.input_size.split("x"))
+    from youbotloc.types import parse_size
+    w, h = parse_size(args.input_size)
     dev = pick_device("auto")
     t0 = time.perf_counter()
     frames = load_frames(ds, w, h, cache=True)

@@ -12,6 +12,26 @@ from typing import Any
 
 import numpy as np
 
+#: the largest image side any part of youbotloc takes (the ZED's 2K eye is 2208 px wide)
+MAX_IMAGE_SIDE = 8192
+
+
+def parse_size(text: str, *, what: str = "size", min_side: int = 1,
+               max_side: int = MAX_IMAGE_SIDE) -> tuple[int, int]:
+    """``"336x188"`` -> ``(336, 188)``: the one ``WIDTHxHEIGHT`` parser.
+
+    Raises:
+        UsageError: not ``WxH`` with whole numbers, or a side outside ``min_side..max_side``.
+    """
+    from youbotloc.errors import UsageError
+    w_text, sep, h_text = str(text).strip().lower().partition("x")
+    if not sep or not w_text.isdigit() or not h_text.isdigit():
+        raise UsageError(f"{what} {text!r}: expected WIDTHxHEIGHT, e.g. 336x188")
+    w, h = int(w_text), int(h_text)
+    if not (min_side <= w <= max_side and min_side <= h <= max_side):
+        raise UsageError(f"{what} {text!r}: each side must be {min_side} to {max_side} px")
+    return w, h
+
 WHEEL_ORDER = ("LF", "RF", "LB", "RB")
 ARM_JOINTS = ("arm_joint_1", "arm_joint_2", "arm_joint_3", "arm_joint_4", "arm_joint_5")
 

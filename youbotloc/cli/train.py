@@ -13,17 +13,6 @@ from youbotloc.errors import UsageError
 log = logging.getLogger(__name__)
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """``336x188`` -> (336, 188)."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from err
-    if w < 16 or h < 16:
-        raise argparse.ArgumentTypeError("input size must be at least 16x16")
-    return w, h
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train", help="train the pose network on a dataset",
@@ -36,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "efficientnet_lite0, hybrid)")
     p.add_argument("--arch-params", metavar="JSON", help='architecture parameters, e.g. '
                    '\'{"pool": "global"}\'')
-    p.add_argument("--input-size", type=parse_size, metavar="WxH", help="network input size")
+    p.add_argument("--input-size", metavar="WxH", help="network input size")
     p.add_argument("--yaw-encoding", choices=["degrees", "cos_sin"])
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int)
@@ -70,7 +59,9 @@ def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
                                           "freeze_backbone")
             if getattr(args, k, None) is not None}
     if args.input_size:
-        over["input_width"], over["input_height"] = args.input_size
+        from youbotloc.types import parse_size
+        over["input_width"], over["input_height"] = parse_size(
+            args.input_size, what="--input-size", min_side=16)
     if args.arch_params:
         try:
             ap = json.loads(args.arch_params)

@@ -34,6 +34,7 @@ from youbotloc.dataset.labels import (
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.geometry import planar_to_matrix
 from youbotloc.record.session import Session
+from youbotloc.types import parse_size
 
 log = logging.getLogger(__name__)
 
@@ -170,15 +171,8 @@ def _resize_to(src: Path, dst: Path, size: tuple[int, int]) -> None:
 
 
 def parse_image_size(text: str) -> tuple[int, int]:
-    """``WIDTHxHEIGHT`` (``336x188``) to ``(width, height)``."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-        if w <= 0 or h <= 0:
-            raise ValueError
-    except ValueError as err:
-        raise UsageError(f"--image-size {text!r}: expected WIDTHxHEIGHT, e.g. 336x188") \
-            from err
-    return w, h
+    """``--image-size WIDTHxHEIGHT`` (``336x188``) to ``(width, height)``."""
+    return parse_size(text, what="--image-size", min_side=8)
 
 
 #: the largest label coordinate (m) taken as a real pose; farther is a corrupt record

@@ -113,10 +113,10 @@ def mode_by_name(name: str) -> ZedMode:
 
 def parse_size(text: str) -> tuple[int, int] | None:
     """``"1280x720"`` -> ``(1280, 720)``; ``None`` when ``text`` is not a size."""
-    m = _CUSTOM_RE.match(text)
-    if not m:
+    if not _CUSTOM_RE.match(text):
         return None
-    return int(m.group(1)), int(m.group(2))
+    from youbotloc.types import parse_size as parse_wxh
+    return parse_wxh(text.replace(" ", ""), what="camera mode")
 
 
 def mode_for_sbs_size(width: int, height: int) -> ZedMode | None:

@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import os
+import shutil
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -130,7 +131,7 @@ def choose_rows(meta: Any, ds: Dataset, split: str) -> tuple[np.ndarray, np.ndar
 class _Model:
     """What evaluate needs of a model file, whatever its kind."""
 
-    facts: Any  # input_width/height, mean, std, yaw_encoding, camera (+ raw meta)
+    facts: Any  # the ModelMeta: input_width/height, mean, std, yaw_encoding, camera
     meta: Any
     kind: str  # "torch" or "onnx"
     infer: Callable[[np.ndarray], np.ndarray]
@@ -140,13 +141,24 @@ class _Model:
 
 
 def _open(model_path: Path, device: str) -> _Model:
-    from youbotloc.infer.backends import ModelFacts, open_model
     if model_path.suffix.lower() == ".onnx":
-        rm = open_model(model_path, backend="onnxruntime",
-                        device="cpu" if device == "cpu" else "auto", fp16=False)
-        meta = rm.facts.raw
-        return _Model(rm.facts, meta, "onnx", rm.backend.infer, None,
-                      str(_meta_get(meta, "architecture", "?")), rm.close)
+        # the offline tool runs ONNX on the CPU with onnxruntime; read_onnx checks the
+        # metadata and that external data stays beside the file (as the runtime does)
+        from youbotloc.model.io import read_onnx
+        meta = read_onnx(model_path).meta
+        try:
+            import onnxruntime as ort
+            sess = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
+        except ImportError as err:
+            raise ModelError("evaluating an ONNX file needs onnxruntime: "
+                             "pip install 'youbotloc[onnx]'") from err
+        except Exception as err:  # onnxruntime raises its own kinds for a broken graph
+            raise ModelError(f"{model_path}: onnxruntime cannot load it: {err}") from err
+        name = sess.get_inputs()[0].name
+
+        def infer(x: np.ndarray) -> np.ndarray:
+            return np.asarray(sess.run(None, {name: x.astype(np.float32)})[0])
+        return _Model(meta, meta, "onnx", infer, None, meta.architecture)
     import torch
 
     from youbotloc.model.io import load_model
@@ -158,24 +170,34 @@ def _open(model_path: Path, device: str) -> _Model:
             with torch.no_grad():
                 return fn(torch.from_numpy(x).to(device)).float().cpu().numpy()  # type: ignore
         return call
-    return _Model(ModelFacts.from_meta(loaded.meta), loaded.meta, "torch", run(module),
+    return _Model(loaded.meta, loaded.meta, "torch", run(module),
                   run(module.embed), loaded.meta.architecture)
 
 
-def prepare_output(out: Path) -> None:
-    """Make the report folder and check a file can be written there, before any work.
+def prepare_output(out: Path) -> bool:
+    """Make the report folder and check a file can be written there, before any work;
+    True when this call made the folder.
 
     Raises:
         UsageError: the folder cannot be made or written.
     """
-    import tempfile
+    existed = out.exists()
+    probe = out / f".probe-{os.getpid()}"
     try:
         out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".probe-"):
-            pass
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:  # a full disk refuses data, not always an empty file
+            os.write(fd, b"\0" * 4096)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            probe.unlink(missing_ok=True)
     except OSError as err:
+        if not existed:  # the probe may still be there: the folder goes whole
+            shutil.rmtree(out, ignore_errors=True)
         raise UsageError(f"{out}: cannot write the report there ({err.strerror or err}); "
                          "choose another --out") from err
+    return not existed
 
 
 def _batched(fn: Callable[[np.ndarray], np.ndarray], frames: np.ndarray, rows: np.ndarray,
@@ -209,8 +231,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
     """Evaluate a model file on a dataset; write ``report.json`` and plots to ``out_dir``.
 
     Args:
-        model_path: a torch model file or an exported ``.onnx`` (run by onnxruntime through
-            :func:`youbotloc.infer.backends.open_model`).
+        model_path: a torch model file or an exported ``.onnx`` (run by onnxruntime on the
+            CPU, its metadata checked by :func:`youbotloc.model.io.read_onnx`).
         split: ``auto`` (the split the model was trained with if the dataset is its training
             set, else ``all``), ``time_block``, ``random`` or ``all``. A split's ``test`` rows
             are scored; its fit rows (train + select) are the lookup database.
@@ -224,14 +246,23 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
         raise UsageError(f"unknown split {split!r} (auto, all, time_block, random)")
     model_path = Path(model_path)
     out = Path(out_dir) if out_dir is not None else None
-    if out is not None:
-        prepare_output(out)
-    if predictions is not None:
-        prepare_output(Path(predictions).parent if str(Path(predictions).parent) else Path("."))
-    model = _open(model_path, device)
+    model = _open(model_path, device)  # a bad model file is refused before anything is made
+    made: list[Path] = []
     try:
+        if out is not None and prepare_output(out):
+            made.append(out)
+        if predictions is not None:
+            parent = Path(predictions).parent if str(Path(predictions).parent) else Path(".")
+            if prepare_output(parent):
+                made.append(parent)
         return _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
                          map_path, Path(predictions) if predictions is not None else None)
+    except BaseException:
+        for d in made:  # nothing half-written: a folder this run made goes with it
+            shutil.rmtree(d, ignore_errors=True)
+        if predictions is not None and not made:
+            Path(predictions).unlink(missing_ok=True)
+        raise
     finally:
         model.close()
 
