@@ -120,7 +120,13 @@ class PoseEstimate:
 
     ``t_ns`` is the capture time of the frame it came from (host clock); ``latency_ns`` the time
     from capture to publication; ``covariance`` the 3x3 (x, y, yaw) covariance, row-major.
-    ``source`` is ``"cnn"`` for a raw model output or ``"fused"`` for the filter's output.
+    ``source`` names the path that produced it: ``"cnn"`` (a raw model output),
+    ``"geometric"`` (an accepted map-localizer fix) or ``"fused"`` (the odometry filter).
+    For fused poses ``fix_source`` says what the estimate rests on: the path of the newest fix
+    the filter took (``"cnn"`` / ``"geometric"``), or ``"odometry"`` when that fix is older
+    than ``runtime.fusion.odometry_only_after_s`` (dead reckoning); raw poses repeat their
+    ``source``. ``compute_ns`` is the wall-clock compute time of the model or localizer call
+    (``time.perf_counter``), also under a virtual clock; 0 for fused poses.
     """
 
     t_ns: int
@@ -132,6 +138,8 @@ class PoseEstimate:
     latency_ns: int = 0
     source: str = "cnn"
     frame_seq: int = -1
+    fix_source: str = ""
+    compute_ns: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -166,3 +166,162 @@ def test_stale_odometry_stamps_are_ignored() -> None:
     f.add_fix(100, Pose2D(1, 0, 0))
     est = f.estimate()
     assert est is not None and est.odom == Pose2D(1, 0, 0)
+
+
+# -- per-fix covariance, hand-worked -------------------------------------------------------
+def test_per_fix_covariance_hand_worked_kalman_update() -> None:
+    """Odometry at the origin makes H = I, so each axis is a 1-D Kalman filter.
+
+    Init from z0 = 0 with sigma 0.2 m (var 0.04). A fix z1 = 0.5 with var 0.01:
+    K = 0.04 / (0.04 + 0.01) = 0.8, x = 0.8 * 0.5 = 0.4, P = 0.04 * 0.01 / 0.05 = 0.008;
+    d2 = 0.5**2 / 0.05 = 5 per axis on x and y (yaw innovation 0): 10 in all.
+    """
+    f = OdomFusion(FusionConfig())
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    r0 = np.diag([0.04, 0.04, 0.04])
+    assert f.add_fix(0, Pose2D(0, 0, 0), r0, source="cnn").outcome == "init"
+    res = f.add_fix(0, Pose2D(0.5, 0.5, 0.0), np.diag([0.01, 0.01, 0.01]), source="geometric")
+    assert res.outcome == "accepted" and res.mahalanobis2 == pytest.approx(10.0)
+    est = f.estimate()
+    assert est is not None
+    assert est.pose.x == pytest.approx(0.4) and est.pose.y == pytest.approx(0.4)
+    assert est.covariance[0] == pytest.approx(0.008) and est.covariance[8] == pytest.approx(0.008)
+    assert f.fix_accepted == {"cnn": 1, "geometric": 1}
+
+
+def test_a_precise_fix_outweighs_the_config_cnn_covariance() -> None:
+    """Without a covariance a fix uses the config's CNN sigma (0.1 m): var 0.01. After a
+    geometric fix of var 1e-6 the state variance is about 1e-6, so a CNN fix 0.2 m away
+    (d2 = 0.04 / (1e-6 + 0.01) = 3.9996 on x) moves it by K = 1e-6 / 0.010001 of 0.2 m."""
+    f = OdomFusion(FusionConfig())
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    f.add_fix(0, Pose2D(1.0, 0, 0), np.diag([1e-6, 1e-6, 1e-6]), source="geometric")
+    res = f.add_fix(0, Pose2D(1.2, 0, 0))
+    assert res.outcome == "accepted"
+    assert res.mahalanobis2 == pytest.approx(0.04 / (1e-6 + 0.01))
+    est = f.estimate()
+    assert est is not None and est.pose.x == pytest.approx(1.0 + 0.2 * 1e-6 / 0.010001)
+
+
+# -- the finite-number gate --------------------------------------------------------------
+@pytest.mark.parametrize("bad, reason", [
+    (Pose2D(math.nan, 0, 0), "non_finite"), (Pose2D(0, math.inf, 0), "non_finite"),
+    (Pose2D(0, 0, -math.inf), "non_finite"), (Pose2D(1e300, 0, 0), "absurd"),
+    (Pose2D(0, -2e4, 0), "absurd")])
+def test_bad_odometry_is_refused_counted_and_does_not_poison_later_poses(
+        bad: Pose2D, reason: str) -> None:
+    """Issue 14: 0.1 s of NaN odometry used to leave every later fused pose NaN."""
+    f = OdomFusion(FusionConfig())
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    f.add_fix(0, Pose2D(1.0, 2.0, 0.0))
+    for i in range(1, 6):  # 0.1 s at 50 Hz
+        est = f.add_odometry(i * 20_000_000, bad)
+        assert est is not None and est.pose == Pose2D(1.0, 2.0, 0.0)
+    assert f.odometry_rejected == {reason: 5}
+    est = f.add_odometry(200_000_000, Pose2D(0.5, 0, 0))
+    assert est is not None and est.pose.x == pytest.approx(1.5) and est.pose.y == 2.0
+    assert all(math.isfinite(v) for v in est.covariance)
+
+
+@pytest.mark.parametrize("z, cov, reason", [
+    (Pose2D(math.nan, 0, 0), None, "non_finite"),
+    (Pose2D(0, 0, math.inf), None, "non_finite"),
+    (Pose2D(5e4, 0, 0), None, "absurd"),
+    (Pose2D(0, 0, 0), np.diag([math.nan, 1, 1]), "non_finite"),
+    (Pose2D(0, 0, 0), np.diag([-1.0, 1, 1]), "bad_covariance"),
+    (Pose2D(0, 0, 0), np.array([[1, 2, 0], [0, 1, 0], [0, 0, 1.0]]), "bad_covariance"),
+    (Pose2D(0, 0, 0), np.eye(2), "bad_covariance")])
+def test_bad_fixes_are_refused_by_reason(z: Pose2D, cov: np.ndarray | None, reason: str) -> None:
+    f = OdomFusion(FusionConfig())
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    res = f.add_fix(0, z, cov, source="geometric")
+    assert (res.outcome, res.reason) == ("invalid", reason)
+    assert f.fix_rejected == {"geometric": {reason: 1}}
+    assert not f.initialized  # nothing bad got in, even as the first fix
+    assert f.add_fix(0, Pose2D(1, 1, 0)).outcome == "init"
+
+
+def test_the_filter_recovers_after_a_bad_fix() -> None:
+    f = OdomFusion(FusionConfig())
+    true = Pose2D(1.0, 2.0, -0.3)
+    drive(f, true, 300)
+    f.add_fix(300 * 20_000_000, Pose2D(math.nan, math.nan, math.nan))
+    f.add_fix(300 * 20_000_000, Pose2D(1e9, 0, 0))
+    drive(f, true, 100, t0=301 * 20_000_000)
+    o = f.map_odom
+    assert o is not None and abs(o.x - 1.0) < 0.05 and abs(o.y - 2.0) < 0.05
+    assert f.fix_rejected["cnn"] == {"non_finite": 1, "absurd": 1}
+
+
+def test_a_state_gone_non_finite_resets_once_with_a_warning(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """An overflowing covariance (a huge odometry step inside the absurd bound) makes P inf:
+    the filter drops its state, says so once, and the next fix starts it again."""
+    f = OdomFusion(FusionConfig(odom_sigma_per_m=1e160, max_abs_m=1e4))
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    f.add_fix(0, Pose2D(0, 0, 0))
+    caplog.set_level("DEBUG")
+    assert f.add_odometry(1, Pose2D(9000.0, 0, 0)) is None  # P = 1e320 * 9000 = inf
+    assert f.add_odometry(2, Pose2D(0, 0, 0)) is None
+    assert f.resets == 1 and not f.initialized
+    assert sum("went non-finite (offset" in r.message for r in caplog.records) == 1
+    assert f.add_fix(2, Pose2D(3, 0, 0)).outcome == "init"
+    f.add_odometry(3, Pose2D(9000.0, 0, 0))
+    assert f.resets == 2
+    assert sum(r.levelname == "WARNING" and "non-finite" in r.message
+               for r in caplog.records) == 1
+
+
+def test_an_older_fix_of_the_same_path_is_out_of_order_others_are_not() -> None:
+    f = OdomFusion(FusionConfig())
+    for i in range(10):
+        f.add_odometry(i * 10, Pose2D(0, 0, 0))
+    f.add_fix(50, Pose2D(0, 0, 0), source="geometric")
+    res = f.add_fix(40, Pose2D(0, 0, 0), source="geometric")
+    assert (res.outcome, res.reason) == ("stale", "out_of_order")
+    assert f.add_fix(30, Pose2D(0, 0, 0), source="cnn").outcome == "accepted"
+    assert f.last_fix == (30, "cnn")
+
+
+def test_estimate_at_a_capture_time_is_the_prior_for_that_frame() -> None:
+    f = OdomFusion(FusionConfig())
+    for i in range(11):
+        f.add_odometry(i * 100, Pose2D(i * 0.1, 0, 0))
+    assert f.estimate_at(500) is None  # no fix yet
+    f.add_fix(0, Pose2D(2.0, 1.0, 0.0))
+    at = f.estimate_at(550)
+    assert at is not None and at.pose.x == pytest.approx(2.55) and at.pose.y == 1.0
+    assert f.estimate_at(-10) is None
+
+
+def test_cnn_rejections_between_accepted_geometric_fixes_never_restart_the_filter() -> None:
+    f = OdomFusion(FusionConfig(reinit_after_rejects=3))
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    g = np.diag([1e-4, 1e-4, 1e-5])
+    f.add_fix(0, Pose2D(1, 1, 0), g, source="geometric")
+    for k in range(10):
+        f.add_fix(0, Pose2D(4, 4, 0))  # a CNN far off: rejected
+        f.add_fix(0, Pose2D(4, 4, 0))
+        assert f.add_fix(0, Pose2D(1, 1, 0), g, source="geometric").outcome == "accepted"
+    assert f.reinits == 0 and f.fix_rejected["cnn"]["gate"] == 20
+
+
+finite_pose = st.builds(Pose2D, st.floats(-100, 100), st.floats(-100, 100), st.floats(-4, 4))
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@given(st.lists(st.tuples(st.booleans(), any_float, any_float, any_float), max_size=40))
+def test_whatever_comes_in_the_output_is_finite(samples: list) -> None:  # type: ignore[type-arg]
+    """Hypothesis: any mix of odometry and fixes with arbitrary floats (NaN, inf, 1e308)
+    leaves a finite estimate, or none."""
+    f = OdomFusion(FusionConfig())
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    for i, (is_fix, x, y, yaw) in enumerate(samples, 1):
+        if is_fix:
+            f.add_fix(i * 10, Pose2D(x, y, yaw))
+        else:
+            f.add_odometry(i * 10, Pose2D(x, y, yaw))
+        est = f.estimate()
+        if est is not None:
+            assert all(math.isfinite(v) for v in (est.pose.x, est.pose.y, est.pose.yaw))
+            assert all(math.isfinite(v) for v in est.covariance)

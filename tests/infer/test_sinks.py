@@ -253,10 +253,61 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
 
 @given(st.integers(0, 2**63 - 1), finite, finite, finite, st.tuples(*[finite] * 9),
-       st.integers(0, 10**12), st.sampled_from(["cnn", "fused"]), st.integers(-1, 10**9))
+       st.integers(0, 10**12), st.sampled_from(["cnn", "geometric", "fused"]),
+       st.integers(-1, 10**9))
 def test_json_record_round_trip(t: int, x: float, y: float, yaw: float, cov: tuple,  # type: ignore[type-arg]
                                 lat: int, src: str, seq: int) -> None:
     p = PoseEstimate(t, "host_mono", x, y, yaw, cov, lat, src, seq)
     row = json.loads(json.dumps(pose_record(p), separators=(",", ":")))
     back = PoseEstimate(**{k: tuple(v) if k == "covariance" else v for k, v in row.items()})
     assert back == p
+
+
+@pytest.mark.parametrize("bad", [{"x": math.nan}, {"yaw": math.inf},
+                                 {"covariance": (math.nan,) + (0.0,) * 8}])
+def test_jsonl_never_writes_nan_it_refuses_and_counts(tmp_path: Path, bad: dict,  # type: ignore[type-arg]
+                                                      caplog: pytest.LogCaptureFixture) -> None:
+    import dataclasses
+    p = tmp_path / "poses.jsonl"
+    s = JsonLinesSink(JsonLinesSink.Config(path=str(p)))
+    s.synchronous = True
+    s.open()
+    s.publish(dataclasses.replace(pose(0), **bad))
+    s.publish(pose(1, "geometric"))
+    s.close()
+    lines = p.read_text().splitlines()
+    assert len(lines) == 1 and "NaN" not in lines[0] and "Infinity" not in lines[0]
+    row = json.loads(lines[0])
+    assert row["source"] == "geometric" and row["frame_seq"] == 1
+    assert (s.refused, s.published) == (1, 1)
+    assert s.describe()["refused"] == 1
+    assert "non-finite" in caplog.text
+
+
+def test_udp_refuses_non_finite_poses() -> None:
+    import dataclasses
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    s = UdpSink(UdpSink.Config(port=rx.getsockname()[1]))
+    s.synchronous = True
+    s.open()
+    s.publish(dataclasses.replace(pose(0), y=math.nan))
+    s.publish(dataclasses.replace(pose(1, "fused"), fix_source="geometric"))
+    s.close()
+    row = json.loads(rx.recv(65536))
+    rx.close()
+    assert row["frame_seq"] == 1 and row["fix_source"] == "geometric"
+    assert s.refused == 1
+
+
+def test_records_carry_path_fields_and_old_readers_keep_working() -> None:
+    """The added fields (fix_source, compute_ns) come after the old ones with defaults, so
+    records and positional construction from before keep their meaning."""
+    p = PoseEstimate(5, "host_mono", 1.0, 2.0, 0.1, COV, 3, "fused", -1, "odometry", 0)
+    row = pose_record(p)
+    assert list(row)[:9] == ["t_ns", "clock", "x", "y", "yaw", "covariance", "latency_ns",
+                             "source", "frame_seq"]
+    assert row["fix_source"] == "odometry" and row["compute_ns"] == 0
+    old = PoseEstimate(5, "host_mono", 1.0, 2.0, 0.1, COV, 3, "cnn", 7)
+    assert pose_record(old)["fix_source"] == "" and pose_record(old)["frame_seq"] == 7

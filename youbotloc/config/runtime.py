@@ -30,6 +30,44 @@ class FusionConfig:
     reinit_after_rejects: int = field(default=10, metadata={"min": 1})
     #: odometry history kept to place delayed fixes at their capture time.
     history_s: float = field(default=2.0, metadata={"gt": 0.0, "max": 60.0})
+    #: odometry and fixes farther than this from the origin (m) are absurd: refused, counted.
+    max_abs_m: float = field(default=10_000.0, metadata={"gt": 0.0})
+    #: a fused pose whose newest fix is older than this says ``fix_source: odometry``.
+    odometry_only_after_s: float = field(default=2.0, metadata={"gt": 0.0})
+
+
+@dataclass(frozen=True)
+class LocalizerRuntimeConfig:
+    """The geometric map localizer in the runtime (``runtime.localizer``).
+
+    It runs on its own thread, always on the newest frame (frames it could not take are
+    dropped, never queued), with the fused estimate at the frame's capture time as its prior.
+    Accepted fixes go into the fusion with their own covariance (scaled by ``cov_scale``, each
+    standard deviation at least the ``min_sigma_*`` floor).
+    """
+
+    enabled: bool = False
+    #: the map file (``youbotloc map build``); required when enabled.
+    map: Path | None = None
+    #: the map file's SHA-256 (64 hex digits): any other file is refused.
+    map_sha256: str | None = None
+    #: at most this many localizations per second (0: as fast as the CPU allows).
+    max_rate_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 1000.0})
+    #: OpenCV threads for the localizer (0: OpenCV's default).
+    threads: int = field(default=0, metadata={"min": 0, "max": 256})
+    #: multiply the localizer's covariance by this before fusing it.
+    cov_scale: float = field(default=1.0, metadata={"gt": 0.0, "max": 1e6})
+    min_sigma_xy_m: float = field(default=0.005, metadata={"gt": 0.0, "max": 10.0})
+    min_sigma_yaw_rad: float = field(default=0.002, metadata={"gt": 0.0, "max": 3.2})
+    #: a fix for a frame captured longer ago than this is stale: counted, not fused.
+    max_fix_age_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 60.0})
+
+    def validate(self) -> None:
+        if self.enabled and self.map is None:
+            raise ValueError("enabled: true needs map (a map file from 'youbotloc map build')")
+        h = self.map_sha256
+        if h is not None and (len(h) != 64 or any(c not in "0123456789abcdef" for c in h)):
+            raise ValueError(f"map_sha256: expected 64 lowercase hex digits, got {h!r}")
 
 
 @dataclass(frozen=True)
@@ -66,3 +104,9 @@ class RuntimeConfig:
     stall_timeout_s: float = field(default=10.0, metadata={"gt": 0.0})
     #: onnxruntime / torch intra-op threads (0: the library's default).
     threads: int = field(default=0, metadata={"min": 0, "max": 256})
+    localizer: LocalizerRuntimeConfig = field(default_factory=LocalizerRuntimeConfig)
+    #: where the camera -> base_link offset of a camera-labelled model comes from: ``auto``
+    #: (the model file's T_base_cam, else the config's mount at the viewing pose; warns when
+    #: the frames are not the simulator's but the offset is a simulated arm's), ``model``,
+    #: ``config`` (either, explicitly: no warning), or ``none`` (publish camera poses).
+    camera_offset: Literal["auto", "model", "config", "none"] = "auto"

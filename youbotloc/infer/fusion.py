@@ -1,17 +1,26 @@
-"""Fusing CNN pose fixes with wheel odometry: an EKF on the ``map -> odom`` correction.
+"""Fusing absolute pose fixes with wheel odometry: an EKF on the ``map -> odom`` correction.
 
-Odometry is smooth and fast but drifts; the CNN's fixes are absolute but noisy, late (they are
-for the frame's capture time) and sometimes wrong. The filter keeps the transform
+Odometry is smooth and fast but drifts; the fixes are absolute but noisy, late (they are for
+the frame's capture time) and sometimes wrong. Fixes come from two paths: the CNN (every
+frame, a fixed covariance from the config) and the geometric map localizer (when it verifies
+a frame, with its own covariance from the inliers). The filter keeps the transform
 ``T_map_odom = (ox, oy, otheta)`` as its state, the same thing ROS publishes on TF as
 ``map -> odom``:
 
 * Between fixes the state is constant, and its covariance grows with the distance and the
   rotation the odometry reports (a random walk: ``sigma = odom_sigma_per_m`` after 1 m).
-* A fix ``z`` taken at capture time ``t_c`` is compared with ``T_map_odom ⊕ odom(t_c)``, where
-  ``odom(t_c)`` is interpolated from a short odometry history, so a late fix corrects the
-  right place. Fixes whose Mahalanobis distance exceeds the chi-square gate are rejected.
+* A fix ``z`` with covariance ``R`` taken at capture time ``t_c`` is compared with
+  ``T_map_odom ⊕ odom(t_c)``, where ``odom(t_c)`` is interpolated from a short odometry
+  history, so a late fix corrects the right place. Fixes whose Mahalanobis distance exceeds the
+  chi-square gate are rejected.
 * The fused pose at any odometry sample is ``T_map_odom ⊕ odom``, with covariance
   ``H P Hᵀ``.
+
+Every number that comes in passes one finite-number gate first: non-finite or absurd odometry
+and fixes (and fix covariances that are not a covariance) are rejected and counted by reason
+(:attr:`OdomFusion.odometry_rejected`, :attr:`OdomFusion.fix_rejected`), so one bad sample
+never poisons the state. A state that goes non-finite anyway (a degenerate update) resets
+itself, is counted in :attr:`OdomFusion.resets` and logged (a warning the first time).
 
 Pure computation, no I/O and no clock: stamps are passed in (int ns, one clock).
 """
@@ -22,7 +31,7 @@ import bisect
 import logging
 import math
 import threading
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -34,7 +43,19 @@ from youbotloc.types import Pose2D
 
 log = logging.getLogger(__name__)
 
-FixOutcome = Literal["init", "accepted", "rejected", "no_odometry", "too_old"]
+FixOutcome = Literal["init", "accepted", "rejected", "no_odometry", "too_old", "invalid",
+                     "stale"]
+
+#: why the filter refused a fix or an odometry sample (counted per source in the run summary)
+FUSION_REJECT_REASONS = (
+    "non_finite",      # NaN or inf in the pose (or its covariance)
+    "absurd",          # a coordinate beyond fusion.max_abs_m
+    "bad_covariance",  # the fix's covariance is not symmetric positive definite
+    "gate",            # the Mahalanobis distance to the prediction is over fusion.gate_chi2
+    "no_odometry",     # no odometry yet to place the fix
+    "too_old",         # the capture time is older than the odometry history
+    "out_of_order",    # older than a fix of the same path already fused
+)
 
 
 def _jacobian_offset(o: Pose2D, p: Pose2D) -> np.ndarray:
@@ -58,8 +79,36 @@ class FusedPose:
 
 @dataclass(frozen=True)
 class FixResult:
+    """What the filter did with one fix; ``reason`` (one of :data:`FUSION_REJECT_REASONS`)
+    when it was refused."""
+
     outcome: FixOutcome
     mahalanobis2: float = 0.0
+    reason: str | None = None
+
+
+def pose_problem(p: Pose2D, max_abs_m: float) -> str | None:
+    """``"non_finite"`` / ``"absurd"`` for a pose that must not enter the filter, else None."""
+    if not (math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(p.yaw)):
+        return "non_finite"
+    if abs(p.x) > max_abs_m or abs(p.y) > max_abs_m or abs(p.yaw) > 1e3:
+        return "absurd"
+    return None
+
+
+def covariance_problem(cov: np.ndarray) -> str | None:
+    """Why a 3x3 fix covariance cannot be used (None when it is a covariance)."""
+    if cov.shape != (3, 3):
+        return "bad_covariance"
+    if not np.all(np.isfinite(cov)):
+        return "non_finite"
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12):
+        return "bad_covariance"
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return "bad_covariance"
+    return None
 
 
 class OdomFusion:
@@ -79,14 +128,34 @@ class OdomFusion:
         self._R = np.diag([config.cnn_sigma_xy_m ** 2, config.cnn_sigma_xy_m ** 2,
                            config.cnn_sigma_yaw_rad ** 2])
         self._rejects_in_row = 0
+        self._newest_fix_t: dict[str, int] = {}
+        self._last_accepted: tuple[int, str] | None = None  # (capture time, source)
         self.accepted = 0
-        self.rejected = 0
+        self.rejected = 0  # fixes refused by the gate (all sources)
         self.reinits = 0
+        self.resets = 0    # the state went non-finite and was dropped
+        #: refused odometry samples by reason
+        self.odometry_rejected: Counter[str] = Counter()
+        #: refused fixes by source ("cnn", "geometric", ...) then reason
+        self.fix_rejected: dict[str, Counter[str]] = {}
+        #: fused (initialised or accepted) fixes by source
+        self.fix_accepted: Counter[str] = Counter()
 
     # -- odometry ------------------------------------------------------------------------
     def add_odometry(self, t_ns: int, odom: Pose2D) -> FusedPose | None:
-        """Feed one odometry pose (odom frame); returns the fused pose there, if initialised."""
+        """Feed one odometry pose (odom frame); returns the fused pose there, if initialised.
+
+        A non-finite or absurd sample is refused (counted in :attr:`odometry_rejected`) and
+        the estimate at the last good sample is returned.
+        """
         with self._lock:
+            bad = pose_problem(odom, self.config.max_abs_m)
+            if bad is not None:
+                self.odometry_rejected[bad] += 1
+                n = sum(self.odometry_rejected.values())
+                if n in (1, 10, 100) or n % 1000 == 0:
+                    log.warning("odometry refused (%s; %d so far): %r", bad, n, odom)
+                return self._estimate_locked()
             if self._hist_t and t_ns <= self._hist_t[-1]:
                 if t_ns < self._hist_t[-1]:
                     log.debug("odometry stamp went back (%d < %d): ignored", t_ns, self._hist_t[-1])
@@ -95,8 +164,9 @@ class OdomFusion:
                 prev = self._hist_p[-1]
                 d = math.hypot(odom.x - prev.x, odom.y - prev.y)
                 dth = abs(wrap_angle(odom.yaw - prev.yaw))
-                q_xy = self.config.odom_sigma_per_m ** 2 * d
-                q_th = self.config.odom_sigma_yaw_per_rad ** 2 * dth
+                s_xy, s_th = self.config.odom_sigma_per_m, self.config.odom_sigma_yaw_per_rad
+                q_xy = s_xy * s_xy * d  # a product overflows to inf (** would raise)
+                q_th = s_th * s_th * dth
                 self._P = self._P + np.diag([q_xy, q_xy, q_th])
             self._hist_t.append(int(t_ns))
             self._hist_p.append(odom)
@@ -104,6 +174,7 @@ class OdomFusion:
             while len(self._hist_t) > 2 and self._hist_t[1] < horizon:
                 self._hist_t.popleft()
                 self._hist_p.popleft()
+            self._check_state_locked()
             return self._estimate_locked()
 
     def _odom_at(self, t_ns: int) -> Pose2D | None:
@@ -122,50 +193,107 @@ class OdomFusion:
                       wrap_angle(p0.yaw + f * wrap_angle(p1.yaw - p0.yaw)))
 
     # -- fixes ---------------------------------------------------------------------------
-    def add_fix(self, t_ns: int, z: Pose2D) -> FixResult:
-        """Correct the filter with an absolute pose taken at ``t_ns`` (same clock as odometry)."""
-        with self._lock:
-            p = self._odom_at(t_ns)
-            if p is None:
-                return FixResult("no_odometry" if not self._hist_t else "too_old")
-            if self._offset is None:
-                self._init_locked(z, p)
-                return FixResult("init")
-            o = self._offset
-            H = _jacobian_offset(o, p)
-            pred = compose(o, p)
-            nu = np.array([z.x - pred.x, z.y - pred.y, wrap_angle(z.yaw - pred.yaw)])
-            S = H @ self._P @ H.T + self._R
-            Sinv = np.linalg.inv(S)
-            d2 = float(nu @ Sinv @ nu)
-            if d2 > self.config.gate_chi2:
-                self.rejected += 1
-                self._rejects_in_row += 1
-                if self._rejects_in_row >= self.config.reinit_after_rejects:
-                    log.warning("%d CNN fixes in a row rejected: restarting the filter",
-                                self._rejects_in_row)
-                    self._init_locked(z, p)
-                    self.reinits += 1
-                    return FixResult("init", d2)
-                return FixResult("rejected", d2)
-            K = self._P @ H.T @ Sinv
-            dx = K @ nu
-            self._offset = Pose2D(o.x + dx[0], o.y + dx[1], wrap_angle(o.yaw + dx[2]))
-            IKH = np.eye(3) - K @ H
-            self._P = IKH @ self._P @ IKH.T + K @ self._R @ K.T  # Joseph form
-            self._rejects_in_row = 0
-            self.accepted += 1
-            return FixResult("accepted", d2)
+    def add_fix(self, t_ns: int, z: Pose2D, cov: np.ndarray | None = None, *,
+                source: str = "cnn") -> FixResult:
+        """Correct the filter with an absolute pose taken at ``t_ns`` (same clock as odometry).
 
-    def _init_locked(self, z: Pose2D, p: Pose2D) -> None:
+        Args:
+            t_ns: the capture time of the frame the fix is for.
+            z: the absolute (map) pose.
+            cov: its 3x3 covariance (m², rad²); ``None``: the config's CNN covariance.
+            source: the path that produced it (counted by; out-of-order is per source).
+        """
+        with self._lock:
+            res = self._add_fix_locked(t_ns, z, cov, source)
+            if res.reason is not None:
+                self.fix_rejected.setdefault(source, Counter())[res.reason] += 1
+            elif res.outcome in ("init", "accepted"):
+                self.fix_accepted[source] += 1
+                self._newest_fix_t[source] = max(t_ns, self._newest_fix_t.get(source, t_ns))
+                self._last_accepted = (t_ns, source)
+            return res
+
+    def _add_fix_locked(self, t_ns: int, z: Pose2D, cov: np.ndarray | None,
+                        source: str) -> FixResult:
+        bad = pose_problem(z, self.config.max_abs_m)
+        if bad is None and cov is not None:
+            cov = np.asarray(cov, dtype=float)
+            bad = covariance_problem(cov)
+        if bad is not None:
+            return FixResult("invalid", reason=bad)
+        R = self._R if cov is None else cov
+        newest = self._newest_fix_t.get(source)
+        if newest is not None and t_ns < newest:
+            return FixResult("stale", reason="out_of_order")
+        p = self._odom_at(t_ns)
+        if p is None:
+            outcome: FixOutcome = "no_odometry" if not self._hist_t else "too_old"
+            return FixResult(outcome, reason=outcome)
+        if self._offset is None:
+            self._init_locked(z, p, R)
+            return FixResult("init")
+        o = self._offset
+        H = _jacobian_offset(o, p)
+        pred = compose(o, p)
+        nu = np.array([z.x - pred.x, z.y - pred.y, wrap_angle(z.yaw - pred.yaw)])
+        S = H @ self._P @ H.T + R
+        try:
+            Sinv = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            return FixResult("invalid", reason="bad_covariance")
+        d2 = float(nu @ Sinv @ nu)
+        if not math.isfinite(d2) or d2 > self.config.gate_chi2:
+            self.rejected += 1
+            self._rejects_in_row += 1
+            if self._rejects_in_row >= self.config.reinit_after_rejects:
+                log.warning("%d fixes in a row rejected (last from %s): restarting the filter",
+                            self._rejects_in_row, source)
+                self._init_locked(z, p, R)
+                self.reinits += 1
+                return FixResult("init", d2)
+            return FixResult("rejected", d2, "gate")
+        K = self._P @ H.T @ Sinv
+        dx = K @ nu
+        self._offset = Pose2D(o.x + dx[0], o.y + dx[1], wrap_angle(o.yaw + dx[2]))
+        IKH = np.eye(3) - K @ H
+        self._P = IKH @ self._P @ IKH.T + K @ R @ K.T  # Joseph form
+        self._rejects_in_row = 0
+        self.accepted += 1
+        if not self._check_state_locked():
+            return FixResult("invalid", d2, "non_finite")
+        return FixResult("accepted", d2)
+
+    def _init_locked(self, z: Pose2D, p: Pose2D, R: np.ndarray) -> None:
         oth = wrap_angle(z.yaw - p.yaw)
         c, s = math.cos(oth), math.sin(oth)
         self._offset = Pose2D(z.x - (c * p.x - s * p.y), z.y - (s * p.x + c * p.y), oth)
         J = np.array([[1.0, 0.0, s * p.x + c * p.y],
                       [0.0, 1.0, -c * p.x + s * p.y],
                       [0.0, 0.0, 1.0]])
-        self._P = J @ self._R @ J.T
+        self._P = J @ R @ J.T
         self._rejects_in_row = 0
+        self._check_state_locked()
+
+    def _check_state_locked(self) -> bool:
+        """Drop a state that has gone non-finite (the next fix starts the filter again)."""
+        o = self._offset
+        if o is None:
+            return True
+        if (math.isfinite(o.x) and math.isfinite(o.y) and math.isfinite(o.yaw)
+                and bool(np.all(np.isfinite(self._P)))):
+            return True
+        self.resets += 1
+        if self.resets == 1:
+            log.warning("the fusion state went non-finite (offset %r): reset, waiting for the "
+                        "next fix", o)
+        else:
+            log.debug("the fusion state went non-finite again (%d resets)", self.resets)
+        self._offset = None
+        self._P = np.zeros((3, 3))
+        self._rejects_in_row = 0
+        self._newest_fix_t.clear()
+        self._last_accepted = None
+        return False
 
     # -- output --------------------------------------------------------------------------
     @property
@@ -177,16 +305,36 @@ class OdomFusion:
         """The current ``map -> odom`` transform, or ``None`` before the first fix."""
         return self._offset
 
+    @property
+    def last_fix(self) -> tuple[int, str] | None:
+        """(capture time, source) of the newest fix the filter took, or None."""
+        with self._lock:
+            return self._last_accepted
+
     def estimate(self) -> FusedPose | None:
         """The fused pose at the newest odometry sample, or ``None`` before the first fix."""
         with self._lock:
             return self._estimate_locked()
 
+    def estimate_at(self, t_ns: int) -> FusedPose | None:
+        """The fused pose at ``t_ns`` (odometry interpolated there): the prior for a frame
+        captured then. ``None`` before the first fix or outside the odometry history."""
+        with self._lock:
+            if self._offset is None:
+                return None
+            p = self._odom_at(t_ns)
+            if p is None:
+                return None
+            return self._fused_locked(t_ns, p)
+
     def _estimate_locked(self) -> FusedPose | None:
         if self._offset is None or not self._hist_p:
             return None
-        p = self._hist_p[-1]
+        return self._fused_locked(self._hist_t[-1], self._hist_p[-1])
+
+    def _fused_locked(self, t_ns: int, p: Pose2D) -> FusedPose:
+        assert self._offset is not None
         H = _jacobian_offset(self._offset, p)
         cov = H @ self._P @ H.T
-        return FusedPose(self._hist_t[-1], compose(self._offset, p),
+        return FusedPose(t_ns, compose(self._offset, p),
                          tuple(float(v) for v in cov.ravel()), self._offset, p)

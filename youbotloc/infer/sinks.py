@@ -4,9 +4,13 @@ Every sink writes on its own thread behind a one-pose-per-stream slot: :meth:`pu
 blocks, and when the output is slower than the runtime the older pose is replaced by the newer
 one and counted in :attr:`BackgroundSink.dropped` (a slow sink drops, it never queues).
 
-Streams: a pose's ``source`` is ``"cnn"`` (a raw model output) or ``"fused"`` (the odometry
-filter). The runtime sets :attr:`BackgroundSink.primary_source` before ``open()``: ``"fused"``
-when fusion is on, else ``"cnn"``.
+Streams: a pose's ``source`` is ``"cnn"`` (a raw model output), ``"geometric"`` (a map
+localizer fix) or ``"fused"`` (the odometry filter). The runtime sets
+:attr:`BackgroundSink.primary_source` before ``open()``: ``"fused"`` when fusion is on, else
+``"cnn"``.
+
+The JSON outputs (JSON lines, UDP) never carry NaN or infinity, which are not JSON: such a
+pose is refused and counted (:attr:`BackgroundSink.refused`).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from youbotloc.types import Pose2D, PoseEstimate
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("cnn", "fused")
+SOURCES = ("cnn", "geometric", "fused")
 
 
 def pose_record(pose: PoseEstimate) -> dict[str, Any]:
@@ -38,6 +42,15 @@ def pose_record(pose: PoseEstimate) -> dict[str, Any]:
     d = pose.to_dict()
     d["covariance"] = list(d["covariance"])
     return d
+
+
+def pose_json(pose: PoseEstimate) -> str | None:
+    """:func:`pose_record` as compact JSON, or ``None`` when a number in it is not finite
+    (NaN and infinity are not JSON)."""
+    try:
+        return json.dumps(pose_record(pose), separators=(",", ":"), allow_nan=False)
+    except ValueError:
+        return None
 
 
 class BackgroundSink(PoseSink):
@@ -63,6 +76,8 @@ class BackgroundSink(PoseSink):
         self.published = 0
         self.dropped = 0
         self.errors = 0
+        #: poses refused because a number in them is not finite
+        self.refused = 0
 
     def open(self) -> None:
         if self._thread is not None:
@@ -111,8 +126,10 @@ class BackgroundSink(PoseSink):
             if key == "map_odom":
                 self._write_map_odom(*item)
             else:
+                refused = self.refused
                 self._write(item)
-                self.published += 1
+                if self.refused == refused:
+                    self.published += 1
         except Exception as err:  # a failing output must not stop the runtime
             self.errors += 1
             if self.errors in (1, 10, 100) or self.errors % 1000 == 0:
@@ -136,6 +153,16 @@ class BackgroundSink(PoseSink):
     def _write(self, pose: PoseEstimate) -> None:
         raise NotImplementedError
 
+    def _encode(self, pose: PoseEstimate) -> str | None:
+        """The pose's JSON text, or ``None`` (refused, counted, logged) if not finite."""
+        text = pose_json(pose)
+        if text is None:
+            self.refused += 1
+            if self.refused in (1, 10, 100) or self.refused % 1000 == 0:
+                log.warning("%s: refused a pose with a non-finite number (%d so far): %s",
+                            type(self).__name__, self.refused, pose)
+        return text
+
     def _write_map_odom(self, t_ns: int, map_odom: Pose2D) -> None:
         """Default: the transform is not part of this output."""
 
@@ -144,13 +171,14 @@ class BackgroundSink(PoseSink):
 
     def describe(self) -> dict[str, Any]:
         return {"plugin": type(self).__name__, "published": self.published,
-                "dropped": self.dropped, "errors": self.errors}
+                "dropped": self.dropped, "errors": self.errors, "refused": self.refused}
 
 
 def _check_sources(sources: tuple[str, ...]) -> None:
     bad = [s for s in sources if s not in SOURCES]
     if bad:
-        raise ConfigError(f"sink sources: unknown stream {bad[0]!r} (streams: cnn, fused)")
+        raise ConfigError(f"sink sources: unknown stream {bad[0]!r} (streams: "
+                          f"{', '.join(SOURCES)})")
 
 
 class JsonLinesSink(BackgroundSink):
@@ -190,7 +218,10 @@ class JsonLinesSink(BackgroundSink):
 
     def _write(self, pose: PoseEstimate) -> None:
         assert self._fh is not None
-        self._fh.write(json.dumps(pose_record(pose), separators=(",", ":")) + "\n")
+        text = self._encode(pose)
+        if text is None:
+            return
+        self._fh.write(text + "\n")
         self._fh.flush()
 
     def _close(self) -> None:
@@ -227,7 +258,10 @@ class UdpSink(BackgroundSink):
 
     def _write(self, pose: PoseEstimate) -> None:
         assert self._sock is not None and self._addr is not None
-        data = json.dumps(pose_record(pose), separators=(",", ":")).encode()
+        text = self._encode(pose)
+        if text is None:
+            return
+        data = text.encode()
         try:
             self._sock.sendto(data, self._addr)
         except BlockingIOError:
