@@ -169,3 +169,51 @@ def make_model_file(path: Any, *, width: int = W, height: int = H, input_size: t
                      {"mode": "sim", "eye": "left", "width": width, "height": height},
                      arm_viewing_pose=arm_pose)
     return save_model(path, module, meta)
+
+
+class ClockCamera(Camera):
+    """Frames at ``fps`` on the injected clock, made when asked (no thread, no real sleep).
+
+    Frame ``seq`` is captured at ``t0 + seq / fps`` (``t0``: the clock at ``open()``); every
+    pixel is :func:`frame_value` (seq), so a pose can be traced back to its frame. Waiting for
+    a frame sleeps on the clock: under a :class:`~youbotloc.clock.VirtualClock` with the
+    runtime as a participant, virtual time moves to the next frame.
+    """
+
+    def __init__(self, clock: Clock, fps: float = 30.0, size: tuple[int, int] = (W, H),
+                 stamp_source: str = "sim") -> None:
+        self.clock, self.fps, self.size, self.stamp_source = clock, fps, size, stamp_source
+        self.t0 = 0
+        self._stats = CameraStats()
+
+    def open(self) -> None:
+        self.t0 = self.clock.now_ns()
+
+    def close(self) -> None:
+        pass
+
+    def t_of(self, seq: int) -> int:
+        return self.t0 + round(seq * 1e9 / self.fps)
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        end = self.clock.now_ns() + round(timeout_s * 1e9)
+        seq = int((self.clock.now_ns() - self.t0) * self.fps // 1e9)
+        if seq <= newer_than:
+            if self.t_of(newer_than + 1) > end:
+                self.clock.sleep_until_ns(end)
+                return None
+            seq = newer_than + 1
+            self.clock.sleep_until_ns(self.t_of(seq))
+        self._stats.new += 1
+        img = np.full((self.size[1], self.size[0], 3), frame_value(seq), np.uint8)
+        return Frame(self.t_of(seq), self.clock.name, seq, img, self.stamp_source,
+                     meta={"eye": "left"})
+
+    @property
+    def stats(self) -> CameraStats:
+        return self._stats
+
+
+def seq_of(image: np.ndarray) -> int:
+    """The frame number a :class:`ClockCamera` image carries (seq < 200)."""
+    return int(round(float(image.mean()))) - 20

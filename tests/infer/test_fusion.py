@@ -299,7 +299,7 @@ def test_cnn_rejections_between_accepted_geometric_fixes_never_restart_the_filte
     f.add_odometry(0, Pose2D(0, 0, 0))
     g = np.diag([1e-4, 1e-4, 1e-5])
     f.add_fix(0, Pose2D(1, 1, 0), g, source="geometric")
-    for k in range(10):
+    for _ in range(10):
         f.add_fix(0, Pose2D(4, 4, 0))  # a CNN far off: rejected
         f.add_fix(0, Pose2D(4, 4, 0))
         assert f.add_fix(0, Pose2D(1, 1, 0), g, source="geometric").outcome == "accepted"
