@@ -2,12 +2,18 @@
 
 1. bring the simulated arm from ``rest`` to the ``viewing`` pose with the ``arm-pose`` logic,
 2. record a session in virtual time (the simulated youBot PC's clock offset and drift corrected
-   by timesync),
-3. build a dataset labelled from the simulator's ground truth, moved to the camera pose,
+   by timesync), both eyes of the simulated ZED,
+3. build a dataset labelled from the simulator's ground truth, moved to the camera pose, with
+   the right eye, the intrinsics and each frame's 6-DoF camera pose,
 4. train the pose CNN,
-5. evaluate it on a time-block split (report and plots), beside the lookup baseline,
-6. run the live runtime on a freshly driven stretch of the route, with fusion on and off,
-   printing poses and their error against ground truth.
+5. build the stereo map from the split's fit rows (train + select, never test),
+6. evaluate on the time-block split's test rows: the CNN, the geometric localizer (single
+   frames, no prior) and the lookup baseline,
+7. run the live runtime on a freshly driven stretch of the route with the full localizer (CNN +
+   map + fusion with odometry), scoring every path against the simulator's truth.
+
+``--no-map`` (``DemoSettings.localizer = False``) runs the CNN-only pipeline of before: mono
+recording, no map, live runs with fusion off and on.
 
 This module sits at the CLI level of the import order: it uses every part of the package and
 nothing imports it except the CLI and the benchmarks.
@@ -59,11 +65,17 @@ class DemoSettings:
     base_rate_hz: float = 100.0
     #: camera rate for the live stage (the ZED's VGA runs at up to 100 fps)
     live_fps: float = 15.0
+    #: the full localizer: stereo recording, a map, and CNN + map + fusion live
+    localizer: bool = True
+    #: the simulated ZED renders this much smaller (1.0: 672 x 376 per eye)
+    camera_scale: float = 1.0
+    #: the map's keyframe bound (``MapConfig.max_keyframes``): bounds map build time
+    map_max_keyframes: int = 400
 
     @classmethod
     def quick(cls) -> DemoSettings:
         return cls(record_s=600.0, fps=0.5, input_width=80, input_height=45, epochs=4,
-                   live_s=4.0, base_rate_hz=20.0)
+                   live_s=4.0, base_rate_hz=20.0, camera_scale=0.5, map_max_keyframes=60)
 
     @classmethod
     def full(cls) -> DemoSettings:
@@ -84,8 +96,41 @@ class StageTime:
 
 
 @dataclass
+class PathErrors:
+    """One path's errors against the truth: mean / median / p95 and the share of frames
+    within 5 cm and 5 deg (of the frames the path gave a pose for; ``coverage`` is that
+    share of the frames it was asked about)."""
+
+    count: int
+    pos_mean_m: float
+    pos_median_m: float
+    pos_p95_m: float
+    yaw_mean_deg: float
+    yaw_median_deg: float
+    yaw_p95_deg: float
+    within_5cm_5deg: float
+    coverage: float = 1.0
+
+    @classmethod
+    def of(cls, pos_m: np.ndarray, yaw_deg: np.ndarray, asked: int | None = None
+           ) -> PathErrors:
+        p, y = np.asarray(pos_m, np.float64), np.asarray(yaw_deg, np.float64)
+        n = int(p.size)
+        if n == 0:
+            nan = float("nan")
+            return cls(0, nan, nan, nan, nan, nan, nan, 0.0, 0.0)
+        return cls(n, float(p.mean()), float(np.median(p)), float(np.percentile(p, 95)),
+                   float(y.mean()), float(np.median(y)), float(np.percentile(y, 95)),
+                   float(np.mean((p <= 0.05) & (y <= 5.0))),
+                   n / asked if asked else 1.0)
+
+
+@dataclass
 class LiveErrors:
-    """Errors of the live poses against the simulator's truth (``base_link``'s planar pose)."""
+    """Errors of the live poses of one path against the simulator's truth (``base_link``'s
+    planar pose). ``compute_ms_mean`` is wall-clock compute per model/localizer call
+    (``time.perf_counter``), ``latency_mean_ms`` capture-to-publication on the world's clock
+    (virtual time in the demo)."""
 
     fusion: bool
     source: str
@@ -96,6 +141,9 @@ class LiveErrors:
     fps: float
     latency_mean_ms: float
     dropped_stale: int
+    errors: PathErrors | None = None
+    compute_ms_mean: float = float("nan")
+    localizer: bool = False
 
 
 @dataclass
@@ -107,6 +155,11 @@ class DemoReport:
     evaluation: dict[str, Any] = field(default_factory=dict)
     live: list[LiveErrors] = field(default_factory=list)
     timesync: dict[str, Any] = field(default_factory=dict)
+    #: the test-split rows of the table: CNN, geometric (no prior), lookup baseline
+    offline: dict[str, PathErrors] = field(default_factory=dict)
+    #: map facts (path, sha256, keyframes, size) and the geometric rejections offline / live
+    map: dict[str, Any] = field(default_factory=dict)
+    live_summary: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -123,6 +176,9 @@ def demo_config(base: Config | None, settings: DemoSettings) -> Config:
                              f"{spec.plugin!r} in {cfg.source.name}")
     cam_params = dict(cfg.camera.params)
     cam_params.setdefault("fps", settings.fps)
+    if settings.localizer:
+        cam_params.setdefault("stereo", True)  # the map is built on the right eye too
+        cam_params.setdefault("scale", settings.camera_scale)
     train = dataclasses.replace(
         cfg.train, architecture=settings.architecture, arch_params=dict(settings.arch_params),
         input_width=settings.input_width, input_height=settings.input_height,
@@ -192,6 +248,7 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     dataset = out / "dataset"
     model = out / "model.pt"
     evaldir = out / "evaluation"
+    mapfile = out / "map.npz"
 
     def record_stage() -> str:
         record_session(cfg, ctx, session, settings.record_s, drive="route")
@@ -208,9 +265,11 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     stage("record", record_stage)
 
     def dataset_stage() -> str:
+        # with the map, frames are stored at the camera's size (the map needs the detail;
+        # training resizes to the network input itself)
+        size = None if settings.localizer else (settings.input_width, settings.input_height)
         summary = build_dataset([session], dataset, label_source="ground_truth", to_camera=True,
-                                image_size=(settings.input_width, settings.input_height),
-                                split_pattern=settings.split_pattern)
+                                image_size=size, split_pattern=settings.split_pattern)
         return summary.line()
 
     stage("dataset build", dataset_stage)
@@ -222,13 +281,39 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
 
     stage("train", train_stage)
 
+    def map_stage() -> str:
+        from youbotloc.dataset.format import Dataset
+        from youbotloc.localize.config import MapConfig
+        from youbotloc.localize.map import build_map
+        ds = Dataset.open(dataset)
+        rows = ds.split("time_block").fit_rows  # train + select: never a test row
+        info = build_map(ds, rows, mapfile, config=MapConfig(
+            max_keyframes=settings.map_max_keyframes), split_kind="time_block")
+        report.map = {"path": str(info.path), "sha256": info.sha256, "frames": info.frames,
+                      "keyframes": info.keyframes, "points": info.points, "bytes": info.bytes,
+                      "depth_source": info.depth_source,
+                      "mb_per_1000_frames": info.mb_per_1000_frames}
+        return (f"{info.keyframes} keyframes, {info.points} points ({info.depth_source} depth) "
+                f"from {info.frames} fit frames, {info.bytes / 1e6:.1f} MB -> {mapfile}")
+
+    if settings.localizer:
+        stage("map build", map_stage)
+
     def eval_stage() -> str:
         ev = evaluate(model, dataset, split="time_block", out_dir=evaldir)
         report.evaluation = ev.report
+        report.offline["CNN"] = PathErrors.of(ev.pos_err, ev.yaw_err)
         m = ev.report["model"]
         lk = ev.report.get("baselines", {}).get("lookup_thumbnails_32x24")
-        text = (f"time-block split: {m['position_m']['mean']:.3f} m / "
+        text = (f"time-block test rows: CNN {m['position_m']['mean']:.3f} m / "
                 f"{m['yaw_deg']['mean']:.1f} deg")
+        if settings.localizer:
+            geo = _evaluate_geometric(mapfile, dataset, ev.rows)
+            report.offline["geometric (no prior)"] = geo.errors
+            report.map["offline"] = geo.stats
+            text += (f", geometric {geo.errors.pos_mean_m:.3f} m / "
+                     f"{geo.errors.yaw_mean_deg:.2f} deg on {geo.errors.coverage:.0%} of "
+                     f"frames")
         if lk:
             text += (f" (lookup baseline {lk['position_m']['mean']:.3f} m / "
                      f"{lk['yaw_deg']['mean']:.1f} deg)")
@@ -236,25 +321,40 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
 
     stage("evaluate", eval_stage)
 
-    # 6. the live runtime on a fresh stretch of the route, with fusion on and off.
-    def live_stage(fusion: bool) -> Callable[[], str]:
+    # 7. the live runtime on a fresh stretch of the route
+    def live_stage(fusion: bool, localizer: bool) -> Callable[[], str]:
         def run() -> str:
             poses: list[PoseEstimate] = []
-            live_cfg = dataclasses.replace(cfg, camera=PluginSpec(
+            rc = cfg.runtime
+            if localizer:
+                rc = dataclasses.replace(rc, localizer=dataclasses.replace(
+                    rc.localizer, enabled=True, map=mapfile,
+                    map_sha256=report.map.get("sha256")))
+            live_cfg = dataclasses.replace(cfg, runtime=rc, camera=PluginSpec(
                 "sim", {**cfg.camera.params, "fps": settings.live_fps}))
             summary = run_live(live_cfg, ctx, model, seconds=settings.live_s, fusion=fusion,
-                               on_pose=poses.append)
-            for source in sorted({p.source for p in poses}):
-                sel = [p for p in poses if p.source == source]
+                               localizer=localizer, on_pose=poses.append)
+            if localizer:
+                report.live_summary = summary.to_dict()
+            groups: dict[str, list[PoseEstimate]] = {}
+            for p in poses:
+                groups.setdefault(p.source, []).append(p)
+                if p.source == "fused" and p.fix_source == "odometry":
+                    groups.setdefault("odometry only", []).append(p)
+            for source in sorted(groups):
+                sel = groups[source]
                 truth = [world.base_pose(p.t_ns) for p in sel]
                 pos = position_error_m(np.array([(p.x, p.y) for p in sel]),
                                        np.array([(t.x, t.y) for t in truth]))
                 yaw = yaw_error_deg(np.degrees([p.yaw for p in sel]),
                                     np.degrees([t.yaw for t in truth]))
+                comp = [p.compute_ns / 1e6 for p in sel if p.compute_ns > 0]
                 report.live.append(LiveErrors(
                     fusion, source, len(sel), float(pos.mean()), float(np.median(pos)),
-                    float(yaw.mean()), summary.fps, summary.latency_mean_ms,
-                    summary.dropped_stale))
+                    float(yaw.mean()), summary.fps,
+                    float(np.mean([p.latency_ns for p in sel])) / 1e6, summary.dropped_stale,
+                    PathErrors.of(pos, yaw), float(np.mean(comp)) if comp else float("nan"),
+                    localizer))
                 if source == "cnn":
                     for p, t in list(zip(sel, truth))[:: max(1, len(sel) // 5)]:
                         say(f"   pose x={p.x:6.2f} y={p.y:5.2f} yaw={math.degrees(p.yaw):7.1f}"
@@ -263,45 +363,121 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
             return summary.line()
         return run
 
-    stage("run (fusion off)", live_stage(False))
-    stage("run (fusion on)", live_stage(True))
+    if settings.localizer:
+        stage("run (CNN + map + fusion)", live_stage(True, True))
+    else:
+        stage("run (fusion off)", live_stage(False, False))
+        stage("run (fusion on)", live_stage(True, False))
 
     report.artefacts = {"session": str(session), "dataset": str(dataset), "model": str(model),
                         "evaluation": str(evaldir),
                         "trajectory plot": str(dataset / "trajectory.png")}
+    if settings.localizer:
+        report.artefacts["map"] = str(mapfile)
     (out / "demo.json").write_text(json.dumps(report.to_dict(), indent=1, default=str) + "\n")
     report.artefacts["report"] = str(out / "demo.json")
     return report
 
 
+@dataclass
+class _Geometric:
+    errors: PathErrors
+    stats: dict[str, Any]
+
+
+def _evaluate_geometric(mapfile: Path, dataset: Path, rows: np.ndarray) -> _Geometric:
+    """The map localizer on the evaluation rows, single frames with no prior (mapcore's
+    ``localize_rows`` / ``fix_stats``); errors of the accepted fixes, coverage = accepted
+    share."""
+    from youbotloc.dataset.format import Dataset
+    from youbotloc.localize.evaluate import fix_stats, localize_rows
+    from youbotloc.localize.localizer import MapLocalizer
+    from youbotloc.model.metrics import position_error_m, yaw_error_deg
+
+    ds = Dataset.open(dataset)
+    loc = MapLocalizer.open(mapfile)
+    try:
+        fixes = localize_rows(loc, ds, rows)
+    finally:
+        loc.close()
+    lab = ds.labels
+    truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
+    stats = fix_stats(fixes, truth)
+    ok = [(i, f.pose) for i, f in enumerate(fixes) if f.accepted and f.pose is not None]
+    idx = [i for i, _ in ok]
+    pred = np.array([(q.x, q.y, math.degrees(q.yaw)) for _, q in ok]).reshape(-1, 3)
+    pos = position_error_m(pred[:, :2], truth[idx, :2])
+    yaw = yaw_error_deg(pred[:, 2], truth[idx, 2])
+    return _Geometric(PathErrors.of(pos, yaw, asked=len(rows)), stats)
+
+
+def _lookup_row(ev: dict[str, Any]) -> PathErrors | None:
+    """The lookup baseline from evaluate's report (p95 and 5 cm / 5 deg where it has them)."""
+    m = ev.get("baselines", {}).get("lookup_thumbnails_32x24")
+    if not isinstance(m, dict) or "position_m" not in m:
+        return None
+    p, y = m["position_m"], m["yaw_deg"]
+    nan = float("nan")
+    return PathErrors(int(m.get("frames", 0)), p["mean"], p["median"], p.get("p95", nan),
+                      y["mean"], y["median"], y.get("p95", nan),
+                      float(m.get("within_5cm_5deg", nan)))
+
+
+def _fmt(v: float, spec: str, unit: str = "") -> str:
+    return "n/a" if not math.isfinite(v) else f"{v:{spec}}{unit}"
+
+
 def format_report(r: DemoReport) -> str:
-    """The final table: artefacts, errors and timings."""
+    """The final table: artefacts, every path's errors against the lookup, and timings."""
     st = r.settings
     lines = ["", f"settings: {st.record_s / 60:.0f} min recorded at {st.fps:g} fps, "
                  f"{st.architecture} network ({st.yaw_encoding} yaw) at "
-                 f"{st.input_width}x{st.input_height}, {st.epochs} epochs at most",
+                 f"{st.input_width}x{st.input_height}, {st.epochs} epochs at most"
+                 + (f", stereo map of at most {st.map_max_keyframes} keyframes"
+                    if st.localizer else ""),
              "", "artefacts:"]
     lines += [f"  {k:<16} {v}" for k, v in r.artefacts.items()]
-    lines += ["", "errors (simulated lab; evaluation: camera pose, live: base pose):",
-              f"  {'what':<34} {'mean pos':>9} {'median':>8} {'mean yaw':>9}"]
-    ev = r.evaluation
-    rows = [("model, time-block validation", ev.get("model")),
-            ("lookup baseline, same split",
-             ev.get("baselines", {}).get("lookup_thumbnails_32x24"))]
-    for label, m in rows:
-        if isinstance(m, dict) and "position_m" in m:
-            lines.append(f"  {label:<34} {m['position_m']['mean']:>8.3f}m "
-                         f"{m['position_m']['median']:>7.3f}m "
-                         f"{m['yaw_deg']['mean']:>8.1f}°")
+    head = (f"  {'path':<34} {'n':>5} {'mean pos':>9} {'median':>8} {'p95':>8} "
+            f"{'mean yaw':>9} {'p95 yaw':>8} {'5cm/5°':>7} {'compute':>9} {'latency':>9}")
+    lines += ["", "errors (simulated lab; offline: test rows of the time-block split, camera "
+                  "pose; live: base pose against the simulator's truth):", head]
+
+    def row(label: str, e: PathErrors | None, compute: str = "", latency: str = "") -> None:
+        if e is None:
+            return
+        cov = f" ({e.coverage:.0%} of frames)" if e.coverage < 1.0 else ""
+        lines.append(f"  {label:<34} {e.count:>5} {_fmt(e.pos_mean_m, '8.3f', 'm'):>9} "
+                     f"{_fmt(e.pos_median_m, '7.3f', 'm'):>8} {_fmt(e.pos_p95_m, '7.3f', 'm'):>8} "
+                     f"{_fmt(e.yaw_mean_deg, '8.2f', '°'):>9} "
+                     f"{_fmt(e.yaw_p95_deg, '7.2f', '°'):>8} "
+                     f"{_fmt(100 * e.within_5cm_5deg, '6.0f', '%'):>7} {compute:>9} "
+                     f"{latency:>9}{cov}")
+
+    for label, e in r.offline.items():
+        row(f"offline {label}", e)
+    row("offline lookup baseline (32x24)", _lookup_row(r.evaluation))
     for le in r.live:
-        label = f"live {le.source} (fusion {'on' if le.fusion else 'off'})"
-        lines.append(f"  {label:<34} {le.pos_mean_m:>8.3f}m {le.pos_median_m:>7.3f}m "
-                     f"{le.yaw_mean_deg:>8.1f}°   n={le.count}, {le.fps:.0f} fps, "
-                     f"{le.latency_mean_ms:.1f} ms")
+        mode = ("CNN + map + fusion" if le.localizer else
+                f"fusion {'on' if le.fusion else 'off'}")
+        comp = "" if not math.isfinite(le.compute_ms_mean) else f"{le.compute_ms_mean:.1f} ms"
+        row(f"live {le.source} ({mode})", le.errors, comp, f"{le.latency_mean_ms:.1f} ms")
+    lines.append("  (compute: wall-clock time of each model / localizer call; latency: capture "
+                 "to publication on the world's clock, virtual time here)")
+    ls = r.live_summary
+    if ls.get("geometric_attempts"):
+        rej = ", ".join(f"{k} {v}" for k, v in sorted(ls.get("geometric_rejected", {}).items()))
+        lines.append(f"  live geometric: {ls['geometric_attempts']} frames localized "
+                     f"({ls['geometric_rate_hz']:.1f}/s), {ls['geometric_fused']} fused"
+                     + (f", rejected: {rej}" if rej else ""))
+    off = r.map.get("offline")
+    if isinstance(off, dict) and off.get("rejected"):
+        rej = ", ".join(f"{k} {v}" for k, v in sorted(off["rejected"].items()))
+        lines.append(f"  offline geometric rejections: {rej}; wrong fixes (> 0.3 m) "
+                     f"accepted: {off.get('wrong_fixes', 0)}")
     if r.settings.record_s < 900:
         lines += ["  (a short recording: too little data to localize well; this run only shows "
                   "that every stage works.", "   Run without --quick for meaningful errors.)"]
     lines += ["", "timings (wall clock):"]
-    lines += [f"  {s.name:<22} {s.seconds:7.1f} s" for s in r.stages]
-    lines.append(f"  {'total':<22} {sum(s.seconds for s in r.stages):7.1f} s")
+    lines += [f"  {s.name:<26} {s.seconds:7.1f} s" for s in r.stages]
+    lines.append(f"  {'total':<26} {sum(s.seconds for s in r.stages):7.1f} s")
     return "\n".join(lines)

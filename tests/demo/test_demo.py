@@ -15,33 +15,73 @@ from youbotloc.errors import UsageError
 
 @pytest.mark.slow
 def test_quick_demo_runs_every_stage(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The default: stereo recording, a map from the fit rows, and the live stage with CNN +
+    map + fusion; the table shows every path and wall-clock compute times."""
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    for stage in ("arm-pose go viewing", "record", "dataset build", "train", "evaluate",
-                  "run (fusion off)", "run (fusion on)"):
+    for stage in ("arm-pose go viewing", "record", "dataset build", "train", "map build",
+                  "evaluate", "run (CNN + map + fusion)"):
         assert f"== {stage}" in text
     report = json.loads((out / "demo.json").read_text())
     assert [s["name"] for s in report["stages"]][0] == "arm-pose go viewing"
-    for key in ("session", "dataset", "model", "evaluation"):
+    for key in ("session", "dataset", "model", "evaluation", "map"):
         assert Path(report["artefacts"][key]).exists(), key
     assert (out / "dataset" / "trajectory.png").is_file()
     assert (out / "evaluation" / "report.json").is_file()
+    # both eyes were recorded and the dataset carries them with the intrinsics
+    assert any((out / "session" / "right").iterdir())
+    manifest = json.loads((out / "dataset" / "manifest.json").read_text())
+    assert manifest["stereo"]["baseline_m"] > 0 and manifest["intrinsics"]["fx"] > 0
+    assert report["map"]["keyframes"] > 0 and len(report["map"]["sha256"]) == 64
     # the youBot PC's clock was measured and the fit found the simulated offset and drift
     ts = report["timesync"]
     assert ts["measurements"] > 10
     assert abs(ts["fitted_offset_ms"] - 350.0) < 50.0  # the offset drifts by 20 ppm
     assert abs(ts["fitted_drift_ppm"] - 20.0) < 2.0
-    # live poses with fusion off are raw CNN poses only; with fusion on there are fused ones
-    live = {(le["fusion"], le["source"]): le for le in report["live"]}
-    assert live[(False, "cnn")]["count"] > 10
-    assert live[(True, "fused")]["count"] > live[(True, "cnn")]["count"]
+    live = {le["source"]: le for le in report["live"]}
+    assert live["cnn"]["count"] > 10 and live["fused"]["count"] > live["cnn"]["count"]
+    # compute time is wall clock even though the world runs in virtual time
+    assert live["cnn"]["compute_ms_mean"] > 0.0
+    assert report["live_summary"]["geometric_attempts"] > 0
+    geo_counts = report["live_summary"]["geometric_rejected"]
+    accepted = report["live_summary"]["geometric"]
+    assert accepted + sum(geo_counts.values()) >= report["live_summary"]["geometric_attempts"]
     for le in report["live"]:
         assert math.isfinite(le["pos_mean_m"]) and le["pos_mean_m"] < 15.0
     ev = report["evaluation"]
     assert ev["split"] == "time_block" and ev["model"]["frames"] > 20
     assert "lookup_thumbnails_32x24" in ev["baselines"]
+    assert set(report["offline"]) == {"CNN", "geometric (no prior)"}
+    for row in ("offline CNN", "offline geometric (no prior)", "offline lookup baseline",
+                "live cnn (CNN + map + fusion)", "live fused (CNN + map + fusion)"):
+        assert row in text
+    assert "0.0 ms" not in text.split("live cnn (CNN + map + fusion)")[1].split("\n")[0][:-10]
     assert "too little data" in text  # the quick run says its errors mean nothing
+
+
+def test_format_report_shows_every_path_with_p95_and_share(tmp_path: Path) -> None:
+    """The table from a hand-made report: values placed in the right columns."""
+    import numpy as np
+
+    from youbotloc.demo import DemoReport, DemoSettings, LiveErrors, PathErrors, format_report
+
+    # positions 0.01..0.10 m: mean 0.055, median 0.055, p95 (linear) 0.09 + 0.55 * 0.01 =
+    # 0.0955; yaw all 1 deg; within 5 cm and 5 deg: 0.01..0.05, 5 of 10
+    pos = np.arange(1, 11) / 100.0
+    e = PathErrors.of(pos, np.ones(10))
+    assert (e.pos_mean_m, e.pos_median_m) == (pytest.approx(0.055), pytest.approx(0.055))
+    assert e.pos_p95_m == pytest.approx(0.0955) and e.within_5cm_5deg == pytest.approx(0.5)
+    r = DemoReport(out=tmp_path, settings=DemoSettings.full())
+    r.offline["CNN"] = e
+    r.offline["geometric (no prior)"] = PathErrors.of(pos[:4], np.ones(4), asked=10)
+    r.live.append(LiveErrors(True, "geometric", 10, 0.055, 0.055, 1.0, 15.0, 80.0, 0, e, 41.5,
+                             True))
+    text = format_report(r)
+    line = next(ln for ln in text.splitlines() if "live geometric (CNN + map + fusion)" in ln)
+    assert "0.055m" in line and "0.095m" in line and "50%" in line and "41.5 ms" in line
+    geo = next(ln for ln in text.splitlines() if "offline geometric" in ln)
+    assert "(40% of frames)" in geo
 
 
 def test_demo_refuses_real_hardware_and_existing_output(tmp_path: Path) -> None:

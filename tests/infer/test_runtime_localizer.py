@@ -399,3 +399,31 @@ def test_simulated_frames_do_not_warn(caplog: pytest.LogCaptureFixture) -> None:
     with caplog.at_level(logging.WARNING):
         rig.run(0.3)
     assert not [r for r in caplog.records if "not the simulator's" in r.message]
+
+
+@pytest.mark.parametrize("policy", ["geometric", "fused", "none"])
+def test_the_prior_policy(policy: str) -> None:
+    """``geometric`` (default): a prior only while the filter rests on a geometric fix at
+    most prior_max_age_s (0.5 s) old; ``fused``: whenever the filter runs (CNN-only too);
+    ``none``: never. The script accepts calls 0-2 and rejects the rest."""
+    holder: dict[str, Any] = {}
+
+    def script(i: int, seq: int, prior: Pose2D | None) -> GeometricFix:
+        if i < 3:
+            return exact(holder["cam"], holder["base"])(i, seq, prior)
+        return reject("too_few_inliers")
+    rig = Rig(f"  localizer: {{prior: {policy}, prior_max_age_s: 0.5}}\n", script=script)
+    holder.update(cam=rig.cam, base=rig.base)
+    rig.run(2.0)
+    calls = rig.loc.calls
+    t_last_ok = rig.cam.t_of(calls[2][0])
+    has = [pr is not None for _, pr, _ in calls]
+    if policy == "none":
+        assert not any(has)
+    elif policy == "fused":
+        assert all(has[1:])  # the CNN started the filter before the second call
+    else:
+        assert not has[0] and all(has[1:3])
+        for (seq, pr, _), h in zip(calls[3:], has[3:]):
+            assert h == (rig.cam.t_of(seq) - t_last_ok <= 500_000_000)
+        assert not has[-1]

@@ -10,10 +10,12 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo", help="run the whole pipeline on the simulated youBot",
-        description="Bring the simulated arm to its viewing pose, record a session in virtual "
-                    "time, build a labelled dataset, train the pose CNN, evaluate it on a "
-                    "time-block split and run the live runtime with fusion on and off. "
-                    "A few minutes on a 2-core CPU; --quick takes under one.")
+        description="Bring the simulated arm to its viewing pose, record a stereo session in "
+                    "virtual time, build a labelled dataset, train the pose CNN, build a stereo "
+                    "map from the split's fit rows, evaluate the CNN, the map localizer and the "
+                    "lookup baseline on the test rows, and run the live runtime with the full "
+                    "localizer (CNN + map + fusion with odometry). Under 10 minutes on a 2-core "
+                    "CPU; --quick takes about one.")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for every artefact, refused if not empty (default: "
                         "./demo-output, or demo-output-2, -3... when that exists)")
@@ -23,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", default="thesis",
                    help="network to train: thesis (the thesis's CNN, default), cnn_bn, hybrid "
                         "(the best on the time-block split; about 2 minutes longer)")
+    p.add_argument("--no-map", action="store_true",
+                   help="the CNN-only pipeline: no right eye, no map, live runs with fusion "
+                        "off and on")
     p.set_defaults(func=run)
 
 
@@ -39,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
                          f"{', '.join(sorted(ARCHITECTURES))})")
     settings = DemoSettings.quick() if args.quick else DemoSettings.full()
     settings = dataclasses.replace(settings, seed=args.seed, architecture=args.arch,
-                                   augment=args.arch != "thesis")
+                                   augment=args.arch != "thesis", localizer=not args.no_map)
     cfg = config_from_args(args) if args.config else None
     out = args.out
     if out is None:

@@ -61,6 +61,13 @@ class LocalizerRuntimeConfig:
     min_sigma_yaw_rad: float = field(default=0.002, metadata={"gt": 0.0, "max": 3.2})
     #: a fix for a frame captured longer ago than this is stale: counted, not fused.
     max_fix_age_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 60.0})
+    #: the prior handed to the localizer: ``geometric``: the fused estimate at the frame's
+    #: capture time while the filter rests on a geometric fix at most ``prior_max_age_s`` old
+    #: (odometry since the last fix), else none (global retrieval: the CNN's covariance is a
+    #: configured guess, and a wrong CNN prior would gate the right place out); ``fused``:
+    #: always the fused estimate; ``none``: never a prior.
+    prior: Literal["geometric", "fused", "none"] = "geometric"
+    prior_max_age_s: float = field(default=5.0, metadata={"gt": 0.0, "max": 3600.0})
 
     def validate(self) -> None:
         if self.enabled and self.map is None:

@@ -311,6 +311,12 @@ class OdomFusion:
         with self._lock:
             return self._last_accepted
 
+    def newest_fix_ns(self, source: str) -> int | None:
+        """Capture time of the newest fix from ``source`` the filter took (since its last
+        start), or None."""
+        with self._lock:
+            return self._newest_fix_t.get(source)
+
     def estimate(self) -> FusedPose | None:
         """The fused pose at the newest odometry sample, or ``None`` before the first fix."""
         with self._lock:

@@ -470,9 +470,15 @@ class Runtime:
             self.stop_event.set()
 
     def _geo_prior(self, t_cap: int) -> tuple[Pose2D | None, np.ndarray | None]:
-        """The fused estimate at the frame's capture time, in the map's label frame."""
-        if self.fusion is None:
+        """The fused estimate at the frame's capture time, in the map's label frame (see
+        ``runtime.localizer.prior`` for when there is none)."""
+        lc = self.rc.localizer
+        if self.fusion is None or lc.prior == "none":
             return None, None
+        if lc.prior == "geometric":
+            t_geo = self.fusion.newest_fix_ns("geometric")
+            if t_geo is None or t_cap - t_geo > s_to_ns(lc.prior_max_age_s):
+                return None, None
         est = self.fusion.estimate_at(t_cap)
         if est is None:
             return None, None
