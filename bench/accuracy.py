@@ -1,10 +1,11 @@
 """Accuracy benchmark: the demo pipeline with larger settings, on the simulated lab.
 
-Records a long session on the simulated youBot (virtual time, the youBot PC's clock corrected
-by timesync), builds a ground-truth dataset moved to the camera, and for each architecture
-trains, evaluates on the time-block split (beside the 32x24 thumbnail lookup) and runs the
-live runtime with fusion on and off. Prints mean and median position and yaw errors next to
-the thesis's published results.
+Records a long stereo session on the simulated youBot (virtual time, the youBot PC's clock
+corrected by timesync), builds a ground-truth dataset moved to the camera and a stereo map from
+the split's fit rows, and for each architecture trains, evaluates the CNN and the map localizer
+on the time-block split's test rows (beside the 32x24 thumbnail lookup) and runs the live
+runtime with CNN + map + fusion (``--no-map``: the CNN alone, fusion on and off). Prints mean
+and median position and yaw errors of every path next to the thesis's published results.
 
     python bench/accuracy.py                       # about 35 min on a 2-core CPU
     python bench/accuracy.py --minutes 20 --size 160x90 --epochs 10 --arch thesis
@@ -44,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated architectures (thesis, cnn_bn, hybrid, ...)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/youbotloc-accuracy"))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-map", action="store_true", help="the CNN-only pipeline")
+    ap.add_argument("--scale", type=float, default=None,
+                    help="simulated camera render scale (1.0: 672x376 per eye)")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
     rows = []
@@ -52,7 +56,10 @@ def main(argv: list[str] | None = None) -> int:
         settings = dataclasses.replace(
             DemoSettings.accuracy(), record_s=args.minutes * 60.0, fps=args.fps,
             input_width=w, input_height=h, epochs=args.epochs, architecture=arch,
-            augment=arch != "thesis", batch_size=16, seed=args.seed)
+            augment=arch != "thesis", batch_size=16, seed=args.seed,
+            localizer=not args.no_map)
+        if args.scale is not None:
+            settings = dataclasses.replace(settings, camera_scale=args.scale)
         out = args.out / f"{arch}-{w}x{h}"
         t0 = time.monotonic()
         rep = run_demo(out, settings, overwrite=True, log=sys.stderr)
@@ -75,15 +82,23 @@ def main(argv: list[str] | None = None) -> int:
             line(f"{arch}: thumbnail lookup, same split", lk)
             ratio = lk["position_m"]["mean"] / max(ev["model"]["position_m"]["mean"], 1e-9)
             print(f"{'':<48} model beats the lookup by {ratio:.2f}x in mean position")
+        for name, e in rep.offline.items():
+            if name != "CNN":
+                print(f"{f'{arch}: {name}':<48} {e.pos_mean_m:>8.3f}m {e.pos_median_m:>7.3f}m "
+                      f"{e.yaw_mean_deg:>8.2f}°   ({e.coverage:.0%} of frames)")
         for le in rep.live:
-            label = f"{arch}: live {le.source}, fusion {'on' if le.fusion else 'off'}"
+            mode = "CNN + map + fusion" if le.localizer else \
+                f"fusion {'on' if le.fusion else 'off'}"
+            label = f"{arch}: live {le.source}, {mode}"
             print(f"{label:<48} {le.pos_mean_m:>8.3f}m {le.pos_median_m:>7.3f}m "
                   f"{le.yaw_mean_deg:>8.1f}°")
     for label, pos, yaw in THESIS:
         print(f"{label:<48} {pos:>8.3f}m {'':>8} {yaw:>8.1f}°")
     summary = {arch: {"evaluation": rep.evaluation["model"],
                       "lookup": rep.evaluation["baselines"].get("lookup_thumbnails_32x24"),
-                      "live": [dataclasses.asdict(le) for le in rep.live], "seconds": secs}
+                      "offline": {k: dataclasses.asdict(v) for k, v in rep.offline.items()},
+                      "live": [dataclasses.asdict(le) for le in rep.live],
+                      "live_summary": rep.live_summary, "seconds": secs}
                for arch, rep, secs in rows}
     (args.out / "accuracy.json").write_text(json.dumps(summary, indent=1, default=str))
     return 0

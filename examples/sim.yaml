@@ -22,3 +22,14 @@ timesync:
 sinks:
   - plugin: jsonl
     params: {path: "-"}       # poses as JSON lines on stdout
+
+runtime:
+  localizer:
+    # geometric localization against a stereo map (youbotloc map build DATASET --out MAP):
+    # record with camera.params.stereo: true, build the dataset and the map, then enable it
+    # here or pass `youbotloc run --map MAP`.
+    enabled: false
+    map: maps/sim-lab.npz
+    map_sha256: null          # pin the map file: its SHA-256 as `map build` prints it
+    max_fix_age_s: 1.0        # fixes for older frames are stale: counted, not fused
+    min_sigma_xy_m: 0.005     # floor of the map fixes' covariance

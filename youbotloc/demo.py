@@ -80,7 +80,7 @@ class DemoSettings:
     @classmethod
     def full(cls) -> DemoSettings:
         return cls(record_s=1200.0, fps=1.25, input_width=80, input_height=45, epochs=10,
-                   live_s=15.0)
+                   live_s=15.0, camera_scale=0.5, map_max_keyframes=300)
 
     @classmethod
     def accuracy(cls) -> DemoSettings:

@@ -49,3 +49,39 @@ def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
         cfg_for("--seconds", "0")
     with pytest.raises(UsageError, match="cannot be combined"):
         cfg_for("--no-sinks", "--ros2")
+
+
+def test_map_turns_the_localizer_on(tmp_path: Path) -> None:
+    assert not cfg_for().runtime.localizer.enabled
+    lc = cfg_for("--map", "lab.npz").runtime.localizer
+    assert lc.enabled and lc.map == Path("lab.npz") and lc.map_sha256 is None
+    pinned = "a" * 64
+    cfg_file = tmp_path / "robot.yaml"
+    cfg_file.write_text(f"runtime:\n  localizer: {{map: lab.npz, map_sha256: {pinned}}}\n")
+
+    def with_file(*argv: str):  # type: ignore[no-untyped-def]
+        return _apply(build_parser().parse_args(["-c", str(cfg_file), "run", *argv]))
+    lc = with_file("--localizer").runtime.localizer
+    assert lc.enabled and lc.map_sha256 == pinned
+    # another map than the pinned one drops the pin (it is of the other file)
+    assert with_file("--map", "b.npz").runtime.localizer.map_sha256 is None
+    assert with_file("--map", "lab.npz").runtime.localizer.map_sha256 == pinned
+    assert not with_file("--no-localizer").runtime.localizer.enabled
+
+
+def test_localizer_flags_that_cannot_work() -> None:
+    with pytest.raises(UsageError, match="needs a map"):
+        cfg_for("--localizer")
+    with pytest.raises(UsageError, match="cannot be combined"):
+        cfg_for("--map", "m.npz", "--no-localizer")
+
+
+def test_a_missing_map_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                         ) -> None:
+    from tests.infer.conftest import make_model_file
+    from youbotloc.cli import main
+    model = make_model_file(tmp_path / "m.pt", width=672, height=376)
+    rc = main(["run", "--model", str(model), "--map", str(tmp_path / "nope.npz"),
+               "--seconds", "0.1", "--no-sinks", "--pose-guard", "off"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "nope.npz" in err and "Traceback" not in err

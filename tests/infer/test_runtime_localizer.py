@@ -424,6 +424,6 @@ def test_the_prior_policy(policy: str) -> None:
         assert all(has[1:])  # the CNN started the filter before the second call
     else:
         assert not has[0] and all(has[1:3])
-        for (seq, pr, _), h in zip(calls[3:], has[3:]):
+        for (seq, _pr, _), h in zip(calls[3:], has[3:]):
             assert h == (rig.cam.t_of(seq) - t_last_ok <= 500_000_000)
         assert not has[-1]

@@ -39,6 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="half precision on the GPU")
     p.add_argument("--fusion", action=argparse.BooleanOptionalAction, default=None,
                    help="fuse with wheel odometry (default runtime.fusion.enabled)")
+    p.add_argument("--map", type=Path, metavar="MAP",
+                   help="geometric localization against this map (youbotloc map build); turns "
+                        "runtime.localizer on")
+    p.add_argument("--localizer", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the geometric map localizer (default runtime.localizer.enabled)")
     p.add_argument("--pose-guard", choices=["refuse", "warn", "off"],
                    help="arm pose check (default runtime.pose_guard.mode)")
     p.add_argument("--threads", type=int, help="inference threads (0: library default)")
@@ -68,6 +73,18 @@ def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         changes["fusion"] = dataclasses.replace(rc.fusion, enabled=args.fusion)
     if args.pose_guard is not None:
         changes["pose_guard"] = dataclasses.replace(rc.pose_guard, mode=args.pose_guard)
+    if args.map is not None or args.localizer is not None:
+        lc = rc.localizer
+        if args.map is not None:
+            if args.localizer is False:
+                raise UsageError("--map cannot be combined with --no-localizer")
+            lc = dataclasses.replace(lc, map=args.map, enabled=True,
+                                     map_sha256=lc.map_sha256 if lc.map == args.map else None)
+        if args.localizer is not None:
+            lc = dataclasses.replace(lc, enabled=args.localizer)
+        if lc.enabled and lc.map is None:
+            raise UsageError("--localizer needs a map: --map MAP or runtime.localizer.map")
+        changes["localizer"] = lc
     cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(rc, **changes))
     sinks: list[PluginSpec] = []
     if args.jsonl:
