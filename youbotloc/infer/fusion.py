@@ -311,6 +311,13 @@ class OdomFusion:
         with self._lock:
             return self._last_accepted
 
+    def refusals(self) -> tuple[dict[str, int], dict[str, dict[str, int]]]:
+        """Copies of :attr:`odometry_rejected` and :attr:`fix_rejected` (safe to read while
+        other threads feed the filter)."""
+        with self._lock:
+            return (dict(self.odometry_rejected),
+                    {k: dict(v) for k, v in self.fix_rejected.items()})
+
     def newest_fix_ns(self, source: str) -> int | None:
         """Capture time of the newest fix from ``source`` the filter took (since its last
         start), or None."""

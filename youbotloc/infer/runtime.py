@@ -664,7 +664,7 @@ class Runtime:
         if self.fusion is not None:
             txt += f", fusion {'on' if self.fusion.initialized else 'waiting'}, " \
                    f"{s.rejected_fixes} fixes rejected"
-            bad = sum(self.fusion.odometry_rejected.values())
+            bad = sum(self.fusion.refusals()[0].values())
             if bad:
                 txt += f", {bad} odometry samples refused"
             if self.fusion.resets:
@@ -863,8 +863,9 @@ class Runtime:
         if self.fusion is not None:
             f = self.fusion
             s.rejected_fixes = f.rejected
-            s.cnn_rejected = dict(f.fix_rejected.get("cnn", Counter()) + self._cnn_counts)
-            s.odometry_rejected = dict(f.odometry_rejected)
+            odo, fixes = f.refusals()
+            s.cnn_rejected = dict(Counter(fixes.get("cnn", {})) + self._cnn_counts)
+            s.odometry_rejected = odo
             s.filter_resets = f.resets
         else:
             s.cnn_rejected = dict(self._cnn_counts)
