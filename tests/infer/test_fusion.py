@@ -325,3 +325,27 @@ def test_whatever_comes_in_the_output_is_finite(samples: list) -> None:  # type:
         if est is not None:
             assert all(math.isfinite(v) for v in (est.pose.x, est.pose.y, est.pose.yaw))
             assert all(math.isfinite(v) for v in est.covariance)
+
+
+def test_a_biased_cnn_cannot_restart_a_filter_the_map_anchors() -> None:
+    """Two geometric fixes 1.5 s apart (within history_s = 2 s), a CNN 1 m off at
+    15 Hz: 21 CNN rejections in a row between them and more after, yet no restart; once the map
+    has been silent for longer than history_s, the CNN may restart the filter."""
+    f = OdomFusion(FusionConfig(reinit_after_rejects=3, history_s=2.0))
+    g = np.diag([1e-4, 1e-4, 1e-5])
+    step = 1_000_000_000 // 15
+    t = 0
+    for k in range(60):  # 4 s
+        t = k * step
+        f.add_odometry(t, Pose2D(0, 0, 0))
+        if k % 22 == 0 and k <= 22:
+            assert f.add_fix(t, Pose2D(1, 1, 0), g, source="geometric").outcome in (
+                "init", "accepted")
+        else:
+            f.add_fix(t, Pose2D(2, 1, 0))
+        if k < 52:  # up to 2 s after the last geometric fix (k = 22)
+            assert f.reinits == 0, k
+            o = f.map_odom
+            assert o is not None and abs(o.x - 1.0) < 1e-3
+    assert f.reinits >= 1  # the map went quiet: the CNN took over
+    assert f.fix_rejected["cnn"]["gate"] >= 25

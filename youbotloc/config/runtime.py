@@ -26,7 +26,8 @@ class FusionConfig:
     #: how often the base is read and a fused pose published.
     odom_rate_hz: float = field(default=50.0, metadata={"gt": 0.0, "max": 1000.0})
     #: after this many rejected fixes in a row the filter restarts from the next fix
-    #: (the robot was lifted or the odometry jumped).
+    #: (the robot was lifted or the odometry jumped), unless another path (the map) had a
+    #: fix accepted within ``history_s`` of it: an imprecise path never overrules it.
     reinit_after_rejects: int = field(default=10, metadata={"min": 1})
     #: odometry history kept to place delayed fixes at their capture time.
     history_s: float = field(default=2.0, metadata={"gt": 0.0, "max": 60.0})

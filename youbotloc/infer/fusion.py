@@ -245,7 +245,10 @@ class OdomFusion:
         if not math.isfinite(d2) or d2 > self.config.gate_chi2:
             self.rejected += 1
             self._rejects_in_row += 1
-            if self._rejects_in_row >= self.config.reinit_after_rejects:
+            horizon = int(self.config.history_s * 1e9)
+            anchored = any(src != source and abs(t_ns - t) <= horizon
+                           for src, t in self._newest_fix_t.items())
+            if self._rejects_in_row >= self.config.reinit_after_rejects and not anchored:
                 log.warning("%d fixes in a row rejected (last from %s): restarting the filter",
                             self._rejects_in_row, source)
                 self._init_locked(z, p, R)
