@@ -349,3 +349,24 @@ def test_a_biased_cnn_cannot_restart_a_filter_the_map_anchors() -> None:
             assert o is not None and abs(o.x - 1.0) < 1e-3
     assert f.reinits >= 1  # the map went quiet: the CNN took over
     assert f.fix_rejected["cnn"]["gate"] >= 25
+
+
+def test_a_precise_fix_takes_over_a_filter_that_rests_on_a_worse_path() -> None:
+    """The filter rests on a CNN 0.7 m off (its covariance says 0.1 m / sqrt(n)); the first
+    geometric fix (1 mm) is far beyond the gate but more precise than the state and from a
+    path that does not hold the filter: it restarts the filter. A second geometric fix 0.7 m
+    away from the first is then gated like any outlier."""
+    f = OdomFusion(FusionConfig())
+    f.add_odometry(0, Pose2D(0, 0, 0))
+    for _ in range(20):
+        f.add_fix(0, Pose2D(1.7, 1.0, 0.0))
+    g = np.diag([1e-6, 1e-6, 1e-6])
+    res = f.add_fix(0, Pose2D(1.0, 1.0, 0.0), g, source="geometric")
+    assert res.outcome == "init" and res.mahalanobis2 > 16 and f.reinits == 1
+    o = f.map_odom
+    assert o is not None and (o.x, o.y) == (pytest.approx(1.0), pytest.approx(1.0))
+    res = f.add_fix(0, Pose2D(1.7, 1.0, 0.0), g, source="geometric")
+    assert (res.outcome, res.reason) == ("rejected", "gate") and f.reinits == 1
+    # and the CNN, less precise than the state now, cannot take it back
+    res = f.add_fix(0, Pose2D(1.7, 1.0, 0.0))
+    assert res.outcome == "rejected" and f.reinits == 1

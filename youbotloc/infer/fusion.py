@@ -242,10 +242,22 @@ class OdomFusion:
         except np.linalg.LinAlgError:
             return FixResult("invalid", reason="bad_covariance")
         d2 = float(nu @ Sinv @ nu)
+        horizon = int(self.config.history_s * 1e9)
+        if math.isfinite(d2) and d2 > self.config.gate_chi2:
+            own = self._newest_fix_t.get(source)
+            state_cov = H @ self._P @ H.T
+            if (own is None or abs(t_ns - own) > horizon) \
+                    and float(np.trace(R)) < float(np.trace(state_cov)):
+                # a more precise path arrives at a filter it does not hold: the estimate
+                # rests on a less precise one (the CNN), so the newcomer wins
+                log.info("a %s fix %.2f m from the estimate, more precise than it: restarting "
+                         "the filter from it", source, math.hypot(nu[0], nu[1]))
+                self._init_locked(z, p, R)
+                self.reinits += 1
+                return FixResult("init", d2)
         if not math.isfinite(d2) or d2 > self.config.gate_chi2:
             self.rejected += 1
             self._rejects_in_row += 1
-            horizon = int(self.config.history_s * 1e9)
             anchored = any(src != source and abs(t_ns - t) <= horizon
                            for src, t in self._newest_fix_t.items())
             if self._rejects_in_row >= self.config.reinit_after_rejects and not anchored:
