@@ -10,13 +10,14 @@ No session and no simulated device is involved. Inputs:
 
 Frame times come from the lists (TUM), the file stems (numbers: seconds, or integer ns when
 longer than 13 digits) or ``fps`` (frame ``i`` at ``i / fps`` s in name order); they are stored
-as int64 ns on the source's own clock. Frames are matched to poses (and depth) by nearest time
-within ``max_dt_s``, greedily by smallest difference, each sample used once (TUM's
-``associate.py``). 6-DoF poses ``T_src_cam`` (camera optical frame to the source's world) are
-rotated so that the given "up" direction becomes +z (:func:`youbotloc.geometry.gravity_alignment`)
-and projected to planar x, y, yaw with :func:`youbotloc.geometry.camera_planar`; the full
-``T_map_cam`` goes in ``geometry.csv``. Frames and depth images are hard-linked or copied byte
-for byte, never re-encoded. Every frame not kept is counted by reason.
+as int64 ns on the source's own clock. Frames are matched to the nearest pose within
+``max_dt_s`` (a sparse log may serve several frames) and to depth images within ``max_dt_s``
+greedily by smallest difference, each used once (TUM's ``associate.py``). 6-DoF poses
+``T_src_cam`` (camera optical frame to the source's world) are rotated so that the given "up"
+direction becomes +z (:func:`youbotloc.geometry.gravity_alignment`) and projected to planar x,
+y, yaw with :func:`youbotloc.geometry.camera_planar`; the full ``T_map_cam`` goes in
+``geometry.csv``. Frames and depth images are hard-linked or copied byte for byte, never
+re-encoded. Every frame not kept is counted by reason.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import logging
 import math
 import re
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,12 @@ import numpy as np
 
 from youbotloc import __version__
 from youbotloc.dataset import format as dfmt
-from youbotloc.dataset.labels import read_pose_csv, read_tum_poses, rotation_from_quaternion
+from youbotloc.dataset.labels import (
+    read_pose_csv,
+    read_tum_poses,
+    rotation_from_quaternion,
+    seconds_to_ns,
+)
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.geometry import camera_planar, gravity_alignment
 
@@ -145,15 +152,13 @@ def read_file_list(path: Path) -> list[tuple[int, str]]:
         if len(parts) < 2:
             raise DatasetError(f"{path}:{lineno}: expected 'timestamp filename'")
         try:
-            t = float(parts[0])
-            if not math.isfinite(t):
-                raise ValueError("time not finite")
+            t = seconds_to_ns(parts[0])
         except ValueError as err:
             raise DatasetError(f"{path}:{lineno}: {err}") from err
         rel = parts[1]
         if Path(rel).is_absolute() or ".." in Path(rel).parts:
             raise DatasetError(f"{path}:{lineno}: file {rel!r} leaves the sequence folder")
-        out.append((int(round(t * 1e9)), rel))
+        out.append((t, rel))
     return out
 
 
@@ -163,14 +168,16 @@ def stem_time_ns(stem: str) -> int | None:
     if re.fullmatch(r"\d{14,}", stem):
         return int(stem)
     if re.fullmatch(r"\d+(\.\d+)?", stem):
-        return int(round(float(stem) * 1e9))
+        return seconds_to_ns(stem)
     return None
 
 
-def associate(ta: np.ndarray, tb: np.ndarray, max_dt_ns: int) -> np.ndarray:
-    """For each time in ``ta`` the index of its partner in ``tb`` (``-1``: none): pairs within
-    ``max_dt_ns`` taken greedily by smallest difference, each ``tb`` used once (TUM's
-    ``associate.py``)."""
+def associate(ta: np.ndarray, tb: np.ndarray, max_dt_ns: int, *,
+              one_to_one: bool = True) -> np.ndarray:
+    """For each time in ``ta`` the index of its partner in ``tb`` (``-1``: none) within
+    ``max_dt_ns``. ``one_to_one``: pairs taken greedily by smallest difference, each ``tb``
+    used once (TUM's ``associate.py``); otherwise each ``ta`` takes its nearest ``tb`` (a
+    sparse pose log may serve several frames)."""
     ta = np.asarray(ta, np.int64)
     tb = np.asarray(tb, np.int64)
     out = np.full(ta.size, -1, np.int64)
@@ -178,6 +185,13 @@ def associate(ta: np.ndarray, tb: np.ndarray, max_dt_ns: int) -> np.ndarray:
         return out
     order = np.argsort(tb, kind="stable")
     tbs = tb[order]
+    if not one_to_one:
+        k = np.searchsorted(tbs, ta)
+        lo, hi = np.clip(k - 1, 0, tbs.size - 1), np.clip(k, 0, tbs.size - 1)
+        j = np.where(np.abs(tbs[lo] - ta) <= np.abs(tbs[hi] - ta), lo, hi)
+        ok = np.abs(tbs[j] - ta) <= max_dt_ns
+        out[ok] = order[j[ok]]
+        return out
     lo = np.searchsorted(tbs, ta - max_dt_ns, side="left")
     hi = np.searchsorted(tbs, ta + max_dt_ns, side="right")
     ia_l: list[np.ndarray] = []
@@ -240,6 +254,7 @@ class ImportSummary:
 
     out: Path
     source_format: str = ""
+    label_frame: str = "camera"
     total: int = 0
     kept: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
@@ -250,7 +265,7 @@ class ImportSummary:
 
     def format(self) -> str:
         lines = [f"dataset {self.out}: {self.kept} of {self.total} frames imported "
-                 f"({self.source_format} poses, camera frame)"]
+                 f"({self.source_format} poses, {self.label_frame} frame)"]
         for reason, n in sorted(self.rejected.items()):
             if n:
                 lines.append(f"  rejected {n:7d}  {reason}")
@@ -336,6 +351,7 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
         DatasetError: unreadable inputs, or no frame could be kept.
     """
     out = Path(out)
+    dfmt.check_out(out, overwrite=overwrite)  # before any work; checked again when renaming
     pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                 else split_pattern)
     dfmt.random_split(10, select_fraction=select_fraction, test_fraction=test_fraction)
@@ -435,42 +451,44 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
         dup = next(n for n in names if names.count(n) > 1)
         raise DatasetError(f"two frames named {dup}; import one folder at a time")
 
-    # 2. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
+    # 2. check the image files (decoded once here, never re-encoded)
     n = len(files)
     total = n
     rejected: dict[str, int] = {"no_pose": 0, "non_finite_pose": 0, "absurd_pose": 0,
                                 "not_a_rotation": 0, "no_matrix_file": 0, "bad_matrix": 0,
                                 "unreadable_image": 0, "image_16bit": 0, "size_mismatch": 0,
                                 "duplicate_time": 0}
-    if fmt_name == "matrices":
-        pidx = np.arange(n)
-    else:
-        pidx = associate(frame_t, pose_set.t_ns, max_dt)
     reason = np.full(n, "", dtype=object)
-    reason[pidx < 0] = "no_pose"
-    has = pidx >= 0
-    reason[has] = pose_set.bad[pidx[has]]
-    _, first = np.unique(frame_t, return_index=True)
-    dup_t = np.ones(n, bool)
-    dup_t[first] = False
-    reason[(reason == "") & dup_t] = "duplicate_time"
-    didx = associate(frame_t, depth_t, max_dt) if depth_files else np.full(n, -1)
-
-    # 3. check the image files (decoded once, never re-encoded)
-    import cv2
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        shapes = list(pool.map(_image_kind, files))
     size: tuple[int, int] | None = None
-    for i in np.flatnonzero(reason == ""):
-        img = cv2.imread(str(files[i]), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            reason[i] = "unreadable_image"
+    for i, (why, wh) in enumerate(shapes):
+        if why:
+            reason[i] = why
             continue
-        if img.dtype != np.uint8:
-            reason[i] = "image_16bit"
-            continue
-        wh = (int(img.shape[1]), int(img.shape[0]))
         size = size or wh
         if wh != size:
             reason[i] = "size_mismatch"
+
+    # 3. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
+    ok = reason == ""
+    _, first = np.unique(frame_t[ok], return_index=True)
+    repeated = np.ones(int(ok.sum()), bool)
+    repeated[first] = False
+    reason[np.flatnonzero(ok)[repeated]] = "duplicate_time"
+    ok = reason == ""
+    pidx = np.full(n, -1, np.int64)
+    if fmt_name == "matrices":
+        pidx[ok] = np.flatnonzero(ok)
+    else:
+        pidx[ok] = associate(frame_t[ok], pose_set.t_ns, max_dt, one_to_one=False)
+    reason[ok & (pidx < 0)] = "no_pose"
+    has = ok & (pidx >= 0)
+    reason[has] = pose_set.bad[pidx[has]]
+    didx = np.full(n, -1, np.int64)
+    if depth_files:
+        ok = reason == ""
+        didx[ok] = associate(frame_t[ok], depth_t, max_dt)
     for r in reason:
         if r:
             rejected[str(r)] = rejected.get(str(r), 0) + 1
@@ -493,10 +511,11 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     # 4. write, into a temporary sibling first
     depth_counts = {"with_depth": 0, "without_depth": 0, "depth_unreadable": 0,
                     "depth_not_16bit": 0, "depth_size_mismatch": 0}
-    summary = ImportSummary(out=out, source_format=fmt_name, total=total)
+    summary = ImportSummary(out=out, source_format=fmt_name, label_frame=frame_kind,
+                            total=total)
     with dfmt.staged_dataset(out, overwrite=overwrite) as tmp:
         with dfmt.DatasetWriter(tmp, overwrite=True) as w:
-            for i in keep:
+            for i in (int(k) for k in keep):
                 rel = w.add_image(files[i], files[i].name)
                 geo_depth = ""
                 if depth_files:
@@ -543,8 +562,10 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                 "label_source": f"import:{fmt_name}",
                 "label_frame": frame_kind,
                 "projection": _projection(fmt_name, up_v, r_map_src),
-                "association": {"max_dt_s": max_dt_s, "method": "nearest time, greedy by "
-                                "smallest difference, each sample used once"},
+                "association": {"max_dt_s": max_dt_s,
+                                "poses": "nearest time",
+                                "depth": "nearest time, greedy by smallest difference, each "
+                                         "depth image used once (TUM associate.py)"},
                 "clock": clock,
                 "arm_viewing_pose": None,
                 "camera_in_base": None,
@@ -568,8 +589,6 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                                 title=f"{out.name}: {summary.kept} frames, {fmt_name} poses")
                 manifest["plot"] = "trajectory.png"
             w.write_manifest(manifest)
-    for wmsg in warnings:
-        log.warning("%s", wmsg)
     return summary
 
 
@@ -597,6 +616,17 @@ def _matrix_poses(files: list[Path], frame_t: np.ndarray, by_stem: dict[str, Pat
     ps.bad[missing] = "no_matrix_file"
     ps.bad[broken] = "bad_matrix"
     return ps
+
+
+def _image_kind(path: Path) -> tuple[str, tuple[int, int]]:
+    """``(reason, (width, height))`` of a colour frame; reason ``""`` when it is usable."""
+    import cv2
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        return "unreadable_image", (0, 0)
+    if img.dtype != np.uint8:
+        return "image_16bit", (0, 0)
+    return "", (int(img.shape[1]), int(img.shape[0]))
 
 
 def _depth_problem(path: Path, size: tuple[int, int]) -> str:
