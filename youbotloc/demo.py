@@ -112,17 +112,26 @@ class PathErrors:
     coverage: float = 1.0
 
     @classmethod
+    def from_summary(cls, m: dict[str, Any], asked: int | None = None) -> PathErrors:
+        """From :func:`youbotloc.model.metrics.summarise` (as ``evaluate`` reports it)."""
+        nan = float("nan")
+        n = int(m.get("frames", 0))
+        p, y = m.get("position_m") or {}, m.get("yaw_deg") or {}
+
+        def get(d: dict[str, Any], k: str) -> float:
+            v = d.get(k)
+            return float(v) if isinstance(v, (int, float)) else nan
+        within = m.get("within_5cm_5deg")
+        return cls(n, get(p, "mean"), get(p, "median"), get(p, "p95"), get(y, "mean"),
+                   get(y, "median"), get(y, "p95"),
+                   float(within) if isinstance(within, (int, float)) else nan,
+                   n / asked if asked else 1.0)
+
+    @classmethod
     def of(cls, pos_m: np.ndarray, yaw_deg: np.ndarray, asked: int | None = None
            ) -> PathErrors:
-        p, y = np.asarray(pos_m, np.float64), np.asarray(yaw_deg, np.float64)
-        n = int(p.size)
-        if n == 0:
-            nan = float("nan")
-            return cls(0, nan, nan, nan, nan, nan, nan, 0.0, 0.0)
-        return cls(n, float(p.mean()), float(np.median(p)), float(np.percentile(p, 95)),
-                   float(y.mean()), float(np.median(y)), float(np.percentile(y, 95)),
-                   float(np.mean((p <= 0.05) & (y <= 5.0))),
-                   n / asked if asked else 1.0)
+        from youbotloc.model.metrics import summarise
+        return cls.from_summary(summarise(pos_m, yaw_deg), asked)
 
 
 @dataclass
@@ -300,20 +309,22 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
         stage("map build", map_stage)
 
     def eval_stage() -> str:
-        ev = evaluate(model, dataset, split="time_block", out_dir=evaldir)
+        ev = evaluate(model, dataset, split="time_block", out_dir=evaldir,
+                      map_path=mapfile if settings.localizer else None)
         report.evaluation = ev.report
-        report.offline["CNN"] = PathErrors.of(ev.pos_err, ev.yaw_err)
         m = ev.report["model"]
+        report.offline["CNN"] = PathErrors.from_summary(m)
         lk = ev.report.get("baselines", {}).get("lookup_thumbnails_32x24")
         text = (f"time-block test rows: CNN {m['position_m']['mean']:.3f} m / "
                 f"{m['yaw_deg']['mean']:.1f} deg")
-        if settings.localizer:
-            geo = _evaluate_geometric(mapfile, dataset, ev.rows)
-            report.offline["geometric (no prior)"] = geo.errors
-            report.map["offline"] = geo.stats
-            text += (f", geometric {geo.errors.pos_mean_m:.3f} m / "
-                     f"{geo.errors.yaw_mean_deg:.2f} deg on {geo.errors.coverage:.0%} of "
-                     f"frames")
+        methods, mp = ev.report.get("methods", {}), ev.report.get("map", {})
+        if settings.localizer and "geometric" in methods:
+            geo = PathErrors.from_summary(methods["geometric"], asked=mp.get("frames"))
+            report.offline["geometric (no prior)"] = geo
+            report.offline["fused (fix, else CNN)"] = PathErrors.from_summary(methods["fused"])
+            report.map["offline"] = mp
+            text += (f", geometric {geo.pos_mean_m:.3f} m / {geo.yaw_mean_deg:.2f} deg on "
+                     f"{geo.coverage:.0%} of frames")
         if lk:
             text += (f" (lookup baseline {lk['position_m']['mean']:.3f} m / "
                      f"{lk['yaw_deg']['mean']:.1f} deg)")
@@ -379,48 +390,12 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     return report
 
 
-@dataclass
-class _Geometric:
-    errors: PathErrors
-    stats: dict[str, Any]
-
-
-def _evaluate_geometric(mapfile: Path, dataset: Path, rows: np.ndarray) -> _Geometric:
-    """The map localizer on the evaluation rows, single frames with no prior (mapcore's
-    ``localize_rows`` / ``fix_stats``); errors of the accepted fixes, coverage = accepted
-    share."""
-    from youbotloc.dataset.format import Dataset
-    from youbotloc.localize.evaluate import fix_stats, localize_rows
-    from youbotloc.localize.localizer import MapLocalizer
-    from youbotloc.model.metrics import position_error_m, yaw_error_deg
-
-    ds = Dataset.open(dataset)
-    loc = MapLocalizer.open(mapfile)
-    try:
-        fixes = localize_rows(loc, ds, rows)
-    finally:
-        loc.close()
-    lab = ds.labels
-    truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
-    stats = fix_stats(fixes, truth)
-    ok = [(i, f.pose) for i, f in enumerate(fixes) if f.accepted and f.pose is not None]
-    idx = [i for i, _ in ok]
-    pred = np.array([(q.x, q.y, math.degrees(q.yaw)) for _, q in ok]).reshape(-1, 3)
-    pos = position_error_m(pred[:, :2], truth[idx, :2])
-    yaw = yaw_error_deg(pred[:, 2], truth[idx, 2])
-    return _Geometric(PathErrors.of(pos, yaw, asked=len(rows)), stats)
-
-
 def _lookup_row(ev: dict[str, Any]) -> PathErrors | None:
-    """The lookup baseline from evaluate's report (p95 and 5 cm / 5 deg where it has them)."""
+    """The lookup baseline from evaluate's report."""
     m = ev.get("baselines", {}).get("lookup_thumbnails_32x24")
     if not isinstance(m, dict) or "position_m" not in m:
         return None
-    p, y = m["position_m"], m["yaw_deg"]
-    nan = float("nan")
-    return PathErrors(int(m.get("frames", 0)), p["mean"], p["median"], p.get("p95", nan),
-                      y["mean"], y["median"], y.get("p95", nan),
-                      float(m.get("within_5cm_5deg", nan)))
+    return PathErrors.from_summary(m)
 
 
 def _fmt(v: float, spec: str, unit: str = "") -> str:
@@ -472,8 +447,8 @@ def format_report(r: DemoReport) -> str:
     off = r.map.get("offline")
     if isinstance(off, dict) and off.get("rejected"):
         rej = ", ".join(f"{k} {v}" for k, v in sorted(off["rejected"].items()))
-        lines.append(f"  offline geometric rejections: {rej}; wrong fixes (> 0.3 m) "
-                     f"accepted: {off.get('wrong_fixes', 0)}")
+        lines.append(f"  offline geometric: {off.get('accepted', 0)} of {off.get('frames', 0)} "
+                     f"test frames accepted; rejected: {rej}")
     if r.settings.record_s < 900:
         lines += ["  (a short recording: too little data to localize well; this run only shows "
                   "that every stage works.", "   Run without --quick for meaningful errors.)"]
