@@ -427,3 +427,22 @@ def test_the_prior_policy(policy: str) -> None:
         for (seq, _pr, _), h in zip(calls[3:], has[3:]):
             assert h == (rig.cam.t_of(seq) - t_last_ok <= 500_000_000)
         assert not has[-1]
+
+
+def test_a_localizer_that_raises_on_a_frame_is_counted_not_fatal(
+        caplog: pytest.LogCaptureFixture) -> None:
+    holder: dict[str, Any] = {}
+
+    def script(i: int, seq: int, prior: Pose2D | None) -> GeometricFix:
+        if i % 3 == 1:
+            raise RuntimeError("cv2.error: bad frame")
+        return exact(holder["cam"], holder["base"])(i, seq, prior)
+    rig = Rig(script=script)
+    holder.update(cam=rig.cam, base=rig.base)
+    with caplog.at_level(logging.WARNING):
+        s = rig.run(1.5)
+    n = s.geometric_attempts
+    assert s.geometric_rejected["localizer_error"] == len(range(1, n, 3))
+    assert s.geometric == n - s.geometric_rejected["localizer_error"]
+    assert s.stop_reason == "time"
+    assert "localizer failed on frame" in caplog.text

@@ -87,7 +87,8 @@ class RunSummary:
     geometric_fused: int = 0     # of those, taken by the fusion
     geometric_skipped: int = 0   # frames the localizer never took (it was busy: newest only)
     #: geometric fixes that gave no pose, by reason: the localizer's (GeometricFix.reason),
-    #: stale_age (captured longer ago than localizer.max_fix_age_s), and the fusion's
+    #: stale_age (captured longer ago than localizer.max_fix_age_s), localizer_error (it
+    #: raised on the frame), and the fusion's
     #: (gate, out_of_order, non_finite, ...)
     geometric_rejected: dict[str, int] = field(default_factory=dict)
     cnn_rejected: dict[str, int] = field(default_factory=dict)       # by the fusion, by reason
@@ -459,7 +460,11 @@ class Runtime:
                     t_take = last_start = self.clock.now_ns()
                     prior, prior_cov = self._geo_prior(t_cap)
                     t0 = time.perf_counter()
-                    fix = self.localizer.localize(frame.image, prior=prior, prior_cov=prior_cov)
+                    try:
+                        fix = self.localizer.localize(frame.image, prior=prior,
+                                                      prior_cov=prior_cov)
+                    except Exception as err:  # one bad frame must not end a live run
+                        fix = self._localizer_failed(frame, err)
                     wall_ms = (time.perf_counter() - t0) * 1e3
                     ms = fix.compute_ms if fix.compute_ms > 0 else wall_ms
                     if self.clock.is_virtual:  # charge the compute time to virtual time
@@ -468,6 +473,15 @@ class Runtime:
         except BaseException as err:
             self._errors.append(err)
             self.stop_event.set()
+
+    def _localizer_failed(self, frame: Frame, err: Exception) -> GeometricFix:
+        from youbotloc.localize.api import GeometricFix
+        with self._lock:
+            n = self._geo_counts["localizer_error"] + 1
+        if n in (1, 10, 100) or n % 1000 == 0:
+            log.warning("the localizer failed on frame %d (%d so far): %s: %s", frame.seq, n,
+                        type(err).__name__, err)
+        return GeometricFix(False, "localizer_error")
 
     def _geo_prior(self, t_cap: int) -> tuple[Pose2D | None, np.ndarray | None]:
         """The fused estimate at the frame's capture time, in the map's label frame (see
