@@ -2,6 +2,7 @@
 
     python bench/runtime.py                # thesis network at 336x188, torch and onnxruntime
     python bench/runtime.py --seconds 10 --backends onnxruntime
+    python bench/runtime.py --localizer    # also: the map localizer's thread beside the CNN
 
 For each backend, in a fresh child process (so peak memory is that backend's alone):
 
@@ -14,6 +15,10 @@ For each backend, in a fresh child process (so peak memory is that backend's alo
 * **live, 100 fps camera**: a camera thread delivering ZED VGA frames (672x376 per eye) at
   100 fps: does the runtime keep up (fps, stale frames dropped, capture-to-pose latency)?
 * peak resident memory of the child process (``ru_maxrss``).
+* with ``--localizer``: the 30 fps live run again with the geometric localizer on its own
+  thread (a stereo map of the same frames, built once): CNN poses per second beside the same
+  run without it, localizations per second and their wall-clock compute time. On 2 cores the
+  two share the CPU, so the ratio says what the localizer costs the CNN.
 
 The model has random weights (speed does not depend on them); frames are rendered once by the
 simulated ZED.
@@ -115,7 +120,7 @@ def peak_rss_mb() -> float:
 
 
 def child(backend: str, model_path: str, frames_path: str, seconds: float, iters: int,
-          rounds: int) -> None:
+          rounds: int, map_path: str = "") -> None:
     from youbotloc.clock import MonotonicClock
     from youbotloc.config import loads_config
     from youbotloc.infer.backends import open_model
@@ -168,6 +173,24 @@ def child(backend: str, model_path: str, frames_path: str, seconds: float, iters
                            "ratio_seq": float(np.median(r_seq)),
                            "ratios_overlap": r_overlap, "ratios_seq": r_seq}
     out["cam100"] = live(100.0, True, seconds)
+    if map_path:
+        from youbotloc.localize.localizer import MapLocalizer
+        cfg = loads_config("runtime: {pose_guard: {mode: 'off'}, fusion: {enabled: false}}\n")
+        plain = live(30.0, True, seconds)
+        loc = MapLocalizer.open(map_path)
+        try:
+            cam = BenchCamera(frames, 30.0)
+            rt = Runtime(cfg, MonotonicClock(), model, cam, [], localizer=loc,
+                         notifier=Notifier({}))
+            s = rt.run(seconds=seconds)
+        finally:
+            loc.close()
+        out["localizer"] = {"cnn_fps_alone": plain["fps"], "cnn_fps": s.fps,
+                            "geo_rate_hz": s.geometric_rate_hz, "geo_accepted": s.geometric,
+                            "geo_attempts": s.geometric_attempts,
+                            "geo_ms": s.geometric_compute_ms_mean,
+                            "geo_p95_ms": s.geometric_compute_ms_p95,
+                            "cnn_ms": s.cnn_compute_ms_mean}
     out["peak_rss_mb"] = peak_rss_mb()
     out["torch_imported"] = "torch" in sys.modules
     print(json.dumps(out))
@@ -175,7 +198,7 @@ def child(backend: str, model_path: str, frames_path: str, seconds: float, iters
 
 # -- parent ----------------------------------------------------------------------------------
 
-def prepare(tmp: Path, n_frames: int) -> tuple[Path, Path, Path]:
+def prepare(tmp: Path, n_frames: int, with_map: bool = False) -> tuple[Path, Path, Path, str]:
     import torch
 
     from youbotloc.cli.common import make_context
@@ -191,13 +214,27 @@ def prepare(tmp: Path, n_frames: int) -> tuple[Path, Path, Path]:
     pt = save_model(tmp / "thesis.pt", module, meta)
     onnx_path = tmp / "thesis.onnx"
     export_onnx(pt, onnx_path)
-    cfg = default_config()
-    cam = SimCamera(None, make_context(cfg))
-    t0 = cam.clock.now_ns()
-    frames = [cam.render_at(t0 + i * 100_000_000, key=i)[0].copy() for i in range(n_frames)]
+    map_path = ""
+    if with_map:  # the map's own stereo frames, so that the localizer has work to verify
+        import cv2
+
+        from youbotloc.dataset.format import Dataset
+        from youbotloc.localize.map import build_map
+        from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
+        make_sim_dataset(tmp / "ds", SimDataSpec(frames=n_frames, period_s=0.25))
+        ds = Dataset.open(tmp / "ds")
+        map_path = str(build_map(ds, np.arange(len(ds)), tmp / "map.npz").path)
+        frames = [cv2.imread(str(ds.root / name), cv2.IMREAD_COLOR)
+                  for name in ds.labels["image"]]
+    else:
+        cfg = default_config()
+        cam = SimCamera(None, make_context(cfg))
+        t0 = cam.clock.now_ns()
+        frames = [cam.render_at(t0 + i * 100_000_000, key=i)[0].copy()
+                  for i in range(n_frames)]
     fp = tmp / "frames.npz"
     np.savez(fp, frames=np.stack(frames))
-    return pt, onnx_path, fp
+    return pt, onnx_path, fp, map_path
 
 
 def main() -> int:
@@ -208,20 +245,24 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=5,
                     help="interleaved bare/live slices; the median ratio is reported (5)")
     ap.add_argument("--backends", default="torch,onnxruntime")
+    ap.add_argument("--localizer", action="store_true",
+                    help="also run the map localizer's thread beside the CNN (builds a map)")
     ap.add_argument("--child", nargs=4, metavar=("BACKEND", "MODEL", "FRAMES", "SECONDS"),
                     help=argparse.SUPPRESS)
+    ap.add_argument("--child-map", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         b, m, f, s = args.child
-        child(b, m, f, float(s), args.iters, args.rounds)
+        child(b, m, f, float(s), args.iters, args.rounds, args.child_map)
         return 0
     with tempfile.TemporaryDirectory() as d:
-        pt, onnx_path, fp = prepare(Path(d), 24)
+        pt, onnx_path, fp, map_path = prepare(Path(d), 24, args.localizer)
         results = []
         for b in args.backends.split(","):
             model = onnx_path if b == "onnxruntime" else pt
             r = subprocess.run([sys.executable, __file__, "--iters", str(args.iters),
-                                "--rounds", str(args.rounds), "--child",
+                                "--rounds", str(args.rounds), "--child-map", map_path,
+                                "--child",
                                 b, str(model), str(fp), str(args.seconds)],
                                capture_output=True, text=True, check=False)
             if r.returncode != 0:
@@ -247,6 +288,15 @@ def main() -> int:
         print(f"{'':<20} ratios per slice: overlap "
               f"{' '.join(f'{x:.2f}' for x in r['ratios_overlap'])}; sequential "
               f"{' '.join(f'{x:.2f}' for x in r['ratios_seq'])}")
+    for r in results:
+        lo = r.get("localizer")
+        if lo:
+            print(f"{r['backend']:<20} 30 fps camera: CNN {lo['cnn_fps_alone']:.1f} poses/s "
+                  f"alone, {lo['cnn_fps']:.1f} with the localizer thread (ratio "
+                  f"{lo['cnn_fps'] / max(lo['cnn_fps_alone'], 1e-9):.2f}); localizer "
+                  f"{lo['geo_rate_hz']:.1f}/s, {lo['geo_accepted']} of {lo['geo_attempts']} "
+                  f"accepted, {lo['geo_ms']:.1f} ms mean / {lo['geo_p95_ms']:.1f} ms p95 "
+                  f"wall-clock compute (CNN {lo['cnn_ms']:.1f} ms)")
     print(f"ratio = live fps / bare forward fps with a {FAST_FPS:g} fps camera (aim >= 0.95), "
           "preprocessing overlapped (live) or sequential (seq); @100fps = a 100 fps camera "
           "(ZED VGA): pose fps, capture-to-pose latency, % of camera frames not processed")
