@@ -446,3 +446,25 @@ def test_a_localizer_that_raises_on_a_frame_is_counted_not_fatal(
     assert s.geometric == n - s.geometric_rejected["localizer_error"]
     assert s.stop_reason == "time"
     assert "localizer failed on frame" in caplog.text
+
+
+def test_the_localizer_thread_on_a_real_clock_takes_frames_and_stops_cleanly() -> None:
+    """The same thread on the monotonic clock (no timing asserted): it takes frames from the
+    mailbox, publishes its fixes with their frame numbers, and ends with the run."""
+    from tests.infer.conftest import NumberedCamera, frame_value, value_model
+    from youbotloc.clock import MonotonicClock
+
+    def script(i: int, seq: int, prior: Pose2D | None) -> GeometricFix:
+        return GeometricFix(True, None, Pose2D(float(seq), 0.0, 0.0), np.eye(3) * 1e-4)
+    loc = ScriptedLocalizer(script)
+    cfg = loads_config("runtime: {pose_guard: {mode: off}, fusion: {enabled: false}}\n", "t")
+    poses: list[PoseEstimate] = []
+    cam = NumberedCamera(fps=50)
+    rt = Runtime(cfg, MonotonicClock(), value_model(), cam, [], localizer=loc,
+                 notifier=Notifier({}), on_pose=poses.append)
+    s = rt.run(seconds=0.4)
+    geo = [p for p in poses if p.source == "geometric"]
+    assert geo and len(geo) == s.geometric == len(loc.calls)
+    for p in geo:  # the fix is of the frame it was computed on
+        assert p.x == p.frame_seq and frame_value(p.frame_seq) > 0 and p.compute_ns > 0
+    assert cam.closed == 1
