@@ -126,3 +126,40 @@ def test_two_view_triangulation_is_exact() -> None:
     assert good.mean() > 0.6  # the rest: under 1 degree of parallax (forward motion)
     want = (pts[ok] - t_a[:3, 3]) @ t_a[:3, :3]                 # in camera a's frame
     assert np.allclose(got[good], want[good], atol=1e-6)
+
+
+def test_priors_through_localize_rows(sim: dict) -> None:
+    from youbotloc.types import Pose2D
+
+    ds, split, info = sim["ds"], sim["split"], sim["info"]
+    loc = MapLocalizer.open(info.path)
+    rows = split.test[:4]
+    lab = ds.labels
+    near = [Pose2D(float(lab["x_m"][i]) + 0.05, float(lab["y_m"][i]),
+                   math.radians(float(lab["yaw_deg"][i]))) for i in rows]
+    far = [Pose2D(p.x + 50.0, p.y, p.yaw) for p in near]
+    good = localize_rows(loc, ds, rows, priors=near)
+    assert sum(f.accepted for f in good) >= 3
+    bad = localize_rows(loc, ds, rows, priors=list(far))
+    assert all(f.reason == "no_candidates" and f.pose is None for f in bad)
+    with pytest.raises(MapError, match="priors"):
+        localize_rows(loc, ds, rows, priors=near[:2])
+
+
+def test_mono_map_by_triangulation(sim: dict) -> None:
+    """No right eye used: points triangulated between posed neighbouring fit frames."""
+    ds, split = sim["ds"], sim["split"]
+    info = build_map(ds, split.fit_rows, sim["root"] / "mono.npz",
+                     config=MapConfig(n_features=600, depth_source="mono", min_points=30))
+    assert info.depth_source == "mono" and info.points > 500
+    # at 336 x 188 only about 50 points per keyframe triangulate: relaxed gates for them
+    from youbotloc.localize.config import LocalizerConfig
+    loc = MapLocalizer.open(info.path, config=LocalizerConfig(
+        min_matches=10, min_inliers=8, min_inlier_share=0.2, min_inlier_cells=0.1))
+    rows = split.test
+    fixes = localize_rows(loc, ds, rows)
+    lab = ds.labels
+    truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
+    s = fix_stats(fixes, truth)
+    assert s["accepted"] >= 2 and s["wrong_fixes"] == 0, s
+    assert s["accepted_errors"]["position_m"]["median"] < 0.05
