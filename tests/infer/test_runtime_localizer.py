@@ -468,3 +468,31 @@ def test_the_localizer_thread_on_a_real_clock_takes_frames_and_stops_cleanly() -
     for p in geo:  # the fix is of the frame it was computed on
         assert p.x == p.frame_seq and frame_value(p.frame_seq) > 0 and p.compute_ns > 0
     assert cam.closed == 1
+
+
+def test_without_fusion_a_fix_with_a_broken_covariance_is_not_published() -> None:
+    def script(i: int, seq: int, prior: Pose2D | None) -> GeometricFix:
+        return GeometricFix(True, None, Pose2D(4.0, 1.0, 0.0), np.full((3, 3), math.inf),
+                            compute_ms=100.0)
+    rig = Rig(fusion=False, script=script)
+    s = rig.run(1.0)
+    assert rig.of("geometric") == [] and s.geometric == 0
+    assert s.geometric_rejected == {"non_finite": s.geometric_attempts}
+
+
+def test_replayed_recorded_stamps_are_not_stale() -> None:
+    """A replay with timestamps: source carries capture times from long ago: a fix's age
+    counts from the frame's receipt, as the latency does."""
+    class OldStamps(ClockCamera):
+        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
+            import dataclasses
+            f = super().latest(timeout_s, newer_than=newer_than)
+            return None if f is None else dataclasses.replace(f, t_ns=5_000 + f.seq)
+    rig = Rig(fusion=False, script=lambda i, seq, p: GeometricFix(
+        True, None, Pose2D(1.0, 1.0, 0.0), np.eye(3) * 1e-4, compute_ms=100.0))
+    rig.cam = OldStamps(rig.clock, FPS)
+    rig.rt = Runtime(rig.cfg, rig.clock, rig.model, rig.cam, [], localizer=rig.loc,
+                     notifier=Notifier({}), on_pose=rig.poses.append)
+    s = rig.run(1.0)
+    assert s.geometric >= 8 and "stale_age" not in s.geometric_rejected
+    assert all(p.t_ns == 5_000 + p.frame_seq for p in rig.of("geometric"))

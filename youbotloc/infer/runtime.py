@@ -64,7 +64,7 @@ from youbotloc.errors import (
 )
 from youbotloc.geometry import compose
 from youbotloc.infer.backends import RuntimeModel, open_model
-from youbotloc.infer.fusion import OdomFusion, pose_problem
+from youbotloc.infer.fusion import OdomFusion, covariance_problem, pose_problem
 from youbotloc.infer.notify import Notifier
 from youbotloc.types import Frame, Pose2D, PoseEstimate
 
@@ -533,10 +533,16 @@ class Runtime:
         if self._geo_offset is not None:
             pose = camera_to_base_2d(pose, self._geo_offset)
         now = self.clock.now_ns()
-        if now - t_cap > s_to_ns(lc.max_fix_age_s):
+        # recorded stamps replayed as they are are not "now": age from the frame's receipt
+        t_lat = t_cap if 0 <= now - t_cap < self.max_plausible_age_ns else t_recv
+        if now - t_lat > s_to_ns(lc.max_fix_age_s):
             self._geo_reject("stale_age")
             return
         cov = self._geo_cov(fix.cov)
+        bad = covariance_problem(cov)
+        if bad is not None:
+            self._geo_reject(bad)
+            return
         if self.fusion is not None:
             res = self.fusion.add_fix(t_cap, pose, cov, source="geometric")
             if res.reason is not None:
@@ -551,7 +557,6 @@ class Runtime:
         if self._withheld():
             return
         if self.fusion is None or self.rc.publish_raw:
-            t_lat = t_cap if 0 <= now - t_cap < self.max_plausible_age_ns else t_recv
             self._publish(PoseEstimate(
                 t_cap, self.clock.name, pose.x, pose.y, pose.yaw,
                 tuple(float(v) for v in cov.ravel()), max(0, now - t_lat), "geometric",
