@@ -30,8 +30,9 @@ from youbotloc.config import loads_config
 from youbotloc.errors import DeviceTimeoutError, ModelError, SafetyError
 from youbotloc.infer.backends import RuntimeModel
 from youbotloc.infer.notify import Notifier
-from youbotloc.infer.runtime import Runtime, stop_on_signals
+from youbotloc.infer.runtime import Runtime
 from youbotloc.infer.sinks import JsonLinesSink
+from youbotloc.signals import stop_on_signals
 from youbotloc.types import PoseEstimate
 
 pytestmark = pytest.mark.timeout(60)
