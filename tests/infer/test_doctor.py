@@ -93,3 +93,34 @@ def test_backend_checks_here() -> None:
     assert c["runtime backend onnxruntime"].status == "ok"
     cuda = loads_config("runtime: {device: cuda, backend: onnxruntime}\n")
     assert by_name(doctor.backend_checks(cuda))["runtime backend onnxruntime"].status == "fail"
+
+
+def _with_localizer(**lc: object):  # type: ignore[no-untyped-def]
+    import dataclasses
+    cfg = default_config()
+    loc = dataclasses.replace(cfg.runtime.localizer, **lc)
+    return dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, localizer=loc))
+
+
+def test_localizer_check_off_map_missing_tampered_and_pinned(tmp_path: Path) -> None:
+    import numpy as np
+
+    from tests.localize import synth
+    from youbotloc.model.io import file_sha256
+    assert doctor.localizer_checks(default_config()) == []  # off: nothing to check
+    (c,) = doctor.localizer_checks(_with_localizer(enabled=True, map=tmp_path / "none.npz"))
+    assert c.status == "fail" and c.fix
+    rng = np.random.default_rng(0)
+    path = tmp_path / "m.npz"
+    synth.write_map(path, [(synth.camera(0.0, 0.0, 0.0), synth.random_points(rng, 300, (0, 0)),
+                            synth.descriptors(rng, 300), 0)], rows=[0, 1])
+    (c,) = doctor.localizer_checks(_with_localizer(enabled=True, map=path,
+                                                   map_sha256=file_sha256(path)))
+    assert c.status == "ok" and "1 keyframes" in c.detail
+    (c,) = doctor.localizer_checks(_with_localizer(enabled=True, map=path, map_sha256="0" * 64))
+    assert c.status == "fail" and "map_sha256" in c.fix
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    (c,) = doctor.localizer_checks(_with_localizer(enabled=True, map=path))
+    assert c.status == "fail"

@@ -244,6 +244,23 @@ def service_checks(cfg: Config, *, run: Runner = _run, unit_dirs: Sequence[Path]
     return out
 
 
+def localizer_checks(cfg: Config) -> list[Check]:
+    """The map ``runtime.localizer`` names loads (the same check ``run`` makes), with its
+    pinned SHA-256; nothing when the localizer is off."""
+    lc = cfg.runtime.localizer
+    if not lc.enabled:
+        return []
+    if lc.map is None:
+        return [Check("runtime map", "fail", "runtime.localizer is enabled but names no map",
+                      "set runtime.localizer.map (youbotloc map build DATASET --out MAP.npz)")]
+    from youbotloc.localize.doctor import check_map
+    ok, detail = check_map(lc.map, lc.map_sha256)
+    return [Check("runtime map", "ok" if ok else "fail", detail,
+                  "" if ok else "rebuild it with 'youbotloc map build' and pin the new "
+                  "runtime.localizer.map_sha256 ('youbotloc map info MAP')")]
+
+
 def doctor_checks(cfg: Config) -> list[Check]:
     """All runtime checks (registered in :data:`youbotloc.cli.doctor.PROVIDERS`)."""
-    return model_checks(cfg) + backend_checks(cfg) + sink_checks(cfg) + service_checks(cfg)
+    return (model_checks(cfg) + localizer_checks(cfg) + backend_checks(cfg) + sink_checks(cfg)
+            + service_checks(cfg))
