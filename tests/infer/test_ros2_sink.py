@@ -127,6 +127,37 @@ def test_a_subscriber_in_another_process_gets_every_pose(
     assert len(tf_off) == 1 and "tf2_ros" in tf_off[0].getMessage()
 
 
+def test_map_fixes_have_their_own_topic_and_non_finite_poses_are_refused(
+        ros: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> None:  # noqa: F811
+    monkeypatch.setitem(sys.modules, "tf2_ros", None)
+    clock = MonotonicClock()
+    sink = make_sink({"geometric_topic": "/yl/pose_map", "qos_depth": 100}, clock)
+    sub = Peer(ros, "sub", *SUB_TOPICS, "/yl/pose_map:geometry_msgs/PoseWithCovarianceStamped",
+               "--seconds", "20")
+    try:
+        sub.wait_for("ready")
+        sink.open()
+        wait_matched(sink)
+        for i in range(5):
+            now = clock.now_ns()
+            sink.publish(PoseEstimate(now, clock.name, 1.0 + i, 2.0, 0.0, COV3, 0,
+                                      "geometric", i))
+            sink.publish(PoseEstimate(now, clock.name, float("nan"), 2.0, 0.0, COV3, 0,
+                                      "geometric", 100 + i))
+            sink.publish(PoseEstimate(now, clock.name, 9.0, 9.0, 0.0, COV3, 0, "cnn", i))
+        time.sleep(1.0)
+        assert sink.refused == 5
+    finally:
+        sink.close()
+        sub.stop()
+    got: dict[str, list[float]] = {}
+    for r in sub.records():
+        got.setdefault(str(r["topic"]), []).append(float(r["x"]))  # type: ignore[arg-type]
+    assert got["/yl/pose_map"] == [1.0, 2.0, 3.0, 4.0, 5.0]  # every fix, no NaN one
+    assert got["/yl/pose_cnn"] == [9.0] * 5  # map fixes never mixed into the raw CNN topic
+    assert "/yl/pose" not in got
+
+
 def test_qos_mismatch_with_a_subscriber_is_said(ros: dict[str, str],  # noqa: F811
                                                 caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.WARNING, "youbotloc")

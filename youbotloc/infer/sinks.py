@@ -309,7 +309,9 @@ class Ros2Sink(BackgroundSink):
 
     The primary stream (fused when fusion is on) goes to ``topic`` and, as
     ``nav_msgs/Odometry`` (``frame_id -> base_frame``, twist not estimated: zero), to
-    ``odom_topic``; raw CNN poses go to ``raw_topic`` (empty topics are not published).
+    ``odom_topic``; raw CNN poses go to ``raw_topic`` and accepted map fixes to
+    ``geometric_topic`` (empty topics are not published). Poses with a non-finite number are
+    refused and counted (``refused``), never published.
     ``tf`` picks the transform: ``map_odom`` (from the filter; without fusion it falls back to
     ``map_base_link``), ``map_base_link``, or ``none``. TF needs ``tf2_ros``, which is not on
     PyPI: without it the sink says once that TF is off and publishes the topics.
@@ -330,6 +332,10 @@ class Ros2Sink(BackgroundSink):
         node_name: str = field(default="youbotloc", metadata={"min_len": 1})
         topic: str = field(default="youbotloc/pose", metadata={"min_len": 1})
         raw_topic: str = "youbotloc/pose_raw"
+        #: accepted map fixes (``source: geometric``), each with its own covariance, e.g.
+        #: ``youbotloc/pose_geometric`` ("", the default: not published; they still reach the
+        #: filter and so the primary topic)
+        geometric_topic: str = ""
         #: nav_msgs/Odometry of the primary stream ("": not published)
         odom_topic: str = "youbotloc/odometry"
         frame_id: str = field(default="map", metadata={"min_len": 1})
@@ -364,6 +370,7 @@ class Ros2Sink(BackgroundSink):
         self._pubs: list[Any] = []
         self._pub: Any = None
         self._raw_pub: Any = None
+        self._geo_pub: Any = None
         self._odom_pub: Any = None
         self._tf: Any = None
         self.watches: list[QosWatch] = []
@@ -383,6 +390,9 @@ class Ros2Sink(BackgroundSink):
             self._pub = self._publisher(gmsg.PoseWithCovarianceStamped, c.topic, qos)
             if c.raw_topic and self.primary_source != "cnn":
                 self._raw_pub = self._publisher(gmsg.PoseWithCovarianceStamped, c.raw_topic, qos)
+            if c.geometric_topic and "geometric" in self.sources:
+                self._geo_pub = self._publisher(gmsg.PoseWithCovarianceStamped,
+                                                c.geometric_topic, qos)
             if c.odom_topic:
                 self._odom_pub = self._publisher(nmsg.Odometry, c.odom_topic, qos)
             self._tf = None
@@ -437,6 +447,8 @@ class Ros2Sink(BackgroundSink):
         return self._time_cls(sec=int(t // 1_000_000_000), nanosec=int(t % 1_000_000_000))
 
     def _write(self, pose: PoseEstimate) -> None:
+        if self._encode(pose) is None:  # a non-finite number: refused and counted
+            return
         g = self._gmsg
         msg = g.PoseWithCovarianceStamped()
         msg.header.stamp = self._stamp(pose.t_ns, pose.clock, pose.latency_ns)
@@ -464,6 +476,9 @@ class Ros2Sink(BackgroundSink):
                     self._warned_tf = True
                 self._send_tf(msg.header.stamp, self.config.base_frame,
                               Pose2D(pose.x, pose.y, pose.yaw))
+        elif pose.source == "geometric":
+            if self._geo_pub is not None:
+                self._geo_pub.publish(msg)
         elif self._raw_pub is not None:
             self._raw_pub.publish(msg)
 
@@ -496,7 +511,7 @@ class Ros2Sink(BackgroundSink):
             node.destroy_publisher(pub)
         self._pubs.clear()
         self.watches.clear()
-        self._pub = self._raw_pub = self._odom_pub = self._tf = None
+        self._pub = self._raw_pub = self._geo_pub = self._odom_pub = self._tf = None
         self._ros.close()
 
     def describe(self) -> dict[str, Any]:
