@@ -156,3 +156,31 @@ def test_matches_bunched_on_one_poster_are_degenerate(tmp_path: Path) -> None:
     uv, ok = synth.project(synth.camera(0.05, 0.0, 0.0), pts)
     fix = loc.localize_features(uv[ok], desc[ok], synth.gmap(2))
     assert fix.reason == "degenerate" and fix.inliers > 250 and fix.pose is None
+
+
+def test_local_map_gathers_a_view_between_two_keyframes(tmp_path: Path) -> None:
+    """Keyframes 0.4 m apart (one place) each hold 50 of the 100 points the query sees: one
+    keyframe alone gives 50 inliers (< 60), the local map around its pose gives all 100."""
+    rng = np.random.default_rng(5)
+    truth = synth.camera(0.2, 0.03, 0.02)
+    cams = (synth.camera(0.0, 0.0, 0.0), synth.camera(0.4, 0.0, 0.0), truth)
+    pts = synth.random_points(rng, 400, (0.0, 0.0))
+    seen = np.all([synth.project(t, pts)[1] for t in cams], axis=0)
+    pts = pts[seen][:100]
+    desc = synth.descriptors(rng, len(pts))
+    path = tmp_path / "two.npz"
+    synth.write_map(path, [(cams[0], pts[:50], desc[:50], 3), (cams[1], pts[50:], desc[50:], 4)])
+    uv, ok = synth.project(truth, pts)
+    assert len(pts) == 100 and ok.all()
+    alone = MapLocalizer.open(path, config=LocalizerConfig(local_map_below=0))
+    fix = alone.localize_features(uv, desc, synth.gmap(3))
+    assert fix.reason == "too_few_inliers" and fix.inliers == 50 and fix.candidates == 1
+    fix = MapLocalizer.open(path).localize_features(uv, desc, synth.gmap(3))
+    assert fix.accepted, fix.reason
+    assert fix.inliers == 100 and fix.matches == 100 and fix.keyframe == 0
+    assert fix.pose is not None
+    assert math.hypot(fix.pose.x - 0.2, fix.pose.y - 0.03) < 1e-3
+    assert abs(fix.pose.yaw - 0.02) < 1e-4
+    # a neighbour beyond local_map_m is not part of the local map
+    far = MapLocalizer.open(path, config=LocalizerConfig(local_map_m=0.1))
+    assert far.localize_features(uv, desc, synth.gmap(3)).reason == "too_few_inliers"

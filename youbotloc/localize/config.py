@@ -41,6 +41,9 @@ class MapConfig:
         min_points: a keyframe with fewer 3D points is skipped.
         sgbm_disparities: SGBM disparity range (a multiple of 16).
         lr_check_px: left-right consistency tolerance of the stereo disparity.
+        fast_threshold, min_fast_threshold: ORB's FAST threshold, and the lower one used in
+            grid cells where the first finds too few corners (ORB-SLAM2's iniThFAST 20 and
+            minThFAST 7). A map written before these keys existed was built with 10 / 10.
     """
 
     features: str = "orb"
@@ -55,6 +58,8 @@ class MapConfig:
     min_points: int = 50
     sgbm_disparities: int = 144
     lr_check_px: float = 1.0
+    fast_threshold: int = 20
+    min_fast_threshold: int = 7
 
     def __post_init__(self) -> None:
         _check(self)
@@ -71,6 +76,8 @@ class MapConfig:
             raise MapError("map sgbm_disparities: a positive multiple of 16")
         if not self.max_depth_m > self.min_depth_m:
             raise MapError("map: max_depth_m must be above min_depth_m")
+        if not 1 <= self.min_fast_threshold <= self.fast_threshold <= 255:
+            raise MapError("map: 1 <= min_fast_threshold <= fast_threshold <= 255")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -84,6 +91,9 @@ class MapConfig:
         if unknown:
             raise MapError(f"map config: unknown keys {sorted(unknown)}")
         kw = dict(d)
+        # maps written before the adaptive FAST threshold used one threshold of 10
+        kw.setdefault("fast_threshold", 10)
+        kw.setdefault("min_fast_threshold", 10)
         if "grid" in kw:
             kw["grid"] = tuple(int(v) for v in kw["grid"])
         try:
@@ -124,6 +134,10 @@ class LocalizerConfig:
             this close to the prior; with it, ``prior_sigmas`` standard deviations (but at least
             ``prior_min_m`` / ``prior_min_deg``) for retrieval and a chi-square gate
             (``prior_chi2``, 3 degrees of freedom) for acceptance.
+        local_map_below: when the best place has fewer inliers than this, the query is also
+            matched against the local map around its pose (:meth:`MapLocalizer._local_map`):
+            up to ``local_map_keyframes`` more keyframes within ``local_map_m`` /
+            ``local_map_deg`` of it, solved together (0: never).
         cov_scale: multiplies the inlier covariance (calibrated against actual errors).
         threads: cv2.setNumThreads at open (None: leave OpenCV's setting).
     """
@@ -154,6 +168,10 @@ class LocalizerConfig:
     prior_min_m: float = 0.3
     prior_min_deg: float = 10.0
     prior_chi2: float = 16.27
+    local_map_below: int = 150
+    local_map_keyframes: int = 4
+    local_map_m: float = 1.0
+    local_map_deg: float = 30.0
     cov_scale: float = 6.0
     threads: int | None = None
 

@@ -18,17 +18,28 @@ WINDOW = 26
 class Extractor:
     """Detects ``n`` keypoints spread over a ``grid`` and describes them.
 
-    ORB detects three times too many corners, keeps the strongest per grid cell (as ORB-SLAM2
-    buckets them), fills what is left of the budget with the strongest elsewhere, then computes
+    ORB detects three times too many corners with the FAST threshold ``fast[0]``; in every
+    grid cell where that finds fewer than the cell's share of ``n``, the corners of a second
+    detection at ``fast[1]`` replace them (ORB-SLAM2's iniThFAST / minThFAST), so texture-poor
+    parts of the view still get features. It then keeps the strongest per cell (as ORB-SLAM2
+    buckets them), fills what is left of the budget with the strongest elsewhere, and computes
     descriptors for the kept ones only.
     """
 
-    def __init__(self, kind: str, n: int, grid: tuple[int, int] = (8, 5)) -> None:
+    def __init__(self, kind: str, n: int, grid: tuple[int, int] = (8, 5),
+                 fast: tuple[int, int] = (20, 7)) -> None:
         self.kind, self.n, self.grid = kind, int(n), grid
+        self.fast = (int(fast[0]), int(fast[1]))
         self._det: Any
+        self._low: Any = None
         if kind == "orb":
             self._det = cv2.ORB_create(  # type: ignore[attr-defined]
-                nfeatures=3 * self.n, fastThreshold=10, edgeThreshold=19, patchSize=19)
+                nfeatures=3 * self.n, fastThreshold=self.fast[0], edgeThreshold=19,
+                patchSize=19)
+            if self.fast[1] < self.fast[0]:
+                self._low = cv2.ORB_create(  # type: ignore[attr-defined]
+                    nfeatures=3 * self.n, fastThreshold=self.fast[1], edgeThreshold=19,
+                    patchSize=19)
             self.norm = cv2.NORM_HAMMING
         elif kind == "sift":
             self._det = cv2.SIFT_create(nfeatures=3 * self.n)  # type: ignore[attr-defined]
@@ -44,6 +55,8 @@ class Extractor:
     def __call__(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(xy float32 (N, 2), descriptors (N, D))`` of one grey image."""
         kps = self._det.detect(gray, None)
+        if self._low is not None:
+            kps = self._fill_weak_cells(gray, kps)
         kps = bucket(kps, gray.shape[1], gray.shape[0], self.n, self.grid)
         if not kps:
             return np.zeros((0, 2), np.float32), self.empty_descriptors()
@@ -53,10 +66,35 @@ class Extractor:
         xy = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
         return xy, np.ascontiguousarray(desc)
 
+    def _fill_weak_cells(self, gray: np.ndarray, kps: Any) -> list[Any]:
+        """``kps`` where its cells hold their share of ``n``; elsewhere the corners of the
+        detection at the lower FAST threshold."""
+        gx, gy = self.grid
+        quota = max(1, self.n // (gx * gy))
+        h, w = gray.shape[:2]
+        cell = _cells(kps, w, h, self.grid)
+        weak = np.bincount(cell, minlength=gx * gy) < quota
+        if not weak.any():
+            return list(kps)
+        low = self._low.detect(gray, None)
+        low_cell = _cells(low, w, h, self.grid)
+        keep = [k for k, c in zip(kps, cell) if not weak[c]]
+        return keep + [k for k, c in zip(low, low_cell) if weak[c]]
+
     def empty_descriptors(self) -> np.ndarray:
         if self.norm == cv2.NORM_L2:
             return np.zeros((0, 128), np.float32)
         return np.zeros((0, 32 if self.kind == "orb" else 61), np.uint8)
+
+
+def _cells(kps: Any, width: int, height: int, grid: tuple[int, int]) -> np.ndarray:
+    """The grid cell index (row-major) of each keypoint."""
+    if not len(kps):
+        return np.zeros(0, np.int64)
+    pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+    cx = np.clip((pts[:, 0] * grid[0] / width).astype(np.int64), 0, grid[0] - 1)
+    cy = np.clip((pts[:, 1] * grid[1] / height).astype(np.int64), 0, grid[1] - 1)
+    return cy * grid[0] + cx
 
 
 def bucket(kps: Any, width: int, height: int, n: int, grid: tuple[int, int]) -> list[Any]:
@@ -66,10 +104,7 @@ def bucket(kps: Any, width: int, height: int, n: int, grid: tuple[int, int]) -> 
         return list(kps)
     gx, gy = grid
     resp = np.array([k.response for k in kps], np.float32)
-    pts = np.array([k.pt for k in kps], np.float32)
-    cx = np.minimum((pts[:, 0] * gx / width).astype(np.int64), gx - 1)
-    cy = np.minimum((pts[:, 1] * gy / height).astype(np.int64), gy - 1)
-    cell = cy * gx + cx
+    cell = _cells(kps, width, height, grid)
     order = np.lexsort((-resp, cell))  # by cell, strongest first within a cell
     sorted_cell = cell[order]
     first = np.searchsorted(sorted_cell, sorted_cell, side="left")

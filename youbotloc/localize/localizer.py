@@ -35,6 +35,7 @@ class _Candidate:
     matches: int
     res: PnPResult
     pose: Pose2D | None = None
+    pairs: np.ndarray | None = None  # (M, 2): query feature, map point (global index)
 
 
 class MapLocalizer:
@@ -79,8 +80,10 @@ class MapLocalizer:
             if t_bc is None:
                 raise MapError(f"{path}: base-frame map without the camera mount (t_base_cam)")
             self._offset = camera_planar(np.asarray(t_bc, np.float64))
-        self._ext = Extractor(self.map_config.features, config.n_features,
-                              tuple(self.map_config.grid))  # type: ignore[arg-type]
+        mc = self.map_config
+        self._ext = Extractor(mc.features, config.n_features,
+                              tuple(mc.grid),  # type: ignore[arg-type]
+                              (mc.fast_threshold, mc.min_fast_threshold))
         self._matcher = cv2.BFMatcher(self._ext.norm)
         if config.threads is not None:
             cv2.setNumThreads(int(config.threads))
@@ -174,7 +177,7 @@ class MapLocalizer:
             return GeometricFix(False, "no_candidates")
         places = self._places(order)
         cands: list[_Candidate] = []
-        best: _Candidate | None = None
+        best: _Candidate | None = None  # of the places verified so far
         for n, kf in enumerate(places):
             if (best is not None and n >= cfg.min_places
                     and best.res.inliers >= cfg.early_exit_inliers):
@@ -184,7 +187,10 @@ class MapLocalizer:
             cands.append(c)
             if c.res.ok and (best is None or c.res.inliers > best.res.inliers):
                 best = c
-        return self._decide(cands, prior, prior_cov, gate, len(cands))
+        local = None
+        if best is not None and best.res.inliers < cfg.local_map_below:
+            local = self._local_map(best, xy, desc)
+        return self._decide(cands, prior, prior_cov, gate, len(cands), local)
 
     def _gate(self, prior_cov: np.ndarray | None) -> tuple[float, float]:
         """(metres, radians) around the prior that retrieval keeps."""
@@ -237,13 +243,50 @@ class MapLocalizer:
         cfg = self.config
         s, e = int(self._start[kf]), int(self._start[kf + 1])
         m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
+        m[:, 1] += s
         if len(m) < max(cfg.min_matches, bound):
-            return _Candidate(kf, len(m), PnPResult(False, "too_few_matches"))
-        res = solve(self._xyz[s:e][m[:, 1]], xy[m[:, 0]], self.K, ransac_px=cfg.ransac_px,
+            return _Candidate(kf, len(m), PnPResult(False, "too_few_matches"), pairs=m)
+        return self._solve(kf, xy, m)
+
+    def _solve(self, kf: int, xy: np.ndarray, m: np.ndarray) -> _Candidate:
+        cfg = self.config
+        res = solve(self._xyz[m[:, 1]], xy[m[:, 0]], self.K, ransac_px=cfg.ransac_px,
                     iters=cfg.ransac_iters, method=cfg.ransac_method,
                     min_inliers=cfg.min_inliers)
         pose = self.to_label(res.t_map_cam) if res.ok else None
-        return _Candidate(kf, len(m), res, pose)
+        return _Candidate(kf, len(m), res, pose, m)
+
+    def _local_map(self, seed: _Candidate, xy: np.ndarray, desc: np.ndarray
+                   ) -> _Candidate | None:
+        """The query matched against the local map around ``seed``'s solved pose: its
+        keyframe's matches, then those of up to ``local_map_keyframes`` keyframes within
+        ``local_map_m`` / ``local_map_deg`` of that pose (nearest first; each query feature
+        keeps its first map point), solved together. None when no neighbour adds a match."""
+        cfg = self.config
+        assert seed.pose is not None and seed.pairs is not None
+        lab = self._kf_label
+        d = np.hypot(lab[:, 0] - seed.pose.x, lab[:, 1] - seed.pose.y)
+        a = np.abs(np.angle(np.exp(1j * (lab[:, 2] - seed.pose.yaw))))
+        near = np.flatnonzero((d <= cfg.local_map_m) & (a <= math.radians(cfg.local_map_deg)))
+        near = near[near != seed.keyframe]
+        # nearest first, a radian of heading weighing like a metre
+        near = near[np.argsort(d[near] + a[near], kind="stable")][: cfg.local_map_keyframes]
+        if near.size == 0:
+            return None
+        taken = np.zeros(len(xy), bool)
+        taken[seed.pairs[:, 0]] = True
+        parts = [seed.pairs]
+        for kf in near:
+            s, e = int(self._start[kf]), int(self._start[kf + 1])
+            m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
+            m = m[~taken[m[:, 0]]]
+            if len(m):
+                m[:, 1] += s
+                taken[m[:, 0]] = True
+                parts.append(m)
+        if len(parts) == 1:
+            return None
+        return self._solve(seed.keyframe, xy, np.concatenate(parts))
 
     def _rival(self, best: _Candidate, cands: list[_Candidate]) -> _Candidate | None:
         cfg = self.config
@@ -259,7 +302,11 @@ class MapLocalizer:
 
     def _decide(self, cands: list[_Candidate], prior: Pose2D | None,
                 prior_cov: np.ndarray | None, gate: tuple[float, float],
-                n_verified: int) -> GeometricFix:
+                n_verified: int, local: _Candidate | None = None) -> GeometricFix:
+        """Choose by inliers, then apply every gate. ``local``, the local-map solution around
+        the best place, replaces that place's own when it has more inliers and agrees with
+        it; rivals are still weighed against the place's single-keyframe inliers (the same
+        measure as theirs)."""
         cfg = self.config
         good = [c for c in cands if c.res.ok]
         if not good:
@@ -270,7 +317,13 @@ class MapLocalizer:
                                 if r in reasons))
             return GeometricFix(False, reason, matches=best_m.matches, keyframe=best_m.keyframe,
                                 candidates=n_verified)
-        best = max(good, key=lambda c: c.res.inliers)
+        place = max(good, key=lambda c: c.res.inliers)
+        best = place
+        if local is not None and local.res.ok and local.res.inliers > place.res.inliers:
+            assert local.pose is not None and place.pose is not None
+            d, a = pose_distance(local.pose, place.pose)
+            if d <= cfg.ambiguity_m and a <= math.radians(cfg.ambiguity_deg):
+                best = local
         res = best.res
         common: dict[str, Any] = {
             "inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
@@ -283,7 +336,7 @@ class MapLocalizer:
             return GeometricFix(False, "reprojection", **common)
         if res.cells < cfg.min_inlier_cells:
             return GeometricFix(False, "degenerate", **common)
-        if self._rival(best, good) is not None:
+        if self._rival(place, good) is not None:
             return GeometricFix(False, "ambiguous", **common)
         assert best.pose is not None and res.cov6 is not None
         t = res.t_map_cam

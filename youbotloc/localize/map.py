@@ -179,7 +179,8 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
 
     def tools() -> tuple[Extractor, points3d.StereoDepth | None, Any]:
         if not hasattr(local, "ext"):
-            local.ext = Extractor(cfg.features, cfg.n_features, cfg.grid)
+            local.ext = Extractor(cfg.features, cfg.n_features, cfg.grid,
+                                  (cfg.fast_threshold, cfg.min_fast_threshold))
             local.stereo = points3d.StereoDepth(cfg.sgbm_disparities,
                                                 lr_check_px=cfg.lr_check_px) \
                 if source == "stereo" else None
