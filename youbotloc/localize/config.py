@@ -168,7 +168,7 @@ class LocalizerConfig:
     prior_min_m: float = 0.3
     prior_min_deg: float = 10.0
     prior_chi2: float = 16.27
-    local_map_below: int = 150
+    local_map_below: int = 100
     local_map_keyframes: int = 4
     local_map_m: float = 1.0
     local_map_deg: float = 30.0

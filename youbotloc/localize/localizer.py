@@ -277,10 +277,12 @@ class MapLocalizer:
         taken[seed.pairs[:, 0]] = True
         parts = [seed.pairs]
         for kf in near:
+            free = np.flatnonzero(~taken)  # only query features without a map point yet
             s, e = int(self._start[kf]), int(self._start[kf + 1])
-            m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
-            m = m[~taken[m[:, 0]]]
+            m = ratio_matches(self._matcher, desc[free], self._desc[s:e], cfg.ratio,
+                              cfg.mutual)
             if len(m):
+                m[:, 0] = free[m[:, 0]]
                 m[:, 1] += s
                 taken[m[:, 0]] = True
                 parts.append(m)
