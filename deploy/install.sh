@@ -8,6 +8,8 @@
 #
 # Options:
 #   --model FILE     model (.pt or .onnx) to install into /var/lib/youbotloc/models/
+#   --map FILE       map (youbotloc map build) to install there too: robot.yaml's
+#                    runtime.localizer is switched on and pinned to its SHA-256
 #   --config FILE    robot.yaml to install (default: deploy/robot.yaml, only if none is there)
 #   --force-config   replace an existing /etc/youbotloc/robot.yaml (the old one is kept as .bak)
 #   --shim           install and start youbotloc-shim.service instead of youbotloc.service
@@ -29,6 +31,7 @@ src="$(cd "$here/.." && pwd)"
 prefix=/opt/youbotloc
 root=""
 model=""
+map=""
 config=""
 force_config=0
 shim=0
@@ -69,6 +72,7 @@ set_config_model() {
 while [ $# -gt 0 ]; do
     case "$1" in
         --model) model="${2:?--model needs a file}"; shift ;;
+        --map) map="${2:?--map needs a file}"; shift ;;
         --config) config="${2:?--config needs a file}"; shift ;;
         --force-config) force_config=1 ;;
         --shim) shim=1 ;;
@@ -77,13 +81,14 @@ while [ $# -gt 0 ]; do
         --prefix) prefix="${2:?}"; shift ;;
         --root) root="${2:?}"; shift ;;
         --no-venv) venv=0 ;;
-        -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
         *) die "unknown option $1 (see --help)" ;;
     esac
     shift
 done
 case "$ethercat" in auto|yes|no) ;; *) die "--ethercat must be auto, yes or no" ;; esac
 [ -z "$model" ] || [ -f "$model" ] || die "model file $model not found"
+[ -z "$map" ] || [ -f "$map" ] || die "map file $map not found"
 [ -z "$config" ] || [ -f "$config" ] || die "config file $config not found"
 if [ -z "$root" ] && [ "$(id -u)" != 0 ]; then
     die "run as root (sudo), or stage with --root DIR"
@@ -175,6 +180,32 @@ if [ -n "$model" ]; then
         staged || chown root:"$user" "$cfg_dst"
         say "$cfg_dst: runtime.model ${was:-(unset)} -> $run_dst"
     fi
+fi
+
+if [ -n "$map" ]; then
+    map_dst="$state/models/map.npz"
+    if ! cmp -s "$map" "$map_dst" 2>/dev/null; then
+        install -m 0640 "$map" "$map_dst"
+        say "installed map $map_dst"
+    fi
+    staged || chown "$user:$user" "$map_dst"
+    # robot.yaml's runtime.localizer names it and pins its content (comments kept: ruamel)
+    if [ -x "$venvdir/bin/python" ]; then cfgpy=("$venvdir/bin/python"); else cfgpy=(env PYTHONPATH="$src" "$py"); fi
+    tmpcfg="$(mktemp "$cfg_dst.XXXXXX")"
+    "${cfgpy[@]}" - "$cfg_dst" "/var/lib/youbotloc/models/map.npz" "$(sha256sum "$map_dst" | cut -d' ' -f1)" > "$tmpcfg" <<'PY' || { rm -f "$tmpcfg"; die "$cfg_dst: could not set runtime.localizer (fix the file, then run again)"; }
+import sys
+from ruamel.yaml import YAML
+yaml = YAML()
+path, where, sha = sys.argv[1:4]
+with open(path, encoding="utf-8") as f:
+    doc = yaml.load(f) or {}
+loc = doc.setdefault("runtime", {}).setdefault("localizer", {})
+loc["enabled"], loc["map"], loc["map_sha256"] = True, where, sha
+yaml.dump(doc, sys.stdout)
+PY
+    chmod 0640 "$tmpcfg"; mv -f "$tmpcfg" "$cfg_dst"
+    staged || chown root:"$user" "$cfg_dst"
+    say "$cfg_dst: runtime.localizer on, map /var/lib/youbotloc/models/map.npz pinned"
 fi
 
 # the shim link's pre-shared key (robot.yaml names it in the base/arm shim params and shim.key):

@@ -189,3 +189,26 @@ def test_the_shim_install_makes_the_key_and_the_jetson_install_asks_for_it(
     r = sh(str(DEPLOY / "install.sh"), "--root", str(jetson), "--no-venv")
     assert not (jetson / "etc/youbotloc/shim.key").exists()
     assert "copy it from the youBot PC" in r.stderr
+
+
+def test_a_map_is_installed_and_pinned_in_the_config(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from youbotloc.config import load_config
+    monkeypatch.setenv("PYTHON", sys.executable)
+    root = tmp_path / "root"
+    m = tmp_path / "lab.npz"
+    m.write_bytes(b"not really a map, but bytes with a hash")
+    sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--map", str(m))
+    dst = root / "var/lib/youbotloc/models/map.npz"
+    assert dst.read_bytes() == m.read_bytes()
+    text = (root / "etc/youbotloc/robot.yaml").read_text()
+    assert "# " in text  # the shipped file's comments survive
+    cfg = load_config(root / "etc/youbotloc/robot.yaml")
+    lc = cfg.runtime.localizer
+    assert lc.enabled and str(lc.map) == "/var/lib/youbotloc/models/map.npz"
+    assert lc.map_sha256 == hashlib.sha256(m.read_bytes()).hexdigest()
+    r = sh(str(DEPLOY / "install.sh"), "--root", str(root), "--no-venv", "--map", "/nope.npz",
+           ok=False)
+    assert r.returncode == 2 and "not found" in r.stderr
