@@ -41,6 +41,7 @@ from youbotloc.dataset.labels import (
     read_tum_poses,
     rotation_from_quaternion,
     seconds_to_ns,
+    tum_lines,
 )
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.geometry import camera_planar, gravity_alignment
@@ -140,15 +141,7 @@ def read_matrix(path: Path) -> np.ndarray:
 def read_file_list(path: Path) -> list[tuple[int, str]]:
     """A TUM file list (``rgb.txt``, ``depth.txt``): ``timestamp filename`` lines."""
     out: list[tuple[int, str]] = []
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read: {err}") from err
-    for lineno, line in enumerate(lines, start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = s.split()
+    for lineno, parts in tum_lines(path):
         if len(parts) < 2:
             raise DatasetError(f"{path}:{lineno}: expected 'timestamp filename'")
         try:

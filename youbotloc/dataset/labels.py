@@ -18,6 +18,7 @@ import csv
 import decimal
 import logging
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -301,19 +302,24 @@ def seconds_to_ns(text: str) -> int:
     return int((d * 1_000_000_000).to_integral_value(decimal.ROUND_HALF_EVEN))
 
 
-def read_tum_poses(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t_ns, xyz (n, 3), quaternion (n, 4) qx qy qz qw)`` of a TUM trajectory:
-    ``timestamp tx ty tz qx qy qz qw`` per line (seconds; ``#`` comments)."""
-    t_list, rows = [], []
+def tum_lines(path: Path, *, commas: bool = False) -> Iterator[tuple[int, list[str]]]:
+    """``(line number, fields)`` of a TUM text file (trajectories, ``rgb.txt``...): fields
+    split on white space (and commas with ``commas``), blank and ``#`` lines skipped."""
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise DatasetError(f"{path}: cannot read: {err}") from err
     for lineno, line in enumerate(lines, start=1):
         s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = s.replace(",", " ").split()
+        if s and not s.startswith("#"):
+            yield lineno, (s.replace(",", " ") if commas else s).split()
+
+
+def read_tum_poses(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_ns, xyz (n, 3), quaternion (n, 4) qx qy qz qw)`` of a TUM trajectory:
+    ``timestamp tx ty tz qx qy qz qw`` per line (seconds; ``#`` comments)."""
+    t_list, rows = [], []
+    for lineno, parts in tum_lines(path, commas=True):
         if len(parts) != 8:
             raise DatasetError(f"{path}:{lineno}: a TUM line has 8 fields "
                                f"(timestamp tx ty tz qx qy qz qw), got {len(parts)}")

@@ -42,12 +42,16 @@ LITE_STD = (0.502, 0.502, 0.502)
 
 class PoseNet(nn.Module):
     """Base class: ``features`` (conv trunk -> flat vector), ``head`` (-> raw outputs) and the
-    fixed output affine. Subclasses set ``self.trunk`` and ``self.head`` (last layer separate)."""
+    fixed output affine. Subclasses set ``self.trunk`` (the backbone), ``self.dense`` (the
+    head before the last layer) and ``self.fc_out`` (the last layer), or override the three
+    hooks."""
 
     outputs: int
     out_offset: torch.Tensor
     out_scale: torch.Tensor
     fc_out: nn.Module
+    trunk: nn.Module
+    dense: nn.Module
 
     def __init__(self, outputs: int) -> None:
         super().__init__()
@@ -62,15 +66,15 @@ class PoseNet(nn.Module):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """The convolutional part (the backbone), (N, ...)."""
-        raise NotImplementedError
+        return self.trunk(x)  # type: ignore[no-any-return]
 
     def head(self, f: torch.Tensor) -> torch.Tensor:
         """Backbone features -> the embedding before the last linear layer, (N, D)."""
-        raise NotImplementedError
+        return self.dense(f)  # type: ignore[no-any-return]
 
     def backbone_modules(self) -> list[nn.Module]:
         """The modules :meth:`features` runs (frozen by ``freeze_backbone``)."""
-        raise NotImplementedError
+        return [self.trunk]
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """Features before the last linear layer, (N, D)."""
@@ -132,15 +136,6 @@ class ThesisNet(PoseNet):
                                    nn.ReLU(inplace=True), _dense(dense[0], dense[1], "thesis"),
                                    nn.ReLU(inplace=True))
         self.fc_out = nn.Linear(dense[1], outputs)
-
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        return self.trunk(x)
-
-    def head(self, f: torch.Tensor) -> torch.Tensor:
-        return self.dense(f)
-
-    def backbone_modules(self) -> list[nn.Module]:
-        return [self.trunk]
 
 
 def _bins(n_in: int, n_out: int) -> torch.Tensor:
@@ -204,15 +199,6 @@ class CnnBnNet(PoseNet):
                                    nn.BatchNorm1d(hidden), nn.ReLU(inplace=True))
         self.fc_out = nn.Linear(hidden, outputs)
 
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        return self.trunk(x)
-
-    def head(self, f: torch.Tensor) -> torch.Tensor:
-        return self.dense(f)
-
-    def backbone_modules(self) -> list[nn.Module]:
-        return [self.trunk]
-
 
 def lite0_available() -> str | None:
     """None when the EfficientNet-Lite0 packages are installed, else the reason."""
@@ -254,9 +240,6 @@ class Lite0Net(PoseNet):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         return F.adaptive_avg_pool2d(self.backbone.extract_features(x), 1)
-
-    def head(self, f: torch.Tensor) -> torch.Tensor:
-        return self.dense(f)
 
     def backbone_modules(self) -> list[nn.Module]:
         return [self.backbone]
