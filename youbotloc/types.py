@@ -7,10 +7,29 @@ read on (see :mod:`youbotloc.clock`). All lengths are metres, all angles radians
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+#: the largest magnitude a robot reading may have (m, m/s, rad, rad/s): anything larger is a
+#: corrupt number, not a pose or a speed of a youBot
+MAX_ABS_READING = 1.0e4
+
+
+def reading_problem(values: Iterable[float], limit: float = MAX_ABS_READING) -> str | None:
+    """``None`` when every value is a finite number within ``limit``; else the reason the
+    reading is refused: ``non_finite`` or ``absurd`` (the names counted in sessions and
+    status)."""
+    absurd = False
+    for v in values:
+        if not math.isfinite(v):
+            return "non_finite"
+        absurd = absurd or abs(v) > limit
+    return "absurd" if absurd else None
+
 
 #: the largest image side any part of youbotloc takes (the ZED's 2K eye is 2208 px wide)
 MAX_IMAGE_SIDE = 8192

@@ -248,3 +248,32 @@ def test_drive_route_leaves_a_self_driving_sim_base_alone(tmp_path) -> None:
     plain = FakeBase(w2)
     record_fake(tmp_path / "b", 1.0, world=w2, base=plain, drive="route")
     assert plain.commands and plain.commands[0] == (0.3, 0.0, 0.0)  # sim.speed_m_s forward
+
+
+class _CorruptBase(FakeBase):
+    """Every 5th reading has NaN odometry, every 7th a 1e300 x: a spoofed or broken link."""
+
+    def read(self):  # type: ignore[no-untyped-def]
+        import dataclasses
+        s = super().read()
+        if self.n % 5 == 0:
+            return dataclasses.replace(s, odometry=dataclasses.replace(s.odometry,
+                                                                      x=float("nan")))
+        if self.n % 7 == 0:
+            return dataclasses.replace(s, odometry=dataclasses.replace(s.odometry, x=1e300))
+        return s
+
+
+def test_non_finite_and_absurd_readings_are_refused_and_counted(tmp_path) -> None:
+    w = FakeWorld()
+    out = record_fake(tmp_path / "s", 2.0, world=w, base=_CorruptBase(w))
+    sess = Session.open(out)
+    x = sess.base["x"] if "x" in sess.base else sess.base["odom_x"]
+    assert np.all(np.isfinite(x)) and np.max(np.abs(x)) < 1e4  # none of them recorded
+    counts = sess.meta["counts"]["rejected_readings"]
+    n = sess.meta["counts"]["base_samples"] + sum(counts.values())
+    # every reading is either recorded or refused, each refusal under its reason
+    assert counts["base non_finite"] == n // 5
+    assert counts["base absurd"] == n // 7 - n // 35
+    events = (out / "events.jsonl").read_text()
+    assert '"reason": "non_finite"' in events or "non_finite" in events

@@ -30,7 +30,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,7 +53,7 @@ from youbotloc.record.writers import (
     write_json_atomic,
 )
 from youbotloc.registry import DeviceContext
-from youbotloc.types import BaseSample, Frame, JointState
+from youbotloc.types import BaseSample, Frame, JointState, reading_problem
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +129,8 @@ class _Counters:
     bytes: int = 0
     passthrough: int = 0
     right: int = 0
+    #: readings refused by the number gate, ``"base non_finite"`` -> count
+    rejected: dict[str, int] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -542,9 +544,26 @@ class Recorder:
                 continue
             rate.sleep()
 
+    def _refused(self, what: str, values: Iterable[float]) -> bool:
+        """The number gate for one reading: True (counted by reason, noted in events at the
+        1st, 10th, 100th... time) when it holds a non-finite or absurd number."""
+        reason = reading_problem(values)
+        if reason is None:
+            return False
+        key = f"{what} {reason}"
+        with self._c.lock:
+            n = self._c.rejected[key] = self._c.rejected.get(key, 0) + 1
+        if n in (1, 10, 100) or n % 1000 == 0:
+            self.event("rejected", f"{what} reading refused: {reason} ({n} so far)",
+                       what=what, reason=reason, count=n)
+        return True
+
     def _read_base(self, base: BaseDriver) -> None:
         s: BaseSample = base.read()
         w, o = s.wheels, s.odometry
+        if self._refused("base", (*w.angle_rad, *w.velocity_rad_s, o.x, o.y, o.yaw, o.vx, o.vy,
+                                  o.wz)):
+            return
         t_read = self.clock.now_ns()
         self._write("base", [w.t_ns, w.clock, self._to_local(w.t_ns, w.clock), t_read,
                              *w.ticks, *(f"{v:.9g}" for v in w.angle_rad),
@@ -553,7 +572,9 @@ class Recorder:
                              f"{o.vx:.6g}", f"{o.vy:.6g}", f"{o.wz:.6g}"])
         with self._c.lock:
             self._c.base += 1
-        if s.ground_truth is not None and "gt" in self._app:
+        if (s.ground_truth is not None and "gt" in self._app
+                and not self._refused("ground_truth", (s.ground_truth.x, s.ground_truth.y,
+                                                       s.ground_truth.yaw))):
             g = s.ground_truth
             t = s.ground_truth_t_ns if s.ground_truth_t_ns is not None else w.t_ns
             clk = s.ground_truth_clock or w.clock
@@ -563,6 +584,8 @@ class Recorder:
 
     def _read_arm(self, arm: ArmDriver) -> None:
         j: JointState = arm.read()
+        if self._refused("arm", (*j.position_rad, *j.velocity_rad_s)):
+            return
         q = list(j.position_rad) + [0.0] * (5 - len(j.position_rad))
         v = list(j.velocity_rad_s) + [0.0] * (5 - len(j.velocity_rad_s))
         self._write("joints", [j.t_ns, j.clock, self._to_local(j.t_ns, j.clock),
@@ -661,6 +684,7 @@ class Recorder:
             frames, rec, cam, base, joints, nbytes = (self._c.frames, self._c.rec_dropped,
                                                        self._c.cam_dropped, self._c.base,
                                                        self._c.joints, self._c.bytes)
+            refused = sum(self._c.rejected.values())
         t0, f0 = self._last_status
         fps = (frames - f0) / ((now - t0) / NS_PER_S) if now > t0 else 0.0
         self._last_status = (now, frames)
@@ -671,7 +695,7 @@ class Recorder:
         csv_bytes = sum(getattr(a, "bytes", 0) for a in self._app.values())
         return RecordStatus((now - self._t0) / NS_PER_S, frames, fps, cam, rec,
                             self._queue.qsize(), base, joints, self.link.offset_ms,
-                            nbytes + csv_bytes, free)
+                            nbytes + csv_bytes, free, refused)
 
     def run(self, duration_s: float | None = None) -> Path:
         """Record until ``duration_s`` passes on the clock or :meth:`request_stop`.
@@ -830,7 +854,8 @@ class Recorder:
                       "cam_dropped": self._c.cam_dropped, "base_samples": self._c.base,
                       "joint_samples": self._c.joints, "ground_truth_samples": self._c.gt,
                       "frame_bytes": self._c.bytes, "frames_stored_as_source": self._c.passthrough,
-                      "right_frames": self._c.right}
+                      "right_frames": self._c.right,
+                      "rejected_readings": dict(self._c.rejected)}
         if "events" in self._app:
             self.event("stop", f"recording stopped ({reason})", **counts)
         if getattr(self, "_joint_q", None):

@@ -21,6 +21,8 @@ class RecordStatus:
         offset_ms: latest measured remote-minus-local clock offset, ``None`` before the first.
         disk_used_bytes: bytes written to the session so far.
         disk_free_bytes: free space left on the session's filesystem.
+        refused_readings: base/arm readings refused as non-finite or absurd (by reason in
+            the session's ``counts.rejected_readings``).
     """
 
     elapsed_s: float
@@ -34,6 +36,7 @@ class RecordStatus:
     offset_ms: float | None
     disk_used_bytes: int
     disk_free_bytes: int
+    refused_readings: int = 0
 
 
 def _mb(n: int) -> str:
@@ -51,5 +54,7 @@ def format_status(st: RecordStatus) -> str:
     off = "   --   " if st.offset_ms is None else f"{st.offset_ms:+8.2f}"
     return (f"{t // 3600:02d}:{t // 60 % 60:02d}:{t % 60:02d} frames {st.frames:7d} "
             f"{st.fps:5.1f} fps drops cam {st.cam_dropped} rec {st.rec_dropped} q {st.queue:3d}"
-            f" | base {st.base_samples} arm {st.joint_samples} | offset {off} ms"
+            f" | base {st.base_samples} arm {st.joint_samples}"
+            + (f" refused {st.refused_readings}" if st.refused_readings else "")
+            + f" | offset {off} ms"
             f" | disk {_mb(st.disk_used_bytes)} used {_mb(st.disk_free_bytes)} free")
