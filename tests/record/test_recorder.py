@@ -277,3 +277,19 @@ def test_non_finite_and_absurd_readings_are_refused_and_counted(tmp_path) -> Non
     assert counts["base absurd"] == n // 7 - n // 35
     events = (out / "events.jsonl").read_text()
     assert '"reason": "non_finite"' in events or "non_finite" in events
+
+
+class _LinkBase(FakeBase):
+    """A base whose link refused some datagrams (as a shim client reports them)."""
+
+    def describe(self):  # type: ignore[no-untyped-def]
+        return {"plugin": "link", "stats": {"rejected": {"mac": self.n // 3}, "bad": self.n // 3}}
+
+
+def test_the_drivers_link_statistics_at_the_end_go_into_the_session(tmp_path) -> None:
+    w = FakeWorld()
+    base = _LinkBase(w)
+    out = record_fake(tmp_path / "s", 1.0, world=w, base=base)
+    meta = Session.open(out).meta
+    assert meta["device_stats"]["base"]["rejected"]["mac"] == base.n // 3 > 0
+    assert meta["devices"]["base"]["stats"]["rejected"]["mac"] < base.n // 3  # start: fewer

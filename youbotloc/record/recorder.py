@@ -643,6 +643,7 @@ class Recorder:
 
     def _start_meta(self, dev: Devices) -> dict[str, Any]:
         from youbotloc.arm_pose.kinematics import camera_in_base, mount_from_config
+        self._described = dev  # their link statistics go into the session at the end too
         cam_desc = dev.camera.describe() if dev.camera else {}
         q = None
         if dev.arm is not None:
@@ -870,6 +871,19 @@ class Recorder:
         if not self.meta:  # failed before recording began: leave no half-made session behind
             shutil.rmtree(self.out, ignore_errors=True)
             return
+        dev = getattr(self, "_described", None)
+        if dev is not None:
+            # what the drivers refused by reason (a shim link's MAC, replay and number
+            # checks: describe()["stats"]), as it stood at the end
+            link_stats = {}
+            for k in ("base", "arm"):
+                d = getattr(dev, k)
+                with contextlib.suppress(Exception):
+                    st = d.describe().get("stats") if d is not None else None
+                    if st:
+                        link_stats[k] = st
+            if link_stats:
+                self.meta["device_stats"] = link_stats
         self.meta.update(state=state, stop_reason=reason, counts=counts,
                          clock_offset_ms=getattr(self, "link", None) and self.link.offset_ms,
                          end={"host_mono_ns": self.clock.now_ns(), "clock": self.clock.name,
