@@ -34,11 +34,28 @@ def test_overrides() -> None:
 def test_sink_options_replace_the_configured_sinks() -> None:
     cfg = cfg_for("--jsonl", "out.jsonl", "--udp", "10.0.0.5:5600", "--udp", "[::1]:7",
                   "--ros2")
-    assert cfg.sinks == [PluginSpec("jsonl", {"path": "out.jsonl"}),
+    assert cfg.sinks == [PluginSpec("jsonl", {"path": "out.jsonl", "append": False}),
                          PluginSpec("udp", {"host": "10.0.0.5", "port": 5600}),
                          PluginSpec("udp", {"host": "::1", "port": 7}),
                          PluginSpec("ros2", {})]
     assert cfg_for("--no-sinks").sinks == []
+    assert cfg_for("--jsonl", "o.jsonl", "--append").sinks == [
+        PluginSpec("jsonl", {"path": "o.jsonl", "append": True})]
+
+
+def test_jsonl_refuses_an_existing_file_unless_appending(tmp_path: Path) -> None:
+    from youbotloc.config import parse_mapping
+    from youbotloc.errors import DeviceIOError
+    from youbotloc.infer.sinks import JsonLinesSink
+    p = tmp_path / "poses.jsonl"
+    p.write_text('{"old": 1}\n')
+    with pytest.raises(DeviceIOError, match="exists"):
+        JsonLinesSink(parse_mapping(JsonLinesSink.Config, {"path": str(p), "append": False})
+                      ).open()
+    s = JsonLinesSink(parse_mapping(JsonLinesSink.Config, {"path": str(p), "append": True}))
+    s.open()
+    s.close()
+    assert p.read_text() == '{"old": 1}\n'  # kept, to be added to
 
 
 def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:

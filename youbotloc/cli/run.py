@@ -48,7 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="arm pose check (default runtime.pose_guard.mode)")
     p.add_argument("--threads", type=int, help="inference threads (0: library default)")
     out = p.add_argument_group("sinks (any of these replace the configured sinks)")
-    out.add_argument("--jsonl", metavar="PATH", help="JSON lines to PATH ('-': stdout)")
+    out.add_argument("--jsonl", metavar="PATH",
+                     help="JSON lines to PATH ('-': stdout); an existing file is refused "
+                          "unless --append")
+    out.add_argument("--append", action="store_true",
+                     help="with --jsonl: add to an existing file instead of refusing it")
     out.add_argument("--udp", metavar="HOST:PORT", type=_udp, action="append",
                      help="JSON datagrams to HOST:PORT (repeatable)")
     out.add_argument("--ros2", action="store_true", help="ROS 2 topic and TF (needs rclpy)")
@@ -88,7 +92,7 @@ def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(rc, **changes))
     sinks: list[PluginSpec] = []
     if args.jsonl:
-        sinks.append(PluginSpec("jsonl", {"path": args.jsonl}))
+        sinks.append(PluginSpec("jsonl", {"path": args.jsonl, "append": bool(args.append)}))
     sinks += args.udp or []
     if args.ros2:
         sinks.append(PluginSpec("ros2", {}))
