@@ -285,7 +285,7 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
 
     def train_stage() -> str:
         res = train(dataset, model, cfg.train, progress=progress)
-        return (f"{res.epochs_run} epochs, best {res.best_epoch}: validation "
+        return (f"{res.epochs_run} epochs, best {res.best_epoch}: select rows "
                 f"{res.val_pos_err_m:.3f} m / {res.val_yaw_err_deg:.1f} deg")
 
     stage("train", train_stage)
