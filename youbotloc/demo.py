@@ -33,9 +33,9 @@ from typing import Any, Literal, TextIO
 import numpy as np
 
 from youbotloc import registry
-from youbotloc.cli.common import make_context
 from youbotloc.config import Config, PluginSpec, default_config
 from youbotloc.errors import UsageError
+from youbotloc.registry import DeviceContext
 from youbotloc.types import PoseEstimate
 
 
@@ -235,7 +235,7 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
         report.stages.append(StageTime(name, time.monotonic() - t0, detail))
         say(f"   {detail} ({time.monotonic() - t0:.1f} s)")
 
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     world = get_world(ctx)
 
     # 1. the arm: start folded (rest), go to the viewing pose with the arm-pose logic.
