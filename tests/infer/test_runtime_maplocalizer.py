@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.infer.conftest import ValueBackend, value_facts
+from tests.infer.conftest import ClockCamera, ValueBackend, value_facts
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
-from youbotloc.drivers.api import BaseDriver, Camera, CameraStats
+from youbotloc.drivers.api import BaseDriver
 from youbotloc.infer.backends import RuntimeModel
 from youbotloc.infer.notify import Notifier
 from youbotloc.infer.runtime import Runtime
@@ -44,22 +44,15 @@ def lab_map(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, Path, s
     return images, truth, info.path, info.sha256
 
 
-class ReplayClockCamera(Camera):
-    """The map's own frames at FPS on the injected clock (no thread, no real sleep)."""
+class ReplayClockCamera(ClockCamera):
+    """The map's own frames at FPS on the injected clock (no thread, no real sleep); the
+    clock and stamping are :class:`ClockCamera`'s, only the images differ."""
 
     def __init__(self, clock: VirtualClock, images: list[np.ndarray]) -> None:
-        self.clock, self.images = clock, images
-        self.t0, self.served = 0, -1
-        self._stats = CameraStats()
-
-    def open(self) -> None:
-        self.t0 = self.clock.now_ns()
-
-    def close(self) -> None:
-        pass
-
-    def t_of(self, seq: int) -> int:
-        return self.t0 + round(seq * 1e9 / FPS)
+        h, w = images[0].shape[:2]
+        super().__init__(clock, FPS, (w, h), "sim")
+        self.images = images
+        self.served = -1
 
     def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
         seq = max(newer_than + 1, int((self.clock.now_ns() - self.t0) * FPS // 1e9))
@@ -68,12 +61,9 @@ class ReplayClockCamera(Camera):
             return None
         self.clock.sleep_until_ns(self.t_of(seq))
         self.served = seq
+        self._stats.new += 1
         return Frame(self.t_of(seq), self.clock.name, seq, self.images[seq], "sim",
                      meta={"eye": "left"})
-
-    @property
-    def stats(self) -> CameraStats:
-        return self._stats
 
 
 class TruthBase(BaseDriver):
