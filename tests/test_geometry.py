@@ -16,6 +16,7 @@ from youbotloc.geometry import (
     inverse,
     planar_to_matrix,
     wrap_angle,
+    wrap_rad,
 )
 from youbotloc.types import Pose2D
 
@@ -35,6 +36,15 @@ def test_wrap_range(a: float) -> None:
     w = wrap_angle(a)
     assert -math.pi < w <= math.pi
     assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+
+
+@given(st.lists(angles, min_size=1, max_size=20))
+def test_array_wrap_agrees_with_the_scalar_one(a: list[float]) -> None:
+    w = wrap_rad(np.array(a))
+    assert np.all((w > -math.pi) & (w <= math.pi))
+    for got, x in zip(w, a):
+        assert math.isclose(got, wrap_angle(x), abs_tol=1e-9) or \
+            abs(abs(got) - math.pi) < 1e-9  # the cut at +-pi itself
 
 
 def test_compose_hand_worked() -> None:

@@ -22,6 +22,11 @@ def wrap_angle(a: float) -> float:
     return math.pi if w == -math.pi else w
 
 
+def wrap_rad(a: np.ndarray | float) -> np.ndarray:
+    """:func:`wrap_angle` for arrays: every angle folded into ``(-pi, pi]``."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
+
+
 def compose(a: Pose2D, b: Pose2D) -> Pose2D:
     """``a ⊕ b``: the pose ``b`` (given in frame ``a``) expressed in ``a``'s parent frame."""
     c, s = math.cos(a.yaw), math.sin(a.yaw)

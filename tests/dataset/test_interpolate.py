@@ -16,8 +16,8 @@ from youbotloc.dataset.interpolate import (
     OK,
     interpolate_poses,
     label_gaps,
-    wrap_rad,
 )
+from youbotloc.geometry import wrap_rad
 
 S = 1_000_000_000
 

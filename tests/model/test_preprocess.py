@@ -8,13 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from youbotloc.errors import ModelError
+from youbotloc.geometry import wrap_rad
 from youbotloc.model.io import ModelMeta
 from youbotloc.model.preprocess import (
     decode_output,
     encode_labels,
     preprocess,
     preprocess_batch,
-    wrap_rad,
 )
 
 

@@ -11,17 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from youbotloc.geometry import wrap_rad
+
 OK = 0
 BEFORE = 1
 AFTER = 2
 GAP = 3
 REASONS = {OK: "ok", BEFORE: "before_labels", AFTER: "after_labels", GAP: "label_gap"}
-
-
-def wrap_rad(a: np.ndarray | float) -> np.ndarray:
-    """Angles folded into (-pi, pi]."""
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
-    return w
 
 
 def interpolate_poses(t_query: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray,

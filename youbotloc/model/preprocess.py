@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from youbotloc.errors import ModelError
+from youbotloc.geometry import wrap_rad
 
 
 class _MetaLike(Protocol):
@@ -85,13 +86,6 @@ def encode_labels(x_m: np.ndarray, y_m: np.ndarray, yaw_deg: np.ndarray,
     else:
         raise ModelError(f"unknown yaw encoding {yaw_encoding!r}")
     return np.stack(cols, axis=1).astype(np.float32)
-
-
-def wrap_rad(a: np.ndarray) -> np.ndarray:
-    """Angles folded into (-pi, pi]."""
-    a = np.asarray(a, np.float64)
-    w = np.remainder(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
 
 
 def decode_output(out: np.ndarray, meta: _MetaLike) -> np.ndarray:
