@@ -250,8 +250,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
     t_start = time.monotonic()
     pattern = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                else split_pattern)
-    dfmt.random_split(10, select_fraction=select_fraction,
-                      test_fraction=test_fraction)  # checks the fractions early
+    dfmt.check_fractions(select_fraction, test_fraction)
     if not sessions:
         raise UsageError("dataset build needs at least one session")
     if not (math.isfinite(tolerance_s) and tolerance_s > 0):

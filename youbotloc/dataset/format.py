@@ -547,14 +547,19 @@ def time_block_split(t_ns: Sequence[int] | np.ndarray,
     return Split(*(idx[roles == r] for r in ROLES))
 
 
-def random_split(n: int, *, select_fraction: float = 0.1, test_fraction: float = 0.1,
-                 seed: int = 0) -> Split:
-    """The thesis's shuffled split (it had no select set; here 80/10/10 by default)."""
+def check_fractions(select_fraction: float, test_fraction: float) -> None:
+    """Refuse random-split fractions outside ``[0, 1)`` or leaving nothing to train on."""
     for name, v in (("select", select_fraction), ("test", test_fraction)):
         if not (math.isfinite(v) and 0.0 <= v < 1.0):
             raise DatasetError(f"{name} fraction must be in [0, 1), got {v}")
     if select_fraction + test_fraction >= 1.0:
         raise DatasetError("select + test fractions must leave frames to train on")
+
+
+def random_split(n: int, *, select_fraction: float = 0.1, test_fraction: float = 0.1,
+                 seed: int = 0) -> Split:
+    """The thesis's shuffled split (it had no select set; here 80/10/10 by default)."""
+    check_fractions(select_fraction, test_fraction)
     rng = np.random.default_rng(seed)
     perm = rng.permutation(n)
     n_test = max(1, int(round(n * test_fraction))) if n > 2 and test_fraction > 0 else 0

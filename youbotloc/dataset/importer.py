@@ -347,7 +347,7 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     dfmt.check_out(out, overwrite=overwrite)  # before any work; checked again when renaming
     pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                 else split_pattern)
-    dfmt.random_split(10, select_fraction=select_fraction, test_fraction=test_fraction)
+    dfmt.check_fractions(select_fraction, test_fraction)
     if not (math.isfinite(max_dt_s) and max_dt_s > 0):
         raise UsageError(f"--max-dt must be positive, got {max_dt_s}")
     if fps is not None and not (math.isfinite(fps) and fps > 0):
