@@ -248,6 +248,7 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
     out = Path(out_dir) if out_dir is not None else None
     model = _open(model_path, device)  # a bad model file is refused before anything is made
     made: list[Path] = []
+    pred_existed = predictions is not None and Path(predictions).exists()
     try:
         if out is not None and prepare_output(out):
             made.append(out)
@@ -260,7 +261,7 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
     except BaseException:
         for d in made:  # nothing half-written: a folder this run made goes with it
             shutil.rmtree(d, ignore_errors=True)
-        if predictions is not None and not made:
+        if predictions is not None and not pred_existed:  # never a file that was there
             Path(predictions).unlink(missing_ok=True)
         raise
     finally:
