@@ -26,12 +26,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._timing import rate
 from tests.fakes.arm_modules import youbot_arm_modules
 from tests.fakes.tmcl_module import PtyTmclServer
-from youbotloc.arm_pose import kinematics as k
-from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
 from youbotloc.config import DEFAULT_POSES, PluginSpec
 from youbotloc.config.arm import MountConfig
 from youbotloc.drivers.tmcl import AxisParam, Command
 from youbotloc.registry import DeviceContext, create
+from youbotloc.youbot import kinematics as k
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
 
 
 def bench_kinematics(n: int) -> None:

@@ -31,9 +31,9 @@ from tests.fakes.tmcl_module import (
 from youbotloc.clock import MonotonicClock
 from youbotloc.config import PluginSpec
 from youbotloc.drivers.base import RawWheels
-from youbotloc.drivers.mecanum import OdometryIntegrator
 from youbotloc.drivers.tmcl import AxisParam, Command
 from youbotloc.registry import DeviceContext, create
+from youbotloc.youbot.mecanum import OdometryIntegrator
 
 
 def bench_transport(name: str, spec: PluginSpec, seconds: float) -> dict[str, float]:

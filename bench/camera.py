@@ -5,7 +5,7 @@
 1. A synthetic V4L2 source (a stand-in for ``cv2.VideoCapture`` that hands out a ready raw
    YUYV side-by-side buffer with a monotonic buffer time) is read (a) directly in a loop doing
    the driver's work (read, stamp, split, convert the left eye) and (b) through
-   :class:`youbotloc.drivers.camera.V4l2Camera`, whose thread does that work while a consumer
+   :class:`youbotloc.drivers.camera.v4l2.V4l2Camera`, whose thread does that work while a consumer
    takes the newest frame with ``latest()``. The ratio (b)/(a) is the thread's overhead; with a
    source paced at the ZED's top rate (VGA 100 fps, HD720 60 fps) the consumer should see every
    frame, with the age of each frame at hand-out.
@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from youbotloc.clock import MonotonicClock
 from youbotloc.config import parse_mapping
-from youbotloc.drivers import zed
-from youbotloc.drivers.camera import V4l2Camera, V4l2CameraConfig
+from youbotloc.drivers.camera import zed
+from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
 from youbotloc.registry import DeviceContext
 
 

@@ -66,7 +66,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
-    from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
+    from youbotloc.youbot.kinematics import camera_in_base, mount_transform
     t_bc = camera_in_base((2.9496, 0.65, -1.85, 3.25, 2.9234),
                           mount_transform((0.0, 0.0, 0.1), (0.0, 0.0, 0.0)))
     d = make_data()

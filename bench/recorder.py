@@ -28,7 +28,7 @@ import numpy as np
 
 from youbotloc.clock import MonotonicClock
 from youbotloc.config import default_config
-from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.recorder import Devices, encode_image, record_session
 from youbotloc.registry import DeviceContext

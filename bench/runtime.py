@@ -52,7 +52,7 @@ class BenchCamera:
 
     def __init__(self, frames: list[np.ndarray], fps: float) -> None:
         from youbotloc.clock import MonotonicClock
-        from youbotloc.drivers.api import CameraStats
+        from youbotloc.interfaces import CameraStats
         self.frames, self.fps, self.clock = frames, fps, MonotonicClock()
         self._stats = CameraStats()
         self._cond = threading.Condition()
@@ -203,10 +203,10 @@ def prepare(tmp: Path, n_frames: int, with_map: bool = False) -> tuple[Path, Pat
 
     from youbotloc.cli.common import make_context
     from youbotloc.config import default_config
-    from youbotloc.drivers.sim import SimCamera
     from youbotloc.model.export import export_onnx
     from youbotloc.model.io import ModelMeta, save_model
     from youbotloc.model.nets import build
+    from youbotloc.sim.camera import SimCamera
     torch.manual_seed(0)
     module = build("thesis", {"outputs": 3}, (336, 188), pretrained=False)
     meta = ModelMeta(architecture="thesis", input_width=336, input_height=188,

@@ -28,7 +28,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._timing import rate
 from youbotloc.clock import REMOTE, MonotonicClock
 from youbotloc.config import PluginSpec
-from youbotloc.drivers.api import BaseDriver
 from youbotloc.drivers.shim import (
     NO_KEY,
     Packet,
@@ -42,6 +41,7 @@ from youbotloc.drivers.shim import (
     load_key,
     write_key,
 )
+from youbotloc.interfaces import BaseDriver
 from youbotloc.registry import DeviceContext, create
 from youbotloc.types import BaseSample, Odometry, WheelState
 

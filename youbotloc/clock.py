@@ -242,6 +242,42 @@ def interval_clock(clock: Clock) -> Clock:
     return clock if clock.is_virtual else MonotonicClock()
 
 
+def participation(clock: Clock) -> contextlib.AbstractContextManager[None]:
+    """Take part in virtual time for the ``with`` block, when ``clock`` is virtual.
+
+    Every thread that waits on a :class:`VirtualClock` while others move it must be a
+    :meth:`VirtualClock.participant`, or time races ahead of it. This finds the virtual clock
+    under ``clock`` (through :attr:`DriftingClock.base`) and enters its ``participant()``; on a
+    real clock it does nothing. The one implementation of "join virtual time if the clock is
+    virtual".
+    """
+    c: Clock | None = clock
+    while c is not None and c.is_virtual:
+        if isinstance(c, VirtualClock):
+            return c.participant()
+        c = getattr(c, "base", None)
+    return contextlib.nullcontext()
+
+
+def sleep_until_or_stop(clock: Clock, t_ns: int, stop: threading.Event) -> bool:
+    """Sleep on ``clock`` until it reads ``t_ns``, unless ``stop`` is set first.
+
+    Returns ``True`` when stopped. On a real clock the wait wakes as soon as ``stop`` is set; a
+    virtual clock is slept on directly (it jumps to the wake-up once every participant is
+    asleep), and ``stop`` is checked when it returns. The one cancellable sleep of the package.
+    """
+    if clock.is_virtual:
+        if not stop.is_set():
+            clock.sleep_until_ns(t_ns)
+        return stop.is_set()
+    while True:
+        remaining = t_ns - clock.now_ns()
+        if remaining <= 0:
+            return stop.is_set()
+        if stop.wait(remaining / NS_PER_S):
+            return True
+
+
 class Rate:
     """Runs a loop at a fixed period on a clock, without accumulating drift.
 

@@ -4,7 +4,7 @@ Conventions: angles in radians, wrapped into ``(-pi, pi]``; a pose ``a ⊕ b`` i
 ``a``'s frame expressed in ``a``'s parent frame. Camera transforms ``T_map_cam`` are 4x4, camera
 optical frame (x right, y down, z forward) to a map frame whose z axis points up. A camera's
 planar pose is its optical centre's x, y and the heading of its optical axis projected on the
-floor (the thesis's labels; the same rule as :mod:`youbotloc.arm_pose.kinematics`).
+floor (the thesis's labels; the same rule as :mod:`youbotloc.youbot.kinematics`).
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ KINDS = ("base", "arm", "camera", "sink", "source")
 #: Built-in plugins. ``source`` plugins feed base/arm samples from elsewhere (shim, ROS 2).
 BUILTINS: dict[str, dict[str, str]] = {
     "base": {
-        "sim": "youbotloc.drivers.sim:SimBase",
+        "sim": "youbotloc.sim.base:SimBase",
         "tmcl_serial": "youbotloc.drivers.base:TmclSerialBase",
         "tmcl_can": "youbotloc.drivers.base:TmclCanBase",
         "ethercat": "youbotloc.drivers.base:EthercatBase",
@@ -38,7 +38,7 @@ BUILTINS: dict[str, dict[str, str]] = {
         "ros2": "youbotloc.drivers.ros2:Ros2Base",
     },
     "arm": {
-        "sim": "youbotloc.drivers.sim:SimArm",
+        "sim": "youbotloc.sim.arm:SimArm",
         "tmcl_serial": "youbotloc.drivers.arm:TmclSerialArm",
         "tmcl_can": "youbotloc.drivers.arm:TmclCanArm",
         "ethercat": "youbotloc.drivers.arm:EthercatArm",
@@ -46,9 +46,9 @@ BUILTINS: dict[str, dict[str, str]] = {
         "ros2": "youbotloc.drivers.ros2:Ros2Arm",
     },
     "camera": {
-        "sim": "youbotloc.drivers.sim:SimCamera",
-        "v4l2": "youbotloc.drivers.camera:V4l2Camera",
-        "replay": "youbotloc.drivers.camera:ReplayCamera",
+        "sim": "youbotloc.sim.camera:SimCamera",
+        "v4l2": "youbotloc.drivers.camera.v4l2:V4l2Camera",
+        "replay": "youbotloc.record.replay:ReplayCamera",
     },
     "sink": {
         "jsonl": "youbotloc.infer.sinks:JsonLinesSink",

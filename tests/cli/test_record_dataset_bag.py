@@ -63,7 +63,7 @@ def test_bag_export_import_topics(session, tmp_path, capsys) -> None:
 
 
 def test_record_with_the_simulator(tmp_path, capsys) -> None:
-    pytest.importorskip("youbotloc.drivers.sim")
+    pytest.importorskip("youbotloc.sim.camera")
     cfg = tmp_path / "robot.yaml"
     cfg.write_text("recorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
     out = tmp_path / "rec"
@@ -85,7 +85,7 @@ def test_record_cli_finishes_cleanly_on_sigint(tmp_path) -> None:
     import subprocess
     import sys
     import time
-    pytest.importorskip("youbotloc.drivers.sim")
+    pytest.importorskip("youbotloc.sim.camera")
     cfg = tmp_path / "robot.yaml"
     cfg.write_text("recorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
     out = tmp_path / "rec"

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from tests.fakes.record_world import FakeWorld, record_fake
-from youbotloc.arm_pose.kinematics import base_to_camera_2d, camera_in_base, mount_transform
 from youbotloc.dataset.build import Window, build_dataset, camera_poses_2d, parse_image_size
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.labels import ExternalLabels
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.types import Pose2D
+from youbotloc.youbot.kinematics import base_to_camera_2d, camera_in_base, mount_transform
 
 
 @pytest.fixture(scope="module")

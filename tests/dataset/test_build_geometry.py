@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from tests.fakes.record_world import VIEWING_Q, FakeWorld, record_fake
-from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
 from youbotloc.cli import main
 from youbotloc.dataset import build as dbuild
 from youbotloc.dataset.build import build_dataset
@@ -21,6 +20,7 @@ from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.labels import ExternalLabels
 from youbotloc.errors import DatasetError
 from youbotloc.geometry import camera_planar
+from youbotloc.youbot.kinematics import camera_in_base, mount_transform
 
 
 @pytest.fixture(scope="module")

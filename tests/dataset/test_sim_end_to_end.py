@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-pytest.importorskip("youbotloc.drivers.sim")
+pytest.importorskip("youbotloc.sim.camera")
 pytest.importorskip("youbotloc.sim.world")
 
 

@@ -19,7 +19,6 @@ from tests.fakes.arm_modules import STATUS_PARAM, ArmModuleSet, youbot_arm_modul
 from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
 from tests.fakes.tmcl_module import CanTmclServer, PtyTmclServer
 from youbotloc.arm_pose import motion
-from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD, GEAR_RATIOS, INVERTED, rad_to_ticks
 from youbotloc.clock import MonotonicClock, VirtualClock
 from youbotloc.config import DEFAULT_POSES, PluginSpec, loads_config
 from youbotloc.config.arm import ArmSafetyConfig
@@ -35,6 +34,7 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.registry import DeviceContext, create
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD, GEAR_RATIOS, INVERTED, rad_to_ticks
 
 VIEW = DEFAULT_POSES["viewing"]
 #: a short move near the viewing pose (keeps the pty round trips few)

@@ -23,7 +23,6 @@ from tests.fakes.tmcl_module import (
 from tests.fakes.waiting import wait_until
 from youbotloc.clock import MonotonicClock, VirtualClock
 from youbotloc.config import PluginSpec, loads_config
-from youbotloc.drivers import mecanum
 from youbotloc.drivers.base import EthercatBase, TmclSerialBase
 from youbotloc.drivers.tmcl import Command
 from youbotloc.errors import (
@@ -34,6 +33,7 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.registry import DeviceContext, create
+from youbotloc.youbot import mecanum
 
 SCRIPT = [(1.0, 0.3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.6), (1.0, 0.1, -0.2, 0.3), (0.5, 0.0, 0.0, 0.0)]
 

@@ -27,15 +27,9 @@ from tests.fakes.cv2_capture import (
 from youbotloc import registry
 from youbotloc.clock import DriftingClock, MonotonicClock, VirtualClock
 from youbotloc.config import PluginSpec, loads_config, parse_mapping
-from youbotloc.drivers import camera_doctor, v4l2_discovery
-from youbotloc.drivers.camera import (
-    ReplayCamera,
-    ReplayCameraConfig,
-    V4l2Camera,
-    V4l2CameraConfig,
-    plan_replay,
-    read_frames_index,
-)
+from youbotloc.drivers.camera import discovery as v4l2_discovery
+from youbotloc.drivers.camera import doctor as camera_doctor
+from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
 from youbotloc.errors import (
     ConfigError,
     DeviceIOError,
@@ -43,6 +37,7 @@ from youbotloc.errors import (
     PermissionDeniedError,
     SessionError,
 )
+from youbotloc.record.replay import ReplayCamera, ReplayCameraConfig, plan_replay, read_frames_index
 from youbotloc.registry import DeviceContext
 
 LEFT_BGR = 51    # luma 60 through BT.601 studio range

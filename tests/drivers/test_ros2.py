@@ -19,9 +19,9 @@ from tests.ros2_peer import T0_NS, Peer, odom_values, ros  # noqa: F401 (fixture
 from youbotloc.clock import REMOTE, VirtualClock
 from youbotloc.config import PluginSpec
 from youbotloc.drivers import ros2
-from youbotloc.drivers.mecanum import DEFAULT_GEOMETRY
 from youbotloc.errors import ConfigError, DeviceTimeoutError, PluginError, UsageError
 from youbotloc.registry import DeviceContext, create
+from youbotloc.youbot.mecanum import DEFAULT_GEOMETRY
 
 pytestmark = pytest.mark.timeout(90)
 

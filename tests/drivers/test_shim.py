@@ -17,7 +17,6 @@ from tests.fakes.waiting import wait_until
 from youbotloc.cli import main
 from youbotloc.clock import REMOTE, MonotonicClock
 from youbotloc.config import PluginSpec
-from youbotloc.drivers.api import ArmDriver, BaseDriver
 from youbotloc.drivers.shim import (
     PacketType,
     ShimServer,
@@ -30,6 +29,7 @@ from youbotloc.drivers.shim import (
     write_key,
 )
 from youbotloc.errors import ConfigError, DeviceIOError, DeviceTimeoutError, SafetyError
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.registry import DeviceContext, create
 from youbotloc.types import BaseSample, JointState, Odometry, WheelState
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.fakes.cv2_capture import SAMPLE_CONF as CONF
-from youbotloc.drivers import zed
+from youbotloc.drivers.camera import zed
 from youbotloc.errors import ConfigError, ProtocolError
 
 # --- modes ----------------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Fake youBot arms for tests.
 
-* :class:`FakeArm` is a joint-level :class:`~youbotloc.drivers.api.ArmDriver` (the interface
+* :class:`FakeArm` is a joint-level :class:`~youbotloc.interfaces.ArmDriver` (the interface
   ``arm-pose`` and the pose guard talk to): five joints that move toward the last commanded
   position at a limited speed on an injected clock, with knobs for a stalled joint, motor error
   flags appearing mid-move, an uncalibrated arm and a hook run on every command (e.g. to raise
@@ -18,11 +18,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from youbotloc.arm_pose.limits import GEAR_RATIOS, INVERTED, rad_to_ticks
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.config.arm import DEFAULT_POSES
-from youbotloc.drivers.api import ArmDriver
+from youbotloc.interfaces import ArmDriver
 from youbotloc.types import JointState
+from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED, rad_to_ticks
 
 
 class FakeArm(ArmDriver):

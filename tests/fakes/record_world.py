@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from youbotloc.clock import NS_PER_S, DriftingClock, VirtualClock
-from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
 from youbotloc.timesync.client import Measurement
 from youbotloc.types import BaseSample, Frame, JointState, Odometry, Pose2D, WheelState
 

@@ -29,9 +29,10 @@ import tty
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-from youbotloc.drivers import mecanum, tmcl
+from youbotloc.drivers import tmcl
 from youbotloc.drivers.tmcl import Command, Status, TmclReply, TmclRequest
 from youbotloc.types import Pose2D
+from youbotloc.youbot import mecanum
 
 MotionHook = Callable[[int, int, float], "tuple[float, float] | None"]
 

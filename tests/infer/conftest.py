@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from youbotloc.clock import Clock, MonotonicClock
-from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
 from youbotloc.infer.backends import Backend, RuntimeModel
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
 from youbotloc.model.io import ModelMeta
 from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
 

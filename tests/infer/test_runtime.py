@@ -312,14 +312,14 @@ def test_the_wrong_eye_is_refused() -> None:
 def test_camera_labelled_model_publishes_base_poses() -> None:
     """A model trained on camera poses (the thesis's TF step) is moved back to base_link with
     the training data's T_base_cam, so fusion with odometry and ROS get the base pose."""
-    from youbotloc.arm_pose.kinematics import (
+    from youbotloc.config.arm import DEFAULT_POSES
+    from youbotloc.types import Pose2D
+    from youbotloc.youbot.kinematics import (
         base_to_camera_2d,
         camera_in_base,
         camera_pose_2d,
         mount_transform,
     )
-    from youbotloc.config.arm import DEFAULT_POSES
-    from youbotloc.types import Pose2D
 
     t_bc = camera_in_base(DEFAULT_POSES["viewing"], mount_transform((0, 0, 0.1), (0, 0, 0)))
     model = RuntimeModel(ValueBackend(0.0), value_facts(

@@ -331,9 +331,9 @@ def test_a_map_for_another_frame_size_is_refused() -> None:
 def test_camera_frame_map_fixes_are_moved_to_the_base() -> None:
     """A map in camera label frame: the fix is the camera's planar pose; the runtime moves it
     to base_link with the offset and gives the localizer a camera prior."""
-    from youbotloc.arm_pose.kinematics import camera_in_base, camera_pose_2d, mount_transform
     from youbotloc.config.arm import DEFAULT_POSES
     from youbotloc.geometry import compose
+    from youbotloc.youbot.kinematics import camera_in_base, camera_pose_2d, mount_transform
     t_bc = camera_in_base(DEFAULT_POSES["viewing"], mount_transform((0, 0, 0.1), (0, 0, 0)))
     off = camera_pose_2d(t_bc)
     holder: dict[str, Any] = {}
@@ -361,8 +361,8 @@ def test_camera_frame_map_fixes_are_moved_to_the_base() -> None:
 
 # -- issue 13 item 13: the camera offset of real frames -----------------------------------
 def camera_model_rig(yaml: str = "", stamp_source: str = "file") -> Rig:
-    from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
     from youbotloc.config.arm import DEFAULT_POSES
+    from youbotloc.youbot.kinematics import camera_in_base, mount_transform
     t_bc = camera_in_base(DEFAULT_POSES["viewing"], mount_transform((0, 0, 0.1), (0, 0, 0)))
     return Rig(yaml, fusion=False, script=lambda i, s, p: reject("no_candidates"),
                stamp_source=stamp_source, label_frame="camera",

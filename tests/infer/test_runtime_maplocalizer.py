@@ -14,10 +14,10 @@ import pytest
 from tests.infer.conftest import ClockCamera, ValueBackend, value_facts
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
-from youbotloc.drivers.api import BaseDriver
 from youbotloc.infer.backends import RuntimeModel
 from youbotloc.infer.notify import Notifier
 from youbotloc.infer.runtime import Runtime
+from youbotloc.interfaces import BaseDriver
 from youbotloc.types import BaseSample, Frame, Odometry, PoseEstimate, WheelState
 
 pytestmark = pytest.mark.timeout(300)

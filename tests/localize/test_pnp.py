@@ -9,10 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.localize import synth
-from youbotloc.arm_pose.kinematics import camera_pose_2d
 from youbotloc.geometry import camera_planar, planar_to_matrix
 from youbotloc.localize.pnp import planar_cov, solve, t_map_cam_of
 from youbotloc.types import Pose2D
+from youbotloc.youbot.kinematics import camera_pose_2d
 
 
 def _scene(seed: int = 0, n: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -110,7 +110,7 @@ def test_replay_pattern_keeps_depth_pngs_out(tmp_path) -> None:
 
 
 def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path) -> None:
-    from youbotloc.drivers.sim import SimCamera
+    from youbotloc.sim.camera import SimCamera
     from youbotloc.sim.render import Intrinsics
     cfg = loads_config("camera:\n  plugin: sim\n  params: {stereo: true, resolution: [384, 108],"
                        " fps: 5}\nrecorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
@@ -160,8 +160,8 @@ def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path, drive) -> N
 
 
 def test_drive_limits_of_the_simulated_base() -> None:
-    from youbotloc.drivers import sim
     from youbotloc.record.recorder import drive_limits
+    from youbotloc.sim import base as sim
     base = sim.SimBase.__new__(sim.SimBase)  # limits only: no world needed
     assert drive_limits(base) == (sim.MAX_LINEAR_M_S, sim.MAX_ANGULAR_RAD_S)
 
@@ -193,7 +193,7 @@ def test_camera_geometry_scales_with_the_stored_size() -> None:
 
 def test_camera_events_reach_events_jsonl(tmp_path) -> None:
     from tests.fakes.record_world import FakeCamera
-    from youbotloc.drivers.camera import CameraEvent
+    from youbotloc.drivers.camera.base import CameraEvent
     w = FakeWorld()
 
     class Flaky(FakeCamera):

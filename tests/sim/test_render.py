@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_transform
 from youbotloc.config.arm import DEFAULT_POSES, MountConfig
 from youbotloc.config.sim import SimConfig
 from youbotloc.sim.render import NEAR_M, Imager, Intrinsics, Renderer, _clip_near, raycast_reference
 from youbotloc.sim.scene import build_scene
 from youbotloc.types import Pose2D
+from youbotloc.youbot.kinematics import base_in_world, camera_in_base, mount_transform
 
 W, H = 168, 94
 

@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
 from youbotloc.clock import NS_PER_S, MonotonicClock, VirtualClock, s_to_ns
 from youbotloc.config import loads_config
 from youbotloc.config.arm import DEFAULT_POSES
@@ -18,6 +17,7 @@ from youbotloc.config.sim import SimConfig
 from youbotloc.errors import ConfigError
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.world import SIM_EPOCH_NS, STEP_NS, SimArmModel, SimWorld, _arc, get_world
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
 
 
 def world(**kw) -> SimWorld:
@@ -118,7 +118,7 @@ def test_ntp_exchange_from_a_thread_in_virtual_time() -> None:
 
 
 def test_zero_slip_wheels_reproduce_the_route() -> None:
-    from youbotloc.drivers.mecanum import OdometryIntegrator
+    from youbotloc.youbot.mecanum import OdometryIntegrator
     w = world(wheel_slip=0.0)
     odo = OdometryIntegrator()
     odo.reset(w.base_pose(w.t0_ns))

@@ -1,6 +1,6 @@
 """The logic of ``youbotloc arm-pose``: list, show, go, save (no argparse here).
 
-Each function takes an open :class:`~youbotloc.drivers.api.ArmDriver` (where it needs one), the
+Each function takes an open :class:`~youbotloc.interfaces.ArmDriver` (where it needs one), the
 set-up and a text stream to write to, and returns a result object the CLI can also print as
 JSON. Anything refused raises a :class:`~youbotloc.errors.YoubotlocError` with one line.
 """
@@ -16,8 +16,6 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from youbotloc.arm_pose.kinematics import camera_in_base, matrix_to_rpy, mount_from_config
-from youbotloc.arm_pose.limits import check_target, joint_name, limit_table
 from youbotloc.arm_pose.motion import (
     MovePlan,
     MoveResult,
@@ -32,9 +30,11 @@ from youbotloc.clock import Clock
 from youbotloc.config import Config
 from youbotloc.errors import SafetyError, UsageError
 from youbotloc.types import ARM_JOINTS, JointState
+from youbotloc.youbot.kinematics import camera_in_base, matrix_to_rpy, mount_from_config
+from youbotloc.youbot.limits import check_target, joint_name, limit_table
 
 if TYPE_CHECKING:  # arm_pose imports only the core at run time
-    from youbotloc.drivers.api import ArmDriver
+    from youbotloc.interfaces import ArmDriver
 
 
 def _fmt_q(q: tuple[float, ...] | list[float]) -> str:

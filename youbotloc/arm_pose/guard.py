@@ -18,13 +18,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
-from youbotloc.arm_pose.limits import joint_name
 from youbotloc.clock import Clock, s_to_ns
 from youbotloc.errors import SafetyError, UsageError
+from youbotloc.youbot.limits import joint_name
 
 if TYPE_CHECKING:  # arm_pose imports only the core at run time
     from youbotloc.config.runtime import PoseGuardConfig
-    from youbotloc.drivers.api import ArmDriver
+    from youbotloc.interfaces import ArmDriver
     from youbotloc.types import JointState
 
 log = logging.getLogger(__name__)

@@ -23,21 +23,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from youbotloc.arm_pose.limits import (
+from youbotloc.arm_pose.planner import Trajectory, plan_move
+from youbotloc.clock import Clock, Rate, ns_to_s, s_to_ns
+from youbotloc.config.arm import ArmSafetyConfig
+from youbotloc.errors import DeviceStatusError, DeviceTimeoutError, SafetyError
+from youbotloc.types import JointState
+from youbotloc.youbot.limits import (
     Limits,
     check_target,
     intersect_limits,
     joint_name,
     limit_table,
 )
-from youbotloc.arm_pose.planner import Trajectory, plan_move
-from youbotloc.clock import Clock, Rate, ns_to_s, s_to_ns
-from youbotloc.config.arm import ArmSafetyConfig
-from youbotloc.errors import DeviceStatusError, DeviceTimeoutError, SafetyError
-from youbotloc.types import JointState
 
 if TYPE_CHECKING:  # arm_pose imports only the core at run time
-    from youbotloc.drivers.api import ArmDriver
+    from youbotloc.interfaces import ArmDriver
 
 log = logging.getLogger(__name__)
 

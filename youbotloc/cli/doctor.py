@@ -18,7 +18,7 @@ PROVIDERS = [
     "youbotloc.cli.doctor:config_checks",
     "youbotloc.sim.doctor:doctor_checks",
     "youbotloc.drivers.doctor:doctor_checks",
-    "youbotloc.drivers.camera_doctor:doctor_checks",
+    "youbotloc.drivers.camera.doctor:doctor_checks",
     "youbotloc.timesync.doctor:doctor_checks",
     "youbotloc.record.doctor:doctor_checks",
     "youbotloc.arm_pose.doctor:doctor_checks",

@@ -8,7 +8,6 @@ youBot PC's clock offset. ``--snapshot out.png`` writes the last camera frame.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import sys
@@ -76,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
 
     from youbotloc import registry
     from youbotloc.cli.common import config_from_args, make_context
-    from youbotloc.clock import Rate, VirtualClock, s_to_ns
+    from youbotloc.clock import Rate, participation, s_to_ns
     from youbotloc.sim.world import get_world
 
     if not args.seconds > 0 or not args.interval > 0 or not args.rate > 0:
@@ -105,8 +104,7 @@ def run(args: argparse.Namespace) -> int:
               f"@ {cam.config.fps:g} fps", flush=True)
     wall0 = time.monotonic()
     frame = None
-    part = clock.participant() if isinstance(clock, VirtualClock) else contextlib.nullcontext()
-    with part:
+    with participation(clock):
         with base, arm, cam:
             t0 = clock.now_ns()
             end = t0 + s_to_ns(args.seconds)

@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
-from youbotloc.arm_pose.kinematics import camera_in_base, mount_transform
 from youbotloc.dataset import format as dfmt
 from youbotloc.dataset.interpolate import REASONS, interpolate_poses, label_gaps
 from youbotloc.dataset.labels import (
@@ -32,9 +31,11 @@ from youbotloc.dataset.labels import (
     track_for,
 )
 from youbotloc.errors import DatasetError, UsageError
+from youbotloc.files import file_sha256
 from youbotloc.geometry import planar_to_matrix
 from youbotloc.record.session import Session
 from youbotloc.types import parse_size
+from youbotloc.youbot.kinematics import camera_in_base, mount_transform
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +119,7 @@ class BuildSummary:
 
 def camera_poses_2d(x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
                     t_base_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised :func:`youbotloc.arm_pose.kinematics.base_to_camera_2d`."""
+    """Vectorised :func:`youbotloc.youbot.kinematics.base_to_camera_2d`."""
     c, s = np.cos(yaw), np.sin(yaw)
     px, py = t_base_cam[0, 3], t_base_cam[1, 3]
     zx, zy = t_base_cam[0, 2], t_base_cam[1, 2]
@@ -457,14 +458,14 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                 "frames": int(sess.frames["t_ns"].size), "kept": int(ok.sum()),
                 "arm_viewing_pose": q, "frame_source": frame_source(sess),
                 "camera_in_base": None if t_bc is None else np.round(t_bc, 9).tolist(),
-                "frames_csv_sha256": dfmt.file_sha256(sess.path / "frames.csv"),
-                "session_json_sha256": (dfmt.file_sha256(sess.path / "session.json")
+                "frames_csv_sha256": file_sha256(sess.path / "frames.csv"),
+                "session_json_sha256": (file_sha256(sess.path / "session.json")
                                         if (sess.path / "session.json").is_file() else None),
             } for sess, sname, ok, _x, _y, _yaw, t_bc, q, _f, _b in plans],
             "counts": {"frames": summary.total, "kept": n, "rejected": reasons_total},
             "span_s": summary.span_s,
             "t_ns_range": [int(t_all.min()), int(t_all.max())],
-            "labels_sha256": dfmt.file_sha256(tmp / dfmt.LABELS_FILE),
+            "labels_sha256": file_sha256(tmp / dfmt.LABELS_FILE),
             "warnings": summary.warnings,
         }
         if intrinsics is not None:

@@ -44,6 +44,7 @@ from youbotloc.dataset.labels import (
     tum_lines,
 )
 from youbotloc.errors import DatasetError, UsageError
+from youbotloc.files import file_sha256
 from youbotloc.geometry import camera_planar, gravity_alignment
 
 log = logging.getLogger(__name__)
@@ -567,7 +568,7 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                 "span_s": summary.span_s,
                 "t_ns_range": [int(t_k.min()), int(t_k.max())],
                 "sessions": [{"name": "import", "frames": total, "kept": summary.kept}],
-                "labels_sha256": dfmt.file_sha256(tmp / dfmt.LABELS_FILE),
+                "labels_sha256": file_sha256(tmp / dfmt.LABELS_FILE),
                 "warnings": warnings,
             }
             if intrinsics is not None:

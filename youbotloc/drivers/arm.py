@@ -37,16 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
-from youbotloc.arm_pose.limits import (
-    GEAR_RATIOS,
-    INVERTED,
-    TICK_LIMITS,
-    TICKS_PER_ROUND,
-    joint_name,
-    tick_limits_to_rad,
-)
 from youbotloc.clock import Clock, MonotonicClock
-from youbotloc.drivers.api import ArmDriver
 from youbotloc.drivers.ethercat import (
     ARM_SLAVE_NAMES,
     FAULT_FLAGS,
@@ -69,7 +60,16 @@ from youbotloc.drivers.tmcl import (
 )
 from youbotloc.drivers.transport import CanTransportConfig, SerialTransportConfig, TmclTransport
 from youbotloc.errors import DeviceIOError, SafetyError
+from youbotloc.interfaces import ArmDriver
 from youbotloc.types import JointState
+from youbotloc.youbot.limits import (
+    GEAR_RATIOS,
+    INVERTED,
+    TICK_LIMITS,
+    TICKS_PER_ROUND,
+    joint_name,
+    tick_limits_to_rad,
+)
 
 log = logging.getLogger(__name__)
 

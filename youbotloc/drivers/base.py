@@ -3,7 +3,7 @@
 :class:`WheelBase` does the shared work once: stamping each read on the host clock, int32
 encoder wrap-around, ticks to wheel angles (gear ratio and ticks per round from
 ``geometry``), mecanum forward kinematics, odometry integration in youbot_driver's order
-(:mod:`youbotloc.drivers.mecanum`), the optional velocity commands with a command timeout that
+(:mod:`youbotloc.youbot.mecanum`), the optional velocity commands with a command timeout that
 stops the wheels, and the motor error flags (logged when they appear, carried in every
 sample, optionally fatal). A backend implements four hooks: ``_open_backend``,
 ``_close_backend``, ``_read_raw`` (one read of the four wheels) and ``_send_rpm``.
@@ -32,8 +32,6 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
-from youbotloc.drivers import mecanum
-from youbotloc.drivers.api import BaseDriver
 from youbotloc.drivers.ethercat import (
     BASE_SLAVE_NAMES,
     FAULT_MASK,
@@ -46,7 +44,6 @@ from youbotloc.drivers.ethercat import (
     pysoem_missing,
     wait_first_cycle,
 )
-from youbotloc.drivers.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
 from youbotloc.drivers.tmcl import AxisParam, Command
 from youbotloc.drivers.transport import (
     CanTransportConfig,
@@ -54,7 +51,10 @@ from youbotloc.drivers.transport import (
     TmclTransport,
 )
 from youbotloc.errors import DeviceStatusError, SafetyError
+from youbotloc.interfaces import BaseDriver
 from youbotloc.types import BaseSample, Odometry, Pose2D, WheelState
+from youbotloc.youbot import mecanum
+from youbotloc.youbot.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
 
 log = logging.getLogger(__name__)
 

@@ -36,10 +36,10 @@ from types import ModuleType
 from typing import Any, Literal
 
 from youbotloc.clock import REMOTE
-from youbotloc.drivers.api import ArmDriver, BaseDriver
-from youbotloc.drivers.mecanum import BaseGeometry
 from youbotloc.errors import DeviceIOError, DeviceTimeoutError, PluginError, UsageError
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.types import ARM_JOINTS, BaseSample, JointState, Odometry, WheelState
+from youbotloc.youbot.mecanum import BaseGeometry
 
 log = logging.getLogger(__name__)
 

@@ -36,8 +36,8 @@ import logging
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import ExitStack, contextmanager
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -45,13 +45,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from youbotloc import registry
-from youbotloc.arm_pose.kinematics import (
-    camera_in_base,
-    camera_pose_2d,
-    camera_to_base_2d,
-    mount_from_config,
-)
-from youbotloc.clock import Clock, Rate, s_to_ns
+from youbotloc.clock import Clock, Rate, participation, s_to_ns
 from youbotloc.config import Config
 from youbotloc.errors import (
     DeviceError,
@@ -65,6 +59,12 @@ from youbotloc.infer.backends import RuntimeModel, open_model
 from youbotloc.infer.fusion import OdomFusion, covariance_problem, pose_problem
 from youbotloc.infer.notify import Notifier
 from youbotloc.types import Frame, Pose2D, PoseEstimate
+from youbotloc.youbot.kinematics import (
+    camera_in_base,
+    camera_pose_2d,
+    camera_to_base_2d,
+    mount_from_config,
+)
 
 if TYPE_CHECKING:
     from youbotloc.localize.api import GeometricFix, Localizer
@@ -181,16 +181,6 @@ class _Mailbox:
             self._cond.notify_all()
 
 
-@contextmanager
-def _participating(clock: Clock) -> Iterator[None]:
-    part = getattr(clock, "participant", None)
-    if clock.is_virtual and part is not None:
-        with part():
-            yield
-    else:
-        yield
-
-
 class Runtime:
     """The running pipeline over devices that are already made (not yet opened).
 
@@ -198,7 +188,7 @@ class Runtime:
         cfg: the set-up (``runtime`` section used).
         clock: the host clock every stamp is on (``ctx.clock``).
         model: the loaded model.
-        camera: a :class:`~youbotloc.drivers.api.Camera`.
+        camera: a :class:`~youbotloc.interfaces.Camera`.
         sinks: pose sinks.
         base: the base driver, needed for fusion.
         arm: the arm driver, for the pose guard (``None``: guard off).
@@ -366,7 +356,7 @@ class Runtime:
         assert self.fusion is not None
         errors_in_row = 0
         try:
-            with _participating(self.clock):
+            with participation(self.clock):
                 rate = Rate(self.clock, self.rc.fusion.odom_rate_hz)
                 while not self.stop_event.is_set():
                     try:
@@ -448,7 +438,7 @@ class Runtime:
         min_period = s_to_ns(1.0 / lc.max_rate_hz) if lc.max_rate_hz > 0 else 0
         last_start: int | None = None
         try:
-            with _participating(self.clock):
+            with participation(self.clock):
                 while not self.stop_event.is_set():
                     if min_period and last_start is not None:
                         self.clock.sleep_until_ns(last_start + min_period)
@@ -726,7 +716,7 @@ class Runtime:
                 self.base.open()
                 stack.callback(self.base.close)
             stack.callback(self._finish_notify)
-            with _participating(self.clock):
+            with participation(self.clock):
                 self._start_odometry(stack)  # odometry flows before the first fix
                 self._start_localizer(stack)
                 with self.notifier.keepalive():

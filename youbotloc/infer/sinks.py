@@ -28,9 +28,9 @@ from pathlib import Path
 from typing import IO, Any, ClassVar, Literal
 
 from youbotloc.clock import Clock
-from youbotloc.drivers.api import PoseSink
 from youbotloc.drivers.ros2 import QosWatch, import_ros, qos_profile, ros_unavailable, shared_node
 from youbotloc.errors import ConfigError, DeviceIOError, PluginError
+from youbotloc.interfaces import PoseSink
 from youbotloc.types import Pose2D, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -61,10 +61,6 @@ class BackgroundSink(PoseSink):
     and :meth:`_close`; ``_write`` runs only on the writer thread.
     """
 
-    primary_source: str = "cnn"
-    #: write on the caller's thread instead (the runtime sets it for offline runs: a virtual
-    #: clock, or a replay with ``realtime: false``, where dropping would only lose data).
-    synchronous: bool = False
     #: how long close() waits for the writer to finish the poses still in the slot.
     close_timeout_s: ClassVar[float] = 2.0
 

@@ -12,7 +12,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from youbotloc.arm_pose.kinematics import camera_to_base_2d
 from youbotloc.geometry import camera_planar, wrap_angle
 from youbotloc.localize.api import GeometricFix
 from youbotloc.localize.config import LocalizerConfig, MapConfig
@@ -27,6 +26,7 @@ from youbotloc.localize.features import (
 from youbotloc.localize.mapfile import load_map
 from youbotloc.localize.pnp import PnPResult, planar_cov, pose_distance, solve
 from youbotloc.types import Pose2D
+from youbotloc.youbot.kinematics import camera_to_base_2d
 
 
 @dataclass

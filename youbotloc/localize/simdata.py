@@ -51,11 +51,11 @@ def make_sim_dataset(out: str | Path, spec: SimDataSpec | None = None, *,
                      overwrite: bool = False) -> Path:
     """Render ``spec.frames`` stereo frames along the sim route into a dataset at ``out``."""
     from youbotloc import registry
-    from youbotloc.arm_pose.kinematics import camera_in_base, camera_pose_2d
     from youbotloc.clock import SIM_EPOCH_NS, VirtualClock, s_to_ns
     from youbotloc.config import PluginSpec, default_config
     from youbotloc.geometry import wrap_angle
     from youbotloc.registry import DeviceContext
+    from youbotloc.youbot.kinematics import camera_in_base, camera_pose_2d
 
     spec = spec or SimDataSpec()
     if spec.frames < 1 or not spec.period_s > 0:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import hashlib
 import json
 import logging
 import math
@@ -29,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from youbotloc import files
 from youbotloc.errors import ModelError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -243,14 +243,10 @@ class ModelMeta:
 
 def file_sha256(path: str | Path) -> str:
     """SHA-256 (hex) of a file's bytes: a model's identity, whatever its name or mtime."""
-    h = hashlib.sha256()
     try:
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
+        return files.file_sha256(path)
     except OSError as err:
         raise ModelError(f"{path}: cannot read the model file: {err.strerror or err}") from err
-    return h.hexdigest()
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from youbotloc.clock import Clock
+from youbotloc.clock import Clock, participation, sleep_until_or_stop
 from youbotloc.config import Config
 from youbotloc.errors import SessionError, TimeSyncError, YoubotlocError
 from youbotloc.record.writers import DiskFullError
@@ -154,25 +154,18 @@ class ClockLink:
                 log.debug("live clock fit failed: %s", err)
 
     def _loop(self) -> None:
-        from youbotloc.clock import VirtualClock
-        ctx = self.clock.participant() if isinstance(self.clock, VirtualClock) else None
-        if ctx is not None:
-            ctx.__enter__()
         try:
-            while not self._stop.is_set():
-                self.measure_once()
-                end = self.clock.now_ns() + int(self.interval_s * 1e9)
-                while not self._stop.is_set() and self.clock.now_ns() < end:
-                    if self.clock.is_virtual:
-                        self.clock.sleep_until_ns(min(end, self.clock.now_ns() + 200_000_000))
-                    else:
-                        self._stop.wait(min(0.2, (end - self.clock.now_ns()) / 1e9))
+            with participation(self.clock):
+                while not self._stop.is_set():
+                    self.measure_once()
+                    end = self.clock.now_ns() + int(self.interval_s * 1e9)
+                    while not self._stop.is_set() and self.clock.now_ns() < end:
+                        # wake at least every 200 ms of clock time to look at the stop flag
+                        wake = min(end, self.clock.now_ns() + 200_000_000)
+                        sleep_until_or_stop(self.clock, wake, self._stop)
         except Exception as err:
             log.warning("clock link stopped: %s", err)
             self._event("error", f"clock link stopped: {err}")
-        finally:
-            if ctx is not None:
-                ctx.__exit__(None, None, None)
 
     def start(self) -> None:
         """Measure once now (so the first samples can be corrected), then on a thread."""

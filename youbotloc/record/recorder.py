@@ -38,10 +38,18 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
-from youbotloc.clock import NS_PER_S, Clock, Rate, RealtimeClock, VirtualClock, s_to_ns
+from youbotloc.clock import (
+    NS_PER_S,
+    Clock,
+    Rate,
+    RealtimeClock,
+    participation,
+    s_to_ns,
+    sleep_until_or_stop,
+)
 from youbotloc.config import Config
-from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera
 from youbotloc.errors import SessionError, UsageError, YoubotlocError
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera
 from youbotloc.record import session as fmt
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.status import RecordStatus
@@ -132,14 +140,6 @@ class _Counters:
     #: readings refused by the number gate, ``"base non_finite"`` -> count
     rejected: dict[str, int] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
-
-
-def participation(clock: Clock) -> contextlib.AbstractContextManager[None]:
-    """``clock.participant()`` for a :class:`VirtualClock` (so simulated time waits for this
-    thread), else a no-op."""
-    if isinstance(clock, VirtualClock):
-        return clock.participant()
-    return contextlib.nullcontext()
 
 
 def drive_limits(base: BaseDriver) -> tuple[float, float] | None:
@@ -642,7 +642,7 @@ class Recorder:
                                                                  self.ctx))
 
     def _start_meta(self, dev: Devices) -> dict[str, Any]:
-        from youbotloc.arm_pose.kinematics import camera_in_base, mount_from_config
+        from youbotloc.youbot.kinematics import camera_in_base, mount_from_config
         self._described = dev  # their link statistics go into the session at the end too
         cam_desc = dev.camera.describe() if dev.camera else {}
         q = None
@@ -827,10 +827,7 @@ class Recorder:
                     self.request_stop("duration")
                     break
                 wake = now + step if end is None else min(now + step, end)
-                if self.clock.is_virtual:
-                    self.clock.sleep_until_ns(wake)
-                else:
-                    self._stop.wait(max(0.0, (wake - self.clock.now_ns()) / NS_PER_S))
+                sleep_until_or_stop(self.clock, wake, self._stop)
                 for a in list(self._app.values()):
                     a.sync()
                 try:

@@ -28,19 +28,19 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from youbotloc.arm_pose.kinematics import base_in_world, camera_in_base, mount_from_config
-from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
 from youbotloc.clock import NS_PER_S, SIM_EPOCH_NS, Clock, DriftingClock, s_to_ns
 from youbotloc.config import Config
 from youbotloc.config.arm import MountConfig
 from youbotloc.config.sim import SimConfig
-from youbotloc.drivers import mecanum
-from youbotloc.drivers.mecanum import BaseGeometry
 from youbotloc.errors import ConfigError
 from youbotloc.geometry import wrap_angle
 from youbotloc.sim.route import Route, make_route
 from youbotloc.sim.scene import Scene, build_scene
 from youbotloc.types import Pose2D
+from youbotloc.youbot import mecanum
+from youbotloc.youbot.kinematics import base_in_world, camera_in_base, mount_from_config
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
+from youbotloc.youbot.mecanum import BaseGeometry
 
 if TYPE_CHECKING:
     from youbotloc.registry import DeviceContext

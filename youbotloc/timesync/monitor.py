@@ -6,7 +6,7 @@ import logging
 import threading
 from collections.abc import Callable
 
-from youbotloc.clock import Clock, s_to_ns
+from youbotloc.clock import Clock, participation, s_to_ns, sleep_until_or_stop
 from youbotloc.errors import TimeSyncError
 from youbotloc.timesync.client import Measurement, SntpClient
 from youbotloc.timesync.errors import KissOfDeathError
@@ -123,10 +123,7 @@ class SyncMonitor:
         return m
 
     def _run(self) -> None:
-        if self.clock.is_virtual and hasattr(self.clock, "participant"):
-            with self.clock.participant():
-                self._loop()
-        else:
+        with participation(self.clock):
             self._loop()
 
     def _loop(self) -> None:
@@ -146,7 +143,4 @@ class SyncMonitor:
             now = self.clock.now_ns()
             if next_t < now:
                 next_t = now
-            if self.clock.is_virtual:
-                self.clock.sleep_until_ns(next_t)
-            else:
-                self._stop.wait((next_t - now) / 1e9)
+            sleep_until_or_stop(self.clock, next_t, self._stop)

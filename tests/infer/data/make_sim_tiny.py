@@ -26,10 +26,10 @@ def main() -> None:
 
     from youbotloc.cli.common import make_context
     from youbotloc.config import loads_config, parse_mapping
-    from youbotloc.drivers.sim import SimCamera
     from youbotloc.model.io import ModelMeta, save_model
     from youbotloc.model.nets import build
     from youbotloc.model.preprocess import encode_labels, preprocess_batch
+    from youbotloc.sim.camera import SimCamera
     from youbotloc.sim.world import get_world
 
     t_start = time.time()

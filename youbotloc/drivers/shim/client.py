@@ -21,7 +21,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
-from youbotloc.drivers.api import ArmDriver, BaseDriver, Device
 from youbotloc.drivers.shim.protocol import (
     ARM_JOINTS,
     DEFAULT_PORT,
@@ -42,6 +41,7 @@ from youbotloc.drivers.shim.protocol import (
     printable,
 )
 from youbotloc.errors import DeviceIOError, DeviceTimeoutError, SafetyError
+from youbotloc.interfaces import ArmDriver, BaseDriver, Device
 from youbotloc.types import BaseSample, JointState
 
 log = logging.getLogger(__name__)

@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
-from youbotloc.drivers.api import ArmDriver, BaseDriver
 from youbotloc.drivers.shim.protocol import (
     DEFAULT_PORT,
     KEYGEN_HINT,
@@ -40,6 +39,7 @@ from youbotloc.drivers.shim.protocol import (
     version_of,
 )
 from youbotloc.errors import SafetyError, YoubotlocError
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.udp import UdpService
 
 log = logging.getLogger(__name__)

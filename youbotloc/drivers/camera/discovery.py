@@ -15,7 +15,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from youbotloc.drivers.zed import ZED_PRODUCTS, ZED_VENDOR_ID
+from youbotloc.drivers.camera.zed import ZED_PRODUCTS, ZED_VENDOR_ID
 
 log = logging.getLogger(__name__)
 

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from youbotloc.arm_pose import limits as L
 from youbotloc.errors import SafetyError
+from youbotloc.youbot import limits as L
 
 
 def test_driver_limits_match_the_reference_table() -> None:

@@ -15,9 +15,14 @@ import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
-from youbotloc.types import BaseSample, Frame, JointState, PoseEstimate
+from youbotloc.types import BaseSample, Frame, JointState, Pose2D, PoseEstimate
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
 
 class Device(abc.ABC):  # noqa: B024 - hooks are optional, kinds add abstract methods
@@ -30,6 +35,17 @@ class Device(abc.ABC):  # noqa: B024 - hooks are optional, kinds add abstract me
     def check_available(cls) -> str | None:
         """``None`` if the plugin can run here, else why not (missing SDK and the extra)."""
         return None
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        """This plugin's own ``youbotloc doctor`` checks for the section ``kind`` (``base``,
+        ``arm``, ``camera`` or ``sinks[i]``) configured as ``spec`` in ``cfg``.
+
+        Called on the class, before anything is opened: a check may look at ports, files and
+        permissions and may ask a device for a harmless reply, but never moves a motor. Each
+        :class:`~youbotloc.doctor.Check` says what is wrong and how to fix it. Default: none.
+        """
+        return []
 
     def open(self) -> None:  # noqa: B027 - optional hook
         """Acquire the device. Default: nothing to do."""
@@ -84,7 +100,7 @@ class ArmDriver(Device):
 
     def limits(self) -> Sequence[tuple[float, float]]:
         """Joint limits (rad) this arm enforces; default the reference's driver limits."""
-        from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD  # core-level constants
+        from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
         return DRIVER_LIMITS_RAD
 
     def is_calibrated(self) -> bool:
@@ -127,6 +143,17 @@ class PoseSink(Device):
 
     kind = "sink"
 
+    #: which pose stream is the sink's main one (``"fused"`` when fusion is on, else
+    #: ``"cnn"``); the runtime sets it before :meth:`open`.
+    primary_source: str = "cnn"
+    #: publish on the caller's thread instead of a background one; the runtime sets it before
+    #: :meth:`open` when it replays a recording offline, so no pose is dropped.
+    synchronous: bool = False
+
     @abc.abstractmethod
     def publish(self, pose: PoseEstimate) -> None:
         """Publish one pose. Must not block for long: slow sinks drop, they never queue."""
+
+    def publish_map_odom(self, t_ns: int, map_odom: Pose2D) -> None:
+        """The current ``map -> odom`` correction (stamped ``t_ns`` on the host clock), for
+        sinks that publish a transform tree. Default: ignored."""

@@ -1,196 +1,23 @@
-"""The simulated youBot: ``sim`` backends of the base, arm and camera kinds.
-
-All three share one :class:`~youbotloc.sim.world.SimWorld` through the device context, so the
-camera sees where the base really is and how the arm really stands. Base and arm samples are
-stamped on the simulated youBot PC's clock (``"remote"``), as they would be when they come from
-the youBot PC through the shim; ground truth and camera frames on the host clock (``ctx.clock``).
-
-In virtual time (``sim.realtime: false`` with every device simulated) the camera's capture
-thread is a participant of the :class:`~youbotloc.clock.VirtualClock`; so must be every other
-thread that waits on the clock while the simulation runs, or time will race ahead of it.
-"""
+"""The simulated ZED (``camera.plugin: sim``)."""
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import math
 import threading
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
-from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
-from youbotloc.clock import VirtualClock, s_to_ns
-from youbotloc.drivers import mecanum
-from youbotloc.drivers.api import ArmDriver, BaseDriver, Camera, CameraStats
-from youbotloc.drivers.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
-from youbotloc.errors import ConfigError, DeviceIOError, SafetyError
+from youbotloc.clock import participation, s_to_ns
+from youbotloc.errors import ConfigError, DeviceIOError
+from youbotloc.interfaces import Camera, CameraStats
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.render import ZED_BASELINE_M, ZED_HFOV_DEG, Imager, Intrinsics, Renderer
 from youbotloc.sim.world import SimWorld, get_world
-from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
+from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
-
-#: the fastest twist the simulated base accepts (the youBot's own limits are about 0.8 m/s)
-MAX_LINEAR_M_S = 2.0
-MAX_ANGULAR_RAD_S = 4.0
-
-
-def _wrap_int32(v: int) -> int:
-    return ((v + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
-
-
-class SimBase(BaseDriver):
-    """The simulated mecanum base: encoder ticks from the true motion, with slip and noise.
-
-    Odometry is integrated from the ticks exactly as the real driver does it, so it drifts
-    from the ground truth (``BaseSample.ground_truth``) by the wheels' slip.
-    """
-
-    @dataclass(frozen=True)
-    class Config(BaseGeometry):
-        """``base.params`` of the ``sim`` plugin: the kinematic constants plus:"""
-
-        #: stop when no velocity command came for this long (like the youBot driver)
-        command_timeout_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 10.0})
-        #: ``true``: odometry starts at the true pose (odom frame = world frame); ``zero``:
-        #: at (0, 0, 0) like a real base
-        odom_start: Literal["true", "zero"] = "true"
-
-    def __init__(self, config: SimBase.Config | None, ctx: DeviceContext) -> None:
-        self.config = config or SimBase.Config()
-        self.ctx = ctx
-        self.world: SimWorld = get_world(ctx)
-        with self.world.lock:
-            self.world.base.geometry = self.config
-            self.world.base.command_timeout_ns = s_to_ns(self.config.command_timeout_s)
-        rng = self.world.rng("base.encoders")
-        self._rng = rng
-        self._offsets = [int(v) for v in rng.integers(-(1 << 31), (1 << 31) - 1, 4)]
-        self._last_raw: list[int] | None = None
-        self._acc = [0, 0, 0, 0]
-        self._odom = OdometryIntegrator(self.config)
-
-    def read(self) -> BaseSample:
-        """Read the encoders now: raw int32 ticks, unwrapped angles, odometry, ground truth."""
-        geo = self.config
-        sim = self.world.sim
-        t = self.ctx.clock.now_ns()
-        with self.world.lock:
-            angles, vel = self.world.base.wheels(t)
-            truth = self.world.base.pose(t)
-        t_remote = self.world.remote_clock.from_base(t)
-        noise = (self._rng.normal(0.0, sim.encoder_noise_ticks, 4) if sim.encoder_noise_ticks
-                 else np.zeros(4))
-        raw = [_wrap_int32(int(round(geo.rad_to_ticks(float(angles[i]), i) + noise[i]))
-                           + self._offsets[i]) for i in range(4)]
-        if self._last_raw is None:
-            if self.config.odom_start == "true":
-                self._odom.reset(truth)
-        else:
-            self._acc = [a + unwrap_int32(p, r) for a, p, r in zip(self._acc, self._last_raw, raw)]
-        self._last_raw = raw
-        wheel_angles = tuple(geo.ticks_to_rad(self._acc[i], i) for i in range(4))
-        pose = self._odom.update(wheel_angles)  # type: ignore[arg-type]
-        w = tuple(float(v) for v in vel)
-        vx, vy, wz = mecanum.forward(w, geo)  # type: ignore[arg-type]
-        clock = self.world.remote_clock.name
-        return BaseSample(
-            wheels=WheelState(t_remote, clock, tuple(raw), wheel_angles, w),  # type: ignore[arg-type]
-            odometry=Odometry(t_remote, clock, pose.x, pose.y, pose.yaw, vx, vy, wz),
-            ground_truth=truth, ground_truth_t_ns=t, ground_truth_clock=self.ctx.clock.name)
-
-    def set_velocity(self, vx: float, vy: float, wz: float) -> None:
-        """Drive this body twist (m/s, m/s, rad/s); the route stops for good on the first one.
-
-        Raises:
-            SafetyError: not finite, or faster than the base can go.
-        """
-        v = (float(vx), float(vy), float(wz))
-        if not all(math.isfinite(c) for c in v):
-            raise SafetyError(f"velocity command must be finite, got {v}")
-        if math.hypot(v[0], v[1]) > MAX_LINEAR_M_S or abs(v[2]) > MAX_ANGULAR_RAD_S:
-            raise SafetyError(f"velocity command {v} exceeds {MAX_LINEAR_M_S} m/s or "
-                              f"{MAX_ANGULAR_RAD_S} rad/s")
-        with self.world.lock:
-            self.world.base.command(*v, self.ctx.clock.now_ns())
-
-    def stop(self) -> None:
-        """Stop now: zero velocity (decelerating at the acceleration limit); a base that was
-        following its route leaves it for good, as on the first velocity command."""
-        with self.world.lock:
-            self.world.base.command(0.0, 0.0, 0.0, self.ctx.clock.now_ns())
-
-    def describe(self) -> dict[str, Any]:
-        return {"plugin": "SimBase", "route": self.world.sim.route, "seed": self.world.sim.seed,
-                "wheel_slip": self.world.sim.wheel_slip}
-
-
-class SimArm(ArmDriver):
-    """The simulated 5-axis arm: joints move toward their targets at a limited speed and never
-    leave the driver's joint limits (out-of-range targets are clamped, with a warning)."""
-
-    @dataclass(frozen=True)
-    class Config:
-        """``arm.params`` of the ``sim`` plugin."""
-
-        #: named pose (``arm_poses``) the arm stands in when the simulated world is made
-        start_pose: str = "viewing"
-        #: per-joint speed limit, rad/s
-        max_speed_rad_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 5.0})
-        #: read noise on the joint angles, rad (standard deviation)
-        noise_rad: float = field(default=0.0, metadata={"min": 0.0, "max": 0.1})
-
-    def __init__(self, config: SimArm.Config | None, ctx: DeviceContext) -> None:
-        self.config = config or SimArm.Config()
-        self.ctx = ctx
-        self.world: SimWorld = get_world(ctx)
-        poses = ctx.config.arm_poses
-        if self.config.start_pose not in poses:
-            raise ConfigError(f"arm.params.start_pose: unknown pose {self.config.start_pose!r} "
-                              f"(arm_poses has: {', '.join(sorted(poses))})")
-        # the world put the arm at start_pose when it was made; creating (or re-creating) the
-        # driver does not move it
-        with self.world.lock:
-            self.world.arm.speed = self.config.max_speed_rad_s
-        self._rng = self.world.rng("arm.noise")
-
-    def read(self) -> JointState:
-        """The joint angles and velocities now, stamped on the youBot PC's clock."""
-        t = self.ctx.clock.now_ns()
-        with self.world.lock:
-            q, dq = self.world.arm.state(t)
-        if self.config.noise_rad:
-            q = q + self._rng.normal(0.0, self.config.noise_rad, 5)
-        return JointState(self.world.remote_clock.from_base(t), self.world.remote_clock.name,
-                          tuple(float(v) for v in q), tuple(float(v) for v in dq))
-
-    def command_positions(self, q: Sequence[float]) -> None:
-        """Move every joint toward ``q`` (rad) at the speed limit.
-
-        Raises:
-            SafetyError: not five finite numbers.
-        """
-        qs = [float(v) for v in q]
-        if len(qs) != 5 or not all(math.isfinite(v) for v in qs):
-            raise SafetyError(f"arm command needs 5 finite joint angles, got {list(q)}")
-        with self.world.lock:
-            self.world.arm.command(qs, self.ctx.clock.now_ns())
-
-    def limits(self) -> Sequence[tuple[float, float]]:
-        return DRIVER_LIMITS_RAD
-
-    def stop(self) -> None:
-        with self.world.lock:
-            self.world.arm.stop(self.ctx.clock.now_ns())
-
-    def describe(self) -> dict[str, Any]:
-        return {"plugin": "SimArm", "max_speed_rad_s": self.config.max_speed_rad_s}
-
 
 #: the ZED's largest side-by-side mode (2K: two 2208 x 1242 eyes); nothing larger is rendered
 MAX_SIDE_BY_SIDE = (4416, 1242)
@@ -287,9 +114,8 @@ class SimCamera(Camera):
 
     def _run(self) -> None:
         clock = self.clock
-        part = clock.participant() if isinstance(clock, VirtualClock) else contextlib.nullcontext()
         try:
-            with part:
+            with participation(clock):
                 self._started.set()
                 self._capture_loop()
         except BaseException as err:  # reported through latest()

@@ -8,10 +8,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from youbotloc.arm_pose import kinematics as k
-from youbotloc.arm_pose.limits import DRIVER_LIMITS_RAD
 from youbotloc.config.arm import DEFAULT_POSES, MountConfig
 from youbotloc.types import Pose2D
+from youbotloc.youbot import kinematics as k
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
 
 # --- an independent chain: elementary matrices written out, no shared helper --------------
 

@@ -9,8 +9,7 @@ from typing import Any
 
 from youbotloc.config import Config
 from youbotloc.doctor import Check
-from youbotloc.drivers import v4l2_discovery as discovery
-from youbotloc.drivers import zed
+from youbotloc.drivers.camera import discovery, zed
 from youbotloc.errors import YoubotlocError
 
 
@@ -125,7 +124,7 @@ def _calibration_check(params: Any, mode: zed.ZedMode | None,
 
 
 def _replay_checks(cfg: Config) -> list[Check]:
-    from youbotloc.drivers.camera import plan_replay
+    from youbotloc.record.replay import plan_replay
     params, bad = _params(cfg)
     if bad is not None:
         return [bad]
