@@ -22,25 +22,21 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from youbotloc.clock import (
-    HOST_MONO,
-)
+from youbotloc.clock import HOST_MONO
+from youbotloc.config import Config as Setup
+from youbotloc.config import PluginSpec
+from youbotloc.doctor import Check
 from youbotloc.drivers.camera import zed
 from youbotloc.drivers.camera.base import Captured, Eye, ThreadedCamera
-from youbotloc.errors import (
-    ConfigError,
-    SessionError,
-)
+from youbotloc.drivers.camera.doctor import plugin_params
+from youbotloc.errors import ConfigError, SessionError, YoubotlocError
+from youbotloc.record.session import FRAMES_FILE, read_table
 from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
 
-# ==================================================================================================
-# Replay
-# ==================================================================================================
-
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".pgm", ".ppm")
-INDEX_NAME = "frames.csv"
+INDEX_NAME = FRAMES_FILE
 
 
 @dataclass(frozen=True)
@@ -109,46 +105,44 @@ class ReplayPlan:
     index_file: Path | None = None
 
 
-def read_frames_index(csv_path: Path) -> list[tuple[Path, int, dict[str, str]]]:
+def read_frames_index(csv_path: Path) -> list[tuple[Path, int, dict[str, Any]]]:
     """Read a session's ``frames.csv``: ``(image path, t_ns, other columns)`` per row.
 
-    ``file`` is relative to the folder of ``frames.csv``; ``t_ns`` is the capture time on the
-    clock named by the optional ``clock`` column (default ``host_mono`` of the recording host).
-    A torn last line (the recorder was killed mid-write) is dropped with a warning.
+    The columns are ``file,t_ns`` and any of the session's other ``frames.csv`` columns
+    (``clock``, ``seq``, ...; a column the session format does not know must hold numbers);
+    they are parsed by the session reader (:func:`youbotloc.record.session.read_table`), which
+    drops a torn last line (the recorder was killed mid-write), here with a warning. ``file`` is
+    relative to the folder of ``frames.csv``; ``t_ns`` is the capture time on the clock named by
+    the optional ``clock`` column (default ``host_mono`` of the recording host).
 
     Raises:
-        SessionError: no ``file``/``t_ns`` header, or a row (not the last) whose ``t_ns`` is not
-            an integer.
+        SessionError: no ``file``/``t_ns`` header, the file cannot be read, or a row (not the
+            last) that is malformed or has an empty file name.
     """
     try:
         with open(csv_path, newline="", encoding="utf-8", errors="replace") as fh:
-            reader = csv.DictReader(fh)
-            cols = reader.fieldnames or []
-            if "file" not in cols or "t_ns" not in cols:
-                raise SessionError(f"{csv_path}:1: expected columns file,t_ns, got "
-                                   f"{','.join(cols) or 'nothing'}")
-            rows = [(reader.line_num, row) for row in reader]
+            header = next(csv.reader(fh), [])
+        if "file" not in header or "t_ns" not in header:
+            raise SessionError(f"{csv_path}:1: expected columns file,t_ns, got "
+                               f"{','.join(header) or 'nothing'}")
+        cols, torn = read_table(csv_path, header)
     except OSError as err:
         raise SessionError(f"{csv_path}: cannot read: {err}") from err
     except csv.Error as err:
         raise SessionError(f"{csv_path}: not a CSV file: {err}") from err
+    if torn:
+        log.warning("%s: torn last line dropped", csv_path)
+    names = [str(v).strip() for v in cols["file"]]
     out = []
-    for i, (line, row) in enumerate(rows):
-        name, t = (row.get("file") or "").strip(), (row.get("t_ns") or "").strip()
-        if not name and not t:
-            continue
-        problem = "" if name else "empty file name"
-        try:
-            t_ns = int(t)
-        except ValueError:
-            problem = f"t_ns {t!r} is not an integer (nanoseconds)"
-        if problem:
-            if i == len(rows) - 1:
-                log.warning("%s:%d: torn last line dropped (%s)", csv_path, line, problem)
+    for i, name in enumerate(names):
+        if not name:
+            if i == len(names) - 1:
+                log.warning("%s:%d: torn last line dropped (empty file name)", csv_path, i + 2)
                 break
-            raise SessionError(f"{csv_path}:{line}: {problem}")
-        extra = {k: v for k, v in row.items() if k not in ("file", "t_ns") and k}
-        out.append((csv_path.parent / name, t_ns, extra))
+            raise SessionError(f"{csv_path}:{i + 2}: empty file name")
+        extra = {k: v[i].item() if isinstance(v[i], np.generic) else v[i]
+                 for k, v in cols.items() if k not in ("file", "t_ns") and k}
+        out.append((csv_path.parent / name, int(cols["t_ns"][i]), extra))
     return out
 
 
@@ -291,6 +285,27 @@ class ReplayCamera(ThreadedCamera):
         self._asked = threading.Event()
         self._started = False
         self._last_stamp: int | None = None
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        """The replay source: what it holds, and listed files that are missing."""
+        params, bad = plugin_params(cls, kind, spec, cfg)
+        if bad is not None:
+            return [bad]
+        try:
+            plan = plan_replay(params.path, params.fps, pattern=params.pattern)
+        except YoubotlocError as err:
+            return [Check("replay source", "fail", str(err), "point camera.params.path at a "
+                          "session folder, an image folder or a video")]
+        if plan.kind == "video":
+            return [Check("replay source", "ok", f"video {plan.path}")]
+        idx = f", times from {plan.index_file}" if plan.index_file else f", {plan.fps:g} fps"
+        missing = sum(1 for it in plan.items if it.file is not None and not it.file.is_file())
+        if missing:
+            return [Check("replay source", "warn",
+                          f"{len(plan.items)} frames{idx}; {missing} listed files are missing",
+                          "the session was cut short or files were moved; they are skipped")]
+        return [Check("replay source", "ok", f"{len(plan.items)} frames{idx}")]
 
     def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
         """As :meth:`ThreadedCamera.latest`; the first call starts the replay's time line."""

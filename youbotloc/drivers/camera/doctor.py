@@ -1,5 +1,15 @@
-"""``youbotloc doctor`` checks for the camera: cameras found, the configured node, permissions,
-USB speed against the mode, the calibration file, and a replay source. Nothing is opened."""
+"""``youbotloc doctor`` checks for the camera. Nothing is opened.
+
+:func:`doctor_checks` is the plugin-independent provider: the V4L2 capture devices on this
+machine ("cameras found"). The plugins own the rest through their
+:meth:`~youbotloc.interfaces.Device.doctor_checks` hook, which calls the functions here:
+:func:`v4l2_checks` (the configured node, permissions, USB speed against the mode, the
+calibration file) for ``V4l2Camera``, and :func:`plugin_params` for any of them.
+
+The sysfs and ``/dev`` roots are :data:`discovery.SYSFS_ROOT` / :data:`discovery.DEV_ROOT`,
+read when a check runs; the functions take them as arguments for tests. The replay camera's
+check reads the session format and lives with it (:mod:`youbotloc.record.replay`).
+"""
 
 from __future__ import annotations
 
@@ -7,65 +17,91 @@ import os
 from pathlib import Path
 from typing import Any
 
-from youbotloc.config import Config
+from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check
 from youbotloc.drivers.camera import discovery, zed
 from youbotloc.errors import YoubotlocError
 
+CAMERAS_FOUND = "cameras found"
 
-def doctor_checks(cfg: Config, *, sysfs_root: str | Path = discovery.SYSFS_ROOT,
-                  dev_root: str | Path = discovery.DEV_ROOT) -> list[Check]:
-    """The camera checks for ``cfg`` (the roots are for tests)."""
-    plugin = cfg.camera.plugin
-    devices = [d for d in discovery.scan(sysfs_root, dev_root) if d.is_capture_node]
-    out: list[Check] = []
+
+def _roots(sysfs_root: str | Path | None, dev_root: str | Path | None) -> tuple[Path, Path]:
+    return (Path(discovery.SYSFS_ROOT if sysfs_root is None else sysfs_root),
+            Path(discovery.DEV_ROOT if dev_root is None else dev_root))
+
+
+def _capture_nodes(sysfs_root: Path, dev_root: Path) -> list[discovery.VideoDevice]:
+    return [d for d in discovery.scan(sysfs_root, dev_root) if d.is_capture_node]
+
+
+def doctor_checks(cfg: Config, *, sysfs_root: str | Path | None = None,
+                  dev_root: str | Path | None = None) -> list[Check]:
+    """The V4L2 capture devices found, whatever the camera plugin.
+
+    With none found this says ``skip``, unless the configured plugin needs one
+    (``uses_v4l2_device`` on its class): then the plugin's own checks report it.
+    """
+    sys_root, d_root = _roots(sysfs_root, dev_root)
+    devices = _capture_nodes(sys_root, d_root)
     if devices:
-        out.append(Check("cameras found", "ok", "; ".join(d.describe() for d in devices)))
-    elif plugin == "v4l2":
-        out.append(Check("cameras found", "warn", "no V4L2 capture device",
-                         "plug the ZED into a USB 3 port; `lsusb -d 2b03:` should list it"))
-    else:
-        out.append(Check("cameras found", "skip", f"none (camera plugin is {plugin})"))
-    if plugin == "v4l2":
-        out += _v4l2_checks(cfg, Path(sysfs_root), Path(dev_root))
-    elif plugin == "replay":
-        out += _replay_checks(cfg)
-    return out
+        return [Check(CAMERAS_FOUND, "ok", "; ".join(d.describe() for d in devices))]
+    if _needs_v4l2_device(cfg.camera.plugin):
+        return []
+    return [Check(CAMERAS_FOUND, "skip", f"none (camera plugin is {cfg.camera.plugin})")]
 
 
-def _params(cfg: Config) -> tuple[Any, Check | None]:
+def _needs_v4l2_device(plugin: str) -> bool:
     from youbotloc import registry
     try:
-        cls = registry.load("camera", cfg.camera.plugin)
-        params = registry.plugin_config(cls, cfg.camera.params, cfg.source, ("camera", "params"))
+        cls = registry.load("camera", plugin)
+    except YoubotlocError:
+        return False
+    return bool(getattr(cls, "uses_v4l2_device", False))
+
+
+def plugin_params(cls: type, kind: str, spec: PluginSpec,
+                  cfg: Config) -> tuple[Any, Check | None]:
+    """The plugin's params parsed from ``spec``, or the failed check that says why not."""
+    from youbotloc import registry
+    try:
+        params = registry.plugin_config(cls, spec.params, cfg.source, (kind, "params"))
     except YoubotlocError as err:
-        return None, Check(f"camera {cfg.camera.plugin} params", "fail", str(err),
-                           "fix the camera section of the config file")
+        return None, Check(f"{kind} {spec.plugin} params", "fail", str(err),
+                           f"fix the {kind} section of the config file")
     return params, None
 
 
-def _v4l2_checks(cfg: Config, sysfs_root: Path, dev_root: Path) -> list[Check]:
-    params, bad = _params(cfg)
-    if bad is not None:
-        return [bad]
+def v4l2_checks(cls: type, kind: str, spec: PluginSpec, cfg: Config, *,
+                sysfs_root: str | Path | None = None,
+                dev_root: str | Path | None = None) -> list[Check]:
+    """The V4L2 camera's checks (``cls``: the plugin class, for its params): a capture device
+    at all, the configured node or the ZED by its USB ids, permissions, USB speed against the
+    mode, the calibration file."""
+    sys_root, d_root = _roots(sysfs_root, dev_root)
     out: list[Check] = []
+    if not _capture_nodes(sys_root, d_root):
+        out.append(Check(CAMERAS_FOUND, "warn", "no V4L2 capture device",
+                         "plug the ZED into a USB 3 port; `lsusb -d 2b03:` should list it"))
+    params, bad = plugin_params(cls, kind, spec, cfg)
+    if bad is not None:
+        return [*out, bad]
     mode = params.zed_mode()
     device = "" if params.device is None else str(params.device).strip()
     info: discovery.VideoDevice | None
     if device:
-        node = str(dev_root / f"video{int(device)}") if device.isdigit() else (
-            str(dev_root / device) if device.startswith("video") else device)
+        node = str(d_root / f"video{int(device)}") if device.isdigit() else (
+            str(d_root / device) if device.startswith("video") else device)
         if not os.path.exists(node):
             out.append(Check("camera device", "fail", f"{node} does not exist",
                              "check the cable; `ls -l /dev/v4l/by-id/` names the cameras, or "
                              "leave camera.params.device empty to find the ZED by its USB ids"))
             return out
-        info = discovery.info_for_node(node, sysfs_root, dev_root)
+        info = discovery.info_for_node(node, sys_root, d_root)
         what = info.describe() if info else node
         out.append(Check("camera device", "ok", what))
     else:
         serial = None if params.serial is None else str(params.serial)
-        info = discovery.find_zed(sysfs_root, dev_root, serial)
+        info = discovery.find_zed(sys_root, d_root, serial)
         if info is None:
             want = f" with serial {params.serial}" if params.serial else ""
             out.append(Check("camera device", "fail", f"no ZED{want} found (USB vendor 2b03)",
@@ -121,24 +157,3 @@ def _calibration_check(params: Any, mode: zed.ZedMode | None,
     return Check("camera calibration", "ok",
                  f"{calib.source} [{mode.calib_key}]: {eye} fx={k.fx:.1f} fy={k.fy:.1f} "
                  f"baseline {stereo.baseline_m * 1000:.1f} mm")
-
-
-def _replay_checks(cfg: Config) -> list[Check]:
-    from youbotloc.record.replay import plan_replay
-    params, bad = _params(cfg)
-    if bad is not None:
-        return [bad]
-    try:
-        plan = plan_replay(params.path, params.fps)
-    except YoubotlocError as err:
-        return [Check("replay source", "fail", str(err),
-                      "point camera.params.path at a session folder, an image folder or a video")]
-    if plan.kind == "video":
-        return [Check("replay source", "ok", f"video {plan.path}")]
-    idx = f", times from {plan.index_file}" if plan.index_file else f", {plan.fps:g} fps"
-    missing = sum(1 for it in plan.items if it.file is not None and not it.file.is_file())
-    if missing:
-        return [Check("replay source", "warn",
-                      f"{len(plan.items)} frames{idx}; {missing} listed files are missing",
-                      "the session was cut short or files were moved; they are skipped")]
-    return [Check("replay source", "ok", f"{len(plan.items)} frames{idx}")]

@@ -17,7 +17,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import cv2
 import numpy as np
@@ -37,11 +37,12 @@ from youbotloc.errors import (
     ProtocolError,
 )
 
-log = logging.getLogger(__name__)
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
-# ==================================================================================================
-# V4L2
-# ==================================================================================================
+log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class V4l2CameraConfig:
@@ -145,6 +146,9 @@ class V4l2Camera(ThreadedCamera):
     """
 
     Config = V4l2CameraConfig
+    #: it needs a V4L2 capture device: the doctor's "cameras found" leaves a missing one to
+    #: :meth:`doctor_checks`
+    uses_v4l2_device: ClassVar[bool] = True
 
     def __init__(self, config: V4l2CameraConfig, ctx: Any, *,
                  capture_factory: CaptureFactory | None = None,
@@ -173,6 +177,13 @@ class V4l2Camera(ThreadedCamera):
         self._last_buffer_ns: int | None = None
         self._warned_stamp = False
         self._last_stamp_source = ""
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        """A capture device at all, the configured node (or the ZED by its USB ids), its
+        permissions, USB speed against the mode, the calibration file. Nothing is opened."""
+        from youbotloc.drivers.camera.doctor import v4l2_checks
+        return v4l2_checks(cls, kind, spec, cfg)
 
     @classmethod
     def check_available(cls) -> str | None:

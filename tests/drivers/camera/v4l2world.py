@@ -1,0 +1,76 @@
+"""The V4L2 test world: a fake ZED on the fake V4L2 bus in virtual time, and helpers."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from tests.fakes.cv2_capture import (
+    FakeV4l2,
+    FakeZed,
+    SysfsVideo,
+    make_sysfs,
+)
+from youbotloc.clock import VirtualClock
+from youbotloc.config import parse_mapping
+from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+from youbotloc.registry import DeviceContext
+
+LEFT_BGR = 51    # luma 60 through BT.601 studio range
+RIGHT_BGR = 214  # luma 200
+PERIOD_30 = 1_000_000_000 // 30
+T0 = 1_000_000_000
+
+
+@pytest.fixture
+def world(tmp_path):
+    clock = VirtualClock(T0)
+    bus = FakeV4l2()
+    dev = FakeZed(clock)
+    sys_root, dev_root = make_sysfs(tmp_path / "root", [SysfsVideo(0, by_id=[
+        "usb-Stereolabs_ZED_2_12345-video-index0"])])
+    bus.plug("/dev/video0", dev, str(dev_root / "video0"))
+    return SimpleNamespace(clock=clock, bus=bus, dev=dev, ctx=DeviceContext(clock=clock),
+                           sys_root=sys_root, dev_root=dev_root, tmp=tmp_path)
+
+
+def make(world, ctx=None, **params) -> V4l2Camera:
+    params.setdefault("device", "/dev/video0")
+    cfg = parse_mapping(V4l2CameraConfig, params)
+    return V4l2Camera(cfg, ctx or world.ctx, capture_factory=world.bus.capture,
+                      sysfs_root=world.sys_root, dev_root=world.dev_root,
+                      buffer_clock=None if ctx is None else world.clock)
+
+
+def take(cam, n: int, timeout: float = 2.0) -> list:
+    out, seq = [], -1
+    for _ in range(n):
+        f = cam.latest(timeout, newer_than=seq)
+        assert f is not None, f"no frame within {timeout} s (stats {cam.stats})"
+        assert f.seq > seq
+        seq = f.seq
+        out.append(f)
+    return out
+
+
+def luma(img: np.ndarray) -> int:
+    return int(np.median(img))
+
+
+# --- opening and the mode ---------------------------------------------------------------------
+
+
+def tree(tmp_path):
+    """A sysfs tree with a webcam, a ZED 2 on USB 3, an old ZED on USB 2 and a vivid node."""
+    return make_sysfs(tmp_path / "t", [
+        SysfsVideo(0, name="HD Pro Webcam C920", vendor=0x046D, product=0x082D, serial="AB",
+                   speed="480", usb_port="1-1"),
+        SysfsVideo(1, name="HD Pro Webcam C920", vendor=0x046D, product=0x082D, serial="AB",
+                   speed="480", usb_port="1-1", index=1),
+        SysfsVideo(2, name="ZED 2", serial="111", usb_port="2-1", by_id=["usb-zed-index0"]),
+        SysfsVideo(3, name="ZED 2", serial="111", usb_port="2-1", index=1),
+        SysfsVideo(4, name="ZED", product=0xF582, serial="222", speed="480", usb_port="2-2"),
+        SysfsVideo(5, name="vivid", vendor=None),
+    ])
