@@ -1,4 +1,4 @@
-"""The ``sim`` camera plugin: its capture thread in virtual and real time."""
+"""The ``sim`` camera plugin (a ThreadedCamera): its capture thread in virtual and real time."""
 
 from __future__ import annotations
 
@@ -47,6 +47,8 @@ def test_camera_in_virtual_time_delivers_the_configured_fps_with_jitter() -> Non
     assert all(f.clock == ctx.clock.name and f.stamp_source == "sim" for f in frames)
     assert frames[0].image.shape == (94, 168, 3) and frames[0].image.dtype == np.uint8
     assert cam.stats.new == len(frames) and cam.stats.dropped == 0
+    # the consumer sleeps to each announced capture time, so it takes every frame at once
+    assert all(f.meta["age_ns"] == 0 for f in frames)
 
 
 def test_camera_drops_are_counted() -> None:
@@ -143,8 +145,10 @@ def test_latest_times_out_and_refuses_when_closed() -> None:
         assert ctx.clock.now_ns() - t0 == s_to_ns(0.1)
         f = cam.latest(1.0)
         assert f is not None and f.seq == 0
-        assert cam.latest(0.0) is f  # newer_than=-1 returns the newest again...
-        assert cam.stats.duplicate == 1  # ...and counts it as a duplicate
+        again = cam.latest(0.0)  # newer_than=-1 returns the newest again...
+        assert again is not None and again.seq == f.seq and again.image is f.image
+        # ...which is not a duplicate: that counts frames the device itself repeated
+        assert cam.stats.duplicate == 0 and cam.stats.new == 1
         cam.close()
     cam.close()  # idempotent
 

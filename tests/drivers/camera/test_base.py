@@ -1,18 +1,20 @@
 """ThreadedCamera: the newest-frame slot, timeouts, reconnect with backoff, gaps and events,
-close. Run through the V4L2 backend on the fake V4L2 device, in virtual time.
+close (through the V4L2 backend on the fake V4L2 device), and the hooks for cameras that make
+frames at known times (``_pace_until``, an injected clock). All in virtual time.
 """
 
 from __future__ import annotations
 
+import time
+
+import numpy as np
 import pytest
 
-from tests.drivers.camera.v4l2world import PERIOD_30, make, take
-from tests.fakes.cv2_capture import (
-    VGA,
-)
-from youbotloc.errors import (
-    DeviceIOError,
-)
+from tests.drivers.camera.v4l2world import PERIOD_30, T0, make, take
+from tests.fakes.cv2_capture import VGA
+from youbotloc.clock import VirtualClock
+from youbotloc.drivers.camera.base import Captured, ThreadedCamera
+from youbotloc.errors import DeviceIOError
 
 
 def test_slow_consumer_gets_the_newest_frame_never_a_stale_one(world):
@@ -99,3 +101,80 @@ def test_close_is_idempotent_and_stops_the_thread(world):
         cam.close()
     assert cam._thread is None
     assert all(c.released for c in world.bus.captures)
+
+
+# --- the hooks, on a backend that makes frames at known times --------------------------------
+
+class Ticker(ThreadedCamera):
+    """Frames every ``period_ns`` from open, paced with ``_pace_until``; ``n`` of them."""
+
+    def __init__(self, clock: VirtualClock, period_ns: int, n: int = 10**9) -> None:
+        super().__init__(None, clock=clock)
+        self.period_ns, self.n = period_ns, n
+        self.opened = 0
+
+    def _connect(self) -> None:
+        self.opened += 1
+        self.k = 0
+        self.t0 = self.clock.now_ns()
+
+    def _capture(self) -> Captured | None:
+        if self.k >= self.n:
+            return None
+        self.k += 1
+        if self._pace_until(self.t0 + self.k * self.period_ns):
+            return None
+        return Captured(np.full((2, 2, 3), self.k, np.uint8), self.clock.now_ns(), "sim")
+
+    def _disconnect(self) -> None:
+        pass
+
+
+def test_paced_frames_reach_a_virtual_time_consumer_at_their_capture_time():
+    clock = VirtualClock(T0)
+    cam = Ticker(clock, 40_000_000)
+    with clock.participant():
+        cam.open()
+        frames = take(cam, 5)
+        cam.close()
+    assert [f.t_ns - T0 for f in frames] == [40_000_000 * k for k in range(1, 6)]
+    assert [f.meta["age_ns"] for f in frames] == [0] * 5  # woken with each frame, not polling
+    assert cam.clock is clock and cam.ctx is None
+
+
+def test_the_capture_thread_takes_part_before_open_returns():
+    class SlowStart(Ticker):
+        def _run(self) -> None:
+            time.sleep(0.2)  # a busy machine: the thread gets going late
+            super()._run()
+
+    clock = VirtualClock(T0)
+    cam = SlowStart(clock, 100_000_000)
+    with clock.participant():
+        cam.open()
+        clock.sleep(1.0)  # without the thread in the clock, time would jump past every frame
+        f = cam.latest(0.0)
+        stats = cam.stats
+        cam.close()
+    assert f is not None and f.seq == 9 and f.t_ns == T0 + 1_000_000_000
+    assert stats.new == 10 and stats.skipped == 9
+
+
+def test_latest_refuses_a_camera_never_opened_and_a_reopen_starts_empty():
+    clock = VirtualClock(T0)
+    cam = Ticker(clock, 100_000_000, n=2)
+    with pytest.raises(DeviceIOError, match="Ticker: the camera is not open"):
+        cam.latest(0.1)
+    with clock.participant():
+        cam.open()
+        assert len(take(cam, 2)) == 2
+        assert cam.latest(1.0, newer_than=1) is None and cam.finished
+        cam.close()
+        assert cam.latest(0.0) is not None  # after close the last frame is still there
+        cam.open()
+        t_open = clock.now_ns()
+        f = cam.latest(0.0)
+        assert f is None or f.t_ns > t_open  # nothing from before the reopen
+        (g,) = take(cam, 1)
+        cam.close()
+    assert g.seq == 2 and g.t_ns == t_open + 100_000_000 and cam.opened == 2

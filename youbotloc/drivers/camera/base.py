@@ -2,7 +2,9 @@
 statistics, reconnect with backoff, gap bookkeeping, events) and its records.
 
 A backend implements three hooks: ``_connect()``, ``_capture()`` (one frame) and
-``_disconnect()``. Capture times (``Frame.t_ns``) are on ``ctx.clock``.
+``_disconnect()``. Capture times (``Frame.t_ns``) are on ``ctx.clock``. A backend that makes
+its frames at times it knows in advance (a simulation, a test camera) waits for each with
+:meth:`ThreadedCamera._pace_until`, so a consumer in virtual time wakes exactly then.
 
 Frame ``meta`` keys set here: ``age_ns`` (capture to hand-out), ``t_dequeue_ns`` and
 ``gap_before_ns`` (first frame after a reconnect: time since the last frame before the loss).
@@ -107,11 +109,19 @@ class ThreadedCamera(Camera):
     one frame; return ``None`` at the end of a finite source; raise
     :class:`~youbotloc.errors.DeviceIOError` when the device is lost) and ``_disconnect()``.
     They set ``_reconnect`` / backoff attributes to get reconnects, and ``_lockstep`` to make the
-    producer wait until each frame was taken (replay as fast as possible).
+    producer wait until each frame was taken (replay as fast as possible). A ``_capture()``
+    that knows when its next frame is due waits for it with :meth:`_pace_until`.
 
     In virtual time (``ctx.clock.is_virtual``) the capture thread takes part in the clock
-    (:meth:`~youbotloc.clock.VirtualClock.participant`) and waits by sleeping on it; so does
-    :meth:`latest`, so a consumer that is a participant lets time move while it waits.
+    (:meth:`~youbotloc.clock.VirtualClock.participant`) from before :meth:`open` returns, and
+    waits by sleeping on it; so does :meth:`latest`, so a consumer that is a participant lets
+    time move while it waits: up to the frame announced by :meth:`_pace_until`, else in steps
+    of :attr:`VIRTUAL_POLL_NS`.
+
+    Args:
+        ctx: the device context; its clock stamps the frames.
+        clock: a clock to use instead of ``ctx.clock`` (test and bench cameras with no
+            context).
     """
 
     #: how long a virtual-time waiter sleeps between looks at the slot (ns, on the clock).
@@ -119,9 +129,9 @@ class ThreadedCamera(Camera):
     #: wall seconds :meth:`close` waits for the capture thread.
     JOIN_TIMEOUT_S = 5.0
 
-    def __init__(self, ctx: Any) -> None:
+    def __init__(self, ctx: Any, *, clock: Clock | None = None) -> None:
         self.ctx = ctx
-        self.clock: Clock = ctx.clock
+        self.clock: Clock = clock if clock is not None else ctx.clock
         self._cond = threading.Condition()
         self._frame: Frame | None = None
         self._seq = -1
@@ -137,6 +147,8 @@ class ThreadedCamera(Camera):
         self._reconnect = False
         self._backoff = (0.5, 5.0, 2.0)  # initial s, max s, factor
         self._lockstep = False
+        self._due_ns: int | None = None  # the capture time _pace_until waits for
+        self._joined = threading.Event()  # the capture thread takes part in the clock
 
     # --- hooks -------------------------------------------------------------------------------
     def _connect(self) -> None:
@@ -156,11 +168,18 @@ class ThreadedCamera(Camera):
         self._stop.clear()
         self._fatal = None
         self._finished = False
+        with self._cond:
+            self._frame = None  # a reopened camera hands out no frame from before
+            self._due_ns = None
         self._connect()
         self._stats.connected = True
+        self._joined.clear()
         self._thread = threading.Thread(target=self._run, name=f"{type(self).__name__}-capture",
                                         daemon=True)
         self._thread.start()
+        # in virtual time the thread must take part before the caller's next sleep, or the
+        # clock could jump past the first frames
+        self._joined.wait(self.JOIN_TIMEOUT_S)
 
     def close(self) -> None:
         """Stop the capture thread and release the device; safe to call twice."""
@@ -200,8 +219,11 @@ class ThreadedCamera(Camera):
         driver's clock; ``None`` on timeout or at the end of a finite source.
 
         Raises:
+            DeviceIOError: the camera was never opened.
             YoubotlocError: the capture thread stopped on an error it cannot recover from.
         """
+        if self._thread is None and not self._finished:
+            raise DeviceIOError(f"{type(self).__name__}: the camera is not open")
         deadline = self.clock.now_ns() + s_to_ns(max(0.0, timeout_s))
 
         def ready() -> bool:
@@ -214,10 +236,18 @@ class ThreadedCamera(Camera):
                 with self._cond:
                     if ready():
                         break
+                    due = self._due_ns
                 now = self.clock.now_ns()
                 if now >= deadline:
                     break
-                self.clock.sleep_until_ns(min(deadline, now + self.VIRTUAL_POLL_NS))
+                if due is None:  # no frame announced: look again a little later
+                    self.clock.sleep_until_ns(min(deadline, now + self.VIRTUAL_POLL_NS))
+                elif due > now:  # asleep until the announced frame: wake with it
+                    self.clock.sleep_until_ns(min(deadline, due))
+                else:  # the frame due now is being made: no clock time passes meanwhile
+                    with self._cond:
+                        if not ready() and self._due_ns == due:
+                            self._cond.wait(0.05)
         else:
             with self._cond:
                 while not ready():
@@ -267,6 +297,7 @@ class ThreadedCamera(Camera):
 
     def _run(self) -> None:
         with participation(self.clock):
+            self._joined.set()
             try:
                 self._loop()
             except BaseException as err:  # handed to the consumer by latest()
@@ -281,6 +312,7 @@ class ThreadedCamera(Camera):
             finally:
                 with self._cond:
                     self._finished = True
+                    self._due_ns = None
                     self._cond.notify_all()
 
     def _loop(self) -> None:
@@ -302,6 +334,15 @@ class ThreadedCamera(Camera):
         """Sleep on the clock until ``t_ns`` unless stopped; True when stopped."""
         return sleep_until_or_stop(self.clock, t_ns, self._stop)
 
+    def _pace_until(self, t_ns: int) -> bool:
+        """Announce that the next frame is captured at ``t_ns`` and sleep until then unless
+        stopped; True when stopped. For ``_capture()`` hooks that make frames at known times:
+        a virtual-time consumer in :meth:`latest` then sleeps exactly to ``t_ns``."""
+        with self._cond:
+            self._due_ns = t_ns
+            self._cond.notify_all()
+        return self._sleep_until(t_ns)
+
     def _sleep_s(self, seconds: float) -> bool:
         """Sleep on the clock unless stopped; True when stopped."""
         return self._sleep_until(self.clock.now_ns() + s_to_ns(seconds))
@@ -313,6 +354,8 @@ class ThreadedCamera(Camera):
             self._stats.last_error = str(err)
         log.warning("%s: lost the camera (%s); reconnecting", type(self).__name__, err)
         self._event("disconnected", str(err))
+        with self._cond:
+            self._due_ns = None
         self._disconnect_quietly()
         delay, max_delay, factor = self._backoff
         attempts = 0
