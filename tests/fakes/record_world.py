@@ -2,9 +2,9 @@
 
 The robot drives a circle at constant speed; its PC's clock is a :class:`DriftingClock` ahead
 of the host clock. The base stamps encoder reads on that remote clock (like the real youBot PC)
-and carries the true pose on the host clock; the camera renders a frame whose brightness
-encodes the true x, so images are distinguishable; the fake SNTP client measures the remote
-clock exactly as an NTP exchange with zero network delay would.
+and carries the true pose on the host clock; the camera (a ``ThreadedCamera``) renders a frame
+whose brightness encodes the true x, so images are distinguishable; the fake SNTP client
+measures the remote clock exactly as an NTP exchange with zero network delay would.
 """
 
 from __future__ import annotations
@@ -15,9 +15,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from youbotloc.clock import NS_PER_S, DriftingClock, VirtualClock
-from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.drivers.camera.base import Captured, ThreadedCamera
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.timesync.client import Measurement
-from youbotloc.types import BaseSample, Frame, JointState, Odometry, Pose2D, WheelState
+from youbotloc.types import BaseSample, JointState, Odometry, Pose2D, WheelState
 
 VIEWING_Q = (2.9496, 0.65, -1.85, 3.25, 2.9234)
 
@@ -81,43 +82,45 @@ class FakeArm(ArmDriver):
         self.q = tuple(q)
 
 
-class FakeCamera(Camera):
-    """Frames at ``fps`` in virtual time; ``latest`` sleeps on the clock to the next one."""
+class FakeCamera(ThreadedCamera):
+    """Frames at ``fps`` in virtual time from open, every ``drop_every``-th lost at the device
+    (the first included); the capture thread and the slot are :class:`ThreadedCamera`'s."""
 
     def __init__(self, world: FakeWorld, *, fps: float = 30.0, width: int = 64,
                  height: int = 48, drop_every: int = 0) -> None:
+        super().__init__(None, clock=world.clock)
         self.w = world
         self.period = int(NS_PER_S / fps)
         self.width, self.height = width, height
-        self.seq = -1
         self.drop_every = drop_every
-        self._stats = CameraStats()
-        self._next = world.clock.now_ns()
         self.fps = fps
+        self._t0 = self._k = 0
 
     def describe(self) -> dict[str, object]:
         return {"plugin": "FakeCamera", "mode": "FAKE", "eye": "left", "width": self.width,
                 "height": self.height, "fps": self.fps, "calibration": {"fx": 350.0}}
 
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-        while True:
-            self.w.clock.sleep_until_ns(self._next)
-            t = self._next
-            self._next += self.period
-            self.seq += 1
-            if self.drop_every and self.seq % self.drop_every == 0:
-                self._stats.dropped += 1
-                continue
-            break
-        self._stats.new += 1
-        p = self.w.pose(t)
-        img = np.full((self.height, self.width, 3), int(128 + 50 * p.x) % 256, np.uint8)
-        img[: self.height // 4, : self.width // 4] = self.seq % 256
-        return Frame(t, self.w.clock.name, self.seq, img, "sim")
+    def _connect(self) -> None:
+        self._t0 = self.w.clock.now_ns()
+        self._k = 0
 
-    @property
-    def stats(self) -> CameraStats:
-        return self._stats
+    def _disconnect(self) -> None:
+        pass
+
+    def _capture(self) -> Captured | None:
+        dropped = 0
+        while True:
+            k, self._k = self._k, self._k + 1
+            t = self._t0 + k * self.period
+            if self._pace_until(t):
+                return None
+            if self.drop_every and k % self.drop_every == 0:
+                dropped += 1
+                continue
+            p = self.w.pose(t)
+            img = np.full((self.height, self.width, 3), int(128 + 50 * p.x) % 256, np.uint8)
+            img[: self.height // 4, : self.width // 4] = k % 256
+            return Captured(img, t, "sim", dropped_before=dropped)
 
 
 class FakeSntp:
