@@ -12,6 +12,9 @@
 2. Per frame at VGA and HD720: convert the whole side-by-side frame YUYV->BGR and slice the eye
    (what ``CONVERT_RGB=1`` costs) against splitting the raw buffer first and converting only one
    eye (what the driver does), and both eyes.
+
+:class:`PoolCamera` (a ``ThreadedCamera`` handing out ready images) is the camera of the other
+benches (``bench/recorder.py``, ``bench/runtime.py``).
 """
 
 from __future__ import annotations
@@ -27,11 +30,52 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from youbotloc.clock import MonotonicClock
+from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.config import parse_mapping
 from youbotloc.drivers.camera import zed
+from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
 from youbotloc.registry import DeviceContext
+
+
+class PoolCamera(ThreadedCamera):
+    """Ready images from ``pool``, in turn, on a real clock: at ``fps`` from open (frames the
+    capture thread was too late for are dropped, as at a device), or with ``fps=0`` a new one as
+    soon as the last was taken (lockstep: the consumer never waits for the camera)."""
+
+    def __init__(self, pool: list[np.ndarray], fps: float, clock: Clock | None = None) -> None:
+        super().__init__(None, clock=clock or MonotonicClock())
+        self.pool, self.fps = pool, fps
+        self.period_ns = int(1e9 / fps) if fps > 0 else 0
+        self._lockstep = fps <= 0
+        self._t0 = self._k = 0
+
+    def describe(self) -> dict[str, object]:
+        h, w = self.pool[0].shape[:2]
+        return {"plugin": "PoolCamera", "mode": "VGA", "width": w, "height": h,
+                "fps": self.fps}
+
+    def _connect(self) -> None:
+        self._t0, self._k = self.clock.now_ns(), 0
+
+    def _disconnect(self) -> None:
+        pass
+
+    def _capture(self) -> Captured | None:
+        missed = 0
+        if self.period_ns:
+            late = self.clock.now_ns() - (self._t0 + self._k * self.period_ns)
+            if late > self.period_ns:
+                missed = late // self.period_ns
+                self._k += missed
+            t = self._t0 + self._k * self.period_ns
+            if self._pace_until(t):
+                return None
+        else:
+            t = self.clock.now_ns()
+        img = self.pool[self._k % len(self.pool)]
+        self._k += 1
+        return Captured(img, t, "sim", dropped_before=missed)
 
 
 class SyntheticCapture:

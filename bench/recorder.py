@@ -1,6 +1,7 @@
 """Benchmark: can the recorder keep up with the ZED at VGA 30 and 60 fps, in bounded memory?
 
-A synthetic camera delivers 672x376 frames (one ZED VGA eye) on the host clock in real time,
+A synthetic camera (``bench.camera.PoolCamera``, a ``ThreadedCamera``) delivers 672x376 frames
+(one ZED VGA eye) on the host clock in real time,
 with a 100 Hz base and a 10 Hz arm, into a real session folder. Reported per rate: frames
 written, frames the recorder dropped (its queue was full), the encode queue's peak, and the
 process's resident memory (sampled every second; peak from getrusage). The baseline, measured in
@@ -18,6 +19,7 @@ import argparse
 import dataclasses
 import resource
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -26,13 +28,16 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.camera import PoolCamera
 from youbotloc.clock import MonotonicClock
 from youbotloc.config import default_config
-from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.recorder import Devices, encode_image, record_session
 from youbotloc.registry import DeviceContext
-from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
+from youbotloc.types import BaseSample, JointState, Odometry, WheelState
 
 W, H = 672, 376
 
@@ -52,40 +57,6 @@ def frame_pool(n: int = 16, seed: int = 0) -> list[np.ndarray]:
         img = cv2.add(img, rng.integers(0, 6, img.shape, dtype=np.uint8))
         out.append(np.roll(img, 7 * k, axis=1))
     return out
-
-
-class BenchCamera(Camera):
-    def __init__(self, clock: MonotonicClock, fps: float, pool: list[np.ndarray]) -> None:
-        self.clock = clock
-        self.period = int(1e9 / fps)
-        self.pool = pool
-        self.seq = -1
-        self._next: int | None = None  # the first frame comes when the recorder first asks
-        self._stats = CameraStats()
-        self.fps = fps
-
-    def describe(self) -> dict[str, Any]:
-        return {"plugin": "BenchCamera", "mode": "VGA", "width": W, "height": H,
-                "fps": self.fps}
-
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-        now = self.clock.now_ns()
-        if self._next is None:
-            self._next = now
-        if now > self._next + self.period:  # the caller was late: frames lost at the device
-            missed = (now - self._next) // self.period
-            self._stats.dropped += int(missed)
-            self._next += missed * self.period
-        self.clock.sleep_until_ns(self._next)
-        t = self._next
-        self._next += self.period
-        self.seq += 1
-        self._stats.new += 1
-        return Frame(t, self.clock.name, self.seq, self.pool[self.seq % len(self.pool)], "sim")
-
-    @property
-    def stats(self) -> CameraStats:
-        return self._stats
 
 
 class BenchBase(BaseDriver):
@@ -160,7 +131,7 @@ def record(fps: float, seconds: float, workers: int, root: Path,
     t0 = time.monotonic()
     record_session(cfg, ctx, out, seconds, status=status,
                    devices=Devices(BenchBase(clock), BenchArm(clock),
-                                   BenchCamera(clock, fps, pool)),
+                                   PoolCamera(pool, fps, clock)),
                    clock_link=ClockLink(None, clock))
     wall = time.monotonic() - t0
     import json

@@ -32,7 +32,6 @@ import resource
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -46,66 +45,6 @@ sys.path.insert(0, str(ROOT))
 
 
 # -- helpers used in the child ---------------------------------------------------------------
-
-class BenchCamera:
-    """Replays frames; ``fps=0``: a new frame is ready whenever asked (free-running)."""
-
-    def __init__(self, frames: list[np.ndarray], fps: float) -> None:
-        from youbotloc.clock import MonotonicClock
-        from youbotloc.interfaces import CameraStats
-        self.frames, self.fps, self.clock = frames, fps, MonotonicClock()
-        self._stats = CameraStats()
-        self._cond = threading.Condition()
-        self._frame: Any = None
-        self._seq = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def _make(self) -> Any:
-        from youbotloc.types import Frame
-        f = Frame(self.clock.now_ns(), self.clock.name, self._seq,
-                  self.frames[self._seq % len(self.frames)], "sim")
-        self._seq += 1
-        self._stats.new += 1
-        return f
-
-    def open(self) -> None:
-        if self.fps > 0:
-            self._thread = threading.Thread(target=self._loop, daemon=True)
-            self._thread.start()
-
-    def _loop(self) -> None:
-        period = 1.0 / self.fps
-        t = time.perf_counter()
-        while not self._stop.is_set():
-            f = self._make()
-            with self._cond:
-                self._frame = f
-                self._cond.notify_all()
-            t += period
-            time.sleep(max(0.0, t - time.perf_counter()))
-
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
-        if self.fps <= 0:
-            return self._make()
-        end = time.perf_counter() + timeout_s
-        with self._cond:
-            while self._frame is None or self._frame.seq <= newer_than:
-                left = end - time.perf_counter()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-            return self._frame
-
-    @property
-    def stats(self) -> Any:
-        return self._stats
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(1.0)
-
 
 def peak_rss_mb() -> float:
     """This process's peak resident memory (VmHWM: unlike ru_maxrss it is not inherited from
@@ -121,6 +60,7 @@ def peak_rss_mb() -> float:
 
 def child(backend: str, model_path: str, frames_path: str, seconds: float, iters: int,
           rounds: int, map_path: str = "") -> None:
+    from bench.camera import PoolCamera  # a ThreadedCamera; fps=0: lockstep, never waited for
     from youbotloc.clock import MonotonicClock
     from youbotloc.config import loads_config
     from youbotloc.infer.backends import open_model
@@ -147,7 +87,7 @@ def child(backend: str, model_path: str, frames_path: str, seconds: float, iters
     def live(fps: float, overlap: bool, duration: float) -> dict[str, Any]:
         cfg = loads_config("runtime: {pose_guard: {mode: 'off'}, fusion: {enabled: false}, "
                            f"overlap: {str(overlap).lower()}}}\n")
-        cam = BenchCamera(frames, fps)
+        cam = PoolCamera(frames, fps)
         rt = Runtime(cfg, MonotonicClock(), model, cam, [], notifier=Notifier({}))
         s = rt.run(seconds=duration)
         return {"fps": s.fps, "latency_mean_ms": s.latency_mean_ms,
@@ -179,7 +119,7 @@ def child(backend: str, model_path: str, frames_path: str, seconds: float, iters
         plain = live(30.0, True, seconds)
         loc = MapLocalizer.open(map_path)
         try:
-            cam = BenchCamera(frames, 30.0)
+            cam = PoolCamera(frames, 30.0)
             rt = Runtime(cfg, MonotonicClock(), model, cam, [], localizer=loc,
                          notifier=Notifier({}))
             s = rt.run(seconds=seconds)
