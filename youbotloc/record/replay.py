@@ -6,7 +6,6 @@ the frame is a JPEG or 8-bit PNG file shown as it is, ``source_bytes`` and ``sou
 (``"jpeg"``/``"png"``: the recorder stores those bytes instead of encoding the image again).
 """
 
-
 from __future__ import annotations
 
 import csv

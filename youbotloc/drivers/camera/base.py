@@ -10,7 +10,6 @@ Frame ``meta`` keys set here: ``age_ns`` (capture to hand-out), ``t_dequeue_ns``
 ``gap_before_ns`` (first frame after a reconnect: time since the last frame before the loss).
 """
 
-
 from __future__ import annotations
 
 import dataclasses
@@ -23,16 +22,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from youbotloc.clock import (
-    Clock,
-    participation,
-    s_to_ns,
-    sleep_until_or_stop,
-)
-from youbotloc.errors import (
-    DeviceIOError,
-    YoubotlocError,
-)
+from youbotloc.clock import Clock, participation, s_to_ns, sleep_until_or_stop
+from youbotloc.errors import DeviceIOError, YoubotlocError
 from youbotloc.interfaces import Camera, CameraStats
 from youbotloc.types import Frame
 

@@ -6,7 +6,6 @@ at start of exposure) when the backend gives a plausible one (``stamp_source="v4
 else from the host clock right after the dequeue (``"dequeue"``).
 """
 
-
 from __future__ import annotations
 
 import contextlib
@@ -22,20 +21,10 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import cv2
 import numpy as np
 
-from youbotloc.clock import (
-    HOST_MONO,
-    Clock,
-    MonotonicClock,
-    s_to_ns,
-)
+from youbotloc.clock import HOST_MONO, Clock, MonotonicClock, s_to_ns
 from youbotloc.drivers.camera import discovery, zed
 from youbotloc.drivers.camera.base import Captured, Eye, ThreadedCamera
-from youbotloc.errors import (
-    DeviceIOError,
-    DeviceStatusError,
-    PermissionDeniedError,
-    ProtocolError,
-)
+from youbotloc.errors import DeviceIOError, DeviceStatusError, PermissionDeniedError, ProtocolError
 
 if TYPE_CHECKING:
     from youbotloc.config import Config as Setup

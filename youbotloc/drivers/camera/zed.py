@@ -12,8 +12,8 @@ and a ``[STEREO]`` section (``Baseline`` and ``TY_<res>``, ``TZ_<res>`` in milli
 ``RX_<res>``, ``CV_<res>``, ``RZ_<res>`` a Rodrigues rotation in radians), where ``<res>`` is
 ``2K``, ``FHD``, ``HD`` or ``VGA``.
 
-Everything here is pure (no device I/O): the driver in :mod:`youbotloc.drivers.camera` moves
-the bytes.
+Everything here is pure (no device I/O): the driver in :mod:`youbotloc.drivers.camera.v4l2`
+moves the bytes.
 """
 
 from __future__ import annotations
