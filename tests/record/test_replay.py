@@ -279,3 +279,25 @@ def test_replayed_files_carry_their_bytes_unless_split(tmp_path):
         with replay(DeviceContext(clock=clock), path=str(tmp_path / "sbs.jpg")) as cam:
             f = drain(cam)[0]
     assert f.image.shape == (376, 672, 3) and "source_bytes" not in f.meta
+
+
+def test_frames_index_is_read_by_the_session_reader(tmp_path):
+    """A recorded frames.csv with the session's columns; its errors name the file and line."""
+    header = "file,t_ns,clock,seq,stamp_source,dropped_before,cam_new,cam_duplicate," \
+             "cam_dropped,rec_dropped,width,height\n"
+    (tmp_path / "frames.csv").write_text(
+        header + "frames/000000.jpg,100,host_mono,0,sim,0,1,0,0,0,64,48\n"
+        "frames/000001.jpg,133,host_mono,1,sim,2,2,0,2,0,64,48\n"
+        "frames/000002.jpg,166,host_mono,2,si")  # killed while writing the last row
+    rows = read_frames_index(tmp_path / "frames.csv")
+    assert [(p.name, t) for p, t, _ in rows] == [("000000.jpg", 100), ("000001.jpg", 133)]
+    assert rows[1][2]["dropped_before"] == 2 and rows[1][2]["stamp_source"] == "sim"
+    (tmp_path / "frames.csv").write_text("file,t_ns,seq\na.png,1,0\nb.png,2,x\nc.png,3,2\n")
+    with pytest.raises(SessionError, match=r"frames.csv:3: seq"):
+        read_frames_index(tmp_path / "frames.csv")
+    (tmp_path / "frames.csv").write_text("file,t_ns\na.png,1\n,2\nc.png,3\n")
+    with pytest.raises(SessionError, match=r"frames.csv:3: empty file name"):
+        read_frames_index(tmp_path / "frames.csv")
+    (tmp_path / "dir.csv").mkdir()
+    with pytest.raises(SessionError, match="cannot read"):
+        read_frames_index(tmp_path / "dir.csv")

@@ -81,6 +81,11 @@ def test_unplug_and_replug_reconnects_with_backoff_and_shows_the_gap(world):
     assert [e.kind for e in events] == ["disconnected", "reconnect_failed", "reconnected"]
     assert "reads failed" in events[0].detail
     assert events[2].gap_ns > 3.4e9
+    # the API the recorder consumes (events.jsonl): keep these fields
+    assert events[2].to_dict() == {"t_ns": events[2].t_ns, "clock": world.clock.name,
+                                   "kind": "reconnected", "detail": "after 3 attempt(s)",
+                                   "gap_ns": events[2].gap_ns}
+    assert events[2].t_ns - before[-1].t_ns == events[2].gap_ns
 
 
 def test_without_reconnect_the_loss_reaches_the_consumer(world):
