@@ -1,13 +1,19 @@
-"""Small file helpers every layer uses: content hashing and the cache folder.
+"""Small file helpers every layer uses: content hashing, the cache folder, and the one reader of
+append-only logs (:func:`read_log`: the torn-last-line rule).
 
-Part of the core: imports nothing of the package.
+Part of the core: imports nothing of the package but :mod:`youbotloc.errors`.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Generic, TypeVar
+
+from youbotloc.errors import YoubotlocError
 
 
 def file_sha256(path: str | Path) -> str:
@@ -32,3 +38,67 @@ def cache_dir() -> Path:
         return Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "youbotloc"
+
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class LogLines(Generic[T]):
+    """What :func:`read_log` got from an append-only log.
+
+    Attributes:
+        items: what ``parse`` returned for each complete line (``None`` results left out).
+        torn: 1 when the last line had no newline (a writer killed mid-line) and was dropped,
+            else 0.
+        path: the file read.
+    """
+
+    items: list[T]
+    torn: int
+    path: Path
+
+
+def read_log(path: str | Path, parse: Callable[[int, str], T | None], *,
+             error: type[YoubotlocError] = YoubotlocError) -> LogLines[T]:
+    """Read an append-only log (CSV rows, JSON lines) with the one torn-last-line rule.
+
+    Every writer of these logs appends whole lines ending in ``\\n`` and flushes each one, so a
+    crash can only leave the *last* line without its newline. The rule:
+
+    * a last line without its newline is torn: dropped unparsed and counted in ``torn``;
+    * every other line is complete, and one that ``parse`` refuses (or that is not UTF-8) is
+      corruption: ``error("<path>:<line>: <why>")``.
+
+    Args:
+        path: the log.
+        parse: ``parse(line_number, text)`` for each complete line (1-based number, text without
+            its newline; a ``\\r`` before it is kept). Return ``None`` to leave a line out
+            (blank lines, a header). Raise :class:`ValueError` (``json.JSONDecodeError`` is one)
+            or a :class:`YoubotlocError` for a malformed line.
+        error: the error class raised for a malformed line or an unreadable file.
+
+    Raises:
+        FileNotFoundError: the file does not exist (callers decide whether that is an error).
+        YoubotlocError: ``error``, as above.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise
+    except OSError as err:
+        raise error(f"{p}: cannot read: {err.strerror or err}") from err
+    chunks = raw.split(b"\n")
+    tail = chunks.pop()  # b"" when the file ends with its newline
+    torn = 1 if tail else 0
+    items: list[T] = []
+    for n, chunk in enumerate(chunks, start=1):
+        try:
+            text = chunk.decode("utf-8")
+            item = parse(n, text)
+        except (ValueError, YoubotlocError) as err:
+            raise error(f"{p}:{n}: {err}") from err
+        if item is not None:
+            items.append(item)
+    return LogLines(items, torn, p)

@@ -152,3 +152,13 @@ def test_not_a_session(tmp_path) -> None:
     (tmp_path / "session.json").write_text('{"format": "youbotloc-session", "version": 99}')
     with pytest.raises(SessionError, match="newer"):
         Session.open(tmp_path)
+
+
+def test_a_complete_malformed_last_row_is_corruption_not_torn(tmp_path) -> None:
+    # only a last line *without* its newline is torn (youbotloc.files.read_log)
+    (tmp_path / "t.csv").write_text("t_ns,clock,x,y,yaw\n1,host_mono,0,0,0\n2,host_mo\n")
+    with pytest.raises(SessionError, match=r"t\.csv:3: expected 5 fields, got 2"):
+        read_table(tmp_path / "t.csv", fmt.GROUND_TRUTH_COLUMNS)
+    (tmp_path / "e.jsonl").write_text('{"k": 1}\n{"k": \n')
+    with pytest.raises(SessionError, match=r"e\.jsonl:2: corrupt line"):
+        fmt.read_jsonl(tmp_path / "e.jsonl")

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc.errors import SessionError
+from youbotloc.files import read_log
 from youbotloc.types import WHEEL_ORDER
 
 log = logging.getLogger(__name__)
@@ -91,43 +92,36 @@ def _dtype(col: str) -> str:
 
 
 def read_table(path: Path, columns: Sequence[str]) -> tuple[dict[str, np.ndarray], int]:
-    """Read a session CSV into numpy columns, tolerating a torn last line (a crash).
+    """Read a session CSV into numpy columns with the torn-last-line rule of
+    :func:`youbotloc.files.read_log` (a last line without its newline was cut by a crash).
 
-    Returns the columns and the number of rows dropped as torn. A malformed row that is not the
-    last one is corruption and raises :class:`SessionError` naming the file and line.
+    Returns the columns and the number of rows dropped as torn (0 or 1). A missing file reads
+    as no rows.
+
+    Raises:
+        SessionError: a wrong header, or a malformed row, naming the file and line.
     """
-    cols: dict[str, list[Any]] = {c: [] for c in columns}
     kinds = [_dtype(c) for c in columns]
-    torn = 0
+    width = len(columns)
+
+    def parse(n: int, text: str) -> tuple[int, list[str]] | None:
+        rec = next(csv.reader([text]), [])
+        if n == 1:
+            if tuple(rec) != tuple(columns):
+                raise ValueError(f"expected columns {','.join(columns)}, got {rec}")
+            return None
+        if len(rec) != width:
+            raise ValueError(f"expected {width} fields, got {len(rec)}")
+        return n, rec
+
     try:
-        raw = path.read_bytes()
+        got = read_log(path, parse, error=SessionError)
     except FileNotFoundError:
-        return _to_arrays(cols, columns), 0
-    text = raw.decode("utf-8", errors="replace")
-    complete = text.endswith("\n")
-    lines = text.split("\n")
-    if complete:
-        lines = lines[:-1]
-    if not lines:
-        return _to_arrays(cols, columns), 0
-    header = next(csv.reader([lines[0]]), [])
-    if tuple(header) != tuple(columns):
-        if not complete and len(lines) == 1:  # torn header: nothing written yet
-            return _to_arrays(cols, columns), 0
-        raise SessionError(f"{path}: expected columns {','.join(columns)}, got {header}")
-    rows = list(csv.reader(lines[1:]))
-    if rows and not complete:  # torn: the process died in the middle of this row
-        rows.pop()
-        torn += 1
-    if rows and not _row_ok(rows[-1], kinds):  # a last row written in part, then flushed
-        rows.pop()
-        torn += 1
-    if not rows:
-        return _to_arrays(cols, columns), torn
-    if any(len(r) != len(columns) for r in rows):
-        bad = next(i for i, r in enumerate(rows) if len(r) != len(columns))
-        raise SessionError(f"{path}:{bad + 2}: expected {len(columns)} fields, "
-                           f"got {len(rows[bad])}")
+        return _to_arrays({c: [] for c in columns}, columns), 0
+    if not got.items:
+        return _to_arrays({c: [] for c in columns}, columns), got.torn
+    lines = [n for n, _ in got.items]
+    rows = [r for _, r in got.items]
     out: dict[str, np.ndarray] = {}
     for j, (c, k) in enumerate(zip(columns, kinds)):
         raw_col = [r[j] for r in rows]
@@ -144,23 +138,9 @@ def read_table(path: Path, columns: Sequence[str]) -> tuple[dict[str, np.ndarray
                 try:
                     int(v) if k == "int" else float(v)
                 except ValueError as err:
-                    raise SessionError(f"{path}:{i + 2}: {c}: {err}") from err
+                    raise SessionError(f"{path}:{lines[i]}: {c}: {err}") from err
             raise
-    return out, torn
-
-
-def _row_ok(rec: list[str], kinds: Sequence[str]) -> bool:
-    if len(rec) != len(kinds):
-        return False
-    try:
-        for v, k in zip(rec, kinds):
-            if k == "int":
-                int(v)
-            elif k == "float":
-                float(v)
-    except ValueError:
-        return False
-    return True
+    return out, got.torn
 
 
 def _to_arrays(cols: dict[str, list[Any]], columns: Sequence[str]) -> dict[str, np.ndarray]:
@@ -173,25 +153,25 @@ def _to_arrays(cols: dict[str, list[Any]], columns: Sequence[str]) -> dict[str, 
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Every object in a JSON-lines file, skipping a torn last line."""
-    out: list[dict[str, Any]] = []
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        return out
-    lines = text.split("\n")
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
+    """Every object in a JSON-lines file (blank lines and non-objects left out), with the
+    torn-last-line rule of :func:`youbotloc.files.read_log`. A missing file reads as empty.
+
+    Raises:
+        SessionError: a corrupt line (not the torn last one), naming the file and line.
+    """
+    def parse(_n: int, text: str) -> dict[str, Any] | None:
+        if not text.strip():
+            return None
         try:
-            obj = json.loads(line)
+            obj = json.loads(text)
         except json.JSONDecodeError as err:
-            if i >= len(lines) - 2:
-                continue
-            raise SessionError(f"{path}:{i + 1}: corrupt line: {err}") from err
-        if isinstance(obj, dict):
-            out.append(obj)
-    return out
+            raise ValueError(f"corrupt line: {err}") from err
+        return obj if isinstance(obj, dict) else None
+
+    try:
+        return read_log(path, parse, error=SessionError).items
+    except FileNotFoundError:
+        return []
 
 
 def is_session(path: str | Path) -> bool:

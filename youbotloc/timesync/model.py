@@ -28,6 +28,7 @@ from typing import IO, Any
 import numpy as np
 
 from youbotloc.errors import TimeSyncError
+from youbotloc.files import read_log
 from youbotloc.timesync.client import Measurement
 
 log = logging.getLogger(__name__)
@@ -277,25 +278,18 @@ def write_measurements(path: str | Path, ms: Iterable[Measurement]) -> None:
 
 
 def read_measurements(path: str | Path) -> list[Measurement]:
-    """Read a clock log written by :func:`write_measurement`.
-
-    A truncated last line (the recorder was killed mid-write) is skipped with a warning.
+    """Read a clock log written by :func:`write_measurement`, with the torn-last-line rule of
+    :func:`youbotloc.files.read_log`: a last line without its newline (the recorder was killed
+    mid-write) is dropped with a warning.
 
     Raises:
-        TimeSyncError: the file is missing, or a line other than the last is corrupt.
+        TimeSyncError: the file is missing, or a complete line is corrupt (file and line named).
     """
     p = Path(path)
-    try:
-        lines = p.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise TimeSyncError(f"{p}: clock log not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise TimeSyncError(f"{p}: cannot read clock log: {err}") from err
-    out: list[Measurement] = []
-    last = max((i for i, s in enumerate(lines) if s.strip()), default=-1)
-    for i, line in enumerate(lines):
+
+    def parse(_n: int, line: str) -> Measurement | None:
         if not line.strip():
-            continue
+            return None
         try:
             rec = json.loads(line)
             if not isinstance(rec, dict):
@@ -303,10 +297,14 @@ def read_measurements(path: str | Path) -> list[Measurement]:
             v = rec.pop("v", CLOCK_LOG_VERSION)
             if v != CLOCK_LOG_VERSION:
                 raise TimeSyncError(f"unsupported clock log version {v!r}")
-            out.append(Measurement.from_dict(rec))
+            return Measurement.from_dict(rec)
         except (ValueError, TimeSyncError) as err:
-            if i == last and not isinstance(err, TimeSyncError):
-                log.warning("%s:%d: skipping truncated last line", p, i + 1)
-                continue
-            raise TimeSyncError(f"{p}:{i + 1}: bad clock measurement: {err}") from err
-    return out
+            raise TimeSyncError(f"bad clock measurement: {err}") from err
+
+    try:
+        got = read_log(p, parse, error=TimeSyncError)
+    except FileNotFoundError:
+        raise TimeSyncError(f"{p}: clock log not found") from None
+    if got.torn:
+        log.warning("%s: skipping a torn last line (no newline)", p)
+    return got.items
