@@ -52,11 +52,30 @@ def test_monitor_counts_failures_and_recovers() -> None:
 
 def test_monitor_stops_on_kiss_of_death() -> None:
     host, _, tr = make()
-    tr.queue([Step(action="kod")])
-    mon = SyncMonitor(SntpClient(tr, host, host), host, interval_s=1.0, burst=1).start()
+    tr.queue([Step(), Step(action="kod")])
+    errors: list[Exception] = []
+    mon = SyncMonitor(SntpClient(tr, host, host), host, interval_s=1.0, burst=1,
+                      on_error=errors.append).start()
     assert mon.wait_first(5.0)
+    assert mon._thread is not None
+    mon._thread.join(5.0)
+    assert not mon._thread.is_alive()  # the thread ended by itself at the kiss-o'-death
     mon.stop()
-    assert mon.last_error is not None and "RATE" in str(mon.last_error)
+    assert mon.kiss_of_death == "RATE" and "RATE" in str(mon.last_error)
+    assert tr.calls == 2 and len(mon.measurements) == 1 and mon.errors == 0
+    assert [type(e).__name__ for e in errors] == ["KissOfDeathError"]
+    assert mon.measure_once() is None and tr.calls == 2  # nothing sent ever after
+
+
+def test_monitor_fits_the_last_n_and_keeps_all() -> None:
+    host, _, tr = make(offset_ns=5_000_000)
+    mon = SyncMonitor(SntpClient(tr, host, host), host, interval_s=1.0, burst=1,
+                      max_kept=None, fit_last=3)
+    for _ in range(5):
+        assert mon.measure_once() is not None
+    model = mon.model
+    assert model is not None and model.n_used == 3 and len(mon.measurements) == 5
+    assert abs(model.to_local(host.now_ns() + 5_000_000) - host.now_ns()) < 200_000
 
 
 def test_monitor_real_clock_stops_promptly() -> None:

@@ -10,18 +10,19 @@ all of them with :func:`fit_clock_model`.
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from youbotloc.clock import Clock, participation, sleep_until_or_stop
+from youbotloc.clock import Clock
 from youbotloc.config import Config
 from youbotloc.errors import SessionError, TimeSyncError, YoubotlocError
 from youbotloc.record.writers import DiskFullError
 from youbotloc.registry import DeviceContext
+from youbotloc.timesync.client import Measurement
+from youbotloc.timesync.monitor import BurstClient, SyncMonitor
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +54,13 @@ def read_measurements(path: str | Path) -> list[Any]:
 
 
 class ClockLink:
-    """Measures the remote clock on a thread while recording.
+    """The recorder's side of :class:`~youbotloc.timesync.monitor.SyncMonitor`, which does the
+    measuring (schedule, bursts, failures, kiss-o'-death, the live fit). This adds only what a
+    recording needs: each measurement appended to ``clock.jsonl``, failures and a
+    kiss-o'-death noted as ``timesync`` events, a full disk handed to the recorder, one
+    measurement before the threads start and one after they stop (to bracket the recording),
+    and the live correction of remote stamps with a fit of the last
+    :attr:`LIVE_FIT_MEASUREMENTS` measurements.
 
     Args:
         client: an object with ``burst(n) -> Measurement`` (``SntpClient``), or ``None`` when
@@ -63,24 +70,21 @@ class ClockLink:
         burst: exchanges per burst.
     """
 
-    def __init__(self, client: Any, clock: Clock, interval_s: float = 2.0,
+    #: the live correction fits this many latest measurements; ``dataset build`` refits all
+    LIVE_FIT_MEASUREMENTS = 30
+
+    def __init__(self, client: BurstClient | None, clock: Clock, interval_s: float = 2.0,
                  burst: int = 4) -> None:
         self.client = client
         self.clock = clock
         self.interval_s = interval_s
         self.burst = burst
-        self.measurements: list[Any] = []
-        self._model: Any = None
-        self._last_offset_ns: int | None = None
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        #: the kiss-o'-death code that stopped the measurements, or None
-        self.kiss_of_death: str | None = None
-        self._thread: threading.Thread | None = None
+        self.monitor: SyncMonitor | None = None if client is None else SyncMonitor(
+            client, clock, interval_s, burst, on_measurement=self._log, on_error=self._failed,
+            max_kept=None, fit_last=self.LIVE_FIT_MEASUREMENTS)
         self._sink: Any = None
         self._event: Callable[..., None] = lambda kind, msg, **kw: None
         self._on_full: Callable[[], None] | None = None
-        self.failures = 0
 
     @classmethod
     def from_config(cls, cfg: Config, ctx: DeviceContext) -> ClockLink:
@@ -97,6 +101,22 @@ class ClockLink:
         self._event = event
         self._on_full = on_disk_full
 
+    # -- what the monitor measured -----------------------------------------------------------
+    @property
+    def measurements(self) -> list[Measurement]:
+        """Every measurement so far."""
+        return [] if self.monitor is None else list(self.monitor.measurements)
+
+    @property
+    def kiss_of_death(self) -> str | None:
+        """The kiss-o'-death code that stopped the measurements, or ``None``."""
+        return None if self.monitor is None else self.monitor.kiss_of_death
+
+    @property
+    def failures(self) -> int:
+        """Failed bursts (a kiss-o'-death not counted)."""
+        return 0 if self.monitor is None else self.monitor.errors
+
     @property
     def identity(self) -> bool:
         """True when no correction is needed (no remote clock)."""
@@ -104,81 +124,57 @@ class ClockLink:
 
     @property
     def offset_ms(self) -> float | None:
-        """Latest fitted remote-minus-local offset (ms); ``None`` before a measurement."""
-        with self._lock:
-            if self._last_offset_ns is None:
-                return 0.0 if self.client is None else None
-            return self._last_offset_ns / 1e6
+        """Latest measured remote-minus-local offset (ms); ``None`` before a measurement."""
+        if self.monitor is None:
+            return 0.0
+        m = self.monitor.latest
+        return None if m is None else int(m.remote_minus_mono_ns) / 1e6
 
     def to_local(self, t_remote_ns: int) -> int:
         """A remote stamp on the host clock with the model so far; -1 before a measurement."""
-        if self.client is None:
+        if self.monitor is None:
             return t_remote_ns
-        with self._lock:
-            return -1 if self._model is None else self._model.to_local(t_remote_ns)
+        model = self.monitor.model
+        return -1 if model is None else model.to_local(t_remote_ns)
 
-    def measure_once(self) -> None:
-        if self.kiss_of_death is not None:
+    # -- the recorder's additions ------------------------------------------------------------
+    def _log(self, m: Measurement) -> None:
+        if self._sink is None:
             return
-        from youbotloc.timesync.errors import KissOfDeathError
         try:
-            m = self.client.burst(self.burst)
-        except KissOfDeathError as err:
-            # RFC 5905 7.4: a kiss-o'-death means stop sending to this server (RATE: slow
-            # down; DENY/RSTR: go away). Keep the offsets measured so far and stop polling.
-            self.kiss_of_death = err.code
-            self._stop.set()
-            log.warning("clock measurement stopped: %s", err)
+            write_measurement(self._sink.text_writer(), m)
+        except DiskFullError:
+            if self._on_full is not None:
+                self._on_full()
+
+    def _failed(self, err: Exception) -> None:
+        from youbotloc.timesync.errors import KissOfDeathError
+        if isinstance(err, KissOfDeathError):
             self._event("timesync", f"clock measurement stopped: {err}; the session keeps the "
                         f"{len(self.measurements)} measurements taken before it")
-            return
-        except YoubotlocError as err:
-            self.failures += 1
-            if self.failures in (1, 5) or self.failures % 50 == 0:
-                self._event("timesync", f"clock measurement failed ({self.failures}x): {err}")
-            return
-        if self._sink is not None:
-            try:
-                write_measurement(self._sink.text_writer(), m)
-            except DiskFullError:
-                if self._on_full is not None:
-                    self._on_full()
-                return
-        with self._lock:
-            self.measurements.append(m)
-            recent = self.measurements[-30:]
-            self._last_offset_ns = int(m.remote_minus_mono_ns)
-            try:
-                self._model = fit_clock_model(recent)
-            except TimeSyncError as err:
-                log.debug("live clock fit failed: %s", err)
-
-    def _loop(self) -> None:
-        try:
-            with participation(self.clock):
-                while not self._stop.is_set():
-                    self.measure_once()
-                    end = self.clock.now_ns() + int(self.interval_s * 1e9)
-                    while not self._stop.is_set() and self.clock.now_ns() < end:
-                        # wake at least every 200 ms of clock time to look at the stop flag
-                        wake = min(end, self.clock.now_ns() + 200_000_000)
-                        sleep_until_or_stop(self.clock, wake, self._stop)
-        except Exception as err:
-            log.warning("clock link stopped: %s", err)
+        elif isinstance(err, YoubotlocError):
+            n = self.failures
+            if n in (1, 5) or n % 50 == 0:
+                self._event("timesync", f"clock measurement failed ({n}x): {err}")
+        else:
             self._event("error", f"clock link stopped: {err}")
+
+    def measure_once(self) -> None:
+        """One burst now (nothing after a kiss-o'-death)."""
+        if self.monitor is not None:
+            self.monitor.measure_once()
 
     def start(self) -> None:
         """Measure once now (so the first samples can be corrected), then on a thread."""
-        if self.client is None:
+        if self.monitor is None:
             return
-        self.measure_once()
-        self._thread = threading.Thread(target=self._loop, name="rec-clock", daemon=True)
-        self._thread.start()
+        self.monitor.measure_once()
+        if self.monitor.kiss_of_death is None:
+            self.monitor.start()
 
     def stop(self) -> None:
         """Stop measuring (one last measurement first, to bracket the recording)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-            self.measure_once()
+        if self.monitor is None or not self.monitor.started:
+            return
+        self.monitor.stop(timeout_s=5.0)
+        self.monitor.measure_once()
