@@ -1,5 +1,11 @@
 """``youbotloc record``: run base, arm and camera together and write a session folder.
 
+This module orchestrates the threads; the jobs they do live beside it:
+:mod:`~youbotloc.record.drive` (the route and the velocity commands),
+:mod:`~youbotloc.record.encode` (the encoder workers), :mod:`~youbotloc.record.meta`
+(``session.json`` and the counters), :mod:`~youbotloc.record.gaps` (camera gap records) and
+:mod:`~youbotloc.record.clocksync` (the remote clock).
+
 Threads (each one that waits on the clock is a :meth:`VirtualClock.participant`, so a fully
 simulated recording runs in virtual time):
 
@@ -23,26 +29,18 @@ import contextlib
 import logging
 import math
 import os
-import platform
 import queue
 import shutil
-import socket
-import sys
 import threading
-import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from youbotloc import __version__
 from youbotloc.clock import (
     NS_PER_S,
     Clock,
     Rate,
-    RealtimeClock,
     participation,
     s_to_ns,
     sleep_until_or_stop,
@@ -52,6 +50,18 @@ from youbotloc.errors import SessionError, UsageError, YoubotlocError
 from youbotloc.interfaces import ArmDriver, BaseDriver, Camera
 from youbotloc.record import session as fmt
 from youbotloc.record.clocksync import ClockLink
+from youbotloc.record.drive import (
+    DriveLeg,
+    check_drive,
+    drive_along,
+    drive_limits,
+    follows_own_route,
+    parse_drive,
+    shuttle_route,
+)
+from youbotloc.record.encode import FrameEncoder, FrameItem, encode_image
+from youbotloc.record.gaps import FALLBACK_TIMEOUT_S, CameraGaps
+from youbotloc.record.meta import Counters, camera_geometry, end_meta, session_state, start_meta
 from youbotloc.record.status import RecordStatus
 from youbotloc.record.writers import (
     CsvAppender,
@@ -61,7 +71,11 @@ from youbotloc.record.writers import (
     write_json_atomic,
 )
 from youbotloc.registry import DeviceContext
-from youbotloc.types import BaseSample, Frame, JointState, reading_problem
+from youbotloc.types import BaseSample, JointState, reading_problem
+
+__all__ = ["Devices", "DriveLeg", "Recorder", "StatusCallback", "camera_geometry",
+           "check_drive", "drive_limits", "encode_image", "parse_drive", "record_session",
+           "shuttle_route"]
 
 log = logging.getLogger(__name__)
 
@@ -69,9 +83,6 @@ RESERVE_FILE = ".reserve"
 RESERVE_BYTES = 256 * 1024
 
 StatusCallback = Callable[[RecordStatus], None]
-
-#: (duration_s, vx m/s, vy m/s, wz rad/s): one leg of a driven route.
-DriveLeg = tuple[float, float, float, float]
 
 
 @dataclass
@@ -82,169 +93,8 @@ class Devices:
     arm: ArmDriver | None = None
     camera: Camera | None = None
 
-
-def shuttle_route(length_m: float, speed_m_s: float, yaw_rate_rad_s: float) -> list[DriveLeg]:
-    """Forward ``length_m``, turn 180 degrees on the spot, repeat: the thesis's lab corridor."""
-    turn = math.pi / yaw_rate_rad_s
-    return [(length_m / speed_m_s, speed_m_s, 0.0, 0.0), (turn, 0.0, 0.0, yaw_rate_rad_s)]
-
-
-def parse_drive(spec: str | Sequence[DriveLeg] | None, cfg: Config) -> list[DriveLeg] | None:
-    """``none``/``None``: no commands; ``route``: :func:`shuttle_route` from ``sim:`` geometry;
-    ``vel:VX,VY,WZ``: one constant twist; or a list of legs."""
-    if spec is None:
-        return None
-    if not isinstance(spec, str):
-        legs = [tuple(float(v) for v in leg) for leg in spec]
-        if not legs or any(len(leg) != 4 or not leg[0] > 0
-                           or not all(math.isfinite(v) for v in leg) for leg in legs):
-            raise UsageError("a drive route is a list of finite (duration_s > 0, vx, vy, wz)")
-        return legs  # type: ignore[return-value]
-    if spec == "none":
-        return None
-    if spec == "route":
-        return shuttle_route(cfg.sim.path_length_m, cfg.sim.speed_m_s, cfg.sim.yaw_rate_rad_s)
-    if spec.startswith("vel:"):
-        try:
-            vx, vy, wz = (float(v) for v in spec[4:].split(","))
-        except ValueError as err:
-            raise UsageError(f"--drive {spec!r}: expected vel:VX,VY,WZ (m/s, m/s, rad/s)") \
-                from err
-        if not all(math.isfinite(v) for v in (vx, vy, wz)):
-            raise UsageError(f"--drive {spec!r}: velocities must be finite numbers")
-        return [(3600.0, vx, vy, wz)]
-    raise UsageError(f"--drive {spec!r}: expected none, route or vel:VX,VY,WZ")
-
-
-@dataclass
-class _Item:
-    index: int
-    frame: Frame
-    cam_new: int
-    cam_dup: int
-    cam_dropped: int
-    rec_dropped: int
-
-
-@dataclass
-class _Counters:
-    frames: int = 0
-    rec_dropped: int = 0
-    cam_dropped: int = 0
-    base: int = 0
-    joints: int = 0
-    gt: int = 0
-    bytes: int = 0
-    passthrough: int = 0
-    right: int = 0
-    #: readings refused by the number gate, ``"base non_finite"`` -> count
-    rejected: dict[str, int] = field(default_factory=dict)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-
-def drive_limits(base: BaseDriver) -> tuple[float, float] | None:
-    """(max linear m/s, max angular rad/s) the base accepts, when it says: its config's
-    ``max_linear_m_s``/``max_angular_rad_s`` or its module's ``MAX_LINEAR_M_S``/
-    ``MAX_ANGULAR_RAD_S`` (the simulated base)."""
-    cfg = getattr(base, "config", None)
-    lin, ang = getattr(cfg, "max_linear_m_s", None), getattr(cfg, "max_angular_rad_s", None)
-    if lin is None or ang is None:
-        mod = sys.modules.get(type(base).__module__)
-        lin, ang = getattr(mod, "MAX_LINEAR_M_S", None), getattr(mod, "MAX_ANGULAR_RAD_S", None)
-    if isinstance(lin, (int, float)) and isinstance(ang, (int, float)):
-        return float(lin), float(ang)
-    return None
-
-
-def check_drive(legs: list[DriveLeg] | None, base: BaseDriver | None) -> None:
-    """Refuse, before anything is recorded, a drive plan the base would refuse mid-recording.
-
-    Raises:
-        UsageError: a drive plan without a base, or a twist over the base's limits.
-    """
-    if not legs:
-        return
-    if base is None:
-        raise UsageError("--drive needs a base; this recording has none (--no-base, or a "
-                         "replay camera)")
-    lim = drive_limits(base)
-    if lim is None:
-        return
-    for _dur, vx, vy, wz in legs:
-        if math.hypot(vx, vy) > lim[0] or abs(wz) > lim[1]:
-            raise UsageError(f"--drive: twist ({vx:g}, {vy:g}, {wz:g}) exceeds the base's "
-                             f"limits ({lim[0]:g} m/s, {lim[1]:g} rad/s)")
-
-
-def _follows_own_route(base: BaseDriver) -> bool:
-    """True for a simulated base that already drives ``sim.route`` by itself."""
-    try:
-        route = base.describe().get("route")
-    except Exception:
-        return False
-    return route is not None and route != "none"
-
-
-def _versions() -> dict[str, str]:
-    out = {"youbotloc": __version__, "python": platform.python_version(),
-           "numpy": np.__version__, "platform": platform.platform()}
-    with contextlib.suppress(Exception):
-        import cv2
-        out["opencv"] = cv2.__version__
-    return out
-
-
-def encode_image(image: np.ndarray, image_format: str, jpeg_quality: int,
-                 scale: float = 1.0) -> bytes:
-    """Encode a BGR frame to JPEG or PNG bytes, resized by ``scale`` first."""
-    import cv2
-    if scale != 1.0:
-        h, w = image.shape[:2]
-        image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))),
-                           interpolation=cv2.INTER_AREA)
-    if image_format == "png":
-        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    else:
-        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-    if not ok:
-        raise SessionError(f"could not encode a {image.shape} frame as {image_format}")
-    return buf.tobytes()
-
-
-def camera_geometry(cam: Camera | None, desc: dict[str, Any], scale: float = 1.0
-                    ) -> dict[str, Any]:
-    """session.json ``camera`` keys for what the camera object reports: ``intrinsics``
-    (``fx, fy, cx, cy, width, height`` of the recorded left eye, scaled by ``scale``) when it
-    knows them, and ``stereo: {"baseline_m"}`` when its frames carry the right eye."""
-    out: dict[str, Any] = {}
-    intr: dict[str, Any] = (desc["intrinsics"] if isinstance(desc.get("intrinsics"), dict)
-                            else desc)
-    try:
-        k = {n: float(intr[n]) for n in ("fx", "fy", "cx", "cy", "width", "height")}
-    except (KeyError, TypeError, ValueError):
-        k = {}
-    if k and all(math.isfinite(v) for v in k.values()):
-        w = max(1, round(k["width"] * scale))
-        h = max(1, round(k["height"] * scale))
-        sx, sy = w / k["width"], h / k["height"]
-        # pixel centres: a scaled image's principal point moves by half a pixel's change
-        out["intrinsics"] = {"fx": k["fx"] * sx, "fy": k["fy"] * sy,
-                             "cx": (k["cx"] + 0.5) * sx - 0.5, "cy": (k["cy"] + 0.5) * sy - 0.5,
-                             "width": w, "height": h}
-    if desc.get("stereo") is True or desc.get("both_eyes") is True:
-        b = desc.get("baseline_m")
-        if b is None:
-            b = getattr(getattr(cam, "config", None), "baseline_m", None)
-        try:
-            baseline = float(b)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            baseline = math.nan
-        if math.isfinite(baseline) and baseline > 0:
-            out["stereo"] = {"baseline_m": baseline}
-        else:
-            log.warning("the camera delivers a right eye but reports no baseline; "
-                        "session.json records no stereo baseline")
-    return out
+    def as_dict(self) -> dict[str, Any]:
+        return {"base": self.base, "arm": self.arm, "camera": self.camera}
 
 
 class Recorder:
@@ -287,15 +137,19 @@ class Recorder:
         self._clock_link = clock_link
         self._stop = threading.Event()
         self.stop_reason = ""
-        self._c = _Counters()
-        self._queue: queue.Queue[_Item | None] = queue.Queue(maxsize=self.rc.queue_frames)
+        self._c = Counters()
+        self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=self.rc.queue_frames)
+        self._encoder = FrameEncoder(
+            self.rc, self.out, self.fs, self._queue, self._c,
+            lambda row: self._write("frames", row), self.request_stop,
+            lambda: self._stop.is_set() and self.stop_reason == "disk_full")
         self._errors: list[BaseException] = []
         self._app: dict[str, Any] = {}
         self.meta: dict[str, Any] = {}
         self._t0 = 0
         self._last_status: tuple[int, int] = (0, 0)
         self._joint_q: list[list[float]] = []
-        self._right_dir = False
+        self._described: Devices | None = None
 
     # -- control -------------------------------------------------------------------------
     def request_stop(self, reason: str = "stopped") -> None:
@@ -401,29 +255,25 @@ class Recorder:
     def _camera_loop(self, cam: Camera) -> None:
         last = -1
         idx = 0
-        missing_since: int | None = None
+        gaps = CameraGaps(callable(getattr(cam, "pop_events", None)), self.clock, self.event)
         virtual = self.clock.is_virtual
         while not self._stop.is_set():
-            self._camera_events(cam)
-            f = cam.latest(1.0, newer_than=last)
+            self._camera_events(cam, gaps)
+            f = cam.latest(FALLBACK_TIMEOUT_S, newer_than=last)
             if f is None:
                 if getattr(cam, "finished", False):  # a finite source (replay) has ended
-                    self._camera_events(cam)
+                    self._camera_events(cam, gaps)
                     self.event("camera_end", "the camera source ended; recording stops",
                                frames=idx)
                     self.request_stop("camera_end")
                     return
-                if missing_since is None:
-                    missing_since = self.clock.now_ns()
-                    self.event("gap", "no camera frame for 1 s")
+                gaps.no_frame()
                 continue
-            if missing_since is not None:
-                self.event("gap_end", "camera frames again",
-                           gap_s=(self.clock.now_ns() - missing_since) / NS_PER_S)
-                missing_since = None
+            self._camera_events(cam, gaps)  # a reconnect before this frame is noted first
+            gaps.frame(f)
             last = f.seq
             st = cam.stats
-            item = _Item(idx, f, st.new, st.duplicate, st.dropped, self._c.rec_dropped)
+            item = FrameItem(idx, f, st.new, st.duplicate, st.dropped, self._c.rec_dropped)
             if virtual:
                 while not self._stop.is_set():
                     try:
@@ -445,70 +295,10 @@ class Recorder:
                     continue
             idx += 1
 
-    def _encode_loop(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self._stop.is_set() and self.stop_reason == "disk_full":
-                continue  # drain without writing
-            f = item.frame
-            data, image_format = self._frame_bytes(f)
-            ext = "png" if image_format == "png" else "jpg"
-            name = f"{fmt.FRAMES_DIR}/{item.index:06d}.{ext}"
-            files = [(name, data)]
-            if f.right is not None:  # the right eye: same file name, same encoding
-                right = encode_image(f.right, image_format, self.rc.jpeg_quality,
-                                     self.rc.image_scale)
-                files.append((f"{fmt.RIGHT_DIR}/{Path(name).name}", right))
-            if not self._write_frame_files(files):
-                continue
-            h, w = f.image.shape[:2]
-            sc = self.rc.image_scale
-            if sc != 1.0:
-                w, h = max(1, round(w * sc)), max(1, round(h * sc))
-            try:
-                self._write("frames", [name, f.t_ns, f.clock, f.seq, f.stamp_source,
-                                       f.dropped_before, item.cam_new, item.cam_dup,
-                                       item.cam_dropped, item.rec_dropped, w, h])
-            except DiskFullError:
-                continue
-            with self._c.lock:
-                self._c.frames += 1
-                self._c.bytes += sum(len(d) for _, d in files)
-                self._c.cam_dropped = item.cam_dropped
-                self._c.passthrough += data is f.meta.get("source_bytes")
-                self._c.right += f.right is not None
-
-    def _frame_bytes(self, f: Frame) -> tuple[bytes, str]:
-        """The bytes to store for ``f`` and their format: a replayed JPEG/PNG file as it is
-        (never encoded again) when it is stored unscaled, else ``recorder.image_format``."""
-        src, kind = f.meta.get("source_bytes"), f.meta.get("source_format")
-        if isinstance(src, bytes) and kind in ("jpeg", "png") and self.rc.image_scale == 1.0:
-            return src, str(kind)
-        return (encode_image(f.image, self.rc.image_format, self.rc.jpeg_quality,
-                             self.rc.image_scale), self.rc.image_format)
-
-    def _write_frame_files(self, files: list[tuple[str, bytes]]) -> bool:
-        """Write each (relative name, bytes) atomically; False on a full disk (stop)."""
-        for name, data in files:
-            if name.startswith(fmt.RIGHT_DIR + "/") and not self._right_dir:
-                (self.out / fmt.RIGHT_DIR).mkdir(exist_ok=True)
-                self._right_dir = True
-            try:
-                self.fs.write_file(self.out / name, data)
-            except OSError as err:
-                if err.errno in (28, 122):  # ENOSPC, EDQUOT
-                    with contextlib.suppress(OSError):
-                        (self.out / (name + ".tmp")).unlink()
-                    self.request_stop("disk_full")
-                    return False
-                raise SessionError(f"{name}: cannot write: {err}") from err
-        return True
-
-    def _camera_events(self, cam: Camera) -> None:
+    def _camera_events(self, cam: Camera, gaps: CameraGaps) -> None:
         """The camera's own events (disconnected, reconnect_failed, reconnected, stamp
-        fallbacks) into ``events.jsonl``, as ``camera_<kind>``."""
+        fallbacks) into ``events.jsonl``, as ``camera_<kind>``; a disconnect also opens a
+        ``gap`` (:mod:`youbotloc.record.gaps`)."""
         pop = getattr(cam, "pop_events", None)
         if not callable(pop):
             return
@@ -519,6 +309,7 @@ class Recorder:
             if ev.gap_ns is not None:
                 extra["gap_s"] = ev.gap_ns / NS_PER_S
             self.event(f"camera_{ev.kind}", ev.detail or ev.kind, **extra)
+            gaps.camera_event(ev.kind, ev.t_ns, ev.detail)
 
     def _to_local(self, t_ns: int, clock: str) -> int:
         if clock == self.clock.name:
@@ -597,23 +388,6 @@ class Recorder:
         if len(self._joint_q) > 4096:
             del self._joint_q[:2048]
 
-    def _drive_loop(self, base: BaseDriver, legs: list[DriveLeg]) -> None:
-        period = s_to_ns(0.1)
-        try:
-            while not self._stop.is_set():
-                for dur, vx, vy, wz in legs:
-                    end = self.clock.now_ns() + s_to_ns(dur)
-                    while not self._stop.is_set() and self.clock.now_ns() < end:
-                        base.set_velocity(vx, vy, wz)
-                        self.clock.sleep_ns(period)
-                    if self._stop.is_set():
-                        break
-        except NotImplementedError as err:
-            self.event("error", f"cannot drive: {err}")
-        finally:
-            with contextlib.suppress(Exception):
-                base.stop()
-
     # -- main ----------------------------------------------------------------------------
     def wanted(self) -> tuple[bool, bool]:
         """Whether the recording uses a base and an arm (see the ``base``/``arm`` args)."""
@@ -642,41 +416,14 @@ class Recorder:
                                                                  self.ctx))
 
     def _start_meta(self, dev: Devices) -> dict[str, Any]:
-        from youbotloc.youbot.kinematics import camera_in_base, mount_from_config
         self._described = dev  # their link statistics go into the session at the end too
-        cam_desc = dev.camera.describe() if dev.camera else {}
         q = None
         if dev.arm is not None:
             try:
                 q = [float(v) for v in dev.arm.read().position_rad][:5]
             except YoubotlocError as err:
                 self.event("error", f"arm not readable at start: {err}")
-        m = self.cfg.camera_mount
-        meta: dict[str, Any] = {
-            "format": fmt.FORMAT, "version": fmt.VERSION, "name": self.out.name,
-            "state": "recording", "host": socket.gethostname(), "pid": os.getpid(),
-            "argv": sys.argv, "software": _versions(), "config": self.cfg.to_dict(),
-            "config_file": str(self.cfg.path) if self.cfg.path else None,
-            "devices": {k: (getattr(dev, k).describe() if getattr(dev, k) else None)
-                        for k in ("base", "arm", "camera")},
-            "camera": {"mode": cam_desc.get("mode"), "eye": cam_desc.get("eye", "left"),
-                       "width": cam_desc.get("width"), "height": cam_desc.get("height"),
-                       "fps": cam_desc.get("fps"),
-                       "calibration": cam_desc.get("calibration"),
-                       "image_format": self.rc.image_format,
-                       "jpeg_quality": self.rc.jpeg_quality, "image_scale": self.rc.image_scale,
-                       **camera_geometry(dev.camera, cam_desc, self.rc.image_scale)},
-            "arm": {"q": q, "q_at": "start"},
-            "camera_mount": {"xyz": list(m.xyz), "rpy": list(m.rpy)},
-            "camera_in_base": None if q is None else
-            camera_in_base(q, mount_from_config(m)).round(9).tolist(),
-            "timesync": {"remote": self.cfg.timesync.remote},
-            "start": {"host_mono_ns": self.clock.now_ns(), "clock": self.clock.name,
-                      "host_realtime_ns": RealtimeClock().now_ns(),
-                      "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
-            "drive": self.drive,
-        }
-        return meta
+        return start_meta(self.cfg, self.out, self.clock, dev.as_dict(), q, self.drive)
 
     def status(self) -> RecordStatus:
         """The current :class:`RecordStatus`."""
@@ -746,7 +493,7 @@ class Recorder:
 
             workers: list[threading.Thread] = []
             for i in range(self.rc.encode_workers):
-                th = threading.Thread(target=self._guard, args=(f"encode{i}", self._encode_loop,
+                th = threading.Thread(target=self._guard, args=(f"encode{i}", self._encoder.loop,
                                                                  False),
                                       name=f"rec-encode{i}", daemon=True)
                 workers.append(th)
@@ -758,12 +505,13 @@ class Recorder:
             if base is not None:
                 spawn("base", lambda: self._poll_loop("base", self.rc.base_rate_hz,
                                                       lambda: self._read_base(base)))
-                if self.drive and self.drive_name == "route" and _follows_own_route(base):
+                if self.drive and self.drive_name == "route" and follows_own_route(base):
                     self.event("drive", "the base follows its own route (sim.route); no "
                                "velocity commands sent")
                 elif self.drive:
                     legs = self.drive
-                    spawn("drive", lambda: self._drive_loop(base, legs))
+                    spawn("drive", lambda: drive_along(base, legs, self.clock, self._stop,
+                                                       self.event))
             if arm is not None:
                 spawn("arm", lambda: self._poll_loop("arm", self.rc.arm_rate_hz,
                                                      lambda: self._read_arm(arm)))
@@ -775,7 +523,7 @@ class Recorder:
                 th.join(timeout=10.0)
             if hasattr(self, "link"):
                 self.link.stop()
-            self._stop_workers(workers if "workers" in locals() else [])
+            self._encoder.stop_workers(workers if "workers" in locals() else [])
             for d in reversed(opened):
                 try:
                     d.close()
@@ -789,103 +537,49 @@ class Recorder:
             raise SessionError(f"recording stopped by an error: {first}") from first
         return self.out
 
-    def _stop_workers(self, workers: list[threading.Thread]) -> None:
-        """Let the encoders finish the queue, then end them (a dead encoder cannot block)."""
-        deadline = time.monotonic() + 30.0
-        pending = len(workers)
-        while pending and time.monotonic() < deadline:
-            if not any(th.is_alive() for th in workers):
-                break
-            try:
-                self._queue.put(None, timeout=0.1)
-                pending -= 1
-            except queue.Full:
-                continue
-        for th in workers:
-            th.join(timeout=max(0.1, deadline - time.monotonic()))
-        dropped = 0
-        while True:  # frames left behind by dead encoders
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            dropped += item is not None
-        if dropped:
-            with self._c.lock:
-                self._c.rec_dropped += dropped
-            log.warning("%d queued frame(s) were not written", dropped)
-
     def _main_loop(self, duration_s: float | None) -> None:
         end = None if duration_s is None else self._t0 + s_to_ns(duration_s)
         step = s_to_ns(min(self.status_interval_s, self.rc.fsync_interval_s))
         stop_free = int(self.rc.stop_free_disk_mb * 1024 * 1024)
         next_status = self._t0 + s_to_ns(self.status_interval_s)
-        if True:
-            while not self._stop.is_set():
-                now = self.clock.now_ns()
-                if end is not None and now >= end:
-                    self.request_stop("duration")
-                    break
-                wake = now + step if end is None else min(now + step, end)
-                sleep_until_or_stop(self.clock, wake, self._stop)
-                for a in list(self._app.values()):
-                    a.sync()
-                try:
-                    free = self.fs.free_bytes(self.out)
-                except OSError:
-                    free = stop_free + 1
-                if free < stop_free:
-                    self.event("disk_full", f"only {free / 2**20:.0f} MB free "
-                               f"(recorder.stop_free_disk_mb = {self.rc.stop_free_disk_mb:g})")
-                    self.request_stop("disk_full")
-                    break
-                if self.clock.now_ns() >= next_status:
-                    next_status += s_to_ns(self.status_interval_s)
-                    if self.status_cb is not None:
-                        self.status_cb(self.status())
+        while not self._stop.is_set():
+            now = self.clock.now_ns()
+            if end is not None and now >= end:
+                self.request_stop("duration")
+                break
+            wake = now + step if end is None else min(now + step, end)
+            sleep_until_or_stop(self.clock, wake, self._stop)
+            for a in list(self._app.values()):
+                a.sync()
+            try:
+                free = self.fs.free_bytes(self.out)
+            except OSError:
+                free = stop_free + 1
+            if free < stop_free:
+                self.event("disk_full", f"only {free / 2**20:.0f} MB free "
+                           f"(recorder.stop_free_disk_mb = {self.rc.stop_free_disk_mb:g})")
+                self.request_stop("disk_full")
+                break
+            if self.clock.now_ns() >= next_status:
+                next_status += s_to_ns(self.status_interval_s)
+                if self.status_cb is not None:
+                    self.status_cb(self.status())
 
     def _finish(self) -> None:
         reason = self.stop_reason or "stopped"
-        state = {"disk_full": "disk_full", "error": "error"}.get(reason, "finished")
-        with self._c.lock:
-            counts = {"frames": self._c.frames, "rec_dropped": self._c.rec_dropped,
-                      "cam_dropped": self._c.cam_dropped, "base_samples": self._c.base,
-                      "joint_samples": self._c.joints, "ground_truth_samples": self._c.gt,
-                      "frame_bytes": self._c.bytes, "frames_stored_as_source": self._c.passthrough,
-                      "right_frames": self._c.right,
-                      "rejected_readings": dict(self._c.rejected)}
+        counts = self._c.counts()
         if "events" in self._app:
             self.event("stop", f"recording stopped ({reason})", **counts)
-        if getattr(self, "_joint_q", None):
-            med = np.median(np.asarray(self._joint_q), axis=0)
-            self.meta.setdefault("arm", {})["q_median"] = [float(v) for v in med]
-            if self.meta["arm"].get("q") is None:
-                self.meta["arm"]["q"] = [float(v) for v in med]
-                self.meta["arm"]["q_at"] = "median"
         for a in self._app.values():
             a.close()
         self.fs.remove(self.out / RESERVE_FILE)
         if not self.meta:  # failed before recording began: leave no half-made session behind
             shutil.rmtree(self.out, ignore_errors=True)
             return
-        dev = getattr(self, "_described", None)
-        if dev is not None:
-            # what the drivers refused by reason (a shim link's MAC, replay and number
-            # checks: describe()["stats"]), as it stood at the end
-            link_stats = {}
-            for k in ("base", "arm"):
-                d = getattr(dev, k)
-                with contextlib.suppress(Exception):
-                    st = d.describe().get("stats") if d is not None else None
-                    if st:
-                        link_stats[k] = st
-            if link_stats:
-                self.meta["device_stats"] = link_stats
-        self.meta.update(state=state, stop_reason=reason, counts=counts,
-                         clock_offset_ms=getattr(self, "link", None) and self.link.offset_ms,
-                         end={"host_mono_ns": self.clock.now_ns(), "clock": self.clock.name,
-                              "host_realtime_ns": RealtimeClock().now_ns(),
-                              "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        link = getattr(self, "link", None)
+        end_meta(self.meta, stop_reason=reason, counts=counts, joint_q=self._joint_q,
+                 devices=None if self._described is None else self._described.as_dict(),
+                 offset_ms=link.offset_ms if link is not None else None, clock=self.clock)
         try:
             write_json_atomic(self.out / fmt.META_FILE, self.meta, self.fs)
         except SessionError as err:
@@ -895,7 +589,7 @@ class Recorder:
         with contextlib.suppress(FileNotFoundError):
             (self.out / fmt.MARKER_FILE).unlink()
         log.info("session %s: %s, %d frames (%d dropped by the camera, %d by the recorder)",
-                 self.out, state, counts["frames"], counts["cam_dropped"],
+                 self.out, session_state(reason), counts["frames"], counts["cam_dropped"],
                  counts["rec_dropped"])
 
 

@@ -1,0 +1,177 @@
+"""The recorder's encoders: JPEG/PNG encoding and the frame writes.
+
+The camera thread puts :class:`FrameItem` s on a bounded queue; ``recorder.encode_workers``
+threads run :meth:`FrameEncoder.loop`: encode (or keep a replayed file's bytes as they are),
+write the frame file atomically (``NNNNNN.jpg.tmp`` then renamed), and only then append its row to
+``frames.csv``, so a listed frame is always complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from youbotloc.config.recorder import RecorderConfig
+from youbotloc.errors import SessionError
+from youbotloc.record import session as fmt
+from youbotloc.record.meta import Counters
+from youbotloc.record.writers import DiskFullError, FileSystem
+from youbotloc.types import Frame
+
+log = logging.getLogger(__name__)
+
+
+def encode_image(image: np.ndarray, image_format: str, jpeg_quality: int,
+                 scale: float = 1.0) -> bytes:
+    """Encode a BGR frame to JPEG or PNG bytes, resized by ``scale`` first."""
+    import cv2
+    if scale != 1.0:
+        h, w = image.shape[:2]
+        image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))),
+                           interpolation=cv2.INTER_AREA)
+    if image_format == "png":
+        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    if not ok:
+        raise SessionError(f"could not encode a {image.shape} frame as {image_format}")
+    return buf.tobytes()
+
+
+@dataclass
+class FrameItem:
+    """One frame on its way to the encoders, with the counters as they stood when taken."""
+
+    index: int
+    frame: Frame
+    cam_new: int
+    cam_dup: int
+    cam_dropped: int
+    rec_dropped: int
+
+
+class FrameEncoder:
+    """What the encoder workers share: the queue, the session folder, the counters.
+
+    Args:
+        rc: the ``recorder:`` settings (format, quality, scale).
+        out: the session folder.
+        fs: the filesystem boundary.
+        frames: the queue the camera thread fills (``None`` ends one worker).
+        counters: the session's counters.
+        write_row: appends one ``frames.csv`` row (raises :class:`DiskFullError`).
+        request_stop: stops the recording (``"disk_full"``).
+        draining: true when queued frames must be dropped unwritten (the disk is full).
+    """
+
+    def __init__(self, rc: RecorderConfig, out: Path, fs: FileSystem,
+                 frames: queue.Queue[FrameItem | None], counters: Counters,
+                 write_row: Callable[[Sequence[Any]], None],
+                 request_stop: Callable[[str], None], draining: Callable[[], bool]) -> None:
+        self.rc = rc
+        self.out = out
+        self.fs = fs
+        self.queue = frames
+        self.counters = counters
+        self.write_row = write_row
+        self.request_stop = request_stop
+        self.draining = draining
+        self._right_dir = False
+
+    def loop(self) -> None:
+        """One worker: encode and write queued frames until it takes a ``None``."""
+        c = self.counters
+        while True:
+            item = self.queue.get()
+            if item is None:
+                return
+            if self.draining():
+                continue  # drain without writing
+            f = item.frame
+            data, image_format = self.frame_bytes(f)
+            ext = "png" if image_format == "png" else "jpg"
+            name = f"{fmt.FRAMES_DIR}/{item.index:06d}.{ext}"
+            files = [(name, data)]
+            if f.right is not None:  # the right eye: same file name, same encoding
+                right = encode_image(f.right, image_format, self.rc.jpeg_quality,
+                                     self.rc.image_scale)
+                files.append((f"{fmt.RIGHT_DIR}/{Path(name).name}", right))
+            if not self.write_files(files):
+                continue
+            h, w = f.image.shape[:2]
+            sc = self.rc.image_scale
+            if sc != 1.0:
+                w, h = max(1, round(w * sc)), max(1, round(h * sc))
+            try:
+                self.write_row([name, f.t_ns, f.clock, f.seq, f.stamp_source, f.dropped_before,
+                                item.cam_new, item.cam_dup, item.cam_dropped, item.rec_dropped,
+                                w, h])
+            except DiskFullError:
+                continue
+            with c.lock:
+                c.frames += 1
+                c.bytes += sum(len(d) for _, d in files)
+                c.cam_dropped = item.cam_dropped
+                c.passthrough += data is f.meta.get("source_bytes")
+                c.right += f.right is not None
+
+    def frame_bytes(self, f: Frame) -> tuple[bytes, str]:
+        """The bytes to store for ``f`` and their format: a replayed JPEG/PNG file as it is
+        (never encoded again) when it is stored unscaled, else ``recorder.image_format``."""
+        src, kind = f.meta.get("source_bytes"), f.meta.get("source_format")
+        if isinstance(src, bytes) and kind in ("jpeg", "png") and self.rc.image_scale == 1.0:
+            return src, str(kind)
+        return (encode_image(f.image, self.rc.image_format, self.rc.jpeg_quality,
+                             self.rc.image_scale), self.rc.image_format)
+
+    def write_files(self, files: list[tuple[str, bytes]]) -> bool:
+        """Write each (relative name, bytes) atomically; False on a full disk (stop)."""
+        for name, data in files:
+            if name.startswith(fmt.RIGHT_DIR + "/") and not self._right_dir:
+                (self.out / fmt.RIGHT_DIR).mkdir(exist_ok=True)
+                self._right_dir = True
+            try:
+                self.fs.write_file(self.out / name, data)
+            except OSError as err:
+                if err.errno in (28, 122):  # ENOSPC, EDQUOT
+                    with contextlib.suppress(OSError):
+                        (self.out / (name + ".tmp")).unlink()
+                    self.request_stop("disk_full")
+                    return False
+                raise SessionError(f"{name}: cannot write: {err}") from err
+        return True
+
+    def stop_workers(self, workers: list[threading.Thread]) -> None:
+        """Let the encoders finish the queue, then end them (a dead encoder cannot block)."""
+        deadline = time.monotonic() + 30.0
+        pending = len(workers)
+        while pending and time.monotonic() < deadline:
+            if not any(th.is_alive() for th in workers):
+                break
+            try:
+                self.queue.put(None, timeout=0.1)
+                pending -= 1
+            except queue.Full:
+                continue
+        for th in workers:
+            th.join(timeout=max(0.1, deadline - time.monotonic()))
+        dropped = 0
+        while True:  # frames left behind by dead encoders
+            try:
+                item = self.queue.get_nowait()
+            except queue.Empty:
+                break
+            dropped += item is not None
+        if dropped:
+            with self.counters.lock:
+                self.counters.rec_dropped += dropped
+            log.warning("%d queued frame(s) were not written", dropped)
