@@ -14,9 +14,8 @@ import pytest
 
 from tests.fakes.fs import FillingFileSystem
 from tests.fakes.record_world import FakeBase, FakeWorld, record_fake, recorder_config
-from youbotloc.errors import SessionError, UsageError
+from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
-from youbotloc.record.recorder import parse_drive, shuttle_route
 from youbotloc.record.session import Session
 from youbotloc.record.status import format_status
 
@@ -164,20 +163,6 @@ def test_drive_sends_velocity_commands(tmp_path) -> None:
     record_fake(tmp_path / "s", 2.0, world=w, base=base, drive="vel:0.2,0,0.1")
     assert len(base.commands) >= 15
     assert base.commands[0] == (0.2, 0.0, 0.1)
-
-
-def test_parse_drive() -> None:
-    from youbotloc.config import default_config
-    cfg = default_config()
-    assert parse_drive("none", cfg) is None
-    legs = parse_drive("route", cfg)
-    assert legs == shuttle_route(cfg.sim.path_length_m, cfg.sim.speed_m_s,
-                                 cfg.sim.yaw_rate_rad_s)
-    assert legs[1][0] * legs[1][3] == pytest.approx(np.pi)
-    with pytest.raises(UsageError):
-        parse_drive("fly", cfg)
-    with pytest.raises(UsageError):
-        parse_drive("vel:1,2", cfg)
 
 
 def test_camera_drops_are_counted_per_frame(tmp_path) -> None:

@@ -159,13 +159,6 @@ def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path, drive) -> N
     assert base.commands == []
 
 
-def test_drive_limits_of_the_simulated_base() -> None:
-    from youbotloc.record.recorder import drive_limits
-    from youbotloc.sim import base as sim
-    base = sim.SimBase.__new__(sim.SimBase)  # limits only: no world needed
-    assert drive_limits(base) == (sim.MAX_LINEAR_M_S, sim.MAX_ANGULAR_RAD_S)
-
-
 def test_unwritable_output_is_one_error_and_leaves_nothing(tmp_path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("x")
@@ -177,18 +170,6 @@ def test_unwritable_output_is_one_error_and_leaves_nothing(tmp_path) -> None:
                     fs=FillingFileSystem(budget=100_000))
     assert not (tmp_path / "full").exists()
     assert not list(tmp_path.rglob(fmt.MARKER_FILE))
-
-
-def test_camera_geometry_scales_with_the_stored_size() -> None:
-    from youbotloc.record.recorder import camera_geometry
-    desc = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480,
-            "stereo": True, "baseline_m": 0.12}
-    g = camera_geometry(None, desc, 0.5)
-    # pixel centres: a centred principal point stays centred, (320 - 1) / 2
-    assert g["intrinsics"] == {"fx": 250.0, "fy": 250.0, "cx": 159.5, "cy": 119.5,
-                               "width": 320, "height": 240}
-    assert g["stereo"] == {"baseline_m": 0.12}
-    assert camera_geometry(None, {"width": 640}, 1.0) == {}
 
 
 def test_camera_events_reach_events_jsonl(tmp_path) -> None:

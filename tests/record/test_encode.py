@@ -1,0 +1,97 @@
+"""record/encode.py: encoding, replayed bytes kept as they are, atomic frame writes."""
+
+from __future__ import annotations
+
+import errno
+import queue
+import threading
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.fakes.record_world import recorder_config
+from youbotloc.errors import SessionError
+from youbotloc.record import session as fmt
+from youbotloc.record.encode import FrameEncoder, FrameItem, encode_image
+from youbotloc.record.meta import Counters
+from youbotloc.record.writers import FileSystem
+from youbotloc.types import Frame
+
+
+def _image() -> np.ndarray:
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[:, :32] = (10, 120, 240)
+    return img
+
+
+def test_png_is_lossless_and_jpeg_close_and_scale_resizes() -> None:
+    img = _image()
+    back = cv2.imdecode(np.frombuffer(encode_image(img, "png", 90), np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(back, img)
+    j = cv2.imdecode(np.frombuffer(encode_image(img, "jpeg", 95), np.uint8), cv2.IMREAD_COLOR)
+    assert j.shape == img.shape and np.abs(j.astype(int) - img).mean() < 3.0
+    half = cv2.imdecode(np.frombuffer(encode_image(img, "jpeg", 95, 0.5), np.uint8),
+                        cv2.IMREAD_COLOR)
+    assert half.shape == (24, 32, 3)
+
+
+class _DiskFull(FileSystem):
+    def write_file(self, path: Path, data: bytes) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def _encoder(tmp_path: Path, fs: FileSystem | None = None, **rc: object):
+    cfg = recorder_config(**rc)
+    (tmp_path / fmt.FRAMES_DIR).mkdir()
+    q: queue.Queue[FrameItem | None] = queue.Queue()
+    rows: list[list[object]] = []
+    stops: list[str] = []
+    enc = FrameEncoder(cfg.recorder, tmp_path, fs or FileSystem(), q, Counters(),  # type: ignore
+                       rows.append, stops.append, lambda: False)
+    return enc, q, rows, stops
+
+
+def test_workers_write_files_then_rows(tmp_path) -> None:
+    enc, q, rows, _ = _encoder(tmp_path, image_format="png", image_scale=0.5)
+    src = encode_image(_image(), "jpeg", 90)
+    f1 = Frame(5, "host_mono", 3, _image(), "v4l2_buffer", right=_image())
+    f2 = Frame(6, "host_mono", 4, _image(), "file",
+               meta={"source_bytes": src, "source_format": "jpeg"})
+    q.put(FrameItem(0, f1, 1, 0, 0, 0))
+    q.put(FrameItem(1, f2, 2, 0, 1, 0))
+    th = threading.Thread(target=enc.loop)
+    th.start()
+    enc.stop_workers([th])
+    assert not th.is_alive()
+    assert rows[0] == ["frames/000000.png", 5, "host_mono", 3, "v4l2_buffer", 0, 1, 0, 0, 0,
+                       32, 24]
+    assert (tmp_path / "frames/000000.png").is_file()
+    assert (tmp_path / fmt.RIGHT_DIR / "000000.png").is_file()
+    # scaled: a replayed JPEG is encoded again (to png here)
+    assert rows[1][0] == "frames/000001.png"
+    c = enc.counters
+    assert c.frames == 2 and c.right == 1 and c.passthrough == 0 and c.cam_dropped == 1
+
+
+def test_unscaled_replayed_bytes_are_stored_as_they_are(tmp_path) -> None:
+    enc, *_ = _encoder(tmp_path, image_format="png")
+    src = b"\xff\xd8 not decoded"
+    f = Frame(1, "file", 0, _image(), "file", meta={"source_bytes": src, "source_format": "jpeg"})
+    data, kind = enc.frame_bytes(f)
+    assert data is src and kind == "jpeg"
+
+
+def test_a_full_disk_stops_and_other_write_errors_raise(tmp_path) -> None:
+    enc, _, _, stops = _encoder(tmp_path, fs=_DiskFull())
+    assert enc.write_files([("frames/000000.jpg", b"x")]) is False and stops == ["disk_full"]
+
+    class _Broken(FileSystem):
+        def write_file(self, path: Path, data: bytes) -> None:
+            raise OSError(errno.EIO, "I/O error")
+
+    (tmp_path / "b").mkdir()
+    enc2, *_ = _encoder(tmp_path / "b", fs=_Broken())
+    with pytest.raises(SessionError, match="cannot write"):
+        enc2.write_files([("frames/000000.jpg", b"x")])
