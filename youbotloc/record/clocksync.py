@@ -172,8 +172,16 @@ class ClockLink:
         if self.monitor.kiss_of_death is None:
             self.monitor.start()
 
+    def halt(self) -> None:
+        """No burst after this one until :meth:`stop` (called as the recording stops: once
+        the recorder leaves virtual time, time jumps, and the thread must not measure at
+        every jump while the other threads wind down)."""
+        if self.monitor is not None:
+            self.monitor.request_stop()
+
     def stop(self) -> None:
-        """Stop measuring (one last measurement first, to bracket the recording)."""
+        """Stop measuring (one last measurement after the thread ended, to bracket the
+        recording)."""
         if self.monitor is None or not self.monitor.started:
             return
         self.monitor.stop(timeout_s=5.0)

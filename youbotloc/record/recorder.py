@@ -518,6 +518,8 @@ class Recorder:
             self._main_loop(duration_s)
         finally:
             self.request_stop(self.stop_reason or "stopped")
+            if hasattr(self, "link"):
+                self.link.halt()
             part.close()  # sleepers must see the stop: time may jump freely now
             for th in threads:
                 th.join(timeout=10.0)

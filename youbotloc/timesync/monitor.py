@@ -111,6 +111,10 @@ class SyncMonitor:
         self._thread.start()
         return self
 
+    def request_stop(self) -> None:
+        """Let the thread end at its next wake-up without another burst (no join)."""
+        self._stop.set()
+
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop and join the thread (within ``timeout_s`` of wall time)."""
         self._stop.set()
