@@ -16,6 +16,7 @@ from youbotloc.geometry import (
     inverse,
     planar_to_matrix,
     wrap_angle,
+    wrap_deg,
     wrap_rad,
 )
 from youbotloc.types import Pose2D
@@ -112,3 +113,25 @@ def test_gravity_alignment_refuses_zero_and_nan() -> None:
     for bad in ((0.0, 0.0, 0.0), (float("nan"), 0.0, 1.0)):
         with pytest.raises(ValueError):
             gravity_alignment(np.array(bad))
+
+
+@given(st.floats(-1e6, 1e6))
+def test_wrap_deg_range(a: float) -> None:
+    w = wrap_deg(a)
+    assert -180.0 < w <= 180.0
+    assert (w - a) % 360.0 == pytest.approx(0.0, abs=1e-6) or \
+        (w - a) % 360.0 == pytest.approx(360.0, abs=1e-6)
+
+
+@pytest.mark.parametrize(("a", "want"), [(0.0, 0.0), (180.0, 180.0), (-180.0, 180.0),
+                                         (190.0, -170.0), (540.0, 180.0), (-190.0, 170.0),
+                                         (721.0, 1.0), (359.5, -0.5), (-0.0, -0.0)])
+def test_wrap_deg_by_hand(a: float, want: float) -> None:
+    assert wrap_deg(a) == want  # exact: whole degrees stay whole
+
+
+@given(st.floats(-1e4, 1e4))
+def test_wrap_deg_agrees_with_wrap_angle(a: float) -> None:
+    w = math.radians(wrap_deg(a))
+    r = wrap_angle(math.radians(a))
+    assert abs(math.remainder(w - r, 2 * math.pi)) < 1e-9

@@ -1,6 +1,7 @@
 """Planar (SE(2)) and 6-DoF (SE(3)) geometry: one implementation for the whole package.
 
-Conventions: angles in radians, wrapped into ``(-pi, pi]``; a pose ``a ⊕ b`` is ``b`` given in
+Conventions: angles in radians, wrapped into ``(-pi, pi]`` (degrees, where a file stores them:
+:func:`wrap_deg`, ``(-180, 180]``); a pose ``a ⊕ b`` is ``b`` given in
 ``a``'s frame expressed in ``a``'s parent frame. Camera transforms ``T_map_cam`` are 4x4, camera
 optical frame (x right, y down, z forward) to a map frame whose z axis points up. A camera's
 planar pose is its optical centre's x, y and the heading of its optical axis projected on the
@@ -20,6 +21,19 @@ def wrap_angle(a: float) -> float:
     """``a`` wrapped into ``(-pi, pi]``."""
     w = math.atan2(math.sin(a), math.cos(a))
     return math.pi if w == -math.pi else w
+
+
+def wrap_deg(a_deg: float) -> float:
+    """An angle in degrees folded into ``(-180, 180]`` (the dataset's ``yaw_deg``).
+
+    :func:`math.fmod` is exact, so a whole number of degrees stays whole (converting to radians
+    and back would not)."""
+    y = math.fmod(a_deg, 360.0)
+    if y <= -180.0:
+        y += 360.0
+    elif y > 180.0:
+        y -= 360.0
+    return y
 
 
 def wrap_rad(a: np.ndarray | float) -> np.ndarray:

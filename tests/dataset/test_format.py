@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from youbotloc.dataset.format import (
     Dataset,
@@ -16,9 +14,9 @@ from youbotloc.dataset.format import (
     parse_block_pattern,
     random_split,
     time_block_split,
-    wrap_deg,
 )
 from youbotloc.errors import DatasetError
+from youbotloc.geometry import wrap_deg
 
 
 def _write(root, n=5, overwrite=False, img=b"x"):
@@ -119,14 +117,6 @@ def test_bad_split_and_missing(tmp_path) -> None:
         d.split("random")
     with pytest.raises(DatasetError, match="not a youbotloc dataset"):
         Dataset.open(tmp_path)
-
-
-@given(st.floats(-1e6, 1e6))
-def test_wrap_deg_range(a: float) -> None:
-    w = wrap_deg(a)
-    assert -180.0 < w <= 180.0
-    assert (w - a) % 360.0 == pytest.approx(0.0, abs=1e-6) or \
-        (w - a) % 360.0 == pytest.approx(360.0, abs=1e-6)
 
 
 def test_time_block_split_gap_and_random_split() -> None:

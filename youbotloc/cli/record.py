@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import signal
 import sys
 import threading
 import time
@@ -64,6 +63,7 @@ def _status_printer(quiet: bool) -> Any:
 def run(args: argparse.Namespace) -> int:
     from youbotloc.errors import UsageError
     from youbotloc.record.recorder import record_session
+    from youbotloc.signals import stop_on_signals
 
     cfg = config_from_args(args)
     rc = cfg.recorder
@@ -78,20 +78,12 @@ def run(args: argparse.Namespace) -> int:
         "session-%Y%m%d-%H%M%S", time.gmtime())
     ctx = make_context(cfg)
     stop = threading.Event()
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        if stop.is_set():  # second Ctrl-C: give up waiting
-            raise KeyboardInterrupt
-        log.info("\n%s: finishing the session...", signal.Signals(signum).name)
-        stop.set()
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        path = record_session(cfg, ctx, out, args.duration, drive=args.drive,
-                              status=_status_printer(args.quiet), stop=stop,
-                              base=not args.no_base, arm=not args.no_arm)
+        with stop_on_signals(stop):  # SIGINT/SIGTERM finish the session; a 2nd Ctrl-C gives up
+            path = record_session(cfg, ctx, out, args.duration, drive=args.drive,
+                                  status=_status_printer(args.quiet), stop=stop,
+                                  base=not args.no_base, arm=not args.no_arm)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         if not args.quiet and sys.stderr.isatty():
             print(file=sys.stderr)
     from youbotloc.record.session import Session

@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from youbotloc.errors import DatasetError
+from youbotloc.geometry import wrap_deg
 
 FORMAT = "youbotloc-dataset"
 VERSION = 2
@@ -93,16 +94,6 @@ class LabelRow:
 
 
 COLUMNS = tuple(f.name for f in fields(LabelRow))
-
-
-def wrap_deg(yaw_deg: float) -> float:
-    """An angle in degrees folded into (-180, 180]."""
-    y = math.fmod(yaw_deg, 360.0)
-    if y <= -180.0:
-        y += 360.0
-    elif y > 180.0:
-        y -= 360.0
-    return y
 
 
 class DatasetWriter:
