@@ -13,7 +13,7 @@ from youbotloc.errors import SessionError, YoubotlocError
 from youbotloc.files import read_log
 
 # a line as a writer appends it: any text without the newline that ends it
-text = st.text(st.characters(blacklist_characters="\n", blacklist_categories=("Cs",)),
+text = st.text(st.characters(blacklist_characters="\n", blacklist_categories=["Cs"]),
                max_size=20)
 good = text.filter(lambda s: not s.startswith("!"))
 

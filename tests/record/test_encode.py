@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import queue
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -26,15 +27,18 @@ def _image() -> np.ndarray:
     return img
 
 
+def _decode(data: bytes) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None
+    return np.asarray(img)
+
+
 def test_png_is_lossless_and_jpeg_close_and_scale_resizes() -> None:
     img = _image()
-    back = cv2.imdecode(np.frombuffer(encode_image(img, "png", 90), np.uint8), cv2.IMREAD_COLOR)
-    assert np.array_equal(back, img)
-    j = cv2.imdecode(np.frombuffer(encode_image(img, "jpeg", 95), np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(_decode(encode_image(img, "png", 90)), img)
+    j = _decode(encode_image(img, "jpeg", 95))
     assert j.shape == img.shape and np.abs(j.astype(int) - img).mean() < 3.0
-    half = cv2.imdecode(np.frombuffer(encode_image(img, "jpeg", 95, 0.5), np.uint8),
-                        cv2.IMREAD_COLOR)
-    assert half.shape == (24, 32, 3)
+    assert _decode(encode_image(img, "jpeg", 95, 0.5)).shape == (24, 32, 3)
 
 
 class _DiskFull(FileSystem):
@@ -46,7 +50,7 @@ def _encoder(tmp_path: Path, fs: FileSystem | None = None, **rc: object):
     cfg = recorder_config(**rc)
     (tmp_path / fmt.FRAMES_DIR).mkdir()
     q: queue.Queue[FrameItem | None] = queue.Queue()
-    rows: list[list[object]] = []
+    rows: list[Sequence[object]] = []
     stops: list[str] = []
     enc = FrameEncoder(cfg.recorder, tmp_path, fs or FileSystem(), q, Counters(),  # type: ignore
                        rows.append, stops.append, lambda: False)
