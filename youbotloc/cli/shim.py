@@ -13,14 +13,15 @@ but refuses to start with ``--allow-commands``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
-import signal
 import threading
 import time
 from typing import Any
 
 from youbotloc.cli.common import config_from_args
+from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -121,12 +122,8 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate or float(getattr(getattr(base, "config", None), "rate_hz", 100.0) or 100.0)
 
     stop = threading.Event()
-    old = {}
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        try:
-            old[sig] = signal.signal(sig, lambda *_: stop.set())
-        except ValueError:  # not the main thread (tests)
-            pass
+    signals = contextlib.ExitStack()
+    signals.enter_context(stop_on_signals(stop))
     ntp: Any = None
     opened: list[Any] = []
     server = None
@@ -178,5 +175,4 @@ def run(args: argparse.Namespace) -> int:
                 dev.close()
             except Exception as err:
                 log.warning("closing %s: %s", type(dev).__name__, err)
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        signals.close()
