@@ -12,6 +12,7 @@ from youbotloc.arm_pose import motion
 from youbotloc.clock import VirtualClock
 from youbotloc.config.arm import DEFAULT_POSES, ArmSafetyConfig
 from youbotloc.errors import DeviceStatusError, DeviceTimeoutError, SafetyError
+from youbotloc.types import JointState
 
 VIEW = DEFAULT_POSES["viewing"]
 REST = DEFAULT_POSES["rest"]
@@ -160,6 +161,8 @@ def test_already_there_sends_one_frame(clock: VirtualClock) -> None:
     assert result.frames_sent == 1 and result.max_residual_rad == 0.0
 
 
-def test_flag_names() -> None:
-    assert motion.flag_names(0x1 | 0x4000 | 0x100000) == ["OVER_CURRENT", "POSITION_REACHED",
-                                                          "0x100000"]
+def test_error_report_names_only_the_faults_and_unknown_bits_once() -> None:
+    state = JointState(0, "host", (0.0,) * 5, (0.0,) * 5,
+                       (0, 0x1 | 0x4000 | 0x100000, 0x8000, 0, 0x20 | 0x10000))
+    assert motion.error_report(state) == ("arm_joint_2: OVER_CURRENT; "
+                                          "arm_joint_5: HALL_SENSOR_ERROR, TIMEOUT")

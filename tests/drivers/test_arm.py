@@ -34,7 +34,8 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.registry import DeviceContext, create
-from youbotloc.youbot.limits import DRIVER_LIMITS_RAD, GEAR_RATIOS, INVERTED, rad_to_ticks
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD, GEAR_RATIOS, INVERTED
+from youbotloc.youbot.motors import rad_to_ticks
 
 VIEW = DEFAULT_POSES["viewing"]
 #: a short move near the viewing pose (keeps the pty round trips few)

@@ -33,7 +33,7 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.registry import DeviceContext, create
-from youbotloc.youbot import mecanum
+from youbotloc.youbot import mecanum, motors
 
 SCRIPT = [(1.0, 0.3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.6), (1.0, 0.1, -0.2, 0.3), (0.5, 0.0, 0.0, 0.0)]
 
@@ -281,7 +281,8 @@ def test_mecanum_forward_inverts_inverse(vx: float, vy: float, wz: float) -> Non
 @given(st.integers(-(1 << 31), (1 << 31) - 1), st.integers(-(1 << 30), 1 << 30))
 def test_unwrap_int32(start: int, step: int) -> None:
     end = (start + step + (1 << 31)) % (1 << 32) - (1 << 31)
-    assert mecanum.unwrap_int32(start, end) == step
+    assert motors.unwrap_int32(start, end) == step
+    assert motors.wrap_int32(start + step) == end
 
 
 @pytest.mark.hardware

@@ -13,12 +13,12 @@ from tests.fakes.stepped_clock import SteppedRealtimeClock
 from youbotloc.drivers import ethercat
 from youbotloc.drivers.ethercat import (
     ControllerMode,
-    ErrorFlags,
     EthercatMaster,
     SlaveInput,
     SlaveOutput,
 )
 from youbotloc.errors import DeviceIOError, PermissionDeniedError, ProtocolError
+from youbotloc.youbot.motors import ErrorFlags
 
 i32 = st.integers(-(1 << 31), (1 << 31) - 1)
 
@@ -60,12 +60,7 @@ def test_wrong_sizes_are_protocol_errors(data: bytes) -> None:
             ethercat.decode_output(data)
 
 
-def test_flag_names_and_modes() -> None:
-    assert ErrorFlags.I2T_EXCEEDED == 0x20000 and ErrorFlags.INITIALIZED == 0x8000
-    assert ethercat.flag_names(0x4000 | 0x8000 | 0x40) == ["POSITION_REACHED", "INITIALIZED",
-                                                          "BIT_0x40"]
-    assert ethercat.fault_names(0x4000 | 0x8000 | 0x10) == []
-    assert ethercat.fault_names(0x2 | 0x20) == ["UNDER_VOLTAGE", "HALL_SENSOR_ERROR"]
+def test_controller_modes() -> None:
     assert [int(m) for m in ControllerMode] == [0, 1, 2, 3, 4, 6, 7]
 
 

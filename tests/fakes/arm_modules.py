@@ -22,7 +22,8 @@ from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.config.arm import DEFAULT_POSES
 from youbotloc.interfaces import ArmDriver
 from youbotloc.types import JointState
-from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED, rad_to_ticks
+from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED
+from youbotloc.youbot.motors import rad_to_ticks
 
 
 class FakeArm(ArmDriver):

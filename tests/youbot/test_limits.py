@@ -1,12 +1,10 @@
-"""Joint limits from the reference, target checks, tick conversion."""
+"""Joint limits from the reference, target checks."""
 
 from __future__ import annotations
 
 import math
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from youbotloc.errors import SafetyError
 from youbotloc.youbot import limits as L
@@ -22,22 +20,6 @@ def test_driver_limits_match_the_reference_table() -> None:
 def test_driver_limits_lie_inside_urdf_limits() -> None:
     for (dlo, dhi), (ulo, uhi) in zip(L.DRIVER_LIMITS_RAD, L.URDF_LIMITS_RAD):
         assert ulo <= dlo < dhi <= uhi
-
-
-def test_ticks_per_radian_from_the_reference() -> None:
-    assert math.isclose(abs(L.rad_to_ticks(1.0, 1 / 156, True)), 99313, abs_tol=1)
-    assert math.isclose(abs(L.rad_to_ticks(1.0, 1 / 100, False)), 63662, abs_tol=1)
-    assert math.isclose(abs(L.rad_to_ticks(1.0, 1 / 71, True)), 45200, abs_tol=1)
-
-
-@given(st.integers(-2**31, 2**31 - 1), st.sampled_from(L.GEAR_RATIOS), st.booleans())
-def test_ticks_round_trip(ticks: int, gear: float, inv: bool) -> None:
-    assert L.rad_to_ticks(L.ticks_to_rad(ticks, gear, inv), gear, inv) == ticks
-
-
-def test_inverted_joint_sign() -> None:
-    assert L.ticks_to_rad(-1000, 1 / 156, True) > 0
-    assert L.ticks_to_rad(-1000, 1 / 100, False) < 0
 
 
 def test_check_target_accepts_inside_and_names_the_joint_outside() -> None:

@@ -20,7 +20,6 @@ from youbotloc.arm_pose.motion import (
     MovePlan,
     MoveResult,
     error_report,
-    flag_names,
     move_limits,
     move_to,
     prepare_move,
@@ -32,6 +31,7 @@ from youbotloc.errors import SafetyError, UsageError
 from youbotloc.types import ARM_JOINTS, JointState
 from youbotloc.youbot.kinematics import camera_in_base, matrix_to_rpy, mount_from_config
 from youbotloc.youbot.limits import check_target, joint_name, limit_table
+from youbotloc.youbot.motors import flag_names
 
 if TYPE_CHECKING:  # arm_pose imports only the core at run time
     from youbotloc.interfaces import ArmDriver

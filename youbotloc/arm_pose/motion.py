@@ -35,54 +35,20 @@ from youbotloc.youbot.limits import (
     joint_name,
     limit_table,
 )
+from youbotloc.youbot.motors import fault_names
 
 if TYPE_CHECKING:  # arm_pose imports only the core at run time
     from youbotloc.interfaces import ArmDriver
 
 log = logging.getLogger(__name__)
 
-#: Motor controller ``errorFlags`` bits (reference §2.2) that mean the joint cannot move safely.
-ERROR_FLAGS: dict[int, str] = {
-    0x1: "OVER_CURRENT",
-    0x2: "UNDER_VOLTAGE",
-    0x4: "OVER_VOLTAGE",
-    0x8: "OVER_TEMPERATURE",
-    0x20: "HALL_SENSOR_ERROR",
-    0x10000: "TIMEOUT",
-    0x20000: "I2T_EXCEEDED",
-}
-#: Status bits that are information, not errors.
-STATUS_FLAGS: dict[int, str] = {
-    0x10: "MOTOR_HALTED",
-    0x200: "VELOCITY_MODE",
-    0x400: "POSITION_MODE",
-    0x800: "TORQUE_MODE",
-    0x4000: "POSITION_REACHED",
-    0x8000: "INITIALIZED",
-}
-ERROR_MASK = sum(ERROR_FLAGS)
-
-
-def flag_names(flags: int) -> list[str]:
-    """Names of the set bits of a joint's ``errorFlags`` (unknown bits as hex)."""
-    out = []
-    known = {**ERROR_FLAGS, **STATUS_FLAGS}
-    for bit in sorted(known):
-        if flags & bit:
-            out.append(known[bit])
-    rest = flags & ~sum(known)
-    if rest:
-        out.append(f"0x{rest:x}")
-    return out
-
-
 def error_report(state: JointState) -> str | None:
     """``None`` when no joint has an error flag, else ``"arm_joint_2: OVER_CURRENT, ..."``."""
     parts = []
     for j, flags in enumerate(state.error_flags):
-        bad = int(flags) & ERROR_MASK
+        bad = fault_names(int(flags))
         if bad:
-            parts.append(f"{joint_name(j)}: {', '.join(flag_names(bad))}")
+            parts.append(f"{joint_name(j)}: {', '.join(bad)}")
     return "; ".join(parts) or None
 
 

@@ -35,18 +35,15 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.drivers.ethercat import (
     ARM_SLAVE_NAMES,
-    FAULT_FLAGS,
     ControllerMode,
-    ErrorFlags,
     EthercatConfig,
     EthercatMaster,
     SlaveOutput,
-    fault_names,
     open_shared_slaves,
     pysoem_missing,
     wait_first_cycle,
@@ -62,14 +59,15 @@ from youbotloc.drivers.transport import CanTransportConfig, SerialTransportConfi
 from youbotloc.errors import DeviceIOError, SafetyError
 from youbotloc.interfaces import ArmDriver
 from youbotloc.types import JointState
+from youbotloc.youbot import motors
 from youbotloc.youbot.limits import (
     GEAR_RATIOS,
     INVERTED,
     TICK_LIMITS,
-    TICKS_PER_ROUND,
     joint_name,
     tick_limits_to_rad,
 )
+from youbotloc.youbot.motors import FAULT_MASK, TICKS_PER_ROUND, ErrorFlags, fault_names
 
 log = logging.getLogger(__name__)
 
@@ -122,13 +120,17 @@ class ArmJointsConfig:
                 raise ValueError(f"tick_limits[{j}]: lower {lo} must be below upper {hi}")
 
 
-class JointArm(ArmDriver):
-    """The shared part of the hardware arm drivers (see the module docstring)."""
+C = TypeVar("C", bound=ArmJointsConfig)
 
-    Config: ClassVar[type] = ArmJointsConfig
 
-    def __init__(self, config: ArmJointsConfig, ctx: Any) -> None:
-        self.config = config
+class JointArm(ArmDriver, Generic[C]):
+    """The shared part of the hardware arm drivers (see the module docstring); generic over
+    its config (``JointArm[EthercatArmConfig]``)."""
+
+    Config: ClassVar[type[Any]] = ArmJointsConfig
+
+    def __init__(self, config: C, ctx: Any) -> None:
+        self.config: C = config
         self.ctx = ctx
         self.clock: Clock = getattr(ctx, "clock", None) or MonotonicClock()
         self._open = False
@@ -161,24 +163,22 @@ class JointArm(ArmDriver):
     def ticks_to_rad(self, j: int, ticks: int) -> float:
         """Encoder ticks of joint ``j`` to its driver angle (gear, inversion, offset)."""
         c = self.config
-        a = ticks / c.ticks_per_round * c.gear_ratios[j] * 2.0 * math.pi
-        return (-a if c.inverted[j] else a) + c.offsets_rad[j]
+        return (motors.ticks_to_rad(ticks, c.gear_ratios[j], c.inverted[j], c.ticks_per_round)
+                + c.offsets_rad[j])
 
     def rad_to_ticks(self, j: int, angle: float) -> int:
         """Joint ``j``'s driver angle to the encoder set-point."""
         c = self.config
-        t = round((angle - c.offsets_rad[j]) * c.ticks_per_round / (2.0 * math.pi)
-                  / c.gear_ratios[j])
-        return -t if c.inverted[j] else t
+        return motors.rad_to_ticks(angle - c.offsets_rad[j], c.gear_ratios[j], c.inverted[j],
+                                   c.ticks_per_round)
 
     def rpm_to_rad_s(self, j: int, rpm: float) -> float:
         c = self.config
-        w = rpm / 60.0 * c.gear_ratios[j] * 2.0 * math.pi
-        return -w if c.inverted[j] else w
+        return motors.rpm_to_rad_s(rpm, c.gear_ratios[j], c.inverted[j])
 
     def rad_s_to_rpm(self, j: int, w: float) -> int:
-        """A speed magnitude at the joint to motor rpm (always positive)."""
-        return max(1, round(abs(w) / (self.config.gear_ratios[j] * 2.0 * math.pi) * 60.0))
+        """A speed magnitude at the joint to motor rpm (always positive, at least 1)."""
+        return max(1, round(motors.rad_s_to_rpm(abs(w), self.config.gear_ratios[j])))
 
     def limits(self) -> Sequence[tuple[float, float]]:
         """The tick limits in radians (inverted joints swap ends; offsets applied)."""
@@ -234,7 +234,7 @@ class JointArm(ArmDriver):
         return JointState(t, self.clock.name, q, w, flags, all(self._calibrated))
 
     def _log_faults(self, flags: tuple[int, ...]) -> None:
-        faults = tuple(f & int(FAULT_FLAGS) for f in flags)
+        faults = tuple(f & FAULT_MASK for f in flags)
         if faults != self._reported_faults:
             for j, f in enumerate(faults):
                 if f and f != self._reported_faults[j]:
@@ -304,27 +304,39 @@ class _TmclJoints:
 
 
 @dataclass(frozen=True)
-class TmclSerialArmConfig(ArmJointsConfig, _TmclJoints):
-    transport: SerialTransportConfig = field(default_factory=SerialTransportConfig)
+class TmclArmJointsConfig(ArmJointsConfig, _TmclJoints):
+    """The params of every TMCL arm; the subclass adds its ``transport`` block."""
 
     def validate(self) -> None:
         ArmJointsConfig.validate(self)
         _five("modules", self.modules)
         _five("motors", self.motors)
+
+    def make_transport(self) -> TmclTransport:
+        raise NotImplementedError
 
 
 @dataclass(frozen=True)
-class TmclCanArmConfig(ArmJointsConfig, _TmclJoints):
+class TmclSerialArmConfig(TmclArmJointsConfig):
+    transport: SerialTransportConfig = field(default_factory=SerialTransportConfig)
+
+    def make_transport(self) -> TmclTransport:
+        return self.transport.make()
+
+
+@dataclass(frozen=True)
+class TmclCanArmConfig(TmclArmJointsConfig):
     transport: CanTransportConfig = field(default_factory=CanTransportConfig)
 
-    def validate(self) -> None:
-        ArmJointsConfig.validate(self)
-        _five("modules", self.modules)
-        _five("motors", self.motors)
+    def make_transport(self) -> TmclTransport:
+        return self.transport.make()
 
 
-class TmclArm(JointArm):
-    """Joints on Trinamic modules spoken to with TMCL; the transport comes from the subclass.
+TC = TypeVar("TC", bound=TmclArmJointsConfig)
+
+
+class TmclArm(JointArm[TC]):
+    """Joints on Trinamic modules spoken to with TMCL; the transport comes from the config.
 
     A read is GAP 1 (actual position) for the five joints, stamped at the midpoint of those
     round trips, then GAP 3 (actual velocity) and the flags parameter when configured.
@@ -334,14 +346,11 @@ class TmclArm(JointArm):
 
     transport: TmclTransport
 
-    def _make_transport(self) -> TmclTransport:
-        return self.config.transport.make()  # type: ignore[attr-defined, no-any-return]
-
     def _joints(self) -> list[tuple[int, int]]:
-        return list(zip(self.config.modules, self.config.motors))  # type: ignore[attr-defined]
+        return list(zip(self.config.modules, self.config.motors))
 
     def _open_backend(self) -> None:
-        self.transport = self._make_transport()
+        self.transport = self.config.make_transport()
         self.transport.open()
         try:
             speed = self.firmware_speed_rad_s()
@@ -363,8 +372,8 @@ class TmclArm(JointArm):
         ticks = tuple(req(m, Command.GAP, AxisParam.ACTUAL_POSITION, mot) for m, mot in joints)
         t1 = self.clock.now_ns()
         rpm = (tuple(req(m, Command.GAP, AxisParam.ACTUAL_VELOCITY, mot) for m, mot in joints)
-               if self.config.read_velocity else (0,) * 5)  # type: ignore[attr-defined]
-        fp = self.config.error_flags_param  # type: ignore[attr-defined]
+               if self.config.read_velocity else (0,) * 5)
+        fp = self.config.error_flags_param
         flags = (tuple(req(m, Command.GAP, fp, mot) & 0xFFFFFFFF for m, mot in joints)
                  if fp is not None else (0,) * 5)
         return RawJoints(ticks, rpm, flags, (t0 + t1) // 2)
@@ -374,7 +383,7 @@ class TmclArm(JointArm):
             self.transport.request(m, Command.MVP, MvpType.ABS, mot, int(t))
 
     def _read_calibrated(self, raw: RawJoints | None) -> tuple[bool, ...]:
-        if not self.config.check_calibration:  # type: ignore[attr-defined]
+        if not self.config.check_calibration:
             return (True,) * 5
         cache: dict[int, bool] = {}
         out = []
@@ -393,13 +402,13 @@ class TmclArm(JointArm):
         return out
 
 
-class TmclSerialArm(TmclArm):
+class TmclSerialArm(TmclArm[TmclSerialArmConfig]):
     """``tmcl_serial``: the arm over RS-485/USB (pyserial)."""
 
     Config = TmclSerialArmConfig
 
 
-class TmclCanArm(TmclArm):
+class TmclCanArm(TmclArm[TmclCanArmConfig]):
     """``tmcl_can``: the arm over CAN (python-can, any interface)."""
 
     Config = TmclCanArmConfig
@@ -424,7 +433,7 @@ class EthercatArmConfig(ArmJointsConfig):
         _five("slaves", self.slaves)
 
 
-class EthercatArm(JointArm):
+class EthercatArm(JointArm[EthercatArmConfig]):
     """``ethercat``: the arm's five controllers on the youBot's EtherCAT bus.
 
     Set-points are POSITION_CONTROL values in ticks, refreshed every cycle by the master
@@ -457,7 +466,7 @@ class EthercatArm(JointArm):
         return pysoem_missing(cls.pysoem_module)
 
     def _open_backend(self) -> None:
-        cfg: EthercatArmConfig = self.config  # type: ignore[assignment]
+        cfg = self.config
 
         def hold(master: EthercatMaster) -> None:
             wait_first_cycle(master, self.first_cycle_timeout_s)
@@ -481,7 +490,7 @@ class EthercatArm(JointArm):
 
     def _read_raw(self) -> RawJoints:
         assert self.master is not None
-        cfg: EthercatArmConfig = self.config  # type: ignore[assignment]
+        cfg = self.config
         t, images = self.master.read_inputs(cfg.slaves)
         return RawJoints(tuple(i.actual_position for i in images),
                          tuple(i.actual_velocity for i in images),
@@ -489,12 +498,12 @@ class EthercatArm(JointArm):
 
     def _send_ticks(self, ticks: Sequence[int]) -> None:
         assert self.master is not None
-        cfg: EthercatArmConfig = self.config  # type: ignore[assignment]
+        cfg = self.config
         for pos, t in zip(cfg.slaves, ticks):
             self.master.write_output(pos, SlaveOutput(int(t), ControllerMode.POSITION_CONTROL))
 
     def _read_calibrated(self, raw: RawJoints | None) -> tuple[bool, ...]:
-        cfg: EthercatArmConfig = self.config  # type: ignore[assignment]
+        cfg = self.config
         if cfg.calibration_check == "assume":
             return (True,) * 5
         raw = raw if raw is not None else self._read_raw()

@@ -5,8 +5,14 @@ encoder wrap-around, ticks to wheel angles (gear ratio and ticks per round from
 ``geometry``), mecanum forward kinematics, odometry integration in youbot_driver's order
 (:mod:`youbotloc.youbot.mecanum`), the optional velocity commands with a command timeout that
 stops the wheels, and the motor error flags (logged when they appear, carried in every
-sample, optionally fatal). A backend implements four hooks: ``_open_backend``,
-``_close_backend``, ``_read_raw`` (one read of the four wheels) and ``_send_rpm``.
+sample, optionally fatal; names from :mod:`youbotloc.youbot.motors`). A backend implements
+four hooks, like python-can's ``_recv_internal``: ``_open_backend``, ``_close_backend``,
+``_read_raw`` (one read of the four wheels: raw int32 ticks, motor rpm, flags) and
+``_send_rpm`` (the four motor rpm set-points). The simulated base
+(:class:`youbotloc.sim.base.SimBase`) is one more backend of the same class.
+
+``WheelBase`` is generic over its config (``WheelBase[TmclSerialBaseConfig]``): anything with
+the fields of :class:`WheelParams`.
 
 Plugins (``base: {plugin: NAME, params: ...}``):
 
@@ -29,17 +35,15 @@ import math
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
 from youbotloc.drivers.ethercat import (
     BASE_SLAVE_NAMES,
-    FAULT_MASK,
     ControllerMode,
     EthercatConfig,
     EthercatMaster,
     SlaveOutput,
-    fault_names,
     open_shared_slaves,
     pysoem_missing,
     wait_first_cycle,
@@ -54,25 +58,62 @@ from youbotloc.errors import DeviceStatusError, SafetyError
 from youbotloc.interfaces import BaseDriver
 from youbotloc.types import BaseSample, Odometry, Pose2D, WheelState
 from youbotloc.youbot import mecanum
-from youbotloc.youbot.mecanum import BaseGeometry, OdometryIntegrator, unwrap_int32
+from youbotloc.youbot.mecanum import BaseGeometry, OdometryIntegrator
+from youbotloc.youbot.motors import FAULT_MASK, fault_names, unwrap_int32
 
 log = logging.getLogger(__name__)
 
 Quad = tuple[int, int, int, int]
+QuadF = tuple[float, float, float, float]
+
+
+def quad(values: Any) -> Quad:
+    """Four ints (LF, RF, LB, RB) from any sequence of four numbers."""
+    a, b, c, d = (int(v) for v in values)
+    return a, b, c, d
 
 
 @dataclass(frozen=True)
 class RawWheels:
     """One backend read: int32 encoder ticks, motor rpm and error flags, LF RF LB RB.
 
-    ``t_ns`` is the host-clock time of the position read if the backend knows it better than
-    the midpoint of the ``_read_raw`` call (EtherCAT: the cycle's receive).
+    ``t_ns`` is the time of the position read if the backend knows it better than the
+    midpoint of the ``_read_raw`` call (EtherCAT: the cycle's receive), on the host clock or
+    on ``clock`` when the backend stamps its reads on another one (the sim: the youBot PC's).
+    ``ground_truth`` is a true pose beside the encoders (the sim only), stamped
+    ``ground_truth_t_ns`` on ``ground_truth_clock``.
     """
 
     ticks: Quad
     rpm: Quad
     flags: Quad = (0, 0, 0, 0)
     t_ns: int | None = None
+    clock: str | None = None
+    ground_truth: Pose2D | None = None
+    ground_truth_t_ns: int | None = None
+    ground_truth_clock: str | None = None
+
+
+class WheelParams(Protocol):
+    """The params :class:`WheelBase` reads (:class:`WheelBaseConfig` has them all)."""
+
+    @property
+    def geometry(self) -> BaseGeometry: ...
+    @property
+    def rate_hz(self) -> float: ...
+    @property
+    def command_timeout_s(self) -> float: ...
+    @property
+    def max_linear_m_s(self) -> float: ...
+    @property
+    def max_angular_rad_s(self) -> float: ...
+    @property
+    def fail_on_fault(self) -> bool: ...
+    @property
+    def stop_on_fault(self) -> bool: ...
+
+
+C = TypeVar("C", bound=WheelParams)
 
 
 @dataclass(frozen=True)
@@ -99,13 +140,13 @@ class BaseStats:
     wraps: int = 0
 
 
-class WheelBase(BaseDriver):
+class WheelBase(BaseDriver, Generic[C]):
     """Shared work of every wheel-encoder base driver (see the module docstring)."""
 
-    Config: ClassVar[type] = WheelBaseConfig
+    Config: ClassVar[type[Any]] = WheelBaseConfig
 
-    def __init__(self, config: WheelBaseConfig, ctx: Any) -> None:
-        self.config = config
+    def __init__(self, config: C, ctx: Any) -> None:
+        self.config: C = config
         self.ctx = ctx
         self.clock: Clock = ctx.clock
         # command ages are measured on a monotonic clock: an NTP step of a realtime context
@@ -200,7 +241,7 @@ class WheelBase(BaseDriver):
             rate.sleep()
 
     def _process(self, raw: RawWheels, t_ns: int) -> BaseSample:
-        ticks = tuple(int(v) for v in raw.ticks)
+        ticks = quad(raw.ticks)
         if self._unwrapped is None or self._last_ticks is None:
             self._unwrapped = list(ticks)
         else:
@@ -209,17 +250,23 @@ class WheelBase(BaseDriver):
                 if (self._last_ticks[i] + step) != ticks[i]:
                     self.stats.wraps += 1
                 self._unwrapped[i] += step
-        self._last_ticks = ticks  # type: ignore[assignment]
-        angles = tuple(self.geo.ticks_to_rad(self._unwrapped[i], i) for i in range(4))
-        vel = tuple(self.geo.rpm_to_rad_s(raw.rpm[i], i) for i in range(4))
-        pose = self._odo.update(angles)  # type: ignore[arg-type]
-        vx, vy, wz = mecanum.forward(vel, self.geo)  # type: ignore[arg-type]
+        self._last_ticks = ticks
+        geo, unwrapped = self.geo, self._unwrapped
+        angles: QuadF = (geo.ticks_to_rad(unwrapped[0], 0), geo.ticks_to_rad(unwrapped[1], 1),
+                         geo.ticks_to_rad(unwrapped[2], 2), geo.ticks_to_rad(unwrapped[3], 3))
+        rpm = raw.rpm
+        vel: QuadF = (geo.rpm_to_rad_s(rpm[0], 0), geo.rpm_to_rad_s(rpm[1], 1),
+                      geo.rpm_to_rad_s(rpm[2], 2), geo.rpm_to_rad_s(rpm[3], 3))
+        pose = self._odo.update(angles)
+        vx, vy, wz = mecanum.forward(vel, geo)
         self.stats.reads += 1
-        self._check_flags(raw.flags)
-        name = self.clock.name
-        wheels = WheelState(t_ns, name, ticks, angles, vel, tuple(raw.flags))  # type: ignore[arg-type]
+        flags = quad(raw.flags)
+        self._check_flags(flags)
+        name = raw.clock or self.clock.name
+        wheels = WheelState(t_ns, name, ticks, angles, vel, flags)
         odo = Odometry(t_ns, name, pose.x, pose.y, pose.yaw, vx, vy, wz)
-        return BaseSample(wheels, odo)
+        return BaseSample(wheels, odo, raw.ground_truth, raw.ground_truth_t_ns,
+                          raw.ground_truth_clock)
 
     def _check_flags(self, flags: Quad) -> None:
         if flags == self._last_flags and not any(f & FAULT_MASK for f in flags):
@@ -231,7 +278,7 @@ class WheelBase(BaseDriver):
                     self.stats.faults_seen += 1
                     log.warning("base wheel %s: motor controller fault %s",
                                 _WHEELS[i], "|".join(names))
-            self._last_flags = tuple(flags)  # type: ignore[assignment]
+            self._last_flags = flags
             if faults and self.config.stop_on_fault and self._cmd_t_ns is not None:
                 log.warning("stopping the base after a motor fault")
                 self.stop()
@@ -262,9 +309,9 @@ class WheelBase(BaseDriver):
             raise SafetyError(f"base turn rate {abs(wz):.3f} rad/s exceeds max_angular_rad_s "
                               f"= {self.config.max_angular_rad_s}")
         w = mecanum.inverse(vx, vy, wz, self.geo)
-        rpm = tuple(int(round(self.geo.rad_s_to_rpm(w[i], i))) for i in range(4))
+        rpm = quad(round(self.geo.rad_s_to_rpm(w[i], i)) for i in range(4))
         with self._io_lock:
-            self._send_rpm(rpm)  # type: ignore[arg-type]
+            self._send_rpm(rpm)
             self._cmd_t_ns = self._timer.now_ns() if any(rpm) else None
 
     def stop(self) -> None:
@@ -316,8 +363,28 @@ class _TmclWheels:
     error_flags_param: int | None = field(default=None, metadata={"min": 0, "max": 255})
 
 
-class TmclBase(WheelBase):
-    """Wheels on Trinamic modules spoken to with TMCL; the transport comes from the subclass.
+class _MakesTmclTransport(Protocol):
+    def make(self) -> TmclTransport: ...
+
+
+class TmclWheelParams(WheelParams, Protocol):
+    """The params of a TMCL base: :class:`WheelParams`, the wheels' modules and a transport."""
+
+    @property
+    def modules(self) -> Quad: ...
+    @property
+    def motors(self) -> Quad: ...
+    @property
+    def error_flags_param(self) -> int | None: ...
+    @property
+    def transport(self) -> _MakesTmclTransport: ...
+
+
+TC = TypeVar("TC", bound=TmclWheelParams)
+
+
+class TmclBase(WheelBase[TC]):
+    """Wheels on Trinamic modules spoken to with TMCL; the transport comes from the config.
 
     A read is GAP 1 (actual position) for the four wheels, stamped at the midpoint of those
     four round trips, then GAP 3 (actual velocity) and, if configured, the flags parameter.
@@ -326,11 +393,8 @@ class TmclBase(WheelBase):
 
     transport: TmclTransport
 
-    def _make_transport(self) -> TmclTransport:
-        raise NotImplementedError
-
     def _open_backend(self) -> None:
-        self.transport = self._make_transport()
+        self.transport = self.config.transport.make()
         self.transport.open()
         try:
             for m, mot in self._wheels():
@@ -343,7 +407,7 @@ class TmclBase(WheelBase):
         self.transport.close()
 
     def _wheels(self) -> list[tuple[int, int]]:
-        return list(zip(self.config.modules, self.config.motors))  # type: ignore[attr-defined]
+        return list(zip(self.config.modules, self.config.motors))
 
     def _read_raw(self) -> RawWheels:
         req = self.transport.request
@@ -352,10 +416,10 @@ class TmclBase(WheelBase):
         ticks = tuple(req(m, Command.GAP, AxisParam.ACTUAL_POSITION, mot) for m, mot in wheels)
         t1 = self.clock.now_ns()
         rpm = tuple(req(m, Command.GAP, AxisParam.ACTUAL_VELOCITY, mot) for m, mot in wheels)
-        fp = self.config.error_flags_param  # type: ignore[attr-defined]
-        flags = (tuple(req(m, Command.GAP, fp, mot) & 0xFFFFFFFF for m, mot in wheels)
+        fp = self.config.error_flags_param
+        flags = (quad(req(m, Command.GAP, fp, mot) & 0xFFFFFFFF for m, mot in wheels)
                  if fp is not None else (0, 0, 0, 0))
-        return RawWheels(ticks, rpm, flags, (t0 + t1) // 2)  # type: ignore[arg-type]
+        return RawWheels(quad(ticks), quad(rpm), flags, (t0 + t1) // 2)
 
     def _send_rpm(self, rpm: Quad) -> None:
         # ROR with the speed, ROL for negative speeds: firmwares differ on signed ROR values
@@ -383,22 +447,16 @@ class TmclCanBaseConfig(WheelBaseConfig, _TmclWheels):
     transport: CanTransportConfig = field(default_factory=CanTransportConfig)
 
 
-class TmclSerialBase(TmclBase):
+class TmclSerialBase(TmclBase[TmclSerialBaseConfig]):
     """``tmcl_serial``: the base over RS-485/USB (pyserial)."""
 
     Config = TmclSerialBaseConfig
 
-    def _make_transport(self) -> TmclTransport:
-        return self.config.transport.make()  # type: ignore[attr-defined, no-any-return]
 
-
-class TmclCanBase(TmclBase):
+class TmclCanBase(TmclBase[TmclCanBaseConfig]):
     """``tmcl_can``: the base over CAN (python-can, any interface)."""
 
     Config = TmclCanBaseConfig
-
-    def _make_transport(self) -> TmclTransport:
-        return self.config.transport.make()  # type: ignore[attr-defined, no-any-return]
 
 
 # --------------------------------------------------------------------------------------------
@@ -414,7 +472,7 @@ class EthercatBaseConfig(WheelBaseConfig):
     slave_names: tuple[str, ...] = BASE_SLAVE_NAMES
 
 
-class EthercatBase(WheelBase):
+class EthercatBase(WheelBase[EthercatBaseConfig]):
     """``ethercat``: the base's four controllers on the youBot's EtherCAT bus.
 
     Velocity commands are VELOCITY_CONTROL set-points in motor rpm, refreshed every cycle by
@@ -437,7 +495,7 @@ class EthercatBase(WheelBase):
         return pysoem_missing(cls.pysoem_module)
 
     def _open_backend(self) -> None:
-        cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
+        cfg = self.config
 
         def stand_still(master: EthercatMaster) -> None:
             for pos in cfg.slaves:
@@ -454,7 +512,7 @@ class EthercatBase(WheelBase):
         if master is None:
             return
         try:  # leave the wheels at zero velocity: send it for a few cycles before closing
-            cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
+            cfg = self.config
             for pos in cfg.slaves:
                 master.write_output(pos, SlaveOutput(0, ControllerMode.VELOCITY_CONTROL))
             for _ in range(3):
@@ -466,16 +524,14 @@ class EthercatBase(WheelBase):
 
     def _read_raw(self) -> RawWheels:
         assert self.master is not None
-        cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
-        t, images = self.master.read_inputs(cfg.slaves)
-        return RawWheels(tuple(i.actual_position for i in images),  # type: ignore[arg-type]
-                         tuple(i.actual_velocity for i in images),  # type: ignore[arg-type]
-                         tuple(i.error_flags for i in images), t)  # type: ignore[arg-type]
+        t, images = self.master.read_inputs(self.config.slaves)
+        return RawWheels(quad(i.actual_position for i in images),
+                         quad(i.actual_velocity for i in images),
+                         quad(i.error_flags for i in images), t)
 
     def _send_rpm(self, rpm: Quad) -> None:
         assert self.master is not None
-        cfg: EthercatBaseConfig = self.config  # type: ignore[assignment]
-        for pos, v in zip(cfg.slaves, rpm):
+        for pos, v in zip(self.config.slaves, rpm):
             self.master.write_output(pos, SlaveOutput(int(v), ControllerMode.VELOCITY_CONTROL))
 
     def describe(self) -> dict[str, Any]:

@@ -44,6 +44,7 @@ from youbotloc.errors import (
     PluginError,
     ProtocolError,
 )
+from youbotloc.youbot.motors import KNOWN_MASK, ErrorFlags, fault_names
 
 log = logging.getLogger(__name__)
 
@@ -68,54 +69,6 @@ class ControllerMode(enum.IntEnum):
     SET_POSITION_TO_REFERENCE = 4
     CURRENT_MODE = 6
     INITIALIZE = 7
-
-
-class ErrorFlags(enum.IntFlag):
-    """``errorFlags`` bits of the input image (``MailboxErrorFlags``)."""
-
-    OVER_CURRENT = 0x1
-    UNDER_VOLTAGE = 0x2
-    OVER_VOLTAGE = 0x4
-    OVER_TEMPERATURE = 0x8
-    MOTOR_HALTED = 0x10
-    HALL_SENSOR_ERROR = 0x20
-    VELOCITY_MODE = 0x200
-    POSITION_MODE = 0x400
-    TORQUE_MODE = 0x800
-    POSITION_REACHED = 0x4000
-    INITIALIZED = 0x8000
-    TIMEOUT = 0x10000
-    I2T_EXCEEDED = 0x20000
-
-
-#: flags that mean something is wrong (the others are state bits)
-FAULT_FLAGS = (ErrorFlags.OVER_CURRENT | ErrorFlags.UNDER_VOLTAGE | ErrorFlags.OVER_VOLTAGE
-               | ErrorFlags.OVER_TEMPERATURE | ErrorFlags.HALL_SENSOR_ERROR
-               | ErrorFlags.TIMEOUT | ErrorFlags.I2T_EXCEEDED)
-
-_KNOWN = sum(int(f) for f in ErrorFlags)
-
-
-def flag_names(flags: int) -> list[str]:
-    """Names of the set bits, in bit order; unknown bits as ``BIT_0x...``."""
-    out = [f.name for f in ErrorFlags if flags & f and f.name]
-    unknown = flags & ~_KNOWN & 0xFFFFFFFF
-    bit = 1
-    while unknown:
-        if unknown & bit:
-            out.append(f"BIT_0x{bit:x}")
-            unknown &= ~bit
-        bit <<= 1
-    return out
-
-
-FAULT_MASK = int(FAULT_FLAGS)
-
-
-def fault_names(flags: int) -> list[str]:
-    """Names of the set fault bits only (:data:`FAULT_FLAGS`)."""
-    masked = flags & FAULT_MASK
-    return flag_names(masked) if masked else []
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,7 +97,8 @@ class SlaveInput:
 
     @property
     def flags(self) -> ErrorFlags:
-        return ErrorFlags(self.error_flags & _KNOWN)
+        """The named bits of ``error_flags`` (:mod:`youbotloc.youbot.motors`)."""
+        return ErrorFlags(self.error_flags & KNOWN_MASK)
 
     @property
     def faults(self) -> list[str]:

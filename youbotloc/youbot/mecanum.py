@@ -13,12 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from youbotloc.types import Pose2D
+from youbotloc.youbot import motors
 
 WHEEL_RADIUS_M = 0.0475
 WHEELBASE_M = 0.47  # LengthBetweenFrontAndRearWheels
 TRACK_M = 0.3  # LengthBetweenFrontWheels
 GEAR_RATIO = 364 / 9405
-ENCODER_TICKS_PER_ROUND = 4000
+ENCODER_TICKS_PER_ROUND = motors.TICKS_PER_ROUND
 
 
 @dataclass(frozen=True)
@@ -40,20 +41,21 @@ class BaseGeometry:
         return self.wheelbase_m / 2 + self.track_m / 2
 
     def ticks_to_rad(self, ticks: float, wheel: int = 0) -> float:
-        angle = ticks / self.ticks_per_round * self.gear_ratio * 2.0 * math.pi
-        return -angle if self.inverted[wheel] else angle
+        """Encoder ticks of ``wheel`` to its angle (:func:`motors.ticks_to_rad`)."""
+        return motors.ticks_to_rad(ticks, self.gear_ratio, self.inverted[wheel],
+                                   self.ticks_per_round)
 
     def rad_to_ticks(self, angle: float, wheel: int = 0) -> float:
-        ticks = angle * self.ticks_per_round / (2.0 * math.pi) / self.gear_ratio
-        return -ticks if self.inverted[wheel] else ticks
+        """The exact inverse of :meth:`ticks_to_rad` (unrounded)."""
+        return motors.rad_to_ticks_float(angle, self.gear_ratio, self.inverted[wheel],
+                                         self.ticks_per_round)
 
     def rpm_to_rad_s(self, motor_rpm: float, wheel: int = 0) -> float:
-        w = motor_rpm / 60.0 * self.gear_ratio * 2.0 * math.pi
-        return -w if self.inverted[wheel] else w
+        return motors.rpm_to_rad_s(motor_rpm, self.gear_ratio, self.inverted[wheel])
 
     def rad_s_to_rpm(self, w: float, wheel: int = 0) -> float:
-        rpm = w / (self.gear_ratio * 2.0 * math.pi) * 60.0
-        return -rpm if self.inverted[wheel] else rpm
+        """The exact inverse of :meth:`rpm_to_rad_s`; the set-point is its ``round``."""
+        return motors.rad_s_to_rpm(w, self.gear_ratio, self.inverted[wheel])
 
 
 DEFAULT_GEOMETRY = BaseGeometry()
@@ -109,8 +111,3 @@ class OdometryIntegrator:
         self.y += dx * s + dy * c
         return Pose2D(self.x, self.y, self.yaw)
 
-
-def unwrap_int32(previous: int, current: int) -> int:
-    """The signed step from ``previous`` to ``current`` for int32 counters that wrap."""
-    step = (current - previous) & 0xFFFFFFFF
-    return step - (1 << 32) if step >= (1 << 31) else step
