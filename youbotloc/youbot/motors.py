@@ -110,15 +110,12 @@ def unknown_bit_name(bit: int) -> str:
 
 
 def flag_names(flags: int) -> list[str]:
-    """Names of the set bits of a 32-bit ``errorFlags`` word, in bit order; a bit the
-    reference does not name is :func:`unknown_bit_name` (``BIT_0x...``), one per bit."""
-    out = []
+    """Names of the set bits of a 32-bit ``errorFlags`` word: the named bits in bit order,
+    then each bit the reference does not name as :func:`unknown_bit_name` (``BIT_0x...``)."""
     word = int(flags) & 0xFFFFFFFF
-    for i in range(32):
-        bit = 1 << i
-        if word & bit:
-            name = ErrorFlags(bit).name if bit & KNOWN_MASK else None
-            out.append(name or unknown_bit_name(bit))
+    out = [f.name for f in ErrorFlags if word & f and f.name]
+    unknown = word & ~KNOWN_MASK
+    out += [unknown_bit_name(1 << i) for i in range(32) if unknown >> i & 1]
     return out
 
 
