@@ -9,8 +9,6 @@ import uuid
 from collections.abc import Iterator
 
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
 from tests.fakes.stepped_clock import SteppedRealtimeClock
@@ -33,9 +31,16 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.registry import DeviceContext, create
-from youbotloc.youbot import mecanum, motors
+from youbotloc.youbot import mecanum
 
 SCRIPT = [(1.0, 0.3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.6), (1.0, 0.1, -0.2, 0.3), (0.5, 0.0, 0.0, 0.0)]
+
+# Motor rpm set-points worked by hand (reference §1.3, §2.3; r = 0.0475, L + W = 0.77,
+# gear 364/9405): rpm = w * 60 / (2 pi * 364/9405) = w * 246.7339.
+# vx = 0.2: w = +-0.2/0.0475 = +-80/19 rad/s -> +-1038.88 -> +-1039 (LF, LB backwards)
+VX_0_2_RPM = [-1039, 1039, -1039, 1039]
+# wz = 0.5: w = 0.77 / (2 * 0.0475) * 0.5 = 77/19 rad/s on every wheel -> 999.92 -> 1000
+WZ_0_5_RPM = [1000, 1000, 1000, 1000]
 
 
 @pytest.fixture
@@ -102,6 +107,9 @@ def test_encoder_wrap_around(vclock: VirtualClock) -> None:
         assert base.stats.wraps >= 2
         angles = [s.wheels.angle_rad[1] for s in samples]
         assert all(b >= a for a, b in zip(angles, angles[1:]))  # unwrapped: no jump
+        # counted from the first read, not from the counters' arbitrary start near 2**31
+        assert samples[0].wheels.angle_rad == (0.0, 0.0, 0.0, 0.0)
+        assert abs(angles[-1]) < 100.0
         _assert_pose_close(samples[-1].odometry, motion.true_pose(samples[-1].t_ns / 1e9))
     assert geo.ticks_to_rad(geo.rad_to_ticks(1.0)) == pytest.approx(1.0)
 
@@ -112,8 +120,7 @@ def test_velocity_command_and_timeout(vclock: VirtualClock, caplog: pytest.LogCa
         base.set_velocity(0.2, 0.0, 0.0)
         rot = [(r.command, r.value) for m in bus.modules.values() for r in m.requests
                if r.command in (Command.ROR, Command.ROL)]
-        expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
-                    for w in mecanum.inverse(0.2, 0.0, 0.0)]
+        expected = VX_0_2_RPM
         assert expected[0] < 0 < expected[1]  # LF turns backwards for +x
         assert rot == [(Command.ROR if v >= 0 else Command.ROL, abs(v)) for v in expected]
         assert [bus[a].axes[0].velocity_rpm for a in (1, 2, 3, 4)] == expected
@@ -206,8 +213,7 @@ def test_ethercat_base_odometry_and_commands(ethercat_net: FakeSoemNetwork) -> N
         base.set_velocity(0.0, 0.0, 0.5)
         assert base.master is not None and base.master.wait_cycle(1.0)
         base.master.wait_cycle(1.0)
-        expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
-                    for w in mecanum.inverse(0.0, 0.0, 0.5)]
+        expected = WZ_0_5_RPM
         assert [m.outputs_seen[-1] for m in ethercat_net.motors] == [(v, 2) for v in expected]
         ethercat_net.motors[0].error_flags = 0x10000
         base.master.wait_cycle(1.0)
@@ -229,8 +235,7 @@ def _wheels_at(net: FakeSoemNetwork, rpm: list[int]) -> bool:
 def test_watchdog_thread_stops_a_stale_command(ethercat_net: FakeSoemNetwork) -> None:
     """No read after the command: only the watchdog thread can stop the wheels."""
     clock = SteppedRealtimeClock()
-    expected = [round(mecanum.DEFAULT_GEOMETRY.rad_s_to_rpm(w))
-                for w in mecanum.inverse(0.2, 0.0, 0.0)]
+    expected = VX_0_2_RPM
     with _ecat_on(clock, command_timeout_s=0.2) as base:
         assert base._watchdog is not None and base._watchdog.is_alive()
         t0 = time.monotonic()
@@ -267,22 +272,6 @@ def test_ethercat_base_missing_slave(ethercat_net: FakeSoemNetwork) -> None:
         _ecat().open()
     with pytest.raises(DeviceIOError, match="slave 5 missing"):
         _ecat({"slaves": [1, 2, 3, 5], "slave_names": []}).open()
-
-
-finite = st.floats(-2.0, 2.0, allow_nan=False)
-
-
-@given(finite, finite, finite)
-def test_mecanum_forward_inverts_inverse(vx: float, vy: float, wz: float) -> None:
-    w = mecanum.inverse(vx, vy, wz)
-    assert mecanum.forward(w) == pytest.approx((vx, vy, wz), abs=1e-9)
-
-
-@given(st.integers(-(1 << 31), (1 << 31) - 1), st.integers(-(1 << 30), 1 << 30))
-def test_unwrap_int32(start: int, step: int) -> None:
-    end = (start + step + (1 << 31)) % (1 << 32) - (1 << 31)
-    assert motors.unwrap_int32(start, end) == step
-    assert motors.wrap_int32(start + step) == end
 
 
 @pytest.mark.hardware

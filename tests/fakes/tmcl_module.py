@@ -365,6 +365,29 @@ class CanTmclServer(_Server):
 # scripted youBot base motion
 
 
+def reference_wheel_speeds(vx: float, vy: float, wz: float, geo: mecanum.BaseGeometry
+                           ) -> tuple[float, float, float, float]:
+    """Wheel rad/s of a body twist, written out as the reference §1.3 matrix (youbot_driver's
+    ``cartesianVelocityToWheelVelocities``): the fakes' own oracle, so what they serve does not
+    come from :func:`mecanum.inverse`, which the driver under test uses."""
+    r, s = geo.wheel_radius_m, geo.slide_ratio
+    turn = (geo.wheelbase_m + geo.track_m) / 2.0
+    rows = ((-1.0, 1.0 / s, turn), (1.0, 1.0 / s, turn), (-1.0, -1.0 / s, turn),
+            (1.0, -1.0 / s, turn))
+    a, b, c, d = ((cx * vx + cy * vy + ct * wz) / r for cx, cy, ct in rows)
+    return a, b, c, d
+
+
+def motor_units(angle_rad: float, rate_rad_s: float, wheel: int, geo: mecanum.BaseGeometry
+                ) -> tuple[float, float]:
+    """(motor ticks, motor rpm) of a wheel angle and rate: the motor turns ``1 / gear_ratio``
+    times per wheel turn, ``ticks_per_round`` ticks per motor turn (reference §1.1, §2.3)."""
+    sign = -1.0 if geo.inverted[wheel] else 1.0
+    motor_rounds = angle_rad / (2.0 * math.pi) / geo.gear_ratio
+    motor_rpm = rate_rad_s / (2.0 * math.pi) / geo.gear_ratio * 60.0
+    return sign * motor_rounds * geo.ticks_per_round, sign * motor_rpm
+
+
 class ScriptedBaseMotion:
     """The youBot base driving segments of constant body twist ``(duration_s, vx, vy, wz)``.
 
@@ -397,7 +420,7 @@ class ScriptedBaseMotion:
         t = max(0.0, t_s - self.t0)
         angle = rate = start = 0.0
         for dur, vx, vy, wz in self.segments:
-            w = mecanum.inverse(vx, vy, wz, self.geo)[i]
+            w = reference_wheel_speeds(vx, vy, wz, self.geo)[i]
             span = min(dur, t - start)
             if span <= 0:
                 break
@@ -405,8 +428,8 @@ class ScriptedBaseMotion:
             if t < start + dur:
                 rate = w
             start += dur
-        ticks = self.geo.rad_to_ticks(angle, i) + self.initial_ticks[i]
-        return ticks, self.geo.rad_s_to_rpm(rate, i)
+        ticks, rpm = motor_units(angle, rate, i, self.geo)
+        return ticks + self.initial_ticks[i], rpm
 
     def hook(self, address: int, motor: int, t_s: float) -> tuple[float, float] | None:
         i = self.wheel_of.get((address, motor))

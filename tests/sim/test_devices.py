@@ -11,7 +11,9 @@ from tests.sim.simctx import SMALL_CAM, drive, err, make
 from youbotloc import registry
 from youbotloc.clock import Rate, s_to_ns
 from youbotloc.config import PluginSpec
+from youbotloc.drivers.base import RawWheels, WheelBase, WheelBaseConfig
 from youbotloc.errors import ConfigError, SafetyError
+from youbotloc.registry import DeviceContext
 from youbotloc.sim.arm import SimArm
 from youbotloc.sim.base import SimBase
 from youbotloc.sim.camera import SimCamera
@@ -193,3 +195,66 @@ def test_stop_halts_a_base_on_its_route() -> None:
     assert a.ground_truth == b.ground_truth
     assert math.hypot(a.ground_truth.x - moving.ground_truth.x,
                       a.ground_truth.y - moving.ground_truth.y) < 0.1
+
+
+def test_the_sim_base_runs_the_real_driver_code() -> None:
+    # the reading, unwrapping, odometry and command paths are WheelBase's own methods: the
+    # sim overrides only the hardware hooks
+    for name in ("read", "samples", "_process", "set_velocity", "stop", "reset_odometry",
+                 "_check_command_timeout", "_watch", "open", "close"):
+        assert getattr(SimBase, name) is getattr(WheelBase, name), name
+    overridden = {n for n, v in vars(SimBase).items()
+                  if callable(v) and not n.startswith("__") and not isinstance(v, type)}
+    assert overridden == {"_read_raw", "_send_rpm", "_open_backend", "_close_backend",
+                          "describe"}
+
+
+class _Replay(WheelBase[WheelBaseConfig]):
+    """A wheel base whose 'hardware' replays recorded raw reads."""
+
+    def __init__(self, raws: list[RawWheels], ctx: DeviceContext) -> None:
+        super().__init__(WheelBaseConfig(), ctx)
+        self._raws = iter(raws)
+
+    def _read_raw(self) -> RawWheels:
+        return next(self._raws)
+
+
+def test_the_sim_ticks_through_a_hardware_driver_give_the_same_odometry() -> None:
+    ctx = make("base:\n  plugin: sim\n  params: {odom_start: zero}\n", wheel_slip=0.02,
+               encoder_noise_ticks=2.0)
+    base = registry.create("base", ctx.config.base, ctx)
+    raws: list[RawWheels] = []
+    real_read_raw = base._read_raw
+
+    def spy() -> RawWheels:
+        raws.append(real_read_raw())
+        return raws[-1]
+
+    base._read_raw = spy  # type: ignore[method-assign]
+    rate = Rate(ctx.clock, 25.0)
+    samples = []
+    for _ in range(500):  # 20 s of the route, int32 wraps and all
+        samples.append(base.read())
+        rate.sleep()
+    replay = _Replay(raws, DeviceContext(ctx.config, ctx.clock))
+    again = [replay.read() for _ in raws]
+    assert [s.odometry for s in again] == [s.odometry for s in samples]
+    assert [s.wheels for s in again] == [s.wheels for s in samples]
+    assert samples[-1].odometry.x != 0.0
+
+
+def test_the_driver_command_timeout_stops_the_sim_base() -> None:
+    ctx = make(route="none")
+    base = registry.create("base", PluginSpec("sim", {"command_timeout_s": 0.3}), ctx)
+    base.set_velocity(0.2, 0.0, 0.0)
+    ctx.clock.sleep(0.2)
+    assert base.read().odometry.vx > 0.1 and base.stats.command_timeouts == 0
+    ctx.clock.sleep(0.2)  # 0.4 s since the command: the driver's check before the read
+    base.read()
+    assert base.stats.command_timeouts == 1
+    # the set-point went out as wheel rpm, like to a real controller (hand-worked: 1039 rpm)
+    sent = []
+    base._send_rpm = sent.append  # type: ignore[method-assign]
+    base.set_velocity(0.2, 0.0, 0.0)
+    assert sent == [(-1039, 1039, -1039, 1039)]

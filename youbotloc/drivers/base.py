@@ -213,10 +213,10 @@ class WheelBase(BaseDriver, Generic[C]):
             self._close_backend()
 
     def reset_odometry(self, pose: Pose2D | None = None) -> None:
-        """Restart integration at ``pose`` (default the origin) from the next read."""
+        """Restart integration at ``pose`` (default the origin) from the next read (the wheel
+        angles go on counting)."""
         with self._io_lock:
             self._odo.reset(pose)
-            self._unwrapped = None
 
     # -- reading ----------------------------------------------------------------------------
 
@@ -243,7 +243,9 @@ class WheelBase(BaseDriver, Generic[C]):
     def _process(self, raw: RawWheels, t_ns: int) -> BaseSample:
         ticks = quad(raw.ticks)
         if self._unwrapped is None or self._last_ticks is None:
-            self._unwrapped = list(ticks)
+            # wheel angles count from the first read after open: the counters may come up
+            # anywhere in int32 (1e5 rad of wheel), odometry needs only the steps
+            self._unwrapped = [0, 0, 0, 0]
         else:
             for i in range(4):
                 step = unwrap_int32(self._last_ticks[i], ticks[i])
