@@ -9,7 +9,7 @@ import pytest
 
 from tests.sim.simctx import SMALL_CAM, drive, err, make
 from youbotloc import registry
-from youbotloc.clock import Rate, s_to_ns
+from youbotloc.clock import Rate, VirtualClock, s_to_ns
 from youbotloc.config import PluginSpec
 from youbotloc.drivers.base import RawWheels, WheelBase, WheelBaseConfig
 from youbotloc.errors import ConfigError, SafetyError
@@ -155,6 +155,7 @@ def _run_once(seed: int) -> tuple[list, list]:
     base = registry.create("base", ctx.config.base, ctx)
     cam = registry.create("camera", PluginSpec("sim", {"fps": 15, **SMALL_CAM}), ctx)
     samples, frames = [], []
+    assert isinstance(ctx.clock, VirtualClock)
     with ctx.clock.participant():
         cam.open()
         rate = Rate(ctx.clock, 30.0)
@@ -254,7 +255,7 @@ def test_the_driver_command_timeout_stops_the_sim_base() -> None:
     base.read()
     assert base.stats.command_timeouts == 1
     # the set-point went out as wheel rpm, like to a real controller (hand-worked: 1039 rpm)
-    sent = []
+    sent: list[tuple[int, int, int, int]] = []
     base._send_rpm = sent.append  # type: ignore[method-assign]
     base.set_velocity(0.2, 0.0, 0.0)
     assert sent == [(-1039, 1039, -1039, 1039)]
