@@ -11,12 +11,15 @@ from tests.sim.simctx import SMALL_CAM, drive, err, make
 from youbotloc import registry
 from youbotloc.clock import Rate, VirtualClock, s_to_ns
 from youbotloc.config import PluginSpec
+from youbotloc.drivers.arm import JointArm
 from youbotloc.drivers.base import RawWheels, WheelBase, WheelBaseConfig
-from youbotloc.errors import ConfigError, SafetyError
+from youbotloc.errors import ConfigError, DeviceIOError, SafetyError
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.arm import SimArm
 from youbotloc.sim.base import SimBase
 from youbotloc.sim.camera import SimCamera
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD, GEAR_RATIOS, INVERTED
+from youbotloc.youbot.motors import rad_to_ticks
 
 
 def test_registry_makes_the_sim_plugins() -> None:
@@ -127,18 +130,49 @@ def test_sim_arm_moves_toward_the_target_at_limited_speed() -> None:
         arm.command_positions(target)
         ctx.clock.sleep(1.0)
         j1 = arm.read()
-        assert j1.position_rad[1] - j0.position_rad[1] == pytest.approx(0.4, abs=1e-9)
-        assert j1.position_rad[2] == pytest.approx(target[2], abs=1e-9)
-        assert j1.velocity_rad_s[1] == pytest.approx(0.4)
+        # angles come through integer encoder ticks (joint 2: 99 312.7 ticks/rad, joint 3:
+        # 63 662.0, reference §4.1): within one tick of the true motion
+        assert j1.position_rad[1] - j0.position_rad[1] == pytest.approx(0.4, abs=1 / 99312)
+        assert j1.position_rad[2] == pytest.approx(target[2], abs=0.5 / 63662)
+        # and velocities through integer motor rpm: 0.4 rad/s * 156 * 60 / 2 pi = 595.9 -> 596
+        assert j1.velocity_rad_s[1] == pytest.approx(596 * 2 * math.pi / 60 / 156, abs=1e-12)
         ctx.clock.sleep(1.5)
-        assert arm.read().position_rad == pytest.approx(target)
+        assert arm.read().position_rad == pytest.approx(target, abs=1e-5)
         lims = arm.limits()
-        arm.command_positions([lo - 1 for lo, _ in lims])
+        assert lims == DRIVER_LIMITS_RAD
+        # the driver's hard tick-limit check: refused, nothing sent
+        with pytest.raises(SafetyError, match="arm_joint_1: set-point .* outside the tick"):
+            arm.command_positions([lo - 1 for lo, _ in lims])
+        ctx.clock.sleep(1.0)
+        assert arm.read().position_rad == pytest.approx(target, abs=1e-5)
+        arm.command_positions([lo for lo, _ in lims])  # the limits themselves are allowed
         ctx.clock.sleep(30.0)
         q = arm.read().position_rad
-        assert q == pytest.approx([lo for lo, _ in lims])
+        assert q == pytest.approx([lo for lo, _ in lims], abs=1e-12)
         with pytest.raises(SafetyError):
             arm.command_positions([0.0] * 4)
+    with pytest.raises(DeviceIOError, match="not open"):
+        arm.read()
+
+
+def test_the_sim_arm_runs_the_real_driver_code() -> None:
+    for name in ("read", "command_positions", "stop", "limits", "is_calibrated", "open",
+                 "close", "ticks_to_rad", "rad_to_ticks", "_log_faults"):
+        assert getattr(SimArm, name) is getattr(JointArm, name), name
+    overridden = {n for n, v in vars(SimArm).items()
+                  if callable(v) and not n.startswith("__") and not isinstance(v, type)}
+    assert overridden == {"_read_raw", "_send_ticks", "_hold", "_read_calibrated",
+                          "_open_backend", "_close_backend", "describe"}
+    ctx = make(remote_clock_offset_s=0.25, remote_clock_drift_ppm=0.0)
+    arm = registry.create("arm", ctx.config.arm, ctx)
+    j = arm.read()
+    assert j.clock == "remote" and j.t_ns - ctx.clock.now_ns() == s_to_ns(0.25)
+    # the viewing pose as the encoders count it: ticks = rad_to_ticks(q), then back
+    view = ctx.config.arm_poses["viewing"]
+    raw = arm._read_raw()
+    assert raw.ticks == tuple(rad_to_ticks(q, g, inv)
+                              for q, g, inv in zip(view, GEAR_RATIOS, INVERTED))
+    assert j.calibrated and j.error_flags == (0,) * 5
 
 
 def test_arm_driver_creation_does_not_move_the_arm() -> None:
@@ -147,7 +181,7 @@ def test_arm_driver_creation_does_not_move_the_arm() -> None:
     arm.command_positions(ctx.config.arm_poses["candle"])
     ctx.clock.sleep(20.0)
     registry.create("arm", ctx.config.arm, ctx)  # e.g. a second command opening it again
-    assert arm.read().position_rad == pytest.approx(ctx.config.arm_poses["candle"])
+    assert arm.read().position_rad == pytest.approx(ctx.config.arm_poses["candle"], abs=1e-5)
 
 
 def _run_once(seed: int) -> tuple[list, list]:

@@ -35,7 +35,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, Literal, TypeVar
+from typing import Any, ClassVar, Generic, Literal, Protocol, TypeVar
 
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.drivers.ethercat import (
@@ -77,12 +77,14 @@ Five = tuple[int, int, int, int, int]
 @dataclass(frozen=True)
 class RawJoints:
     """One backend read: encoder ticks, motor rpm, error flags; ``t_ns`` if the backend
-    knows the read time better than the midpoint of ``_read_raw`` (EtherCAT: the receive)."""
+    knows the read time better than the midpoint of ``_read_raw`` (EtherCAT: the receive),
+    on the host clock or on ``clock`` when the backend stamps on another one (the sim)."""
 
     ticks: tuple[int, ...]
     rpm: tuple[int, ...]
     flags: tuple[int, ...] = (0, 0, 0, 0, 0)
     t_ns: int | None = None
+    clock: str | None = None
 
 
 def _five(name: str, value: Sequence[Any]) -> None:
@@ -120,7 +122,24 @@ class ArmJointsConfig:
                 raise ValueError(f"tick_limits[{j}]: lower {lo} must be below upper {hi}")
 
 
-C = TypeVar("C", bound=ArmJointsConfig)
+class ArmParams(Protocol):
+    """The params :class:`JointArm` reads (:class:`ArmJointsConfig` has them all)."""
+
+    @property
+    def gear_ratios(self) -> tuple[float, ...]: ...
+    @property
+    def inverted(self) -> tuple[bool, ...]: ...
+    @property
+    def offsets_rad(self) -> tuple[float, ...]: ...
+    @property
+    def tick_limits(self) -> tuple[tuple[int, int], ...]: ...
+    @property
+    def ticks_per_round(self) -> int: ...
+    @property
+    def max_speed_rad_s(self) -> float | None: ...
+
+
+C = TypeVar("C", bound=ArmParams)
 
 
 class JointArm(ArmDriver, Generic[C]):
@@ -231,7 +250,7 @@ class JointArm(ArmDriver, Generic[C]):
         w = tuple(self.rpm_to_rad_s(j, float(v)) for j, v in enumerate(raw.rpm))
         flags = tuple(int(f) & 0xFFFFFFFF for f in raw.flags)
         self._log_faults(flags)
-        return JointState(t, self.clock.name, q, w, flags, all(self._calibrated))
+        return JointState(t, raw.clock or self.clock.name, q, w, flags, all(self._calibrated))
 
     def _log_faults(self, flags: tuple[int, ...]) -> None:
         faults = tuple(f & FAULT_MASK for f in flags)
