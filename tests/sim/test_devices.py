@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from tests.fakes.waiting import wait_until
 from tests.sim.simctx import SMALL_CAM, drive, err, make
 from youbotloc import registry
-from youbotloc.clock import Rate, VirtualClock, s_to_ns
-from youbotloc.config import PluginSpec
+from youbotloc.clock import MonotonicClock, Rate, VirtualClock, s_to_ns
+from youbotloc.config import PluginSpec, loads_config
 from youbotloc.drivers.arm import JointArm
 from youbotloc.drivers.base import RawWheels, WheelBase, WheelBaseConfig
 from youbotloc.errors import ConfigError, DeviceIOError, SafetyError
@@ -293,3 +294,27 @@ def test_the_driver_command_timeout_stops_the_sim_base() -> None:
     base._send_rpm = sent.append  # type: ignore[method-assign]
     base.set_velocity(0.2, 0.0, 0.0)
     assert sent == [(-1039, 1039, -1039, 1039)]
+
+
+def test_on_a_real_clock_the_driver_watchdog_stops_the_sim_base() -> None:
+    """No read after the command: only WheelBase's watchdog thread can stop the wheels (the
+    world's own controller timeout is set far beyond, so it is not the one that acts)."""
+    cfg = loads_config("sim: {route: none}\n")
+    ctx = DeviceContext(cfg, MonotonicClock())
+    base = registry.create("base", PluginSpec("sim", {"command_timeout_s": 0.2}), ctx)
+    base.world.base.command_timeout_ns = s_to_ns(3600.0)
+    sent: list[tuple[int, int, int, int]] = []
+    real_send = base._send_rpm
+
+    def spy(rpm: tuple[int, int, int, int]) -> None:
+        sent.append(rpm)
+        real_send(rpm)
+
+    base._send_rpm = spy  # type: ignore[method-assign]
+    with base:
+        assert base._watchdog is not None and base._watchdog.is_alive()
+        base.set_velocity(0.2, 0.0, 0.0)
+        assert wait_until(lambda: base.stats.command_timeouts == 1, 3.0)
+        assert sent == [(-1039, 1039, -1039, 1039), (0, 0, 0, 0)]
+        assert base.world.base._cmd == (0.0, 0.0, 0.0)
+    assert base._watchdog is None
