@@ -156,14 +156,22 @@ def test_sim_arm_moves_toward_the_target_at_limited_speed() -> None:
         arm.read()
 
 
-def test_the_sim_arm_runs_the_real_driver_code() -> None:
-    for name in ("read", "command_positions", "stop", "limits", "is_calibrated", "open",
-                 "close", "ticks_to_rad", "rad_to_ticks", "_log_faults"):
-        assert getattr(SimArm, name) is getattr(JointArm, name), name
-    overridden = {n for n, v in vars(SimArm).items()
+def _check_runs_driver_code(sim: type, driver: type, shared: tuple[str, ...],
+                            hooks: set[str]) -> None:
+    """``sim``'s ``shared`` methods are ``driver``'s own; it defines only ``hooks``."""
+    for name in shared:
+        assert getattr(sim, name) is getattr(driver, name), name
+    overridden = {n for n, v in vars(sim).items()
                   if callable(v) and not n.startswith("__") and not isinstance(v, type)}
-    assert overridden == {"_read_raw", "_send_ticks", "_hold", "_read_calibrated",
-                          "_open_backend", "_close_backend", "describe"}
+    assert overridden == hooks
+
+
+def test_the_sim_arm_runs_the_real_driver_code() -> None:
+    _check_runs_driver_code(
+        SimArm, JointArm, ("read", "command_positions", "stop", "limits", "is_calibrated",
+                           "open", "close", "ticks_to_rad", "rad_to_ticks", "_log_faults"),
+        {"_read_raw", "_send_ticks", "_hold", "_read_calibrated", "_open_backend",
+         "_close_backend", "describe"})
     ctx = make(remote_clock_offset_s=0.25, remote_clock_drift_ppm=0.0)
     arm = registry.create("arm", ctx.config.arm, ctx)
     j = arm.read()
@@ -236,13 +244,11 @@ def test_stop_halts_a_base_on_its_route() -> None:
 def test_the_sim_base_runs_the_real_driver_code() -> None:
     # the reading, unwrapping, odometry and command paths are WheelBase's own methods: the
     # sim overrides only the hardware hooks
-    for name in ("read", "samples", "_process", "set_velocity", "stop", "reset_odometry",
-                 "_check_command_timeout", "_watch", "open", "close"):
-        assert getattr(SimBase, name) is getattr(WheelBase, name), name
-    overridden = {n for n, v in vars(SimBase).items()
-                  if callable(v) and not n.startswith("__") and not isinstance(v, type)}
-    assert overridden == {"_read_raw", "_send_rpm", "_open_backend", "_close_backend",
-                          "describe"}
+    _check_runs_driver_code(
+        SimBase, WheelBase, ("read", "samples", "_process", "set_velocity", "stop",
+                             "reset_odometry", "_check_command_timeout", "_watch", "open",
+                             "close"),
+        {"_read_raw", "_send_rpm", "_open_backend", "_close_backend", "describe"})
 
 
 class _Replay(WheelBase[WheelBaseConfig]):
