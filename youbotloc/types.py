@@ -70,7 +70,7 @@ class WheelState:
 
     ``ticks`` are the raw int32 encoder counts; ``angle_rad`` the unwrapped wheel angles after
     the gear ratio; ``velocity_rad_s`` wheel angular velocities; ``error_flags`` the raw motor
-    controller flags (see ``drivers.ethercat`` for the bit names).
+    controller flags (see :mod:`youbotloc.youbot.motors` for the bit names).
     """
 
     t_ns: int

@@ -47,7 +47,8 @@ def test_shuttle_route_by_hand() -> None:
 def test_drive_limits_of_the_simulated_base() -> None:
     from youbotloc.sim import base as sim
     base = sim.SimBase.__new__(sim.SimBase)  # limits only: no world needed
-    assert drive_limits(base) == (sim.MAX_LINEAR_M_S, sim.MAX_ANGULAR_RAD_S)
+    base.config = sim.SimBaseConfig()
+    assert drive_limits(base) == (2.0, 4.0)  # docs/sim.md: the sim accepts 2 m/s, 4 rad/s
 
 
 class _Base(BaseDriver):

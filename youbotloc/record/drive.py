@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import sys
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -57,13 +56,9 @@ def parse_drive(spec: str | Sequence[DriveLeg] | None, cfg: Config) -> list[Driv
 
 def drive_limits(base: BaseDriver) -> tuple[float, float] | None:
     """(max linear m/s, max angular rad/s) the base accepts, when it says: its config's
-    ``max_linear_m_s``/``max_angular_rad_s`` or its module's ``MAX_LINEAR_M_S``/
-    ``MAX_ANGULAR_RAD_S`` (the simulated base)."""
+    ``max_linear_m_s``/``max_angular_rad_s`` (the real drivers and the simulated base)."""
     cfg = getattr(base, "config", None)
     lin, ang = getattr(cfg, "max_linear_m_s", None), getattr(cfg, "max_angular_rad_s", None)
-    if lin is None or ang is None:
-        mod = sys.modules.get(type(base).__module__)
-        lin, ang = getattr(mod, "MAX_LINEAR_M_S", None), getattr(mod, "MAX_ANGULAR_RAD_S", None)
     if isinstance(lin, (int, float)) and isinstance(ang, (int, float)):
         return float(lin), float(ang)
     return None

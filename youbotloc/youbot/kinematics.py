@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from youbotloc.config.arm import MountConfig
+from youbotloc.geometry import wrap_angle
 from youbotloc.types import Pose2D
 
 #: (origin xyz, origin rpy, axis) per URDF joint, base_link first (fixed arm_joint_0).
@@ -158,4 +159,4 @@ def camera_to_base_2d(camera: Pose2D, offset: Pose2D) -> Pose2D:
     c, s = math.cos(yaw), math.sin(yaw)
     return Pose2D(camera.x - (c * offset.x - s * offset.y),
                   camera.y - (s * offset.x + c * offset.y),
-                  math.atan2(math.sin(yaw), math.cos(yaw)))
+                  wrap_angle(yaw))
