@@ -479,12 +479,12 @@ def test_link_drop_without_bye_resubscribes(clock: MonotonicClock, key: bytes,
 
 def test_doctor_checks_the_key(server: ShimServer, key_path: Path, tmp_path: Path) -> None:
     from youbotloc.config import loads_config
-    from youbotloc.drivers import doctor
+    from youbotloc.drivers.shim import ShimBase
 
     def check(key_file: Path) -> tuple[str, str]:
         cfg = loads_config(f"base:\n  plugin: shim\n  params: {{port: {server.address[1]}, "
                            f"key: {key_file}}}\n")
-        (c,) = doctor.doctor_checks(cfg)
+        (c,) = ShimBase.doctor_checks("base", cfg.base, cfg)
         return c.status, c.detail
 
     assert check(key_path) == ("ok", "streaming (authenticated)")

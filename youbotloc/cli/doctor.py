@@ -1,7 +1,11 @@
 """``youbotloc doctor``: check a set-up and say what is wrong and how to fix it.
 
 Each area of the package contributes a ``doctor_checks(config) -> list[Check]`` function;
-they are listed in :data:`PROVIDERS` and run in order.
+they are listed in :data:`PROVIDERS` and run in order. Checks that belong to one plugin live
+on the plugin class, as its :meth:`~youbotloc.interfaces.Device.doctor_checks` hook: the
+doctor loads the class configured for base, arm, camera and each sink through the registry
+(built-ins and entry points alike) and calls the hook, so a third-party plugin's checks run the
+same way and no check here tests a plugin's name.
 """
 
 from __future__ import annotations
@@ -11,38 +15,78 @@ import importlib
 from collections.abc import Callable, Iterable
 
 from youbotloc.cli.common import config_from_args
-from youbotloc.config import Config
+from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check
 
 PROVIDERS = [
     "youbotloc.cli.doctor:config_checks",
-    "youbotloc.sim.doctor:doctor_checks",
-    "youbotloc.drivers.doctor:doctor_checks",
+    "youbotloc.cli.doctor:device_checks",
     "youbotloc.drivers.camera.doctor:doctor_checks",
     "youbotloc.timesync.doctor:doctor_checks",
     "youbotloc.record.doctor:doctor_checks",
     "youbotloc.arm_pose.doctor:doctor_checks",
-    "youbotloc.infer.doctor:doctor_checks",
+    "youbotloc.infer.doctor:runtime_checks",
+    "youbotloc.cli.doctor:sink_hook_checks",
+    "youbotloc.infer.doctor:service_checks",
 ]
+
+INSTALL_FIX = "install the extra named above or choose another plugin"
+
+
+def _devices(cfg: Config) -> list[tuple[str, PluginSpec]]:
+    return [("base", cfg.base), ("arm", cfg.arm), ("camera", cfg.camera)]
 
 
 def config_checks(cfg: Config) -> list[Check]:
+    """Each configured base, arm and camera plugin loads and has what it needs installed."""
     from youbotloc import registry
     out = []
-    for kind, spec in (("base", cfg.base), ("arm", cfg.arm), ("camera", cfg.camera)):
+    for kind, spec in _devices(cfg):
         try:
             cls = registry.load(kind, spec.plugin)
             reason = cls.check_available() if hasattr(cls, "check_available") else None
         except Exception as err:  # doctor reports, never crashes
-            out.append(Check(f"{kind} plugin {spec.plugin}", "fail", str(err),
-                             "install the extra named above or choose another plugin"))
+            out.append(Check(f"{kind} plugin {spec.plugin}", "fail", str(err), INSTALL_FIX))
             continue
         if reason:
-            out.append(Check(f"{kind} plugin {spec.plugin}", "fail", reason,
-                             "install the extra named above or choose another plugin"))
+            out.append(Check(f"{kind} plugin {spec.plugin}", "fail", reason, INSTALL_FIX))
         else:
             out.append(Check(f"{kind} plugin {spec.plugin}", "ok"))
     return out
+
+
+def plugin_checks(registry_kind: str, section: str, spec: PluginSpec,
+                  cfg: Config) -> list[Check]:
+    """The plugin's own checks: its class's ``doctor_checks(section, spec, cfg)`` hook.
+
+    A plugin that does not load gives nothing here: :func:`config_checks` (and the runtime's
+    sink checks) already report it with the extra to install. A hook that raises is reported
+    as a failed check, so it cannot hide the others.
+    """
+    from youbotloc import registry
+    try:
+        cls = registry.load(registry_kind, spec.plugin)
+    except Exception:  # reported by the load checks
+        return []
+    hook = getattr(cls, "doctor_checks", None)
+    if not callable(hook):
+        return []
+    try:
+        return list(hook(section, spec, cfg))
+    except Exception as err:  # a broken hook must not hide the other checks
+        return [Check(f"{section} plugin {spec.plugin}", "fail",
+                      f"the plugin's doctor check itself failed: {err}")]
+
+
+def device_checks(cfg: Config) -> list[Check]:
+    """The base, arm and camera plugins' own checks (links, ports, the simulated world)."""
+    return [c for kind, spec in _devices(cfg) for c in plugin_checks(kind, kind, spec, cfg)]
+
+
+def sink_hook_checks(cfg: Config) -> list[Check]:
+    """Each sink plugin's own checks, for the section ``sinks[i]``."""
+    return [c for i, spec in enumerate(cfg.sinks)
+            for c in plugin_checks("sink", f"sinks[{i}]", spec, cfg)]
 
 
 def _providers() -> Iterable[Callable[[Config], list[Check]]]:

@@ -1,7 +1,12 @@
 """``youbotloc doctor`` checks for the base/arm links: ports, buses, permissions, the shim.
 
+Each function here is one plugin family's :meth:`~youbotloc.interfaces.Device.doctor_checks`
+hook, ``fn(kind, spec, cfg) -> list[Check]``: the plugin class returns it and ``youbotloc
+doctor`` calls it for the section ``kind`` (``base`` or ``arm``) configured as ``spec``.
+
 Each check says what is wrong and how to fix it; nothing here moves a motor (serial modules
-are only asked for a global parameter, the shim only gets a HELLO).
+are only asked for a global parameter, the shim only gets a HELLO). The arm's checks are left
+out when the arm shares the base's link (:func:`same_link_as_base`): one link, one report.
 """
 
 from __future__ import annotations
@@ -23,7 +28,19 @@ def _transport(spec: PluginSpec) -> dict[str, Any]:
     return t if isinstance(t, dict) else {}
 
 
-def _serial_checks(kind: str, spec: PluginSpec, probe: bool) -> list[Check]:
+def same_link_as_base(kind: str, spec: PluginSpec, cfg: Config) -> bool:
+    """True for the arm section when it names the base's plugin on the base's link (transport,
+    host and port): the base's checks already cover it."""
+    return (kind == "arm" and spec.plugin == cfg.base.plugin
+            and _transport(spec) == _transport(cfg.base)
+            and spec.params.get("host") == cfg.base.params.get("host")
+            and spec.params.get("port") == cfg.base.params.get("port"))
+
+
+def serial_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
+    """TMCL over RS-485/USB: the port exists and is writable, and module 1 answers."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
     from youbotloc.drivers.transport import SerialTransportConfig
     t = _transport(spec)
     port = str(t.get("port", SerialTransportConfig.port))
@@ -41,10 +58,7 @@ def _serial_checks(kind: str, spec: PluginSpec, probe: bool) -> list[Check]:
             group = "dialout"
         return [Check(name, "fail", "no read/write permission",
                       f"sudo usermod -aG {group} $USER, then log in again")]
-    out = [Check(name, "ok")]
-    if probe:
-        out.append(_probe_serial(kind, port, t))
-    return out
+    return [Check(name, "ok"), _probe_serial(kind, port, t)]
 
 
 def _probe_serial(kind: str, port: str, t: dict[str, Any]) -> Check:
@@ -65,7 +79,10 @@ def _probe_serial(kind: str, port: str, t: dict[str, Any]) -> Check:
     return Check(name, "ok", "module 1 answers")
 
 
-def _can_checks(kind: str, spec: PluginSpec) -> list[Check]:
+def can_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
+    """TMCL over CAN: the SocketCAN interface is up, or python-can knows the interface."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
     t = _transport(spec)
     iface = str(t.get("interface", "socketcan"))
     channel = str(t.get("channel", "can0"))
@@ -95,7 +112,10 @@ def _can_checks(kind: str, spec: PluginSpec) -> list[Check]:
     return [Check(name, "ok", "interface known to python-can (not opened)")]
 
 
-def _ethercat_checks(kind: str, spec: PluginSpec) -> list[Check]:
+def ethercat_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
+    """EtherCAT: pysoem installed, the interface exists, this process has CAP_NET_RAW."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
     from youbotloc.drivers.ethercat import PERMISSION_HINT, has_cap_net_raw
     t = _transport(spec)
     iface = str(t.get("interface", "eth0"))
@@ -119,7 +139,15 @@ def _ethercat_checks(kind: str, spec: PluginSpec) -> list[Check]:
     return out
 
 
-def _shim_check(kind: str, spec: PluginSpec, timeout_s: float = 1.0) -> Check:
+def shim_link_checks(kind: str, spec: PluginSpec, cfg: Config, *,
+                     timeout_s: float = 1.0) -> list[Check]:
+    """The shim on the youBot PC answers a HELLO with this key (nothing is streamed)."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
+    return [_shim_check(kind, spec, timeout_s)]
+
+
+def _shim_check(kind: str, spec: PluginSpec, timeout_s: float) -> Check:
     from youbotloc.drivers import shim
     from youbotloc.registry import DeviceContext, create
     host = str(spec.params.get("host", "127.0.0.1"))
@@ -135,37 +163,12 @@ def _shim_check(kind: str, spec: PluginSpec, timeout_s: float = 1.0) -> Check:
                      f"for UDP port {port}")
 
 
-def _ros2_check(kind: str) -> Check:
+def ros2_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
+    """ROS 2: rclpy and the message packages import."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
     from youbotloc.drivers.ros2 import HINT, Ros2Base
     reason = Ros2Base.check_available()
     if reason:
-        return Check(f"{kind} ROS 2", "fail", reason, HINT)
-    return Check(f"{kind} ROS 2", "ok")
-
-
-def checks_for(kind: str, spec: PluginSpec, *, probe: bool = True) -> list[Check]:
-    """The link checks for one device section (``base`` or ``arm``)."""
-    p = spec.plugin
-    if p == "tmcl_serial":
-        return _serial_checks(kind, spec, probe)
-    if p == "tmcl_can":
-        return _can_checks(kind, spec)
-    if p == "ethercat":
-        return _ethercat_checks(kind, spec)
-    if p == "shim":
-        return [_shim_check(kind, spec)]
-    if p == "ros2":
-        return [_ros2_check(kind)]
-    return []
-
-
-def doctor_checks(cfg: Config) -> list[Check]:
-    """Checks for the base and arm links the config names."""
-    out = checks_for("base", cfg.base)
-    same_link = (cfg.arm.plugin == cfg.base.plugin
-                 and _transport(cfg.arm) == _transport(cfg.base)
-                 and cfg.arm.params.get("host") == cfg.base.params.get("host")
-                 and cfg.arm.params.get("port") == cfg.base.params.get("port"))
-    if not same_link:
-        out += checks_for("arm", cfg.arm)
-    return out
+        return [Check(f"{kind} ROS 2", "fail", reason, HINT)]
+    return [Check(f"{kind} ROS 2", "ok")]

@@ -36,6 +36,9 @@ from types import ModuleType
 from typing import Any, Literal
 
 from youbotloc.clock import REMOTE
+from youbotloc.config import Config as Setup
+from youbotloc.config import PluginSpec
+from youbotloc.doctor import Check
 from youbotloc.errors import DeviceIOError, DeviceTimeoutError, PluginError, UsageError
 from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.types import ARM_JOINTS, BaseSample, JointState, Odometry, WheelState
@@ -430,6 +433,11 @@ class _Ros2Device:
     @classmethod
     def check_available(cls) -> str | None:
         return ros_unavailable("rclpy", "nav_msgs.msg", "sensor_msgs.msg")
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import ros2_link_checks
+        return ros2_link_checks(kind, spec, cfg)
 
     def _stamp(self, msg: Any) -> tuple[int, str]:
         if self.config.stamp == "receive":

@@ -260,7 +260,8 @@ def localizer_checks(cfg: Config) -> list[Check]:
                   "runtime.localizer.map_sha256 ('youbotloc map info MAP')")]
 
 
-def doctor_checks(cfg: Config) -> list[Check]:
-    """All runtime checks (registered in :data:`youbotloc.cli.doctor.PROVIDERS`)."""
-    return (model_checks(cfg) + localizer_checks(cfg) + backend_checks(cfg) + sink_checks(cfg)
-            + service_checks(cfg))
+def runtime_checks(cfg: Config) -> list[Check]:
+    """The model, map, backend and sink checks (registered in
+    :data:`youbotloc.cli.doctor.PROVIDERS`, before each sink plugin's own checks and then
+    :func:`service_checks`)."""
+    return model_checks(cfg) + localizer_checks(cfg) + backend_checks(cfg) + sink_checks(cfg)

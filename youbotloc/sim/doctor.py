@@ -1,26 +1,31 @@
-"""``youbotloc doctor`` checks for the simulated youBot (only when some device is ``sim``)."""
+"""``youbotloc doctor`` checks for the simulated youBot: :func:`sim_checks` is the ``sim``
+plugins' :meth:`~youbotloc.interfaces.Device.doctor_checks` hook."""
 
 from __future__ import annotations
 
 import time
 
-from youbotloc.config import Config
+from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check, Status
 
 #: below this rendering rate at the model's input size, recording in virtual time is slow
 MIN_FPS = 150.0
 
 
-def doctor_checks(cfg: Config) -> list[Check]:
-    """The simulated world builds, its camera renders sane frames, and how fast."""
-    sims = [k for k in ("base", "arm", "camera") if getattr(cfg, k).plugin == "sim"]
-    if not sims:
+SECTIONS = ("base", "arm", "camera")
+
+
+def sim_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
+    """The ``sim`` plugins' doctor hook: the simulated world builds (reported once, by the
+    first simulated section), and for the camera, it renders sane frames and how fast."""
+    sims = [k for k in SECTIONS if getattr(cfg, k).plugin == spec.plugin]
+    first = bool(sims) and kind == sims[0]
+    if not first and kind != "camera":
         return []
     import numpy as np
 
     from youbotloc import registry
     from youbotloc.clock import Clock, MonotonicClock, VirtualClock
-    from youbotloc.config import PluginSpec
     from youbotloc.sim.world import SIM_EPOCH_NS, get_world
 
     out: list[Check] = []
@@ -30,23 +35,25 @@ def doctor_checks(cfg: Config) -> list[Check]:
         ctx = registry.DeviceContext(cfg, clock)
         world = get_world(ctx)
     except Exception as err:  # doctor reports, never crashes
-        return [Check("sim world", "fail", str(err), "fix the sim: section of the config")]
-    mode = "virtual time" if virtual else "real time"
-    route: str = cfg.sim.route
-    if world.route is not None:
-        route += (f" ({world.route.length_m():.0f} m in {world.route.duration / 60:.0f} min "
-                  "before it repeats)")
-    out.append(Check("sim world", "ok",
-                     f"{', '.join(sims)} simulated in {mode}; seed {cfg.sim.seed}, route "
-                     f"{route}, {len(world.scene.quads)} textured faces, youBot PC clock "
-                     f"{cfg.sim.remote_clock_offset_s:+.3f} s"))
-    if cfg.camera.plugin != "sim":
+        return [Check("sim world", "fail", str(err), "fix the sim: section of the config")
+                ] if first else []
+    if first:
+        mode = "virtual time" if virtual else "real time"
+        route: str = cfg.sim.route
+        if world.route is not None:
+            route += (f" ({world.route.length_m():.0f} m in {world.route.duration / 60:.0f} "
+                      "min before it repeats)")
+        out.append(Check("sim world", "ok",
+                         f"{', '.join(sims)} simulated in {mode}; seed {cfg.sim.seed}, route "
+                         f"{route}, {len(world.scene.quads)} textured faces, youBot PC clock "
+                         f"{cfg.sim.remote_clock_offset_s:+.3f} s"))
+    if kind != "camera":
         return out
     try:
-        params = dict(cfg.camera.params)
+        params = dict(spec.params)
         params["scale"] = min(1.0, 672.0 / float(params.get("resolution", (1344, 376))[0]))
         params["stereo"] = False
-        cam = registry.create("camera", PluginSpec("sim", params), ctx, ("camera",))
+        cam = registry.create("camera", PluginSpec(spec.plugin, params), ctx, ("camera",))
         times = [world.t0_ns + int(k * 3e9) for k in range(30)]
         cam.render_at(times[0], 0)
         t0 = time.perf_counter()

@@ -21,6 +21,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
+from youbotloc.config import Config as Setup
+from youbotloc.config import PluginSpec
+from youbotloc.doctor import Check
 from youbotloc.drivers.shim.protocol import (
     ARM_JOINTS,
     DEFAULT_PORT,
@@ -373,6 +376,11 @@ class _ShimDevice(Device):
         self.config = config
         self.link = _link(ctx, config)
         self._open = False
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import shim_link_checks
+        return shim_link_checks(kind, spec, cfg)
 
     def open(self) -> None:
         if not self._open:
