@@ -29,9 +29,11 @@ else
         || "${pip[@]}" install "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu
 fi
 
-extras="onnx"
+# plot and bag: the offline tools' matplotlib, rosbags and mcap (the Jetson runtime,
+# deploy/install.sh, installs without them)
+extras="onnx,plot,bag"
 if [ "$action" = test ]; then
-    extras="onnx,test,bench,pretrained,ros2"
+    extras="onnx,plot,bag,test,bench,pretrained,ros2"
     # The time-sync tests run a real chrony server (and one under faketime); the service tests
     # use systemd-analyze. Install them where we may; without them those tests are skipped.
     missing=()

@@ -128,7 +128,7 @@ if [ "$venv" = 1 ]; then
         "$py" -m venv --system-site-packages "$venvdir"
     fi
     pip=("$venvdir/bin/python" -m pip --disable-pip-version-check -q)
-    extras=""
+    extras=""   # the runtime only: never the offline tools' plot and bag extras
     if "$venvdir/bin/python" -c "import onnxruntime" 2>/dev/null; then
         say "keeping onnxruntime $("$venvdir/bin/python" -c 'import onnxruntime as o; print(o.__version__, o.get_available_providers())')"
         "${pip[@]}" install "onnx>=1.15"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 
@@ -111,3 +112,35 @@ def test_record_cli_finishes_cleanly_on_sigint(tmp_path) -> None:
     assert "finished" in stdout
     meta = json.loads((out / "session.json").read_text())
     assert meta["state"] == "finished" and not (out / "RECORDING").exists()
+
+
+@pytest.mark.parametrize("hidden", ["rosbags", "mcap"])
+def test_bag_commands_without_the_bag_extra_say_how_to_install_it(
+        session, tmp_path, capsys, monkeypatch: pytest.MonkeyPatch, hidden: str) -> None:
+    bag = tmp_path / "s.mcap"
+    assert main(["bag", "export", str(session), "--out", str(bag)]) == 0
+    capsys.readouterr()
+    monkeypatch.setitem(sys.modules, hidden, None)
+    for args, what in ((["export", str(session), "--out", str(tmp_path / "t.mcap")],
+                        "bag export"),
+                       (["import", str(bag), "--out", str(tmp_path / "imp"), "--image-topic",
+                         "/camera/image/compressed", "--odom-topic", "/odom"], "bag import"),
+                       (["topics", str(bag)], "reading a bag")):
+        assert main(["bag", *args]) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"youbotloc bag: error: {what} needs {hidden}, which is not installed: "
+                       "pip install 'youbotloc[bag]'"], err
+    assert not (tmp_path / "t.mcap").exists() and not (tmp_path / "imp").exists()
+
+
+def test_a_plot_without_matplotlib_says_how_to_install_it(
+        session, tmp_path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    out = tmp_path / "ds"
+    rc = main(["dataset", "build", str(session), "--out", str(out), "--keep", "0:1",
+               "--image-size", "32x24"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert err == ["youbotloc dataset: error: the trajectory plot (--no-plot skips it) needs "
+                   "matplotlib, which is not installed: pip install 'youbotloc[plot]'"], err
+    assert not out.exists() and list(tmp_path.iterdir()) == []

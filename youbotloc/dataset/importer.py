@@ -343,9 +343,13 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     Raises:
         UsageError: contradictory or missing options.
         DatasetError: unreadable inputs, or no frame could be kept.
+        PluginError: ``plot`` without matplotlib (the ``plot`` extra).
     """
     out = Path(out)
     dfmt.check_out(out, overwrite=overwrite)  # before any work; checked again when renaming
+    if plot:
+        from youbotloc.dataset.plot import require_matplotlib
+        require_matplotlib("the trajectory plot (--no-plot skips it)")
     pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                 else split_pattern)
     dfmt.check_fractions(select_fraction, test_fraction)

@@ -1,18 +1,38 @@
-"""The trajectory plot of a dataset: labelled positions coloured by time (matplotlib, Agg)."""
+"""The trajectory plot of a dataset: labelled positions coloured by time (matplotlib, Agg).
+
+matplotlib is the ``plot`` extra (``pip install 'youbotloc[plot]'``): the Jetson runtime
+installs without it. :func:`require_matplotlib` is the one check the offline tools make before
+they plot.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
+
+from youbotloc.errors import PluginError
+
+EXTRA_HINT = "pip install 'youbotloc[plot]'"
+
+
+def require_matplotlib(what: str = "the trajectory plot (--no-plot skips it)") -> ModuleType:
+    """matplotlib set to the Agg backend, or :class:`PluginError` naming the ``plot`` extra."""
+    try:
+        import matplotlib
+    except ImportError as err:
+        raise PluginError(f"{what} needs matplotlib, which is not installed: "
+                          f"{EXTRA_HINT}") from err
+    matplotlib.use("Agg", force=False)
+    return matplotlib
 
 
 def plot_trajectory(path: str | Path, t_ns: np.ndarray, x: np.ndarray, y: np.ndarray, *,
                     title: str = "", rejected_xy: tuple[np.ndarray, np.ndarray] | None = None
                     ) -> Path:
     """Write a PNG of the (x, y) labels coloured by time since the first frame."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
+    require_matplotlib()
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(8, 6), dpi=100)

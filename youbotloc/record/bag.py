@@ -18,11 +18,16 @@ rosbag2 folder (``metadata.yaml`` + ``.mcap``).
 Import (:func:`import_bag`) reads a ROS 1 ``.bag`` or a ROS 2 bag (folder, ``.mcap``, ``.db3``)
 with an image topic and an odometry topic (and optionally a label topic) into a session folder,
 every stamp on the bag's header clock (named ``bag``).
+
+rosbags and mcap are the ``bag`` extra (``pip install 'youbotloc[bag]'``): the Jetson runtime
+installs without them, and each entry point here says so in one line (:func:`require_bag`)
+before it touches a file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
 import math
 import os
@@ -37,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
-from youbotloc.errors import SessionError
+from youbotloc.errors import PluginError, SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.session import Session
 from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
@@ -51,6 +56,17 @@ ODOM_TOPIC = "/odom"
 JOINTS_TOPIC = "/joint_states"
 GROUND_TRUTH_TOPIC = "/ground_truth"
 BAG_CLOCK = "bag"
+EXTRA_HINT = "pip install 'youbotloc[bag]'"
+
+
+def require_bag(what: str) -> None:
+    """Raise :class:`PluginError` naming the ``bag`` extra unless rosbags and mcap import."""
+    for name in ("rosbags", "mcap"):
+        try:
+            importlib.import_module(name)
+        except ImportError as err:
+            raise PluginError(f"{what} needs {name}, which is not installed: "
+                              f"{EXTRA_HINT}") from err
 
 
 def _typestore() -> Any:
@@ -114,6 +130,7 @@ def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
         raw: ``sensor_msgs/Image`` (bgr8, decoded) instead of ``CompressedImage``.
         overwrite: replace an existing ``out``.
     """
+    require_bag("bag export")
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
 
@@ -221,6 +238,7 @@ def iter_messages(path: str | Path,
     """``(bag time ns, topic, message, msgtype)`` for ``topics`` of a ROS 1 or ROS 2 bag, in time
     order. A bare ``.mcap`` file is read with the ``mcap`` reader, its CDR messages decoded by
     the rosbags typestore (types the file's schemas define are registered from them)."""
+    require_bag("reading a bag")
     p = _bag_path(path)
     if p.is_file() and p.suffix == ".mcap":
         yield from _mcap_messages(p, topics)
@@ -471,6 +489,7 @@ def import_bag(bag: str | Path, out: str | Path, *, image_topic: str, odom_topic
         arm_q: the arm pose during the recording (rad), for moving labels to the camera.
         camera_mount: ``{"xyz": [...], "rpy": [...]}`` of the camera on the gripper.
     """
+    require_bag("bag import")
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SessionError(f"{out}: already exists; refusing to overwrite a session")
@@ -576,6 +595,7 @@ def _import_into(bag: Path, out: Path, topics: list[str], *, image_topic: str,
 
 def list_topics(path: str | Path) -> list[tuple[str, str, int]]:
     """``(topic, msgtype, message count)`` of every topic in a bag."""
+    require_bag("reading a bag")
     p = _bag_path(path)
     if p.is_file() and p.suffix == ".mcap":
         mf = _McapFile(p)
