@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import socket
 import stat
@@ -539,18 +540,53 @@ def test_cli_refuses_an_unsafe_key_file(tmp_path: Path,
     assert "readable by others" in capsys.readouterr().err
 
 
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _start_cli_shim(args: list[str], capsys: pytest.CaptureFixture[str],
+                    ports: Iterator[int]) -> tuple[threading.Thread, list[int], int, str]:
+    """``youbotloc <args> shim --port P ...`` in a thread, once it says it streams on P.
+
+    The CLI takes ports 1..65535 only, so P is a port that was free a moment ago. If something
+    else binds it first, the shim says it cannot bind and exits 2: then the next port of
+    ``ports`` is tried. Only a shim that has said it streams on P is returned, so nothing
+    talks to whoever else holds a port.
+    """
+    for port in itertools.islice(ports, 5):
+        rc: list[int] = []
+        th = threading.Thread(target=lambda p=port, r=rc: r.append(main(  # type: ignore[misc]
+            [*args, "shim", "--port", str(p), "--no-ntp", "--duration", "1.5", "--rate", "50",
+             "--allow-commands"])))
+        th.start()
+        started = f"streaming sim base and sim arm on 127.0.0.1:{port} "
+        out = err = ""
+        while started not in out and th.is_alive():
+            got = capsys.readouterr()
+            out, err = out + got.out, err + got.err
+            time.sleep(0.01)
+        if started not in out:
+            th.join()  # it exited; take all it said
+        got = capsys.readouterr()
+        out, err = out + got.out, err + got.err
+        if started in out:
+            return th, rc, port, out
+        assert rc == [2] and f"cannot bind 127.0.0.1:{port}" in err, (rc, out, err)
+    pytest.fail("five free ports were taken before the shim could bind one")
+
+
 def test_cli_shim_streams_sim_base_with_the_configs_key(
         tmp_path: Path, key_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     cfg = tmp_path / "youbot-pc.yaml"
     cfg.write_text(f"shim:\n  key: {key_path}\n")
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    rc: list[int] = []
-    th = threading.Thread(target=lambda: rc.append(main(
-        ["-c", str(cfg), "shim", "--port", str(port), "--no-ntp", "--duration", "1.5",
-         "--rate", "50", "--allow-commands"])))
-    th.start()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        # the first port tried is held by someone else: the shim moves on to a free one
+        taken.bind(("127.0.0.1", 0))
+        ports = itertools.chain([taken.getsockname()[1]], iter(_free_port, None))
+        th, rc, port, out = _start_cli_shim(["-c", str(cfg)], capsys, ports)
+        assert port != taken.getsockname()[1]
     try:
         base, arm = _plugins(port, key_path, read_timeout_s=3.0)
         with base, arm:
@@ -561,8 +597,7 @@ def test_cli_shim_streams_sim_base_with_the_configs_key(
     finally:
         th.join(10)
     assert rc == [0]
-    out = capsys.readouterr().out
-    assert "streaming sim base and sim arm on 127.0.0.1:" in out
+    out += capsys.readouterr().out
     assert "authenticated, commands allowed" in out and "0 packets refused" in out
 
 
