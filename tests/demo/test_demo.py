@@ -48,7 +48,13 @@ def test_quick_demo_runs_every_stage(tmp_path: Path, capsys: pytest.CaptureFixtu
     accepted = report["live_summary"]["geometric"]
     assert accepted + sum(geo_counts.values()) >= report["live_summary"]["geometric_attempts"]
     for le in report["live"]:
-        assert math.isfinite(le["pos_mean_m"]) and le["pos_mean_m"] < 15.0
+        assert math.isfinite(le["pos_mean_m"]) and le["count"] > 0, le
+    # The quick run's CNN is barely trained (its errors mean nothing, the table says so), but
+    # the geometric fixes come from a stereo map of the same simulated room: centimetres, off-
+    # and online, and fusing them pulls the live estimate well below the CNN's own error.
+    assert report["offline"]["geometric (no prior)"]["pos_mean_m"] < 0.1
+    assert live["geometric"]["pos_mean_m"] < 0.1
+    assert live["fused"]["pos_mean_m"] < 0.75 * live["cnn"]["pos_mean_m"]
     ev = report["evaluation"]
     assert ev["split"] == "time_block" and ev["model"]["frames"] > 20
     assert "lookup_thumbnails_32x24" in ev["baselines"]

@@ -26,15 +26,43 @@ from youbotloc.timesync.transport import UdpTransport
 
 
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    """A UDP port on 127.0.0.1 that was free a moment ago (and may be taken by now).
+
+    chronyd cannot be handed a bound socket, and port 0 turns its server off, so it is given
+    such a port; :meth:`Chronyd.holds_udp_port` then tells whether chronyd really got it, and
+    :class:`ChronyServer` and :class:`ChronyClient` move on to another one when it did not.
+    """
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
 
-def free_tcp_udp_port() -> int:
-    """A port free for UDP (chronyd's command port is UDP as well)."""
-    return free_udp_port()
+def _udp_socket_inodes(port: int) -> set[str]:
+    """The inodes of the UDP sockets bound to 127.0.0.1:``port`` (from /proc/net/udp)."""
+    want = f"0100007F:{port:04X}"
+    out = set()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+            f = line.split()
+            if len(f) > 9 and f[1] == want:
+                out.add(f[9])
+    return out
+
+
+def _session_pids(sid: int) -> list[int]:
+    """The processes of session ``sid`` (chronyd, or faketime and the chronyd it runs)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+        if int(fields[3]) == sid:  # state ppid pgrp session
+            pids.append(int(d.name))
+    return pids
 
 
 class Chronyd:
@@ -80,6 +108,38 @@ class Chronyd:
                                      stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         return self
 
+    def holds_udp_port(self, port: int) -> bool:
+        """True when this chronyd (its process session) has 127.0.0.1:``port`` open: not
+        some other process that took the port first."""
+        if self.proc is None:
+            return False
+        sockets = {f"socket:[{inode}]" for inode in _udp_socket_inodes(port)}
+        if not sockets:
+            return False
+        for pid in _session_pids(self.proc.pid):
+            with contextlib.suppress(OSError):
+                for fd in os.listdir(f"/proc/{pid}/fd"):
+                    with contextlib.suppress(OSError):
+                        if os.readlink(f"/proc/{pid}/fd/{fd}") in sockets:
+                            return True
+        return False
+
+    def wait_bound(self, port: int, refused: str) -> bool:
+        """Wait (bounded) until this chronyd holds ``port``: False when its log says
+        ``refused`` (the port was taken), True once it holds it."""
+        deadline = time.monotonic() + self.start_timeout_s
+        while time.monotonic() < deadline:
+            if self.holds_udp_port(port):
+                return True
+            if refused in self.log_text():
+                return False
+            self.check_alive()
+            time.sleep(0.02)
+        log = self.log_text()
+        self.stop()
+        raise RuntimeError(f"{self.name} did not bind 127.0.0.1:{port} in "
+                           f"{self.start_timeout_s} s:\n{log}")
+
     def log_text(self) -> str:
         try:
             return self.log_path.read_text(errors="replace")
@@ -119,20 +179,39 @@ class Chronyd:
 
 
 class ChronyServer(Chronyd):
-    """chronyd as an NTP server on ``127.0.0.1:port`` in ``local stratum`` mode."""
+    """chronyd as an NTP server on ``127.0.0.1:port`` in ``local stratum`` mode.
+
+    Without ``port``, a free port is picked, and another one when something else took it
+    before chronyd could bind it (chronyd then logs that it could not open the NTP socket
+    and exits): only a chronyd that holds its port is queried.
+    """
+
+    attempts = 5
 
     def __init__(self, workdir: Path, *, port: int | None = None, stratum: int = 8,
                  faketime: str | None = None, name: str = "server") -> None:
+        self.fixed_port = port
         self.port = port or free_udp_port()
-        super().__init__(workdir, [
-            f"port {self.port}", "bindaddress 127.0.0.1", "allow 127.0.0.1",
-            f"local stratum {stratum}", "cmdport 0", "bindcmdaddress /",
-        ], faketime=faketime, name=name)
+        self.stratum = stratum
+        super().__init__(workdir, self._directives(), faketime=faketime, name=name)
+
+    def _directives(self) -> list[str]:
+        return [f"port {self.port}", "bindaddress 127.0.0.1", "allow 127.0.0.1",
+                f"local stratum {self.stratum}", "cmdport 0", "bindcmdaddress /"]
 
     def start(self) -> Self:
-        super().start()
-        self.wait_ready()
-        return self
+        for _ in range(self.attempts):
+            super().start()
+            if self.wait_bound(self.port, f"Could not open NTP socket on 127.0.0.1:{self.port}"):
+                self.wait_ready()
+                return self
+            log = self.log_text()
+            self.stop()
+            if self.fixed_port is not None:
+                raise RuntimeError(f"port {self.port} is taken:\n{log}")
+            self.port = free_udp_port()
+            self.lines = [*self._directives(), *self.lines[-2:]]  # keep pidfile, driftfile
+        raise RuntimeError(f"{self.attempts} free ports were taken before chronyd bound one")
 
     def wait_ready(self) -> None:
         """Poll with SNTP requests until a valid reply comes (bounded)."""
@@ -155,15 +234,41 @@ class ChronyServer(Chronyd):
 
 class ChronyClient(Chronyd):
     """chronyd as a client of ``127.0.0.1:server_port`` with a UDP command port, so
-    ``chronyc -h 127.0.0.1 -p cmdport`` reads its view. It never adjusts the clock (``-x``)."""
+    ``chronyc -h 127.0.0.1 -p cmdport`` reads its view. It never adjusts the clock (``-x``).
+
+    Without ``cmdport``, a free port is picked, and another one when something else took it
+    first (chronyd then runs without a command socket, and chronyc on that port would read
+    someone else's chronyd): :meth:`start` returns once this chronyd holds it.
+    """
+
+    attempts = 5
 
     def __init__(self, workdir: Path, server_port: int, *, cmdport: int | None = None,
                  poll: int = -2, name: str = "client") -> None:
-        self.cmdport = cmdport or free_tcp_udp_port()
-        super().__init__(workdir, [
-            "port 0", f"server 127.0.0.1 port {server_port} iburst minpoll {poll} maxpoll {poll}",
-            f"cmdport {self.cmdport}", "bindcmdaddress 127.0.0.1", "bindcmdaddress /",
-        ], name=name)
+        self.fixed_cmdport = cmdport
+        self.cmdport = cmdport or free_udp_port()
+        self.server_port = server_port
+        self.poll = poll
+        super().__init__(workdir, self._directives(), name=name)
+
+    def _directives(self) -> list[str]:
+        return ["port 0", f"server 127.0.0.1 port {self.server_port} iburst minpoll "
+                f"{self.poll} maxpoll {self.poll}", f"cmdport {self.cmdport}",
+                "bindcmdaddress 127.0.0.1", "bindcmdaddress /"]
+
+    def start(self) -> Self:
+        for _ in range(self.attempts):
+            super().start()
+            if self.wait_bound(self.cmdport,
+                               f"Could not open command socket on 127.0.0.1:{self.cmdport}"):
+                return self
+            log = self.log_text()
+            self.stop()
+            if self.fixed_cmdport is not None:
+                raise RuntimeError(f"port {self.cmdport} is taken:\n{log}")
+            self.cmdport = free_udp_port()
+            self.lines = [*self._directives(), *self.lines[-2:]]  # keep pidfile, driftfile
+        raise RuntimeError(f"{self.attempts} free ports were taken before chronyd bound one")
 
     def chronyc_args(self) -> dict[str, object]:
         return {"host": "127.0.0.1", "port": self.cmdport}
