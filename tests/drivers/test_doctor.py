@@ -101,14 +101,20 @@ class _Base:
                           Odometry(t, REMOTE, 0.0, 0.0, 0.0))
 
 
+def _shim_checks(yaml: str) -> list[Check]:
+    """The shim plugins' checks among all the device checks of the config (the camera is
+    simulated: its checks are the sim's)."""
+    return [c for c in device_checks(_cfg(yaml)) if " shim " in c.name]
+
+
 def test_shim_reachable_or_not() -> None:
     with ShimServer(_Base(), None, clock=MonotonicClock(), port=0) as srv:  # type: ignore[arg-type]
         port = srv.address[1]
         yaml = f"base:\n  plugin: shim\n  params: {{port: {port}}}\narm:\n  plugin: shim\n" \
                f"  params: {{port: {port}}}\n"
-        checks = device_checks(_cfg(yaml))
+        checks = _shim_checks(yaml)
         assert [(c.name, c.status) for c in checks] == [(f"base shim at 127.0.0.1:{port}", "ok")]
-    checks = device_checks(_cfg(yaml))
+    checks = _shim_checks(yaml)
     assert [(c.name, c.status) for c in checks] == [(f"base shim at 127.0.0.1:{port}", "fail")]
     assert "youbotloc shim --bind" in checks[0].fix
 
