@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from youbotloc.config import Config, loads_config
 from youbotloc.doctor import Check
-from youbotloc.sim.doctor import sim_checks
+from youbotloc.sim.doctor import MIN_FPS, sim_checks
 
 
 def doctor_checks(cfg: Config) -> list[Check]:
@@ -21,8 +21,10 @@ def test_sim_checks_pass_on_the_default_set_up() -> None:
     assert by["sim world"].status == "ok"
     assert by["sim world"].detail.startswith("base, arm, camera simulated in virtual time")
     assert by["sim camera"].status == "ok"
-    assert by["sim rendering rate"].status in ("ok", "warn")  # depends on the machine
-    assert "frames/s at 336x188" in by["sim rendering rate"].detail
+    rate = by["sim rendering rate"]  # the rate depends on the machine, the verdict on the rate
+    fps = float(rate.detail.split(" frames/s at 336x188 ")[0])
+    assert rate.status == ("ok" if fps >= MIN_FPS else "warn"), rate
+    assert (rate.fix == "") == (rate.status == "ok")
 
 
 def test_the_world_is_reported_once_by_the_first_simulated_section() -> None:
