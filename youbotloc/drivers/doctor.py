@@ -1,8 +1,8 @@
 """``youbotloc doctor`` checks for the base/arm links: ports, buses, permissions, the shim.
 
-Each function here is one plugin family's :meth:`~youbotloc.interfaces.Device.doctor_checks`
-hook, ``fn(kind, spec, cfg) -> list[Check]``: the plugin class returns it and ``youbotloc
-doctor`` calls it for the section ``kind`` (``base`` or ``arm``) configured as ``spec``.
+Each ``*_link_checks(kind, spec, cfg) -> list[Check]`` here is what one plugin family's
+:meth:`~youbotloc.interfaces.Device.doctor_checks` hook returns: ``youbotloc doctor`` calls the
+hook of the class configured for the section ``kind`` (``base`` or ``arm``) as ``spec``.
 
 Each check says what is wrong and how to fix it; nothing here moves a motor (serial modules
 are only asked for a global parameter, the shim only gets a HELLO). The arm's checks are left
