@@ -60,14 +60,18 @@ sys.exit(main(sys.argv[1:]))
 def test_the_runtime_and_doctor_run_without_them(tmp_path: Path) -> None:
     cfg = tmp_path / "robot.yaml"
     cfg.write_text(f"runtime: {{model: {tmp_path / 'none.onnx'}}}\n"
-                   f"recorder: {{out_dir: {tmp_path}}}\n")
+                   f"recorder: {{out_dir: {tmp_path}, min_free_disk_mb: 0}}\n")
     r = subprocess.run([sys.executable, "-c", BLOCK, "-c", str(cfg), "doctor"],
                        capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert "Traceback" not in r.stderr, r.stderr
     lines = r.stdout.splitlines()
-    assert r.returncode == 1 and lines[-1] == "1 check(s) failed", r.stdout
-    assert [ln for ln in lines if ln.startswith("[FAIL]")] == [
-        f"[FAIL] model {tmp_path / 'none.onnx'}: file not found"]
+    assert r.returncode == 1 and lines[-1].endswith("check(s) failed"), r.stdout
+    assert f"[FAIL] model {tmp_path / 'none.onnx'}: file not found" in lines
+    # every check ran: none failed on an import (a service installed on this machine may
+    # add failures of its own, which are not this test's business)
+    assert not [ln for ln in lines if "the check itself failed" in ln
+                or any(m in ln for m in ("matplotlib", "rosbags", "mcap"))], r.stdout
+    assert "[ok  ] sink jsonl (sinks[0])" in lines and "[ok  ] arm motor errors: none" in lines
     r = subprocess.run([sys.executable, "-c", BLOCK, "run", "--help"], capture_output=True,
                        text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 0 and "usage: youbotloc run" in r.stdout, r.stderr
