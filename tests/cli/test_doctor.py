@@ -87,7 +87,6 @@ def test_a_plugin_that_does_not_load_has_no_hook_checks() -> None:
 #: the plugin classes that live in files of other streams get their hooks when the branches
 #: are merged (the hook code is in the doctor stream's report); until then these are expected
 #: to fail, and strictly: once a hook is there, remove its mark
-_PENDING = pytest.mark.xfail(strict=True, reason="hook not on the plugin class yet")
 
 
 @pytest.mark.parametrize(("kind", "plugin", "module", "fn"), [
@@ -95,21 +94,15 @@ _PENDING = pytest.mark.xfail(strict=True, reason="hook not on the plugin class y
     ("arm", "shim", "youbotloc.drivers.doctor", "shim_link_checks"),
     ("base", "ros2", "youbotloc.drivers.doctor", "ros2_link_checks"),
     ("arm", "ros2", "youbotloc.drivers.doctor", "ros2_link_checks"),
-    pytest.param("base", "tmcl_serial", "youbotloc.drivers.doctor", "serial_link_checks",
-                 marks=_PENDING),
-    pytest.param("arm", "tmcl_serial", "youbotloc.drivers.doctor", "serial_link_checks",
-                 marks=_PENDING),
-    pytest.param("base", "tmcl_can", "youbotloc.drivers.doctor", "can_link_checks",
-                 marks=_PENDING),
-    pytest.param("arm", "tmcl_can", "youbotloc.drivers.doctor", "can_link_checks",
-                 marks=_PENDING),
-    pytest.param("base", "ethercat", "youbotloc.drivers.doctor", "ethercat_link_checks",
-                 marks=_PENDING),
-    pytest.param("arm", "ethercat", "youbotloc.drivers.doctor", "ethercat_link_checks",
-                 marks=_PENDING),
-    pytest.param("base", "sim", "youbotloc.sim.doctor", "sim_checks", marks=_PENDING),
-    pytest.param("arm", "sim", "youbotloc.sim.doctor", "sim_checks", marks=_PENDING),
-    pytest.param("camera", "sim", "youbotloc.sim.doctor", "sim_checks", marks=_PENDING),
+    pytest.param("base", "tmcl_serial", "youbotloc.drivers.doctor", "serial_link_checks"),
+    pytest.param("arm", "tmcl_serial", "youbotloc.drivers.doctor", "serial_link_checks"),
+    pytest.param("base", "tmcl_can", "youbotloc.drivers.doctor", "can_link_checks"),
+    pytest.param("arm", "tmcl_can", "youbotloc.drivers.doctor", "can_link_checks"),
+    pytest.param("base", "ethercat", "youbotloc.drivers.doctor", "ethercat_link_checks"),
+    pytest.param("arm", "ethercat", "youbotloc.drivers.doctor", "ethercat_link_checks"),
+    pytest.param("base", "sim", "youbotloc.sim.doctor", "sim_checks"),
+    pytest.param("arm", "sim", "youbotloc.sim.doctor", "sim_checks"),
+    pytest.param("camera", "sim", "youbotloc.sim.doctor", "sim_checks"),
 ])
 def test_each_built_in_plugin_runs_its_checks_through_its_hook(
         monkeypatch: pytest.MonkeyPatch, kind: str, plugin: str, module: str, fn: str) -> None:

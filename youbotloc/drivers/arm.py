@@ -35,7 +35,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, Literal, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Literal, Protocol, TypeVar
 
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.drivers.ethercat import (
@@ -68,6 +68,11 @@ from youbotloc.youbot.limits import (
     tick_limits_to_rad,
 )
 from youbotloc.youbot.motors import FAULT_MASK, TICKS_PER_ROUND, ErrorFlags, fault_names
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
 log = logging.getLogger(__name__)
 
@@ -426,11 +431,21 @@ class TmclSerialArm(TmclArm[TmclSerialArmConfig]):
 
     Config = TmclSerialArmConfig
 
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import serial_link_checks
+        return serial_link_checks(kind, spec, cfg)
+
 
 class TmclCanArm(TmclArm[TmclCanArmConfig]):
     """``tmcl_can``: the arm over CAN (python-can, any interface)."""
 
     Config = TmclCanArmConfig
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import can_link_checks
+        return can_link_checks(kind, spec, cfg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -467,6 +482,11 @@ class EthercatArm(JointArm[EthercatArmConfig]):
     """
 
     Config = EthercatArmConfig
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import ethercat_link_checks
+        return ethercat_link_checks(kind, spec, cfg)
 
     #: injectable for tests (the fake pysoem master); None imports pysoem
     pysoem_module: ClassVar[Any] = None

@@ -35,7 +35,7 @@ import math
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Protocol, TypeVar
 
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
 from youbotloc.drivers.ethercat import (
@@ -60,6 +60,11 @@ from youbotloc.types import BaseSample, Odometry, Pose2D, WheelState
 from youbotloc.youbot import mecanum
 from youbotloc.youbot.mecanum import BaseGeometry, OdometryIntegrator
 from youbotloc.youbot.motors import FAULT_MASK, fault_names, unwrap_int32
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
 log = logging.getLogger(__name__)
 
@@ -454,11 +459,21 @@ class TmclSerialBase(TmclBase[TmclSerialBaseConfig]):
 
     Config = TmclSerialBaseConfig
 
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import serial_link_checks
+        return serial_link_checks(kind, spec, cfg)
+
 
 class TmclCanBase(TmclBase[TmclCanBaseConfig]):
     """``tmcl_can``: the base over CAN (python-can, any interface)."""
 
     Config = TmclCanBaseConfig
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import can_link_checks
+        return can_link_checks(kind, spec, cfg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -483,6 +498,11 @@ class EthercatBase(WheelBase[EthercatBaseConfig]):
     """
 
     Config = EthercatBaseConfig
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.drivers.doctor import ethercat_link_checks
+        return ethercat_link_checks(kind, spec, cfg)
 
     #: injectable for tests (the fake pysoem master); None imports pysoem
     pysoem_module: ClassVar[Any] = None

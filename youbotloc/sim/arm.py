@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from youbotloc.drivers.arm import JointArm, RawJoints
 from youbotloc.errors import ConfigError
@@ -23,6 +23,11 @@ from youbotloc.registry import DeviceContext
 from youbotloc.sim.world import SimWorld, get_world
 from youbotloc.youbot import motors
 from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED, TICK_LIMITS
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +75,11 @@ class SimArm(JointArm[SimArmConfig]):
     """
 
     Config = SimArmConfig
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.sim.doctor import sim_checks
+        return sim_checks(kind, spec, cfg)
 
     def __init__(self, config: SimArmConfig | None, ctx: DeviceContext) -> None:
         cfg = config or SimArmConfig()

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -24,6 +24,11 @@ from youbotloc.sim.world import SimWorld, get_world
 from youbotloc.youbot import mecanum
 from youbotloc.youbot.mecanum import BaseGeometry
 from youbotloc.youbot.motors import wrap_int32
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +81,11 @@ class SimBase(WheelBase[SimBaseConfig]):
     """
 
     Config = SimBaseConfig
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.sim.doctor import sim_checks
+        return sim_checks(kind, spec, cfg)
 
     def __init__(self, config: SimBaseConfig | None, ctx: DeviceContext) -> None:
         super().__init__(config or SimBaseConfig(), ctx)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -16,6 +16,11 @@ from youbotloc.errors import ConfigError
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.render import ZED_BASELINE_M, ZED_HFOV_DEG, Imager, Intrinsics, Renderer
 from youbotloc.sim.world import SimWorld, get_world
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
+    from youbotloc.doctor import Check
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +52,11 @@ class SimCamera(ThreadedCamera):
         stereo: bool = False
         hfov_deg: float = field(default=ZED_HFOV_DEG, metadata={"gt": 10.0, "max": 170.0})
         baseline_m: float = field(default=ZED_BASELINE_M, metadata={"min": 0.0, "max": 1.0})
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        from youbotloc.sim.doctor import sim_checks
+        return sim_checks(kind, spec, cfg)
 
     def __init__(self, config: SimCamera.Config | None, ctx: DeviceContext) -> None:
         self.config = cfg = config or SimCamera.Config()

@@ -78,7 +78,8 @@ def test_doctor_without_cameras_and_with_bad_params(tmp_path, _checks):
     assert checks["camera v4l2 params"].status == "fail"
     assert "robot.yaml:4" in checks["camera v4l2 params"].detail
     checks = _checks("camera:\n  plugin: sim\n", empty, empty)
-    assert checks["cameras found"].status == "skip" and len(checks) == 1
+    assert checks["cameras found"].status == "skip"
+    assert not [n for n in checks if n.startswith(("camera device", "camera v4l2", "replay"))]
 
 
 def test_the_provider_knows_no_plugin_and_the_hook_takes_explicit_roots(tmp_path, roots):
@@ -95,4 +96,6 @@ def test_the_provider_knows_no_plugin_and_the_hook_takes_explicit_roots(tmp_path
     hooked = V4l2Camera.doctor_checks("camera", cfg.camera, cfg)
     assert [(c.name, c.status) for c in hooked][:2] == [("cameras found", "warn"),
                                                         ("camera device", "fail")]
-    assert registry.load("camera", "sim").doctor_checks("camera", cfg.camera, cfg) == []
+    sim_names = [c.name for c in
+                 registry.load("camera", "sim").doctor_checks("camera", cfg.camera, cfg)]
+    assert sim_names and not [n for n in sim_names if n.startswith("camera device")]
