@@ -30,6 +30,10 @@ class Device(abc.ABC):  # noqa: B024 - hooks are optional, kinds add abstract me
 
     kind: ClassVar[str] = ""
     Config: ClassVar[type | None] = None
+    #: Linux capabilities a service running this plugin needs beyond its user's groups
+    #: (``"CAP_NET_RAW"`` for raw EtherCAT frames); ``deploy/install.sh`` adds a drop-in and
+    #: ``youbotloc doctor`` checks it is there.
+    capabilities: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def check_available(cls) -> str | None:

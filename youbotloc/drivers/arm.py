@@ -482,6 +482,7 @@ class EthercatArm(JointArm[EthercatArmConfig]):
     """
 
     Config = EthercatArmConfig
+    capabilities = ("CAP_NET_RAW",)
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:

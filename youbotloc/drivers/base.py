@@ -498,6 +498,7 @@ class EthercatBase(WheelBase[EthercatBaseConfig]):
     """
 
     Config = EthercatBaseConfig
+    capabilities = ("CAP_NET_RAW",)
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:

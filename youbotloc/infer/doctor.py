@@ -167,6 +167,19 @@ def _unit_path(unit_dirs: Sequence[Path]) -> Path | None:
     return None
 
 
+def _capabilities(cfg: Config) -> set[str]:
+    """The capabilities the configured base and arm plugins declare (``Device.capabilities``);
+    a plugin that does not load declares none here (the plugin check reports it)."""
+    from youbotloc import registry
+    out: set[str] = set()
+    for kind, spec in (("base", cfg.base), ("arm", cfg.arm)):
+        try:
+            out.update(getattr(registry.load(kind, spec.plugin), "capabilities", ()))
+        except YoubotlocError:
+            continue
+    return out
+
+
 def _show(run: Runner) -> dict[str, str]:
     r = run(["systemctl", "show", SERVICE, "--no-pager", "-p",
              "LoadState,ActiveState,SubState,UnitFileState,NRestarts,StatusText,ExecMainStatus,"
@@ -213,9 +226,8 @@ def service_checks(cfg: Config, *, run: Runner = _run, unit_dirs: Sequence[Path]
                          "sudo usermod -a -G video,dialout youbotloc" if missing else ""))
     except KeyError:
         out.append(Check("service user youbotloc", "fail", "no such user", INSTALL_HINT))
-    uses_ecat = any(s.plugin == "ethercat" for s in (cfg.base, cfg.arm))
     dropin = unit.parent / f"{SERVICE}.d" / "ethercat.conf"
-    if uses_ecat and not dropin.is_file():
+    if "CAP_NET_RAW" in _capabilities(cfg) and not dropin.is_file():
         out.append(Check("service CAP_NET_RAW", "fail", "the config uses EtherCAT but the "
                          "service has no CAP_NET_RAW", "sudo deploy/install.sh (adds the "
                          "ethercat.conf drop-in)"))
