@@ -152,7 +152,7 @@ class ScriptArm(ArmDriver):
 def _runtime_cache(tmp_path_factory: pytest.TempPathFactory,
                    monkeypatch: pytest.MonkeyPatch) -> None:
     """ONNX exports of test models go to a temporary cache, not the user's ~/.cache."""
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.getbasetemp() / "xdg"))
+    monkeypatch.setenv("YOUBOTLOC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
 @pytest.fixture

@@ -36,9 +36,9 @@ pytest.importorskip("torch")
 
 @pytest.fixture(autouse=True)
 def _own_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """Each test exports into its own cache (the runtime's cache follows XDG_CACHE_HOME)."""
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    return tmp_path / "xdg" / "youbotloc"
+    """Each test exports into its own cache (youbotloc.files.cache_dir: $YOUBOTLOC_CACHE)."""
+    monkeypatch.setenv("YOUBOTLOC_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
 
 
 @pytest.fixture(scope="module")

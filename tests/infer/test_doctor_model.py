@@ -37,7 +37,7 @@ def good_onnx(model_pt: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(autouse=True)
 def _own_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv("YOUBOTLOC_CACHE", str(tmp_path / "cache"))
 
 
 def test_missing_and_broken_model(tmp_path: Path) -> None:

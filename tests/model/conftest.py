@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -14,12 +14,22 @@ from youbotloc.config.train import TrainConfig  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _small_torch(tmp_path_factory: pytest.TempPathFactory) -> None:
+def _small_torch() -> None:
     torch.set_num_threads(2)
-    os.environ["YOUBOTLOC_CACHE"] = str(tmp_path_factory.mktemp("frame_cache"))
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package", autouse=True)
+def _own_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Frame caches and rescued checkpoints (youbotloc.files.cache_dir: $YOUBOTLOC_CACHE) go
+    to a temporary folder while the model tests run, never the user's; undone after them, so
+    other packages' tests are not moved."""
+    path = tmp_path_factory.mktemp("model_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("YOUBOTLOC_CACHE", str(path))
+        yield path
+
+
+@pytest.fixture(scope="package")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """400 smooth pose-coded frames of 64x48, shuttle route at 1 m/s (about 7 laps over the
     12 m room), 8 s time blocks."""
@@ -36,8 +46,9 @@ def tiny_config(**kw: object) -> TrainConfig:
     return TrainConfig(**base)  # type: ignore[arg-type]
 
 
-@pytest.fixture(scope="session")
-def tiny_model(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture(scope="package")
+def tiny_model(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory,
+               _own_cache: Path) -> Path:
     """A cnn_bn model trained for 2 epochs on the tiny dataset (quality irrelevant)."""
     from youbotloc.model.train import train
     out = tmp_path_factory.mktemp("model") / "tiny.pt"

@@ -144,7 +144,7 @@ def test_a_failed_save_keeps_the_checkpoint_elsewhere(odd_dataset: Path, tmp_pat
     with pytest.raises(ModelError, match="the checkpoint was kept at .*rescued"):
         train(odd_dataset, tmp_path / "m.pt", small(), progress=False)
     assert not list(tmp_path.glob("*.tmp"))
-    from youbotloc.model.data import cache_dir
+    from youbotloc.files import cache_dir
     assert (cache_dir() / "rescued" / "m.pt").is_file()
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import abc
 import logging
 import math
-import os
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc.errors import ModelError, PluginError
+from youbotloc.files import cache_dir
 from youbotloc.model.io import ModelMeta, file_sha256, load_model, read_onnx
 from youbotloc.model.preprocess import decode_output, preprocess
 
@@ -345,13 +345,6 @@ class RuntimeModel:
         self.backend.close()
 
 
-def cache_dir() -> Path:
-    """Where exported ONNX files and TensorRT engines go: ``$XDG_CACHE_HOME/youbotloc``
-    (the service sets it to ``/var/cache/youbotloc``), else ``~/.cache/youbotloc``."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "youbotloc"
-
-
 def onnx_cache_path(sha256: str) -> Path:
     """Where the ONNX export of the torch model file with this SHA-256 is cached."""
     return cache_dir() / "onnx" / f"{sha256}.onnx"
@@ -411,7 +404,7 @@ def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
         path: a torch model file (``youbotloc train`` output) or an exported ``.onnx``.
         backend: ``torch``, ``onnxruntime`` or ``auto`` (onnxruntime when available: an
             ONNX file is used as is; a torch file runs from its ONNX export, found by the
-            file's SHA-256 beside it or in :func:`cache_dir`, exported there once).
+            file's SHA-256 beside it or in :func:`youbotloc.files.cache_dir`, exported there once).
         device: ``cpu``, ``cuda`` or ``auto``.
         fp16: half precision on the GPU.
         threads: intra-op threads (0: the library default).

@@ -2,7 +2,7 @@
 
 Frames are decoded with OpenCV in a thread pool, resized with ``INTER_AREA`` to the network
 input and kept as RGB uint8 (N, H, W, 3). With ``cache`` they are also written to
-``$YOUBOTLOC_CACHE`` (default ``~/.cache/youbotloc``) as a ``.npy`` file named after the
+the cache folder (:func:`youbotloc.files.cache_dir`) as a ``.npy`` file named after the
 dataset's manifest hash and the size, and memory-mapped on the next run.
 """
 
@@ -11,22 +11,16 @@ from __future__ import annotations
 import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError
+from youbotloc.files import cache_dir
 from youbotloc.model.preprocess import resize_rgb
 
 log = logging.getLogger(__name__)
-
-
-def cache_dir() -> Path:
-    """Where frame caches live: ``$YOUBOTLOC_CACHE`` or ``~/.cache/youbotloc``."""
-    env = os.environ.get("YOUBOTLOC_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "youbotloc"
 
 
 def cache_key(ds: Dataset) -> str:

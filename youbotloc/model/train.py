@@ -248,7 +248,7 @@ def _save_or_rescue(write: Callable[[Path], Any], path: Path) -> None:
             tmp.unlink()
         except OSError:
             pass
-    from youbotloc.model.data import cache_dir
+    from youbotloc.files import cache_dir
     rescue = cache_dir() / "rescued" / path.name
     try:
         rescue.parent.mkdir(parents=True, exist_ok=True)
