@@ -6,8 +6,9 @@ one and counted in :attr:`BackgroundSink.dropped` (a slow sink drops, it never q
 
 Streams: a pose's ``source`` is ``"cnn"`` (a raw model output), ``"geometric"`` (a map
 localizer fix) or ``"fused"`` (the odometry filter). The runtime sets
-:attr:`BackgroundSink.primary_source` before ``open()``: ``"fused"`` when fusion is on, else
-``"cnn"``.
+:attr:`~youbotloc.interfaces.PoseSink.primary_source` before ``open()``: ``"fused"`` when
+fusion is on, else ``"cnn"``; and :attr:`~youbotloc.interfaces.PoseSink.synchronous` when it
+runs offline (virtual clock, or a replay that waits for its consumer).
 
 The JSON outputs (JSON lines, UDP) never carry NaN or infinity, which are not JSON: such a
 pose is refused and counted (:attr:`BackgroundSink.refused`).

@@ -1,0 +1,107 @@
+"""The odometry side of the live runtime: base samples at ``fusion.odom_rate_hz`` into the
+:class:`~youbotloc.infer.fusion.OdomFusion`, and its estimate out as ``"fused"`` poses.
+
+Odometry stamped on another clock than the runtime's (a base on the youBot PC's clock with no
+conversion) is placed at its receipt time, said once. Each fused pose says which fix it rests
+on (``fix_source``): the newest fix's path, or ``odometry`` when there is none or it is older
+than ``fusion.odometry_only_after_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+
+from youbotloc.clock import Clock, Rate, participation, s_to_ns
+from youbotloc.config.runtime import FusionConfig
+from youbotloc.errors import DeviceError
+from youbotloc.infer.fusion import OdomFusion
+from youbotloc.infer.summary import RunState
+from youbotloc.interfaces import BaseDriver, PoseSink
+from youbotloc.types import Pose2D, PoseEstimate
+
+log = logging.getLogger(__name__)
+
+
+class OdometryFeed:
+    """The odometry thread's work.
+
+    Args:
+        base: the base driver (opened by the runtime).
+        fusion: the filter.
+        clock: the runtime's clock (fused poses are stamped on it).
+        cfg: ``runtime.fusion``.
+        state: the run's shared counters, lock and stop event.
+        sinks: told each ``map -> odom`` correction.
+        publish: publishes one pose to every sink.
+        withheld: True while the pose guard withholds poses.
+    """
+
+    def __init__(self, base: BaseDriver, fusion: OdomFusion, clock: Clock, cfg: FusionConfig,
+                 state: RunState, sinks: Sequence[PoseSink],
+                 publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool]) -> None:
+        self.base, self.fusion, self.clock, self.cfg = base, fusion, clock, cfg
+        self.state = state
+        self.sinks = sinks
+        self.publish = publish
+        self.withheld = withheld
+        self._warned = False
+
+    def time_of(self, t_ns: int, clock_name: str) -> int:
+        """A sample's time on the runtime clock: its stamp, or the receipt time when it is
+        stamped on another clock."""
+        if clock_name == self.clock.name:
+            return t_ns
+        if not self._warned:
+            log.info("odometry stamps are on clock %r: using receipt time on %r", clock_name,
+                     self.clock.name)
+            self._warned = True
+        return self.clock.now_ns()
+
+    def fix_source(self, t_ns: int) -> str:
+        """The path of the newest fix a fused pose at ``t_ns`` rests on, or ``odometry``."""
+        last = self.fusion.last_fix
+        if last is None:
+            return "odometry"
+        if t_ns - last[0] > s_to_ns(self.cfg.odometry_only_after_s):
+            return "odometry"
+        return last[1]
+
+    def loop(self) -> None:
+        """Read, fuse and publish until the run stops; an error ends the run."""
+        stop = self.state.stop_event
+        errors_in_row = 0
+        try:
+            with participation(self.clock):
+                rate = Rate(self.clock, self.cfg.odom_rate_hz)
+                while not stop.is_set():
+                    try:
+                        sample = self.base.read()
+                        errors_in_row = 0
+                    except DeviceError as err:
+                        errors_in_row += 1
+                        if errors_in_row in (1, 10) or errors_in_row % 100 == 0:
+                            log.warning("odometry read failed (%d in a row): %s",
+                                        errors_in_row, err)
+                        rate.sleep()
+                        continue
+                    self._step(sample.odometry.t_ns, sample.odometry.clock,
+                               Pose2D(sample.odometry.x, sample.odometry.y,
+                                      sample.odometry.yaw))
+                    rate.sleep()
+        except BaseException as err:
+            self.state.fail(err)
+
+    def _step(self, t_ns: int, clock_name: str, odom: Pose2D) -> None:
+        t = self.time_of(t_ns, clock_name)
+        fused = self.fusion.add_odometry(t, odom)
+        if fused is None or self.withheld():
+            return
+        now = self.clock.now_ns()
+        pose = PoseEstimate(t, self.clock.name, fused.pose.x, fused.pose.y, fused.pose.yaw,
+                            fused.covariance, max(0, now - t), "fused", -1, self.fix_source(t))
+        with self.state.lock:
+            self.state.summary.fused += 1
+        for s in self.sinks:
+            s.publish_map_odom(t, fused.map_odom)
+        self.publish(pose)
