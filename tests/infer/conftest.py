@@ -1,21 +1,25 @@
 """Shared pieces for the runtime tests: a camera that produces numbered frames on its own
-thread, a base and an arm that answer from scripts, and a backend whose output is a known
-function of the image (so each pose can be traced back to its frame)."""
+thread on the injected clock (a ThreadedCamera), a base and an arm that answer from scripts,
+and a backend whose output is a known function of the image (so each pose can be traced back
+to its frame)."""
 
 from __future__ import annotations
 
-import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pytest
 
-from youbotloc.clock import Clock, MonotonicClock
+from youbotloc.clock import Clock, MonotonicClock, participation, s_to_ns
+from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.infer.backends import Backend, RuntimeModel
 from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
 from youbotloc.model.io import ModelMeta
+from youbotloc.registry import DeviceContext
 from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
 
 W, H = 64, 36  # camera frames
@@ -26,63 +30,72 @@ def frame_value(seq: int) -> int:
     return 20 + seq % 200
 
 
-class NumberedCamera(Camera):
-    """Frames at ``fps`` (host monotonic clock), every pixel = :func:`frame_value` (seq)."""
+class NumberedCamera(ThreadedCamera):
+    """Frames at ``fps`` on the injected clock, every pixel = :func:`frame_value` (seq).
 
-    def __init__(self, fps: float = 100.0, clock: Clock | None = None, size: tuple[int, int] =
-                 (W, H), stop_after: int | None = None) -> None:
-        self.fps, self.clock, self.size = fps, clock or MonotonicClock(), size
-        self.stop_after = stop_after
-        self._cond = threading.Condition()
-        self._frame: Frame | None = None
-        self._stats = CameraStats()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+    Built on :class:`~youbotloc.drivers.camera.base.ThreadedCamera` (its capture thread,
+    newest-frame slot and statistics), implementing only its hooks. Frame ``k`` is captured
+    at ``t0 + phase_ns + k / fps`` (``t0``: the clock at ``open()``); the default phase (1 ms)
+    keeps captures off the 2 ms grid a virtual-time consumer polls on, so on a
+    :class:`~youbotloc.clock.VirtualClock` every frame is taken exactly 1 ms after its capture
+    by a consumer that is waiting for it.
+
+    Args:
+        clock: the clock frames are made and stamped on.
+        fps: frame rate.
+        size: (width, height).
+        stop_after: after this many frames the camera goes quiet (no frame, no end).
+        stamp: ``(seq, t_capture) -> Frame.t_ns`` (default: the capture time).
+        meta: every frame's ``meta``.
+    """
+
+    def __init__(self, clock: Clock, fps: float = 50.0, size: tuple[int, int] = (W, H),
+                 stop_after: int | None = None, *, phase_ns: int = 1_000_000,
+                 stamp: Callable[[int, int], int] | None = None,
+                 meta: dict[str, Any] | None = None) -> None:
+        super().__init__(DeviceContext(clock=clock))
+        self.fps, self.size, self.stop_after, self.phase_ns = fps, size, stop_after, phase_ns
+        self.stamp = stamp
+        self.meta = {"eye": "left"} if meta is None else meta
+        self.t0 = 0
+        self.n = 0  # frames made
         self.opened = self.closed = 0
+        self._held: AbstractContextManager[None] | None = None
 
-    def open(self) -> None:
+    def t_of(self, seq: int) -> int:
+        """When frame ``seq`` is captured."""
+        return self.t0 + self.phase_ns + round(seq * 1e9 / self.fps)
+
+    def _connect(self) -> None:
         self.opened += 1
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
+        self.t0, self.n = self.clock.now_ns(), 0
+        # keep virtual time still for the capture thread until it takes part itself (the
+        # thread enters the clock only once it runs)
+        self._held = participation(self.clock)
+        self._held.__enter__()
 
-    def _loop(self) -> None:
-        seq = 0
-        period = 1.0 / self.fps
-        t_next = time.monotonic()
-        while not self._stop.is_set():
-            if self.stop_after is not None and seq >= self.stop_after:
-                return
-            img = np.full((self.size[1], self.size[0], 3), frame_value(seq), np.uint8)
-            f = Frame(self.clock.now_ns(), self.clock.name, seq, img, "sim")
-            with self._cond:
-                self._frame = f
-                self._stats.new += 1
-                self._cond.notify_all()
-            seq += 1
-            t_next += period
-            time.sleep(max(0.0, t_next - time.monotonic()))
+    def _capture(self) -> Captured | None:
+        if self._held is not None:
+            self._held.__exit__(None, None, None)
+            self._held = None
+        if self.stop_after is not None and self.n >= self.stop_after:
+            t = self.t_of(self.n)
+            while not self._sleep_until(t):  # quiet: no frame, no end of input
+                t += round(1e9 / self.fps)
+            return None
+        t = self.t_of(self.n)
+        if self._sleep_until(t):
+            return None
+        img = np.full((self.size[1], self.size[0], 3), frame_value(self.n), np.uint8)
+        t_ns = self.stamp(self.n, t) if self.stamp is not None else t
+        self.n += 1
+        return Captured(img, t_ns, "sim", meta=dict(self.meta))
 
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-        end = time.monotonic() + timeout_s
-        with self._cond:
-            while self._frame is None or self._frame.seq <= newer_than:
-                left = end - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(left)
-            return self._frame
-
-    @property
-    def stats(self) -> CameraStats:
-        return self._stats
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(1.0)
-            self._thread = None
-            self.closed += 1
+    def _disconnect(self) -> None:
+        if self._held is not None:  # the thread never ran
+            self._held.__exit__(None, None, None)
+            self._held = None
+        self.closed += 1
 
 
 class ValueBackend(Backend):
@@ -91,13 +104,17 @@ class ValueBackend(Backend):
 
     name = "value"
 
-    def __init__(self, delay_s: float = 0.0) -> None:
-        self.delay_s = delay_s
+    def __init__(self, delay_s: float = 0.0, clock: Clock | None = None) -> None:
+        self.delay_s, self.clock = delay_s, clock
         self.calls = 0
 
     def infer(self, x: np.ndarray) -> np.ndarray:
+        """``delay_s`` of compute: slept on ``clock`` (virtual time moves by exactly that
+        much), or in real time without a clock."""
         self.calls += 1
-        if self.delay_s:
+        if self.delay_s and self.clock is not None:
+            self.clock.sleep_ns(s_to_ns(self.delay_s))
+        elif self.delay_s:
             time.sleep(self.delay_s)
         m = float(x.mean())
         return np.array([[100.0 * m, -100.0 * m, 10.0]], np.float32)
@@ -115,8 +132,8 @@ def value_facts(arm_pose: tuple[float, ...] | None = None, camera: dict[str, Any
                      camera_in_base=camera_in_base)
 
 
-def value_model(delay_s: float = 0.0, **kw: Any) -> RuntimeModel:
-    return RuntimeModel(ValueBackend(delay_s), value_facts(**kw), sha256="ab" * 32)
+def value_model(delay_s: float = 0.0, clock: Clock | None = None, **kw: Any) -> RuntimeModel:
+    return RuntimeModel(ValueBackend(delay_s, clock), value_facts(**kw), sha256="ab" * 32)
 
 
 class LineBase(BaseDriver):
@@ -137,12 +154,22 @@ class LineBase(BaseDriver):
         return BaseSample(w, Odometry(t, self.clock.name, x, 0.0, 0.0, self.speed))
 
 
+VIEWING = (2.9496, 0.65, -1.85, 3.25, 2.9234)
+
+
 @dataclass
 class ScriptArm(ArmDriver):
-    q: tuple[float, ...] = (2.9496, 0.65, -1.85, 3.25, 2.9234)
+    """Joint angles ``q``; between ``away[0]`` and ``away[1]`` (ns on ``clock``) ``q_away``."""
+
+    q: tuple[float, ...] = VIEWING
+    clock: Clock = field(default_factory=MonotonicClock)
+    away: tuple[int, int] | None = None
+    q_away: tuple[float, ...] = VIEWING
 
     def read(self) -> JointState:
-        return JointState(time.monotonic_ns(), "host_mono", self.q)
+        t = self.clock.now_ns()
+        q = self.q_away if self.away is not None and self.away[0] <= t < self.away[1] else self.q
+        return JointState(t, self.clock.name, q)
 
     def command_positions(self, q: Any) -> None:
         self.q = tuple(q)
@@ -153,11 +180,6 @@ def _runtime_cache(tmp_path_factory: pytest.TempPathFactory,
                    monkeypatch: pytest.MonkeyPatch) -> None:
     """ONNX exports of test models go to a temporary cache, not the user's ~/.cache."""
     monkeypatch.setenv("YOUBOTLOC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-
-
-@pytest.fixture
-def camera() -> NumberedCamera:
-    return NumberedCamera()
 
 
 def make_model_file(path: Any, *, width: int = W, height: int = H, input_size: tuple[int, int]

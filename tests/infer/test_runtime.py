@@ -1,5 +1,11 @@
 """The live loop: newest-frame processing, drops without backlog, latency, systemd notify,
-SIGTERM, the pose guard and odometry fusion (with scripted devices from conftest)."""
+SIGTERM, the pose guard and odometry fusion (with scripted devices from conftest).
+
+Every run is on a :class:`~youbotloc.clock.VirtualClock` with a camera on that clock: frames
+at 50 fps captured at 1, 21, 41 ... ms, each taken exactly 1 ms after its capture (the camera's
+2 ms poll), and a model whose compute time is slept on the clock. Counts, rates and latencies
+are then exact, worked out by hand in each test. Real time bounds the runs only (timeout).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +14,6 @@ import math
 import os
 import signal
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +22,7 @@ import pytest
 
 from tests.fakes.notify_socket import NotifySocket
 from tests.infer.conftest import (
+    VIEWING,
     LineBase,
     NumberedCamera,
     ScriptArm,
@@ -25,7 +31,7 @@ from tests.infer.conftest import (
     value_facts,
     value_model,
 )
-from youbotloc.clock import MonotonicClock
+from youbotloc.clock import Clock, MonotonicClock, VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.errors import DeviceTimeoutError, ModelError, SafetyError
 from youbotloc.infer.backends import RuntimeModel
@@ -35,7 +41,9 @@ from youbotloc.infer.sinks import JsonLinesSink
 from youbotloc.signals import stop_on_signals
 from youbotloc.types import PoseEstimate
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(60)  # a safety net: no assertion depends on real time
+
+MS = 1_000_000
 
 BASE_YAML = """
 runtime:
@@ -63,13 +71,10 @@ def cfg_with(extra: str = "") -> Any:
 class Collect:
     def __init__(self) -> None:
         self.poses: list[PoseEstimate] = []
-        self.t_first: float | None = None
         self.lock = threading.Lock()
 
     def __call__(self, p: PoseEstimate) -> None:
         with self.lock:
-            if self.t_first is None:
-                self.t_first = time.monotonic()
             self.poses.append(p)
 
     def of(self, source: str) -> list[PoseEstimate]:
@@ -77,10 +82,13 @@ class Collect:
             return [p for p in self.poses if p.source == source]
 
 
-def make_rt(cfg: Any, model: RuntimeModel | None = None, camera: Any = None, **kw: Any
+def make_rt(cfg: Any, model: RuntimeModel | None = None, camera: Any = None, *,
+            clock: Clock | None = None, on_pose: Any = None, **kw: Any
             ) -> tuple[Runtime, Collect]:
-    col = Collect()
-    rt = Runtime(cfg, MonotonicClock(), model or value_model(), camera or NumberedCamera(),
+    """A runtime on ``clock`` (default: a new VirtualClock at 0) with a 50 fps camera on it."""
+    clock = clock if clock is not None else VirtualClock()
+    col = on_pose if on_pose is not None else Collect()
+    rt = Runtime(cfg, clock, model or value_model(), camera or NumberedCamera(clock),
                  kw.pop("sinks", []), on_pose=col, notifier=kw.pop("notifier", Notifier({})),
                  **kw)
     return rt, col
@@ -91,38 +99,57 @@ def test_every_pose_comes_from_its_frame_with_capture_time_and_latency(tmp_path:
     sink = JsonLinesSink(JsonLinesSink.Config(path=str(out)))
     rt, col = make_rt(cfg_with(), sinks=[sink])
     s = rt.run(seconds=0.6)
+    # frame k is captured at 1 + 20k ms and taken at 2 + 20k ms; the run starts when the first
+    # is taken (2 ms) and ends at 602 ms, after frame 30: 31 poses, none dropped
     assert s.stop_reason == "time"
-    assert s.poses == len(col.poses) >= 20
+    assert [p.frame_seq for p in col.poses] == list(range(31))
     for p in col.poses:
         assert p.source == "cnn" and p.clock == "host_mono"
+        assert p.t_ns == (1 + 20 * p.frame_seq) * MS  # the capture time
+        assert p.latency_ns == 1 * MS  # taken and published 1 ms after capture
         assert p.x == pytest.approx(frame_value(p.frame_seq) / 255.0, abs=1e-5)
         assert p.y == pytest.approx(-p.x, abs=1e-6) and p.yaw == pytest.approx(math.radians(10))
-        assert 0 < p.latency_ns < 100_000_000
-    seqs = [p.frame_seq for p in col.poses]
-    assert seqs == sorted(set(seqs))  # never the same frame twice, never out of order
-    # every frame between the first and the last pose that was skipped is counted (frames
-    # grabbed as the run ended are neither processed nor dropped)
-    assert s.dropped_stale >= seqs[-1] - seqs[0] + 1 - len(seqs)
-    assert s.poses <= s.frames_seen <= s.poses + s.dropped_stale + 2
-    assert 0 < s.latency_p50_ms <= s.latency_p95_ms <= s.latency_max_ms < 100
-    assert 0 < s.latency_mean_ms <= s.latency_max_ms
-    assert s.fps > 30
+    assert s.poses == s.frames_seen == 31 and s.dropped_stale == 0
+    assert s.seconds == pytest.approx(0.6)
+    assert s.fps == pytest.approx(31 / 0.6)
+    assert s.latency_mean_ms == s.latency_p50_ms == s.latency_p95_ms == s.latency_max_ms \
+        == pytest.approx(1.0)
+    # offline (virtual time) the sink writes every pose on the runtime's thread
     rows = [json.loads(line) for line in out.read_text().splitlines()]
-    assert len(rows) + sink.dropped == s.poses
-    assert rows[-1]["frame_seq"] == seqs[-1]
+    assert sink.dropped == 0 and [r["frame_seq"] for r in rows] == list(range(31))
 
 
-@pytest.mark.parametrize("overlap", [True, False])
-def test_a_slow_model_drops_stale_frames_instead_of_lagging(overlap: bool) -> None:
-    model = value_model(delay_s=0.04)
-    rt, col = make_rt(cfg_with(f"runtime: {{overlap: {str(overlap).lower()}}}"), model)
+def test_a_slow_model_drops_stale_frames_instead_of_lagging() -> None:
+    clock = VirtualClock()
+    rt, col = make_rt(cfg_with(), value_model(delay_s=0.04, clock=clock), clock=clock)
     s = rt.run(seconds=1.0)
-    assert 12 <= s.poses <= 30
-    assert s.dropped_stale >= 40
-    # the latency stays one model call plus at most a frame or two: no queue builds up
-    assert s.latency_p95_ms < 200  # a queue would reach ~750 ms by the end of this second
-    late = [p.latency_ns for p in col.poses[-5:]]
-    assert max(late) < 200_000_000
+    # 40 ms per call on a 20 ms camera: frame 0 is taken at 2 ms and published at 42; then the
+    # newest frame is taken at once each time (frames 2, 4, ...: the odd ones are dropped), so
+    # every latency is one model call plus the 1 ms to the take, and no queue builds up. Poses
+    # at 42, 82, ... 1002 ms: 25.
+    assert [p.frame_seq for p in col.poses] == list(range(0, 50, 2))
+    assert all(p.latency_ns == 41 * MS for p in col.poses)
+    assert s.poses == 25 and s.dropped_stale == 24 and s.frames_seen == 25
+    assert s.fps == pytest.approx(25.0)
+    assert s.latency_p95_ms == s.latency_max_ms == pytest.approx(41.0)
+
+
+def test_the_grab_thread_on_a_real_clock_counts_every_frame_it_did_not_run() -> None:
+    """``runtime.overlap`` (real time only: the grab thread times itself on the wall clock).
+    No rate is asserted; what must hold whatever the timing is asserted."""
+    clock = MonotonicClock()
+    rt, col = make_rt(cfg_with("runtime: {overlap: true}"), value_model(delay_s=0.02),
+                      NumberedCamera(clock, fps=100), clock=clock)
+    s = rt.run(seconds=0.5)
+    seqs = [p.frame_seq for p in col.poses]
+    assert s.stop_reason == "time" and len(seqs) == s.poses > 0
+    assert seqs == sorted(set(seqs))  # never the same frame twice, never out of order
+    for p in col.poses:
+        assert p.x == pytest.approx(frame_value(p.frame_seq) / 255.0, abs=1e-5)
+    # every frame between the first and the last pose that did not give one was counted
+    assert s.dropped_stale >= seqs[-1] - seqs[0] + 1 - len(seqs)
+    # every frame taken was run or counted (one prepared and one in the mailbox may be left)
+    assert s.poses <= s.frames_seen <= s.poses + s.dropped_stale + 2
 
 
 def test_notify_ready_after_first_pose_watchdog_status_stopping(tmp_path: Path) -> None:
@@ -133,78 +160,79 @@ def test_notify_ready_after_first_pose_watchdog_status_stopping(tmp_path: Path) 
         assert sock.wait_for("STOPPING") is not None
     finally:
         sock.close()
-    ready = sock.with_key("READY")
-    assert len(ready) == 1 and col.t_first is not None and ready[0][0] >= col.t_first
-    assert "onnx" in ready[0][1]["STATUS"] or "value" in ready[0][1]["STATUS"]
-    wd = [t for t, _ in sock.with_key("WATCHDOG")]
-    assert 7 <= len(wd) <= 16  # every 100 ms (half of WATCHDOG_USEC) for 1.2 s
-    gaps = np.diff(wd)
-    assert gaps.max() < 0.5 and np.median(gaps) == pytest.approx(0.1, abs=0.05)
-    status = [m["STATUS"] for _, m in sock.messages if "STATUS" in m and "READY" not in m]
-    assert len(status) >= 3 and "fps" in status[-1] and "latency" in status[-1]
-    assert list(sock.messages[-1][1]) == ["STOPPING"]
-    assert s.poses > 0
+    keys = [list(m) for _, m in sock.messages]
+    ready = keys.index(["READY", "STATUS"])
+    assert sock.messages[ready][1]["STATUS"] == "running: value on cpu"  # Backend.describe()
+    # after READY (first pose, 2 ms): WATCHDOG every 100 ms (half of WATCHDOG_USEC) from 2 to
+    # 1202 ms, STATUS every 200 ms after each second one, then STOPPING
+    after = ["".join(k) for k in keys[ready + 1:]]
+    assert after == ["WATCHDOG"] + ["WATCHDOG", "WATCHDOG", "STATUS"] * 6 + ["STOPPING"]
+    status = [m["STATUS"] for _, m in sock.messages[ready + 1:] if "STATUS" in m]
+    # each window has 10 poses in 0.2 s at 1 ms
+    assert status == ["50.0 fps, latency 1.0 ms (p95 1.0), 0 stale dropped, model "
+                      "abababababab"] * 6
+    assert s.poses == 61  # 2, 22, ... 1202 ms
 
 
 def test_sigterm_stops_cleanly(tmp_path: Path) -> None:
     sock = NotifySocket(tmp_path / "notify")
-    cam = NumberedCamera()
+    clock = VirtualClock()
+    cam = NumberedCamera(clock)
     ev = threading.Event()
-    rt, _ = make_rt(cfg_with(), camera=cam, notifier=Notifier(sock.env), stop_event=ev)
 
-    def kill() -> None:
-        if sock.wait_for("READY", 10):
-            time.sleep(0.2)
-            os.kill(os.getpid(), signal.SIGTERM)
-    threading.Thread(target=kill, daemon=True).start()
+    class KillAtTenth(Collect):
+        def __call__(self, p: PoseEstimate) -> None:
+            super().__call__(p)
+            if len(self.poses) == 10:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+    rt, col = make_rt(cfg_with(), camera=cam, clock=clock, notifier=Notifier(sock.env),
+                      stop_event=ev, on_pose=KillAtTenth())
     try:
-        t0 = time.monotonic()
         with stop_on_signals(ev):
             s = rt.run()  # no time limit: only the signal ends it
-        assert time.monotonic() - t0 < 5
+        assert sock.wait_for("STOPPING") is not None
     finally:
         sock.close()
-    assert s.stop_reason == "stopped" and s.poses > 5
-    assert sock.with_key("STOPPING")
+    assert s.stop_reason == "stopped" and s.poses == len(col.poses) == 10
     assert cam.closed == 1
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_pose_guard_refuses_to_start_off_the_viewing_pose() -> None:
-    ref = (2.9496, 0.65, -1.85, 3.25, 2.9234)
-    arm = ScriptArm((2.9496, 0.95, -1.85, 3.25, 2.9234))
+    clock = VirtualClock()
+    arm = ScriptArm((2.9496, 0.95, -1.85, 3.25, 2.9234), clock)
     rt, col = make_rt(cfg_with("runtime: {pose_guard: {mode: refuse}}"),
-                      RuntimeModel(ValueBackend(), value_facts(arm_pose=ref)), arm=arm)
+                      RuntimeModel(ValueBackend(), value_facts(arm_pose=VIEWING)), arm=arm,
+                      clock=clock)
     with pytest.raises(SafetyError, match=r"arm_joint_2 off by \+0.3000 rad.*arm-pose go viewing"):
         rt.run(seconds=0.3)
     assert col.poses == []
 
 
 def test_pose_guard_withholds_poses_while_the_arm_is_away() -> None:
-    ref = (2.9496, 0.65, -1.85, 3.25, 2.9234)
-    arm = ScriptArm(ref)
+    clock = VirtualClock()
+    arm = ScriptArm(VIEWING, clock, away=(300 * MS, 600 * MS),
+                    q_away=(2.9496, 0.65, -1.5, 3.25, 2.9234))
     cfg = cfg_with("runtime: {pose_guard: {mode: refuse, check_interval_s: 0.02}}")
-    rt, col = make_rt(cfg, RuntimeModel(ValueBackend(), value_facts(arm_pose=ref)), arm=arm)
-
-    def bump() -> None:
-        time.sleep(0.3)
-        arm.q = (2.9496, 0.65, -1.5, 3.25, 2.9234)
-        time.sleep(0.3)
-        arm.q = ref
-    threading.Thread(target=bump, daemon=True).start()
+    rt, col = make_rt(cfg, RuntimeModel(ValueBackend(), value_facts(arm_pose=VIEWING)),
+                      arm=arm, clock=clock)
     s = rt.run(seconds=0.9)
-    assert s.guard_blocked >= 10
-    assert len(col.poses) == s.poses - s.guard_blocked
-    assert len(col.poses) >= 20  # before and after the excursion
+    # poses at 2 + 20k ms, the guard looks after each: it sees the arm away at 302 ms and back
+    # at 602, so the poses of 322 ... 602 ms are withheld (15 of 46)
+    assert s.poses == 46 and s.guard_blocked == 15
+    published = [p.frame_seq for p in col.poses]
+    assert published == list(range(16)) + list(range(31, 46))
 
 
 def test_pose_guard_warn_mode_keeps_publishing() -> None:
-    ref = (2.9496, 0.65, -1.85, 3.25, 2.9234)
-    arm = ScriptArm((0.1,) * 5)
+    clock = VirtualClock()
+    arm = ScriptArm((0.1,) * 5, clock)
     rt, col = make_rt(cfg_with("runtime: {pose_guard: {mode: warn}}"),
-                      RuntimeModel(ValueBackend(), value_facts(arm_pose=ref)), arm=arm)
+                      RuntimeModel(ValueBackend(), value_facts(arm_pose=VIEWING)), arm=arm,
+                      clock=clock)
     s = rt.run(seconds=0.3)
-    assert s.guard_blocked == 0 and len(col.poses) == s.poses > 0
+    assert s.guard_blocked == 0 and len(col.poses) == s.poses == 16
 
 
 class TruthBackend(ValueBackend):
@@ -218,8 +246,9 @@ class TruthBackend(ValueBackend):
 
     def infer(self, x: np.ndarray) -> np.ndarray:
         self.calls += 1
-        t0 = self.base.t0 if self.base.t0 is not None else time.monotonic_ns()
-        odom_x = self.base.speed * (time.monotonic_ns() - t0) / 1e9
+        now = self.base.clock.now_ns()
+        t0 = self.base.t0 if self.base.t0 is not None else now
+        odom_x = self.base.speed * (now - t0) / 1e9
         mx, my = odom_x + self.OFFSET[0], self.OFFSET[1]
         if self.outlier_every and self.calls % self.outlier_every == 0:
             mx += 4.0
@@ -228,85 +257,88 @@ class TruthBackend(ValueBackend):
 
 @pytest.mark.parametrize("outliers", [0, 7])
 def test_fusion_publishes_smooth_poses_at_odometry_rate(outliers: int) -> None:
-    base = LineBase(speed=0.5)
+    clock = VirtualClock()
+    base = LineBase(speed=0.5, clock=clock)
     cfg = cfg_with("runtime: {fusion: {enabled: true, odom_rate_hz: 100}}")
     model = RuntimeModel(TruthBackend(base, outliers), value_facts())
-    rt, col = make_rt(cfg, model, NumberedCamera(fps=30), base=base, fusion=True)
+    rt, col = make_rt(cfg, model, base=base, fusion=True, clock=clock)
     s = rt.run(seconds=1.0)
     fused = col.of("fused")
-    assert s.fused == len(fused) >= 60
-    assert len(col.of("cnn")) == s.poses  # raw poses still published
+    assert s.fused == len(fused)
+    # odometry at 0, 10, 20 ... ms; the first CNN fix (2 ms) starts the filter, so every
+    # sample from 10 ms to the end of the run (1002 ms) gives a fused pose: 100
+    assert [p.t_ns for p in fused if p.t_ns <= 1002 * MS] == [k * 10 * MS for k in
+                                                              range(1, 101)]
+    assert len(col.of("cnn")) == s.poses == 51  # raw poses still published
     for p in fused[5:]:
-        t0 = base.t0 or 0
-        truth_x = base.speed * (p.t_ns - t0) / 1e9 + TruthBackend.OFFSET[0]
-        assert p.x == pytest.approx(truth_x, abs=0.05)
-        assert p.y == pytest.approx(TruthBackend.OFFSET[1], abs=0.05)
+        truth_x = base.speed * p.t_ns / 1e9 + TruthBackend.OFFSET[0]
+        assert p.x == pytest.approx(truth_x, abs=0.01)
+        assert p.y == pytest.approx(TruthBackend.OFFSET[1], abs=0.01)
     steps = np.abs(np.diff([p.x for p in fused]))
     assert steps.max() < 0.1  # smooth: an outlier never moves the output
-    if outliers:
-        assert s.rejected_fixes >= 2
-    else:
-        assert s.rejected_fixes == 0
+    # every 7th model output is 4 m off: calls 7, 14, ... 49 of 51, each refused by the gate
+    assert s.rejected_fixes == (7 if outliers else 0)
     assert fused[-1].covariance[0] < 0.1 ** 2
 
 
 def test_publish_raw_off_leaves_only_fused() -> None:
-    base = LineBase(speed=0.0)
+    clock = VirtualClock()
+    base = LineBase(speed=0.0, clock=clock)
     cfg = cfg_with("runtime: {publish_raw: false, fusion: {enabled: true}}")
     model = RuntimeModel(TruthBackend(base), value_facts())
-    rt, col = make_rt(cfg, model, base=base, fusion=True)
-    rt.run(seconds=0.4)
-    assert col.of("cnn") == [] and len(col.of("fused")) > 5
+    rt, col = make_rt(cfg, model, base=base, fusion=True, clock=clock)
+    s = rt.run(seconds=0.4)
+    assert col.of("cnn") == [] and s.poses == 21
+    assert len(col.of("fused")) == s.fused > 0
 
 
 def test_a_camera_that_stops_delivering_ends_the_run() -> None:
+    clock = VirtualClock()
     rt, col = make_rt(cfg_with("runtime: {stall_timeout_s: 0.3}"),
-                      camera=NumberedCamera(stop_after=5))
+                      camera=NumberedCamera(clock, stop_after=5), clock=clock)
     with pytest.raises(DeviceTimeoutError, match="no frame for 0.3 s"):
         rt.run(seconds=5)
-    assert 1 <= len(col.poses) <= 5
+    # frames 0-4 (taken until 82 ms); waits of 0.25 s end at 332 and 582 ms: the second is
+    # more than 0.3 s after the last frame
+    assert [p.frame_seq for p in col.poses] == [0, 1, 2, 3, 4]
+    assert clock.now_ns() >= 582 * MS
 
 
 def test_a_model_for_another_camera_is_refused() -> None:
-    rt, col = make_rt(cfg_with(), camera=NumberedCamera(size=(672, 376)))
+    clock = VirtualClock()
+    rt, col = make_rt(cfg_with(), camera=NumberedCamera(clock, size=(672, 376)), clock=clock)
     with pytest.raises(ModelError, match="trained on 64x36"):
         rt.run(seconds=0.3)
     assert col.poses == []
 
 
 def test_no_frame_at_all() -> None:
-    rt, _ = make_rt(cfg_with(), camera=NumberedCamera(stop_after=0))
+    clock = VirtualClock()
+    rt, _ = make_rt(cfg_with(), camera=NumberedCamera(clock, stop_after=0), clock=clock)
     rt.first_frame_timeout_s = 0.2
     with pytest.raises(DeviceTimeoutError, match="no frame in"):
         rt.run(seconds=1)
 
 
-class OldStampCamera(NumberedCamera):
-    """Frames carrying recorded capture times (a replay with ``timestamps: source``)."""
-
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
-        import dataclasses
-        f = super().latest(timeout_s, newer_than=newer_than)
-        return None if f is None else dataclasses.replace(f, t_ns=1_000_000 + f.seq,
-                                                          meta={"eye": "left"})
-
-
 def test_recorded_stamps_keep_their_time_and_latency_counts_from_receipt() -> None:
-    rt, col = make_rt(cfg_with(), camera=OldStampCamera())
-    rt.run(seconds=0.3)
-    assert col.poses and all(p.t_ns == 1_000_000 + p.frame_seq for p in col.poses)
-    assert all(0 < p.latency_ns < 100_000_000 for p in col.poses)
+    """Frames carrying recorded capture times (a replay with ``timestamps: source``), long
+    before the clock's now: the latency counts from when each frame was taken."""
+    clock = VirtualClock(1000 * 10**9)
+    cam = NumberedCamera(clock, stamp=lambda seq, t: 1_000_000 + seq)
+    rt, col = make_rt(cfg_with(), value_model(delay_s=0.004, clock=clock), cam, clock=clock)
+    s = rt.run(seconds=0.3)
+    assert s.poses == len(col.poses) == 16
+    assert all(p.t_ns == 1_000_000 + p.frame_seq for p in col.poses)
+    assert all(p.latency_ns == 4 * MS for p in col.poses)  # the model call only
 
 
 def test_the_wrong_eye_is_refused() -> None:
-    class RightEye(NumberedCamera):
-        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
-            import dataclasses
-            f = super().latest(timeout_s, newer_than=newer_than)
-            return None if f is None else dataclasses.replace(f, meta={"eye": "right"})
-    rt, col = make_rt(cfg_with(), camera=RightEye())
+    clock = VirtualClock()
+    rt, col = make_rt(cfg_with(), camera=NumberedCamera(clock, meta={"eye": "right"}),
+                      clock=clock)
     with pytest.raises(ModelError, match="left eye but the camera gives the right eye"):
         rt.run(seconds=0.3)
+    assert col.poses == []
 
 
 def test_camera_labelled_model_publishes_base_poses() -> None:
@@ -325,8 +357,8 @@ def test_camera_labelled_model_publishes_base_poses() -> None:
     model = RuntimeModel(ValueBackend(0.0), value_facts(
         label_frame="camera", camera_in_base=tuple(t_bc.ravel())))
     rt, col = make_rt(cfg_with(), model=model)
-    rt.run(seconds=0.3)
-    assert col.poses
+    s = rt.run(seconds=0.3)
+    assert len(col.poses) == s.poses == 16
     off = camera_pose_2d(t_bc)
     assert off.x > 0.3  # the camera sits well ahead of the base centre
     for p in col.poses:

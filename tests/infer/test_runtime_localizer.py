@@ -459,8 +459,9 @@ def test_the_localizer_thread_on_a_real_clock_takes_frames_and_stops_cleanly() -
     loc = ScriptedLocalizer(script)
     cfg = loads_config("runtime: {pose_guard: {mode: off}, fusion: {enabled: false}}\n", "t")
     poses: list[PoseEstimate] = []
-    cam = NumberedCamera(fps=50)
-    rt = Runtime(cfg, MonotonicClock(), value_model(), cam, [], localizer=loc,
+    clock = MonotonicClock()
+    cam = NumberedCamera(clock, fps=50)
+    rt = Runtime(cfg, clock, value_model(), cam, [], localizer=loc,
                  notifier=Notifier({}), on_pose=poses.append)
     s = rt.run(seconds=0.4)
     geo = [p for p in poses if p.source == "geometric"]

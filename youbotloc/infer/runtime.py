@@ -273,23 +273,26 @@ class Runtime:
     def run(self, seconds: float | None = None) -> RunSummary:
         """Run until ``seconds`` (runtime clock) pass or :attr:`stop_event` is set."""
         with ExitStack() as stack:
-            self.camera.open()
-            stack.callback(self.camera.close)
-            offline = self._offline()
-            for s in self.sinks:
-                s.primary_source = "fused" if self.fusion is not None else "cnn"
-                if offline:
-                    s.synchronous = True
-                s.open()
-                stack.callback(s.close)
-            if self.arm is not None:
-                self.arm.open()
-                stack.callback(self.arm.close)
-            if self.base is not None:
-                self.base.open()
-                stack.callback(self.base.close)
-            stack.callback(self._finish_notify)
+            # Under a virtual clock the run takes part from before the devices open, so a
+            # capture thread cannot run time ahead while the sinks and the base open; it
+            # leaves before they close, so their threads can wind down in virtual time.
             with participation(self.clock):
+                self.camera.open()
+                stack.callback(self.camera.close)
+                offline = self._offline()
+                for s in self.sinks:
+                    s.primary_source = "fused" if self.fusion is not None else "cnn"
+                    if offline:
+                        s.synchronous = True
+                    s.open()
+                    stack.callback(s.close)
+                if self.arm is not None:
+                    self.arm.open()
+                    stack.callback(self.arm.close)
+                if self.base is not None:
+                    self.base.open()
+                    stack.callback(self.base.close)
+                stack.callback(self._finish_notify)
                 self._start_odometry(stack)  # odometry flows before the first fix
                 self._start_localizer(stack)
                 with self.notifier.keepalive():
