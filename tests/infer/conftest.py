@@ -6,7 +6,7 @@ to its frame)."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,10 +17,10 @@ import pytest
 from youbotloc.clock import Clock, MonotonicClock, participation, s_to_ns
 from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.infer.backends import Backend, RuntimeModel
-from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, CameraStats
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.model.io import ModelMeta
 from youbotloc.registry import DeviceContext
-from youbotloc.types import BaseSample, Frame, JointState, Odometry, WheelState
+from youbotloc.types import BaseSample, JointState, Odometry, WheelState
 
 W, H = 64, 36  # camera frames
 IW, IH = 32, 18  # model input
@@ -47,15 +47,22 @@ class NumberedCamera(ThreadedCamera):
         stop_after: after this many frames the camera goes quiet (no frame, no end).
         stamp: ``(seq, t_capture) -> Frame.t_ns`` (default: the capture time).
         meta: every frame's ``meta``.
+        stamp_source: every frame's ``stamp_source``.
+        images: the frames' images (instead of numbered ones); the camera goes quiet after
+            the last.
     """
 
     def __init__(self, clock: Clock, fps: float = 50.0, size: tuple[int, int] = (W, H),
                  stop_after: int | None = None, *, phase_ns: int = 1_000_000,
                  stamp: Callable[[int, int], int] | None = None,
-                 meta: dict[str, Any] | None = None) -> None:
+                 meta: dict[str, Any] | None = None, stamp_source: str = "sim",
+                 images: Sequence[np.ndarray] | None = None) -> None:
         super().__init__(DeviceContext(clock=clock))
+        if images is not None:
+            size = (images[0].shape[1], images[0].shape[0])
+            stop_after = len(images) if stop_after is None else min(stop_after, len(images))
         self.fps, self.size, self.stop_after, self.phase_ns = fps, size, stop_after, phase_ns
-        self.stamp = stamp
+        self.stamp, self.stamp_source, self.images = stamp, stamp_source, images
         self.meta = {"eye": "left"} if meta is None else meta
         self.t0 = 0
         self.n = 0  # frames made
@@ -86,10 +93,11 @@ class NumberedCamera(ThreadedCamera):
         t = self.t_of(self.n)
         if self._sleep_until(t):
             return None
-        img = np.full((self.size[1], self.size[0], 3), frame_value(self.n), np.uint8)
+        img = (self.images[self.n] if self.images is not None else
+               np.full((self.size[1], self.size[0], 3), frame_value(self.n), np.uint8))
         t_ns = self.stamp(self.n, t) if self.stamp is not None else t
         self.n += 1
-        return Captured(img, t_ns, "sim", meta=dict(self.meta))
+        return Captured(img, t_ns, self.stamp_source, meta=dict(self.meta))
 
     def _disconnect(self) -> None:
         if self._held is not None:  # the thread never ran
@@ -201,49 +209,6 @@ def make_model_file(path: Any, *, width: int = W, height: int = H, input_size: t
     return save_model(path, module, meta)
 
 
-class ClockCamera(Camera):
-    """Frames at ``fps`` on the injected clock, made when asked (no thread, no real sleep).
-
-    Frame ``seq`` is captured at ``t0 + seq / fps`` (``t0``: the clock at ``open()``); every
-    pixel is :func:`frame_value` (seq), so a pose can be traced back to its frame. Waiting for
-    a frame sleeps on the clock: under a :class:`~youbotloc.clock.VirtualClock` with the
-    runtime as a participant, virtual time moves to the next frame.
-    """
-
-    def __init__(self, clock: Clock, fps: float = 30.0, size: tuple[int, int] = (W, H),
-                 stamp_source: str = "sim") -> None:
-        self.clock, self.fps, self.size, self.stamp_source = clock, fps, size, stamp_source
-        self.t0 = 0
-        self._stats = CameraStats()
-
-    def open(self) -> None:
-        self.t0 = self.clock.now_ns()
-
-    def close(self) -> None:
-        pass
-
-    def t_of(self, seq: int) -> int:
-        return self.t0 + round(seq * 1e9 / self.fps)
-
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-        end = self.clock.now_ns() + round(timeout_s * 1e9)
-        seq = int((self.clock.now_ns() - self.t0) * self.fps // 1e9)
-        if seq <= newer_than:
-            if self.t_of(newer_than + 1) > end:
-                self.clock.sleep_until_ns(end)
-                return None
-            seq = newer_than + 1
-            self.clock.sleep_until_ns(self.t_of(seq))
-        self._stats.new += 1
-        img = np.full((self.size[1], self.size[0], 3), frame_value(seq), np.uint8)
-        return Frame(self.t_of(seq), self.clock.name, seq, img, self.stamp_source,
-                     meta={"eye": "left"})
-
-    @property
-    def stats(self) -> CameraStats:
-        return self._stats
-
-
 def seq_of(image: np.ndarray) -> int:
-    """The frame number a :class:`ClockCamera` image carries (seq < 200)."""
+    """The frame number a :class:`NumberedCamera` image carries (seq < 200)."""
     return int(round(float(image.mean()))) - 20

@@ -2,7 +2,7 @@
 frame, priors from the fusion at capture time, counting by reason, staleness, path labels, the
 finite-number gate, and the camera offset warning (issue 13 item 13).
 
-The camera (:class:`~tests.infer.conftest.ClockCamera`) and the base run on the injected
+The camera (:class:`~tests.infer.conftest.NumberedCamera`) and the base run on the injected
 :class:`~youbotloc.clock.VirtualClock`; the localizer is scripted and reports its compute time,
 which the runtime charges to virtual time. Nothing here sleeps for real.
 """
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.infer.conftest import ClockCamera, LineBase, ValueBackend, seq_of, value_facts
+from tests.infer.conftest import LineBase, NumberedCamera, ValueBackend, seq_of, value_facts
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.infer.backends import RuntimeModel
@@ -45,7 +45,7 @@ def truth_x(t_ns: int, t0: int) -> float:
 class SeqTruthBackend(ValueBackend):
     """The CNN: the true map pose of the frame's capture time, plus ``bias_m`` on x."""
 
-    def __init__(self, cam: ClockCamera, base: LineBase, bias_m: float = 0.0) -> None:
+    def __init__(self, cam: NumberedCamera, base: LineBase, bias_m: float = 0.0) -> None:
         super().__init__()
         self.cam, self.base, self.bias_m = cam, base, bias_m
 
@@ -82,7 +82,7 @@ class ScriptedLocalizer:
         return self.script(i, seq, prior)
 
 
-def exact(cam: ClockCamera, base: LineBase, compute_ms: float = 100.0,
+def exact(cam: NumberedCamera, base: LineBase, compute_ms: float = 100.0,
           cov: float = 1e-6) -> Callable[[int, int, Pose2D | None], GeometricFix]:
     def script(i: int, seq: int, prior: Pose2D | None) -> GeometricFix:
         x = truth_x(cam.t_of(seq), base.t0 or cam.t0)
@@ -105,7 +105,7 @@ class Rig:
             "runtime:\n  pose_guard: {mode: off}\n  status_interval_s: 0.5\n"
             f"  fusion: {{enabled: {str(fusion).lower()}, odom_rate_hz: 50}}\n" + yaml,
             "test.yaml")
-        self.cam = ClockCamera(self.clock, FPS, stamp_source=stamp_source)
+        self.cam = NumberedCamera(self.clock, FPS, stamp_source=stamp_source)
         self.base = base or LineBase(SPEED, self.clock)
         backend = SeqTruthBackend(self.cam, self.base, bias_m)
         self.model = RuntimeModel(backend, value_facts(**facts))
@@ -484,14 +484,9 @@ def test_without_fusion_a_fix_with_a_broken_covariance_is_not_published() -> Non
 def test_replayed_recorded_stamps_are_not_stale() -> None:
     """A replay with timestamps: source carries capture times from long ago: a fix's age
     counts from the frame's receipt, as the latency does."""
-    class OldStamps(ClockCamera):
-        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
-            import dataclasses
-            f = super().latest(timeout_s, newer_than=newer_than)
-            return None if f is None else dataclasses.replace(f, t_ns=5_000 + f.seq)
     rig = Rig(fusion=False, script=lambda i, seq, p: GeometricFix(
         True, None, Pose2D(1.0, 1.0, 0.0), np.eye(3) * 1e-4, compute_ms=100.0))
-    rig.cam = OldStamps(rig.clock, FPS)
+    rig.cam = NumberedCamera(rig.clock, FPS, stamp=lambda seq, t: 5_000 + seq)
     rig.rt = Runtime(rig.cfg, rig.clock, rig.model, rig.cam, [], localizer=rig.loc,
                      notifier=Notifier({}), on_pose=rig.poses.append)
     s = rig.run(1.0)

@@ -11,14 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.infer.conftest import ClockCamera, ValueBackend, value_facts
+from tests.infer.conftest import NumberedCamera, ValueBackend, value_facts
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.infer.backends import RuntimeModel
 from youbotloc.infer.notify import Notifier
 from youbotloc.infer.runtime import Runtime
 from youbotloc.interfaces import BaseDriver
-from youbotloc.types import BaseSample, Frame, Odometry, PoseEstimate, WheelState
+from youbotloc.types import BaseSample, Odometry, PoseEstimate, WheelState
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -44,36 +44,14 @@ def lab_map(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, Path, s
     return images, truth, info.path, info.sha256
 
 
-class ReplayClockCamera(ClockCamera):
-    """The map's own frames at FPS on the injected clock (no thread, no real sleep); the
-    clock and stamping are :class:`ClockCamera`'s, only the images differ."""
-
-    def __init__(self, clock: VirtualClock, images: list[np.ndarray]) -> None:
-        h, w = images[0].shape[:2]
-        super().__init__(clock, FPS, (w, h), "sim")
-        self.images = images
-        self.served = -1
-
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-        seq = max(newer_than + 1, int((self.clock.now_ns() - self.t0) * FPS // 1e9))
-        if seq >= len(self.images):
-            self.clock.sleep_ns(round(timeout_s * 1e9))
-            return None
-        self.clock.sleep_until_ns(self.t_of(seq))
-        self.served = seq
-        self._stats.new += 1
-        return Frame(self.t_of(seq), self.clock.name, seq, self.images[seq], "sim",
-                     meta={"eye": "left"})
-
-
 class TruthBase(BaseDriver):
     """Odometry = the truth interpolated between the frames' labels (odom = map frame)."""
 
-    def __init__(self, clock: VirtualClock, cam: ReplayClockCamera, truth: np.ndarray) -> None:
+    def __init__(self, clock: VirtualClock, cam: NumberedCamera, truth: np.ndarray) -> None:
         self.clock, self.cam, self.truth = clock, cam, truth
 
     def pose_at(self, t_ns: int) -> np.ndarray:
-        f = (t_ns - self.cam.t0) * FPS / 1e9
+        f = (t_ns - self.cam.t_of(0)) * FPS / 1e9
         i = int(np.clip(np.floor(f), 0, len(self.truth) - 2))
         a = float(np.clip(f - i, 0.0, 1.0))
         p0, p1 = self.truth[i], self.truth[i + 1]
@@ -89,14 +67,16 @@ class TruthBase(BaseDriver):
 
 
 class BiasedTruthCNN(ValueBackend):
-    """The truth of the frame just served, BIAS_M off in x (metres in cm, degrees)."""
+    """The truth of the frame whose input it is given, BIAS_M off in x (metres in cm,
+    degrees); ``inputs``: each frame's preprocessed input, in order."""
 
-    def __init__(self, cam: ReplayClockCamera, truth: np.ndarray) -> None:
+    def __init__(self, inputs: list[np.ndarray], truth: np.ndarray) -> None:
         super().__init__()
-        self.cam, self.truth = cam, truth
+        self.inputs, self.truth = inputs, truth
 
     def infer(self, x: np.ndarray) -> np.ndarray:
-        t = self.truth[self.cam.served]
+        seq = next(i for i, xi in enumerate(self.inputs) if np.array_equal(xi, x))
+        t = self.truth[seq]
         return np.array([[(t[0] + BIAS_M) * 100.0, t[1] * 100.0, np.degrees(t[2])]],
                         np.float32)
 
@@ -106,13 +86,14 @@ def test_real_map_localizer_in_the_runtime(lab_map: tuple[Any, Any, Path, str]) 
     images, truth, path, sha = lab_map
     h, w = images[0].shape[:2]
     clock = VirtualClock(1_000_000_000_000)
-    cam = ReplayClockCamera(clock, images)
+    cam = NumberedCamera(clock, FPS, images=images)  # the map's own frames at FPS
     base = TruthBase(clock, cam, truth)
     cfg = loads_config("runtime:\n  pose_guard: {mode: off}\n  fusion: {odom_rate_hz: 20}\n"
                        f"  localizer: {{enabled: true, map: {path}, map_sha256: {sha}}}\n",
                        "test.yaml")
-    model = RuntimeModel(BiasedTruthCNN(cam, truth), value_facts(
-        camera={"mode": "sim", "eye": "left", "width": w, "height": h}))
+    facts = value_facts(camera={"mode": "sim", "eye": "left", "width": w, "height": h})
+    inputs = [RuntimeModel(ValueBackend(), facts).preprocess(img) for img in images]
+    model = RuntimeModel(BiasedTruthCNN(inputs, truth), facts)
     poses: list[PoseEstimate] = []
     loc = MapLocalizer.open(path, expect_sha256=sha)
     try:
