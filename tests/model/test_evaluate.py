@@ -8,7 +8,7 @@ import pytest
 
 from tests.fakes.pose_images import write_dataset
 from youbotloc.dataset.format import Dataset
-from youbotloc.errors import ModelError, UsageError
+from youbotloc.errors import DatasetError, ModelError, UsageError
 from youbotloc.model.evaluate import evaluate, format_report
 
 
@@ -57,5 +57,5 @@ def test_mismatched_camera_or_aspect_is_refused(tiny_model: Path, tmp_path: Path
     broken = tmp_path / "broken"
     shutil.copytree(wide, broken)
     (broken / "manifest.json").write_text("{")
-    with pytest.raises(Exception, match="manifest"):
+    with pytest.raises(DatasetError, match=r"manifest.json: corrupt manifest"):
         evaluate(tiny_model, broken, plots=False)

@@ -162,10 +162,13 @@ def test_absurd_sizes_are_refused_before_allocation(odd_dataset: Path, tmp_path:
     from youbotloc.model.nets import build
     with pytest.raises(ModelError, match=match):
         build(arch, params, size)
-    if size == (32, 18):  # and through train, before a frame is decoded
+    if size == (32, 18):  # and through train, on 16:9 images of that size
+        wide = write_dataset(tmp_path / "wide", n=20, width=32, height=18, pattern=PATTERN,
+                             kind="smooth")
         cfg = small(architecture=arch, input_width=32, input_height=18)
-        with pytest.raises((ModelError, UsageError)):
-            train(odd_dataset, tmp_path / "m.pt", cfg, progress=False, auto_input_size=False)
+        with pytest.raises(ModelError, match=match):
+            train(wide, tmp_path / "m.pt", cfg, progress=False, auto_input_size=False)
+        assert not (tmp_path / "m.pt").exists()
 
 
 def test_nan_loss_says_what_to_do(odd_dataset: Path, tmp_path: Path,
