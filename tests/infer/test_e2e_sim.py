@@ -92,3 +92,28 @@ def test_the_pose_guard_refuses_a_model_from_another_arm_pose(
     assert main(["-c", str(cfg), "run", "--model", str(other), "--seconds", "1",
                  "--jsonl", "-"]) == 2
     assert "arm-pose go viewing" in capsys.readouterr().err
+
+
+class DuckSink:
+    """A sink plugin that publishes but is no :class:`~youbotloc.interfaces.PoseSink`."""
+
+    Config = None
+
+    def __init__(self, cfg: object, ctx: object) -> None:
+        pass
+
+    def publish(self, pose: object) -> None:
+        raise AssertionError("never called")
+
+
+def test_a_sink_plugin_that_is_not_a_pose_sink_is_refused_at_start(
+        tmp_path: Path, sim_model: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from youbotloc import registry
+    monkeypatch.setitem(registry.BUILTINS["sink"], "duck", f"{__name__}:DuckSink")
+    cfg = tmp_path / "robot.yaml"
+    cfg.write_text("camera: {plugin: sim}\nsinks:\n  - plugin: duck\n")
+    assert main(["-c", str(cfg), "run", "--model", str(sim_model), "--seconds", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["youbotloc run: error: sink duck: DuckSink is not a "
+                   "youbotloc.interfaces.PoseSink subclass"]
