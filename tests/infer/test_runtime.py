@@ -264,11 +264,10 @@ def test_fusion_publishes_smooth_poses_at_odometry_rate(outliers: int) -> None:
     rt, col = make_rt(cfg, model, base=base, fusion=True, clock=clock)
     s = rt.run(seconds=1.0)
     fused = col.of("fused")
-    assert s.fused == len(fused)
     # odometry at 0, 10, 20 ... ms; the first CNN fix (2 ms) starts the filter, so every
     # sample from 10 ms to the end of the run (1002 ms) gives a fused pose: 100
-    assert [p.t_ns for p in fused if p.t_ns <= 1002 * MS] == [k * 10 * MS for k in
-                                                              range(1, 101)]
+    assert [p.t_ns for p in fused] == [k * 10 * MS for k in range(1, 101)]
+    assert s.fused == 100
     assert len(col.of("cnn")) == s.poses == 51  # raw poses still published
     for p in fused[5:]:
         truth_x = base.speed * p.t_ns / 1e9 + TruthBackend.OFFSET[0]

@@ -131,19 +131,21 @@ def test_the_localizer_takes_the_newest_frame_and_drops_the_rest() -> None:
     queued, while the CNN keeps up with every frame."""
     rig = Rig()
     s = rig.run(2.0)
-    assert s.poses == pytest.approx(60, abs=2)  # the CNN at the camera rate
-    assert 17 <= s.geometric_attempts <= 20
-    assert s.geometric_rate_hz == pytest.approx(s.geometric_attempts / s.seconds)
-    seqs = [c[0] for c in rig.loc.calls]
-    gaps = np.diff(seqs)
-    assert all(2 <= g <= 4 for g in gaps)  # 100 ms = 3 frames (one poll late at most)
-    assert s.geometric_skipped >= sum(g - 1 for g in gaps) - 1
+    # frame k is captured 1 ms + k/30 s after the start, so frame 3j at 1 + 100j ms; the CNN
+    # takes every one (frames 0-60 in the 2 s from the first take at 2 ms)
+    assert s.poses == 61 and s.dropped_stale == 0
+    # the localizer first looks at 5 ms (its 5 ms poll) and each fix takes 100 ms: it starts
+    # at 5, 105 ... 1905 ms on the newest frame then, 0, 3 ... 57; the two frames offered
+    # while it works are replaced in its mailbox (40 skipped)
+    assert [c[0] for c in rig.loc.calls] == list(range(0, 60, 3))
+    assert s.geometric_attempts == 20 and s.geometric_skipped == 40
+    assert s.geometric_rate_hz == pytest.approx(s.geometric_attempts / s.seconds) == 10.0
     geo = rig.of("geometric")
     assert len(geo) == s.geometric == s.geometric_attempts
     for p in geo:
         assert p.fix_source == "geometric" and p.compute_ns == 100_000_000
-        # charged compute: published 100 ms (plus at most one 5 ms poll) after capture
-        assert 100_000_000 <= p.latency_ns <= 140_000_000
+        # charged compute: published at 105 + 100j ms, 104 ms after the capture
+        assert p.latency_ns == 104_000_000
     assert s.geometric_compute_ms_mean == pytest.approx(100.0)
     assert all(p.source == "cnn" and p.fix_source == "cnn" for p in rig.of("cnn"))
 

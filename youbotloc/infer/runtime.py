@@ -299,6 +299,10 @@ class Runtime:
                     self._guard_setup()
                     first = self._pipeline.take(self.first_frame_timeout_s)
                 self._run_loop(first, seconds, stack)
+                if self._state.threads:
+                    # the run is over: its threads stop before virtual time moves on (a fix
+                    # or an odometry sample in progress is finished, no new one begins)
+                    self.stop_event.set()
         if self._state.errors:
             raise self._state.errors[0]
         return self._summarise()

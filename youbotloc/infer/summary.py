@@ -179,6 +179,8 @@ class RunState:
     stop_event: threading.Event
     lock: threading.Lock = field(default_factory=threading.Lock)
     errors: list[BaseException] = field(default_factory=list)
+    #: threads started with :meth:`start_thread` (they stop on :attr:`stop_event`)
+    threads: int = 0
 
     def fail(self, err: BaseException) -> None:
         """A thread ended on ``err``: keep it and stop the run."""
@@ -191,6 +193,7 @@ class RunState:
         joins on the way out."""
         t = threading.Thread(target=target, name=name, daemon=True)
         t.start()
+        self.threads += 1
         stack.callback(t.join, 5.0)
         if on_stop is not None:
             stack.callback(on_stop)
