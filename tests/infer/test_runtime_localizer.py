@@ -171,7 +171,8 @@ def test_fused_output_rests_on_the_geometric_fixes_and_says_so() -> None:
     rig = Rig(bias_m=0.2)
     s = rig.run(3.0)
     fused = rig.of("fused")
-    assert s.fused == len(fused) > 100
+    # odometry at 50 Hz from the start, fused from the first fix (2 ms): 20 ... 3000 ms
+    assert s.fused == len(fused) == 150
     t0 = rig.base.t0
     assert t0 is not None
     first_geo = min(p.t_ns for p in rig.of("geometric"))
@@ -180,7 +181,7 @@ def test_fused_output_rests_on_the_geometric_fixes_and_says_so() -> None:
     assert max(err) < 0.02 and float(np.mean(err)) < 0.01
     assert {p.fix_source for p in late} <= {"geometric", "cnn"}
     assert any(p.fix_source == "geometric" for p in late)
-    assert s.geometric_fused >= 20
+    assert s.geometric_fused == s.geometric_attempts == 30  # started at 5, 105 ... 2905 ms
     # the floor: each sigma at least localizer.min_sigma_xy_m (default 5 mm)
     geo = rig.of("geometric")[0]
     assert geo.covariance[0] == pytest.approx(0.005 ** 2)
@@ -215,11 +216,8 @@ def test_rejections_and_stale_fixes_are_counted_by_reason_in_summary_and_status(
         name = {"late": "stale_age", "off": "gate"}.get(k, k)
         if k != "ok":
             expected[name] = expected.get(name, 0) + 1
-    # the last call may still be in flight when the run ends
-    got = s.geometric_rejected
-    assert set(got) <= set(expected)
-    for k, v in expected.items():
-        assert got.get(k, 0) in (v, v - 1), (k, got, expected)
+    # the call in flight when the run ends is finished and counted
+    assert s.geometric_rejected == expected
     assert s.geometric_fused == 1 + sum(
         1 for i in range(1, s.geometric_attempts) if reasons[(i - 1) % 5] == "ok")
     assert "geometric" in s.line() and "too_few_inliers" in s.line()
@@ -242,7 +240,8 @@ def test_rejected_fixes_are_never_published_as_poses() -> None:
 def test_without_fusion_geometric_fixes_are_published_raw_without_a_prior() -> None:
     rig = Rig(fusion=False)
     s = rig.run(1.0)
-    assert s.geometric >= 8 and len(rig.of("geometric")) == s.geometric
+    # started at 5, 105 ... 905 ms (each 100 ms)
+    assert s.geometric == s.geometric_attempts == 10 == len(rig.of("geometric"))
     assert all(pr is None for _, pr, _ in rig.loc.calls)
     assert rig.of("fused") == []
 
@@ -283,7 +282,8 @@ def test_nan_odometry_is_refused_and_the_jsonl_output_stays_json(tmp_path: Path)
     assert s.odometry_rejected == {"non_finite": 5}  # 0.1 s at 50 Hz
     rows = [json.loads(line) for line in out.read_text().splitlines()]  # strict JSON
     fused = [r for r in rows if r["source"] == "fused"]
-    assert len(fused) > 50 and all(math.isfinite(r["x"]) for r in fused)
+    # 20 ... 1500 ms at 50 Hz; a refused sample publishes the estimate at the last good one
+    assert len(fused) == s.fused == 75 and all(math.isfinite(r["x"]) for r in fused)
     t0 = base.t0
     assert t0 is not None
     after = [r for r in fused if r["t_ns"] > t0 + 700_000_000]
@@ -317,7 +317,8 @@ def test_fused_poses_say_odometry_when_the_newest_fix_is_old() -> None:
     t_cam0 = rig.cam.t0
     assert {p.fix_source for p in fused if p.t_ns < t_cam0 + 0.9e9} == {"cnn"}
     assert {p.fix_source for p in fused if p.t_ns > t_cam0 + 1.4e9} == {"odometry"}
-    assert s.cnn_rejected.get("non_finite", 0) >= 25
+    # frame 30 (captured at 1001 ms) and later: 31 of the 61 frames in 2 s
+    assert s.cnn_rejected == {"non_finite": 31} and s.poses == 30
     assert all(math.isfinite(p.x) for p in rig.poses)  # the NaN CNN output is not published
     assert all(p.t_ns < t_cam0 + 1.05e9 for p in rig.of("cnn"))
 
@@ -492,5 +493,5 @@ def test_replayed_recorded_stamps_are_not_stale() -> None:
     rig.rt = Runtime(rig.cfg, rig.clock, rig.model, rig.cam, [], localizer=rig.loc,
                      notifier=Notifier({}), on_pose=rig.poses.append)
     s = rig.run(1.0)
-    assert s.geometric >= 8 and "stale_age" not in s.geometric_rejected
+    assert s.geometric == 10 and "stale_age" not in s.geometric_rejected
     assert all(p.t_ns == 5_000 + p.frame_seq for p in rig.of("geometric"))
