@@ -453,7 +453,7 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
 
     Args:
         cfg: the set-up (``camera``, ``base`` and ``arm`` sections, ``sinks``, ``runtime``).
-        ctx: the device context (``youbotloc.cli.common.make_context(cfg)``).
+        ctx: the device context (:meth:`~youbotloc.registry.DeviceContext.for_config`).
         model_path: the model file (default ``runtime.model``): torch or ONNX.
         seconds: stop after this long on ``ctx.clock`` (default: until stopped).
         fusion: fuse with odometry (default ``runtime.fusion.enabled``).
