@@ -95,6 +95,18 @@ def reject(reason: str, compute_ms: float = 100.0) -> GeometricFix:
     return GeometricFix(False, reason, compute_ms=compute_ms)
 
 
+class StatusRecorder(Notifier):
+    """A notifier with no service manager that keeps every STATUS text."""
+
+    def __init__(self) -> None:
+        super().__init__({})
+        self.texts: list[str] = []
+
+    def status(self, text: str) -> bool:
+        self.texts.append(text)
+        return True
+
+
 class Rig:
     def __init__(self, yaml: str = "", *, bias_m: float = 0.0, fusion: bool = True,
                  base: Any = None, script: Callable[..., GeometricFix] | None = None,
@@ -111,9 +123,8 @@ class Rig:
         self.model = RuntimeModel(backend, value_facts(**facts))
         self.loc = ScriptedLocalizer(script or exact(self.cam, self.base))
         self.poses: list[PoseEstimate] = []
-        self.status: list[str] = []
-        notifier = Notifier({})
-        notifier.status = self.status.append  # type: ignore[method-assign]
+        notifier = StatusRecorder()
+        self.status = notifier.texts
         self.rt = Runtime(self.cfg, self.clock, self.model, self.cam, sinks or [],
                           base=self.base if fusion else None, fusion=fusion,
                           localizer=self.loc, notifier=notifier, on_pose=self.poses.append)
