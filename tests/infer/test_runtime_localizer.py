@@ -157,6 +157,11 @@ def test_the_localizer_takes_the_newest_frame_and_drops_the_rest() -> None:
         assert p.fix_source == "geometric" and p.compute_ns == 100_000_000
         # charged compute: published at 105 + 100j ms, 104 ms after the capture
         assert p.latency_ns == 104_000_000
+    # STATUS every 0.5 s (502 ... 2002 ms): 15 CNN poses a window, taken 1/3, 1 and 5/3 ms
+    # after capture in turn; fixes done by 502 ms: 105 ... 405 (4), then 5 a window
+    line = ("30.0 fps, latency 1.0 ms (p95 1.7), 0 stale dropped, model -, fusion on, "
+            "0 fixes rejected, geometric {}/s ({} fused)")
+    assert rig.status == [line.format("8.0", 4)] + [line.format("10.0", 5)] * 3
     assert s.geometric_compute_ms_mean == pytest.approx(100.0)
     assert all(p.source == "cnn" and p.fix_source == "cnn" for p in rig.of("cnn"))
 
