@@ -272,6 +272,10 @@ class Runtime:
     # -- main ----------------------------------------------------------------------------
     def run(self, seconds: float | None = None) -> RunSummary:
         """Run until ``seconds`` (runtime clock) pass or :attr:`stop_event` is set."""
+        for part in (self._pipeline, self._geo):  # the timeouts as set on this runtime
+            if part is not None:
+                part.grab_timeout_s = self.grab_timeout_s
+                part.max_plausible_age_ns = self.max_plausible_age_ns
         with ExitStack() as stack:
             # Under a virtual clock the run takes part from before the devices open, so a
             # capture thread cannot run time ahead while the sinks and the base open; it
@@ -332,9 +336,6 @@ class Runtime:
     def _run_loop(self, first: tuple[Frame, int] | None, seconds: float | None,
                   stack: ExitStack) -> None:
         clock, rc, s, pipe = self.clock, self.rc, self.summary, self._pipeline
-        pipe.max_plausible_age_ns = self.max_plausible_age_ns
-        if self._geo is not None:
-            self._geo.max_plausible_age_ns = self.max_plausible_age_ns
         wall0 = time.monotonic()
         if first is None:
             raise DeviceTimeoutError(f"the camera gave no frame in {self.first_frame_timeout_s:.0f}"
