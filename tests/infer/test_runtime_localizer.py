@@ -2,7 +2,7 @@
 frame, priors from the fusion at capture time, counting by reason, staleness, path labels, the
 finite-number gate, and the camera offset warning (issue 13 item 13).
 
-The camera (:class:`~tests.infer.conftest.ClockCamera`) and the base run on the injected
+The camera (:class:`~tests.infer.conftest.NumberedCamera`) and the base run on the injected
 :class:`~youbotloc.clock.VirtualClock`; the localizer is scripted and reports its compute time,
 which the runtime charges to virtual time. Nothing here sleeps for real.
 """
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.infer.conftest import ClockCamera, LineBase, ValueBackend, seq_of, value_facts
+from tests.infer.conftest import LineBase, NumberedCamera, ValueBackend, seq_of, value_facts
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.infer.backends import RuntimeModel
@@ -45,7 +45,7 @@ def truth_x(t_ns: int, t0: int) -> float:
 class SeqTruthBackend(ValueBackend):
     """The CNN: the true map pose of the frame's capture time, plus ``bias_m`` on x."""
 
-    def __init__(self, cam: ClockCamera, base: LineBase, bias_m: float = 0.0) -> None:
+    def __init__(self, cam: NumberedCamera, base: LineBase, bias_m: float = 0.0) -> None:
         super().__init__()
         self.cam, self.base, self.bias_m = cam, base, bias_m
 
@@ -82,7 +82,7 @@ class ScriptedLocalizer:
         return self.script(i, seq, prior)
 
 
-def exact(cam: ClockCamera, base: LineBase, compute_ms: float = 100.0,
+def exact(cam: NumberedCamera, base: LineBase, compute_ms: float = 100.0,
           cov: float = 1e-6) -> Callable[[int, int, Pose2D | None], GeometricFix]:
     def script(i: int, seq: int, prior: Pose2D | None) -> GeometricFix:
         x = truth_x(cam.t_of(seq), base.t0 or cam.t0)
@@ -95,6 +95,18 @@ def reject(reason: str, compute_ms: float = 100.0) -> GeometricFix:
     return GeometricFix(False, reason, compute_ms=compute_ms)
 
 
+class StatusRecorder(Notifier):
+    """A notifier with no service manager that keeps every STATUS text."""
+
+    def __init__(self) -> None:
+        super().__init__({})
+        self.texts: list[str] = []
+
+    def status(self, text: str) -> bool:
+        self.texts.append(text)
+        return True
+
+
 class Rig:
     def __init__(self, yaml: str = "", *, bias_m: float = 0.0, fusion: bool = True,
                  base: Any = None, script: Callable[..., GeometricFix] | None = None,
@@ -105,15 +117,14 @@ class Rig:
             "runtime:\n  pose_guard: {mode: off}\n  status_interval_s: 0.5\n"
             f"  fusion: {{enabled: {str(fusion).lower()}, odom_rate_hz: 50}}\n" + yaml,
             "test.yaml")
-        self.cam = ClockCamera(self.clock, FPS, stamp_source=stamp_source)
+        self.cam = NumberedCamera(self.clock, FPS, stamp_source=stamp_source)
         self.base = base or LineBase(SPEED, self.clock)
         backend = SeqTruthBackend(self.cam, self.base, bias_m)
         self.model = RuntimeModel(backend, value_facts(**facts))
         self.loc = ScriptedLocalizer(script or exact(self.cam, self.base))
         self.poses: list[PoseEstimate] = []
-        self.status: list[str] = []
-        notifier = Notifier({})
-        notifier.status = self.status.append  # type: ignore[method-assign]
+        notifier = StatusRecorder()
+        self.status = notifier.texts
         self.rt = Runtime(self.cfg, self.clock, self.model, self.cam, sinks or [],
                           base=self.base if fusion else None, fusion=fusion,
                           localizer=self.loc, notifier=notifier, on_pose=self.poses.append)
@@ -131,19 +142,26 @@ def test_the_localizer_takes_the_newest_frame_and_drops_the_rest() -> None:
     queued, while the CNN keeps up with every frame."""
     rig = Rig()
     s = rig.run(2.0)
-    assert s.poses == pytest.approx(60, abs=2)  # the CNN at the camera rate
-    assert 17 <= s.geometric_attempts <= 20
-    assert s.geometric_rate_hz == pytest.approx(s.geometric_attempts / s.seconds)
-    seqs = [c[0] for c in rig.loc.calls]
-    gaps = np.diff(seqs)
-    assert all(2 <= g <= 4 for g in gaps)  # 100 ms = 3 frames (one poll late at most)
-    assert s.geometric_skipped >= sum(g - 1 for g in gaps) - 1
+    # frame k is captured 1 ms + k/30 s after the start, so frame 3j at 1 + 100j ms; the CNN
+    # takes every one (frames 0-60 in the 2 s from the first take at 2 ms)
+    assert s.poses == 61 and s.dropped_stale == 0
+    # the localizer first looks at 5 ms (its 5 ms poll) and each fix takes 100 ms: it starts
+    # at 5, 105 ... 1905 ms on the newest frame then, 0, 3 ... 57; the two frames offered
+    # while it works are replaced in its mailbox (40 skipped)
+    assert [c[0] for c in rig.loc.calls] == list(range(0, 60, 3))
+    assert s.geometric_attempts == 20 and s.geometric_skipped == 40
+    assert s.geometric_rate_hz == pytest.approx(s.geometric_attempts / s.seconds) == 10.0
     geo = rig.of("geometric")
     assert len(geo) == s.geometric == s.geometric_attempts
     for p in geo:
         assert p.fix_source == "geometric" and p.compute_ns == 100_000_000
-        # charged compute: published 100 ms (plus at most one 5 ms poll) after capture
-        assert 100_000_000 <= p.latency_ns <= 140_000_000
+        # charged compute: published at 105 + 100j ms, 104 ms after the capture
+        assert p.latency_ns == 104_000_000
+    # STATUS every 0.5 s (502 ... 2002 ms): 15 CNN poses a window, taken 1/3, 1 and 5/3 ms
+    # after capture in turn; fixes done by 502 ms: 105 ... 405 (4), then 5 a window
+    line = ("30.0 fps, latency 1.0 ms (p95 1.7), 0 stale dropped, model -, fusion on, "
+            "0 fixes rejected, geometric {}/s ({} fused)")
+    assert rig.status == [line.format("8.0", 4)] + [line.format("10.0", 5)] * 3
     assert s.geometric_compute_ms_mean == pytest.approx(100.0)
     assert all(p.source == "cnn" and p.fix_source == "cnn" for p in rig.of("cnn"))
 
@@ -169,7 +187,8 @@ def test_fused_output_rests_on_the_geometric_fixes_and_says_so() -> None:
     rig = Rig(bias_m=0.2)
     s = rig.run(3.0)
     fused = rig.of("fused")
-    assert s.fused == len(fused) > 100
+    # odometry at 50 Hz from the start, fused from the first fix (2 ms): 20 ... 3000 ms
+    assert s.fused == len(fused) == 150
     t0 = rig.base.t0
     assert t0 is not None
     first_geo = min(p.t_ns for p in rig.of("geometric"))
@@ -178,7 +197,7 @@ def test_fused_output_rests_on_the_geometric_fixes_and_says_so() -> None:
     assert max(err) < 0.02 and float(np.mean(err)) < 0.01
     assert {p.fix_source for p in late} <= {"geometric", "cnn"}
     assert any(p.fix_source == "geometric" for p in late)
-    assert s.geometric_fused >= 20
+    assert s.geometric_fused == s.geometric_attempts == 30  # started at 5, 105 ... 2905 ms
     # the floor: each sigma at least localizer.min_sigma_xy_m (default 5 mm)
     geo = rig.of("geometric")[0]
     assert geo.covariance[0] == pytest.approx(0.005 ** 2)
@@ -213,11 +232,8 @@ def test_rejections_and_stale_fixes_are_counted_by_reason_in_summary_and_status(
         name = {"late": "stale_age", "off": "gate"}.get(k, k)
         if k != "ok":
             expected[name] = expected.get(name, 0) + 1
-    # the last call may still be in flight when the run ends
-    got = s.geometric_rejected
-    assert set(got) <= set(expected)
-    for k, v in expected.items():
-        assert got.get(k, 0) in (v, v - 1), (k, got, expected)
+    # the call in flight when the run ends is finished and counted
+    assert s.geometric_rejected == expected
     assert s.geometric_fused == 1 + sum(
         1 for i in range(1, s.geometric_attempts) if reasons[(i - 1) % 5] == "ok")
     assert "geometric" in s.line() and "too_few_inliers" in s.line()
@@ -240,7 +256,8 @@ def test_rejected_fixes_are_never_published_as_poses() -> None:
 def test_without_fusion_geometric_fixes_are_published_raw_without_a_prior() -> None:
     rig = Rig(fusion=False)
     s = rig.run(1.0)
-    assert s.geometric >= 8 and len(rig.of("geometric")) == s.geometric
+    # started at 5, 105 ... 905 ms (each 100 ms)
+    assert s.geometric == s.geometric_attempts == 10 == len(rig.of("geometric"))
     assert all(pr is None for _, pr, _ in rig.loc.calls)
     assert rig.of("fused") == []
 
@@ -281,7 +298,8 @@ def test_nan_odometry_is_refused_and_the_jsonl_output_stays_json(tmp_path: Path)
     assert s.odometry_rejected == {"non_finite": 5}  # 0.1 s at 50 Hz
     rows = [json.loads(line) for line in out.read_text().splitlines()]  # strict JSON
     fused = [r for r in rows if r["source"] == "fused"]
-    assert len(fused) > 50 and all(math.isfinite(r["x"]) for r in fused)
+    # 20 ... 1500 ms at 50 Hz; a refused sample publishes the estimate at the last good one
+    assert len(fused) == s.fused == 75 and all(math.isfinite(r["x"]) for r in fused)
     t0 = base.t0
     assert t0 is not None
     after = [r for r in fused if r["t_ns"] > t0 + 700_000_000]
@@ -315,7 +333,8 @@ def test_fused_poses_say_odometry_when_the_newest_fix_is_old() -> None:
     t_cam0 = rig.cam.t0
     assert {p.fix_source for p in fused if p.t_ns < t_cam0 + 0.9e9} == {"cnn"}
     assert {p.fix_source for p in fused if p.t_ns > t_cam0 + 1.4e9} == {"odometry"}
-    assert s.cnn_rejected.get("non_finite", 0) >= 25
+    # frame 30 (captured at 1001 ms) and later: 31 of the 61 frames in 2 s
+    assert s.cnn_rejected == {"non_finite": 31} and s.poses == 30
     assert all(math.isfinite(p.x) for p in rig.poses)  # the NaN CNN output is not published
     assert all(p.t_ns < t_cam0 + 1.05e9 for p in rig.of("cnn"))
 
@@ -459,8 +478,9 @@ def test_the_localizer_thread_on_a_real_clock_takes_frames_and_stops_cleanly() -
     loc = ScriptedLocalizer(script)
     cfg = loads_config("runtime: {pose_guard: {mode: off}, fusion: {enabled: false}}\n", "t")
     poses: list[PoseEstimate] = []
-    cam = NumberedCamera(fps=50)
-    rt = Runtime(cfg, MonotonicClock(), value_model(), cam, [], localizer=loc,
+    clock = MonotonicClock()
+    cam = NumberedCamera(clock, fps=50)
+    rt = Runtime(cfg, clock, value_model(), cam, [], localizer=loc,
                  notifier=Notifier({}), on_pose=poses.append)
     s = rt.run(seconds=0.4)
     geo = [p for p in poses if p.source == "geometric"]
@@ -483,16 +503,11 @@ def test_without_fusion_a_fix_with_a_broken_covariance_is_not_published() -> Non
 def test_replayed_recorded_stamps_are_not_stale() -> None:
     """A replay with timestamps: source carries capture times from long ago: a fix's age
     counts from the frame's receipt, as the latency does."""
-    class OldStamps(ClockCamera):
-        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Any:
-            import dataclasses
-            f = super().latest(timeout_s, newer_than=newer_than)
-            return None if f is None else dataclasses.replace(f, t_ns=5_000 + f.seq)
     rig = Rig(fusion=False, script=lambda i, seq, p: GeometricFix(
         True, None, Pose2D(1.0, 1.0, 0.0), np.eye(3) * 1e-4, compute_ms=100.0))
-    rig.cam = OldStamps(rig.clock, FPS)
+    rig.cam = NumberedCamera(rig.clock, FPS, stamp=lambda seq, t: 5_000 + seq)
     rig.rt = Runtime(rig.cfg, rig.clock, rig.model, rig.cam, [], localizer=rig.loc,
                      notifier=Notifier({}), on_pose=rig.poses.append)
     s = rig.run(1.0)
-    assert s.geometric >= 8 and "stale_age" not in s.geometric_rejected
+    assert s.geometric == 10 and "stale_age" not in s.geometric_rejected
     assert all(p.t_ns == 5_000 + p.frame_seq for p in rig.of("geometric"))
