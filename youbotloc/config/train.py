@@ -36,7 +36,8 @@ class TrainConfig:
     shift: float = field(default=0.04, metadata={"min": 0.0, "max": 0.5})
     zoom: float = field(default=0.05, metadata={"min": 0.0, "max": 0.5})
     workers: int = field(default=0, metadata={"min": 0, "max": 64})
-    #: keep decoded, resized frames in a cache file (``$YOUBOTLOC_CACHE`` or ~/.cache/youbotloc)
+    #: keep decoded, resized frames in a cache file under youbotloc.files.cache_dir()
+    #: ($YOUBOTLOC_CACHE, else $XDG_CACHE_HOME/youbotloc, else ~/.cache/youbotloc)
     cache: bool = True
     #: mixed precision on CUDA
     amp: bool = True

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc.dataset.format import Dataset
+from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import ModelError, UsageError
 from youbotloc.model.metrics import (
     lookup_baseline,
@@ -256,6 +257,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
             parent = Path(predictions).parent if str(Path(predictions).parent) else Path(".")
             if prepare_output(parent):
                 made.append(parent)
+        if plots and out is not None:
+            require_matplotlib(PLOTS_NEED)  # before any work, not after the whole evaluation
         return _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
                          map_path, Path(predictions) if predictions is not None else None)
     except BaseException:
@@ -473,10 +476,13 @@ def _write_predictions(ev: Evaluation, ds: Dataset, path: Path) -> None:
         raise UsageError(f"{path}: cannot write ({err.strerror or err})") from err
 
 
+#: what the plots need, named in the error when matplotlib is missing
+PLOTS_NEED = "evaluate's plots (--no-plots skips them)"
+
+
 def write_plots(ev: Evaluation, out: Path) -> list[Path]:
     """trajectory.png, error_hist.png, error_time.png, error_floor.png in ``out``."""
-    import matplotlib
-    matplotlib.use("Agg")
+    require_matplotlib(PLOTS_NEED)
     import matplotlib.pyplot as plt
     files = []
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
+from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import DatasetError, ModelError, UsageError
 from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
 from youbotloc.model.io import ModelMeta, save_model
@@ -280,9 +281,12 @@ def _val_errors(pred: np.ndarray, targets: np.ndarray, meta: ModelMeta) -> tuple
     return float(pe.mean()), float(ye.mean())
 
 
+#: what the loss curves need, named in the error when matplotlib is missing
+CURVES_NEED = "training's loss curves (curves.png)"
+
+
 def _plot_curves(history: list[dict[str, float]], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
+    require_matplotlib(CURVES_NEED)
     import matplotlib.pyplot as plt
     ep = [h["epoch"] for h in history]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
@@ -360,6 +364,7 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         ModelError / UsageError: bad architecture, existing or unwritable output, nothing to
             resume, a batch of one with batch normalisation, a loss that is not finite.
     """
+    require_matplotlib(CURVES_NEED)  # before any work: the curves are written at the end
     import torch
 
     from youbotloc.model.nets import build, default_normalisation
