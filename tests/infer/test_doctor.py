@@ -88,6 +88,25 @@ def test_sink_checks(monkeypatch: pytest.MonkeyPatch) -> None:
     assert doctor.sink_checks(loads_config("sinks: []\n"))[0].status == "warn"
 
 
+def test_the_ros2_sink_hook_warns_when_tf_cannot_be_published(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from youbotloc.infer import sinks
+    from youbotloc.infer.sinks import Ros2Sink
+    if Ros2Sink.check_available() is not None:
+        pytest.skip("rclpy is not importable here")
+    cfg = loads_config("sinks:\n  - {plugin: ros2}\n  - {plugin: ros2, params: {tf: none}}\n")
+    real = sinks.ros_unavailable
+    monkeypatch.setattr(sinks, "ros_unavailable",
+                        lambda *m: "tf2_ros: hidden" if "tf2_ros" in m else real(*m))
+    (warn,) = Ros2Sink.doctor_checks("sinks[0]", cfg.sinks[0], cfg)
+    assert (warn.name, warn.status) == ("sink ros2 (sinks[0]) TF", "warn")
+    assert warn.detail.startswith("TF is off: tf2_ros is not importable")
+    assert Ros2Sink.doctor_checks("sinks[1]", cfg.sinks[1], cfg) == []  # TF not asked for
+    assert [c.status for c in doctor.sink_checks(cfg)] == ["ok", "ok"]  # available either way
+    monkeypatch.setattr(sinks, "ros_unavailable", lambda *m: None)
+    assert Ros2Sink.doctor_checks("sinks[0]", cfg.sinks[0], cfg) == []
+
+
 def test_backend_checks_here() -> None:
     c = by_name(doctor.backend_checks(default_config()))
     assert c["runtime backend onnxruntime"].status == "ok"

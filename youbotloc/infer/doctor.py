@@ -140,17 +140,12 @@ def sink_checks(cfg: Config) -> list[Check]:
         name = f"sink {spec.plugin} (sinks[{i}])"
         try:
             cls = registry.load("sink", spec.plugin)
-            params = registry.plugin_config(cls, spec.params, cfg.source,
-                                            ("sinks", i, "params"))
+            registry.plugin_config(cls, spec.params, cfg.source,  # the params are valid
+                                   ("sinks", i, "params"))
             check = getattr(cls, "check_available", None)
             reason = check() if callable(check) else None
-            degraded = getattr(cls, "check_degraded", None)  # e.g. ros2 without tf2_ros
-            note = degraded(params) if callable(degraded) and not reason else None
         except Exception as err:  # doctor reports, never crashes
             out.append(Check(name, "fail", str(err), "fix the sink's plugin name or params"))
-            continue
-        if note:
-            out.append(Check(name, "warn", note, "install what is named above for it"))
             continue
         out.append(Check(name, "fail" if reason else "ok", reason or "",
                          "install what is named above, or remove the sink" if reason else ""))

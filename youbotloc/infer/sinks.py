@@ -26,13 +26,18 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, ClassVar, Literal
+from typing import IO, TYPE_CHECKING, Any, ClassVar, Literal
 
 from youbotloc.clock import Clock
+from youbotloc.doctor import Check
 from youbotloc.drivers.ros2 import QosWatch, import_ros, qos_profile, ros_unavailable, shared_node
-from youbotloc.errors import ConfigError, DeviceIOError, PluginError
+from youbotloc.errors import ConfigError, DeviceIOError, PluginError, YoubotlocError
 from youbotloc.interfaces import PoseSink
 from youbotloc.types import Pose2D, PoseEstimate
+
+if TYPE_CHECKING:
+    from youbotloc.config import Config as Setup
+    from youbotloc.config import PluginSpec
 
 log = logging.getLogger(__name__)
 
@@ -352,11 +357,20 @@ class Ros2Sink(BackgroundSink):
         return f"{reason} ({ROS2_HINT})" if reason else None
 
     @classmethod
-    def check_degraded(cls, config: Config) -> str | None:
-        """What works less than configured here (doctor shows it as a warning)."""
-        if config.tf != "none" and ros_unavailable("tf2_ros"):
-            return TF_OFF
-        return None
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        """TF is configured but cannot be published here (tf2_ros is missing): a warning.
+        Bad params and a missing rclpy are the runtime's sink checks."""
+        from youbotloc import registry
+        try:
+            config = registry.plugin_config(cls, spec.params, cfg.source, (kind, "params"))
+        except YoubotlocError:
+            return []
+        if config.tf == "none" or cls.check_available() is not None:
+            return []
+        if not ros_unavailable("tf2_ros"):
+            return []
+        return [Check(f"sink ros2 ({kind}) TF", "warn", TF_OFF,
+                      "install what is named above for TF, or set tf: none")]
 
     def __init__(self, config: Config, ctx: Any = None) -> None:
         super().__init__(SOURCES)
