@@ -38,7 +38,7 @@ from typing import Literal
 import numpy as np
 
 from youbotloc.config.runtime import FusionConfig
-from youbotloc.geometry import compose, wrap_angle
+from youbotloc.geometry import compose, inverse, wrap_angle
 from youbotloc.types import Pose2D
 
 log = logging.getLogger(__name__)
@@ -281,7 +281,7 @@ class OdomFusion:
     def _init_locked(self, z: Pose2D, p: Pose2D, R: np.ndarray) -> None:
         oth = wrap_angle(z.yaw - p.yaw)
         c, s = math.cos(oth), math.sin(oth)
-        self._offset = Pose2D(z.x - (c * p.x - s * p.y), z.y - (s * p.x + c * p.y), oth)
+        self._offset = compose(z, inverse(p))  # map -> odom: z = offset ⊕ p
         J = np.array([[1.0, 0.0, s * p.x + c * p.y],
                       [0.0, 1.0, -c * p.x + s * p.y],
                       [0.0, 0.0, 1.0]])

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from youbotloc.config.arm import MountConfig
-from youbotloc.geometry import wrap_angle
+from youbotloc.geometry import compose, inverse, planar_to_matrix
 from youbotloc.types import Pose2D
 
 #: (origin xyz, origin rpy, axis) per URDF joint, base_link first (fixed arm_joint_0).
@@ -112,11 +112,7 @@ def camera_in_base(q: Sequence[float] | np.ndarray, mount: np.ndarray) -> np.nda
 
 def base_in_world(pose: Pose2D, z: float = 0.0) -> np.ndarray:
     """``T_world_base`` for a planar base pose (``base_link`` at height ``z``)."""
-    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-    t = np.eye(4)
-    t[:2, :2] = [[c, -s], [s, c]]
-    t[0, 3], t[1, 3], t[2, 3] = pose.x, pose.y, z
-    return t
+    return planar_to_matrix(pose.x, pose.y, pose.yaw, z)
 
 
 def camera_pose_2d(t_world_cam: np.ndarray) -> Pose2D:
@@ -155,8 +151,4 @@ def camera_to_base_2d(camera: Pose2D, offset: Pose2D) -> Pose2D:
     """The base pose whose camera is at ``camera``, with the camera at ``offset`` in the base
     frame (``offset = camera_pose_2d(T_base_cam)``): the inverse of :func:`base_to_camera_2d`
     in the plane."""
-    yaw = camera.yaw - offset.yaw
-    c, s = math.cos(yaw), math.sin(yaw)
-    return Pose2D(camera.x - (c * offset.x - s * offset.y),
-                  camera.y - (s * offset.x + c * offset.y),
-                  wrap_angle(yaw))
+    return compose(camera, inverse(offset))
