@@ -15,7 +15,7 @@ import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 from youbotloc.types import BaseSample, Frame, JointState, Pose2D, PoseEstimate
 
@@ -23,6 +23,8 @@ if TYPE_CHECKING:
     from youbotloc.config import Config as Setup
     from youbotloc.config import PluginSpec
     from youbotloc.doctor import Check
+
+_D = TypeVar("_D", bound="Device")
 
 
 class Device(abc.ABC):  # noqa: B024 - hooks are optional, kinds add abstract methods
@@ -53,7 +55,7 @@ class Device(abc.ABC):  # noqa: B024 - hooks are optional, kinds add abstract me
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the device; idempotent."""
 
-    def __enter__(self) -> Device:
+    def __enter__(self: _D) -> _D:
         self.open()
         return self
 

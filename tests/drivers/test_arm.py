@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -24,7 +24,7 @@ from youbotloc.config import DEFAULT_POSES, PluginSpec, loads_config
 from youbotloc.config.arm import ArmSafetyConfig
 from youbotloc.drivers.arm import EthercatArm, TmclArm, TmclSerialArm
 from youbotloc.drivers.base import EthercatBase
-from youbotloc.drivers.ethercat import ControllerMode
+from youbotloc.drivers.ethercat import ControllerMode, EthercatMaster
 from youbotloc.drivers.tmcl import AxisParam, Command
 from youbotloc.errors import (
     ConfigError,
@@ -59,8 +59,10 @@ def _serial_arm(vclock: VirtualClock, mods: ArmModuleSet, **params: object
             yield arm
 
 
-def _mods(vclock: VirtualClock, start: tuple[float, ...] = VIEW, **kw: object) -> ArmModuleSet:
-    return youbot_arm_modules(start, time_fn=lambda: vclock.now_ns() / 1e9, **kw)  # type: ignore[arg-type]
+def _mods(vclock: VirtualClock, start: tuple[float, ...] = VIEW, *, layout: str = "modules",
+          first_address: int = 1, calibrated: bool = True) -> ArmModuleSet:
+    return youbot_arm_modules(start, time_fn=lambda: vclock.now_ns() / 1e9, layout=layout,
+                              first_address=first_address, calibrated=calibrated)
 
 
 def test_serial_read_converts_ticks_with_gear_inversion_and_offset(vclock: VirtualClock) -> None:
@@ -122,7 +124,8 @@ def test_uncalibrated_arm_reads_but_never_moves(vclock: VirtualClock) -> None:
         assert arm.is_calibrated() and arm.read().calibrated
 
 
-def test_error_flags_during_move_stop_the_arm(vclock: VirtualClock) -> None:
+def test_error_flags_during_move_stop_the_arm(vclock: VirtualClock,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
     mods = _mods(vclock)
     with _serial_arm(vclock, mods, error_flags_param=STATUS_PARAM) as arm:
         assert arm.read().error_flags == (0,) * 5
@@ -130,13 +133,13 @@ def test_error_flags_during_move_stop_the_arm(vclock: VirtualClock) -> None:
         calls = {"n": 0}
         real = arm.command_positions
 
-        def command(q: object) -> None:
+        def command(q: Sequence[float]) -> None:
             calls["n"] += 1
             if calls["n"] == 5:
                 mods.set_flags(1, 0x20000)  # I2T_EXCEEDED on joint 2
-            real(q)  # type: ignore[arg-type]
+            real(q)
 
-        arm.command_positions = command  # type: ignore[method-assign]
+        monkeypatch.setattr(arm, "command_positions", command)
         with pytest.raises(DeviceStatusError, match="arm_joint_2: I2T_EXCEEDED"):
             motion.move_to(arm, NEAR, SAFETY, vclock)
         # stop = hold: the last MVP of each joint is its position at the stop
@@ -227,6 +230,12 @@ def arm_net(monkeypatch: pytest.MonkeyPatch) -> FakeSoemNetwork:
     return net
 
 
+def _master(arm: EthercatArm) -> EthercatMaster:
+    """The open arm's master (``None`` only while the arm is closed)."""
+    assert arm.master is not None
+    return arm.master
+
+
 def _ecat_arm(params: dict[str, object] | None = None) -> EthercatArm:
     p = {"transport": {"interface": "eth3", "cycle_hz": 500.0}, **(params or {})}
     return create("arm", PluginSpec("ethercat", p), DeviceContext(clock=MonotonicClock()))
@@ -236,8 +245,8 @@ def test_ethercat_arm_reads_holds_and_moves(arm_net: FakeSoemNetwork) -> None:
     with _ecat_arm() as arm:
         s = arm.read()
         assert s.calibrated and np.allclose(s.position_rad, VIEW, atol=1e-4)
-        arm.master.wait_cycle(1.0)
-        arm.master.wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
         # on open every joint holds where it is (position control at its own reading)
         for m in arm_net.motors[4:]:
             assert m.outputs_seen[-1] == (int(m.position), ControllerMode.POSITION_CONTROL)
@@ -250,15 +259,15 @@ def test_ethercat_arm_reads_holds_and_moves(arm_net: FakeSoemNetwork) -> None:
 
 def test_ethercat_out_of_limit_target_sends_no_set_point(arm_net: FakeSoemNetwork) -> None:
     with _ecat_arm() as arm:
-        arm.master.wait_cycle(1.0)
-        arm.master.wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
         holds = [m.outputs_seen[-1] for m in arm_net.motors[4:]]
         for m in arm_net.motors[4:]:
             m.outputs_seen.clear()
         with pytest.raises(SafetyError, match="arm_joint_1"):
             motion.move_to(arm, (6.0, *VIEW[1:]), SAFETY, arm.clock)
-        arm.master.wait_cycle(1.0)
-        arm.master.wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
         for m, hold in zip(arm_net.motors[4:], holds):
             assert m.outputs_seen and set(m.outputs_seen) == {hold}  # only the hold image
 
@@ -272,8 +281,8 @@ def test_ethercat_error_flags_and_uncalibrated(arm_net: FakeSoemNetwork) -> None
     with _ecat_arm({"calibration_check": "assume"}) as arm:
         assert arm.read().calibrated
         arm_net.motors[8].error_flags = 0x8000 | 0x8  # over-temperature on joint 5
-        arm.master.wait_cycle(1.0)
-        arm.master.wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
+        _master(arm).wait_cycle(1.0)
         with pytest.raises(DeviceStatusError, match="arm_joint_5: OVER_TEMPERATURE"):
             motion.move_to(arm, VIEW, SAFETY, arm.clock)
 
@@ -307,9 +316,9 @@ arm:
 """
 
 
-def _settle(master: object) -> None:
+def _settle(master: EthercatMaster) -> None:
     for _ in range(3):
-        assert master.wait_cycle(1.0)  # type: ignore[attr-defined]
+        assert master.wait_cycle(1.0)
 
 
 def test_base_and_arm_share_one_master_on_one_bus(arm_net: FakeSoemNetwork,

@@ -14,6 +14,7 @@ from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
 from tests.fakes.stepped_clock import SteppedRealtimeClock
 from tests.fakes.tmcl_module import (
     CanTmclServer,
+    FakeTmclBus,
     PtyTmclServer,
     ScriptedBaseMotion,
     youbot_base_modules,
@@ -31,6 +32,7 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.registry import DeviceContext, create
+from youbotloc.types import Odometry, Pose2D
 from youbotloc.youbot import mecanum
 
 SCRIPT = [(1.0, 0.3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.6), (1.0, 0.1, -0.2, 0.3), (0.5, 0.0, 0.0, 0.0)]
@@ -49,7 +51,7 @@ def vclock() -> VirtualClock:
 
 
 def _serial_base(vclock: VirtualClock, motion: ScriptedBaseMotion | None = None, **params: object
-                 ) -> Iterator[tuple[TmclSerialBase, object]]:
+                 ) -> Iterator[tuple[TmclSerialBase, FakeTmclBus]]:
     bus = youbot_base_modules(motion, time_fn=lambda: vclock.now_ns() / 1e9)
     with PtyTmclServer(bus) as srv:
         p = {"transport": {"port": srv.port, "baudrate": 115200, "reply_timeout_s": 0.05},
@@ -59,10 +61,10 @@ def _serial_base(vclock: VirtualClock, motion: ScriptedBaseMotion | None = None,
             yield base, bus
 
 
-def _assert_pose_close(odo: object, true: object, tol: float = 3e-3) -> None:
-    assert abs(odo.x - true.x) < tol, (odo, true)  # type: ignore[attr-defined]
-    assert abs(odo.y - true.y) < tol, (odo, true)  # type: ignore[attr-defined]
-    assert abs(odo.yaw - true.yaw) < tol, (odo, true)  # type: ignore[attr-defined]
+def _assert_pose_close(odo: Odometry, true: Pose2D, tol: float = 3e-3) -> None:
+    assert abs(odo.x - true.x) < tol, (odo, true)
+    assert abs(odo.y - true.y) < tol, (odo, true)
+    assert abs(odo.yaw - true.yaw) < tol, (odo, true)
 
 
 def test_serial_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:

@@ -18,8 +18,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from tests.fakes.tmcl_module import AxisState, FakeTmclBus, FakeTmclModule
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.config.arm import DEFAULT_POSES
+from youbotloc.drivers.tmcl import Command
 from youbotloc.interfaces import ArmDriver
 from youbotloc.types import JointState
 from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED
@@ -109,17 +111,32 @@ CALIBRATED_BANK, CALIBRATED_INDEX = 2, 16
 STATUS_PARAM = 156
 
 
+class StallableModule(FakeTmclModule):
+    """A TMCL module whose listed motors do not move (blocked joint)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.stalled: set[int] = set()
+
+    def _advance(self) -> None:
+        frozen = {m: (self.axes[m].position, self.axes[m].target) for m in self.stalled}
+        super()._advance()
+        for m, (pos, _target) in frozen.items():
+            self.axes[m].position = pos
+            self.axes[m].velocity_rpm = 0.0
+
+
 @dataclass
 class ArmModuleSet:
     """The fake modules for one arm and where each joint lives."""
 
-    bus: Any  # tests.fakes.tmcl_module.FakeTmclBus
+    bus: FakeTmclBus
     joints: list[tuple[int, int]] = field(default_factory=list)  # (address, motor) per joint
 
-    def module(self, joint: int) -> Any:
+    def module(self, joint: int) -> FakeTmclModule:
         return self.bus[self.joints[joint][0]]
 
-    def axis(self, joint: int) -> Any:
+    def axis(self, joint: int) -> AxisState:
         address, motor = self.joints[joint]
         return self.bus[address].axes[motor]
 
@@ -132,35 +149,16 @@ class ArmModuleSet:
 
     def stall(self, joint: int) -> None:
         address, motor = self.joints[joint]
-        self.bus[address].stalled.add(motor)
+        module = self.bus[address]
+        assert isinstance(module, StallableModule), module
+        module.stalled.add(motor)
 
     def joint_ticks(self, joint: int) -> int:
         return int(math.floor(self.axis(joint).position))
 
     def mvp_count(self) -> int:
-        from youbotloc.drivers.tmcl import Command
         return sum(1 for a in {a for a, _ in self.joints}
                    for r in self.bus[a].requests if r.command == Command.MVP)
-
-
-def _stallable_module_class() -> type:
-    from tests.fakes.tmcl_module import FakeTmclModule
-
-    class StallableModule(FakeTmclModule):  # type: ignore[misc, valid-type]
-        """A TMCL module whose listed motors do not move (blocked joint)."""
-
-        def __init__(self, *args: Any, **kwargs: Any) -> None:
-            super().__init__(*args, **kwargs)
-            self.stalled: set[int] = set()
-
-        def _advance(self) -> None:
-            frozen = {m: (self.axes[m].position, self.axes[m].target) for m in self.stalled}
-            super()._advance()
-            for m, (pos, _target) in frozen.items():
-                self.axes[m].position = pos
-                self.axes[m].velocity_rpm = 0.0
-
-    return StallableModule
 
 
 def youbot_arm_modules(start: Sequence[float] = DEFAULT_POSES["rest"], *,
@@ -177,18 +175,16 @@ def youbot_arm_modules(start: Sequence[float] = DEFAULT_POSES["rest"], *,
             ``"axes"``: one 5-axis module at ``first_address``, joints as motors 0..4.
         calibrated: the modules' calibrated flag.
     """
-    from tests.fakes.tmcl_module import FakeTmclBus
-    cls = _stallable_module_class()
     ticks = [rad_to_ticks(q, g, inv) for q, g, inv in zip(start, GEAR_RATIOS, INVERTED)]
     if layout == "modules":
-        mods = []
+        mods: list[StallableModule] = []
         for j in range(5):
-            m = cls(first_address + j, 1, time_fn=time_fn, initial_ticks=ticks[j],
+            m = StallableModule(first_address + j, 1, time_fn=time_fn, initial_ticks=ticks[j],
                     firmware="1610V148")
             mods.append(m)
         joints = [(first_address + j, 0) for j in range(5)]
     elif layout == "axes":
-        m = cls(first_address, 5, time_fn=time_fn, firmware="1610V148")
+        m = StallableModule(first_address, 5, time_fn=time_fn, firmware="1610V148")
         for j in range(5):
             m.axes[j].position = float(ticks[j])
             m.axes[j].target = float(ticks[j])

@@ -28,6 +28,7 @@ import time
 import tty
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from youbotloc.drivers import tmcl
 from youbotloc.drivers.tmcl import Command, Status, TmclReply, TmclRequest
@@ -209,13 +210,16 @@ def _take(faults: Faults, name: str) -> bool:
     return False
 
 
+_S = TypeVar("_S", bound="_Server")
+
+
 class _Server:
     def __init__(self) -> None:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.frames_in = 0
 
-    def start(self) -> _Server:
+    def start(self: _S) -> _S:
         self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
         self._thread.start()
         return self
@@ -232,7 +236,7 @@ class _Server:
     def _run(self) -> None:
         raise NotImplementedError
 
-    def __enter__(self):  # type: ignore[no-untyped-def]
+    def __enter__(self: _S) -> _S:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
