@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 
-from tests.sim.simctx import SMALL_CAM, make
+from tests.sim.simctx import SMALL_CAM, make, vclock
 from youbotloc import registry
 from youbotloc.clock import NS_PER_S, Rate, s_to_ns
 from youbotloc.config import PluginSpec, loads_config
@@ -21,7 +21,7 @@ def collect(ctx: DeviceContext, cam: SimCamera, seconds: float) -> list:
     frames = []
     seq = -1
     end = ctx.clock.now_ns() + s_to_ns(seconds)
-    with ctx.clock.participant():
+    with vclock(ctx).participant():
         cam.open()
         try:
             while ctx.clock.now_ns() < end:
@@ -102,7 +102,7 @@ def test_several_participant_threads_share_virtual_time() -> None:
     start = threading.Barrier(3)  # time cannot pass before every participant has joined
 
     def base_loop() -> None:
-        with ctx.clock.participant():
+        with vclock(ctx).participant():
             start.wait()
             rate = Rate(ctx.clock, 100.0)
             while ctx.clock.now_ns() < stop_at:
@@ -110,7 +110,7 @@ def test_several_participant_threads_share_virtual_time() -> None:
                 rate.sleep()
 
     def cam_loop() -> None:
-        with ctx.clock.participant():
+        with vclock(ctx).participant():
             start.wait()
             seq = -1
             while ctx.clock.now_ns() < stop_at:
@@ -119,7 +119,7 @@ def test_several_participant_threads_share_virtual_time() -> None:
                     frames.append(f)
                     seq = f.seq
 
-    with ctx.clock.participant():
+    with vclock(ctx).participant():
         cam.open()
         threads = [threading.Thread(target=base_loop), threading.Thread(target=cam_loop)]
         for th in threads:
@@ -138,7 +138,7 @@ def test_latest_times_out_and_refuses_when_closed() -> None:
     cam = registry.create("camera", PluginSpec("sim", {"fps": 2, **SMALL_CAM}), ctx)
     with pytest.raises(DeviceIOError, match="not open"):
         cam.latest(0.1)
-    with ctx.clock.participant():
+    with vclock(ctx).participant():
         cam.open()
         t0 = ctx.clock.now_ns()
         assert cam.latest(0.1) is None  # next frame is 0.5 s away
@@ -168,7 +168,7 @@ def test_realtime_camera_runs_on_the_monotonic_clock() -> None:
 def test_no_frames_are_lost_when_the_opener_sleeps_right_away() -> None:
     ctx = make()
     cam = registry.create("camera", PluginSpec("sim", {"fps": 30, **SMALL_CAM}), ctx)
-    with ctx.clock.participant():
+    with vclock(ctx).participant():
         cam.open()
         ctx.clock.sleep(1.0)  # the capture thread already takes part: time waits for it
         f = cam.latest(0.0)

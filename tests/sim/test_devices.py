@@ -52,7 +52,7 @@ def test_base_samples_are_stamped_on_the_remote_clock_and_truth_on_the_host() ->
     _, samples = drive(ctx, 1.0)
     s = samples[-1]
     assert s.clock == "remote" and s.odometry.clock == "remote"
-    assert s.ground_truth_clock == ctx.clock.name
+    assert s.ground_truth_clock == ctx.clock.name and s.ground_truth_t_ns is not None
     assert s.t_ns - s.ground_truth_t_ns == s_to_ns(0.35)
     assert s.ground_truth_t_ns == ctx.clock.now_ns()
     assert all(-(1 << 31) <= t < (1 << 31) for t in s.wheels.ticks)
@@ -262,7 +262,8 @@ class _Replay(WheelBase[WheelBaseConfig]):
         return next(self._raws)
 
 
-def test_the_sim_ticks_through_a_hardware_driver_give_the_same_odometry() -> None:
+def test_the_sim_ticks_through_a_hardware_driver_give_the_same_odometry(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     ctx = make("base:\n  plugin: sim\n  params: {odom_start: zero}\n", wheel_slip=0.02,
                encoder_noise_ticks=2.0)
     base = registry.create("base", ctx.config.base, ctx)
@@ -273,7 +274,7 @@ def test_the_sim_ticks_through_a_hardware_driver_give_the_same_odometry() -> Non
         raws.append(real_read_raw())
         return raws[-1]
 
-    base._read_raw = spy  # type: ignore[method-assign]
+    monkeypatch.setattr(base, "_read_raw", spy)
     rate = Rate(ctx.clock, 25.0)
     samples = []
     for _ in range(500):  # 20 s of the route, int32 wraps and all
@@ -286,7 +287,7 @@ def test_the_sim_ticks_through_a_hardware_driver_give_the_same_odometry() -> Non
     assert samples[-1].odometry.x != 0.0
 
 
-def test_the_driver_command_timeout_stops_the_sim_base() -> None:
+def test_the_driver_command_timeout_stops_the_sim_base(monkeypatch: pytest.MonkeyPatch) -> None:
     ctx = make(route="none")
     base = registry.create("base", PluginSpec("sim", {"command_timeout_s": 0.3}), ctx)
     base.set_velocity(0.2, 0.0, 0.0)
@@ -297,12 +298,13 @@ def test_the_driver_command_timeout_stops_the_sim_base() -> None:
     assert base.stats.command_timeouts == 1
     # the set-point went out as wheel rpm, like to a real controller (hand-worked: 1039 rpm)
     sent: list[tuple[int, int, int, int]] = []
-    base._send_rpm = sent.append  # type: ignore[method-assign]
+    monkeypatch.setattr(base, "_send_rpm", sent.append)
     base.set_velocity(0.2, 0.0, 0.0)
     assert sent == [(-1039, 1039, -1039, 1039)]
 
 
-def test_on_a_real_clock_the_driver_watchdog_stops_the_sim_base() -> None:
+def test_on_a_real_clock_the_driver_watchdog_stops_the_sim_base(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     """No read after the command: only WheelBase's watchdog thread can stop the wheels (the
     world's own controller timeout is set far beyond, so it is not the one that acts)."""
     cfg = loads_config("sim: {route: none}\n")
@@ -316,7 +318,7 @@ def test_on_a_real_clock_the_driver_watchdog_stops_the_sim_base() -> None:
         sent.append(rpm)
         real_send(rpm)
 
-    base._send_rpm = spy  # type: ignore[method-assign]
+    monkeypatch.setattr(base, "_send_rpm", spy)
     with base:
         assert base._watchdog is not None and base._watchdog.is_alive()
         base.set_velocity(0.2, 0.0, 0.0)

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.sim.simctx import vclock
 from youbotloc.clock import NS_PER_S, MonotonicClock, VirtualClock, s_to_ns
 from youbotloc.config import loads_config
 from youbotloc.config.arm import DEFAULT_POSES
@@ -34,7 +35,7 @@ def test_remote_clock_has_the_configured_offset_and_drift() -> None:
     w = world(remote_clock_offset_s=-1.25, remote_clock_drift_ppm=40.0)
     assert w.remote_clock.name == "remote"
     assert w.true_offset_ns() == pytest.approx(-1.25e9, abs=1)
-    w.clock.advance(1000 * NS_PER_S)
+    vclock(w).advance(1000 * NS_PER_S)
     # 40 ppm over 1000 s is 40 ms
     assert w.true_offset_ns() == pytest.approx(-1.25e9 + 40e6, abs=2)
     t = w.clock.now_ns()
@@ -79,7 +80,7 @@ def test_ntp_with_jitter_stays_within_half_the_delay_asymmetry() -> None:
         offset, delay = _ntp_offset(w)
         errs.append(offset - w.true_offset_ns())
         assert abs(errs[-1]) <= delay / 2 + 1e3
-        w.clock.advance(NS_PER_S)
+        vclock(w).advance(NS_PER_S)
     assert np.std(errs) > 1e3  # jitter does show
 
 
@@ -98,11 +99,11 @@ def test_ntp_exchange_from_a_thread_in_virtual_time() -> None:
     ticks = []
 
     def client() -> None:
-        with w.clock.participant():
+        with vclock(w).participant():
             out.append(_ntp_offset(w))
 
     def ticker() -> None:  # another participant, sleeping in 1 ms steps like a control loop
-        with w.clock.participant():
+        with vclock(w).participant():
             for _ in range(100):
                 w.clock.sleep(0.001)
                 ticks.append(w.clock.now_ns())
