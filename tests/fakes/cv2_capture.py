@@ -50,7 +50,7 @@ ZED_USB2_MODES: dict[tuple[int, int], tuple[int, ...]] = {VGA: (15, 30, 60, 100)
 
 
 def _fourcc(text: str) -> int:
-    return int(cv2.VideoWriter_fourcc(*text))
+    return int(cv2.VideoWriter.fourcc(*text))
 
 
 def _fourcc_text(code: float) -> str:

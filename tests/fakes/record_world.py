@@ -9,16 +9,26 @@ measures the remote clock exactly as an NTP exchange with zero network delay wou
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import threading
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from youbotloc.clock import NS_PER_S, DriftingClock, VirtualClock
+from youbotloc.config import Config, default_config
 from youbotloc.drivers.camera.base import Captured, ThreadedCamera
-from youbotloc.interfaces import ArmDriver, BaseDriver
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera
 from youbotloc.timesync.client import Measurement
 from youbotloc.types import BaseSample, JointState, Odometry, Pose2D, WheelState
+
+if TYPE_CHECKING:
+    from youbotloc.record.drive import DriveLeg
+    from youbotloc.record.recorder import StatusCallback
+    from youbotloc.record.writers import FileSystem
 
 VIEWING_Q = (2.9496, 0.65, -1.85, 3.25, 2.9234)
 
@@ -137,31 +147,34 @@ class FakeSntp:
                            ref_id="FAKE", server="fake")
 
 
-def recorder_config(**recorder: object) -> object:
-    """The default config with the disk thresholds off (tests run on any disk) and overrides."""
-    import dataclasses
+def recorder_config(**recorder: Any) -> Config:
+    """The default config with the disk thresholds off (tests run on any disk) and overrides.
 
-    from youbotloc.config import default_config
+    ``recorder`` holds :class:`~youbotloc.config.recorder.RecorderConfig` fields of mixed types,
+    checked by ``dataclasses.replace`` at run time.
+    """
     cfg = default_config()
     opts = {"min_free_disk_mb": 0.0, "stop_free_disk_mb": 0.0, **recorder}
-    rc = dataclasses.replace(cfg.recorder, **opts)  # type: ignore[arg-type]
+    rc = dataclasses.replace(cfg.recorder, **opts)
     return dataclasses.replace(cfg, recorder=rc)
 
 
-def record_fake(out: object, duration_s: float | None = 5.0, *, world: FakeWorld | None = None,
-                cfg: object = None, fs: object = None, base: object = None, camera: object = None,
-                sync: bool = True, stop: object = None, drive: object = "none",
-                status: object = None) -> object:
+def record_fake(out: str | Path, duration_s: float | None = 5.0, *,
+                world: FakeWorld | None = None, cfg: Config | None = None,
+                fs: FileSystem | None = None, base: BaseDriver | None = None,
+                camera: Camera | None = None, sync: bool = True,
+                stop: threading.Event | None = None,
+                drive: str | Sequence[DriveLeg] | None = "none",
+                status: StatusCallback | None = None) -> Path:
     """Record a session of the fake world in virtual time; returns the session folder."""
     from youbotloc.record.clocksync import ClockLink
     from youbotloc.record.recorder import Devices, record_session
     from youbotloc.registry import DeviceContext
     w = world or FakeWorld()
     cfg = cfg or recorder_config()
-    ctx = DeviceContext(cfg, w.clock)  # type: ignore[arg-type]
+    ctx = DeviceContext(cfg, w.clock)
     link = ClockLink(FakeSntp(w) if sync else None, w.clock, 2.0, 4)
-    return record_session(cfg, ctx, out, duration_s, drive=drive,  # type: ignore[arg-type]
-                          status=status,  # type: ignore[arg-type]
-                          devices=Devices(base or FakeBase(w), FakeArm(w),  # type: ignore
+    return record_session(cfg, ctx, out, duration_s, drive=drive, status=status,
+                          devices=Devices(base or FakeBase(w), FakeArm(w),
                                           camera or FakeCamera(w)),
-                          fs=fs, clock_link=link, stop=stop)  # type: ignore[arg-type]
+                          fs=fs, clock_link=link, stop=stop)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Protocol, cast
 
 import numpy as np
 import pytest
@@ -14,18 +16,19 @@ from youbotloc.record.session import Session
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory: pytest.TempPathFactory):
+def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return record_fake(tmp_path_factory.mktemp("bag") / "s", 2.0, world=FakeWorld())
 
 
-def _read_with_plain_mcap(path):
+def _read_with_plain_mcap(path: Path) -> dict[str, list[tuple[int, str, object]]]:
     """The plain ``mcap`` reader for the container, rosbags only for CDR decoding."""
     from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    out: dict[str, list] = {}
+    out: dict[str, list[tuple[int, str, object]]] = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            assert schema is not None
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             msg = ts.deserialize_cdr(message.data, schema.name)
             out.setdefault(channel.topic, []).append((message.log_time, schema.name, msg))
@@ -33,6 +36,11 @@ def _read_with_plain_mcap(path):
 
 
 def test_export_is_readable_by_the_plain_mcap_reader(session, tmp_path) -> None:
+    from rosbags.typesys.stores.ros2_humble import nav_msgs__msg__Odometry as Odometry
+    from rosbags.typesys.stores.ros2_humble import (
+        sensor_msgs__msg__CompressedImage as CompressedImage,
+    )
+    from rosbags.typesys.stores.ros2_humble import sensor_msgs__msg__JointState as JointState
     s = Session.open(session)
     summary = export_session(session, tmp_path / "s.mcap")
     assert summary.messages == {"image": 61, "odom": 201, "joints": 21, "gt": 201}
@@ -40,24 +48,34 @@ def test_export_is_readable_by_the_plain_mcap_reader(session, tmp_path) -> None:
     imgs = msgs["/camera/image/compressed"]
     assert len(imgs) == 61
     t, typ, m = imgs[5]
-    assert typ == "sensor_msgs/msg/CompressedImage" and m.format == "jpeg"
+    assert typ == "sensor_msgs/msg/CompressedImage" and isinstance(m, CompressedImage)
+    assert m.format == "jpeg"
     assert t == s.frames["t_ns"][5]
     assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == t
     assert bytes(m.data) == s.frame_path(5).read_bytes()
     odom = msgs["/odom"]
     t, typ, m = odom[100]
-    assert typ == "nav_msgs/msg/Odometry"
+    assert typ == "nav_msgs/msg/Odometry" and isinstance(m, Odometry)
     # odometry is stamped at the corrected local time, not the youBot PC's clock
     assert abs(t - s.base["t_read_ns"][100]) < 100_000
     assert m.pose.pose.position.x == pytest.approx(s.base["x"][100])
     q = m.pose.pose.orientation
     assert 2 * math.atan2(q.z, q.w) == pytest.approx(s.base["yaw"][100], abs=1e-9)
     js = msgs["/joint_states"][0][2]
+    assert isinstance(js, JointState)
     assert list(js.name)[0] == "arm_joint_1"
     assert js.position[0] == pytest.approx(s.joints["q1"][0])
     assert len(msgs["/ground_truth"]) == 201
     times = [t for topic in msgs.values() for t, _, _ in topic]
     assert min(times) >= s.frames["t_ns"][0] - 10**9
+
+
+class _ImageFields(Protocol):
+    """The ``sensor_msgs/msg/Image`` fields read here (rosbags' deserialize gives ``object``)."""
+
+    width: int
+    height: int
+    encoding: str
 
 
 def test_export_folder_is_a_rosbag2_bag(session, tmp_path) -> None:
@@ -68,7 +86,8 @@ def test_export_folder_is_a_rosbag2_bag(session, tmp_path) -> None:
         conns = [c for c in r.connections if c.topic == "/camera/image"]
         assert conns[0].msgtype == "sensor_msgs/msg/Image"
         _, _, raw = next(r.messages(connections=conns))
-        img = r.deserialize(raw, conns[0].msgtype)
+        # AnyReader builds its message classes from the bag's own definitions
+        img = cast(_ImageFields, r.deserialize(raw, conns[0].msgtype))
         assert (img.width, img.height, img.encoding) == (64, 48, "bgr8")
 
 
@@ -88,6 +107,7 @@ def test_round_trip_export_import(session, tmp_path) -> None:
     a, b = Session.open(session), Session.open(tmp_path / "imp")
     assert b.finished and set(b.frames["clock"]) == {"bag"}
     np.testing.assert_array_equal(a.frames["t_ns"], b.frames["t_ns"])
+    assert a.ground_truth is not None and b.ground_truth is not None
     np.testing.assert_allclose(a.ground_truth["x"], b.ground_truth["x"], atol=1e-8)
     assert b.frame_path(3).read_bytes() == a.frame_path(3).read_bytes()
     assert b.arm_pose == (0.0,) * 5
@@ -154,6 +174,7 @@ def test_import_ros1_bag_and_build(tmp_path) -> None:
     s = Session.open(tmp_path / "s")
     assert s.frames["t_ns"][0] == t0
     img = cv2.imread(str(s.frame_path(0)))
+    assert img is not None
     assert img.shape == (12, 16, 3) and img[5, 5, 2] > 200  # red arrives as BGR red
     assert s.camera["width"] == 16
     summ = build_dataset([tmp_path / "s"], tmp_path / "ds", label_source="ground_truth",

@@ -8,6 +8,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,7 +18,8 @@ from tests.fakes.record_world import FakeBase, FakeWorld, record_fake, recorder_
 from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.session import Session
-from youbotloc.record.status import format_status
+from youbotloc.record.status import RecordStatus, format_status
+from youbotloc.types import BaseSample
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -74,8 +76,12 @@ def test_sigkill_mid_write_leaves_a_session_that_builds(tmp_path) -> None:
     # and the next recording notices the unfinished one
     import logging
     records: list[logging.LogRecord] = []
-    h = logging.Handler()
-    h.emit = records.append  # type: ignore[method-assign]
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record)
+
+    h = Keep()
     logging.getLogger("youbotloc.record.recorder").addHandler(h)
     try:
         record_fake(tmp_path / "next", 0.2)
@@ -146,7 +152,7 @@ def test_base_read_failures_are_logged_and_retried(tmp_path) -> None:
 
 
 def test_status_callback_reports(tmp_path) -> None:
-    seen = []
+    seen: list[RecordStatus] = []
     record_fake(tmp_path / "s", 3.0, status=seen.append)
     assert len(seen) >= 2
     st = seen[-1]
@@ -238,7 +244,7 @@ def test_drive_route_leaves_a_self_driving_sim_base_alone(tmp_path) -> None:
 class _CorruptBase(FakeBase):
     """Every 5th reading has NaN odometry, every 7th a 1e300 x: a spoofed or broken link."""
 
-    def read(self):  # type: ignore[no-untyped-def]
+    def read(self) -> BaseSample:
         import dataclasses
         s = super().read()
         if self.n % 5 == 0:
@@ -267,7 +273,7 @@ def test_non_finite_and_absurd_readings_are_refused_and_counted(tmp_path) -> Non
 class _LinkBase(FakeBase):
     """A base whose link refused some datagrams (as a shim client reports them)."""
 
-    def describe(self):  # type: ignore[no-untyped-def]
+    def describe(self) -> dict[str, Any]:
         return {"plugin": "link", "stats": {"rejected": {"mac": self.n // 3}, "bad": self.n // 3}}
 
 

@@ -22,6 +22,7 @@ from youbotloc.errors import (
 )
 from youbotloc.record.replay import ReplayCamera, ReplayCameraConfig, plan_replay, read_frames_index
 from youbotloc.registry import DeviceContext
+from youbotloc.types import Frame
 
 
 def _image(value: int, size=(48, 64)) -> np.ndarray:
@@ -47,12 +48,13 @@ def _session(root: Path, times: list[int], extra: str = "") -> Path:
     return root
 
 
-def replay(ctx, **params) -> ReplayCamera:
+def replay(ctx: DeviceContext, **params: object) -> ReplayCamera:
     return ReplayCamera(parse_mapping(ReplayCameraConfig, params), ctx)
 
 
-def drain(cam, timeout=5.0) -> list:
-    out, seq = [], -1
+def drain(cam: ReplayCamera, timeout: float = 5.0) -> list[Frame]:
+    out: list[Frame] = []
+    seq = -1
     while True:
         f = cam.latest(timeout, newer_than=seq)
         if f is None:

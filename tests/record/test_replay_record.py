@@ -14,11 +14,12 @@ import pytest
 from tests.fakes.fs import FillingFileSystem
 from tests.fakes.record_world import FakeWorld, record_fake, recorder_config
 from youbotloc.cli.common import make_context
-from youbotloc.config import loads_config
+from youbotloc.config import Config, loads_config
 from youbotloc.errors import SessionError, UsageError
 from youbotloc.record import session as fmt
 from youbotloc.record.recorder import record_session
 from youbotloc.record.session import Session
+from youbotloc.types import Frame
 
 #: source capture times (ns) of the replayed sequence: 33 ms apart with one 100 ms hole
 SRC_T = [10_000_000_000 + 33_000_000 * i for i in range(8)] + [10_331_000_000, 10_364_000_000]
@@ -42,7 +43,7 @@ def _replay_source(root: Path) -> tuple[Path, list[bytes]]:
     return root, blobs
 
 
-def _replay_config(path: Path, **params: object) -> object:
+def _replay_config(path: Path, **params: object) -> Config:
     extra = "".join(f"\n    {k}: {json.dumps(v)}" for k, v in params.items())
     cfg = loads_config(f"camera:\n  plugin: replay\n  params:\n    path: {json.dumps(str(path))}"
                        f"\n    realtime: false{extra}\n"
@@ -53,8 +54,8 @@ def _replay_config(path: Path, **params: object) -> object:
 def test_replay_records_without_sim_devices_and_ends_with_the_source(tmp_path) -> None:
     src, blobs = _replay_source(tmp_path / "src")
     cfg = _replay_config(src)
-    ctx = make_context(cfg)  # type: ignore[arg-type]
-    out = record_session(cfg, ctx, tmp_path / "s", 600.0)  # type: ignore[arg-type]
+    ctx = make_context(cfg)
+    out = record_session(cfg, ctx, tmp_path / "s", 600.0)
     s = Session.open(out)
     # (3) the replay ends the recording, cleanly, long before --duration
     assert s.state == "finished" and s.meta["stop_reason"] == "camera_end"
@@ -82,18 +83,18 @@ def test_a_png_source_keeps_png_and_a_scaled_recording_encodes(tmp_path) -> None
     for i in range(3):
         cv2.imwrite(str(folder / f"{i}.png"), np.full((30, 40, 3), 50 * i, np.uint8))
     cfg = _replay_config(folder)
-    out = record_session(cfg, make_context(cfg), tmp_path / "a", 60.0)  # type: ignore[arg-type]
+    out = record_session(cfg, make_context(cfg), tmp_path / "a", 60.0)
     s = Session.open(out)
     assert [Path(f).suffix for f in s.frames["file"]] == [".png"] * 3
     assert [s.frame_path(i).read_bytes() for i in range(3)] == \
         [(folder / f"{i}.png").read_bytes() for i in range(3)]
     import dataclasses
-    scaled = dataclasses.replace(cfg, recorder=dataclasses.replace(  # type: ignore[arg-type]
-        cfg.recorder, image_scale=0.5))  # type: ignore[attr-defined]
+    scaled = dataclasses.replace(cfg, recorder=dataclasses.replace(cfg.recorder, image_scale=0.5))
     out = record_session(scaled, make_context(scaled), tmp_path / "b", 60.0)
     s = Session.open(out)
     assert [Path(f).suffix for f in s.frames["file"]] == [".jpg"] * 3
-    assert cv2.imread(str(s.frame_path(0))).shape == (15, 20, 3)
+    img = cv2.imread(str(s.frame_path(0)))
+    assert img is not None and img.shape == (15, 20, 3)
     assert s.meta["counts"]["frames_stored_as_source"] == 0
 
 
@@ -104,7 +105,7 @@ def test_replay_pattern_keeps_depth_pngs_out(tmp_path) -> None:
         cv2.imwrite(str(folder / f"rgb_{i}.jpg"), np.full((24, 32, 3), 40 * i, np.uint8))
         cv2.imwrite(str(folder / f"depth_{i}.png"), np.full((24, 32), 500, np.uint16))
     cfg = _replay_config(folder, pattern="rgb_*.jpg")
-    out = record_session(cfg, make_context(cfg), tmp_path / "s", 60.0)  # type: ignore[arg-type]
+    out = record_session(cfg, make_context(cfg), tmp_path / "s", 60.0)
     s = Session.open(out)
     assert len(s) == 4 and all(Path(f).suffix == ".jpg" for f in s.frames["file"])
 
@@ -114,7 +115,7 @@ def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path) -> None:
     from youbotloc.sim.render import Intrinsics
     cfg = loads_config("camera:\n  plugin: sim\n  params: {stereo: true, resolution: [384, 108],"
                        " fps: 5}\nrecorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
-    out = record_session(cfg, make_context(cfg), tmp_path / "s", 1.0)  # type: ignore[arg-type]
+    out = record_session(cfg, make_context(cfg), tmp_path / "s", 1.0)
     s = Session.open(out)
     assert s.state == "finished" and len(s) >= 3
     for i in range(len(s)):
@@ -122,6 +123,7 @@ def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path) -> None:
         assert right is not None and right.name == s.frame_path(i).name
         assert right.parent.name == "right" and right.suffix == s.frame_path(i).suffix
         left_img, right_img = cv2.imread(str(s.frame_path(i))), cv2.imread(str(right))
+        assert left_img is not None and right_img is not None
         assert right_img.shape == left_img.shape
     defaults = SimCamera.Config()
     k = Intrinsics.from_hfov(192, 108, defaults.hfov_deg)  # one eye of the 384x108 pair
@@ -150,9 +152,14 @@ def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path, drive) -> N
     from types import SimpleNamespace
 
     from tests.fakes.record_world import FakeBase
+
+    class LimitedBase(FakeBase):
+        """States its limits in its config, as the real drivers and the sim base do."""
+
+        config = SimpleNamespace(max_linear_m_s=0.8, max_angular_rad_s=1.5)
+
     w = FakeWorld()
-    base = FakeBase(w)
-    base.config = SimpleNamespace(max_linear_m_s=0.8, max_angular_rad_s=1.5)  # type: ignore
+    base = LimitedBase(w)
     with pytest.raises(UsageError, match="--drive"):
         record_fake(tmp_path / "s", 1.0, world=w, base=base, drive=drive)
     assert not (tmp_path / "s").exists()
@@ -193,7 +200,7 @@ def test_camera_events_reach_events_jsonl(tmp_path) -> None:
                     CameraEvent(w.clock.now_ns(), "host_mono", "reconnected",
                                 "after 2 attempt(s)", 1_500_000_000)]
 
-        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1):  # type: ignore
+        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
             self.asked += 1
             return super().latest(timeout_s, newer_than=newer_than)
     out = record_fake(tmp_path / "s", 1.0, world=w, camera=Flaky(w))

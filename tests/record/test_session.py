@@ -34,7 +34,7 @@ def test_every_file_round_trips(recorded) -> None:
     assert fr["width"][0] == 64 and fr["height"][0] == 48
     import cv2
     img = cv2.imread(str(s.frame_path(10)))
-    assert img.shape == (48, 64, 3)
+    assert img is not None and img.shape == (48, 64, 3)
     # the recorded image is the one the camera made at that time (brightness encodes x)
     p = world.pose(int(fr["t_ns"][10]))
     assert abs(int(img[40, 40, 0]) - int(128 + 50 * p.x) % 256) <= 3
@@ -85,7 +85,8 @@ def test_png_frames(tmp_path) -> None:
     s = Session.open(out)
     assert all(str(f).endswith(".png") for f in s.frames["file"])
     import cv2
-    assert cv2.imread(str(s.frame_path(0))).shape == (48, 64, 3)
+    img = cv2.imread(str(s.frame_path(0)))
+    assert img is not None and img.shape == (48, 64, 3)
 
 
 def test_refuses_to_overwrite(recorded) -> None:

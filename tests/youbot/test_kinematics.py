@@ -119,7 +119,9 @@ def test_finite_difference_matches_joint_axis(q: tuple[float, ...], j: int) -> N
     for i in range(j + 1):
         t = t @ k._ORIGINS[i + 1]
         if i < j:
-            t = t @ k._axis_rotation(k.URDF_CHAIN[i + 1][2], np.array(partial[i]))
+            joint_axis = k.URDF_CHAIN[i + 1][2]
+            assert joint_axis is not None  # entries 1..5 are the revolute joints
+            t = t @ k._axis_rotation(joint_axis, np.array(partial[i]))
     axis = t[:3, :3] @ np.asarray(k.URDF_CHAIN[j + 1][2])
     p = k.forward_kinematics(q)[:3, 3]
     assert np.allclose(dp, np.cross(axis, p - t[:3, 3]), atol=1e-6)
