@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import struct
+from pathlib import Path
+from typing import TYPE_CHECKING, TypedDict
 
 import pytest
 from hypothesis import given
@@ -10,6 +12,7 @@ from hypothesis import strategies as st
 
 from tests.fakes.soem_master import FakeMotor, FakeSoemNetwork
 from tests.fakes.stepped_clock import SteppedRealtimeClock
+from youbotloc.clock import Clock
 from youbotloc.drivers import ethercat
 from youbotloc.drivers.ethercat import (
     ControllerMode,
@@ -19,6 +22,9 @@ from youbotloc.drivers.ethercat import (
 )
 from youbotloc.errors import DeviceIOError, PermissionDeniedError, ProtocolError
 from youbotloc.youbot.motors import ErrorFlags
+
+if TYPE_CHECKING:
+    from typing import Unpack
 
 i32 = st.integers(-(1 << 31), (1 << 31) - 1)
 
@@ -64,7 +70,7 @@ def test_controller_modes() -> None:
     assert [int(m) for m in ControllerMode] == [0, 1, 2, 3, 4, 6, 7]
 
 
-def test_cap_net_raw_parsing(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_cap_net_raw_parsing(tmp_path: Path) -> None:
     p = tmp_path / "status"
     p.write_text("Name:\tx\nCapEff:\t0000000000002000\n")
     assert ethercat.has_cap_net_raw(str(p))
@@ -72,9 +78,14 @@ def test_cap_net_raw_parsing(tmp_path) -> None:  # type: ignore[no-untyped-def]
     assert not ethercat.has_cap_net_raw(str(p))
 
 
-def _master(net: FakeSoemNetwork, **kw: object) -> EthercatMaster:
+class _MasterOptions(TypedDict, total=False):
+    clock: Clock
+    max_wkc_errors: int
+
+
+def _master(net: FakeSoemNetwork, **kw: Unpack[_MasterOptions]) -> EthercatMaster:
     return EthercatMaster("eth7", pysoem_module=net.module, check_permissions=False,
-                          cycle_hz=500, **kw)  # type: ignore[arg-type]
+                          cycle_hz=500, **kw)
 
 
 def test_cycle_exchanges_images() -> None:

@@ -99,7 +99,7 @@ def test_any_single_byte_corruption_is_detected(frame: bytes, pos: int, delta: i
 
 def test_not_bytes_is_protocol_error() -> None:
     with pytest.raises(ProtocolError):
-        tmcl.decode_reply("012345678")  # type: ignore[arg-type]
+        tmcl.decode_reply("012345678")  # type: ignore[arg-type]  # a str on purpose
 
 
 def test_status_mapping() -> None:

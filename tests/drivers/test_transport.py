@@ -10,6 +10,7 @@ import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pytest_mock import MockerFixture
 
 from tests.fakes.tmcl_module import CanTmclServer, FakeTmclBus, FakeTmclModule, PtyTmclServer
 from youbotloc.drivers.tmcl import AxisParam, Command, Status
@@ -18,6 +19,7 @@ from youbotloc.drivers.transport import (
     CanTransportConfig,
     SerialTmclTransport,
     SerialTransportConfig,
+    TmclTransport,
 )
 from youbotloc.errors import (
     DeviceIOError,
@@ -52,11 +54,13 @@ def can_t(modules: FakeTmclBus) -> Iterator[CanTmclTransport]:
 
 
 @pytest.fixture(params=["serial", "can"])
-def transport(request: pytest.FixtureRequest, modules: FakeTmclBus) -> SerialTmclTransport:
-    return request.getfixturevalue(f"{request.param}_t")  # type: ignore[no-any-return]
+def transport(request: pytest.FixtureRequest, modules: FakeTmclBus) -> TmclTransport:
+    t = request.getfixturevalue(f"{request.param}_t")
+    assert isinstance(t, TmclTransport)
+    return t
 
 
-def test_set_and_get_axis_parameters(transport: SerialTmclTransport, modules: FakeTmclBus) -> None:
+def test_set_and_get_axis_parameters(transport: TmclTransport, modules: FakeTmclBus) -> None:
     assert transport.request(1, Command.SAP, AxisParam.ACTUAL_POSITION, 1, -123456) == -123456
     assert transport.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 1) == -123456
     assert transport.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0) == 0
@@ -66,7 +70,7 @@ def test_set_and_get_axis_parameters(transport: SerialTmclTransport, modules: Fa
     assert transport.stats.replies == 5 and transport.stats.timeouts == 0
 
 
-def test_reply_timeout_is_clear_and_recovers(transport: SerialTmclTransport,
+def test_reply_timeout_is_clear_and_recovers(transport: TmclTransport,
                                              modules: FakeTmclBus) -> None:
     modules[1].faults.silent = 5
     with pytest.raises(DeviceTimeoutError, match="no TMCL reply from module 1"):
@@ -78,12 +82,12 @@ def test_reply_timeout_is_clear_and_recovers(transport: SerialTmclTransport,
     assert transport.request(1, Command.GGP, 66, 0) == 1
 
 
-def test_unknown_module_times_out(transport: SerialTmclTransport) -> None:
+def test_unknown_module_times_out(transport: TmclTransport) -> None:
     with pytest.raises(DeviceTimeoutError):
         transport.request(9, Command.GAP, 1, 0)
 
 
-def test_status_error(transport: SerialTmclTransport, modules: FakeTmclBus) -> None:
+def test_status_error(transport: TmclTransport, modules: FakeTmclBus) -> None:
     modules[1].faults.status, modules[1].faults.status_count = Status.INVALID_VALUE, 1
     with pytest.raises(DeviceStatusError, match=r"module 1 refused SAP .*status 4 \(invalid value"):
         transport.request(1, Command.SAP, AxisParam.TARGET_VELOCITY, 0, 10)
@@ -95,7 +99,7 @@ def test_status_error(transport: SerialTmclTransport, modules: FakeTmclBus) -> N
     assert transport.request(1, Command.GAP, 1, 0) == 0
 
 
-def test_corrupt_reply(transport: SerialTmclTransport, modules: FakeTmclBus) -> None:
+def test_corrupt_reply(transport: TmclTransport, modules: FakeTmclBus) -> None:
     modules[1].faults.bad_checksum = 2
     with pytest.raises(ProtocolError):
         transport.request(1, Command.GAP, 1, 0)
@@ -120,14 +124,14 @@ def test_garbage_then_recovery(serial_t: SerialTmclTransport, modules: FakeTmclB
     assert serial_t.request(1, Command.GAP, 1, 0) == 0
 
 
-def test_foreign_reply_is_dropped(transport: SerialTmclTransport, modules: FakeTmclBus) -> None:
+def test_foreign_reply_is_dropped(transport: TmclTransport, modules: FakeTmclBus) -> None:
     modules[1].faults.foreign_first = 1
     transport.request(1, Command.SAP, 1, 0, 42)
     assert transport.request(1, Command.GAP, 1, 0) == 42
     assert transport.stats.foreign_replies >= 1
 
 
-def test_one_command_in_flight_across_threads(transport: SerialTmclTransport) -> None:
+def test_one_command_in_flight_across_threads(transport: TmclTransport) -> None:
     errors: list[BaseException] = []
 
     def worker(motor: int) -> None:
@@ -165,7 +169,8 @@ def test_loop_url_echo_is_not_a_reply() -> None:
             t.request(1, Command.GAP, 1, 0)
 
 
-def test_can_bus_error_is_device_io_error(can_t: CanTmclTransport, mocker) -> None:  # type: ignore[no-untyped-def]
+def test_can_bus_error_is_device_io_error(can_t: CanTmclTransport,
+                                          mocker: MockerFixture) -> None:
     mocker.patch.object(can_t._bus, "send", side_effect=can.CanOperationError("bus-off"))
     with pytest.raises(DeviceIOError, match="CAN bus error .*bus-off"):
         can_t.request(1, Command.GAP, 1, 0)
