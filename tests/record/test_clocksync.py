@@ -4,6 +4,7 @@ that speaks the protocol: on its own, and through the recorder (the production p
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from tests.fakes.record_world import FakeArm, FakeBase, FakeCamera, FakeWorld, recorder_config
 from tests.timesync.ntpfake import FakeNtpTransport, Step, make
@@ -51,7 +52,8 @@ def test_no_remote_clock_is_the_identity() -> None:
     assert link.measurements == [] and link.kiss_of_death is None
 
 
-def _record_with_ntp(tmp_path, script: list[Step], duration_s: float = 10.0):
+def _record_with_ntp(tmp_path: Path, script: list[Step], duration_s: float = 10.0
+                     ) -> tuple[FakeWorld, FakeNtpTransport, ClockLink, Session]:
     """A recording whose clock link is the real SntpClient on the fake NTP server, measuring
     the fake world's remote clock (the youBot PC)."""
     w = FakeWorld()
@@ -59,7 +61,7 @@ def _record_with_ntp(tmp_path, script: list[Step], duration_s: float = 10.0):
     tr.queue(script)
     link = ClockLink(SntpClient(tr, w.clock, w.clock), w.clock, interval_s=2.0, burst=1)
     cfg = recorder_config()
-    out = record_session(cfg, DeviceContext(cfg, w.clock), tmp_path / "s",  # type: ignore
+    out = record_session(cfg, DeviceContext(cfg, w.clock), tmp_path / "s",
                          duration_s, devices=Devices(FakeBase(w), FakeArm(w), FakeCamera(w)),
                          clock_link=link)
     return w, tr, link, Session.open(out)
@@ -73,7 +75,8 @@ def test_recording_measures_every_interval_and_corrects_remote_stamps(tmp_path) 
     assert 7 <= len(lines) <= 8 and tr.calls == len(lines)
     assert link.kiss_of_death is None and link.failures == 0
     # the fake's offset is the remote clock's 0.35 s plus the exchange's own delays (0.1 ms)
-    assert abs(link.offset_ms - 350.0) < 1.0  # type: ignore[operator]
+    offset_ms = link.offset_ms
+    assert offset_ms is not None and abs(offset_ms - 350.0) < 1.0
     t_remote, t_local = s.base["t_ns"], s.base["t_local_ns"]
     host = [w.remote.to_base(int(t)) for t in t_remote]
     assert max(abs(int(a) - b) for a, b in zip(t_local, host)) < 200_000  # within 0.2 ms

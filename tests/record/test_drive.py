@@ -18,6 +18,7 @@ from youbotloc.record.drive import (
     parse_drive,
     shuttle_route,
 )
+from youbotloc.types import BaseSample
 
 
 def test_parse_drive() -> None:
@@ -35,7 +36,7 @@ def test_parse_drive() -> None:
             parse_drive(bad, cfg)
     for legs_bad in ([], [(0.0, 1, 0, 0)], [(1.0, float("inf"), 0, 0)], [(1.0, 0, 0)]):
         with pytest.raises(UsageError, match="drive route"):
-            parse_drive(legs_bad, cfg)  # type: ignore[arg-type]
+            parse_drive(legs_bad, cfg)  # type: ignore[arg-type]  # a 3-tuple leg on purpose
 
 
 def test_shuttle_route_by_hand() -> None:
@@ -62,7 +63,7 @@ class _Base(BaseDriver):
             from types import SimpleNamespace
             self.config = SimpleNamespace(max_linear_m_s=max_linear_m_s, max_angular_rad_s=1.0)
 
-    def read(self):  # type: ignore[override]
+    def read(self) -> BaseSample:
         raise NotImplementedError
 
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:

@@ -7,6 +7,7 @@ import queue
 import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -46,13 +47,15 @@ class _DiskFull(FileSystem):
         raise OSError(errno.ENOSPC, "No space left on device")
 
 
-def _encoder(tmp_path: Path, fs: FileSystem | None = None, **rc: object):
+def _encoder(tmp_path: Path, fs: FileSystem | None = None, **rc: Any
+             ) -> tuple[FrameEncoder, queue.Queue[FrameItem | None], list[Sequence[object]],
+                        list[str]]:
     cfg = recorder_config(**rc)
     (tmp_path / fmt.FRAMES_DIR).mkdir()
     q: queue.Queue[FrameItem | None] = queue.Queue()
     rows: list[Sequence[object]] = []
     stops: list[str] = []
-    enc = FrameEncoder(cfg.recorder, tmp_path, fs or FileSystem(), q, Counters(),  # type: ignore
+    enc = FrameEncoder(cfg.recorder, tmp_path, fs or FileSystem(), q, Counters(),
                        rows.append, stops.append, lambda: False)
     return enc, q, rows, stops
 

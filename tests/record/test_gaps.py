@@ -4,11 +4,14 @@ Everything on the virtual clock; the expected times are worked out by hand in ea
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tests.fakes.gap_cameras import StallingCamera, UnpluggedCamera
 from tests.fakes.record_world import FakeArm, FakeBase, FakeWorld, recorder_config
 from youbotloc.clock import NS_PER_S
+from youbotloc.interfaces import Camera
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.gaps import CameraGaps
 from youbotloc.record.recorder import Devices, record_session
@@ -19,10 +22,10 @@ from youbotloc.types import Frame
 pytestmark = pytest.mark.timeout(60)
 
 
-def _record(tmp_path, w: FakeWorld, cam: object, duration_s: float = 6.0) -> Session:
+def _record(tmp_path: Path, w: FakeWorld, cam: Camera, duration_s: float = 6.0) -> Session:
     cfg = recorder_config()
-    out = record_session(cfg, DeviceContext(cfg, w.clock), tmp_path / "s",  # type: ignore
-                         duration_s, devices=Devices(FakeBase(w), FakeArm(w), cam),  # type: ignore
+    out = record_session(cfg, DeviceContext(cfg, w.clock), tmp_path / "s",
+                         duration_s, devices=Devices(FakeBase(w), FakeArm(w), cam),
                          clock_link=ClockLink(None, w.clock))
     return Session.open(out)
 
@@ -34,7 +37,7 @@ def _kinds(s: Session, *kinds: str) -> list[dict]:
 def test_gap_from_a_camera_that_reports_its_disconnect(tmp_path) -> None:
     w = FakeWorld()
     t0 = w.clock.now_ns()
-    ctx = DeviceContext(recorder_config(), w.clock)  # type: ignore[arg-type]
+    ctx = DeviceContext(recorder_config(), w.clock)
     s = _record(tmp_path, w, UnpluggedCamera(ctx, fps=25, lose_at_s=2.0, down_s=1.5))
     # frames every 40 ms: the last before the loss at 1.96 s; the capture due at 2.00 s fails.
     # Reconnect tries at 2.25 (down), 2.75 (down), 3.75 s (back: 0.25, 0.5, 1.0 s backoff);

@@ -43,7 +43,7 @@ def test_start_and_end_meta() -> None:
     cfg = recorder_config()
     arm, cam = FakeArm(w), FakeCamera(w)
     q = [0.1, 0.2, 0.3, 0.4, 0.5]
-    meta = start_meta(cfg, Path("/x/s1"), w.clock,  # type: ignore[arg-type]
+    meta = start_meta(cfg, Path("/x/s1"), w.clock,
                       {"base": None, "arm": arm, "camera": cam}, q, None)
     assert meta["format"] == fmt.FORMAT and meta["version"] == fmt.VERSION
     assert meta["name"] == "s1" and meta["state"] == "recording"
