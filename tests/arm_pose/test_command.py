@@ -12,8 +12,9 @@ from tests.fakes.arm_modules import FakeArm
 from youbotloc import registry
 from youbotloc.arm_pose import command
 from youbotloc.cli import main
-from youbotloc.clock import VirtualClock
+from youbotloc.clock import Clock, VirtualClock
 from youbotloc.config import DEFAULT_POSES, load_config, loads_config
+from youbotloc.registry import DeviceContext
 
 ROBOT = """\
 # test robot
@@ -144,9 +145,15 @@ def test_go_ctrl_c_stops_the_arm(robot: Path, capsys: pytest.CaptureFixture[str]
                                  monkeypatch: pytest.MonkeyPatch) -> None:
     real_init = FakeArm.__init__
 
-    def init(self: FakeArm, *a: object, **kw: object) -> None:
-        real_init(self, *a, **kw)  # type: ignore[arg-type]
-        self.on_command = lambda n: (_ for _ in ()).throw(KeyboardInterrupt) if n == 4 else None
+    def init(self: FakeArm, config: FakeArm.Config | None = None,
+             ctx: DeviceContext | None = None, *, clock: Clock | None = None) -> None:
+        real_init(self, config, ctx, clock=clock)
+
+        def interrupt(n: int) -> None:
+            if n == 4:
+                raise KeyboardInterrupt
+
+        self.on_command = interrupt
 
     monkeypatch.setattr(FakeArm, "__init__", init)
     assert main(["-c", str(robot), "arm-pose", "go", "viewing", "--yes"]) == 130

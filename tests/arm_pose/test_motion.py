@@ -23,12 +23,12 @@ def clock() -> VirtualClock:
     return VirtualClock(10**12)
 
 
-def make_arm(clock: VirtualClock, **kw: object) -> FakeArm:
-    return FakeArm(FakeArm.Config(**kw), clock=clock)  # type: ignore[arg-type]
+def make_arm(clock: VirtualClock, config: FakeArm.Config | None = None) -> FakeArm:
+    return FakeArm(config or FakeArm.Config(), clock=clock)
 
 
 def test_move_reaches_target_within_tolerance_and_reports_residual(clock: VirtualClock) -> None:
-    arm = make_arm(clock, speed_rad_s=1.0)
+    arm = make_arm(clock, FakeArm.Config(speed_rad_s=1.0))
     safety = ArmSafetyConfig(max_speed_rad_s=0.5, tolerance_rad=0.01)
     result = motion.move_to(arm, VIEW, safety, clock)
     assert result.reached
@@ -72,14 +72,14 @@ def test_configured_limits_override_narrows_the_range(clock: VirtualClock) -> No
 
 
 def test_uncalibrated_arm_is_refused(clock: VirtualClock) -> None:
-    arm = make_arm(clock, calibrated=False)
+    arm = make_arm(clock, FakeArm.Config(calibrated=False))
     with pytest.raises(SafetyError, match="not calibrated"):
         motion.move_to(arm, VIEW, ArmSafetyConfig(), clock)
     assert arm.commands == []
 
 
 def test_error_flags_before_the_move_refuse_it(clock: VirtualClock) -> None:
-    arm = make_arm(clock, flags_after_commands=0, flags=(0, 0x8, 0, 0, 0))
+    arm = make_arm(clock, FakeArm.Config(flags_after_commands=0, flags=(0, 0x8, 0, 0, 0)))
     arm.error_flags = [0, 0x8, 0, 0, 0]
     with pytest.raises(DeviceStatusError, match="arm_joint_2: OVER_TEMPERATURE"):
         motion.move_to(arm, VIEW, ArmSafetyConfig(), clock)
@@ -93,7 +93,7 @@ def test_status_bits_are_not_errors(clock: VirtualClock) -> None:
 
 
 def test_error_flags_during_move_stop_the_arm(clock: VirtualClock) -> None:
-    arm = make_arm(clock, flags_after_commands=10, flags=(0, 0, 0x1, 0, 0))
+    arm = make_arm(clock, FakeArm.Config(flags_after_commands=10, flags=(0, 0, 0x1, 0, 0)))
     with pytest.raises(DeviceStatusError, match="during the move: arm_joint_3: OVER_CURRENT"):
         motion.move_to(arm, VIEW, ArmSafetyConfig(), clock)
     assert arm.stops == 1
@@ -101,7 +101,7 @@ def test_error_flags_during_move_stop_the_arm(clock: VirtualClock) -> None:
 
 
 def test_stalled_joint_times_out_and_stops(clock: VirtualClock) -> None:
-    arm = make_arm(clock, stall_joint=1)
+    arm = make_arm(clock, FakeArm.Config(stall_joint=1))
     safety = ArmSafetyConfig(max_tracking_error_rad=0.0, move_timeout_s=5.0)
     t0 = clock.now_ns()
     with pytest.raises(DeviceTimeoutError, match=r"within 5 s .*arm_joint_2 off by 0\.5400"):
@@ -111,7 +111,7 @@ def test_stalled_joint_times_out_and_stops(clock: VirtualClock) -> None:
 
 
 def test_stalled_joint_trips_the_tracking_check_early(clock: VirtualClock) -> None:
-    arm = make_arm(clock, stall_joint=1)
+    arm = make_arm(clock, FakeArm.Config(stall_joint=1))
     safety = ArmSafetyConfig(max_tracking_error_rad=0.1)
     with pytest.raises(DeviceStatusError, match="arm_joint_2 is 0.1.* behind its trajectory"):
         motion.move_to(arm, VIEW, safety, clock)
@@ -156,7 +156,7 @@ def test_slower_speed_takes_longer(clock: VirtualClock) -> None:
 
 
 def test_already_there_sends_one_frame(clock: VirtualClock) -> None:
-    arm = make_arm(clock, start=VIEW)
+    arm = make_arm(clock, FakeArm.Config(start=VIEW))
     result = motion.move_to(arm, VIEW, ArmSafetyConfig(), clock)
     assert result.frames_sent == 1 and result.max_residual_rad == 0.0
 

@@ -23,6 +23,7 @@ from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.config.arm import DEFAULT_POSES
 from youbotloc.drivers.tmcl import Command
 from youbotloc.interfaces import ArmDriver
+from youbotloc.registry import DeviceContext
 from youbotloc.types import JointState
 from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED
 from youbotloc.youbot.motors import rad_to_ticks
@@ -43,7 +44,7 @@ class FakeArm(ArmDriver):
     #: every instance made, newest last (the CLI makes its own; tests look here)
     instances: ClassVar[list[FakeArm]] = []
 
-    def __init__(self, config: FakeArm.Config | None = None, ctx: Any = None, *,
+    def __init__(self, config: FakeArm.Config | None = None, ctx: DeviceContext | None = None, *,
                  clock: Clock | None = None) -> None:
         self.config = config or FakeArm.Config()
         self.clock = clock or (ctx.clock if ctx is not None else MonotonicClock())

@@ -10,28 +10,29 @@ whose free-space probe is wrong or stale (so the ENOSPC path itself is exercised
 from __future__ import annotations
 
 import errno
+import io
 import os
 import threading
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from youbotloc.record.writers import FileSystem
 
+if TYPE_CHECKING:
+    from _typeshed import ReadableBuffer
 
-class _LimitedFile:
-    def __init__(self, fs: FillingFileSystem, f: IO[bytes]) -> None:
+
+class _LimitedFile(io.FileIO):
+    """A file opened for appending (unbuffered, as the real boundary opens it) whose writes
+    draw on the filesystem's byte budget."""
+
+    def __init__(self, fs: FillingFileSystem, path: Path) -> None:
+        super().__init__(path, "ab")
         self.fs = fs
-        self.f = f
 
-    def write(self, data: bytes) -> int:
-        self.fs.take(len(data))
-        return self.f.write(data)
-
-    def fileno(self) -> int:
-        return self.f.fileno()
-
-    def close(self) -> None:
-        self.f.close()
+    def write(self, data: ReadableBuffer, /) -> int:
+        self.fs.take(memoryview(data).nbytes)
+        return super().write(data)
 
 
 class FillingFileSystem(FileSystem):
@@ -49,7 +50,7 @@ class FillingFileSystem(FileSystem):
             self.left -= n
 
     def open_append(self, path: Path) -> IO[bytes]:
-        return _LimitedFile(self, super().open_append(path))  # type: ignore[return-value]
+        return _LimitedFile(self, path)
 
     def write_file(self, path: Path, data: bytes) -> None:
         self.take(len(data))

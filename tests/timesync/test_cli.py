@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -135,10 +135,10 @@ def test_check_simulated_youbot_pc(capsys: pytest.CaptureFixture[str]) -> None:
     assert abs(r["offset_ns"] / 1e9 - cfg.sim.remote_clock_offset_s) < 1e-3
 
 
-def _serve(**popen: object) -> subprocess.Popen[str]:
+def _serve(preexec_fn: Callable[[], object] | None = None) -> subprocess.Popen[str]:
     return subprocess.Popen([sys.executable, "-m", "youbotloc", "timesync", "serve", "--port",
                              "0", "--duration", "30"], stderr=subprocess.PIPE, text=True,
-                            **popen)  # type: ignore[call-overload]
+                            preexec_fn=preexec_fn)
 
 
 def _wait_serving(proc: subprocess.Popen[str]) -> int:

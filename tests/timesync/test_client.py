@@ -200,9 +200,9 @@ def test_check_refuses_a_server_whose_time_goes_backwards() -> None:
                             10_001_000, 0, 0, 300, 8, "LOCL", "x:123"),
             ]
 
-        def burst(self, n: int) -> Measurement:
+        def burst(self, n: int = 4) -> Measurement:
             return self.out.pop(0)
 
     with pytest.raises(TimeSyncError, match="server time went backwards by 5.000 ms"):
-        check(Scripted(), VirtualClock(), count=2, interval_s=0.0, burst=1,  # type: ignore[arg-type]
+        check(Scripted(), VirtualClock(), count=2, interval_s=0.0, burst=1,
               max_offset_ms=10.0)

@@ -10,9 +10,10 @@ from typing import Any
 from youbotloc.clock import Clock, s_to_ns
 from youbotloc.errors import TimeSyncError
 from youbotloc.timesync.chrony import ChronyTracking
-from youbotloc.timesync.client import Measurement, SntpClient
+from youbotloc.timesync.client import Measurement
 from youbotloc.timesync.errors import KissOfDeathError
 from youbotloc.timesync.model import ClockModel
+from youbotloc.timesync.monitor import BurstClient
 
 
 def jitter_ns(offsets: list[int]) -> float:
@@ -23,7 +24,7 @@ def jitter_ns(offsets: list[int]) -> float:
     return math.sqrt(sum(x * x for x in d) / len(d))
 
 
-def check(client: SntpClient, clock: Clock, *, count: int, interval_s: float, burst: int,
+def check(client: BurstClient, clock: Clock, *, count: int, interval_s: float, burst: int,
           max_offset_ms: float, chrony: ChronyTracking | None = None) -> dict[str, Any]:
     """Measure and summarise (the ``timesync check`` report as plain data).
 
