@@ -80,7 +80,7 @@ def test_poll_reads_the_arm_every_interval() -> None:
 
 def test_bad_arguments() -> None:
     with pytest.raises(UsageError):
-        PoseGuard(None, VIEW, 0.05, "sometimes")  # type: ignore[arg-type]
+        PoseGuard(None, VIEW, 0.05, "sometimes")  # type: ignore[arg-type]  # on purpose
     with pytest.raises(UsageError):
         PoseGuard(None, VIEW[:3], 0.05)
     with pytest.raises(UsageError):

@@ -10,19 +10,20 @@ import time
 import numpy as np
 import pytest
 
-from tests.drivers.camera.v4l2world import PERIOD_30, T0, make, take
+from tests.drivers.camera.v4l2world import PERIOD_30, T0, V4l2World, make, take
 from tests.fakes.cv2_capture import VGA
 from youbotloc.clock import VirtualClock
 from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.errors import DeviceIOError
 
 
-def test_slow_consumer_gets_the_newest_frame_never_a_stale_one(world):
+def test_slow_consumer_gets_the_newest_frame_never_a_stale_one(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world) as cam:
             seq, ages = -1, []
             for _ in range(10):
                 f = cam.latest(1.0, newer_than=seq)
+                assert f is not None
                 seq = f.seq
                 ages.append(f.meta["age_ns"])
                 world.clock.sleep(0.1)  # a slow model: 3 frame periods
@@ -33,7 +34,7 @@ def test_slow_consumer_gets_the_newest_frame_never_a_stale_one(world):
     assert stats.last_age_ns == ages[-1]
 
 
-def test_latest_does_not_block_and_times_out_on_the_clock(world):
+def test_latest_does_not_block_and_times_out_on_the_clock(world: V4l2World) -> None:
     world.dev.modes = {VGA: (15,)}
     with world.clock.participant():
         with make(world, fps=15) as cam:
@@ -48,7 +49,7 @@ def test_latest_does_not_block_and_times_out_on_the_clock(world):
     assert 10_000_000 <= waited < 20_000_000
 
 
-def test_transient_read_failures_do_not_reconnect(world):
+def test_transient_read_failures_do_not_reconnect(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world) as cam:
             take(cam, 2)
@@ -58,7 +59,7 @@ def test_transient_read_failures_do_not_reconnect(world):
     assert stats.read_errors == 2 and stats.reconnects == 0
 
 
-def test_unplug_and_replug_reconnects_with_backoff_and_shows_the_gap(world):
+def test_unplug_and_replug_reconnects_with_backoff_and_shows_the_gap(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world) as cam:
             before = take(cam, 3)
@@ -80,7 +81,7 @@ def test_unplug_and_replug_reconnects_with_backoff_and_shows_the_gap(world):
     assert len(world.bus.captures) == 4  # first open + 3 attempts
     assert [e.kind for e in events] == ["disconnected", "reconnect_failed", "reconnected"]
     assert "reads failed" in events[0].detail
-    assert events[2].gap_ns > 3.4e9
+    assert events[2].gap_ns is not None and events[2].gap_ns > 3.4e9
     # the API the recorder consumes (events.jsonl): keep these fields
     assert events[2].to_dict() == {"t_ns": events[2].t_ns, "clock": world.clock.name,
                                    "kind": "reconnected", "detail": "after 3 attempt(s)",
@@ -88,7 +89,7 @@ def test_unplug_and_replug_reconnects_with_backoff_and_shows_the_gap(world):
     assert events[2].t_ns - before[-1].t_ns == events[2].gap_ns
 
 
-def test_without_reconnect_the_loss_reaches_the_consumer(world):
+def test_without_reconnect_the_loss_reaches_the_consumer(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world, reconnect=False) as cam:
             (f,) = take(cam, 1)
@@ -97,7 +98,7 @@ def test_without_reconnect_the_loss_reaches_the_consumer(world):
                 cam.latest(1.0, newer_than=f.seq)
 
 
-def test_close_is_idempotent_and_stops_the_thread(world):
+def test_close_is_idempotent_and_stops_the_thread(world: V4l2World) -> None:
     cam = make(world)
     with world.clock.participant():
         cam.open()
@@ -135,7 +136,7 @@ class Ticker(ThreadedCamera):
         pass
 
 
-def test_paced_frames_reach_a_virtual_time_consumer_at_their_capture_time():
+def test_paced_frames_reach_a_virtual_time_consumer_at_their_capture_time() -> None:
     clock = VirtualClock(T0)
     cam = Ticker(clock, 40_000_000)
     with clock.participant():
@@ -147,7 +148,7 @@ def test_paced_frames_reach_a_virtual_time_consumer_at_their_capture_time():
     assert cam.clock is clock and cam.ctx is None
 
 
-def test_the_capture_thread_takes_part_before_open_returns():
+def test_the_capture_thread_takes_part_before_open_returns() -> None:
     class SlowStart(Ticker):
         def _run(self) -> None:
             time.sleep(0.2)  # a busy machine: the thread gets going late
@@ -165,7 +166,7 @@ def test_the_capture_thread_takes_part_before_open_returns():
     assert stats.new == 10 and stats.skipped == 9
 
 
-def test_latest_refuses_a_camera_never_opened_and_a_reopen_starts_empty():
+def test_latest_refuses_a_camera_never_opened_and_a_reopen_starts_empty() -> None:
     clock = VirtualClock(T0)
     cam = Ticker(clock, 100_000_000, n=2)
     with pytest.raises(DeviceIOError, match="Ticker: the camera is not open"):

@@ -5,12 +5,21 @@ from __future__ import annotations
 
 import os
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from tests.drivers.camera.v4l2world import LEFT_BGR, PERIOD_30, RIGHT_BGR, luma, make, take
+from tests.drivers.camera.v4l2world import (
+    LEFT_BGR,
+    PERIOD_30,
+    RIGHT_BGR,
+    V4l2World,
+    luma,
+    make,
+    take,
+)
 from tests.fakes.cv2_capture import (
     HD720,
     VGA,
@@ -30,7 +39,7 @@ from youbotloc.errors import (
 from youbotloc.registry import DeviceContext
 
 
-def test_frames_are_the_left_eye_stamped_with_the_buffer_time(world):
+def test_frames_are_the_left_eye_stamped_with_the_buffer_time(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world) as cam:
             frames = take(cam, 8)
@@ -58,24 +67,25 @@ def test_frames_are_the_left_eye_stamped_with_the_buffer_time(world):
     assert cap.released  # closed
 
 
-def test_right_eye_and_both_eyes(world):
+def test_right_eye_and_both_eyes(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world, eye="right") as cam:
             (f,) = take(cam, 1)
         assert luma(f.image) == RIGHT_BGR and f.right is None
         with make(world, both_eyes=True) as cam:
             (f,) = take(cam, 1)
+    assert f.right is not None
     assert luma(f.image) == LEFT_BGR and luma(f.right) == RIGHT_BGR
 
 
-def test_mono_layout_keeps_the_whole_frame(world):
+def test_mono_layout_keeps_the_whole_frame(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world, mode="1344x376", layout="mono") as cam:
             (f,) = take(cam, 1)
     assert f.image.shape == (376, 1344, 3)
 
 
-def test_mjpg_camera(world):
+def test_mjpg_camera(world: V4l2World) -> None:
     world.dev.formats = ("MJPG", "YUYV")
     with world.clock.participant():
         with make(world, pixel_format="MJPG") as cam:
@@ -84,7 +94,7 @@ def test_mjpg_camera(world):
     assert world.bus.captures[0].convert_rgb == 1
 
 
-def test_usb2_zed_refuses_hd720_with_a_clear_message(world):
+def test_usb2_zed_refuses_hd720_with_a_clear_message(world: V4l2World) -> None:
     world.dev.modes = {VGA: (15, 30, 60, 100)}
     shutil.rmtree(world.tmp / "root")
     world.sys_root, world.dev_root = make_sysfs(world.tmp / "root", [SysfsVideo(0, speed="480")])
@@ -98,7 +108,7 @@ def test_usb2_zed_refuses_hd720_with_a_clear_message(world):
     assert world.bus.captures[-1].released  # nothing left open
 
 
-def test_fps_and_pixel_format_are_read_back(world):
+def test_fps_and_pixel_format_are_read_back(world: V4l2World) -> None:
     world.dev.modes = {VGA: (15, 30)}
     with pytest.raises(DeviceStatusError, match="30 fps instead of 60"):
         make(world, fps=60).open()
@@ -106,7 +116,7 @@ def test_fps_and_pixel_format_are_read_back(world):
         make(world, pixel_format="MJPG").open()
 
 
-def test_size_changes_only_after_width_and_height(world):
+def test_size_changes_only_after_width_and_height(world: V4l2World) -> None:
     cap = world.bus.capture("/dev/video0")
     assert cap.set(cv2.CAP_PROP_FRAME_WIDTH, HD720[0])
     assert cap.get(cv2.CAP_PROP_FRAME_WIDTH) == VGA[0]  # not yet
@@ -116,7 +126,7 @@ def test_size_changes_only_after_width_and_height(world):
     assert not cap.set(cv2.CAP_PROP_BUFFERSIZE, 11)
 
 
-def test_hd720_on_usb3(world):
+def test_hd720_on_usb3(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world, mode="HD720", fps=60) as cam:
             (f,) = take(cam, 1)
@@ -132,19 +142,20 @@ def test_hd720_on_usb3(world):
     ({"mode": "1343x376"}, "multiple of 4"),
     ({"exposure": 3}, "unknown key"),
 ])
-def test_config_errors(params, match):
+def test_config_errors(params, match) -> None:
     with pytest.raises(ConfigError, match=match):
         parse_mapping(V4l2CameraConfig, params)
 
 
-def test_config_error_names_file_line_and_key():
+def test_config_error_names_file_line_and_key() -> None:
     cfg = loads_config("camera:\n  plugin: v4l2\n  params:\n    mode: HD2K\n    fps: 30\n",
                        "robot.yaml")
     with pytest.raises(ConfigError, match=r"robot.yaml:3: camera.params: mode HD2K runs at 15"):
         registry.create("camera", cfg.camera, DeviceContext(cfg, VirtualClock()))
 
 
-def test_registry_creates_it_with_cv2_videocapture(world, monkeypatch):
+def test_registry_creates_it_with_cv2_videocapture(world: V4l2World,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cv2, "VideoCapture", world.bus.capture)
     cam = registry.create("camera", PluginSpec("v4l2", {"device": 0}), world.ctx)
     assert isinstance(cam, V4l2Camera)
@@ -155,7 +166,7 @@ def test_registry_creates_it_with_cv2_videocapture(world, monkeypatch):
     assert luma(f.image) == LEFT_BGR
 
 
-def test_open_errors(world, tmp_path):
+def test_open_errors(world: V4l2World, tmp_path: Path) -> None:
     world.bus.busy.add("/dev/video0")
     with pytest.raises(DeviceIOError, match="cannot open with the V4L2 backend"):
         make(world).open()
@@ -166,7 +177,8 @@ def test_open_errors(world, tmp_path):
         make(world, device=None).open()
 
 
-def test_permission_denied_names_the_video_group(world, tmp_path, monkeypatch):
+def test_permission_denied_names_the_video_group(world: V4l2World, tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     node = tmp_path / "video9"
     node.write_text("")
     node.chmod(0)
@@ -178,7 +190,7 @@ def test_permission_denied_names_the_video_group(world, tmp_path, monkeypatch):
         make(world, device=str(node)).open()
 
 
-def test_jittered_frames_keep_their_times_and_nothing_is_counted_lost(world):
+def test_jittered_frames_keep_their_times_and_nothing_is_counted_lost(world: V4l2World) -> None:
     world.dev.jitter_ns = PERIOD_30 * 4 // 10
     with world.clock.participant():
         with make(world) as cam:
@@ -191,7 +203,7 @@ def test_jittered_frames_keep_their_times_and_nothing_is_counted_lost(world):
     assert stats.dropped == 0 and all(f.dropped_before == 0 for f in frames)
 
 
-def test_lost_frames_are_counted_from_the_buffer_times(world):
+def test_lost_frames_are_counted_from_the_buffer_times(world: V4l2World) -> None:
     world.dev.lose = {3, 4}
     with world.clock.participant():
         with make(world) as cam:
@@ -201,7 +213,7 @@ def test_lost_frames_are_counted_from_the_buffer_times(world):
     assert [f.dropped_before for f in frames] == [0, 0, 0, 2, 0, 0]
 
 
-def test_duplicate_buffers_are_counted_not_delivered(world):
+def test_duplicate_buffers_are_counted_not_delivered(world: V4l2World) -> None:
     world.dev.repeat = {2}
     with world.clock.participant():
         with make(world) as cam:
@@ -211,7 +223,7 @@ def test_duplicate_buffers_are_counted_not_delivered(world):
     assert len({f.t_ns for f in frames}) == 5
 
 
-def test_partial_frame_is_dropped_and_counted(world):
+def test_partial_frame_is_dropped_and_counted(world: V4l2World) -> None:
     world.dev.short = {2}
     with world.clock.participant():
         with make(world) as cam:
@@ -221,7 +233,7 @@ def test_partial_frame_is_dropped_and_counted(world):
     assert frames[2].dropped_before == 1
 
 
-def test_without_buffer_timestamps_frames_are_stamped_at_dequeue(world):
+def test_without_buffer_timestamps_frames_are_stamped_at_dequeue(world: V4l2World) -> None:
     world.dev.timestamps = False
     with world.clock.participant():
         with make(world) as cam:
@@ -233,7 +245,7 @@ def test_without_buffer_timestamps_frames_are_stamped_at_dequeue(world):
     assert stats.stamps_dequeue >= 3 and stats.stamps_v4l2 == 0
 
 
-def test_forced_buffer_timestamps_fail_without_them(world):
+def test_forced_buffer_timestamps_fail_without_them(world: V4l2World) -> None:
     world.dev.timestamps = False
     with world.clock.participant():
         with make(world, timestamps="v4l2_buffer") as cam:
@@ -241,7 +253,7 @@ def test_forced_buffer_timestamps_fail_without_them(world):
                 cam.latest(1.0)
 
 
-def test_implausible_buffer_times_fall_back_to_dequeue(world):
+def test_implausible_buffer_times_fall_back_to_dequeue(world: V4l2World) -> None:
     world.dev.stamp_offset_ns = 100 * 10**9  # as if on another clock
     with world.clock.participant():
         with make(world) as cam:
@@ -253,7 +265,7 @@ def test_implausible_buffer_times_fall_back_to_dequeue(world):
     assert [e.kind for e in events] == ["stamp_fallback"]
 
 
-def test_buffer_times_are_mapped_onto_another_host_clock(world):
+def test_buffer_times_are_mapped_onto_another_host_clock(world: V4l2World) -> None:
     host = DriftingClock(world.clock, offset_ns=5 * 10**9, name="jetson")
     ctx = DeviceContext(clock=host)
     with world.clock.participant():
@@ -265,7 +277,7 @@ def test_buffer_times_are_mapped_onto_another_host_clock(world):
         assert f.t_ns - 5 * 10**9 in handed
 
 
-def test_reconnect_finds_the_zed_on_a_new_node(world):
+def test_reconnect_finds_the_zed_on_a_new_node(world: V4l2World) -> None:
     with world.clock.participant():
         with make(world, device=None) as cam:
             before = take(cam, 2)
@@ -280,7 +292,7 @@ def test_reconnect_finds_the_zed_on_a_new_node(world):
     assert node == str(world.dev_root / "video4")
 
 
-def test_bad_calibration_fails_open_before_the_camera_is_opened(world):
+def test_bad_calibration_fails_open_before_the_camera_is_opened(world: V4l2World) -> None:
     (world.tmp / "SN12345.conf").write_text("[STEREO]\nBaseline=120\n")
     with pytest.raises(ConfigError, match="not a ZED calibration file"):
         make(world, device=None, calibration=str(world.tmp)).open()
@@ -292,7 +304,7 @@ def test_bad_calibration_fails_open_before_the_camera_is_opened(world):
 @pytest.mark.hardware
 @pytest.mark.skipif(os.environ.get("YOUBOTLOC_HARDWARE") != "1",
                     reason="needs a camera: YOUBOTLOC_HARDWARE=1 [YOUBOTLOC_CAMERA=/dev/videoN]")
-def test_real_camera():
+def test_real_camera() -> None:
     params = {"device": os.environ.get("YOUBOTLOC_CAMERA") or None,
               "mode": os.environ.get("YOUBOTLOC_CAMERA_MODE", "VGA"), "fps": 30}
     cam = V4l2Camera(parse_mapping(V4l2CameraConfig, params), DeviceContext())

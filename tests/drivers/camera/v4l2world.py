@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +17,9 @@ from tests.fakes.cv2_capture import (
 from youbotloc.clock import VirtualClock
 from youbotloc.config import parse_mapping
 from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+from youbotloc.interfaces import Camera
 from youbotloc.registry import DeviceContext
+from youbotloc.types import Frame
 
 LEFT_BGR = 51    # luma 60 through BT.601 studio range
 RIGHT_BGR = 214  # luma 200
@@ -24,19 +27,32 @@ PERIOD_30 = 1_000_000_000 // 30
 T0 = 1_000_000_000
 
 
+@dataclass
+class V4l2World:
+    """The fake ZED on ``/dev/video0`` of a fake V4L2 bus, its sysfs tree, in virtual time."""
+
+    clock: VirtualClock
+    bus: FakeV4l2
+    dev: FakeZed
+    ctx: DeviceContext
+    sys_root: Path
+    dev_root: Path
+    tmp: Path
+
+
 @pytest.fixture
-def world(tmp_path):
+def world(tmp_path: Path) -> V4l2World:
     clock = VirtualClock(T0)
     bus = FakeV4l2()
     dev = FakeZed(clock)
     sys_root, dev_root = make_sysfs(tmp_path / "root", [SysfsVideo(0, by_id=[
         "usb-Stereolabs_ZED_2_12345-video-index0"])])
     bus.plug("/dev/video0", dev, str(dev_root / "video0"))
-    return SimpleNamespace(clock=clock, bus=bus, dev=dev, ctx=DeviceContext(clock=clock),
-                           sys_root=sys_root, dev_root=dev_root, tmp=tmp_path)
+    return V4l2World(clock=clock, bus=bus, dev=dev, ctx=DeviceContext(clock=clock),
+                     sys_root=sys_root, dev_root=dev_root, tmp=tmp_path)
 
 
-def make(world, ctx=None, **params) -> V4l2Camera:
+def make(world: V4l2World, ctx: DeviceContext | None = None, **params: object) -> V4l2Camera:
     params.setdefault("device", "/dev/video0")
     cfg = parse_mapping(V4l2CameraConfig, params)
     return V4l2Camera(cfg, ctx or world.ctx, capture_factory=world.bus.capture,
@@ -44,8 +60,9 @@ def make(world, ctx=None, **params) -> V4l2Camera:
                       buffer_clock=None if ctx is None else world.clock)
 
 
-def take(cam, n: int, timeout: float = 2.0) -> list:
-    out, seq = [], -1
+def take(cam: Camera, n: int, timeout: float = 2.0) -> list[Frame]:
+    out: list[Frame] = []
+    seq = -1
     for _ in range(n):
         f = cam.latest(timeout, newer_than=seq)
         assert f is not None, f"no frame within {timeout} s (stats {cam.stats})"
@@ -62,7 +79,7 @@ def luma(img: np.ndarray) -> int:
 # --- opening and the mode ---------------------------------------------------------------------
 
 
-def tree(tmp_path):
+def tree(tmp_path: Path) -> tuple[Path, Path]:
     """A sysfs tree with a webcam, a ZED 2 on USB 3, an old ZED on USB 2 and a vivid node."""
     return make_sysfs(tmp_path / "t", [
         SysfsVideo(0, name="HD Pro Webcam C920", vendor=0x046D, product=0x082D, serial="AB",
