@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Protocol, cast
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 import pytest
@@ -13,6 +13,9 @@ from tests.fakes.record_world import FakeWorld, record_fake
 from youbotloc.errors import SessionError
 from youbotloc.record.bag import export_session, import_bag, list_topics
 from youbotloc.record.session import Session
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import MsgType
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +38,7 @@ def _read_with_plain_mcap(path: Path) -> dict[str, list[tuple[int, str, object]]
     return out
 
 
-def test_export_is_readable_by_the_plain_mcap_reader(session, tmp_path) -> None:
+def test_export_is_readable_by_the_plain_mcap_reader(session: Path, tmp_path: Path) -> None:
     from rosbags.typesys.stores.ros2_humble import nav_msgs__msg__Odometry as Odometry
     from rosbags.typesys.stores.ros2_humble import (
         sensor_msgs__msg__CompressedImage as CompressedImage,
@@ -78,7 +81,7 @@ class _ImageFields(Protocol):
     encoding: str
 
 
-def test_export_folder_is_a_rosbag2_bag(session, tmp_path) -> None:
+def test_export_folder_is_a_rosbag2_bag(session: Path, tmp_path: Path) -> None:
     from rosbags.highlevel import AnyReader
     export_session(session, tmp_path / "bagdir", raw=True)
     assert (tmp_path / "bagdir" / "metadata.yaml").is_file()
@@ -91,13 +94,13 @@ def test_export_folder_is_a_rosbag2_bag(session, tmp_path) -> None:
         assert (img.width, img.height, img.encoding) == (64, 48, "bgr8")
 
 
-def test_export_refuses_to_overwrite(session, tmp_path) -> None:
+def test_export_refuses_to_overwrite(session: Path, tmp_path: Path) -> None:
     (tmp_path / "x.mcap").write_bytes(b"")
     with pytest.raises(SessionError, match="already exists"):
         export_session(session, tmp_path / "x.mcap")
 
 
-def test_round_trip_export_import(session, tmp_path) -> None:
+def test_round_trip_export_import(session: Path, tmp_path: Path) -> None:
     export_session(session, tmp_path / "s.mcap")
     topics = {t for t, _, _ in list_topics(tmp_path / "s.mcap")}
     assert {"/odom", "/ground_truth", "/camera/image/compressed"} <= topics
@@ -116,7 +119,7 @@ def test_round_trip_export_import(session, tmp_path) -> None:
                    odom_topic="/odom")
 
 
-def _ros1_bag(path, n=20):
+def _ros1_bag(path: Path, n: int = 20) -> int:
     """A thesis-style ROS 1 bag: raw rgb8 images at 10 Hz, odometry at 50 Hz, ZED odometry."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -124,11 +127,11 @@ def _ros1_bag(path, n=20):
     T = ts.types
     t0 = 1_600_000_000 * 10**9
 
-    def header(t, frame=""):
+    def header(t: int, frame: str = "") -> MsgType:
         return T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](
             sec=t // 10**9, nanosec=t % 10**9), frame_id=frame)
 
-    def odom(t, x, yaw):
+    def odom(t: int, x: float, yaw: float) -> MsgType:
         P = T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=x, y=0.0, z=0.0),
             orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
@@ -162,7 +165,7 @@ def _ros1_bag(path, n=20):
     return t0
 
 
-def test_import_ros1_bag_and_build(tmp_path) -> None:
+def test_import_ros1_bag_and_build(tmp_path: Path) -> None:
     import cv2
 
     from youbotloc.dataset.build import build_dataset
@@ -184,13 +187,13 @@ def test_import_ros1_bag_and_build(tmp_path) -> None:
     assert summ.label_frame == "camera"
 
 
-def test_import_missing_topic_lists_the_topics(tmp_path) -> None:
+def test_import_missing_topic_lists_the_topics(tmp_path: Path) -> None:
     _ros1_bag(tmp_path / "b.bag", n=2)
     with pytest.raises(SessionError, match=r"no topic /nope .*topics: /odom"):
         import_bag(tmp_path / "b.bag", tmp_path / "s", image_topic="/nope", odom_topic="/odom")
 
 
-def test_truncated_mcap_is_a_clear_error(session, tmp_path) -> None:
+def test_truncated_mcap_is_a_clear_error(session: Path, tmp_path: Path) -> None:
     export_session(session, tmp_path / "s.mcap")
     data = (tmp_path / "s.mcap").read_bytes()
     (tmp_path / "t.mcap").write_bytes(data[: len(data) // 2])

@@ -67,7 +67,7 @@ def _record_with_ntp(tmp_path: Path, script: list[Step], duration_s: float = 10.
     return w, tr, link, Session.open(out)
 
 
-def test_recording_measures_every_interval_and_corrects_remote_stamps(tmp_path) -> None:
+def test_recording_measures_every_interval_and_corrects_remote_stamps(tmp_path: Path) -> None:
     w, tr, link, s = _record_with_ntp(tmp_path, [])
     # one burst before the threads, one per 2 s from the start (0, 2, 4, 6, 8; the one due
     # at 10 s may or may not beat the stop), one after they stop
@@ -83,7 +83,7 @@ def test_recording_measures_every_interval_and_corrects_remote_stamps(tmp_path) 
 
 
 def test_kiss_of_death_during_a_recording_stops_measuring_and_the_recording_goes_on(
-        tmp_path) -> None:
+        tmp_path: Path) -> None:
     # before the threads (1), the thread's first burst (2), at 2 s (3), at 4 s the KoD (4)
     w, tr, link, s = _record_with_ntp(tmp_path, [Step(), Step(), Step(), Step(action="kod")])
     assert tr.calls == 4  # nothing was sent after the kiss-o'-death, the stop burst neither

@@ -60,7 +60,7 @@ def _encoder(tmp_path: Path, fs: FileSystem | None = None, **rc: Any
     return enc, q, rows, stops
 
 
-def test_workers_write_files_then_rows(tmp_path) -> None:
+def test_workers_write_files_then_rows(tmp_path: Path) -> None:
     enc, q, rows, _ = _encoder(tmp_path, image_format="png", image_scale=0.5)
     src = encode_image(_image(), "jpeg", 90)
     f1 = Frame(5, "host_mono", 3, _image(), "v4l2_buffer", right=_image())
@@ -82,7 +82,7 @@ def test_workers_write_files_then_rows(tmp_path) -> None:
     assert c.frames == 2 and c.right == 1 and c.passthrough == 0 and c.cam_dropped == 1
 
 
-def test_unscaled_replayed_bytes_are_stored_as_they_are(tmp_path) -> None:
+def test_unscaled_replayed_bytes_are_stored_as_they_are(tmp_path: Path) -> None:
     enc, *_ = _encoder(tmp_path, image_format="png")
     src = b"\xff\xd8 not decoded"
     f = Frame(1, "file", 0, _image(), "file", meta={"source_bytes": src, "source_format": "jpeg"})
@@ -90,7 +90,7 @@ def test_unscaled_replayed_bytes_are_stored_as_they_are(tmp_path) -> None:
     assert data is src and kind == "jpeg"
 
 
-def test_a_full_disk_stops_and_other_write_errors_raise(tmp_path) -> None:
+def test_a_full_disk_stops_and_other_write_errors_raise(tmp_path: Path) -> None:
     enc, _, _, stops = _encoder(tmp_path, fs=_DiskFull())
     assert enc.write_files([("frames/000000.jpg", b"x")]) is False and stops == ["disk_full"]
 

@@ -34,7 +34,7 @@ def _kinds(s: Session, *kinds: str) -> list[dict]:
     return [e for e in s.events() if e["kind"] in kinds]
 
 
-def test_gap_from_a_camera_that_reports_its_disconnect(tmp_path) -> None:
+def test_gap_from_a_camera_that_reports_its_disconnect(tmp_path: Path) -> None:
     w = FakeWorld()
     t0 = w.clock.now_ns()
     ctx = DeviceContext(recorder_config(), w.clock)
@@ -59,7 +59,7 @@ def test_gap_from_a_camera_that_reports_its_disconnect(tmp_path) -> None:
     assert inside.size == 0 and (t <= 1.96 + 1e-9).sum() == 50
 
 
-def test_fallback_gap_for_a_camera_that_reports_nothing(tmp_path) -> None:
+def test_fallback_gap_for_a_camera_that_reports_nothing(tmp_path: Path) -> None:
     w = FakeWorld()
     s = _record(tmp_path, w, StallingCamera(w.clock, fps=25, lose_at_s=2.0, down_s=1.5))
     # last frame at 1.96 s; the recorder waits 1 s: gap noted at 2.96 s; frames again at

@@ -50,7 +50,7 @@ def _wait_frames(out: Path, n: int, proc: subprocess.Popen[str], timeout_s: floa
     raise AssertionError("the child recorded too few frames in time")
 
 
-def test_sigkill_mid_write_leaves_a_session_that_builds(tmp_path) -> None:
+def test_sigkill_mid_write_leaves_a_session_that_builds(tmp_path: Path) -> None:
     from youbotloc.dataset.build import build_dataset
     out = tmp_path / "killed"
     proc = _start_child(out)
@@ -90,7 +90,7 @@ def test_sigkill_mid_write_leaves_a_session_that_builds(tmp_path) -> None:
     assert any("unfinished" in r.getMessage() for r in records)
 
 
-def test_sigterm_finishes_cleanly_within_seconds(tmp_path) -> None:
+def test_sigterm_finishes_cleanly_within_seconds(tmp_path: Path) -> None:
     out = tmp_path / "termed"
     proc = _start_child(out)
     _wait_frames(out, 30, proc)
@@ -106,7 +106,7 @@ def test_sigterm_finishes_cleanly_within_seconds(tmp_path) -> None:
     assert s.meta["counts"]["frames"] == s.frames["t_ns"].size
 
 
-def test_enospc_stops_cleanly_and_keeps_what_was_written(tmp_path) -> None:
+def test_enospc_stops_cleanly_and_keeps_what_was_written(tmp_path: Path) -> None:
     """The disk fills while the free-space probe still says there is room (stale probe):
     the writers hit ENOSPC through the fake filesystem boundary (tests/fakes/fs.py)."""
     fs = FillingFileSystem(budget=600_000, report_free=10**12)
@@ -123,7 +123,7 @@ def test_enospc_stops_cleanly_and_keeps_what_was_written(tmp_path) -> None:
     assert build_dataset([out], tmp_path / "ds").kept >= n - 2
 
 
-def test_low_free_disk_stops_before_the_disk_is_full(tmp_path) -> None:
+def test_low_free_disk_stops_before_the_disk_is_full(tmp_path: Path) -> None:
     cfg = recorder_config(stop_free_disk_mb=1.0)
     fs = FillingFileSystem(budget=1_600_000)  # the probe reports the real budget left
     out = record_fake(tmp_path / "low", 60.0, fs=fs, cfg=cfg)
@@ -133,14 +133,14 @@ def test_low_free_disk_stops_before_the_disk_is_full(tmp_path) -> None:
     assert any(e["kind"] == "disk_full" for e in s.events())
 
 
-def test_refuses_to_start_on_a_full_disk(tmp_path) -> None:
+def test_refuses_to_start_on_a_full_disk(tmp_path: Path) -> None:
     cfg = recorder_config(min_free_disk_mb=500.0)
     with pytest.raises(SessionError, match="min_free_disk_mb"):
         record_fake(tmp_path / "s", 1.0, cfg=cfg, fs=FillingFileSystem(budget=10_000_000))
     assert not (tmp_path / "s").exists()
 
 
-def test_base_read_failures_are_logged_and_retried(tmp_path) -> None:
+def test_base_read_failures_are_logged_and_retried(tmp_path: Path) -> None:
     w = FakeWorld()
     out = record_fake(tmp_path / "s", 3.0, world=w, base=FakeBase(w, fail_every=50))
     s = Session.open(out)
@@ -151,7 +151,7 @@ def test_base_read_failures_are_logged_and_retried(tmp_path) -> None:
     assert s.base["t_ns"].size > 250
 
 
-def test_status_callback_reports(tmp_path) -> None:
+def test_status_callback_reports(tmp_path: Path) -> None:
     seen: list[RecordStatus] = []
     record_fake(tmp_path / "s", 3.0, status=seen.append)
     assert len(seen) >= 2
@@ -163,7 +163,7 @@ def test_status_callback_reports(tmp_path) -> None:
     assert "fps" in line and "+350.0" in line and "free" in line
 
 
-def test_drive_sends_velocity_commands(tmp_path) -> None:
+def test_drive_sends_velocity_commands(tmp_path: Path) -> None:
     w = FakeWorld()
     base = FakeBase(w)
     record_fake(tmp_path / "s", 2.0, world=w, base=base, drive="vel:0.2,0,0.1")
@@ -171,7 +171,7 @@ def test_drive_sends_velocity_commands(tmp_path) -> None:
     assert base.commands[0] == (0.2, 0.0, 0.1)
 
 
-def test_camera_drops_are_counted_per_frame(tmp_path) -> None:
+def test_camera_drops_are_counted_per_frame(tmp_path: Path) -> None:
     from tests.fakes.record_world import FakeCamera
     w = FakeWorld()
     out = record_fake(tmp_path / "s", 2.0, world=w, camera=FakeCamera(w, drop_every=10))
@@ -181,7 +181,7 @@ def test_camera_drops_are_counted_per_frame(tmp_path) -> None:
     assert np.all(fr["rec_dropped"] == 0)
 
 
-def test_an_encoder_failure_stops_the_recording_and_keeps_the_files(tmp_path) -> None:
+def test_an_encoder_failure_stops_the_recording_and_keeps_the_files(tmp_path: Path) -> None:
     from tests.fakes.record_world import FakeCamera
     from youbotloc.types import Frame
 
@@ -200,7 +200,7 @@ def test_an_encoder_failure_stops_the_recording_and_keeps_the_files(tmp_path) ->
     assert any(e["kind"] == "error" and "encode" in e["message"] for e in s.events())
 
 
-def test_a_device_that_fails_to_open_leaves_no_session(tmp_path) -> None:
+def test_a_device_that_fails_to_open_leaves_no_session(tmp_path: Path) -> None:
     from youbotloc.errors import DeviceIOError
     w = FakeWorld()
 
@@ -212,7 +212,7 @@ def test_a_device_that_fails_to_open_leaves_no_session(tmp_path) -> None:
     assert not (tmp_path / "s").exists()
 
 
-def test_timesync_sim_without_a_simulated_pc_is_a_clear_error(tmp_path) -> None:
+def test_timesync_sim_without_a_simulated_pc_is_a_clear_error(tmp_path: Path) -> None:
     from tests.fakes.record_world import FakeArm, FakeCamera
     from youbotloc.errors import TimeSyncError
     from youbotloc.record.recorder import Devices, record_session
@@ -225,7 +225,7 @@ def test_timesync_sim_without_a_simulated_pc_is_a_clear_error(tmp_path) -> None:
     assert not (tmp_path / "s").exists()
 
 
-def test_drive_route_leaves_a_self_driving_sim_base_alone(tmp_path) -> None:
+def test_drive_route_leaves_a_self_driving_sim_base_alone(tmp_path: Path) -> None:
     w = FakeWorld()
 
     class SelfDriving(FakeBase):
@@ -255,7 +255,7 @@ class _CorruptBase(FakeBase):
         return s
 
 
-def test_non_finite_and_absurd_readings_are_refused_and_counted(tmp_path) -> None:
+def test_non_finite_and_absurd_readings_are_refused_and_counted(tmp_path: Path) -> None:
     w = FakeWorld()
     out = record_fake(tmp_path / "s", 2.0, world=w, base=_CorruptBase(w))
     sess = Session.open(out)
@@ -277,7 +277,7 @@ class _LinkBase(FakeBase):
         return {"plugin": "link", "stats": {"rejected": {"mac": self.n // 3}, "bad": self.n // 3}}
 
 
-def test_the_drivers_link_statistics_at_the_end_go_into_the_session(tmp_path) -> None:
+def test_the_drivers_link_statistics_at_the_end_go_into_the_session(tmp_path: Path) -> None:
     w = FakeWorld()
     base = _LinkBase(w)
     out = record_fake(tmp_path / "s", 1.0, world=w, base=base)

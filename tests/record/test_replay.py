@@ -25,11 +25,11 @@ from youbotloc.registry import DeviceContext
 from youbotloc.types import Frame
 
 
-def _image(value: int, size=(48, 64)) -> np.ndarray:
+def _image(value: int, size: tuple[int, int] = (48, 64)) -> np.ndarray:
     return np.full((*size, 3), value, np.uint8)
 
 
-def _folder(path: Path, n: int, names=None) -> list[Path]:
+def _folder(path: Path, n: int, names: list[str] | None = None) -> list[Path]:
     path.mkdir(parents=True, exist_ok=True)
     files = []
     for i in range(n):
@@ -63,7 +63,7 @@ def drain(cam: ReplayCamera, timeout: float = 5.0) -> list[Frame]:
         out.append(f)
 
 
-def test_image_folder_replays_in_name_order_at_the_given_fps(tmp_path):
+def test_image_folder_replays_in_name_order_at_the_given_fps(tmp_path: Path) -> None:
     _folder(tmp_path / "imgs", 3, names=["img10.png", "img2.png", "img1.png"])
     clock = VirtualClock(T0)
     with clock.participant():
@@ -81,7 +81,7 @@ def test_image_folder_replays_in_name_order_at_the_given_fps(tmp_path):
 
 
 @pytest.mark.parametrize("which", ["session", "frames", "csv"])
-def test_session_frames_use_the_recorded_capture_times(tmp_path, which):
+def test_session_frames_use_the_recorded_capture_times(tmp_path: Path, which: str) -> None:
     times = [5_000_000_000, 5_070_000_000, 5_100_000_000, 5_200_000_000]
     root = _session(tmp_path / "s1", times, extra="seq")
     path = {"session": root, "frames": root / "frames", "csv": root / "frames.csv"}[which]
@@ -94,7 +94,7 @@ def test_session_frames_use_the_recorded_capture_times(tmp_path, which):
     assert frames[0].meta["source_clock"] == "host_mono"
 
 
-def test_source_timestamps_and_speed(tmp_path):
+def test_source_timestamps_and_speed(tmp_path: Path) -> None:
     times = [5_000_000_000, 5_100_000_000, 5_300_000_000]
     root = _session(tmp_path / "s", times)
     clock = VirtualClock(T0)
@@ -108,7 +108,7 @@ def test_source_timestamps_and_speed(tmp_path):
     assert 150_000_000 <= elapsed < 200_000_000  # 300 ms of recording at speed 2
 
 
-def test_missing_listed_image_is_skipped_and_counted(tmp_path):
+def test_missing_listed_image_is_skipped_and_counted(tmp_path: Path) -> None:
     root = _session(tmp_path / "s", [1_000, 2_000, 3_000])
     (root / "frames" / "000001.png").unlink()
     with replay(DeviceContext(clock=MonotonicClock()), path=str(root), realtime=False) as cam:
@@ -118,7 +118,7 @@ def test_missing_listed_image_is_skipped_and_counted(tmp_path):
     assert frames[1].dropped_before == 1 and stats.dropped == 1
 
 
-def test_as_fast_as_possible_delivers_every_frame_to_a_slow_consumer(tmp_path):
+def test_as_fast_as_possible_delivers_every_frame_to_a_slow_consumer(tmp_path: Path) -> None:
     _folder(tmp_path / "imgs", 6)
     clock = VirtualClock(T0)
     with clock.participant():
@@ -134,7 +134,7 @@ def test_as_fast_as_possible_delivers_every_frame_to_a_slow_consumer(tmp_path):
     assert stats.skipped == 0 and stats.new == 6
 
 
-def test_loop_keeps_counting_and_time_moving(tmp_path):
+def test_loop_keeps_counting_and_time_moving(tmp_path: Path) -> None:
     _folder(tmp_path / "imgs", 3)
     clock = VirtualClock(T0)
     with clock.participant():
@@ -147,9 +147,9 @@ def test_loop_keeps_counting_and_time_moving(tmp_path):
     assert (steps == 100_000_000).all()
 
 
-def test_video_file_with_side_by_side_frames(tmp_path):
+def test_video_file_with_side_by_side_frames(tmp_path: Path) -> None:
     path = tmp_path / "zed.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 20, VGA)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 20, VGA)
     for i in range(5):
         img = np.zeros((VGA[1], VGA[0], 3), np.uint8)
         img[:, : VGA[0] // 2] = 40 + 20 * i
@@ -166,11 +166,11 @@ def test_video_file_with_side_by_side_frames(tmp_path):
     assert [f.meta["index"] for f in frames] == list(range(5))
     assert all(f.image.shape == (376, 672, 3) for f in frames)
     assert [abs(luma(f.image) - (40 + 20 * i)) <= 3 for i, f in enumerate(frames)] == [True] * 5
-    assert luma(frames[0].right) >= 245
+    assert frames[0].right is not None and luma(frames[0].right) >= 245
     assert [f.meta["source_t_ns"] for f in frames] == [i * 50_000_000 for i in range(5)]
 
 
-def test_replay_registry_and_path_errors(tmp_path):
+def test_replay_registry_and_path_errors(tmp_path: Path) -> None:
     ctx = DeviceContext(clock=MonotonicClock())
     cam = registry.create("camera", PluginSpec("replay", {"path": str(tmp_path)}), ctx)
     with pytest.raises(ConfigError, match="holds no images"):
@@ -190,18 +190,18 @@ def test_replay_registry_and_path_errors(tmp_path):
     ("file,t_ns\na.png,1\nb.png,1.5e9\nc.png,3\n", r"frames.csv:3: t_ns: .*'1.5e9'"),
     ("file,t_ns\n", "no frames listed"),
 ])
-def test_bad_frames_index(tmp_path, text, match):
+def test_bad_frames_index(tmp_path: Path, text: str, match: str) -> None:
     (tmp_path / "frames.csv").write_text(text)
     with pytest.raises(SessionError, match=match):
         plan_replay(tmp_path)
 
 
-def test_torn_last_line_of_a_killed_recording_is_dropped(tmp_path):
+def test_torn_last_line_of_a_killed_recording_is_dropped(tmp_path: Path) -> None:
     (tmp_path / "frames.csv").write_text("file,t_ns\nframes/0.jpg,10\nframes/1.jpg,20\nframes/2.j")
     assert [t for _, t, _ in read_frames_index(tmp_path / "frames.csv")] == [10, 20]
 
 
-def test_frames_index_reader_keeps_extra_columns(tmp_path):
+def test_frames_index_reader_keeps_extra_columns(tmp_path: Path) -> None:
     (tmp_path / "frames.csv").write_text("file,t_ns,clock,seq\nframes/0.jpg,12,host_mono,0\n")
     ((path, t, extra),) = read_frames_index(tmp_path / "frames.csv")
     assert path == tmp_path / "frames/0.jpg" and t == 12
@@ -209,7 +209,7 @@ def test_frames_index_reader_keeps_extra_columns(tmp_path):
     assert plan_replay(tmp_path).source_clock == "host_mono"
 
 
-def test_doctor_checks_a_replay_source(tmp_path):
+def test_doctor_checks_a_replay_source(tmp_path: Path) -> None:
     root = _session(tmp_path / "s", [1, 2, 3])
 
     def checks(params: str) -> dict:
@@ -232,7 +232,9 @@ def test_doctor_checks_a_replay_source(tmp_path):
 
 # --- replay traps (issue 13) ------------------------------------------------------------------
 
-def test_pattern_picks_the_colour_frames_of_a_mixed_folder(tmp_path, caplog):
+def test_pattern_picks_the_colour_frames_of_a_mixed_folder(tmp_path: Path,
+                                                           caplog: pytest.LogCaptureFixture
+                                                           ) -> None:
     folder = tmp_path / "seq"
     _folder(folder, 3, names=["0.jpg", "1.jpg", "2.jpg"])
     for i in range(3):
@@ -241,7 +243,8 @@ def test_pattern_picks_the_colour_frames_of_a_mixed_folder(tmp_path, caplog):
         assert len(plan_replay(folder).items) == 6  # every image file, with a warning
     assert "mixes .jpg and .png" in caplog.text and "pattern" in caplog.text
     plan = plan_replay(folder, pattern="*.jpg")
-    assert [i.file.name for i in plan.items] == ["0.jpg", "1.jpg", "2.jpg"]
+    assert [None if i.file is None else i.file.name for i in plan.items] == \
+        ["0.jpg", "1.jpg", "2.jpg"]
     with pytest.raises(ConfigError, match="matches no image"):
         plan_replay(folder, pattern="*.bmp")
     with pytest.raises(ConfigError, match="relative"):
@@ -253,7 +256,8 @@ def test_pattern_picks_the_colour_frames_of_a_mixed_folder(tmp_path, caplog):
 
 
 @pytest.mark.parametrize("realtime", [False, True])
-def test_replay_stamps_keep_the_source_spacing_from_the_first_request(tmp_path, realtime):
+def test_replay_stamps_keep_the_source_spacing_from_the_first_request(tmp_path: Path,
+                                                                      realtime: bool) -> None:
     times = [5_000_000_000, 5_033_000_000, 5_066_000_000, 5_166_000_000, 5_199_000_000]
     root = _session(tmp_path / "s", times)
     clock = VirtualClock(T0)
@@ -267,7 +271,7 @@ def test_replay_stamps_keep_the_source_spacing_from_the_first_request(tmp_path, 
     assert np.diff(t).tolist() == np.diff(times).tolist()
 
 
-def test_replayed_files_carry_their_bytes_unless_split(tmp_path):
+def test_replayed_files_carry_their_bytes_unless_split(tmp_path: Path) -> None:
     _folder(tmp_path / "imgs", 2, names=["a.jpg", "b.png"])
     clock = VirtualClock(T0)
     with clock.participant():
@@ -283,7 +287,7 @@ def test_replayed_files_carry_their_bytes_unless_split(tmp_path):
     assert f.image.shape == (376, 672, 3) and "source_bytes" not in f.meta
 
 
-def test_frames_index_is_read_by_the_session_reader(tmp_path):
+def test_frames_index_is_read_by_the_session_reader(tmp_path: Path) -> None:
     """A recorded frames.csv with the session's columns; its errors name the file and line."""
     header = "file,t_ns,clock,seq,stamp_source,dropped_before,cam_new,cam_duplicate," \
              "cam_dropped,rec_dropped,width,height\n"

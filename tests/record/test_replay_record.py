@@ -51,7 +51,7 @@ def _replay_config(path: Path, **params: object) -> Config:
     return cfg
 
 
-def test_replay_records_without_sim_devices_and_ends_with_the_source(tmp_path) -> None:
+def test_replay_records_without_sim_devices_and_ends_with_the_source(tmp_path: Path) -> None:
     src, blobs = _replay_source(tmp_path / "src")
     cfg = _replay_config(src)
     ctx = make_context(cfg)
@@ -77,7 +77,7 @@ def test_replay_records_without_sim_devices_and_ends_with_the_source(tmp_path) -
     assert s.meta["counts"]["frames_stored_as_source"] == len(SRC_T)
 
 
-def test_a_png_source_keeps_png_and_a_scaled_recording_encodes(tmp_path) -> None:
+def test_a_png_source_keeps_png_and_a_scaled_recording_encodes(tmp_path: Path) -> None:
     folder = tmp_path / "pngs"
     folder.mkdir()
     for i in range(3):
@@ -98,7 +98,7 @@ def test_a_png_source_keeps_png_and_a_scaled_recording_encodes(tmp_path) -> None
     assert s.meta["counts"]["frames_stored_as_source"] == 0
 
 
-def test_replay_pattern_keeps_depth_pngs_out(tmp_path) -> None:
+def test_replay_pattern_keeps_depth_pngs_out(tmp_path: Path) -> None:
     folder = tmp_path / "seq"
     folder.mkdir()
     for i in range(4):
@@ -110,7 +110,7 @@ def test_replay_pattern_keeps_depth_pngs_out(tmp_path) -> None:
     assert len(s) == 4 and all(Path(f).suffix == ".jpg" for f in s.frames["file"])
 
 
-def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path) -> None:
+def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path: Path) -> None:
     from youbotloc.sim.camera import SimCamera
     from youbotloc.sim.render import Intrinsics
     cfg = loads_config("camera:\n  plugin: sim\n  params: {stereo: true, resolution: [384, 108],"
@@ -141,14 +141,15 @@ def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("duration", [math.nan, math.inf, -1.0, 0.0])
-def test_bad_duration_is_refused_before_anything_is_made(tmp_path, duration) -> None:
+def test_bad_duration_is_refused_before_anything_is_made(tmp_path: Path, duration: float
+                                                        ) -> None:
     with pytest.raises(UsageError, match="--duration"):
         record_fake(tmp_path / "s", duration)
     assert not (tmp_path / "s").exists()
 
 
 @pytest.mark.parametrize("drive", ["vel:1e9,0,0", "vel:0,0,50", "vel:nan,0,0"])
-def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path, drive) -> None:
+def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path: Path, drive: str) -> None:
     from types import SimpleNamespace
 
     from tests.fakes.record_world import FakeBase
@@ -166,7 +167,7 @@ def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path, drive) -> N
     assert base.commands == []
 
 
-def test_unwritable_output_is_one_error_and_leaves_nothing(tmp_path) -> None:
+def test_unwritable_output_is_one_error_and_leaves_nothing(tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(SessionError, match="cannot create the session folder"):
@@ -179,7 +180,7 @@ def test_unwritable_output_is_one_error_and_leaves_nothing(tmp_path) -> None:
     assert not list(tmp_path.rglob(fmt.MARKER_FILE))
 
 
-def test_camera_events_reach_events_jsonl(tmp_path) -> None:
+def test_camera_events_reach_events_jsonl(tmp_path: Path) -> None:
     from tests.fakes.record_world import FakeCamera
     from youbotloc.drivers.camera.base import CameraEvent
     w = FakeWorld()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,13 +16,13 @@ from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory: pytest.TempPathFactory):
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, FakeWorld]:
     world = FakeWorld()
     out = record_fake(tmp_path_factory.mktemp("rec") / "s", 4.0, world=world)
     return out, world
 
 
-def test_every_file_round_trips(recorded) -> None:
+def test_every_file_round_trips(recorded: tuple[Path, FakeWorld]) -> None:
     out, world = recorded
     s = Session.open(out)
     assert s.finished and s.state == "finished"
@@ -79,7 +80,7 @@ def test_every_file_round_trips(recorded) -> None:
     assert s.summary()["duration_s"] == pytest.approx(4.0)
 
 
-def test_png_frames(tmp_path) -> None:
+def test_png_frames(tmp_path: Path) -> None:
     from tests.fakes.record_world import recorder_config
     out = record_fake(tmp_path / "s", 0.5, cfg=recorder_config(image_format="png"))
     s = Session.open(out)
@@ -89,13 +90,13 @@ def test_png_frames(tmp_path) -> None:
     assert img is not None and img.shape == (48, 64, 3)
 
 
-def test_refuses_to_overwrite(recorded) -> None:
+def test_refuses_to_overwrite(recorded: tuple[Path, FakeWorld]) -> None:
     out, _ = recorded
     with pytest.raises(SessionError, match="refusing to overwrite"):
         record_fake(out, 1.0)
 
 
-def test_torn_last_line_is_dropped(tmp_path) -> None:
+def test_torn_last_line_is_dropped(tmp_path: Path) -> None:
     fs = FileSystem()
     a = CsvAppender(fs, tmp_path / "t.csv", fmt.GROUND_TRUTH_COLUMNS)
     a.write([1, "host_mono", 0.5, 1.5, 0.1])
@@ -109,19 +110,19 @@ def test_torn_last_line_is_dropped(tmp_path) -> None:
     assert cols["x"].tolist() == [0.5, 0.6]
 
 
-def test_corrupt_middle_line_is_an_error(tmp_path) -> None:
+def test_corrupt_middle_line_is_an_error(tmp_path: Path) -> None:
     (tmp_path / "t.csv").write_text("t_ns,clock,x,y,yaw\n1,host_mono,x,0,0\n2,host_mono,0,0,0\n")
     with pytest.raises(SessionError, match=r"t\.csv:2"):
         read_table(tmp_path / "t.csv", fmt.GROUND_TRUTH_COLUMNS)
 
 
-def test_wrong_header_is_an_error(tmp_path) -> None:
+def test_wrong_header_is_an_error(tmp_path: Path) -> None:
     (tmp_path / "t.csv").write_text("a,b\n1,2\n")
     with pytest.raises(SessionError, match="expected columns"):
         read_table(tmp_path / "t.csv", fmt.GROUND_TRUTH_COLUMNS)
 
 
-def test_jsonl_round_trip_and_torn_line(tmp_path) -> None:
+def test_jsonl_round_trip_and_torn_line(tmp_path: Path) -> None:
     a = JsonlAppender(FileSystem(), tmp_path / "e.jsonl")
     a.write({"kind": "x", "n": 1})
     a.write({"kind": "y", "n": 2})
@@ -131,7 +132,7 @@ def test_jsonl_round_trip_and_torn_line(tmp_path) -> None:
     assert fmt.read_jsonl(tmp_path / "e.jsonl") == [{"kind": "x", "n": 1}, {"kind": "y", "n": 2}]
 
 
-def test_killed_session_reads_as_unfinished(tmp_path) -> None:
+def test_killed_session_reads_as_unfinished(tmp_path: Path) -> None:
     out = record_fake(tmp_path / "s", 1.0)
     (out / fmt.MARKER_FILE).write_text("recording\n")  # as if the recorder never finished
     (out / "frames" / "000003.jpg").unlink()  # the frame being written when killed
@@ -142,7 +143,7 @@ def test_killed_session_reads_as_unfinished(tmp_path) -> None:
     assert unfinished_sessions(tmp_path) == [out]
 
 
-def test_not_a_session(tmp_path) -> None:
+def test_not_a_session(tmp_path: Path) -> None:
     with pytest.raises(SessionError, match="no such session"):
         Session.open(tmp_path / "nope")
     with pytest.raises(SessionError, match="not a youbotloc session"):
@@ -155,7 +156,7 @@ def test_not_a_session(tmp_path) -> None:
         Session.open(tmp_path)
 
 
-def test_a_complete_malformed_last_row_is_corruption_not_torn(tmp_path) -> None:
+def test_a_complete_malformed_last_row_is_corruption_not_torn(tmp_path: Path) -> None:
     # only a last line *without* its newline is torn (youbotloc.files.read_log)
     (tmp_path / "t.csv").write_text("t_ns,clock,x,y,yaw\n1,host_mono,0,0,0\n2,host_mo\n")
     with pytest.raises(SessionError, match=r"t\.csv:3: expected 5 fields, got 2"):

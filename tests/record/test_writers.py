@@ -16,6 +16,9 @@ from youbotloc.record import session as fmt
 from youbotloc.record.session import read_table
 from youbotloc.record.writers import CsvAppender, DiskFullError, FileSystem, JsonlAppender
 
+#: one ground-truth row: t_ns, clock, x, y, yaw
+Row = tuple[int, str, float, float, float]
+
 rows = st.lists(st.tuples(st.integers(-2**63, 2**63 - 1),
                           st.sampled_from(["host_mono", "remote", "bag"]),
                           st.floats(allow_nan=False, allow_infinity=False),
@@ -25,7 +28,7 @@ rows = st.lists(st.tuples(st.integers(-2**63, 2**63 - 1),
 
 @settings(max_examples=60, deadline=None)
 @given(rows)
-def test_csv_round_trip(data) -> None:
+def test_csv_round_trip(data: list[Row]) -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "gt.csv"
         a = CsvAppender(FileSystem(), path, fmt.GROUND_TRUTH_COLUMNS)
@@ -43,7 +46,7 @@ def test_csv_round_trip(data) -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(rows, st.integers(1, 60))
-def test_any_truncation_loses_at_most_the_last_row(data, cut) -> None:
+def test_any_truncation_loses_at_most_the_last_row(data: list[Row], cut: int) -> None:
     """Cutting the file anywhere (a kill mid-write) keeps every complete row before the cut."""
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "gt.csv"
@@ -59,7 +62,7 @@ def test_any_truncation_loses_at_most_the_last_row(data, cut) -> None:
     assert cols["t_ns"].tolist() == [r[0] for r in data][:max(0, complete)]
 
 
-def test_csv_refuses_existing_file_and_wrong_width(tmp_path) -> None:
+def test_csv_refuses_existing_file_and_wrong_width(tmp_path: Path) -> None:
     (tmp_path / "a.csv").write_text("x\n")
     with pytest.raises(Exception, match="already exists"):
         CsvAppender(FileSystem(), tmp_path / "a.csv", ("x",))
@@ -68,7 +71,7 @@ def test_csv_refuses_existing_file_and_wrong_width(tmp_path) -> None:
         a.write([1])
 
 
-def test_enospc_becomes_disk_full_error(tmp_path) -> None:
+def test_enospc_becomes_disk_full_error(tmp_path: Path) -> None:
     fs = FillingFileSystem(budget=40)
     a = JsonlAppender(fs, tmp_path / "e.jsonl")
     a.write({"k": 1})
