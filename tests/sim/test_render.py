@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 from youbotloc.config.arm import DEFAULT_POSES, MountConfig
 from youbotloc.config.sim import SimConfig
 from youbotloc.sim.render import NEAR_M, Imager, Intrinsics, Renderer, _clip_near, raycast_reference
-from youbotloc.sim.scene import build_scene
+from youbotloc.sim.scene import Scene, build_scene
 from youbotloc.types import Pose2D
 from youbotloc.youbot.kinematics import base_in_world, camera_in_base, mount_transform
 
@@ -20,16 +21,16 @@ W, H = 168, 94
 
 
 @pytest.fixture(scope="module")
-def scene():
+def scene() -> Scene:
     return build_scene(SimConfig())
 
 
 @pytest.fixture(scope="module")
-def renderer(scene):
+def renderer(scene: Scene) -> Renderer:
     return Renderer(scene, Intrinsics.from_hfov(W, H))
 
 
-def cam_pose(pose: Pose2D, q=DEFAULT_POSES["viewing"]) -> np.ndarray:
+def cam_pose(pose: Pose2D, q: Sequence[float] = DEFAULT_POSES["viewing"]) -> np.ndarray:
     m = MountConfig()
     return base_in_world(pose) @ camera_in_base(q, mount_transform(m.xyz, m.rpy))
 
@@ -46,7 +47,7 @@ def test_intrinsics_give_the_zed_field_of_view() -> None:
 
 
 @pytest.mark.parametrize("pose", POSES)
-def test_fast_renderer_matches_the_ray_cast(scene, renderer, pose: Pose2D) -> None:
+def test_fast_renderer_matches_the_ray_cast(scene: Scene, renderer: Renderer, pose: Pose2D) -> None:
     t = cam_pose(pose)
     fast = renderer.render(t).astype(int)
     ref = raycast_reference(scene, renderer.intrinsics, t).astype(int)
@@ -56,7 +57,8 @@ def test_fast_renderer_matches_the_ray_cast(scene, renderer, pose: Pose2D) -> No
     assert np.mean(diff > 60) < 0.05
 
 
-def test_near_plane_clipping_when_looking_down_at_the_floor(scene, renderer) -> None:
+def test_near_plane_clipping_when_looking_down_at_the_floor(scene: Scene,
+                                                            renderer: Renderer) -> None:
     # camera just above the floor looking steeply down: the floor tile under it crosses the
     # near plane and must be clipped, not folded
     t = np.eye(4)
@@ -67,7 +69,7 @@ def test_near_plane_clipping_when_looking_down_at_the_floor(scene, renderer) -> 
     assert np.mean(np.abs(fast - ref).max(axis=2) > 60) < 0.06
 
 
-def test_different_poses_give_different_images(renderer) -> None:
+def test_different_poses_give_different_images(renderer: Renderer) -> None:
     imgs = [renderer.render(cam_pose(p)).astype(int) for p in POSES]
     for i in range(len(imgs)):
         for j in range(i + 1, len(imgs)):
@@ -79,7 +81,7 @@ def test_different_poses_give_different_images(renderer) -> None:
     assert np.mean(np.abs(a - b)) > 2 and np.mean(np.abs(a - c)) > 2
 
 
-def test_same_pose_and_seed_give_the_same_image(renderer) -> None:
+def test_same_pose_and_seed_give_the_same_image(renderer: Renderer) -> None:
     t = cam_pose(POSES[1])
     a = renderer.render(t).copy()
     b = Renderer(build_scene(SimConfig()), Intrinsics.from_hfov(W, H)).render(t)
@@ -88,7 +90,7 @@ def test_same_pose_and_seed_give_the_same_image(renderer) -> None:
     assert np.mean(np.abs(a.astype(int) - other)) > 5  # another seed, another world
 
 
-def test_moving_the_arm_moves_the_view(renderer) -> None:
+def test_moving_the_arm_moves_the_view(renderer: Renderer) -> None:
     pose = Pose2D(3.0, 0.0, 0.0)
     q = list(DEFAULT_POSES["viewing"])
     a = renderer.render(cam_pose(pose, q)).astype(int)
@@ -102,7 +104,7 @@ def test_moving_the_arm_moves_the_view(renderer) -> None:
 
 
 @pytest.mark.parametrize("pose", POSES)
-def test_images_have_sane_statistics(renderer, pose: Pose2D) -> None:
+def test_images_have_sane_statistics(renderer: Renderer, pose: Pose2D) -> None:
     img = renderer.render(cam_pose(pose))
     grey = img.mean(axis=2)
     assert 50 < grey.mean() < 220
@@ -173,7 +175,8 @@ _pt = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5))
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(_pt, min_size=3, max_size=6))
-def test_near_clipping_keeps_exactly_the_part_in_front(pts) -> None:
+def test_near_clipping_keeps_exactly_the_part_in_front(pts: list[tuple[float, float, float]]
+                                                       ) -> None:
     poly = np.array(pts, dtype=float)
     out = _clip_near(poly, NEAR_M)
     if (poly[:, 2] >= NEAR_M).all():

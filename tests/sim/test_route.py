@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 
 from youbotloc.config.sim import SimConfig
 from youbotloc.geometry import wrap_angle
-from youbotloc.sim.route import _progress, loop, make_route, shuttle
+from youbotloc.sim.route import Route, _progress, loop, make_route, shuttle
 
 
-def _sample(route, t_end: float, dt: float = 0.25):
+def _sample(route: Route, t_end: float, dt: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
     ts = np.arange(0.0, t_end, dt)
     poses = [route.pose(t) for t in ts]
     return ts, np.array([[p.x, p.y, p.yaw] for p in poses])

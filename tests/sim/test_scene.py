@@ -6,29 +6,29 @@ import numpy as np
 import pytest
 
 from youbotloc.config.sim import SimConfig
-from youbotloc.sim.scene import PAD, _make_scene, build_scene
+from youbotloc.sim.scene import PAD, Scene, _make_scene, build_scene
 
 
 @pytest.fixture(scope="module")
-def scene():
+def scene() -> Scene:
     return build_scene(SimConfig())
 
 
-def test_room_encloses_the_path(scene) -> None:
+def test_room_encloses_the_path(scene: Scene) -> None:
     sim = SimConfig()
     assert scene.x_range[0] < -0.4 and scene.x_range[1] > sim.path_length_m + 0.4
     assert scene.y_range == pytest.approx((-sim.room_width_m / 2, sim.room_width_m / 2))
     assert scene.contains(0.0, 0.0, 0.4) and not scene.contains(0.0, 5.0)
 
 
-def test_shell_faces_point_into_the_room(scene) -> None:
+def test_shell_faces_point_into_the_room(scene: Scene) -> None:
     centre = np.array([np.mean(scene.x_range), 0.0, scene.height / 2])
     for q, corners, n in zip(scene.quads, scene.corners, scene.normals):
         if q.shell:
             assert np.dot(n, centre - corners.mean(axis=0)) > 0, q.name
 
 
-def test_shell_is_closed(scene) -> None:
+def test_shell_is_closed(scene: Scene) -> None:
     # wall segments tile each wall; floor tiles cover the floor
     area = {"wall": 0.0, "floor": 0.0, "ceiling": 0.0}
     for q in scene.quads:
@@ -41,7 +41,7 @@ def test_shell_is_closed(scene) -> None:
     assert area["wall"] == pytest.approx(2 * (lx + ly) * scene.height, rel=1e-6)
 
 
-def test_furniture_stays_off_the_path(scene) -> None:
+def test_furniture_stays_off_the_path(scene: Scene) -> None:
     sim = SimConfig()
     boxes = [q for q in scene.quads if not q.shell]
     assert boxes
@@ -50,7 +50,7 @@ def test_furniture_stays_off_the_path(scene) -> None:
         assert np.all(np.abs(ys) >= sim.path_width_m / 2 + 0.4), q.name
 
 
-def test_walls_are_varied_but_repeat(scene) -> None:
+def test_walls_are_varied_but_repeat(scene: Scene) -> None:
     kinds = [q.name for q in scene.quads if q.name.startswith("wall:")]
     assert len(kinds) >= 16
     assert len(set(kinds)) >= 6  # many looks...
@@ -61,7 +61,7 @@ def test_walls_are_varied_but_repeat(scene) -> None:
     assert len(means) == len(kinds)
 
 
-def test_textures_are_padded_and_uint8(scene) -> None:
+def test_textures_are_padded_and_uint8(scene: Scene) -> None:
     for q in scene.quads:
         assert q.texture.dtype == np.uint8 and q.texture.ndim == 3
         assert q.texture.shape[0] > 2 * PAD and q.texture.shape[1] > 2 * PAD

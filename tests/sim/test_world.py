@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,7 +22,7 @@ from youbotloc.sim.world import SIM_EPOCH_NS, STEP_NS, SimArmModel, SimWorld, _a
 from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
 
 
-def world(**kw) -> SimWorld:
+def world(**kw: Any) -> SimWorld:
     return SimWorld(SimConfig(**kw), clock=VirtualClock(SIM_EPOCH_NS))
 
 
@@ -49,7 +50,7 @@ def test_remote_clock_reads_unix_time_over_a_real_monotonic_clock() -> None:
     assert unix_remote - time.time_ns() == pytest.approx(0.5e9, abs=0.05e9)
 
 
-def _ntp_offset(w: SimWorld, timeout_s: float = 1.0):
+def _ntp_offset(w: SimWorld, timeout_s: float = 1.0) -> tuple[int, int] | None:
     from youbotloc.timesync import sntp
     tr = w.ntp_transport()
     t1 = w.clock.now_ns()
@@ -66,7 +67,9 @@ def test_ntp_reply_decodes_to_the_configured_offset() -> None:
     pytest.importorskip("youbotloc.timesync.sntp")
     w = world(remote_clock_offset_s=0.35, remote_clock_drift_ppm=0.0, network_delay_ms=2.0,
               network_jitter_ms=0.0)
-    offset, delay = _ntp_offset(w)
+    measured = _ntp_offset(w)
+    assert measured is not None
+    offset, delay = measured
     assert offset == pytest.approx(0.35e9, abs=1e3)  # ntp timestamp resolution only
     assert delay == pytest.approx(4e6, abs=1e3)  # 2 ms each way, the hold time excluded
 
@@ -77,7 +80,9 @@ def test_ntp_with_jitter_stays_within_half_the_delay_asymmetry() -> None:
               network_jitter_ms=0.3)
     errs = []
     for _ in range(50):
-        offset, delay = _ntp_offset(w)
+        measured = _ntp_offset(w)
+        assert measured is not None
+        offset, delay = measured
         errs.append(offset - w.true_offset_ns())
         assert abs(errs[-1]) <= delay / 2 + 1e3
         vclock(w).advance(NS_PER_S)
@@ -258,7 +263,8 @@ def test_get_world_is_shared_and_uses_the_start_pose() -> None:
 @settings(max_examples=150, deadline=None)
 @given(st.floats(-5, 5), st.floats(-5, 5), st.floats(-10, 10), st.floats(-1, 1), st.floats(-1, 1),
        st.floats(-3, 3), st.floats(0.0, 2.0))
-def test_arc_is_the_exact_integral_of_a_constant_twist(x, y, a, vx, vy, w, dt) -> None:
+def test_arc_is_the_exact_integral_of_a_constant_twist(x: float, y: float, a: float, vx: float,
+                                                       vy: float, w: float, dt: float) -> None:
     got = _arc((x, y, a), (vx, vy, w), dt)
     # fine Euler midpoint integration as the reference
     n = 2000
