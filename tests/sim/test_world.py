@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.sim.simctx import vclock
 from youbotloc.clock import NS_PER_S, MonotonicClock, VirtualClock, s_to_ns
 from youbotloc.config import loads_config
 from youbotloc.config.arm import DEFAULT_POSES
@@ -20,7 +22,7 @@ from youbotloc.sim.world import SIM_EPOCH_NS, STEP_NS, SimArmModel, SimWorld, _a
 from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
 
 
-def world(**kw) -> SimWorld:
+def world(**kw: Any) -> SimWorld:
     return SimWorld(SimConfig(**kw), clock=VirtualClock(SIM_EPOCH_NS))
 
 
@@ -34,7 +36,7 @@ def test_remote_clock_has_the_configured_offset_and_drift() -> None:
     w = world(remote_clock_offset_s=-1.25, remote_clock_drift_ppm=40.0)
     assert w.remote_clock.name == "remote"
     assert w.true_offset_ns() == pytest.approx(-1.25e9, abs=1)
-    w.clock.advance(1000 * NS_PER_S)
+    vclock(w).advance(1000 * NS_PER_S)
     # 40 ppm over 1000 s is 40 ms
     assert w.true_offset_ns() == pytest.approx(-1.25e9 + 40e6, abs=2)
     t = w.clock.now_ns()
@@ -48,7 +50,7 @@ def test_remote_clock_reads_unix_time_over_a_real_monotonic_clock() -> None:
     assert unix_remote - time.time_ns() == pytest.approx(0.5e9, abs=0.05e9)
 
 
-def _ntp_offset(w: SimWorld, timeout_s: float = 1.0):
+def _ntp_offset(w: SimWorld, timeout_s: float = 1.0) -> tuple[int, int] | None:
     from youbotloc.timesync import sntp
     tr = w.ntp_transport()
     t1 = w.clock.now_ns()
@@ -65,7 +67,9 @@ def test_ntp_reply_decodes_to_the_configured_offset() -> None:
     pytest.importorskip("youbotloc.timesync.sntp")
     w = world(remote_clock_offset_s=0.35, remote_clock_drift_ppm=0.0, network_delay_ms=2.0,
               network_jitter_ms=0.0)
-    offset, delay = _ntp_offset(w)
+    measured = _ntp_offset(w)
+    assert measured is not None
+    offset, delay = measured
     assert offset == pytest.approx(0.35e9, abs=1e3)  # ntp timestamp resolution only
     assert delay == pytest.approx(4e6, abs=1e3)  # 2 ms each way, the hold time excluded
 
@@ -76,10 +80,12 @@ def test_ntp_with_jitter_stays_within_half_the_delay_asymmetry() -> None:
               network_jitter_ms=0.3)
     errs = []
     for _ in range(50):
-        offset, delay = _ntp_offset(w)
+        measured = _ntp_offset(w)
+        assert measured is not None
+        offset, delay = measured
         errs.append(offset - w.true_offset_ns())
         assert abs(errs[-1]) <= delay / 2 + 1e3
-        w.clock.advance(NS_PER_S)
+        vclock(w).advance(NS_PER_S)
     assert np.std(errs) > 1e3  # jitter does show
 
 
@@ -98,11 +104,11 @@ def test_ntp_exchange_from_a_thread_in_virtual_time() -> None:
     ticks = []
 
     def client() -> None:
-        with w.clock.participant():
+        with vclock(w).participant():
             out.append(_ntp_offset(w))
 
     def ticker() -> None:  # another participant, sleeping in 1 ms steps like a control loop
-        with w.clock.participant():
+        with vclock(w).participant():
             for _ in range(100):
                 w.clock.sleep(0.001)
                 ticks.append(w.clock.now_ns())
@@ -257,7 +263,8 @@ def test_get_world_is_shared_and_uses_the_start_pose() -> None:
 @settings(max_examples=150, deadline=None)
 @given(st.floats(-5, 5), st.floats(-5, 5), st.floats(-10, 10), st.floats(-1, 1), st.floats(-1, 1),
        st.floats(-3, 3), st.floats(0.0, 2.0))
-def test_arc_is_the_exact_integral_of_a_constant_twist(x, y, a, vx, vy, w, dt) -> None:
+def test_arc_is_the_exact_integral_of_a_constant_twist(x: float, y: float, a: float, vx: float,
+                                                       vy: float, w: float, dt: float) -> None:
     got = _arc((x, y, a), (vx, vy, w), dt)
     # fine Euler midpoint integration as the reference
     n = 2000
