@@ -14,6 +14,7 @@ from youbotloc.arm_pose import command
 from youbotloc.cli import main
 from youbotloc.clock import Clock, VirtualClock
 from youbotloc.config import DEFAULT_POSES, load_config, loads_config
+from youbotloc.errors import UsageError
 from youbotloc.registry import DeviceContext
 
 ROBOT = """\
@@ -182,7 +183,7 @@ def test_save_needs_a_file(capsys: pytest.CaptureFixture[str],
     cfg = loads_config("arm: {plugin: fake}\n")
     arm = FakeArm()
     import io
-    with pytest.raises(Exception, match="--config FILE"):
+    with pytest.raises(UsageError, match="--config FILE"):
         command.save(arm, cfg, "x", io.StringIO())
 
 

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.fakes.fs import FillingFileSystem
+from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.session import read_table
 from youbotloc.record.writers import CsvAppender, DiskFullError, FileSystem, JsonlAppender
@@ -64,7 +65,7 @@ def test_any_truncation_loses_at_most_the_last_row(data: list[Row], cut: int) ->
 
 def test_csv_refuses_existing_file_and_wrong_width(tmp_path: Path) -> None:
     (tmp_path / "a.csv").write_text("x\n")
-    with pytest.raises(Exception, match="already exists"):
+    with pytest.raises(SessionError, match="already exists"):
         CsvAppender(FileSystem(), tmp_path / "a.csv", ("x",))
     a = CsvAppender(FileSystem(), tmp_path / "b.csv", ("x", "y"))
     with pytest.raises(ValueError):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -10,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.fakes.chrony import free_udp_port
 from tests.timesync.test_model import scripted
 from youbotloc.cli import main
 from youbotloc.clock import DriftingClock, RealtimeClock
@@ -60,8 +60,18 @@ def test_check_above_threshold_exits_1(far_server: NtpServer,
                  "--max-offset-ms", "100"]) == 0
 
 
-def test_check_no_server_is_a_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["timesync", "check", f"127.0.0.1:{free_udp_port()}", "--count", "2",
+@pytest.fixture
+def silent_port() -> Iterator[int]:
+    """A UDP port held by a socket that never answers: no NTP server there, and no other test
+    can take the port while this one uses it (a port found free and closed could be)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        yield int(sock.getsockname()[1])
+
+
+def test_check_no_server_is_a_one_line_error(capsys: pytest.CaptureFixture[str],
+                                             silent_port: int) -> None:
+    rc = main(["timesync", "check", f"127.0.0.1:{silent_port}", "--count", "2",
                "--interval", "0", "--timeout", "0.1"])
     err = capsys.readouterr().err
     assert rc == 2
@@ -100,7 +110,7 @@ def test_serve_answers(tmp_path: Path) -> None:
         proc.wait(5)
 
 
-def test_doctor_offset_checks(server: NtpServer, far_server: NtpServer) -> None:
+def test_doctor_offset_checks(server: NtpServer, far_server: NtpServer, silent_port: int) -> None:
     import dataclasses
     cfg = default_config()
     ok = offset_check(dataclasses.replace(cfg, timesync=TimesyncConfig(remote=addr(server))))
@@ -108,7 +118,7 @@ def test_doctor_offset_checks(server: NtpServer, far_server: NtpServer) -> None:
     far = offset_check(dataclasses.replace(cfg, timesync=TimesyncConfig(remote=addr(far_server))))
     assert far.status == "fail" and "-40." in far.detail and far.fix
     gone = offset_check(dataclasses.replace(cfg, timesync=TimesyncConfig(
-        remote=f"127.0.0.1:{free_udp_port()}", timeout_s=0.1)))
+        remote=f"127.0.0.1:{silent_port}", timeout_s=0.1)))
     assert gone.status == "fail" and "shim" in gone.fix
     none = offset_check(dataclasses.replace(cfg, timesync=TimesyncConfig(remote="none")))
     assert none.status == "skip"
