@@ -141,11 +141,11 @@ def child(backend: str, model_path: str, frames_path: str, seconds: float, iters
 def prepare(tmp: Path, n_frames: int, with_map: bool = False) -> tuple[Path, Path, Path, str]:
     import torch
 
-    from youbotloc.cli.common import make_context
     from youbotloc.config import default_config
     from youbotloc.model.export import export_onnx
     from youbotloc.model.io import ModelMeta, save_model
     from youbotloc.model.nets import build
+    from youbotloc.registry import DeviceContext
     from youbotloc.sim.camera import SimCamera
     torch.manual_seed(0)
     module = build("thesis", {"outputs": 3}, (336, 188), pretrained=False)
@@ -168,7 +168,7 @@ def prepare(tmp: Path, n_frames: int, with_map: bool = False) -> tuple[Path, Pat
                   for name in ds.labels["image"]]
     else:
         cfg = default_config()
-        cam = SimCamera(None, make_context(cfg))
+        cam = SimCamera(None, DeviceContext.for_config(cfg))
         t0 = cam.clock.now_ns()
         frames = [cam.render_at(t0 + i * 100_000_000, key=i)[0].copy()
                   for i in range(n_frames)]

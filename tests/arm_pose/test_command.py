@@ -35,9 +35,8 @@ def fake_plugin(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(registry.BUILTINS["arm"], "fake", "tests.fakes.arm_modules:FakeArm")
     FakeArm.instances.clear()
     clock = VirtualClock(10**12)
-    import youbotloc.cli.common as common
-    monkeypatch.setattr(common, "make_context",
-                        lambda cfg, clock_=None: registry.DeviceContext(cfg, clock))
+    monkeypatch.setattr(registry.DeviceContext, "for_config", classmethod(
+        lambda cls, cfg, clock_=None: cls(cfg, clock)))
 
 
 @pytest.fixture

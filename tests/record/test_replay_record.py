@@ -13,12 +13,12 @@ import pytest
 
 from tests.fakes.fs import FillingFileSystem
 from tests.fakes.record_world import FakeWorld, record_fake, recorder_config
-from youbotloc.cli.common import make_context
 from youbotloc.config import Config, loads_config
 from youbotloc.errors import SessionError, UsageError
 from youbotloc.record import session as fmt
 from youbotloc.record.recorder import record_session
 from youbotloc.record.session import Session
+from youbotloc.registry import DeviceContext
 from youbotloc.types import Frame
 
 #: source capture times (ns) of the replayed sequence: 33 ms apart with one 100 ms hole
@@ -54,7 +54,7 @@ def _replay_config(path: Path, **params: object) -> Config:
 def test_replay_records_without_sim_devices_and_ends_with_the_source(tmp_path: Path) -> None:
     src, blobs = _replay_source(tmp_path / "src")
     cfg = _replay_config(src)
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     out = record_session(cfg, ctx, tmp_path / "s", 600.0)
     s = Session.open(out)
     # (3) the replay ends the recording, cleanly, long before --duration
@@ -83,14 +83,14 @@ def test_a_png_source_keeps_png_and_a_scaled_recording_encodes(tmp_path: Path) -
     for i in range(3):
         cv2.imwrite(str(folder / f"{i}.png"), np.full((30, 40, 3), 50 * i, np.uint8))
     cfg = _replay_config(folder)
-    out = record_session(cfg, make_context(cfg), tmp_path / "a", 60.0)
+    out = record_session(cfg, DeviceContext.for_config(cfg), tmp_path / "a", 60.0)
     s = Session.open(out)
     assert [Path(f).suffix for f in s.frames["file"]] == [".png"] * 3
     assert [s.frame_path(i).read_bytes() for i in range(3)] == \
         [(folder / f"{i}.png").read_bytes() for i in range(3)]
     import dataclasses
     scaled = dataclasses.replace(cfg, recorder=dataclasses.replace(cfg.recorder, image_scale=0.5))
-    out = record_session(scaled, make_context(scaled), tmp_path / "b", 60.0)
+    out = record_session(scaled, DeviceContext.for_config(scaled), tmp_path / "b", 60.0)
     s = Session.open(out)
     assert [Path(f).suffix for f in s.frames["file"]] == [".jpg"] * 3
     img = cv2.imread(str(s.frame_path(0)))
@@ -105,7 +105,7 @@ def test_replay_pattern_keeps_depth_pngs_out(tmp_path: Path) -> None:
         cv2.imwrite(str(folder / f"rgb_{i}.jpg"), np.full((24, 32, 3), 40 * i, np.uint8))
         cv2.imwrite(str(folder / f"depth_{i}.png"), np.full((24, 32), 500, np.uint16))
     cfg = _replay_config(folder, pattern="rgb_*.jpg")
-    out = record_session(cfg, make_context(cfg), tmp_path / "s", 60.0)
+    out = record_session(cfg, DeviceContext.for_config(cfg), tmp_path / "s", 60.0)
     s = Session.open(out)
     assert len(s) == 4 and all(Path(f).suffix == ".jpg" for f in s.frames["file"])
 
@@ -115,7 +115,7 @@ def test_sim_stereo_writes_the_right_eye_and_its_geometry(tmp_path: Path) -> Non
     from youbotloc.sim.render import Intrinsics
     cfg = loads_config("camera:\n  plugin: sim\n  params: {stereo: true, resolution: [384, 108],"
                        " fps: 5}\nrecorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
-    out = record_session(cfg, make_context(cfg), tmp_path / "s", 1.0)
+    out = record_session(cfg, DeviceContext.for_config(cfg), tmp_path / "s", 1.0)
     s = Session.open(out)
     assert s.state == "finished" and len(s) >= 3
     for i in range(len(s)):

@@ -61,7 +61,8 @@ def _print_json(obj: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from youbotloc.arm_pose import command
-    from youbotloc.cli.common import config_from_args, make_context
+    from youbotloc.cli.common import config_from_args
+    from youbotloc.registry import DeviceContext
 
     action = getattr(args, "action", None)
     if action is None:
@@ -77,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     from youbotloc import registry
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     arm = registry.create("arm", cfg.arm, ctx)
     with arm:
         if action == "show":

@@ -14,16 +14,6 @@ def config_from_args(args: argparse.Namespace) -> Config:
     return load_config(getattr(args, "config", None))
 
 
-def context_from_args(args: argparse.Namespace, clock: Clock | None = None) -> DeviceContext:
-    """A :class:`DeviceContext` for the set-up ``--config`` names.
-
-    For a fully simulated set-up in virtual time the simulation supplies the clock
-    (``youbotloc.sim.make_context``); otherwise the host monotonic clock.
-    """
-    cfg = config_from_args(args)
-    return make_context(cfg, clock)
-
-
 def make_context(cfg: Config, clock: Clock | None = None) -> DeviceContext:
     """The CLI's context for ``cfg``: :meth:`DeviceContext.for_config`."""
     return DeviceContext.for_config(cfg, clock)

@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from youbotloc.cli.common import config_from_args, make_context
+from youbotloc.cli.common import config_from_args
+from youbotloc.registry import DeviceContext
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, recorder=rc)
     out = Path(args.out) if args.out else Path(rc.out_dir) / time.strftime(
         "session-%Y%m%d-%H%M%S", time.gmtime())
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     stop = threading.Event()
     try:
         with stop_on_signals(stop):  # SIGINT/SIGTERM finish the session; a 2nd Ctrl-C gives up

@@ -9,9 +9,10 @@ import logging
 import threading
 from pathlib import Path
 
-from youbotloc.cli.common import config_from_args, make_context
+from youbotloc.cli.common import config_from_args
 from youbotloc.config import PluginSpec
 from youbotloc.errors import UsageError
+from youbotloc.registry import DeviceContext
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from youbotloc.infer.runtime import run_live
     from youbotloc.signals import stop_on_signals
     cfg = _apply(args)
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     stop = threading.Event()
     with stop_on_signals(stop):
         summary = run_live(cfg, ctx, cfg.runtime.model, seconds=args.seconds,

@@ -74,8 +74,9 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from youbotloc import registry
-    from youbotloc.cli.common import config_from_args, make_context
+    from youbotloc.cli.common import config_from_args
     from youbotloc.clock import Rate, participation, s_to_ns
+    from youbotloc.registry import DeviceContext
     from youbotloc.sim.world import get_world
 
     if not args.seconds > 0 or not args.interval > 0 or not args.rate > 0:
@@ -91,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     if not_sim:
         raise UsageError(f"'youbotloc sim' runs the simulated robot, but {', '.join(not_sim)} "
                          "use other plugins in this config (set plugin: sim)")
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     clock = ctx.clock
     world = get_world(ctx)
     base = registry.create("base", cfg.base, ctx)

@@ -16,10 +16,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from youbotloc.cli.common import config_from_args, make_context
+from youbotloc.cli.common import config_from_args
 from youbotloc.clock import Clock, MonotonicClock, RealtimeClock
 from youbotloc.config import Config, TimesyncConfig
 from youbotloc.errors import TimeSyncError, UsageError
+from youbotloc.registry import DeviceContext
 from youbotloc.timesync.check import check
 from youbotloc.timesync.chrony import read_tracking
 from youbotloc.timesync.client import SntpClient
@@ -82,7 +83,7 @@ def _client_for(target: str, cfg: Config) -> tuple[SntpClient, Clock]:
     tcfg = TimesyncConfig(remote=target, timeout_s=cfg.timesync.timeout_s)
     if target.strip().lower() == "sim":
         from youbotloc.sim.world import get_world
-        ctx = make_context(cfg)
+        ctx = DeviceContext.for_config(cfg)
         get_world(ctx)
         transport = make_transport(tcfg, ctx)
         assert transport is not None

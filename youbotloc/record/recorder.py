@@ -605,7 +605,7 @@ def record_session(cfg: Config, ctx: DeviceContext, out_dir: str | Path,
 
     Args:
         cfg: the set-up.
-        ctx: device context (from :func:`youbotloc.cli.common.make_context`).
+        ctx: device context (:meth:`youbotloc.registry.DeviceContext.for_config`).
         out_dir: the new session folder (refused if it exists and is not empty).
         duration_s: seconds on ``ctx.clock``, or ``None`` until ``stop`` is set.
         drive: ``"none"``, ``"route"``, ``"vel:VX,VY,WZ"`` or a list of legs.
