@@ -8,32 +8,34 @@ their plugin classes' ``doctor_checks`` hooks call them; the shim's and ROS 2's 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import pytest
 
 from tests.fakes.tmcl_module import PtyTmclServer, youbot_base_modules
 from youbotloc.cli.doctor import device_checks
 from youbotloc.clock import REMOTE, MonotonicClock
-from youbotloc.config import loads_config
+from youbotloc.config import Config, PluginSpec, loads_config
 from youbotloc.doctor import Check
 from youbotloc.drivers import doctor, ethercat
 from youbotloc.drivers.shim import ShimServer
+from youbotloc.interfaces import BaseDriver
 from youbotloc.types import BaseSample, Odometry, WheelState
 
 
-def _cfg(text: str):  # type: ignore[no-untyped-def]
+def _cfg(text: str) -> Config:
     return loads_config(text, "robot.yaml")
 
 
-def _base(text: str):  # type: ignore[no-untyped-def]
+def _base(text: str) -> tuple[PluginSpec, Config]:
     cfg = _cfg(text)
     return cfg.base, cfg
 
 
-def _links(fn, text: str) -> list[Check]:  # type: ignore[no-untyped-def]
+def _links(fn: Callable[[str, PluginSpec, Config], list[Check]], text: str) -> list[Check]:
     """``fn``'s checks for the base, then the arm, of the config ``text``."""
     cfg = _cfg(text)
-    return fn("base", cfg.base, cfg) + fn("arm", cfg.arm, cfg)  # type: ignore[no-any-return]
+    return fn("base", cfg.base, cfg) + fn("arm", cfg.arm, cfg)
 
 
 def test_missing_serial_port() -> None:
@@ -94,10 +96,10 @@ def test_ethercat_capability(monkeypatch: pytest.MonkeyPatch) -> None:
     assert "AmbientCapabilities=CAP_NET_RAW" in by["base EtherCAT CAP_NET_RAW"].fix
 
 
-class _Base:
+class _Base(BaseDriver):
     def read(self) -> BaseSample:
         t = MonotonicClock().now_ns()
-        return BaseSample(WheelState(t, REMOTE, (0,) * 4, (0.0,) * 4, (0.0,) * 4),  # type: ignore[arg-type]
+        return BaseSample(WheelState(t, REMOTE, (0,) * 4, (0.0,) * 4, (0.0,) * 4),
                           Odometry(t, REMOTE, 0.0, 0.0, 0.0))
 
 
@@ -108,7 +110,7 @@ def _shim_checks(yaml: str) -> list[Check]:
 
 
 def test_shim_reachable_or_not() -> None:
-    with ShimServer(_Base(), None, clock=MonotonicClock(), port=0) as srv:  # type: ignore[arg-type]
+    with ShimServer(_Base(), None, clock=MonotonicClock(), port=0) as srv:
         port = srv.address[1]
         yaml = f"base:\n  plugin: shim\n  params: {{port: {port}}}\narm:\n  plugin: shim\n" \
                f"  params: {{port: {port}}}\n"

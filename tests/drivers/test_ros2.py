@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 from types import SimpleNamespace as N
+from typing import cast
 
 import pytest
 
@@ -27,10 +28,11 @@ pytestmark = pytest.mark.timeout(90)
 
 
 def _make(params: dict[str, object] | None = None, arm: dict[str, object] | None = None,
-          ctx: DeviceContext | None = None):  # type: ignore[no-untyped-def]
+          ctx: DeviceContext | None = None) -> tuple[ros2.Ros2Base, ros2.Ros2Arm, DeviceContext]:
     ctx = ctx or DeviceContext(clock=VirtualClock(42))
-    return (create("base", PluginSpec("ros2", {"read_timeout_s": 5.0, **(params or {})}), ctx),
-            create("arm", PluginSpec("ros2", {"read_timeout_s": 5.0, **(arm or {})}), ctx), ctx)
+    base = create("base", PluginSpec("ros2", {"read_timeout_s": 5.0, **(params or {})}), ctx)
+    arm_ = create("arm", PluginSpec("ros2", {"read_timeout_s": 5.0, **(arm or {})}), ctx)
+    return cast(ros2.Ros2Base, base), cast(ros2.Ros2Arm, arm_), ctx
 
 
 def test_base_and_arm_receive_every_message_from_a_real_publisher(
@@ -194,7 +196,8 @@ def test_qos_events_on_humble_and_on_an_rmw_without_message_lost(
             self.incompatible_qos, self.message_lost = incompatible_qos, message_lost
 
     qos_event = types.ModuleType("rclpy.qos_event")
-    qos_event.SubscriptionEventCallbacks = SubscriptionEventCallbacks  # type: ignore[attr-defined]
+    monkeypatch.setattr(qos_event, "SubscriptionEventCallbacks", SubscriptionEventCallbacks,
+                        raising=False)
     monkeypatch.setitem(sys.modules, "rclpy.qos_event", qos_event)
     watch = ros2.QosWatch("ros2 base", "/odom", "subscription", "reliable")
 
@@ -211,7 +214,8 @@ def test_qos_events_on_humble_and_on_an_rmw_without_message_lost(
 
     assert ros2._with_events(create, watch, "/odom") == "/odom"
     assert [type(c).__name__ for c in calls] == ["SubscriptionEventCallbacks"] * 2
-    assert calls[1].incompatible_qos == watch._on_incompatible  # type: ignore[attr-defined]
+    assert isinstance(calls[1], SubscriptionEventCallbacks)
+    assert calls[1].incompatible_qos == watch._on_incompatible
     assert "no QoS events" not in caplog.text
     monkeypatch.setitem(sys.modules, "rclpy.qos_event", None)  # no events at all
     assert ros2._with_events(create, watch, "/odom") == "/odom" and calls[-1] is None

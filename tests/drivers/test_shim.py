@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import cast
 
 import pytest
 
@@ -20,6 +21,8 @@ from youbotloc.clock import REMOTE, MonotonicClock
 from youbotloc.config import PluginSpec
 from youbotloc.drivers.shim import (
     PacketType,
+    ShimArm,
+    ShimBase,
     ShimServer,
     encode_arm,
     encode_base,
@@ -103,20 +106,31 @@ def server(clock: MonotonicClock, key: bytes) -> Iterator[ShimServer]:
         yield srv
 
 
-def _plugins(port: int, key_file: Path | None, **extra: object) -> tuple[BaseDriver, ArmDriver]:
+def _plugins(port: int, key_file: Path | None, **extra: object) -> tuple[ShimBase, ShimArm]:
     ctx = DeviceContext(clock=MonotonicClock())
     params: dict[str, object] = {"port": port, **FAST, **extra}
     if key_file is not None:
         params["key"] = str(key_file)
-    return (create("base", PluginSpec("shim", params), ctx),
-            create("arm", PluginSpec("shim", params), ctx))
+    return (cast(ShimBase, create("base", PluginSpec("shim", params), ctx)),
+            cast(ShimArm, create("arm", PluginSpec("shim", params), ctx)))
+
+
+def _hw_base(srv: ShimServer) -> CountingBase:
+    """The server's base, the :class:`CountingBase` the test gave it."""
+    assert isinstance(srv.base, CountingBase)
+    return srv.base
+
+
+def _hw_arm(srv: ShimServer) -> FixedArm:
+    assert isinstance(srv.arm, FixedArm)
+    return srv.arm
 
 
 # -- the authenticated link end to end ------------------------------------------------------
 
 def test_authenticated_round_trip(server: ShimServer, key_path: Path) -> None:
     base, arm = _plugins(server.address[1], key_path, mode="queue")
-    assert base.link is arm.link  # type: ignore[attr-defined]
+    assert base.link is arm.link
     with base, arm:
         s1, s2, s3 = base.read(), base.read(), base.read()
         assert s1.clock == REMOTE and s1.odometry.clock == REMOTE
@@ -127,27 +141,27 @@ def test_authenticated_round_trip(server: ShimServer, key_path: Path) -> None:
         base.set_velocity(0.2, 0.0, 0.1)
         arm.command_positions([0.0, 0.1, -0.1, 0.2, 0.0])
         assert wait_until(lambda: server.stats.commands >= 2)
-        assert server.base.twists == [(0.2, 0.0, 0.1)]  # type: ignore[union-attr]
-        assert server.arm.commands == [(0.0, 0.1, -0.1, 0.2, 0.0)]  # type: ignore[union-attr]
+        assert _hw_base(server).twists == [(0.2, 0.0, 0.1)]
+        assert _hw_arm(server).commands == [(0.0, 0.1, -0.1, 0.2, 0.0)]
         base.set_velocity(5.0, 0.0, 0.0)  # refused on the youBot PC, reported back
-        assert wait_until(lambda: "too fast" in base.stats.last_status)  # type: ignore[attr-defined]
-        assert "command refused: too fast" in base.stats.last_status  # type: ignore[attr-defined]
+        assert wait_until(lambda: "too fast" in base.stats.last_status)
+        assert "command refused: too fast" in base.stats.last_status
         with pytest.raises(SafetyError):
             arm.command_positions([0.0, 1.0])
         assert server.stats.subscribers == 1
         assert base.describe()["authenticated"] is True
         assert base.describe()["stats"]["received"] > 0
-    assert server.stats.bad == 0 and base.stats.bad == 0  # type: ignore[attr-defined]
+    assert server.stats.bad == 0 and base.stats.bad == 0
 
 
 def test_latest_mode_skips_to_the_newest(server: ShimServer, key_path: Path) -> None:
     base, _ = _plugins(server.address[1], key_path)
     with base:
         a = base.read()
-        assert wait_until(lambda: base.stats.received > 40)  # type: ignore[attr-defined]
+        assert wait_until(lambda: base.stats.received > 40)
         b = base.read()
         assert b.odometry.x > a.odometry.x + 5
-        assert base.stats.skipped >= 5  # type: ignore[attr-defined]
+        assert base.stats.skipped >= 5
 
 
 def test_wrong_key_is_rejected_and_counted(server: ShimServer, tmp_path: Path) -> None:
@@ -159,7 +173,7 @@ def test_wrong_key_is_rejected_and_counted(server: ShimServer, tmp_path: Path) -
     assert "\n" not in str(err.value)
     assert server.stats.rejected.get("mac", 0) >= 2
     assert server.stats.subscribers == 0 and server.stats.cookies_sent == 0
-    assert server.stats.base_sent > 0 and base.stats.received == 0  # type: ignore[attr-defined]
+    assert server.stats.base_sent > 0 and base.stats.received == 0
 
 
 def test_keyless_client_gets_nothing_from_a_keyed_shim(server: ShimServer) -> None:
@@ -201,7 +215,7 @@ def test_replayed_twist_is_not_obeyed(server: ShimServer, key: bytes) -> None:
         c.send(PacketType.TWIST, encode_twist(0.2, 0.0, 0.0), seq=5)
         assert wait_until(lambda: server.stats.rejected.get("late") == 1)
         assert wait_until(lambda: server.stats.rejected.get("replay") == 20)
-    assert server.base.twists == [(0.1, 0.0, 0.0), (0.3, 0.0, 0.0)]  # type: ignore[union-attr]
+    assert _hw_base(server).twists == [(0.1, 0.0, 0.0), (0.3, 0.0, 0.0)]
     assert server.stats.commands == 2 and server.stats.refused_commands == 21
 
 
@@ -229,7 +243,7 @@ def test_commands_only_from_the_subscribed_session(server: ShimServer, key: byte
         c.sock.sendto(encode_packet(key, PacketType.TWIST, c.session + 1, 60, 0,
                                     encode_twist(0.1, 0.0, 0.0)), server.address)
         assert wait_until(lambda: server.stats.rejected.get("session") == 2)
-    assert server.base.twists == []  # type: ignore[union-attr]
+    assert _hw_base(server).twists == []
 
 
 def test_commands_refused_unless_allowed(clock: MonotonicClock, key: bytes,
@@ -241,9 +255,9 @@ def test_commands_refused_unless_allowed(clock: MonotonicClock, key: bytes,
             for _ in range(50):  # a flood of refused commands draws one STATUS per second
                 base.set_velocity(0.1, 0.0, 0.0)
             assert wait_until(lambda: srv.stats.refused_commands == 50)
-            assert wait_until(lambda: "commands are disabled" in base.stats.last_status)  # type: ignore[attr-defined]
-            assert srv.base.twists == []  # type: ignore[union-attr]
-        assert base.stats.status_suppressed == 0  # type: ignore[attr-defined]
+            assert wait_until(lambda: "commands are disabled" in base.stats.last_status)
+            assert _hw_base(srv).twists == []
+        assert base.stats.status_suppressed == 0
 
 
 def test_no_key_means_no_commands(clock: MonotonicClock) -> None:
@@ -259,7 +273,7 @@ def test_keyless_link_streams_integrity_only(clock: MonotonicClock) -> None:
             assert base.describe()["authenticated"] is False
             base.set_velocity(0.1, 0.0, 0.0)
             assert wait_until(lambda: srv.stats.refused_commands == 1)
-        assert srv.base.twists == []  # type: ignore[union-attr]
+        assert _hw_base(srv).twists == []
 
 
 def test_slots_evict_the_stalest_and_log_each_refusal_once(
@@ -323,7 +337,7 @@ def fake_shim(key: bytes) -> Iterator[FakeShim]:
         yield f
 
 
-def _linked(fake: FakeShim, key_path: Path, **extra: object) -> BaseDriver:
+def _linked(fake: FakeShim, key_path: Path, **extra: object) -> ShimBase:
     base, _ = _plugins(fake.address[1], key_path, mode="queue", **extra)
     return base
 
@@ -349,7 +363,7 @@ def test_spoofed_and_jumping_sequence_numbers(fake_shim: FakeShim, key: bytes,
                        session=fake_shim.session ^ 1, t_ns=14)
         fake_shim.send(PacketType.BASE, encode_base(_sample(15, 3.0)), t_ns=15)
         assert [base.read().odometry.x, base.read().odometry.x] == [2.0, 3.0]
-        st = base.stats  # type: ignore[attr-defined]
+        st = base.stats
         assert st.rejected == {"mac": 1, "seq_jump": 1, "replay": 1, "session": 1}
         # the other-session datagram used number 4 of this one: counted lost (hand-worked)
         assert st.bad == 4 and st.lost == 1
@@ -366,7 +380,7 @@ def test_malformed_arm_packets_are_counted_not_fatal(fake_shim: FakeShim,
         fake_shim.send(PacketType.ARM, encode_arm(_joints(4, 5)), t_ns=4)
         j = arm.read()
         assert j.t_ns == 4 and len(j.position_rad) == 5
-        assert arm.stats.rejected == {"arm_joints": 2, "payload": 1}  # type: ignore[attr-defined]
+        assert arm.stats.rejected == {"arm_joints": 2, "payload": 1}
 
 
 def test_non_finite_and_absurd_odometry_rejected(fake_shim: FakeShim, key_path: Path) -> None:
@@ -378,7 +392,7 @@ def test_non_finite_and_absurd_odometry_rejected(fake_shim: FakeShim, key_path: 
         fake_shim.send(PacketType.BASE, encode_base(_sample(9, 0.5)), t_ns=9)
         s = base.read()
         assert s.t_ns == 9 and s.odometry.x == 0.5
-        assert base.stats.rejected == {"nonfinite": 2, "absurd": 2}  # type: ignore[attr-defined]
+        assert base.stats.rejected == {"nonfinite": 2, "absurd": 2}
         assert base.describe()["stats"]["rejected"] == {"nonfinite": 2, "absurd": 2}
         with pytest.raises(DeviceTimeoutError):
             base.read()  # nothing bad was queued
@@ -396,7 +410,7 @@ def test_status_flood_is_rate_limited(fake_shim: FakeShim, key_path: Path,
                 time.sleep(0.002)  # let the receiver keep up (the kernel drops the rest)
         fake_shim.send(PacketType.BASE, encode_base(_sample(5, 1.0)), t_ns=5)
         base.read()
-        st = base.stats  # type: ignore[attr-defined]
+        st = base.stats
     lines = [r.getMessage() for r in caplog.records if "read failed" in r.getMessage()]
     assert st.received > 200
     assert len(lines) == 1 and "\n" not in lines[0] and "\x1b" not in lines[0]
@@ -435,7 +449,7 @@ def test_link_drop_and_restart_of_either_side(clock: MonotonicClock, key: bytes,
         try:
             s = base.read()  # the client keeps saying hello: the restarted shim streams again
             assert s.odometry.x >= 1
-            st_ = base.stats  # type: ignore[attr-defined]
+            st_ = base.stats
             assert st_.drops == 1 and len(st_.gaps) == 1
             assert st_.gaps[0][1] - st_.gaps[0][0] > 100_000_000
         finally:
@@ -469,13 +483,13 @@ def test_link_drop_without_bye_resubscribes(clock: MonotonicClock, key: bytes,
         base, _ = _plugins(srv.address[1], key_path)
         with base:
             base.read()
-            sessions = base.stats.sessions  # type: ignore[attr-defined]
+            sessions = base.stats.sessions
             hw.pause_until = time.monotonic() + 0.4
             time.sleep(0.45)
-            assert wait_until(lambda: base.stats.drops == 1)  # type: ignore[attr-defined]
+            assert wait_until(lambda: base.stats.drops == 1)
             x = base.read().odometry.x
             assert base.read().odometry.x > x
-            assert base.stats.sessions > sessions  # type: ignore[attr-defined]
+            assert base.stats.sessions > sessions
 
 
 def test_doctor_checks_the_key(server: ShimServer, key_path: Path, tmp_path: Path) -> None:
@@ -546,6 +560,10 @@ def _free_port() -> int:
         return int(probe.getsockname()[1])
 
 
+def _run_cli(argv: list[str], rc: list[int]) -> None:
+    rc.append(main(argv))
+
+
 def _start_cli_shim(args: list[str], capsys: pytest.CaptureFixture[str],
                     ports: Iterator[int]) -> tuple[threading.Thread, list[int], int, str]:
     """``youbotloc <args> shim --port P ...`` in a thread, once it says it streams on P.
@@ -557,9 +575,9 @@ def _start_cli_shim(args: list[str], capsys: pytest.CaptureFixture[str],
     """
     for port in itertools.islice(ports, 5):
         rc: list[int] = []
-        th = threading.Thread(target=lambda p=port, r=rc: r.append(main(  # type: ignore[misc]
-            [*args, "shim", "--port", str(p), "--no-ntp", "--duration", "1.5", "--rate", "50",
-             "--allow-commands"])))
+        argv = [*args, "shim", "--port", str(port), "--no-ntp", "--duration", "1.5", "--rate",
+                "50", "--allow-commands"]
+        th = threading.Thread(target=_run_cli, args=(argv, rc))
         th.start()
         started = f"streaming sim base and sim arm on 127.0.0.1:{port} "
         out = err = ""

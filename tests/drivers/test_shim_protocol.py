@@ -7,6 +7,7 @@ import hmac
 import os
 import stat
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -47,9 +48,9 @@ def test_authenticated_codec_round_trip(ptype: PacketType, session: int, seq: in
 
 @given(st.tuples(i32, i32, i32, i32), st.lists(fin, min_size=14, max_size=14),
        st.tuples(u32, u32, u32, u32), u64)
-def test_base_payload_round_trip(ticks: tuple[int, ...], f: list[float],
-                                 flags: tuple[int, ...], seq: int) -> None:
-    w = WheelState(5, REMOTE, ticks, tuple(f[0:4]), tuple(f[4:8]), flags)  # type: ignore[arg-type]
+def test_base_payload_round_trip(ticks: tuple[int, int, int, int], f: list[float],
+                                 flags: tuple[int, int, int, int], seq: int) -> None:
+    w = WheelState(5, REMOTE, ticks, (f[0], f[1], f[2], f[3]), (f[4], f[5], f[6], f[7]), flags)
     o = Odometry(5, REMOTE, f[8], f[9], f[10], f[11] / 100, f[12] / 100, f[13] / 100)
     s = BaseSample(w, o)
     pkt = p.decode_packet(KEY, p.encode_packet(KEY, PacketType.BASE, 3, seq, 5, p.encode_base(s)))
@@ -87,9 +88,11 @@ def test_fuzzed_datagrams_never_raise_anything_else(data: bytes) -> None:
         pkt = p.decode_packet(p.NO_KEY, data)
     except PacketError:
         return
-    for dec in (p.decode_base, p.decode_arm, p.decode_twist, p.decode_arm_cmd, p.decode_hello):
+    decoders: tuple[Callable[[p.Packet], object], ...] = (
+        p.decode_base, p.decode_arm, p.decode_twist, p.decode_arm_cmd, p.decode_hello)
+    for dec in decoders:
         try:
-            dec(pkt)  # type: ignore[operator]
+            dec(pkt)
         except PacketError:
             pass
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import socket
 import time
-from typing import Any
+from typing import Any, Self
 
 from youbotloc.drivers.shim import protocol as p
 
@@ -53,7 +53,7 @@ class _Peer:
     def close(self) -> None:
         self.sock.close()
 
-    def __enter__(self) -> _Peer:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
