@@ -22,6 +22,7 @@ The peer (``python -m tests.ros2_peer sub|pub ...``) is a plain rclpy node:
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import importlib.util
 import json
@@ -204,7 +205,7 @@ def _sub(args: argparse.Namespace) -> None:
         topic, _, type_name = spec.partition(":")
         pkg, _, name = type_name.partition("/")
         cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
-        node.create_subscription(cls, topic, lambda m, t=topic: on_msg(t, m),
+        node.create_subscription(cls, topic, functools.partial(on_msg, topic),
                                  _qos(args.qos, 1000))
     print("ready", flush=True)
     end = time.monotonic() + args.seconds

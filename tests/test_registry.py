@@ -73,9 +73,14 @@ def test_unknown_plugin_in_config_names_the_line() -> None:
 
 def test_shared_objects_are_made_once() -> None:
     ctx = DeviceContext()
-    made = []
-    a = ctx.shared("w", lambda: made.append(1) or object())
-    b = ctx.shared("w", lambda: made.append(1) or object())
+    made: list[int] = []
+
+    def make() -> object:
+        made.append(1)
+        return object()
+
+    a = ctx.shared("w", make)
+    b = ctx.shared("w", make)
     assert a is b and made == [1]
     assert ctx.peek("w") is a and ctx.peek("other") is None
 

@@ -7,7 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from youbotloc.config import Config, default_config, load_config, loads_config
+from youbotloc.config import (
+    Config,
+    KeyPath,
+    PluginSpec,
+    default_config,
+    load_config,
+    loads_config,
+)
 from youbotloc.errors import ConfigError
 
 GOOD = textwrap.dedent("""\
@@ -89,8 +96,9 @@ def test_empty_file_is_the_default(tmp_path: Path) -> None:
 
 def test_config_is_frozen() -> None:
     cfg = default_config()
+    field = "name"  # by name: mypy already refuses ``cfg.name = ...``; this checks run time
     with pytest.raises(AttributeError):
-        cfg.name = "x"  # type: ignore[misc]
+        setattr(cfg, field, "x")
 
 
 def test_to_dict_round_trips() -> None:
@@ -116,8 +124,9 @@ def test_example_plugin_params_match_the_plugins() -> None:
     root = Path(__file__).resolve().parents[2]
     for f in sorted((root / "examples").glob("*.yaml")) + [root / "deploy" / "robot.yaml"]:
         cfg = load_config(f)
-        specs = [("base", cfg.base, ("base",)), ("arm", cfg.arm, ("arm",)),
-                 ("camera", cfg.camera, ("camera",))]
+        specs: list[tuple[str, PluginSpec, KeyPath]] = [
+            ("base", cfg.base, ("base",)), ("arm", cfg.arm, ("arm",)),
+            ("camera", cfg.camera, ("camera",))]
         specs += [("sink", s, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
         for kind, spec, path in specs:
             cls = registry.load(kind, spec.plugin)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from youbotloc import registry
-from youbotloc.config import load_config
+from youbotloc.config import KeyPath, PluginSpec, load_config
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 UNITS = ["youbotloc.service", "youbotloc-record@.service", "youbotloc-shim.service"]
@@ -125,8 +125,9 @@ def test_shim_and_recorder_units() -> None:
 def test_example_config_loads_with_every_plugin_param_checked() -> None:
     cfg = load_config(DEPLOY / "robot.yaml")
     assert cfg.camera.plugin == "v4l2" and cfg.runtime.pose_guard.mode == "refuse"
-    sections = [("base", cfg.base, ("base",)), ("arm", cfg.arm, ("arm",)),
-                ("camera", cfg.camera, ("camera",))]
+    sections: list[tuple[str, PluginSpec, KeyPath]] = [
+        ("base", cfg.base, ("base",)), ("arm", cfg.arm, ("arm",)),
+        ("camera", cfg.camera, ("camera",))]
     sections += [("sink", s, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
     for kind, spec, path in sections:
         cls = registry.load(kind, spec.plugin)

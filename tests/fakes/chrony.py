@@ -17,7 +17,7 @@ import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Self
+from typing import BinaryIO, Self
 
 import pytest
 
@@ -87,6 +87,7 @@ class Chronyd:
         self.lines = [*lines, f"pidfile {self.workdir / (name + '.pid')}",
                       f"driftfile {self.workdir / (name + '.drift')}"]
         self.proc: subprocess.Popen[bytes] | None = None
+        self._log: BinaryIO | None = None
 
     def command(self) -> list[str]:
         chronyd = shutil.which("chronyd") or "/usr/sbin/chronyd"
@@ -166,9 +167,9 @@ class Chronyd:
                 except ProcessLookupError:
                     pass
                 proc.wait(3.0)
-        if getattr(self, "_log", None) is not None:
-            self._log.close()
-            self._log = None  # type: ignore[assignment]
+        log, self._log = self._log, None
+        if log is not None:
+            log.close()
 
     def __enter__(self) -> Self:
         self.start()

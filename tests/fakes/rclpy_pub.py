@@ -294,25 +294,29 @@ def install(monkeypatch: Any) -> FakeRos:
 
     rclpy = mod("rclpy", init=init, ok=ok, try_shutdown=try_shutdown, shutdown=try_shutdown,
                 create_node=create_node)
-    rclpy.node = mod("rclpy.node", Node=Node)
-    rclpy.time = mod("rclpy.time", Time=RosTime)
-    rclpy.executors = mod("rclpy.executors", SingleThreadedExecutor=SingleThreadedExecutor)
-    rclpy.qos = mod("rclpy.qos", QoSProfile=QoSProfile, ReliabilityPolicy=ReliabilityPolicy,
-                    HistoryPolicy=HistoryPolicy, DurabilityPolicy=DurabilityPolicy,
-                    qos_policy_name_from_kind=qos_policy_name_from_kind)
-    rclpy.event_handler = mod("rclpy.event_handler",
-                              PublisherEventCallbacks=PublisherEventCallbacks)
+    # a submodule is also an attribute of its package: set through __dict__, as mod() does
+    rclpy.__dict__["node"] = mod("rclpy.node", Node=Node)
+    rclpy.__dict__["time"] = mod("rclpy.time", Time=RosTime)
+    rclpy.__dict__["executors"] = mod("rclpy.executors",
+                                      SingleThreadedExecutor=SingleThreadedExecutor)
+    rclpy.__dict__["qos"] = mod("rclpy.qos", QoSProfile=QoSProfile,
+                                ReliabilityPolicy=ReliabilityPolicy, HistoryPolicy=HistoryPolicy,
+                                DurabilityPolicy=DurabilityPolicy,
+                                qos_policy_name_from_kind=qos_policy_name_from_kind)
+    rclpy.__dict__["event_handler"] = mod("rclpy.event_handler",
+                                          PublisherEventCallbacks=PublisherEventCallbacks)
     gm = mod("geometry_msgs")
-    gm.msg = mod("geometry_msgs.msg", PoseWithCovarianceStamped=PoseWithCovarianceStamped,
-                 PoseWithCovariance=PoseWithCovariance, Pose=Pose, Point=Point,
-                 Quaternion=Quaternion, TransformStamped=TransformStamped, Transform=Transform,
-                 Vector3=Vector3, Twist=Twist, TwistWithCovariance=TwistWithCovariance)
+    gm.__dict__["msg"] = mod(
+        "geometry_msgs.msg", PoseWithCovarianceStamped=PoseWithCovarianceStamped,
+        PoseWithCovariance=PoseWithCovariance, Pose=Pose, Point=Point, Quaternion=Quaternion,
+        TransformStamped=TransformStamped, Transform=Transform, Vector3=Vector3, Twist=Twist,
+        TwistWithCovariance=TwistWithCovariance)
     nm = mod("nav_msgs")
-    nm.msg = mod("nav_msgs.msg", Odometry=Odometry)
+    nm.__dict__["msg"] = mod("nav_msgs.msg", Odometry=Odometry)
     bi = mod("builtin_interfaces")
-    bi.msg = mod("builtin_interfaces.msg", Time=Time)
+    bi.__dict__["msg"] = mod("builtin_interfaces.msg", Time=Time)
     sm = mod("std_msgs")
-    sm.msg = mod("std_msgs.msg", Header=Header)
+    sm.__dict__["msg"] = mod("std_msgs.msg", Header=Header)
     _install_tf2_ros(monkeypatch, ros.transforms, TransformStamped, ros.lock)
     return ros
 
@@ -330,7 +334,7 @@ def _install_tf2_ros(monkeypatch: Any, sent: list[Any], stamped: type,
                 sent.append(transform)
 
     m = types.ModuleType("tf2_ros")
-    m.TransformBroadcaster = TransformBroadcaster  # type: ignore[attr-defined]
+    m.__dict__["TransformBroadcaster"] = TransformBroadcaster
     m.__spec__ = importlib.machinery.ModuleSpec("tf2_ros", None)
     monkeypatch.setitem(sys.modules, "tf2_ros", m)
 
