@@ -128,7 +128,8 @@ def test_splits_manifest_plot_and_resize(rec, tmp_path) -> None:
     assert len(d) == 362 and s.sessions == ["run1", "run1_1"]
     assert d.image_size == (32, 24)
     import cv2
-    assert cv2.imread(str(d.image_path(0))).shape == (24, 32, 3)
+    img = cv2.imread(str(d.image_path(0)))
+    assert img is not None and img.shape == (24, 32, 3)
     assert d.camera["width"] == 64 and d.camera["mode"] == "FAKE"
     rs = d.split("random")
     assert sum(map(len, rs)) == 362 and len(rs.test) == 36 and len(rs.select) == 36

@@ -54,6 +54,7 @@ def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
         c, s = math.cos(p.yaw), math.sin(p.yaw)
         t_mb = np.array([[c, -s, 0, p.x], [s, c, 0, p.y], [0, 0, 1, 0], [0, 0, 0, 1]])
         t_mc = d.geometry(i).t_map_cam
+        assert t_mc is not None
         np.testing.assert_allclose(t_mc, t_mb @ t_bc, atol=2e-6)
         # the planar camera label is the projection of the same camera pose
         cp = camera_planar(t_mc)
@@ -62,7 +63,9 @@ def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
     # base-frame labels carry the same camera pose
     build_dataset([sess], tmp_path / "b", to_camera=False, plot=False)
     b = Dataset.open(tmp_path / "b")
-    np.testing.assert_allclose(b.geometry(40).t_map_cam, d.geometry(40).t_map_cam, atol=1e-8)
+    got, want = b.geometry(40).t_map_cam, d.geometry(40).t_map_cam
+    assert got is not None and want is not None
+    np.testing.assert_allclose(got, want, atol=1e-8)
 
 
 def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
@@ -75,6 +78,7 @@ def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
     frames = sorted((s2 / "frames").iterdir())
     for f in frames:
         img = cv2.imread(str(f))
+        assert img is not None
         cv2.imwrite(str(s2 / "right" / f.name), 255 - img)
     _edit_meta(s2, camera__stereo={"baseline_m": 0.12},
                camera__intrinsics={"fx": 40.0, "fy": 40.0, "cx": 31.5, "cy": 23.5,
@@ -91,7 +95,8 @@ def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
     build_dataset([s2], tmp_path / "r", image_size=(32, 24), plot=False)
     r = Dataset.open(tmp_path / "r")
     assert r.intrinsics == pytest.approx((20.0, 20.0, 15.5, 11.5))
-    assert cv2.imread(str(r.root / r.geometry(0).right)).shape == (24, 32, 3)
+    right = cv2.imread(str(r.root / r.geometry(0).right))
+    assert right is not None and right.shape == (24, 32, 3)
     # right frames without a recorded baseline: carried, warned, no manifest stereo
     _edit_meta(s2, camera__stereo=None)
     s = build_dataset([s2], tmp_path / "n", plot=False)

@@ -27,7 +27,9 @@ PATTERN = "train:40,skip:2,select:8,skip:2,test:12,skip:2"  # frames: 66 per per
 
 
 def _thumb(path: Path) -> np.ndarray:
-    g = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, path
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     v = cv2.resize(g, (32, 24), interpolation=cv2.INTER_AREA).astype(np.float64).ravel()
     v -= v.mean()
     return v / (np.linalg.norm(v) + 1e-12)
@@ -43,9 +45,10 @@ def test_import_train_evaluate_a_tum_rgbd_sequence(tmp_path: Path, capsys,
     # places the fit blocks saw, never the same frames
     t = np.arange(264) / 10.0
     ph = 2 * np.pi * t / 7.37
-    r = 1.2 + 0.1 * np.sin(0.3 * t)
+    radius = 1.2 + 0.1 * np.sin(0.3 * t)
     yaw = np.angle(np.exp(1j * (ph + np.pi / 2 + 0.15 * np.sin(3 * ph))))
-    traj = np.stack([t, 2.0 + r * np.cos(ph), 1.5 + 0.75 * r * np.sin(ph), yaw], axis=1)
+    traj = np.stack([t, 2.0 + radius * np.cos(ph), 1.5 + 0.75 * radius * np.sin(ph), yaw],
+                    axis=1)
     seq = write_tum_rgbd(tmp_path / "seq", traj, room=Room(length=4.0, seed=5), width=64,
                          height=48, r_src_room=R_SRC_ROOM_UP_MINUS_Y)
     ds = tmp_path / "ds"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -41,7 +42,7 @@ W, H = 48, 36
 PAT = "train:10,skip:1,select:4,skip:1,test:6"
 
 
-def _yaw_diff_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _yaw_diff_deg(a: npt.ArrayLike, b: npt.ArrayLike) -> np.ndarray:
     return np.abs((np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0)
 
 
@@ -80,6 +81,7 @@ def test_tum_rgbd_layout_with_an_up_axis(tum: Path, traj: np.ndarray, tmp_path: 
     assert lab["t_ns"][0] == round((1305031102.0 + traj[0, 0]) * 1e9)
     # T_map_cam: the room pose of the camera (the source world turned back to z up)
     g = d.geometry(7)
+    assert g.t_map_cam is not None
     np.testing.assert_allclose(g.t_map_cam, Room().t_world_cam(*traj[keep[7], 1:]), atol=1e-6)
     # depth: the byte-identical file (TUM scale), or none where the list lacks it
     assert d.depth_scale_m == pytest.approx(1 / 5000)
@@ -87,8 +89,9 @@ def test_tum_rgbd_layout_with_an_up_axis(tum: Path, traj: np.ndarray, tmp_path: 
     src = cut / dl[5].split()[1]  # frame 4's depth (dl[0] is the comment)
     assert (d.root / d.geometry(4).depth).read_bytes() == src.read_bytes()
     dep = cv2.imread(str(d.root / d.geometry(4).depth), cv2.IMREAD_UNCHANGED)
-    want = Room().depth(*traj[4, 1:], W, H)
-    assert dep.dtype == np.uint16
+    x4, y4, yaw4 = traj[4, 1:4]
+    want = Room().depth(x4, y4, yaw4, W, H)
+    assert dep is not None and dep.dtype == np.uint16 and d.depth_scale_m is not None
     assert np.nanmax(np.abs(dep * d.depth_scale_m - want)[np.isfinite(want)]) < 2e-4
     # frames are linked or copied byte for byte
     assert d.image_path(0).read_bytes() == (cut / "rgb" / d.image_path(0).name).read_bytes()
@@ -185,7 +188,8 @@ def test_tum_trajectory_with_a_known_rotation(tmp_path) -> None:
     np.testing.assert_allclose(d.labels["x_m"], [2 + 0.1 * k for k in ks], atol=1e-6)
     np.testing.assert_allclose(d.labels["yaw_deg"], [30 + math.degrees(0.01 * k) for k in ks],
                                atol=1e-4)  # labels.csv keeps 4 decimals
-    assert d.geometry(0).t_map_cam[2, 3] == pytest.approx(0.7)
+    t_map_cam = d.geometry(0).t_map_cam
+    assert t_map_cam is not None and t_map_cam[2, 3] == pytest.approx(0.7)
 
 
 def test_per_frame_matrices_matched_by_stem(tmp_path) -> None:
@@ -334,7 +338,7 @@ def test_projection_recovers_the_room_pose(up: str, x: float, y: float, yaw: flo
     t_src = np.eye(4)
     t_src[:3, :3], t_src[:3, 3] = r @ t_room[:3, :3], r @ t_room[:3, 3]
     ps = _six_dof_poses(np.array([0]), t_src[None], gravity_alignment_of(up))
-    assert ps.bad[0] == ""
+    assert ps.bad[0] == "" and ps.t_map_cam is not None
     assert (ps.x[0], ps.y[0]) == pytest.approx((x, y), abs=1e-9)
     assert math.remainder(ps.yaw[0] - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(ps.t_map_cam[0], t_room, atol=1e-9)
@@ -355,8 +359,8 @@ def test_association_properties(ta: list[int], tb: list[int], max_dt: int) -> No
     assert np.all(np.abs(a[m >= 0] - b[hit]) <= max_dt)
     # maximal: no unmatched a has an unused b within reach
     free_b = np.setdiff1d(np.arange(b.size), hit)
-    for i in np.flatnonzero(m < 0):
-        assert not np.any(np.abs(b[free_b] - a[i]) <= max_dt)
+    for lone in np.flatnonzero(m < 0):
+        assert not np.any(np.abs(b[free_b] - a[lone]) <= max_dt)
     n = associate(a, b, max_dt, one_to_one=False)
     for i in range(a.size):
         d = np.abs(b - a[i]) if b.size else np.array([])

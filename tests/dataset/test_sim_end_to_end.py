@@ -26,10 +26,12 @@ def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path) -> None:
     ctx = make_context(cfg)
     assert ctx.clock.is_virtual
     sess = record_session(cfg, ctx, tmp_path / "sim", 8.0)
-    kw = dict(to_camera=False, plot=False)
-    build_dataset([sess], tmp_path / "gt", label_source="ground_truth", **kw)
-    c = build_dataset([sess], tmp_path / "c", label_source="odometry", **kw)
-    build_dataset([sess], tmp_path / "r", label_source="odometry", time_correction=False, **kw)
+    build_dataset([sess], tmp_path / "gt", label_source="ground_truth", to_camera=False,
+                  plot=False)
+    c = build_dataset([sess], tmp_path / "c", label_source="odometry", to_camera=False,
+                      plot=False)
+    build_dataset([sess], tmp_path / "r", label_source="odometry", time_correction=False,
+                  to_camera=False, plot=False)
     off = cfg.sim.remote_clock_offset_s * 1e3
     assert c.time_correction[0]["offset_ms_start"] == pytest.approx(off, abs=2.0)
     g = Dataset.open(tmp_path / "gt").labels

@@ -30,6 +30,15 @@ class _Msg:
     #: the real message type, ``package/Name``
     ros_type = ""
 
+    def __init_subclass__(cls, **kw: Any) -> None:
+        """Each message declares its fields twice: annotated for mypy, in ``_types`` for the
+        checks at run time. The two lists must name the same fields."""
+        super().__init_subclass__(**kw)
+        declared = set(cls.__dict__.get("__annotations__", {}))
+        if "_types" in cls.__dict__ and declared != set(cls._types):
+            raise TypeError(f"{cls.__name__}: annotated fields {sorted(declared)} are not "
+                            f"the _types fields {sorted(cls._types)}")
+
     def __init__(self, **kw: Any) -> None:
         for name, tp in self._types.items():
             object.__setattr__(self, name, tp() if isinstance(tp, type) else tp[1]())
@@ -61,6 +70,8 @@ class _Msg:
 
 class Time(_Msg):
     ros_type = "builtin_interfaces/Time"
+    sec: int
+    nanosec: int
     _types = {"sec": int, "nanosec": int}
 
     def __setattr__(self, name: str, value: Any) -> None:
@@ -71,21 +82,33 @@ class Time(_Msg):
 
 class Header(_Msg):
     ros_type = "std_msgs/Header"
+    stamp: Time
+    frame_id: str
     _types = {"stamp": Time, "frame_id": str}
 
 
 class Point(_Msg):
     ros_type = "geometry_msgs/Point"
+    x: float
+    y: float
+    z: float
     _types = {"x": float, "y": float, "z": float}
 
 
 class Vector3(_Msg):
     ros_type = "geometry_msgs/Vector3"
+    x: float
+    y: float
+    z: float
     _types = {"x": float, "y": float, "z": float}
 
 
 class Quaternion(_Msg):
     ros_type = "geometry_msgs/Quaternion"
+    x: float
+    y: float
+    z: float
+    w: float
     _types = {"x": float, "y": float, "z": float, "w": float}
 
     def __init__(self, **kw: Any) -> None:
@@ -96,41 +119,60 @@ class Quaternion(_Msg):
 
 class Pose(_Msg):
     ros_type = "geometry_msgs/Pose"
+    position: Point
+    orientation: Quaternion
     _types = {"position": Point, "orientation": Quaternion}
 
 
 class PoseWithCovariance(_Msg):
     ros_type = "geometry_msgs/PoseWithCovariance"
+    pose: Pose
+    covariance: list[float]
     _types = {"pose": Pose, "covariance": ("array36", lambda: [0.0] * 36)}
 
 
 class PoseWithCovarianceStamped(_Msg):
     ros_type = "geometry_msgs/PoseWithCovarianceStamped"
+    header: Header
+    pose: PoseWithCovariance
     _types = {"header": Header, "pose": PoseWithCovariance}
 
 
 class Transform(_Msg):
     ros_type = "geometry_msgs/Transform"
+    translation: Vector3
+    rotation: Quaternion
     _types = {"translation": Vector3, "rotation": Quaternion}
 
 
 class TransformStamped(_Msg):
     ros_type = "geometry_msgs/TransformStamped"
+    header: Header
+    child_frame_id: str
+    transform: Transform
     _types = {"header": Header, "child_frame_id": str, "transform": Transform}
 
 
 class Twist(_Msg):
     ros_type = "geometry_msgs/Twist"
+    linear: Vector3
+    angular: Vector3
     _types = {"linear": Vector3, "angular": Vector3}
 
 
 class TwistWithCovariance(_Msg):
     ros_type = "geometry_msgs/TwistWithCovariance"
+    twist: Twist
+    covariance: list[float]
     _types = {"twist": Twist, "covariance": ("array36", lambda: [0.0] * 36)}
 
 
 class Odometry(_Msg):
     ros_type = "nav_msgs/Odometry"
+    header: Header
+    child_frame_id: str
+    pose: PoseWithCovariance
+    twist: TwistWithCovariance
     _types = {"header": Header, "child_frame_id": str, "pose": PoseWithCovariance,
               "twist": TwistWithCovariance}
 

@@ -12,13 +12,15 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tests.fakes import rclpy_pub
+from tests.fakes import rclpy_pub, waiting
 from youbotloc.clock import MonotonicClock
 from youbotloc.config import loads_config, parse_mapping
 from youbotloc.errors import ConfigError, DeviceIOError, PluginError
@@ -40,13 +42,14 @@ def pose(i: int = 0, source: str = "cnn", t_ns: int = 1_000) -> PoseEstimate:
     return PoseEstimate(t_ns, "host_mono", 1.0 + i, -2.0, 0.5, COV, 7_000_000, source, i)
 
 
-def wait_until(cond, timeout: float = 3.0) -> bool:  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
+def wait_until(cond: Callable[[], bool]) -> bool:
+    return waiting.wait_until(cond, timeout_s=3.0)
+
+
+def from_record(row: dict[str, Any]) -> PoseEstimate:
+    """The pose a JSON record (as parsed) stands for: the covariance list back to a tuple."""
+    fields: dict[str, Any] = {k: tuple(v) if k == "covariance" else v for k, v in row.items()}
+    return PoseEstimate(**fields)
 
 
 def test_jsonl_file_round_trip(tmp_path: Path) -> None:
@@ -54,13 +57,16 @@ def test_jsonl_file_round_trip(tmp_path: Path) -> None:
     s = JsonLinesSink(JsonLinesSink.Config(path=str(p)))
     s.open()
     sent = [pose(0), pose(1, "fused")]
+    def published(n: int) -> Callable[[], bool]:
+        return lambda: s.published >= n
+
     for n, q in enumerate(sent, 1):
         s.publish(q)
-        assert wait_until(lambda n=n: s.published >= n)
+        assert wait_until(published(n))
     s.close()
     rows = [json.loads(line) for line in p.read_text().splitlines()]
     assert rows == [pose_record(q) for q in sent]
-    back = PoseEstimate(**{k: tuple(v) if k == "covariance" else v for k, v in rows[1].items()})
+    back = from_record(rows[1])
     assert back == sent[1]
 
 
@@ -177,7 +183,7 @@ def test_covariance_6x6_places_x_y_yaw() -> None:
 
 # -- ROS 2 --------------------------------------------------------------------------------
 
-def ros_sink(ros_cfg: dict | None = None, primary: str = "fused") -> Ros2Sink:  # type: ignore[type-arg]
+def ros_sink(ros_cfg: dict[str, object] | None = None, primary: str = "fused") -> Ros2Sink:
     cfg = parse_mapping(Ros2Sink.Config, ros_cfg or {})
     s = Ros2Sink(cfg, DeviceContext(clock=MonotonicClock()))
     s.primary_source = primary
@@ -260,17 +266,17 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 @given(st.integers(0, 2**63 - 1), finite, finite, finite, st.tuples(*[finite] * 9),
        st.integers(0, 10**12), st.sampled_from(["cnn", "geometric", "fused"]),
        st.integers(-1, 10**9))
-def test_json_record_round_trip(t: int, x: float, y: float, yaw: float, cov: tuple,  # type: ignore[type-arg]
+def test_json_record_round_trip(t: int, x: float, y: float, yaw: float, cov: tuple[float, ...],
                                 lat: int, src: str, seq: int) -> None:
     p = PoseEstimate(t, "host_mono", x, y, yaw, cov, lat, src, seq)
     row = json.loads(json.dumps(pose_record(p), separators=(",", ":")))
-    back = PoseEstimate(**{k: tuple(v) if k == "covariance" else v for k, v in row.items()})
+    back = from_record(row)
     assert back == p
 
 
 @pytest.mark.parametrize("bad", [{"x": math.nan}, {"yaw": math.inf},
                                  {"covariance": (math.nan,) + (0.0,) * 8}])
-def test_jsonl_never_writes_nan_it_refuses_and_counts(tmp_path: Path, bad: dict,  # type: ignore[type-arg]
+def test_jsonl_never_writes_nan_it_refuses_and_counts(tmp_path: Path, bad: dict[str, Any],
                                                       caplog: pytest.LogCaptureFixture) -> None:
     import dataclasses
     p = tmp_path / "poses.jsonl"
