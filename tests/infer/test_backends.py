@@ -26,7 +26,7 @@ from youbotloc.infer.backends import (
     onnx_cache_path,
     open_model,
 )
-from youbotloc.model.io import META_KEY, SOURCE_KEY, read_meta, read_onnx
+from youbotloc.model.io import META_KEY, SOURCE_KEY, ModelMeta, read_meta, read_onnx
 from youbotloc.model.preprocess import decode_output, preprocess
 
 onnx = pytest.importorskip("onnx")
@@ -63,10 +63,10 @@ def test_fast_preprocessing_equals_the_reference(w: int, h: int, seed: int) -> N
     np.testing.assert_allclose(got[0], preprocess(img, meta), atol=2e-5)
 
 
-_META: list = []
+_META: list[ModelMeta] = []
 
 
-def read_meta_cached():  # type: ignore[no-untyped-def]
+def read_meta_cached() -> ModelMeta:
     if not _META:
         import tempfile
         with tempfile.TemporaryDirectory() as d:
@@ -230,7 +230,7 @@ def onnx_with_escaping_data(good: Path, folder: Path) -> Path:
     return folder / "sub" / "escape.onnx"
 
 
-BAD_META = {  # metadata change -> what the refusal says
+BAD_META: dict[str, tuple[dict[str, object], str]] = {  # metadata change -> the refusal
     "version": ({"version": 999}, "newer than this youbotloc reads"),
     "format": ({"format": "not-youbotloc"}, "not a youbotloc model"),
     "label_frame": ({"label_frame": "moon"}, "unknown label_frame 'moon'"),

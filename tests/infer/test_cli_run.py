@@ -8,11 +8,11 @@ import pytest
 
 from youbotloc.cli import build_parser
 from youbotloc.cli.run import _apply
-from youbotloc.config import PluginSpec
+from youbotloc.config import Config, PluginSpec
 from youbotloc.errors import UsageError
 
 
-def cfg_for(*argv: str):  # type: ignore[no-untyped-def]
+def cfg_for(*argv: str) -> Config:
     return _apply(build_parser().parse_args(["run", *argv]))
 
 
@@ -76,7 +76,7 @@ def test_map_turns_the_localizer_on(tmp_path: Path) -> None:
     cfg_file = tmp_path / "robot.yaml"
     cfg_file.write_text(f"runtime:\n  localizer: {{map: lab.npz, map_sha256: {pinned}}}\n")
 
-    def with_file(*argv: str):  # type: ignore[no-untyped-def]
+    def with_file(*argv: str) -> Config:
         return _apply(build_parser().parse_args(["-c", str(cfg_file), "run", *argv]))
     lc = with_file("--localizer").runtime.localizer
     assert lc.enabled and lc.map_sha256 == pinned

@@ -4,29 +4,27 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from youbotloc.config import default_config, loads_config
+from youbotloc.config import Config, default_config, loads_config
+from youbotloc.doctor import Check
 from youbotloc.infer import doctor
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 
-def by_name(checks):  # type: ignore[no-untyped-def]
+def by_name(checks: Iterable[Check]) -> dict[str, Check]:
     return {c.name: c for c in checks}
 
 
-def fake_systemctl(show: str):  # type: ignore[no-untyped-def]
-    calls: list[Sequence[str]] = []
-
+def fake_systemctl(show: str) -> doctor.Runner:
     def run(cmd: Sequence[str]) -> subprocess.CompletedProcess[str]:
-        calls.append(cmd)
         assert cmd[:3] == ["systemctl", "show", "youbotloc.service"]
         return subprocess.CompletedProcess(cmd, 0, show, "")
-    run.calls = calls  # type: ignore[attr-defined]
     return run
 
 
@@ -114,7 +112,7 @@ def test_backend_checks_here() -> None:
     assert by_name(doctor.backend_checks(cuda))["runtime backend onnxruntime"].status == "fail"
 
 
-def _with_localizer(**lc: object):  # type: ignore[no-untyped-def]
+def _with_localizer(**lc: Any) -> Config:
     import dataclasses
     cfg = default_config()
     loc = dataclasses.replace(cfg.runtime.localizer, **lc)

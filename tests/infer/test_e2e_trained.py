@@ -14,6 +14,7 @@ from youbotloc.cli.common import make_context
 from youbotloc.config import loads_config
 from youbotloc.infer.runtime import run_live
 from youbotloc.sim.world import get_world
+from youbotloc.types import PoseEstimate
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -34,7 +35,7 @@ sinks:
 runtime: {{fusion: {{odom_rate_hz: 25}}}}
 """, "e2e.yaml")
     ctx = make_context(cfg)
-    got = []
+    got: list[PoseEstimate] = []
     s = run_live(cfg, ctx, model, seconds=6, on_pose=got.append)
     world = get_world(ctx)
     rows = [json.loads(x) for x in out.read_text().splitlines()]

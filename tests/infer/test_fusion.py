@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Set as AbstractSet
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 
 from youbotloc.config.runtime import FusionConfig
 from youbotloc.geometry import compose, inverse, wrap_angle
-from youbotloc.infer.fusion import OdomFusion
+from youbotloc.infer.fusion import FixResult, OdomFusion
 from youbotloc.types import Pose2D
 
 coord = st.floats(-50, 50, allow_nan=False)
@@ -50,10 +51,10 @@ def test_compose_hand_worked() -> None:
 
 def drive(f: OdomFusion, true_offset: Pose2D, steps: int, *, fix_every: int = 5,
           noise: float = 0.05, rng: random.Random | None = None, t0: int = 0,
-          outlier_at: set[int] = frozenset()) -> list:  # type: ignore[assignment]
+          outlier_at: AbstractSet[int] = frozenset()) -> list[FixResult]:
     """Drive a circle in odom; fixes are the true map pose (offset ⊕ odom) plus noise."""
     rng = rng or random.Random(1)
-    results = []
+    results: list[FixResult] = []
     for i in range(steps):
         t = t0 + i * 20_000_000  # 50 Hz
         odom = Pose2D(2.0 * math.cos(i * 0.01), 2.0 * math.sin(i * 0.01), i * 0.01 + math.pi / 2)
@@ -311,7 +312,8 @@ any_float = st.floats(allow_nan=True, allow_infinity=True)
 
 
 @given(st.lists(st.tuples(st.booleans(), any_float, any_float, any_float), max_size=40))
-def test_whatever_comes_in_the_output_is_finite(samples: list) -> None:  # type: ignore[type-arg]
+def test_whatever_comes_in_the_output_is_finite(
+        samples: list[tuple[bool, float, float, float]]) -> None:
     """Hypothesis: any mix of odometry and fixes with arbitrary floats (NaN, inf, 1e308)
     leaves a finite estimate, or none."""
     f = OdomFusion(FusionConfig())

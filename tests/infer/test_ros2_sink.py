@@ -14,7 +14,9 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -103,7 +105,7 @@ def test_a_subscriber_in_another_process_gets_every_pose(
         sink.close()
         sub.stop()
     rows = sub.records()
-    by_topic: dict[str, list[dict[str, object]]] = {}
+    by_topic: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         by_topic.setdefault(str(r["topic"]), []).append(r)
     fused = [(p, st) for p, st in sent if p.source == "fused"]
@@ -117,12 +119,12 @@ def test_a_subscriber_in_another_process_gets_every_pose(
             assert (r["x"], r["y"], r["z"]) == (p.x, p.y, 0.0)
             assert r["q"] == pytest.approx(QUATERNIONS[p.yaw], abs=1e-12)
             assert r["cov"] == COV6
-            assert abs(int(r["stamp_ns"]) - stamp) < 10_000_000, (topic, p, r)  # type: ignore[call-overload]
+            assert abs(int(r["stamp_ns"]) - stamp) < 10_000_000, (topic, p, r)
             if topic == "/yl/odometry":
                 assert r["child_frame_id"] == "base_footprint" and r["twist"] == [0, 0, 0]
     for (p, before, after), r in zip(remote, by_topic["/yl/pose"][len(fused):]):
         assert r["x"] == p.x
-        assert before - 30_000_000 <= int(r["stamp_ns"]) <= after - 30_000_000  # type: ignore[call-overload]
+        assert before - 30_000_000 <= int(r["stamp_ns"]) <= after - 30_000_000
     tf_off = [r for r in caplog.records if "TF is off" in r.getMessage()]
     assert len(tf_off) == 1 and "tf2_ros" in tf_off[0].getMessage()
 
@@ -152,7 +154,7 @@ def test_map_fixes_have_their_own_topic_and_non_finite_poses_are_refused(
         sub.stop()
     got: dict[str, list[float]] = {}
     for r in sub.records():
-        got.setdefault(str(r["topic"]), []).append(float(r["x"]))  # type: ignore[arg-type]
+        got.setdefault(str(r["topic"]), []).append(float(r["x"]))
     assert got["/yl/pose_map"] == [1.0, 2.0, 3.0, 4.0, 5.0]  # every fix, no NaN one
     assert got["/yl/pose_cnn"] == [9.0] * 5  # map fixes never mixed into the raw CNN topic
     assert "/yl/pose" not in got
@@ -238,7 +240,7 @@ def test_fake_api_matches_the_real_signatures(monkeypatch: pytest.MonkeyPatch) -
     require_rclpy()
     import importlib
 
-    def resolve(dotted: str) -> object:
+    def resolve(dotted: str) -> Callable[..., object]:
         parts = dotted.split(".")
         for i in range(len(parts), 0, -1):
             try:
@@ -247,17 +249,18 @@ def test_fake_api_matches_the_real_signatures(monkeypatch: pytest.MonkeyPatch) -
                 continue
             for attr in parts[i:]:
                 obj = getattr(obj, attr)
+            assert callable(obj), dotted
             return obj
         raise ImportError(dotted)
 
-    real = {}
+    real: dict[str, inspect.Signature] = {}
     for dotted in rclpy_pub.API:
         if dotted.startswith("tf2_ros"):
             continue  # not installable here
-        real[dotted] = inspect.signature(resolve(dotted))  # type: ignore[arg-type]
+        real[dotted] = inspect.signature(resolve(dotted))
     rclpy_pub.install(monkeypatch)
     for dotted, real_sig in real.items():
-        fake = inspect.signature(resolve(dotted))  # type: ignore[arg-type]
+        fake = inspect.signature(resolve(dotted))
         for name, param in fake.parameters.items():
             assert name in real_sig.parameters, f"{dotted}: the real one has no {name!r}"
             assert param.kind == real_sig.parameters[name].kind, f"{dotted}({name})"

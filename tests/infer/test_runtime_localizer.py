@@ -64,6 +64,8 @@ class ScriptedLocalizer:
     """
 
     label_frame = "base"
+    #: the frame size the "map" was built from; unset (no attribute) unless given
+    image_size: tuple[int, int]
 
     def __init__(self, script: Callable[[int, int, Pose2D | None], GeometricFix],
                  image_size: tuple[int, int] | None = None) -> None:
@@ -342,7 +344,7 @@ def test_fused_poses_say_odometry_when_the_newest_fix_is_old() -> None:
 def test_a_map_for_another_frame_size_is_refused() -> None:
     from youbotloc.errors import ModelError
     rig = Rig()
-    rig.loc.image_size = (672, 376)  # type: ignore[attr-defined]
+    rig.loc.image_size = (672, 376)
     with pytest.raises(ModelError, match="map was built from 672x376"):
         rig.run(0.5)
 

@@ -39,6 +39,7 @@ runtime: {{model: {onnx_path}, status_interval_s: 0.5}}
                              "sys.exit(main())", "-c", str(cfg), "run",
                              "--summary", str(tmp_path / "s.json")],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None  # piped
     try:
         ready = sock.wait_for("READY", 60)
         assert ready is not None, proc.stderr.read() if proc.poll() is not None else "no READY"

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -39,11 +41,10 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
                          kind="smooth")
 
 
-def tiny_config(**kw: object) -> TrainConfig:
-    base = dict(architecture="cnn_bn", input_width=48, input_height=36, batch_size=16,
-                epochs=2, patience=3, learning_rate=3e-3)
-    base.update(kw)
-    return TrainConfig(**base)  # type: ignore[arg-type]
+def tiny_config(**kw: Any) -> TrainConfig:
+    base = TrainConfig(architecture="cnn_bn", input_width=48, input_height=36, batch_size=16,
+                       epochs=2, patience=3, learning_rate=3e-3)
+    return dataclasses.replace(base, **kw)
 
 
 @pytest.fixture(scope="package")

@@ -13,7 +13,7 @@ ort = pytest.importorskip("onnxruntime")
 from youbotloc.errors import ModelError  # noqa: E402
 from youbotloc.model.export import INPUT_NAME, export_onnx  # noqa: E402
 from youbotloc.model.io import META_KEY, ModelMeta, load_model, read_meta, save_model  # noqa: E402
-from youbotloc.model.nets import build  # noqa: E402
+from youbotloc.model.nets import HybridNet, build  # noqa: E402
 from youbotloc.model.preprocess import decode_output  # noqa: E402
 
 
@@ -27,6 +27,7 @@ def _model(tmp_path: Path, arch: str, enc: str = "degrees", size: tuple[int, int
                         torch.tensor([300.0, 50.0] + [90.0 if meta.outputs == 3 else 1.0]
                                      * (meta.outputs - 2)))
     if arch == "hybrid":
+        assert isinstance(net, HybridNet)
         net.eval()
         with torch.no_grad():
             f = net.key(torch.randn(12, 3, size[1], size[0]))

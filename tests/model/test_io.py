@@ -3,6 +3,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -12,14 +13,13 @@ from youbotloc.model.io import META_KEY, STATE_KEY, ModelMeta, load_model, read_
 from youbotloc.model.nets import build
 
 
-def _meta(**kw: object) -> ModelMeta:
-    base = dict(architecture="cnn_bn", input_width=64, input_height=48,
-                arch_params={"pool": "global"}, yaw_encoding="cos_sin",
-                dataset_hash="ab" * 32, camera={"mode": "VGA", "eye": "left", "width": 672,
-                                                 "height": 376},
-                arm_viewing_pose=(2.9, 0.6, -1.8, 3.2, 2.9), train={"epochs": 3})
-    base.update(kw)
-    return ModelMeta(**base)  # type: ignore[arg-type]
+def _meta(**kw: Any) -> ModelMeta:
+    base = ModelMeta(architecture="cnn_bn", input_width=64, input_height=48,
+                     arch_params={"pool": "global"}, yaw_encoding="cos_sin",
+                     dataset_hash="ab" * 32, camera={"mode": "VGA", "eye": "left", "width": 672,
+                                                      "height": 376},
+                     arm_viewing_pose=(2.9, 0.6, -1.8, 3.2, 2.9), train={"epochs": 3})
+    return dataclasses.replace(base, **kw)
 
 
 def _saved(tmp_path: Path) -> tuple[Path, torch.nn.Module, ModelMeta]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -15,7 +16,11 @@ from tests.model.conftest import tiny_config
 from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError, ModelError, UsageError
+from youbotloc.model.io import ModelMeta
 from youbotloc.model.train import check_batches, epoch_batches, fit_input_size, train
+
+if TYPE_CHECKING:
+    from torch import nn
 
 torch = pytest.importorskip("torch")
 
@@ -135,11 +140,11 @@ def test_a_failed_save_keeps_the_checkpoint_elsewhere(odd_dataset: Path, tmp_pat
     import youbotloc.model.train as tr
     real = tr.save_model
 
-    def failing(path: Path, module: object, meta: object) -> Path:
+    def failing(path: str | Path, module: nn.Module, meta: ModelMeta) -> Path:
         if Path(path).parent == tmp_path:
             Path(str(path) + ".tmp").write_bytes(b"")
             raise OSError(28, "No space left on device")
-        return real(path, module, meta)  # type: ignore[arg-type]
+        return real(path, module, meta)
     monkeypatch.setattr(tr, "save_model", failing)
     with pytest.raises(ModelError, match="the checkpoint was kept at .*rescued"):
         train(odd_dataset, tmp_path / "m.pt", small(), progress=False)
@@ -186,6 +191,7 @@ def test_a_truncated_jpeg_is_refused(tmp_path: Path) -> None:
     root = write_dataset(tmp_path / "ds", n=10, width=32, height=24, pattern=PATTERN,
                          kind="smooth")
     img = cv2.imread(str(root / "images" / "000003.png"))
+    assert img is not None
     ok, buf = cv2.imencode(".jpg", img)
     data = buf.tobytes()
     assert not truncated_jpeg(data) and truncated_jpeg(data[: len(data) // 2])

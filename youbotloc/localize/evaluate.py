@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from typing import Any
 
 import cv2
@@ -30,7 +31,7 @@ def check_rows(localizer: MapLocalizer, ds: Dataset, rows: np.ndarray) -> None:
 
 
 def localize_rows(localizer: MapLocalizer, ds: Dataset, rows: np.ndarray, *,
-                  priors: list[Pose2D | None] | None = None) -> list[GeometricFix]:
+                  priors: Sequence[Pose2D | None] | None = None) -> list[GeometricFix]:
     """One :class:`GeometricFix` per row of ``ds`` (in order). Refuses a map that was built
     from any of these rows of this dataset."""
     rows = np.asarray(rows, np.int64).reshape(-1)
