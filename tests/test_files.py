@@ -33,7 +33,8 @@ def _write(data: bytes) -> tuple[tempfile.TemporaryDirectory[str], Path]:
 
 @settings(max_examples=120, deadline=None)
 @given(st.lists(good, max_size=15), text)
-def test_complete_lines_are_kept_and_a_last_line_without_newline_is_torn(lines, tail) -> None:
+def test_complete_lines_are_kept_and_a_last_line_without_newline_is_torn(lines: list[str],
+                                                                          tail: str) -> None:
     # the tail may be anything, even a line parse would refuse: it is never parsed
     data = "".join(s + "\n" for s in lines) + tail
     d, p = _write(data.encode("utf-8"))
@@ -45,7 +46,9 @@ def test_complete_lines_are_kept_and_a_last_line_without_newline_is_torn(lines, 
 
 @settings(max_examples=120, deadline=None)
 @given(st.lists(good, max_size=15), st.data(), text)
-def test_a_malformed_complete_line_is_an_error_naming_file_and_line(lines, data, tail) -> None:
+def test_a_malformed_complete_line_is_an_error_naming_file_and_line(lines: list[str],
+                                                                    data: st.DataObject,
+                                                                    tail: str) -> None:
     k = data.draw(st.integers(0, len(lines)))
     bad = [*lines[:k], "!bad", *lines[k:]]
     d, p = _write(("".join(s + "\n" for s in bad) + tail).encode("utf-8"))
@@ -54,14 +57,14 @@ def test_a_malformed_complete_line_is_an_error_naming_file_and_line(lines, data,
     assert str(info.value) == f"{p}:{k + 1}: refused"
 
 
-def test_blank_and_header_lines_can_be_left_out(tmp_path) -> None:
+def test_blank_and_header_lines_can_be_left_out(tmp_path: Path) -> None:
     p = tmp_path / "t.csv"
     p.write_bytes(b"h\n\na\nb\n")
     got = read_log(p, lambda n, s: None if n == 1 or not s else s)
     assert got.items == ["a", "b"] and got.torn == 0
 
 
-def test_bytes_that_are_not_utf8(tmp_path) -> None:
+def test_bytes_that_are_not_utf8(tmp_path: Path) -> None:
     p = tmp_path / "x.jsonl"
     p.write_bytes(b"a\n\xff\xfe\n")
     with pytest.raises(YoubotlocError, match=r"x\.jsonl:2: .*utf-8"):
@@ -71,7 +74,7 @@ def test_bytes_that_are_not_utf8(tmp_path) -> None:
     assert got.items == ["a"] and got.torn == 1
 
 
-def test_missing_file_is_left_to_the_caller(tmp_path) -> None:
+def test_missing_file_is_left_to_the_caller(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         read_log(tmp_path / "nope", _parse)
     with pytest.raises(SessionError, match="cannot read"):

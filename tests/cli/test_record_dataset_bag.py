@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -16,7 +17,8 @@ def session(tmp_path_factory: pytest.TempPathFactory):
     return record_fake(tmp_path_factory.mktemp("cli") / "s", 3.0)
 
 
-def test_dataset_build_and_info(session, tmp_path, capsys) -> None:
+def test_dataset_build_and_info(session: Path, tmp_path: Path,
+                                capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "ds"
     rc = main(["dataset", "build", str(session), "--out", str(out), "--keep", "0:2",
                "--image-size", "32x24", "--no-plot"])
@@ -31,7 +33,8 @@ def test_dataset_build_and_info(session, tmp_path, capsys) -> None:
     assert "frames: 91" in capsys.readouterr().out
 
 
-def test_dataset_build_errors_are_one_line(session, tmp_path, capsys) -> None:
+def test_dataset_build_errors_are_one_line(session: Path, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "ds").mkdir()
     (tmp_path / "ds" / "x").write_text("")
     rc = main(["dataset", "build", str(session), "--out", str(tmp_path / "ds")])
@@ -47,7 +50,8 @@ def test_dataset_build_errors_are_one_line(session, tmp_path, capsys) -> None:
     assert rc == 2 and "--labels-file" in capsys.readouterr().err
 
 
-def test_bag_export_import_topics(session, tmp_path, capsys) -> None:
+def test_bag_export_import_topics(session: Path, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
     bag = tmp_path / "s.mcap"
     assert main(["bag", "export", str(session), "--out", str(bag)]) == 0
     assert "91 image" in capsys.readouterr().out
@@ -63,7 +67,7 @@ def test_bag_export_import_topics(session, tmp_path, capsys) -> None:
     assert rc == 2 and "no topic /nope" in capsys.readouterr().err
 
 
-def test_record_with_the_simulator(tmp_path, capsys) -> None:
+def test_record_with_the_simulator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("youbotloc.sim.camera")
     cfg = tmp_path / "robot.yaml"
     cfg.write_text("recorder:\n  min_free_disk_mb: 0\n  stop_free_disk_mb: 0\n")
@@ -80,7 +84,7 @@ def test_record_with_the_simulator(tmp_path, capsys) -> None:
     assert rc == 2 and "--drive" in capsys.readouterr().err
 
 
-def test_record_cli_finishes_cleanly_on_sigint(tmp_path) -> None:
+def test_record_cli_finishes_cleanly_on_sigint(tmp_path: Path) -> None:
     """The real command, in a child process, on the simulator: Ctrl-C finishes the session."""
     import signal
     import subprocess
@@ -116,7 +120,8 @@ def test_record_cli_finishes_cleanly_on_sigint(tmp_path) -> None:
 
 @pytest.mark.parametrize("hidden", ["rosbags", "mcap"])
 def test_bag_commands_without_the_bag_extra_say_how_to_install_it(
-        session, tmp_path, capsys, monkeypatch: pytest.MonkeyPatch, hidden: str) -> None:
+        session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch, hidden: str) -> None:
     bag = tmp_path / "s.mcap"
     assert main(["bag", "export", str(session), "--out", str(bag)]) == 0
     capsys.readouterr()
@@ -134,7 +139,8 @@ def test_bag_commands_without_the_bag_extra_say_how_to_install_it(
 
 
 def test_a_plot_without_matplotlib_says_how_to_install_it(
-        session, tmp_path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+        session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     out = tmp_path / "ds"
     rc = main(["dataset", "build", str(session), "--out", str(out), "--keep", "0:1",

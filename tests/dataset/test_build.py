@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ def rec(tmp_path_factory: pytest.TempPathFactory):
     return record_fake(tmp_path_factory.mktemp("b") / "run1", 6.0, world=world), world
 
 
-def test_ground_truth_labels_in_base_frame(rec, tmp_path) -> None:
+def test_ground_truth_labels_in_base_frame(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     sess, world = rec
     s = build_dataset([sess], tmp_path / "d", to_camera=False)
     d = Dataset.open(tmp_path / "d")
@@ -38,7 +39,7 @@ def test_ground_truth_labels_in_base_frame(rec, tmp_path) -> None:
     assert d.image_path(0).is_file()
 
 
-def test_camera_frame_uses_the_arm_kinematics(rec, tmp_path) -> None:
+def test_camera_frame_uses_the_arm_kinematics(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     sess, world = rec
     build_dataset([sess], tmp_path / "d")
     d = Dataset.open(tmp_path / "d")
@@ -68,7 +69,7 @@ def test_vectorised_camera_transform_matches_kinematics() -> None:
         assert math.remainder(cyaw[i] - c.yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_time_correction_sign_end_to_end(rec, tmp_path) -> None:
+def test_time_correction_sign_end_to_end(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     """Odometry is stamped on the youBot PC's clock (350 ms ahead); corrected labels must be
     closer to the ground truth than uncorrected ones, and close in absolute terms."""
     sess, _ = rec
@@ -84,7 +85,7 @@ def test_time_correction_sign_end_to_end(rec, tmp_path) -> None:
     c = Dataset.open(tmp_path / "c").labels
     r = Dataset.open(tmp_path / "r").labels
 
-    def err(lab):
+    def err(lab: dict[str, np.ndarray]) -> float:
         common = np.intersect1d(g["t_ns"], lab["t_ns"])
         gi = np.searchsorted(g["t_ns"], common)
         li = np.searchsorted(lab["t_ns"], common)
@@ -98,7 +99,7 @@ def test_time_correction_sign_end_to_end(rec, tmp_path) -> None:
     assert raw.rejected["before_labels"] > 0 and corr.rejected["before_labels"] == 0
 
 
-def test_rejections_by_reason_and_windows(rec, tmp_path) -> None:
+def test_rejections_by_reason_and_windows(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     sess, _ = rec
     cut = tmp_path / "cut"
     shutil.copytree(sess, cut)
@@ -120,7 +121,7 @@ def test_rejections_by_reason_and_windows(rec, tmp_path) -> None:
     assert "rejected      31  label_gap" in s.format()
 
 
-def test_splits_manifest_plot_and_resize(rec, tmp_path) -> None:
+def test_splits_manifest_plot_and_resize(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     sess, _ = rec
     s = build_dataset([sess, sess], tmp_path / "d", image_size=(32, 24),
                       split_pattern="train:1s,skip:0.1s,select:1s,skip:0.1s,test:1s,skip:0.1s")
@@ -147,7 +148,8 @@ def test_splits_manifest_plot_and_resize(rec, tmp_path) -> None:
     assert s.plot == tmp_path / "d" / "trajectory.png"
 
 
-def test_refuses_to_overwrite_and_empty_results(rec, tmp_path) -> None:
+def test_refuses_to_overwrite_and_empty_results(rec: tuple[Path, FakeWorld],
+                                                tmp_path: Path) -> None:
     sess, _ = rec
     build_dataset([sess], tmp_path / "d", plot=False)
     with pytest.raises(DatasetError, match="already exists"):
@@ -159,7 +161,7 @@ def test_refuses_to_overwrite_and_empty_results(rec, tmp_path) -> None:
         build_dataset([], tmp_path / "f")
 
 
-def test_external_tum_labels_on_realtime(rec, tmp_path) -> None:
+def test_external_tum_labels_on_realtime(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     """A motion-capture log in Unix time, mapped with the session's realtime-mono stamp."""
     from youbotloc.record.session import Session
     sess, world = rec
@@ -195,7 +197,7 @@ def test_window_and_size_parsing() -> None:
         parse_image_size("336")
 
 
-def test_external_labels_from_a_bag_topic(rec, tmp_path) -> None:
+def test_external_labels_from_a_bag_topic(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     """E.g. motion capture recorded into a bag: here the session's own exported ground truth,
     whose stamps are on host_mono like the frames."""
     from youbotloc.record.bag import export_session

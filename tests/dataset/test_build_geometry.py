@@ -44,7 +44,8 @@ def _t_base_cam() -> np.ndarray:
     return camera_in_base(VIEWING_Q, mount_transform((0.0, 0.0, 0.10), (0.0, 0.0, 0.0)))
 
 
-def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
+def test_geometry_csv_has_t_map_cam_of_every_frame(rec: tuple[Path, FakeWorld],
+                                                   tmp_path: Path) -> None:
     sess, world = rec
     build_dataset([sess], tmp_path / "d", plot=False)
     d = Dataset.open(tmp_path / "d")
@@ -68,7 +69,8 @@ def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
     np.testing.assert_allclose(got, want, atol=1e-8)
 
 
-def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
+def test_right_eye_stereo_and_scaled_intrinsics(rec: tuple[Path, FakeWorld],
+                                                tmp_path: Path) -> None:
     """A session written as the recorder does with a stereo camera (contracts: right/<same
     name>, camera.stereo and camera.intrinsics in session.json)."""
     sess, _ = rec
@@ -112,7 +114,8 @@ def _replayed(sess: Path, tmp: Path, *, camera: str = "replay", base: str = "Sim
     return out
 
 
-def test_simulator_ground_truth_never_labels_replayed_frames(rec, tmp_path, capsys) -> None:
+def test_simulator_ground_truth_never_labels_replayed_frames(
+        rec: tuple[Path, FakeWorld], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     sess, world = rec
     rp = _replayed(sess, tmp_path)
     with pytest.raises(DatasetError, match="not the simulator"):
@@ -142,7 +145,8 @@ def test_simulator_ground_truth_never_labels_replayed_frames(rec, tmp_path, caps
     assert Dataset.open(tmp_path / "f").manifest["camera"]["frame_source"] == "replay"
 
 
-def test_non_finite_and_absurd_labels_are_rejected_by_reason(rec, tmp_path) -> None:
+def test_non_finite_and_absurd_labels_are_rejected_by_reason(rec: tuple[Path, FakeWorld],
+                                                             tmp_path: Path) -> None:
     sess, world = rec
     lines = ["t_ns,x,y,yaw"]
     for k, t in enumerate(range(world.t0, world.t0 + 4 * 10**9, 10**7)):
@@ -163,12 +167,13 @@ def test_non_finite_and_absurd_labels_are_rejected_by_reason(rec, tmp_path) -> N
     assert s.kept == 91 - s.rejected["non_finite_label"] - s.rejected["absurd_label"]
 
 
-def test_failed_build_leaves_nothing_half_written(rec, tmp_path, monkeypatch) -> None:
+def test_failed_build_leaves_nothing_half_written(rec: tuple[Path, FakeWorld], tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     sess, _ = rec
     calls = {"n": 0}
     real = dbuild._resize_to
 
-    def flaky(src, dst, size):
+    def flaky(src: Path, dst: Path, size: tuple[int, int]) -> None:
         calls["n"] += 1
         if calls["n"] == 30:
             raise DatasetError(f"{src}: cannot decode image")
@@ -187,7 +192,8 @@ def test_failed_build_leaves_nothing_half_written(rec, tmp_path, monkeypatch) ->
     assert len(Dataset.open(tmp_path / "d")) == 91
 
 
-def test_split_options_checked_and_empty_roles_warned(rec, tmp_path, capsys) -> None:
+def test_split_options_checked_and_empty_roles_warned(rec: tuple[Path, FakeWorld], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
     sess, _ = rec
     for bad in (["--select-fraction", "2"], ["--test-fraction", "-0.1"],
                 ["--select-fraction", "0.6", "--test-fraction", "0.5"],

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -19,7 +21,7 @@ from youbotloc.errors import DatasetError
 from youbotloc.geometry import wrap_deg
 
 
-def _write(root, n=5, overwrite=False, img=b"x"):
+def _write(root: Path, n: int = 5, overwrite: bool = False, img: bytes = b"x") -> None:
     with DatasetWriter(root, overwrite=overwrite) as w:
         for i in range(n):
             src = root.parent / f"src{i}.jpg"
@@ -33,7 +35,7 @@ def _write(root, n=5, overwrite=False, img=b"x"):
         w.write_manifest({"image": {"width": 4, "height": 3}, "camera": {"mode": "VGA"}})
 
 
-def test_round_trip(tmp_path) -> None:
+def test_round_trip(tmp_path: Path) -> None:
     _write(tmp_path / "d")
     d = Dataset.open(tmp_path / "d")
     assert len(d) == 5
@@ -48,14 +50,14 @@ def test_round_trip(tmp_path) -> None:
     assert d.geometry(0).t_map_cam is None and d.intrinsics is None
 
 
-def test_version_1_split_reads_as_test(tmp_path) -> None:
+def test_version_1_split_reads_as_test(tmp_path: Path) -> None:
     _write(tmp_path / "d")
     (tmp_path / "d" / "splits" / "random.json").write_text('{"train": [0, 1, 2], "val": [3]}')
     sp = Dataset.open(tmp_path / "d").split("random")
     assert sp.train.tolist() == [0, 1, 2] and sp.select.size == 0 and sp.test.tolist() == [3]
 
 
-def test_overlapping_roles_are_refused(tmp_path) -> None:
+def test_overlapping_roles_are_refused(tmp_path: Path) -> None:
     _write(tmp_path / "d")
     (tmp_path / "d" / "splits" / "random.json").write_text(
         '{"train": [0, 1], "select": [1], "test": [3]}')
@@ -63,7 +65,7 @@ def test_overlapping_roles_are_refused(tmp_path) -> None:
         Dataset.open(tmp_path / "d").split("random")
 
 
-def test_geometry_round_trip(tmp_path) -> None:
+def test_geometry_round_trip(tmp_path: Path) -> None:
     root = tmp_path / "g"
     t = np.eye(4)
     t[:3, 3] = (1.0, -2.0, 0.5)
@@ -84,12 +86,12 @@ def test_geometry_round_trip(tmp_path) -> None:
     assert d.intrinsics == (500.0, 500.0, 320.0, 240.0) and d.depth_scale_m == 0.001
 
 
-def test_non_finite_label_is_refused(tmp_path) -> None:
+def test_non_finite_label_is_refused(tmp_path: Path) -> None:
     with DatasetWriter(tmp_path / "n") as w, pytest.raises(DatasetError, match="non-finite"):
         w.add(LabelRow("images/a.png", 0, float("nan"), 0.0, 0.0, "s", 0))
 
 
-def test_overwrite_replaces_everything(tmp_path) -> None:
+def test_overwrite_replaces_everything(tmp_path: Path) -> None:
     _write(tmp_path / "d", n=5)
     with pytest.raises(DatasetError, match="already exists"):
         _write(tmp_path / "d", n=2)
@@ -99,7 +101,7 @@ def test_overwrite_replaces_everything(tmp_path) -> None:
         "000000.jpg", "000001.jpg"]  # no stale images from the first build
 
 
-def test_overwrite_refuses_a_foreign_folder(tmp_path) -> None:
+def test_overwrite_refuses_a_foreign_folder(tmp_path: Path) -> None:
     (tmp_path / "d").mkdir()
     (tmp_path / "d" / "thesis.docx").write_text("precious")
     with pytest.raises(DatasetError, match="not a youbotloc dataset"):
@@ -107,7 +109,7 @@ def test_overwrite_refuses_a_foreign_folder(tmp_path) -> None:
     assert (tmp_path / "d" / "thesis.docx").read_text() == "precious"
 
 
-def test_bad_split_and_missing(tmp_path) -> None:
+def test_bad_split_and_missing(tmp_path: Path) -> None:
     _write(tmp_path / "d")
     d = Dataset.open(tmp_path / "d")
     with pytest.raises(DatasetError, match="unknown split"):

@@ -36,8 +36,9 @@ def _thumb(path: Path) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_import_train_evaluate_a_tum_rgbd_sequence(tmp_path: Path, capsys,
-                                                   monkeypatch) -> None:
+def test_import_train_evaluate_a_tum_rgbd_sequence(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     import torch
     torch.set_num_threads(2)
     monkeypatch.setenv("YOUBOTLOC_CACHE", str(tmp_path / "cache"))

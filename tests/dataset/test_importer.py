@@ -133,7 +133,8 @@ def _folder(tmp: Path, traj: np.ndarray, *, t0: float = 100.0, depth: bool = Tru
     return folder
 
 
-def test_folder_with_a_planar_csv_and_depth_in_the_same_folder(traj, tmp_path) -> None:
+def test_folder_with_a_planar_csv_and_depth_in_the_same_folder(traj: np.ndarray,
+                                                               tmp_path: Path) -> None:
     folder = _folder(tmp_path, traj)
     rows = ["t,x,y,yaw"] + [f"{100 + ts:.3f},{x},{y},{yaw}" for ts, x, y, yaw in traj]
     rows[5] = f"{100 + traj[4, 0]:.3f},nan,1.0,0.0"  # a non-finite pose: frame 4
@@ -158,7 +159,7 @@ def test_folder_with_a_planar_csv_and_depth_in_the_same_folder(traj, tmp_path) -
     assert any("--pattern" in w for w in s2.warnings)
 
 
-def test_tum_trajectory_with_a_known_rotation(tmp_path) -> None:
+def test_tum_trajectory_with_a_known_rotation(tmp_path: Path) -> None:
     """A camera looking along heading 30 degrees, pitched 20 degrees down, in a source world
     with z up: planar yaw 30 degrees, position unchanged."""
     room = Room()
@@ -192,7 +193,7 @@ def test_tum_trajectory_with_a_known_rotation(tmp_path) -> None:
     assert t_map_cam is not None and t_map_cam[2, 3] == pytest.approx(0.7)
 
 
-def test_per_frame_matrices_matched_by_stem(tmp_path) -> None:
+def test_per_frame_matrices_matched_by_stem(tmp_path: Path) -> None:
     room = Room()
     img, mats = tmp_path / "img", tmp_path / "poses"
     img.mkdir()
@@ -220,7 +221,7 @@ def test_per_frame_matrices_matched_by_stem(tmp_path) -> None:
     assert d.labels["t_ns"][1] - d.labels["t_ns"][0] == 200_000_000  # 5 fps, name order
 
 
-def test_option_parsers(tmp_path) -> None:
+def test_option_parsers(tmp_path: Path) -> None:
     k = tmp_path / "K.txt"
     k.write_text("# K\n525.0 0 319.5\n0 525.0 239.5\n0 0 1\n")
     assert parse_intrinsics(str(k)) == (525.0, 525.0, 319.5, 239.5)
@@ -245,7 +246,8 @@ def test_option_parsers(tmp_path) -> None:
         read_matrix(tmp_path / "m.txt")
 
 
-def test_cli_import_and_one_line_errors(tum, tmp_path, capsys) -> None:
+def test_cli_import_and_one_line_errors(tum: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "ds"
     rc = main(["dataset", "import", "--tum-rgbd", str(tum), "--out", str(out), "--up=-y",
                "--intrinsics", "32 32 23.5 17.5", "--split-pattern", PAT, "--no-plot"])
@@ -278,11 +280,13 @@ def test_cli_import_and_one_line_errors(tum, tmp_path, capsys) -> None:
         assert not (tmp_path / name).exists()
 
 
-def test_failed_import_leaves_nothing(tum, tmp_path, monkeypatch) -> None:
+def test_failed_import_leaves_nothing(tum: Path, tmp_path: Path,
+                                      monkeypatch: pytest.MonkeyPatch) -> None:
     calls = {"n": 0}
     real = dfmt.DatasetWriter.add_image
 
-    def flaky(self, src, name, *, folder=dfmt.IMAGES_DIR):
+    def flaky(self: dfmt.DatasetWriter, src: str | Path, name: str, *,
+              folder: str = dfmt.IMAGES_DIR) -> str:
         calls["n"] += 1
         if calls["n"] == 20:
             raise DatasetError("disk went away")
@@ -305,7 +309,7 @@ def test_failed_import_leaves_nothing(tum, tmp_path, monkeypatch) -> None:
     assert len(Dataset.open(tmp_path / "ds")) == 44
 
 
-def test_empty_split_roles_are_warned(tum, tmp_path) -> None:
+def test_empty_split_roles_are_warned(tum: Path, tmp_path: Path) -> None:
     s = import_dataset(tmp_path / "ds", tum_rgbd=tum, plot=False)  # 100 s default pattern
     assert "split time_block: no test frames" in s.warnings
     assert "warning: split time_block: no select frames" in s.format()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -22,7 +23,8 @@ from youbotloc.geometry import wrap_rad
 S = 1_000_000_000
 
 
-def _one(tq, t, x, y, yaw, gap=S):
+def _one(tq: int, t: npt.ArrayLike, x: npt.ArrayLike, y: npt.ArrayLike, yaw: npt.ArrayLike,
+         gap: int = S) -> tuple[float, float, float, int]:
     ox, oy, oyaw, r = interpolate_poses(np.array([tq]), np.array(t), np.array(x), np.array(y),
                                         np.array(yaw), max_gap_ns=gap)
     return ox[0], oy[0], oyaw[0], r[0]

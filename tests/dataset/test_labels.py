@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ def test_yaw_from_quaternion() -> None:
         assert float(yaw_from_quaternion(*map(np.float64, q))) == pytest.approx(yaw)
 
 
-def test_tum(tmp_path) -> None:
+def test_tum(tmp_path: Path) -> None:
     p = tmp_path / "traj.tum"
     yaw = math.radians(90)
     p.write_text("# timestamp tx ty tz qx qy qz qw\n"
@@ -29,14 +30,14 @@ def test_tum(tmp_path) -> None:
     assert yw[0] == pytest.approx(yaw) and yw[1] == 0.0
 
 
-def test_tum_bad_line(tmp_path) -> None:
+def test_tum_bad_line(tmp_path: Path) -> None:
     p = tmp_path / "t.txt"
     p.write_text("1 2 3\n")
     with pytest.raises(DatasetError, match=r"t\.txt:1"):
         read_tum(p)
 
 
-def test_csv_variants(tmp_path) -> None:
+def test_csv_variants(tmp_path: Path) -> None:
     p = tmp_path / "a.csv"
     p.write_text("t_ns,x,y,yaw\n1000,1,2,0.5\n2000,3,4,-0.5\n")
     t, x, _, yaw = read_pose_csv(p)
@@ -53,7 +54,7 @@ def test_csv_variants(tmp_path) -> None:
     assert t.tolist() == [1_600_000_000_000_000_000] and (x[0], y[0], yaw[0]) == (1, 2, 0)
 
 
-def test_csv_missing_columns(tmp_path) -> None:
+def test_csv_missing_columns(tmp_path: Path) -> None:
     p = tmp_path / "a.csv"
     p.write_text("t_ns,x\n1,2\n")
     with pytest.raises(DatasetError, match="time column"):

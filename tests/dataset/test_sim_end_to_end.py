@@ -5,6 +5,7 @@ labels built with the clock correction are closer to the simulator's ground trut
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ pytest.importorskip("youbotloc.sim.camera")
 pytest.importorskip("youbotloc.sim.world")
 
 
-def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path) -> None:
+def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path: Path) -> None:
     from youbotloc.cli.common import make_context
     from youbotloc.config import default_config
     from youbotloc.dataset.build import build_dataset
@@ -36,7 +37,7 @@ def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path) -> None:
     assert c.time_correction[0]["offset_ms_start"] == pytest.approx(off, abs=2.0)
     g = Dataset.open(tmp_path / "gt").labels
 
-    def err(path):
+    def err(path: Path) -> float:
         lab = Dataset.open(path).labels
         common = np.intersect1d(g["t_ns"], lab["t_ns"])
         gi, li = np.searchsorted(g["t_ns"], common), np.searchsorted(lab["t_ns"], common)
@@ -48,7 +49,7 @@ def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path) -> None:
     assert e_r - e_c > 0.3 * cfg.sim.speed_m_s * cfg.sim.remote_clock_offset_s
 
 
-def test_sim_session_build_writes_the_camera_pose(tmp_path) -> None:
+def test_sim_session_build_writes_the_camera_pose(tmp_path: Path) -> None:
     """geometry.csv of a simulator session: T_map_cam = planar(base) @ T_base_cam, so its
     planar projection is the camera label and its height is the mount's."""
     import math

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -12,7 +13,7 @@ from youbotloc.infer.notify import Notifier
 
 
 @pytest.fixture
-def sock(tmp_path: Path):
+def sock(tmp_path: Path) -> Iterator[NotifySocket]:
     s = NotifySocket(tmp_path / "notify", watchdog_usec=2_000_000)
     yield s
     s.close()
