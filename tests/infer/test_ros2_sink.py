@@ -210,8 +210,11 @@ def test_doctor_says_tf_is_off_without_tf2_ros(monkeypatch: pytest.MonkeyPatch) 
     monkeypatch.setitem(sys.modules, "tf2_ros", None)
     cfg = loads_config("sinks:\n  - {plugin: ros2}\n  - {plugin: ros2, params: {tf: none}}\n",
                        "robot.yaml")
-    c = doctor.sink_checks(cfg)
-    assert [(x.status, x.detail) for x in c] == [("warn", TF_OFF), ("ok", "")]
+    # the sink is available (rclpy is); the TF warning is the plugin's own doctor hook
+    assert [(x.status, x.detail) for x in doctor.sink_checks(cfg)] == [("ok", ""), ("ok", "")]
+    c = [*Ros2Sink.doctor_checks("sinks[0]", cfg.sinks[0], cfg),
+         *Ros2Sink.doctor_checks("sinks[1]", cfg.sinks[1], cfg)]
+    assert [(x.status, x.detail) for x in c] == [("warn", TF_OFF)]
 
 
 def test_waiting_for_subscribers_gives_up_with_a_warning(
