@@ -44,7 +44,8 @@ def _t_base_cam() -> np.ndarray:
     return camera_in_base(VIEWING_Q, mount_transform((0.0, 0.0, 0.10), (0.0, 0.0, 0.0)))
 
 
-def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
+def test_geometry_csv_has_t_map_cam_of_every_frame(rec: tuple[Path, FakeWorld],
+                                                   tmp_path: Path) -> None:
     sess, world = rec
     build_dataset([sess], tmp_path / "d", plot=False)
     d = Dataset.open(tmp_path / "d")
@@ -54,6 +55,7 @@ def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
         c, s = math.cos(p.yaw), math.sin(p.yaw)
         t_mb = np.array([[c, -s, 0, p.x], [s, c, 0, p.y], [0, 0, 1, 0], [0, 0, 0, 1]])
         t_mc = d.geometry(i).t_map_cam
+        assert t_mc is not None
         np.testing.assert_allclose(t_mc, t_mb @ t_bc, atol=2e-6)
         # the planar camera label is the projection of the same camera pose
         cp = camera_planar(t_mc)
@@ -62,10 +64,13 @@ def test_geometry_csv_has_t_map_cam_of_every_frame(rec, tmp_path) -> None:
     # base-frame labels carry the same camera pose
     build_dataset([sess], tmp_path / "b", to_camera=False, plot=False)
     b = Dataset.open(tmp_path / "b")
-    np.testing.assert_allclose(b.geometry(40).t_map_cam, d.geometry(40).t_map_cam, atol=1e-8)
+    got, want = b.geometry(40).t_map_cam, d.geometry(40).t_map_cam
+    assert got is not None and want is not None
+    np.testing.assert_allclose(got, want, atol=1e-8)
 
 
-def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
+def test_right_eye_stereo_and_scaled_intrinsics(rec: tuple[Path, FakeWorld],
+                                                tmp_path: Path) -> None:
     """A session written as the recorder does with a stereo camera (contracts: right/<same
     name>, camera.stereo and camera.intrinsics in session.json)."""
     sess, _ = rec
@@ -75,6 +80,7 @@ def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
     frames = sorted((s2 / "frames").iterdir())
     for f in frames:
         img = cv2.imread(str(f))
+        assert img is not None
         cv2.imwrite(str(s2 / "right" / f.name), 255 - img)
     _edit_meta(s2, camera__stereo={"baseline_m": 0.12},
                camera__intrinsics={"fx": 40.0, "fy": 40.0, "cx": 31.5, "cy": 23.5,
@@ -91,7 +97,8 @@ def test_right_eye_stereo_and_scaled_intrinsics(rec, tmp_path) -> None:
     build_dataset([s2], tmp_path / "r", image_size=(32, 24), plot=False)
     r = Dataset.open(tmp_path / "r")
     assert r.intrinsics == pytest.approx((20.0, 20.0, 15.5, 11.5))
-    assert cv2.imread(str(r.root / r.geometry(0).right)).shape == (24, 32, 3)
+    right = cv2.imread(str(r.root / r.geometry(0).right))
+    assert right is not None and right.shape == (24, 32, 3)
     # right frames without a recorded baseline: carried, warned, no manifest stereo
     _edit_meta(s2, camera__stereo=None)
     s = build_dataset([s2], tmp_path / "n", plot=False)
@@ -107,7 +114,8 @@ def _replayed(sess: Path, tmp: Path, *, camera: str = "replay", base: str = "Sim
     return out
 
 
-def test_simulator_ground_truth_never_labels_replayed_frames(rec, tmp_path, capsys) -> None:
+def test_simulator_ground_truth_never_labels_replayed_frames(
+        rec: tuple[Path, FakeWorld], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     sess, world = rec
     rp = _replayed(sess, tmp_path)
     with pytest.raises(DatasetError, match="not the simulator"):
@@ -137,7 +145,8 @@ def test_simulator_ground_truth_never_labels_replayed_frames(rec, tmp_path, caps
     assert Dataset.open(tmp_path / "f").manifest["camera"]["frame_source"] == "replay"
 
 
-def test_non_finite_and_absurd_labels_are_rejected_by_reason(rec, tmp_path) -> None:
+def test_non_finite_and_absurd_labels_are_rejected_by_reason(rec: tuple[Path, FakeWorld],
+                                                             tmp_path: Path) -> None:
     sess, world = rec
     lines = ["t_ns,x,y,yaw"]
     for k, t in enumerate(range(world.t0, world.t0 + 4 * 10**9, 10**7)):
@@ -158,12 +167,13 @@ def test_non_finite_and_absurd_labels_are_rejected_by_reason(rec, tmp_path) -> N
     assert s.kept == 91 - s.rejected["non_finite_label"] - s.rejected["absurd_label"]
 
 
-def test_failed_build_leaves_nothing_half_written(rec, tmp_path, monkeypatch) -> None:
+def test_failed_build_leaves_nothing_half_written(rec: tuple[Path, FakeWorld], tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     sess, _ = rec
     calls = {"n": 0}
     real = dbuild._resize_to
 
-    def flaky(src, dst, size):
+    def flaky(src: Path, dst: Path, size: tuple[int, int]) -> None:
         calls["n"] += 1
         if calls["n"] == 30:
             raise DatasetError(f"{src}: cannot decode image")
@@ -182,7 +192,8 @@ def test_failed_build_leaves_nothing_half_written(rec, tmp_path, monkeypatch) ->
     assert len(Dataset.open(tmp_path / "d")) == 91
 
 
-def test_split_options_checked_and_empty_roles_warned(rec, tmp_path, capsys) -> None:
+def test_split_options_checked_and_empty_roles_warned(rec: tuple[Path, FakeWorld], tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
     sess, _ = rec
     for bad in (["--select-fraction", "2"], ["--test-fraction", "-0.1"],
                 ["--select-fraction", "0.6", "--test-fraction", "0.5"],

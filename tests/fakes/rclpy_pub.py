@@ -30,6 +30,15 @@ class _Msg:
     #: the real message type, ``package/Name``
     ros_type = ""
 
+    def __init_subclass__(cls, **kw: Any) -> None:
+        """Each message declares its fields twice: annotated for mypy, in ``_types`` for the
+        checks at run time. The two lists must name the same fields."""
+        super().__init_subclass__(**kw)
+        declared = set(cls.__dict__.get("__annotations__", {}))
+        if "_types" in cls.__dict__ and declared != set(cls._types):
+            raise TypeError(f"{cls.__name__}: annotated fields {sorted(declared)} are not "
+                            f"the _types fields {sorted(cls._types)}")
+
     def __init__(self, **kw: Any) -> None:
         for name, tp in self._types.items():
             object.__setattr__(self, name, tp() if isinstance(tp, type) else tp[1]())
@@ -61,6 +70,8 @@ class _Msg:
 
 class Time(_Msg):
     ros_type = "builtin_interfaces/Time"
+    sec: int
+    nanosec: int
     _types = {"sec": int, "nanosec": int}
 
     def __setattr__(self, name: str, value: Any) -> None:
@@ -71,21 +82,33 @@ class Time(_Msg):
 
 class Header(_Msg):
     ros_type = "std_msgs/Header"
+    stamp: Time
+    frame_id: str
     _types = {"stamp": Time, "frame_id": str}
 
 
 class Point(_Msg):
     ros_type = "geometry_msgs/Point"
+    x: float
+    y: float
+    z: float
     _types = {"x": float, "y": float, "z": float}
 
 
 class Vector3(_Msg):
     ros_type = "geometry_msgs/Vector3"
+    x: float
+    y: float
+    z: float
     _types = {"x": float, "y": float, "z": float}
 
 
 class Quaternion(_Msg):
     ros_type = "geometry_msgs/Quaternion"
+    x: float
+    y: float
+    z: float
+    w: float
     _types = {"x": float, "y": float, "z": float, "w": float}
 
     def __init__(self, **kw: Any) -> None:
@@ -96,41 +119,60 @@ class Quaternion(_Msg):
 
 class Pose(_Msg):
     ros_type = "geometry_msgs/Pose"
+    position: Point
+    orientation: Quaternion
     _types = {"position": Point, "orientation": Quaternion}
 
 
 class PoseWithCovariance(_Msg):
     ros_type = "geometry_msgs/PoseWithCovariance"
+    pose: Pose
+    covariance: list[float]
     _types = {"pose": Pose, "covariance": ("array36", lambda: [0.0] * 36)}
 
 
 class PoseWithCovarianceStamped(_Msg):
     ros_type = "geometry_msgs/PoseWithCovarianceStamped"
+    header: Header
+    pose: PoseWithCovariance
     _types = {"header": Header, "pose": PoseWithCovariance}
 
 
 class Transform(_Msg):
     ros_type = "geometry_msgs/Transform"
+    translation: Vector3
+    rotation: Quaternion
     _types = {"translation": Vector3, "rotation": Quaternion}
 
 
 class TransformStamped(_Msg):
     ros_type = "geometry_msgs/TransformStamped"
+    header: Header
+    child_frame_id: str
+    transform: Transform
     _types = {"header": Header, "child_frame_id": str, "transform": Transform}
 
 
 class Twist(_Msg):
     ros_type = "geometry_msgs/Twist"
+    linear: Vector3
+    angular: Vector3
     _types = {"linear": Vector3, "angular": Vector3}
 
 
 class TwistWithCovariance(_Msg):
     ros_type = "geometry_msgs/TwistWithCovariance"
+    twist: Twist
+    covariance: list[float]
     _types = {"twist": Twist, "covariance": ("array36", lambda: [0.0] * 36)}
 
 
 class Odometry(_Msg):
     ros_type = "nav_msgs/Odometry"
+    header: Header
+    child_frame_id: str
+    pose: PoseWithCovariance
+    twist: TwistWithCovariance
     _types = {"header": Header, "child_frame_id": str, "pose": PoseWithCovariance,
               "twist": TwistWithCovariance}
 
@@ -294,25 +336,29 @@ def install(monkeypatch: Any) -> FakeRos:
 
     rclpy = mod("rclpy", init=init, ok=ok, try_shutdown=try_shutdown, shutdown=try_shutdown,
                 create_node=create_node)
-    rclpy.node = mod("rclpy.node", Node=Node)
-    rclpy.time = mod("rclpy.time", Time=RosTime)
-    rclpy.executors = mod("rclpy.executors", SingleThreadedExecutor=SingleThreadedExecutor)
-    rclpy.qos = mod("rclpy.qos", QoSProfile=QoSProfile, ReliabilityPolicy=ReliabilityPolicy,
-                    HistoryPolicy=HistoryPolicy, DurabilityPolicy=DurabilityPolicy,
-                    qos_policy_name_from_kind=qos_policy_name_from_kind)
-    rclpy.event_handler = mod("rclpy.event_handler",
-                              PublisherEventCallbacks=PublisherEventCallbacks)
+    # a submodule is also an attribute of its package: set through __dict__, as mod() does
+    rclpy.__dict__["node"] = mod("rclpy.node", Node=Node)
+    rclpy.__dict__["time"] = mod("rclpy.time", Time=RosTime)
+    rclpy.__dict__["executors"] = mod("rclpy.executors",
+                                      SingleThreadedExecutor=SingleThreadedExecutor)
+    rclpy.__dict__["qos"] = mod("rclpy.qos", QoSProfile=QoSProfile,
+                                ReliabilityPolicy=ReliabilityPolicy, HistoryPolicy=HistoryPolicy,
+                                DurabilityPolicy=DurabilityPolicy,
+                                qos_policy_name_from_kind=qos_policy_name_from_kind)
+    rclpy.__dict__["event_handler"] = mod("rclpy.event_handler",
+                                          PublisherEventCallbacks=PublisherEventCallbacks)
     gm = mod("geometry_msgs")
-    gm.msg = mod("geometry_msgs.msg", PoseWithCovarianceStamped=PoseWithCovarianceStamped,
-                 PoseWithCovariance=PoseWithCovariance, Pose=Pose, Point=Point,
-                 Quaternion=Quaternion, TransformStamped=TransformStamped, Transform=Transform,
-                 Vector3=Vector3, Twist=Twist, TwistWithCovariance=TwistWithCovariance)
+    gm.__dict__["msg"] = mod(
+        "geometry_msgs.msg", PoseWithCovarianceStamped=PoseWithCovarianceStamped,
+        PoseWithCovariance=PoseWithCovariance, Pose=Pose, Point=Point, Quaternion=Quaternion,
+        TransformStamped=TransformStamped, Transform=Transform, Vector3=Vector3, Twist=Twist,
+        TwistWithCovariance=TwistWithCovariance)
     nm = mod("nav_msgs")
-    nm.msg = mod("nav_msgs.msg", Odometry=Odometry)
+    nm.__dict__["msg"] = mod("nav_msgs.msg", Odometry=Odometry)
     bi = mod("builtin_interfaces")
-    bi.msg = mod("builtin_interfaces.msg", Time=Time)
+    bi.__dict__["msg"] = mod("builtin_interfaces.msg", Time=Time)
     sm = mod("std_msgs")
-    sm.msg = mod("std_msgs.msg", Header=Header)
+    sm.__dict__["msg"] = mod("std_msgs.msg", Header=Header)
     _install_tf2_ros(monkeypatch, ros.transforms, TransformStamped, ros.lock)
     return ros
 
@@ -330,7 +376,7 @@ def _install_tf2_ros(monkeypatch: Any, sent: list[Any], stamped: type,
                 sent.append(transform)
 
     m = types.ModuleType("tf2_ros")
-    m.TransformBroadcaster = TransformBroadcaster  # type: ignore[attr-defined]
+    m.__dict__["TransformBroadcaster"] = TransformBroadcaster
     m.__spec__ = importlib.machinery.ModuleSpec("tf2_ros", None)
     monkeypatch.setitem(sys.modules, "tf2_ros", m)
 

@@ -14,7 +14,9 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -103,7 +105,7 @@ def test_a_subscriber_in_another_process_gets_every_pose(
         sink.close()
         sub.stop()
     rows = sub.records()
-    by_topic: dict[str, list[dict[str, object]]] = {}
+    by_topic: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         by_topic.setdefault(str(r["topic"]), []).append(r)
     fused = [(p, st) for p, st in sent if p.source == "fused"]
@@ -117,12 +119,12 @@ def test_a_subscriber_in_another_process_gets_every_pose(
             assert (r["x"], r["y"], r["z"]) == (p.x, p.y, 0.0)
             assert r["q"] == pytest.approx(QUATERNIONS[p.yaw], abs=1e-12)
             assert r["cov"] == COV6
-            assert abs(int(r["stamp_ns"]) - stamp) < 10_000_000, (topic, p, r)  # type: ignore[call-overload]
+            assert abs(int(r["stamp_ns"]) - stamp) < 10_000_000, (topic, p, r)
             if topic == "/yl/odometry":
                 assert r["child_frame_id"] == "base_footprint" and r["twist"] == [0, 0, 0]
     for (p, before, after), r in zip(remote, by_topic["/yl/pose"][len(fused):]):
         assert r["x"] == p.x
-        assert before - 30_000_000 <= int(r["stamp_ns"]) <= after - 30_000_000  # type: ignore[call-overload]
+        assert before - 30_000_000 <= int(r["stamp_ns"]) <= after - 30_000_000
     tf_off = [r for r in caplog.records if "TF is off" in r.getMessage()]
     assert len(tf_off) == 1 and "tf2_ros" in tf_off[0].getMessage()
 
@@ -152,7 +154,7 @@ def test_map_fixes_have_their_own_topic_and_non_finite_poses_are_refused(
         sub.stop()
     got: dict[str, list[float]] = {}
     for r in sub.records():
-        got.setdefault(str(r["topic"]), []).append(float(r["x"]))  # type: ignore[arg-type]
+        got.setdefault(str(r["topic"]), []).append(float(r["x"]))
     assert got["/yl/pose_map"] == [1.0, 2.0, 3.0, 4.0, 5.0]  # every fix, no NaN one
     assert got["/yl/pose_cnn"] == [9.0] * 5  # map fixes never mixed into the raw CNN topic
     assert "/yl/pose" not in got
@@ -208,8 +210,11 @@ def test_doctor_says_tf_is_off_without_tf2_ros(monkeypatch: pytest.MonkeyPatch) 
     monkeypatch.setitem(sys.modules, "tf2_ros", None)
     cfg = loads_config("sinks:\n  - {plugin: ros2}\n  - {plugin: ros2, params: {tf: none}}\n",
                        "robot.yaml")
-    c = doctor.sink_checks(cfg)
-    assert [(x.status, x.detail) for x in c] == [("warn", TF_OFF), ("ok", "")]
+    # the sink is available (rclpy is); the TF warning is the plugin's own doctor hook
+    assert [(x.status, x.detail) for x in doctor.sink_checks(cfg)] == [("ok", ""), ("ok", "")]
+    c = [*Ros2Sink.doctor_checks("sinks[0]", cfg.sinks[0], cfg),
+         *Ros2Sink.doctor_checks("sinks[1]", cfg.sinks[1], cfg)]
+    assert [(x.status, x.detail) for x in c] == [("warn", TF_OFF)]
 
 
 def test_waiting_for_subscribers_gives_up_with_a_warning(
@@ -238,7 +243,7 @@ def test_fake_api_matches_the_real_signatures(monkeypatch: pytest.MonkeyPatch) -
     require_rclpy()
     import importlib
 
-    def resolve(dotted: str) -> object:
+    def resolve(dotted: str) -> Callable[..., object]:
         parts = dotted.split(".")
         for i in range(len(parts), 0, -1):
             try:
@@ -247,17 +252,18 @@ def test_fake_api_matches_the_real_signatures(monkeypatch: pytest.MonkeyPatch) -
                 continue
             for attr in parts[i:]:
                 obj = getattr(obj, attr)
+            assert callable(obj), dotted
             return obj
         raise ImportError(dotted)
 
-    real = {}
+    real: dict[str, inspect.Signature] = {}
     for dotted in rclpy_pub.API:
         if dotted.startswith("tf2_ros"):
             continue  # not installable here
-        real[dotted] = inspect.signature(resolve(dotted))  # type: ignore[arg-type]
+        real[dotted] = inspect.signature(resolve(dotted))
     rclpy_pub.install(monkeypatch)
     for dotted, real_sig in real.items():
-        fake = inspect.signature(resolve(dotted))  # type: ignore[arg-type]
+        fake = inspect.signature(resolve(dotted))
         for name, param in fake.parameters.items():
             assert name in real_sig.parameters, f"{dotted}: the real one has no {name!r}"
             assert param.kind == real_sig.parameters[name].kind, f"{dotted}({name})"
