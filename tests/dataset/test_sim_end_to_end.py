@@ -15,16 +15,16 @@ pytest.importorskip("youbotloc.sim.world")
 
 
 def test_corrected_odometry_labels_are_closer_to_ground_truth(tmp_path: Path) -> None:
-    from youbotloc.cli.common import make_context
     from youbotloc.config import default_config
     from youbotloc.dataset.build import build_dataset
     from youbotloc.dataset.format import Dataset
     from youbotloc.record.recorder import record_session
+    from youbotloc.registry import DeviceContext
 
     cfg = default_config()
     cfg = dataclasses.replace(cfg, recorder=dataclasses.replace(
         cfg.recorder, min_free_disk_mb=0.0, stop_free_disk_mb=0.0))
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     assert ctx.clock.is_virtual
     sess = record_session(cfg, ctx, tmp_path / "sim", 8.0)
     build_dataset([sess], tmp_path / "gt", label_source="ground_truth", to_camera=False,
@@ -54,17 +54,17 @@ def test_sim_session_build_writes_the_camera_pose(tmp_path: Path) -> None:
     planar projection is the camera label and its height is the mount's."""
     import math
 
-    from youbotloc.cli.common import make_context
     from youbotloc.config import default_config
     from youbotloc.dataset.build import build_dataset
     from youbotloc.dataset.format import Dataset
     from youbotloc.geometry import camera_planar
     from youbotloc.record.recorder import record_session
+    from youbotloc.registry import DeviceContext
 
     cfg = default_config()
     cfg = dataclasses.replace(cfg, recorder=dataclasses.replace(
         cfg.recorder, min_free_disk_mb=0.0, stop_free_disk_mb=0.0))
-    sess = record_session(cfg, make_context(cfg), tmp_path / "sim", 2.0)
+    sess = record_session(cfg, DeviceContext.for_config(cfg), tmp_path / "sim", 2.0)
     s = build_dataset([sess], tmp_path / "d", label_source="ground_truth", plot=False)
     d = Dataset.open(tmp_path / "d")
     assert s.kept == len(d) > 30 and d.manifest["camera"]["frame_source"] == "sim"

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from tests.fakes import rclpy_pub
-from youbotloc.cli.common import make_context
 from youbotloc.config import loads_config
 from youbotloc.infer.runtime import run_live
+from youbotloc.registry import DeviceContext
 from youbotloc.sim.world import get_world
 from youbotloc.types import PoseEstimate
 
@@ -34,7 +34,7 @@ sinks:
   - {{plugin: ros2}}
 runtime: {{fusion: {{odom_rate_hz: 25}}}}
 """, "e2e.yaml")
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     got: list[PoseEstimate] = []
     s = run_live(cfg, ctx, model, seconds=6, on_pose=got.append)
     world = get_world(ctx)

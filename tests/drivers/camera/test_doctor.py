@@ -5,6 +5,8 @@ plugin's hook), with the discovery roots pointed at a fake sysfs tree.
 
 from __future__ import annotations
 
+from typing import cast
+
 import pytest
 
 from tests.drivers.camera.v4l2world import tree
@@ -14,12 +16,13 @@ from youbotloc.config import loads_config
 from youbotloc.drivers.camera import discovery
 from youbotloc.drivers.camera import doctor as camera_doctor
 from youbotloc.drivers.camera.v4l2 import V4l2Camera
+from youbotloc.interfaces import Device
 
 
 def run_checks(cfg_text: str) -> list:
     """The provider's checks, then the configured camera plugin's own."""
     cfg = loads_config(cfg_text, "robot.yaml")
-    cls = registry.load("camera", cfg.camera.plugin)
+    cls = cast("type[Device]", registry.load("camera", cfg.camera.plugin))
     return camera_doctor.doctor_checks(cfg) + cls.doctor_checks("camera", cfg.camera, cfg)
 
 

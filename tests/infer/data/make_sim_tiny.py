@@ -24,17 +24,17 @@ CAMERA_YAML = "camera: {plugin: sim, params: {fps: 30, scale: 0.125}}\n"
 def main() -> None:
     import torch
 
-    from youbotloc.cli.common import make_context
     from youbotloc.config import loads_config, parse_mapping
     from youbotloc.model.io import ModelMeta, save_model
     from youbotloc.model.nets import build
     from youbotloc.model.preprocess import encode_labels, preprocess_batch
+    from youbotloc.registry import DeviceContext
     from youbotloc.sim.camera import SimCamera
     from youbotloc.sim.world import get_world
 
     t_start = time.time()
     cfg = loads_config(CAMERA_YAML)
-    ctx = make_context(cfg)
+    ctx = DeviceContext.for_config(cfg)
     cam = SimCamera(parse_mapping(SimCamera.Config, cfg.camera.params), ctx)
     world = get_world(ctx)
     t0 = ctx.clock.now_ns()
