@@ -35,7 +35,8 @@ from youbotloc.clock import MonotonicClock
 from youbotloc.config import default_config
 from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.record.clocksync import ClockLink
-from youbotloc.record.recorder import Devices, encode_image, record_session
+from youbotloc.record.encode import encode_image
+from youbotloc.record.recorder import Devices, record_session
 from youbotloc.registry import DeviceContext
 from youbotloc.types import BaseSample, JointState, Odometry, WheelState
 

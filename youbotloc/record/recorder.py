@@ -54,14 +54,12 @@ from youbotloc.record.drive import (
     DriveLeg,
     check_drive,
     drive_along,
-    drive_limits,
     follows_own_route,
     parse_drive,
-    shuttle_route,
 )
-from youbotloc.record.encode import FrameEncoder, FrameItem, encode_image
+from youbotloc.record.encode import FrameEncoder, FrameItem
 from youbotloc.record.gaps import FALLBACK_TIMEOUT_S, CameraGaps
-from youbotloc.record.meta import Counters, camera_geometry, end_meta, session_state, start_meta
+from youbotloc.record.meta import Counters, end_meta, session_state, start_meta
 from youbotloc.record.status import RecordStatus
 from youbotloc.record.writers import (
     CsvAppender,
@@ -73,9 +71,7 @@ from youbotloc.record.writers import (
 from youbotloc.registry import DeviceContext
 from youbotloc.types import BaseSample, JointState, reading_problem
 
-__all__ = ["Devices", "DriveLeg", "Recorder", "StatusCallback", "camera_geometry",
-           "check_drive", "drive_limits", "encode_image", "parse_drive", "record_session",
-           "shuttle_route"]
+__all__ = ["Devices", "Recorder", "StatusCallback", "record_session"]
 
 log = logging.getLogger(__name__)
 
