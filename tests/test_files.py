@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from youbotloc.errors import SessionError, YoubotlocError
-from youbotloc.files import read_log
+from youbotloc.files import atomic_path, read_log
 
 # a line as a writer appends it: any text without the newline that ends it
 text = st.text(st.characters(blacklist_characters="\n", blacklist_categories=["Cs"]),
@@ -79,3 +79,30 @@ def test_missing_file_is_left_to_the_caller(tmp_path: Path) -> None:
         read_log(tmp_path / "nope", _parse)
     with pytest.raises(SessionError, match="cannot read"):
         read_log(tmp_path, _parse, error=SessionError)  # a folder
+
+
+def test_atomic_path_replaces_the_file_only_when_the_block_succeeds(tmp_path: Path) -> None:
+    target = tmp_path / "model.pt"
+    target.write_bytes(b"old")
+    with atomic_path(target, mode=0o600) as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".pt" and tmp != target
+        tmp.write_bytes(b"new")
+        assert target.read_bytes() == b"old"  # a reader still sees the whole old file
+    assert target.read_bytes() == b"new" and (target.stat().st_mode & 0o777) == 0o600
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.pt"]
+
+
+def test_atomic_path_leaves_the_old_file_and_no_temporary_on_an_error(tmp_path: Path) -> None:
+    target = tmp_path / "report.json"
+    target.write_text("{}")
+    with pytest.raises(OSError, match="No space left"):
+        with atomic_path(target) as tmp:
+            tmp.write_text('{"half": ')
+            raise OSError(28, "No space left on device")
+    assert target.read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+    with pytest.raises(KeyboardInterrupt):  # an interrupt cleans up as well
+        with atomic_path(tmp_path / "new.csv", fsync=False) as tmp:
+            tmp.write_text("a,b\n")
+            raise KeyboardInterrupt
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]

@@ -6,14 +6,48 @@ Part of the core: imports nothing of the package but :mod:`youbotloc.errors`.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
-from collections.abc import Callable
+import secrets
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Generic, TypeVar
 
 from youbotloc.errors import YoubotlocError
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, *, fsync: bool = True,
+                mode: int | None = None) -> Iterator[Path]:
+    """Write a whole file atomically: the one "temporary file, then rename" of the package.
+
+    Yields a temporary path beside ``path`` (same folder, so the rename is atomic; same suffix,
+    so writers that go by it -- ``np.save``, ``savefig``, ``torch.save`` -- write the same
+    format) for the block to write. When the block ends without an exception the file gets
+    ``mode`` (if given), is flushed to disk (``fsync``, unless told not to: the recorder's
+    frames are synced by its own schedule) and renamed over ``path``. On any exception it is
+    removed and ``path`` is untouched, so a reader never sees half a file and nothing
+    half-written is left behind.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        yield tmp
+        if mode is not None:
+            os.chmod(tmp, mode)
+        if fsync:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def file_sha256(path: str | Path) -> str:

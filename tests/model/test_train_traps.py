@@ -16,6 +16,7 @@ from tests.model.conftest import tiny_config
 from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError, ModelError, UsageError
+from youbotloc.files import atomic_path
 from youbotloc.model.io import ModelMeta
 from youbotloc.model.train import check_batches, epoch_batches, fit_input_size, train
 
@@ -132,7 +133,7 @@ def test_unwritable_output_is_refused_before_training(odd_dataset: Path, tmp_pat
     blocker.write_text("x")
     with pytest.raises(UsageError, match="cannot write the model there"):
         train(odd_dataset, blocker / "m.pt", small(), progress=False)
-    assert not list(tmp_path.rglob("*.tmp"))
+    assert not list(tmp_path.rglob("*.tmp*"))
 
 
 def test_a_failed_save_keeps_the_checkpoint_elsewhere(odd_dataset: Path, tmp_path: Path,
@@ -142,13 +143,14 @@ def test_a_failed_save_keeps_the_checkpoint_elsewhere(odd_dataset: Path, tmp_pat
 
     def failing(path: str | Path, module: nn.Module, meta: ModelMeta) -> Path:
         if Path(path).parent == tmp_path:
-            Path(str(path) + ".tmp").write_bytes(b"")
-            raise OSError(28, "No space left on device")
+            with atomic_path(path) as tmp:  # the disk fills half way through the write
+                tmp.write_bytes(b"")
+                raise OSError(28, "No space left on device")
         return real(path, module, meta)
     monkeypatch.setattr(tr, "save_model", failing)
     with pytest.raises(ModelError, match="the checkpoint was kept at .*rescued"):
         train(odd_dataset, tmp_path / "m.pt", small(), progress=False)
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob("*.tmp*"))
     from youbotloc.files import cache_dir
     assert (cache_dir() / "rescued" / "m.pt").is_file()
 

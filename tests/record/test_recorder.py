@@ -117,7 +117,7 @@ def test_enospc_stops_cleanly_and_keeps_what_was_written(tmp_path: Path) -> None
     assert s.meta["stop_reason"] == "disk_full"
     n = s.frames["t_ns"].size
     assert 10 < n < 1800
-    assert not list((out / "frames").glob("*.tmp"))
+    assert not list((out / "frames").glob("*.tmp*"))
     # everything listed is readable and builds
     from youbotloc.dataset.build import build_dataset
     assert build_dataset([out], tmp_path / "ds").kept >= n - 2

@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from youbotloc.errors import DatasetError
+from youbotloc.files import atomic_path
 from youbotloc.geometry import wrap_deg
 
 FORMAT = "youbotloc-dataset"
@@ -155,8 +156,8 @@ class DatasetWriter:
     def _write_geometry(self) -> None:
         if not any(g is not None for g in self._geometry):
             return
-        tmp = self.root / (GEOMETRY_FILE + ".tmp")
-        with open(tmp, "w", newline="", encoding="utf-8") as f:
+        with atomic_path(self.root / GEOMETRY_FILE) as tmp, \
+                open(tmp, "w", newline="", encoding="utf-8") as f:
             wr = csv.writer(f)
             wr.writerow(GEOMETRY_COLUMNS)
             for g in self._geometry:
@@ -168,7 +169,6 @@ class DatasetWriter:
                         raise DatasetError(f"{g}: pose must be a finite 4x4 matrix")
                     pose = " ".join(f"{v:.9g}" for v in m[:3].reshape(-1))
                 wr.writerow([g.depth, g.right, pose])
-        os.replace(tmp, self.root / GEOMETRY_FILE)
 
     def write_manifest(self, manifest: dict[str, Any]) -> None:
         doc = {"format": FORMAT, "version": VERSION, **manifest}
@@ -241,9 +241,8 @@ def _clear_dataset(root: Path) -> None:
 
 
 def _write_json(path: Path, doc: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n", encoding="utf-8")
 
 
 class Dataset:

@@ -13,13 +13,13 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from youbotloc.files import atomic_path
 from youbotloc.localize.errors import MapError
 
 FORMAT = "youbotloc-map"
@@ -48,12 +48,8 @@ def save_map(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) ->
     members: dict[str, Any] = {"meta": header, **arrays}
     np.savez(buf, allow_pickle=False, **members)
     data = buf.getvalue()
-    tmp = path.with_name(path.name + ".tmp")
-    try:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return hashlib.sha256(data).hexdigest()
 
 

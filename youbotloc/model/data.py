@@ -17,7 +17,7 @@ import numpy as np
 
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError
-from youbotloc.files import cache_dir
+from youbotloc.files import atomic_path, cache_dir
 from youbotloc.model.preprocess import resize_rgb
 
 log = logging.getLogger(__name__)
@@ -81,9 +81,8 @@ def load_frames(ds: Dataset, width: int, height: int, *, cache: bool = True,
     if cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npy")
-            np.save(tmp, out)
-            os.replace(tmp, path)
+            with atomic_path(path, fsync=False) as tmp:  # a cache: rebuilt when lost
+                np.save(tmp, out)
         except OSError as err:
             log.warning("cannot write frame cache %s: %s", path, err)
     return out

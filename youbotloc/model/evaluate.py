@@ -28,6 +28,7 @@ import numpy as np
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import ModelError, UsageError
+from youbotloc.files import atomic_path
 from youbotloc.model.metrics import (
     lookup_baseline,
     position_error_m,
@@ -427,13 +428,11 @@ def _clean(obj: Any) -> Any:
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(json.dumps(_clean(doc), indent=1, sort_keys=True, allow_nan=False)
-                       + "\n", encoding="utf-8")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            tmp.write_text(json.dumps(_clean(doc), indent=1, sort_keys=True, allow_nan=False)
+                           + "\n", encoding="utf-8")
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise UsageError(f"{path}: cannot write ({err.strerror or err})") from err
 
 
@@ -448,14 +447,13 @@ def _write_predictions(ev: Evaluation, ds: Dataset, path: Path) -> None:
         cols += LOOKUP_COLUMNS
     if ev.geo is not None:
         cols += MAP_COLUMNS
-    tmp = path.with_name(path.name + ".tmp")
 
     def pose_cells(p: np.ndarray, i: int) -> list[str]:
         pe, ye = _errors(p[i:i + 1], ev.truth[i:i + 1])
         return [_fmt(p[i, 0], 4), _fmt(p[i, 1], 4), _fmt(p[i, 2], 3), _fmt(float(pe[0]), 4),
                 _fmt(float(ye[0]), 3)]
     try:
-        with open(tmp, "w", newline="", encoding="utf-8") as f:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
             w.writerow(cols)
             for i, r in enumerate(ev.rows):
@@ -470,9 +468,7 @@ def _write_predictions(ev: Evaluation, ds: Dataset, path: Path) -> None:
                             *pose_cells(ev.geo, i), int(fx.inliers),
                             "geometric" if accepted else "cnn", *pose_cells(ev.fused, i)]
                 w.writerow(row)
-        os.replace(tmp, path)
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise UsageError(f"{path}: cannot write ({err.strerror or err})") from err
 
 

@@ -10,15 +10,15 @@ The graph has one input ``image`` (N, 3, H, W) float32 with a dynamic batch axis
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from youbotloc.errors import ModelError
+from youbotloc.files import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -36,9 +36,33 @@ class ExportResult:
     opset: int
 
 
-def _discard(tmp: Path) -> None:
-    with contextlib.suppress(OSError):
-        tmp.unlink(missing_ok=True)
+def _write_onnx(module: Any, sample: Any, tmp: Path, opset: int, meta_json: str, sha: str,
+                model_path: str | Path, onnx_path: Path) -> None:
+    """Export ``module`` to ``tmp`` and record the metadata and the source's SHA-256 in it."""
+    import onnx
+    import torch
+
+    from youbotloc.model.io import META_KEY, SOURCE_KEY
+    try:
+        with torch.no_grad():
+            torch.onnx.export(module, (sample,), str(tmp), input_names=[INPUT_NAME],
+                              output_names=[OUTPUT_NAME], opset_version=opset,
+                              dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+                              dynamo=False)
+        proto = onnx.load(str(tmp))
+        del proto.metadata_props[:]
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = META_KEY, meta_json
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = SOURCE_KEY, sha
+        proto.producer_name = "youbotloc"
+        onnx.checker.check_model(proto)
+        onnx.save(proto, str(tmp))
+    except OSError as err:
+        raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
+                         f"{err.strerror or err}") from err
+    except Exception as err:  # torch.onnx raises many kinds
+        raise ModelError(f"{model_path}: ONNX export failed: {err}") from err
 
 
 def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = DEFAULT_OPSET,
@@ -61,12 +85,12 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
     """
     import torch
 
-    from youbotloc.model.io import META_KEY, SOURCE_KEY, file_sha256, load_model
+    from youbotloc.model.io import file_sha256, load_model
     onnx_path = Path(onnx_path)
     if onnx_path.exists() and not overwrite:
         raise ModelError(f"{onnx_path}: already exists (pass --overwrite to replace it)")
     try:
-        import onnx
+        import onnx  # noqa: F401 - checked up front: the extra to install
     except ImportError as err:  # pragma: no cover
         raise ModelError("export needs onnx: pip install 'youbotloc[onnx]'") from err
     sha = file_sha256(model_path)
@@ -78,50 +102,25 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
     w, h = meta.input_size
     gen = torch.Generator().manual_seed(0)
     sample = torch.randn(2, 3, h, w, generator=gen)
-    tmp = onnx_path.with_name(f".{onnx_path.name}.{os.getpid()}.tmp")
+    diff = None
     try:
         onnx_path.parent.mkdir(parents=True, exist_ok=True)
-        with torch.no_grad():
-            torch.onnx.export(module, (sample,), str(tmp), input_names=[INPUT_NAME],
-                              output_names=[OUTPUT_NAME], opset_version=opset,
-                              dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-                              dynamo=False)
-        proto = onnx.load(str(tmp))
-        del proto.metadata_props[:]
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = META_KEY, meta.to_json()
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = SOURCE_KEY, sha
-        proto.producer_name = "youbotloc"
-        onnx.checker.check_model(proto)
-        onnx.save(proto, str(tmp))
+        with atomic_path(onnx_path) as tmp:  # any error below removes it
+            _write_onnx(module, sample, tmp, opset, meta.to_json(), sha, model_path, onnx_path)
+            if check:
+                try:
+                    diff = compare_onnx(module, tmp, sample.numpy())
+                except ModelError:
+                    raise
+                except Exception as err:
+                    raise ModelError(f"{model_path}: onnxruntime cannot run the export: "
+                                     f"{err}") from err
+                if not diff <= atol:
+                    raise ModelError(f"ONNX output differs from torch by {diff:.3g} (> {atol})")
+            if file_sha256(model_path) != sha:
+                raise ModelError(f"{model_path}: changed while it was being exported: export "
+                                 "again")
     except OSError as err:
-        _discard(tmp)
-        raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
-                         f"{err.strerror or err}") from err
-    except Exception as err:  # torch.onnx raises many kinds
-        _discard(tmp)
-        raise ModelError(f"{model_path}: ONNX export failed: {err}") from err
-    diff = None
-    if check:
-        try:
-            diff = compare_onnx(module, tmp, sample.numpy())
-        except Exception as err:
-            _discard(tmp)
-            if isinstance(err, ModelError):
-                raise
-            raise ModelError(f"{model_path}: onnxruntime cannot run the export: {err}") from err
-        if not diff <= atol:
-            _discard(tmp)
-            raise ModelError(f"ONNX output differs from torch by {diff:.3g} (> {atol})")
-    try:
-        if file_sha256(model_path) != sha:
-            raise ModelError(f"{model_path}: changed while it was being exported: export again")
-        os.replace(tmp, onnx_path)
-    except (ModelError, OSError) as err:
-        _discard(tmp)
-        if isinstance(err, ModelError):
-            raise
         raise ModelError(f"{onnx_path}: cannot write the ONNX file: "
                          f"{err.strerror or err}") from err
     log.info("exported %s -> %s (opset %d, max |torch - onnxruntime| = %s)", model_path,

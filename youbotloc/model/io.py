@@ -22,7 +22,6 @@ import datetime
 import json
 import logging
 import math
-import os
 import platform
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -348,9 +347,8 @@ def save_model(path: str | Path, module: nn.Module, meta: ModelMeta) -> Path:
                                    versions=meta.versions or library_versions())
     state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({META_KEY: meta.to_json(), STATE_KEY: state}, tmp)
-    os.replace(tmp, path)
+    with files.atomic_path(path) as tmp:
+        torch.save({META_KEY: meta.to_json(), STATE_KEY: state}, tmp)
     return path
 
 

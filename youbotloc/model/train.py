@@ -34,6 +34,7 @@ from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import DatasetError, ModelError, UsageError
+from youbotloc.files import atomic_path
 from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
 from youbotloc.model.io import ModelMeta, save_model
 from youbotloc.model.metrics import position_error_m, yaw_error_deg
@@ -237,18 +238,14 @@ def check_output(out: Path, need_bytes: int) -> None:
 
 
 def _save_or_rescue(write: Callable[[Path], Any], path: Path) -> None:
-    """Write ``path`` with ``write``; on a failure remove the temporary file, keep the
-    checkpoint in the cache folder instead and stop with one line saying where it is."""
+    """Write ``path`` with ``write`` (an atomic write: a failure leaves no temporary file);
+    on a failure keep the checkpoint in the cache folder instead and stop with one line saying
+    where it is."""
     try:
         write(path)
         return
     except OSError as err:
         reason = err.strerror or str(err)
-    for tmp in (path.with_name(path.name + ".tmp"),):
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
     from youbotloc.files import cache_dir
     rescue = cache_dir() / "rescued" / path.name
     try:
@@ -304,20 +301,19 @@ def _plot_curves(history: list[dict[str, float]], path: Path) -> None:
     b2.set_ylabel("validation yaw error (deg)", color="C3")
     b.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=90)
+    finally:
+        plt.close(fig)
 
 
 def _write_log(history: list[dict[str, float]], path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=LOG_COLUMNS)
         w.writeheader()
         for h in history:
             w.writerow({k: h.get(k, "") for k in LOG_COLUMNS})
-    os.replace(tmp, path)
 
 
 def _rng_state() -> dict[str, Any]:
@@ -630,9 +626,8 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
 
 def _save_state(state: dict[str, Any], path: Path) -> None:
     import torch
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
 
 
 def backbone_features(net: Any, frames: np.ndarray, rows: np.ndarray, mean: Any, std: Any,

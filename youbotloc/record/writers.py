@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from youbotloc.errors import SessionError
+from youbotloc.files import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -45,10 +46,8 @@ class FileSystem:
 
     def write_file(self, path: Path, data: bytes) -> None:
         """Write ``data`` to ``path`` atomically (temporary name, then rename)."""
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
+        with atomic_path(path, fsync=False) as tmp:  # synced on the recorder's schedule
+            tmp.write_bytes(data)
 
     def remove(self, path: Path) -> None:
         """Delete ``path`` (missing is fine)."""
