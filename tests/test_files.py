@@ -85,7 +85,7 @@ def test_atomic_path_replaces_the_file_only_when_the_block_succeeds(tmp_path: Pa
     target = tmp_path / "model.pt"
     target.write_bytes(b"old")
     with atomic_path(target, mode=0o600) as tmp:
-        assert tmp.parent == tmp_path and tmp.suffix == ".pt" and tmp != target
+        assert tmp.parent == tmp_path and tmp.name.startswith(".model.pt.") and tmp.suffix == ".tmp"
         tmp.write_bytes(b"new")
         assert target.read_bytes() == b"old"  # a reader still sees the whole old file
     assert target.read_bytes() == b"new" and (target.stat().st_mode & 0o777) == 0o600

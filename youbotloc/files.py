@@ -23,16 +23,17 @@ def atomic_path(path: str | Path, *, fsync: bool = True,
                 mode: int | None = None) -> Iterator[Path]:
     """Write a whole file atomically: the one "temporary file, then rename" of the package.
 
-    Yields a temporary path beside ``path`` (same folder, so the rename is atomic; same suffix,
-    so writers that go by it -- ``np.save``, ``savefig``, ``torch.save`` -- write the same
-    format) for the block to write. When the block ends without an exception the file gets
-    ``mode`` (if given), is flushed to disk (``fsync``, unless told not to: the recorder's
-    frames are synced by its own schedule) and renamed over ``path``. On any exception it is
-    removed and ``path`` is untouched, so a reader never sees half a file and nothing
-    half-written is left behind.
+    Yields a temporary path beside ``path`` for the block to write. It is in the same folder,
+    so the rename is atomic, and hidden and ending in ``.tmp``, so a folder listing, a replay
+    or an import never takes a crash's leftover for the real file (writers that pick the
+    format by the suffix are told it: ``savefig(format=...)``, ``np.save`` to an open file).
+    When the block ends without an exception the file gets ``mode`` (if given), is flushed to
+    disk (``fsync``, unless told not to: the recorder's frames are synced on its own schedule)
+    and renamed over ``path``. On any exception it is removed and ``path`` is untouched, so a
+    reader never sees half a file and nothing half-written is left behind.
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
     try:
         yield tmp
         if mode is not None:

@@ -81,8 +81,8 @@ def load_frames(ds: Dataset, width: int, height: int, *, cache: bool = True,
     if cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_path(path, fsync=False) as tmp:  # a cache: rebuilt when lost
-                np.save(tmp, out)
+            with atomic_path(path, fsync=False) as tmp, open(tmp, "wb") as f:  # a cache
+                np.save(f, out)
         except OSError as err:
             log.warning("cannot write frame cache %s: %s", path, err)
     return out

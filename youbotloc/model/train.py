@@ -303,7 +303,7 @@ def _plot_curves(history: list[dict[str, float]], path: Path) -> None:
     fig.tight_layout()
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=90)
+            fig.savefig(tmp, dpi=90, format="png")
     finally:
         plt.close(fig)
 
