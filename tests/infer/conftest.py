@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pytest
 
-from youbotloc.clock import Clock, MonotonicClock, participation, s_to_ns
+from youbotloc.clock import Clock, MonotonicClock, s_to_ns
 from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.infer.backends import Backend, RuntimeModel
 from youbotloc.interfaces import ArmDriver, BaseDriver
@@ -67,7 +66,6 @@ class NumberedCamera(ThreadedCamera):
         self.t0 = 0
         self.n = 0  # frames made
         self.opened = self.closed = 0
-        self._held: AbstractContextManager[None] | None = None
 
     def t_of(self, seq: int) -> int:
         """When frame ``seq`` is captured."""
@@ -76,15 +74,8 @@ class NumberedCamera(ThreadedCamera):
     def _connect(self) -> None:
         self.opened += 1
         self.t0, self.n = self.clock.now_ns(), 0
-        # keep virtual time still for the capture thread until it takes part itself (the
-        # thread enters the clock only once it runs)
-        self._held = participation(self.clock)
-        self._held.__enter__()
 
     def _capture(self) -> Captured | None:
-        if self._held is not None:
-            self._held.__exit__(None, None, None)
-            self._held = None
         if self.stop_after is not None and self.n >= self.stop_after:
             t = self.t_of(self.n)
             while not self._sleep_until(t):  # quiet: no frame, no end of input
@@ -100,9 +91,6 @@ class NumberedCamera(ThreadedCamera):
         return Captured(img, t_ns, self.stamp_source, meta=dict(self.meta))
 
     def _disconnect(self) -> None:
-        if self._held is not None:  # the thread never ran
-            self._held.__exit__(None, None, None)
-            self._held = None
         self.closed += 1
 
 
