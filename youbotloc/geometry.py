@@ -74,6 +74,17 @@ def camera_planar(t_map_cam: np.ndarray) -> Pose2D:
     return Pose2D(float(t[0, 3]), float(t[1, 3]), wrap_angle(math.atan2(zy, zx)))
 
 
+def is_rigid(t: np.ndarray, tol: float = 1e-3) -> bool:
+    """Is the 4x4 ``t`` a rigid transform (orthonormal rotation with det +1, last row
+    0 0 0 1), within ``tol``?"""
+    m = np.asarray(t, np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        return False
+    r = m[:3, :3]
+    return bool(np.abs(r.T @ r - np.eye(3)).max() <= tol and np.linalg.det(r) > 0
+                and np.abs(m[3] - (0, 0, 0, 1)).max() <= 1e-9)
+
+
 def gravity_alignment(up: np.ndarray) -> np.ndarray:
     """The rotation (3x3) that takes the direction ``up`` (in a source frame) to +z, turning
     about the axis ``up x z`` (no twist about z): how 6-DoF poses from a data set whose world

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from youbotloc.geometry import planar_to_matrix
+from youbotloc.config.parse import to_plain
 from youbotloc.localize.config import MapConfig
 from youbotloc.localize.features import THUMB
 from youbotloc.localize.mapfile import save_map
@@ -80,7 +81,7 @@ def write_map(path: Path, keyframes: list[tuple[np.ndarray, np.ndarray, np.ndarr
     meta = {"dataset": {"path": "synthetic", "manifest_sha256": dataset_sha},
             "split_kind": "time_block",
             "rows": rows if rows is not None else list(range(len(ts))),
-            "config": MapConfig().to_dict(), "depth_source": "depth", "features": "orb",
+            "config": to_plain(MapConfig()), "depth_source": "depth", "features": "orb",
             "intrinsics": {"fx": FX, "fy": FY, "cx": CX, "cy": CY}, "image_size": [W, H],
             "label_frame": label_frame,
             "t_base_cam": None if t_base_cam is None else t_base_cam.tolist()}

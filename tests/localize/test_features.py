@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from youbotloc.localize.config import MapConfig
+from youbotloc.config.parse import to_plain
+from youbotloc.localize.config import MapConfig, map_config_from_header
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.features import Extractor
 
@@ -40,10 +41,15 @@ def test_weak_cells_fall_back_to_the_lower_threshold() -> None:
 
 def test_map_config_fast_keys() -> None:
     assert (MapConfig().fast_threshold, MapConfig().min_fast_threshold) == (20, 7)
-    legacy = {k: v for k, v in MapConfig().to_dict().items()
-              if k not in ("fast_threshold", "min_fast_threshold")}
-    old = MapConfig.from_dict(legacy)   # a map written before the keys: one threshold of 10
+    legacy = {k: v for k, v in to_plain(MapConfig()).items()
+              if k not in ("fast_threshold", "min_fast_threshold", "normalize", "calibration",
+                           "depth_edge_rel")}
+    # a map written before the keys: one threshold of 10, no grey-level normalisation
+    old = map_config_from_header(legacy)
     assert (old.fast_threshold, old.min_fast_threshold) == (10, 10)
-    assert MapConfig.from_dict(MapConfig().to_dict()) == MapConfig()
-    with pytest.raises(MapError, match="fast"):
+    assert old.normalize == "none"
+    assert map_config_from_header(to_plain(MapConfig())) == MapConfig()
+    with pytest.raises(ValueError, match="fast"):
         MapConfig(fast_threshold=7, min_fast_threshold=20)
+    with pytest.raises(MapError, match="n_features"):
+        map_config_from_header({"n_features": 3})

@@ -134,11 +134,11 @@ def test_wrong_image_size_and_bad_descriptors_are_refused(world: dict) -> None:
 
 
 def test_config_is_validated() -> None:
-    with pytest.raises(MapError):
+    with pytest.raises(ValueError, match="ratio"):
         LocalizerConfig(ratio=1.5)
-    with pytest.raises(MapError):
-        LocalizerConfig(ransac_method="lmeds")
-    with pytest.raises(MapError):
+    with pytest.raises(ValueError, match="ransac_method"):
+        LocalizerConfig(ransac_method="lmeds")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="finite"):
         LocalizerConfig(max_reproj_px=float("nan"))
 
 

@@ -1,7 +1,10 @@
 """The ``youbotloc`` command.
 
 Each subcommand lives in its own module under :mod:`youbotloc.cli` with a
-``register(subparsers)`` function that adds its parser and sets ``func(args, ctx) -> int``.
+``register(subparsers)`` function that adds its parser and sets ``func(args) -> int``. A command's
+settings come from its config sections: :func:`youbotloc.cli.common.config_from_args` reads the
+file and applies ``--set`` and the flags derived from the sections
+(:mod:`youbotloc.config.flags`).
 User errors (:class:`~youbotloc.errors.YoubotlocError`) print one line to stderr and exit 2;
 ``--debug`` shows the traceback.
 """
@@ -15,6 +18,7 @@ import sys
 from collections.abc import Sequence
 
 from youbotloc import __version__
+from youbotloc.config.flags import add_set_flag
 from youbotloc.errors import YoubotlocError
 
 #: subcommand -> module (imported when the parser is built; modules import heavy things lazily)
@@ -34,6 +38,7 @@ COMMANDS = {
     "map": "youbotloc.cli.map",
     "export": "youbotloc.cli.export",
     "run": "youbotloc.cli.run",
+    "config": "youbotloc.cli.config",
 }
 
 EXIT_USER_ERROR = 2
@@ -50,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="robot set-up YAML (default: the embedded simulated youBot)")
     parser.add_argument("--debug", action="store_true",
                         help="debug logging and full tracebacks")
+    add_set_flag(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in COMMANDS.values():
         importlib.import_module(module_name).register(sub)

@@ -6,8 +6,10 @@ from __future__ import annotations
 import argparse
 
 from youbotloc.config import Config, load_config
+from youbotloc.config.flags import apply_flags
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
-    """The config named by ``--config``, or the embedded simulated default."""
-    return load_config(getattr(args, "config", None))
+    """The config named by ``--config`` (or the embedded simulated default), with the
+    ``--set`` items and the command's config-derived flags applied (flags win)."""
+    return apply_flags(load_config(getattr(args, "config", None)), args)

@@ -76,6 +76,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "--depth)")
     m.add_argument("--intrinsics", metavar="FILE|'fx fy cx cy'",
                    help="pinhole intrinsics in pixels: a text file with a 3x3 K or four numbers")
+    m.add_argument("--distortion", metavar="FILE|'k1 k2 p1 p2 [k3 ...]'",
+                   help="the colour camera's lens distortion, OpenCV order (4, 5, 8, 12 or 14 "
+                        "coefficients; TUM fr1: '0.2624 -0.9531 -0.0054 0.0026 1.1633'); the "
+                        "images are kept as they are and the map undistorts keypoints")
+    m.add_argument("--depth-to-color", metavar="FILE|'16 numbers'",
+                   help="the depth camera's pose in the colour camera (4x4 or 3x4, metres) "
+                        "when the depth images are not registered to colour; the map "
+                        "reprojects each depth image into the colour frame")
     up = m.add_mutually_exclusive_group()
     up.add_argument("--up", metavar="AXIS",
                     help="the pose log's up direction: x, -y, z (default), or three numbers")
@@ -118,7 +126,9 @@ def run_import(args: argparse.Namespace) -> int:
     from youbotloc.dataset.importer import (
         import_dataset,
         parse_gravity,
+        parse_distortion,
         parse_intrinsics,
+        parse_transform,
         parse_up,
     )
     from youbotloc.errors import UsageError
@@ -131,6 +141,9 @@ def run_import(args: argparse.Namespace) -> int:
         pose_format=args.poses_format, tum_rgbd=args.tum_rgbd, depth=args.depth,
         depth_pattern=args.depth_pattern, depth_scale_m=args.depth_scale,
         intrinsics=parse_intrinsics(args.intrinsics) if args.intrinsics else None,
+        distortion=parse_distortion(args.distortion) if args.distortion else None,
+        t_color_depth=parse_transform(args.depth_to_color, "--depth-to-color")
+        if args.depth_to_color else None,
         up=up, fps=args.fps, max_dt_s=args.max_dt, labels_frame=args.labels_frame,
         split_pattern=parse_block_pattern(args.split_pattern or DEFAULT_BLOCK_PATTERN,
                                           offset=args.split_offset),

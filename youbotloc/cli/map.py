@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from youbotloc.config.flags import add_section_flags
+from youbotloc.config.localize import CalibrationConfig, LocalizerConfig, MapConfig
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -23,14 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--split", default="time_block", choices=["time_block", "random", "all"],
                    help="build from this split's fit rows (all: every row; such a map cannot "
                         "be scored on this dataset)")
-    b.add_argument("--features", default="orb", choices=["orb", "sift", "akaze"])
-    b.add_argument("--n-features", type=int, default=1000, help="features per keyframe")
-    b.add_argument("--depth-source", default="auto", choices=["auto", "depth", "stereo", "mono"])
-    b.add_argument("--keyframe-dist", type=float, default=0.10, metavar="M",
-                   help="a new keyframe at least this far from the others (or turned)")
-    b.add_argument("--keyframe-angle", type=float, default=8.0, metavar="DEG")
-    b.add_argument("--max-keyframes", type=int, default=3000)
     b.add_argument("--overwrite", action="store_true", help="replace an existing map file")
+    add_section_flags(b, MapConfig, ("map",),
+                      deprecated={"keyframe-dist": "keyframe_dist_m",
+                                  "keyframe-angle": "keyframe_angle_deg"})
+    add_section_flags(b, CalibrationConfig, ("map", "calibration"), prefix="calib-")
     b.set_defaults(func=run_build)
 
     i = msub.add_parser("info", help="what a map holds and what it was built from")
@@ -47,27 +47,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     lo.add_argument("dataset", help="dataset folder")
     lo.add_argument("--split", default="time_block", choices=["time_block", "random"])
     lo.add_argument("--every", type=int, default=1, metavar="N", help="every N-th test row")
-    lo.add_argument("--threads", type=int, default=None, help="OpenCV threads")
     lo.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    add_section_flags(lo, LocalizerConfig, ("localizer",))
     lo.set_defaults(func=run_localize)
 
 
 def run_build(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.format import Dataset
-    from youbotloc.errors import UsageError
-    from youbotloc.localize.config import MapConfig
     from youbotloc.localize.map import build_map
 
+    cfg = config_from_args(args)  # every setting checked before any work
     ds = Dataset.open(args.dataset)
-    if args.n_features < 50 or args.max_keyframes < 1:
-        raise UsageError("--n-features must be >= 50 and --max-keyframes >= 1")
     rows = np.arange(len(ds)) if args.split == "all" else ds.split(args.split).fit_rows
-    cfg = MapConfig(features=args.features, n_features=args.n_features,
-                    depth_source=args.depth_source, keyframe_dist_m=args.keyframe_dist,
-                    keyframe_angle_deg=args.keyframe_angle, max_keyframes=args.max_keyframes)
-    info = build_map(ds, rows, Path(args.out), config=cfg, split_kind=args.split,
+    info = build_map(ds, rows, Path(args.out), config=cfg.map, split_kind=args.split,
                      overwrite=args.overwrite)
     print(info.describe())
     print(f"build time {info.seconds_per_1000_frames:.1f} s per 1000 frames")
@@ -96,19 +91,20 @@ def run_localize(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.format import Dataset
     from youbotloc.errors import UsageError
-    from youbotloc.localize.config import LocalizerConfig
     from youbotloc.localize.evaluate import fix_stats, format_stats, localize_rows
     from youbotloc.localize.localizer import MapLocalizer
 
     if args.every < 1:
         raise UsageError("--every must be >= 1")
+    cfg = config_from_args(args)
     ds = Dataset.open(args.dataset)
     rows = ds.split(args.split).test[:: args.every]
     if rows.size == 0:
         raise UsageError(f"split {args.split!r} has no test rows")
-    loc = MapLocalizer.open(args.map, config=LocalizerConfig(threads=args.threads))
+    loc = MapLocalizer.open(args.map, config=cfg.localizer)
     fixes = localize_rows(loc, ds, rows)
     lab = ds.labels
     truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)

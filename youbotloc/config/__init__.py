@@ -18,7 +18,16 @@ from pathlib import Path
 from typing import Any
 
 from youbotloc.config.arm import DEFAULT_POSES, ArmSafetyConfig, Joints5, MountConfig
-from youbotloc.config.parse import KeyPath, Source, convert, format_path, parse, parse_mapping
+from youbotloc.config.localize import CalibrationConfig, Gates, LocalizerConfig, MapConfig
+from youbotloc.config.parse import (
+    KeyPath,
+    Source,
+    convert,
+    format_path,
+    parse,
+    parse_mapping,
+    to_plain,
+)
 from youbotloc.config.recorder import RecorderConfig
 from youbotloc.config.runtime import FusionConfig, PoseGuardConfig, RuntimeConfig
 from youbotloc.config.shim import ShimServiceConfig
@@ -27,11 +36,11 @@ from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.config.train import TrainConfig
 
 __all__ = [
-    "ArmSafetyConfig", "Config", "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
+    "ArmSafetyConfig", "CalibrationConfig", "Config", "Gates", "LocalizerConfig", "MapConfig", "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
     "PoseGuardConfig", "RecorderConfig", "RuntimeConfig", "ShimServiceConfig", "SimConfig",
     "Source",
     "TimesyncConfig", "TrainConfig", "convert", "default_config", "format_path", "load_config",
-    "parse", "parse_mapping", "DEFAULT_POSES", "Joints5",
+    "parse", "parse_mapping", "to_plain", "DEFAULT_POSES", "Joints5",
 ]
 
 
@@ -63,10 +72,15 @@ class Config:
     camera_mount: MountConfig = field(default_factory=MountConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     shim: ShimServiceConfig = field(default_factory=ShimServiceConfig)
     source: Source = field(default_factory=lambda: Source(name="<default>"), compare=False,
                            repr=False, metadata={"internal": True})
+    #: settings given on the command line: (key path, flag) (:mod:`youbotloc.config.flags`)
+    flag_origins: tuple[tuple[KeyPath, str], ...] = field(
+        default=(), compare=False, repr=False, metadata={"internal": True})
 
     def validate(self) -> None:
         for name in ("viewing",):
@@ -80,18 +94,7 @@ class Config:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (for session metadata and model files): the inverse of parsing."""
-        def plain(obj: Any) -> Any:
-            if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-                return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
-                        if not f.metadata.get("internal")}
-            if isinstance(obj, dict):
-                return {k: plain(v) for k, v in obj.items()}
-            if isinstance(obj, (list, tuple)):
-                return [plain(v) for v in obj]
-            if isinstance(obj, Path):
-                return str(obj)
-            return obj
-        return plain(self)
+        return dict(to_plain(self))
 
 
 _SOURCE_FIELD = "source"

@@ -246,7 +246,8 @@ def parse(cls: type[T], data: Any, src: Source, path: KeyPath = ()) -> T:
     if not isinstance(data, dict):
         raise src.error(path, f"expected a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    fields = {f.name: f for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+              if f.init and not f.metadata.get("internal")}
     unknown = [k for k in data if k not in fields]
     if unknown:
         known = ", ".join(sorted(fields)) or "none"
@@ -268,6 +269,43 @@ def parse(cls: type[T], data: Any, src: Source, path: KeyPath = ()) -> T:
         except ValueError as err:
             raise src.error(path, str(err)) from err
     return obj
+
+
+def to_plain(obj: Any) -> Any:
+    """Plain data (dicts, lists, numbers, strings) of a config object: the inverse of
+    :func:`parse` (fields marked ``internal`` are left out)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not f.metadata.get("internal")}
+    if isinstance(obj, dict):
+        return {k: to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_plain(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def check_fields(obj: Any) -> None:
+    """Check a dataclass built in code (not from YAML) against the same rules: every float
+    finite, every number and sequence within its field's ``min``/``gt``/``max``/``min_len``/
+    ``max_len``. Raises ``ValueError`` naming the field (for ``__post_init__``)."""
+    src = Source(name=type(obj).__name__)
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        meta = f.metadata
+        items = list(v) if isinstance(v, (tuple, list)) else [v]
+        if isinstance(v, (tuple, list)):
+            _check_len(v, meta, (f.name,), src)
+        for x in items:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                continue
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ValueError(f"{f.name}: must be finite, got {x}")
+            try:
+                _check_range(x, meta, (f.name,), src)
+            except ConfigError as err:
+                raise ValueError(str(err).split(": ", 1)[1]) from None
 
 
 def parse_mapping(cls: type[T], data: Mapping[str, Any] | None, name: str = "<params>") -> T:

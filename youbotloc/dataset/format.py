@@ -45,7 +45,7 @@ import numpy as np
 
 from youbotloc.errors import DatasetError
 from youbotloc.files import atomic_path
-from youbotloc.geometry import wrap_deg
+from youbotloc.geometry import is_rigid, wrap_deg
 
 FORMAT = "youbotloc-dataset"
 VERSION = 2
@@ -59,6 +59,8 @@ GEOMETRY_COLUMNS = ("depth", "right", "pose")
 DEPTH_DIR = "depth"
 RIGHT_DIR = "right"
 ROLES = ("train", "select", "test")
+#: how many coefficients an OpenCV distortion vector may have
+DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
 
 
 class Split(NamedTuple):
@@ -307,6 +309,40 @@ class Dataset:
         if not all(math.isfinite(x) for x in v) or v[0] <= 0 or v[1] <= 0:
             raise DatasetError(f"{self.root}: manifest intrinsics not positive and finite: {v}")
         return v  # type: ignore[return-value]
+
+    @property
+    def distortion(self) -> tuple[float, ...] | None:
+        """The colour camera's lens distortion, OpenCV order (k1, k2, p1, p2[, k3[, k4, k5,
+        k6[, s1..s4[, tx, ty]]]]), or None when the images are undistorted (or unknown)."""
+        k = self.manifest.get("intrinsics")
+        d = k.get("distortion") if isinstance(k, dict) else None
+        if d is None:
+            return None
+        try:
+            v = tuple(float(x) for x in d)
+        except (TypeError, ValueError) as err:
+            raise DatasetError(f"{self.root}: manifest intrinsics.distortion unreadable") from err
+        if len(v) not in DISTORTION_LENGTHS or not all(math.isfinite(x) for x in v):
+            raise DatasetError(f"{self.root}: manifest intrinsics.distortion: 4, 5, 8, 12 or 14 "
+                               f"finite numbers, got {d!r}")
+        return v if any(v) else None
+
+    @property
+    def t_color_depth(self) -> np.ndarray | None:
+        """The depth camera's pose in the colour camera (4x4, metres) when the depth images
+        are not registered to the colour frames, else None."""
+        d = self.manifest.get("depth")
+        t = d.get("t_color_depth") if isinstance(d, dict) else None
+        if t is None:
+            return None
+        try:
+            m = np.asarray(t, np.float64)
+        except (TypeError, ValueError) as err:
+            raise DatasetError(f"{self.root}: manifest depth.t_color_depth unreadable") from err
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)) or not is_rigid(m):
+            raise DatasetError(f"{self.root}: manifest depth.t_color_depth is not a rigid 4x4 "
+                               "transform")
+        return m
 
     @property
     def depth_scale_m(self) -> float | None:

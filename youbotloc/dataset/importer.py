@@ -45,7 +45,7 @@ from youbotloc.dataset.labels import (
 )
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.files import file_sha256
-from youbotloc.geometry import camera_planar, gravity_alignment
+from youbotloc.geometry import camera_planar, gravity_alignment, is_rigid
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +95,48 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
     if fx <= 0 or fy <= 0:
         raise UsageError(f"--intrinsics: focal lengths must be positive, got {fx}, {fy}")
     return fx, fy, cx, cy
+
+
+def parse_distortion(text: str) -> tuple[float, ...]:
+    """Lens distortion coefficients in OpenCV's order (``k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3
+    s4 [tx ty]]]]``: 4, 5, 8, 12 or 14 numbers), inline or in a text file."""
+    p = Path(text)
+    what = f"--distortion {p}" if p.is_file() else "--distortion"
+    if p.is_file():
+        try:
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise UsageError(f"{what}: cannot read: {err}") from err
+    v = _numbers(re.sub(r"#.*", "", text), what)
+    if len(v) not in dfmt.DISTORTION_LENGTHS:
+        raise UsageError(f"{what}: expected 4, 5, 8, 12 or 14 coefficients (OpenCV order k1 k2 "
+                         f"p1 p2 k3 ...), got {len(v)}")
+    if any(abs(x) > 1e3 for x in v):
+        raise UsageError(f"{what}: coefficients over 1000 in magnitude are not a lens")
+    return tuple(v)
+
+
+def parse_transform(text: str, what: str) -> np.ndarray:
+    """A rigid 4x4 transform: a text file (4x4 or 3x4) or 12 / 16 numbers inline."""
+    p = Path(text)
+    if p.is_file():
+        try:
+            t = read_matrix(p)
+        except DatasetError as err:
+            raise UsageError(f"{what}: {err}") from err
+    else:
+        v = _numbers(text, what)
+        if len(v) not in (12, 16):
+            raise UsageError(f"{what}: expected a file or 12 / 16 numbers (row-major 3x4 or "
+                             f"4x4), got {len(v)}")
+        t = np.eye(4)
+        t[: len(v) // 4] = np.asarray(v).reshape(-1, 4)
+    if not is_rigid(t):
+        raise UsageError(f"{what}: not a rigid transform (orthonormal rotation, last row "
+                         "0 0 0 1)")
+    if np.abs(t[:3, 3]).max() > 10.0:
+        raise UsageError(f"{what}: a translation over 10 m is not a sensor mount")
+    return t
 
 
 def parse_up(text: str) -> np.ndarray:
@@ -329,6 +371,8 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                    depth: str | Path | None = None, depth_pattern: str | None = None,
                    depth_scale_m: float | None = None,
                    intrinsics: tuple[float, float, float, float] | None = None,
+                   distortion: tuple[float, ...] | None = None,
+                   t_color_depth: np.ndarray | None = None,
                    up: np.ndarray | None = None, fps: float | None = None,
                    max_dt_s: float = 0.02, labels_frame: str = "camera",
                    split_pattern: dfmt.BlockPattern | str = dfmt.DEFAULT_BLOCK_PATTERN,
@@ -339,6 +383,9 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     Either ``tum_rgbd`` (a folder with ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) or
     ``images`` with ``poses`` (a CSV, a TUM trajectory, or a folder of per-frame 4x4
     camera-to-world matrices) is given. ``up``: the source world's up direction (default +z).
+    ``distortion``: the colour camera's OpenCV distortion coefficients (the images are kept as
+    they are; the map undistorts keypoints); ``t_color_depth``: the depth camera's pose in the
+    colour camera when the depth images are not registered to colour (the map reprojects them).
 
     Raises:
         UsageError: contradictory or missing options.
@@ -347,6 +394,12 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     """
     out = Path(out)
     dfmt.check_out(out, overwrite=overwrite)  # before any work; checked again when renaming
+    if distortion is not None and intrinsics is None:
+        raise UsageError("--distortion needs --intrinsics (the coefficients belong to a K)")
+    if distortion is not None and len(distortion) not in dfmt.DISTORTION_LENGTHS:
+        raise UsageError(f"distortion: 4, 5, 8, 12 or 14 coefficients, got {len(distortion)}")
+    if t_color_depth is not None and not is_rigid(np.asarray(t_color_depth, np.float64)):
+        raise UsageError("depth-to-colour transform: not a rigid 4x4 transform")
     if plot:
         from youbotloc.dataset.plot import require_matplotlib
         require_matplotlib("the trajectory plot (--no-plot skips it)")
@@ -578,8 +631,13 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
             if intrinsics is not None:
                 manifest["intrinsics"] = dict(zip(("fx", "fy", "cx", "cy"),
                                                   (float(v) for v in intrinsics)))
+                if distortion is not None:
+                    manifest["intrinsics"]["distortion"] = [float(v) for v in distortion]
             if depth_counts["with_depth"]:
                 manifest["depth"] = {"dir": dfmt.DEPTH_DIR, "scale_m": float(depth_scale_m or 0)}
+                if t_color_depth is not None:
+                    manifest["depth"]["t_color_depth"] = np.asarray(
+                        t_color_depth, np.float64).tolist()
             if plot:
                 from youbotloc.dataset.plot import plot_trajectory
                 plot_trajectory(tmp / "trajectory.png", t_k, pose_set.x[pidx[keep]],

@@ -441,7 +441,7 @@ def open_localizer(cfg: Config) -> Localizer:
     if lc.threads:
         import cv2
         cv2.setNumThreads(lc.threads)
-    return MapLocalizer.open(lc.map, expect_sha256=lc.map_sha256)
+    return MapLocalizer.open(lc.map, expect_sha256=lc.map_sha256, config=cfg.localizer)
 
 
 def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | None = None, *,

@@ -23,11 +23,16 @@ class Extractor:
     detection at ``fast[1]`` replace them (ORB-SLAM2's iniThFAST / minThFAST), so texture-poor
     parts of the view still get features. It then keeps the strongest per cell (as ORB-SLAM2
     buckets them), fills what is left of the budget with the strongest elsewhere, and computes
-    descriptors for the kept ones only.
+    descriptors for the kept ones only. ``normalize="stretch"`` first maps the image's 1st to
+    99th grey-level percentile onto 0..255 (:func:`stretch`), so an exposure change between
+    the map and the query moves no FAST threshold.
     """
 
     def __init__(self, kind: str, n: int, grid: tuple[int, int] = (8, 5),
-                 fast: tuple[int, int] = (20, 7)) -> None:
+                 fast: tuple[int, int] = (20, 7), normalize: str = "none") -> None:
+        if normalize not in ("none", "stretch"):
+            raise MapError(f"unknown grey-level normalisation {normalize!r}")
+        self.normalize = normalize
         self.kind, self.n, self.grid = kind, int(n), grid
         self.fast = (int(fast[0]), int(fast[1]))
         self._det: Any
@@ -54,6 +59,8 @@ class Extractor:
 
     def __call__(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(xy float32 (N, 2), descriptors (N, D))`` of one grey image."""
+        if self.normalize == "stretch":
+            gray = stretch(gray)
         kps = self._det.detect(gray, None)
         if self._low is not None:
             kps = self._fill_weak_cells(gray, kps)
@@ -85,6 +92,19 @@ class Extractor:
         if self.norm == cv2.NORM_L2:
             return np.zeros((0, 128), np.float32)
         return np.zeros((0, 32 if self.kind == "orb" else 61), np.uint8)
+
+
+def stretch(gray: np.ndarray, lo_q: float = 0.01, hi_q: float = 0.99) -> np.ndarray:
+    """``gray`` with its ``lo_q`` .. ``hi_q`` grey-level quantiles mapped onto 0 .. 255
+    (saturating); an image of (nearly) one grey level is returned as it is."""
+    hist = np.bincount(gray[::2, ::2].reshape(-1), minlength=256).astype(np.float64)
+    cdf = np.cumsum(hist) / max(hist.sum(), 1.0)
+    lo = int(np.searchsorted(cdf, lo_q))
+    hi = int(np.searchsorted(cdf, hi_q))
+    if hi - lo < 8:
+        return gray
+    alpha = 255.0 / (hi - lo)
+    return cv2.convertScaleAbs(gray, alpha=alpha, beta=-lo * alpha)
 
 
 def _cells(kps: Any, width: int, height: int, grid: tuple[int, int]) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 
 from youbotloc.geometry import camera_planar, wrap_angle
 from youbotloc.localize.api import GeometricFix
-from youbotloc.localize.config import LocalizerConfig, MapConfig
+from youbotloc.localize.config import LocalizerConfig, gates_from_header, map_config_from_header
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.features import (
     Extractor,
@@ -67,7 +67,13 @@ class MapLocalizer:
         self.keyframe_rows = arrays["kf_rows"]
         self.dataset_sha256 = str((meta.get("dataset") or {}).get("manifest_sha256", ""))
         self.split_kind = meta.get("split_kind")
-        self.map_config = MapConfig.from_dict(dict(meta.get("config") or {}))
+        self.map_config = map_config_from_header(meta.get("config") or {}, f"{path}: map header")
+        cal = meta.get("calibration") or {}
+        self.calibration: dict[str, Any] = cal if isinstance(cal, dict) else {}
+        calibrated = self.calibration.get("gates")
+        #: the gates in force: the config's overrides on the map's calibrated gates
+        self.gates = config.gates(gates_from_header(calibrated, f"{path}: map calibration")
+                                  if calibrated is not None else None)
         self._kf_label = arrays["kf_label"]
         self._retrieval = Retrieval(arrays["kf_global"])
         self._start = arrays["kf_start"]
@@ -83,7 +89,7 @@ class MapLocalizer:
         mc = self.map_config
         self._ext = Extractor(mc.features, config.n_features,
                               tuple(mc.grid),  # type: ignore[arg-type]
-                              (mc.fast_threshold, mc.min_fast_threshold))
+                              (mc.fast_threshold, mc.min_fast_threshold), mc.normalize)
         self._matcher = cv2.BFMatcher(self._ext.norm)
         if config.threads is not None:
             cv2.setNumThreads(int(config.threads))
@@ -180,7 +186,7 @@ class MapLocalizer:
         best: _Candidate | None = None  # of the places verified so far
         for n, kf in enumerate(places):
             if (best is not None and n >= cfg.min_places
-                    and best.res.inliers >= cfg.early_exit_inliers):
+                    and best.res.inliers >= self.gates.early_exit_inliers):
                 break
             c = self._verify(kf, xy, desc,
                              0 if best is None else cfg.ambiguity_ratio * best.res.inliers)
@@ -188,7 +194,7 @@ class MapLocalizer:
             if c.res.ok and (best is None or c.res.inliers > best.res.inliers):
                 best = c
         local = None
-        if best is not None and best.res.inliers < cfg.local_map_below:
+        if best is not None and best.res.inliers < self.gates.local_map_below:
             local = self._local_map(best, xy, desc)
         return self._decide(cands, prior, prior_cov, gate, len(cands), local)
 
@@ -250,9 +256,10 @@ class MapLocalizer:
 
     def _solve(self, kf: int, xy: np.ndarray, m: np.ndarray) -> _Candidate:
         cfg = self.config
-        res = solve(self._xyz[m[:, 1]], xy[m[:, 0]], self.K, ransac_px=cfg.ransac_px,
+        g = self.gates
+        res = solve(self._xyz[m[:, 1]], xy[m[:, 0]], self.K, ransac_px=g.ransac_px,
                     iters=cfg.ransac_iters, method=cfg.ransac_method,
-                    min_inliers=cfg.min_inliers)
+                    min_inliers=g.min_inliers)
         pose = self.to_label(res.t_map_cam) if res.ok else None
         return _Candidate(kf, len(m), res, pose, m)
 
@@ -330,20 +337,21 @@ class MapLocalizer:
         common: dict[str, Any] = {
             "inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
             "keyframe": best.keyframe, "candidates": n_verified}
-        if res.inliers < cfg.min_inliers:
+        g = self.gates
+        if res.inliers < g.min_inliers:
             return GeometricFix(False, "too_few_inliers", **common)
-        if res.inliers < cfg.min_inlier_share * best.matches:
+        if res.inliers < g.min_inlier_share * best.matches:
             return GeometricFix(False, "low_inlier_share", **common)
-        if not res.reproj_px <= cfg.max_reproj_px:
+        if not res.reproj_px <= g.max_reproj_px:
             return GeometricFix(False, "reprojection", **common)
-        if res.cells < cfg.min_inlier_cells:
+        if res.cells < g.min_inlier_cells:
             return GeometricFix(False, "degenerate", **common)
         if self._rival(place, good) is not None:
             return GeometricFix(False, "ambiguous", **common)
         assert best.pose is not None and res.cov6 is not None
         t = res.t_map_cam
         assert res.rvec is not None and res.tvec is not None
-        cov = cfg.cov_scale * planar_cov(res.rvec, res.tvec, res.cov6, self.to_label)
+        cov = g.cov_scale * planar_cov(res.rvec, res.tvec, res.cov6, self.to_label)
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(cov))):
             return GeometricFix(False, "non_finite", **common)
         if prior is not None and not self._agrees(best.pose, cov, prior, prior_cov, gate):

@@ -23,6 +23,7 @@ import numpy as np
 from youbotloc.dataset.format import Dataset
 from youbotloc.geometry import camera_planar, inverse, planar_to_matrix
 from youbotloc.localize import points3d
+from youbotloc.config.parse import to_plain
 from youbotloc.localize.config import MapConfig
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches
@@ -180,7 +181,7 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
     def tools() -> tuple[Extractor, points3d.StereoDepth | None, Any]:
         if not hasattr(local, "ext"):
             local.ext = Extractor(cfg.features, cfg.n_features, cfg.grid,
-                                  (cfg.fast_threshold, cfg.min_fast_threshold))
+                                  (cfg.fast_threshold, cfg.min_fast_threshold), cfg.normalize)
             local.stereo = points3d.StereoDepth(cfg.sgbm_disparities,
                                                 lr_check_px=cfg.lr_check_px) \
                 if source == "stereo" else None
@@ -250,7 +251,7 @@ def build_map(dataset: Dataset, rows: np.ndarray, out: Path, *, config: MapConfi
                     "labels_sha256": ds.manifest.get("labels_sha256")},
         "split_kind": split_kind,
         "rows": [int(r) for r in rows],
-        "config": cfg.to_dict(),
+        "config": to_plain(cfg),
         "depth_source": source,
         "features": cfg.features,
         "intrinsics": {"fx": k[0], "fy": k[1], "cx": k[2], "cy": k[3]},
