@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from youbotloc.geometry import planar_to_matrix
 from youbotloc.config.parse import to_plain
+from youbotloc.geometry import planar_to_matrix
 from youbotloc.localize.config import MapConfig
 from youbotloc.localize.features import THUMB
 from youbotloc.localize.mapfile import save_map

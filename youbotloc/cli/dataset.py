@@ -125,8 +125,8 @@ def run_import(args: argparse.Namespace) -> int:
     from youbotloc.dataset.format import DEFAULT_BLOCK_PATTERN, parse_block_pattern
     from youbotloc.dataset.importer import (
         import_dataset,
-        parse_gravity,
         parse_distortion,
+        parse_gravity,
         parse_intrinsics,
         parse_transform,
         parse_up,

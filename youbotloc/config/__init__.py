@@ -36,7 +36,8 @@ from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.config.train import TrainConfig
 
 __all__ = [
-    "ArmSafetyConfig", "CalibrationConfig", "Config", "Gates", "LocalizerConfig", "MapConfig", "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
+    "ArmSafetyConfig", "CalibrationConfig", "Config", "Gates", "LocalizerConfig", "MapConfig",
+    "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
     "PoseGuardConfig", "RecorderConfig", "RuntimeConfig", "ShimServiceConfig", "SimConfig",
     "Source",
     "TimesyncConfig", "TrainConfig", "convert", "default_config", "format_path", "load_config",

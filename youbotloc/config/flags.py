@@ -248,7 +248,7 @@ def apply_flags(cfg: T, args: argparse.Namespace) -> T:
         cfg = _replace_at(cfg, section, {str(name): value}, flag)
         overrides.append((tuple(path), flag))
     if overrides and hasattr(cfg, "flag_origins"):
-        cfg = dataclasses.replace(cfg, flag_origins=(*getattr(cfg, "flag_origins"),
+        cfg = dataclasses.replace(cfg, flag_origins=(*cfg.flag_origins,
                                                      *overrides))  # type: ignore[type-var]
     return cfg
 

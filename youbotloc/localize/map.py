@@ -20,10 +20,10 @@ from typing import Any
 import cv2
 import numpy as np
 
+from youbotloc.config.parse import to_plain
 from youbotloc.dataset.format import Dataset
 from youbotloc.geometry import camera_planar, inverse, planar_to_matrix
 from youbotloc.localize import points3d
-from youbotloc.config.parse import to_plain
 from youbotloc.localize.config import MapConfig
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches
