@@ -64,8 +64,9 @@ class ScriptedLocalizer:
     """
 
     label_frame = "base"
-    #: the frame size the "map" was built from; unset (no attribute) unless given
-    image_size: tuple[int, int]
+    sha256 = "0" * 64
+    #: the frame size the "map" was built from; (0, 0): any
+    image_size: tuple[int, int] = (0, 0)
 
     def __init__(self, script: Callable[[int, int, Pose2D | None], GeometricFix],
                  image_size: tuple[int, int] | None = None) -> None:
@@ -74,6 +75,9 @@ class ScriptedLocalizer:
         self.lock = threading.Lock()
         if image_size is not None:
             self.image_size = image_size
+
+    def close(self) -> None:
+        pass
 
     def localize(self, image_bgr: np.ndarray, *, prior: Pose2D | None = None,
                  prior_cov: np.ndarray | None = None) -> GeometricFix:

@@ -5,6 +5,7 @@ unwritable output) and issue 17 item 4 (``--map``: CNN, geometric, fused and loo
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -106,7 +107,12 @@ class FakeLocalizer:
     localize() call (localize_rows calls it in row order)."""
 
     def __init__(self, rows: np.ndarray, answers: list[GeometricFix], dataset_sha256: str,
-                 label_frame: str = "camera") -> None:
+                 label_frame: str = "camera", calibration: dict[str, Any] | None = None
+                 ) -> None:
+        from youbotloc.config.localize import Gates, LocalizerConfig
+        self.config = LocalizerConfig()
+        self.calibration = calibration or {}
+        self.gates = Gates()
         self.rows = np.asarray(rows, np.int64)
         self.answers = list(answers)
         self.dataset_sha256 = dataset_sha256
@@ -176,6 +182,39 @@ def test_map_scores_cnn_geometric_fused_and_lookup_side_by_side(
     from youbotloc.model.evaluate import format_report
     table = format_report(doc)
     assert "geometric" in table and "fused" in table and "too_few_inliers" in table
+
+
+def test_fallback_is_the_source_that_did_best_on_the_select_rows(
+        tiny_model: Path, tiny_dataset: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A rejected frame publishes the retrieval pose when the map's select rows measured it
+    better than the CNN there, and the report says which source and why."""
+    from youbotloc.localize.localizer import MapLocalizer
+    ds = Dataset.open(tiny_dataset)
+    sp = ds.split("time_block")
+    answers, acc = _plan(ds, sp.test)
+    lab = ds.labels
+    # rejected answers carry a retrieval fallback 0.05 m off in y
+    answers = [a if a.accepted else dataclasses.replace(
+        a, fallback=Pose2D(float(lab["x_m"][r]), float(lab["y_m"][r]) + 0.05,
+                           math.radians(float(lab["yaw_deg"][r]))),
+        fallback_source="retrieval") for a, r in zip(answers, sp.test)]
+    cal = {"status": "calibrated", "fallback": {"retrieval": {"rows": 9, "mean_m": 1e-4}}}
+    fake = FakeLocalizer(sp.fit_rows, answers, ds.manifest_hash, calibration=cal)
+    monkeypatch.setattr(MapLocalizer, "open", classmethod(lambda cls, p, **kw: fake))
+    evaluate(tiny_model, tiny_dataset, out_dir=tmp_path / "e", plots=False, map_path="lab.map")
+    doc = json.loads((tmp_path / "e" / "report.json").read_text())
+    n, k = len(sp.test), int(acc.sum())
+    assert doc["fallback"]["source"] == "retrieval"
+    assert doc["fallback"]["select_mean_m"]["retrieval"] == pytest.approx(1e-4)
+    assert doc["fallback"]["select_mean_m"]["cnn"] > 1e-4  # measured on the select rows
+    assert doc["fallback"]["frames"] == n - k
+    assert doc["fallback"]["errors"]["position_m"]["mean"] == pytest.approx(0.05, abs=1e-6)
+    # published: 0.02 m where accepted, the 0.05 m retrieval pose elsewhere
+    expect = (0.02 * k + 0.05 * (n - k)) / n
+    assert doc["methods"]["fused"]["position_m"]["mean"] == pytest.approx(expect, abs=1e-6)
+    rows = _csv(tmp_path / "e" / "predictions.csv")
+    assert [r["fused_source"] for r in rows[:3]] == ["geometric", "retrieval", "retrieval"]
 
 
 def test_a_map_built_from_a_test_row_is_refused(tiny_model: Path, tiny_dataset: Path,

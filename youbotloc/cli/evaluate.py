@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from youbotloc.config.flags import add_section_flags
+from youbotloc.config.localize import LocalizerConfig
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -34,17 +37,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    add_section_flags(p, LocalizerConfig, ("localizer",),
+                      title="localizer settings with --map (flags override the config file)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import json
 
+    from youbotloc.cli.common import config_from_args
     from youbotloc.model.evaluate import evaluate, format_report
+    cfg = config_from_args(args)
     out = Path(args.out) if args.out else Path(args.model + ".eval")
     ev = evaluate(args.model, args.dataset, split=args.split, reference=args.reference,
                   out_dir=out, plots=not args.no_plots, device=args.device,
-                  map_path=args.map_path, predictions=args.predictions)
+                  map_path=args.map_path, predictions=args.predictions,
+                  localizer=cfg.localizer)
     if args.json:
         print(json.dumps(ev.report, indent=1, sort_keys=True))
     else:

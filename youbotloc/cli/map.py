@@ -7,6 +7,8 @@ from pathlib import Path
 
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import CalibrationConfig, LocalizerConfig, MapConfig
+from youbotloc.config.parse import to_plain
+from youbotloc.localize.calibrate import describe
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,6 +33,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                       deprecated={"keyframe-dist": "keyframe_dist_m",
                                   "keyframe-angle": "keyframe_angle_deg"})
     add_section_flags(b, CalibrationConfig, ("map", "calibration"), prefix="calib-")
+    add_section_flags(b, LocalizerConfig, ("localizer",), prefix="loc-",
+                      only=("n_features", "top_k", "places", "ratio", "ransac_iters",
+                            "ransac_method"),
+                      title="localizer settings the calibration runs with (the same at "
+                            "run time; flags override the config file)")
     b.set_defaults(func=run_build)
 
     i = msub.add_parser("info", help="what a map holds and what it was built from")
@@ -61,10 +68,16 @@ def run_build(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(args)  # every setting checked before any work
     ds = Dataset.open(args.dataset)
-    rows = np.arange(len(ds)) if args.split == "all" else ds.split(args.split).fit_rows
+    if args.split == "all":
+        rows, select = np.arange(len(ds)), None
+    else:
+        sp = ds.split(args.split)
+        rows, select = sp.fit_rows, sp.select
     info = build_map(ds, rows, Path(args.out), config=cfg.map, split_kind=args.split,
-                     overwrite=args.overwrite)
+                     overwrite=args.overwrite, select_rows=select, localizer=cfg.localizer)
     print(info.describe())
+    for line in describe(info.calibration):
+        print(line)
     print(f"build time {info.seconds_per_1000_frames:.1f} s per 1000 frames")
     return 0
 
@@ -82,7 +95,10 @@ def run_info(args: argparse.Namespace) -> int:
           f"{rows.size} rows")
     print(f"  {loc.keyframes} keyframes, {loc.points} points, {m.get('features')} features, "
           f"3D from {m.get('depth_source')}, image {loc.image_size[0]}x{loc.image_size[1]}, "
-          f"label frame {loc.label_frame}")
+          f"label frame {loc.label_frame}"
+          + (", lens distortion undistorted" if loc.distortion is not None else ""))
+    for line in describe(loc.calibration):
+        print("  " + line)
     return 0
 
 
@@ -109,10 +125,17 @@ def run_localize(args: argparse.Namespace) -> int:
     lab = ds.labels
     truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
     stats = fix_stats(fixes, truth)
+    stats["gates"] = to_plain(loc.gates)
+    stats["calibration"] = loc.calibration
     if args.json:
         print(json.dumps(stats, indent=1, sort_keys=True))
     else:
         print(f"{args.map} on {rows.size} test rows of {args.dataset} ({args.split}), "
               "single frames, no prior:")
         print(format_stats(stats))
+        for line in describe(loc.calibration):
+            print(line)
+        if cfg.localizer.overrides():
+            print("gates set by the config or flags: " + ", ".join(
+                f"{k} {v}" for k, v in cfg.localizer.overrides().items()))
     return 0

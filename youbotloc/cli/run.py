@@ -83,8 +83,10 @@ def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         if args.map is not None:
             if args.localizer is False:
                 raise UsageError("--map cannot be combined with --no-localizer")
+            # the pin follows the file, however its path is spelt
+            same = lc.map is not None and (Path(lc.map).resolve() == Path(args.map).resolve())
             lc = dataclasses.replace(lc, map=args.map, enabled=True,
-                                     map_sha256=lc.map_sha256 if lc.map == args.map else None)
+                                     map_sha256=lc.map_sha256 if same else None)
         if args.localizer is not None:
             lc = dataclasses.replace(lc, enabled=args.localizer)
         if lc.enabled and lc.map is None:

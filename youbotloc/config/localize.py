@@ -36,6 +36,7 @@ class Gates:
 
     Attributes:
         ransac_px: RANSAC / inlier reprojection threshold, pixels.
+        min_matches: fewer ratio-test matches (or query features): ``too_few_matches``.
         min_inliers: fewer PnP inliers: ``too_few_inliers``.
         min_inlier_share: fewer inliers than this share of the ratio-test matches:
             ``low_inlier_share``.
@@ -50,6 +51,7 @@ class Gates:
     """
 
     ransac_px: float = field(default=2.0, metadata={"gt": 0.0, "max": 50.0})
+    min_matches: int = field(default=40, metadata={"min": 6, "max": 100_000})
     min_inliers: int = field(default=60, metadata={"min": 6, "max": 100_000})
     min_inlier_share: float = field(default=0.25, metadata={"min": 0.0, "max": 1.0})
     max_reproj_px: float = field(default=1.5, metadata={"gt": 0.0, "max": 50.0})
@@ -126,8 +128,11 @@ class MapConfig:
             gets keyframes where a planar heading would see none).
         max_keyframes: upper bound; beyond it keyframes are thinned evenly.
         min_depth_m, max_depth_m: 3D points outside this range are dropped.
-        depth_edge_rel: a depth pixel whose 3x3 neighbourhood spreads over more than this
-            share of its depth is on a depth edge: no 3D point there.
+        depth_edge_rel, depth_edge_px: a depth pixel whose neighbourhood (``2 depth_edge_px
+            + 1`` pixels square) spreads over more than ``depth_edge_rel`` of its depth, or
+            holds a hole, is on a depth edge: no 3D point there (Kinect-type depth is least
+            reliable there, and a few pixels of misregistration put the point on the wrong
+            side).
         min_points: a keyframe with fewer 3D points is skipped.
         sgbm_disparities: SGBM disparity range (a multiple of 16).
         lr_check_px: left-right consistency tolerance of the stereo disparity.
@@ -150,6 +155,7 @@ class MapConfig:
     min_depth_m: float = field(default=0.2, metadata={"min": 0.0, "max": 1000.0})
     max_depth_m: float = field(default=12.0, metadata={"gt": 0.0, "max": 1000.0})
     depth_edge_rel: float = field(default=0.05, metadata={"gt": 0.0, "max": 10.0})
+    depth_edge_px: int = field(default=2, metadata={"min": 1, "max": 20})
     min_points: int = field(default=50, metadata={"min": 0, "max": 1_000_000})
     sgbm_disparities: int = field(default=144, metadata={"min": 16, "max": 1024})
     lr_check_px: float = field(default=1.0, metadata={"min": 0.0, "max": 100.0})
@@ -197,7 +203,6 @@ class LocalizerConfig:
         ransac_method: the minimal solver inside RANSAC (:data:`RANSAC_METHODS`): ``ap3p``
             (fastest; the refinement makes every method equally exact), ``sqpnp``, ``epnp``,
             or ``magsac`` (cv2.USAC_MAGSAC, about 7x slower here).
-        min_matches: fewer ratio-test matches: ``too_few_matches``.
         ambiguity_ratio, ambiguity_m, ambiguity_deg: a second place whose pose is
             ``ambiguity_m`` / ``ambiguity_deg`` away and has at least ``ambiguity_ratio`` of
             the best inliers makes the frame ``ambiguous``.
@@ -211,7 +216,7 @@ class LocalizerConfig:
             the select rows, among those at hand), ``cnn``, ``retrieval`` (the best-verified
             keyframe's pose), ``prior``, or ``none``.
         threads: cv2.setNumThreads at open (None: leave OpenCV's setting).
-        ransac_px, min_inliers, min_inlier_share, max_reproj_px, min_inlier_cells,
+        ransac_px, min_matches, min_inliers, min_inlier_share, max_reproj_px, min_inlier_cells,
             early_exit_inliers, local_map_below, cov_scale: the gates (:class:`Gates`);
             ``None``: the map's.
     """
@@ -224,7 +229,6 @@ class LocalizerConfig:
     mutual: bool = False
     ransac_iters: int = field(default=300, metadata={"min": 1, "max": 1_000_000})
     ransac_method: Literal["ap3p", "sqpnp", "epnp", "magsac"] = "ap3p"
-    min_matches: int = field(default=40, metadata={"min": 6, "max": 100_000})
     ambiguity_ratio: float = field(default=0.6, metadata={"min": 0.0, "max": 1.0})
     ambiguity_m: float = field(default=0.3, metadata={"min": 0.0, "max": 1000.0})
     ambiguity_deg: float = field(default=10.0, metadata={"min": 0.0, "max": 180.0})
@@ -242,6 +246,7 @@ class LocalizerConfig:
     fallback: Literal["auto", "cnn", "retrieval", "prior", "none"] = "auto"
     threads: int | None = field(default=None, metadata={"min": 0, "max": 256})
     ransac_px: float | None = field(default=None, metadata={"gt": 0.0, "max": 50.0})
+    min_matches: int | None = field(default=None, metadata={"min": 6, "max": 100_000})
     min_inliers: int | None = field(default=None, metadata={"min": 6, "max": 100_000})
     min_inlier_share: float | None = field(default=None, metadata={"min": 0.0, "max": 1.0})
     max_reproj_px: float | None = field(default=None, metadata={"gt": 0.0, "max": 50.0})

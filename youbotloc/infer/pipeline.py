@@ -153,8 +153,8 @@ class Pipeline:
         """Refuse a camera the map was not made for and allocate the input buffers; True when
         the fast preprocessing agrees with the reference one."""
         h, w = frame.image.shape[:2]
-        size = getattr(localizer, "image_size", None)
-        if size is not None and tuple(size) != (w, h):
+        size = None if localizer is None else tuple(localizer.image_size)
+        if size is not None and size != (0, 0) and size != (w, h):
             raise ModelError(f"the map was built from {size[0]}x{size[1]} frames but the camera "
                              f"gives {w}x{h}: configure the camera like the mapping session")
         fast = self.model.check_preprocessing(frame.image)

@@ -481,12 +481,12 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
     with notifier.keepalive():
         model = open_model(model_path if model_path is not None else rc.model,
                            backend or rc.backend, device or rc.device, rc.fp16, rc.threads)
-    loc: Any = None
+    loc: Localizer | None = None
     try:
         if rc.localizer.enabled if localizer is None else localizer:
             loc = open_localizer(cfg)
-            log.info("map %s (sha256 %s), %s frames", rc.localizer.map,
-                     getattr(loc, "sha256", "?"), getattr(loc, "label_frame", "?"))
+            log.info("map %s (sha256 %s), %s frames", rc.localizer.map, loc.sha256,
+                     loc.label_frame)
         use_fusion = rc.fusion.enabled if fusion is None else fusion
         camera = registry.create("camera", cfg.camera, ctx)
         base = registry.create("base", cfg.base, ctx) if use_fusion else None
@@ -496,7 +496,7 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
                      stop_event=stop_event)
         summary = rt.run(seconds)
     finally:
-        if loc is not None and hasattr(loc, "close"):
+        if loc is not None:
             loc.close()
         model.close()
     log.info("%s", summary.line())

@@ -31,6 +31,34 @@ REJECT_REASONS = (
 
 
 @dataclass(frozen=True)
+class PlaceCheck:
+    """One candidate place verified for a frame (what the gates looked at).
+
+    Attributes:
+        keyframe: the map keyframe.
+        matches: ratio-test matches to it; ``inliers``, ``reproj_px``, ``cells`` (share of the
+            image grid the inliers cover) of its PnP solution (0 / NaN when unsolved).
+        pose: the planar pose of its solution (label frame), None when unsolved.
+        t_map_cam: the 6-DoF camera pose of its solution, None when unsolved.
+        local: the local-map solution around the best place (several keyframes together).
+    """
+
+    keyframe: int
+    matches: int
+    inliers: int = 0
+    reproj_px: float = float("nan")
+    cells: float = 0.0
+    pose: Pose2D | None = None
+    t_map_cam: np.ndarray | None = None
+    local: bool = False
+
+    @property
+    def share(self) -> float:
+        """Inliers as a share of the matches."""
+        return self.inliers / self.matches if self.matches else 0.0
+
+
+@dataclass(frozen=True)
 class GeometricFix:
     """One frame's geometric localization.
 
@@ -47,6 +75,15 @@ class GeometricFix:
         keyframe: the map keyframe the pose was verified against (-1 if none).
         candidates: how many keyframes were verified geometrically.
         compute_ms: wall-clock compute time of this call, milliseconds.
+        places: every place verified (:class:`PlaceCheck`), in the order tried; ``chosen``
+            indexes the one the gates were applied to (-1: none).
+        raw_cov: the chosen solution's planar covariance before ``cov_scale`` (accepted or
+            not; None when unsolved): what calibration compares with the actual errors.
+        fallback, fallback_source, fallback_cov: for a rejected frame, the pose to publish
+            in its place when a single-frame answer is wanted, where it came from
+            (``retrieval``: the best-verified keyframe's pose; ``prior``) and that source's
+            covariance as measured on the map's select rows (None when unmeasured). A
+            fallback is never a fix: it is not fused and not counted as accepted.
     """
 
     accepted: bool
@@ -60,6 +97,12 @@ class GeometricFix:
     keyframe: int = -1
     candidates: int = 0
     compute_ms: float = 0.0
+    places: tuple[PlaceCheck, ...] = ()
+    chosen: int = -1
+    raw_cov: np.ndarray | None = None
+    fallback: Pose2D | None = None
+    fallback_source: str | None = None
+    fallback_cov: np.ndarray | None = None
 
 
 class Localizer(Protocol):
@@ -67,6 +110,14 @@ class Localizer(Protocol):
 
     #: what the poses locate: ``camera`` or ``base`` (as the training labels)
     label_frame: str
+    #: the map file's SHA-256
+    sha256: str
+    #: the (width, height) of the frames the map was built from; (0, 0): any
+    image_size: tuple[int, int]
+
+    def close(self) -> None:
+        """Release the map."""
+        ...
 
     def localize(self, image_bgr: np.ndarray, *, prior: Pose2D | None = None,
                  prior_cov: np.ndarray | None = None) -> GeometricFix:

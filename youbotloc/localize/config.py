@@ -25,7 +25,8 @@ __all__ = ["DEPTH_SOURCES", "FALLBACK_SOURCES", "FEATURES", "GATE_NAMES", "RANSA
            "gates_from_header"]
 
 #: what a map header written before a key existed was built with
-_OLD_MAP_DEFAULTS = {"fast_threshold": 10, "min_fast_threshold": 10, "normalize": "none"}
+_OLD_MAP_DEFAULTS = {"fast_threshold": 10, "min_fast_threshold": 10, "normalize": "none",
+                     "depth_edge_px": 1}
 
 
 def map_config_from_header(d: Any, where: str = "map header") -> MapConfig:

@@ -72,6 +72,18 @@ def fix_stats(fixes: list[GeometricFix], truth: np.ndarray) -> dict[str, Any]:
     p95 = {"position_m": float(np.percentile(pos, 95)) if pos.size else float("nan"),
            "yaw_deg": float(np.percentile(yaw, 95)) if yaw.size else float("nan")}
     ms = np.array([f.compute_ms for f in fixes], np.float64)
+    # the single-frame answer: the fix, else the fallback (retrieval or prior)
+    fb = np.array([(f.fallback.x, f.fallback.y, np.degrees(f.fallback.yaw))
+                   if (not f.accepted and f.fallback is not None) else (np.nan,) * 3
+                   for f in fixes], np.float64).reshape(-1, 3)
+    has_fb = np.all(np.isfinite(fb), axis=1)
+    pub = np.where(acc[:, None], pred, fb)
+    has_pub = acc | has_fb
+    fb_pos = position_error_m(fb[has_fb, :2], truth[has_fb, :2])
+    fb_yaw = yaw_error_deg(fb[has_fb, 2], truth[has_fb, 2])
+    pub_pos = position_error_m(pub[has_pub, :2], truth[has_pub, :2])
+    pub_yaw = yaw_error_deg(pub[has_pub, 2], truth[has_pub, 2])
+    sources = Counter(f.fallback_source for f in fixes if not f.accepted and f.fallback)
     return {
         "frames": n, "accepted": int(acc.sum()),
         "rejected": {r: int(reasons.get(r, 0)) for r in REJECT_REASONS if reasons.get(r)},
@@ -82,6 +94,10 @@ def fix_stats(fixes: list[GeometricFix], truth: np.ndarray) -> dict[str, Any]:
         "inliers_median": float(np.median([f.inliers for f in fixes if f.accepted]))
         if acc.any() else 0.0,
         "compute_ms_median": float(np.median(ms)) if n else float("nan"),
+        "compute_ms_p95": float(np.percentile(ms, 95)) if n else float("nan"),
+        "fallback": {"frames": int(has_fb.sum()), "sources": dict(sources),
+                     "errors": summarise(fb_pos, fb_yaw)},
+        "published": {"frames": int(has_pub.sum()), "errors": summarise(pub_pos, pub_yaw)},
     }
 
 
@@ -101,6 +117,17 @@ def format_stats(s: dict[str, Any]) -> str:
                  f"within 3 cm / 1 deg: {100 * s['within_3cm_1deg']:.1f} %")
     rej = ", ".join(f"{k} {v}" for k, v in s["rejected"].items()) or "none"
     lines.append(f"rejections by reason: {rej}")
-    lines.append(f"median inliers {s['inliers_median']:.0f}, median compute "
-                 f"{s['compute_ms_median']:.1f} ms")
+    fb, pub = s.get("fallback") or {}, s.get("published") or {}
+    fe, pe = fb.get("errors") or {}, pub.get("errors") or {}
+    if fb.get("frames") and "position_m" in fe:
+        src = ", ".join(f"{k} {v}" for k, v in fb["sources"].items())
+        lines.append(f"fallback on {fb['frames']} rejected frames ({src}): position mean "
+                     f"{fe['position_m']['mean']:.4f} m, yaw mean {fe['yaw_deg']['mean']:.3f} deg")
+    if pub.get("frames") and "position_m" in pe:
+        lines.append(f"published single-frame pose (fix, else fallback) on {pub['frames']} of "
+                     f"{s['frames']} frames: position mean {pe['position_m']['mean']:.4f} m, "
+                     f"median {pe['position_m']['median']:.4f} m; yaw mean "
+                     f"{pe['yaw_deg']['mean']:.3f} deg")
+    lines.append(f"median inliers {s['inliers_median']:.0f}, compute per query median "
+                 f"{s['compute_ms_median']:.1f} ms, p95 {s['compute_ms_p95']:.1f} ms")
     return "\n".join(lines)

@@ -13,8 +13,13 @@ import cv2
 import numpy as np
 
 from youbotloc.geometry import camera_planar, wrap_angle
-from youbotloc.localize.api import GeometricFix
-from youbotloc.localize.config import LocalizerConfig, gates_from_header, map_config_from_header
+from youbotloc.localize.api import GeometricFix, PlaceCheck
+from youbotloc.localize.config import (
+    Gates,
+    LocalizerConfig,
+    gates_from_header,
+    map_config_from_header,
+)
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.features import (
     Extractor,
@@ -47,7 +52,8 @@ class MapLocalizer:
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], meta: dict[str, Any], sha256: str,
-                 config: LocalizerConfig, path: Path | None = None) -> None:
+                 config: LocalizerConfig, path: Path | None = None,
+                 gates: Gates | None = None) -> None:
         self.path = path
         self.meta = meta
         self.sha256 = sha256
@@ -63,6 +69,14 @@ class MapLocalizer:
         except (KeyError, TypeError, ValueError) as err:
             raise MapError(f"{path}: map intrinsics unreadable") from err
         self.K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        dist = kin.get("distortion")
+        try:
+            self.distortion = None if not dist else np.asarray([float(v) for v in dist])
+        except (TypeError, ValueError) as err:
+            raise MapError(f"{path}: map distortion coefficients unreadable") from err
+        if self.distortion is not None and (self.distortion.size not in (4, 5, 8, 12, 14)
+                                            or not np.all(np.isfinite(self.distortion))):
+            raise MapError(f"{path}: map distortion: 4, 5, 8, 12 or 14 finite coefficients")
         self.rows = np.asarray(meta.get("rows", []), np.int64)
         self.keyframe_rows = arrays["kf_rows"]
         self.dataset_sha256 = str((meta.get("dataset") or {}).get("manifest_sha256", ""))
@@ -71,9 +85,12 @@ class MapLocalizer:
         cal = meta.get("calibration") or {}
         self.calibration: dict[str, Any] = cal if isinstance(cal, dict) else {}
         calibrated = self.calibration.get("gates")
-        #: the gates in force: the config's overrides on the map's calibrated gates
-        self.gates = config.gates(gates_from_header(calibrated, f"{path}: map calibration")
-                                  if calibrated is not None else None)
+        #: the gates in force: the config's overrides on the map's calibrated gates (``gates``
+        #: forces a set: the calibration's probe)
+        self.gates = gates or config.gates(
+            gates_from_header(calibrated, f"{path}: map calibration")
+            if calibrated is not None else None)
+        self._fallback_cov = _fallback_cov(self.calibration, "retrieval")
         self._kf_label = arrays["kf_label"]
         self._retrieval = Retrieval(arrays["kf_global"])
         self._start = arrays["kf_start"]
@@ -100,6 +117,19 @@ class MapLocalizer:
         """Load and check a map file (:class:`MapError` with one line when it is refused)."""
         arrays, meta, sha = load_map(path, expect_sha256)
         return cls(arrays, meta, sha, config or LocalizerConfig(), Path(path))
+
+    @property
+    def calibrated(self) -> bool:
+        """The map's gates were learnt from its select rows (else: the conservative set)."""
+        return self.calibration.get("gates") is not None
+
+    def undistort(self, xy: np.ndarray) -> np.ndarray:
+        """Pixel coordinates of the map's pinhole camera for raw image pixels ``xy``."""
+        if self.distortion is None or len(xy) == 0:
+            return xy
+        pts = cv2.undistortPoints(np.asarray(xy, np.float64).reshape(-1, 1, 2), self.K,
+                                  self.distortion, P=self.K)
+        return pts.reshape(-1, 2).astype(np.float32)
 
     @property
     def keyframes(self) -> int:
@@ -175,12 +205,15 @@ class MapLocalizer:
     def _localize_features(self, xy: np.ndarray, desc: np.ndarray, global_map: np.ndarray,
                            prior: Pose2D | None, prior_cov: np.ndarray | None) -> GeometricFix:
         cfg = self.config
+        xy = self.undistort(xy)
         gate = self._gate(prior_cov)
-        if len(xy) < cfg.min_matches:
-            return GeometricFix(False, "too_few_matches", matches=0)
         order = self._retrieve(global_map, prior, gate)
+        if len(xy) < self.gates.min_matches:
+            return self._fallback(GeometricFix(False, "too_few_matches", matches=0), order,
+                                  [], prior, prior_cov)
         if order.size == 0:
-            return GeometricFix(False, "no_candidates")
+            return self._fallback(GeometricFix(False, "no_candidates"), order, [], prior,
+                                  prior_cov)
         places = self._places(order)
         cands: list[_Candidate] = []
         best: _Candidate | None = None  # of the places verified so far
@@ -196,7 +229,36 @@ class MapLocalizer:
         local = None
         if best is not None and best.res.inliers < self.gates.local_map_below:
             local = self._local_map(best, xy, desc)
-        return self._decide(cands, prior, prior_cov, gate, len(cands), local)
+        fix = self._decide(cands, prior, prior_cov, gate, len(cands), local)
+        return self._fallback(fix, order, cands, prior, prior_cov)
+
+    def _fallback(self, fix: GeometricFix, order: np.ndarray, cands: list[_Candidate],
+                  prior: Pose2D | None, prior_cov: np.ndarray | None) -> GeometricFix:
+        """A rejected ``fix`` with its fallback pose (``localizer.fallback``): the pose of
+        the best-verified keyframe (most inliers, else most matches, else the best
+        retrieved) for ``auto`` and ``retrieval`` (the CNN, the other ``auto`` choice, is the
+        caller's), or the prior."""
+        if fix.accepted:
+            return fix
+        want = self.config.fallback
+        if want == "prior":
+            if prior is None:
+                return fix
+            return replace(fix, fallback=prior, fallback_source="prior",
+                           fallback_cov=None if prior_cov is None else np.asarray(prior_cov))
+        if want not in ("auto", "retrieval"):
+            return fix
+        kf = -1
+        if cands:
+            best = max(cands, key=lambda c: (c.res.inliers, c.matches))
+            kf = best.keyframe
+        elif order.size:
+            kf = int(order[0])
+        if kf < 0:
+            return fix
+        lab = self._kf_label[kf]
+        return replace(fix, fallback=Pose2D(float(lab[0]), float(lab[1]), float(lab[2])),
+                       fallback_source="retrieval", fallback_cov=self._fallback_cov)
 
     def _gate(self, prior_cov: np.ndarray | None) -> tuple[float, float]:
         """(metres, radians) around the prior that retrieval keeps."""
@@ -250,7 +312,7 @@ class MapLocalizer:
         s, e = int(self._start[kf]), int(self._start[kf + 1])
         m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
         m[:, 1] += s
-        if len(m) < max(cfg.min_matches, bound):
+        if len(m) < max(self.gates.min_matches, bound):
             return _Candidate(kf, len(m), PnPResult(False, "too_few_matches"), pairs=m)
         return self._solve(kf, xy, m)
 
@@ -317,6 +379,9 @@ class MapLocalizer:
         it; rivals are still weighed against the place's single-keyframe inliers (the same
         measure as theirs)."""
         cfg = self.config
+        places = [_check(c) for c in cands]
+        if local is not None:
+            places.append(_check(local, local=True))
         good = [c for c in cands if c.res.ok]
         if not good:
             best_m = max(cands, key=lambda c: c.matches)
@@ -325,7 +390,8 @@ class MapLocalizer:
                       else next(r for r in ("degenerate", "non_finite", "too_few_inliers")
                                 if r in reasons))
             return GeometricFix(False, reason, matches=best_m.matches, keyframe=best_m.keyframe,
-                                candidates=n_verified)
+                                candidates=n_verified, places=tuple(places),
+                                chosen=cands.index(best_m))
         place = max(good, key=lambda c: c.res.inliers)
         best = place
         if local is not None and local.res.ok and local.res.inliers > place.res.inliers:
@@ -334,9 +400,13 @@ class MapLocalizer:
             if d <= cfg.ambiguity_m and a <= math.radians(cfg.ambiguity_deg):
                 best = local
         res = best.res
+        assert res.rvec is not None and res.tvec is not None and res.cov6 is not None
+        raw_cov = planar_cov(res.rvec, res.tvec, res.cov6, self.to_label)
         common: dict[str, Any] = {
             "inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
-            "keyframe": best.keyframe, "candidates": n_verified}
+            "keyframe": best.keyframe, "candidates": n_verified, "places": tuple(places),
+            "chosen": len(places) - 1 if best is local else cands.index(best),
+            "raw_cov": raw_cov}
         g = self.gates
         if res.inliers < g.min_inliers:
             return GeometricFix(False, "too_few_inliers", **common)
@@ -348,10 +418,9 @@ class MapLocalizer:
             return GeometricFix(False, "degenerate", **common)
         if self._rival(place, good) is not None:
             return GeometricFix(False, "ambiguous", **common)
-        assert best.pose is not None and res.cov6 is not None
+        assert best.pose is not None
         t = res.t_map_cam
-        assert res.rvec is not None and res.tvec is not None
-        cov = g.cov_scale * planar_cov(res.rvec, res.tvec, res.cov6, self.to_label)
+        cov = g.cov_scale * raw_cov
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(cov))):
             return GeometricFix(False, "non_finite", **common)
         if prior is not None and not self._agrees(best.pose, cov, prior, prior_cov, gate):
@@ -376,3 +445,26 @@ class MapLocalizer:
                 floor_rad = math.radians(self.config.prior_min_deg) / 3
                 return chi2 <= self.config.prior_chi2 or (d <= floor_m and a <= floor_rad)
         return d <= gate[0] and a <= gate[1]
+
+
+def _check(c: _Candidate, local: bool = False) -> PlaceCheck:
+    """What the gates see of a verified candidate."""
+    r = c.res
+    return PlaceCheck(c.keyframe, c.matches, r.inliers if r.ok else 0,
+                      r.reproj_px if r.ok else float("nan"), r.cells if r.ok else 0.0,
+                      c.pose, r.t_map_cam if r.ok else None, local)
+
+
+def _fallback_cov(calibration: dict[str, Any], source: str) -> np.ndarray | None:
+    """The covariance of a fallback source as the map's select rows measured it."""
+    fb = (calibration.get("fallback") or {}).get(source) or {}
+    c = fb.get("cov")
+    if c is None:
+        return None
+    try:
+        m = np.asarray(c, np.float64)
+    except (TypeError, ValueError) as err:
+        raise MapError(f"map calibration: fallback {source} covariance unreadable") from err
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+        raise MapError(f"map calibration: fallback {source} covariance is not a finite 3x3")
+    return m

@@ -24,20 +24,53 @@ def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 def from_depth(depth_u16: np.ndarray, scale_m: float, xy: np.ndarray,
                k: tuple[float, float, float, float], min_m: float, max_m: float,
-               edge_rel: float = 0.05) -> np.ndarray:
-    """Points from a 16-bit depth image; pixels on a depth edge (3x3 neighbourhood spread
-    over ``edge_rel`` of the depth) or without depth give NaN."""
-    d = depth_u16.astype(np.float32) * np.float32(scale_m)
-    kern = np.ones((3, 3), np.uint8)
+               edge_rel: float = 0.05, *, edge_px: int = 1, xy_pinhole: np.ndarray | None = None,
+               depth_m: np.ndarray | None = None) -> np.ndarray:
+    """Points from a 16-bit depth image (or ``depth_m``, metres, float32), sampled at the
+    pixels ``xy``; pixels on a depth edge (their ``2 edge_px + 1`` square neighbourhood,
+    holes included, spreads over ``edge_rel`` of the depth) or without depth give NaN.
+    ``xy_pinhole``: the same keypoints in the undistorted pinhole camera ``k`` (default
+    ``xy``), whose rays the points lie on."""
+    d = depth_m if depth_m is not None else depth_u16.astype(np.float32) * np.float32(scale_m)
+    kern = np.ones((2 * edge_px + 1, 2 * edge_px + 1), np.uint8)
     hi = cv2.dilate(d, kern)
     d0 = np.where(d > 0, d, np.float32(np.inf))
     lo = cv2.erode(d0, kern)
+    hole = cv2.dilate((d <= 0).astype(np.uint8), kern)  # next to a hole: an edge too
     z = _sample(d, xy).astype(np.float64)
     spread = _sample(hi, xy) - _sample(lo, xy)
-    ok = (z >= min_m) & (z <= max_m) & (spread <= edge_rel * z)
-    pts = backproject(xy, z, k)
+    ok = (z >= min_m) & (z <= max_m) & (spread <= edge_rel * z) & (_sample(hole, xy) == 0)
+    pts = backproject(xy if xy_pinhole is None else xy_pinhole, z, k)
     pts[~ok] = np.nan
     return pts
+
+
+def register_depth(depth_m: np.ndarray, k: tuple[float, float, float, float],
+                   t_color_depth: np.ndarray) -> np.ndarray:
+    """A depth image (metres, float32) seen from the depth camera, moved into the colour
+    camera ``t_color_depth`` away (both pinhole with intrinsics ``k``, the size of
+    ``depth_m``): every depth pixel back-projected, transformed and projected, the nearest
+    kept where several land on one pixel; 0 where none does."""
+    h, w = depth_m.shape[:2]
+    fx, fy, cx, cy = k
+    v, u = np.nonzero(depth_m > 0)
+    z = depth_m[v, u].astype(np.float64)
+    p = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+    q = p @ t_color_depth[:3, :3].T + t_color_depth[:3, 3]
+    front = q[:, 2] > 1e-6
+    q = q[front]
+    uu = np.rint(q[:, 0] * fx / q[:, 2] + cx).astype(np.int64)
+    vv = np.rint(q[:, 1] * fy / q[:, 2] + cy).astype(np.int64)
+    inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+    uu, vv, zz = uu[inside], vv[inside], q[inside, 2]
+    order = np.argsort(-zz, kind="stable")  # far first: the nearest is written last
+    out = np.zeros((h, w), np.float32)
+    out[vv[order], uu[order]] = zz[order]
+    # one-pixel cracks the forward warp leaves on stretched surfaces: the nearest neighbour
+    near = cv2.erode(np.where(out > 0, out, np.float32(np.inf)), np.ones((3, 3), np.uint8))
+    crack = (out == 0) & np.isfinite(near)
+    out[crack] = near[crack]
+    return out
 
 
 class StereoDepth:

@@ -229,7 +229,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
              reference: str | Path | None = None, out_dir: str | Path | None = None,
              plots: bool = True, device: str = "cpu", batch: int = 64,
              map_path: str | Path | None = None,
-             predictions: str | Path | None = None) -> Evaluation:
+             predictions: str | Path | None = None,
+             localizer: Any = None) -> Evaluation:
     """Evaluate a model file on a dataset; write ``report.json`` and plots to ``out_dir``.
 
     Args:
@@ -243,6 +244,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
         map_path: a map file: also score the geometric localizer and the single-frame fusion on
             the same rows (refused if the map was built from any of them).
         predictions: where to write the per-frame CSV (default ``out_dir/predictions.csv``).
+        localizer: the :class:`~youbotloc.config.localize.LocalizerConfig` the map runs with
+            (default: the config's defaults, the map's calibrated gates).
     """
     if split not in ("auto", "all", "time_block", "random"):
         raise UsageError(f"unknown split {split!r} (auto, all, time_block, random)")
@@ -261,7 +264,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
         if plots and out is not None:
             require_matplotlib(PLOTS_NEED)  # before any work, not after the whole evaluation
         return _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
-                         map_path, Path(predictions) if predictions is not None else None)
+                         map_path, Path(predictions) if predictions is not None else None,
+                         localizer)
     except BaseException:
         for d in made:  # nothing half-written: a folder this run made goes with it
             shutil.rmtree(d, ignore_errors=True)
@@ -274,7 +278,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
 
 def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
               reference: str | Path | None, out: Path | None, plots: bool, batch: int,
-              map_path: str | Path | None, predictions: Path | None) -> Evaluation:
+              map_path: str | Path | None, predictions: Path | None,
+              loc_cfg: Any = None) -> Evaluation:
     from youbotloc.model.data import load_frames
     facts, meta = model.facts, model.meta
     ds = Dataset.open(dataset)
@@ -282,7 +287,7 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
     rows, db_rows, split = choose_rows(meta, ds, split)
     if len(rows) == 0:
         raise UsageError(f"{dataset}: no frames to evaluate in split {split!r}")
-    localizer = _open_map(map_path, ds, rows, facts) if map_path is not None else None
+    localizer = _open_map(map_path, ds, rows, facts, loc_cfg) if map_path is not None else None
     try:
         w, h = facts.input_width, facts.input_height
         frames = load_frames(ds, w, h)
@@ -316,7 +321,12 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
         ev = Evaluation(rows, (lab["t_ns"][rows] - lab["t_ns"].min()) / 1e9, truth, pred, pe, ye,
                         report, lookup=lookup)
         if localizer is not None and map_path is not None:
-            _score_map(ev, localizer, ds, map_path)
+            sel = ds.split(split).select if split != "all" else np.zeros(0, np.int64)
+            cnn_sel = None
+            if sel.size:
+                d = decode_output(_batched(model.infer, frames, sel, facts, batch), facts)
+                cnn_sel = np.stack([d[:, 0], d[:, 1], np.rad2deg(d[:, 2])], axis=1)
+            _score_map(ev, localizer, ds, map_path, sel, cnn_sel)
     finally:
         if localizer is not None:
             localizer.close()
@@ -357,12 +367,13 @@ def _baselines(model: _Model, ds: Dataset, frames: np.ndarray, rows: np.ndarray,
     return np.asarray(base, np.float64)
 
 
-def _open_map(map_path: str | Path, ds: Dataset, rows: np.ndarray, facts: Any) -> Any:
+def _open_map(map_path: str | Path, ds: Dataset, rows: np.ndarray, facts: Any,
+              loc_cfg: Any = None) -> Any:
     """The map's localizer, refused (one line) when it was built from any scored row or
     locates another frame than the labels."""
     from youbotloc.localize.evaluate import check_rows
     from youbotloc.localize.localizer import MapLocalizer
-    loc = MapLocalizer.open(map_path)
+    loc = MapLocalizer.open(map_path, config=loc_cfg)
     try:
         # the map records the dataset rows it was built from (``rows``): none may be scored
         check_rows(loc, ds, rows)
@@ -376,31 +387,69 @@ def _open_map(map_path: str | Path, ds: Dataset, rows: np.ndarray, facts: Any) -
     return loc
 
 
-def _score_map(ev: Evaluation, localizer: Any, ds: Dataset, map_path: str | Path) -> None:
-    """Geometric fixes on the same rows, the single-frame fusion (the accepted fix, else the
-    CNN) and the rejection counts, into ``ev``."""
+def choose_fallback(want: str, candidates: dict[str, float | None]) -> str | None:
+    """The fallback source of frames without a fix: ``want`` when it is at hand, else (for
+    ``auto``) the one with the smallest mean position error on the select rows
+    (``candidates``: source -> that error, None where unmeasured)."""
+    have = {k: v for k, v in candidates.items() if v is not None and math.isfinite(v)}
+    if want == "none":
+        return None
+    if want != "auto":
+        return want if want in candidates else None
+    return min(have, key=lambda k: have[k]) if have else None
+
+
+def _score_map(ev: Evaluation, localizer: Any, ds: Dataset, map_path: str | Path,
+               select_rows: np.ndarray, cnn_select: np.ndarray | None) -> None:
+    """Geometric fixes on the same rows, the published single-frame pose (the accepted fix,
+    else the fallback chosen on the select rows) and the rejection counts, into ``ev``."""
+    from youbotloc.config.parse import to_plain
     from youbotloc.localize.api import REJECT_REASONS
     from youbotloc.localize.evaluate import localize_rows
     fixes = localize_rows(localizer, ds, ev.rows)
     n = len(ev.rows)
     geo = np.full((n, 3), np.nan)
+    retr = np.full((n, 3), np.nan)
     acc = np.zeros(n, bool)
     for i, f in enumerate(fixes):
         p = f.pose
         if f.accepted and p is not None and all(math.isfinite(v) for v in (p.x, p.y, p.yaw)):
             geo[i] = (p.x, p.y, math.degrees(p.yaw))
             acc[i] = True
-    fused = np.where(acc[:, None], geo, ev.pred)
+        elif f.fallback is not None and f.fallback_source == "retrieval":
+            retr[i] = (f.fallback.x, f.fallback.y, math.degrees(f.fallback.yaw))
+    # the fallback: whichever source did best on the select rows
+    sel_err: dict[str, float | None] = {"cnn": None, "retrieval": None}
+    if cnn_select is not None and select_rows.size:
+        lab = ds.labels
+        t_sel = np.stack([lab["x_m"][select_rows], lab["y_m"][select_rows],
+                          lab["yaw_deg"][select_rows]], axis=1)
+        cp, _cy = _errors(cnn_select, t_sel)
+        sel_err["cnn"] = float(np.nanmean(cp)) if np.isfinite(cp).any() else None
+    fb_rec = ((localizer.calibration.get("fallback") or {}).get("retrieval") or {})
+    if fb_rec.get("rows"):
+        sel_err["retrieval"] = float(fb_rec["mean_m"])
+    want = str(getattr(localizer.config, "fallback", "auto"))
+    source = choose_fallback(want, sel_err)
+    fb = {"cnn": ev.pred, "retrieval": retr}.get(source or "", np.full((n, 3), np.nan))
+    fused = np.where(acc[:, None], geo, fb)
     reasons = Counter(str(f.reason or "non_finite") for f, a in zip(fixes, acc) if not a)
     gp, gy = _errors(geo, ev.truth)
     fp, fy = _errors(fused, ev.truth)
+    bp, by = _errors(np.where(acc[:, None], np.nan, fb), ev.truth)
     r = ev.report
-    r["map"] = {"file": str(map_path), "sha256": getattr(localizer, "sha256", None),
+    r["map"] = {"file": str(map_path), "sha256": localizer.sha256,
                 "frames": n, "accepted": int(acc.sum()),
                 "rejected": {k: int(reasons[k]) for k in (*REJECT_REASONS,
                                                           *sorted(set(reasons) -
                                                                   set(REJECT_REASONS)))
-                             if reasons.get(k)}}
+                             if reasons.get(k)},
+                "gates": to_plain(localizer.gates),
+                "gates_set_by_config": localizer.config.overrides(),
+                "calibration": localizer.calibration}
+    r["fallback"] = {"asked": want, "source": source, "select_mean_m": sel_err,
+                     "frames": int((~acc).sum()) if source else 0,
+                     "errors": summarise(bp[~acc], by[~acc])}
     ok_geo = (np.where(acc, gp, np.nan), np.where(acc, gy, np.nan))
     geo_summary = summarise(gp[acc], gy[acc])
     # shares within thresholds of ALL frames: a rejected frame is not within
@@ -466,7 +515,8 @@ def _write_predictions(ev: Evaluation, ds: Dataset, path: Path) -> None:
                     accepted = bool(np.isfinite(ev.geo[i]).all())
                     row += [int(accepted), "" if accepted else str(fx.reason or "non_finite"),
                             *pose_cells(ev.geo, i), int(fx.inliers),
-                            "geometric" if accepted else "cnn", *pose_cells(ev.fused, i)]
+                            "geometric" if accepted else (ev.report.get("fallback") or {}).get(
+                                "source") or "", *pose_cells(ev.fused, i)]
                 w.writerow(row)
     except OSError as err:
         raise UsageError(f"{path}: cannot write ({err.strerror or err})") from err
@@ -557,6 +607,16 @@ def format_report(rep: dict[str, Any]) -> str:
         rej = ", ".join(f"{k} {v}" for k, v in m["rejected"].items()) or "none"
         out.append(f"geometric: {m['accepted']} of {m['frames']} accepted; rejected: {rej} "
                    "(geometric errors are of accepted fixes, its shares of all frames)")
+        fb = rep.get("fallback") or {}
+        sel = ", ".join(f"{k} {v:.3f} m" for k, v in (fb.get("select_mean_m") or {}).items()
+                        if v is not None) or "none measured"
+        fe = (fb.get("errors") or {}).get("position_m") or {}
+        out.append(f"fused = the fix, else the fallback {fb.get('source') or 'none'} (asked "
+                   f"{fb.get('asked')}; select-row mean: {sel})"
+                   + (f"; the fallback's own error on its {fb['frames']} frames: mean "
+                      f"{fe['mean']:.3f} m" if fb.get("frames") and fe else ""))
+        from youbotloc.localize.calibrate import describe
+        out.extend(describe(m.get("calibration") or {}))
     else:
         out.append(line(f"model ({rep['architecture']})", rep["model"]))
         for k, v in rep["baselines"].items():
