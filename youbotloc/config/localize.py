@@ -42,8 +42,8 @@ class Gates:
             ``low_inlier_share``.
         max_reproj_px: RMS reprojection error of the refined pose's inliers: ``reprojection``.
         min_inlier_cells: share of an 8 x 5 image grid the inliers must reach: ``degenerate``.
-        early_exit_inliers: after ``min_places`` places, stop verifying once the best has this
-            many inliers.
+        early_exit_inliers: after ``min_places`` places, stop verifying once the best has
+            this many inliers.
         local_map_below: when the best place has fewer inliers, the query is also matched
             against the local map around its pose (0: never).
         cov_scale: multiplies the inlier covariance of a fix (so that its errors are
@@ -140,8 +140,9 @@ class MapConfig:
             grid cells where the first finds too few corners (ORB-SLAM2's iniThFAST 20 and
             minThFAST 7). A map written before these keys existed was built with 10 / 10.
         normalize: grey-level normalisation before feature extraction, the same for the map
-            and the queries: ``stretch`` maps the 1st..99th percentile to 0..255 (exposure
-            changes between mapping and query then move no FAST threshold), ``none``.
+            and the queries, so that exposure changes between mapping and query move no FAST
+            threshold: ``mean`` scales each image to a mean grey level of 128 (undoes a
+            gain), ``stretch`` maps its 1st..99th percentile onto 0..255, ``none``.
         calibration: :class:`CalibrationConfig`.
     """
 
@@ -161,7 +162,7 @@ class MapConfig:
     lr_check_px: float = field(default=1.0, metadata={"min": 0.0, "max": 100.0})
     fast_threshold: int = field(default=20, metadata={"min": 1, "max": 255})
     min_fast_threshold: int = field(default=7, metadata={"min": 1, "max": 255})
-    normalize: Literal["stretch", "none"] = "stretch"
+    normalize: Literal["mean", "stretch", "none"] = "mean"
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
 
     def __post_init__(self) -> None:
@@ -193,10 +194,12 @@ class LocalizerConfig:
         top_k: keyframes ranked by the global descriptor that may become candidates.
         places: at most this many candidates, each at a distinct place (``place_sep_m`` /
             ``place_sep_deg`` apart), are verified geometrically.
-        min_places: verify at least this many places (when retrieval offers them) unless the
-            first is decisive (``early_exit_inliers``). A place whose ratio-test matches are
-            fewer than ``ambiguity_ratio`` times the best inliers can neither win nor be a
-            rival: its PnP is skipped.
+        min_places: verify at least this many places (when retrieval offers them, so that a
+            look-alike place among them is caught); past them, stop as soon as the best has
+            ``min_inliers``. A place whose ratio-test matches are fewer than
+            ``ambiguity_ratio`` times the best inliers can neither win nor be a rival: its PnP
+            is skipped, and so is its full matching when a fifth of the query features, at
+            twice the rate they match, would not reach that bound.
         ratio: Lowe's ratio test.
         mutual: also require the keyframe's best match to be the query feature.
         ransac_iters: RANSAC iterations.

@@ -13,8 +13,9 @@ pose). :func:`choose_gates` then sets
 * the reprojection and grid-coverage gates ``margin`` outside the right places it accepts,
   so that they refuse none of those;
 * ``min_matches`` to the inlier gate where that is below the conservative one (a place with
-  fewer matches may still reach the gate through the local map), ``early_exit_inliers`` and
-  ``local_map_below`` to twice the inlier gate, and ``cov_scale`` so that the accepted
+  fewer matches may still reach the gate through the local map), ``early_exit_inliers`` to
+  the inlier gate (past ``min_places``, a place that would be accepted ends the search),
+  ``local_map_below`` to twice it, and ``cov_scale`` so that the accepted
   fixes' errors are consistent with their covariance (median NEES of a chi-square with 3
   degrees of freedom).
 
@@ -213,7 +214,7 @@ def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px
                   min_inliers=i_gate,
                   min_inlier_share=s_gate,
                   max_reproj_px=min(50.0, max(ransac_px, reproj * (1 + m))),
-                  min_inlier_cells=cells / (1 + m), early_exit_inliers=2 * i_gate,
+                  min_inlier_cells=cells / (1 + m), early_exit_inliers=i_gate,
                   local_map_below=2 * i_gate, cov_scale=cov_scale(frames, base.cov_scale))
     return GateChoice(gates, None, acc, curve=_curve(frames, s_gate, cal), **common)
 
@@ -335,7 +336,7 @@ def calibrate(run: Callable[[Gates, bool], list[GeometricFix]], rows: Sequence[i
         log.warning("calibration: %d wrong fixes on the select rows with %d inliers at "
                     "most; the inlier gate goes from %d to %d", check["wrong"],
                     check["worst_wrong_inliers"], gates.min_inliers, g)
-        gates = replace(gates, min_inliers=g, early_exit_inliers=2 * g,
+        gates = replace(gates, min_inliers=g, early_exit_inliers=g,
                         local_map_below=2 * g)
     rec.update(status="calibrated", reason=None, gates=to_plain(gates),
                predicted_accepted=choice.accepted, curve=choice.curve, select=check)

@@ -23,14 +23,15 @@ class Extractor:
     detection at ``fast[1]`` replace them (ORB-SLAM2's iniThFAST / minThFAST), so texture-poor
     parts of the view still get features. It then keeps the strongest per cell (as ORB-SLAM2
     buckets them), fills what is left of the budget with the strongest elsewhere, and computes
-    descriptors for the kept ones only. ``normalize="stretch"`` first maps the image's 1st to
-    99th grey-level percentile onto 0..255 (:func:`stretch`), so an exposure change between
-    the map and the query moves no FAST threshold.
+    descriptors for the kept ones only. ``normalize`` first brings the grey levels to a common
+    exposure, so that an exposure change between the map and the query moves no FAST
+    threshold: ``mean`` scales the image to a mean of 128 (:func:`mean_gain`), ``stretch`` maps
+    its 1st to 99th percentile onto 0..255 (:func:`stretch`).
     """
 
     def __init__(self, kind: str, n: int, grid: tuple[int, int] = (8, 5),
                  fast: tuple[int, int] = (20, 7), normalize: str = "none") -> None:
-        if normalize not in ("none", "stretch"):
+        if normalize not in ("none", "stretch", "mean"):
             raise MapError(f"unknown grey-level normalisation {normalize!r}")
         self.normalize = normalize
         self.kind, self.n, self.grid = kind, int(n), grid
@@ -61,6 +62,8 @@ class Extractor:
         """``(xy float32 (N, 2), descriptors (N, D))`` of one grey image."""
         if self.normalize == "stretch":
             gray = stretch(gray)
+        elif self.normalize == "mean":
+            gray = mean_gain(gray)
         kps = self._det.detect(gray, None)
         if self._low is not None:
             kps = self._fill_weak_cells(gray, kps)
@@ -70,7 +73,7 @@ class Extractor:
         kps, desc = self._det.compute(gray, kps)
         if desc is None or not kps:
             return np.zeros((0, 2), np.float32), self.empty_descriptors()
-        xy = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+        xy = cv2.KeyPoint_convert(kps).astype(np.float32).reshape(-1, 2)
         return xy, np.ascontiguousarray(desc)
 
     def _fill_weak_cells(self, gray: np.ndarray, kps: Any) -> list[Any]:
@@ -83,7 +86,12 @@ class Extractor:
         weak = np.bincount(cell, minlength=gx * gy) < quota
         if not weak.any():
             return list(kps)
-        low = self._low.detect(gray, None)
+        # the second detection only where it is wanted: the weak cells (and a margin, so a
+        # corner on a cell border sees its neighbourhood)
+        mask = cv2.resize(weak.reshape(gy, gx).astype(np.uint8) * 255, (w, h),
+                          interpolation=cv2.INTER_NEAREST)
+        mask = cv2.dilate(mask, np.ones((7, 7), np.uint8))
+        low = self._low.detect(gray, mask)
         low_cell = _cells(low, w, h, self.grid)
         keep = [k for k, c in zip(kps, cell) if not weak[c]]
         return keep + [k for k, c in zip(low, low_cell) if weak[c]]
@@ -92,6 +100,19 @@ class Extractor:
         if self.norm == cv2.NORM_L2:
             return np.zeros((0, 128), np.float32)
         return np.zeros((0, 32 if self.kind == "orb" else 61), np.uint8)
+
+
+#: the mean grey level :func:`mean_gain` brings an image to
+MEAN_TARGET = 128.0
+
+
+def mean_gain(gray: np.ndarray) -> np.ndarray:
+    """``gray`` scaled (saturating) so that its mean grey level is :data:`MEAN_TARGET`: an
+    exposure change is mostly a gain, which this undoes; a black image stays as it is."""
+    m = float(cv2.mean(gray)[0])
+    if m < 1.0:
+        return gray
+    return cv2.convertScaleAbs(gray, alpha=MEAN_TARGET / m)
 
 
 def stretch(gray: np.ndarray, lo_q: float = 0.01, hi_q: float = 0.99) -> np.ndarray:
@@ -111,7 +132,7 @@ def _cells(kps: Any, width: int, height: int, grid: tuple[int, int]) -> np.ndarr
     """The grid cell index (row-major) of each keypoint."""
     if not len(kps):
         return np.zeros(0, np.int64)
-    pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+    pts = cv2.KeyPoint_convert(kps).reshape(-1, 2)
     cx = np.clip((pts[:, 0] * grid[0] / width).astype(np.int64), 0, grid[0] - 1)
     cy = np.clip((pts[:, 1] * grid[1] / height).astype(np.int64), 0, grid[1] - 1)
     return cy * grid[0] + cx

@@ -33,6 +33,9 @@ from youbotloc.localize.pnp import PnPResult, planar_cov, pose_distance, solve
 from youbotloc.types import Pose2D
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
+#: the prefilter of a place that must beat a bound matches every this-th query feature first
+PRECHECK_STRIDE = 5
+
 
 @dataclass
 class _Candidate:
@@ -217,9 +220,12 @@ class MapLocalizer:
         places = self._places(order)
         cands: list[_Candidate] = []
         best: _Candidate | None = None  # of the places verified so far
+        g = self.gates
         for n, kf in enumerate(places):
-            if (best is not None and n >= cfg.min_places
-                    and best.res.inliers >= self.gates.early_exit_inliers):
+            # past min_places (look-alike places among them are caught): stop once the best
+            # is decisive
+            if best is not None and n >= cfg.min_places and \
+                    best.res.inliers >= g.early_exit_inliers:
                 break
             c = self._verify(kf, xy, desc,
                              0 if best is None else cfg.ambiguity_ratio * best.res.inliers)
@@ -310,6 +316,14 @@ class MapLocalizer:
         cannot have enough inliers to matter and is not solved."""
         cfg = self.config
         s, e = int(self._start[kf]), int(self._start[kf + 1])
+        if bound > 0 and len(desc) >= 4 * PRECHECK_STRIDE:
+            # a cheap look first: every PRECHECK_STRIDE-th query feature. A place whose share
+            # of matches there, doubled, cannot reach the bound is not matched in full
+            sub = ratio_matches(self._matcher, desc[::PRECHECK_STRIDE], self._desc[s:e],
+                                cfg.ratio, cfg.mutual)
+            if 2 * len(sub) * PRECHECK_STRIDE < bound:
+                return _Candidate(kf, len(sub) * PRECHECK_STRIDE,
+                                  PnPResult(False, "too_few_matches"))
         m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
         m[:, 1] += s
         if len(m) < max(self.gates.min_matches, bound):
