@@ -54,7 +54,9 @@ def gmap(seed: int) -> np.ndarray:
 
 def write_map(path: Path, keyframes: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]],
               *, label_frame: str = "camera", t_base_cam: np.ndarray | None = None,
-              rows: list[int] | None = None, dataset_sha: str = "synthetic") -> str:
+              rows: list[int] | None = None, dataset_sha: str = "synthetic",
+              distortion: list[float] | None = None,
+              calibration: dict | None = None) -> str:
     """A map file from ``(T_map_cam, points (N, 3), descriptors (N, 32), gmap seed)`` per
     keyframe; the keypoints are the points' projections."""
     from youbotloc.geometry import camera_planar
@@ -85,6 +87,10 @@ def write_map(path: Path, keyframes: list[tuple[np.ndarray, np.ndarray, np.ndarr
             "intrinsics": {"fx": FX, "fy": FY, "cx": CX, "cy": CY}, "image_size": [W, H],
             "label_frame": label_frame,
             "t_base_cam": None if t_base_cam is None else t_base_cam.tolist()}
+    if distortion is not None:
+        meta["intrinsics"]["distortion"] = list(distortion)
+    if calibration is not None:
+        meta["calibration"] = calibration
     return save_map(path, arrays, meta)
 
 

@@ -184,3 +184,65 @@ def test_local_map_gathers_a_view_between_two_keyframes(tmp_path: Path) -> None:
     # a neighbour beyond local_map_m is not part of the local map
     far = MapLocalizer.open(path, config=LocalizerConfig(local_map_m=0.1))
     assert far.localize_features(uv, desc, synth.gmap(3)).reason == "too_few_inliers"
+
+
+def test_keypoints_of_a_distorted_lens_are_undistorted(world: dict, tmp_path: Path) -> None:
+    """The query's pixels come through a lens with TUM fr1-like radial distortion (OpenCV's
+    own projection, the independent model): the map undistorts them and fixes the pose as
+    exactly as a pinhole query; taken as pinhole pixels they give no usable fix."""
+    import cv2
+    dist = np.array([0.2624, -0.9531, -0.0054, 0.0026, 1.1633])
+    rng = np.random.default_rng(0)
+    pts = _place_points(rng, 5.0, 0.0, 0.0)
+    desc = synth.descriptors(rng, len(pts))
+    path = tmp_path / "lens.npz"
+    synth.write_map(path, [(synth.camera(5.0, 0.0, 0.0), pts, desc, 1)],
+                    distortion=dist.tolist())
+    truth = synth.camera(5.1, 0.05, 0.03)
+    uv, ok = synth.project(truth, pts)
+    t_cm = np.linalg.inv(truth)
+    rvec, _ = cv2.Rodrigues(t_cm[:3, :3])
+    raw, _ = cv2.projectPoints(pts[ok], rvec, t_cm[:3, 3], synth.K, dist)
+    raw = raw.reshape(-1, 2).astype(np.float32)
+    assert np.abs(raw - uv[ok]).max() > 5  # the lens moves the border pixels a lot
+    loc = MapLocalizer.open(path, config=LocalizerConfig(min_places=1))
+    assert loc.distortion is not None
+    fix = loc.localize_features(raw, desc[ok], synth.gmap(1))
+    want = camera_planar(truth)
+    assert fix.accepted and fix.pose is not None
+    assert math.hypot(fix.pose.x - want.x, fix.pose.y - want.y) < 1e-3
+    plain_path = tmp_path / "pinhole.npz"
+    synth.write_map(plain_path, [(synth.camera(5.0, 0.0, 0.0), pts, desc, 1)])
+    plain = MapLocalizer.open(plain_path).localize_features(raw, desc[ok], synth.gmap(1))
+    assert not plain.accepted or plain.pose is None or math.hypot(
+        plain.pose.x - want.x, plain.pose.y - want.y) > 5e-3
+
+
+def test_calibrated_gates_are_used_unless_the_config_sets_them(world: dict,
+                                                               tmp_path: Path) -> None:
+    from youbotloc.config.localize import Gates
+    from youbotloc.config.parse import to_plain
+    rng = np.random.default_rng(0)
+    pts = _place_points(rng, 5.0, 0.0, 0.0)
+    desc = synth.descriptors(rng, len(pts))
+    gates = Gates(min_inliers=2000, early_exit_inliers=2000)  # nothing reaches it
+    path = tmp_path / "cal.npz"
+    synth.write_map(path, [(synth.camera(5.0, 0.0, 0.0), pts, desc, 1)],
+                    calibration={"status": "calibrated", "gates": to_plain(gates),
+                                 "fallback": {"retrieval": {"rows": 5, "mean_m": 0.2,
+                                                            "cov": (np.eye(3) * 0.04).tolist()}}})
+    uv, ok = synth.project(synth.camera(5.1, 0.0, 0.0), pts)
+    loc = MapLocalizer.open(path)
+    assert loc.calibrated and loc.gates.min_inliers == 2000
+    fix = loc.localize_features(uv[ok], desc[ok], synth.gmap(1))
+    assert not fix.accepted and fix.reason == "too_few_inliers" and fix.pose is None
+    # a pose for every frame: the best-verified keyframe's, with its measured covariance
+    assert fix.fallback_source == "retrieval" and fix.fallback is not None
+    assert (fix.fallback.x, fix.fallback.y) == pytest.approx((5.0, 0.0), abs=1e-9)
+    assert fix.fallback_cov is not None and fix.fallback_cov[0, 0] == pytest.approx(0.04)
+    assert fix.places and fix.places[fix.chosen].inliers > 500
+    over = MapLocalizer.open(path, config=LocalizerConfig(min_inliers=60))
+    assert over.gates.min_inliers == 60 and over.gates.early_exit_inliers == 2000
+    assert over.localize_features(uv[ok], desc[ok], synth.gmap(1)).accepted
+    none = MapLocalizer.open(path, config=LocalizerConfig(fallback="none"))
+    assert none.localize_features(uv[ok], desc[ok], synth.gmap(1)).fallback is None

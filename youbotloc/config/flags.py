@@ -173,6 +173,11 @@ def _raw_value(tp: Any, raw: Any) -> Any:
     if base is str or typing.get_origin(base) is Literal and all(
             isinstance(a, str) for a in typing.get_args(base)):
         return raw
+    if base is float:
+        try:
+            return float(raw)  # "nan" and "inf" too: refused as non-finite, by name
+        except ValueError:
+            return raw
     if typing.get_origin(base) in (tuple, list) and not raw.strip().startswith("["):
         raw = "[" + ",".join(p for p in re.split(r"[,\s]+", raw.strip()) if p) + "]"
     try:

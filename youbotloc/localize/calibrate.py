@@ -213,7 +213,7 @@ def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px
     gates = Gates(ransac_px=ransac_px, min_matches=min(base.min_matches, i_gate),
                   min_inliers=i_gate,
                   min_inlier_share=s_gate,
-                  max_reproj_px=min(50.0, max(ransac_px, reproj * (1 + m))),
+                  max_reproj_px=min(50.0, max(1e-3, reproj * (1 + m))),
                   min_inlier_cells=cells / (1 + m), early_exit_inliers=i_gate,
                   local_map_below=2 * i_gate, cov_scale=cov_scale(frames, base.cov_scale))
     return GateChoice(gates, None, acc, curve=_curve(frames, s_gate, cal), **common)

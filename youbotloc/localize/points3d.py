@@ -67,8 +67,9 @@ def register_depth(depth_m: np.ndarray, k: tuple[float, float, float, float],
     out = np.zeros((h, w), np.float32)
     out[vv[order], uu[order]] = zz[order]
     # one-pixel cracks the forward warp leaves on stretched surfaces: the nearest neighbour
-    near = cv2.erode(np.where(out > 0, out, np.float32(np.inf)), np.ones((3, 3), np.uint8))
-    crack = (out == 0) & np.isfinite(near)
+    none = np.float32(1e9)  # not inf: OpenCV's erode border is FLT_MAX, which isfinite keeps
+    near = cv2.erode(np.where(out > 0, out, none), np.ones((3, 3), np.uint8))
+    crack = (out == 0) & (near < none)
     out[crack] = near[crack]
     return out
 
