@@ -292,18 +292,22 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
 
     def map_stage() -> str:
         from youbotloc.dataset.format import Dataset
-        from youbotloc.localize.config import MapConfig
+        from youbotloc.localize.calibrate import describe
         from youbotloc.localize.map import build_map
         ds = Dataset.open(dataset)
-        rows = ds.split("time_block").fit_rows  # train + select: never a test row
-        info = build_map(ds, rows, mapfile, config=MapConfig(
-            max_keyframes=settings.map_max_keyframes), split_kind="time_block")
+        sp = ds.split("time_block")  # train + select: never a test row
+        info = build_map(ds, sp.fit_rows, mapfile, config=dataclasses.replace(
+            cfg.map, max_keyframes=min(cfg.map.max_keyframes, settings.map_max_keyframes)),
+            split_kind="time_block", select_rows=sp.select, localizer=cfg.localizer)
+        calibration = "\n   ".join(describe(info.calibration))
         report.map = {"path": str(info.path), "sha256": info.sha256, "frames": info.frames,
                       "keyframes": info.keyframes, "points": info.points, "bytes": info.bytes,
                       "depth_source": info.depth_source,
-                      "mb_per_1000_frames": info.mb_per_1000_frames}
+                      "mb_per_1000_frames": info.mb_per_1000_frames,
+                      "calibration": info.calibration}
         return (f"{info.keyframes} keyframes, {info.points} points ({info.depth_source} depth) "
-                f"from {info.frames} fit frames, {info.bytes / 1e6:.1f} MB -> {mapfile}")
+                f"from {info.frames} fit frames, {info.bytes / 1e6:.1f} MB -> {mapfile}\n   "
+                + calibration)
 
     if settings.localizer:
         stage("map build", map_stage)
@@ -321,7 +325,9 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
         if settings.localizer and "geometric" in methods:
             geo = PathErrors.from_summary(methods["geometric"], asked=mp.get("frames"))
             report.offline["geometric (no prior)"] = geo
-            report.offline["fused (fix, else CNN)"] = PathErrors.from_summary(methods["fused"])
+            fb = (ev.report.get("fallback") or {}).get("source") or "none"
+            report.offline[f"published (fix, else {fb})"] = PathErrors.from_summary(
+                methods["fused"])
             report.map["offline"] = mp
             text += (f", geometric {geo.pos_mean_m:.3f} m / {geo.yaw_mean_deg:.2f} deg on "
                      f"{geo.coverage:.0%} of frames")

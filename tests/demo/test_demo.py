@@ -61,7 +61,11 @@ def test_quick_demo_runs_every_stage(tmp_path: Path, capsys: pytest.CaptureFixtu
     ev = report["evaluation"]
     assert ev["split"] == "time_block" and ev["model"]["frames"] > 20
     assert "lookup_thumbnails_32x24" in ev["baselines"]
-    assert set(report["offline"]) == {"CNN", "geometric (no prior)", "fused (fix, else CNN)"}
+    fb = ev["fallback"]["source"]
+    assert fb in ("cnn", "retrieval")  # whichever did best on the select rows
+    assert set(report["offline"]) == {"CNN", "geometric (no prior)",
+                                      f"published (fix, else {fb})"}
+    assert report["map"]["calibration"]["status"] in ("calibrated", "conservative")
     assert report["map"]["offline"]["frames"] == ev["model"]["frames"]
     for row in ("offline CNN", "offline geometric (no prior)", "offline lookup baseline",
                 "live cnn (CNN + map + fusion)", "live fused (CNN + map + fusion)"):
