@@ -30,8 +30,8 @@ from tests.fakes.tmcl_module import (
 )
 from youbotloc.clock import MonotonicClock
 from youbotloc.config import PluginSpec
-from youbotloc.drivers.base import RawWheels
 from youbotloc.drivers.tmcl import AxisParam, Command
+from youbotloc.drivers.wheelbase import RawWheels
 from youbotloc.registry import DeviceContext, create
 from youbotloc.youbot.mecanum import OdometryIntegrator
 
@@ -62,7 +62,7 @@ def bench_odometry(n: int) -> None:
     for a in angles:
         odo.update(a)
     t_int = (time.perf_counter() - t0) / n
-    from youbotloc.drivers.base import WheelBase, WheelBaseConfig
+    from youbotloc.drivers.wheelbase import WheelBase, WheelBaseConfig
     wb = WheelBase(WheelBaseConfig(), DeviceContext(clock=MonotonicClock()))
     raws = [RawWheels((i * 40, i * 41, -i * 39, i * 40), (100, 101, -99, 100)) for i in range(n)]
     t0 = time.perf_counter()

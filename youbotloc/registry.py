@@ -31,17 +31,17 @@ KINDS = ("base", "arm", "camera", "sink", "source")
 BUILTINS: dict[str, dict[str, str]] = {
     "base": {
         "sim": "youbotloc.sim.base:SimBase",
-        "tmcl_serial": "youbotloc.drivers.base:TmclSerialBase",
-        "tmcl_can": "youbotloc.drivers.base:TmclCanBase",
-        "ethercat": "youbotloc.drivers.base:EthercatBase",
+        "tmcl_serial": "youbotloc.drivers.tmcl_base:TmclSerialBase",
+        "tmcl_can": "youbotloc.drivers.tmcl_base:TmclCanBase",
+        "ethercat": "youbotloc.drivers.ethercat_base:EthercatBase",
         "shim": "youbotloc.drivers.shim:ShimBase",
         "ros2": "youbotloc.drivers.ros2:Ros2Base",
     },
     "arm": {
         "sim": "youbotloc.sim.arm:SimArm",
-        "tmcl_serial": "youbotloc.drivers.arm:TmclSerialArm",
-        "tmcl_can": "youbotloc.drivers.arm:TmclCanArm",
-        "ethercat": "youbotloc.drivers.arm:EthercatArm",
+        "tmcl_serial": "youbotloc.drivers.tmcl_arm:TmclSerialArm",
+        "tmcl_can": "youbotloc.drivers.tmcl_arm:TmclCanArm",
+        "ethercat": "youbotloc.drivers.ethercat_arm:EthercatArm",
         "shim": "youbotloc.drivers.shim:ShimArm",
         "ros2": "youbotloc.drivers.ros2:Ros2Arm",
     },

@@ -32,7 +32,7 @@ from typing import TypeVar
 
 from youbotloc.drivers import tmcl
 from youbotloc.drivers.tmcl import Command, Status, TmclReply, TmclRequest
-from youbotloc.types import Pose2D
+from youbotloc.types import Odometry, Pose2D
 from youbotloc.youbot import mecanum
 
 MotionHook = Callable[[int, int, float], "tuple[float, float] | None"]
@@ -461,6 +461,13 @@ class ScriptedBaseMotion:
             yaw += wz * span
             start += dur
         return Pose2D(x, y, yaw)
+
+
+def assert_pose_close(odo: Odometry, true: Pose2D, tol: float = 3e-3) -> None:
+    """The driver's odometry ``odo`` lies within ``tol`` (m, rad) of the script's ``true`` pose."""
+    assert abs(odo.x - true.x) < tol, (odo, true)
+    assert abs(odo.y - true.y) < tol, (odo, true)
+    assert abs(odo.yaw - true.yaw) < tol, (odo, true)
 
 
 def youbot_base_modules(motion: ScriptedBaseMotion | None = None, *,

@@ -12,8 +12,8 @@ from tests.sim.simctx import SMALL_CAM, drive, err, make
 from youbotloc import registry
 from youbotloc.clock import MonotonicClock, Rate, VirtualClock, s_to_ns
 from youbotloc.config import PluginSpec, loads_config
-from youbotloc.drivers.arm import JointArm
-from youbotloc.drivers.base import RawWheels, WheelBase, WheelBaseConfig
+from youbotloc.drivers.jointarm import JointArm
+from youbotloc.drivers.wheelbase import RawWheels, WheelBase, WheelBaseConfig
 from youbotloc.errors import ConfigError, DeviceIOError, SafetyError
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.arm import SimArm

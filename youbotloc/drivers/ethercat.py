@@ -31,7 +31,7 @@ import logging
 import os
 import struct
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any
@@ -39,7 +39,6 @@ from typing import Any
 from youbotloc.clock import Clock, MonotonicClock, s_to_ns
 from youbotloc.errors import (
     DeviceIOError,
-    DeviceStatusError,
     PermissionDeniedError,
     PluginError,
     ProtocolError,
@@ -187,11 +186,15 @@ class EthercatConfig:
     max_wkc_errors: int = field(default=100, metadata={"min": 1})
     state_timeout_s: float = field(default=2.0, metadata={"gt": 0.0, "max": 60.0})
 
-    def make(self, clock: Clock | None = None) -> EthercatMaster:
+    def make(self, clock: Clock | None = None, *, pysoem_module: Any = None,
+             check_permissions: bool = True) -> EthercatMaster:
+        """The (closed) master these settings describe; plugins share one through
+        :func:`shared_master`."""
         return EthercatMaster(self.interface, cycle_hz=self.cycle_hz,
                               receive_timeout_us=self.receive_timeout_us,
                               max_wkc_errors=self.max_wkc_errors,
-                              state_timeout_s=self.state_timeout_s, clock=clock)
+                              state_timeout_s=self.state_timeout_s, clock=clock,
+                              pysoem_module=pysoem_module, check_permissions=check_permissions)
 
 
 @dataclass(frozen=True)
@@ -527,11 +530,8 @@ def shared_master(ctx: Any, config: EthercatConfig, *, pysoem_module: Any = None
     share one master (one cycle thread): each calls ``open()`` and ``close()`` on it once.
     """
     def make() -> EthercatMaster:
-        return EthercatMaster(config.interface, cycle_hz=config.cycle_hz,
-                              receive_timeout_us=config.receive_timeout_us,
-                              max_wkc_errors=config.max_wkc_errors,
-                              state_timeout_s=config.state_timeout_s, clock=ctx.clock,
-                              pysoem_module=pysoem_module, check_permissions=check_permissions)
+        return config.make(ctx.clock, pysoem_module=pysoem_module,
+                           check_permissions=check_permissions)
     master: EthercatMaster = ctx.shared(f"ethercat:{config.interface}", make)
     return master
 
@@ -549,33 +549,3 @@ def pysoem_missing(pysoem_module: Any = None) -> str | None:
     except ImportError:
         return "pysoem is not installed (pip install 'youbotloc[ethercat]')"
     return None
-
-
-def open_shared_slaves(ctx: Any, config: EthercatConfig, positions: Sequence[int],
-                       names: Iterable[str], prime: Callable[[EthercatMaster], None], *,
-                       pysoem_module: Any = None,
-                       check_permissions: bool = True) -> EthercatMaster:
-    """Open this context's shared master, check ``positions`` and prime their set-points.
-
-    The master is opened once more (see :func:`shared_master`), the slaves at ``positions``
-    are checked against ``names`` and ``prime(master)`` writes the first outputs (and may
-    wait for a cycle). Should any step fail, this plugin's use of the master is closed again
-    and the error raised.
-    """
-    master = shared_master(ctx, config, pysoem_module=pysoem_module,
-                           check_permissions=check_permissions)
-    master.open()
-    try:
-        master.find_slaves(positions, names)
-        prime(master)
-    except Exception:
-        master.close()
-        raise
-    return master
-
-
-def wait_first_cycle(master: EthercatMaster, timeout_s: float) -> None:
-    """Wait for a good cycle; :class:`DeviceStatusError` if none comes within ``timeout_s``."""
-    if not master.wait_cycle(timeout_s):
-        raise DeviceStatusError(f"no good EtherCAT cycle on {master.interface} within "
-                                f"{timeout_s} s")

@@ -36,7 +36,9 @@ that exposes per-slave images: ``read_input(position) -> SlaveInput``,
 
 The frozen ``*TransportConfig`` dataclasses are the ``params`` blocks base and arm plugins
 embed (``transport: {port: /dev/ttyUSB0, baudrate: 9600}``); ``config.make()`` builds the
-transport.
+transport, and is the one way a driver gets one (:class:`TmclTransportConfig` names what a
+TMCL driver's ``transport`` block offers; the axis group of :mod:`youbotloc.drivers.axes`
+calls it on open).
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 from youbotloc.drivers import tmcl
 from youbotloc.drivers.tmcl import TmclReply, TmclRequest
@@ -67,7 +69,7 @@ _T = TypeVar("_T", bound="Transport")
 
 __all__ = [
     "CanTmclTransport", "CanTransportConfig", "SerialTmclTransport",
-    "SerialTransportConfig", "TmclTransport", "Transport", "TransportStats",
+    "SerialTransportConfig", "TmclTransport", "TmclTransportConfig", "Transport", "TransportStats",
 ]
 
 
@@ -438,6 +440,13 @@ class CanTmclTransport(TmclTransport):
 
 # --------------------------------------------------------------------------------------------
 # configs (the ``transport:`` block of base/arm plugin params)
+
+
+class TmclTransportConfig(Protocol):
+    """The ``transport:`` block of a TMCL plugin: whatever it holds, ``make()`` builds the
+    (closed) transport."""
+
+    def make(self) -> TmclTransport: ...
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The simulated 5-axis arm (``arm.plugin: sim``): one more backend of the real arm driver.
 
-:class:`SimArm` is a :class:`~youbotloc.drivers.arm.JointArm`, like the TMCL and EtherCAT
+:class:`SimArm` is a :class:`~youbotloc.drivers.jointarm.JointArm`, like the TMCL and EtherCAT
 arms, and overrides only the hooks that talk to the hardware: ``_read_raw`` reads the five
 simulated controllers (encoder ticks and motor rpm from the world's joint motion, through
 the reference's conversion, stamped on the youBot PC's clock), ``_send_ticks`` hands the
@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from youbotloc.drivers.arm import JointArm, RawJoints
+from youbotloc.drivers.jointarm import JointArm, RawJoints
 from youbotloc.errors import ConfigError
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.world import SimWorld, get_world

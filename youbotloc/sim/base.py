@@ -1,6 +1,6 @@
 """The simulated mecanum base (``base.plugin: sim``): one more backend of the real driver.
 
-:class:`SimBase` is a :class:`~youbotloc.drivers.base.WheelBase`, like the TMCL and EtherCAT
+:class:`SimBase` is a :class:`~youbotloc.drivers.wheelbase.WheelBase`, like the TMCL and EtherCAT
 bases, and overrides only the hooks that talk to the hardware: ``_read_raw`` reads the four
 simulated controllers (int32 encoder ticks from the true wheel motion with slip, noise and a
 random start count; motor rpm; the read stamped on the youBot PC's clock; the true pose
@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from youbotloc.clock import s_to_ns
-from youbotloc.drivers.base import Quad, RawWheels, WheelBase, quad
+from youbotloc.drivers.wheelbase import Quad, RawWheels, WheelBase, quad
 from youbotloc.registry import DeviceContext
 from youbotloc.sim.world import SimWorld, get_world
 from youbotloc.youbot import mecanum
