@@ -212,10 +212,11 @@ def test_reopened_shared_master_sends_no_stale_set_point(arm_net: FakeSoemNetwor
         assert arm_net.motors[4].position == back
 
 
-def test_bad_params_are_config_errors() -> None:
-    cfg = loads_config("arm:\n  plugin: ethercat\n  params:\n    slavs: [5, 6, 7, 8, 9]\n")
-    with pytest.raises(ConfigError, match=r":4: arm.params.slavs: unknown key"):
-        create("arm", cfg.arm, DeviceContext(cfg))
-    cfg = loads_config("arm:\n  plugin: ethercat\n  params:\n    slaves: [5, 6, 7]\n")
-    with pytest.raises(ConfigError, match=r"arm.params: slaves: needs 5 values"):
+@pytest.mark.parametrize(("params", "match"), [
+    ("slavs: [5, 6, 7, 8, 9]", r":4: arm.params.slavs: unknown key"),
+    ("slaves: [5, 6, 7]", r"arm.params: slaves: needs 5 values"),
+])
+def test_bad_params_are_config_errors(params: str, match: str) -> None:
+    cfg = loads_config(f"arm:\n  plugin: ethercat\n  params:\n    {params}\n")
+    with pytest.raises(ConfigError, match=match):
         create("arm", cfg.arm, DeviceContext(cfg))

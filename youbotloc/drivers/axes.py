@@ -15,8 +15,9 @@ base's four wheels and the arm's five joints alike:
 A read of either is an :class:`AxisRead`: int32 encoder ticks, motor rpm and error flags, one
 per axis in the group's order, and the time of the position read. Units, limits and safety
 are the drivers' (:mod:`~youbotloc.drivers.wheelbase`, :mod:`~youbotloc.drivers.jointarm`).
-:class:`EthercatPlugin` is what the EtherCAT base and arm plugin classes declare alike (the
-capability, the doctor checks, the pysoem test hook).
+:class:`TmclSerialPlugin`, :class:`TmclCanPlugin` and :class:`EthercatPlugin` are what the
+base and arm plugin classes on one link declare alike (the link's doctor checks; for EtherCAT
+also the capability and the pysoem test hook).
 """
 
 from __future__ import annotations
@@ -168,6 +169,22 @@ class TmclAxes:
     def describe(self) -> dict[str, Any]:
         """The transport's facts and statistics (nothing before the first open)."""
         return self._transport.describe() if self._transport is not None else {}
+
+
+class TmclSerialPlugin:
+    """What every TMCL plugin on a serial line declares alike: its link's doctor checks."""
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        return links.serial_link_checks(kind, spec, cfg)
+
+
+class TmclCanPlugin:
+    """What every TMCL plugin on a CAN bus declares alike: its link's doctor checks."""
+
+    @classmethod
+    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+        return links.can_link_checks(kind, spec, cfg)
 
 
 # --------------------------------------------------------------------------------------------

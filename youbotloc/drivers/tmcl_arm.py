@@ -19,11 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
-from youbotloc.config import Config as Setup
-from youbotloc.config import PluginSpec
-from youbotloc.doctor import Check
-from youbotloc.drivers import doctor as links
-from youbotloc.drivers.axes import TmclAxes, TmclAxesParams
+from youbotloc.drivers.axes import TmclAxes, TmclAxesParams, TmclCanPlugin, TmclSerialPlugin
 from youbotloc.drivers.jointarm import ArmJointsConfig, ArmParams, JointArm, RawJoints, need_five
 from youbotloc.drivers.tmcl import CALIBRATED_FLAG_INDEX, USER_VARIABLE_BANK, AxisParam
 from youbotloc.drivers.transport import CanTransportConfig, SerialTransportConfig
@@ -118,21 +114,13 @@ class TmclArm(JointArm[TC]):
         return {**super().describe(), **self.axes.describe()}
 
 
-class TmclSerialArm(TmclArm[TmclSerialArmConfig]):
+class TmclSerialArm(TmclSerialPlugin, TmclArm[TmclSerialArmConfig]):
     """``tmcl_serial``: the arm over RS-485/USB (pyserial)."""
 
     Config = TmclSerialArmConfig
 
-    @classmethod
-    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        return links.serial_link_checks(kind, spec, cfg)
 
-
-class TmclCanArm(TmclArm[TmclCanArmConfig]):
+class TmclCanArm(TmclCanPlugin, TmclArm[TmclCanArmConfig]):
     """``tmcl_can``: the arm over CAN (python-can, any interface)."""
 
     Config = TmclCanArmConfig
-
-    @classmethod
-    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        return links.can_link_checks(kind, spec, cfg)

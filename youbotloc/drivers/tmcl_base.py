@@ -18,11 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
-from youbotloc.config import Config as Setup
-from youbotloc.config import PluginSpec
-from youbotloc.doctor import Check
-from youbotloc.drivers import doctor as links
-from youbotloc.drivers.axes import TmclAxes, TmclAxesParams
+from youbotloc.drivers.axes import TmclAxes, TmclAxesParams, TmclCanPlugin, TmclSerialPlugin
 from youbotloc.drivers.transport import CanTransportConfig, SerialTransportConfig
 from youbotloc.drivers.wheelbase import (
     Quad,
@@ -89,21 +85,13 @@ class TmclBase(WheelBase[TC]):
         return {**super().describe(), **self.axes.describe()}
 
 
-class TmclSerialBase(TmclBase[TmclSerialBaseConfig]):
+class TmclSerialBase(TmclSerialPlugin, TmclBase[TmclSerialBaseConfig]):
     """``tmcl_serial``: the base over RS-485/USB (pyserial)."""
 
     Config = TmclSerialBaseConfig
 
-    @classmethod
-    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        return links.serial_link_checks(kind, spec, cfg)
 
-
-class TmclCanBase(TmclBase[TmclCanBaseConfig]):
+class TmclCanBase(TmclCanPlugin, TmclBase[TmclCanBaseConfig]):
     """``tmcl_can``: the base over CAN (python-can, any interface)."""
 
     Config = TmclCanBaseConfig
-
-    @classmethod
-    def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        return links.can_link_checks(kind, spec, cfg)
