@@ -57,7 +57,7 @@ def bench_kinematics(n: int) -> None:
 def _measure(arm, read_velocity: bool, seconds: float,  # type: ignore[no-untyped-def]
              rows: list[tuple[str, float]]) -> None:
     if read_velocity:
-        raw = rate(lambda: arm.axes.transport.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0),
+        raw = rate(lambda: arm.transport.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0),
                     seconds)
         rows.append(("raw request round trip", raw))
     label = "read() pos+vel" if read_velocity else "read() positions only"

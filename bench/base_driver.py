@@ -39,7 +39,7 @@ from youbotloc.youbot.mecanum import OdometryIntegrator
 def bench_transport(name: str, spec: PluginSpec, seconds: float) -> dict[str, float]:
     base = create("base", spec, DeviceContext(clock=MonotonicClock()))
     with base:
-        t = base.axes.transport  # type: ignore[attr-defined]
+        t = base.transport  # type: ignore[attr-defined]
         raw = rate(lambda: t.request(1, Command.GAP, AxisParam.ACTUAL_POSITION, 0), seconds)
         reads = rate(base.read, seconds)
         achieved = {}
