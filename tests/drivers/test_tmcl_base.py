@@ -71,6 +71,9 @@ def test_serial_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:
         assert samples[1].t_ns - samples[0].t_ns == pytest.approx(10_000_000, abs=1_000_000)
         assert samples[0].clock == "host_mono" and samples[0].odometry.clock == "host_mono"
         assert samples[0].wheels.error_flags == (0, 0, 0, 0)
+        # the transport of the driver's axis group, and its facts in describe()
+        assert base.transport is base.axes.transport
+        assert base.describe()["port"] == base.transport.describe()["port"]
 
 
 def test_can_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:

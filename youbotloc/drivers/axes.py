@@ -16,8 +16,8 @@ A read of either is an :class:`AxisRead`: int32 encoder ticks, motor rpm and err
 per axis in the group's order, and the time of the position read. Units, limits and safety
 are the drivers' (:mod:`~youbotloc.drivers.wheelbase`, :mod:`~youbotloc.drivers.jointarm`).
 :class:`TmclSerialPlugin`, :class:`TmclCanPlugin` and :class:`EthercatPlugin` are what the
-base and arm plugin classes on one link declare alike (the link's doctor checks; for EtherCAT
-also the capability and the pysoem test hook).
+base and arm plugin classes on one link declare alike: the link's doctor checks, the group's
+``transport`` or ``master``, and for EtherCAT the capability and the pysoem test hook.
 """
 
 from __future__ import annotations
@@ -171,16 +171,28 @@ class TmclAxes:
         return self._transport.describe() if self._transport is not None else {}
 
 
-class TmclSerialPlugin:
-    """What every TMCL plugin on a serial line declares alike: its link's doctor checks."""
+class TmclPlugin:
+    """What the TMCL base and arm plugin classes share; each holds its :class:`TmclAxes` as
+    ``axes``."""
+
+    axes: TmclAxes
+
+    @property
+    def transport(self) -> TmclTransport:
+        """The axis group's transport (made on open)."""
+        return self.axes.transport
+
+
+class TmclSerialPlugin(TmclPlugin):
+    """A TMCL plugin on a serial line: its link's doctor checks."""
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
         return links.serial_link_checks(kind, spec, cfg)
 
 
-class TmclCanPlugin:
-    """What every TMCL plugin on a CAN bus declares alike: its link's doctor checks."""
+class TmclCanPlugin(TmclPlugin):
+    """A TMCL plugin on a CAN bus: its link's doctor checks."""
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
