@@ -18,7 +18,7 @@ CFG = CalibrationConfig(margin=0.5, min_inliers_floor=15, min_select_rows=3, min
 def cand(inliers: int, matches: int, right: bool, chosen: bool = False, reproj: float = 1.0,
          cells: float = 0.5) -> cal.Candidate:
     return cal.Candidate(0, inliers, matches, reproj, cells, 0.01 if right else 2.0,
-                         0.1 if right else 30.0, right, chosen)
+                         0.1 if right else 30.0, right, chosen, wrong=not right)
 
 
 def frame(chosen: cal.Candidate, *others: cal.Candidate, nees: float = float("nan")
@@ -36,12 +36,13 @@ def test_the_share_gate_that_keeps_most_rows_wins_and_the_inlier_gate_clears_the
     c = cal.choose_gates(frames, CFG, 2.0)
     assert c.gates is not None and c.reason is None
     # at share 0.175 or more every wrong candidate (share <= 0.1, x1.5 = 0.15) is refused by
-    # the share gate, so the inlier gate falls to its floor; 3 rows pass, the largest such
-    # share gate on the grid is 0.5 (the three rows have 0.5, 0.5, 0.667)
-    assert c.gates.min_inlier_share == pytest.approx(0.5)
+    # the share gate, so the inlier gate falls to its floor and 3 rows pass; below it, the
+    # inlier gate is floor(30 x 1.5) + 1 = 46 and 1 row passes. Of the pairs that pass 3, the
+    # loosest: share 0.175 and no coverage gate
+    assert c.gates.min_inlier_share == pytest.approx(0.175)
     assert c.gates.min_inliers == 15 and c.accepted == 3
     assert c.gates.max_reproj_px == pytest.approx(1.2 * 1.5)
-    assert c.gates.min_inlier_cells == pytest.approx(0.30 / 1.5)
+    assert c.gates.min_inlier_cells == 0.0
     assert c.gates.min_matches == 15 and c.gates.early_exit_inliers == 15
     assert c.gates.local_map_below == 30 and c.gates.ransac_px == 2.0
     assert (c.wrong_candidates, c.right_candidates) == (3, 4)
@@ -76,11 +77,42 @@ def test_every_wrong_candidate_fails_a_gate_by_the_margin() -> None:
         for w in f.candidates:
             if not w.right:
                 assert (w.inliers * 1.5 < g.min_inliers
-                        or w.share * 1.5 < g.min_inlier_share)
+                        or w.share * 1.5 < g.min_inlier_share
+                        or w.cells * 1.5 < g.min_inlier_cells)
     kept = [f.chosen for f in frames if f.chosen is not None
-            and f.chosen.inliers >= g.min_inliers and f.chosen.share >= g.min_inlier_share]
+            and f.chosen.inliers >= g.min_inliers and f.chosen.share >= g.min_inlier_share
+            and f.chosen.cells >= g.min_inlier_cells]
     assert len(kept) == c.accepted > 0
     assert all(k.reproj_px <= g.max_reproj_px and k.cells >= g.min_inlier_cells for k in kept)
+
+
+def test_matches_bunched_in_few_cells_are_refused_by_coverage_not_by_inliers() -> None:
+    # the wrong places have many inliers and a high share, but cover 2 of the 40 cells
+    wrong = [cand(60, 80, False, cells=0.05), cand(50, 70, False, cells=0.05),
+             cand(45, 60, False, cells=0.05)]
+    frames = [frame(cand(30, 60, True, True, cells=0.3), wrong[0]),
+              frame(cand(40, 60, True, True, cells=0.25), wrong[1]),
+              frame(cand(35, 60, True, True, cells=0.2), wrong[2])]
+    c = cal.choose_gates(frames, CFG, 2.0)
+    assert c.gates is not None and c.accepted == 3
+    # coverage 0.05 x 1.5 = 0.075 is under every coverage gate from 0.1 up: the inlier gate
+    # drops to its floor; the loosest such gate is 0.1 (and no share gate)
+    assert c.gates.min_inliers == 15 and c.gates.min_inlier_cells == pytest.approx(0.1)
+    assert c.gates.min_inlier_share == 0.0
+
+
+def test_a_poor_solution_of_the_right_place_is_counted_not_margined() -> None:
+    """0.1 to 0.3 m off: neither right nor wrong. It does not push the gates up (it looks
+    like a right one), and a row whose best is poor may be accepted."""
+    t = cal.Truth(Pose2D(0.0, 0.0, 0.0))
+    fixes = [GeometricFix(False, "too_few_inliers", places=(
+        PlaceCheck(0, 100, 50, 1.0, 0.5, Pose2D(0.2, 0.0, 0.0)),      # poor: 0.2 m off
+        PlaceCheck(1, 100, 20, 1.0, 0.5, Pose2D(3.0, 0.0, 0.0))),     # wrong: 3 m off
+        chosen=0)] * 4
+    frames = cal.probe(fixes, [0, 1, 2, 3], [t] * 4, CFG, np.zeros((2, 3)))
+    c = cal.choose_gates(frames, CFG, 2.0)
+    assert (c.right_candidates, c.poor_candidates, c.wrong_candidates) == (0, 4, 4)
+    assert c.gates is not None and c.gates.min_inliers == 31 and c.accepted == 4
 
 
 def test_too_few_rows_or_wrong_candidates_keep_the_conservative_gates() -> None:
@@ -131,7 +163,7 @@ def test_calibrate_verifies_and_raises_the_gate_over_a_wrong_fix() -> None:
     # probe: wrong max 10 -> 16; the verification sees a wrong fix of 60 inliers -> 91
     assert rec["gates"]["min_inliers"] == math.floor(60 * 1.5) + 1
     assert rec["select"]["wrong"] == 0
-    assert rec["candidates"] == {"right": 6, "wrong": 18, "max_wrong_inliers": 10,
+    assert rec["candidates"] == {"right": 6, "poor": 0, "wrong": 18, "max_wrong_inliers": 10,
                                  "max_wrong_share": 0.08}
     assert rec["fallback"]["retrieval"]["rows"] == 6
     assert rec["fallback"]["retrieval"]["mean_m"] == pytest.approx(0.0)

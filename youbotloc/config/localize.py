@@ -74,9 +74,9 @@ class CalibrationConfig:
 
     A first map is built from the train rows; every select row is localized against it with
     no prior and the gates open, each candidate place recording its inliers, inlier share,
-    reprojection error, grid coverage and whether it is right. The inlier and share gates are
-    then set ``margin`` above every wrong candidate seen (``1 + margin`` times its value), the
-    reprojection and coverage gates ``margin`` outside the right places they accept.
+    reprojection error, grid coverage and whether it is right. The inlier, share and coverage
+    gates are then set ``margin`` above every wrong candidate seen (``1 + margin`` times its
+    value), the reprojection gate ``margin`` outside the places they accept.
 
     Attributes:
         enabled: calibrate (false: the map stores no calibration; the conservative gates).
@@ -86,10 +86,11 @@ class CalibrationConfig:
         margin: the relative safety margin of every gate over the wrong candidates.
         min_inliers_floor: the inlier gate never goes below this (PnP on a handful of points
             is not a fix, whatever the data say).
-        right_m, right_deg: a candidate within both of its row's label is right; one beyond
-            ``wrong_m`` or ``wrong_deg`` is wrong; between them it counts as wrong for the
-            gates (a fix that far off is not wanted either).
-        wrong_m, wrong_deg: see ``right_m``.
+        right_m, right_deg: a candidate within both of its row's truth is right.
+        wrong_m, wrong_deg: a candidate beyond either is wrong: the gates are set a margin
+            above the wrong ones. Between the two it is poor: the right place solved too far
+            off, which nothing the gates see tells from a right one; it is counted, not
+            margined (accepting it is no worse than a fallback).
         ransac_px: the RANSAC thresholds tried (one pass over the select rows each); the one
             whose gates accept the most select rows wins.
     """

@@ -6,12 +6,13 @@ numbers the gates use (inliers, inlier share, reprojection error, grid coverage)
 its pose is right, checked against the row's label (6-DoF where the dataset has the camera
 pose). :func:`choose_gates` then sets
 
-* the inlier and inlier-share gates ``margin`` above every wrong candidate seen: a wrong
-  candidate is refused by at least one of them even after multiplying its inliers and its
-  share by ``1 + margin``; of the share gates that allows, the one that accepts the most
-  select rows wins;
-* the reprojection and grid-coverage gates ``margin`` outside the right places it accepts,
-  so that they refuse none of those;
+* the inlier, inlier-share and grid-coverage gates ``margin`` above every wrong candidate
+  seen: a wrong candidate is refused by at least one of them even after multiplying its
+  inliers, its share and its coverage by ``1 + margin``; of the (share, coverage) pairs on a
+  grid, with the inlier gate that each leaves, the one that accepts the most select rows
+  wins (on a tie, the loosest: the most room for rows the select set did not show);
+* the reprojection gate ``margin`` outside the right places it accepts, so that it refuses
+  none of those;
 * ``min_matches`` to the inlier gate where that is below the conservative one (a place with
   fewer matches may still reach the gate through the local map), ``early_exit_inliers`` to
   the inlier gate (past ``min_places``, a place that would be accepted ends the search),
@@ -47,8 +48,9 @@ log = logging.getLogger(__name__)
 
 #: the median of a chi-square with 3 degrees of freedom
 CHI2_3_MEDIAN = 2.366
-#: share gates tried (the inlier gate follows from each)
+#: share and grid-coverage gates tried (the inlier gate follows from each pair)
 SHARE_GRID = tuple(round(0.025 * i, 3) for i in range(21))  # 0 .. 0.5
+CELLS_GRID = tuple(round(0.025 * i, 3) for i in range(17))  # 0 .. 0.4
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,12 @@ class Candidate:
     err_deg: float
     right: bool
     chosen: bool
+    wrong: bool = False  # beyond wrong_m / wrong_deg; neither right nor wrong: poor
+
+    @property
+    def poor(self) -> bool:
+        """The right place, solved too far off to be right (between the two thresholds)."""
+        return not self.right and not self.wrong
 
     @property
     def share(self) -> float:
@@ -130,7 +138,8 @@ def probe(fixes: Sequence[GeometricFix], rows: Sequence[int], truths: Sequence[T
             em, ed = candidate_error(pc.pose, pc.t_map_cam, truth)
             c = Candidate(int(row), pc.inliers, pc.matches, float(pc.reproj_px),
                           float(pc.cells), em, ed,
-                          em <= cal.right_m and ed <= cal.right_deg, n == fix.chosen)
+                          em <= cal.right_m and ed <= cal.right_deg, n == fix.chosen,
+                          em > cal.wrong_m or ed > cal.wrong_deg)
             cands.append(c)
             if c.chosen:
                 chosen = c
@@ -163,6 +172,7 @@ class GateChoice:
     accepted: int             # select rows the gates accept (predicted from the probe)
     rows: int
     right_candidates: int
+    poor_candidates: int
     wrong_candidates: int
     max_wrong_inliers: int
     max_wrong_share: float
@@ -175,10 +185,14 @@ def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px
     base = base or Gates()
     m = cal.margin
     cands = [c for f in frames for c in f.candidates]
-    wrong = [c for c in cands if not c.right]
-    right_rows = [f.chosen for f in frames if f.chosen is not None and f.chosen.right]
+    wrong = [c for c in cands if c.wrong]
+    # rows the gates should accept: their chosen solution is right, or poor (the right place
+    # solved 0.1 to 0.3 m off: not separable from the right ones by what the gates see, and
+    # no worse than a fallback)
+    right_rows = [f.chosen for f in frames if f.chosen is not None and not f.chosen.wrong]
     n = len(frames)
-    common = {"rows": n, "right_candidates": len(cands) - len(wrong),
+    common = {"rows": n, "right_candidates": sum(1 for c in cands if c.right),
+              "poor_candidates": sum(1 for c in cands if c.poor),
               "wrong_candidates": len(wrong),
               "max_wrong_inliers": max((c.inliers for c in wrong), default=0),
               "max_wrong_share": max((c.share for c in wrong), default=0.0)}
@@ -192,54 +206,60 @@ def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px
                                 "no margin to set", 0, curve=[], **common)
     w_inl = np.array([c.inliers for c in wrong], np.float64)
     w_share = np.array([c.share for c in wrong], np.float64)
+    w_cells = np.array([c.cells for c in wrong], np.float64)
     p_inl = np.array([c.inliers for c in right_rows], np.float64)
     p_share = np.array([c.share for c in right_rows], np.float64)
-    best: tuple[int, float, int] | None = None  # (accepted, share gate, inlier gate)
+    p_cells = np.array([c.cells for c in right_rows], np.float64)
+    best: tuple[int, float, float, int] | None = None  # (accepted, share, cells, inliers)
     for s_gate in SHARE_GRID:
-        alive = w_share * (1 + m) >= s_gate  # wrong candidates the share gate cannot refuse
-        top = float(w_inl[alive].max()) if alive.any() else 0.0
-        i_gate = max(cal.min_inliers_floor, int(math.floor(top * (1 + m))) + 1)
-        acc = int(np.sum((p_inl >= i_gate) & (p_share >= s_gate)))
-        if best is None or acc >= best[0]:  # equal acceptance: the stricter share gate
-            best = (acc, s_gate, i_gate)
+        for c_gate in CELLS_GRID:
+            # the wrong candidates neither the share nor the coverage gate refuses with the
+            # margin: the inlier gate must
+            alive = (w_share * (1 + m) >= s_gate) & (w_cells * (1 + m) >= c_gate)
+            top = float(w_inl[alive].max()) if alive.any() else 0.0
+            i_gate = max(cal.min_inliers_floor, int(math.floor(top * (1 + m))) + 1)
+            acc = int(np.sum((p_inl >= i_gate) & (p_share >= s_gate) & (p_cells >= c_gate)))
+            # equal acceptance: the looser share and coverage gates (found first), which leave
+            # the right rows the most room on rows the select set did not show
+            if best is None or acc > best[0]:
+                best = (acc, s_gate, c_gate, i_gate)
     assert best is not None
-    acc, s_gate, i_gate = best
-    ok = (p_inl >= i_gate) & (p_share >= s_gate)
+    acc, s_gate, c_gate, i_gate = best
+    ok = (p_inl >= i_gate) & (p_share >= s_gate) & (p_cells >= c_gate)
     kept = [c for c, k in zip(right_rows, ok) if k]
     reproj = max((c.reproj_px for c in kept), default=ransac_px)
-    cells = min((c.cells for c in kept), default=base.min_inlier_cells)
-    # a place with fewer matches than the inlier gate may still reach it through the local
-    # map: it is solved unless it has fewer than the conservative minimum
     gates = Gates(ransac_px=ransac_px, min_matches=min(base.min_matches, i_gate),
                   min_inliers=i_gate,
                   min_inlier_share=s_gate,
                   max_reproj_px=min(50.0, max(1e-3, reproj * (1 + m))),
-                  min_inlier_cells=cells / (1 + m), early_exit_inliers=i_gate,
+                  min_inlier_cells=c_gate, early_exit_inliers=i_gate,
                   local_map_below=2 * i_gate, cov_scale=cov_scale(frames, base.cov_scale))
-    return GateChoice(gates, None, acc, curve=_curve(frames, s_gate, cal), **common)
+    return GateChoice(gates, None, acc, curve=_curve(frames, s_gate, c_gate, cal), **common)
 
 
-def _curve(frames: Sequence[FrameProbe], s_gate: float, cal: CalibrationConfig
-           ) -> list[list[float]]:
+def _curve(frames: Sequence[FrameProbe], s_gate: float, c_gate: float,
+           cal: CalibrationConfig) -> list[list[float]]:
     """Rows accepted, wrong rows accepted and wrong candidates passing against the inlier
-    gate, at the chosen share gate (about 24 points from the floor up)."""
+    gate, at the chosen share and coverage gates (about 24 points from 6 up)."""
     chosen = [f.chosen for f in frames if f.chosen is not None]
-    wrong = [c for f in frames for c in f.candidates if not c.right]
+    wrong = [c for f in frames for c in f.candidates if c.wrong]
     hi = max((c.inliers for c in chosen), default=cal.min_inliers_floor)
     gates = sorted({int(round(g)) for g in np.geomspace(6, max(7, hi), 24)})
     out = []
     for g in gates:
-        acc = [c for c in chosen if c.inliers >= g and c.share >= s_gate]
-        out.append([g, len(acc), sum(1 for c in acc if not c.right),
-                    sum(1 for c in wrong if c.inliers >= g and c.share >= s_gate)])
+        def passes(c: Candidate, g: int = g) -> bool:
+            return c.inliers >= g and c.share >= s_gate and c.cells >= c_gate
+        acc = [c for c in chosen if passes(c)]
+        out.append([g, len(acc), sum(1 for c in acc if c.wrong),
+                    sum(1 for c in wrong if passes(c))])
     return out
 
 
 def cov_scale(frames: Sequence[FrameProbe], default: float) -> float:
-    """The factor that makes the right fixes' errors consistent with their covariance:
-    median NEES over the chi-square(3) median (the conservative default with fewer than
-    10 fixes)."""
-    nees = np.array([f.nees for f in frames if f.chosen is not None and f.chosen.right
+    """The factor that makes the fixes' errors (right and poor: what the gates accept)
+    consistent with their covariance: median NEES over the chi-square(3) median (the
+    conservative default with fewer than 10 fixes)."""
+    nees = np.array([f.nees for f in frames if f.chosen is not None and not f.chosen.wrong
                      and math.isfinite(f.nees)], np.float64)
     if nees.size < 10:
         return default
@@ -318,7 +338,8 @@ def calibrate(run: Callable[[Gates, bool], list[GeometricFix]], rows: Sequence[i
     rec["tried"] = [{"ransac_px": c.gates.ransac_px if c.gates else px,
                      "accepted": c.accepted, "reason": c.reason}
                     for (c, _f), px in zip(choices, cal.ransac_px)]
-    rec["candidates"] = {"right": choice.right_candidates, "wrong": choice.wrong_candidates,
+    rec["candidates"] = {"right": choice.right_candidates, "poor": choice.poor_candidates,
+                         "wrong": choice.wrong_candidates,
                          "max_wrong_inliers": choice.max_wrong_inliers,
                          "max_wrong_share": round(choice.max_wrong_share, 4)}
     rec["fallback"] = {"retrieval": fallback_stats(frames)}
@@ -356,7 +377,8 @@ def describe(cal: dict[str, Any]) -> list[str]:
         lines.append(f"gates calibrated on {cal['select_rows']} select rows (margin "
                      f"{100 * cal['margin']:.0f} % over {cands.get('wrong', 0)} wrong "
                      f"candidates, max {cands.get('max_wrong_inliers', 0)} inliers / share "
-                     f"{cands.get('max_wrong_share', 0):.2f}; {cands.get('right', 0)} right):")
+                     f"{cands.get('max_wrong_share', 0):.2f}; {cands.get('right', 0)} right, "
+                     f"{cands.get('poor', 0)} poor):")
         lines.append(f"  min_inliers {g['min_inliers']}, min_inlier_share "
                      f"{g['min_inlier_share']:.3f}, max_reproj_px {g['max_reproj_px']:.2f}, "
                      f"min_inlier_cells {g['min_inlier_cells']:.3f}, ransac_px "
