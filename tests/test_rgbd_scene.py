@@ -29,7 +29,7 @@ from tests.fakes.rgbd_scene import (
 from youbotloc.dataset.format import Dataset, parse_block_pattern, time_block_split
 from youbotloc.dataset.importer import import_dataset, read_matrix
 from youbotloc.dataset.labels import read_tum_poses, rotation_from_quaternion
-from youbotloc.sim.render import NEAR_M
+from youbotloc.sim.render import NEAR_M, raycast_reference
 from youbotloc.sim.scene import PAD, Quad, Scene
 from youbotloc.youbot.kinematics import matrix_to_rpy
 
@@ -39,7 +39,8 @@ PATTERN = "train:140,select:20,skip:10,test:30"
 MISREGISTERED = replace(SensorModel.clean(), depth_xyz_m=SensorModel().depth_xyz_m,
                         depth_rpy_deg=SensorModel().depth_rpy_deg,
                         residual_shift_px=SensorModel().residual_shift_px,
-                        depth_offset_s=SensorModel().depth_offset_s)
+                        depth_offset_s=SensorModel().depth_offset_s,
+                        depth_jitter_s=SensorModel().depth_jitter_s)
 
 
 @pytest.fixture(scope="module")
@@ -114,9 +115,9 @@ def test_depth_is_the_geometry_of_the_depth_camera(tmp_path: Path, kind: str) ->
     k_depth = (fx, fy, cx + s.residual_shift_px[0], cy + s.residual_shift_px[1])
     on_furniture = 0
     for i in range(5):
-        # the depth camera: the colour camera's true pose, the extrinsic, a few ms of motion
+        # the depth camera: the colour camera's true pose, the extrinsic, up to 14 ms of motion
         rel = np.linalg.inv(gt[i]) @ s.t_world_depth[i]
-        assert np.abs(rel[:3, 3] - s.t_color_depth[:3, 3]).max() < 0.004
+        assert np.abs(rel[:3, 3] - s.t_color_depth[:3, 3]).max() < 0.012
         dep = _read(s.root / files[i])
         assert dep.dtype == np.uint16 and dep.shape == (H, W)
         u = rng.integers(2, W - 2, 400).astype(np.float64)
@@ -127,10 +128,28 @@ def test_depth_is_the_geometry_of_the_depth_camera(tmp_path: Path, kind: str) ->
         np.testing.assert_allclose(got[inner], z[inner], atol=1.01e-4)  # 0.2 mm steps
         on_furniture += int(np.sum([not scene.quads[j].shell for j in idx[inner]]))
         if kind == "misregistered":
+            # taken at the time depth.txt says, 4 +- 10 ms after the colour frame
+            dt_s = (s.t_depth_ns[i] - s.t_rgb_ns[i]) / 1e9
+            assert -0.006 <= dt_s <= 0.014
+            tau = (float(files[i].split("/")[-1][:-4]) - s.t_rgb_ns[0] / 1e9)
+            np.testing.assert_allclose(HandHeldPath().poses(np.array([tau]))[0]
+                                       @ s.t_color_depth, s.t_world_depth[i], atol=2e-6)
             # the depth is not the colour camera's: cast from there it is off
             zc, _ = _ray_cast(scene, s.intrinsics, gt[i], u, v)
             assert np.mean(np.abs(zc - got) > 2e-3) > 0.3
     assert on_furniture > 20  # some samples hit the boxes, in front of the walls
+
+
+def test_colour_frames_show_the_scene_the_depth_measures() -> None:
+    """The renderer draws furniture in painter's order; with the added furniture it must still
+    agree with a per-pixel ray cast (which the depth is checked against) along the path."""
+    scene = kitchen_scene(0)
+    cam = RgbdCamera(scene, 160, 120, SensorModel.clean())
+    for t_wc in HandHeldPath().poses(np.arange(0.0, 12.0, 1.5)):
+        fast = cam.color(t_wc).astype(int)
+        ref = raycast_reference(scene, cam.renderer.intrinsics, t_wc).astype(int)
+        diff = np.abs(fast - ref).max(axis=2)
+        assert np.mean(diff > 60) < 0.03
 
 
 def test_sensor_defaults_and_the_written_calibration(seq: RgbdSequence) -> None:

@@ -14,12 +14,19 @@ to switch it off; :meth:`SensorModel.clean` switches all off):
   ``edge_hole_px`` wide around depth discontinuities, and a share of random dropouts;
 * depth not registered to colour: the depth image is a pinhole image (the colour camera's
   ``fx fy cx cy``, no distortion) taken by a depth camera at ``T_color_depth`` from the colour
-  camera, ``depth_offset_s`` after the colour frame, plus an unmodelled shift of
+  camera, ``depth_offset_s`` +- ``depth_jitter_s`` after the colour frame (the streams are not
+  synchronised; ``depth.txt`` has the true time), plus an unmodelled shift of
   ``residual_shift_px`` (the depth image moved by that many pixels);
 * OpenCV radial-tangential distortion ``(k1, k2, p1, p2, k3)`` of the colour image (TUM fr1's
   by default): each distorted pixel samples the pinhole rendering at its undistorted position;
-* motion blur along the image motion during ``exposure_s``, exposure steps (gain and gamma
-  constant over blocks of frames) and sensor noise.
+* motion blur along the image motion during ``exposure_s``, soft optics, exposure steps (gain
+  and gamma constant over blocks of frames) and sensor noise.
+
+With the defaults at 640x480, the map localizer with the fixed gates of commit 4f51983
+(``min_inliers`` 60, ``min_inlier_share`` 0.25, ``max_reproj_px`` 1.5, ``ransac_px`` 2) fixed
+134 of the 150 time-block test rows of a 1000-frame sequence (14 ``low_inlier_share``, 2
+``degenerate``), no wrong fix; with the gates relaxed by hand (30, 0.10, 3, 4) 150 of 150, as
+the issue reports for real Kinect data.
 
 Pixel quantities of :class:`SensorModel` (hole width, residual shift) are given for a 640-pixel
 wide image and scale with the width, so a 320x240 sequence is the same sensor at half the
@@ -124,9 +131,9 @@ class HandHeldPath:
     semi_axes_m: tuple[float, float] = (1.2, 0.6)
     height_m: float = 1.35
     loop_s: float = 12.0
-    wander_m: float = 0.15
+    wander_m: float = 0.3
     yaw_sweep_deg: float = 30.0
-    yaw_wander_deg: float = 12.0
+    yaw_wander_deg: float = 20.0
     pitch_deg: float = 15.0
     roll_deg: float = 10.0
     shake_m: float = 0.003
@@ -178,12 +185,16 @@ class SensorModel:
         depth_xyz_m: the depth camera's position in the colour optical frame.
         depth_rpy_deg: its rotation (roll, pitch, yaw about the colour camera's x, y, z).
         residual_shift_px: unmodelled shift (x, y) of the depth image (at 640 wide).
-        depth_offset_s: the depth frame's time after the colour frame's.
+        depth_offset_s: the depth frame's time after the colour frame's, on average.
+        depth_jitter_s: and it varies from frame to frame by up to this either way (the two
+            streams are not synchronised).
         exposure_s: exposure time of the colour frame (motion blur); 0: no blur.
         gain_range: exposure gain drawn per block of frames from this range; (1, 1): none.
         gamma_range: gamma drawn per block from this range; (1, 1): none.
         block_frames: block lengths (frames) drawn from this range.
         ramp_frames: frames over which the gain moves to the next block's.
+        optics_blur_px: softness of the colour optics and demosaicing, the standard deviation
+            of a Gaussian (pixels at 640 wide); 0: sharp.
         sensor_noise: colour noise, grey levels (standard deviation).
     """
 
@@ -198,12 +209,14 @@ class SensorModel:
     depth_rpy_deg: tuple[float, float, float] = (0.2, -0.3, 0.1)
     residual_shift_px: tuple[float, float] = (1.5, 0.5)
     depth_offset_s: float = 0.004
-    exposure_s: float = 0.015
+    depth_jitter_s: float = 0.01
+    exposure_s: float = 0.03
     gain_range: tuple[float, float] = (0.65, 1.35)
     gamma_range: tuple[float, float] = (0.9, 1.1)
     block_frames: tuple[int, int] = (20, 90)
     ramp_frames: int = 3
-    sensor_noise: float = 2.0
+    optics_blur_px: float = 1.0
+    sensor_noise: float = 4.0
 
     @classmethod
     def clean(cls) -> SensorModel:
@@ -212,8 +225,9 @@ class SensorModel:
         return cls(distortion=(0.0, 0.0, 0.0, 0.0, 0.0), depth_noise=0.0, depth_min_m=0.0,
                    depth_max_m=13.0, edge_hole_px=0.0, dropout=0.0, depth_xyz_m=(0.0, 0.0, 0.0),
                    depth_rpy_deg=(0.0, 0.0, 0.0), residual_shift_px=(0.0, 0.0),
-                   depth_offset_s=0.0, exposure_s=0.0, gain_range=(1.0, 1.0),
-                   gamma_range=(1.0, 1.0), sensor_noise=0.0)
+                   depth_offset_s=0.0, depth_jitter_s=0.0, exposure_s=0.0,
+                   gain_range=(1.0, 1.0), gamma_range=(1.0, 1.0), optics_blur_px=0.0,
+                   sensor_noise=0.0)
 
     @property
     def t_color_depth(self) -> np.ndarray:
@@ -371,6 +385,7 @@ class RgbdCamera:
         self.shift_px = (sensor.residual_shift_px[0] * self.scale,
                          sensor.residual_shift_px[1] * self.scale)
         self.hole_px = int(round(sensor.edge_hole_px * self.scale))
+        self.soft_px = sensor.optics_blur_px * self.scale
         self.t_color_depth = sensor.t_color_depth
         #: the depth camera as rendered: the residual shift moves its principal point
         self.depth_k = Intrinsics(width, height, fx, fy, cx + self.shift_px[0],
@@ -436,6 +451,8 @@ class RgbdCamera:
         kern = None if blur_px is None else blur_kernel(blur_px)
         if kern is not None:
             img = cv2.filter2D(img, -1, kern, borderType=cv2.BORDER_REPLICATE)
+        if self.soft_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), self.soft_px, borderType=cv2.BORDER_REPLICATE)
         if gamma != 1.0:
             lut = np.clip(np.rint(255.0 * (np.arange(256) / 255.0) ** gamma), 0, 255)
             img = cv2.LUT(img, lut.astype(np.uint8))
@@ -543,7 +560,8 @@ def write_rgbd_sequence(root: str | Path, frames: int = 600, *, width: int = 640
     (root / "depth").mkdir(exist_ok=True)
     tau = np.arange(frames) / fps
     t_rgb = (t0_ns + np.rint(tau * 1e6).astype(np.int64) * 1000).astype(np.int64)
-    off_us = int(round(sensor.depth_offset_s * 1e6))
+    jit = np.random.default_rng(np.random.SeedSequence([seed, 0x5C])).uniform(-1, 1, frames)
+    off_us = np.rint((sensor.depth_offset_s + sensor.depth_jitter_s * jit) * 1e6).astype(np.int64)
     t_dep = t_rgb + off_us * 1000
     poses = path.poses(tau)
     t_cd = cam.t_color_depth
