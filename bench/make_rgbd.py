@@ -29,21 +29,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.fakes.rgbd_scene import (
-    HandHeldPath,
-    RgbdCamera,
-    RgbdSequence,
-    SensorModel,
-    kitchen_scene,
-    write_rgbd_sequence,
-)
+from tests.fakes import rgbd_scene as rs
 from youbotloc.dataset.format import staged_dataset
 from youbotloc.errors import YoubotlocError
 
 PATTERN = "train:140,select:20,skip:10,test:30"
 
 
-def import_command(seq: RgbdSequence, out: Path) -> str:
+def import_command(seq: rs.RgbdSequence, out: Path) -> str:
     """The ``dataset import`` command line for ``seq`` (written at ``out``)."""
     parts = ["youbotloc", "dataset", "import", "--tum-rgbd", str(out),
              "--out", f"{out}_dataset", "--intrinsics", seq.intrinsics_arg]
@@ -57,8 +50,8 @@ def import_command(seq: RgbdSequence, out: Path) -> str:
 
 def render_rate(width: int, height: int, seed: int, n: int) -> float:
     """Frames per second of the simulator's renderer alone on the path's first ``n`` poses."""
-    cam = RgbdCamera(kitchen_scene(seed), width, height, SensorModel.clean(), seed=seed)
-    poses = HandHeldPath(seed=seed).poses(np.arange(n) / 30.0)
+    cam = rs.RgbdCamera(rs.kitchen_scene(seed), width, height, rs.SensorModel.clean(), seed=seed)
+    poses = rs.HandHeldPath(seed=seed).poses(np.arange(n) / 30.0)
     t0 = time.perf_counter()
     for p in poses:
         cam.renderer.render(p)
@@ -82,12 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.out.exists() and not (a.out.is_dir() and not any(a.out.iterdir())):
         print(f"make_rgbd: {a.out}: already exists (give a new or empty folder)", file=sys.stderr)
         return 2
-    sensor = SensorModel.clean() if a.clean else SensorModel()
-    kitchen_scene(a.seed)  # built once, outside the timing
+    sensor = rs.SensorModel.clean() if a.clean else rs.SensorModel()
+    rs.kitchen_scene(a.seed)  # built once, outside the timing
     try:
         with staged_dataset(a.out) as tmp:
             t0, c0 = time.perf_counter(), time.process_time()
-            seq = write_rgbd_sequence(tmp, a.frames, width=a.width, height=a.height, fps=a.fps,
+            seq = rs.write_rgbd_sequence(tmp, a.frames, width=a.width, height=a.height, fps=a.fps,
                                       seed=a.seed, sensor=sensor)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     except (YoubotlocError, OSError) as err:
