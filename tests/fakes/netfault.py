@@ -33,6 +33,8 @@ where it exists; here it answers "Specified qdisc kind is unknown".
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
 import heapq
 import math
@@ -299,6 +301,7 @@ class FaultRelay(UdpService):
 
     def _serve(self) -> None:
         assert self._sock is not None
+        _no_timer_slack()
         end = time.monotonic_ns() + int(self.lifetime_s * 1e9)
         while not self._stop.is_set():
             now = time.monotonic_ns()
@@ -316,6 +319,18 @@ class FaultRelay(UdpService):
             now = time.monotonic_ns()
             for s in ready:
                 self._drain(s, now)
+
+
+def _no_timer_slack() -> None:
+    """Wake this thread on time: Linux lets a sleeping thread's timer fire up to 50 us late
+    (its timer slack), and only the delayed datagrams wait on a timer, which would add a
+    one-sided delay of its own. Best effort: nothing happens where ``prctl`` is missing."""
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name, use_errno=True)
+        libc.prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK, 1 ns
+    except (OSError, AttributeError):
+        pass
 
 
 def netem_on_loopback() -> str | None:

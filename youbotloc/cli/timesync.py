@@ -44,11 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("target", nargs="?", default=None, metavar="HOST[:PORT]",
                    help="NTP server (port 123 by default), or 'sim' for the simulated youBot "
                         "PC; default: timesync.remote of the config")
-    c.add_argument("--count", type=int, default=8, help="samples (default 8)")
+    c.add_argument("--count", type=int, default=16, help="samples (default 16)")
     c.add_argument("--interval", type=float, default=0.25,
                    help="seconds between samples (default 0.25)")
-    c.add_argument("--burst", type=int, default=1,
-                   help="exchanges per sample, the minimum-delay one kept (default 1)")
+    c.add_argument("--burst", type=int, default=None,
+                   help="exchanges per sample, the minimum-delay one kept (default "
+                        "timesync.burst)")
     c.add_argument("--timeout", type=float, default=None,
                    help="seconds to wait for each reply (default timesync.timeout_s)")
     c.add_argument("--max-offset-ms", type=float, default=None,
@@ -103,8 +104,12 @@ def format_report(r: dict[str, Any]) -> str:
     for i, s in enumerate(r["samples"], 1):
         lines.append(f"{i:3d}  {s['offset_ns'] / ms:+10.3f}  {s['delay_ns'] / ms:10.3f}")
     ahead = "remote ahead" if r["offset_ns"] > 0 else "remote behind"
-    lines.append(f"offset   {r['offset_ns'] / ms:+.3f} ms (remote - local, {ahead}; min-delay "
-                 f"sample), median {r['median_offset_ns'] / ms:+.3f} ms")
+    lines.append(f"offset   {r['offset_ns'] / ms:+.3f} ms (remote - local, {ahead}; robust mean "
+                 f"of {r['used']} samples)")
+    lines.append(f"         min-delay sample {r['min_delay_offset_ns'] / ms:+.3f} ms, median "
+                 f"{r['median_offset_ns'] / ms:+.3f} ms")
+    lines.append(f"path     up to {r['asymmetry_bound_ns'] / ms:.3f} ms more if it is one-sided "
+                 "(NTP cannot see asymmetry)")
     lines.append(f"delay    {r['delay_ns'] / ms:.3f} ms min, {r['median_delay_ns'] / ms:.3f} ms "
                  "median")
     lines.append(f"jitter   {r['jitter_ns'] / ms:.3f} ms")
@@ -132,7 +137,8 @@ def run_check(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     if args.count < 1:
         raise UsageError("--count must be at least 1")
-    if args.burst < 1:
+    burst = cfg.timesync.burst if args.burst is None else args.burst
+    if burst < 1:
         raise UsageError("--burst must be at least 1")
     if not (math.isfinite(args.interval) and args.interval >= 0):
         raise UsageError("--interval must be a finite number >= 0")
@@ -144,8 +150,9 @@ def run_check(args: argparse.Namespace) -> int:
         client.timeout_s = args.timeout
     max_ms = cfg.timesync.max_offset_ms if args.max_offset_ms is None else args.max_offset_ms
     chrony = read_tracking() if target.strip().lower() != "sim" else None
-    report = check(client, clock, count=args.count, interval_s=args.interval, burst=args.burst,
-                   max_offset_ms=max_ms, chrony=chrony)
+    report = check(client, clock, count=args.count, interval_s=args.interval, burst=burst,
+                   max_offset_ms=max_ms, chrony=chrony,
+                   outlier_sigma=cfg.timesync.outlier_sigma)
     if args.json:
         print(json.dumps(report, indent=2))
     else:

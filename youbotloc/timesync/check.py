@@ -1,5 +1,13 @@
 """A short measurement window against an NTP server: what ``timesync check`` and ``doctor``
-report (offset, delay, jitter, stratum, drift, and the local chronyd's view beside them)."""
+report (offset, delay, jitter, stratum, drift, and the local chronyd's view beside them).
+
+The offset reported is the robust clock model's (:meth:`ClockModel.fit` over the window's
+samples, each the minimum-delay exchange of its burst): the mean of the samples the round-trip
+gate and the residual rejection keep. With jitter, one sample's error spreads over half the
+jitter of both directions, and the minimum-delay sample of a short window is little better;
+the mean of the window shrinks it by the square root of the samples (the table of
+``bench/netfault.py``). The minimum-delay sample is reported beside it.
+"""
 
 from __future__ import annotations
 
@@ -25,8 +33,12 @@ def jitter_ns(offsets: list[int]) -> float:
 
 
 def check(client: BurstClient, clock: Clock, *, count: int, interval_s: float, burst: int,
-          max_offset_ms: float, chrony: ChronyTracking | None = None) -> dict[str, Any]:
+          max_offset_ms: float, chrony: ChronyTracking | None = None,
+          outlier_sigma: float = 3.0) -> dict[str, Any]:
     """Measure and summarise (the ``timesync check`` report as plain data).
+
+    ``offset_ns`` is the robust model's estimate over the window (see the module);
+    ``min_delay_offset_ns`` the offset of the sample with the smallest round trip.
 
     Raises:
         TimeSyncError: no sample succeeded (the last error).
@@ -58,14 +70,19 @@ def check(client: BurstClient, clock: Clock, *, count: int, interval_s: float, b
                                 "samples (its clock was stepped); measure again later")
     best = min(samples, key=lambda m: m.delay_ns)
     offsets = [m.offset_ns for m in samples]
-    model = ClockModel.fit(samples, min_drift_span_s=min(1.0, interval_s * (count - 1) / 2),
+    model = ClockModel.fit(samples, outlier_sigma,
+                           min_drift_span_s=min(1.0, interval_s * (count - 1) / 2),
                            sigma_floor_ns=1_000.0)
     span_ns = samples[-1].t_mono_ns - samples[0].t_mono_ns
-    ok = abs(best.offset_ns) <= max_offset_ms * 1e6
+    offset = model.ntp_offset_ns
+    ok = abs(offset) <= max_offset_ms * 1e6
     return {
         "server": best.server, "stratum": best.stratum, "ref_id": best.ref_id,
         "samples": [m.to_dict() for m in samples], "lost": len(errors), "errors": errors,
-        "offset_ns": best.offset_ns, "median_offset_ns": int(statistics.median(offsets)),
+        "offset_ns": offset, "used": model.n_used,
+        "asymmetry_bound_ns": model.asymmetry_bound_ns,
+        "min_delay_offset_ns": best.offset_ns,
+        "median_offset_ns": int(statistics.median(offsets)),
         "delay_ns": best.delay_ns, "median_delay_ns": int(statistics.median(
             m.delay_ns for m in samples)),
         "jitter_ns": jitter_ns(offsets),

@@ -68,7 +68,8 @@ def offset_check(cfg: Config, *, count: int = 4, interval_s: float = 0.1) -> Che
                                 timeout_s=cfg.timesync.timeout_s)
             clock = MonotonicClock()
         r = check(client, clock, count=count, interval_s=interval_s, burst=cfg.timesync.burst,
-                  max_offset_ms=cfg.timesync.max_offset_ms)
+                  max_offset_ms=cfg.timesync.max_offset_ms,
+                  outlier_sigma=cfg.timesync.outlier_sigma)
     except YoubotlocError as err:
         return Check(name, "fail", str(err), FIX_UNREACHABLE)
     finally:
