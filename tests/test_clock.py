@@ -14,6 +14,7 @@ from youbotloc.clock import (
     MonotonicClock,
     Rate,
     RealtimeClock,
+    StampGaps,
     VirtualClock,
     ns_to_s,
     s_to_ns,
@@ -130,3 +131,14 @@ def test_rate_keeps_schedule_and_counts_overruns() -> None:
 def test_unit_helpers() -> None:
     assert s_to_ns(1.5) == 1_500_000_000
     assert ns_to_s(250_000_000) == 0.25
+
+
+def test_stamp_gaps_find_silences_longer_than_the_threshold() -> None:
+    g = StampGaps(0.5)
+    ms = 1_000_000
+    got = [g.step(t * ms) for t in (0, 10, 20, 520, 530, 1031, 1031, 900, 1040)]
+    # 20 -> 520 is exactly 0.5 s: not a gap; 530 -> 1031 is; a repeat or a step back is ignored
+    assert got == [None, None, None, None, None, (530 * ms, 1031 * ms), None, None, None]
+    assert g.count == 1 and g.longest_ns == 501 * ms
+    with pytest.raises(ValueError):
+        StampGaps(0.0)

@@ -301,3 +301,36 @@ class Rate:
             return
         self.clock.sleep_until_ns(self._next)
         self._next += self.period_ns
+
+
+class StampGaps:
+    """Finds the gaps in a stream of samples from their stamps (all on one clock).
+
+    ``step(t_ns)`` takes each sample's stamp in turn and returns ``(before, after)``, the stamps
+    either side, when the stream went silent for longer than ``gap_s`` in between (a link that
+    dropped, a device that stalled), else ``None``. A stamp that is not later than the last one
+    is ignored. The stamps are the source's own, so a gap is measured on its clock (the youBot
+    PC's for the shim), whenever the reader got around to reading. The one gap detector of
+    sample streams: the recorder's base and arm, the runtime's odometry.
+    """
+
+    def __init__(self, gap_s: float) -> None:
+        if not gap_s > 0:
+            raise ValueError(f"gap_s must be positive, got {gap_s!r}")
+        self.gap_ns = s_to_ns(gap_s)
+        self.last_ns: int | None = None
+        #: gaps found so far, and the longest (ns)
+        self.count = 0
+        self.longest_ns = 0
+
+    def step(self, t_ns: int) -> tuple[int, int] | None:
+        """The gap that ends at this sample, if any (see the class)."""
+        last = self.last_ns
+        if last is not None and t_ns <= last:
+            return None
+        self.last_ns = t_ns
+        if last is None or t_ns - last <= self.gap_ns:
+            return None
+        self.count += 1
+        self.longest_ns = max(self.longest_ns, t_ns - last)
+        return last, t_ns

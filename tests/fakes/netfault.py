@@ -48,6 +48,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from youbotloc.clock import REMOTE, Clock, DriftingClock, RealtimeClock
+from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.udp import UdpService, is_loopback, udp_socket
 
 #: the two directions, as the counters and the faults name them
@@ -321,6 +323,12 @@ class FaultRelay(UdpService):
                 self._drain(s, now)
 
 
+def youbot_pc_clock(offset_ns: int) -> DriftingClock:
+    """The youBot PC's clock: this machine's realtime clock ``offset_ns`` ahead, named
+    ``remote`` (its :meth:`~DriftingClock.from_base` is the truth to compare offsets with)."""
+    return DriftingClock(RealtimeClock(), offset_ns=offset_ns, name=REMOTE)
+
+
 def _no_timer_slack() -> None:
     """Wake this thread on time: Linux lets a sleeping thread's timer fire up to 50 us late
     (its timer slack), and only the delayed datagrams wait on a timer, which would add a
@@ -348,3 +356,60 @@ def netem_on_loopback() -> str | None:
     if r.returncode != 0:
         return (r.stderr.strip().splitlines() or ["tc netem failed"])[-1]
     return None
+
+
+class FaultedYoubotPc:
+    """The youBot PC behind the fault relay: a :class:`ShimServer` streaming ``base`` (and
+    ``arm``) with the key, and the NTP responder, both on ``clock`` (the youBot PC's, which the
+    base stamps on too: :func:`youbot_pc_clock`); each port behind its own relay with the same
+    faults.
+
+    Use as a context manager; point the Jetson's ``shim`` plugins at :attr:`shim_address` and
+    ``timesync.remote`` at :attr:`ntp_address`. :meth:`outage` cuts both at once.
+    """
+
+    def __init__(self, base: BaseDriver | None, arm: ArmDriver | None = None, *, clock: Clock,
+                 key: bytes, faults: Faults = Faults(), seed: int = 0,
+                 rate_hz: float = 100.0, allow_commands: bool = False) -> None:
+        from youbotloc.drivers.shim import ShimServer
+        from youbotloc.timesync.server import NtpServer
+
+        self.clock = clock
+        self.shim = ShimServer(base, arm, clock=clock, key=key, port=0, rate_hz=rate_hz,
+                               allow_commands=allow_commands)
+        self.ntp = NtpServer(self.clock, port=0)
+        self.faults, self.seed = faults, seed
+        self.relays: list[FaultRelay] = []
+
+    def __enter__(self) -> FaultedYoubotPc:
+        try:
+            for i, srv in enumerate((self.shim, self.ntp)):
+                srv.start()
+                self.relays.append(FaultRelay(srv.address, to_server=self.faults,
+                                              to_client=self.faults,
+                                              seed=self.seed * 10 + i).start())
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for r in self.relays:
+            r.stop()
+        self.shim.stop()
+        self.ntp.stop()
+
+    @property
+    def shim_address(self) -> tuple[str, int]:
+        return self.relays[0].address
+
+    @property
+    def ntp_address(self) -> tuple[str, int]:
+        return self.relays[1].address
+
+    def outage(self, seconds: float, *, after_s: float = 0.0) -> tuple[int, int]:
+        """Cut the shim and NTP links together; the window in ``time.monotonic_ns()``."""
+        window = (0, 0)
+        for r in self.relays:
+            window = r.outage(seconds, after_s=after_s)
+        return window

@@ -23,3 +23,6 @@ class RecorderConfig:
     #: stop cleanly (keeping everything written) when free disk falls below this.
     stop_free_disk_mb: float = field(default=100.0, metadata={"min": 0.0})
     fsync_interval_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 60.0})
+    #: base or arm samples whose stamps are further apart than this are a gap in the stream (a
+    #: link that dropped, a stalled device): noted as a ``base_gap`` / ``arm_gap`` event.
+    stream_gap_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 600.0})

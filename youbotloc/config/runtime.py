@@ -35,6 +35,9 @@ class FusionConfig:
     max_abs_m: float = field(default=10_000.0, metadata={"gt": 0.0})
     #: a fused pose whose newest fix is older than this says ``fix_source: odometry``.
     odometry_only_after_s: float = field(default=2.0, metadata={"gt": 0.0})
+    #: odometry samples whose stamps are further apart than this are a gap (the base's link
+    #: dropped): logged, and counted in the run summary (``odometry_gaps``).
+    odometry_gap_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 600.0})
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 
-from youbotloc.clock import Clock, Rate, participation, s_to_ns
+from youbotloc.clock import Clock, Rate, StampGaps, participation, s_to_ns
 from youbotloc.config.runtime import FusionConfig
 from youbotloc.errors import DeviceError
 from youbotloc.infer.fusion import OdomFusion
@@ -46,6 +46,7 @@ class OdometryFeed:
         self.publish = publish
         self.withheld = withheld
         self._warned = False
+        self.gaps = StampGaps(cfg.odometry_gap_s)
 
     def time_of(self, t_ns: int, clock_name: str) -> int:
         """A sample's time on the runtime clock: its stamp, or the receipt time when it is
@@ -85,12 +86,27 @@ class OdometryFeed:
                                         errors_in_row, err)
                         rate.sleep()
                         continue
+                    self._gap(sample.odometry.t_ns, sample.odometry.clock)
                     self._step(sample.odometry.t_ns, sample.odometry.clock,
                                Pose2D(sample.odometry.x, sample.odometry.y,
                                       sample.odometry.yaw))
                     rate.sleep()
         except BaseException as err:
             self.state.fail(err)
+
+    def _gap(self, t_ns: int, clock_name: str) -> None:
+        """Log and count a gap in the odometry (``fusion.odometry_gap_s``, by its own stamps):
+        the fusion carries on from the next sample, its uncertainty grown by the distance."""
+        gap = self.gaps.step(t_ns)
+        if gap is None:
+            return
+        gap_s = (gap[1] - gap[0]) / 1e9
+        log.warning("odometry gap: no base sample for %.3f s (by the %s stamps); fusing on",
+                    gap_s, clock_name)
+        with self.state.lock:
+            self.state.summary.odometry_gaps += 1
+            self.state.summary.odometry_gap_max_s = max(self.state.summary.odometry_gap_max_s,
+                                                        gap_s)
 
     def _step(self, t_ns: int, clock_name: str, odom: Pose2D) -> None:
         t = self.time_of(t_ns, clock_name)

@@ -37,6 +37,10 @@ class RunSummary:
     cnn_rejected: dict[str, int] = field(default_factory=dict)       # by the fusion, by reason
     odometry_rejected: dict[str, int] = field(default_factory=dict)  # by the fusion, by reason
     filter_resets: int = 0       # the fusion state went non-finite and restarted
+    #: silences of the odometry longer than fusion.odometry_gap_s (a dropped base link),
+    #: and the longest, by the base's stamps
+    odometry_gaps: int = 0
+    odometry_gap_max_s: float = 0.0
     geometric_rate_hz: float = 0.0
     #: wall-clock compute per call (time.perf_counter), also under a virtual clock
     cnn_compute_ms_mean: float = 0.0

@@ -41,6 +41,7 @@ from youbotloc.clock import (
     NS_PER_S,
     Clock,
     Rate,
+    StampGaps,
     participation,
     s_to_ns,
     sleep_until_or_stop,
@@ -146,6 +147,7 @@ class Recorder:
         self._last_status: tuple[int, int] = (0, 0)
         self._joint_q: list[list[float]] = []
         self._described: Devices | None = None
+        self._gaps = {name: StampGaps(self.rc.stream_gap_s) for name in ("base", "arm")}
 
     # -- control -------------------------------------------------------------------------
     def request_stop(self, reason: str = "stopped") -> None:
@@ -214,7 +216,8 @@ class Recorder:
     def event(self, kind: str, message: str, **extra: Any) -> None:
         """Note something in ``events.jsonl`` (and the log)."""
         level = (logging.WARNING if kind in ("error", "disk_full", "gap", "camera_disconnected",
-                                             "camera_reconnect_failed") else logging.INFO)
+                                             "camera_reconnect_failed", "base_gap", "arm_gap")
+                 else logging.INFO)
         log.log(level, "%s: %s", kind, message)
         app = self._app.get("events")
         if app is None:
@@ -345,12 +348,25 @@ class Recorder:
                        what=what, reason=reason, count=n)
         return True
 
+    def _stream_gap(self, name: str, t_ns: int, clock: str) -> None:
+        """A ``base_gap`` / ``arm_gap`` event when this sample ends a silence of its stream
+        (stamps further apart than ``recorder.stream_gap_s``, measured on their own clock)."""
+        gap = self._gaps[name].step(t_ns)
+        if gap is None:
+            return
+        before, after = gap
+        gap_s = (after - before) / NS_PER_S
+        self.event(f"{name}_gap", f"no {name} sample for {gap_s:.3f} s (by the {clock} stamps "
+                   "either side)", gap_s=gap_s, before_t_ns=before, after_t_ns=after,
+                   sample_clock=clock)
+
     def _read_base(self, base: BaseDriver) -> None:
         s: BaseSample = base.read()
         w, o = s.wheels, s.odometry
         if self._refused("base", (*w.angle_rad, *w.velocity_rad_s, o.x, o.y, o.yaw, o.vx, o.vy,
                                   o.wz)):
             return
+        self._stream_gap("base", w.t_ns, w.clock)
         t_read = self.clock.now_ns()
         self._write("base", [w.t_ns, w.clock, self._to_local(w.t_ns, w.clock), t_read,
                              *w.ticks, *(f"{v:.9g}" for v in w.angle_rad),
@@ -373,6 +389,7 @@ class Recorder:
         j: JointState = arm.read()
         if self._refused("arm", (*j.position_rad, *j.velocity_rad_s)):
             return
+        self._stream_gap("arm", j.t_ns, j.clock)
         q = list(j.position_rad) + [0.0] * (5 - len(j.position_rad))
         v = list(j.velocity_rad_s) + [0.0] * (5 - len(j.velocity_rad_s))
         self._write("joints", [j.t_ns, j.clock, self._to_local(j.t_ns, j.clock),

@@ -310,6 +310,9 @@ class ShimLink:
 
     def _why_silent(self) -> str:
         st = self.stats
+        if st.received and self._down:  # it streamed, then went quiet: not a set-up problem
+            return (f"; the link went silent {time.monotonic() - self._last_rx:.1f} s ago "
+                    "(a network outage, or the shim stopped); it subscribes again by itself")
         if st.last_status:
             return f"; shim says: {st.last_status}"
         if st.rejected.get("version"):
