@@ -16,12 +16,13 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
 from tests.conftest import require_tool
 from tests.fakes.chrony import free_udp_port
-from tests.fakes.netfault import FaultRelay, Faults
+from tests.fakes.netfault import FaultRelay, Faults, netem_on_loopback
 from tests.fakes.waiting import wait_until
 from youbotloc.cli import main
 from youbotloc.clock import DriftingClock, MonotonicClock, RealtimeClock
@@ -171,3 +172,30 @@ def test_timesync_serve_under_faketime_across_the_relay(
         proc.wait(10)
     err = r["offset_ns"] - 250 * MS  # type: ignore[operator]
     assert abs(err) <= MAX_ERROR_NS, f"offset error {err / MS:+.3f} ms"
+
+
+def test_check_across_netem_where_the_kernel_has_it(tmp_path: Path) -> None:
+    """The same target with the kernel's own netem (``delay 5ms 2ms loss 10%`` on the
+    loopback of a private network namespace, so each way is delayed and lossy once) in front
+    of ``timesync serve`` on this machine's clock (the truth: offset 0). Skipped where netem
+    is missing (this project's CI kernel answers "Specified qdisc kind is unknown")."""
+    why = netem_on_loopback()
+    if why is not None:
+        pytest.skip(f"no netem here: {why}")
+    script = tmp_path / "netem.sh"
+    out = tmp_path / "check.json"
+    py = sys.executable
+    script.write_text(
+        "set -e\nip link set lo up\n"
+        "tc qdisc add dev lo root netem delay 5ms 2ms loss 10%\n"
+        f"{py} -m youbotloc timesync serve --port 12399 --duration 30 2>/dev/null &\n"
+        "SERVE=$!\nsleep 2\n"
+        f"{py} -m youbotloc timesync check 127.0.0.1:12399 --interval 0.05 --timeout 0.1 "
+        f"--json > {out}\n"
+        "kill $SERVE\n")
+    r = subprocess.run(["unshare", "-rn", "sh", str(script)], capture_output=True, text=True,
+                       timeout=90, env=os.environ.copy())
+    assert r.returncode == 0, r.stderr
+    report = json.loads(out.read_text())
+    assert report["delay_ns"] >= 6 * MS  # netem did delay
+    assert abs(report["offset_ns"]) <= MAX_ERROR_NS, f"{report['offset_ns'] / MS:+.3f} ms"
