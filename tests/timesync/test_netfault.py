@@ -192,7 +192,7 @@ def test_check_across_netem_where_the_kernel_has_it(tmp_path: Path) -> None:
         "SERVE=$!\nsleep 2\n"
         f"{py} -m youbotloc timesync check 127.0.0.1:12399 --interval 0.05 --timeout 0.1 "
         f"--json > {out}\n"
-        "kill $SERVE\n")
+        "kill $SERVE\nwait $SERVE || true\n")
     r = subprocess.run(["unshare", "-rn", "sh", str(script)], capture_output=True, text=True,
                        timeout=90, env=os.environ.copy())
     assert r.returncode == 0, r.stderr
