@@ -16,7 +16,8 @@ Each cell is the largest absolute error over the seeds (ms). "asym/2" is half th
 asymmetry of the row's delays, the error no NTP client can see or remove; "bound" the largest
 ``asymmetry_bound`` the model reported (half the smallest round trip).
 
-Run: ``python bench/netfault.py`` (about 3 minutes); ``--seeds N``; ``--quick`` (1 seed).
+Run: ``python bench/netfault.py`` (about 2.5 minutes); ``--seeds N``; ``--quick`` (1 seed);
+``--rows target`` (the two target rows only).
 """
 
 from __future__ import annotations
@@ -121,6 +122,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3, help="seeds per row (default 3)")
     ap.add_argument("--quick", action="store_true", help="one seed per row")
+    ap.add_argument("--rows", default="", metavar="TEXT",
+                    help="only the rows whose name contains TEXT (e.g. target)")
     args = ap.parse_args()
     seeds = 1 if args.quick else max(1, args.seeds)
     t0 = time.monotonic()
@@ -131,7 +134,7 @@ def main() -> int:
             "recorder model | asym/2 | bound |")
     print(head)
     print("|" + "|".join("---" for _ in range(head.count("|") - 1)) + "|")
-    for row in ROWS:
+    for row in (r for r in ROWS if args.rows in r.name):
         res = [one(row, seed) for seed in range(1, seeds + 1)]
 
         def worst(key: str, res: list[dict[str, float]] = res) -> str:

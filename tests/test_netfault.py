@@ -22,7 +22,8 @@ class Echo(UdpService):
 
     def __init__(self) -> None:
         super().__init__("127.0.0.1", 0, what="echo")
-        self.seen: list[bytes] = []
+        #: ``time.monotonic_ns()`` when each datagram arrived
+        self.arrivals: list[int] = []
 
     def _serve(self) -> None:
         assert self._sock is not None
@@ -33,7 +34,7 @@ class Echo(UdpService):
                 continue
             except OSError:
                 return
-            self.seen.append(data)
+            self.arrivals.append(time.monotonic_ns())
             self._sock.sendto(data, addr)
 
 
@@ -103,32 +104,36 @@ def test_loss_is_counted_and_the_same_seed_loses_the_same_datagrams(echo: Echo) 
         c.close()
 
 
-def test_asymmetric_delay_adds_up_to_the_round_trip(echo: Echo) -> None:
+def _one_way(c: socket.socket, echo: Echo, n: int) -> list[tuple[float, float]]:
+    """(there, back) seconds of ``n`` echoes, one after the other, split at the echo."""
+    out = []
+    for i in range(n):
+        t0 = time.monotonic_ns()
+        c.send(struct.pack(">I", i))
+        c.recv(64)
+        t2 = time.monotonic_ns()
+        t1 = echo.arrivals[-1]
+        out.append(((t1 - t0) / 1e9, (t2 - t1) / 1e9))
+    return out
+
+
+def test_asymmetric_delay_is_one_way_each(echo: Echo) -> None:
     with FaultRelay(echo.address, to_server=Faults(delay_s=0.03),
                     to_client=Faults(delay_s=0.01)) as relay:
         c = _client(relay)
-        rtts = []
-        for i in range(5):
-            t0 = time.monotonic()
-            c.send(struct.pack(">I", i))
-            c.recv(64)
-            rtts.append(time.monotonic() - t0)
+        legs = _one_way(c, echo, 5)
         c.close()
-    assert 0.040 <= min(rtts) <= 0.060
+    # never early; late only by scheduling (a loaded machine: a few ms)
+    assert all(0.030 <= there <= 0.045 and 0.010 <= back <= 0.025 for there, back in legs)
 
 
 def test_jitter_stays_in_its_bounds(echo: Echo) -> None:
     with FaultRelay(echo.address, to_server=Faults(delay_s=0.02, jitter_s=0.01), seed=3) as relay:
         c = _client(relay)
-        rtts = []
-        for i in range(20):
-            t0 = time.monotonic()
-            c.send(struct.pack(">I", i))
-            c.recv(64)
-            rtts.append(time.monotonic() - t0)
+        there = [t for t, _ in _one_way(c, echo, 20)]
         c.close()
-    assert min(rtts) >= 0.010 and max(rtts) <= 0.045  # 20 ms +- 10 ms, plus scheduling
-    assert max(rtts) - min(rtts) >= 0.005  # it does spread
+    assert min(there) >= 0.010 and max(there) <= 0.045  # 20 ms +- 10 ms, plus scheduling
+    assert max(there) - min(there) >= 0.005  # it does spread
 
 
 def test_duplicates_and_reordering_are_made_and_counted(echo: Echo) -> None:

@@ -23,30 +23,14 @@ import pytest
 
 from tests.fakes.netfault import FaultRelay, Faults
 from tests.fakes.waiting import wait_until
+from tests.infer.conftest import LineBase
 from youbotloc.clock import REMOTE, MonotonicClock, s_to_ns
 from youbotloc.config import PluginSpec, loads_config
 from youbotloc.drivers.shim import ShimBase, ShimServer, load_key, write_key
 from youbotloc.errors import DeviceTimeoutError
-from youbotloc.interfaces import BaseDriver
 from youbotloc.registry import DeviceContext, create
-from youbotloc.types import BaseSample, Odometry, WheelState
 
 pytestmark = pytest.mark.timeout(60)
-
-
-class CountingBase(BaseDriver):
-    """Hardware stand-in on the youBot PC: odometry x counts the reads (1, 2, 3, ...), so the
-    Jetson can tell every sample apart and put them in order."""
-
-    def __init__(self, clock: MonotonicClock) -> None:
-        self.clock = clock
-        self.n = 0
-
-    def read(self) -> BaseSample:
-        self.n += 1
-        t = self.clock.now_ns()
-        w = WheelState(t, REMOTE, (0, 0, 0, 0), (0.0,) * 4, (0.0,) * 4)  # type: ignore[arg-type]
-        return BaseSample(w, Odometry(t, REMOTE, float(self.n), 0.0, 0.0, 0.0, 0.0, 0.0))
 
 
 @pytest.fixture
@@ -56,9 +40,10 @@ def key_path(tmp_path: Path) -> Path:
 
 @pytest.fixture
 def shim(key_path: Path) -> Iterator[ShimServer]:
+    # odometry x grows with every read's stamp: the Jetson can put the samples in order
     clock = MonotonicClock(name=REMOTE)
-    with ShimServer(CountingBase(clock), None, clock=clock, key=load_key(key_path), port=0,
-                    rate_hz=200) as srv:
+    with ShimServer(LineBase(speed=0.5, clock=clock), None, clock=clock,
+                    key=load_key(key_path), port=0, rate_hz=200) as srv:
         yield srv
 
 

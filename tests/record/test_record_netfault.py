@@ -20,16 +20,15 @@ import pytest
 from tests.fakes.gap_cameras import UnpluggedCamera
 from tests.fakes.netfault import FaultedYoubotPc, Faults, youbot_pc_clock
 from tests.fakes.record_world import recorder_config
-from youbotloc.clock import REMOTE, Clock, MonotonicClock, RealtimeClock
+from tests.infer.conftest import LineBase
+from youbotloc.clock import REMOTE, MonotonicClock, RealtimeClock
 from youbotloc.config import PluginSpec, TimesyncConfig
 from youbotloc.drivers.shim import load_key, write_key
-from youbotloc.interfaces import BaseDriver
 from youbotloc.record.clocksync import fit_clock_model, read_measurements
 from youbotloc.record.recorder import Devices, record_session
 from youbotloc.record.session import Session
 from youbotloc.registry import DeviceContext
 from youbotloc.timesync.model import ClockModel
-from youbotloc.types import BaseSample, Odometry, WheelState
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -38,25 +37,11 @@ FAULTS = Faults(delay_s=0.005, jitter_s=0.002, loss=0.1, duplicate=0.05, reorder
                 reorder_s=0.01)
 
 
-class DrivingBase(BaseDriver):
-    """The youBot PC's base, driving along x at 0.5 m/s (stamps on its own clock)."""
-
-    def __init__(self, clock: Clock) -> None:
-        self.clock = clock
-        self.t0 = clock.now_ns()
-
-    def read(self) -> BaseSample:
-        t = self.clock.now_ns()
-        x = 0.5 * (t - self.t0) / 1e9
-        w = WheelState(t, REMOTE, (0, 0, 0, 0), (0.0,) * 4, (0.0,) * 4)  # type: ignore[arg-type]
-        return BaseSample(w, Odometry(t, REMOTE, x, 0.0, 0.0, 0.5, 0.0, 0.0))
-
-
 def test_record_carries_on_through_a_faulted_link_with_the_gap_in_events(
         tmp_path: Path) -> None:
     key_file = write_key(tmp_path / "shim.key")
     remote = youbot_pc_clock(OFFSET_NS)
-    with FaultedYoubotPc(DrivingBase(remote), clock=remote, key=load_key(key_file),
+    with FaultedYoubotPc(LineBase(speed=0.5, clock=remote), clock=remote, key=load_key(key_file),
                          faults=FAULTS, seed=31) as pc:
         host, port = pc.shim_address
         ntp_host, ntp_port = pc.ntp_address
