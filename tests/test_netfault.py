@@ -53,23 +53,14 @@ def _client(relay: FaultRelay) -> socket.socket:
 
 
 def _numbers(sock: socket.socket, until_quiet_s: float = 0.3) -> list[int]:
-    """What came back (in order of arrival) until nothing came for ``until_quiet_s``."""
-    got = _pending(sock)
-    sock.settimeout(until_quiet_s)
-    while True:
-        try:
-            got.append(struct.unpack(">I", sock.recv(64))[0])
-        except TimeoutError:
-            return got
-
-
-def _pending(sock: socket.socket) -> list[int]:
+    """What came back (in order of arrival) until nothing came for ``until_quiet_s`` (0: only
+    what is waiting now)."""
     got: list[int] = []
-    sock.setblocking(False)
+    sock.settimeout(until_quiet_s)  # 0: non-blocking
     while True:
         try:
             got.append(struct.unpack(">I", sock.recv(64))[0])
-        except BlockingIOError:
+        except (TimeoutError, BlockingIOError):
             return got
 
 
@@ -79,7 +70,7 @@ def _send(sock: socket.socket, n: int, spacing_s: float = 0.0005) -> list[int]:
     for i in range(n):
         sock.send(struct.pack(">I", i))
         time.sleep(spacing_s)
-        got += _pending(sock)
+        got += _numbers(sock, 0.0)
     return got
 
 
