@@ -8,6 +8,7 @@ from pathlib import Path
 
 from tests.fakes.record_world import FakeArm, FakeBase, FakeCamera, FakeWorld, recorder_config
 from tests.timesync.ntpfake import FakeNtpTransport, Step, make
+from youbotloc.config import loads_config
 from youbotloc.record import session as fmt
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.recorder import Devices, record_session
@@ -96,3 +97,9 @@ def test_kiss_of_death_during_a_recording_stops_measuring_and_the_recording_goes
     assert s.finished and s.meta["stop_reason"] == "duration"
     assert s.frames["t_ns"].size >= 290  # 10 s at 30 fps: the recording did not stop
     assert (s.base["t_local_ns"] > 0).all()  # the measurements before it still correct
+
+
+def test_the_live_fit_takes_the_configured_outlier_gate() -> None:
+    cfg = loads_config("timesync: {remote: '127.0.0.1:12300', outlier_sigma: 4.5}\n", "r.yaml")
+    link = ClockLink.from_config(cfg, DeviceContext(cfg))
+    assert link.monitor is not None and link.monitor.outlier_sigma == 4.5

@@ -68,20 +68,21 @@ class ClockLink:
         clock: the host clock the thread waits on.
         interval_s: seconds between bursts.
         burst: exchanges per burst.
+        outlier_sigma: the live fit's outlier gate (``timesync.outlier_sigma``).
     """
 
     #: the live correction fits this many latest measurements; ``dataset build`` refits all
     LIVE_FIT_MEASUREMENTS = 30
 
     def __init__(self, client: BurstClient | None, clock: Clock, interval_s: float = 2.0,
-                 burst: int = 4) -> None:
+                 burst: int = 4, *, outlier_sigma: float = 3.0) -> None:
         self.client = client
         self.clock = clock
         self.interval_s = interval_s
         self.burst = burst
         self.monitor: SyncMonitor | None = None if client is None else SyncMonitor(
             client, clock, interval_s, burst, on_measurement=self._log, on_error=self._failed,
-            max_kept=None, fit_last=self.LIVE_FIT_MEASUREMENTS)
+            outlier_sigma=outlier_sigma, max_kept=None, fit_last=self.LIVE_FIT_MEASUREMENTS)
         self._sink: Any = None
         self._event: Callable[..., None] = lambda kind, msg, **kw: None
         self._on_full: Callable[[], None] | None = None
@@ -91,7 +92,8 @@ class ClockLink:
         """The link ``cfg.timesync`` asks for (``none``: stamps need no correction)."""
         from youbotloc.timesync.client import make_client
         client = make_client(cfg.timesync, ctx)
-        return cls(client, ctx.clock, cfg.timesync.interval_s, cfg.timesync.burst)
+        return cls(client, ctx.clock, cfg.timesync.interval_s, cfg.timesync.burst,
+                   outlier_sigma=cfg.timesync.outlier_sigma)
 
     def attach(self, sink: Any, event: Callable[..., None],
                on_disk_full: Callable[[], None] | None = None) -> None:
