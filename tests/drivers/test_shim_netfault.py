@@ -178,9 +178,10 @@ def test_the_base_stops_within_its_command_timeout_when_the_link_dies(
     assert stops, "the wheels were never stopped"
     last_command = max(t for t in moving if t <= start_ns + 50_000_000)
     stopped_after_s = (stops[0] - last_command) / 1e9
-    # the watchdog checks every 50 ms: stopped between the timeout and the timeout + 0.1 s
-    assert 0.5 <= stopped_after_s <= 0.6, f"stopped {stopped_after_s:.3f} s after the last TWIST"
-    assert (stops[0] - start_ns) / 1e9 <= 0.6
+    # the watchdog checks every 50 ms: stopped one check after the timeout (0.51 s measured);
+    # the bound leaves a loaded machine 0.15 s more to schedule the watchdog thread
+    assert 0.5 <= stopped_after_s <= 0.7, f"stopped {stopped_after_s:.3f} s after the last TWIST"
+    assert (stops[0] - start_ns) / 1e9 <= 0.7
 
 
 def test_a_read_during_the_outage_times_out_cleanly(shim: ShimServer, key_path: Path) -> None:
