@@ -123,14 +123,12 @@ def test_recorder_model_within_half_a_millisecond_under_jitter_and_loss() -> Non
     assert link.failures <= 2
 
 
-@pytest.mark.parametrize("jitter", [Faults(), Faults(jitter_s=0.002, loss=0.1)])
 def test_asymmetric_delay_costs_half_the_asymmetry_and_no_more(
-        jitter: Faults, capsys: pytest.CaptureFixture[str]) -> None:
+        capsys: pytest.CaptureFixture[str]) -> None:
     """10 ms on the way to the server, 0 on the way back: every exchange reads the server
-    5 ms further ahead than it is, and nothing an NTP client sees tells it so."""
-    # with jitter, both ways are lifted by it so that neither is clipped at 0: 10 ms apart
-    there = Faults(delay_s=0.010 + jitter.jitter_s, jitter_s=jitter.jitter_s, loss=jitter.loss)
-    back = Faults(delay_s=jitter.jitter_s, jitter_s=jitter.jitter_s, loss=jitter.loss)
+    5 ms further ahead than it is, and nothing an NTP client sees tells it so (with jitter and
+    loss on top: bench/netfault.py)."""
+    there, back = Faults(delay_s=0.010), Faults()
     with faulted_ntp(there, back, seed=4) as (relay, remote):
         r = _check_json(relay, capsys)
         _, model = _recorder_model(relay, n=16)
