@@ -67,12 +67,13 @@ def lookup(ds: Any, fit: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
     from youbotloc.model.metrics import lookup_baseline, thumbnails
 
-    def load(r: np.ndarray) -> np.ndarray:
-        return np.stack([cv2.cvtColor(cv2.imread(str(ds.image_path(int(i)))),
-                                      cv2.COLOR_BGR2RGB) for i in r])
+    def thumbs(r: np.ndarray) -> np.ndarray:  # one image at a time: no frame stack in memory
+        return np.concatenate([thumbnails(cv2.cvtColor(cv2.imread(str(ds.image_path(int(i)))),
+                                                       cv2.COLOR_BGR2RGB)[None])
+                               for i in r])
     lab = ds.labels
     pose = np.stack([lab["x_m"][fit], lab["y_m"][fit], lab["yaw_deg"][fit]], axis=1)
-    return lookup_baseline(thumbnails(load(fit)), pose, thumbnails(load(rows)))
+    return lookup_baseline(thumbs(fit), pose, thumbs(rows))
 
 
 def main(argv: list[str] | None = None) -> int:
