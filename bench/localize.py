@@ -47,7 +47,6 @@ PATTERN_RGBD = "train:140,select:20,skip:10,test:30"
 def make_rgbd(tmp: Path, frames: int) -> Path:
     """A generated real-like RGB-D sequence, imported as a dataset with its calibration."""
     from tests.fakes.rgbd_scene import write_rgbd_sequence
-
     from youbotloc.dataset.importer import import_dataset
 
     t0 = time.perf_counter()
