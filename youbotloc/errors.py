@@ -65,3 +65,13 @@ class ModelError(YoubotlocError):
 
 class UsageError(YoubotlocError):
     """A command was called with arguments that do not make sense together."""
+
+
+class ImageError(DatasetError):
+    """An image file cannot be used: unreadable, not an image, truncated, or larger than any
+    camera's. ``reason`` is the short name it is counted under (``unreadable_image``,
+    ``truncated_image``, ``image_too_large``)."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason

@@ -1,4 +1,6 @@
-"""SIGTERM / SIGINT to a stop event: the one implementation every long-running command uses."""
+"""SIGTERM / SIGINT to a stop event: the one implementation every long-running command uses;
+and SIGTERM as an interrupt for commands that do one job and end
+(:func:`terminate_as_interrupt`)."""
 
 from __future__ import annotations
 
@@ -37,3 +39,27 @@ def stop_on_signals(stop_event: threading.Event,
     finally:
         for n, h in old.items():
             signal.signal(n, h)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread as Ctrl-C raises :class:`KeyboardInterrupt`, so
+    that every cleanup on the way out runs (a staged dataset folder is removed, an atomic
+    write leaves no temporary file) instead of the process dying where it stood."""
+
+
+@contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """For the block, SIGTERM raises :class:`Terminated` in the main thread (commands that
+    stop on an event install :func:`stop_on_signals` inside it, which takes precedence)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        raise Terminated(signal.Signals(signum).name)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)

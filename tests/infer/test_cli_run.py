@@ -62,8 +62,11 @@ def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         build_parser().parse_args(["run", "--udp", "nohost"])
     assert "expected HOST:PORT" in capsys.readouterr().err
-    with pytest.raises(UsageError, match="--seconds must be positive"):
-        cfg_for("--seconds", "0")
+    for bad in (["--seconds", "0"], ["--seconds", "nan"], ["--threads", "-1"],
+                ["--udp", "host:70000"]):
+        with pytest.raises(SystemExit):
+            cfg_for(*bad)
+        assert "--" in capsys.readouterr().err
     with pytest.raises(UsageError, match="cannot be combined"):
         cfg_for("--no-sinks", "--ros2")
 

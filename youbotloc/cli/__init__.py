@@ -16,6 +16,7 @@ import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from youbotloc import __version__
 from youbotloc.config.flags import add_set_flag
@@ -42,10 +43,21 @@ COMMANDS = {
 }
 
 EXIT_USER_ERROR = 2
+#: the exit status after SIGTERM (128 + 15, as a shell reports a process killed by it)
+EXIT_TERMINATED = 143
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line, like every other user error (``--help``
+    shows the usage)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} "
+                                   f"(see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="youbotloc",
         description="Vision-based localization of a KUKA youBot: drivers, recording, "
                     "datasets, training and the live runtime.",
@@ -71,18 +83,28 @@ def _setup_logging(debug: bool) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``youbotloc`` command; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # a usage error (printed on one line) returns like the others
+        if stop.code == EXIT_USER_ERROR:
+            return EXIT_USER_ERROR
+        raise
     _setup_logging(args.debug)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return EXIT_USER_ERROR
+    from youbotloc.signals import Terminated, terminate_as_interrupt
     try:
-        return int(args.func(args) or 0)
+        with terminate_as_interrupt():
+            return int(args.func(args) or 0)
     except YoubotlocError as err:
         if args.debug:
             raise
         print(f"youbotloc {args.command}: error: {err}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except Terminated:
+        print(f"youbotloc {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print(f"youbotloc {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -16,6 +16,7 @@ import json
 import sys
 from typing import Any
 
+from youbotloc.cli.common import number
 from youbotloc.errors import UsageError
 
 
@@ -34,9 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     gp.add_argument("name", help="pose name (see 'arm-pose list')")
     gp.add_argument("-y", "--yes", action="store_true", help="do not ask for confirmation")
     gp.add_argument("--dry-run", action="store_true", help="print the plan, send nothing")
-    gp.add_argument("--timeout", type=float, metavar="S",
+    gp.add_argument("--timeout", type=number(float, gt=0, max=600), metavar="S",
                     help="seconds to reach the pose (default arm_safety.move_timeout_s)")
-    gp.add_argument("--speed", type=float, metavar="RAD_S",
+    gp.add_argument("--speed", type=number(float, gt=0, max=3.0), metavar="RAD_S",
                     help="joint speed limit, at most arm_safety.max_speed_rad_s")
     vp = acts.add_parser("save", help="store the current joint angles as a named pose")
     vp.add_argument("name", help="pose name")

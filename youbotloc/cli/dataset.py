@@ -7,6 +7,9 @@ import argparse
 import json
 from pathlib import Path
 
+from youbotloc.cli.common import number
+from youbotloc.dataset import MAX_DT_S, MAX_FPS, MIN_FPS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("dataset", help="build labelled datasets from sessions or import one",
@@ -31,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--labels-clock", default="host_mono",
                    choices=("host_mono", "host_realtime", "bag"),
                    help="clock of the external times (default host_mono, the frames' clock)")
-    b.add_argument("--labels-offset", type=float, default=0.0, metavar="S",
+    b.add_argument("--labels-offset", type=number(float, min=-1e9, max=1e9), default=0.0, metavar="S",
                    help="seconds added to external label times")
     b.add_argument("--labels-frame", default="base", choices=("base", "camera"),
                    help="what the external poses locate (default base)")
@@ -43,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "repeatable), e.g. --keep 0:1200 for the first 20 minutes")
     b.add_argument("--drop", action="append", default=[], metavar="START:END",
                    help="drop frames in this window (repeatable)")
-    b.add_argument("--tolerance", type=float, default=0.1, metavar="S",
+    b.add_argument("--tolerance", type=number(float, gt=0, max=3600), default=0.1, metavar="S",
                    help="largest gap between the label samples around a frame (default 0.1)")
     b.add_argument("--no-time-correction", action="store_true",
                    help="use remote stamps uncorrected (for comparison only)")
@@ -71,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--depth", metavar="DIR|GLOB", help="16-bit depth PNGs, matched by time")
     m.add_argument("--depth-pattern", metavar="GLOB", help="only depth files whose name "
                    "matches (default *.png)")
-    m.add_argument("--depth-scale", type=float, default=None, metavar="M",
+    m.add_argument("--depth-scale", type=number(float, gt=0, max=1.0), default=None, metavar="M",
                    help="metres per depth unit (TUM default 1/5000 = 0.0002; required with "
                         "--depth)")
     m.add_argument("--intrinsics", metavar="FILE|'fx fy cx cy'",
@@ -89,10 +92,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="the pose log's up direction: x, -y, z (default), or three numbers")
     up.add_argument("--gravity", metavar="'gx gy gz'",
                     help="the gravity direction in the pose log's world frame (up = -gravity)")
-    m.add_argument("--fps", type=float, default=None,
+    m.add_argument("--fps", type=number(float, min=MIN_FPS, max=MAX_FPS), default=None,
                    help="time frames by their name order at this rate (when file names carry "
                         "no timestamps)")
-    m.add_argument("--max-dt", type=float, default=0.02, metavar="S",
+    m.add_argument("--max-dt", type=number(float, gt=0, max=MAX_DT_S), default=0.02, metavar="S",
                    help="largest frame-to-pose (and frame-to-depth) time difference "
                         "(default 0.02, as TUM's associate.py)")
     m.add_argument("--labels-frame", default="camera", choices=("base", "camera"),
@@ -106,16 +109,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _split_options(b: argparse.ArgumentParser) -> None:
-    b.add_argument("--select-fraction", type=float, default=0.1,
+    b.add_argument("--select-fraction", type=number(float, min=0, max=1), default=0.1,
                    help="random split: share of frames that select the model (default 0.1)")
-    b.add_argument("--test-fraction", type=float, default=0.1,
+    b.add_argument("--test-fraction", type=number(float, min=0, max=1), default=0.1,
                    help="random split: share of frames kept for the test (default 0.1)")
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--seed", type=number(int, min=0, max=2**32 - 1), default=0,
+                   help="random split seed (default 0)")
     b.add_argument("--split-pattern", default=None, metavar="ROLE:LEN,...",
                    help="time-block split: one period of segments, e.g. "
                         "train:160,skip:10,test:30 (frames) or train:60s,skip:2s,select:14s,"
                         "skip:2s,test:20s,skip:2s (seconds; the default)")
-    b.add_argument("--split-offset", type=float, default=0.0,
+    b.add_argument("--split-offset", type=number(float, min=0, max=1e9), default=0.0,
                    help="shift the split pattern's start (its unit)")
     b.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
     b.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from youbotloc.cli.common import number
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -21,7 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "./demo-output, or demo-output-2, -3... when that exists)")
     p.add_argument("--quick", action="store_true", help="one-minute smoke version")
     p.add_argument("--overwrite", action="store_true", help="reuse a non-empty --out folder")
-    p.add_argument("--seed", type=int, default=0, help="simulation and training seed")
+    p.add_argument("--seed", type=number(int, min=0, max=2**32 - 1), default=0,
+                   help="simulation and training seed")
     p.add_argument("--arch", default="thesis",
                    help="network to train: thesis (the thesis's CNN, default), cnn_bn, hybrid "
                         "(the best on the time-block split; about 2 minutes longer)")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from youbotloc.cli.common import number
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -14,8 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", help="model file (.pt)")
     p.add_argument("--onnx", nargs="?", const="", metavar="OUT", required=True,
                    help="write ONNX (default name: MODEL with .onnx)")
-    p.add_argument("--opset", type=int, default=17)
-    p.add_argument("--atol", type=float, default=1e-2,
+    p.add_argument("--opset", type=number(int, min=7, max=30), default=17,
+                   help="ONNX opset (default 17)")
+    p.add_argument("--atol", type=number(float, gt=0, max=1e6), default=1e-2,
                    help="largest allowed |torch - onnxruntime| (cm / deg)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
     p.add_argument("--overwrite", action="store_true", help="replace an existing file")

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from youbotloc.cli.common import config_from_args
+from youbotloc.cli.common import config_from_args, number
 from youbotloc.registry import DeviceContext
 
 log = logging.getLogger(__name__)
@@ -26,14 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "(replay) ends the recording when it ends.")
     p.add_argument("--out", metavar="SESSION",
                    help="new session folder (default: recorder.out_dir/session-UTCDATE-TIME)")
-    p.add_argument("--duration", type=float, metavar="S",
+    p.add_argument("--duration", type=number(float, gt=0, max=1e9), metavar="S",
                    help="seconds to record (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--drive", default="none", metavar="PLAN",
                    help="drive the base: none (default), route (shuttle along sim.path_length_m"
                         "), or vel:VX,VY,WZ (m/s, m/s, rad/s)")
     p.add_argument("--format", choices=("jpeg", "png"), help="frame format (recorder."
                                                             "image_format)")
-    p.add_argument("--quality", type=int, metavar="Q", help="JPEG quality 1-100 (recorder."
+    p.add_argument("--quality", type=number(int, min=1, max=100), metavar="Q", help="JPEG quality 1-100 (recorder."
                                                             "jpeg_quality)")
     p.add_argument("--no-base", action="store_true",
                    help="record without the base (camera, and arm unless --no-arm, only); a "

@@ -9,7 +9,7 @@ import logging
 import threading
 from pathlib import Path
 
-from youbotloc.cli.common import config_from_args
+from youbotloc.cli.common import config_from_args, number
 from youbotloc.config import PluginSpec
 from youbotloc.errors import UsageError
 from youbotloc.registry import DeviceContext
@@ -21,7 +21,11 @@ def _udp(text: str) -> PluginSpec:
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit() or not host:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    return PluginSpec("udp", {"host": host.strip("[]"), "port": int(port)})
+    try:
+        number_ = number(int, min=1, max=65535)(port)
+    except argparse.ArgumentTypeError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: port {err}") from None
+    return PluginSpec("udp", {"host": host.strip("[]"), "port": number_})
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,8 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "odometry) to the configured sinks, until --seconds pass or SIGTERM/Ctrl-C. "
                     "Under systemd (Type=notify) it reports READY, STATUS and WATCHDOG.")
     p.add_argument("--model", type=Path, help="model file, .pt or .onnx (default runtime.model)")
-    p.add_argument("--seconds", type=float, help="stop after this long (default: run until "
-                   "stopped)")
+    p.add_argument("--seconds", type=number(float, gt=0, max=1e9),
+                   help="stop after this long (default: run until stopped)")
     p.add_argument("--backend", choices=["auto", "torch", "onnxruntime"])
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--fp16", action=argparse.BooleanOptionalAction, default=None,
@@ -47,7 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run the geometric map localizer (default runtime.localizer.enabled)")
     p.add_argument("--pose-guard", choices=["refuse", "warn", "off"],
                    help="arm pose check (default runtime.pose_guard.mode)")
-    p.add_argument("--threads", type=int, help="inference threads (0: library default)")
+    p.add_argument("--threads", type=number(int, min=0, max=256),
+                   help="inference threads (0: library default)")
     out = p.add_argument_group("sinks (any of these replace the configured sinks)")
     out.add_argument("--jsonl", metavar="PATH",
                      help="JSON lines to PATH ('-': stdout); an existing file is refused "
@@ -66,10 +71,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     cfg = config_from_args(args)
     rc = cfg.runtime
-    if args.seconds is not None and args.seconds <= 0:
-        raise UsageError("--seconds must be positive")
-    if args.threads is not None and args.threads < 0:
-        raise UsageError("--threads must be >= 0")
     changes = {k: getattr(args, k) for k in ("backend", "device", "fp16", "threads")
                if getattr(args, k) is not None}
     if args.model is not None:
@@ -105,9 +106,12 @@ def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def run(args: argparse.Namespace) -> int:
+    from youbotloc.files import atomic_path, check_output
     from youbotloc.infer.runtime import run_live
     from youbotloc.signals import stop_on_signals
     cfg = _apply(args)
+    if args.summary is not None:  # before the run, not after it
+        check_output(args.summary, what="the run summary")
     ctx = DeviceContext.for_config(cfg)
     stop = threading.Event()
     with stop_on_signals(stop):
@@ -115,5 +119,6 @@ def run(args: argparse.Namespace) -> int:
                            stop_event=stop)
     if args.summary is not None:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
-        args.summary.write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
+        with atomic_path(args.summary) as tmp:
+            tmp.write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
     return 0

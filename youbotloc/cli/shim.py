@@ -20,7 +20,7 @@ import threading
 import time
 from typing import Any
 
-from youbotloc.cli.common import config_from_args
+from youbotloc.cli.common import config_from_args, number
 from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -39,14 +39,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST",
                    help="address to bind: the youBot PC's address on the link to the Jetson "
                         "(default 127.0.0.1; 0.0.0.0 only on purpose)")
-    p.add_argument("--port", type=int, default=47800, help="UDP port for samples (47800)")
-    p.add_argument("--ntp-port", type=int, default=DEFAULT_NTP_PORT, metavar="PORT",
+    p.add_argument("--port", type=number(int, min=1, max=65535), default=47800, help="UDP port for samples (47800)")
+    p.add_argument("--ntp-port", type=number(int, min=0, max=65535), default=DEFAULT_NTP_PORT, metavar="PORT",
                    help=f"UDP port of the built-in NTP responder ({DEFAULT_NTP_PORT}; 123 needs "
                         "CAP_NET_BIND_SERVICE and no chronyd on it)")
     p.add_argument("--no-ntp", action="store_true", help="do not answer NTP (chronyd does)")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+    p.add_argument("--rate", type=number(float, min=1, max=2000), default=None, metavar="HZ",
                    help="base read rate (default: the base plugin's rate_hz, else 100)")
-    p.add_argument("--arm-rate", type=float, default=20.0, metavar="HZ",
+    p.add_argument("--arm-rate", type=number(float, gt=0, max=2000), default=20.0, metavar="HZ",
                    help="arm read rate (20)")
     p.add_argument("--no-arm", action="store_true", help="stream the base only")
     p.add_argument("--allow-commands", action="store_true",
@@ -55,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--key", default=None, metavar="PATH",
                    help="pre-shared key file (default: the config's shim.key); make one with "
                         "'youbotloc shim keygen --out PATH'")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=number(float, min=0, max=1e9), default=None, metavar="S",
                    help="stop after S seconds (default: run until stopped)")
     p.set_defaults(func=run)
     sub_shim = p.add_subparsers(dest="shim_command", metavar="keygen")

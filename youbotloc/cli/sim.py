@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from youbotloc.cli.common import number
 from youbotloc.errors import DeviceIOError, UsageError
 
 
@@ -24,11 +25,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run the simulated youBot (base on its route, arm, camera) for --seconds of "
                     "simulated time and print true pose, odometry, drift, arm joints, camera "
                     "fps and the youBot PC's clock offset.")
-    p.add_argument("--seconds", type=float, default=10.0,
+    p.add_argument("--seconds", type=number(float, gt=0, max=1e7), default=10.0,
                    help="simulated time to run (default 10)")
-    p.add_argument("--interval", type=float, default=1.0,
+    p.add_argument("--interval", type=number(float, gt=0, max=1e7), default=1.0,
                    help="print the state every this many seconds (default 1)")
-    p.add_argument("--rate", type=float, default=50.0,
+    p.add_argument("--rate", type=number(float, gt=0, max=2000), default=50.0,
                    help="base/arm read rate in Hz (default 50)")
     p.add_argument("--snapshot", metavar="PNG", type=Path,
                    help="write the last camera frame to this image file")
@@ -87,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{snap} exists (pass --force to overwrite)")
         if snap.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".ppm"):
             raise UsageError(f"--snapshot {snap}: use a .png or .jpg file name")
+        from youbotloc.files import check_output
+        check_output(snap, what="the snapshot")
     cfg = config_from_args(args)
     not_sim = [k for k in ("base", "arm", "camera") if getattr(cfg, k).plugin != "sim"]
     if not_sim:

@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from youbotloc.cli.common import config_from_args
+from youbotloc.cli.common import config_from_args, number
 from youbotloc.clock import Clock, MonotonicClock, RealtimeClock
 from youbotloc.config import Config, TimesyncConfig
 from youbotloc.errors import TimeSyncError, UsageError
@@ -44,14 +44,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("target", nargs="?", default=None, metavar="HOST[:PORT]",
                    help="NTP server (port 123 by default), or 'sim' for the simulated youBot "
                         "PC; default: timesync.remote of the config")
-    c.add_argument("--count", type=int, default=8, help="samples (default 8)")
-    c.add_argument("--interval", type=float, default=0.25,
+    c.add_argument("--count", type=number(int, min=1, max=100_000), default=8, help="samples (default 8)")
+    c.add_argument("--interval", type=number(float, min=0, max=3600), default=0.25,
                    help="seconds between samples (default 0.25)")
-    c.add_argument("--burst", type=int, default=1,
+    c.add_argument("--burst", type=number(int, min=1, max=64), default=1,
                    help="exchanges per sample, the minimum-delay one kept (default 1)")
-    c.add_argument("--timeout", type=float, default=None,
+    c.add_argument("--timeout", type=number(float, gt=0, max=30), default=None,
                    help="seconds to wait for each reply (default timesync.timeout_s)")
-    c.add_argument("--max-offset-ms", type=float, default=None,
+    c.add_argument("--max-offset-ms", type=number(float, gt=0, max=1e9), default=None,
                    help="fail above this |offset| (default timesync.max_offset_ms)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.set_defaults(func=run_check)
@@ -60,9 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         description="A minimal NTP server (local stratum, never disciplines the "
                                     "clock). Ports below 1024 need root.")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    s.add_argument("--port", type=int, default=123, help="UDP port (default 123; 0 picks one)")
-    s.add_argument("--stratum", type=int, default=8, help="stratum to announce (default 8)")
-    s.add_argument("--duration", type=float, default=None,
+    s.add_argument("--port", type=number(int, min=0, max=65535), default=123, help="UDP port (default 123; 0 picks one)")
+    s.add_argument("--stratum", type=number(int, min=1, max=15), default=8, help="stratum to announce (default 8)")
+    s.add_argument("--duration", type=number(float, gt=0, max=1e9), default=None,
                    help="stop after this many seconds (default: until Ctrl-C)")
     s.set_defaults(func=run_serve)
 
@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         description="Refit offset and drift from a stored clock log (a session "
                                     "folder or its clock.jsonl), as 'dataset build' does.")
     f.add_argument("path", help="session folder or clock.jsonl")
-    f.add_argument("--outlier-sigma", type=float, default=None,
+    f.add_argument("--outlier-sigma", type=number(float, gt=0, max=1e6), default=None,
                    help="default timesync.outlier_sigma")
     f.add_argument("--json", action="store_true", help="print the model as JSON")
     f.set_defaults(func=run_fit)

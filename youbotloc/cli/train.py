@@ -7,7 +7,9 @@ import dataclasses
 import json
 import logging
 
-from youbotloc.cli.common import config_from_args
+from youbotloc.cli.common import config_from_args, number
+from youbotloc.config.flags import add_section_flags
+from youbotloc.config.train import TrainConfig
 from youbotloc.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -27,10 +29,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    '\'{"pool": "global"}\'')
     p.add_argument("--input-size", metavar="WxH", help="network input size")
     p.add_argument("--yaw-encoding", choices=["degrees", "cos_sin"])
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int)
-    p.add_argument("--lr", dest="learning_rate", type=float, help="Adam learning rate")
-    p.add_argument("--patience", type=int, help="epochs without improvement before stopping")
     p.add_argument("--split", choices=["time_block", "random"])
     p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
                    help="photometric and small geometric augmentation")
@@ -39,24 +37,24 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="compute the pretrained backbone's features once and train only the head "
                         "(efficientnet_lite0: minutes instead of hours on a CPU); "
                         "--no-freeze-backbone fine-tunes end to end")
-    p.add_argument("--workers", type=int, help="data loader worker processes")
-    p.add_argument("--seed", type=int)
     p.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p.add_argument("--resume", action="store_true", help="continue from MODEL.last.pt")
     p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
-    p.add_argument("--threads", type=int, default=0,
+    p.add_argument("--threads", type=number(int, min=0, max=256), default=0,
                    help="CPU threads for torch (default: torch's choice)")
+    add_section_flags(p, TrainConfig, ("train",),
+                      only=("epochs", "batch_size", "learning_rate", "patience", "workers",
+                            "seed"), renamed={"learning_rate": "lr"})
     p.set_defaults(func=run)
 
 
 def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """The ``train:`` section with command-line overrides applied (and checked)."""
+    """The ``train:`` section with command-line overrides applied (and checked: the numeric
+    flags are derived from the section, the others checked by parsing it again)."""
     from youbotloc.config import parse_mapping
     cfg = config_from_args(args).train
-    over = {k: getattr(args, k) for k in ("architecture", "yaw_encoding", "epochs",
-                                          "batch_size", "learning_rate", "patience", "split",
-                                          "augment", "workers", "seed", "device",
-                                          "freeze_backbone")
+    over = {k: getattr(args, k) for k in ("architecture", "yaw_encoding", "split", "augment",
+                                          "device", "freeze_backbone")
             if getattr(args, k, None) is not None}
     if args.input_size:
         from youbotloc.types import parse_size

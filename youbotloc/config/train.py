@@ -15,6 +15,14 @@ class TrainConfig:
     are ``brightness``/``contrast`` (relative) and ``shift`` / ``zoom`` (fractions of the image).
     ``split`` names the dataset's split: ``train`` rows fit the network, ``select`` rows pick
     the checkpoint and the hybrid's retrieval settings, ``test`` rows are never read.
+
+    Attributes:
+        batch_size: frames per training step
+        epochs: the most passes over the train rows
+        learning_rate: Adam learning rate
+        patience: epochs without improvement on the select rows before stopping
+        workers: data loader worker processes
+        seed: seed of the weights' initialisation, the shuffling and the augmentation
     """
 
     #: best on the simulated lab's time-block split (see docs/model.md); ``thesis`` is the
@@ -45,5 +53,5 @@ class TrainConfig:
     #: CPU instead of hours; ``efficientnet_lite0`` or a hybrid on it). False fine-tunes end to
     #: end. Augmentation does not apply to cached features.
     freeze_backbone: bool = False
-    seed: int = 0
+    seed: int = field(default=0, metadata={"min": 0, "max": 2**32 - 1})
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -60,6 +60,10 @@ class Window:
         except ValueError as err:
             raise UsageError(f"time window {text!r}: expected START:END in seconds "
                              "(e.g. 0:1200)") from err
+        given = [v for v, t in ((start, a), (end, b)) if t.strip()]
+        if not all(math.isfinite(v) and abs(v) <= 1e9 for v in given):
+            raise UsageError(f"time window {text!r}: the ends must be finite numbers of "
+                             "seconds (leave one out for an open end)")
         if end <= start:
             raise UsageError(f"time window {text!r}: end must be after start")
         return cls(start, end, keep)

@@ -4,7 +4,8 @@ A dataset is a folder::
 
     DATASET/
       manifest.json      sources, label source, transforms, camera, image size, counts, hashes
-      labels.csv         image,t_ns,x_m,y_m,yaw_deg,session,frame_seq   (the thesis's table)
+      labels.csv         image,t_ns,x_m,y_m,yaw_deg,session,frame_seq,sha256   (the thesis's
+                         table, and each frame file's SHA-256)
       images/            the frames (hard links to the session's files where possible)
       splits/random.json       {"kind": "random", "train": [rows], "val": [rows], "params": {...}}
       splits/time_block.json   {"kind": "time_block", ...}   (blocks of time with a gap)
@@ -25,16 +26,24 @@ manifest's ``intrinsics`` (``fx, fy, cx, cy`` at the stored image size, pixels),
 ``t_ns`` is the frame's capture time on the host monotonic clock; ``x_m``/``y_m`` metres and
 ``yaw_deg`` degrees in (-180, 180] of the labelled pose (camera or base, as the manifest says).
 Row indices in the splits refer to ``labels.csv`` rows (0-based, header excluded).
+
+``sha256`` (version 3) is the SHA-256 of the frame file as stored under ``images/``: what the
+row *is*, whatever the manifest says or when the dataset was made, so a map or a model can
+name the frames it was built from and be refused on them (:meth:`Dataset.frame_hashes`; a
+version 1 or 2 dataset, without the column, has them computed from its files when asked).
+A frame that is a symbolic link is stored as its target (linked or copied), never as a link.
 """
 
 from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
 import math
 import os
 import shutil
+import stat
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import astuple, dataclass, fields
@@ -44,11 +53,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from youbotloc.errors import DatasetError
-from youbotloc.files import atomic_path
+from youbotloc.files import atomic_path, check_output, file_sha256, read_regular
 from youbotloc.geometry import is_rigid, wrap_deg
 
 FORMAT = "youbotloc-dataset"
-VERSION = 2
+VERSION = 3
 LABELS_FILE = "labels.csv"
 MANIFEST_FILE = "manifest.json"
 SPLITS_DIR = "splits"
@@ -94,9 +103,12 @@ class LabelRow:
     yaw_deg: float
     session: str
     frame_seq: int
+    sha256: str = ""  # the stored frame file's; "" -> computed when the table is written
 
 
 COLUMNS = tuple(f.name for f in fields(LabelRow))
+#: the columns of a version 1 or 2 table (no frame hashes)
+COLUMNS_V2 = COLUMNS[:-1]
 
 
 class DatasetWriter:
@@ -109,37 +121,59 @@ class DatasetWriter:
             _clear_dataset(self.root)
         (self.root / IMAGES_DIR).mkdir(parents=True, exist_ok=True)
         (self.root / SPLITS_DIR).mkdir(exist_ok=True)
-        self._f = open(self.root / LABELS_FILE, "w", newline="", encoding="utf-8")
-        self._w = csv.writer(self._f)
-        self._w.writerow(COLUMNS)
+        self._rows: list[LabelRow] = []
+        self._closed = False
         self.count = 0
         self._geometry: list[FrameGeometry | None] = []
 
     def add_image(self, src: str | Path, name: str, *, folder: str = IMAGES_DIR) -> str:
         """Place a file in ``folder`` (``images/``, ``depth/``, ``right/``): a hard link, else a
-        byte copy, never a re-encode; returns its path relative to the dataset."""
+        byte copy, never a re-encode; returns its path relative to the dataset. A symbolic
+        link is followed: its target is linked or copied (a link would dangle or point out of
+        the dataset); a target that is not a regular file is refused."""
         rel = f"{folder}/{name}"
         dst = self.root / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
-        if dst.exists():
+        if dst.exists() or dst.is_symlink():
             dst.unlink()
+        target = os.path.realpath(src)
         try:
-            os.link(src, dst)
+            st = os.stat(target)
+        except OSError as err:
+            raise DatasetError(f"{src}: cannot read: {err.strerror or err}") from err
+        if not stat.S_ISREG(st.st_mode):
+            raise DatasetError(f"{src}: not a regular file (refused)")
+        try:
+            os.link(target, dst)
         except OSError:
-            shutil.copyfile(src, dst)
+            shutil.copyfile(target, dst)
         return rel
 
     def add(self, row: LabelRow, geometry: FrameGeometry | None = None) -> int:
-        """Append a label row (and what the frame carries besides); returns its row index."""
-        r = astuple(row)
-        vals = (r[2], r[3], r[4])
+        """Append a label row (and what the frame carries besides); returns its row index.
+        The table is written by :meth:`close`, when every frame file is in place (a row
+        without ``sha256`` gets its stored frame's)."""
+        vals = (row.x_m, row.y_m, row.yaw_deg)
         if not all(math.isfinite(float(v)) for v in vals):
-            raise DatasetError(f"{r[0]}: non-finite label {vals}")
-        self._w.writerow([r[0], int(r[1]), f"{r[2]:.6f}", f"{r[3]:.6f}",
-                          f"{wrap_deg(r[4]):.4f}", r[5], int(r[6])])
+            raise DatasetError(f"{row.image}: non-finite label {vals}")
+        self._rows.append(row)
         self._geometry.append(geometry)
         self.count += 1
         return self.count - 1
+
+    def _write_labels(self) -> None:
+        with atomic_path(self.root / LABELS_FILE) as tmp, \
+                open(tmp, "w", newline="", encoding="utf-8") as f:
+            wr = csv.writer(f)
+            wr.writerow(COLUMNS)
+            for r in self._rows:
+                try:
+                    sha = r.sha256 or file_sha256(self.root / r.image)
+                except OSError as err:
+                    raise DatasetError(f"{self.root / r.image}: cannot read the stored frame: "
+                                       f"{err.strerror or err}") from err
+                wr.writerow([r.image, int(r.t_ns), f"{r.x_m:.6f}", f"{r.y_m:.6f}",
+                             f"{wrap_deg(r.yaw_deg):.4f}", r.session, int(r.frame_seq), sha])
 
     def write_split(self, kind: str, split: Split, params: dict[str, Any] | None = None) -> None:
         """Write a three-way split; the roles must be disjoint and within the rows written."""
@@ -177,19 +211,23 @@ class DatasetWriter:
         _write_json(self.root / MANIFEST_FILE, doc)
 
     def close(self) -> None:
-        if not self._f.closed:
-            self._f.close()
+        if not self._closed:
+            self._closed = True
+            self._write_labels()
             self._write_geometry()
 
     def __enter__(self) -> DatasetWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
 
 
 def check_out(out: Path, *, overwrite: bool) -> None:
-    """Refuse a non-empty ``out`` (unless ``overwrite`` and it holds a dataset)."""
+    """Before any work: refuse a non-empty ``out`` (unless ``overwrite`` and it holds a
+    dataset), and a place where the dataset cannot be written
+    (:func:`youbotloc.files.check_output`)."""
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()):
@@ -199,6 +237,7 @@ def check_out(out: Path, *, overwrite: bool) -> None:
         if not (out / MANIFEST_FILE).is_file():
             raise DatasetError(f"{out}: not empty and not a youbotloc dataset; "
                                "refusing to overwrite it even with --overwrite")
+    check_output(out, what="the dataset", folder=True, error=DatasetError)
 
 
 @contextmanager
@@ -261,13 +300,15 @@ class Dataset:
     def open(cls, root: str | Path) -> Dataset:
         root = Path(root)
         mpath = root / MANIFEST_FILE
-        if not mpath.is_file():
+        if not mpath.exists():
             raise DatasetError(f"{root}: not a youbotloc dataset (no {MANIFEST_FILE})")
-        raw = mpath.read_bytes()
+        raw = read_regular(mpath, what="dataset manifest", error=DatasetError)
         try:
             manifest = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise DatasetError(f"{mpath}: corrupt manifest: {err}") from err
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
+            raise DatasetError(f"{mpath}: corrupt manifest: "
+                               f"{'nested too deep' if isinstance(err, RecursionError) else err}"
+                               ) from err
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             raise DatasetError(f"{mpath}: not a youbotloc dataset manifest")
         if manifest.get("version", 0) > VERSION:
@@ -285,6 +326,28 @@ class Dataset:
 
     def image_path(self, i: int) -> Path:
         return self.root / str(self.labels["image"][i])
+
+    def frame_hashes(self) -> np.ndarray:
+        """The SHA-256 (hex) of every row's stored frame file, in row order: what each row
+        *is*, the same for the same frame in any re-import or rebuild. From ``labels.csv``'s
+        ``sha256`` column; a version 1 or 2 dataset (no column) has them computed from its
+        image files on the first call.
+
+        Raises:
+            DatasetError: a frame file of an old dataset is missing or unreadable.
+        """
+        h = self.labels["sha256"]
+        missing = np.flatnonzero(h == "")
+        if missing.size:
+            h = h.copy()
+            for i in missing:
+                try:
+                    h[i] = file_sha256(self.image_path(int(i)))
+                except OSError as err:
+                    raise DatasetError(f"{self.image_path(int(i))}: cannot hash the frame "
+                                       f"(row {int(i)}): {err.strerror or err}") from err
+            self.labels["sha256"] = h
+        return h
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -378,7 +441,9 @@ class Dataset:
             raise DatasetError(f"unknown split {kind!r} (splits: {', '.join(SPLIT_KINDS)})")
         path = self.root / SPLITS_DIR / f"{kind}.json"
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
+            doc = json.loads(read_regular(path, what="split file", error=DatasetError))
+            if not isinstance(doc, dict):
+                raise TypeError("not a JSON object")
             if "test" in doc:
                 parts = [np.asarray(doc[r], dtype=np.int64) for r in ROLES]
             else:  # version 1: train / val
@@ -386,7 +451,7 @@ class Dataset:
                          np.asarray(doc["val"], dtype=np.int64)]
         except FileNotFoundError as err:
             raise DatasetError(f"{path}: split {kind!r} missing from the dataset") from err
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, RecursionError) as err:
             raise DatasetError(f"{path}: corrupt split file: {err}") from err
         n = len(self)
         for name, idx in zip(ROLES, parts):
@@ -403,41 +468,50 @@ class Dataset:
         """The parameters a split was made with (recorded so a protocol can be reproduced)."""
         path = self.root / SPLITS_DIR / f"{kind}.json"
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as err:
+            doc = json.loads(read_regular(path, what="split file", error=DatasetError))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
             raise DatasetError(f"{path}: unreadable split file: {err}") from err
         params = doc.get("params", {}) if isinstance(doc, dict) else {}
         return dict(params) if isinstance(params, dict) else {}
 
 
+def _csv_rows(path: Path, what: str) -> Iterator[list[str]]:
+    """The records of one of the dataset's CSV tables, read with the input checks."""
+    data = read_regular(path, what=what, error=DatasetError)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DatasetError(f"{path}: not UTF-8 text (byte {err.start})") from err
+    return csv.reader(io.StringIO(text, newline=""))
+
+
 def _read_geometry(path: Path, n: int) -> list[FrameGeometry] | None:
-    if not path.is_file():
+    if not path.exists():
         return None
     out: list[FrameGeometry] = []
-    with open(path, newline="", encoding="utf-8") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None or tuple(header) != GEOMETRY_COLUMNS:
-            raise DatasetError(f"{path}: expected columns {','.join(GEOMETRY_COLUMNS)}, "
-                               f"got {header}")
-        for lineno, rec in enumerate(reader, start=2):
-            if len(rec) != len(GEOMETRY_COLUMNS):
-                raise DatasetError(f"{path}:{lineno}: expected {len(GEOMETRY_COLUMNS)} fields")
-            depth, right, pose = rec
-            for rel in (depth, right):
-                if rel and (Path(rel).is_absolute() or ".." in Path(rel).parts):
-                    raise DatasetError(f"{path}:{lineno}: path {rel!r} leaves the dataset")
-            t = None
-            if pose.strip():
-                try:
-                    v = np.array([float(x) for x in pose.split()], np.float64)
-                except ValueError as err:
-                    raise DatasetError(f"{path}:{lineno}: pose: {err}") from err
-                if v.size != 12 or not np.all(np.isfinite(v)):
-                    raise DatasetError(f"{path}:{lineno}: pose needs 12 finite numbers")
-                t = np.eye(4)
-                t[:3] = v.reshape(3, 4)
-            out.append(FrameGeometry(depth, right, t))
+    reader = _csv_rows(path, "geometry table")
+    header = next(reader, None)
+    if header is None or tuple(header) != GEOMETRY_COLUMNS:
+        raise DatasetError(f"{path}: expected columns {','.join(GEOMETRY_COLUMNS)}, "
+                           f"got {header}")
+    for lineno, rec in enumerate(reader, start=2):
+        if len(rec) != len(GEOMETRY_COLUMNS):
+            raise DatasetError(f"{path}:{lineno}: expected {len(GEOMETRY_COLUMNS)} fields")
+        depth, right, pose = rec
+        for rel in (depth, right):
+            if rel and (Path(rel).is_absolute() or ".." in Path(rel).parts):
+                raise DatasetError(f"{path}:{lineno}: path {rel!r} leaves the dataset")
+        t = None
+        if pose.strip():
+            try:
+                v = np.array([float(x) for x in pose.split()], np.float64)
+            except ValueError as err:
+                raise DatasetError(f"{path}:{lineno}: pose: {err}") from err
+            if v.size != 12 or not np.all(np.isfinite(v)):
+                raise DatasetError(f"{path}:{lineno}: pose needs 12 finite numbers")
+            t = np.eye(4)
+            t[:3] = v.reshape(3, 4)
+        out.append(FrameGeometry(depth, right, t))
     if len(out) != n:
         raise DatasetError(f"{path}: {len(out)} rows for {n} labels")
     return out
@@ -446,26 +520,35 @@ def _read_geometry(path: Path, n: int) -> list[FrameGeometry] | None:
 def _read_labels(path: Path) -> dict[str, np.ndarray]:
     cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            reader = csv.reader(f)
-            header = next(reader, None)
-            if header is None or tuple(header) != COLUMNS:
-                raise DatasetError(f"{path}: expected columns {','.join(COLUMNS)}, got {header}")
-            for lineno, rec in enumerate(reader, start=2):
-                if len(rec) != len(COLUMNS):
-                    raise DatasetError(f"{path}:{lineno}: expected {len(COLUMNS)} fields")
-                try:
-                    cols["image"].append(rec[0])
-                    cols["t_ns"].append(int(rec[1]))
-                    cols["x_m"].append(float(rec[2]))
-                    cols["y_m"].append(float(rec[3]))
-                    cols["yaw_deg"].append(float(rec[4]))
-                    cols["session"].append(rec[5])
-                    cols["frame_seq"].append(int(rec[6]))
-                except ValueError as err:
-                    raise DatasetError(f"{path}:{lineno}: {err}") from err
+        reader = _csv_rows(path, "labels table")
     except FileNotFoundError as err:
         raise DatasetError(f"{path}: labels missing") from err
+    header = next(reader, None)
+    if header is None or tuple(header) not in (COLUMNS, COLUMNS_V2):
+        raise DatasetError(f"{path}: expected columns {','.join(COLUMNS)}, got {header}")
+    width = len(header)
+    for lineno, rec in enumerate(reader, start=2):
+        if len(rec) != width:
+            raise DatasetError(f"{path}:{lineno}: expected {width} fields")
+        try:
+            cols["image"].append(rec[0])
+            cols["t_ns"].append(int(rec[1]))
+            cols["x_m"].append(float(rec[2]))
+            cols["y_m"].append(float(rec[3]))
+            cols["yaw_deg"].append(float(rec[4]))
+            cols["session"].append(rec[5])
+            cols["frame_seq"].append(int(rec[6]))
+            sha = rec[7].strip().lower() if width > 7 else ""
+        except ValueError as err:
+            raise DatasetError(f"{path}:{lineno}: {err}") from err
+        img = Path(rec[0])
+        if not rec[0] or img.is_absolute() or ".." in img.parts:
+            raise DatasetError(f"{path}:{lineno}: image {rec[0][:80]!r} leaves the dataset")
+        if sha and (len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha)):
+            raise DatasetError(f"{path}:{lineno}: sha256 {rec[7][:70]!r} is not a SHA-256")
+        cols["sha256"].append(sha)
+        if not -2**63 <= cols["t_ns"][-1] < 2**63 or not -2**63 <= cols["frame_seq"][-1] < 2**63:
+            raise DatasetError(f"{path}:{lineno}: t_ns or frame_seq outside int64")
     return {
         "image": np.asarray(cols["image"], dtype=object),
         "t_ns": np.asarray(cols["t_ns"], dtype=np.int64),
@@ -474,6 +557,7 @@ def _read_labels(path: Path) -> dict[str, np.ndarray]:
         "yaw_deg": np.asarray(cols["yaw_deg"], dtype=np.float64),
         "session": np.asarray(cols["session"], dtype=object),
         "frame_seq": np.asarray(cols["frame_seq"], dtype=np.int64),
+        "sha256": np.asarray(cols["sha256"], dtype=object),
     }
 
 

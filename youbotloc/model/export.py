@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc.errors import ModelError
-from youbotloc.files import atomic_path
+from youbotloc.files import atomic_path, check_output
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +89,7 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
     onnx_path = Path(onnx_path)
     if onnx_path.exists() and not overwrite:
         raise ModelError(f"{onnx_path}: already exists (pass --overwrite to replace it)")
+    check_output(onnx_path, what="the ONNX file", error=ModelError)  # before the export
     try:
         import onnx  # noqa: F401 - checked up front: the extra to install
     except ImportError as err:  # pragma: no cover

@@ -216,25 +216,14 @@ def fit_input_size(cfg: TrainConfig, image_size: tuple[int, int], *, auto: bool)
 
 
 def check_output(out: Path, need_bytes: int) -> None:
-    """Before training: the model's folder exists or can be made, takes a file, and has room.
+    """Before training: the model's folder exists or can be made, takes a file, and has room
+    (:func:`youbotloc.files.check_output`).
 
     Raises:
         UsageError: the folder cannot be written or has less than ``need_bytes`` free.
     """
-    import shutil
-    import tempfile
-    folder = out.parent if str(out.parent) else Path(".")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{out.name}.", suffix=".probe"):
-            pass
-        free = shutil.disk_usage(folder).free
-    except OSError as err:
-        raise UsageError(f"{out}: cannot write the model there ({err.strerror or err}); "
-                         "choose another --out before training") from err
-    if free < need_bytes:
-        raise UsageError(f"{out}: only {free / 2**20:.0f} MB free, training needs about "
-                         f"{need_bytes / 2**20:.0f} MB for the model and its state")
+    from youbotloc.files import check_output as check
+    check(out, what="the model", need_bytes=need_bytes)
 
 
 def _save_or_rescue(write: Callable[[Path], Any], path: Path) -> None:
