@@ -189,14 +189,18 @@ def test_nan_loss_says_what_to_do(odd_dataset: Path, tmp_path: Path,
 def test_a_truncated_jpeg_is_refused(tmp_path: Path) -> None:
     import cv2
 
-    from youbotloc.model.data import load_frames, truncated_jpeg
+    from youbotloc.images import parse_header
+    from youbotloc.model.data import load_frames
     root = write_dataset(tmp_path / "ds", n=10, width=32, height=24, pattern=PATTERN,
                          kind="smooth")
     img = cv2.imread(str(root / "images" / "000003.png"))
     assert img is not None
     ok, buf = cv2.imencode(".jpg", img)
     data = buf.tobytes()
-    assert not truncated_jpeg(data) and truncated_jpeg(data[: len(data) // 2])
+    assert parse_header(data, data, len(data)).size == (32, 24)
+    half = data[: len(data) // 2]
+    with pytest.raises(DatasetError, match="truncated JPEG"):
+        parse_header(half, half, len(half))
     (root / "images" / "000003.png").write_bytes(data[: len(data) // 2])  # a cut-off JPEG
     with pytest.raises(DatasetError, match=r"000003.png: truncated JPEG .*row 3"):
         load_frames(Dataset.open(root), 32, 24, cache=False)

@@ -20,8 +20,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
     return apply_flags(load_config(getattr(args, "config", None)), args)
 
 
-def number(kind: type[int] | type[float] = float, *, min: float | None = None,  # noqa: A002
-           gt: float | None = None, max: float | None = None  # noqa: A002
+def number(kind: type[int] | type[float] = float, *, min: float | None = None,
+           gt: float | None = None, max: float | None = None
            ) -> Callable[[str], Any]:
     """An argparse ``type=`` for a numeric flag that is not a config field (``--seconds``,
     ``--fps``, ``--max-dt``...): the value is checked by the config parser's own rules

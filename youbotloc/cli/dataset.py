@@ -34,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--labels-clock", default="host_mono",
                    choices=("host_mono", "host_realtime", "bag"),
                    help="clock of the external times (default host_mono, the frames' clock)")
-    b.add_argument("--labels-offset", type=number(float, min=-1e9, max=1e9), default=0.0, metavar="S",
+    b.add_argument("--labels-offset", type=number(float, min=-1e9, max=1e9),
+                   default=0.0, metavar="S",
                    help="seconds added to external label times")
     b.add_argument("--labels-frame", default="base", choices=("base", "camera"),
                    help="what the external poses locate (default base)")

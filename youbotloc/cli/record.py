@@ -33,7 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "), or vel:VX,VY,WZ (m/s, m/s, rad/s)")
     p.add_argument("--format", choices=("jpeg", "png"), help="frame format (recorder."
                                                             "image_format)")
-    p.add_argument("--quality", type=number(int, min=1, max=100), metavar="Q", help="JPEG quality 1-100 (recorder."
+    p.add_argument("--quality", type=number(int, min=1, max=100),
+                   metavar="Q", help="JPEG quality 1-100 (recorder."
                                                             "jpeg_quality)")
     p.add_argument("--no-base", action="store_true",
                    help="record without the base (camera, and arm unless --no-arm, only); a "

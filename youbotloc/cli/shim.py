@@ -39,8 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST",
                    help="address to bind: the youBot PC's address on the link to the Jetson "
                         "(default 127.0.0.1; 0.0.0.0 only on purpose)")
-    p.add_argument("--port", type=number(int, min=1, max=65535), default=47800, help="UDP port for samples (47800)")
-    p.add_argument("--ntp-port", type=number(int, min=0, max=65535), default=DEFAULT_NTP_PORT, metavar="PORT",
+    p.add_argument("--port", type=number(int, min=1, max=65535), default=47800,
+                   help="UDP port for samples (47800)")
+    p.add_argument("--ntp-port", type=number(int, min=0, max=65535),
+                   default=DEFAULT_NTP_PORT, metavar="PORT",
                    help=f"UDP port of the built-in NTP responder ({DEFAULT_NTP_PORT}; 123 needs "
                         "CAP_NET_BIND_SERVICE and no chronyd on it)")
     p.add_argument("--no-ntp", action="store_true", help="do not answer NTP (chronyd does)")

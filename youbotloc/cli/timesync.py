@@ -44,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("target", nargs="?", default=None, metavar="HOST[:PORT]",
                    help="NTP server (port 123 by default), or 'sim' for the simulated youBot "
                         "PC; default: timesync.remote of the config")
-    c.add_argument("--count", type=number(int, min=1, max=100_000), default=8, help="samples (default 8)")
+    c.add_argument("--count", type=number(int, min=1, max=100_000), default=8,
+                   help="samples (default 8)")
     c.add_argument("--interval", type=number(float, min=0, max=3600), default=0.25,
                    help="seconds between samples (default 0.25)")
     c.add_argument("--burst", type=number(int, min=1, max=64), default=1,
@@ -60,8 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         description="A minimal NTP server (local stratum, never disciplines the "
                                     "clock). Ports below 1024 need root.")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    s.add_argument("--port", type=number(int, min=0, max=65535), default=123, help="UDP port (default 123; 0 picks one)")
-    s.add_argument("--stratum", type=number(int, min=1, max=15), default=8, help="stratum to announce (default 8)")
+    s.add_argument("--port", type=number(int, min=0, max=65535), default=123,
+                   help="UDP port (default 123; 0 picks one)")
+    s.add_argument("--stratum", type=number(int, min=1, max=15), default=8,
+                   help="stratum to announce (default 8)")
     s.add_argument("--duration", type=number(float, gt=0, max=1e9), default=None,
                    help="stop after this many seconds (default: until Ctrl-C)")
     s.set_defaults(func=run_serve)

@@ -30,9 +30,10 @@ from youbotloc.dataset.labels import (
     simulated_arm,
     track_for,
 )
-from youbotloc.errors import DatasetError, UsageError
+from youbotloc.errors import DatasetError, ImageError, UsageError
 from youbotloc.files import file_sha256
 from youbotloc.geometry import planar_to_matrix
+from youbotloc.images import probe_image, read_image
 from youbotloc.record.session import Session
 from youbotloc.types import parse_size
 from youbotloc.youbot.kinematics import camera_in_base, mount_transform
@@ -161,9 +162,7 @@ def _windows_mask(rel_s: np.ndarray, windows: Sequence[Window]) -> np.ndarray:
 
 def _resize_to(src: Path, dst: Path, size: tuple[int, int]) -> None:
     import cv2
-    img = cv2.imread(str(src), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DatasetError(f"{src}: cannot decode image")
+    img = read_image(src)
     small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
     dst.parent.mkdir(parents=True, exist_ok=True)
     if dst.suffix == ".png":
@@ -182,6 +181,34 @@ def parse_image_size(text: str) -> tuple[int, int]:
 
 #: the largest label coordinate (m) taken as a real pose; farther is a corrupt record
 MAX_ABS_LABEL_M = 1.0e4
+#: why a frame's file is not kept (:mod:`youbotloc.images`), as counted in the summary
+IMAGE_REASONS = ("unreadable_image", "truncated_image", "image_too_large", "size_mismatch")
+
+
+def frame_problems(sess: Session, rows: np.ndarray, workers: int = 2) -> list[str]:
+    """For each of ``rows`` of the session's frame table, why its image file cannot be kept
+    (one of :data:`IMAGE_REASONS`), or ``""``: the header is read for the size (which must be
+    the one the recorder wrote down) and the end for a cut-off file, never the pixels."""
+    fr = sess.frames
+
+    def one(i: int) -> str:
+        try:
+            hdr = probe_image(sess.path / str(fr["file"][i]))
+        except ImageError as err:
+            return err.reason
+        w, h = int(fr["width"][i]), int(fr["height"][i])
+        return "size_mismatch" if w > 0 and h > 0 and hdr.size != (w, h) else ""
+
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        return list(pool.map(one, (int(i) for i in rows)))
+
+
+def _right_ok(path: Path, size: tuple[int, int]) -> bool:
+    """Whether a right eye can be carried: whole, and the left eye's size."""
+    try:
+        return probe_image(path).size == size
+    except ImageError:
+        return False
 
 
 def session_intrinsics(sess: Session) -> tuple[tuple[float, float, float, float],
@@ -267,7 +294,8 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
     summary = BuildSummary(out=out, label_source=label_source)
     tol_ns = int(round(tolerance_s * 1e9))
     reasons_total = {name: 0 for code, name in REASONS.items() if code} | {
-        "non_finite_label": 0, "absurd_label": 0, "window": 0}
+        "non_finite_label": 0, "absurd_label": 0, "window": 0} | {
+        r: 0 for r in IMAGE_REASONS}
 
     plans = []
     names_seen: dict[str, int] = {}
@@ -299,6 +327,11 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             wmask = _windows_mask((tq - tq[0]) / 1e9, windows)
             reasons_total["window"] += int(np.sum(ok & ~wmask))
             ok &= wmask
+        rows_ok = np.flatnonzero(ok)
+        for i, why in zip(rows_ok, frame_problems(sess, rows_ok, workers)):
+            if why:
+                reasons_total[why] += 1
+                ok[i] = False
         g, gmax = label_gaps(track.t_ns, tol_ns)
         summary.label_gaps += g
         summary.max_label_gap_s = max(summary.max_label_gap_s, gmax)
@@ -365,6 +398,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
     offset = 0
     jobs: list[tuple[Path, Path]] = []
     n_right = 0
+    bad_right = 0
     with dfmt.staged_dataset(out, overwrite=overwrite) as tmp, \
             dfmt.DatasetWriter(tmp, overwrite=True) as w:
         for sess, sname, ok, x, y, yaw, t_bc, _q, _frame, base_xyyaw in plans:
@@ -376,14 +410,19 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                 name = f"{sname}/{fname}"
                 right_src = sess.path / dfmt.RIGHT_DIR / fname
                 right_rel = ""
+                has_right = right_src.exists()
+                if has_right and not _right_ok(right_src, (int(fr["width"][i]),
+                                                           int(fr["height"][i]))):
+                    bad_right += 1  # the frame is kept without its right eye
+                    has_right = False
                 if image_size is None:
                     rel = w.add_image(src, name)
-                    if right_src.is_file():
+                    if has_right:
                         right_rel = w.add_image(right_src, name, folder=dfmt.RIGHT_DIR)
                 else:
                     rel = f"{dfmt.IMAGES_DIR}/{name}"
                     jobs.append((src, tmp / rel))
-                    if right_src.is_file():
+                    if has_right:
                         right_rel = f"{dfmt.RIGHT_DIR}/{name}"
                         jobs.append((right_src, tmp / right_rel))
                 n_right += bool(right_rel)
@@ -425,6 +464,9 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                                     "records no stereo baseline_m; the manifest has no stereo")
         if n_right and n_right < n:
             summary.warnings.append(f"right eye for {n_right} of {n} frames only")
+        if bad_right:
+            summary.warnings.append(f"{bad_right} right-eye frames left out: unreadable, cut "
+                                    "off or not the left eye's size")
         w.close()
         t_all = np.concatenate(all_t)
         summary.kept = n

@@ -35,17 +35,20 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
+from youbotloc.dataset import MAX_DT_S, MAX_FPS, MIN_FPS
 from youbotloc.dataset import format as dfmt
 from youbotloc.dataset.labels import (
+    check_ns,
     read_pose_csv,
     read_tum_poses,
     rotation_from_quaternion,
     seconds_to_ns,
     tum_lines,
 )
-from youbotloc.errors import DatasetError, UsageError
-from youbotloc.files import file_sha256
+from youbotloc.errors import DatasetError, ImageError, UsageError
+from youbotloc.files import file_sha256, read_text
 from youbotloc.geometry import camera_planar, gravity_alignment, is_rigid
+from youbotloc.images import probe_image
 
 log = logging.getLogger(__name__)
 
@@ -73,10 +76,7 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
     """``fx fy cx cy`` (pixels) from ``"fx fy cx cy"`` or a text file with a 3x3 ``K``."""
     p = Path(text)
     if p.is_file():
-        try:
-            raw = p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise UsageError(f"--intrinsics {p}: cannot read: {err}") from err
+        raw = read_text(p, what="--intrinsics file", error=UsageError)
         v = _numbers(re.sub(r"#.*", "", raw), f"--intrinsics {p}")
         if len(v) != 9:
             raise UsageError(f"--intrinsics {p}: expected a 3x3 matrix (9 numbers), "
@@ -103,10 +103,7 @@ def parse_distortion(text: str) -> tuple[float, ...]:
     p = Path(text)
     what = f"--distortion {p}" if p.is_file() else "--distortion"
     if p.is_file():
-        try:
-            text = p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as err:
-            raise UsageError(f"{what}: cannot read: {err}") from err
+        text = read_text(p, what="--distortion file", error=UsageError)
     v = _numbers(re.sub(r"#.*", "", text), what)
     if len(v) not in dfmt.DISTORTION_LENGTHS:
         raise UsageError(f"{what}: expected 4, 5, 8, 12 or 14 coefficients (OpenCV order k1 k2 "
@@ -164,9 +161,9 @@ def parse_gravity(text: str) -> np.ndarray:
 def read_matrix(path: Path) -> np.ndarray:
     """A 4x4 (or 3x4) transform from a text file; :class:`DatasetError` when malformed."""
     try:
-        raw = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read: {err}") from err
+        raw = read_text(path, what="matrix file", max_bytes=1 << 16, error=DatasetError)
+    except FileNotFoundError as err:
+        raise DatasetError(f"{path}: missing matrix file") from err
     try:
         v = [float(p) for p in re.split(r"[\s,;]+", re.sub(r"#.*", "", raw).strip()) if p]
     except ValueError as err:
@@ -200,9 +197,13 @@ def read_file_list(path: Path) -> list[tuple[int, str]]:
 
 def stem_time_ns(stem: str) -> int | None:
     """A frame time from a file stem: seconds (``1305031102.175304``), or integer ns when it
-    has more than 13 digits; ``None`` when the stem is not a number."""
+    has more than 13 digits; ``None`` when the stem is not a number.
+
+    Raises:
+        ValueError: a number past the int64 nanosecond range (year 2262).
+    """
     if re.fullmatch(r"\d{14,}", stem):
-        return int(stem)
+        return check_ns(int(stem), stem)
     if re.fullmatch(r"\d+(\.\d+)?", stem):
         return seconds_to_ns(stem)
     return None
@@ -274,8 +275,16 @@ def list_images(src: str | Path, pattern: str | None = None) -> list[Path]:
 
 def _times(files: list[Path], fps: float | None, what: str) -> np.ndarray:
     if fps is not None:
+        if len(files) / fps * 1e9 >= 2**63:
+            raise UsageError(f"--fps {fps:g}: {len(files)} frames would run past the int64 "
+                             "nanosecond range")
         return (np.arange(len(files)) * (1e9 / fps)).round().astype(np.int64)
-    t = [stem_time_ns(f.stem) for f in files]
+    t: list[int | None] = []
+    for f in files:
+        try:
+            t.append(stem_time_ns(f.stem))
+        except ValueError as err:
+            raise DatasetError(f"{what} {f.name}: {err}") from err
     bad = next((f for f, v in zip(files, t) if v is None), None)
     if bad is not None:
         raise UsageError(f"{what} {bad.name}: no time in the file name (a number of seconds, "
@@ -406,10 +415,10 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                 else split_pattern)
     dfmt.check_fractions(select_fraction, test_fraction)
-    if not (math.isfinite(max_dt_s) and max_dt_s > 0):
-        raise UsageError(f"--max-dt must be positive, got {max_dt_s}")
-    if fps is not None and not (math.isfinite(fps) and fps > 0):
-        raise UsageError(f"--fps must be positive, got {fps}")
+    if not (math.isfinite(max_dt_s) and 0 < max_dt_s <= MAX_DT_S):
+        raise UsageError(f"--max-dt must be > 0 and <= {MAX_DT_S:g} s, got {max_dt_s}")
+    if fps is not None and not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise UsageError(f"--fps must be {MIN_FPS:g} to {MAX_FPS:g}, got {fps}")
     if depth_scale_m is not None and not (math.isfinite(depth_scale_m) and depth_scale_m > 0):
         raise UsageError(f"--depth-scale must be positive, got {depth_scale_m}")
     if labels_frame not in ("camera", "base"):
@@ -507,18 +516,18 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     total = n
     rejected: dict[str, int] = {"no_pose": 0, "non_finite_pose": 0, "absurd_pose": 0,
                                 "not_a_rotation": 0, "no_matrix_file": 0, "bad_matrix": 0,
-                                "unreadable_image": 0, "image_16bit": 0, "size_mismatch": 0,
+                                "unreadable_image": 0, "truncated_image": 0,
+                                "image_too_large": 0, "image_16bit": 0, "size_mismatch": 0,
                                 "duplicate_time": 0}
     reason = np.full(n, "", dtype=object)
+    # the header of each (its size, bit depth, and whether it is whole), never the pixels
     with ThreadPoolExecutor(max_workers=4) as pool:
         shapes = list(pool.map(_image_kind, files))
-    size: tuple[int, int] | None = None
+    for i, (why, _wh) in enumerate(shapes):
+        reason[i] = why
+    size = _common_size([wh for why, wh in shapes if not why])
     for i, (why, wh) in enumerate(shapes):
-        if why:
-            reason[i] = why
-            continue
-        size = size or wh
-        if wh != size:
+        if not why and wh != size:
             reason[i] = "size_mismatch"
 
     # 3. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
@@ -549,6 +558,9 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     if rejected["image_16bit"]:
         warnings.append(f"{rejected['image_16bit']} 16-bit images among the colour frames "
                         "(depth maps?); pass --pattern to pick the colour frames only")
+    if rejected["size_mismatch"] and size is not None:
+        warnings.append(f"{rejected['size_mismatch']} frames are not {size[0]}x{size[1]} like "
+                        "most, and were left out")
     if keep.size == 0 or size is None:
         raise DatasetError(f"no frame could be imported ({total} frames; rejected: "
                            + ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
@@ -675,24 +687,44 @@ def _matrix_poses(files: list[Path], frame_t: np.ndarray, by_stem: dict[str, Pat
 
 
 def _image_kind(path: Path) -> tuple[str, tuple[int, int]]:
-    """``(reason, (width, height))`` of a colour frame; reason ``""`` when it is usable."""
-    import cv2
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        return "unreadable_image", (0, 0)
-    if img.dtype != np.uint8:
+    """``(reason, (width, height))`` of a colour frame from its header
+    (:func:`youbotloc.images.probe_image`); reason ``""`` when it is usable."""
+    try:
+        hdr = probe_image(path)
+    except ImageError as err:
+        log.debug("%s", err)
+        return err.reason, (0, 0)
+    if hdr.bit_depth != 8:
         return "image_16bit", (0, 0)
-    return "", (int(img.shape[1]), int(img.shape[0]))
+    return "", hdr.size
+
+
+def _common_size(sizes: list[tuple[int, int]]) -> tuple[int, int] | None:
+    """The size most frames have (the dataset's); :class:`DatasetError` when none has more
+    than half of them: a folder of mixed sizes is not one camera's sequence."""
+    if not sizes:
+        return None
+    counts: dict[tuple[int, int], int] = {}
+    for wh in sizes:
+        counts[wh] = counts.get(wh, 0) + 1
+    size, n = max(counts.items(), key=lambda kv: kv[1])
+    if 2 * n <= len(sizes):
+        listed = ", ".join(f"{w}x{h} ({k})" for (w, h), k in
+                           sorted(counts.items(), key=lambda kv: -kv[1])[:5])
+        raise DatasetError(f"the frames come in {len(counts)} sizes ({listed}) and none has "
+                           f"most of the {len(sizes)} readable frames: import the frames of "
+                           "one camera and size at a time (--pattern)")
+    return size
 
 
 def _depth_problem(path: Path, size: tuple[int, int]) -> str:
-    import cv2
-    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if d is None:
+    try:
+        hdr = probe_image(path)
+    except ImageError:
         return "depth_unreadable"
-    if d.dtype != np.uint16 or d.ndim != 2:
+    if hdr.format != "png" or hdr.bit_depth != 16 or hdr.channels != 1:
         return "depth_not_16bit"
-    if (d.shape[1], d.shape[0]) != size:
+    if hdr.size != size:
         return "depth_size_mismatch"
     return ""
 

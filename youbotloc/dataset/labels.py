@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import decimal
+import io
 import logging
 import math
 from collections.abc import Iterator
@@ -26,6 +27,7 @@ from typing import Any, Literal
 import numpy as np
 
 from youbotloc.errors import DatasetError, SessionError
+from youbotloc.files import read_text
 from youbotloc.record.session import Session
 
 log = logging.getLogger(__name__)
@@ -226,10 +228,10 @@ def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     """``(t_ns, x, y, yaw)`` from a CSV with a header. Times: integer ns (``t_ns``,
     ``%time``: rostopic echo -p), or seconds (float) otherwise."""
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read: {err}") from err
+        text = read_text(path, what="pose log", error=DatasetError)  # a BOM is dropped
+    except FileNotFoundError as err:
+        raise DatasetError(f"{path}: no such pose log") from err
+    rows = list(csv.reader(io.StringIO(text, newline="")))
     if len(rows) < 2:
         raise DatasetError(f"{path}: no pose rows")
     header = [h.strip().lower() for h in rows[0]]
@@ -260,8 +262,8 @@ def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
             continue
         try:
             ts = r[it].strip()
-            t_list.append(int(ts) if tname in ("t_ns", "%time") or
-                          (ts.isdigit() and len(ts) > 13) else int(round(float(ts) * 1e9)))
+            t_list.append(check_ns(int(ts), ts) if tname in ("t_ns", "%time") or
+                          (ts.isdigit() and len(ts) > 13) else seconds_to_ns(ts))
             if iyaw is not None:
                 yaw = float(r[iyaw])
             elif iyd is not None:
@@ -290,25 +292,41 @@ def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
     ], axis=1)
 
 
+#: the int64 nanosecond range every stored time must fit (up to the year 2262 in Unix time)
+NS_MIN, NS_MAX = -(2**63), 2**63 - 1
+
+
+def check_ns(t_ns: int, text: str = "") -> int:
+    """``t_ns`` when it fits int64 nanoseconds; :class:`ValueError` naming ``text`` (the
+    number as written) otherwise."""
+    if not NS_MIN <= t_ns <= NS_MAX:
+        raise ValueError(f"time {(text or str(t_ns))[:40]!r} is past the int64 nanosecond "
+                         "range (year 2262)")
+    return t_ns
+
+
 def seconds_to_ns(text: str) -> int:
     """A decimal number of seconds (``1305031102.175304``) as int ns, exactly (no float
-    rounding); :class:`ValueError` when it is not a finite number."""
+    rounding); :class:`ValueError` when it is not a finite number or past int64 ns."""
     try:
         d = decimal.Decimal(text.strip())
     except decimal.InvalidOperation as err:
         raise ValueError(f"not a time in seconds: {text!r}") from err
     if not d.is_finite():
         raise ValueError(f"time not finite: {text!r}")
-    return int((d * 1_000_000_000).to_integral_value(decimal.ROUND_HALF_EVEN))
+    if abs(d) > 10**10:  # past int64 ns either way; no 1e999999 digits made
+        raise ValueError(f"time {text.strip()[:40]!r} is past the int64 nanosecond range "
+                         "(year 2262)")
+    return check_ns(int((d * 1_000_000_000).to_integral_value(decimal.ROUND_HALF_EVEN)), text)
 
 
 def tum_lines(path: Path, *, commas: bool = False) -> Iterator[tuple[int, list[str]]]:
     """``(line number, fields)`` of a TUM text file (trajectories, ``rgb.txt``...): fields
     split on white space (and commas with ``commas``), blank and ``#`` lines skipped."""
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read: {err}") from err
+        lines = read_text(path, what="TUM text file", error=DatasetError).splitlines()
+    except FileNotFoundError as err:
+        raise DatasetError(f"{path}: no such file") from err
     for lineno, line in enumerate(lines, start=1):
         s = line.strip()
         if s and not s.startswith("#"):

@@ -12,12 +12,12 @@ import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-import cv2
 import numpy as np
 
 from youbotloc.dataset.format import Dataset
-from youbotloc.errors import DatasetError
+from youbotloc.errors import ImageError
 from youbotloc.files import atomic_path, cache_dir
+from youbotloc.images import read_image
 from youbotloc.model.preprocess import resize_rgb
 
 log = logging.getLogger(__name__)
@@ -38,25 +38,12 @@ def cache_key(ds: Dataset) -> str:
     return h.hexdigest()[:24]
 
 
-def truncated_jpeg(data: bytes) -> bool:
-    """True for JPEG bytes that lack their end-of-image marker (a cut-off file: OpenCV decodes
-    it with a grey or smeared bottom and only a warning)."""
-    return data[:2] == b"\xff\xd8" and data.rstrip(b"\0")[-2:] != b"\xff\xd9"
-
-
 def _decode(ds: Dataset, i: int, width: int, height: int) -> np.ndarray:
-    path = ds.image_path(i)
     try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise DatasetError(f"{path}: missing or unreadable image (row {i}): "
-                           f"{err.strerror or err}") from err
-    if truncated_jpeg(data):
-        raise DatasetError(f"{path}: truncated JPEG (no end marker; row {i}); rebuild the "
-                           "dataset from an intact copy or drop the frame")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
-    if img is None:
-        raise DatasetError(f"{path}: missing or unreadable image (row {i})")
+        img = read_image(ds.image_path(i))
+    except ImageError as err:
+        raise ImageError(err.reason, f"{err} (row {i}); rebuild the dataset from an intact "
+                                     "copy or drop the frame") from err
     return resize_rgb(img, width, height)
 
 
