@@ -297,12 +297,32 @@ def test_slots_evict_the_stalest_and_log_each_refusal_once(
         assert wait_until(lambda: srv.stats.refused_subscribers == 5)
         refusals = [r for r in caplog.records if "refusing" in r.getMessage()]
         assert len(refusals) == 1 and "slots full" in refusals[0].getMessage()
-        assert c.recv_packet(0.1, skip=(PacketType.COOKIE,)) is None
+        told = c.recv_packet(0.5, skip=(PacketType.COOKIE,))  # why, not silence
+        assert told is not None and told.type == PacketType.STATUS
+        assert told.payload == b"slots full: 2"
         time.sleep(0.35)  # a and b go quiet: the stalest gives its slot to c
         b.hello()
         c.hello()
         assert wait_until(lambda: srv.stats.evicted == 1)
         assert c.recv_packet(1.0) is not None and srv.stats.subscribers == 2
+
+
+def test_a_client_refused_for_full_slots_is_told_so_not_to_check_its_key(
+        clock: MonotonicClock, key: bytes, key_path: Path) -> None:
+    srv = ShimServer(CountingBase(clock), None, clock=clock, key=key, port=0, rate_hz=100,
+                     max_subscribers=1, evict_after_s=30.0, subscriber_timeout_s=30.0)
+    with srv, FakeClient(srv.address, key, "first") as first:
+        first.subscribe()
+        base, _ = _plugins(srv.address[1], key_path)
+        with base:
+            with pytest.raises(DeviceTimeoutError) as err:
+                base.read()
+        msg = str(err.value)
+        assert "subscriber slots are taken" in msg and "the key is right" in msg, msg
+        assert "same key file" not in msg and "\n" not in msg
+        with pytest.raises(DeviceTimeoutError, match="1 subscriber slots"):
+            base.link.probe(0.5)
+        assert srv.stats.refused_subscribers >= 1
 
 
 def test_client_names_are_sanitised_before_logging(server: ShimServer, key: bytes,

@@ -284,3 +284,13 @@ def test_the_drivers_link_statistics_at_the_end_go_into_the_session(tmp_path: Pa
     meta = Session.open(out).meta
     assert meta["device_stats"]["base"]["rejected"]["mac"] == base.n // 3 > 0
     assert meta["devices"]["base"]["stats"]["rejected"]["mac"] < base.n // 3  # start: fewer
+
+
+def test_a_base_that_never_answers_refuses_the_recording(tmp_path: Path) -> None:
+    """Checked before anything is written: no session of frames without one base sample."""
+    from tests.fakes.record_world import FakeBase, FakeWorld
+    from youbotloc.errors import SessionError
+    w = FakeWorld()
+    with pytest.raises(SessionError, match="the base gives no sample.*fake base: no reply"):
+        record_fake(tmp_path / "s", 1.0, world=w, base=FakeBase(w, fail_every=1))
+    assert not (tmp_path / "s").exists()

@@ -59,13 +59,12 @@ class Source:
     @classmethod
     def from_file(cls, path: str | Path) -> Source:
         """Read and parse a YAML file; a missing or unreadable file is a :class:`ConfigError`."""
+        from youbotloc.files import read_text
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
+        try:  # a regular file of bounded size: a FIFO named with -c must not hang the start
+            text = read_text(p, what="config file", max_bytes=1 << 24, error=ConfigError)
         except FileNotFoundError as err:
             raise ConfigError(f"{p}: config file not found") from err
-        except (OSError, UnicodeDecodeError) as err:
-            raise ConfigError(f"{p}: cannot read config file: {err}") from err
         return cls.from_text(text, str(p))
 
     def where(self, path: KeyPath) -> str:

@@ -472,6 +472,8 @@ class Recorder:
                 if d is not None:
                     d.open()
                     opened.append(d)
+            if dev.base is not None:
+                first_sample(dev.base)
             self._open_files(with_gt=dev.base is not None)
             self.link.attach(self._app["clock"], self.event,
                              lambda: self.request_stop("disk_full"))
@@ -589,6 +591,30 @@ class Recorder:
         log.info("session %s: %s, %d frames (%d dropped by the camera, %d by the recorder)",
                  self.out, session_state(reason), counts["frames"], counts["cam_dropped"],
                  counts["rec_dropped"])
+
+
+#: reads of the base tried before a recording starts
+FIRST_READS = 3
+
+
+def first_sample(base: BaseDriver) -> None:
+    """Read the base before the recording starts (up to :data:`FIRST_READS` times, each
+    within the driver's own timeout), so a base that gives nothing (a shim with another key,
+    a full shim, a cable out) refuses the recording with the driver's reason instead of
+    recording a session without a single base sample.
+
+    Raises:
+        SessionError: no read succeeded; the message carries the last reason.
+    """
+    err: YoubotlocError | None = None
+    for _ in range(FIRST_READS):
+        try:
+            base.read()
+            return
+        except YoubotlocError as e:
+            err = e
+    raise SessionError(f"the base gives no sample, so the recording did not start: {err} "
+                       "(--no-base records without it)") from err
 
 
 def record_session(cfg: Config, ctx: DeviceContext, out_dir: str | Path,

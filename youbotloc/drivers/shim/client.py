@@ -30,6 +30,7 @@ from youbotloc.drivers.shim.protocol import (
     MAX_DATAGRAM,
     MAX_TEXT,
     NO_KEY,
+    SLOTS_FULL,
     PacketError,
     PacketType,
     ReplayWindow,
@@ -310,6 +311,10 @@ class ShimLink:
 
     def _why_silent(self) -> str:
         st = self.stats
+        if st.last_status.startswith(SLOTS_FULL):
+            return (f"; the shim refused this client: its {st.last_status[len(SLOTS_FULL):]} "
+                    "subscriber slots are taken by live clients (stop one, or raise "
+                    "shim.max_subscribers on the youBot PC); the key is right")
         if st.last_status:
             return f"; shim says: {st.last_status}"
         if st.rejected.get("version"):
@@ -333,7 +338,7 @@ class ShimLink:
         try:
             deadline = time.monotonic() + timeout_s
             with self._cond:
-                while self.stats.received == 0:
+                while not self._last_t_ns:  # a sample, not just a STATUS saying why not
                     remaining = deadline - time.monotonic()
                     if remaining <= 0:
                         raise DeviceTimeoutError(f"no packet from shim {self.where} within "

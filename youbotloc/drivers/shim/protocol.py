@@ -58,6 +58,9 @@ ARM_JOINTS = 5
 #: longest peer-supplied name or message that is logged
 MAX_NAME = 64
 MAX_TEXT = 200
+#: the STATUS a shim sends a client it has no subscriber slot for, followed by the number of
+#: slots (short enough for the smallest HELLO: a reply is never larger than its request)
+SLOTS_FULL = "slots full: "
 KEYGEN_HINT = "make one with 'youbotloc shim keygen --out /etc/youbotloc/shim.key'"
 
 #: plausibility limits of decoded samples (beyond them a value is "absurd"): metres, radians,

@@ -18,11 +18,13 @@ from typing import Any, ClassVar
 
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
 from youbotloc.drivers.shim.protocol import (
+    COOKIE_SIZE,
     DEFAULT_PORT,
     KEYGEN_HINT,
     MAX_DATAGRAM,
     MAX_PAYLOAD,
     NO_KEY,
+    SLOTS_FULL,
     CookieJar,
     Packet,
     PacketError,
@@ -268,6 +270,13 @@ class ShimServer(UdpService):
         if (addr, pkt.session) in self._ended:
             raise PacketError("replay", f"HELLO of session {pkt.session:#x}, which has ended")
         if peer is None and not self._free_slot(addr, now):
+            # say why, in the client's session: an authenticated client from a proven address,
+            # one reply per HELLO and never larger than it (the text fits in a bare cookie)
+            reply = encode_packet(self.key, PacketType.STATUS, pkt.session, pkt.seq,
+                                  self.clock.now_ns(),
+                                  f"{SLOTS_FULL}{self.max_subscribers}".encode()[:COOKIE_SIZE])
+            if len(reply) <= size:
+                self._sendto(reply, addr)
             return
         new = _Peer(pkt.session, name, now)
         reason = new.window.check(pkt.seq)
