@@ -106,3 +106,91 @@ def test_atomic_path_leaves_the_old_file_and_no_temporary_on_an_error(tmp_path: 
             tmp.write_text("a,b\n")
             raise KeyboardInterrupt
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+
+
+# -- open_regular / read_regular: the one check of an input file ------------------------------
+
+def test_read_regular_refuses_special_files_and_big_ones(tmp_path: Path) -> None:
+    import os
+
+    from youbotloc.files import read_regular, read_text
+    fifo = tmp_path / "poses.csv"
+    os.mkfifo(fifo)  # nobody writes: reading would block for ever
+    with pytest.raises(SessionError, match="poses.csv: cannot read the pose log: it is a FIFO"):
+        read_regular(fifo, what="pose log", error=SessionError)
+    with pytest.raises(YoubotlocError, match="it is a device"):
+        read_regular("/dev/zero")  # would never end
+    big = tmp_path / "big.txt"
+    big.write_bytes(b"x" * 1001)
+    with pytest.raises(YoubotlocError, match="1001 bytes, more than the 1000"):
+        read_regular(big, max_bytes=1000)
+    assert read_regular(big, max_bytes=None) == b"x" * 1001
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbft,x\n")
+    assert read_text(bom) == "t,x\n"  # a spreadsheet's byte-order mark is dropped
+    bom.write_bytes(b"\xff\xfe")
+    with pytest.raises(YoubotlocError, match="not UTF-8"):
+        read_text(bom)
+    with pytest.raises(FileNotFoundError):
+        read_regular(tmp_path / "missing")
+
+
+def test_read_log_never_blocks_on_a_fifo(tmp_path: Path) -> None:
+    import os
+    p = tmp_path / "frames.csv"
+    os.mkfifo(p)
+    with pytest.raises(SessionError, match="FIFO"):
+        read_log(p, _parse, error=SessionError)
+
+
+# -- check_output: the one check of an output path ---------------------------------------------
+
+def test_check_output_leaves_nothing_behind(tmp_path: Path) -> None:
+    from youbotloc.files import check_output
+    check_output(tmp_path / "a" / "b" / "summary.json", what="the summary")
+    assert list(tmp_path.iterdir()) == []  # the folders it made to ask are gone again
+    check_output(tmp_path / "ds", folder=True)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_check_output_refusals_are_one_line(tmp_path: Path) -> None:
+    from youbotloc.errors import UsageError
+    from youbotloc.files import check_output
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    with pytest.raises(UsageError, match="a-file/s.json: cannot write the summary there"):
+        check_output(f / "s.json", what="the summary")
+    with pytest.raises(UsageError, match="is a folder"):
+        check_output(tmp_path, what="the summary")
+    with pytest.raises(UsageError, match="exists and is not a folder"):
+        check_output(f, folder=True)
+    with pytest.raises(UsageError, match="MB free"):
+        check_output(tmp_path / "m.pt", what="the model", need_bytes=1 << 62)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
+
+
+def test_check_output_on_a_read_only_folder(tmp_path: Path) -> None:
+    import os
+    import subprocess
+
+    from youbotloc.errors import UsageError
+    from youbotloc.files import check_output
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if os.geteuid() == 0:
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(ro)],
+                           capture_output=True)
+        if r.returncode:
+            pytest.skip("root without mount: cannot make a read-only folder")
+    else:
+        ro.chmod(0o555)
+    try:
+        with pytest.raises(UsageError, match="cannot write the run summary there"):
+            check_output(ro / "s.json", what="the run summary")
+        with pytest.raises(UsageError, match="cannot write"):
+            check_output(ro / "sub" / "s.json")
+    finally:
+        if os.geteuid() == 0:
+            subprocess.run(["umount", "-l", str(ro)], capture_output=True)
+        else:
+            ro.chmod(0o755)

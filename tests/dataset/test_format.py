@@ -149,3 +149,96 @@ def test_frame_pattern_reproduces_a_published_protocol() -> None:
 def test_bad_patterns_are_refused(bad: str) -> None:
     with pytest.raises(DatasetError):
         parse_block_pattern(bad)
+
+
+# -- each row's frame hash: what the row is ---------------------------------------------------
+
+def _frames(root: Path, n: int) -> list[Path]:
+    root.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i in range(n):
+        p = root / f"f{i}.jpg"
+        p.write_bytes(f"frame {i}".encode())
+        out.append(p)
+    return out
+
+
+def _dataset_of(root: Path, frames: list[Path]) -> Dataset:
+    with DatasetWriter(root) as w:
+        for i, f in enumerate(frames):
+            rel = w.add_image(f, f.name)
+            w.add(LabelRow(rel, 1000 + i, 0.0, 0.0, 0.0, "s", i))
+        w.write_manifest({"image": {"width": 4, "height": 3}})
+    return Dataset.open(root)
+
+
+def test_frame_hashes_are_the_frame_files_sha256(tmp_path: Path) -> None:
+    import hashlib
+    frames = _frames(tmp_path / "src", 4)
+    ds = _dataset_of(tmp_path / "d", frames)
+    want = [hashlib.sha256(f.read_bytes()).hexdigest() for f in frames]  # independent
+    assert ds.frame_hashes().tolist() == want
+    header = (tmp_path / "d" / "labels.csv").read_text().splitlines()[0]
+    assert header == "image,t_ns,x_m,y_m,yaw_deg,session,frame_seq,sha256"
+    # the same frames in another import, another order, another time: the same hashes
+    again = _dataset_of(tmp_path / "d2", list(reversed(frames)))
+    assert sorted(again.frame_hashes().tolist()) == sorted(want)
+
+
+def test_a_version_2_table_without_hashes_still_reads(tmp_path: Path) -> None:
+    import hashlib
+    frames = _frames(tmp_path / "src", 3)
+    _dataset_of(tmp_path / "d", frames)
+    labels = tmp_path / "d" / "labels.csv"
+    rows = [ln.rsplit(",", 1)[0] for ln in labels.read_text().splitlines()]  # drop sha256
+    labels.write_text("\n".join(rows) + "\n")
+    ds = Dataset.open(tmp_path / "d")
+    assert ds.labels["sha256"].tolist() == ["", "", ""]
+    assert ds.frame_hashes().tolist() == [hashlib.sha256(f.read_bytes()).hexdigest()
+                                          for f in frames]  # computed from the files
+
+
+def test_a_malformed_hash_or_an_escaping_image_path_is_refused(tmp_path: Path) -> None:
+    _dataset_of(tmp_path / "d", _frames(tmp_path / "src", 2))
+    labels = tmp_path / "d" / "labels.csv"
+    text = labels.read_text()
+    labels.write_text(text.replace(text.splitlines()[1].rsplit(",", 1)[1], "zz"))
+    with pytest.raises(DatasetError, match="labels.csv:2: sha256 'zz' is not a SHA-256"):
+        Dataset.open(tmp_path / "d")
+    labels.write_text(text.replace("images/f0.jpg", "../../etc/passwd"))
+    with pytest.raises(DatasetError, match="leaves the dataset"):
+        Dataset.open(tmp_path / "d")
+
+
+@pytest.mark.parametrize("absolute", [False, True])
+def test_a_symlinked_frame_is_stored_as_its_target(tmp_path: Path, absolute: bool) -> None:
+    import os
+    frames = _frames(tmp_path / "elsewhere", 2)
+    links = tmp_path / "seq"
+    links.mkdir()
+    for f in frames:
+        target = f if absolute else Path(os.path.relpath(f, links))
+        (links / f.name).symlink_to(target)
+    ds = _dataset_of(tmp_path / "d", sorted(links.iterdir()))
+    for i in range(2):
+        p = ds.image_path(i)
+        assert not p.is_symlink() and p.read_bytes() == frames[i].read_bytes()
+    fifo = tmp_path / "fifo.jpg"
+    os.mkfifo(fifo)
+    (links / "bad.jpg").symlink_to(fifo)
+    with pytest.raises(DatasetError, match="not a regular file"), \
+            DatasetWriter(tmp_path / "d3") as w:
+        w.add_image(links / "bad.jpg", "bad.jpg")
+
+
+def test_special_files_in_a_dataset_are_refused(tmp_path: Path) -> None:
+    import os
+    _write(tmp_path / "d")
+    (tmp_path / "d" / "splits" / "random.json").unlink()
+    os.mkfifo(tmp_path / "d" / "splits" / "random.json")
+    with pytest.raises(DatasetError, match="FIFO"):
+        Dataset.open(tmp_path / "d").split("random")
+    (tmp_path / "d" / "manifest.json").unlink()
+    os.mkfifo(tmp_path / "d" / "manifest.json")
+    with pytest.raises(DatasetError, match="FIFO"):
+        Dataset.open(tmp_path / "d")

@@ -163,9 +163,10 @@ def zip_bomb(path: Path, inflated_bytes: int) -> None:
     hundred KB on disk per 256 MB inflated)."""
     with zipfile.ZipFile(path) as z:
         members = {n: z.read(n) for n in z.namelist() if n != "xyz.npy"}
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+    with zipfile.ZipFile(path, "w") as z:
         for n, b in members.items():
             z.writestr(n, b)
+        z.compression = zipfile.ZIP_DEFLATED
         with z.open("xyz.npy", "w", force_zip64=True) as f:
             f.write(member_declaring((inflated_bytes // 12, 3))[:-64])
             chunk = b"\0" * (1 << 24)
