@@ -186,10 +186,11 @@ def test_serve_stops_on_signals_with_its_summary(sig: str) -> None:
 def test_serve_bad_arguments_one_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["timesync", "serve", *argv]) == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "must" in err
+    assert len(err.strip().splitlines()) == 1 and ("must" in err or "finite" in err)
 
 
 @pytest.mark.parametrize("argv", [["--interval", "nan"], ["--timeout", "inf"]])
 def test_check_non_finite_arguments(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["timesync", "check", "127.0.0.1:9", *argv]) == 2
-    assert "must" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "expected a finite number" in err and err.count("\n") == 1

@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     gp.add_argument("--dry-run", action="store_true", help="print the plan, send nothing")
     gp.add_argument("--timeout", type=number(float, gt=0, max=600), metavar="S",
                     help="seconds to reach the pose (default arm_safety.move_timeout_s)")
-    gp.add_argument("--speed", type=number(float, gt=0, max=3.0), metavar="RAD_S",
+    gp.add_argument("--speed", type=number(float, gt=0), metavar="RAD_S",
                     help="joint speed limit, at most arm_safety.max_speed_rad_s")
     vp = acts.add_parser("save", help="store the current joint angles as a named pose")
     vp.add_argument("name", help="pose name")
