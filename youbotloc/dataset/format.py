@@ -306,9 +306,8 @@ class Dataset:
         try:
             manifest = json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
-            raise DatasetError(f"{mpath}: corrupt manifest: "
-                               f"{'nested too deep' if isinstance(err, RecursionError) else err}"
-                               ) from err
+            why = "nested too deep" if isinstance(err, RecursionError) else str(err)
+            raise DatasetError(f"{mpath}: corrupt manifest: {why}") from err
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             raise DatasetError(f"{mpath}: not a youbotloc dataset manifest")
         if manifest.get("version", 0) > VERSION:

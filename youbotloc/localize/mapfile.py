@@ -263,13 +263,14 @@ def _read_array(path: Path, z: zipfile.ZipFile, info: zipfile.ZipInfo, dtype: np
         if offset + arr.nbytes != info.file_size:
             raise MapError(f"{path}: map member {name!r} has {info.file_size - offset} bytes "
                            f"of data for {arr.nbytes}")
-        view = memoryview(arr.reshape(-1).view(np.uint8))
+        flat = arr.reshape(-1).view(np.uint8)
         got = 0
-        while got < arr.nbytes:
-            n = f.readinto(view[got:])
-            if not n:
+        while got < arr.nbytes:  # in 16 MiB pieces into the one buffer: no second copy
+            chunk = f.read(min(1 << 24, arr.nbytes - got))
+            if not chunk:
                 raise MapError(f"{path}: map member {name!r} is truncated")
-            got += n
+            flat[got:got + len(chunk)] = np.frombuffer(chunk, np.uint8)
+            got += len(chunk)
         f.read(1)  # the end of the member: zipfile checks its CRC here
     return arr
 

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc.errors import SessionError
-from youbotloc.files import read_log
+from youbotloc.files import read_log, read_regular
 from youbotloc.types import WHEEL_ORDER
 
 log = logging.getLogger(__name__)
@@ -215,12 +215,16 @@ class Session:
         mp = p / META_FILE
         if mp.is_file():
             try:
-                meta = json.loads(mp.read_text(encoding="utf-8"))
-            except (json.JSONDecodeError, UnicodeDecodeError) as err:
-                raise SessionError(f"{mp}: corrupt metadata: {err}") from err
+                meta = json.loads(read_regular(mp, what="session metadata", error=SessionError))
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
+                why = "nested too deep" if isinstance(err, RecursionError) else str(err)
+                raise SessionError(f"{mp}: corrupt metadata: {why}") from err
             if not isinstance(meta, dict) or meta.get("format") != FORMAT:
                 raise SessionError(f"{mp}: not a youbotloc session file")
-            if int(meta.get("version", 0)) > VERSION:
+            version = meta.get("version", 0)
+            if not isinstance(version, int) or isinstance(version, bool):
+                raise SessionError(f"{mp}: session version {str(version)[:20]!r} unreadable")
+            if version > VERSION:
                 raise SessionError(f"{mp}: session version {meta.get('version')} is newer than "
                                    f"this youbotloc reads ({VERSION}); upgrade youbotloc")
         finished = not (p / MARKER_FILE).exists() and meta.get("state") in (

@@ -38,6 +38,7 @@ from typing import Any
 
 from youbotloc.clock import REMOTE
 from youbotloc.errors import ConfigError, ProtocolError
+from youbotloc.files import open_regular
 from youbotloc.types import BaseSample, JointState, Odometry, WheelState
 
 MAGIC = b"YBLS"
@@ -290,23 +291,16 @@ def load_key(path: str | Path) -> bytes:
     """The key in ``path``; :class:`ConfigError` when it is missing, readable by group or
     others, or not a key made by :func:`write_key`."""
     p = Path(path)
-    try:
-        # O_NONBLOCK: a FIFO named as the key must not hang the start (it is refused below)
-        fd = os.open(p, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    try:  # the one input check: regular (a FIFO must not hang the start), small, not a link
+        with open_regular(p, what="shim key", max_bytes=256, error=ConfigError,
+                          follow_symlinks=False) as f:
+            st = os.fstat(f.fileno())
+            if st.st_mode & 0o077:
+                raise ConfigError(f"shim key {p} is readable by others (mode "
+                                  f"{stat.S_IMODE(st.st_mode):04o}): chmod 600 {p}")
+            raw = f.read(256)
     except FileNotFoundError:
         raise ConfigError(f"shim key {p} does not exist: {KEYGEN_HINT}") from None
-    except OSError as err:
-        raise ConfigError(f"cannot read shim key {p}: {err.strerror or err}") from err
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise ConfigError(f"shim key {p} is not a regular file")
-        if st.st_mode & 0o077:
-            raise ConfigError(f"shim key {p} is readable by others (mode "
-                              f"{stat.S_IMODE(st.st_mode):04o}): chmod 600 {p}")
-        raw = os.read(fd, 256)
-    finally:
-        os.close(fd)
     text = raw.decode("ascii", "replace").strip()
     try:
         key = bytes.fromhex(text)
