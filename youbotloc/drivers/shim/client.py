@@ -30,6 +30,7 @@ from youbotloc.drivers.shim.protocol import (
     MAX_DATAGRAM,
     MAX_TEXT,
     NO_KEY,
+    SLOTS_FULL,
     PacketError,
     PacketType,
     ReplayWindow,
@@ -310,6 +311,10 @@ class ShimLink:
 
     def _why_silent(self) -> str:
         st = self.stats
+        if st.last_status.startswith(SLOTS_FULL):
+            return (f"; the shim refused this client: its {st.last_status[len(SLOTS_FULL):]} "
+                    "subscriber slots are taken by live clients (stop one, or raise "
+                    "shim.max_subscribers on the youBot PC); the key is right")
         if st.received and self._down:  # it streamed, then went quiet: not a set-up problem
             return (f"; the link went silent {time.monotonic() - self._last_rx:.1f} s ago "
                     "(a network outage, or the shim stopped); it subscribes again by itself")
@@ -336,7 +341,7 @@ class ShimLink:
         try:
             deadline = time.monotonic() + timeout_s
             with self._cond:
-                while self.stats.received == 0:
+                while not self._last_t_ns:  # a sample, not just a STATUS saying why not
                     remaining = deadline - time.monotonic()
                     if remaining <= 0:
                         raise DeviceTimeoutError(f"no packet from shim {self.where} within "
