@@ -18,6 +18,7 @@ from youbotloc.cli import main
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import UsageError
 from youbotloc.localize.api import GeometricFix
+from youbotloc.localize.errors import MapError
 from youbotloc.model.evaluate import LOOKUP_COLUMNS, MAP_COLUMNS, PREDICTION_COLUMNS, evaluate
 from youbotloc.types import Pose2D
 
@@ -114,6 +115,8 @@ class FakeLocalizer:
         self.calibration = calibration or {}
         self.gates = Gates()
         self.rows = np.asarray(rows, np.int64)
+        #: a map records the frame hashes of its rows (MapLocalizer.frame_hashes)
+        self.frame_hashes: np.ndarray | None = None
         self.answers = list(answers)
         self.dataset_sha256 = dataset_sha256
         self.label_frame = label_frame
@@ -234,6 +237,25 @@ def test_a_map_built_from_a_test_row_is_refused(tiny_model: Path, tiny_dataset: 
     monkeypatch.setattr(MapLocalizer, "open", classmethod(lambda cls, p, **kw: base))
     with pytest.raises(UsageError, match="locates the base"):
         evaluate(tiny_model, tiny_dataset, map_path="lab.map", plots=False)
+
+
+def test_a_map_of_the_same_frames_is_refused_whatever_the_manifest_says(
+        tiny_model: Path, tiny_dataset: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A re-import has a new manifest (its creation time) and may have emptied or renumbered
+    rows: the frames are known by their content hashes, which the map header keeps."""
+    from youbotloc.localize.localizer import MapLocalizer
+    ds = Dataset.open(tiny_dataset)
+    sp = ds.split("time_block")
+    every = FakeLocalizer(np.zeros(0, np.int64), [], "another manifest entirely")
+    every.frame_hashes = ds.frame_hashes()  # a map of every frame
+    monkeypatch.setattr(MapLocalizer, "open", classmethod(lambda cls, p, **kw: every))
+    with pytest.raises(MapError, match=f"built from {len(sp.test)} of the frames"):
+        evaluate(tiny_model, tiny_dataset, map_path="lab.map", plots=False)
+    fit_only = FakeLocalizer(np.zeros(0, np.int64), _plan(ds, sp.test)[0], "another")
+    fit_only.frame_hashes = ds.frame_hashes()[sp.fit_rows]
+    monkeypatch.setattr(MapLocalizer, "open", classmethod(lambda cls, p, **kw: fit_only))
+    evaluate(tiny_model, tiny_dataset, map_path="lab.map", plots=False)  # no overlap: scored
 
 
 def test_evaluate_with_a_real_map(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from youbotloc.cli.common import number
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import CalibrationConfig, LocalizerConfig, MapConfig
 from youbotloc.config.parse import to_plain
@@ -53,7 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     lo.add_argument("map", help="map file")
     lo.add_argument("dataset", help="dataset folder")
     lo.add_argument("--split", default="time_block", choices=["time_block", "random"])
-    lo.add_argument("--every", type=int, default=1, metavar="N", help="every N-th test row")
+    lo.add_argument("--every", type=number(int, min=1, max=1_000_000), default=1, metavar="N",
+                    help="every N-th test row")
     lo.add_argument("--json", action="store_true", help="print the statistics as JSON")
     add_section_flags(lo, LocalizerConfig, ("localizer",))
     lo.set_defaults(func=run_localize)
@@ -113,8 +115,6 @@ def run_localize(args: argparse.Namespace) -> int:
     from youbotloc.localize.evaluate import fix_stats, format_stats, localize_rows
     from youbotloc.localize.localizer import MapLocalizer
 
-    if args.every < 1:
-        raise UsageError("--every must be >= 1")
     cfg = config_from_args(args)
     ds = Dataset.open(args.dataset)
     rows = ds.split(args.split).test[:: args.every]

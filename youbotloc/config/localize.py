@@ -12,7 +12,7 @@ defaults. A gate set in YAML or on the command line overrides both.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Any, Literal
 
 from youbotloc.config.parse import check_fields
 
@@ -268,7 +268,7 @@ class LocalizerConfig:
             raise ValueError(f"fallback {self.fallback!r}: choose one of "
                              f"{', '.join(FALLBACK_SOURCES)}")
 
-    def overrides(self) -> dict[str, float | int]:
+    def overrides(self) -> dict[str, Any]:
         """The gates this config sets (the rest come from the map)."""
         return {n: getattr(self, n) for n in GATE_NAMES if getattr(self, n) is not None}
 

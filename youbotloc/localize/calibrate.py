@@ -176,7 +176,7 @@ class GateChoice:
     wrong_candidates: int
     max_wrong_inliers: int
     max_wrong_share: float
-    curve: list[list[float]]  # [inlier gate, rows accepted, wrong rows accepted, wrong cands]
+    curve: list[list[int]]  # [inlier gate, rows accepted, wrong rows accepted, wrong cands]
 
 
 def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px: float,
@@ -191,7 +191,7 @@ def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px
     # no worse than a fallback)
     right_rows = [f.chosen for f in frames if f.chosen is not None and not f.chosen.wrong]
     n = len(frames)
-    common = {"rows": n, "right_candidates": sum(1 for c in cands if c.right),
+    common: dict[str, Any] = {"rows": n, "right_candidates": sum(1 for c in cands if c.right),
               "poor_candidates": sum(1 for c in cands if c.poor),
               "wrong_candidates": len(wrong),
               "max_wrong_inliers": max((c.inliers for c in wrong), default=0),
@@ -238,7 +238,7 @@ def choose_gates(frames: Sequence[FrameProbe], cal: CalibrationConfig, ransac_px
 
 
 def _curve(frames: Sequence[FrameProbe], s_gate: float, c_gate: float,
-           cal: CalibrationConfig) -> list[list[float]]:
+           cal: CalibrationConfig) -> list[list[int]]:
     """Rows accepted, wrong rows accepted and wrong candidates passing against the inlier
     gate, at the chosen share and coverage gates (about 24 points from 6 up)."""
     chosen = [f.chosen for f in frames if f.chosen is not None]

@@ -6,10 +6,10 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-import cv2
 import numpy as np
 
 from youbotloc.dataset.format import Dataset
+from youbotloc.images import read_image
 from youbotloc.localize.api import REJECT_REASONS, GeometricFix
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.localizer import MapLocalizer
@@ -20,10 +20,23 @@ WRONG_FIX_M = 0.3
 
 
 def check_rows(localizer: MapLocalizer, ds: Dataset, rows: np.ndarray) -> None:
-    """Refuse (:class:`MapError`) a map built from this dataset that holds any of ``rows``."""
+    """Refuse (:class:`MapError`) a map built from any frame of ``rows``: frames are known by
+    their content hashes (the map header keeps those of its rows, under the map's hash), so a
+    re-import or a rebuild of the same frames is caught whatever its rows or manifest say."""
+    rows = np.asarray(rows, np.int64)
+    built = localizer.frame_hashes
+    if built is not None:
+        scored = ds.frame_hashes()[rows]
+        hit = np.flatnonzero(np.isin(scored, built))
+        if hit.size:
+            raise MapError(f"map {localizer.path}: built from {hit.size} of the frames it would "
+                           f"be scored on (e.g. row {int(rows[hit[0]])}, "
+                           f"{ds.image_path(int(rows[hit[0]])).name}); rebuild it from the "
+                           "split's fit rows")
+        return
     if localizer.dataset_sha256 and localizer.dataset_sha256 != ds.manifest_hash:
         return
-    overlap = np.intersect1d(localizer.rows, np.asarray(rows, np.int64))
+    overlap = np.intersect1d(localizer.rows, rows)
     if overlap.size:
         raise MapError(f"map {localizer.path}: built from {overlap.size} of the rows it would "
                        f"be scored on (e.g. row {int(overlap[0])}); rebuild it from the split's "
@@ -40,9 +53,7 @@ def localize_rows(localizer: MapLocalizer, ds: Dataset, rows: np.ndarray, *,
     check_rows(localizer, ds, rows)
     out: list[GeometricFix] = []
     for n, i in enumerate(rows):
-        img = cv2.imread(str(ds.image_path(int(i))), cv2.IMREAD_COLOR)
-        if img is None:
-            raise MapError(f"{ds.image_path(int(i))}: cannot read the image")
+        img = np.asarray(read_image(ds.image_path(int(i)), "color"))
         out.append(localizer.localize(img, prior=None if priors is None else priors[n]))
     return out
 

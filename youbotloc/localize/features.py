@@ -73,7 +73,7 @@ class Extractor:
         kps, desc = self._det.compute(gray, kps)
         if desc is None or not kps:
             return np.zeros((0, 2), np.float32), self.empty_descriptors()
-        xy = cv2.KeyPoint_convert(kps).astype(np.float32).reshape(-1, 2)
+        xy = np.asarray(cv2.KeyPoint.convert(kps), np.float32).reshape(-1, 2)
         return xy, np.ascontiguousarray(desc)
 
     def _fill_weak_cells(self, gray: np.ndarray, kps: Any) -> list[Any]:
@@ -132,7 +132,7 @@ def _cells(kps: Any, width: int, height: int, grid: tuple[int, int]) -> np.ndarr
     """The grid cell index (row-major) of each keypoint."""
     if not len(kps):
         return np.zeros(0, np.int64)
-    pts = cv2.KeyPoint_convert(kps).reshape(-1, 2)
+    pts = np.asarray(cv2.KeyPoint.convert(kps), np.float32).reshape(-1, 2)
     cx = np.clip((pts[:, 0] * grid[0] / width).astype(np.int64), 0, grid[0] - 1)
     cy = np.clip((pts[:, 1] * grid[1] / height).astype(np.int64), 0, grid[1] - 1)
     return cy * grid[0] + cx

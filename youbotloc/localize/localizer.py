@@ -81,6 +81,9 @@ class MapLocalizer:
                                             or not np.all(np.isfinite(self.distortion))):
             raise MapError(f"{path}: map distortion: 4, 5, 8, 12 or 14 finite coefficients")
         self.rows = np.asarray(meta.get("rows", []), np.int64)
+        fh = meta.get("frame_sha256")
+        #: the content hashes of the frames the map was built from (None: not recorded)
+        self.frame_hashes: np.ndarray | None = None if fh is None else np.asarray(fh, str)
         self.keyframe_rows = arrays["kf_rows"]
         self.dataset_sha256 = str((meta.get("dataset") or {}).get("manifest_sha256", ""))
         self.split_kind = meta.get("split_kind")

@@ -23,7 +23,9 @@ import numpy as np
 
 from youbotloc.config.parse import to_plain
 from youbotloc.dataset.format import Dataset
+from youbotloc.files import check_output
 from youbotloc.geometry import camera_planar, inverse, planar_to_matrix
+from youbotloc.images import read_image
 from youbotloc.localize import points3d
 from youbotloc.localize.api import GeometricFix
 from youbotloc.localize.config import LocalizerConfig, MapConfig
@@ -111,11 +113,10 @@ def _xyyaw(p: Pose2D) -> tuple[float, float, float]:
     return p.x, p.y, p.yaw
 
 
-def _read(path: Path, flags: int = cv2.IMREAD_GRAYSCALE) -> np.ndarray:
-    img = cv2.imread(str(path), flags)
-    if img is None:
-        raise MapError(f"{path}: cannot read the image")
-    return img
+def _read(path: Path) -> np.ndarray:
+    """A grey frame through the one checked image reader (size from the header, bounded,
+    truncation refused): a bad file is a one-line error, never a decoder's traceback."""
+    return np.asarray(read_image(path, "gray"))
 
 
 def _choose_source(ds: Dataset, cfg: MapConfig) -> str:
@@ -289,6 +290,9 @@ def _meta(plan: _Plan, split_kind: str | None, first_row_size: tuple[int, int]
                     "labels_sha256": ds.manifest.get("labels_sha256")},
         "split_kind": split_kind,
         "rows": [int(r) for r in plan.rows],
+        # what each row *is*: a re-import or rebuild of the same frames has new row numbers
+        # or manifest bytes, not new frame hashes
+        "frame_sha256": [str(h) for h in ds.frame_hashes()[plan.rows]],
         "config": to_plain(plan.cfg),
         "depth_source": plan.source,
         "features": plan.cfg.features,
@@ -362,6 +366,7 @@ def check_map_out(out: Path, overwrite: bool) -> None:
     if out.is_dir():
         raise MapError(f"{out}: is a folder; name the map file to write")
     if not out.exists() and not out.is_symlink():
+        check_output(out, what="the map", error=MapError)  # writable, before the work
         return
     if not overwrite:
         raise MapError(f"{out}: already exists (choose another --out or pass --overwrite)")
@@ -405,7 +410,7 @@ def _calibrate(plan: _Plan, first: list[_Keyframe], meta: dict[str, Any], sel: n
         gray = _read(ds.image_path(int(i)))
         xy, desc = ext(gray)
         feats.append((xy, desc, global_descriptor(gray)))
-    first_meta = dict(meta, rows=[int(r) for r in arrays["kf_rows"]])
+    first_meta = dict(meta, rows=[int(r) for r in arrays["kf_rows"]], frame_sha256=None)
 
     def run(gates: Any, probe: bool) -> list[GeometricFix]:
         c = cal_mod.probe_config(lcfg) if probe else lcfg
@@ -432,8 +437,8 @@ def _points(plan: _Plan, i: int, j: int, gray: np.ndarray, xy: np.ndarray, xy_u:
     if source == "depth":
         if not g.depth:
             return nan
-        d = cv2.imread(str(ds.root / g.depth), cv2.IMREAD_UNCHANGED)
-        if d is None or d.dtype != np.uint16 or d.shape[:2] != gray.shape[:2]:
+        d = np.asarray(read_image(ds.root / g.depth, "unchanged"))
+        if d.dtype != np.uint16 or d.shape[:2] != gray.shape[:2]:
             raise MapError(f"{ds.root / g.depth}: not a 16-bit depth image of the frame's size")
         scale = ds.depth_scale_m
         assert scale is not None

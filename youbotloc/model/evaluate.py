@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import shutil
 from collections import Counter
 from collections.abc import Callable
@@ -28,7 +27,7 @@ import numpy as np
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import ModelError, UsageError
-from youbotloc.files import atomic_path
+from youbotloc.files import atomic_path, check_output
 from youbotloc.model.metrics import (
     lookup_baseline,
     position_error_m,
@@ -184,20 +183,11 @@ def prepare_output(out: Path) -> bool:
         UsageError: the folder cannot be made or written.
     """
     existed = out.exists()
-    probe = out / f".probe-{os.getpid()}"
+    check_output(out / "report.json", what="the report (choose another --out)")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        try:  # a full disk refuses data, not always an empty file
-            os.write(fd, b"\0" * 4096)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-            probe.unlink(missing_ok=True)
     except OSError as err:
-        if not existed:  # the probe may still be there: the folder goes whole
-            shutil.rmtree(out, ignore_errors=True)
-        raise UsageError(f"{out}: cannot write the report there ({err.strerror or err}); "
+        raise UsageError(f"{out}: cannot make the report folder ({err.strerror or err}); "
                          "choose another --out") from err
     return not existed
 
