@@ -112,13 +112,15 @@ def test_after_a_five_second_outage_the_stream_is_back_within_a_second(
             back_ns = time.monotonic_ns()
             s = base.read()
             st = base.stats
-            shim_stats = shim.stats
+            # the shim registers the new subscription as it streams; on a loaded machine its
+            # stats may lag the first sample by a moment
+            one_subscriber = wait_until(lambda: shim.stats.subscribers == 1, 2.0)
     recovery_s = (back_ns - end_ns) / 1e9
     assert recovery_s <= 1.0, f"stream back {recovery_s:.3f} s after the outage"
     before, after = st.gaps[0]
     assert 5.0 <= (after - before) / 1e9 <= 6.0  # the youBot PC's stamps either side
     assert s.t_ns >= after and st.sessions >= 3  # a new subscription after the drop
-    assert shim_stats.subscribers == 1
+    assert one_subscriber
 
 
 @pytest.fixture

@@ -419,7 +419,7 @@ def _score_map(ev: Evaluation, localizer: Any, ds: Dataset, map_path: str | Path
     fb_rec = ((localizer.calibration.get("fallback") or {}).get("retrieval") or {})
     if fb_rec.get("rows"):
         sel_err["retrieval"] = float(fb_rec["mean_m"])
-    want = str(getattr(localizer.config, "fallback", "auto"))
+    want = str(localizer.config.fallback)
     source = choose_fallback(want, sel_err)
     fb = {"cnn": ev.pred, "retrieval": retr}.get(source or "", np.full((n, 3), np.nan))
     fused = np.where(acc[:, None], geo, fb)
