@@ -160,29 +160,48 @@ def main(argv: list[str] | None = None) -> int:
         loc.localize(images[k[0] % len(images)])
         k[0] += 1
 
+    c0 = time.process_time()
+    k0 = k[0]
     geo = rate(one, args.seconds)
+    geo_cpu = (k[0] - k0) / max(time.process_time() - c0, 1e-9)
     net = build("hybrid", {}, (336, 188), pretrained=False).eval()
     x = torch.from_numpy(np.random.default_rng(0).standard_normal((1, 3, 188, 336),
                                                                    np.float32))
     with torch.inference_mode():
         net(x)
+        c0 = time.process_time()
         cnn = rate(lambda: net(x), args.seconds)
+        cnn_cpu = cnn * args.seconds / max(time.process_time() - c0, 1e-9)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     h, w = images[0].shape[:2]
     print(f"speed ({args.threads} threads, load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} CPUs):")
     print(f"  geometric localization, {w}x{h}, calibrated gates, rejected frames counted: "
-          f"{geo:6.1f} /s")
-    print(f"  CNN forward pass (hybrid 336x188): {cnn:6.1f} /s   geometric / CNN = "
-          f"{geo / cnn:.2f}")
+          f"{geo:6.1f} /s ({geo_cpu:.1f} per CPU-second, both threads counted)")
+    print(f"  CNN forward pass (hybrid 336x188): {cnn:6.1f} /s ({cnn_cpu:.1f} per CPU-second)"
+          f"   geometric / CNN = {geo / cnn:.2f} (per CPU-second {geo_cpu / cnn_cpu:.2f})")
     print(f"  peak RSS {rss_mb:.0f} MB")
     s = results["calibrated"]
     pub = s["published"]["errors"].get("position_m", {}).get("mean", float("nan"))
+    pub_yaw = s["published"]["errors"].get("yaw_deg", {}).get("mean", float("nan"))
+    acc = s["accepted_errors"]
+    sim = args.rgbd is None and args.data is None
     checks = [
         (">= 95 % of test rows fixed", 1 - s["rejection_rate"] >= 0.95,
          f"{100 * (1 - s['rejection_rate']):.1f} %"),
-        (">= 95 % within 3 cm and 1 deg", s["within_3cm_1deg"] >= TARGETS["within_3cm_1deg"],
-         f"{100 * s['within_3cm_1deg']:.1f} %"),
+    ]
+    if sim:
+        checks.append((">= 95 % within 3 cm and 1 deg",
+                       s["within_3cm_1deg"] >= TARGETS["within_3cm_1deg"],
+                       f"{100 * s['within_3cm_1deg']:.1f} %"))
+    else:  # the real-data targets
+        am = acc.get("position_m", {}).get("mean", float("nan"))
+        ay = acc.get("yaw_deg", {}).get("mean", float("nan"))
+        checks += [("accepted fixes <= 0.015 m and 1.0 deg mean", am <= 0.015 and ay <= 1.0,
+                    f"{am:.4f} m, {ay:.2f} deg"),
+                   ("published pose <= 0.02 m and 1.0 deg mean", pub <= 0.02 and pub_yaw <= 1.0,
+                    f"{pub:.4f} m, {pub_yaw:.2f} deg")]
+    checks += [
         ("wrong fixes accepted <= 0.5 %", s["wrong_fix_rate"] <= TARGETS["wrong_fix_rate"],
          f"{100 * s['wrong_fix_rate']:.2f} %"),
         ("published pose never worse than the lookup", pub <= lk_pos.mean(),
