@@ -1,15 +1,27 @@
-"""Plugin registry: one table of built-ins per device kind, merged with entry points.
+"""Plugin registry: one table of built-ins per kind, merged with entry points.
 
-A plugin is a class with a ``Config`` dataclass (its ``params`` schema) and a constructor
-``Plugin(config, ctx)`` where ``ctx`` is a :class:`DeviceContext`. Built-ins are listed below
-as ``name -> "module:Class"`` and imported only when asked for; third-party plugins are found
-through the entry-point group ``youbotloc.<kind>`` (for example ``youbotloc.camera``)::
+Every plugin is a class with a ``Config`` dataclass, the schema of its params (defaults and
+checks in field metadata, like every config section), found the same way. Built-ins are listed
+below as ``name -> "module:Class"`` and imported only when asked for; third-party plugins are
+found through the entry-point group ``youbotloc.<kind>`` (for example ``youbotloc.camera``)::
 
     [project.entry-points."youbotloc.camera"]
     mycam = "mypkg.camera:MyCamera"
 
-A plugin whose optional SDK is missing raises :class:`~youbotloc.errors.PluginError` naming the
-extra to install (``pip install 'youbotloc[ethercat]'``).
+The kinds:
+
+* devices (``base``, ``arm``, ``camera``, ``sink``): made by :func:`create` as
+  ``Plugin(config, ctx)``, ``ctx`` a :class:`DeviceContext`;
+* ``network``: the pose network ``train.architecture`` names, with ``train.arch_params`` for
+  its ``Config`` (:mod:`youbotloc.model.nets` says what the class provides);
+* ``features``: the local-feature kind ``map.features`` names
+  (:mod:`youbotloc.localize.features`).
+
+:func:`configure` loads a plugin and checks its params against its ``Config`` with the
+file/line/key messages of the YAML parser; :func:`available` says which plugins load here and
+why not (a class may say itself with a ``check_available()`` classmethod). A plugin whose
+optional SDK is missing raises :class:`~youbotloc.errors.PluginError` naming the extra to
+install (``pip install 'youbotloc[ethercat]'``).
 """
 
 from __future__ import annotations
@@ -23,11 +35,14 @@ from typing import Any, TypeVar
 
 from youbotloc.clock import Clock, MonotonicClock
 from youbotloc.config import Config, KeyPath, PluginSpec, Source, default_config, parse
-from youbotloc.errors import ConfigError, PluginError
+from youbotloc.errors import PluginError
 
-KINDS = ("base", "arm", "camera", "sink", "source")
+#: the kinds that are devices (made by :func:`create` with a :class:`DeviceContext`)
+DEVICE_KINDS = ("base", "arm", "camera", "sink")
+KINDS = (*DEVICE_KINDS, "network", "features")
 
-#: Built-in plugins. ``source`` plugins feed base/arm samples from elsewhere (shim, ROS 2).
+#: Built-in plugins. (Base and arm samples from elsewhere, the youBot PC's shim and ROS 2, are
+#: ``base``/``arm`` plugins like the drivers.)
 BUILTINS: dict[str, dict[str, str]] = {
     "base": {
         "sim": "youbotloc.sim.base:SimBase",
@@ -55,15 +70,30 @@ BUILTINS: dict[str, dict[str, str]] = {
         "udp": "youbotloc.infer.sinks:UdpSink",
         "ros2": "youbotloc.infer.sinks:Ros2Sink",
     },
-    "source": {},
+    "network": {
+        "thesis": "youbotloc.model.nets:ThesisNet",
+        "cnn_bn": "youbotloc.model.nets:CnnBnNet",
+        "efficientnet_lite0": "youbotloc.model.nets:Lite0Net",
+        "hybrid": "youbotloc.model.nets:HybridNet",
+    },
+    "features": {
+        "orb": "youbotloc.localize.features:OrbFeatures",
+        "sift": "youbotloc.localize.features:SiftFeatures",
+        "akaze": "youbotloc.localize.features:AkazeFeatures",
+    },
 }
 
 T = TypeVar("T")
 
 
+@dataclasses.dataclass(frozen=True)
+class NoParams:
+    """The ``Config`` of a plugin that takes no params."""
+
+
 class DeviceContext:
-    """What every plugin gets besides its own params: the clock, the whole config, and a place
-    for objects shared between plugins of one set-up (the simulated world, a shared bus).
+    """What every device plugin gets besides its own params: the clock, the whole config, and a
+    place for objects shared between plugins of one set-up (the simulated world, a shared bus).
 
     Args:
         config: the set-up.
@@ -122,7 +152,7 @@ def _entry_points(kind: str) -> dict[str, importlib.metadata.EntryPoint]:
 
 def _check_kind(kind: str) -> None:
     if kind not in KINDS:
-        raise PluginError(f"unknown device kind {kind!r} (kinds: {', '.join(KINDS)})")
+        raise PluginError(f"unknown plugin kind {kind!r} (kinds: {', '.join(KINDS)})")
 
 
 def names(kind: str) -> list[str]:
@@ -175,6 +205,8 @@ def _missing_hint(err: ImportError) -> str:
     mod = (err.name or "").split(".")[0]
     if mod == "rclpy":
         return " (rclpy comes with ROS 2: source /opt/ros/<distro>/setup.bash first)"
+    if mod == "torch":
+        return " (PyTorch is installed apart from youbotloc: ./install.sh, or see the README)"
     extra = _EXTRAS.get(mod)
     if extra:
         return f" (install it with: pip install 'youbotloc[{extra}]')"
@@ -213,22 +245,44 @@ def plugin_config(cls: type, params: dict[str, Any], src: Source, path: KeyPath)
     return parse(schema, params, src, path)
 
 
+def configure(kind: str, name: str, params: dict[str, Any], src: Source, path: KeyPath = (), *,
+              name_key: str = "plugin", params_key: str = "params") -> tuple[type, Any]:
+    """Load the plugin a config section names and check its params: ``(class, config)``.
+
+    The section at ``path`` names the plugin under ``name_key`` and holds its params under
+    ``params_key`` (``{plugin, params}`` for a device, ``{architecture, arch_params}`` for the
+    network of ``train:``). A plugin class may check more with a classmethod
+    ``check_config(config, src, path)`` (the hybrid network checks its base network's params
+    there), with the same messages.
+
+    Raises:
+        ConfigError: naming the file, line and key path: an unknown or broken plugin, or params
+            that do not fit its ``Config``.
+    """
+    try:
+        cls = load(kind, name)
+    except PluginError as err:
+        raise src.error(path + (name_key,), str(err)) from err
+    cfg = plugin_config(cls, params, src, path + (params_key,))
+    check = getattr(cls, "check_config", None)
+    if callable(check):
+        check(cfg, src, path + (params_key,))
+    return cls, cfg
+
+
 def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None = None) -> Any:
-    """Make the plugin a config section names, checking its params first.
+    """Make the device plugin a config section names, checking its params first.
 
     Args:
-        kind: the device kind.
+        kind: the device kind (:data:`DEVICE_KINDS`).
         spec: the section (plugin name and params).
         ctx: shared context (clock, config, shared objects).
         path: the key path of the section in the config file, for messages (default ``kind``).
     """
+    if kind not in DEVICE_KINDS:
+        raise PluginError(f"{kind!r} is not a device kind (devices: {', '.join(DEVICE_KINDS)})")
     path = (kind,) if path is None else path
-    try:
-        cls = load(kind, spec.plugin)
-    except PluginError as err:
-        raise ConfigError(f"{ctx.config.source.where(path + ('plugin',))}: "
-                          f"{'.'.join(map(str, path))}.plugin: {err}") from err
-    cfg = plugin_config(cls, spec.params, ctx.config.source, path + ("params",))
+    cls, cfg = configure(kind, spec.plugin, spec.params, ctx.config.source, path)
     return cls(cfg, ctx)
 
 

@@ -65,14 +65,17 @@ def test_cnn_bn_global_pooling_is_size_independent() -> None:
 def test_bad_names_and_params() -> None:
     with pytest.raises(ModelError, match="unknown architecture"):
         build("resnet9000", {}, (64, 48))
-    with pytest.raises(ModelError, match="unknown parameter"):
+    with pytest.raises(ModelError, match=r"'thesis': arch_params\.filterz: unknown key "
+                                         r"\(known keys: dense, filters\)"):
         build("thesis", {"filterz": 3}, (64, 48))
-    with pytest.raises(ModelError):
+    with pytest.raises(ModelError, match=r"arch_params\.pool: expected one of 'grid', 'global'"):
         build("cnn_bn", {"pool": "max"}, (64, 48))
     with pytest.raises(ModelError):
         build("thesis", {}, (8, 8))
-    with pytest.raises(ModelError):
+    with pytest.raises(ModelError, match="base cannot itself be 'hybrid'"):
         build("hybrid", {"base": "hybrid"}, (64, 48))
+    with pytest.raises(ModelError, match=r"arch_params\.base_params\.filters: must be >= 1"):
+        build("hybrid", {"base": "thesis", "base_params": {"filters": 0}}, (64, 48))
     assert set(ARCHITECTURES) >= {"thesis", "cnn_bn", "efficientnet_lite0", "hybrid"}
 
 

@@ -157,10 +157,10 @@ def test_a_failed_save_keeps_the_checkpoint_elsewhere(odd_dataset: Path, tmp_pat
 
 @pytest.mark.parametrize("arch,size,params,match", [
     ("thesis", (32, 18), {}, "too small for the thesis"),
-    ("thesis", (64, 48), {"filters": 1e9}, "filters must be a whole number in 1..4096"),
+    ("thesis", (64, 48), {"filters": 1e9}, r"filters: must be <= 4096, got 1000000000$"),
     ("cnn_bn", (64, 48), {"hidden": -3}, "hidden"),
     ("cnn_bn", (64, 48), {"channels": [32, 2.5]}, "channels"),
-    ("hybrid", (64, 48), {"k": 0}, "k must"),
+    ("hybrid", (64, 48), {"k": 0}, "k: must be >= 1"),
     ("thesis", (512, 512), {"filters": 1, "dense": [65536, 64]}, "too big"),
 ])
 def test_absurd_sizes_are_refused_before_allocation(odd_dataset: Path, tmp_path: Path, arch: str,

@@ -87,7 +87,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = train_config(args)
     import torch
 
+    from youbotloc.model.nets import check_train_config
     from youbotloc.model.train import side_paths, train
+    check_train_config(config_from_args(args), cfg)
     if args.threads:
         torch.set_num_threads(args.threads)
     res = train(args.dataset, args.out, cfg, resume=args.resume, overwrite=args.overwrite,

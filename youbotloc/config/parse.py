@@ -4,7 +4,8 @@ Any frozen dataclass can be a schema. Supported field types: ``int``, ``float`` 
 ``str``, ``bool``, ``pathlib.Path``, ``Literal[...]``, ``X | None``, ``tuple[X, ...]``,
 ``tuple[X, Y]``, ``list[X]``, ``dict[str, X]``, nested dataclasses and ``Any`` (kept raw).
 Range checks come from field metadata: ``field(default=1.0, metadata={"min": 0, "max": 10})``;
-``"min_len"`` / ``"max_len"`` for sequences and strings; ``"gt"`` for a strict lower bound.
+``"min_len"`` / ``"max_len"`` for sequences and strings; ``"gt"`` for a strict lower bound;
+``"whole": True`` lets an ``int`` field take a float without a fraction (JSON may write 64.0).
 
 >>> src = Source.from_text("rate_hz: -3\\n", "robot.yaml")
 >>> parse(MyConfig, src.data, src)  # doctest: +SKIP
@@ -190,6 +191,8 @@ def convert(tp: Any, value: Any, path: KeyPath, src: Source,
             raise src.error(path, f"expected true or false, got {value!r}")
         return value
     if tp is int:
+        if meta.get("whole") and isinstance(value, float) and value.is_integer():
+            value = int(value)
         if isinstance(value, bool) or not isinstance(value, int):
             raise src.error(path, f"expected an integer, got {value!r}")
         _check_range(value, meta, path, src)
@@ -218,7 +221,7 @@ def convert(tp: Any, value: Any, path: KeyPath, src: Source,
         else:
             item_types = [args[0] if args else Any] * len(value)
         _check_len(value, meta, path, src)
-        item_meta = {k: v for k, v in meta.items() if k in ("min", "max", "gt")}
+        item_meta = {k: v for k, v in meta.items() if k in ("min", "max", "gt", "whole")}
         items = [convert(t, v, path + (i,), src, item_meta)
                  for i, (t, v) in enumerate(zip(item_types, value))]
         return tuple(items) if origin is tuple else items

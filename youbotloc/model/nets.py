@@ -1,4 +1,5 @@
-"""Network architectures, chosen by name in the config (``train.architecture``).
+"""Network architectures: plugins of the registry's ``network`` kind, chosen by name in the
+config (``train.architecture``) with their parameters in ``train.arch_params``.
 
 Every network maps a normalised image batch (N, 3, H, W) to (N, outputs) in label units (x, y
 in cm, yaw in degrees or cos/sin). ``outputs`` is 3 or 4 (``yaw_encoding: cos_sin``). Each
@@ -6,7 +7,7 @@ exposes ``embed(x)`` (the features before the last layer, used for retrieval) an
 fixed affine ``out_offset + out_scale * raw`` whose buffers training sets from the label
 statistics (``label_norm``), so the last layer works on unit-scale targets.
 
-Built-ins (:data:`ARCHITECTURES`):
+Built-ins (:data:`youbotloc.registry.BUILTINS` ``["network"]``):
 
 * ``thesis``: the thesis RGB network: 3 x (conv 3x3, 64 filters, ReLU, 2x2 max pool), dense
   128 ReLU, dense 64 ReLU, dense ``outputs`` linear.
@@ -17,30 +18,80 @@ Built-ins (:data:`ARCHITECTURES`):
 * ``hybrid``: any of the above plus a retrieval bank of training-set embeddings and poses;
   the output blends the regression with the soft nearest-neighbour pose.
 
-Add a variant by registering a builder in :data:`ARCHITECTURES`; the training loop does not
-change.
+A network is a class (:class:`NetworkPlugin`; most subclass :class:`PoseNet`) with a ``Config``
+dataclass holding its ``arch_params``, their defaults and checks in field metadata, and a
+classmethod ``from_config(config, input_size, outputs, pretrained)`` that builds the module.
+Another package adds one with a single entry point, as it adds a driver::
+
+    [project.entry-points."youbotloc.network"]
+    mynet = "mypkg.nets:MyNet"
+
+The training loop, the model file and the runtime do not change: a model file records the
+architecture's name and every param (:func:`resolve_params`), and :func:`build` makes it again.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal, cast
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from youbotloc.errors import ModelError, PluginError
+from youbotloc import registry
+from youbotloc.config import Config, TrainConfig
+from youbotloc.config.parse import KeyPath, Source, to_plain
+from youbotloc.errors import ConfigError, ModelError, PluginError
+from youbotloc.model.io import IMAGENET_MEAN, IMAGENET_STD
 
-Builder = Callable[[dict[str, Any], tuple[int, int], bool], "PoseNet | HybridNet"]
+RGB = tuple[float, float, float]
 
 #: normalisation (mean, std, RGB on 0..1) each architecture's input expects.
 LITE_MEAN = (0.498, 0.498, 0.498)  # EfficientNet-Lite was trained on (x - 127) / 128
 LITE_STD = (0.502, 0.502, 0.502)
 
+#: ``arch_params`` every network takes besides its own ``Config``, handled here: ``outputs``
+#: (3 or 4, which training sets from ``yaw_encoding``) and ``label_norm`` (false: no output
+#: affine from the label statistics)
+COMMON_PARAMS = ("outputs", "label_norm")
 
-class PoseNet(nn.Module):
+
+class NetworkPlugin:
+    """What the registry's ``network`` kind expects of a class (as hloc's extractors carry a
+    ``default_conf``, these carry a ``Config``).
+
+    ``Config`` is a frozen dataclass of the network's own ``arch_params`` (not
+    :data:`COMMON_PARAMS`), parsed with the YAML parser's rules and messages. Optional: a
+    classmethod ``check_available() -> str | None`` (why it cannot be built here, for
+    ``youbotloc plugins``) and ``check_config(config, src, path)`` (checks that need the
+    registry or the file, as the hybrid's base network).
+    """
+
+    Config: ClassVar[type] = registry.NoParams
+
+    @classmethod
+    def from_config(cls, config: Any, input_size: tuple[int, int], outputs: int,
+                    pretrained: bool) -> nn.Module:
+        """The module for input (width, height) with ``outputs`` outputs; ``pretrained``:
+        load pretrained backbone weights where there are any."""
+        raise NotImplementedError
+
+    @classmethod
+    def normalisation(cls, config: Any) -> tuple[RGB, RGB]:
+        """The (mean, std) of RGB on 0..1 the network's input is normalised with."""
+        return IMAGENET_MEAN, IMAGENET_STD
+
+    @classmethod
+    def record(cls, config: Any) -> dict[str, Any]:
+        """The params a model file records: every one, defaults filled in (so that a later
+        change of a default cannot change a trained model)."""
+        return dict(to_plain(config))
+
+
+class PoseNet(NetworkPlugin, nn.Module):
     """Base class: ``features`` (conv trunk -> flat vector), ``head`` (-> raw outputs) and the
     fixed output affine. Subclasses set ``self.trunk`` (the backbone), ``self.dense`` (the
     head before the last layer) and ``self.fc_out`` (the last layer), or override the three
@@ -117,8 +168,29 @@ def _dense(n_in: int, n_out: int, name: str) -> nn.Linear:
     return nn.Linear(n_in, n_out)
 
 
+@dataclass(frozen=True)
+class ThesisConfig:
+    """``arch_params`` of ``thesis``.
+
+    Attributes:
+        filters: filters of each of the three convolutions.
+        dense: the two dense layers before the last.
+    """
+
+    filters: int = field(default=64, metadata={"min": 1, "max": 4096, "whole": True})
+    dense: tuple[int, int] = field(default=(128, 64),
+                                   metadata={"min": 1, "max": 65536, "whole": True})
+
+
 class ThesisNet(PoseNet):
     """The thesis RGB network (chapter 4): Keras-style 'valid' 3x3 convolutions."""
+
+    Config = ThesisConfig
+
+    @classmethod
+    def from_config(cls, config: ThesisConfig, input_size: tuple[int, int], outputs: int,
+                    pretrained: bool) -> ThesisNet:
+        return cls(input_size, outputs, config.filters, config.dense)
 
     def __init__(self, input_size: tuple[int, int], outputs: int = 3, filters: int = 64,
                  dense: tuple[int, int] = (128, 64)) -> None:
@@ -163,8 +235,37 @@ class GridPool(nn.Module):
         return self.ph @ x @ self.pw.t()
 
 
+@dataclass(frozen=True)
+class CnnBnConfig:
+    """``arch_params`` of ``cnn_bn``.
+
+    Attributes:
+        channels: output channels of each conv block (the first has stride 2, the others a
+            2x2 max pool).
+        pool: ``grid`` (average-pooled to ``grid`` rows and columns) or ``global``.
+        grid: (rows, columns) of the pooled grid.
+        hidden: the dense layer before the last.
+        dropout: dropout before it.
+    """
+
+    channels: tuple[int, ...] = field(default=(32, 64, 96, 128), metadata={
+        "min": 1, "max": 4096, "min_len": 1, "max_len": 8, "whole": True})
+    pool: Literal["grid", "global"] = "grid"
+    grid: tuple[int, int] = field(default=(3, 4), metadata={"min": 1, "max": 64, "whole": True})
+    hidden: int = field(default=256, metadata={"min": 1, "max": 65536, "whole": True})
+    dropout: float = field(default=0.3, metadata={"min": 0.0, "max": 0.95})
+
+
 class CnnBnNet(PoseNet):
     """Conv blocks with batch normalisation, pooled to a small grid (or globally), dropout."""
+
+    Config = CnnBnConfig
+
+    @classmethod
+    def from_config(cls, config: CnnBnConfig, input_size: tuple[int, int], outputs: int,
+                    pretrained: bool) -> CnnBnNet:
+        return cls(input_size, outputs, config.channels, config.pool, config.grid,
+                   config.hidden, config.dropout)
 
     def __init__(self, input_size: tuple[int, int], outputs: int = 3,
                  channels: tuple[int, ...] = (32, 64, 96, 128), pool: str = "grid",
@@ -211,8 +312,36 @@ def lite0_available() -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class Lite0Config:
+    """``arch_params`` of ``efficientnet_lite0``.
+
+    Attributes:
+        hidden: the dense layer of the head before the last.
+        dropout: dropout before it.
+        pretrained: start from the ImageNet weights (false: from random weights).
+    """
+
+    hidden: int = field(default=256, metadata={"min": 1, "max": 65536, "whole": True})
+    dropout: float = field(default=0.2, metadata={"min": 0.0, "max": 0.95})
+    pretrained: bool = True
+
+
 class Lite0Net(PoseNet):
     """EfficientNet-Lite0 (ImageNet weights, Apache-2.0) with a regression head."""
+
+    Config = Lite0Config
+    check_available = staticmethod(lite0_available)
+
+    @classmethod
+    def from_config(cls, config: Lite0Config, input_size: tuple[int, int], outputs: int,
+                    pretrained: bool) -> Lite0Net:
+        return cls(input_size, outputs, config.hidden, config.dropout,
+                   pretrained=pretrained and config.pretrained)
+
+    @classmethod
+    def normalisation(cls, config: Any) -> tuple[RGB, RGB]:
+        return LITE_MEAN, LITE_STD
 
     def __init__(self, input_size: tuple[int, int], outputs: int = 3, hidden: int = 256,
                  dropout: float = 0.2, pretrained: bool = True) -> None:
@@ -245,7 +374,42 @@ class Lite0Net(PoseNet):
         return [self.backbone]
 
 
-class HybridNet(nn.Module):
+@dataclass(frozen=True)
+class HybridConfig:
+    """``arch_params`` of ``hybrid`` (what each does: :class:`HybridNet`).
+
+    Attributes:
+        base: the network whose regression and embedding are used (any but ``hybrid``).
+        base_params: its ``arch_params``.
+        k: bank frames retrieved.
+        temperature: softmax temperature of ``mode: soft``.
+        blend: weight of the regression in the output (training tunes it with ``tune``).
+        retrieval: the keys: ``features`` (embeddings) or ``thumbnails``.
+        mode: ``soft`` or ``rerank``.
+        radius_m, radius_deg: ``rerank`` keeps candidates this near the regression.
+        bank_size, embed_dim: the bank's shape (training sets them).
+        tune: let training pick ``mode``, ``k`` and ``blend`` on the select rows.
+    """
+
+    base: str = field(default="cnn_bn", metadata={"min_len": 1})
+    base_params: dict[str, Any] = field(default_factory=dict)
+    k: int = field(default=3, metadata={"min": 1, "max": 10_000, "whole": True})
+    temperature: float = field(default=0.05, metadata={"gt": 0.0, "max": 100.0})
+    blend: float = field(default=0.0, metadata={"min": 0.0, "max": 1.0})
+    retrieval: Literal["features", "thumbnails"] = "features"
+    mode: Literal["soft", "rerank"] = "soft"
+    radius_m: float = field(default=1.0, metadata={"gt": 0.0, "max": 1000.0})
+    radius_deg: float = field(default=30.0, metadata={"gt": 0.0, "max": 180.0})
+    bank_size: int = field(default=0, metadata={"min": 0, "max": 10_000_000, "whole": True})
+    embed_dim: int = field(default=0, metadata={"min": 0, "max": 65536, "whole": True})
+    tune: bool = True
+
+    def validate(self) -> None:
+        if self.base == "hybrid":
+            raise ValueError("base cannot itself be 'hybrid'")
+
+
+class HybridNet(NetworkPlugin, nn.Module):
     """Regression plus retrieval: a base network and a bank of training keys and poses.
 
     The key of an image is its embedding (``retrieval: features``) or its 32x24 grey thumbnail
@@ -261,6 +425,35 @@ class HybridNet(nn.Module):
     bank_feat: torch.Tensor
     bank_pose: torch.Tensor
     thumb_w: torch.Tensor
+    Config = HybridConfig
+
+    @classmethod
+    def check_config(cls, config: HybridConfig, src: Source, path: KeyPath) -> None:
+        configure(config.base, config.base_params, src, path, name_key="base",
+                  params_key="base_params")
+
+    @classmethod
+    def from_config(cls, config: HybridConfig, input_size: tuple[int, int], outputs: int,
+                    pretrained: bool) -> HybridNet:
+        base = build(config.base, {**config.base_params, "outputs": outputs}, input_size,
+                     pretrained=pretrained)
+        if not isinstance(base, PoseNet):
+            raise ModelError(f"architecture 'hybrid': base {config.base!r} is not a PoseNet "
+                             "(it needs embed and last)")
+        _, std = default_normalisation(config.base, config.base_params)
+        return cls(base, config.bank_size, config.embed_dim, config.k, config.temperature,
+                   config.blend, config.retrieval, config.mode, input_size, std,
+                   config.radius_m, config.radius_deg)
+
+    @classmethod
+    def normalisation(cls, config: HybridConfig) -> tuple[RGB, RGB]:
+        return default_normalisation(config.base, config.base_params)
+
+    @classmethod
+    def record(cls, config: HybridConfig) -> dict[str, Any]:
+        out = dict(to_plain(config))
+        out["base_params"] = resolve_params(config.base, config.base_params)
+        return out
 
     def __init__(self, base: PoseNet, bank_size: int = 0, embed_dim: int = 0, k: int = 5,
                  temperature: float = 0.05, blend: float = 0.5, retrieval: str = "features",
@@ -368,115 +561,101 @@ class HybridNet(nn.Module):
 # ---------------------------------------------------------------------------------------------
 
 
-def _pop(params: dict[str, Any], allowed: dict[str, Any], name: str) -> dict[str, Any]:
-    unknown = sorted(set(params) - set(allowed) - {"outputs", "label_norm"})
-    if unknown:
-        raise ModelError(f"architecture {name!r}: unknown parameter(s) {', '.join(unknown)} "
-                         f"(known: {', '.join(sorted(allowed))}, outputs, label_norm)")
-    return {k: params.get(k, v) for k, v in allowed.items()}
+def _plugin(name: str) -> type[NetworkPlugin]:
+    """The plugin class of architecture ``name`` (built-in or entry point)."""
+    known = registry.names("network")
+    if name not in known:
+        raise ModelError(f"unknown architecture {name!r} (architectures: {', '.join(known)})")
+    return cast("type[NetworkPlugin]", registry.load("network", name))
 
 
-def _count(v: Any, what: str, lo: int, hi: int) -> int:
-    """A whole number in [lo, hi] (JSON may give 64.0), else a one-line ModelError."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-            or v != int(v) or not lo <= int(v) <= hi:
-        raise ModelError(f"{what} must be a whole number in {lo}..{hi}, got {v!r}")
-    return int(v)
+def _own_params(params: dict[str, Any], src: Source, path: KeyPath) -> dict[str, Any]:
+    """``params`` without :data:`COMMON_PARAMS`, whose values are checked here."""
+    out = dict(params)
+    if "outputs" in out:
+        v = out.pop("outputs")
+        if isinstance(v, bool) or v not in (3, 4):
+            raise src.error(path + ("outputs",), f"must be 3 or 4, got {v!r}")
+    if "label_norm" in out and not isinstance(out.pop("label_norm"), bool):
+        raise src.error(path + ("label_norm",),
+                        f"expected true or false, got {params['label_norm']!r}")
+    return out
 
 
-def _real(v: Any, what: str, lo: float, hi: float, *, lo_open: bool = False) -> float:
-    """A finite number in [lo, hi] ((lo, hi] with ``lo_open``), else a one-line ModelError."""
-    ok = (not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-          and (lo < v if lo_open else lo <= v) and v <= hi)
-    if not ok:
-        raise ModelError(f"{what} must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}], "
-                         f"got {v!r}")
-    return float(v)
+def configure(name: str, params: Any, src: Source | None = None, path: KeyPath = (), *,
+              name_key: str = "architecture", params_key: str = "arch_params"
+              ) -> tuple[type[NetworkPlugin], Any]:
+    """Load architecture ``name`` and check ``params`` against its ``Config``, with the
+    registry's file/line/key messages (:func:`youbotloc.registry.configure`).
+
+    Args:
+        src: where the params came from (default: no file, messages name the architecture).
+        path: the key path of the section that names the architecture (``("train",)``).
+
+    Raises:
+        ConfigError: an unknown architecture, or params that do not fit it.
+        PluginError: the architecture needs an optional package that is missing.
+    """
+    src = src or Source(name=f"architecture {name!r}")
+    if not isinstance(params, dict):
+        raise src.error(path + (params_key,), f"expected a mapping, got {params!r}")
+    own = _own_params(params, src, path + (params_key,))
+    cls, conf = registry.configure("network", name, own, src, path, name_key=name_key,
+                                   params_key=params_key)
+    return cast("type[NetworkPlugin]", cls), conf
 
 
-def _tuple(v: Any) -> tuple[Any, ...]:
-    return tuple(v) if isinstance(v, (list, tuple)) else (v,)
+def _configured(name: str, params: dict[str, Any] | None) -> tuple[type[NetworkPlugin], Any]:
+    """:func:`configure` for code (not a file): one-line :class:`ModelError` messages."""
+    _plugin(name)
+    try:
+        return configure(name, dict(params or {}))
+    except ConfigError as err:
+        raise ModelError(str(err)) from err
 
 
-def _pair(v: Any) -> tuple[int, int]:
-    t = _tuple(v)
-    if len(t) != 2:
-        raise ModelError(f"expected two values [rows, columns], got {v!r}")
-    return int(t[0]), int(t[1])
+def check_train_config(cfg: Config, train: TrainConfig | None = None) -> None:
+    """Check ``train.architecture`` and ``train.arch_params`` against the architecture's
+    ``Config``, naming the file, line and key of a bad one (``youbotloc train`` does this
+    before any work).
+
+    Args:
+        cfg: the set-up read from the file (its ``source`` gives the lines).
+        train: the effective ``train:`` section when the command line changed it (default
+            ``cfg.train``); a name or params not from the file are reported as the command
+            line's.
+
+    Raises:
+        ConfigError: the architecture is unknown, or its params do not fit it.
+    """
+    t = cfg.train if train is None else train
+    src = cfg.source
+    if (t.architecture, t.arch_params) != (cfg.train.architecture, cfg.train.arch_params):
+        src = Source(name="command line")
+    configure(t.architecture, t.arch_params, src, ("train",))
 
 
-#: every architecture's parameters and their defaults
-DEFAULTS: dict[str, dict[str, Any]] = {
-    "thesis": {"filters": 64, "dense": (128, 64)},
-    "cnn_bn": {"channels": (32, 64, 96, 128), "pool": "grid", "grid": (3, 4), "hidden": 256,
-               "dropout": 0.3},
-    "efficientnet_lite0": {"hidden": 256, "dropout": 0.2, "pretrained": True},
-    "hybrid": {"base": "cnn_bn", "base_params": {}, "k": 3, "temperature": 0.05, "blend": 0.0,
-               "retrieval": "features", "mode": "soft", "radius_m": 1.0, "radius_deg": 30.0,
-               "bank_size": 0, "embed_dim": 0, "tune": True},
-}
+class _Architectures(Mapping[str, type]):
+    """Name -> plugin class of every architecture the registry knows (built-in and entry
+    points), each loaded when looked up."""
+
+    def __getitem__(self, name: str) -> type:
+        if name not in registry.names("network"):
+            raise KeyError(name)
+        return registry.load("network", name)
+
+    def __contains__(self, name: object) -> bool:
+        return name in registry.names("network")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(registry.names("network"))
+
+    def __len__(self) -> int:
+        return len(registry.names("network"))
 
 
-def _thesis(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
-    p = _pop(params, DEFAULTS["thesis"], "thesis")
-    dense = _tuple(p["dense"])
-    if len(dense) != 2:
-        raise ModelError("architecture 'thesis': dense needs two sizes, e.g. [128, 64]")
-    return ThesisNet(size, int(params.get("outputs", 3)),
-                     _count(p["filters"], "thesis: filters", 1, 4096),
-                     (_count(dense[0], "thesis: dense", 1, 65536),
-                      _count(dense[1], "thesis: dense", 1, 65536)))
-
-
-def _cnn_bn(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
-    p = _pop(params, DEFAULTS["cnn_bn"], "cnn_bn")
-    channels = _tuple(p["channels"])
-    if not 1 <= len(channels) <= 8:
-        raise ModelError("cnn_bn: channels needs 1 to 8 sizes, e.g. [32, 64, 96, 128]")
-    grid = _pair(p["grid"])
-    return CnnBnNet(size, int(params.get("outputs", 3)),
-                    tuple(_count(c, "cnn_bn: channels", 1, 4096) for c in channels),
-                    str(p["pool"]), (_count(grid[0], "cnn_bn: grid", 1, 64),
-                                     _count(grid[1], "cnn_bn: grid", 1, 64)),
-                    _count(p["hidden"], "cnn_bn: hidden", 1, 65536),
-                    _real(p["dropout"], "cnn_bn: dropout", 0.0, 0.95))
-
-
-def _lite0(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> PoseNet:
-    p = _pop(params, DEFAULTS["efficientnet_lite0"], "efficientnet_lite0")
-    return Lite0Net(size, int(params.get("outputs", 3)),
-                    _count(p["hidden"], "efficientnet_lite0: hidden", 1, 65536),
-                    _real(p["dropout"], "efficientnet_lite0: dropout", 0.0, 0.95),
-                    pretrained=pretrained and bool(p["pretrained"]))
-
-
-def _hybrid(params: dict[str, Any], size: tuple[int, int], pretrained: bool) -> HybridNet:
-    p = _pop(params, DEFAULTS["hybrid"], "hybrid")
-    if p["base"] == "hybrid":
-        raise ModelError("architecture 'hybrid': base cannot itself be 'hybrid'")
-    bp = dict(p["base_params"] or {})
-    bp["outputs"] = int(params.get("outputs", 3))
-    base = build(str(p["base"]), bp, size, pretrained=pretrained)
-    if not isinstance(base, PoseNet):  # pragma: no cover
-        raise ModelError("architecture 'hybrid': base must be a plain network")
-    _real(p["blend"], "architecture 'hybrid': blend", 0.0, 1.0)
-    _, std = default_normalisation(str(p["base"]))
-    return HybridNet(base, _count(p["bank_size"], "hybrid: bank_size", 0, 10_000_000),
-                     _count(p["embed_dim"], "hybrid: embed_dim", 0, 65536),
-                     _count(p["k"], "hybrid: k", 1, 10_000),
-                     _real(p["temperature"], "hybrid: temperature", 0.0, 100.0, lo_open=True),
-                     float(p["blend"]), str(p["retrieval"]), str(p["mode"]), size, std,
-                     _real(p["radius_m"], "hybrid: radius_m", 0.0, 1000.0, lo_open=True),
-                     _real(p["radius_deg"], "hybrid: radius_deg", 0.0, 180.0, lo_open=True))
-
-
-#: name -> builder(params, (width, height), pretrained) -> module
-ARCHITECTURES: dict[str, Builder] = {
-    "thesis": _thesis,
-    "cnn_bn": _cnn_bn,
-    "efficientnet_lite0": _lite0,
-    "hybrid": _hybrid,
-}
+#: every architecture (a live view of the registry's ``network`` kind)
+ARCHITECTURES: Mapping[str, type] = _Architectures()
 
 
 def build(name: str, params: dict[str, Any] | None, input_size: tuple[int, int], *,
@@ -484,7 +663,7 @@ def build(name: str, params: dict[str, Any] | None, input_size: tuple[int, int],
     """Build architecture ``name`` for input (width, height).
 
     Args:
-        name: a key of :data:`ARCHITECTURES`.
+        name: a registered architecture (:data:`ARCHITECTURES`).
         params: the architecture's parameters; ``outputs`` (3 or 4) sets the output count.
         input_size: (width, height) in pixels.
         pretrained: load pretrained backbone weights where the architecture has them (off when
@@ -494,42 +673,37 @@ def build(name: str, params: dict[str, Any] | None, input_size: tuple[int, int],
         ModelError: unknown architecture or parameter, or an input too small for it.
         PluginError: the architecture needs an optional package that is missing.
     """
-    if name not in ARCHITECTURES:
-        raise ModelError(f"unknown architecture {name!r} "
-                         f"(architectures: {', '.join(sorted(ARCHITECTURES))})")
     w, h = (int(v) for v in input_size)
+    cls, conf = _configured(name, params)
     if w < 16 or h < 16:
         raise ModelError(f"input size {w}x{h} too small (at least 16x16)")
+    outputs = int((params or {}).get("outputs", 3))
     try:
-        module = ARCHITECTURES[name](dict(params or {}), (w, h), pretrained)
+        module = cls.from_config(conf, (w, h), outputs, pretrained)
     except (TypeError, ValueError) as err:  # a parameter of the wrong kind
         raise ModelError(f"architecture {name!r}: bad parameter: {err}") from err
     except (RuntimeError, MemoryError) as err:  # allocation failed
         first = (str(err).strip().splitlines() or [type(err).__name__])[0]
         raise ModelError(f"architecture {name!r} at {w}x{h} cannot be built: {first}") from err
+    if not isinstance(module, (PoseNet, HybridNet)):
+        raise ModelError(f"architecture {name!r} built a {type(module).__name__}, not a PoseNet")
     return module
 
 
 def resolve_params(name: str, params: dict[str, Any] | None) -> dict[str, Any]:
     """``params`` with every default filled in (what a model file records, so a later change
-    of defaults cannot change a trained model)."""
-    if name not in ARCHITECTURES:
-        raise ModelError(f"unknown architecture {name!r}")
-    out = {**DEFAULTS.get(name, {}), **(params or {})}
-    if name == "hybrid":
-        base = str(out.get("base", "cnn_bn"))
-        out["base_params"] = resolve_params(base, dict(out.get("base_params") or {}))
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+    of defaults cannot change a trained model); checked like :func:`build`'s."""
+    cls, conf = _configured(name, params)
+    out = cls.record(conf)
+    out.update({k: v for k, v in (params or {}).items() if k in COMMON_PARAMS})
+    return out
 
 
 def default_normalisation(name: str, params: dict[str, Any] | None = None
-                          ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+                          ) -> tuple[RGB, RGB]:
     """The (mean, std) an architecture expects its RGB input normalised with."""
-    base = (params or {}).get("base", "cnn_bn") if name == "hybrid" else name
-    if base == "efficientnet_lite0":
-        return LITE_MEAN, LITE_STD
-    from youbotloc.model.io import IMAGENET_MEAN, IMAGENET_STD
-    return IMAGENET_MEAN, IMAGENET_STD
+    cls, conf = _configured(name, params)
+    return cls.normalisation(conf)
 
 
 def count_parameters(module: nn.Module) -> int:

@@ -10,6 +10,7 @@ old code checked out.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,12 +36,12 @@ def main() -> None:
     g = torch.Generator().manual_seed(7)
     pixels = np.random.default_rng(7).integers(0, 256, (5, 3, SIZE[1], SIZE[0]), np.uint8)
     x = torch.from_numpy(pixels.astype(np.float32) / 64.0 - 2.0)
-    expected: dict[str, np.ndarray] = {"pixels": pixels}
+    expected: dict[str, Any] = {"pixels": pixels}
     for case, (arch, params, yaw) in CASES.items():
         torch.manual_seed(3)
         outputs = 4 if yaw == "cos_sin" else 3
         p = resolve_params(arch, params)
-        net = build(arch, {**p, "outputs": outputs}, SIZE)
+        net: Any = build(arch, {**p, "outputs": outputs}, SIZE)
         net.set_label_stats(torch.arange(outputs) * 10.0, torch.full((outputs,), 2.0))
         if arch == "hybrid":
             with torch.no_grad():
@@ -51,6 +52,7 @@ def main() -> None:
         net.eval()
         for m in net.modules():  # batch-norm statistics that are not the defaults
             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                assert m.running_mean is not None and m.running_var is not None
                 m.running_mean.uniform_(-0.5, 0.5, generator=g)
                 m.running_var.uniform_(0.5, 1.5, generator=g)
         meta = ModelMeta(architecture=arch, input_width=SIZE[0], input_height=SIZE[1],
