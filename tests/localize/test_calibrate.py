@@ -175,7 +175,8 @@ def test_candidate_error_uses_the_6dof_pose_where_known() -> None:
     t = np.eye(4)
     tilted = np.eye(4)
     a = math.radians(12.0)
-    tilted[:3, :3] = [[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]]
+    tilted[:3, :3] = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)],
+                               [0, math.sin(a), math.cos(a)]])
     p = Pose2D(0.0, 0.0, 0.0)
     m, d = cal.candidate_error(p, tilted, cal.Truth(p, t))
     assert m == pytest.approx(0.0) and d == pytest.approx(12.0)

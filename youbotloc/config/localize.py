@@ -12,11 +12,12 @@ defaults. A gate set in YAML or on the command line overrides both.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Any, Literal
 
 from youbotloc.config.parse import check_fields
 
-#: local feature kinds (AKAZE only where the OpenCV build has it)
+#: the built-in local feature kinds (AKAZE only where the OpenCV build has it); others come
+#: from the registry's ``features`` entry points
 FEATURES = ("orb", "sift", "akaze")
 #: RANSAC flavours of :func:`youbotloc.localize.pnp.solve`
 RANSAC_METHODS = ("ap3p", "sqpnp", "epnp", "magsac")
@@ -119,7 +120,8 @@ class MapConfig:
     """How a map is built (``map:``).
 
     Attributes:
-        features: local feature kind (:data:`FEATURES`).
+        features: the local feature kind, a ``features`` plugin: ``orb``, ``sift``, ``akaze``
+            (where OpenCV has it) or one another package adds (``youbotloc plugins``).
         n_features: features kept per keyframe (before dropping those without 3D).
         grid: (columns, rows) of the bucketing grid that spreads the features over the image.
         depth_source: :data:`DEPTH_SOURCES`.
@@ -147,7 +149,7 @@ class MapConfig:
         calibration: :class:`CalibrationConfig`.
     """
 
-    features: Literal["orb", "sift", "akaze"] = "orb"
+    features: str = field(default="orb", metadata={"min_len": 1})
     n_features: int = field(default=1000, metadata={"min": 50, "max": 100_000})
     grid: tuple[int, int] = field(default=(8, 5), metadata={"min": 1, "max": 1000})
     depth_source: Literal["auto", "depth", "stereo", "mono"] = "auto"
@@ -168,8 +170,6 @@ class MapConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        if self.features not in FEATURES:
-            raise ValueError(f"features {self.features!r}: choose one of {', '.join(FEATURES)}")
         if self.depth_source not in DEPTH_SOURCES:
             raise ValueError(f"depth_source {self.depth_source!r}: choose one of "
                              f"{', '.join(DEPTH_SOURCES)}")
@@ -268,7 +268,7 @@ class LocalizerConfig:
             raise ValueError(f"fallback {self.fallback!r}: choose one of "
                              f"{', '.join(FALLBACK_SOURCES)}")
 
-    def overrides(self) -> dict[str, float | int]:
+    def overrides(self) -> dict[str, Any]:
         """The gates this config sets (the rest come from the map)."""
         return {n: getattr(self, n) for n in GATE_NAMES if getattr(self, n) is not None}
 

@@ -1,14 +1,122 @@
 """Local features (spread over the image by grid bucketing), matching, and the global
-descriptor used for retrieval."""
+descriptor used for retrieval.
+
+A feature kind (``map.features``) is a plugin of the registry's ``features`` kind: a
+:class:`FeatureKind` subclass with a ``Config`` dataclass of its own params (none for the
+built-ins ``orb``, ``sift`` and ``akaze``) and the OpenCV detector it describes with. The
+:class:`Extractor` loads it by name, then does what every kind shares: grey-level
+normalisation, grid bucketing and the second FAST pass in weak cells (where the kind has one).
+Another package adds one with a single entry point, as it adds a driver::
+
+    [project.entry-points."youbotloc.features"]
+    brisk = "mypkg.features:BriskFeatures"
+"""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 
+from youbotloc import registry
+from youbotloc.config.parse import Source
+from youbotloc.errors import ConfigError, PluginError
 from youbotloc.localize.errors import MapError
+
+#: ORB's border and patch (pixels): small enough to keep corners near the image edge
+ORB_EDGE = 19
+
+
+class FeatureKind:
+    """A local-feature kind: what :class:`Extractor` needs of a ``features`` plugin.
+
+    Made as ``Kind(config, n, fast)``: ``config`` its ``Config``, ``n`` the features the
+    extractor keeps (detect about three times as many), ``fast`` the (high, low) FAST
+    thresholds of ``map.fast_threshold`` / ``map.min_fast_threshold`` (for kinds that detect
+    with FAST). It sets ``detector`` (an OpenCV ``Feature2D``: ``detect(gray, mask)`` and
+    ``compute(gray, keypoints)``) and ``low``, a second detector for the grid cells where
+    ``detector`` finds too few corners (``None``: no second pass). ``norm`` is the OpenCV norm
+    its descriptors are matched with, ``descriptor`` the (length, dtype) of one. A classmethod
+    ``check_available() -> str | None`` says why it cannot run here.
+    """
+
+    Config: ClassVar[type] = registry.NoParams
+    norm: ClassVar[int] = cv2.NORM_HAMMING
+    descriptor: ClassVar[tuple[int, Any]] = (32, np.uint8)
+
+    def __init__(self, config: Any, n: int, fast: tuple[int, int]) -> None:
+        self.config = config
+        self.detector: Any = None
+        self.low: Any = None
+
+    @classmethod
+    def check_available(cls) -> str | None:
+        return None
+
+
+class OrbFeatures(FeatureKind):
+    """ORB (binary, 32 bytes), with a second detection at the lower FAST threshold."""
+
+    def __init__(self, config: Any, n: int, fast: tuple[int, int]) -> None:
+        super().__init__(config, n, fast)
+        self.detector = cv2.ORB_create(  # type: ignore[attr-defined]
+            nfeatures=3 * n, fastThreshold=fast[0], edgeThreshold=ORB_EDGE, patchSize=ORB_EDGE)
+        if fast[1] < fast[0]:
+            self.low = cv2.ORB_create(  # type: ignore[attr-defined]
+                nfeatures=3 * n, fastThreshold=fast[1], edgeThreshold=ORB_EDGE,
+                patchSize=ORB_EDGE)
+
+
+class SiftFeatures(FeatureKind):
+    """SIFT (128 floats); no FAST thresholds."""
+
+    norm = cv2.NORM_L2
+    descriptor = (128, np.float32)
+
+    def __init__(self, config: Any, n: int, fast: tuple[int, int]) -> None:
+        super().__init__(config, n, fast)
+        self.detector = cv2.SIFT_create(nfeatures=3 * n)  # type: ignore[attr-defined]
+
+
+class AkazeFeatures(FeatureKind):
+    """AKAZE (binary, 61 bytes), where the OpenCV build has it; no FAST thresholds."""
+
+    descriptor = (61, np.uint8)
+
+    @classmethod
+    def check_available(cls) -> str | None:
+        if not hasattr(cv2, "AKAZE_create"):
+            return "features akaze: this OpenCV build has no AKAZE (use orb or sift)"
+        return None
+
+    def __init__(self, config: Any, n: int, fast: tuple[int, int]) -> None:
+        super().__init__(config, n, fast)
+        self.detector = cv2.AKAZE_create()  # type: ignore[attr-defined]
+
+
+def feature_kind(kind: str, n: int, fast: tuple[int, int],
+                 params: dict[str, Any] | None = None) -> FeatureKind:
+    """The ``features`` plugin ``kind``, its ``params`` checked against its ``Config``.
+
+    Raises:
+        MapError: one line: an unknown kind, one that cannot run here, or bad params.
+    """
+    known = registry.names("features")
+    if kind not in known:
+        raise MapError(f"unknown feature kind {kind!r} (kinds: {', '.join(known)})")
+    try:
+        cls, config = registry.configure("features", kind, dict(params or {}),
+                                         Source(name=f"features {kind!r}"))
+    except (ConfigError, PluginError) as err:
+        raise MapError(str(err)) from err
+    reason = cls.check_available() if hasattr(cls, "check_available") else None
+    if reason:
+        raise MapError(reason)
+    made = cls(config, n, fast)
+    if not isinstance(made, FeatureKind):
+        raise MapError(f"features {kind!r}: {type(made).__name__} is not a FeatureKind")
+    return made
 
 #: (width, height) of the retrieval thumbnails, and the query window's width in columns
 THUMB = (40, 24)
@@ -16,7 +124,9 @@ WINDOW = 26
 
 
 class Extractor:
-    """Detects ``n`` keypoints spread over a ``grid`` and describes them.
+    """Detects ``n`` keypoints spread over a ``grid`` and describes them, with the feature
+    kind ``kind`` (a registered ``features`` plugin, :func:`feature_kind`; ``params`` for its
+    ``Config``).
 
     ORB detects three times too many corners with the FAST threshold ``fast[0]``; in every
     grid cell where that finds fewer than the cell's share of ``n``, the corners of a second
@@ -30,33 +140,17 @@ class Extractor:
     """
 
     def __init__(self, kind: str, n: int, grid: tuple[int, int] = (8, 5),
-                 fast: tuple[int, int] = (20, 7), normalize: str = "none") -> None:
+                 fast: tuple[int, int] = (20, 7), normalize: str = "none",
+                 params: dict[str, Any] | None = None) -> None:
         if normalize not in ("none", "stretch", "mean"):
             raise MapError(f"unknown grey-level normalisation {normalize!r}")
         self.normalize = normalize
         self.kind, self.n, self.grid = kind, int(n), grid
         self.fast = (int(fast[0]), int(fast[1]))
-        self._det: Any
-        self._low: Any = None
-        if kind == "orb":
-            self._det = cv2.ORB_create(  # type: ignore[attr-defined]
-                nfeatures=3 * self.n, fastThreshold=self.fast[0], edgeThreshold=19,
-                patchSize=19)
-            if self.fast[1] < self.fast[0]:
-                self._low = cv2.ORB_create(  # type: ignore[attr-defined]
-                    nfeatures=3 * self.n, fastThreshold=self.fast[1], edgeThreshold=19,
-                    patchSize=19)
-            self.norm = cv2.NORM_HAMMING
-        elif kind == "sift":
-            self._det = cv2.SIFT_create(nfeatures=3 * self.n)  # type: ignore[attr-defined]
-            self.norm = cv2.NORM_L2
-        elif kind == "akaze":
-            if not hasattr(cv2, "AKAZE_create"):
-                raise MapError("features akaze: this OpenCV build has no AKAZE (use orb or sift)")
-            self._det = cv2.AKAZE_create()
-            self.norm = cv2.NORM_HAMMING
-        else:
-            raise MapError(f"unknown feature kind {kind!r}")
+        self.features = feature_kind(kind, self.n, self.fast, params)
+        self._det: Any = self.features.detector
+        self._low: Any = self.features.low
+        self.norm = self.features.norm
 
     def __call__(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(xy float32 (N, 2), descriptors (N, D))`` of one grey image."""
@@ -73,7 +167,7 @@ class Extractor:
         kps, desc = self._det.compute(gray, kps)
         if desc is None or not kps:
             return np.zeros((0, 2), np.float32), self.empty_descriptors()
-        xy = cv2.KeyPoint_convert(kps).astype(np.float32).reshape(-1, 2)
+        xy = np.asarray(cv2.KeyPoint.convert(kps), np.float32).reshape(-1, 2)
         return xy, np.ascontiguousarray(desc)
 
     def _fill_weak_cells(self, gray: np.ndarray, kps: Any) -> list[Any]:
@@ -97,9 +191,8 @@ class Extractor:
         return keep + [k for k, c in zip(low, low_cell) if weak[c]]
 
     def empty_descriptors(self) -> np.ndarray:
-        if self.norm == cv2.NORM_L2:
-            return np.zeros((0, 128), np.float32)
-        return np.zeros((0, 32 if self.kind == "orb" else 61), np.uint8)
+        size, dtype = self.features.descriptor
+        return np.zeros((0, size), dtype)
 
 
 #: the mean grey level :func:`mean_gain` brings an image to
@@ -132,7 +225,7 @@ def _cells(kps: Any, width: int, height: int, grid: tuple[int, int]) -> np.ndarr
     """The grid cell index (row-major) of each keypoint."""
     if not len(kps):
         return np.zeros(0, np.int64)
-    pts = cv2.KeyPoint_convert(kps).reshape(-1, 2)
+    pts = np.asarray(cv2.KeyPoint.convert(kps), np.float32).reshape(-1, 2)
     cx = np.clip((pts[:, 0] * grid[0] / width).astype(np.int64), 0, grid[0] - 1)
     cy = np.clip((pts[:, 1] * grid[1] / height).astype(np.int64), 0, grid[1] - 1)
     return cy * grid[0] + cx
