@@ -11,13 +11,13 @@ from pathlib import Path
 import pytest
 
 from youbotloc import registry
-from youbotloc.config import PluginSpec, loads_config
+from youbotloc.config import PluginSpec, Source, loads_config
 from youbotloc.errors import ConfigError, PluginError
 from youbotloc.registry import DeviceContext
 
 
 def test_unknown_kind_and_name() -> None:
-    with pytest.raises(PluginError, match="unknown device kind"):
+    with pytest.raises(PluginError, match="unknown plugin kind"):
         registry.names("toaster")
     with pytest.raises(PluginError, match=r"unknown camera plugin 'nope' \(available: .*sim"):
         registry.load("camera", "nope")
@@ -63,6 +63,38 @@ def test_create_checks_params_with_file_and_line(monkeypatch: pytest.MonkeyPatch
     bad = loads_config("sinks:\n  - plugin: echo\n    params: {gian: 3}\n", "r.yaml")
     with pytest.raises(ConfigError, match=r"sinks\[0\]\.params\.gian: unknown key"):
         registry.create_sinks(DeviceContext(bad))
+
+
+def test_the_kinds_are_devices_networks_and_feature_kinds() -> None:
+    assert registry.KINDS == ("base", "arm", "camera", "sink", "network", "features")
+    assert set(registry.BUILTINS) == set(registry.KINDS)
+    assert set(registry.names("network")) >= {"thesis", "cnn_bn", "efficientnet_lite0", "hybrid"}
+    assert registry.names("features")[:3] == ["orb", "sift", "akaze"]
+    with pytest.raises(PluginError, match="not a device kind"):
+        registry.create("network", PluginSpec("thesis"), DeviceContext())
+
+
+def test_listing_the_names_imports_no_plugin() -> None:
+    code = ("import sys; from youbotloc import registry; "
+            "[registry.names(k) for k in registry.KINDS]; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'cv2') "
+            "or m.startswith(('youbotloc.model', 'youbotloc.localize', 'youbotloc.drivers'))))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True, cwd=Path(__file__).resolve().parents[1]).stdout
+    assert out.strip() == "[]"
+
+
+def test_configure_names_the_keys_a_section_uses(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(registry.BUILTINS["network"], "echo", f"{__name__}:_Echo")
+    src = Source.from_text("train:\n  architecture: echo\n  arch_params: {gain: -1}\n", "t.yaml")
+    keys = {"name_key": "architecture", "params_key": "arch_params"}
+    with pytest.raises(ConfigError, match=r"t\.yaml:3: train\.arch_params\.gain: must be > 0"):
+        registry.configure("network", "echo", {"gain": -1}, src, ("train",), **keys)
+    with pytest.raises(ConfigError, match=r"t\.yaml:2: train\.architecture: unknown network "
+                                          r"plugin 'ohce'"):
+        registry.configure("network", "ohce", {}, src, ("train",), **keys)
+    cls, cfg = registry.configure("network", "echo", {"gain": 2}, src, ("train",), **keys)
+    assert cls is _Echo and cfg == _EchoConfig(2.0)
 
 
 def test_unknown_plugin_in_config_names_the_line() -> None:

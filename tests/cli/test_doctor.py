@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.metadata
 from typing import Any, ClassVar
 
 import pytest
 
-from youbotloc import registry
+from tests.fakes.entry_points import install
 from youbotloc.cli import doctor, main
 from youbotloc.config import Config, PluginSpec, loads_config
 from youbotloc.doctor import Check
@@ -32,17 +31,9 @@ class BrokenHookSink(PoseSink):
         raise RuntimeError("the hook tripped")
 
 
-def _entry_points(monkeypatch: pytest.MonkeyPatch, kind: str, name: str, target: str) -> None:
-    """Install ``name`` as a third-party plugin of ``kind`` (an entry point, not a built-in)."""
-    ep = importlib.metadata.EntryPoint(name, target, f"youbotloc.{kind}")
-    real = registry._entry_points
-    monkeypatch.setattr(registry, "_entry_points",
-                        lambda k: {name: ep} if k == kind else real(k))
-
-
 def test_a_third_party_plugin_hook_runs_with_its_section(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    _entry_points(monkeypatch, "camera", "hookcam", f"{__name__}:HookCamera")
+    install(monkeypatch, "camera", "hookcam", f"{__name__}:HookCamera")
     HookCamera.calls.clear()
     cfg = loads_config("base: {plugin: tmcl_serial, params: {transport: {port: /dev/ttyNOPE9}}}\n"
                        "camera: {plugin: hookcam, params: {lens: left}}\n", "robot.yaml")
@@ -55,7 +46,7 @@ def test_a_third_party_plugin_hook_runs_with_its_section(
 def test_the_doctor_command_prints_hook_checks_and_fails(
         monkeypatch: pytest.MonkeyPatch, tmp_path: Any, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    _entry_points(monkeypatch, "camera", "hookcam", f"{__name__}:HookCamera")
+    install(monkeypatch, "camera", "hookcam", f"{__name__}:HookCamera")
     monkeypatch.setattr(doctor, "PROVIDERS", ["youbotloc.cli.doctor:config_checks",
                                               "youbotloc.cli.doctor:device_checks"])
     cfg = tmp_path / "robot.yaml"
@@ -70,7 +61,7 @@ def test_the_doctor_command_prints_hook_checks_and_fails(
 
 
 def test_a_sink_hook_that_raises_is_one_failed_check(monkeypatch: pytest.MonkeyPatch) -> None:
-    _entry_points(monkeypatch, "sink", "broken", f"{__name__}:BrokenHookSink")
+    install(monkeypatch, "sink", "broken", f"{__name__}:BrokenHookSink")
     cfg = loads_config("sinks:\n  - {plugin: jsonl}\n  - {plugin: broken}\n")
     assert doctor.sink_hook_checks(cfg) == [
         Check("sinks[1] plugin broken", "fail",
