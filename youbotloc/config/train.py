@@ -10,9 +10,11 @@ from typing import Any, Literal
 class TrainConfig:
     """How ``youbotloc train`` builds and fits the pose network.
 
-    ``architecture`` names an entry of :data:`youbotloc.model.nets.ARCHITECTURES` and
-    ``arch_params`` its parameters. Augmentation (``augment``) is off by default; its strengths
-    are ``brightness``/``contrast`` (relative) and ``shift`` / ``zoom`` (fractions of the image).
+    ``architecture`` names a plugin of the registry's ``network`` kind (built-in or entry
+    point: :data:`youbotloc.model.nets.ARCHITECTURES`) and ``arch_params`` its parameters,
+    checked against the plugin's ``Config``. Augmentation (``augment``) is off by default; its
+    strengths are ``brightness``/``contrast`` (relative) and ``shift`` / ``zoom`` (fractions of
+    the image).
     ``split`` names the dataset's split: ``train`` rows fit the network, ``select`` rows pick
     the checkpoint and the hybrid's retrieval settings, ``test`` rows are never read.
     """
