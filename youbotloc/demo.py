@@ -418,7 +418,7 @@ def format_report(r: DemoReport) -> str:
                     if st.localizer else ""),
              "", "artefacts:"]
     lines += [f"  {k:<16} {v}" for k, v in r.artefacts.items()]
-    head = (f"  {'path':<34} {'n':>5} {'mean pos':>9} {'median':>8} {'p95':>8} "
+    head = (f"  {'path':<41} {'n':>5} {'mean pos':>9} {'median':>8} {'p95':>8} "
             f"{'mean yaw':>9} {'p95 yaw':>8} {'5cm/5°':>7} {'compute':>9} {'latency':>9}")
     lines += ["", "errors (simulated lab; offline: test rows of the time-block split, camera "
                   "pose; live: base pose against the simulator's truth):", head]
@@ -427,7 +427,7 @@ def format_report(r: DemoReport) -> str:
         if e is None:
             return
         cov = f" ({e.coverage:.0%} of frames)" if e.coverage < 1.0 else ""
-        lines.append(f"  {label:<34} {e.count:>5} {_fmt(e.pos_mean_m, '8.3f', 'm'):>9} "
+        lines.append(f"  {label:<41} {e.count:>5} {_fmt(e.pos_mean_m, '8.3f', 'm'):>9} "
                      f"{_fmt(e.pos_median_m, '7.3f', 'm'):>8} {_fmt(e.pos_p95_m, '7.3f', 'm'):>8} "
                      f"{_fmt(e.yaw_mean_deg, '8.2f', '°'):>9} "
                      f"{_fmt(e.yaw_p95_deg, '7.2f', '°'):>8} "
