@@ -122,3 +122,33 @@ def test_real_map_localizer_in_the_runtime(lab_map: tuple[Any, Any, Path, str]) 
            for p in fused]
     cnn_err = BIAS_M
     assert float(np.mean(err)) < cnn_err / 3  # the geometry, not the biased CNN, decides
+
+
+def test_old_runtime_localizer_keys_warn_and_yield_to_the_localizer_section(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """runtime.localizer.threads/cov_scale stacked on the localizer's: now deprecated, the
+    localizer section (and the map's calibrated cov_scale) is the one home."""
+    import logging
+
+    from youbotloc.config import loads_config
+    from youbotloc.infer import runtime
+    from youbotloc.localize.localizer import MapLocalizer
+    seen: dict[str, object] = {}
+
+    def fake_open(cls: type, path: object, **kw: object) -> object:
+        seen.update(kw)
+        return object()
+
+    monkeypatch.setattr(MapLocalizer, "open", classmethod(fake_open))
+    cfg = loads_config("runtime:\n  localizer:\n    enabled: true\n    map: m.npz\n"
+                       "    threads: 1\n    cov_scale: 2.0\n")
+    with caplog.at_level(logging.WARNING):
+        runtime.open_localizer(cfg)
+    assert "runtime.localizer.threads is deprecated" in caplog.text
+    assert "runtime.localizer.cov_scale is deprecated" in caplog.text
+    assert seen["config"].threads == 1  # applied where localizer.threads is unset
+    cfg = loads_config("runtime:\n  localizer:\n    enabled: true\n    map: m.npz\n"
+                       "    threads: 1\nlocalizer:\n  threads: 2\n")
+    runtime.open_localizer(cfg)
+    assert seen["config"].threads == 2  # the localizer's own wins

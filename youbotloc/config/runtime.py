@@ -57,10 +57,12 @@ class LocalizerRuntimeConfig:
     map_sha256: str | None = None
     #: at most this many localizations per second (0: as fast as the CPU allows).
     max_rate_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 1000.0})
-    #: OpenCV threads for the localizer (0: OpenCV's default).
-    threads: int = field(default=0, metadata={"min": 0, "max": 256})
-    #: multiply the localizer's covariance by this before fusing it.
-    cov_scale: float = field(default=1.0, metadata={"gt": 0.0, "max": 1e6})
+    #: deprecated: ``localizer.threads`` (the localizer's own section) is the one home; a
+    #: value here still applies where that is unset, with a warning.
+    threads: int | None = field(default=None, metadata={"min": 0, "max": 256})
+    #: deprecated: the map's calibrated ``cov_scale`` (``localizer.cov_scale`` to override) is
+    #: the one home; a value here still multiplies the fix covariance, with a warning.
+    cov_scale: float | None = field(default=None, metadata={"gt": 0.0, "max": 1e6})
     min_sigma_xy_m: float = field(default=0.005, metadata={"gt": 0.0, "max": 10.0})
     min_sigma_yaw_rad: float = field(default=0.002, metadata={"gt": 0.0, "max": 3.2})
     #: a fix for a frame captured longer ago than this is stale: counted, not fused.

@@ -154,11 +154,13 @@ class GeometricThread:
         return pose, np.asarray(est.covariance, dtype=float).reshape(3, 3)
 
     def covariance(self, cov: np.ndarray | None) -> np.ndarray:
-        """The fix covariance scaled by ``cov_scale`` with each sigma at least the floor."""
+        """The fix covariance (already scaled by the map's calibrated ``cov_scale``) with each
+        sigma at least the floor."""
         lc = self.rc.localizer
         floor = np.array([lc.min_sigma_xy_m ** 2, lc.min_sigma_xy_m ** 2,
                           lc.min_sigma_yaw_rad ** 2])
-        c = np.zeros((3, 3)) if cov is None else np.asarray(cov, dtype=float) * lc.cov_scale
+        scale = 1.0 if lc.cov_scale is None else lc.cov_scale  # deprecated key (see config)
+        c = np.zeros((3, 3)) if cov is None else np.asarray(cov, dtype=float) * scale
         if c.shape != (3, 3):
             return c  # the fusion refuses it by reason
         d = np.diag(c)

@@ -36,6 +36,7 @@ case.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -438,10 +439,15 @@ def open_localizer(cfg: Config) -> Localizer:
         from youbotloc.localize.localizer import MapLocalizer
     except ImportError as err:
         raise PluginError(f"the map localizer is not available in this install: {err}") from err
-    if lc.threads:
-        import cv2
-        cv2.setNumThreads(lc.threads)
-    return MapLocalizer.open(lc.map, expect_sha256=lc.map_sha256, config=cfg.localizer)
+    loc_cfg = cfg.localizer
+    if lc.threads is not None:
+        log.warning("runtime.localizer.threads is deprecated: use localizer.threads")
+        if loc_cfg.threads is None:
+            loc_cfg = dataclasses.replace(loc_cfg, threads=lc.threads or None)
+    if lc.cov_scale is not None:
+        log.warning("runtime.localizer.cov_scale is deprecated: the map's calibrated cov_scale "
+                    "applies (localizer.cov_scale overrides it); this one multiplies it still")
+    return MapLocalizer.open(lc.map, expect_sha256=lc.map_sha256, config=loc_cfg)
 
 
 def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | None = None, *,
