@@ -134,7 +134,7 @@ def test_old_runtime_localizer_keys_warn_and_yield_to_the_localizer_section(
     from youbotloc.config import loads_config
     from youbotloc.infer import runtime
     from youbotloc.localize.localizer import MapLocalizer
-    seen: dict[str, object] = {}
+    seen: dict[str, Any] = {}
 
     def fake_open(cls: type, path: object, **kw: object) -> object:
         seen.update(kw)
