@@ -43,20 +43,23 @@ from youbotloc.types import BaseSample, JointState, Odometry, WheelState
 W, H = 672, 376
 
 
-def frame_pool(n: int = 16, seed: int = 0) -> list[np.ndarray]:
-    """Camera-like images: smooth shading, edges and sensor noise (JPEG cost like a lab)."""
+def frame_pool(n: int = 16, seed: int = 0, size: tuple[int, int] = (W, H)) -> list[np.ndarray]:
+    """Camera-like images of ``size`` (w, h): smooth shading, edges and sensor noise (JPEG
+    cost like a lab); the shapes scale with the width, so every size shows the same scene."""
     import cv2
+    w, h = size
+    s = w / W
     rng = np.random.default_rng(seed)
     out = []
     for k in range(n):
-        base = rng.integers(0, 255, (H // 8, W // 8, 3), dtype=np.uint8)
-        img = cv2.resize(base, (W, H), interpolation=cv2.INTER_CUBIC)
+        base = rng.integers(0, 255, (h // 8, w // 8, 3), dtype=np.uint8)
+        img = cv2.resize(base, (w, h), interpolation=cv2.INTER_CUBIC)
         for _ in range(12):
-            x, y = int(rng.integers(0, W)), int(rng.integers(0, H))
-            cv2.rectangle(img, (x, y), (x + 60, y + 40), tuple(int(c) for c in
-                                                              rng.integers(0, 255, 3)), -1)
+            x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+            cv2.rectangle(img, (x, y), (x + round(60 * s), y + round(40 * s)),
+                          tuple(int(c) for c in rng.integers(0, 255, 3)), -1)
         img = cv2.add(img, rng.integers(0, 6, img.shape, dtype=np.uint8))
-        out.append(np.roll(img, 7 * k, axis=1))
+        out.append(np.roll(img, round(7 * s) * k, axis=1))
     return out
 
 
@@ -90,7 +93,7 @@ def rss_mb() -> float:
 
 
 def raw_throughput(pool: list[np.ndarray], out: Path, threads: int, quality: int,
-                   seconds: float = 3.0) -> float:
+                   image_format: str = "jpeg", seconds: float = 3.0) -> float:
     """Frames per second of encode + atomic write alone, on ``threads`` threads."""
     out.mkdir(parents=True, exist_ok=True)
     count = [0] * threads
@@ -99,8 +102,8 @@ def raw_throughput(pool: list[np.ndarray], out: Path, threads: int, quality: int
     def work(k: int) -> None:
         i = 0
         while time.monotonic() < stop:
-            data = encode_image(pool[i % len(pool)], "jpeg", quality)
-            p = out / f"{k}_{i % 200:06d}.jpg"
+            data = encode_image(pool[i % len(pool)], image_format, quality)
+            p = out / f"{k}_{i % 200:06d}.{'png' if image_format == 'png' else 'jpg'}"
             tmp = p.with_name(p.name + ".tmp")
             tmp.write_bytes(data)
             tmp.replace(p)

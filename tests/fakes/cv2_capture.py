@@ -18,13 +18,16 @@ It models what the real stack does (see ``youbot-hardware.md`` section 5):
 
 Frames arrive at the configured period plus bounded jitter, on an injected clock (a
 ``VirtualClock`` in tests). Each frame's left half has luma ``LEFT_Y`` and the right half
-``RIGHT_Y``; the first 8 luma bytes of the left eye hold the frame number.
+``RIGHT_Y``; the first 8 luma bytes of the left eye hold the frame number. A device made with
+``content`` (side-by-side BGR images, for benchmarks that need a camera-like JPEG cost) serves
+those images in turn instead, converted to YUYV once, with the frame number in the same bytes.
 """
 
 from __future__ import annotations
 
 import os
 import random
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +36,7 @@ import cv2
 import numpy as np
 
 from youbotloc.clock import Clock
+from youbotloc.drivers.camera.zed import bgr_to_yuyv
 
 LEFT_Y = 60
 RIGHT_Y = 200
@@ -79,12 +83,15 @@ class FakeZed:
         timestamps: whether the backend reports buffer timestamps.
         jitter_ns: each frame arrives up to this much after its nominal time.
         serial: the USB serial.
+        content: side-by-side BGR images to serve in turn (each ``(h, w, 3)`` of one SBS size)
+            instead of the flat eyes; converted to YUYV once, here.
     """
 
     def __init__(self, clock: Clock, *, usb3: bool = True,
                  modes: dict[tuple[int, int], tuple[int, ...]] | None = None,
                  formats: tuple[str, ...] = ("YUYV",), timestamps: bool = True,
-                 jitter_ns: int = 0, seed: int = 1, serial: str = "12345") -> None:
+                 jitter_ns: int = 0, seed: int = 1, serial: str = "12345",
+                 content: Sequence[np.ndarray] = ()) -> None:
         self.clock = clock
         self.modes = dict(modes or (ZED_USB3_MODES if usb3 else ZED_USB2_MODES))
         self.formats = formats
@@ -106,6 +113,10 @@ class FakeZed:
         self.device_dropped = 0           # frames lost because every buffer was full
         self.opens = 0
         self._cache: dict[tuple[int, int], np.ndarray] = {}
+        self._content: dict[tuple[int, int], list[np.ndarray]] = {}
+        for img in content:
+            h, w = img.shape[:2]
+            self._content.setdefault((w, h), []).append(bgr_to_yuyv(img))
 
     # --- faults ------------------------------------------------------------------------------
     def unplug(self) -> None:
@@ -128,6 +139,11 @@ class FakeZed:
     # --- content -----------------------------------------------------------------------------
     def yuyv(self, k: int, size: tuple[int, int]) -> np.ndarray:
         w, h = size
+        pool = self._content.get(size)
+        if pool:
+            out = pool[k % len(pool)].copy()
+            out[0, :8, 0] = [(k >> (4 * i)) & 0xF for i in range(8)]
+            return out
         base = self._cache.get(size)
         if base is None:
             base = np.empty((h, w, 2), np.uint8)
@@ -341,6 +357,8 @@ class FakeVideoCapture:
 
 # --- sysfs ----------------------------------------------------------------------------------------
 
+ZED_BY_ID = "usb-Stereolabs_ZED_2_12345-video-index0"
+
 @dataclass
 class SysfsVideo:
     """One ``videoN`` node for :func:`make_sysfs`."""
@@ -476,3 +494,15 @@ RZ_VGA=-0.0012
 [MISC]
 Sensor_ID=1
 """
+
+
+def plug_zed(root: Path, clock: Clock, **zed: Any) -> tuple[FakeV4l2, FakeZed, Path, Path]:
+    """A fake ZED 2 (USB 3, serial 12345) on a fake V4L2 bus as ``/dev/video0`` and as
+    ``video0`` of a sysfs tree made under ``root``: ``(bus, device, sys_root, dev_root)``.
+    ``zed`` goes to :class:`FakeZed`. The driver opens it with ``device: /dev/video0``,
+    ``capture_factory=bus.capture``, ``sysfs_root`` and ``dev_root``."""
+    sys_root, dev_root = make_sysfs(root, [SysfsVideo(0, by_id=[ZED_BY_ID])])
+    bus = FakeV4l2()
+    dev = FakeZed(clock, **zed)
+    bus.plug("/dev/video0", dev, str(dev_root / "video0"))
+    return bus, dev, sys_root, dev_root

@@ -284,3 +284,37 @@ def test_the_drivers_link_statistics_at_the_end_go_into_the_session(tmp_path: Pa
     meta = Session.open(out).meta
     assert meta["device_stats"]["base"]["rejected"]["mac"] == base.n // 3 > 0
     assert meta["devices"]["base"]["stats"]["rejected"]["mac"] < base.n // 3  # start: fewer
+
+
+def test_hd720_stereo_from_the_v4l2_driver_decodes_to_the_camera_images(tmp_path: Path) -> None:
+    """Both 1280x720 eyes of a ZED side-by-side frame, through the V4L2 driver and the
+    encoders (JPEG at the default quality): every stored file decodes to the eye's size and
+    pixels close to what the camera saw."""
+    import cv2
+
+    from tests.fakes.cv2_capture import plug_zed
+    from youbotloc.config import parse_mapping
+    from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+    from youbotloc.registry import DeviceContext
+    rng = np.random.default_rng(7)
+    scenes = [cv2.GaussianBlur(rng.integers(0, 256, (720, 2560, 3), dtype=np.uint8), (0, 0), 3)
+              for _ in range(2)]
+    w = FakeWorld()
+    bus, _, sys_root, dev_root = plug_zed(tmp_path / "root", w.clock, content=scenes)
+    cam = V4l2Camera(parse_mapping(V4l2CameraConfig, {
+        "device": "/dev/video0", "mode": "HD720", "fps": 60, "both_eyes": True}),
+        DeviceContext(clock=w.clock), capture_factory=bus.capture, sysfs_root=sys_root,
+        dev_root=dev_root)
+    s = Session.open(record_fake(tmp_path / "s", 0.2, world=w, camera=cam))
+    n = len(s.frames["file"])
+    assert n >= 10 and s.meta["counts"]["right_frames"] == n
+    assert set(s.frames["width"]) == {1280} and set(s.frames["height"]) == {720}
+    for i in range(n):
+        for path, half in ((s.frame_path(i), 0), (s.right_path(i), 1)):
+            assert path is not None and path.suffix == ".jpg"
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            assert img is not None and img.shape == (720, 1280, 3)
+            errors = sorted(float(np.abs(img.astype(np.int16)
+                                         - sc[:, half * 1280:(half + 1) * 1280]).mean())
+                            for sc in scenes)
+            assert errors[0] < 3.0 < errors[1]  # the scene it shows, not the other one

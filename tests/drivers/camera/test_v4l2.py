@@ -22,6 +22,7 @@ from tests.drivers.camera.v4l2world import (
 )
 from tests.fakes.cv2_capture import (
     HD720,
+    SAMPLE_CONF,
     VGA,
     SysfsVideo,
     make_sysfs,
@@ -76,6 +77,56 @@ def test_right_eye_and_both_eyes(world: V4l2World) -> None:
             (f,) = take(cam, 1)
     assert f.right is not None
     assert luma(f.image) == LEFT_BGR and luma(f.right) == RIGHT_BGR
+
+
+def test_right_every_converts_the_right_eye_of_every_nth_frame(world: V4l2World) -> None:
+    with world.clock.participant():
+        with make(world, both_eyes=True, right_every=3) as cam:
+            frames = take(cam, 7)
+            desc = cam.describe()
+    assert [f.seq for f in frames] == list(range(7))
+    assert [f.right is not None for f in frames] == [True, False, False, True, False, False,
+                                                      True]
+    assert all(luma(f.image) == LEFT_BGR for f in frames)
+    assert all(luma(f.right) == RIGHT_BGR for f in frames if f.right is not None)
+    assert desc["right_every"] == 3
+
+
+def test_rectified_eyes_report_their_intrinsics_and_the_baseline(world: V4l2World) -> None:
+    conf = world.tmp / "SN12345.conf"
+    conf.write_text(SAMPLE_CONF)
+    with world.clock.participant():
+        with make(world, mode="HD720", fps=60, both_eyes=True, rectify=True,
+                  calibration=str(conf)) as cam:
+            (f,) = take(cam, 1)
+            desc = cam.describe()
+    assert f.image.shape == f.right.shape == (720, 1280, 3)  # type: ignore[union-attr]
+    # the rectified projection of the left eye, from SAMPLE_CONF's [*_CAM_HD] and [STEREO]
+    k1 = np.array([[533.2, 0, 652.95], [0, 533.05, 363.25], [0, 0, 1]])
+    k2 = np.array([[533.55, 0, 651.6], [0, 533.4, 366.85], [0, 0, 1]])
+    d1 = np.array([-0.0563, 0.0301, 0.0002, -0.0001, -0.0115])
+    d2 = np.array([-0.0551, 0.0288, 0.0001, 0.0003, -0.0109])
+    r, _ = cv2.Rodrigues(np.array([0.0022, 0.0061, -0.0012]))
+    t = np.array([[-0.119907], [0.0421e-3], [-0.3211e-3]])
+    p1 = cv2.stereoRectify(k1, d1, k2, d2, (1280, 720), r, t, flags=cv2.CALIB_ZERO_DISPARITY,
+                           alpha=0, newImageSize=(1280, 720))[2]
+    assert desc["intrinsics"] == pytest.approx({"fx": p1[0, 0], "fy": p1[1, 1], "cx": p1[0, 2],
+                                                "cy": p1[1, 2], "width": 1280, "height": 720})
+    assert desc["baseline_m"] == pytest.approx(0.119907)
+    from youbotloc.record.meta import camera_geometry  # what session.json gets from it
+    geo = camera_geometry(cam, desc)
+    assert geo["stereo"] == {"baseline_m": pytest.approx(0.119907)}
+    assert geo["intrinsics"]["fx"] == pytest.approx(p1[0, 0])
+
+
+def test_unrectified_eyes_report_no_pinhole_intrinsics(world: V4l2World) -> None:
+    conf = world.tmp / "SN12345.conf"
+    conf.write_text(SAMPLE_CONF)
+    with world.clock.participant():
+        with make(world, both_eyes=True, calibration=str(conf)) as cam:
+            take(cam, 1)
+            desc = cam.describe()
+    assert "intrinsics" not in desc and "baseline_m" not in desc
 
 
 def test_mono_layout_keeps_the_whole_frame(world: V4l2World) -> None:
@@ -141,6 +192,8 @@ def test_hd720_on_usb3(world: V4l2World) -> None:
     ({"buffer_count": 0}, "must be >= 1"),
     ({"mode": "1343x376"}, "multiple of 4"),
     ({"exposure": 3}, "unknown key"),
+    ({"right_every": 2}, "right_every needs both_eyes"),
+    ({"both_eyes": True, "right_every": 0}, "must be >= 1"),
 ])
 def test_config_errors(params, match) -> None:
     with pytest.raises(ConfigError, match=match):

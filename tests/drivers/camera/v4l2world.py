@@ -13,6 +13,7 @@ from tests.fakes.cv2_capture import (
     FakeZed,
     SysfsVideo,
     make_sysfs,
+    plug_zed,
 )
 from youbotloc.clock import VirtualClock
 from youbotloc.config import parse_mapping
@@ -43,11 +44,7 @@ class V4l2World:
 @pytest.fixture
 def world(tmp_path: Path) -> V4l2World:
     clock = VirtualClock(T0)
-    bus = FakeV4l2()
-    dev = FakeZed(clock)
-    sys_root, dev_root = make_sysfs(tmp_path / "root", [SysfsVideo(0, by_id=[
-        "usb-Stereolabs_ZED_2_12345-video-index0"])])
-    bus.plug("/dev/video0", dev, str(dev_root / "video0"))
+    bus, dev, sys_root, dev_root = plug_zed(tmp_path / "root", clock)
     return V4l2World(clock=clock, bus=bus, dev=dev, ctx=DeviceContext(clock=clock),
                      sys_root=sys_root, dev_root=dev_root, tmp=tmp_path)
 

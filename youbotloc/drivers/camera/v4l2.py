@@ -49,6 +49,9 @@ class V4l2CameraConfig:
         layout: ``sbs`` splits the side-by-side frame; ``mono`` keeps the whole frame.
         eye: which eye becomes ``Frame.image`` (the thesis used the left).
         both_eyes: also convert the right eye into ``Frame.right``.
+        right_every: with ``both_eyes``, the right eye of every Nth frame only (1: every
+            frame); the others have ``Frame.right = None`` and cost no conversion or
+            rectification of it.
         calibration: a ``SN<serial>.conf`` file, or a folder holding one per camera.
         rectify: undistort and rectify with the calibration.
         buffer_count: V4L2 buffers (1..10); 2 keeps latency low.
@@ -69,6 +72,7 @@ class V4l2CameraConfig:
     layout: Literal["sbs", "mono"] = "sbs"
     eye: Eye = "left"
     both_eyes: bool = False
+    right_every: int = field(default=1, metadata={"min": 1, "max": 1000})
     calibration: Path | None = None
     rectify: bool = False
     buffer_count: int = field(default=2, metadata={"min": 1, "max": 10})
@@ -113,6 +117,8 @@ class V4l2CameraConfig:
             raise ValueError("rectify needs a calibration file (calibration: .../SN<serial>.conf)")
         if self.rectify and (size is not None or self.layout != "sbs"):
             raise ValueError("rectify works with a ZED mode and layout: sbs")
+        if self.right_every != 1 and not self.both_eyes:
+            raise ValueError("right_every needs both_eyes: true")
         if self.reconnect_max_s < self.reconnect_initial_s:
             raise ValueError("reconnect_max_s must be >= reconnect_initial_s")
 
@@ -166,6 +172,7 @@ class V4l2Camera(ThreadedCamera):
         self._last_buffer_ns: int | None = None
         self._warned_stamp = False
         self._last_stamp_source = ""
+        self._decoded = 0  # frames decoded, across reconnects (right_every counts them)
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
@@ -388,16 +395,18 @@ class V4l2Camera(ThreadedCamera):
             if (buffer_ns is not None and self._last_buffer_ns is not None
                     and buffer_ns == self._last_buffer_ns):
                 return Captured(np.empty((0, 0, 3), np.uint8), t_ns, source, duplicate=True)
+            both = cfg.both_eyes and self._decoded % cfg.right_every == 0
             try:
                 image, right = zed.decode_eyes(
                     np.asarray(buf), width=w, height=h, pixel_format=cfg.pixel_format,
-                    sbs=cfg.layout == "sbs", eye=cfg.eye, both=cfg.both_eyes)
+                    sbs=cfg.layout == "sbs", eye=cfg.eye, both=both)
             except ProtocolError as err:
                 lost += 1
                 with self._cond:
                     self._stats.decode_errors += 1
                 log.warning("camera %s: dropped a frame: %s", self._node, err)
                 continue
+            self._decoded += 1
             if buffer_ns is not None:
                 self._last_buffer_ns = buffer_ns
             if self._maps is not None:
@@ -445,12 +454,28 @@ class V4l2Camera(ThreadedCamera):
             "eye_size": list(self._mode.eye_size) if self._mode and self.config.layout == "sbs"
             else list(self._size),
             "both_eyes": self.config.both_eyes,
+            "right_every": self.config.right_every,
             "calibration": self._calib.source if self._calib else None,
             "rectify": self._maps is not None,
             "timestamps": self.config.timestamps,
             "stamp_source": self._last_stamp_source or None,
             "stamp_offset_ns": self._offset_ns,
+            **self._rectified_geometry(),
         }
+
+    def _rectified_geometry(self) -> dict[str, Any]:
+        """With rectification: ``intrinsics`` (pixels of the chosen eye as rectified) and the
+        stereo ``baseline_m`` of the calibration; nothing otherwise (unrectified frames are
+        distorted, so no pinhole intrinsics describe them)."""
+        maps, calib = self._maps, self._calib
+        if maps is None or calib is None or self._mode is None:
+            return {}
+        p = maps.p_right if self.config.eye == "right" else maps.p_left
+        w, h = maps.size
+        return {"intrinsics": {"fx": float(p[0, 0]), "fy": float(p[1, 1]),
+                               "cx": float(p[0, 2]), "cy": float(p[1, 2]),
+                               "width": w, "height": h},
+                "baseline_m": calib.for_mode(self._mode).baseline_m}
 
     @property
     def calibration(self) -> zed.ZedCalibration | None:

@@ -1,0 +1,228 @@
+"""Benchmark: record both 1280x720 eyes of a ZED at 60 fps through the V4L2 driver, for minutes.
+
+The camera is the V4L2 fake of the tests (``tests/fakes/cv2_capture.py``: a ZED on a fake
+``cv2.VideoCapture``, raw YUYV 2560x720 side-by-side buffers with ``CLOCK_MONOTONIC`` buffer
+times, 2 V4L2 buffers, frames lost when both are full), serving camera-like images. The real
+driver runs on top of it (``youbotloc.drivers.camera.v4l2``: split, YUYV->BGR of both eyes),
+then the real recorder (``youbotloc.record``: encode queue, ``recorder.encode_workers``
+encoders, atomic frame writes, ``frames.csv``), with a 100 Hz base and a 10 Hz arm, in real
+time, into a real session folder. Source rate: 60 side-by-side frames = 120 eye images per
+second.
+
+Printed: the baseline measured first in the same run (encode + write of the same eye images on
+1 thread and on ``encode_workers`` threads, nothing else running: the machine's capacity as a
+ratio to the 120 eye images per second), then every ``--every`` seconds and at the end: frames
+written, frames the recorder dropped (encode queue full), frames the camera side lost (V4L2
+buffers full: the capture thread was late) and skipped (replaced before the recorder took
+them), the queue's peak, resident memory (RSS), the process's CPU in cores, the encode rate
+(eye images per second, and its ratio to 120), and the CPU time of each thread.
+
+    python bench/record_hd720.py [--seconds 600] [--quality 90] [--workers 2] [--right-every 1]
+
+A 10-minute run writes about 20 GB (deleted at the end; ``--dir`` picks the disk).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.recorder import BenchArm, BenchBase, frame_pool, raw_throughput, rss_mb
+from tests.fakes.cv2_capture import HD720, SAMPLE_CONF, FakeZed, plug_zed
+from youbotloc.clock import MonotonicClock
+from youbotloc.config import default_config, parse_mapping
+from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+from youbotloc.record.clocksync import ClockLink
+from youbotloc.record.recorder import Devices, record_session
+from youbotloc.registry import DeviceContext
+
+FPS = 60
+EYE = (HD720[0] // 2, HD720[1])
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def sbs_pool(n: int) -> list[np.ndarray]:
+    """Side-by-side 2560x720 images: a scene and the same scene 12 px over (a disparity)."""
+    return [np.ascontiguousarray(np.hstack([e, np.roll(e, -12, axis=1)]))
+            for e in frame_pool(n, seed=1, size=EYE)]
+
+
+def thread_cpu() -> dict[str, float]:
+    """CPU seconds per live thread of this process, by Python thread name."""
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    out: dict[str, float] = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = names.get(int(task.name), "other (native)")
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICK
+    return out
+
+
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+@dataclasses.dataclass
+class Sample:
+    t_s: float
+    frames: int
+    rec_dropped: int
+    cam_dropped: int
+    cam_skipped: int
+    queue: int
+    rss_mb: float
+    cpu_s: float
+
+
+def make_camera(root: Path, clock: MonotonicClock, pool: list[np.ndarray], rectify: bool,
+                right_every: int) -> tuple[V4l2Camera, FakeZed]:
+    """The driver over the V4L2 fake: a ZED 2 on USB 3 at /dev/video0 of a fake sysfs, with
+    its calibration file (and both eyes rectified with it when ``rectify``)."""
+    bus, dev, sys_root, dev_root = plug_zed(root / "sysfs", clock, content=pool)
+    (root / "SN12345.conf").write_text(SAMPLE_CONF)
+    cfg = parse_mapping(V4l2CameraConfig, {"device": "/dev/video0", "mode": "HD720",
+                                           "fps": FPS, "both_eyes": True, "rectify": rectify,
+                                           "right_every": right_every,
+                                           "calibration": str(root / "SN12345.conf")})
+    cam = V4l2Camera(cfg, DeviceContext(clock=clock), capture_factory=bus.capture,
+                     sysfs_root=sys_root, dev_root=dev_root)
+    return cam, dev
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=600.0, help="recording length (600)")
+    ap.add_argument("--every", type=float, default=0.0,
+                    help="print a line every S seconds (default: seconds / 10)")
+    ap.add_argument("--quality", type=int, default=None, help="JPEG quality (the config's)")
+    ap.add_argument("--format", choices=("jpeg", "png"), default=None)
+    ap.add_argument("--workers", type=int, default=None, help="encode workers (the config's)")
+    ap.add_argument("--right-every", type=int, default=1,
+                    help="the right eye of every Nth frame only (camera.params.right_every)")
+    ap.add_argument("--rectify", action="store_true",
+                    help="rectify both eyes in the driver (camera.params.rectify)")
+    ap.add_argument("--pool", type=int, default=8, help="distinct camera images (8)")
+    ap.add_argument("--dir", help="where to write (default: a temporary folder)")
+    args = ap.parse_args()
+    cfg = default_config()
+    rc = cfg.recorder
+    changes: dict[str, Any] = {"min_free_disk_mb": 100.0, "stop_free_disk_mb": 50.0}
+    if args.quality is not None:
+        changes["jpeg_quality"] = args.quality
+    if args.format is not None:
+        changes["image_format"] = args.format
+    if args.workers is not None:
+        changes["encode_workers"] = args.workers
+    rc = dataclasses.replace(rc, **changes)
+    cfg = dataclasses.replace(cfg, recorder=rc)
+    root = Path(args.dir or tempfile.mkdtemp(prefix="ybl-hd720-"))
+    root.mkdir(parents=True, exist_ok=True)
+    pool = sbs_pool(args.pool)
+    eyes = [np.ascontiguousarray(p[:, :EYE[0]]) for p in pool]
+    print(f"HD720 stereo at {FPS} fps through the V4L2 driver: {EYE[0]}x{EYE[1]} per eye, "
+          f"{rc.image_format}{f' q{rc.jpeg_quality}' if rc.image_format == 'jpeg' else ''}, "
+          f"{rc.encode_workers} encoders, {'rectified, ' if args.rectify else ''}"
+          f"right eye every {args.right_every} frame(s), "
+          f"{len(os.sched_getaffinity(0))} CPUs, load {os.getloadavg()[0]:.2f}")
+    raw1 = raw_throughput(eyes, root / "raw1", 1, rc.jpeg_quality, rc.image_format)
+    rawn = raw_throughput(eyes, root / "rawn", rc.encode_workers, rc.jpeg_quality,
+                          rc.image_format)
+    for d in ("raw1", "rawn"):
+        shutil.rmtree(root / d)
+    need = FPS * (1 + 1 / args.right_every)
+    print(f"baseline, encode + write alone: {raw1:.0f} eye images/s on 1 thread, {rawn:.0f} on "
+          f"{rc.encode_workers} ({rawn / 120:.2f} of the source's 120/s, {rawn / need:.2f} of "
+          f"the {need:g}/s recorded)")
+
+    clock = MonotonicClock()
+    cam, dev = make_camera(root, clock, pool, args.rectify, args.right_every)
+    samples: list[Sample] = []
+    threads: dict[str, dict[str, float]] = {}
+    every = args.every or max(1.0, args.seconds / 10)
+    t0 = [0.0, 0.0]  # wall, cpu at the first status
+    qmax = [0]
+    next_print = [every]
+
+    def status(st: Any) -> None:
+        now = time.monotonic()
+        if not samples:
+            t0[:] = [now, cpu_s()]
+            threads["first"] = thread_cpu()
+        cs = cam.stats
+        s = Sample(now - t0[0], st.frames, st.rec_dropped, cs.dropped, cs.skipped, st.queue,
+                   rss_mb(), cpu_s() - t0[1])
+        samples.append(s)
+        threads["last"] = thread_cpu()
+        qmax[0] = max(qmax[0], st.queue)
+        if s.t_s + 0.5 >= next_print[0]:
+            next_print[0] += every
+            dt = s.t_s - (samples[-2].t_s if len(samples) > 1 else 0.0)
+            print(f"  {s.t_s:6.0f} s  frames {s.frames:6d}  rec_dropped {s.rec_dropped}  "
+                  f"cam dropped {s.cam_dropped} skipped {s.cam_skipped}  queue {s.queue:3d} "
+                  f"(peak {qmax[0]})  RSS {s.rss_mb:5.0f} MB  CPU "
+                  f"{(s.cpu_s - samples[-2].cpu_s) / dt if dt > 0 and len(samples) > 1 else 0:.2f}"
+                  f" cores  load {os.getloadavg()[0]:.2f}", flush=True)
+
+    out = root / "session"
+    wall0, cpu0 = time.monotonic(), cpu_s()
+    record_session(cfg, DeviceContext(cfg, clock), out, args.seconds, status=status,
+                   devices=Devices(BenchBase(clock), BenchArm(clock), cam),
+                   clock_link=ClockLink(None, clock))
+    wall, cpu = time.monotonic() - wall0, cpu_s() - cpu0
+    meta = json.loads((out / "session.json").read_text())
+    c = meta["counts"]
+    size = sum(p.stat().st_size for d in ("frames", "right") if (out / d).is_dir()
+               for p in (out / d).iterdir())
+    shutil.rmtree(root, ignore_errors=True)
+
+    expected = int(args.seconds * FPS)
+    images = c["frames"] + c.get("right_frames", 0)
+    rate = images / wall
+    mid = samples[len(samples) // 2] if samples else None
+    first = next((s for s in samples if s.t_s >= 5.0), samples[0] if samples else None)
+    print(f"recorded {args.seconds:g} s: {c['frames']} left + {c.get('right_frames', 0)} right "
+          f"frames written of {expected} captured by the device ({dev.device_dropped} lost in its "
+          f"buffers), recorder dropped {c['rec_dropped']}, camera dropped {c['cam_dropped']}, "
+          f"skipped {cam.stats.skipped}; queue peak {qmax[0]} of {rc.queue_frames}")
+    print(f"encode rate {rate:.1f} eye images/s = {rate / 120:.3f} of the source's 120/s; "
+          f"{size / wall / 2**20:.1f} MB/s, {size / max(images, 1) / 1024:.0f} KiB per image")
+    if first and mid and samples:
+        end = samples[-1]
+        print(f"RSS at {first.t_s:.0f} s {first.rss_mb:.0f} MB, at {mid.t_s:.0f} s "
+              f"{mid.rss_mb:.0f} MB, at {end.t_s:.0f} s {end.rss_mb:.0f} MB "
+              f"(min {min(s.rss_mb for s in samples):.0f}, max "
+              f"{max(s.rss_mb for s in samples):.0f}); peak of the whole run "
+              f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    print(f"CPU {cpu / wall:.2f} cores of {len(os.sched_getaffinity(0))} over the recording "
+          f"({cpu / max(images, 1) * 1e3:.2f} ms per eye image); load at the end "
+          f"{os.getloadavg()[0]:.2f}")
+    if "first" in threads and "last" in threads and len(samples) > 1:
+        span = samples[-1].t_s
+        per = {k: threads["last"].get(k, 0.0) - threads["first"].get(k, 0.0)
+               for k in threads["last"]}
+        print("CPU per thread (cores): " + ", ".join(
+            f"{k} {v / span:.2f}" for k, v in sorted(per.items(), key=lambda kv: -kv[1])
+            if v / span >= 0.005))
+    return 0 if c["rec_dropped"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
