@@ -26,13 +26,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import resource
 import shutil
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -41,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench._timing import ThreadCpu, process_cpu_s
 from bench.recorder import BenchArm, BenchBase, frame_pool, raw_throughput, rss_mb
 from tests.fakes.cv2_capture import HD720, SAMPLE_CONF, FakeZed, plug_zed
 from youbotloc.clock import MonotonicClock
@@ -48,36 +47,17 @@ from youbotloc.config import default_config, parse_mapping
 from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.recorder import Devices, record_session
+from youbotloc.record.session import Session
 from youbotloc.registry import DeviceContext
 
 FPS = 60
 EYE = (HD720[0] // 2, HD720[1])
-TICK = os.sysconf("SC_CLK_TCK")
 
 
 def sbs_pool(n: int) -> list[np.ndarray]:
     """Side-by-side 2560x720 images: a scene and the same scene 12 px over (a disparity)."""
     return [np.ascontiguousarray(np.hstack([e, np.roll(e, -12, axis=1)]))
             for e in frame_pool(n, seed=1, size=EYE)]
-
-
-def thread_cpu() -> dict[str, float]:
-    """CPU seconds per live thread of this process, by Python thread name."""
-    names = {t.native_id: t.name for t in threading.enumerate()}
-    out: dict[str, float] = {}
-    for task in Path("/proc/self/task").iterdir():
-        try:
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        name = names.get(int(task.name), "other (native)")
-        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICK
-    return out
-
-
-def cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
 
 
 @dataclasses.dataclass
@@ -120,7 +100,8 @@ def main() -> int:
     ap.add_argument("--rectify", action="store_true",
                     help="rectify both eyes in the driver (camera.params.rectify)")
     ap.add_argument("--pool", type=int, default=8, help="distinct camera images (8)")
-    ap.add_argument("--dir", help="where to write (default: a temporary folder)")
+    ap.add_argument("--dir", help="the disk to write on: a temporary folder is made in this "
+                    "folder and removed at the end (default: the system's temporary folder)")
     args = ap.parse_args()
     cfg = default_config()
     rc = cfg.recorder
@@ -133,8 +114,7 @@ def main() -> int:
         changes["encode_workers"] = args.workers
     rc = dataclasses.replace(rc, **changes)
     cfg = dataclasses.replace(cfg, recorder=rc)
-    root = Path(args.dir or tempfile.mkdtemp(prefix="ybl-hd720-"))
-    root.mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix="ybl-hd720-", dir=args.dir))
     pool = sbs_pool(args.pool)
     eyes = [np.ascontiguousarray(p[:, :EYE[0]]) for p in pool]
     print(f"HD720 stereo at {FPS} fps through the V4L2 driver: {EYE[0]}x{EYE[1]} per eye, "
@@ -155,7 +135,6 @@ def main() -> int:
     clock = MonotonicClock()
     cam, dev = make_camera(root, clock, pool, args.rectify, args.right_every)
     samples: list[Sample] = []
-    threads: dict[str, dict[str, float]] = {}
     every = args.every or max(1.0, args.seconds / 10)
     t0 = [0.0, 0.0]  # wall, cpu at the first status
     qmax = [0]
@@ -164,13 +143,11 @@ def main() -> int:
     def status(st: Any) -> None:
         now = time.monotonic()
         if not samples:
-            t0[:] = [now, cpu_s()]
-            threads["first"] = thread_cpu()
+            t0[:] = [now, process_cpu_s()]
         cs = cam.stats
         s = Sample(now - t0[0], st.frames, st.rec_dropped, cs.dropped, cs.skipped, st.queue,
-                   rss_mb(), cpu_s() - t0[1])
+                   rss_mb(), process_cpu_s() - t0[1])
         samples.append(s)
-        threads["last"] = thread_cpu()
         qmax[0] = max(qmax[0], st.queue)
         if s.t_s + 0.5 >= next_print[0]:
             next_print[0] += every
@@ -182,26 +159,33 @@ def main() -> int:
                   f" cores  load {os.getloadavg()[0]:.2f}", flush=True)
 
     out = root / "session"
-    wall0, cpu0 = time.monotonic(), cpu_s()
-    record_session(cfg, DeviceContext(cfg, clock), out, args.seconds, status=status,
-                   devices=Devices(BenchBase(clock), BenchArm(clock), cam),
-                   clock_link=ClockLink(None, clock))
-    wall, cpu = time.monotonic() - wall0, cpu_s() - cpu0
-    meta = json.loads((out / "session.json").read_text())
-    c = meta["counts"]
+    wall0, cpu0 = time.monotonic(), process_cpu_s()
+    with ThreadCpu() as threads:
+        record_session(cfg, DeviceContext(cfg, clock), out, args.seconds, status=status,
+                       devices=Devices(BenchBase(clock), BenchArm(clock), cam),
+                       clock_link=ClockLink(None, clock))
+    wall, cpu = time.monotonic() - wall0, process_cpu_s() - cpu0
+    sess = Session.open(out)
+    c = sess.meta["counts"]
     size = sum(p.stat().st_size for d in ("frames", "right") if (out / d).is_dir()
                for p in (out / d).iterdir())
+    seq = sess.frames["seq"]
+    # frames the driver delivered between the first and the last one recorded, not recorded
+    # (recorder queue full, or replaced in the camera's slot before the recorder took them)
+    missing = int(seq[-1] - seq[0] + 1 - len(seq)) if len(seq) else 0
     shutil.rmtree(root, ignore_errors=True)
 
-    expected = int(args.seconds * FPS)
     images = c["frames"] + c.get("right_frames", 0)
-    rate = images / wall
+    t = sess.frames["t_ns"]
+    span_s = (int(t[-1]) - int(t[0])) / 1e9 + 1 / FPS if len(t) else wall
+    rate = images / span_s  # eye images recorded per second of camera time
     mid = samples[len(samples) // 2] if samples else None
     first = next((s for s in samples if s.t_s >= 5.0), samples[0] if samples else None)
     print(f"recorded {args.seconds:g} s: {c['frames']} left + {c.get('right_frames', 0)} right "
-          f"frames written of {expected} captured by the device ({dev.device_dropped} lost in its "
-          f"buffers), recorder dropped {c['rec_dropped']}, camera dropped {c['cam_dropped']}, "
-          f"skipped {cam.stats.skipped}; queue peak {qmax[0]} of {rc.queue_frames}")
+          f"frames written; the device handed out {len(dev.handed)} and lost "
+          f"{dev.device_dropped} in its V4L2 buffers (camera dropped {c['cam_dropped']}); "
+          f"recorder dropped {c['rec_dropped']}; frames missing between the first and last "
+          f"recorded {missing}; queue peak {qmax[0]} of {rc.queue_frames}")
     print(f"encode rate {rate:.1f} eye images/s = {rate / 120:.3f} of the source's 120/s; "
           f"{size / wall / 2**20:.1f} MB/s, {size / max(images, 1) / 1024:.0f} KiB per image")
     if first and mid and samples:
@@ -214,14 +198,8 @@ def main() -> int:
     print(f"CPU {cpu / wall:.2f} cores of {len(os.sched_getaffinity(0))} over the recording "
           f"({cpu / max(images, 1) * 1e3:.2f} ms per eye image); load at the end "
           f"{os.getloadavg()[0]:.2f}")
-    if "first" in threads and "last" in threads and len(samples) > 1:
-        span = samples[-1].t_s
-        per = {k: threads["last"].get(k, 0.0) - threads["first"].get(k, 0.0)
-               for k in threads["last"]}
-        print("CPU per thread (cores): " + ", ".join(
-            f"{k} {v / span:.2f}" for k, v in sorted(per.items(), key=lambda kv: -kv[1])
-            if v / span >= 0.005))
-    return 0 if c["rec_dropped"] == 0 else 1
+    print(f"CPU per thread (cores): {threads.line()}")
+    return 0 if c["rec_dropped"] == 0 and missing == 0 else 1
 
 
 if __name__ == "__main__":

@@ -157,9 +157,10 @@ def main() -> None:
     ap.add_argument("--rates", default="30,60")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--long", type=float, default=0.0, metavar="S")
-    ap.add_argument("--dir", help="where to write (default: a temporary folder)")
+    ap.add_argument("--dir", help="the disk to write on: a temporary folder is made in this "
+                    "folder and removed at the end (default: the system's temporary folder)")
     args = ap.parse_args()
-    root = Path(args.dir or tempfile.mkdtemp(prefix="ybl-bench-"))
+    root = Path(tempfile.mkdtemp(prefix="ybl-bench-", dir=args.dir))
     pool = frame_pool()
     q = default_config().recorder.jpeg_quality
     raw1 = raw_throughput(pool, root / "raw1", 1, q)
