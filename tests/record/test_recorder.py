@@ -318,3 +318,67 @@ def test_hd720_stereo_from_the_v4l2_driver_decodes_to_the_camera_images(tmp_path
                                          - sc[:, half * 1280:(half + 1) * 1280]).mean())
                             for sc in scenes)
             assert errors[0] < 3.0 < errors[1]  # the scene it shows, not the other one
+
+
+def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
+        tmp_path: Path) -> None:
+    """Load: the encoders stall (a slow disk) while the camera keeps delivering. In real time
+    the bounded queue (``queue_frames: 2``) then refuses frames: each is dropped, counted in
+    ``rec_dropped`` and noted (``rec_drop`` events); nothing waits and memory stays bounded.
+    Deterministic: the camera delivers each frame only once the recorder took the previous
+    one, and frame 1 only once the encoder is stuck on frame 0."""
+    import threading
+
+    from youbotloc.clock import MonotonicClock
+    from youbotloc.drivers.camera.base import Captured, ThreadedCamera
+    from youbotloc.record.clocksync import ClockLink
+    from youbotloc.record.recorder import Devices, record_session
+    from youbotloc.record.writers import FileSystem
+    from youbotloc.registry import DeviceContext
+
+    stuck, release = threading.Event(), threading.Event()
+
+    class SlowDisk(FileSystem):
+        def write_file(self, path: Path, data: bytes) -> None:
+            if path.parent.name == fmt.FRAMES_DIR:
+                stuck.set()
+                release.wait(10.0)
+            super().write_file(path, data)
+
+    class Burst(ThreadedCamera):
+        def __init__(self, n: int) -> None:
+            super().__init__(None, clock=MonotonicClock())
+            self.n, self.k = n, 0
+            self._lockstep = True
+
+        def describe(self) -> dict[str, Any]:
+            return {"plugin": "Burst", "width": 32, "height": 24}
+
+        def _connect(self) -> None:
+            pass
+
+        def _disconnect(self) -> None:
+            pass
+
+        def _capture(self) -> Captured | None:
+            if self.k == 1:
+                stuck.wait(10.0)
+            if self.k == self.n:
+                release.set()
+                return None
+            self.k += 1
+            return Captured(np.full((24, 32, 3), self.k, np.uint8), self.clock.now_ns(), "sim")
+
+    cfg = recorder_config(queue_frames=2, encode_workers=1)
+    clock = MonotonicClock()
+    out = record_session(cfg, DeviceContext(cfg, clock), tmp_path / "s", 30.0,
+                         devices=Devices(camera=Burst(10)), clock_link=ClockLink(None, clock),
+                         fs=SlowDisk(), base=False, arm=False)
+    s = Session.open(out)
+    counts = s.meta["counts"]
+    # frame 0 in the stuck encoder, 1 and 2 in the queue; 3..9 found it full
+    assert (counts["frames"], counts["rec_dropped"]) == (3, 7)
+    assert list(s.frames["seq"]) == [0, 1, 2] and list(s.frames["rec_dropped"]) == [0, 0, 0]
+    drops = [e for e in s.events() if e["kind"] == "rec_drop"]
+    assert [e["total"] for e in drops] == [1]
+    assert s.state == "finished" and s.meta["stop_reason"] == "camera_end"

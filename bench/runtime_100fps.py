@@ -1,0 +1,215 @@
+"""Benchmark: the live runtime fed by a ZED at VGA 100 fps through the V4L2 driver, onnxruntime.
+
+    python bench/runtime_100fps.py [--seconds 10] [--rounds 3] [--threads 0] [--ort-profile]
+
+The camera is the V4L2 fake of the tests (``tests/fakes/cv2_capture.py``: a ZED on a fake
+``cv2.VideoCapture``, raw YUYV 1344x376 side-by-side buffers at 100 fps with
+``CLOCK_MONOTONIC`` buffer times) serving frames the simulated ZED rendered; the real driver
+(``youbotloc.drivers.camera.v4l2``: split, YUYV->BGR of the left eye) feeds the real
+:class:`youbotloc.infer.runtime.Runtime` (newest frame -> preprocessing -> onnxruntime ->
+pose), the thesis network at 336x188 on the CPU, in a child process that never imports torch.
+
+Printed, all measured in the same run (the machine may be shared: the bare forward pass is
+timed in slices interleaved with the live runs, and each live figure is paired with the bare
+ones around it):
+
+* the baseline: the model's forward pass alone, back to back on prepared inputs (the most
+  poses per second the network allows on this CPU), as a ratio to the camera's 100 fps;
+* the cost of each stage per frame: the driver's split + YUYV->BGR, preprocessing, the forward
+  pass, and, with ``--ort-profile``, onnxruntime's time per node;
+* the live runs, with preprocessing overlapped on the grab thread (``runtime.overlap: true``,
+  the default) and sequential: poses per second against the source rate (100) and against the
+  bare rate, capture-to-pose latency, frames not processed (stale), frames the device lost,
+  and the CPU each thread used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+FPS = 100
+
+
+def _ms(fn: Any, n: int) -> float:
+    """Median milliseconds of ``fn()`` over ``n`` calls after a warm-up."""
+    for _ in range(3):
+        fn()
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
+
+
+def ort_profile(onnx_path: str, x: np.ndarray, threads: int, runs: int = 100
+                ) -> list[tuple[str, float]]:
+    """Mean ms per node kind (op and output name) over ``runs`` forward passes."""
+    import onnxruntime as ort
+    so = ort.SessionOptions()
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if threads:
+        so.intra_op_num_threads = threads
+    so.enable_profiling = True
+    so.profile_file_prefix = str(Path(tempfile.gettempdir()) / f"ybl-ort-{os.getpid()}")
+    sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
+    name = sess.get_inputs()[0].name
+    for _ in range(runs):
+        sess.run(None, {name: x})
+    path = sess.end_profiling()
+    events = json.loads(Path(path).read_text())
+    Path(path).unlink()
+    total: dict[str, float] = defaultdict(float)
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
+            node = e["name"][: -len("_kernel_time")].removesuffix("_nchwc")
+            total[f"{e['args'].get('op_name', '?')} {node}"] += e["dur"] / 1e3 / runs
+    return sorted(total.items(), key=lambda kv: -kv[1])
+
+
+def child(onnx_path: str, frames_path: str, seconds: float, rounds: int, threads: int,
+          profile: bool) -> None:
+    import cv2
+
+    from bench._timing import NATIVE, ThreadCpu
+    from tests.fakes.cv2_capture import plug_zed
+    from youbotloc.clock import MonotonicClock
+    from youbotloc.config import loads_config, parse_mapping
+    from youbotloc.drivers.camera import zed
+    from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+    from youbotloc.infer.backends import open_model
+    from youbotloc.infer.notify import Notifier
+    from youbotloc.infer.runtime import Runtime
+    from youbotloc.registry import DeviceContext
+
+    eyes = list(np.load(frames_path)["frames"])
+    sbs = [np.ascontiguousarray(np.hstack([e, np.roll(e, -6, axis=1)])) for e in eyes]
+    model = open_model(onnx_path, backend="onnxruntime", device="cpu", threads=threads)
+    xs = [model.preprocess(e) for e in eyes]
+    buf = model.preprocessor.new_buffer()
+    raw = zed.bgr_to_yuyv(sbs[0]).reshape(1, -1)
+    h, w = sbs[0].shape[:2]
+    stages = {
+        "decode": _ms(lambda: zed.decode_eyes(raw, width=w, height=h, pixel_format="YUYV",
+                                              sbs=True, eye="left"), 200),
+        "preprocess": _ms(lambda: model.preprocess(eyes[0], buf), 200),
+        "forward": _ms(lambda: model.backend.infer(xs[0]), 50),
+    }
+
+    def bare(duration: float) -> float:
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < duration:
+            model.backend.infer(xs[n % len(xs)])
+            n += 1
+        return n / (time.perf_counter() - t0)
+
+    def live(overlap: bool, duration: float) -> dict[str, Any]:
+        clock = MonotonicClock()
+        with tempfile.TemporaryDirectory() as d:
+            bus, dev, sys_root, dev_root = plug_zed(Path(d), clock, content=sbs)
+            cam = V4l2Camera(parse_mapping(V4l2CameraConfig, {
+                "device": "/dev/video0", "mode": "VGA", "fps": FPS}),
+                DeviceContext(clock=clock), capture_factory=bus.capture, sysfs_root=sys_root,
+                dev_root=dev_root)
+            cfg = loads_config("runtime: {pose_guard: {mode: 'off'}, fusion: {enabled: false}, "
+                               f"overlap: {str(overlap).lower()}}}\n")
+            rt = Runtime(cfg, clock, model, cam, [], notifier=Notifier({}))
+            with ThreadCpu() as cpu:
+                s = rt.run(seconds=duration)
+        return {"fps": s.fps, "lat_ms": s.latency_mean_ms, "p95_ms": s.latency_p95_ms,
+                "seen": s.frames_seen, "stale": s.dropped_stale, "handed": len(dev.handed),
+                "lost": dev.device_dropped, "skipped": cam.stats.skipped,
+                "cnn_ms": s.cnn_compute_ms_mean, "cpu": cpu.cores()}
+
+    runs: dict[str, list[dict[str, Any]]] = {"overlap": [], "sequential": []}
+    slice_s = max(2.0, seconds / rounds)
+    for _ in range(rounds):
+        for mode in runs:
+            b1 = bare(1.0)
+            r = live(mode == "overlap", slice_s)
+            r["bare"] = (b1 + bare(1.0)) / 2
+            runs[mode].append(r)
+    out: dict[str, Any] = {"backend": model.backend.describe(), "stages": stages, "runs": runs,
+                           "cv2_threads": cv2.getNumThreads(), "native": NATIVE,
+                           "ort_threads": threads or "default"}
+    if profile:
+        out["profile"] = ort_profile(str(model.run_path), xs[0], threads)
+    print(json.dumps(out))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0,
+                    help="live time per mode, split into --rounds slices (10)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=0,
+                    help="onnxruntime intra-op threads (runtime.threads; 0: its default)")
+    ap.add_argument("--ort-profile", action="store_true", help="onnxruntime's time per node")
+    ap.add_argument("--child", nargs=2, metavar=("MODEL", "FRAMES"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(args.child[0], args.child[1], args.seconds, args.rounds, args.threads,
+              args.ort_profile)
+        return 0
+    from bench.runtime import prepare
+    with tempfile.TemporaryDirectory() as d:
+        _, onnx_path, frames, _ = prepare(Path(d), 24)
+        cmd = [sys.executable, __file__, "--seconds", str(args.seconds), "--rounds",
+               str(args.rounds), "--threads", str(args.threads), "--child", str(onnx_path),
+               str(frames)] + (["--ort-profile"] if args.ort_profile else [])
+        r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if r.returncode != 0:
+        print(r.stderr, file=sys.stderr)
+        return 1
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    st = res["stages"]
+    print(f"ZED VGA 672x376 left eye at {FPS} fps through the V4L2 driver -> runtime -> thesis "
+          f"network 336x188, {res['backend']}, {res['ort_threads']} intra-op threads, "
+          f"{len(os.sched_getaffinity(0))} CPUs, load {os.getloadavg()[0]:.2f}")
+    bares = [x["bare"] for m in res["runs"].values() for x in m]
+    bare = float(np.median(bares))
+    print(f"baseline, forward pass alone: {1e3 / bare:.2f} ms = {bare:.1f} poses/s = "
+          f"{bare / FPS:.2f} of the source's {FPS}/s (slices {min(bares):.1f} to "
+          f"{max(bares):.1f})")
+    print(f"per frame (median ms, one call at a time): driver split + YUYV->BGR "
+          f"{st['decode']:.2f}, preprocessing {st['preprocess']:.2f}, forward "
+          f"{st['forward']:.2f}")
+    for mode, rs in res["runs"].items():
+        fps = [x["fps"] for x in rs]
+        k = int(np.argsort(fps)[len(fps) // 2])
+        m = rs[k]
+        cpu = ", ".join(f"{n} {v:.2f}" for n, v in m["cpu"].items() if v >= 0.005)
+        print(f"live, {mode:<10}: {m['fps']:.1f} poses/s = {m['fps'] / FPS:.2f} of the source, "
+              f"{m['fps'] / m['bare']:.2f} of the bare rate beside it (slices "
+              f"{' '.join(f'{x:.1f}' for x in fps)}); latency {m['lat_ms']:.1f} ms mean, "
+              f"{m['p95_ms']:.1f} p95; of {m['handed']} frames the device handed out "
+              f"{m['seen']} were taken, {m['stale']} stale, {m['lost']} lost in its buffers; "
+              f"forward {m['cnn_ms']:.2f} ms in the loop")
+        print(f"  CPU per thread (cores): {cpu}")
+    if res.get("profile"):
+        prof = res["profile"]
+        tot = sum(v for _, v in prof)
+        print(f"onnxruntime per node (mean ms of {tot:.2f} per forward pass):")
+        for name, v in prof[:8]:
+            print(f"  {v:7.3f} ms {100 * v / tot:5.1f}%  {name}")
+    print(f"'{res['native']}': threads Python did not start (onnxruntime's intra-op pool, "
+          "OpenCV's)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
