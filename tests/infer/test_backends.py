@@ -115,6 +115,9 @@ def test_onnxruntime_matches_torch_and_reads_the_meta(model_pt: Path, tmp_path: 
     assert direct.sha256 == sha(cached)
     again = open_model(pt)
     assert again.backend.name == "onnxruntime" and again.run_path == cached  # reused
+    # its intra-op threads wait for work blocked, not spinning (CPU for the other threads)
+    opts = again.backend.session.get_session_options()  # type: ignore[attr-defined]
+    assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "0"
 
 
 def _predicts_like_torch(m: RuntimeModel, pt: Path) -> bool:

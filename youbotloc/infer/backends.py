@@ -206,6 +206,9 @@ class OnnxBackend(Backend):
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.log_severity_level = 3
+        # the intra-op threads block between kernels instead of spinning: on a small CPU the
+        # camera, grab and localizer threads need those cycles (bench/runtime_100fps.py)
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if threads:
             so.intra_op_num_threads = threads
         providers = onnx_providers(device, fp16, cache_dir)
