@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -264,6 +265,39 @@ def test_lost_frames_are_counted_from_the_buffer_times(world: V4l2World) -> None
             stats = cam.stats
     assert stats.dropped == 2
     assert [f.dropped_before for f in frames] == [0, 0, 0, 2, 0, 0]
+
+
+def test_a_starved_capture_thread_loses_frames_in_the_full_buffers_and_counts_them(
+        world: V4l2World) -> None:
+    """Load: the capture thread gets no CPU for 200 ms (6 frame periods at 30 fps). The
+    device fills its 2 V4L2 buffers and loses the frames after them, as a real one does;
+    the driver counts exactly those, from the gap in the buffer times."""
+    class Starved:
+        def __init__(self, cap: Any) -> None:
+            self.cap, self.reads = cap, 0
+
+        def read(self) -> Any:
+            self.reads += 1
+            if self.reads == 4:
+                world.clock.sleep(0.2)
+            return self.cap.read()
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.cap, name)
+
+    cfg = parse_mapping(V4l2CameraConfig, {"device": "/dev/video0"})
+    cam = V4l2Camera(cfg, world.ctx, capture_factory=lambda *a: Starved(world.bus.capture(*a)),
+                     sysfs_root=world.sys_root, dev_root=world.dev_root)
+    with world.clock.participant():
+        with cam:
+            frames = take(cam, 8)
+            stats = cam.stats
+    # the stall begins right after frame 2 was read; frames 3..8 fall due during it, 3 and 4
+    # find the two buffers free, 5..8 are lost at the device
+    assert [h.k for h in world.dev.handed][:6] == [0, 1, 2, 3, 4, 9]
+    assert world.dev.device_dropped == 4
+    assert [f.dropped_before for f in frames] == [0, 0, 0, 0, 4, 0, 0, 0]
+    assert stats.dropped == 4
 
 
 def test_duplicate_buffers_are_counted_not_delivered(world: V4l2World) -> None:
