@@ -199,7 +199,9 @@ def main() -> int:
               f"{m['p95_ms']:.1f} p95; of {m['handed']} frames the device handed out "
               f"{m['seen']} were taken, {m['stale']} stale, {m['lost']} lost in its buffers; "
               f"forward {m['cnn_ms']:.2f} ms in the loop")
-        print(f"  CPU per thread (cores): {cpu}")
+        q = max(rs, key=lambda x: x["bare"])  # the quietest slice
+        print(f"  CPU per thread (cores): {cpu}; quietest slice: {q['fps']:.1f} poses/s with "
+              f"the bare rate {q['bare']:.1f} beside it ({q['fps'] / q['bare']:.2f})")
     if res.get("profile"):
         prof = res["profile"]
         tot = sum(v for _, v in prof)
