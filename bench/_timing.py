@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import statistics
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +24,18 @@ def rate(fn: Callable[[], Any], seconds: float) -> float:
         fn()
         n += 1
     return n / (time.perf_counter() - t0)
+
+
+def median_ms(fn: Callable[..., Any], runs: int, warmup: int = 5) -> float:
+    """Median milliseconds of one call of ``fn`` over ``runs`` calls, after ``warmup``."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts) * 1e3
 
 
 def process_cpu_s() -> float:

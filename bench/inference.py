@@ -11,24 +11,13 @@ torch / onnxruntime.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-
-def _median_ms(fn, runs: int) -> float:  # type: ignore[no-untyped-def]
-    for _ in range(5):
-        fn()
-    ts = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts) * 1e3
+from bench._timing import median_ms
 
 
 def main() -> int:
@@ -69,10 +58,10 @@ def main() -> int:
             sess = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
             x = preprocess(frame, meta)[None]
             xt = torch.from_numpy(x)
-            t_pre = _median_ms(lambda m=meta: preprocess(frame, m), args.runs)
+            t_pre = median_ms(lambda m=meta: preprocess(frame, m), args.runs)
             with torch.inference_mode():
-                t_torch = _median_ms(lambda n=net, t=xt: n(t), args.runs)
-            t_ort = _median_ms(lambda s=sess, a=x: s.run(None, {INPUT_NAME: a}), args.runs)
+                t_torch = median_ms(lambda n=net, t=xt: n(t), args.runs)
+            t_ort = median_ms(lambda s=sess, a=x: s.run(None, {INPUT_NAME: a}), args.runs)
             print(f"{arch:<20} {t_pre:10.2f} {t_torch:9.2f} {t_ort:9.2f} "
                   f"{t_torch / t_ort:9.2f}")
     return 0

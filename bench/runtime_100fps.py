@@ -26,12 +26,12 @@ ones around it):
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import subprocess
 import sys
 import tempfile
-import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -42,18 +42,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 FPS = 100
-
-
-def _ms(fn: Any, n: int) -> float:
-    """Median milliseconds of ``fn()`` over ``n`` calls after a warm-up."""
-    for _ in range(3):
-        fn()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)) * 1e3
 
 
 def ort_profile(onnx_path: str, x: np.ndarray, threads: int, runs: int = 100
@@ -85,7 +73,7 @@ def child(onnx_path: str, frames_path: str, seconds: float, rounds: int, threads
           profile: bool) -> None:
     import cv2
 
-    from bench._timing import NATIVE, ThreadCpu
+    from bench._timing import NATIVE, ThreadCpu, median_ms, rate
     from tests.fakes.cv2_capture import plug_zed
     from youbotloc.clock import MonotonicClock
     from youbotloc.config import loads_config, parse_mapping
@@ -104,18 +92,16 @@ def child(onnx_path: str, frames_path: str, seconds: float, rounds: int, threads
     raw = zed.bgr_to_yuyv(sbs[0]).reshape(1, -1)
     h, w = sbs[0].shape[:2]
     stages = {
-        "decode": _ms(lambda: zed.decode_eyes(raw, width=w, height=h, pixel_format="YUYV",
+        "decode": median_ms(lambda: zed.decode_eyes(raw, width=w, height=h, pixel_format="YUYV",
                                               sbs=True, eye="left"), 200),
-        "preprocess": _ms(lambda: model.preprocess(eyes[0], buf), 200),
-        "forward": _ms(lambda: model.backend.infer(xs[0]), 50),
+        "preprocess": median_ms(lambda: model.preprocess(eyes[0], buf), 200),
+        "forward": median_ms(lambda: model.backend.infer(xs[0]), 50),
     }
 
+    inputs = itertools.cycle(xs)
+
     def bare(duration: float) -> float:
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < duration:
-            model.backend.infer(xs[n % len(xs)])
-            n += 1
-        return n / (time.perf_counter() - t0)
+        return rate(lambda: model.backend.infer(next(inputs)), duration)
 
     def live(overlap: bool, duration: float) -> dict[str, Any]:
         clock = MonotonicClock()
