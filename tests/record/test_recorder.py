@@ -294,3 +294,101 @@ def test_a_base_that_never_answers_refuses_the_recording(tmp_path: Path) -> None
     with pytest.raises(SessionError, match="the base gives no sample.*fake base: no reply"):
         record_fake(tmp_path / "s", 1.0, world=w, base=FakeBase(w, fail_every=1))
     assert not (tmp_path / "s").exists()
+
+
+def test_hd720_stereo_from_the_v4l2_driver_decodes_to_the_camera_images(tmp_path: Path) -> None:
+    """Both 1280x720 eyes of a ZED side-by-side frame, through the V4L2 driver and the
+    encoders (JPEG at the default quality): every stored file decodes to the eye's size and
+    pixels close to what the camera saw."""
+    import cv2
+
+    from tests.fakes.cv2_capture import plug_zed
+    from youbotloc.config import parse_mapping
+    from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+    from youbotloc.registry import DeviceContext
+    rng = np.random.default_rng(7)
+    scenes = [cv2.GaussianBlur(rng.integers(0, 256, (720, 2560, 3), dtype=np.uint8), (0, 0), 3)
+              for _ in range(2)]
+    w = FakeWorld()
+    bus, _, sys_root, dev_root = plug_zed(tmp_path / "root", w.clock, content=scenes)
+    cam = V4l2Camera(parse_mapping(V4l2CameraConfig, {
+        "device": "/dev/video0", "mode": "HD720", "fps": 60, "both_eyes": True}),
+        DeviceContext(clock=w.clock), capture_factory=bus.capture, sysfs_root=sys_root,
+        dev_root=dev_root)
+    s = Session.open(record_fake(tmp_path / "s", 0.2, world=w, camera=cam))
+    n = len(s.frames["file"])
+    assert n >= 10 and s.meta["counts"]["right_frames"] == n
+    assert set(s.frames["width"]) == {1280} and set(s.frames["height"]) == {720}
+    for i in range(n):
+        for path, half in ((s.frame_path(i), 0), (s.right_path(i), 1)):
+            assert path is not None and path.suffix == ".jpg"
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            assert img is not None and img.shape == (720, 1280, 3)
+            errors = sorted(float(np.abs(img.astype(np.int16)
+                                         - sc[:, half * 1280:(half + 1) * 1280]).mean())
+                            for sc in scenes)
+            assert errors[0] < 3.0 < errors[1]  # the scene it shows, not the other one
+
+
+def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
+        tmp_path: Path) -> None:
+    """Load: the encoders stall (a slow disk) while the camera keeps delivering. In real time
+    the bounded queue (``queue_frames: 2``) then refuses frames: each is dropped, counted in
+    ``rec_dropped`` and noted (``rec_drop`` events); nothing waits and memory stays bounded.
+    Deterministic: the camera delivers each frame only once the recorder took the previous
+    one, and frame 1 only once the encoder is stuck on frame 0."""
+    import threading
+
+    from youbotloc.clock import MonotonicClock
+    from youbotloc.drivers.camera.base import Captured, ThreadedCamera
+    from youbotloc.record.clocksync import ClockLink
+    from youbotloc.record.recorder import Devices, record_session
+    from youbotloc.record.writers import FileSystem
+    from youbotloc.registry import DeviceContext
+
+    stuck, release = threading.Event(), threading.Event()
+
+    class SlowDisk(FileSystem):
+        def write_file(self, path: Path, data: bytes) -> None:
+            if path.parent.name == fmt.FRAMES_DIR:
+                stuck.set()
+                release.wait(10.0)
+            super().write_file(path, data)
+
+    class Burst(ThreadedCamera):
+        def __init__(self, n: int) -> None:
+            super().__init__(None, clock=MonotonicClock())
+            self.n, self.k = n, 0
+            self._lockstep = True
+
+        def describe(self) -> dict[str, Any]:
+            return {"plugin": "Burst", "width": 32, "height": 24}
+
+        def _connect(self) -> None:
+            pass
+
+        def _disconnect(self) -> None:
+            pass
+
+        def _capture(self) -> Captured | None:
+            if self.k == 1:
+                stuck.wait(10.0)
+            if self.k == self.n:
+                release.set()
+                return None
+            self.k += 1
+            return Captured(np.full((24, 32, 3), self.k, np.uint8), self.clock.now_ns(), "sim")
+
+    cfg = recorder_config(queue_frames=2, encode_workers=1)
+    clock = MonotonicClock()
+    out = record_session(cfg, DeviceContext(cfg, clock), tmp_path / "s", 30.0,
+                         devices=Devices(camera=Burst(10)), clock_link=ClockLink(None, clock),
+                         fs=SlowDisk(), base=False, arm=False)
+    s = Session.open(out)
+    counts = s.meta["counts"]
+    # frame 0 in the stuck encoder, 1 and 2 in the queue; 3..9 found it full
+    assert (counts["frames"], counts["rec_dropped"]) == (3, 7)
+    assert list(s.frames["seq"]) == [0, 1, 2] and list(s.frames["rec_dropped"]) == [0, 0, 0]
+    drops = [e for e in s.events() if e["kind"] == "rec_drop"]
+    assert [e["total"] for e in drops] == [1]
+    assert s.state == "finished" and s.meta["stop_reason"] == "camera_end"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -22,6 +23,7 @@ from tests.drivers.camera.v4l2world import (
 )
 from tests.fakes.cv2_capture import (
     HD720,
+    SAMPLE_CONF,
     VGA,
     SysfsVideo,
     make_sysfs,
@@ -76,6 +78,56 @@ def test_right_eye_and_both_eyes(world: V4l2World) -> None:
             (f,) = take(cam, 1)
     assert f.right is not None
     assert luma(f.image) == LEFT_BGR and luma(f.right) == RIGHT_BGR
+
+
+def test_right_every_converts_the_right_eye_of_every_nth_frame(world: V4l2World) -> None:
+    with world.clock.participant():
+        with make(world, both_eyes=True, right_every=3) as cam:
+            frames = take(cam, 7)
+            desc = cam.describe()
+    assert [f.seq for f in frames] == list(range(7))
+    assert [f.right is not None for f in frames] == [True, False, False, True, False, False,
+                                                      True]
+    assert all(luma(f.image) == LEFT_BGR for f in frames)
+    assert all(luma(f.right) == RIGHT_BGR for f in frames if f.right is not None)
+    assert desc["right_every"] == 3
+
+
+def test_rectified_eyes_report_their_intrinsics_and_the_baseline(world: V4l2World) -> None:
+    conf = world.tmp / "SN12345.conf"
+    conf.write_text(SAMPLE_CONF)
+    with world.clock.participant():
+        with make(world, mode="HD720", fps=60, both_eyes=True, rectify=True,
+                  calibration=str(conf)) as cam:
+            (f,) = take(cam, 1)
+            desc = cam.describe()
+    assert f.image.shape == f.right.shape == (720, 1280, 3)  # type: ignore[union-attr]
+    # the rectified projection of the left eye, from SAMPLE_CONF's [*_CAM_HD] and [STEREO]
+    k1 = np.array([[533.2, 0, 652.95], [0, 533.05, 363.25], [0, 0, 1]])
+    k2 = np.array([[533.55, 0, 651.6], [0, 533.4, 366.85], [0, 0, 1]])
+    d1 = np.array([-0.0563, 0.0301, 0.0002, -0.0001, -0.0115])
+    d2 = np.array([-0.0551, 0.0288, 0.0001, 0.0003, -0.0109])
+    r, _ = cv2.Rodrigues(np.array([0.0022, 0.0061, -0.0012]))
+    t = np.array([[-0.119907], [0.0421e-3], [-0.3211e-3]])
+    p1 = cv2.stereoRectify(k1, d1, k2, d2, (1280, 720), r, t, flags=cv2.CALIB_ZERO_DISPARITY,
+                           alpha=0, newImageSize=(1280, 720))[2]
+    assert desc["intrinsics"] == pytest.approx({"fx": p1[0, 0], "fy": p1[1, 1], "cx": p1[0, 2],
+                                                "cy": p1[1, 2], "width": 1280, "height": 720})
+    assert desc["baseline_m"] == pytest.approx(0.119907)
+    from youbotloc.record.meta import camera_geometry  # what session.json gets from it
+    geo = camera_geometry(cam, desc)
+    assert geo["stereo"] == {"baseline_m": pytest.approx(0.119907)}
+    assert geo["intrinsics"]["fx"] == pytest.approx(p1[0, 0])
+
+
+def test_unrectified_eyes_report_no_pinhole_intrinsics(world: V4l2World) -> None:
+    conf = world.tmp / "SN12345.conf"
+    conf.write_text(SAMPLE_CONF)
+    with world.clock.participant():
+        with make(world, both_eyes=True, calibration=str(conf)) as cam:
+            take(cam, 1)
+            desc = cam.describe()
+    assert "intrinsics" not in desc and "baseline_m" not in desc
 
 
 def test_mono_layout_keeps_the_whole_frame(world: V4l2World) -> None:
@@ -141,6 +193,8 @@ def test_hd720_on_usb3(world: V4l2World) -> None:
     ({"buffer_count": 0}, "must be >= 1"),
     ({"mode": "1343x376"}, "multiple of 4"),
     ({"exposure": 3}, "unknown key"),
+    ({"right_every": 2}, "right_every needs both_eyes"),
+    ({"both_eyes": True, "right_every": 0}, "must be >= 1"),
 ])
 def test_config_errors(params, match) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -211,6 +265,39 @@ def test_lost_frames_are_counted_from_the_buffer_times(world: V4l2World) -> None
             stats = cam.stats
     assert stats.dropped == 2
     assert [f.dropped_before for f in frames] == [0, 0, 0, 2, 0, 0]
+
+
+def test_a_starved_capture_thread_loses_frames_in_the_full_buffers_and_counts_them(
+        world: V4l2World) -> None:
+    """Load: the capture thread gets no CPU for 200 ms (6 frame periods at 30 fps). The
+    device fills its 2 V4L2 buffers and loses the frames after them, as a real one does;
+    the driver counts exactly those, from the gap in the buffer times."""
+    class Starved:
+        def __init__(self, cap: Any) -> None:
+            self.cap, self.reads = cap, 0
+
+        def read(self) -> Any:
+            self.reads += 1
+            if self.reads == 4:
+                world.clock.sleep(0.2)
+            return self.cap.read()
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.cap, name)
+
+    cfg = parse_mapping(V4l2CameraConfig, {"device": "/dev/video0"})
+    cam = V4l2Camera(cfg, world.ctx, capture_factory=lambda *a: Starved(world.bus.capture(*a)),
+                     sysfs_root=world.sys_root, dev_root=world.dev_root)
+    with world.clock.participant():
+        with cam:
+            frames = take(cam, 8)
+            stats = cam.stats
+    # the stall begins right after frame 2 was read; frames 3..8 fall due during it, 3 and 4
+    # find the two buffers free, 5..8 are lost at the device
+    assert [h.k for h in world.dev.handed][:6] == [0, 1, 2, 3, 4, 9]
+    assert world.dev.device_dropped == 4
+    assert [f.dropped_before for f in frames] == [0, 0, 0, 0, 4, 0, 0, 0]
+    assert stats.dropped == 4
 
 
 def test_duplicate_buffers_are_counted_not_delivered(world: V4l2World) -> None:
