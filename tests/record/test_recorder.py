@@ -386,9 +386,13 @@ def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
                          fs=SlowDisk(), base=False, arm=False)
     s = Session.open(out)
     counts = s.meta["counts"]
-    # frame 0 in the stuck encoder, 1 and 2 in the queue; 3..9 found it full
-    assert (counts["frames"], counts["rec_dropped"]) == (3, 7)
-    assert list(s.frames["seq"]) == [0, 1, 2] and list(s.frames["rec_dropped"]) == [0, 0, 0]
+    # frame 0 in the stuck encoder, 1 and 2 in the queue; 3..8 found it full. The last frame
+    # (9) races the end of the stream, which releases the disk: it is either refused too or
+    # queued behind the drained ones. Either way every frame is stored or counted, once.
+    seq = list(s.frames["seq"])
+    assert seq in ([0, 1, 2], [0, 1, 2, 9]), seq
+    assert counts["frames"] == len(seq) and counts["frames"] + counts["rec_dropped"] == 10
+    assert list(s.frames["rec_dropped"])[:3] == [0, 0, 0]
     drops = [e for e in s.events() if e["kind"] == "rec_drop"]
     assert [e["total"] for e in drops] == [1]
     assert s.state == "finished" and s.meta["stop_reason"] == "camera_end"
