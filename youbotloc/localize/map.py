@@ -21,6 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from youbotloc.clock import utc_now_iso
 from youbotloc.config.parse import to_plain
 from youbotloc.dataset.format import Dataset
 from youbotloc.files import check_output
@@ -300,7 +301,7 @@ def _meta(plan: _Plan, split_kind: str | None, first_row_size: tuple[int, int]
         "image_size": [int(w), int(h)],
         "label_frame": plan.label_frame,
         "t_base_cam": None if plan.t_base_cam is None else np.asarray(plan.t_base_cam).tolist(),
-        "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "built_utc": utc_now_iso(),
         "writer_version": VERSION,
     }
 

@@ -18,7 +18,6 @@ metadata (:class:`ModelMeta`, :func:`read_meta`, :func:`read_onnx`) without torc
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import json
 import logging
 import math
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from youbotloc import files
+from youbotloc.clock import utc_now_iso
 from youbotloc.errors import ModelError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -331,11 +331,6 @@ def library_versions() -> dict[str, str]:
     if torch.version.cuda:
         out["cuda"] = str(torch.version.cuda)
     return out
-
-
-def utc_now_iso() -> str:
-    """The current UTC time as ISO 8601 (for ``created``; wall time is what users read)."""
-    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
 def save_model(path: str | Path, module: nn.Module, meta: ModelMeta) -> Path:

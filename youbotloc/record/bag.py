@@ -33,7 +33,6 @@ import math
 import os
 import shutil
 import tempfile
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
+from youbotloc.clock import utc_now_iso
 from youbotloc.errors import PluginError, SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.session import Session
@@ -586,7 +586,7 @@ def _import_into(bag: Path, out: Path, topics: list[str], *, image_topic: str,
                         "height": size[1] if size else None},
                 start={"host_mono_ns": t_first, "clock": BAG_CLOCK},
                 end={"host_mono_ns": t_last, "clock": BAG_CLOCK},
-                imported_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+                imported_utc=utc_now_iso())
     write_json_atomic(out / fmt.META_FILE, meta)
     (out / fmt.MARKER_FILE).unlink()
     return ImportSummary(out, n_img, n_odo, n_lab)

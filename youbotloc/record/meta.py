@@ -11,7 +11,6 @@ import platform
 import socket
 import sys
 import threading
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc import __version__
-from youbotloc.clock import Clock, RealtimeClock
+from youbotloc.clock import Clock, RealtimeClock, utc_now_iso
 from youbotloc.config import Config
 from youbotloc.interfaces import Camera
 from youbotloc.record import session as fmt
@@ -110,9 +109,9 @@ def camera_geometry(cam: Camera | None, desc: dict[str, Any], scale: float = 1.0
 
 
 def _stamp(clock: Clock) -> dict[str, Any]:
-    return {"host_mono_ns": clock.now_ns(), "clock": clock.name,
-            "host_realtime_ns": RealtimeClock().now_ns(),
-            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    t_real = RealtimeClock().now_ns()
+    return {"host_mono_ns": clock.now_ns(), "clock": clock.name, "host_realtime_ns": t_real,
+            "utc": utc_now_iso(t_real)}
 
 
 def start_meta(cfg: Config, out: Path, clock: Clock, devices: Mapping[str, Any],
