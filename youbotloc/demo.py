@@ -28,64 +28,19 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
 from youbotloc import registry
-from youbotloc.config import Config, PluginSpec, default_config
+from youbotloc.config import Config, DemoConfig, PluginSpec, default_config
 from youbotloc.errors import UsageError
 from youbotloc.registry import DeviceContext
 from youbotloc.types import PoseEstimate
 
-
-@dataclass(frozen=True)
-class DemoSettings:
-    """Sizes of each stage. ``quick()`` is a one-minute smoke run, ``full()`` the demo and
-    ``accuracy()`` the benchmark's larger settings."""
-
-    #: virtual seconds recorded and the camera rate while recording: few frames per second
-    #: over a long drive covers every place many times without a big dataset.
-    record_s: float
-    fps: float
-    input_width: int
-    input_height: int
-    epochs: int
-    live_s: float
-    architecture: str = "thesis"
-    arch_params: dict[str, Any] = field(default_factory=dict)
-    yaw_encoding: Literal["degrees", "cos_sin"] = "cos_sin"
-    batch_size: int = 16
-    patience: int = 3
-    learning_rate: float = 1e-3
-    augment: bool = False
-    seed: int = 0
-    #: the time-block split (see ``dataset build --split-pattern``)
-    split_pattern: str = "train:24s,skip:2s,select:6s,skip:2s,test:14s,skip:2s"
-    base_rate_hz: float = 100.0
-    #: camera rate for the live stage (the ZED's VGA runs at up to 100 fps)
-    live_fps: float = 15.0
-    #: the full localizer: stereo recording, a map, and CNN + map + fusion live
-    localizer: bool = True
-    #: the simulated ZED renders this much smaller (1.0: 672 x 376 per eye)
-    camera_scale: float = 1.0
-    #: the map's keyframe bound (``MapConfig.max_keyframes``): bounds map build time
-    map_max_keyframes: int = 400
-
-    @classmethod
-    def quick(cls) -> DemoSettings:
-        return cls(record_s=600.0, fps=0.5, input_width=80, input_height=45, epochs=4,
-                   live_s=4.0, base_rate_hz=20.0, camera_scale=0.5, map_max_keyframes=60)
-
-    @classmethod
-    def full(cls) -> DemoSettings:
-        return cls(record_s=1200.0, fps=1.25, input_width=80, input_height=45, epochs=10,
-                   live_s=15.0, camera_scale=0.5, map_max_keyframes=300)
-
-    @classmethod
-    def accuracy(cls) -> DemoSettings:
-        return cls(record_s=3600.0, fps=1.25, input_width=336, input_height=188, epochs=30,
-                   live_s=30.0, batch_size=8)
+#: the sizes of each stage: the ``demo`` section (:class:`~youbotloc.config.DemoConfig`),
+#: with its presets ``quick()``, ``full()`` and ``accuracy()``
+DemoSettings = DemoConfig
 
 
 @dataclass
@@ -193,7 +148,7 @@ def demo_config(base: Config | None, settings: DemoSettings) -> Config:
         input_width=settings.input_width, input_height=settings.input_height,
         yaw_encoding=settings.yaw_encoding, epochs=settings.epochs,
         batch_size=settings.batch_size, patience=settings.patience,
-        learning_rate=settings.learning_rate, augment=settings.augment, split="time_block",
+        learning_rate=settings.learning_rate, augment=settings.augmenting, split="time_block",
         seed=settings.seed, device="cpu")
     recorder = dataclasses.replace(cfg.recorder, base_rate_hz=settings.base_rate_hz)
     runtime = dataclasses.replace(cfg.runtime, backend="torch", device="cpu")
@@ -203,10 +158,18 @@ def demo_config(base: Config | None, settings: DemoSettings) -> Config:
         sim=dataclasses.replace(cfg.sim, seed=settings.seed, realtime=False))
 
 
-def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None = None,
-             log: TextIO | None = None, overwrite: bool = False,
+def run_demo(out: str | Path, settings: DemoSettings | None = None, *,
+             config: Config | None = None, log: TextIO | None = None, overwrite: bool = False,
              progress: bool = False) -> DemoReport:
-    """Run the six stages into ``out`` and return what they measured."""
+    """Run the six stages into ``out`` and return what they measured.
+
+    Args:
+        settings: the sizes of each stage (default: ``config``'s ``demo`` section).
+        config: the set-up (default: the embedded simulated youBot); its ``map`` and
+            ``localizer`` sections are the map's.
+    """
+    if settings is None:
+        settings = (config or default_config()).demo
     from youbotloc.arm_pose.motion import move_to
     from youbotloc.dataset.build import build_dataset
     from youbotloc.infer.runtime import run_live

@@ -5,26 +5,33 @@ is not a config field. (The device context is
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from youbotloc.config import Config, load_config
-from youbotloc.config.flags import apply_flags
-from youbotloc.config.parse import Source, convert
+from youbotloc.config.flags import apply_flags, apply_values
+from youbotloc.config.parse import KeyPath, Source, convert
 from youbotloc.errors import ConfigError
 
 
-def config_from_args(args: argparse.Namespace) -> Config:
+def config_from_args(args: argparse.Namespace,
+                     presets: Iterable[tuple[KeyPath, Any, str]] = ()) -> Config:
     """The config named by ``--config`` (or the embedded simulated default), with the
-    ``--set`` items and the command's config-derived flags applied (flags win)."""
-    return apply_flags(load_config(getattr(args, "config", None)), args)
+    ``--set`` items and the command's config-derived flags applied (flags win).
+
+    Args:
+        presets: ``(key path, value, flag)`` set over the file but under ``--set`` and the
+            derived flags (``demo --quick``: a preset a single flag can still change).
+    """
+    cfg = load_config(getattr(args, "config", None))
+    return apply_flags(apply_values(cfg, presets), args)
 
 
 def number(kind: type[int] | type[float] = float, *, min: float | None = None,
            gt: float | None = None, max: float | None = None
            ) -> Callable[[str], Any]:
     """An argparse ``type=`` for a numeric flag that is not a config field (``--seconds``,
-    ``--fps``, ``--max-dt``...): the value is checked by the config parser's own rules
+    ``--duration``, ``--every``...): the value is checked by the config parser's own rules
     (:func:`youbotloc.config.parse.convert`), so a flag is refused exactly as a YAML value
     would be: an integer for ``int``, a finite number for ``float`` (``nan``, ``inf`` and
     ``1e999`` refused), and within ``min`` (>=), ``gt`` (>) and ``max`` (<=).

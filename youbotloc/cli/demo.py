@@ -6,7 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from youbotloc.cli.common import number
+from youbotloc.config.demo import PRESETS, DemoConfig
+from youbotloc.config.flags import add_section_flags
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,38 +18,36 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "map from the split's fit rows, evaluate the CNN, the map localizer and the "
                     "lookup baseline on the test rows, and run the live runtime with the full "
                     "localizer (CNN + map + fusion with odometry). Under 10 minutes on a 2-core "
-                    "CPU; --quick takes about one.")
+                    "CPU; --quick takes about one. The sizes are the config's demo: section; "
+                    "a preset sets them over the file, the flags below over both.")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for every artefact, refused if not empty (default: "
                         "./demo-output, or demo-output-2, -3... when that exists)")
-    p.add_argument("--quick", action="store_true", help="one-minute smoke version")
+    presets = p.add_mutually_exclusive_group()
+    presets.add_argument("--quick", action="store_true",
+                         help="one-minute smoke version (the quick preset)")
+    presets.add_argument("--preset", choices=sorted(PRESETS),
+                         help="the sizes of one preset: full (the default sizes), quick, "
+                              "accuracy (bench/accuracy.py's)")
     p.add_argument("--overwrite", action="store_true", help="reuse a non-empty --out folder")
-    p.add_argument("--seed", type=number(int, min=0, max=2**32 - 1), default=0,
-                   help="simulation and training seed")
-    p.add_argument("--arch", default="thesis",
-                   help="network to train: thesis (the thesis's CNN, default), cnn_bn, hybrid "
-                        "(the best on the time-block split; about 2 minutes longer)")
-    p.add_argument("--no-map", action="store_true",
-                   help="the CNN-only pipeline: no right eye, no map, live runs with fusion "
-                        "off and on")
+    add_section_flags(p, DemoConfig, ("demo",),
+                      renamed={"architecture": "arch", "localizer": "map"})
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from youbotloc.cli.common import config_from_args
-    from youbotloc.demo import DemoSettings, format_report, run_demo
+    from youbotloc.demo import format_report, run_demo
     from youbotloc.errors import UsageError
     from youbotloc.model.nets import ARCHITECTURES
 
-    if args.arch not in ARCHITECTURES:
-        raise UsageError(f"--arch {args.arch!r}: unknown network (choose from "
+    preset = "quick" if args.quick else args.preset
+    flag = "--quick" if args.quick else f"--preset {preset}"
+    cfg = config_from_args(args, [(("demo", k), v, flag)
+                                  for k, v in PRESETS.get(preset or "full", {}).items()])
+    if cfg.demo.architecture not in ARCHITECTURES:
+        raise UsageError(f"--arch {cfg.demo.architecture!r}: unknown network (choose from "
                          f"{', '.join(sorted(ARCHITECTURES))})")
-    settings = DemoSettings.quick() if args.quick else DemoSettings.full()
-    settings = dataclasses.replace(settings, seed=args.seed, architecture=args.arch,
-                                   augment=args.arch != "thesis", localizer=not args.no_map)
-    cfg = config_from_args(args) if args.config else None
     out = args.out
     if out is None:
         # a second demo run must not fail on (or lose) the first one's output
@@ -57,6 +56,6 @@ def run(args: argparse.Namespace) -> int:
         while out.exists() and any(out.iterdir()) and not args.overwrite:
             out = Path(f"demo-output-{n}")
             n += 1
-    report = run_demo(out, settings, config=cfg, log=sys.stdout, overwrite=args.overwrite)
+    report = run_demo(out, cfg.demo, config=cfg, log=sys.stdout, overwrite=args.overwrite)
     print(format_report(report))
     return 0

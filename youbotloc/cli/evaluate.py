@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from youbotloc.config.evaluate import EvaluateConfig
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import LocalizerConfig
 
@@ -20,10 +21,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "same rows. Writes report.json, predictions.csv and plots to --out.")
     p.add_argument("model", help="model file (.pt, or an exported .onnx)")
     p.add_argument("dataset", help="dataset folder")
-    p.add_argument("--split", default="auto",
-                   choices=["auto", "time_block", "random", "all"],
-                   help="which frames: the test rows of a split, or all (default: the "
-                        "model's own split on its training dataset, else all)")
     p.add_argument("--reference", metavar="DATASET",
                    help="with --split all: the training dataset, used as the lookup database")
     p.add_argument("--out", metavar="DIR", help="report folder (default: MODEL.eval/, e.g. "
@@ -34,9 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--map", metavar="MAP", dest="map_path",
                    help="a map file (youbotloc map build): also score the geometric "
                         "localizer and the fusion on the same rows")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
-    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    add_section_flags(p, EvaluateConfig, ("evaluate",))
     add_section_flags(p, LocalizerConfig, ("localizer",),
                       title="localizer settings with --map (flags override the config file)")
     p.set_defaults(func=run)
@@ -49,9 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from youbotloc.model.evaluate import evaluate, format_report
     cfg = config_from_args(args)
     out = Path(args.out) if args.out else Path(args.model + ".eval")
-    ev = evaluate(args.model, args.dataset, split=args.split, reference=args.reference,
-                  out_dir=out, plots=not args.no_plots, device=args.device,
-                  map_path=args.map_path, predictions=args.predictions,
+    ev = evaluate(args.model, args.dataset, cfg.evaluate, reference=args.reference,
+                  out_dir=out, map_path=args.map_path, predictions=args.predictions,
                   localizer=cfg.localizer)
     if args.json:
         print(json.dumps(ev.report, indent=1, sort_keys=True))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 import threading
@@ -12,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from youbotloc.cli.common import config_from_args, number
+from youbotloc.config.flags import add_section_flags
+from youbotloc.config.recorder import RecorderConfig
 from youbotloc.registry import DeviceContext
 
 log = logging.getLogger(__name__)
@@ -31,17 +32,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drive", default="none", metavar="PLAN",
                    help="drive the base: none (default), route (shuttle along sim.path_length_m"
                         "), or vel:VX,VY,WZ (m/s, m/s, rad/s)")
-    p.add_argument("--format", choices=("jpeg", "png"), help="frame format (recorder."
-                                                            "image_format)")
-    p.add_argument("--quality", type=number(int, min=1, max=100),
-                   metavar="Q", help="JPEG quality 1-100 (recorder."
-                                                            "jpeg_quality)")
     p.add_argument("--no-base", action="store_true",
                    help="record without the base (camera, and arm unless --no-arm, only); a "
                         "replay camera never starts the simulated base")
     p.add_argument("--no-arm", action="store_true",
                    help="record without the arm; a replay camera never starts the simulated arm")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    add_section_flags(p, RecorderConfig, ("recorder",),
+                      renamed={"image_format": "format", "jpeg_quality": "quality"})
     p.set_defaults(func=run)
 
 
@@ -63,20 +61,11 @@ def _status_printer(quiet: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from youbotloc.errors import UsageError
     from youbotloc.record.recorder import record_session
     from youbotloc.signals import stop_on_signals
 
     cfg = config_from_args(args)
-    rc = cfg.recorder
-    if args.format:
-        rc = dataclasses.replace(rc, image_format=args.format)
-    if args.quality is not None:
-        if not 1 <= args.quality <= 100:
-            raise UsageError("--quality must be 1..100")
-        rc = dataclasses.replace(rc, jpeg_quality=args.quality)
-    cfg = dataclasses.replace(cfg, recorder=rc)
-    out = Path(args.out) if args.out else Path(rc.out_dir) / time.strftime(
+    out = Path(args.out) if args.out else Path(cfg.recorder.out_dir) / time.strftime(
         "session-%Y%m%d-%H%M%S", time.gmtime())
     ctx = DeviceContext.for_config(cfg)
     stop = threading.Event()

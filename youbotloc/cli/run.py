@@ -8,9 +8,18 @@ import json
 import logging
 import threading
 from pathlib import Path
+from typing import Any
 
 from youbotloc.cli.common import config_from_args, number
-from youbotloc.config import PluginSpec
+from youbotloc.config import Config, PluginSpec
+from youbotloc.config.flags import add_section_flags, apply_values
+from youbotloc.config.parse import KeyPath
+from youbotloc.config.runtime import (
+    FusionConfig,
+    LocalizerRuntimeConfig,
+    PoseGuardConfig,
+    RuntimeConfig,
+)
 from youbotloc.errors import UsageError
 from youbotloc.registry import DeviceContext
 
@@ -35,24 +44,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "publish a pose for every newest frame (optionally fused with wheel "
                     "odometry) to the configured sinks, until --seconds pass or SIGTERM/Ctrl-C. "
                     "Under systemd (Type=notify) it reports READY, STATUS and WATCHDOG.")
-    p.add_argument("--model", type=Path, help="model file, .pt or .onnx (default runtime.model)")
     p.add_argument("--seconds", type=number(float, gt=0, max=1e9),
                    help="stop after this long (default: run until stopped)")
-    p.add_argument("--backend", choices=["auto", "torch", "onnxruntime"])
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--fp16", action=argparse.BooleanOptionalAction, default=None,
-                   help="half precision on the GPU")
-    p.add_argument("--fusion", action=argparse.BooleanOptionalAction, default=None,
-                   help="fuse with wheel odometry (default runtime.fusion.enabled)")
     p.add_argument("--map", type=Path, metavar="MAP",
                    help="geometric localization against this map (youbotloc map build); turns "
                         "runtime.localizer on")
     p.add_argument("--localizer", action=argparse.BooleanOptionalAction, default=None,
                    help="run the geometric map localizer (default runtime.localizer.enabled)")
-    p.add_argument("--pose-guard", choices=["refuse", "warn", "off"],
-                   help="arm pose check (default runtime.pose_guard.mode)")
-    p.add_argument("--threads", type=number(int, min=0, max=256),
-                   help="inference threads (0: library default)")
+    # run's values are refused when the command line is parsed (check_at_parse), as its
+    # numeric flags always were
+    add_section_flags(p, RuntimeConfig, ("runtime",), check_at_parse=True)
+    add_section_flags(p, FusionConfig, ("runtime", "fusion"), prefix="fusion-",
+                      renamed={"enabled": "--fusion"}, check_at_parse=True)
+    add_section_flags(p, PoseGuardConfig, ("runtime", "pose_guard"), prefix="pose-guard-",
+                      renamed={"mode": "--pose-guard"}, check_at_parse=True)
+    add_section_flags(p, LocalizerRuntimeConfig, ("runtime", "localizer"),
+                      skip=("enabled", "map"), prefix="localizer-", check_at_parse=True)
     out = p.add_argument_group("sinks (any of these replace the configured sinks)")
     out.add_argument("--jsonl", metavar="PATH",
                      help="JSON lines to PATH ('-': stdout); an existing file is refused "
@@ -68,32 +75,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+def _apply(args: argparse.Namespace) -> Config:
+    """The config with the command line applied: the derived flags, then ``--map`` and
+    ``--localizer`` (the map's pin follows the file), then the sink options."""
     cfg = config_from_args(args)
-    rc = cfg.runtime
-    changes = {k: getattr(args, k) for k in ("backend", "device", "fp16", "threads")
-               if getattr(args, k) is not None}
-    if args.model is not None:
-        changes["model"] = args.model
-    if args.fusion is not None:
-        changes["fusion"] = dataclasses.replace(rc.fusion, enabled=args.fusion)
-    if args.pose_guard is not None:
-        changes["pose_guard"] = dataclasses.replace(rc.pose_guard, mode=args.pose_guard)
     if args.map is not None or args.localizer is not None:
-        lc = rc.localizer
-        if args.map is not None:
-            if args.localizer is False:
-                raise UsageError("--map cannot be combined with --no-localizer")
-            # the pin follows the file, however its path is spelt
-            same = lc.map is not None and (Path(lc.map).resolve() == Path(args.map).resolve())
-            lc = dataclasses.replace(lc, map=args.map, enabled=True,
-                                     map_sha256=lc.map_sha256 if same else None)
-        if args.localizer is not None:
-            lc = dataclasses.replace(lc, enabled=args.localizer)
+        cfg = apply_values(cfg, _localizer_flags(cfg, args))
+        lc = cfg.runtime.localizer
         if lc.enabled and lc.map is None:
             raise UsageError("--localizer needs a map: --map MAP or runtime.localizer.map")
-        changes["localizer"] = lc
-    cfg = dataclasses.replace(cfg, runtime=dataclasses.replace(rc, **changes))
     sinks: list[PluginSpec] = []
     if args.jsonl:
         sinks.append(PluginSpec("jsonl", {"path": args.jsonl, "append": bool(args.append)}))
@@ -105,6 +95,25 @@ def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     if sinks or args.no_sinks:
         cfg = dataclasses.replace(cfg, sinks=sinks)
     return cfg
+
+
+def _localizer_flags(cfg: Config, args: argparse.Namespace) -> list[tuple[KeyPath, Any, str]]:
+    key = ("runtime", "localizer")
+    lc = cfg.runtime.localizer
+    given: list[tuple[KeyPath, Any, str]] = []
+    if args.map is not None:
+        if args.localizer is False:
+            raise UsageError("--map cannot be combined with --no-localizer")
+        given += [((*key, "map"), str(args.map), "--map"), ((*key, "enabled"), True, "--map")]
+        # the pin follows the file, however its path is spelt (unless a flag set it)
+        same = lc.map is not None and Path(lc.map).resolve() == Path(args.map).resolve()
+        pinned = (*key, "map_sha256") in dict(cfg.flag_origins)
+        if not same and not pinned:
+            given.append(((*key, "map_sha256"), None, "--map"))
+    if args.localizer is not None:
+        given.append(((*key, "enabled"), args.localizer,
+                      "--localizer" if args.localizer else "--no-localizer"))
+    return given
 
 
 def run(args: argparse.Namespace) -> int:

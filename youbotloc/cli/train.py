@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import logging
 
 from youbotloc.cli.common import config_from_args, number
+from youbotloc.config import Config
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.train import TrainConfig
-from youbotloc.errors import UsageError
 
 log = logging.getLogger(__name__)
+
+#: the key paths of the network input size
+_SIZE_KEYS = (("train", "input_width"), ("train", "input_height"))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,62 +24,35 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "Settings come from the config's train: section; options override them.")
     p.add_argument("dataset", help="dataset folder (youbotloc dataset build)")
     p.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.pt)")
-    p.add_argument("--arch", dest="architecture", help="architecture (thesis, cnn_bn, "
-                   "efficientnet_lite0, hybrid)")
-    p.add_argument("--arch-params", metavar="JSON", help='architecture parameters, e.g. '
-                   '\'{"pool": "global"}\'')
-    p.add_argument("--input-size", metavar="WxH", help="network input size")
-    p.add_argument("--yaw-encoding", choices=["degrees", "cos_sin"])
-    p.add_argument("--split", choices=["time_block", "random"])
-    p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=None,
-                   help="photometric and small geometric augmentation")
-    p.add_argument("--freeze-backbone", dest="freeze_backbone",
-                   action=argparse.BooleanOptionalAction, default=None,
-                   help="compute the pretrained backbone's features once and train only the head "
-                        "(efficientnet_lite0: minutes instead of hours on a CPU); "
-                        "--no-freeze-backbone fine-tunes end to end")
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--input-size", metavar="WxH", help="network input size: sets "
+                   "train.input_width and train.input_height (default: the configured size, "
+                   "or the dataset's aspect when none is configured)")
     p.add_argument("--resume", action="store_true", help="continue from MODEL.last.pt")
     p.add_argument("--overwrite", action="store_true", help="replace an existing MODEL")
     p.add_argument("--threads", type=number(int, min=0, max=256), default=0,
                    help="CPU threads for torch (default: torch's choice)")
     add_section_flags(p, TrainConfig, ("train",),
-                      only=("epochs", "batch_size", "learning_rate", "patience", "workers",
-                            "seed"), renamed={"learning_rate": "lr"})
+                      renamed={"architecture": "arch", "learning_rate": "lr"})
     p.set_defaults(func=run)
 
 
-def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """The ``train:`` section with command-line overrides applied (and checked: the numeric
-    flags are derived from the section, the others checked by parsing it again)."""
-    from youbotloc.config import parse_mapping
-    cfg = config_from_args(args).train
-    over = {k: getattr(args, k) for k in ("architecture", "yaw_encoding", "split", "augment",
-                                          "device", "freeze_backbone")
-            if getattr(args, k, None) is not None}
+def train_config(args: argparse.Namespace) -> Config:
+    """The config with the command line applied: ``--input-size WxH`` sets both input fields
+    (under the derived flags and ``--set``, which may still change one), then the derived
+    flags (checked by the section's own rules)."""
+    given = []
     if args.input_size:
         from youbotloc.types import parse_size
-        over["input_width"], over["input_height"] = parse_size(
-            args.input_size, what="--input-size", min_side=16)
-    if args.arch_params:
-        try:
-            ap = json.loads(args.arch_params)
-        except json.JSONDecodeError as err:
-            raise UsageError(f"--arch-params: not valid JSON: {err}") from err
-        if not isinstance(ap, dict):
-            raise UsageError("--arch-params: expected a JSON object")
-        over["arch_params"] = ap
-    if not over:
-        return cfg
-    return parse_mapping(type(cfg), {**dataclasses.asdict(cfg), **over}, "command line")
+        size = parse_size(args.input_size, what="--input-size", min_side=16)
+        given = [(key, side, "--input-size") for key, side in zip(_SIZE_KEYS, size)]
+    return config_from_args(args, given)
 
 
-def input_size_given(args: argparse.Namespace) -> bool:
-    """True when --input-size or the config file's train.input_width/height set the size."""
-    if args.input_size:
-        return True
-    lines = config_from_args(args).source.lines
-    return ("train", "input_width") in lines or ("train", "input_height") in lines
+def input_size_given(cfg: Config) -> bool:
+    """True when the config file, ``--set``, ``--input-size`` or ``--input-width/height``
+    set the network input size (else the dataset's aspect may choose it)."""
+    flagged = {path for path, _flag in cfg.flag_origins}
+    return any(key in cfg.source.lines or key in flagged for key in _SIZE_KEYS)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,8 +62,8 @@ def run(args: argparse.Namespace) -> int:
     from youbotloc.model.train import side_paths, train
     if args.threads:
         torch.set_num_threads(args.threads)
-    res = train(args.dataset, args.out, cfg, resume=args.resume, overwrite=args.overwrite,
-                auto_input_size=not input_size_given(args))
+    res = train(args.dataset, args.out, cfg.train, resume=args.resume, overwrite=args.overwrite,
+                auto_input_size=not input_size_given(cfg))
     side = side_paths(res.model_path)
     print(f"best epoch {res.best_epoch}: the saved model on the select frames "
           f"{res.val_pos_err_m:.3f} m, {res.val_yaw_err_deg:.2f} deg "

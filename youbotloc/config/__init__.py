@@ -18,6 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from youbotloc.config.arm import DEFAULT_POSES, ArmSafetyConfig, Joints5, MountConfig
+from youbotloc.config.dataset import (
+    DatasetBuildConfig,
+    ExternalLabelsConfig,
+    ImportConfig,
+    SplitConfig,
+)
+from youbotloc.config.demo import DemoConfig
+from youbotloc.config.evaluate import EvaluateConfig
 from youbotloc.config.localize import CalibrationConfig, Gates, LocalizerConfig, MapConfig
 from youbotloc.config.parse import (
     KeyPath,
@@ -36,7 +44,9 @@ from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.config.train import TrainConfig
 
 __all__ = [
-    "ArmSafetyConfig", "CalibrationConfig", "Config", "Gates", "LocalizerConfig", "MapConfig",
+    "ArmSafetyConfig", "CalibrationConfig", "Config", "DatasetBuildConfig", "DemoConfig",
+    "EvaluateConfig", "ExternalLabelsConfig", "Gates", "ImportConfig", "LocalizerConfig",
+    "MapConfig", "SplitConfig",
     "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
     "PoseGuardConfig", "RecorderConfig", "RuntimeConfig", "ShimServiceConfig", "SimConfig",
     "Source",
@@ -72,10 +82,14 @@ class Config:
     arm_safety: ArmSafetyConfig = field(default_factory=ArmSafetyConfig)
     camera_mount: MountConfig = field(default_factory=MountConfig)
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    dataset_build: DatasetBuildConfig = field(default_factory=DatasetBuildConfig)
+    dataset_import: ImportConfig = field(default_factory=ImportConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     map: MapConfig = field(default_factory=MapConfig)
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    demo: DemoConfig = field(default_factory=DemoConfig)
     shim: ShimServiceConfig = field(default_factory=ShimServiceConfig)
     source: Source = field(default_factory=lambda: Source(name="<default>"), compare=False,
                            repr=False, metadata={"internal": True})

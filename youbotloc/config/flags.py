@@ -21,12 +21,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import inspect
+import json
 import logging
 import re
 import types
 import typing
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, TypeVar, Union
 
 import yaml
@@ -79,10 +81,17 @@ def _metavar(tp: Any) -> str:
     origin = typing.get_origin(tp)
     if origin in (Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
+        words = [a for a in args if typing.get_origin(a) is Literal]
+        if words:  # e.g. PoseGuardConfig.mode: a choice or a YAML boolean
+            return "{" + ",".join(str(c) for c in typing.get_args(words[0])) + "}"
+        if args == [bool]:
+            return "{true,false,none}"
         return _metavar(args[0]) if len(args) == 1 else "VALUE"
+    if origin is dict:
+        return "JSON"
     if origin in (tuple, list):
         return "A,B"
-    return {int: "N", float: "X", str: "TEXT"}.get(tp, "VALUE")
+    return {int: "N", float: "X", str: "TEXT", Path: "PATH"}.get(tp, "VALUE")
 
 
 def _choices(tp: Any) -> tuple[Any, ...] | None:
@@ -91,11 +100,35 @@ def _choices(tp: Any) -> tuple[Any, ...] | None:
     return None
 
 
+def _flag_name(name: str, prefix: str, renamed: Mapping[str, str]) -> str:
+    given = renamed.get(name)
+    if given is not None and given.startswith("--"):
+        return given
+    return "--" + prefix + (given or name.replace("_", "-"))
+
+
+def field_type(cls: type, name: str, flag: str = "") -> Any:
+    """An argparse ``type=`` that checks a command-line value of the field ``name`` of the
+    config dataclass ``cls`` by the YAML parser's rules (type, range, finiteness): for a flag
+    whose bad value is to be refused when the command line is parsed."""
+    tp, meta = _field(cls, name)
+
+    def check(text: str) -> str:
+        try:
+            convert(tp, _raw_value(tp, text), (), Source(name=flag or "-"), meta)
+        except ConfigError as err:
+            raise argparse.ArgumentTypeError(
+                str(err).split(": ", 1)[-1]) from None
+        return text  # applied (and converted) by apply_flags, with its origin
+    check.__name__ = getattr(tp, "__name__", "value")
+    return check
+
+
 def add_section_flags(parser: argparse.ArgumentParser, cls: type, section: KeyPath, *,
                       only: Iterable[str] | None = None, skip: Iterable[str] = (),
                       prefix: str = "", renamed: Mapping[str, str] | None = None,
                       deprecated: Mapping[str, str] | None = None,
-                      title: str | None = None) -> None:
+                      title: str | None = None, check_at_parse: bool = False) -> None:
     """Add a flag per field of the config dataclass ``cls`` found at ``section`` of the
     :class:`~youbotloc.config.Config` (nested dataclass fields are left out: give them their
     own call).
@@ -103,10 +136,14 @@ def add_section_flags(parser: argparse.ArgumentParser, cls: type, section: KeyPa
     Args:
         only: just these fields (in this order); ``skip``: all but these.
         prefix: put before every flag name (``calib-`` gives ``--calib-margin``).
-        renamed: ``field -> flag name`` where the derived name is not the one to use.
+        renamed: ``field -> flag name`` where the derived name is not the one to use (with
+            the prefix; a name given with its ``--`` is taken as it is).
         deprecated: ``old flag name -> field``: old spellings that still work, with a one-line
             deprecation warning.
         title: an argument group's title (default: the section's key path).
+        check_at_parse: refuse a value outside the field's type or range when the command line
+            is parsed (argparse's usage error), not when it is applied; the checks across
+            fields run when it is applied either way.
     """
     hints = typing.get_type_hints(cls)
     helps = _field_help(cls)
@@ -122,7 +159,7 @@ def add_section_flags(parser: argparse.ArgumentParser, cls: type, section: KeyPa
         tp = hints[name]
         if dataclasses.is_dataclass(tp):
             continue
-        flag = "--" + prefix + renamed.get(name, name.replace("_", "-"))
+        flag = _flag_name(name, prefix, renamed)
         dest = "_cfg_" + "_".join(str(p) for p in (*section, name))
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
@@ -139,10 +176,11 @@ def add_section_flags(parser: argparse.ArgumentParser, cls: type, section: KeyPa
             group.add_argument(flag, dest=dest, default=argparse.SUPPRESS,
                                metavar=None if choices else _metavar(tp),
                                choices=[str(c) for c in choices] if choices else None,
+                               type=field_type(cls, name, flag) if check_at_parse else None,
                                help=help_text)
         specs.append(FlagSpec((*section, name), flag, dest))
     for old, name in (deprecated or {}).items():
-        new = "--" + prefix + renamed.get(name, name.replace("_", "-"))
+        new = _flag_name(name, prefix, renamed)
         dest = "_cfgold_" + old.replace("-", "_")
         tp = hints[name]
         group.add_argument("--" + old, dest=dest, default=argparse.SUPPRESS,
@@ -180,6 +218,11 @@ def _raw_value(tp: Any, raw: Any) -> Any:
             return raw
     if typing.get_origin(base) in (tuple, list) and not raw.strip().startswith("["):
         raw = "[" + ",".join(p for p in re.split(r"[,\s]+", raw.strip()) if p) + "]"
+    if typing.get_origin(base) is dict or base is dict:
+        try:  # JSON first: YAML 1.1 reads a number like 1e9 as a string
+            return json.loads(raw)
+        except json.JSONDecodeError:
+            pass
     try:
         return yaml.safe_load(raw)
     except yaml.YAMLError:
@@ -237,6 +280,14 @@ def apply_flags(cfg: T, args: argparse.Namespace) -> T:
             if spec.path in current:
                 continue  # the new spelling wins
         given.append((spec.path, getattr(args, spec.dest), spec.flag))
+    return apply_values(cfg, given)
+
+
+def apply_values(cfg: T, given: Iterable[tuple[KeyPath, Any, str]]) -> T:
+    """``cfg`` with each ``(key path, value, origin)`` set in turn: a string is read as on the
+    command line, any value checked by the YAML parser's rules, and the origin (a flag) is
+    what ``config show`` says set it. For a command-line option that sets settings in a way
+    a derived flag cannot (``train --input-size WxH`` sets two, ``demo --quick`` a preset)."""
     overrides: list[tuple[KeyPath, str]] = []
     for path, raw, flag in given:
         *section, name = path

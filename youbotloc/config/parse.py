@@ -307,6 +307,20 @@ def check_fields(obj: Any) -> None:
                 raise ValueError(str(err).split(": ", 1)[1]) from None
 
 
+def replace_given(obj: T, **changes: Any) -> T:
+    """``obj`` (a config dataclass) with those of ``changes`` that are not ``None``, checked
+    again by its ``__post_init__``: for functions that take a config and, for older callers,
+    keyword arguments set over it. A value out of range is a :class:`ConfigError` naming the
+    field."""
+    given = {k: v for k, v in changes.items() if v is not None}
+    if not given:
+        return obj
+    try:
+        return dataclasses.replace(obj, **given)  # type: ignore[type-var]
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"{type(obj).__name__}: {err}") from err
+
+
 def parse_mapping(cls: type[T], data: Mapping[str, Any] | None, name: str = "<params>") -> T:
     """Parse a plain mapping (no file): for code and tests that build configs directly."""
     return parse(cls, dict(data or {}), Source(name=name))

@@ -14,29 +14,39 @@ class FusionConfig:
     The filter state is the offset between the odometry frame and the map; odometry moves the
     robot inside ``odom`` and grows the offset's uncertainty with distance travelled, CNN fixes
     (at their capture time) correct it. Output comes at ``odom_rate_hz``.
+
+    Attributes:
+        enabled: fuse with wheel odometry.
+        gate_chi2: Mahalanobis gate on CNN fixes (chi-square, 3 dof); fixes beyond it are
+            rejected.
+        cnn_sigma_xy_m, cnn_sigma_yaw_rad: the standard deviations of a CNN fix.
+        odom_sigma_per_m: odometry position noise per metre travelled (standard deviation).
+        odom_sigma_yaw_per_rad: odometry heading noise per radian turned.
+        odom_rate_hz: how often the base is read and a fused pose published.
+        reinit_after_rejects: after this many rejected fixes in a row the filter restarts from
+            the next fix (the robot was lifted or the odometry jumped), unless another path
+            (the map) had a fix accepted within history_s of it: an imprecise path never
+            overrules it.
+        history_s: odometry history kept to place delayed fixes at their capture time.
+        max_abs_m: odometry and fixes farther than this from the origin (m) are absurd:
+            refused, counted.
+        odometry_only_after_s: a fused pose whose newest fix is older than this says
+            fix_source: odometry.
+        odometry_gap_s: odometry samples whose stamps are further apart than this are a gap
+            (the base's link dropped): logged, and counted in the run summary.
     """
 
     enabled: bool = True
-    #: Mahalanobis gate on CNN fixes (chi-square, 3 dof); fixes beyond it are rejected.
     gate_chi2: float = field(default=16.0, metadata={"gt": 0.0})
     cnn_sigma_xy_m: float = field(default=0.10, metadata={"gt": 0.0})
     cnn_sigma_yaw_rad: float = field(default=0.05, metadata={"gt": 0.0})
     odom_sigma_per_m: float = field(default=0.05, metadata={"gt": 0.0})
     odom_sigma_yaw_per_rad: float = field(default=0.05, metadata={"gt": 0.0})
-    #: how often the base is read and a fused pose published.
     odom_rate_hz: float = field(default=50.0, metadata={"gt": 0.0, "max": 1000.0})
-    #: after this many rejected fixes in a row the filter restarts from the next fix
-    #: (the robot was lifted or the odometry jumped), unless another path (the map) had a
-    #: fix accepted within ``history_s`` of it: an imprecise path never overrules it.
     reinit_after_rejects: int = field(default=10, metadata={"min": 1})
-    #: odometry history kept to place delayed fixes at their capture time.
     history_s: float = field(default=2.0, metadata={"gt": 0.0, "max": 60.0})
-    #: odometry and fixes farther than this from the origin (m) are absurd: refused, counted.
     max_abs_m: float = field(default=10_000.0, metadata={"gt": 0.0})
-    #: a fused pose whose newest fix is older than this says ``fix_source: odometry``.
     odometry_only_after_s: float = field(default=2.0, metadata={"gt": 0.0})
-    #: odometry samples whose stamps are further apart than this are a gap (the base's link
-    #: dropped): logged, and counted in the run summary (``odometry_gaps``).
     odometry_gap_s: float = field(default=0.5, metadata={"gt": 0.0, "max": 600.0})
 
 
@@ -48,28 +58,35 @@ class LocalizerRuntimeConfig:
     dropped, never queued), with the fused estimate at the frame's capture time as its prior.
     Accepted fixes go into the fusion with their own covariance (scaled by ``cov_scale``, each
     standard deviation at least the ``min_sigma_*`` floor).
+
+    Attributes:
+        enabled: run the geometric map localizer.
+        map: the map file (youbotloc map build); required when enabled.
+        map_sha256: the map file's SHA-256 (64 hex digits): any other file is refused.
+        max_rate_hz: at most this many localizations per second (0: as fast as the CPU
+            allows).
+        threads: OpenCV threads for the localizer (0: OpenCV's default).
+        cov_scale: multiply the localizer's covariance by this before fusing it.
+        min_sigma_xy_m, min_sigma_yaw_rad: the floor of a fix's standard deviations.
+        max_fix_age_s: a fix for a frame captured longer ago than this is stale: counted, not
+            fused.
+        prior: the prior handed to the localizer: geometric: the fused estimate at the
+            frame's capture time while the filter rests on a geometric fix at most
+            prior_max_age_s old (odometry since the last fix), else none (global retrieval:
+            the CNN's covariance is a configured guess, and a wrong CNN prior would gate the
+            right place out); fused: always the fused estimate; none: never a prior.
+        prior_max_age_s: see prior.
     """
 
     enabled: bool = False
-    #: the map file (``youbotloc map build``); required when enabled.
     map: Path | None = None
-    #: the map file's SHA-256 (64 hex digits): any other file is refused.
     map_sha256: str | None = None
-    #: at most this many localizations per second (0: as fast as the CPU allows).
     max_rate_hz: float = field(default=0.0, metadata={"min": 0.0, "max": 1000.0})
-    #: OpenCV threads for the localizer (0: OpenCV's default).
     threads: int = field(default=0, metadata={"min": 0, "max": 256})
-    #: multiply the localizer's covariance by this before fusing it.
     cov_scale: float = field(default=1.0, metadata={"gt": 0.0, "max": 1e6})
     min_sigma_xy_m: float = field(default=0.005, metadata={"gt": 0.0, "max": 10.0})
     min_sigma_yaw_rad: float = field(default=0.002, metadata={"gt": 0.0, "max": 3.2})
-    #: a fix for a frame captured longer ago than this is stale: counted, not fused.
     max_fix_age_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 60.0})
-    #: the prior handed to the localizer: ``geometric``: the fused estimate at the frame's
-    #: capture time while the filter rests on a geometric fix at most ``prior_max_age_s`` old
-    #: (odometry since the last fix), else none (global retrieval: the CNN's covariance is a
-    #: configured guess, and a wrong CNN prior would gate the right place out); ``fused``:
-    #: always the fused estimate; ``none``: never a prior.
     prior: Literal["geometric", "fused", "none"] = "geometric"
     prior_max_age_s: float = field(default=5.0, metadata={"gt": 0.0, "max": 3600.0})
 
@@ -85,7 +102,14 @@ class LocalizerRuntimeConfig:
 class PoseGuardConfig:
     """Is the camera still where the model was trained from? ``refuse``: do not start (and
     withhold poses while the arm is away), ``warn``: log only, ``off``. YAML reads a bare
-    ``off`` as false, which is taken to mean ``off``."""
+    ``off`` as false, which is taken to mean ``off``.
+
+    Attributes:
+        mode: arm pose check: refuse (do not start, and withhold poses while the arm is
+            away), warn (log only) or off.
+        tolerance_rad: the largest joint difference from the model's viewing pose.
+        check_interval_s: how often the arm's pose is checked while running.
+    """
 
     mode: Literal["refuse", "warn", "off"] | bool = "refuse"
     tolerance_rad: float = field(default=0.05, metadata={"gt": 0.0, "max": 1.0})
@@ -100,6 +124,31 @@ class PoseGuardConfig:
 
 @dataclass(frozen=True)
 class RuntimeConfig:
+    """The live pose runtime, ``youbotloc run`` (``runtime:``).
+
+    Attributes:
+        model: the model file, .pt or .onnx.
+        backend: auto, torch or onnxruntime.
+        device: auto, cpu or cuda.
+        fp16: half precision on the GPU.
+        publish_raw: publish the CNN's own poses beside the fused ones.
+        watchdog: ping the systemd watchdog while frames arrive.
+        status_interval_s: how often the systemd status line is updated.
+        overlap: preprocess the next frame on a second thread while the model runs on this
+            one.
+        stall_timeout_s: no new frame for this long: the loop stops pinging the systemd
+            watchdog (restart).
+        threads: onnxruntime / torch intra-op threads (0: the library's default).
+        camera_offset: where the camera -> base_link offset of a camera-labelled model comes
+            from: auto (the model file's T_base_cam, else the config's mount at the viewing
+            pose; warns when the frames are not the simulator's but the offset is a simulated
+            arm's), model, config (either, explicitly: no warning), or none (publish camera
+            poses).
+        fusion: :class:`FusionConfig`.
+        pose_guard: :class:`PoseGuardConfig`.
+        localizer: :class:`LocalizerRuntimeConfig`.
+    """
+
     model: Path = Path("models/model.pt")
     backend: Literal["auto", "torch", "onnxruntime"] = "auto"
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -109,15 +158,8 @@ class RuntimeConfig:
     publish_raw: bool = True
     watchdog: bool = True
     status_interval_s: float = field(default=5.0, metadata={"gt": 0.0})
-    #: preprocess the next frame on a second thread while the model runs on this one.
     overlap: bool = True
-    #: no new frame for this long: the loop stops pinging the systemd watchdog (restart).
     stall_timeout_s: float = field(default=10.0, metadata={"gt": 0.0})
-    #: onnxruntime / torch intra-op threads (0: the library's default).
     threads: int = field(default=0, metadata={"min": 0, "max": 256})
     localizer: LocalizerRuntimeConfig = field(default_factory=LocalizerRuntimeConfig)
-    #: where the camera -> base_link offset of a camera-labelled model comes from: ``auto``
-    #: (the model file's T_base_cam, else the config's mount at the viewing pose; warns when
-    #: the frames are not the simulator's but the offset is a simulated arm's), ``model``,
-    #: ``config`` (either, explicitly: no warning), or ``none`` (publish camera poses).
     camera_offset: Literal["auto", "model", "config", "none"] = "auto"

@@ -17,16 +17,33 @@ class TrainConfig:
     the checkpoint and the hybrid's retrieval settings, ``test`` rows are never read.
 
     Attributes:
-        batch_size: frames per training step
-        epochs: the most passes over the train rows
-        learning_rate: Adam learning rate
-        patience: epochs without improvement on the select rows before stopping
-        workers: data loader worker processes
-        seed: seed of the weights' initialisation, the shuffling and the augmentation
+        architecture: the network (thesis, cnn_bn, efficientnet_lite0, hybrid; hybrid is the
+            best on the simulated lab's time-block split, see docs/model.md; thesis is the
+            thesis network).
+        arch_params: the architecture's parameters, e.g. {"pool": "global"}.
+        input_width, input_height: the network input size (by default the dataset's aspect
+            is kept when no size is asked for).
+        yaw_encoding: how the network outputs the heading: degrees or cos_sin.
+        batch_size: frames per training step.
+        epochs: the most passes over the train rows.
+        learning_rate: Adam learning rate.
+        weight_decay: Adam weight decay.
+        patience: epochs without improvement on the select rows before stopping.
+        split: the dataset's split: time_block or random.
+        augment: photometric and small geometric augmentation.
+        brightness, contrast: augmentation strengths (relative).
+        shift, zoom: augmentation strengths (fractions of the image).
+        workers: data loader worker processes.
+        cache: keep decoded, resized frames in a cache file under youbotloc.files.cache_dir()
+            ($YOUBOTLOC_CACHE, else $XDG_CACHE_HOME/youbotloc, else ~/.cache/youbotloc).
+        amp: mixed precision on CUDA.
+        freeze_backbone: compute the pretrained backbone's features once and train only the
+            head (efficientnet_lite0 or a hybrid on it: minutes instead of hours on a CPU);
+            false fine-tunes end to end. Augmentation does not apply to cached features.
+        seed: seed of the weights' initialisation, the shuffling and the augmentation.
+        device: auto, cpu or cuda.
     """
 
-    #: best on the simulated lab's time-block split (see docs/model.md); ``thesis`` is the
-    #: thesis network
     architecture: str = "hybrid"
     arch_params: dict[str, Any] = field(default_factory=dict)
     input_width: int = field(default=336, metadata={"min": 16, "max": 4096})
@@ -44,14 +61,8 @@ class TrainConfig:
     shift: float = field(default=0.04, metadata={"min": 0.0, "max": 0.5})
     zoom: float = field(default=0.05, metadata={"min": 0.0, "max": 0.5})
     workers: int = field(default=0, metadata={"min": 0, "max": 64})
-    #: keep decoded, resized frames in a cache file under youbotloc.files.cache_dir()
-    #: ($YOUBOTLOC_CACHE, else $XDG_CACHE_HOME/youbotloc, else ~/.cache/youbotloc)
     cache: bool = True
-    #: mixed precision on CUDA
     amp: bool = True
-    #: compute the pretrained backbone's features once and train only the head (minutes on a
-    #: CPU instead of hours; ``efficientnet_lite0`` or a hybrid on it). False fine-tunes end to
-    #: end. Augmentation does not apply to cached features.
     freeze_backbone: bool = False
     seed: int = field(default=0, metadata={"min": 0, "max": 2**32 - 1})
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -1,10 +1,22 @@
 """``youbotloc dataset build``: sessions in, a labelled dataset (:mod:`.format`) out.
 
-For each session: pick the label track (:mod:`.labels`), map its stamps to the frames' clock
-(the clock model refitted from ``clock.jsonl`` for remote stamps), interpolate a pose at every
-frame's capture time (:mod:`.interpolate`), reject frames outside the label log, across a label
-gap or outside the time windows (counted by reason), optionally move the pose from the base
-centre to the camera with the arm kinematics, and write labels, images, splits and manifest.
+:func:`build_dataset` runs named steps, each with its inputs and outputs typed:
+
+1. :func:`resolve_label_source`: the label source (``auto`` picks one);
+2. :func:`label_sessions` (:func:`label_session` per session): the label track mapped to the
+   frames' clock (the clock model refitted from ``clock.jsonl`` for remote stamps), a pose
+   interpolated at every frame's capture time (:mod:`.interpolate`), the frames outside the
+   label log, across a label gap, outside the time windows or with a broken image rejected
+   and counted by reason (:func:`kept_frames`), and the poses optionally moved from the base
+   centre to the camera with the arm kinematics: a :class:`SessionLabels` each;
+3. :func:`summarise_labels`: the :class:`BuildSummary`, refusing a build that keeps nothing;
+4. :func:`camera_facts`: the stored image size, intrinsics and stereo baseline;
+5. :func:`write_frames` and :func:`resize_frames`: the label rows and the images;
+6. :func:`~youbotloc.dataset.format.write_splits`: the time-block and random splits;
+7. :func:`build_manifest`: the manifest, written by the dataset writer with the keys every
+   dataset has.
+
+The settings are the ``dataset_build`` section (:class:`~youbotloc.config.DatasetBuildConfig`).
 """
 
 from __future__ import annotations
@@ -20,12 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from youbotloc import __version__
+from youbotloc.config.dataset import DatasetBuildConfig, split_changes
+from youbotloc.config.parse import replace_given
 from youbotloc.dataset import format as dfmt
 from youbotloc.dataset.interpolate import REASONS, interpolate_poses, label_gaps
 from youbotloc.dataset.labels import (
     ExternalLabels,
     LabelTrack,
+    auto_label_source,
     frame_source,
     simulated_arm,
     track_for,
@@ -245,130 +259,205 @@ def scale_intrinsics(k: tuple[float, float, float, float], src: tuple[int, int],
             "cy": (cy + 0.5) * sy - 0.5}
 
 
-def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
-                  label_source: str = "ground_truth", external: ExternalLabels | None = None,
-                  to_camera: bool = True, image_size: tuple[int, int] | None = None,
-                  windows: Sequence[Window] | None = None, tolerance_s: float = 0.1,
-                  overwrite: bool = False, time_correction: bool = True,
-                  select_fraction: float = 0.1, test_fraction: float = 0.1, seed: int = 0,
-                  split_pattern: dfmt.BlockPattern | str = dfmt.DEFAULT_BLOCK_PATTERN,
-                  plot: bool = True,
-                  workers: int = 2) -> BuildSummary:
-    """Build a dataset folder from one or more sessions.
+# -- the steps -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SessionLabels:
+    """One session's share of the dataset (:func:`label_session`): a label for every frame,
+    which frames keep theirs, and what was counted on the way."""
 
-    The dataset is written into a temporary sibling of ``out`` and renamed at the end, so a
-    failed build leaves nothing half-written.
+    session: Session
+    name: str                      # unique in the dataset (a repeated name gets ``_1``...)
+    keep: np.ndarray               # bool, per row of the session's frame table
+    x: np.ndarray                  # the labels (m, m, rad), locating ``frame``
+    y: np.ndarray
+    yaw: np.ndarray
+    frame: str                     # ``base`` or ``camera``
+    t_base_cam: np.ndarray | None  # the camera in the base frame (arm pose and mount)
+    arm_q: list[float] | None      # the session's arm viewing pose
+    #: the base poses before the move to the camera, for the frames' 6-DoF ``T_map_cam``
+    base_poses: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    correction: dict[str, Any]     # how the label stamps were mapped to the frames' clock
+    rejected: dict[str, int]       # frames not kept, by reason
+    label_gaps: int
+    max_label_gap_s: float
+    warnings: tuple[str, ...] = ()
 
-    Args:
-        sessions: session folders (an unfinished one is used as far as it was written).
-        out: the dataset folder (refused if not empty unless ``overwrite``).
-        label_source: ``ground_truth``, ``odometry`` or ``external``.
-        external: the pose log for ``external``.
-        to_camera: move base poses to the camera with the session's arm pose and mount.
-        image_size: ``(width, height)`` to store resized images; ``None`` links the originals.
-        windows: time windows (seconds since each session's first frame) to keep or drop.
-        tolerance_s: the largest gap between the two label samples around a frame.
-        overwrite: allow writing into a non-empty ``out``.
-        time_correction: map remote label stamps to the host clock (off only for comparison).
-        select_fraction, test_fraction, seed: the random split.
-        split_pattern: the time-block split (:func:`youbotloc.dataset.format.parse_block_pattern`).
-        plot: write ``trajectory.png``.
-        workers: threads for resizing images.
+    @property
+    def rows(self) -> np.ndarray:
+        """The kept rows of the session's frame table."""
+        return np.flatnonzero(self.keep)
 
-    Raises:
-        DatasetError: no usable session, unreadable labels, or nothing kept.
-        SessionError: a session folder is missing or corrupt.
-    """
-    t_start = time.monotonic()
-    pattern = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
-               else split_pattern)
-    dfmt.check_fractions(select_fraction, test_fraction)
-    if not sessions:
-        raise UsageError("dataset build needs at least one session")
-    if not (math.isfinite(tolerance_s) and tolerance_s > 0):
-        raise UsageError("--tolerance must be positive")
-    windows = list(windows or [])
-    opened = [Session.open(p) for p in sessions]
-    out = Path(out)
-    dfmt.check_out(out, overwrite=overwrite)
-    summary = BuildSummary(out=out, label_source=label_source)
-    tol_ns = int(round(tolerance_s * 1e9))
-    reasons_total = {name: 0 for code, name in REASONS.items() if code} | {
-        "non_finite_label": 0, "absurd_label": 0, "window": 0} | {
-        r: 0 for r in IMAGE_REASONS}
 
-    plans = []
+@dataclass(frozen=True)
+class CameraFacts:
+    """What the manifest says about the camera (:func:`camera_facts`)."""
+
+    source_size: tuple[int, int] | None  # the sessions' frame size (None: none recorded)
+    size: tuple[int, int]                # as stored ((0, 0): unknown)
+    resized: bool
+    intrinsics: dict[str, float] | None  # at the stored size
+    baseline_m: float | None             # the stereo baseline, when positive and finite
+
+
+@dataclass
+class FramesWritten:
+    """What :func:`write_frames` placed in the dataset."""
+
+    times: list[np.ndarray] = field(default_factory=list)  # kept t_ns, per session
+    xy: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # kept x, y
+    resize_jobs: list[tuple[Path, Path]] = field(default_factory=list)  # (source, stored)
+    right: int = 0      # frames carried with their right eye
+    bad_right: int = 0  # right eyes left out (unreadable, cut off, not the left eye's size)
+
+
+def _reject_counts() -> dict[str, int]:
+    """Every reason a frame is not kept, at zero (the summary lists them all)."""
+    return {name: 0 for code, name in REASONS.items() if code} | {
+        "non_finite_label": 0, "absurd_label": 0, "window": 0} | {r: 0 for r in IMAGE_REASONS}
+
+
+def build_settings(config: DatasetBuildConfig | None, *, label_source: str | None = None,
+                   to_camera: bool | None = None, image_size: tuple[int, int] | None = None,
+                   tolerance_s: float | None = None, time_correction: bool | None = None,
+                   select_fraction: float | None = None, test_fraction: float | None = None,
+                   seed: int | None = None,
+                   split_pattern: dfmt.BlockPattern | str | None = None,
+                   plot: bool | None = None, workers: int | None = None) -> DatasetBuildConfig:
+    """The ``dataset_build`` settings: ``config`` (default: the section's defaults) with the
+    keyword arguments of :func:`build_dataset` that are given set over it, all checked."""
+    cfg = config or DatasetBuildConfig()
+    split = replace_given(cfg.split, **split_changes(split_pattern), seed=seed,
+                          select_fraction=select_fraction, test_fraction=test_fraction)
+    return replace_given(
+        cfg, label_source=label_source, tolerance_s=tolerance_s, plot=plot, workers=workers,
+        time_correction=time_correction, base_frame=None if to_camera is None else not to_camera,
+        image_size=None if image_size is None else f"{image_size[0]}x{image_size[1]}",
+        split=split)
+
+
+def resolve_label_source(source: str, sessions: list[Session],
+                         external: ExternalLabels | None) -> str:
+    """Step 1: the label source (``auto``: :func:`~youbotloc.dataset.labels.auto_label_source`);
+    ``external`` without a pose log is refused before any work."""
+    if source == "auto":
+        source = auto_label_source(sessions, external=external is not None)
+    if source == "external" and external is None:
+        raise DatasetError("label source 'external' needs a pose log (--labels-file)")
+    return source
+
+
+def label_sessions(sessions: list[Session], source: str, external: ExternalLabels | None,
+                   cfg: DatasetBuildConfig, windows: Sequence[Window]) -> list[SessionLabels]:
+    """Step 2: :func:`label_session` for each session, under a name unique in the dataset."""
+    out: list[SessionLabels] = []
     names_seen: dict[str, int] = {}
-    for sess in opened:
+    for sess in sessions:
         if not sess.finished:
             log.warning("session %s is unfinished (recorder killed or still running); using "
                         "the %d frames written", sess.path, sess.frames["t_ns"].size)
-            summary.unfinished.append(sess.name)
         n = names_seen.get(sess.name, 0)
         names_seen[sess.name] = n + 1
-        sname = sess.name if n == 0 else f"{sess.name}_{n}"
-        track: LabelTrack = track_for(sess, label_source, external, correct=time_correction)
-        fr = sess.frames
-        tq = fr["t_ns"]
-        summary.total += int(tq.size)
-        x, y, yaw, reason = interpolate_poses(tq, track.t_ns, track.x, track.y, track.yaw,
-                                              max_gap_ns=tol_ns)
-        for code, name in REASONS.items():
-            if code:
-                reasons_total[name] += int(np.sum(reason == code))
-        ok = reason == 0
-        with np.errstate(invalid="ignore"):
-            finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
-            absurd = finite & ((np.abs(x) > MAX_ABS_LABEL_M) | (np.abs(y) > MAX_ABS_LABEL_M))
-        reasons_total["non_finite_label"] += int(np.sum(ok & ~finite))
-        reasons_total["absurd_label"] += int(np.sum(ok & absurd))
-        ok &= finite & ~absurd
-        if windows and tq.size:
-            wmask = _windows_mask((tq - tq[0]) / 1e9, windows)
-            reasons_total["window"] += int(np.sum(ok & ~wmask))
-            ok &= wmask
-        rows_ok = np.flatnonzero(ok)
-        for i, why in zip(rows_ok, frame_problems(sess, rows_ok, workers)):
-            if why:
-                reasons_total[why] += 1
-                ok[i] = False
-        g, gmax = label_gaps(track.t_ns, tol_ns)
-        summary.label_gaps += g
-        summary.max_label_gap_s = max(summary.max_label_gap_s, gmax)
-        t_bc, q = _session_transform(sess)
-        frame = track.frame
-        t_map_cam = None
-        if frame == "base" and t_bc is not None:
-            t_map_cam = (x, y, yaw)  # base poses before the move: planar(base) @ T_base_cam
-        if to_camera and frame == "base":
-            if t_bc is None:
-                raise DatasetError(f"{sess.path}: no arm pose recorded; cannot move labels to "
-                                   "the camera (pass --base-frame to keep base poses)")
-            fsrc = frame_source(sess)
-            if fsrc in ("replay", "camera") and simulated_arm(sess):
-                summary.warnings.append(
-                    f"{sname}: labels moved to the camera by the simulated arm's pose and "
-                    f"mount, but the frames came from a {fsrc} camera; if the poses already "
-                    "locate the camera pass --labels-frame camera (or --base-frame)")
-            x, y, yaw = camera_poses_2d(x, y, yaw, t_bc)
-            frame = "camera"
-        summary.label_frame = frame
-        summary.time_correction.append({"session": sname, **track.correction})
-        plans.append((sess, sname, ok, x, y, yaw, t_bc, q, frame, t_map_cam))
+        name = sess.name if n == 0 else f"{sess.name}_{n}"
+        out.append(label_session(sess, name, source, external, cfg, windows))
+    return out
 
-    frames_kept = sum(int(p[2].sum()) for p in plans)
-    summary.rejected = reasons_total
-    if frames_kept == 0:
+
+def label_session(sess: Session, name: str, source: str, external: ExternalLabels | None,
+                  cfg: DatasetBuildConfig, windows: Sequence[Window]) -> SessionLabels:
+    """A label for every frame of one session: the label track mapped to the frames' clock,
+    a pose interpolated at each capture time, the frames that cannot keep one counted by
+    reason (:func:`kept_frames`), and unless ``base_frame`` the poses moved from the base
+    centre to the camera."""
+    track: LabelTrack = track_for(sess, source, external, correct=cfg.time_correction)
+    tol_ns = int(round(cfg.tolerance_s * 1e9))
+    x, y, yaw, reason = interpolate_poses(sess.frames["t_ns"], track.t_ns, track.x, track.y,
+                                          track.yaw, max_gap_ns=tol_ns)
+    rejected = _reject_counts()
+    keep = kept_frames(sess, x, y, yaw, reason, windows, rejected, cfg.workers)
+    gaps, max_gap = label_gaps(track.t_ns, tol_ns)
+    t_bc, q = _session_transform(sess)
+    frame = track.frame
+    base_poses = (x, y, yaw) if frame == "base" and t_bc is not None else None
+    warnings: list[str] = []
+    if frame == "base" and not cfg.base_frame:
+        if t_bc is None:
+            raise DatasetError(f"{sess.path}: no arm pose recorded; cannot move labels to "
+                               "the camera (pass --base-frame to keep base poses)")
+        fsrc = frame_source(sess)
+        if fsrc in ("replay", "camera") and simulated_arm(sess):
+            warnings.append(
+                f"{name}: labels moved to the camera by the simulated arm's pose and "
+                f"mount, but the frames came from a {fsrc} camera; if the poses already "
+                "locate the camera pass --labels-frame camera (or --base-frame)")
+        x, y, yaw = camera_poses_2d(x, y, yaw, t_bc)
+        frame = "camera"
+    return SessionLabels(sess, name, keep, x, y, yaw, frame, t_bc, q, base_poses,
+                         dict(track.correction), rejected, gaps, max_gap, tuple(warnings))
+
+
+def kept_frames(sess: Session, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
+                reason: np.ndarray, windows: Sequence[Window], rejected: dict[str, int],
+                workers: int) -> np.ndarray:
+    """Which frames keep their label (bool per frame row): within the label log and no gap
+    (``reason`` 0), finite and not absurd, inside the time windows, and with an image file
+    that is whole and of the recorded size. Each other frame is counted in ``rejected`` under
+    the first reason that stops it."""
+    for code, rname in REASONS.items():
+        if code:
+            rejected[rname] += int(np.sum(reason == code))
+    ok = reason == 0
+    with np.errstate(invalid="ignore"):
+        finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
+        absurd = finite & ((np.abs(x) > MAX_ABS_LABEL_M) | (np.abs(y) > MAX_ABS_LABEL_M))
+    rejected["non_finite_label"] += int(np.sum(ok & ~finite))
+    rejected["absurd_label"] += int(np.sum(ok & absurd))
+    ok &= finite & ~absurd
+    tq = sess.frames["t_ns"]
+    if windows and tq.size:
+        wmask = _windows_mask((tq - tq[0]) / 1e9, windows)
+        rejected["window"] += int(np.sum(ok & ~wmask))
+        ok &= wmask
+    rows_ok = np.flatnonzero(ok)
+    for i, why in zip(rows_ok, frame_problems(sess, rows_ok, workers)):
+        if why:
+            rejected[why] += 1
+            ok[i] = False
+    return ok
+
+
+def summarise_labels(out: Path, source: str, labelled: list[SessionLabels]) -> BuildSummary:
+    """Step 3: the summary of what was labelled; refuses a build that keeps no frame or whose
+    sessions locate different frames (base and camera)."""
+    summary = BuildSummary(out=out, label_source=source)
+    rejected = _reject_counts()
+    for lab in labelled:
+        summary.total += int(lab.session.frames["t_ns"].size)
+        if not lab.session.finished:
+            summary.unfinished.append(lab.session.name)
+        for k, v in lab.rejected.items():
+            rejected[k] += v
+        summary.label_gaps += lab.label_gaps
+        summary.max_label_gap_s = max(summary.max_label_gap_s, lab.max_label_gap_s)
+        summary.warnings.extend(lab.warnings)
+        summary.label_frame = lab.frame
+        summary.time_correction.append({"session": lab.name, **lab.correction})
+    summary.rejected = rejected
+    if sum(int(lab.keep.sum()) for lab in labelled) == 0:
         raise DatasetError(f"no frame could be labelled ({summary.total} frames; rejected: "
-                           + ", ".join(f"{k} {v}" for k, v in reasons_total.items() if v)
+                           + ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
                            + "); check --labels, --tolerance and --keep")
-    if len({p[8] for p in plans}) > 1:
+    if len({lab.frame for lab in labelled}) > 1:
         raise DatasetError("sessions give labels in different frames (base and camera)")
+    return summary
 
-    # image size: given, or the sessions' (which must agree)
+
+def camera_facts(labelled: list[SessionLabels], image_size: tuple[int, int] | None
+                 ) -> CameraFacts:
+    """Step 4: the stored image size (given, or the sessions', which must agree), the
+    intrinsics scaled to it and the stereo baseline, from the first session."""
     sizes = set()
-    for sess, *_ in plans:
-        fr = sess.frames
+    for lab in labelled:
+        fr = lab.session.frames
         if fr["width"].size:
             sizes.add((int(fr["width"][0]), int(fr["height"][0])))
     if image_size is None and len(sizes) > 1:
@@ -376,10 +465,8 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                            "--image-size WxH")
     src_wh = sizes.pop() if len(sizes) == 1 else None
     img_wh = image_size or src_wh or (0, 0)
-
-    # camera facts: intrinsics (scaled to the stored size) and the stereo baseline
-    first_sess = plans[0][0]
-    kin = session_intrinsics(first_sess)
+    first = labelled[0].session
+    kin = session_intrinsics(first)
     intrinsics = None
     if kin is not None:
         k, k_wh = kin
@@ -388,144 +475,225 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
             intrinsics = scale_intrinsics(k, k_wh, img_wh)
         else:
             intrinsics = dict(zip(("fx", "fy", "cx", "cy"), k))
-    stereo = (first_sess.camera.get("stereo") or {}) if isinstance(
-        first_sess.camera.get("stereo"), dict) else {}
-    baseline = stereo.get("baseline_m")
+    stereo = first.camera.get("stereo")
+    b = stereo.get("baseline_m") if isinstance(stereo, dict) else None
+    baseline = float(b) if isinstance(b, (int, float)) and math.isfinite(b) and b > 0 else None
+    return CameraFacts(src_wh, img_wh, image_size is not None, intrinsics, baseline)
 
-    all_t: list[np.ndarray] = []
-    split_t: list[np.ndarray] = []
-    all_xy: list[tuple[np.ndarray, np.ndarray]] = []
+
+def write_frames(w: dfmt.DatasetWriter, root: Path, labelled: list[SessionLabels],
+                 resize: bool) -> FramesWritten:
+    """Step 5: a label row per kept frame, its image (and right eye) linked into the dataset,
+    or with ``resize`` a job to store it resized (:func:`resize_frames`)."""
+    done = FramesWritten()
+    for lab in labelled:
+        idx = lab.rows
+        for i in idx:
+            _write_frame(w, root, lab, int(i), resize, done)
+        done.times.append(lab.session.frames["t_ns"][idx])
+        done.xy.append((lab.x[idx], lab.y[idx]))
+    return done
+
+
+def _write_frame(w: dfmt.DatasetWriter, root: Path, lab: SessionLabels, i: int, resize: bool,
+                 done: FramesWritten) -> None:
+    fr, sess = lab.session.frames, lab.session
+    fname = Path(str(fr["file"][i])).name
+    src = sess.path / str(fr["file"][i])
+    name = f"{lab.name}/{fname}"
+    right_src = sess.path / dfmt.RIGHT_DIR / fname
+    right_rel = ""
+    has_right = right_src.exists()
+    if has_right and not _right_ok(right_src, (int(fr["width"][i]), int(fr["height"][i]))):
+        done.bad_right += 1  # the frame is kept without its right eye
+        has_right = False
+    if not resize:
+        rel = w.add_image(src, name)
+        if has_right:
+            right_rel = w.add_image(right_src, name, folder=dfmt.RIGHT_DIR)
+    else:
+        rel = f"{dfmt.IMAGES_DIR}/{name}"
+        done.resize_jobs.append((src, root / rel))
+        if has_right:
+            right_rel = f"{dfmt.RIGHT_DIR}/{name}"
+            done.resize_jobs.append((right_src, root / right_rel))
+    done.right += bool(right_rel)
+    t_map = None
+    if lab.base_poses is not None and lab.t_base_cam is not None:
+        bx, by, byaw = lab.base_poses
+        t_map = planar_to_matrix(float(bx[i]), float(by[i]), float(byaw[i])) @ lab.t_base_cam
+    geo = (dfmt.FrameGeometry(right=right_rel, t_map_cam=t_map)
+           if (right_rel or t_map is not None) else None)
+    w.add(dfmt.LabelRow(rel, int(fr["t_ns"][i]), float(lab.x[i]), float(lab.y[i]),
+                        math.degrees(float(lab.yaw[i])), lab.name, int(fr["seq"][i])), geo)
+
+
+def resize_frames(jobs: list[tuple[Path, Path]], size: tuple[int, int], workers: int) -> None:
+    """Store each ``(source, stored)`` image resized to ``size``, on ``workers`` threads."""
+    if jobs:
+        with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+            list(pool.map(lambda j: _resize_to(j[0], j[1], size), jobs))
+
+
+def split_times(times: list[np.ndarray], pattern: dfmt.BlockPattern) -> np.ndarray:
+    """The times the time-block split cuts, one session after another: each session starts
+    a new period of the pattern (so no block straddles two sessions)."""
+    out: list[np.ndarray] = []
     offset = 0
-    jobs: list[tuple[Path, Path]] = []
-    n_right = 0
-    bad_right = 0
+    for t_k in times:
+        if t_k.size:
+            st = t_k - t_k[0] + offset
+            out.append(st)
+            period_ns = int(pattern.period * 1e9) if pattern.unit == "s" else 1
+            offset = (int(st[-1]) // period_ns + 1) * period_ns
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def frame_warnings(done: FramesWritten, n: int, camera: CameraFacts) -> list[str]:
+    """What the summary and the manifest warn about the right eyes carried."""
+    out = []
+    if done.right and camera.baseline_m is None:
+        out.append(f"{done.right} right-eye frames carried but the session records no stereo "
+                   "baseline_m; the manifest has no stereo")
+    if done.right and done.right < n:
+        out.append(f"right eye for {done.right} of {n} frames only")
+    if done.bad_right:
+        out.append(f"{done.bad_right} right-eye frames left out: unreadable, cut off or not "
+                   "the left eye's size")
+    return out
+
+
+def build_manifest(summary: BuildSummary, labelled: list[SessionLabels], camera: CameraFacts,
+                   cfg: DatasetBuildConfig, external: ExternalLabels | None,
+                   windows: Sequence[Window], done: FramesWritten) -> dict[str, Any]:
+    """Step 7: what this build knows for ``manifest.json`` (the keys every dataset has are
+    the writer's: :meth:`~youbotloc.dataset.format.DatasetWriter.write_manifest`)."""
+    first = labelled[0]
+    cam, fr0 = dict(first.session.camera), first.session.frames
+    t_all = np.concatenate(done.times)
+    manifest: dict[str, Any] = {
+        "image": {"width": int(camera.size[0]), "height": int(camera.size[1]),
+                  "resized": camera.resized},
+        "camera": {"mode": cam.get("mode"), "eye": cam.get("eye", "left"),
+                   "width": cam.get("width") or (int(fr0["width"][0]) if fr0["width"].size
+                                                  else None),
+                   "height": cam.get("height") or (int(fr0["height"][0])
+                                                    if fr0["height"].size else None),
+                   "fps": cam.get("fps"), "calibration": cam.get("calibration"),
+                   "frame_source": frame_source(first.session)},
+        "label_source": summary.label_source,
+        "label_frame": summary.label_frame,
+        "external": None if external is None else {
+            "path": str(external.path), "format": external.format, "topic": external.topic,
+            "clock": external.clock, "time_offset_s": external.time_offset_s,
+            "frame": external.frame},
+        "arm_viewing_pose": first.arm_q,
+        "camera_in_base": None if first.t_base_cam is None else np.round(
+            first.t_base_cam, 9).tolist(),
+        "time_correction": summary.time_correction,
+        "tolerance_s": cfg.tolerance_s,
+        "windows": [{"start_s": wd.start_s, "end_s": None if math.isinf(wd.end_s)
+                     else wd.end_s, "keep": wd.keep} for wd in windows],
+        "sessions": [_session_entry(lab) for lab in labelled],
+        "counts": {"frames": summary.total, "kept": summary.kept, "rejected": summary.rejected},
+        "span_s": summary.span_s,
+        "t_ns_range": [int(t_all.min()), int(t_all.max())],
+        "warnings": summary.warnings,
+    }
+    if camera.intrinsics is not None:
+        manifest["intrinsics"] = {k: round(float(v), 9) for k, v in camera.intrinsics.items()}
+    if done.right and camera.baseline_m is not None:
+        manifest["stereo"] = {"dir": dfmt.RIGHT_DIR, "baseline_m": camera.baseline_m}
+    return manifest
+
+
+def _session_entry(lab: SessionLabels) -> dict[str, Any]:
+    sess = lab.session
+    meta = sess.path / "session.json"
+    return {"name": lab.name, "path": str(sess.path.resolve()), "state": sess.state,
+            "frames": int(sess.frames["t_ns"].size), "kept": int(lab.keep.sum()),
+            "arm_viewing_pose": lab.arm_q, "frame_source": frame_source(sess),
+            "camera_in_base": None if lab.t_base_cam is None else np.round(
+                lab.t_base_cam, 9).tolist(),
+            "frames_csv_sha256": file_sha256(sess.path / "frames.csv"),
+            "session_json_sha256": file_sha256(meta) if meta.is_file() else None}
+
+
+def build_dataset(sessions: Sequence[str | Path], out: str | Path,
+                  config: DatasetBuildConfig | None = None, *,
+                  external: ExternalLabels | None = None,
+                  windows: Sequence[Window] | None = None, overwrite: bool = False,
+                  label_source: str | None = None, to_camera: bool | None = None,
+                  image_size: tuple[int, int] | None = None, tolerance_s: float | None = None,
+                  time_correction: bool | None = None, select_fraction: float | None = None,
+                  test_fraction: float | None = None, seed: int | None = None,
+                  split_pattern: dfmt.BlockPattern | str | None = None,
+                  plot: bool | None = None, workers: int | None = None) -> BuildSummary:
+    """Build a dataset folder from one or more sessions.
+
+    The dataset is written into a temporary sibling of ``out`` and renamed at the end, so a
+    failed build leaves nothing half-written. The steps: the label source
+    (:func:`resolve_label_source`), the labels of each session (:func:`label_sessions`),
+    the summary (:func:`summarise_labels`), the camera facts (:func:`camera_facts`), the
+    frames (:func:`write_frames`, :func:`resize_frames`), the splits
+    (:func:`~youbotloc.dataset.format.write_splits`)
+    and the manifest (:func:`build_manifest`).
+
+    Args:
+        sessions: session folders (an unfinished one is used as far as it was written).
+        out: the dataset folder (refused if not empty unless ``overwrite``).
+        config: the ``dataset_build`` settings (label source, tolerance, time correction,
+            image size, split, plot...; default: the section's defaults). The keyword
+            arguments ``label_source`` ... ``workers``, when given, are set over it
+            (:func:`build_settings`; ``to_camera`` is ``not base_frame``, ``image_size`` a
+            ``(width, height)``, ``split_pattern`` a pattern or its text).
+        external: the pose log for the ``external`` label source.
+        windows: time windows (seconds since each session's first frame) to keep or drop.
+        overwrite: allow writing into a non-empty ``out``.
+
+    Raises:
+        DatasetError: no usable session, unreadable labels, or nothing kept.
+        SessionError: a session folder is missing or corrupt.
+        ConfigError: a setting out of its range.
+    """
+    t_start = time.monotonic()
+    cfg = build_settings(config, label_source=label_source, to_camera=to_camera,
+                         image_size=image_size, tolerance_s=tolerance_s,
+                         time_correction=time_correction, select_fraction=select_fraction,
+                         test_fraction=test_fraction, seed=seed, split_pattern=split_pattern,
+                         plot=plot, workers=workers)
+    if not sessions:
+        raise UsageError("dataset build needs at least one session")
+    windows = list(windows or [])
+    opened = [Session.open(p) for p in sessions]
+    out = Path(out)
+    dfmt.check_out(out, overwrite=overwrite)
+    source = resolve_label_source(cfg.label_source, opened, external)
+    external = external if source == "external" else None
+    labelled = label_sessions(opened, source, external, cfg, windows)
+    summary = summarise_labels(out, source, labelled)
+    camera = camera_facts(labelled, cfg.size)
     with dfmt.staged_dataset(out, overwrite=overwrite) as tmp, \
             dfmt.DatasetWriter(tmp, overwrite=True) as w:
-        for sess, sname, ok, x, y, yaw, t_bc, _q, _frame, base_xyyaw in plans:
-            fr = sess.frames
-            idx = np.flatnonzero(ok)
-            for i in idx:
-                fname = Path(str(fr["file"][i])).name
-                src = sess.path / str(fr["file"][i])
-                name = f"{sname}/{fname}"
-                right_src = sess.path / dfmt.RIGHT_DIR / fname
-                right_rel = ""
-                has_right = right_src.exists()
-                if has_right and not _right_ok(right_src, (int(fr["width"][i]),
-                                                           int(fr["height"][i]))):
-                    bad_right += 1  # the frame is kept without its right eye
-                    has_right = False
-                if image_size is None:
-                    rel = w.add_image(src, name)
-                    if has_right:
-                        right_rel = w.add_image(right_src, name, folder=dfmt.RIGHT_DIR)
-                else:
-                    rel = f"{dfmt.IMAGES_DIR}/{name}"
-                    jobs.append((src, tmp / rel))
-                    if has_right:
-                        right_rel = f"{dfmt.RIGHT_DIR}/{name}"
-                        jobs.append((right_src, tmp / right_rel))
-                n_right += bool(right_rel)
-                t_map = None
-                if base_xyyaw is not None and t_bc is not None:
-                    bx, by, byaw = base_xyyaw
-                    t_map = planar_to_matrix(float(bx[i]), float(by[i]), float(byaw[i])) @ t_bc
-                geo = (dfmt.FrameGeometry(right=right_rel, t_map_cam=t_map)
-                       if (right_rel or t_map is not None) else None)
-                w.add(dfmt.LabelRow(rel, int(fr["t_ns"][i]), float(x[i]), float(y[i]),
-                                    math.degrees(float(yaw[i])), sname, int(fr["seq"][i])),
-                      geo)
-            t_k = fr["t_ns"][idx]
-            all_t.append(t_k)
-            all_xy.append((x[idx], y[idx]))
-            if t_k.size:
-                st = t_k - t_k[0] + offset
-                split_t.append(st)
-                # the next session starts a new period of the pattern
-                period_ns = int(pattern.period * 1e9) if pattern.unit == "s" else 1
-                offset = (int(st[-1]) // period_ns + 1) * period_ns
-        if jobs:
-            with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-                list(pool.map(lambda j: _resize_to(j[0], j[1], img_wh), jobs))
-        n = w.count
-        rsplit = dfmt.random_split(n, select_fraction=select_fraction,
-                                   test_fraction=test_fraction, seed=seed)
-        w.write_split("random", rsplit,
-                      {"select_fraction": select_fraction, "test_fraction": test_fraction,
-                       "seed": seed})
-        t_split = np.concatenate(split_t) if split_t else np.zeros(0, np.int64)
-        tsplit = dfmt.time_block_split(t_split, pattern)
-        w.write_split("time_block", tsplit, pattern.to_dict())
-        for kind, sp in (("time_block", tsplit), ("random", rsplit)):
+        done = write_frames(w, tmp, labelled, resize=camera.resized)
+        resize_frames(done.resize_jobs, camera.size, cfg.workers)
+        splits = dfmt.write_splits(w, split_times(done.times, cfg.split.block_pattern()),
+                                   cfg.split)
+        for kind, sp in splits.items():
             summary.warnings.extend(dfmt.empty_roles(kind, sp))
-        if n_right and not (isinstance(baseline, (int, float)) and math.isfinite(baseline)
-                            and baseline > 0):
-            summary.warnings.append(f"{n_right} right-eye frames carried but the session "
-                                    "records no stereo baseline_m; the manifest has no stereo")
-        if n_right and n_right < n:
-            summary.warnings.append(f"right eye for {n_right} of {n} frames only")
-        if bad_right:
-            summary.warnings.append(f"{bad_right} right-eye frames left out: unreadable, cut "
-                                    "off or not the left eye's size")
+        summary.warnings.extend(frame_warnings(done, w.count, camera))
+        summary.kept = w.count
+        summary.span_s = float(sum((t[-1] - t[0]) / 1e9 for t in done.times if t.size))
+        summary.sessions = [lab.name for lab in labelled]
+        manifest = build_manifest(summary, labelled, camera, cfg, external, windows, done)
         w.close()
-        t_all = np.concatenate(all_t)
-        summary.kept = n
-        summary.span_s = float(sum((t[-1] - t[0]) / 1e9 for t in all_t if t.size))
-        summary.sessions = [p[1] for p in plans]
-        first = plans[0]
-        cam = dict(first[0].camera)
-        fr0 = first[0].frames
-        manifest = {
-            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "software": {"youbotloc": __version__},
-            "image": {"width": int(img_wh[0]), "height": int(img_wh[1]),
-                      "resized": image_size is not None},
-            "camera": {"mode": cam.get("mode"), "eye": cam.get("eye", "left"),
-                       "width": cam.get("width") or (int(fr0["width"][0]) if fr0["width"].size
-                                                      else None),
-                       "height": cam.get("height") or (int(fr0["height"][0])
-                                                        if fr0["height"].size else None),
-                       "fps": cam.get("fps"), "calibration": cam.get("calibration"),
-                       "frame_source": frame_source(first[0])},
-            "label_source": label_source,
-            "label_frame": summary.label_frame,
-            "external": None if external is None else {
-                "path": str(external.path), "format": external.format, "topic": external.topic,
-                "clock": external.clock, "time_offset_s": external.time_offset_s,
-                "frame": external.frame},
-            "arm_viewing_pose": first[7],
-            "camera_in_base": None if first[6] is None else np.round(first[6], 9).tolist(),
-            "time_correction": summary.time_correction,
-            "tolerance_s": tolerance_s,
-            "windows": [{"start_s": wd.start_s, "end_s": None if math.isinf(wd.end_s)
-                         else wd.end_s, "keep": wd.keep} for wd in windows],
-            "sessions": [{
-                "name": sname, "path": str(sess.path.resolve()), "state": sess.state,
-                "frames": int(sess.frames["t_ns"].size), "kept": int(ok.sum()),
-                "arm_viewing_pose": q, "frame_source": frame_source(sess),
-                "camera_in_base": None if t_bc is None else np.round(t_bc, 9).tolist(),
-                "frames_csv_sha256": file_sha256(sess.path / "frames.csv"),
-                "session_json_sha256": (file_sha256(sess.path / "session.json")
-                                        if (sess.path / "session.json").is_file() else None),
-            } for sess, sname, ok, _x, _y, _yaw, t_bc, q, _f, _b in plans],
-            "counts": {"frames": summary.total, "kept": n, "rejected": reasons_total},
-            "span_s": summary.span_s,
-            "t_ns_range": [int(t_all.min()), int(t_all.max())],
-            "labels_sha256": file_sha256(tmp / dfmt.LABELS_FILE),
-            "warnings": summary.warnings,
-        }
-        if intrinsics is not None:
-            manifest["intrinsics"] = {k_: round(float(v), 9) for k_, v in intrinsics.items()}
-        if n_right and isinstance(baseline, (int, float)) and math.isfinite(baseline) \
-                and baseline > 0:
-            manifest["stereo"] = {"dir": dfmt.RIGHT_DIR, "baseline_m": float(baseline)}
-        if plot:
+        if cfg.plot:
             from youbotloc.dataset.plot import plot_trajectory
-            xs = np.concatenate([a for a, _ in all_xy])
-            ys = np.concatenate([b for _, b in all_xy])
-            plot_trajectory(tmp / "trajectory.png", t_all, xs, ys,
-                            title=f"{out.name}: {n} frames, "
-                                  f"{label_source} labels ({summary.label_frame})")
+            plot_trajectory(tmp / "trajectory.png", np.concatenate(done.times),
+                            np.concatenate([a for a, _ in done.xy]),
+                            np.concatenate([b for _, b in done.xy]),
+                            title=f"{out.name}: {w.count} frames, "
+                                  f"{summary.label_source} labels ({summary.label_frame})")
             manifest["plot"] = "trajectory.png"
             summary.plot = out / "trajectory.png"
         w.write_manifest(manifest)

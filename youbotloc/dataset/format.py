@@ -52,6 +52,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from youbotloc import __version__
+from youbotloc.clock import utc_now_iso
+from youbotloc.config.dataset import (  # the split grammar, named here too
+    DEFAULT_BLOCK_PATTERN,
+    ROLES,
+    BlockPattern,
+    SplitConfig,
+    check_fractions,
+    parse_block_pattern,
+)
 from youbotloc.errors import DatasetError
 from youbotloc.files import atomic_path, check_output, file_sha256, read_regular
 from youbotloc.geometry import is_rigid, wrap_deg
@@ -67,7 +77,6 @@ GEOMETRY_FILE = "geometry.csv"
 GEOMETRY_COLUMNS = ("depth", "right", "pose")
 DEPTH_DIR = "depth"
 RIGHT_DIR = "right"
-ROLES = ("train", "select", "test")
 #: how many coefficients an OpenCV distortion vector may have
 DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
 
@@ -206,9 +215,19 @@ class DatasetWriter:
                     pose = " ".join(f"{v:.9g}" for v in m[:3].reshape(-1))
                 wr.writerow([g.depth, g.right, pose])
 
-    def write_manifest(self, manifest: dict[str, Any]) -> None:
-        doc = {"format": FORMAT, "version": VERSION, **manifest}
+    def write_manifest(self, manifest: dict[str, Any]) -> dict[str, Any]:
+        """Write the tables (:meth:`close`) and then ``manifest.json``: the keys of
+        ``manifest`` (what this dataset's maker knows: sources, camera, counts...) with those
+        every dataset has, filled in here: ``format``, ``version``, ``created_utc``
+        (:func:`youbotloc.clock.utc_now_iso`), ``software`` and ``labels_sha256`` (of
+        ``labels.csv`` as written). The one manifest writer of build, import and the
+        simulator's dataset. Returns the document written."""
+        self.close()
+        doc = {"created_utc": utc_now_iso(), "software": {"youbotloc": __version__},
+               **manifest, "format": FORMAT, "version": VERSION,
+               "labels_sha256": file_sha256(self.root / LABELS_FILE)}
         _write_json(self.root / MANIFEST_FILE, doc)
+        return doc
 
     def close(self) -> None:
         if not self._closed:
@@ -560,69 +579,6 @@ def _read_labels(path: Path) -> dict[str, np.ndarray]:
     }
 
 
-@dataclass(frozen=True)
-class BlockPattern:
-    """How a time-block split cuts the recording: one period of consecutive segments, repeated.
-
-    ``segments`` are ``(role, length)`` with role ``train``, ``select``, ``test`` or ``skip``
-    (dropped from every role: the guard gap between roles). ``unit`` is ``s`` (lengths are
-    seconds of capture time) or ``frames`` (lengths count frames in time order). ``offset``
-    shifts the pattern's start, in the same unit. Example: the protocol "train on 160 of every
-    200 frames, skip 10, test on 30" is ``train:160,skip:10,test:30`` in frames.
-    """
-
-    segments: tuple[tuple[str, float], ...]
-    unit: str = "s"
-    offset: float = 0.0
-
-    @property
-    def period(self) -> float:
-        return float(sum(length for _, length in self.segments))
-
-    def describe(self) -> str:
-        suffix = "s" if self.unit == "s" else ""
-        return ",".join(f"{r}:{length:g}{suffix}" for r, length in self.segments)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"pattern": self.describe(), "unit": self.unit, "offset": self.offset}
-
-
-#: the default time-block protocol: in every 100 s, 60 s train, 14 s select, 20 s test, with
-#: 2 s guard gaps wherever the role changes
-DEFAULT_BLOCK_PATTERN = "train:60s,skip:2s,select:14s,skip:2s,test:20s,skip:2s"
-
-
-def parse_block_pattern(text: str, *, offset: float = 0.0) -> BlockPattern:
-    """Parse ``role:length[s],...`` (all lengths in seconds with ``s``, or all in frames)."""
-    segs: list[tuple[str, float]] = []
-    units: set[str] = set()
-    for part in str(text).split(","):
-        role, sep, length = part.strip().partition(":")
-        role = role.strip().lower()
-        if not sep or role not in (*ROLES, "skip"):
-            raise DatasetError(f"split pattern {text!r}: each part is ROLE:LENGTH with ROLE "
-                               "train, select, test or skip (e.g. train:160,skip:10,test:30)")
-        length = length.strip().lower()
-        unit = "s" if length.endswith("s") else "frames"
-        units.add(unit)
-        try:
-            v = float(length[:-1] if unit == "s" else length)
-        except ValueError as err:
-            raise DatasetError(f"split pattern {text!r}: {part.strip()!r} has no length") from err
-        if not math.isfinite(v) or v < 0 or (unit == "frames" and v != int(v)):
-            raise DatasetError(f"split pattern {text!r}: bad length in {part.strip()!r}")
-        if v > 0:
-            segs.append((role, v))
-    if len(units) > 1:
-        raise DatasetError(f"split pattern {text!r}: mixes seconds and frames")
-    roles = {r for r, _ in segs}
-    if "train" not in roles or "test" not in roles:
-        raise DatasetError(f"split pattern {text!r}: needs train and test segments")
-    if not math.isfinite(offset) or offset < 0:
-        raise DatasetError(f"split offset must be finite and >= 0, got {offset}")
-    return BlockPattern(tuple(segs), units.pop(), float(offset))
-
-
 def time_block_split(t_ns: Sequence[int] | np.ndarray,
                      pattern: BlockPattern | str = DEFAULT_BLOCK_PATTERN) -> Split:
     """Honest split: the recording is cut by a repeating :class:`BlockPattern`, so train,
@@ -647,15 +603,6 @@ def time_block_split(t_ns: Sequence[int] | np.ndarray,
     return Split(*(idx[roles == r] for r in ROLES))
 
 
-def check_fractions(select_fraction: float, test_fraction: float) -> None:
-    """Refuse random-split fractions outside ``[0, 1)`` or leaving nothing to train on."""
-    for name, v in (("select", select_fraction), ("test", test_fraction)):
-        if not (math.isfinite(v) and 0.0 <= v < 1.0):
-            raise DatasetError(f"{name} fraction must be in [0, 1), got {v}")
-    if select_fraction + test_fraction >= 1.0:
-        raise DatasetError("select + test fractions must leave frames to train on")
-
-
 def random_split(n: int, *, select_fraction: float = 0.1, test_fraction: float = 0.1,
                  seed: int = 0) -> Split:
     """The thesis's shuffled split (it had no select set; here 80/10/10 by default)."""
@@ -666,3 +613,16 @@ def random_split(n: int, *, select_fraction: float = 0.1, test_fraction: float =
     n_sel = max(1, int(round(n * select_fraction))) if n > 2 and select_fraction > 0 else 0
     return Split(np.sort(perm[n_test + n_sel:]), np.sort(perm[n_test:n_test + n_sel]),
                  np.sort(perm[:n_test]))
+
+
+def write_splits(w: DatasetWriter, t_ns: np.ndarray, split: SplitConfig) -> dict[str, Split]:
+    """Write both splits of the rows written so far, each with the parameters it was made
+    with: ``time_block`` cuts their capture times ``t_ns`` (one per row) by the pattern,
+    ``random`` shuffles them. The one split step of build and import; returns the splits."""
+    pattern = split.block_pattern()
+    out = {"time_block": time_block_split(t_ns, pattern),
+           "random": random_split(w.count, select_fraction=split.select_fraction,
+                                  test_fraction=split.test_fraction, seed=split.seed)}
+    w.write_split("time_block", out["time_block"], pattern.to_dict())
+    w.write_split("random", out["random"], split.random_params())
+    return out

@@ -26,7 +26,6 @@ import glob
 import logging
 import math
 import re
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from youbotloc import __version__
-from youbotloc.dataset import MAX_DT_S, MAX_FPS, MIN_FPS
+from youbotloc.config.dataset import ImportConfig, split_changes
+from youbotloc.config.parse import replace_given
 from youbotloc.dataset import format as dfmt
 from youbotloc.dataset.labels import (
     check_ns,
@@ -46,7 +45,7 @@ from youbotloc.dataset.labels import (
     tum_lines,
 )
 from youbotloc.errors import DatasetError, ImageError, UsageError
-from youbotloc.files import file_sha256, read_text
+from youbotloc.files import read_text
 from youbotloc.geometry import camera_planar, gravity_alignment, is_rigid
 from youbotloc.images import probe_image
 
@@ -374,19 +373,318 @@ def _tum_matrices(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return t, m
 
 
-def import_dataset(out: str | Path, *, images: str | Path | None = None,
-                   pattern: str | None = None, poses: str | Path | None = None,
-                   pose_format: str = "auto", tum_rgbd: str | Path | None = None,
+@dataclass
+class ImportSources:
+    """What the inputs hold (:func:`read_sources`): the frames with their times, the poses,
+    the depth images, and what to record of where they came from."""
+
+    files: list[Path]
+    frame_t: np.ndarray            # int64 ns on the source's own clock, one per file
+    poses: _Poses
+    format: str                    # csv, tum, matrices or tum_rgbd
+    clock: str                     # what the times are, in words (the manifest's ``clock``)
+    source: dict[str, Any]         # the manifest's ``source`` (besides kind and format)
+    depth_files: list[Path] = field(default_factory=list)
+    depth_t: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    depth_scale_m: float | None = None
+
+
+@dataclass
+class FrameMatches:
+    """Which frames are kept, each with its pose and depth image (:func:`match_frames`)."""
+
+    keep: np.ndarray               # the kept frames' indices, in time order
+    pose: np.ndarray               # per frame: its row in the poses (-1: none)
+    depth: np.ndarray              # per frame: its depth image (-1: none)
+    size: tuple[int, int]          # the frames' (width, height)
+    rejected: dict[str, int]       # frames not kept, by reason
+    warnings: list[str]
+
+
+#: every reason a frame is not imported (the summary lists them all)
+REJECT_REASONS = ("no_pose", "non_finite_pose", "absurd_pose", "not_a_rotation",
+                  "no_matrix_file", "bad_matrix", "unreadable_image", "truncated_image",
+                  "image_too_large", "image_16bit", "size_mismatch", "duplicate_time")
+#: what became of each kept frame's depth image
+DEPTH_OUTCOMES = ("with_depth", "without_depth", "depth_unreadable", "depth_not_16bit",
+                  "depth_size_mismatch")
+
+
+def import_settings(config: ImportConfig | None, *, pose_format: str | None = None,
+                    depth_scale_m: float | None = None, fps: float | None = None,
+                    max_dt_s: float | None = None, labels_frame: str | None = None,
+                    split_pattern: dfmt.BlockPattern | str | None = None,
+                    select_fraction: float | None = None, test_fraction: float | None = None,
+                    seed: int | None = None, plot: bool | None = None) -> ImportConfig:
+    """The ``dataset_import`` settings: ``config`` (default: the section's defaults) with the
+    keyword arguments of :func:`import_dataset` that are given set over it, all checked."""
+    cfg = config or ImportConfig()
+    split = replace_given(cfg.split, **split_changes(split_pattern), seed=seed,
+                          select_fraction=select_fraction, test_fraction=test_fraction)
+    cfg = replace_given(cfg, poses_format=pose_format, depth_scale_m=depth_scale_m, fps=fps,
+                        max_dt_s=max_dt_s, labels_frame=labels_frame, plot=plot, split=split)
+    if cfg.poses_format not in POSE_FORMATS:
+        raise UsageError(f"--poses-format {cfg.poses_format!r}: one of "
+                         f"{', '.join(POSE_FORMATS)}")
+    if cfg.labels_frame not in ("camera", "base"):
+        raise UsageError(f"--labels-frame must be camera or base, got {cfg.labels_frame!r}")
+    return cfg
+
+
+def _check_camera(intrinsics: tuple[float, float, float, float] | None,
+                  distortion: tuple[float, ...] | None,
+                  t_color_depth: np.ndarray | None) -> None:
+    if distortion is not None and intrinsics is None:
+        raise UsageError("--distortion needs --intrinsics (the coefficients belong to a K)")
+    if distortion is not None and len(distortion) not in dfmt.DISTORTION_LENGTHS:
+        raise UsageError(f"distortion: 4, 5, 8, 12 or 14 coefficients, got {len(distortion)}")
+    if t_color_depth is not None and not is_rigid(np.asarray(t_color_depth, np.float64)):
+        raise UsageError("depth-to-colour transform: not a rigid 4x4 transform")
+
+
+def _principal_point_warning(intrinsics: tuple[float, float, float, float] | None,
+                             size: tuple[int, int]) -> list[str]:
+    if intrinsics is None:
+        return []
+    _fx, _fy, cx, cy = intrinsics
+    if 0 <= cx <= size[0] and 0 <= cy <= size[1]:
+        return []
+    return [f"intrinsics principal point ({cx:g}, {cy:g}) lies outside the {size[0]}x{size[1]} "
+            "image"]
+
+
+def read_sources(cfg: ImportConfig, r_map_src: np.ndarray, *, images: str | Path | None,
+                 pattern: str | None, poses: str | Path | None,
+                 tum_rgbd: str | Path | None, depth: str | Path | None,
+                 depth_pattern: str | None, up_given: bool) -> ImportSources:
+    """Step 1: the frames, their times, the pose log and the depth list, from a TUM RGB-D
+    folder or from a folder (or glob) of frames with a pose log."""
+    if tum_rgbd is not None:
+        if images is not None or poses is not None:
+            raise UsageError("--tum-rgbd reads rgb.txt and groundtruth.txt; do not also give "
+                             "images or --poses")
+        return _tum_sources(Path(tum_rgbd), cfg, r_map_src)
+    if images is None or poses is None:
+        raise UsageError("dataset import needs --tum-rgbd DIR, or IMAGES with --poses FILE")
+    src = _folder_sources(images, pattern, Path(poses), cfg, r_map_src, up_given)
+    if depth is not None:
+        src.depth_files = list_images(depth, depth_pattern or "*.png")
+        src.depth_t = _times(src.depth_files, cfg.fps, "depth image")
+        if src.depth_scale_m is None:
+            raise UsageError("--depth needs --depth-scale (metres per depth unit, e.g. "
+                             "0.001 for millimetres, 0.0002 for TUM)")
+    src.source = {"images": str(images), "pattern": pattern,
+                  "poses": str(Path(poses).resolve()),
+                  "depth": None if depth is None else str(depth),
+                  "depth_pattern": depth_pattern}
+    return src
+
+
+def _tum_sources(root: Path, cfg: ImportConfig, r_map_src: np.ndarray) -> ImportSources:
+    for name in ("rgb.txt", "groundtruth.txt"):
+        if not (root / name).is_file():
+            raise DatasetError(f"{root}: no {name} (not a TUM RGB-D sequence folder)")
+    rgb = read_file_list(root / "rgb.txt")
+    if not rgb:
+        raise DatasetError(f"{root / 'rgb.txt'}: no frames")
+    dl = read_file_list(root / "depth.txt") if (root / "depth.txt").is_file() else []
+    pt, pm = _tum_matrices(root / "groundtruth.txt")
+    return ImportSources(
+        files=[root / rel for _, rel in rgb], frame_t=np.asarray([t for t, _ in rgb], np.int64),
+        poses=_six_dof_poses(pt, pm, r_map_src), format="tum_rgbd",
+        clock="tum: rgb.txt / groundtruth.txt timestamps (Unix time of the recording)",
+        source={"tum_rgbd": str(root.resolve())},
+        depth_files=[root / rel for _, rel in dl],
+        depth_t=np.asarray([t for t, _ in dl], np.int64),
+        depth_scale_m=TUM_DEPTH_SCALE_M if cfg.depth_scale_m is None else cfg.depth_scale_m)
+
+
+def _folder_sources(images: str | Path, pattern: str | None, ppath: Path, cfg: ImportConfig,
+                    r_map_src: np.ndarray, up_given: bool) -> ImportSources:
+    files = list_images(images, pattern)
+    if not ppath.exists():
+        raise DatasetError(f"{ppath}: no such pose file or folder")
+    fmt_name = cfg.poses_format
+    if fmt_name == "auto":
+        fmt_name = ("matrices" if ppath.is_dir() else
+                    "csv" if ppath.suffix.lower() == ".csv" else "tum")
+    if fmt_name == "matrices":
+        if not ppath.is_dir():
+            raise UsageError(f"--poses {ppath}: per-frame matrices need a folder")
+        by_stem: dict[str, Path] = {}
+        for q in sorted(ppath.iterdir()):
+            if q.is_file() and q.suffix.lower() in (".txt", ".csv", ".mat4", ""):
+                by_stem.setdefault(q.stem, q)
+        frame_t = _times(files, cfg.fps, "frame")
+        pose_set = _matrix_poses(files, frame_t, by_stem, r_map_src)
+    else:
+        frame_t = _times(files, cfg.fps, "frame")
+        if fmt_name == "csv":
+            if up_given:
+                raise UsageError("--up/--gravity apply to 6-DoF poses (TUM, matrices), "
+                                 "not to a planar CSV")
+            pose_set = _planar_poses(*read_pose_csv(ppath))
+        else:
+            pt, pm = _tum_matrices(ppath)
+            pose_set = _six_dof_poses(pt, pm, r_map_src)
+    clock = ("frame order at --fps (no source clock)" if cfg.fps is not None
+             else "file-name timestamps (the source's clock)")
+    return ImportSources(files=files, frame_t=frame_t, poses=pose_set, format=fmt_name,
+                         clock=clock, source={}, depth_scale_m=cfg.depth_scale_m)
+
+
+def label_frame(fmt_name: str, labels_frame: str) -> str:
+    """What the labels locate: a planar CSV's ``labels_frame``; 6-DoF poses, the camera."""
+    if fmt_name != "csv" and labels_frame != "camera":
+        raise UsageError("6-DoF camera poses locate the camera; --labels-frame base applies "
+                         "to a planar CSV only")
+    return labels_frame if fmt_name == "csv" else "camera"
+
+
+def match_frames(src: ImportSources, max_dt_ns: int) -> FrameMatches:
+    """Step 2: each frame's header checked (size, bit depth, whole; never the pixels, never
+    re-encoded), then the frames matched to their poses (matrices by stem) and depth images
+    by time; every frame not kept is counted under the first reason that stops it."""
+    names = [f.name for f in src.files]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise DatasetError(f"two frames named {dup}; import one folder at a time")
+    n = len(src.files)
+    rejected = dict.fromkeys(REJECT_REASONS, 0)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        shapes = list(pool.map(_image_kind, src.files))
+    reason = np.full(n, "", dtype=object)
+    for i, (why, _wh) in enumerate(shapes):
+        reason[i] = why
+    size = _common_size([wh for why, wh in shapes if not why])
+    for i, (why, wh) in enumerate(shapes):
+        if not why and wh != size:
+            reason[i] = "size_mismatch"
+    ok = reason == ""
+    _, first = np.unique(src.frame_t[ok], return_index=True)
+    repeated = np.ones(int(ok.sum()), bool)
+    repeated[first] = False
+    reason[np.flatnonzero(ok)[repeated]] = "duplicate_time"
+    ok = reason == ""
+    pidx = np.full(n, -1, np.int64)
+    if src.format == "matrices":
+        pidx[ok] = np.flatnonzero(ok)
+    else:
+        pidx[ok] = associate(src.frame_t[ok], src.poses.t_ns, max_dt_ns, one_to_one=False)
+    reason[ok & (pidx < 0)] = "no_pose"
+    has = ok & (pidx >= 0)
+    reason[has] = src.poses.bad[pidx[has]]
+    didx = np.full(n, -1, np.int64)
+    if src.depth_files:
+        ok = reason == ""
+        didx[ok] = associate(src.frame_t[ok], src.depth_t, max_dt_ns)
+    for r in reason:
+        if r:
+            rejected[str(r)] = rejected.get(str(r), 0) + 1
+    keep = np.flatnonzero(reason == "")
+    keep = keep[np.argsort(src.frame_t[keep], kind="stable")]
+    if keep.size == 0 or size is None:
+        raise DatasetError(f"no frame could be imported ({n} frames; rejected: "
+                           + ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
+                           + "); check --max-dt, --poses and --pattern")
+    return FrameMatches(keep, pidx, didx, size, rejected, _match_warnings(rejected, size))
+
+
+def _match_warnings(rejected: dict[str, int], size: tuple[int, int]) -> list[str]:
+    warnings = []
+    if rejected["image_16bit"]:
+        warnings.append(f"{rejected['image_16bit']} 16-bit images among the colour frames "
+                        "(depth maps?); pass --pattern to pick the colour frames only")
+    if rejected["size_mismatch"]:
+        warnings.append(f"{rejected['size_mismatch']} frames are not {size[0]}x{size[1]} like "
+                        "most, and were left out")
+    return warnings
+
+
+def write_frames(w: dfmt.DatasetWriter, src: ImportSources, m: FrameMatches) -> dict[str, int]:
+    """Step 3: a label row per kept frame, its file and its depth image linked (or copied)
+    into the dataset, with the 6-DoF pose when the poses have one; returns what became of
+    the depth images (:data:`DEPTH_OUTCOMES`)."""
+    depth_counts = dict.fromkeys(DEPTH_OUTCOMES, 0)
+    ps = src.poses
+    for i in (int(k) for k in m.keep):
+        rel = w.add_image(src.files[i], src.files[i].name)
+        geo_depth = ""
+        if src.depth_files:
+            j = int(m.depth[i])
+            why = _depth_problem(src.depth_files[j], m.size) if j >= 0 else "without_depth"
+            if why:
+                depth_counts[why] += 1
+            else:
+                geo_depth = w.add_image(src.depth_files[j], src.depth_files[j].name,
+                                        folder=dfmt.DEPTH_DIR)
+                depth_counts["with_depth"] += 1
+        p = int(m.pose[i])
+        t_map = None if ps.t_map_cam is None else ps.t_map_cam[p]
+        w.add(dfmt.LabelRow(rel, int(src.frame_t[i]), float(ps.x[p]), float(ps.y[p]),
+                            math.degrees(float(ps.yaw[p])), "import", int(i)),
+              dfmt.FrameGeometry(depth=geo_depth, t_map_cam=t_map)
+              if (geo_depth or t_map is not None) else None)
+    return depth_counts
+
+
+def import_manifest(src: ImportSources, m: FrameMatches, summary: ImportSummary,
+                    cfg: ImportConfig, projection: dict[str, Any],
+                    intrinsics: tuple[float, float, float, float] | None,
+                    distortion: tuple[float, ...] | None,
+                    t_color_depth: np.ndarray | None) -> dict[str, Any]:
+    """Step 5: what this import knows for ``manifest.json`` (the keys every dataset has are
+    the writer's: :meth:`~youbotloc.dataset.format.DatasetWriter.write_manifest`)."""
+    t_k = src.frame_t[m.keep]
+    w, h = m.size
+    manifest: dict[str, Any] = {
+        "source": {"kind": "import", "format": src.format, **src.source},
+        "image": {"width": w, "height": h, "resized": False},
+        "camera": {"mode": "import", "eye": "left", "width": w, "height": h, "fps": cfg.fps,
+                   "calibration": None},
+        "label_source": f"import:{src.format}",
+        "label_frame": summary.label_frame,
+        "projection": projection,
+        "association": {"max_dt_s": cfg.max_dt_s,
+                        "poses": "nearest time",
+                        "depth": "nearest time, greedy by smallest difference, each "
+                                 "depth image used once (TUM associate.py)"},
+        "clock": src.clock,
+        "arm_viewing_pose": None,
+        "camera_in_base": None,
+        "counts": {"frames": summary.total, "kept": summary.kept, "rejected": m.rejected,
+                   "depth": summary.depth},
+        "span_s": summary.span_s,
+        "t_ns_range": [int(t_k.min()), int(t_k.max())],
+        "sessions": [{"name": "import", "frames": summary.total, "kept": summary.kept}],
+        "warnings": summary.warnings,
+    }
+    if intrinsics is not None:
+        manifest["intrinsics"] = dict(zip(("fx", "fy", "cx", "cy"),
+                                          (float(v) for v in intrinsics)))
+        if distortion is not None:
+            manifest["intrinsics"]["distortion"] = [float(v) for v in distortion]
+    if summary.depth.get("with_depth"):
+        manifest["depth"] = {"dir": dfmt.DEPTH_DIR, "scale_m": float(src.depth_scale_m or 0)}
+        if t_color_depth is not None:
+            manifest["depth"]["t_color_depth"] = np.asarray(t_color_depth,
+                                                            np.float64).tolist()
+    return manifest
+
+
+def import_dataset(out: str | Path, config: ImportConfig | None = None, *,
+                   images: str | Path | None = None, pattern: str | None = None,
+                   poses: str | Path | None = None, tum_rgbd: str | Path | None = None,
                    depth: str | Path | None = None, depth_pattern: str | None = None,
-                   depth_scale_m: float | None = None,
                    intrinsics: tuple[float, float, float, float] | None = None,
                    distortion: tuple[float, ...] | None = None,
-                   t_color_depth: np.ndarray | None = None,
-                   up: np.ndarray | None = None, fps: float | None = None,
-                   max_dt_s: float = 0.02, labels_frame: str = "camera",
-                   split_pattern: dfmt.BlockPattern | str = dfmt.DEFAULT_BLOCK_PATTERN,
-                   select_fraction: float = 0.1, test_fraction: float = 0.1, seed: int = 0,
-                   overwrite: bool = False, plot: bool = True) -> ImportSummary:
+                   t_color_depth: np.ndarray | None = None, up: np.ndarray | None = None,
+                   overwrite: bool = False, pose_format: str | None = None,
+                   depth_scale_m: float | None = None, fps: float | None = None,
+                   max_dt_s: float | None = None, labels_frame: str | None = None,
+                   split_pattern: dfmt.BlockPattern | str | None = None,
+                   select_fraction: float | None = None, test_fraction: float | None = None,
+                   seed: int | None = None, plot: bool | None = None) -> ImportSummary:
     """Import an image sequence with poses (and depth) as a dataset at ``out``.
 
     Either ``tum_rgbd`` (a folder with ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) or
@@ -396,267 +694,64 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     they are; the map undistorts keypoints); ``t_color_depth``: the depth camera's pose in the
     colour camera when the depth images are not registered to colour (the map reprojects them).
 
+    The steps: the inputs (:func:`read_sources`), the frames matched to poses and depth
+    (:func:`match_frames`), the frames written (:func:`write_frames`), the splits
+    (:func:`~youbotloc.dataset.format.write_splits`) and the manifest
+    (:func:`import_manifest`).
+
+    Args:
+        config: the ``dataset_import`` settings (pose format, depth scale, fps, max_dt_s,
+            labels frame, split, plot; default: the section's defaults). The keyword arguments
+            ``pose_format`` ... ``plot``, when given, are set over it (:func:`import_settings`).
+
     Raises:
         UsageError: contradictory or missing options.
         DatasetError: unreadable inputs, or no frame could be kept.
         PluginError: ``plot`` without matplotlib (the ``plot`` extra).
+        ConfigError: a setting out of its range.
     """
     out = Path(out)
     dfmt.check_out(out, overwrite=overwrite)  # before any work; checked again when renaming
-    if distortion is not None and intrinsics is None:
-        raise UsageError("--distortion needs --intrinsics (the coefficients belong to a K)")
-    if distortion is not None and len(distortion) not in dfmt.DISTORTION_LENGTHS:
-        raise UsageError(f"distortion: 4, 5, 8, 12 or 14 coefficients, got {len(distortion)}")
-    if t_color_depth is not None and not is_rigid(np.asarray(t_color_depth, np.float64)):
-        raise UsageError("depth-to-colour transform: not a rigid 4x4 transform")
-    if plot:
+    cfg = import_settings(config, pose_format=pose_format, depth_scale_m=depth_scale_m,
+                          fps=fps, max_dt_s=max_dt_s, labels_frame=labels_frame,
+                          split_pattern=split_pattern, select_fraction=select_fraction,
+                          test_fraction=test_fraction, seed=seed, plot=plot)
+    _check_camera(intrinsics, distortion, t_color_depth)
+    if cfg.plot:
         from youbotloc.dataset.plot import require_matplotlib
         require_matplotlib("the trajectory plot (--no-plot skips it)")
-    pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
-                else split_pattern)
-    dfmt.check_fractions(select_fraction, test_fraction)
-    if not (math.isfinite(max_dt_s) and 0 < max_dt_s <= MAX_DT_S):
-        raise UsageError(f"--max-dt must be > 0 and <= {MAX_DT_S:g} s, got {max_dt_s}")
-    if fps is not None and not (math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
-        raise UsageError(f"--fps must be {MIN_FPS:g} to {MAX_FPS:g}, got {fps}")
-    if depth_scale_m is not None and not (math.isfinite(depth_scale_m) and depth_scale_m > 0):
-        raise UsageError(f"--depth-scale must be positive, got {depth_scale_m}")
-    if labels_frame not in ("camera", "base"):
-        raise UsageError(f"--labels-frame must be camera or base, got {labels_frame!r}")
-    max_dt = int(round(max_dt_s * 1e9))
     up_v = np.asarray(up if up is not None else (0.0, 0.0, 1.0), np.float64)
     r_map_src = gravity_alignment(up_v)
-
-    # 1. the frames, their times, the pose log and the depth list
-    depth_files: list[Path] = []
-    depth_t = np.zeros(0, np.int64)
-    source: dict[str, Any] = {}
-    if tum_rgbd is not None:
-        if images is not None or poses is not None:
-            raise UsageError("--tum-rgbd reads rgb.txt and groundtruth.txt; do not also give "
-                             "images or --poses")
-        root = Path(tum_rgbd)
-        for name in ("rgb.txt", "groundtruth.txt"):
-            if not (root / name).is_file():
-                raise DatasetError(f"{root}: no {name} (not a TUM RGB-D sequence folder)")
-        rgb = read_file_list(root / "rgb.txt")
-        if not rgb:
-            raise DatasetError(f"{root / 'rgb.txt'}: no frames")
-        files = [root / rel for _, rel in rgb]
-        frame_t = np.asarray([t for t, _ in rgb], np.int64)
-        if (root / "depth.txt").is_file():
-            dl = read_file_list(root / "depth.txt")
-            depth_files = [root / rel for _, rel in dl]
-            depth_t = np.asarray([t for t, _ in dl], np.int64)
-        if depth_scale_m is None:
-            depth_scale_m = TUM_DEPTH_SCALE_M
-        fmt_name = "tum_rgbd"
-        pt, pm = _tum_matrices(root / "groundtruth.txt")
-        pose_set = _six_dof_poses(pt, pm, r_map_src)
-        clock = "tum: rgb.txt / groundtruth.txt timestamps (Unix time of the recording)"
-        source = {"tum_rgbd": str(root.resolve())}
-    else:
-        if images is None or poses is None:
-            raise UsageError("dataset import needs --tum-rgbd DIR, or IMAGES with --poses FILE")
-        files = list_images(images, pattern)
-        ppath = Path(poses)
-        if not ppath.exists():
-            raise DatasetError(f"{ppath}: no such pose file or folder")
-        fmt_name = pose_format
-        if fmt_name == "auto":
-            fmt_name = ("matrices" if ppath.is_dir() else
-                        "csv" if ppath.suffix.lower() == ".csv" else "tum")
-        if fmt_name not in POSE_FORMATS[1:]:
-            raise UsageError(f"--poses-format {pose_format!r}: one of {', '.join(POSE_FORMATS)}")
-        if fmt_name == "matrices":
-            if not ppath.is_dir():
-                raise UsageError(f"--poses {ppath}: per-frame matrices need a folder")
-            by_stem: dict[str, Path] = {}
-            for q in sorted(ppath.iterdir()):
-                if q.is_file() and q.suffix.lower() in (".txt", ".csv", ".mat4", ""):
-                    by_stem.setdefault(q.stem, q)
-            frame_t = _times(files, fps, "frame")
-            pose_set = _matrix_poses(files, frame_t, by_stem, r_map_src)
-        else:
-            frame_t = _times(files, fps, "frame")
-            if fmt_name == "csv":
-                if up is not None:
-                    raise UsageError("--up/--gravity apply to 6-DoF poses (TUM, matrices), "
-                                     "not to a planar CSV")
-                t, x, y, yaw = read_pose_csv(ppath)
-                pose_set = _planar_poses(t, x, y, yaw)
-            else:
-                pt, pm = _tum_matrices(ppath)
-                pose_set = _six_dof_poses(pt, pm, r_map_src)
-        if depth is not None:
-            depth_files = list_images(depth, depth_pattern or "*.png")
-            depth_t = _times(depth_files, fps, "depth image")
-            if depth_scale_m is None:
-                raise UsageError("--depth needs --depth-scale (metres per depth unit, e.g. "
-                                 "0.001 for millimetres, 0.0002 for TUM)")
-        clock = ("frame order at --fps (no source clock)" if fps is not None
-                 else "file-name timestamps (the source's clock)")
-        source = {"images": str(images), "pattern": pattern, "poses": str(ppath.resolve()),
-                  "depth": None if depth is None else str(depth),
-                  "depth_pattern": depth_pattern}
-    if fmt_name == "csv" and labels_frame != "camera":
-        frame_kind = labels_frame
-    else:
-        frame_kind = "camera"
-    if fmt_name != "csv" and labels_frame != "camera":
-        raise UsageError("6-DoF camera poses locate the camera; --labels-frame base applies "
-                         "to a planar CSV only")
-    names = [f.name for f in files]
-    if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise DatasetError(f"two frames named {dup}; import one folder at a time")
-
-    # 2. check the image files (decoded once here, never re-encoded)
-    n = len(files)
-    total = n
-    rejected: dict[str, int] = {"no_pose": 0, "non_finite_pose": 0, "absurd_pose": 0,
-                                "not_a_rotation": 0, "no_matrix_file": 0, "bad_matrix": 0,
-                                "unreadable_image": 0, "truncated_image": 0,
-                                "image_too_large": 0, "image_16bit": 0, "size_mismatch": 0,
-                                "duplicate_time": 0}
-    reason = np.full(n, "", dtype=object)
-    # the header of each (its size, bit depth, and whether it is whole), never the pixels
-    with ThreadPoolExecutor(max_workers=4) as pool:
-        shapes = list(pool.map(_image_kind, files))
-    for i, (why, _wh) in enumerate(shapes):
-        reason[i] = why
-    size = _common_size([wh for why, wh in shapes if not why])
-    for i, (why, wh) in enumerate(shapes):
-        if not why and wh != size:
-            reason[i] = "size_mismatch"
-
-    # 3. associate: frames <-> poses (matrices are matched by stem), frames <-> depth
-    ok = reason == ""
-    _, first = np.unique(frame_t[ok], return_index=True)
-    repeated = np.ones(int(ok.sum()), bool)
-    repeated[first] = False
-    reason[np.flatnonzero(ok)[repeated]] = "duplicate_time"
-    ok = reason == ""
-    pidx = np.full(n, -1, np.int64)
-    if fmt_name == "matrices":
-        pidx[ok] = np.flatnonzero(ok)
-    else:
-        pidx[ok] = associate(frame_t[ok], pose_set.t_ns, max_dt, one_to_one=False)
-    reason[ok & (pidx < 0)] = "no_pose"
-    has = ok & (pidx >= 0)
-    reason[has] = pose_set.bad[pidx[has]]
-    didx = np.full(n, -1, np.int64)
-    if depth_files:
-        ok = reason == ""
-        didx[ok] = associate(frame_t[ok], depth_t, max_dt)
-    for r in reason:
-        if r:
-            rejected[str(r)] = rejected.get(str(r), 0) + 1
-    keep = np.flatnonzero(reason == "")
-    keep = keep[np.argsort(frame_t[keep], kind="stable")]
-    warnings: list[str] = []
-    if rejected["image_16bit"]:
-        warnings.append(f"{rejected['image_16bit']} 16-bit images among the colour frames "
-                        "(depth maps?); pass --pattern to pick the colour frames only")
-    if rejected["size_mismatch"] and size is not None:
-        warnings.append(f"{rejected['size_mismatch']} frames are not {size[0]}x{size[1]} like "
-                        "most, and were left out")
-    if keep.size == 0 or size is None:
-        raise DatasetError(f"no frame could be imported ({total} frames; rejected: "
-                           + ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
-                           + "); check --max-dt, --poses and --pattern")
-    if intrinsics is not None:
-        fx, fy, cx, cy = intrinsics
-        if not (0 <= cx <= size[0] and 0 <= cy <= size[1]):
-            warnings.append(f"intrinsics principal point ({cx:g}, {cy:g}) lies outside the "
-                            f"{size[0]}x{size[1]} image")
-
-    # 4. write, into a temporary sibling first
-    depth_counts = {"with_depth": 0, "without_depth": 0, "depth_unreadable": 0,
-                    "depth_not_16bit": 0, "depth_size_mismatch": 0}
-    summary = ImportSummary(out=out, source_format=fmt_name, label_frame=frame_kind,
-                            total=total)
-    with dfmt.staged_dataset(out, overwrite=overwrite) as tmp:
-        with dfmt.DatasetWriter(tmp, overwrite=True) as w:
-            for i in (int(k) for k in keep):
-                rel = w.add_image(files[i], files[i].name)
-                geo_depth = ""
-                if depth_files:
-                    j = int(didx[i])
-                    why = _depth_problem(depth_files[j], size) if j >= 0 else "without_depth"
-                    if why:
-                        depth_counts[why] += 1
-                    else:
-                        geo_depth = w.add_image(depth_files[j], depth_files[j].name,
-                                                folder=dfmt.DEPTH_DIR)
-                        depth_counts["with_depth"] += 1
-                p = int(pidx[i])
-                t_map = None if pose_set.t_map_cam is None else pose_set.t_map_cam[p]
-                w.add(dfmt.LabelRow(rel, int(frame_t[i]), float(pose_set.x[p]),
-                                    float(pose_set.y[p]), math.degrees(float(pose_set.yaw[p])),
-                                    "import", int(i)),
-                      dfmt.FrameGeometry(depth=geo_depth, t_map_cam=t_map)
-                      if (geo_depth or t_map is not None) else None)
-            t_k = frame_t[keep]
-            splits = {
-                "time_block": (dfmt.time_block_split(t_k, pattern_), pattern_.to_dict()),
-                "random": (dfmt.random_split(keep.size, select_fraction=select_fraction,
-                                             test_fraction=test_fraction, seed=seed),
-                           {"select_fraction": select_fraction, "test_fraction": test_fraction,
-                            "seed": seed}),
-            }
-            for kind, (sp, params) in splits.items():
-                w.write_split(kind, sp, params)
-                warnings.extend(dfmt.empty_roles(kind, sp))
-                summary.splits[kind] = {r: len(v) for r, v in zip(dfmt.ROLES, sp)}
-            w.close()
-            summary.kept = int(keep.size)
-            summary.span_s = float((t_k.max() - t_k.min()) / 1e9)
-            summary.rejected = rejected
-            summary.depth = depth_counts if depth_files else {}
-            summary.warnings = warnings
-            manifest: dict[str, Any] = {
-                "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "software": {"youbotloc": __version__},
-                "source": {"kind": "import", "format": fmt_name, **source},
-                "image": {"width": size[0], "height": size[1], "resized": False},
-                "camera": {"mode": "import", "eye": "left", "width": size[0],
-                           "height": size[1], "fps": fps, "calibration": None},
-                "label_source": f"import:{fmt_name}",
-                "label_frame": frame_kind,
-                "projection": _projection(fmt_name, up_v, r_map_src),
-                "association": {"max_dt_s": max_dt_s,
-                                "poses": "nearest time",
-                                "depth": "nearest time, greedy by smallest difference, each "
-                                         "depth image used once (TUM associate.py)"},
-                "clock": clock,
-                "arm_viewing_pose": None,
-                "camera_in_base": None,
-                "counts": {"frames": total, "kept": summary.kept, "rejected": rejected,
-                           "depth": summary.depth},
-                "span_s": summary.span_s,
-                "t_ns_range": [int(t_k.min()), int(t_k.max())],
-                "sessions": [{"name": "import", "frames": total, "kept": summary.kept}],
-                "labels_sha256": file_sha256(tmp / dfmt.LABELS_FILE),
-                "warnings": warnings,
-            }
-            if intrinsics is not None:
-                manifest["intrinsics"] = dict(zip(("fx", "fy", "cx", "cy"),
-                                                  (float(v) for v in intrinsics)))
-                if distortion is not None:
-                    manifest["intrinsics"]["distortion"] = [float(v) for v in distortion]
-            if depth_counts["with_depth"]:
-                manifest["depth"] = {"dir": dfmt.DEPTH_DIR, "scale_m": float(depth_scale_m or 0)}
-                if t_color_depth is not None:
-                    manifest["depth"]["t_color_depth"] = np.asarray(
-                        t_color_depth, np.float64).tolist()
-            if plot:
-                from youbotloc.dataset.plot import plot_trajectory
-                plot_trajectory(tmp / "trajectory.png", t_k, pose_set.x[pidx[keep]],
-                                pose_set.y[pidx[keep]],
-                                title=f"{out.name}: {summary.kept} frames, {fmt_name} poses")
-                manifest["plot"] = "trajectory.png"
-            w.write_manifest(manifest)
+    src = read_sources(cfg, r_map_src, images=images, pattern=pattern, poses=poses,
+                       tum_rgbd=tum_rgbd, depth=depth, depth_pattern=depth_pattern,
+                       up_given=up is not None)
+    frame_kind = label_frame(src.format, cfg.labels_frame)
+    m = match_frames(src, int(round(cfg.max_dt_s * 1e9)))
+    m.warnings.extend(_principal_point_warning(intrinsics, m.size))
+    summary = ImportSummary(out=out, source_format=src.format, label_frame=frame_kind,
+                            total=len(src.files))
+    with dfmt.staged_dataset(out, overwrite=overwrite) as tmp, \
+            dfmt.DatasetWriter(tmp, overwrite=True) as w:
+        depth_counts = write_frames(w, src, m)
+        t_k = src.frame_t[m.keep]
+        for kind, sp in dfmt.write_splits(w, t_k, cfg.split).items():
+            m.warnings.extend(dfmt.empty_roles(kind, sp))
+            summary.splits[kind] = {r: len(v) for r, v in zip(dfmt.ROLES, sp)}
+        w.close()
+        summary.kept = int(m.keep.size)
+        summary.span_s = float((t_k.max() - t_k.min()) / 1e9)
+        summary.rejected = m.rejected
+        summary.depth = depth_counts if src.depth_files else {}
+        summary.warnings = m.warnings
+        manifest = import_manifest(src, m, summary, cfg, _projection(src.format, up_v, r_map_src),
+                                   intrinsics, distortion, t_color_depth)
+        if cfg.plot:
+            from youbotloc.dataset.plot import plot_trajectory
+            xy = m.pose[m.keep]
+            plot_trajectory(tmp / "trajectory.png", t_k, src.poses.x[xy], src.poses.y[xy],
+                            title=f"{out.name}: {summary.kept} frames, {src.format} poses")
+            manifest["plot"] = "trajectory.png"
+        w.write_manifest(manifest)
     return summary
 
 

@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from youbotloc.config.dataset import ExternalLabelsConfig
 from youbotloc.errors import DatasetError, SessionError
 from youbotloc.files import read_text
 from youbotloc.record.session import Session
@@ -77,11 +78,17 @@ class ExternalLabels:
     """
 
     path: Path
-    format: Literal["auto", "csv", "tum", "bag"] = "auto"
-    topic: str | None = None
-    clock: Literal["host_mono", "host_realtime", "bag"] = "host_mono"
-    time_offset_s: float = 0.0
-    frame: Literal["base", "camera"] = "base"
+    format: Literal["auto", "csv", "tum", "bag"] = ExternalLabelsConfig.format
+    topic: str | None = ExternalLabelsConfig.topic
+    clock: Literal["host_mono", "host_realtime", "bag"] = ExternalLabelsConfig.clock
+    time_offset_s: float = ExternalLabelsConfig.time_offset_s
+    frame: Literal["base", "camera"] = ExternalLabelsConfig.frame
+
+    @classmethod
+    def from_config(cls, path: Path, cfg: ExternalLabelsConfig) -> ExternalLabels:
+        """The pose log at ``path``, read as the ``dataset_build.external`` settings say
+        (the defaults above are that section's)."""
+        return cls(Path(path), cfg.format, cfg.topic, cfg.clock, cfg.time_offset_s, cfg.frame)
 
 
 def yaw_from_quaternion(qx: np.ndarray | float, qy: np.ndarray | float,

@@ -14,7 +14,6 @@ same thing.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,8 +109,6 @@ def make_sim_dataset(out: str | Path, spec: SimDataSpec | None = None, *,
         }
         if spec.stereo:
             manifest["stereo"] = {"dir": "right", "baseline_m": baseline}
-        w.close()
-        manifest["labels_sha256"] = hashlib.sha256((out / "labels.csv").read_bytes()).hexdigest()
         w.write_manifest(manifest)
     return out
 

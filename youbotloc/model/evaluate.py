@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from youbotloc.config.evaluate import EvaluateConfig
+from youbotloc.config.parse import replace_given
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import ModelError, UsageError
@@ -215,15 +217,19 @@ def _nonfinite(pred: np.ndarray, truth: np.ndarray) -> dict[str, int]:
     return {k: v for k, v in out.items() if v}
 
 
-def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto",
+def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig | None = None,
+             *, split: str | None = None,
              reference: str | Path | None = None, out_dir: str | Path | None = None,
-             plots: bool = True, device: str = "cpu", batch: int = 64,
+             plots: bool | None = None, device: str | None = None, batch: int | None = None,
              map_path: str | Path | None = None,
              predictions: str | Path | None = None,
              localizer: Any = None) -> Evaluation:
     """Evaluate a model file on a dataset; write ``report.json`` and plots to ``out_dir``.
 
     Args:
+        config: the ``evaluate`` settings (split, device, batch, plots; default: the section's
+            defaults); ``split``, ``plots``, ``device`` and ``batch``, when given, are set over
+            it.
         model_path: a torch model file or an exported ``.onnx`` (run by onnxruntime on the
             CPU, its metadata checked by :func:`youbotloc.model.io.read_onnx`).
         split: ``auto`` (the split the model was trained with if the dataset is its training
@@ -237,6 +243,9 @@ def evaluate(model_path: str | Path, dataset: str | Path, *, split: str = "auto"
         localizer: the :class:`~youbotloc.config.localize.LocalizerConfig` the map runs with
             (default: the config's defaults, the map's calibrated gates).
     """
+    cfg = replace_given(config or EvaluateConfig(), split=split, plots=plots, device=device,
+                        batch=batch)
+    split, plots, device, batch = cfg.split, cfg.plots, cfg.device, cfg.batch
     if split not in ("auto", "all", "time_block", "random"):
         raise UsageError(f"unknown split {split!r} (auto, all, time_block, random)")
     model_path = Path(model_path)
