@@ -18,6 +18,7 @@ from youbotloc.clock import (
     VirtualClock,
     ns_to_s,
     s_to_ns,
+    utc_now_iso,
 )
 
 
@@ -142,3 +143,11 @@ def test_stamp_gaps_find_silences_longer_than_the_threshold() -> None:
     assert g.count == 1 and g.longest_ns == 501 * ms
     with pytest.raises(ValueError):
         StampGaps(0.0)
+
+
+def test_utc_stamps_are_iso_8601_to_the_second() -> None:
+    # 2000-03-01 is day 11017 of the Unix epoch (30 years with 7 leap days, then Jan + Feb)
+    assert utc_now_iso(0) == "1970-01-01T00:00:00Z"
+    assert utc_now_iso((11017 * 86400 + 3723) * 10**9 + 999_999_999) == "2000-03-01T01:02:03Z"
+    import re
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", utc_now_iso())

@@ -44,7 +44,7 @@ def utc_now_iso(t_realtime_ns: int | None = None) -> str:
     """UTC wall time as ISO 8601 to the second (``2026-01-01T00:00:00Z``): the one stamp that
     files record for people to read (``created_utc``, ``built_utc``...). ``t_realtime_ns``:
     a ``host_realtime`` reading to format (default: now)."""
-    t_s = time.time() if t_realtime_ns is None else t_realtime_ns / NS_PER_S
+    t_s = int(time.time()) if t_realtime_ns is None else t_realtime_ns // NS_PER_S
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t_s))
 
 

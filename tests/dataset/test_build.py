@@ -213,3 +213,24 @@ def test_external_labels_from_a_bag_topic(rec: tuple[Path, FakeWorld], tmp_path:
     with pytest.raises(DatasetError, match="needs a topic"):
         build_dataset([sess], tmp_path / "e", label_source="external",
                       external=ExternalLabels(tmp_path / "s.mcap"))
+
+
+def test_a_config_and_keyword_arguments_build_the_same(rec: tuple[Path, FakeWorld],
+                                                       tmp_path: Path) -> None:
+    """The ``dataset_build`` section and the older keyword arguments are one set of settings:
+    the same labels, splits and manifest (bar its creation time) either way."""
+    import json
+
+    from youbotloc.config import DatasetBuildConfig, SplitConfig
+    sess, _ = rec
+    cfg = DatasetBuildConfig(label_source="odometry", base_frame=True, tolerance_s=0.2,
+                             plot=False, split=SplitConfig(pattern="train:20,skip:2,test:8",
+                                                           seed=5))
+    build_dataset([sess], tmp_path / "a", cfg)
+    build_dataset([sess], tmp_path / "b", label_source="odometry", to_camera=False,
+                  tolerance_s=0.2, plot=False, split_pattern="train:20,skip:2,test:8", seed=5)
+    for name in ("labels.csv", "splits/random.json", "splits/time_block.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    ma, mb = (json.loads((tmp_path / d / "manifest.json").read_text()) for d in "ab")
+    assert ma.pop("created_utc") and mb.pop("created_utc")
+    assert ma == mb and ma["label_frame"] == "base" and ma["tolerance_s"] == 0.2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -242,3 +243,18 @@ def test_special_files_in_a_dataset_are_refused(tmp_path: Path) -> None:
     os.mkfifo(tmp_path / "d" / "manifest.json")
     with pytest.raises(DatasetError, match="FIFO"):
         Dataset.open(tmp_path / "d")
+
+
+def test_the_manifest_writer_adds_what_every_dataset_has(tmp_path: Path) -> None:
+    import hashlib
+    import re
+
+    from youbotloc import __version__
+    _write(tmp_path / "d")
+    doc = json.loads((tmp_path / "d" / "manifest.json").read_text())
+    labels = (tmp_path / "d" / "labels.csv").read_bytes()
+    assert doc["labels_sha256"] == hashlib.sha256(labels).hexdigest()
+    assert (doc["format"], doc["version"]) == ("youbotloc-dataset", 3)
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ", doc["created_utc"])
+    assert doc["software"] == {"youbotloc": __version__}
+    assert doc["camera"] == {"mode": "VGA"}  # the maker's keys kept

@@ -36,11 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="drop frames in this window (repeatable)")
     b.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
     add_section_flags(b, DatasetBuildConfig, ("dataset_build",),
-                      renamed={"label_source": "labels", "tolerance_s": "tolerance"})
+                      renamed={"label_source": "labels"}, deprecated={"tolerance": "tolerance_s"})
     add_section_flags(b, ExternalLabelsConfig, ("dataset_build", "external"),
                       renamed={"format": "labels-format", "topic": "label-topic",
-                               "clock": "labels-clock", "time_offset_s": "labels-offset",
-                               "frame": "labels-frame"})
+                               "clock": "labels-clock", "time_offset_s": "labels-offset-s",
+                               "frame": "labels-frame"},
+                      deprecated={"labels-offset": "time_offset_s"})
     _split_flags(b, ("dataset_build", "split"))
     b.set_defaults(func=run_build)
 
@@ -81,7 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="the gravity direction in the pose log's world frame (up = -gravity)")
     m.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
     add_section_flags(m, ImportConfig, ("dataset_import",),
-                      renamed={"depth_scale_m": "depth-scale", "max_dt_s": "max-dt"})
+                      deprecated={"depth-scale": "depth_scale_m", "max-dt": "max_dt_s"})
     _split_flags(m, ("dataset_import", "split"))
     m.set_defaults(func=run_import)
     i = dsub.add_parser("info", help="summary of a dataset or a session folder")

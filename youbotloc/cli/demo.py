@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from youbotloc.config import Config
 from youbotloc.config.demo import PRESETS, DemoConfig
 from youbotloc.config.flags import add_section_flags
 
@@ -35,16 +36,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def demo_config_from_args(args: argparse.Namespace) -> Config:
+    """The config with the preset (``--quick``, ``--preset``) set over the file and the
+    derived flags over both."""
     from youbotloc.cli.common import config_from_args
+    preset = "quick" if args.quick else args.preset or "full"
+    flag = "--quick" if args.quick else f"--preset {preset}"
+    return config_from_args(args, [(("demo", k), v, flag) for k, v in PRESETS[preset].items()])
+
+
+def run(args: argparse.Namespace) -> int:
     from youbotloc.demo import format_report, run_demo
     from youbotloc.errors import UsageError
     from youbotloc.model.nets import ARCHITECTURES
 
-    preset = "quick" if args.quick else args.preset
-    flag = "--quick" if args.quick else f"--preset {preset}"
-    cfg = config_from_args(args, [(("demo", k), v, flag)
-                                  for k, v in PRESETS.get(preset or "full", {}).items()])
+    cfg = demo_config_from_args(args)
     if cfg.demo.architecture not in ARCHITECTURES:
         raise UsageError(f"--arch {cfg.demo.architecture!r}: unknown network (choose from "
                          f"{', '.join(sorted(ARCHITECTURES))})")

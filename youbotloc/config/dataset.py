@@ -127,9 +127,12 @@ class SplitConfig:
         check_fields(self)
         try:
             check_fractions(self.select_fraction, self.test_fraction)
-            self.block_pattern()
         except DatasetError as err:
             raise ValueError(str(err)) from None
+        try:
+            self.block_pattern()
+        except DatasetError as err:
+            raise ValueError(f"pattern: {err}") from None
 
     def block_pattern(self) -> BlockPattern:
         """The time-block pattern, parsed."""
@@ -172,7 +175,7 @@ def check_image_size(text: str | None, what: str = "image_size") -> tuple[int, i
     if text is None:
         return None
     try:
-        return parse_size(text, what=what, min_side=MIN_IMAGE_SIDE)
+        return parse_size(text, what=f"{what}:", min_side=MIN_IMAGE_SIDE)
     except UsageError as err:
         raise ValueError(str(err)) from None
 

@@ -81,7 +81,7 @@ class DemoConfig:
         try:
             parse_block_pattern(self.split_pattern)
         except DatasetError as err:
-            raise ValueError(str(err)) from None
+            raise ValueError(f"split_pattern: {err}") from None
 
     @property
     def augmenting(self) -> bool:

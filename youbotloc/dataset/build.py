@@ -445,7 +445,7 @@ def summarise_labels(out: Path, source: str, labelled: list[SessionLabels]) -> B
     if sum(int(lab.keep.sum()) for lab in labelled) == 0:
         raise DatasetError(f"no frame could be labelled ({summary.total} frames; rejected: "
                            + ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
-                           + "); check --labels, --tolerance and --keep")
+                           + "); check --labels, --tolerance-s and --keep")
     if len({lab.frame for lab in labelled}) > 1:
         raise DatasetError("sessions give labels in different frames (base and camera)")
     return summary

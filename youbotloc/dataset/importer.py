@@ -471,7 +471,7 @@ def read_sources(cfg: ImportConfig, r_map_src: np.ndarray, *, images: str | Path
         src.depth_files = list_images(depth, depth_pattern or "*.png")
         src.depth_t = _times(src.depth_files, cfg.fps, "depth image")
         if src.depth_scale_m is None:
-            raise UsageError("--depth needs --depth-scale (metres per depth unit, e.g. "
+            raise UsageError("--depth needs --depth-scale-m (metres per depth unit, e.g. "
                              "0.001 for millimetres, 0.0002 for TUM)")
     src.source = {"images": str(images), "pattern": pattern,
                   "poses": str(Path(poses).resolve()),
@@ -586,7 +586,7 @@ def match_frames(src: ImportSources, max_dt_ns: int) -> FrameMatches:
     if keep.size == 0 or size is None:
         raise DatasetError(f"no frame could be imported ({n} frames; rejected: "
                            + ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
-                           + "); check --max-dt, --poses and --pattern")
+                           + "); check --max-dt-s, --poses and --pattern")
     return FrameMatches(keep, pidx, didx, size, rejected, _match_warnings(rejected, size))
 
 
