@@ -59,6 +59,16 @@ recorder:
   image_format: jpeg
   jpeg_quality: 90
 
+# Every stage has its section; each key is also a flag of its command, which overrides it
+# (`youbotloc config show SECTION` prints the effective values and where each came from).
+dataset_build:                  # youbotloc dataset build
+  tolerance_s: 0.1              # --tolerance-s: the largest gap between two label samples
+  split:
+    pattern: train:60s,skip:2s,select:14s,skip:2s,test:20s,skip:2s
+
+train:
+  architecture: hybrid          # --arch
+
 runtime:
   model: /var/lib/youbotloc/models/model.pt   # where deploy/install.sh --model puts it
   backend: auto                 # onnxruntime with TensorRT/CUDA when present, else torch

@@ -4,13 +4,15 @@ the file, old flag spellings, and the keyword arguments older callers pass."""
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import pytest
 
+from tests.config import refused
 from youbotloc.cli import build_parser, main
 from youbotloc.cli.common import config_from_args
-from youbotloc.config import Config, DatasetBuildConfig, ImportConfig, load_config
+from youbotloc.config import Config, DatasetBuildConfig, ImportConfig
 from youbotloc.config.dataset import SplitConfig, parse_block_pattern
 from youbotloc.config.flags import origins
 from youbotloc.dataset.build import build_settings
@@ -55,10 +57,7 @@ def _import(*flags: str, file: Path | None = None) -> Config:
      r"r\.yaml:2: dataset_import\.poses_format: expected one of 'auto'"),
 ])
 def test_yaml_errors_name_file_line_and_key(tmp_path: Path, text: str, message: str) -> None:
-    f = tmp_path / "r.yaml"
-    f.write_text(text)
-    with pytest.raises(ConfigError, match=message):
-        load_config(f)
+    assert re.search(message, refused(tmp_path, text))
 
 
 def test_build_flags_override_the_file(tmp_path: Path) -> None:

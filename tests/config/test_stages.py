@@ -4,16 +4,18 @@ commands' flags derived from them over the file, and where each value came from.
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
 import pytest
 
+from tests.config import refused
 from youbotloc.cli import build_parser, main
 from youbotloc.cli.common import config_from_args
 from youbotloc.cli.demo import demo_config_from_args
 from youbotloc.cli.run import _apply
 from youbotloc.cli.train import input_size_given, train_config
-from youbotloc.config import Config, DemoConfig, EvaluateConfig, load_config
+from youbotloc.config import Config, DemoConfig, EvaluateConfig
 from youbotloc.config.demo import PRESETS
 from youbotloc.config.flags import add_section_flags, apply_values, origins
 from youbotloc.config.parse import replace_given
@@ -51,10 +53,7 @@ def _where(cfg: Config, section: tuple[str, ...]) -> dict[str, str]:
     ("demo:\n  camera_scale: 2\n", r"r\.yaml:2: demo\.camera_scale: must be <= 1\.0"),
 ])
 def test_yaml_errors_name_file_line_and_key(tmp_path: Path, text: str, message: str) -> None:
-    f = tmp_path / "r.yaml"
-    f.write_text(text)
-    with pytest.raises(ConfigError, match=message):
-        load_config(f)
+    assert re.search(message, refused(tmp_path, text))
 
 
 def test_record_flags_override_the_recorder_section(tmp_path: Path) -> None:

@@ -173,11 +173,12 @@ def add_section_flags(parser: argparse.ArgumentParser, cls: type, section: KeyPa
                                default=argparse.SUPPRESS, help=help_text)
         else:
             choices = _choices(tp)
+            checked: dict[str, Any] = {"type": field_type(cls, name, flag)} if \
+                check_at_parse else {}
             group.add_argument(flag, dest=dest, default=argparse.SUPPRESS,
                                metavar=None if choices else _metavar(tp),
                                choices=[str(c) for c in choices] if choices else None,
-                               type=field_type(cls, name, flag) if check_at_parse else None,
-                               help=help_text)
+                               help=help_text, **checked)
         specs.append(FlagSpec((*section, name), flag, dest))
     for old, name in (deprecated or {}).items():
         new = _flag_name(name, prefix, renamed)
