@@ -46,10 +46,10 @@ def _where(cfg: Config, section: tuple[str, ...]) -> dict[str, str]:
     ("runtime:\n  fusion:\n    gate_chi2: -1\n",
      r"r\.yaml:3: runtime\.fusion\.gate_chi2: must be > 0"),
     ("runtime:\n  localizer:\n    enabled: true\n",
-     r"r\.yaml:3: runtime\.localizer\.enabled: true needs map"),
+     r"r\.yaml:2: runtime\.localizer: enabled: true needs map"),
     ("demo:\n  epochs: 0\n", r"r\.yaml:2: demo\.epochs: must be >= 1"),
     ("demo:\n  split_pattern: train:5\n",
-     r"r\.yaml:2: demo\.split_pattern: split pattern 'train:5': needs train and test"),
+     r"r\.yaml:1: demo: split_pattern: split pattern 'train:5': needs train and test"),
     ("demo:\n  camera_scale: 2\n", r"r\.yaml:2: demo\.camera_scale: must be <= 1\.0"),
 ])
 def test_yaml_errors_name_file_line_and_key(tmp_path: Path, text: str, message: str) -> None:

@@ -260,25 +260,14 @@ def parse(cls: type[T], data: Any, src: Source, path: KeyPath = ()) -> T:
     try:
         obj = cls(**kwargs)
     except (ValueError, TypeError) as err:
-        raise _check_error(src, path, err, data) from err
+        raise src.error(path, str(err)) from err
     check = getattr(obj, "validate", None)
     if callable(check):
         try:
             check()
         except ValueError as err:
-            raise _check_error(src, path, err, data) from err
+            raise src.error(path, str(err)) from err
     return obj
-
-
-def _check_error(src: Source, path: KeyPath, err: Exception, data: dict[str, Any]
-                 ) -> ConfigError:
-    """A dataclass's own check failed: a message ``FIELD: problem`` about a key the file
-    gives is placed at that key's line, any other at the section's."""
-    msg = str(err)
-    head, sep, rest = msg.partition(": ")
-    if sep and head in data:
-        return src.error(path + (head,), rest)
-    return src.error(path, msg)
 
 
 def to_plain(obj: Any) -> Any:
