@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -70,7 +71,9 @@ def test_quick_demo_runs_every_stage(tmp_path: Path, capsys: pytest.CaptureFixtu
     for row in ("offline CNN", "offline geometric (no prior)", "offline lookup baseline",
                 "live cnn (CNN + map + fusion)", "live fused (CNN + map + fusion)"):
         assert row in text
-    assert "0.0 ms" not in text.split("live cnn (CNN + map + fusion)")[1].split("\n")[0][:-10]
+    # the compute column is wall-clock time, never virtual time's 0.0 ms (60.0 ms is fine)
+    cnn_row = text.split("live cnn (CNN + map + fusion)")[1].split("\n")[0][:-10]
+    assert not re.search(r"(?<![\d.])0\.0 ms", cnn_row), cnn_row
     assert "too little data" in text  # the quick run says its errors mean nothing
 
 

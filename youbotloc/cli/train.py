@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     from youbotloc.model.nets import check_train_config
     from youbotloc.model.train import side_paths, train
-    check_train_config(config_from_args(args), cfg)
+    check_train_config(cfg, cfg.train)
     if args.threads:
         torch.set_num_threads(args.threads)
     res = train(args.dataset, args.out, cfg.train, resume=args.resume, overwrite=args.overwrite,
