@@ -199,8 +199,9 @@ class LocalizerConfig:
             look-alike place among them is caught); past them, stop as soon as the best has
             ``min_inliers``. A place whose ratio-test matches are fewer than
             ``ambiguity_ratio`` times the best inliers can neither win nor be a rival: its PnP
-            is skipped, and so is its full matching when a fifth of the query features, at
-            twice the rate they match, would not reach that bound.
+            is skipped, and so is its full matching when every ``precheck_stride``-th query
+            feature, at twice the rate it matches, would not reach that bound.
+        precheck_stride: the stride of that cheap look (0: always match in full).
         ratio: Lowe's ratio test.
         mutual: also require the keyframe's best match to be the query feature.
         ransac_iters: RANSAC iterations.
@@ -244,6 +245,7 @@ class LocalizerConfig:
     prior_min_m: float = field(default=0.3, metadata={"min": 0.0, "max": 1e6})
     prior_min_deg: float = field(default=10.0, metadata={"min": 0.0, "max": 180.0})
     prior_chi2: float = field(default=16.27, metadata={"gt": 0.0, "max": 1e6})
+    precheck_stride: int = field(default=5, metadata={"min": 0, "max": 1000})
     local_map_keyframes: int = field(default=4, metadata={"min": 0, "max": 1000})
     local_map_m: float = field(default=1.0, metadata={"min": 0.0, "max": 1e6})
     local_map_deg: float = field(default=30.0, metadata={"min": 0.0, "max": 180.0})

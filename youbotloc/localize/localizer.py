@@ -33,9 +33,6 @@ from youbotloc.localize.pnp import PnPResult, planar_cov, pose_distance, solve
 from youbotloc.types import Pose2D
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
-#: the prefilter of a place that must beat a bound matches every this-th query feature first
-PRECHECK_STRIDE = 5
-
 
 @dataclass
 class _Candidate:
@@ -319,14 +316,14 @@ class MapLocalizer:
         cannot have enough inliers to matter and is not solved."""
         cfg = self.config
         s, e = int(self._start[kf]), int(self._start[kf + 1])
-        if bound > 0 and len(desc) >= 4 * PRECHECK_STRIDE:
-            # a cheap look first: every PRECHECK_STRIDE-th query feature. A place whose share
-            # of matches there, doubled, cannot reach the bound is not matched in full
-            sub = ratio_matches(self._matcher, desc[::PRECHECK_STRIDE], self._desc[s:e],
-                                cfg.ratio, cfg.mutual)
-            if 2 * len(sub) * PRECHECK_STRIDE < bound:
-                return _Candidate(kf, len(sub) * PRECHECK_STRIDE,
-                                  PnPResult(False, "too_few_matches"))
+        k = cfg.precheck_stride
+        if bound > 0 and k > 0 and len(desc) >= 4 * k:
+            # a cheap look first: every k-th query feature. A place whose share of matches
+            # there, doubled, cannot reach the bound is not matched in full
+            sub = ratio_matches(self._matcher, desc[::k], self._desc[s:e], cfg.ratio,
+                                cfg.mutual)
+            if 2 * len(sub) * k < bound:
+                return _Candidate(kf, len(sub) * k, PnPResult(False, "too_few_matches"))
         m = ratio_matches(self._matcher, desc, self._desc[s:e], cfg.ratio, cfg.mutual)
         m[:, 1] += s
         if len(m) < max(self.gates.min_matches, bound):
