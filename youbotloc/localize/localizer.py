@@ -30,6 +30,7 @@ from youbotloc.localize.features import (
 )
 from youbotloc.localize.mapfile import load_map
 from youbotloc.localize.pnp import PnPResult, planar_cov, pose_distance, solve
+from youbotloc.localize.points3d import undistort
 from youbotloc.types import Pose2D
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
@@ -128,11 +129,7 @@ class MapLocalizer:
 
     def undistort(self, xy: np.ndarray) -> np.ndarray:
         """Pixel coordinates of the map's pinhole camera for raw image pixels ``xy``."""
-        if self.distortion is None or len(xy) == 0:
-            return xy
-        pts = cv2.undistortPoints(np.asarray(xy, np.float64).reshape(-1, 1, 2), self.K,
-                                  self.distortion, P=self.K)
-        return pts.reshape(-1, 2).astype(np.float32)
+        return undistort(xy, self.K, self.distortion)
 
     @property
     def keyframes(self) -> int:

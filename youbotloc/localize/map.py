@@ -213,11 +213,7 @@ def _plan(ds: Dataset, rows: np.ndarray, cfg: MapConfig) -> _Plan:
 
 
 def _undistort(plan: _Plan, xy: np.ndarray) -> np.ndarray:
-    if plan.distortion is None or len(xy) == 0:
-        return xy
-    pts = cv2.undistortPoints(np.asarray(xy, np.float64).reshape(-1, 1, 2), plan.kmat,
-                              plan.distortion, P=plan.kmat)
-    return pts.reshape(-1, 2).astype(np.float32)
+    return points3d.undistort(xy, plan.kmat, plan.distortion)
 
 
 def _extract(plan: _Plan, idx: list[int], workers: int) -> list[_Keyframe | None]:

@@ -8,6 +8,16 @@ import cv2
 import numpy as np
 
 
+def undistort(xy: np.ndarray, kmat: np.ndarray, distortion: np.ndarray | None) -> np.ndarray:
+    """Pixels of the pinhole camera ``kmat`` for raw image pixels ``xy`` seen through a lens
+    with OpenCV ``distortion`` coefficients (``xy`` itself when there is none)."""
+    if distortion is None or len(xy) == 0:
+        return xy
+    pts = cv2.undistortPoints(np.asarray(xy, np.float64).reshape(-1, 1, 2), kmat, distortion,
+                              P=kmat)
+    return pts.reshape(-1, 2).astype(np.float32)
+
+
 def backproject(xy: np.ndarray, z: np.ndarray, k: tuple[float, float, float, float]
                 ) -> np.ndarray:
     """Camera-frame points of pixels ``xy`` at depths ``z``."""
