@@ -64,7 +64,7 @@ def lookup(ds: Any, fit: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """The 32x24 thumbnail lookup's poses (x_m, y_m, yaw_deg) for ``rows``."""
     import cv2
 
-    from youbotloc.model.metrics import lookup_baseline, thumbnails
+    from youbotloc.evaluate.metrics import lookup_baseline, thumbnails
 
     def thumbs(r: np.ndarray) -> np.ndarray:  # one image at a time: no frame stack in memory
         return np.concatenate([thumbnails(cv2.cvtColor(cv2.imread(str(ds.image_path(int(i)))),
@@ -92,12 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     from youbotloc.config.localize import Gates, LocalizerConfig
     from youbotloc.config.parse import to_plain
     from youbotloc.dataset.format import Dataset
+    from youbotloc.evaluate.map import fix_stats, format_stats
+    from youbotloc.geometry import position_error_m, yaw_error_deg
     from youbotloc.localize.calibrate import describe
-    from youbotloc.localize.evaluate import fix_stats, format_stats
     from youbotloc.localize.localizer import MapLocalizer
     from youbotloc.localize.map import build_map
     from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
-    from youbotloc.model.metrics import position_error_m, yaw_error_deg
     from youbotloc.model.nets import build
 
     cv2.setNumThreads(args.threads)

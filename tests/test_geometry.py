@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from youbotloc.geometry import (
@@ -18,6 +18,7 @@ from youbotloc.geometry import (
     wrap_angle,
     wrap_deg,
     wrap_rad,
+    yaw_error_deg,
 )
 from youbotloc.types import Pose2D
 
@@ -135,3 +136,30 @@ def test_wrap_deg_agrees_with_wrap_angle(a: float) -> None:
     w = math.radians(wrap_deg(a))
     r = wrap_angle(math.radians(a))
     assert abs(math.remainder(w - r, 2 * math.pi)) < 1e-9
+
+
+# -- pose errors (thesis eq. 4.3, 4.4): hand-worked values and properties --------------------
+
+@pytest.mark.parametrize("pred,true,err", [
+    (179.0, -179.0, 2.0),
+    (-179.0, 179.0, 2.0),
+    (350.0, 10.0, 20.0),
+    (0.0, 180.0, 180.0),
+    (-90.0, 90.0, 180.0),
+    (45.0, -45.0, 90.0),
+    (10.0, 10.0, 0.0),
+    (720.5, 0.0, 0.5),
+    (-170.0, 100.0, 90.0),
+])
+def test_yaw_error_hand_worked(pred: float, true: float, err: float) -> None:
+    assert yaw_error_deg(np.array([pred]), np.array([true]))[0] == pytest.approx(err)
+
+
+@settings(max_examples=100, deadline=None)
+@given(a=st.floats(-1e4, 1e4), b=st.floats(-1e4, 1e4), k=st.integers(-5, 5))
+def test_yaw_error_properties(a: float, b: float, k: int) -> None:
+    e = yaw_error_deg(np.array([a]), np.array([b]))[0]
+    assert 0.0 <= e <= 180.0
+    assert e == pytest.approx(yaw_error_deg(np.array([b]), np.array([a]))[0], abs=1e-6)
+    assert e == pytest.approx(yaw_error_deg(np.array([a + 360.0 * k]), np.array([b]))[0],
+                              abs=1e-6)

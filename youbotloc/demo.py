@@ -113,7 +113,7 @@ class PathErrors:
 
     @classmethod
     def from_summary(cls, m: dict[str, Any], asked: int | None = None) -> PathErrors:
-        """From :func:`youbotloc.model.metrics.summarise` (as ``evaluate`` reports it)."""
+        """From :func:`youbotloc.evaluate.metrics.summarise` (as ``evaluate`` reports it)."""
         nan = float("nan")
         n = int(m.get("frames", 0))
         p, y = m.get("position_m") or {}, m.get("yaw_deg") or {}
@@ -130,7 +130,7 @@ class PathErrors:
     @classmethod
     def of(cls, pos_m: np.ndarray, yaw_deg: np.ndarray, asked: int | None = None
            ) -> PathErrors:
-        from youbotloc.model.metrics import summarise
+        from youbotloc.evaluate.metrics import summarise
         return cls.from_summary(summarise(pos_m, yaw_deg), asked)
 
 
@@ -209,9 +209,9 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     """Run the six stages into ``out`` and return what they measured."""
     from youbotloc.arm_pose.motion import move_to
     from youbotloc.dataset.build import build_dataset
+    from youbotloc.evaluate.model import evaluate
+    from youbotloc.geometry import position_error_m, yaw_error_deg
     from youbotloc.infer.runtime import run_live
-    from youbotloc.model.evaluate import evaluate
-    from youbotloc.model.metrics import position_error_m, yaw_error_deg
     from youbotloc.model.train import train
     from youbotloc.record.recorder import record_session
     from youbotloc.sim.world import get_world

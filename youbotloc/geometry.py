@@ -41,6 +41,18 @@ def wrap_rad(a: np.ndarray | float) -> np.ndarray:
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
 
 
+def yaw_error_deg(pred_deg: np.ndarray, true_deg: np.ndarray) -> np.ndarray:
+    """|pred - true| the short way round, in degrees, in [0, 180] (thesis eq. 4.3, 4.4): 179 deg
+    against -179 deg is 2 deg, not 358."""
+    d = np.remainder(np.asarray(pred_deg, np.float64) - np.asarray(true_deg, np.float64), 360.0)
+    return np.minimum(d, 360.0 - d)
+
+
+def position_error_m(pred_xy: np.ndarray, true_xy: np.ndarray) -> np.ndarray:
+    """Euclidean distance per row between (N, 2) arrays, metres (thesis eq. 4.2)."""
+    return np.hypot(*(np.asarray(pred_xy, np.float64) - np.asarray(true_xy, np.float64)).T)
+
+
 def compose(a: Pose2D, b: Pose2D) -> Pose2D:
     """``a ⊕ b``: the pose ``b`` (given in frame ``a``) expressed in ``a``'s parent frame."""
     c, s = math.cos(a.yaw), math.sin(a.yaw)

@@ -75,7 +75,7 @@ def test_calibrated_gates_fix_the_test_rows_where_the_conservative_ones_do_not(
 
 def test_accepted_fixes_against_the_generators_own_poses(built: dict) -> None:
     """Fixes compared with the generator's colour-camera poses, not with the labels."""
-    from youbotloc.localize.evaluate import localize_rows
+    from youbotloc.evaluate.map import localize_rows
     from youbotloc.localize.localizer import MapLocalizer
     seq: RgbdSequence = built["seq"]
     ds = Dataset.open(built["ds"])

@@ -11,10 +11,10 @@ import pytest
 
 from tests.localize import synth
 from youbotloc.dataset.format import Dataset
+from youbotloc.evaluate.map import fix_stats, localize_rows
 from youbotloc.localize import points3d
 from youbotloc.localize.config import MapConfig
 from youbotloc.localize.errors import MapError
-from youbotloc.localize.evaluate import fix_stats, localize_rows
 from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.localize.map import build_map
 from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset

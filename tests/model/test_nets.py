@@ -134,7 +134,7 @@ def test_hybrid_rerank_keeps_the_most_similar_candidate_near_the_regression() ->
 def test_hybrid_thumbnail_keys_match_the_lookup_baseline() -> None:
     import numpy as np
 
-    from youbotloc.model.metrics import thumbnails
+    from youbotloc.evaluate.metrics import thumbnails
     from youbotloc.model.preprocess import normalise_rgb
     net = build("hybrid", {"base": "thesis", "retrieval": "thumbnails"}, (64, 48)).eval()
     assert isinstance(net, HybridNet)

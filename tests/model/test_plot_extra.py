@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.model.conftest import tiny_config
+from tests.conftest import tiny_config
 from youbotloc.errors import PluginError
-from youbotloc.model.evaluate import evaluate
+from youbotloc.evaluate.model import evaluate
 from youbotloc.model.train import train
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.model.conftest import tiny_config
+from tests.conftest import tiny_config
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import ModelError, UsageError
 from youbotloc.model.io import load_model, read_meta

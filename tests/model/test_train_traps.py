@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
+from tests.conftest import tiny_config
 from tests.fakes.pose_images import write_dataset
-from tests.model.conftest import tiny_config
 from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError, ModelError, UsageError

@@ -46,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     import json
 
     from youbotloc.cli.common import config_from_args
-    from youbotloc.model.evaluate import evaluate, format_report
+    from youbotloc.evaluate.model import evaluate
+    from youbotloc.evaluate.report import format_report
     cfg = config_from_args(args)
     out = Path(args.out) if args.out else Path(args.model + ".eval")
     ev = evaluate(args.model, args.dataset, split=args.split, reference=args.reference,

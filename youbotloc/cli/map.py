@@ -112,7 +112,7 @@ def run_localize(args: argparse.Namespace) -> int:
     from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.format import Dataset
     from youbotloc.errors import UsageError
-    from youbotloc.localize.evaluate import fix_stats, format_stats, localize_rows
+    from youbotloc.evaluate.map import fix_stats, format_stats, localize_rows
     from youbotloc.localize.localizer import MapLocalizer
 
     cfg = config_from_args(args)

@@ -35,10 +35,10 @@ from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import DatasetError, ModelError, UsageError
 from youbotloc.files import atomic_path
+from youbotloc.geometry import position_error_m, yaw_error_deg
 from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
 from youbotloc.model.io import ModelMeta, save_model
-from youbotloc.model.metrics import position_error_m, yaw_error_deg
-from youbotloc.model.preprocess import decode_output, encode_labels
+from youbotloc.model.preprocess import ASPECT_TOLERANCE, decode_output, encode_labels
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +199,6 @@ def fit_input_size(cfg: TrainConfig, image_size: tuple[int, int], *, auto: bool)
     Raises:
         UsageError: an asked-for input size whose aspect differs from the images'.
     """
-    from youbotloc.model.evaluate import ASPECT_TOLERANCE
     dw, dh = image_size
     w, h = cfg.input_width, cfg.input_height
     if not dw or not dh or abs(w / h - dw / dh) <= ASPECT_TOLERANCE * (w / h):

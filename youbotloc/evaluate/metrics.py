@@ -1,8 +1,8 @@
-"""Pose error metrics and the nearest-neighbour lookup baseline (pure numpy).
+"""Error statistics and the nearest-neighbour lookup baseline (numpy and cv2).
 
-Position error is the Euclidean distance in metres (thesis eq. 4.2); yaw error is the absolute
-difference taken the short way round the circle, in degrees (eq. 4.3, 4.4), so 179 deg against
--179 deg is 2 deg, not 358.
+The per-frame errors are :func:`youbotloc.geometry.position_error_m` (thesis eq. 4.2) and
+:func:`youbotloc.geometry.yaw_error_deg` (eq. 4.3, 4.4), below both the training loop and this
+package; here they are summarised over many frames.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from youbotloc.geometry import position_error_m, yaw_error_deg
+
 #: (within_m, within_deg) thresholds reported as shares of frames
 THRESHOLDS = ((0.05, 2.0), (0.05, 5.0), (0.10, 5.0))
 #: percentiles reported for both errors
@@ -19,15 +21,12 @@ PERCENTILES = (50, 90, 95, 99)
 THUMB_SIZE = (32, 24)
 
 
-def yaw_error_deg(pred_deg: np.ndarray, true_deg: np.ndarray) -> np.ndarray:
-    """|pred - true| the short way round, in degrees, in [0, 180]."""
-    d = np.remainder(np.asarray(pred_deg, np.float64) - np.asarray(true_deg, np.float64), 360.0)
-    return np.minimum(d, 360.0 - d)
-
-
-def position_error_m(pred_xy: np.ndarray, true_xy: np.ndarray) -> np.ndarray:
-    """Euclidean distance per row between (N, 2) arrays, metres."""
-    return np.hypot(*(np.asarray(pred_xy, np.float64) - np.asarray(true_xy, np.float64)).T)
+def pose_errors(pred: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (m) and yaw (deg) errors per row of (N, 3: x_m, y_m, yaw_deg) poses; NaN where
+    the prediction or the truth is not finite."""
+    with np.errstate(invalid="ignore"):
+        return position_error_m(pred[:, :2], truth[:, :2]), yaw_error_deg(pred[:, 2],
+                                                                          truth[:, 2])
 
 
 def summarise(pos_err_m: np.ndarray, yaw_err_deg: np.ndarray) -> dict[str, Any]:

@@ -1,42 +1,12 @@
+"""youbotloc.evaluate.metrics: summaries (hand-worked) and the thumbnail lookup."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from youbotloc.model.metrics import (
-    lookup_baseline,
-    position_error_m,
-    summarise,
-    thumbnails,
-    yaw_error_deg,
-)
-
-
-@pytest.mark.parametrize("pred,true,err", [
-    (179.0, -179.0, 2.0),
-    (-179.0, 179.0, 2.0),
-    (350.0, 10.0, 20.0),
-    (0.0, 180.0, 180.0),
-    (-90.0, 90.0, 180.0),
-    (45.0, -45.0, 90.0),
-    (10.0, 10.0, 0.0),
-    (720.5, 0.0, 0.5),
-    (-170.0, 100.0, 90.0),
-])
-def test_yaw_error_hand_worked(pred: float, true: float, err: float) -> None:
-    assert yaw_error_deg(np.array([pred]), np.array([true]))[0] == pytest.approx(err)
-
-
-@settings(max_examples=100, deadline=None)
-@given(a=st.floats(-1e4, 1e4), b=st.floats(-1e4, 1e4), k=st.integers(-5, 5))
-def test_yaw_error_properties(a: float, b: float, k: int) -> None:
-    e = yaw_error_deg(np.array([a]), np.array([b]))[0]
-    assert 0.0 <= e <= 180.0
-    assert e == pytest.approx(yaw_error_deg(np.array([b]), np.array([a]))[0], abs=1e-6)
-    assert e == pytest.approx(yaw_error_deg(np.array([a + 360.0 * k]), np.array([b]))[0],
-                              abs=1e-6)
+from youbotloc.evaluate.metrics import lookup_baseline, summarise, thumbnails
+from youbotloc.geometry import position_error_m
 
 
 def test_position_error_and_summary() -> None:

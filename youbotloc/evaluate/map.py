@@ -1,14 +1,22 @@
-"""Localizing dataset rows with a map, and the geometric statistics of the answers."""
+"""Scoring the map: localizing dataset rows with it, the geometric statistics of the answers
+(``map localize``), and the geometric and fused rows of ``evaluate --map``."""
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from youbotloc.config.parse import to_plain
 from youbotloc.dataset.format import Dataset
+from youbotloc.errors import UsageError
+from youbotloc.evaluate.metrics import THRESHOLDS, pose_errors, summarise
+from youbotloc.geometry import position_error_m, yaw_error_deg
 from youbotloc.images import read_image
 from youbotloc.localize.api import REJECT_REASONS, GeometricFix
 from youbotloc.localize.errors import MapError
@@ -61,12 +69,10 @@ def localize_rows(localizer: MapLocalizer, ds: Dataset, rows: np.ndarray, *,
 def fix_stats(fixes: list[GeometricFix], truth: np.ndarray) -> dict[str, Any]:
     """Statistics of accepted fixes against ``truth`` (N, 3: x_m, y_m, yaw_deg).
 
-    ``accepted`` is scored with :func:`youbotloc.model.metrics.summarise`; shares within
+    ``accepted`` is scored with :func:`youbotloc.evaluate.metrics.summarise`; shares within
     5 cm / 5 deg and 3 cm / 1 deg are of ALL frames (a rejected frame is not within);
     ``wrong_fixes`` counts accepted fixes more than 0.3 m off.
     """
-    from youbotloc.model.metrics import position_error_m, summarise, yaw_error_deg
-
     truth = np.asarray(truth, np.float64).reshape(-1, 3)
     n = len(fixes)
     acc = np.array([f.accepted for f in fixes], bool)
@@ -142,3 +148,129 @@ def format_stats(s: dict[str, Any]) -> str:
     lines.append(f"median inliers {s['inliers_median']:.0f}, compute per query median "
                  f"{s['compute_ms_median']:.1f} ms, p95 {s['compute_ms_p95']:.1f} ms")
     return "\n".join(lines)
+
+
+def open_map(map_path: str | Path, ds: Dataset, rows: np.ndarray,
+             loc_cfg: Any = None) -> MapLocalizer:
+    """The map's localizer, refused (one line) when it was built from any scored row or
+    locates another frame than the labels."""
+    loc = MapLocalizer.open(map_path, config=loc_cfg)
+    try:
+        # the map records the dataset rows it was built from (``rows``): none may be scored
+        check_rows(loc, ds, rows)
+        want = str(ds.manifest.get("label_frame") or "camera")
+        if str(loc.label_frame) != want:
+            raise UsageError(f"map {map_path} locates the {loc.label_frame} but the dataset's "
+                             f"labels are {want} poses")
+    except BaseException:
+        loc.close()
+        raise
+    return loc
+
+
+def choose_fallback(want: str, candidates: dict[str, float | None]) -> str | None:
+    """The fallback source of frames without a fix: ``want`` when it is at hand, else (for
+    ``auto``) the one with the smallest mean position error on the select rows
+    (``candidates``: source -> that error, None where unmeasured)."""
+    have = {k: v for k, v in candidates.items() if v is not None and math.isfinite(v)}
+    if want == "none":
+        return None
+    if want != "auto":
+        return want if want in candidates else None
+    return min(have, key=lambda k: have[k]) if have else None
+
+
+@dataclass
+class MapScore:
+    """The map's rows of an evaluation: (N, 3) geometric and fused poses (NaN where there is
+    none), the fixes, and the report's ``map``, ``fallback`` and ``methods`` sections."""
+
+    geo: np.ndarray
+    fixes: list[GeometricFix]
+    fused: np.ndarray
+    report: dict[str, Any]
+
+
+def _fixes_as_poses(fixes: list[GeometricFix]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 3) accepted fixes and retrieval fallbacks (x_m, y_m, yaw_deg; NaN where none), and
+    which fixes were accepted with a finite pose."""
+    n = len(fixes)
+    geo = np.full((n, 3), np.nan)
+    retr = np.full((n, 3), np.nan)
+    acc = np.zeros(n, bool)
+    for i, f in enumerate(fixes):
+        p = f.pose
+        if f.accepted and p is not None and all(math.isfinite(v) for v in (p.x, p.y, p.yaw)):
+            geo[i] = (p.x, p.y, math.degrees(p.yaw))
+            acc[i] = True
+        elif f.fallback is not None and f.fallback_source == "retrieval":
+            retr[i] = (f.fallback.x, f.fallback.y, math.degrees(f.fallback.yaw))
+    return geo, retr, acc
+
+
+def _select_errors(localizer: MapLocalizer, ds: Dataset, select_rows: np.ndarray,
+                   cnn_select: np.ndarray | None) -> dict[str, float | None]:
+    """Mean position error of each fallback source on the select rows (None: unmeasured)."""
+    sel_err: dict[str, float | None] = {"cnn": None, "retrieval": None}
+    if cnn_select is not None and select_rows.size:
+        lab = ds.labels
+        t_sel = np.stack([lab["x_m"][select_rows], lab["y_m"][select_rows],
+                          lab["yaw_deg"][select_rows]], axis=1)
+        cp, _cy = pose_errors(cnn_select, t_sel)
+        sel_err["cnn"] = float(np.nanmean(cp)) if np.isfinite(cp).any() else None
+    fb_rec = ((localizer.calibration.get("fallback") or {}).get("retrieval") or {})
+    if fb_rec.get("rows"):
+        sel_err["retrieval"] = float(fb_rec["mean_m"])
+    return sel_err
+
+
+def score_map(localizer: MapLocalizer, ds: Dataset, map_path: str | Path, rows: np.ndarray,
+              truth: np.ndarray, cnn: np.ndarray, cnn_summary: dict[str, Any],
+              lookup_summary: dict[str, Any] | None, select_rows: np.ndarray,
+              cnn_select: np.ndarray | None) -> MapScore:
+    """Geometric fixes on ``rows``, the published single-frame pose (the accepted fix, else
+    the fallback chosen on the select rows) and the rejection counts.
+
+    Args:
+        truth, cnn: (N, 3) poses of ``rows``: the labels and the CNN's answers.
+        cnn_summary, lookup_summary: the report's rows for the CNN and the thumbnail lookup.
+        select_rows, cnn_select: the split's select rows and the CNN's answers there (which
+            fallback did best).
+    """
+    fixes = localize_rows(localizer, ds, rows)
+    n = len(rows)
+    geo, retr, acc = _fixes_as_poses(fixes)
+    # the fallback: whichever source did best on the select rows
+    sel_err = _select_errors(localizer, ds, select_rows, cnn_select)
+    want = str(getattr(localizer.config, "fallback", "auto"))
+    source = choose_fallback(want, sel_err)
+    fb = {"cnn": cnn, "retrieval": retr}.get(source or "", np.full((n, 3), np.nan))
+    fused = np.where(acc[:, None], geo, fb)
+    reasons = Counter(str(f.reason or "non_finite") for f, a in zip(fixes, acc) if not a)
+    gp, gy = pose_errors(geo, truth)
+    fp, fy = pose_errors(fused, truth)
+    bp, by = pose_errors(np.where(acc[:, None], np.nan, fb), truth)
+    r: dict[str, Any] = {}
+    r["map"] = {"file": str(map_path), "sha256": localizer.sha256,
+                "frames": n, "accepted": int(acc.sum()),
+                "rejected": {k: int(reasons[k]) for k in (*REJECT_REASONS,
+                                                          *sorted(set(reasons) -
+                                                                  set(REJECT_REASONS)))
+                             if reasons.get(k)},
+                "gates": to_plain(localizer.gates),
+                "gates_set_by_config": localizer.config.overrides(),
+                "calibration": localizer.calibration}
+    r["fallback"] = {"asked": want, "source": source, "select_mean_m": sel_err,
+                     "frames": int((~acc).sum()) if source else 0,
+                     "errors": summarise(bp[~acc], by[~acc])}
+    ok_geo = (np.where(acc, gp, np.nan), np.where(acc, gy, np.nan))
+    geo_summary = summarise(gp[acc], gy[acc])
+    # shares within thresholds of ALL frames: a rejected frame is not within
+    for m, d in THRESHOLDS:
+        key = f"within_{round(m * 100)}cm_{d:g}deg"
+        with np.errstate(invalid="ignore"):
+            geo_summary[key] = float(np.mean((ok_geo[0] <= m) & (ok_geo[1] <= d))) if n else 0.0
+    r["methods"] = {"cnn": cnn_summary, "geometric": geo_summary,
+                    "fused": summarise(fp, fy),
+                    "lookup": lookup_summary if lookup_summary is not None else {"frames": 0}}
+    return MapScore(geo, fixes, fused, r)

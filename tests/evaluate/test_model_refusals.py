@@ -17,9 +17,10 @@ import pytest
 from youbotloc.cli import main
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import UsageError
+from youbotloc.evaluate.model import evaluate
+from youbotloc.evaluate.report import LOOKUP_COLUMNS, MAP_COLUMNS, PREDICTION_COLUMNS, format_report
 from youbotloc.localize.api import GeometricFix
 from youbotloc.localize.errors import MapError
-from youbotloc.model.evaluate import LOOKUP_COLUMNS, MAP_COLUMNS, PREDICTION_COLUMNS, evaluate
 from youbotloc.types import Pose2D
 
 
@@ -67,7 +68,7 @@ def test_onnx_model_evaluates_like_its_torch_source(tiny_model: Path, tiny_datas
 def test_non_finite_predictions_are_counted_not_averaged(tiny_model: Path, tiny_dataset: Path,
                                                          tmp_path: Path,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    import youbotloc.model.evaluate as ev_mod
+    import youbotloc.evaluate.model as ev_mod
     real = ev_mod.decode_output
 
     def broken(out: np.ndarray, meta: Any) -> np.ndarray:
@@ -182,7 +183,6 @@ def test_map_scores_cnn_geometric_fused_and_lookup_side_by_side(
     assert [r["fused_source"] for r in rows[:3]] == ["geometric", "cnn", "cnn"]
     assert [r["geo_reason"] for r in rows[:3]] == ["", "too_few_inliers", "ambiguous"]
     assert float(rows[0]["geo_pos_err_m"]) == pytest.approx(0.02, abs=1e-4)
-    from youbotloc.model.evaluate import format_report
     table = format_report(doc)
     assert "geometric" in table and "fused" in table and "too_few_inliers" in table
 
@@ -261,7 +261,7 @@ def test_a_map_of_the_same_frames_is_refused_whatever_the_manifest_says(
 def test_evaluate_with_a_real_map(tmp_path: Path) -> None:
     """The whole path with mapcore's localizer: a small simulated stereo dataset, a map from
     its fit rows, a quickly trained model, and ``evaluate --map`` on the test rows."""
-    from tests.model.conftest import tiny_config
+    from tests.conftest import tiny_config
     from youbotloc.localize.map import build_map
     from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
     from youbotloc.model.train import train

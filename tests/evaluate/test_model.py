@@ -9,7 +9,8 @@ import pytest
 from tests.fakes.pose_images import write_dataset
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError, ModelError, UsageError
-from youbotloc.model.evaluate import evaluate, format_report
+from youbotloc.evaluate.model import evaluate
+from youbotloc.evaluate.report import format_report
 
 
 def test_report_metrics_baselines_and_plots(tiny_model: Path, tiny_dataset: Path,

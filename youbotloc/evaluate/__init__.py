@@ -1,0 +1,12 @@
+"""Evaluation, above the model and the map: ``youbotloc evaluate`` and ``map localize``.
+
+* :mod:`~youbotloc.evaluate.metrics`: error statistics and the thumbnail lookup baseline.
+* :mod:`~youbotloc.evaluate.map`: localizing dataset rows with a map and scoring the fixes.
+* :mod:`~youbotloc.evaluate.model`: a model file on a dataset's test rows (with ``--map``, the
+  geometric localizer and the fusion beside it).
+* :mod:`~youbotloc.evaluate.report`: ``report.json``, ``predictions.csv``, the plots and the
+  terminal lines.
+
+This package imports the model (:mod:`youbotloc.model`) and the map (:mod:`youbotloc.localize`),
+which import neither each other nor it; only the CLI and the demo import it.
+"""
