@@ -33,9 +33,22 @@ from typing import Any, Literal, TextIO
 import numpy as np
 
 from youbotloc import registry
+from youbotloc.arm_pose.motion import move_to
 from youbotloc.config import Config, PluginSpec, default_config
+from youbotloc.dataset.build import build_dataset
+from youbotloc.dataset.format import Dataset
 from youbotloc.errors import UsageError
+from youbotloc.evaluate.metrics import summarise
+from youbotloc.evaluate.model import evaluate
+from youbotloc.geometry import position_error_m, yaw_error_deg
+from youbotloc.infer.runtime import run_live
+from youbotloc.localize.calibrate import describe
+from youbotloc.localize.map import build_map
+from youbotloc.model.train import train
+from youbotloc.record.recorder import record_session
+from youbotloc.record.session import Session
 from youbotloc.registry import DeviceContext
+from youbotloc.sim.world import get_world
 from youbotloc.types import PoseEstimate
 
 
@@ -130,7 +143,6 @@ class PathErrors:
     @classmethod
     def of(cls, pos_m: np.ndarray, yaw_deg: np.ndarray, asked: int | None = None
            ) -> PathErrors:
-        from youbotloc.evaluate.metrics import summarise
         return cls.from_summary(summarise(pos_m, yaw_deg), asked)
 
 
@@ -207,14 +219,6 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
              log: TextIO | None = None, overwrite: bool = False,
              progress: bool = False) -> DemoReport:
     """Run the six stages into ``out`` and return what they measured."""
-    from youbotloc.arm_pose.motion import move_to
-    from youbotloc.dataset.build import build_dataset
-    from youbotloc.evaluate.model import evaluate
-    from youbotloc.geometry import position_error_m, yaw_error_deg
-    from youbotloc.infer.runtime import run_live
-    from youbotloc.model.train import train
-    from youbotloc.record.recorder import record_session
-    from youbotloc.sim.world import get_world
 
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not overwrite:
@@ -261,7 +265,6 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
 
     def record_stage() -> str:
         record_session(cfg, ctx, session, settings.record_s, drive="route")
-        from youbotloc.record.session import Session
         sess = Session.open(session)
         fit = sess.clock_model()
         report.timesync = {"measurements": len(sess.clock_measurements()),
@@ -291,9 +294,6 @@ def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None =
     stage("train", train_stage)
 
     def map_stage() -> str:
-        from youbotloc.dataset.format import Dataset
-        from youbotloc.localize.calibrate import describe
-        from youbotloc.localize.map import build_map
         ds = Dataset.open(dataset)
         sp = ds.split("time_block")  # train + select: never a test row
         info = build_map(ds, sp.fit_rows, mapfile, config=dataclasses.replace(

@@ -18,6 +18,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 from youbotloc.types import BaseSample, Frame, JointState, Pose2D, PoseEstimate
+from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
 
 if TYPE_CHECKING:
     from youbotloc.config import Config as Setup
@@ -106,7 +107,6 @@ class ArmDriver(Device):
 
     def limits(self) -> Sequence[tuple[float, float]]:
         """Joint limits (rad) this arm enforces; default the reference's driver limits."""
-        from youbotloc.youbot.limits import DRIVER_LIMITS_RAD
         return DRIVER_LIMITS_RAD
 
     def is_calibrated(self) -> bool:

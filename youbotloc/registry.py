@@ -21,7 +21,7 @@ import threading
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
-from youbotloc.clock import Clock, MonotonicClock
+from youbotloc.clock import SIM_EPOCH_NS, Clock, MonotonicClock, VirtualClock
 from youbotloc.config import Config, KeyPath, PluginSpec, Source, default_config, parse
 from youbotloc.errors import ConfigError, PluginError
 
@@ -82,7 +82,6 @@ class DeviceContext:
         simulation does not run in real time (:func:`uses_virtual_time`), else the host
         monotonic clock (or ``clock`` when given)."""
         if clock is None and uses_virtual_time(cfg):
-            from youbotloc.clock import SIM_EPOCH_NS, VirtualClock
             clock = VirtualClock(SIM_EPOCH_NS)
         return cls(cfg, clock)
 

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from youbotloc.errors import UsageError
+
 #: the largest magnitude a robot reading may have (m, m/s, rad, rad/s): anything larger is a
 #: corrupt number, not a pose or a speed of a youBot
 MAX_ABS_READING = 1.0e4
@@ -42,7 +44,6 @@ def parse_size(text: str, *, what: str = "size", min_side: int = 1,
     Raises:
         UsageError: not ``WxH`` with whole numbers, or a side outside ``min_side..max_side``.
     """
-    from youbotloc.errors import UsageError
     w_text, sep, h_text = str(text).strip().lower().partition("x")
     if not sep or not w_text.isdigit() or not h_text.isdigit():
         raise UsageError(f"{what} {text!r}: expected WIDTHxHEIGHT, e.g. 336x188")

@@ -90,10 +90,10 @@ def test_a_plugin_that_does_not_load_has_no_hook_checks() -> None:
 
 
 @pytest.mark.parametrize(("kind", "plugin", "module", "fn"), [
-    ("base", "shim", "youbotloc.drivers.doctor", "shim_link_checks"),
-    ("arm", "shim", "youbotloc.drivers.doctor", "shim_link_checks"),
-    ("base", "ros2", "youbotloc.drivers.doctor", "ros2_link_checks"),
-    ("arm", "ros2", "youbotloc.drivers.doctor", "ros2_link_checks"),
+    ("base", "shim", "youbotloc.drivers.shim.client", "shim_link_checks"),
+    ("arm", "shim", "youbotloc.drivers.shim.client", "shim_link_checks"),
+    ("base", "ros2", "youbotloc.drivers.ros2", "ros2_link_checks"),
+    ("arm", "ros2", "youbotloc.drivers.ros2", "ros2_link_checks"),
     pytest.param("base", "tmcl_serial", "youbotloc.drivers.doctor", "serial_link_checks"),
     pytest.param("arm", "tmcl_serial", "youbotloc.drivers.doctor", "serial_link_checks"),
     pytest.param("base", "tmcl_can", "youbotloc.drivers.doctor", "can_link_checks"),

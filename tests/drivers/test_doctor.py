@@ -17,8 +17,9 @@ from youbotloc.cli.doctor import device_checks
 from youbotloc.clock import REMOTE, MonotonicClock
 from youbotloc.config import Config, PluginSpec, loads_config
 from youbotloc.doctor import Check
-from youbotloc.drivers import doctor, ethercat
+from youbotloc.drivers import doctor, ethercat, ros2
 from youbotloc.drivers.shim import ShimServer
+from youbotloc.drivers.shim import client as shim_client
 from youbotloc.interfaces import BaseDriver
 from youbotloc.types import BaseSample, Odometry, WheelState
 
@@ -122,7 +123,6 @@ def test_shim_reachable_or_not() -> None:
 
 
 def test_ros2_link_through_the_plugin_hook(monkeypatch: pytest.MonkeyPatch) -> None:
-    from youbotloc.drivers import ros2
     yaml = "base: {plugin: ros2}\narm: {plugin: ros2}\ncamera: {plugin: replay}\n"
     monkeypatch.setattr(ros2, "ros_unavailable", lambda *mods: "no module named 'rclpy'")
     checks = [c for c in device_checks(_cfg(yaml)) if "ROS 2" in c.name]
@@ -137,5 +137,5 @@ def test_ros2_link_through_the_plugin_hook(monkeypatch: pytest.MonkeyPatch) -> N
 def test_every_link_check_leaves_out_the_arm_on_the_base_link() -> None:
     cfg = _cfg("base: {plugin: sim}\n")
     for fn in (doctor.serial_link_checks, doctor.can_link_checks, doctor.ethercat_link_checks,
-               doctor.shim_link_checks, doctor.ros2_link_checks):
+               shim_client.shim_link_checks, ros2.ros2_link_checks):
         assert fn("arm", cfg.arm, dataclasses.replace(cfg, base=cfg.arm)) == [], fn

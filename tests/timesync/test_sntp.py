@@ -181,8 +181,3 @@ def test_server_refuses_non_client_request() -> None:
 def test_format_ref_id() -> None:
     assert sntp.format_ref_id(b"GPS\x00", 1) == "GPS"
     assert sntp.format_ref_id(b"\xc0\xa8\x00\x01", 2) == "192.168.0.1"
-
-
-def test_client_reachable_from_sntp_module() -> None:
-    from youbotloc.timesync.client import SntpClient
-    assert sntp.SntpClient is SntpClient

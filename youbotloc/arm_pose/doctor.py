@@ -5,17 +5,18 @@ from __future__ import annotations
 
 import logging
 
+from youbotloc.arm_pose.command import list_poses
 from youbotloc.arm_pose.motion import error_report
 from youbotloc.arm_pose.poses import distances
 from youbotloc.config import Config
 from youbotloc.doctor import Check
+from youbotloc.registry import DeviceContext, create
 
 log = logging.getLogger(__name__)
 
 
 def pose_checks(cfg: Config) -> list[Check]:
     """Every named pose passes the configured limits and margin (no arm needed)."""
-    from youbotloc.arm_pose.command import list_poses
     bad = [r for r in list_poses(cfg) if r.problem is not None]
     if not bad:
         return [Check("arm poses within limits", "ok",
@@ -27,7 +28,6 @@ def pose_checks(cfg: Config) -> list[Check]:
 
 def arm_checks(cfg: Config) -> list[Check]:
     """Open the arm once: calibrated, error flags, distance to the viewing pose."""
-    from youbotloc.registry import DeviceContext, create
     try:
         arm = create("arm", cfg.arm, DeviceContext(cfg))
         with arm:

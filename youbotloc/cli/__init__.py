@@ -21,6 +21,7 @@ from typing import NoReturn
 from youbotloc import __version__
 from youbotloc.config.flags import add_set_flag
 from youbotloc.errors import YoubotlocError
+from youbotloc.signals import Terminated, terminate_as_interrupt
 
 #: subcommand -> module (imported when the parser is built; modules import heavy things lazily)
 COMMANDS = {
@@ -93,7 +94,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return EXIT_USER_ERROR
-    from youbotloc.signals import Terminated, terminate_as_interrupt
     try:
         with terminate_as_interrupt():
             return int(args.func(args) or 0)

@@ -16,8 +16,10 @@ import json
 import sys
 from typing import Any
 
-from youbotloc.cli.common import number
+from youbotloc import registry
+from youbotloc.cli.common import config_from_args, number
 from youbotloc.errors import UsageError
+from youbotloc.registry import DeviceContext
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,8 +64,6 @@ def _print_json(obj: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from youbotloc.arm_pose import command
-    from youbotloc.cli.common import config_from_args
-    from youbotloc.registry import DeviceContext
 
     action = getattr(args, "action", None)
     if action is None:
@@ -78,7 +78,6 @@ def run(args: argparse.Namespace) -> int:
             print(command.format_list(rows))
         return 0
 
-    from youbotloc import registry
     ctx = DeviceContext.for_config(cfg)
     arm = registry.create("arm", cfg.arm, ctx)
     with arm:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from youbotloc.cli.common import config_from_args
+from youbotloc.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +45,6 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_import(args: argparse.Namespace) -> int:
-    from youbotloc.errors import UsageError
     from youbotloc.record.bag import import_bag
     cfg = config_from_args(args)
     if args.arm_pose not in cfg.arm_poses:

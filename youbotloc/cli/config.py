@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 
+from youbotloc.cli.common import config_from_args
+from youbotloc.config.flags import origins
+from youbotloc.config.parse import to_plain
+from youbotloc.errors import UsageError
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("config", help="show the effective settings",
@@ -26,10 +31,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_show(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from youbotloc.cli.common import config_from_args
-    from youbotloc.config.flags import origins
-    from youbotloc.config.parse import to_plain
-    from youbotloc.errors import UsageError
 
     cfg = config_from_args(args)
     path: tuple[str, ...] = tuple(args.section.split(".")) if args.section else ()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from youbotloc.cli.common import number
 from youbotloc.dataset import MAX_DT_S, MAX_FPS, MIN_FPS
+from youbotloc.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -136,7 +137,6 @@ def run_import(args: argparse.Namespace) -> int:
         parse_transform,
         parse_up,
     )
-    from youbotloc.errors import UsageError
 
     if args.tum_rgbd and args.images:
         raise UsageError("give IMAGES or --tum-rgbd, not both")
@@ -162,7 +162,6 @@ def run_build(args: argparse.Namespace) -> int:
     from youbotloc.dataset.build import Window, build_dataset, parse_image_size
     from youbotloc.dataset.format import DEFAULT_BLOCK_PATTERN, parse_block_pattern
     from youbotloc.dataset.labels import ExternalLabels, auto_label_source
-    from youbotloc.errors import UsageError
     from youbotloc.record.session import Session
 
     label = args.labels

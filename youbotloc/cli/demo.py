@@ -6,7 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from youbotloc.cli.common import number
+from youbotloc.cli.common import config_from_args, number
+from youbotloc.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,9 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from youbotloc.cli.common import config_from_args
     from youbotloc.demo import DemoSettings, format_report, run_demo
-    from youbotloc.errors import UsageError
     from youbotloc.model.nets import ARCHITECTURES
 
     if args.arch not in ARCHITECTURES:

@@ -14,6 +14,7 @@ import argparse
 import importlib
 from collections.abc import Callable, Iterable
 
+from youbotloc import registry
 from youbotloc.cli.common import config_from_args
 from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check
@@ -39,7 +40,6 @@ def _devices(cfg: Config) -> list[tuple[str, PluginSpec]]:
 
 def config_checks(cfg: Config) -> list[Check]:
     """Each configured base, arm and camera plugin loads and has what it needs installed."""
-    from youbotloc import registry
     out = []
     for kind, spec in _devices(cfg):
         try:
@@ -63,7 +63,6 @@ def plugin_checks(registry_kind: str, section: str, spec: PluginSpec,
     sink checks) already report it with the extra to install. A hook that raises is reported
     as a failed check, so it cannot hide the others.
     """
-    from youbotloc import registry
     try:
         cls = registry.load(registry_kind, spec.plugin)
     except Exception:  # reported by the load checks

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from youbotloc.cli.common import config_from_args
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import LocalizerConfig
 
@@ -45,7 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from youbotloc.cli.common import config_from_args
     from youbotloc.evaluate.model import evaluate
     from youbotloc.evaluate.report import format_report
     cfg = config_from_args(args)

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from youbotloc.cli.common import number
+from youbotloc.cli.common import config_from_args, number
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import CalibrationConfig, LocalizerConfig, MapConfig
 from youbotloc.config.parse import to_plain
+from youbotloc.errors import UsageError
 from youbotloc.localize.calibrate import describe
 
 
@@ -64,7 +65,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_build(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.format import Dataset
     from youbotloc.localize.map import build_map
 
@@ -109,9 +109,7 @@ def run_localize(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.format import Dataset
-    from youbotloc.errors import UsageError
     from youbotloc.evaluate.map import fix_stats, format_stats, localize_rows
     from youbotloc.localize.localizer import MapLocalizer
 

@@ -12,7 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from youbotloc.cli.common import config_from_args, number
+from youbotloc.errors import UsageError
 from youbotloc.registry import DeviceContext
+from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -63,9 +65,7 @@ def _status_printer(quiet: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from youbotloc.errors import UsageError
     from youbotloc.record.recorder import record_session
-    from youbotloc.signals import stop_on_signals
 
     cfg = config_from_args(args)
     rc = cfg.recorder

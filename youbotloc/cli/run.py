@@ -12,7 +12,9 @@ from pathlib import Path
 from youbotloc.cli.common import config_from_args, number
 from youbotloc.config import PluginSpec
 from youbotloc.errors import UsageError
+from youbotloc.files import atomic_path, check_output
 from youbotloc.registry import DeviceContext
+from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -108,9 +110,7 @@ def _apply(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def run(args: argparse.Namespace) -> int:
-    from youbotloc.files import atomic_path, check_output
     from youbotloc.infer.runtime import run_live
-    from youbotloc.signals import stop_on_signals
     cfg = _apply(args)
     if args.summary is not None:  # before the run, not after it
         check_output(args.summary, what="the run summary")

@@ -20,7 +20,10 @@ import threading
 import time
 from typing import Any
 
+from youbotloc import registry
 from youbotloc.cli.common import config_from_args, number
+from youbotloc.clock import REMOTE, RealtimeClock
+from youbotloc.errors import UsageError
 from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
@@ -81,17 +84,13 @@ def keygen(args: argparse.Namespace) -> int:
 
 
 def _check_plugin(kind: str, name: str) -> None:
-    from youbotloc.errors import UsageError
     if name in ("shim", "ros2"):
         raise UsageError(f"the shim reads the hardware: {kind}.plugin must be a hardware plugin "
                          f"(tmcl_serial, tmcl_can, ethercat, sim), not {name!r}")
 
 
 def run(args: argparse.Namespace) -> int:
-    from youbotloc import registry
-    from youbotloc.clock import REMOTE, RealtimeClock
     from youbotloc.drivers.shim import KEYGEN_HINT, ShimServer, is_loopback, load_key
-    from youbotloc.errors import UsageError
 
     if not 1 <= args.port <= 65535:
         raise UsageError(f"--port must be 1..65535, got {args.port}")

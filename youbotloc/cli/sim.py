@@ -15,8 +15,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from youbotloc.cli.common import number
+from youbotloc import registry
+from youbotloc.cli.common import config_from_args, number
+from youbotloc.clock import Rate, participation, s_to_ns
 from youbotloc.errors import DeviceIOError, UsageError
+from youbotloc.files import check_output
+from youbotloc.registry import DeviceContext
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -74,10 +78,6 @@ def run(args: argparse.Namespace) -> int:
     import cv2
     import numpy as np
 
-    from youbotloc import registry
-    from youbotloc.cli.common import config_from_args
-    from youbotloc.clock import Rate, participation, s_to_ns
-    from youbotloc.registry import DeviceContext
     from youbotloc.sim.world import get_world
 
     if not args.seconds > 0 or not args.interval > 0 or not args.rate > 0:
@@ -88,7 +88,6 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{snap} exists (pass --force to overwrite)")
         if snap.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".ppm"):
             raise UsageError(f"--snapshot {snap}: use a .png or .jpg file name")
-        from youbotloc.files import check_output
         check_output(snap, what="the snapshot")
     cfg = config_from_args(args)
     not_sim = [k for k in ("base", "arm", "camera") if getattr(cfg, k).plugin != "sim"]

@@ -21,6 +21,7 @@ from youbotloc.clock import Clock, MonotonicClock, RealtimeClock
 from youbotloc.config import Config, TimesyncConfig
 from youbotloc.errors import TimeSyncError, UsageError
 from youbotloc.registry import DeviceContext
+from youbotloc.signals import stop_on_signals
 from youbotloc.timesync.check import check
 from youbotloc.timesync.chrony import read_tracking
 from youbotloc.timesync.client import SntpClient
@@ -166,7 +167,6 @@ def run_check(args: argparse.Namespace) -> int:
 # -- serve ------------------------------------------------------------------------------------
 
 def run_serve(args: argparse.Namespace) -> int:
-    from youbotloc.signals import stop_on_signals
     from youbotloc.timesync.server import NtpServer
     if not 1 <= args.stratum <= 15:
         raise UsageError("--stratum must be 1..15")

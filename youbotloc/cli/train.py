@@ -8,9 +8,11 @@ import json
 import logging
 
 from youbotloc.cli.common import config_from_args, number
+from youbotloc.config import parse_mapping
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.train import TrainConfig
 from youbotloc.errors import UsageError
+from youbotloc.types import parse_size
 
 log = logging.getLogger(__name__)
 
@@ -51,13 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def train_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     """The ``train:`` section with command-line overrides applied (and checked: the numeric
     flags are derived from the section, the others checked by parsing it again)."""
-    from youbotloc.config import parse_mapping
     cfg = config_from_args(args).train
     over = {k: getattr(args, k) for k in ("architecture", "yaw_encoding", "split", "augment",
                                           "device", "freeze_backbone")
             if getattr(args, k, None) is not None}
     if args.input_size:
-        from youbotloc.types import parse_size
         over["input_width"], over["input_height"] = parse_size(
             args.input_size, what="--input-size", min_side=16)
     if args.arch_params:

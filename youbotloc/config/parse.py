@@ -24,6 +24,7 @@ from typing import Any, Literal, TypeVar, Union
 import yaml
 
 from youbotloc.errors import ConfigError
+from youbotloc.files import read_text
 
 T = TypeVar("T")
 KeyPath = tuple[str | int, ...]
@@ -59,7 +60,6 @@ class Source:
     @classmethod
     def from_file(cls, path: str | Path) -> Source:
         """Read and parse a YAML file; a missing or unreadable file is a :class:`ConfigError`."""
-        from youbotloc.files import read_text
         p = Path(path)
         try:  # a regular file of bounded size: a FIFO named with -c must not hang the start
             text = read_text(p, what="config file", max_bytes=1 << 24, error=ConfigError)

@@ -30,6 +30,7 @@ from youbotloc.dataset.labels import (
     simulated_arm,
     track_for,
 )
+from youbotloc.dataset.plot import plot_trajectory
 from youbotloc.errors import DatasetError, ImageError, UsageError
 from youbotloc.files import file_sha256
 from youbotloc.geometry import planar_to_matrix
@@ -520,7 +521,6 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path, *,
                 and baseline > 0:
             manifest["stereo"] = {"dir": dfmt.RIGHT_DIR, "baseline_m": float(baseline)}
         if plot:
-            from youbotloc.dataset.plot import plot_trajectory
             xs = np.concatenate([a for a, _ in all_xy])
             ys = np.concatenate([b for _, b in all_xy])
             plot_trajectory(tmp / "trajectory.png", t_all, xs, ys,

@@ -45,6 +45,7 @@ from youbotloc.dataset.labels import (
     seconds_to_ns,
     tum_lines,
 )
+from youbotloc.dataset.plot import plot_trajectory, require_matplotlib
 from youbotloc.errors import DatasetError, ImageError, UsageError
 from youbotloc.files import file_sha256, read_text
 from youbotloc.geometry import camera_planar, gravity_alignment, is_rigid
@@ -410,7 +411,6 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
     if t_color_depth is not None and not is_rigid(np.asarray(t_color_depth, np.float64)):
         raise UsageError("depth-to-colour transform: not a rigid 4x4 transform")
     if plot:
-        from youbotloc.dataset.plot import require_matplotlib
         require_matplotlib("the trajectory plot (--no-plot skips it)")
     pattern_ = (dfmt.parse_block_pattern(split_pattern) if isinstance(split_pattern, str)
                 else split_pattern)
@@ -651,7 +651,6 @@ def import_dataset(out: str | Path, *, images: str | Path | None = None,
                     manifest["depth"]["t_color_depth"] = np.asarray(
                         t_color_depth, np.float64).tolist()
             if plot:
-                from youbotloc.dataset.plot import plot_trajectory
                 plot_trajectory(tmp / "trajectory.png", t_k, pose_set.x[pidx[keep]],
                                 pose_set.y[pidx[keep]],
                                 title=f"{out.name}: {summary.kept} frames, {fmt_name} poses")

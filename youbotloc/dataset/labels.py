@@ -28,6 +28,7 @@ import numpy as np
 
 from youbotloc.errors import DatasetError, SessionError
 from youbotloc.files import read_text
+from youbotloc.record.bag import iter_messages, pose_of
 from youbotloc.record.session import Session
 
 log = logging.getLogger(__name__)
@@ -363,7 +364,6 @@ def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
 def read_bag_poses(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                      np.ndarray]:
     """``(t_ns, x, y, yaw)`` of a pose topic in a ROS 1 / ROS 2 bag (header stamps)."""
-    from youbotloc.record.bag import iter_messages, pose_of
     t_list, rows = [], []
     for t_ns, _topic, msg, msgtype in iter_messages(path, [topic]):
         p = pose_of(msg, msgtype)

@@ -1,8 +1,11 @@
-"""``youbotloc doctor`` checks for the base/arm links: ports, buses, permissions, the shim.
+"""``youbotloc doctor`` checks for the base/arm links: serial ports, CAN buses, EtherCAT.
 
 Each ``*_link_checks(kind, spec, cfg) -> list[Check]`` here is what one plugin family's
 :meth:`~youbotloc.interfaces.Device.doctor_checks` hook returns: ``youbotloc doctor`` calls the
-hook of the class configured for the section ``kind`` (``base`` or ``arm``) as ``spec``.
+hook of the class configured for the section ``kind`` (``base`` or ``arm``) as ``spec``. The
+shim's and ROS 2's checks live beside their drivers (:func:`youbotloc.drivers.shim.client.
+shim_link_checks`, :func:`youbotloc.drivers.ros2.ros2_link_checks`), which import this module
+for :func:`same_link_as_base`; this module imports no driver that imports it.
 
 Each check says what is wrong and how to fix it; nothing here moves a motor (serial modules
 are only asked for a global parameter, the shim only gets a HELLO). The arm's checks are left
@@ -18,6 +21,9 @@ from typing import Any
 
 from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check
+from youbotloc.drivers import ethercat
+from youbotloc.drivers.tmcl import Command, GlobalParam
+from youbotloc.drivers.transport import SerialTmclTransport, SerialTransportConfig
 from youbotloc.errors import YoubotlocError
 
 SYS_NET = Path("/sys/class/net")
@@ -41,7 +47,6 @@ def serial_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
     """TMCL over RS-485/USB: the port exists and is writable, and module 1 answers."""
     if same_link_as_base(kind, spec, cfg):
         return []
-    from youbotloc.drivers.transport import SerialTransportConfig
     t = _transport(spec)
     port = str(t.get("port", SerialTransportConfig.port))
     name = f"{kind} serial port {port}"
@@ -62,9 +67,6 @@ def serial_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
 
 
 def _probe_serial(kind: str, port: str, t: dict[str, Any]) -> Check:
-    from youbotloc.drivers.tmcl import Command, GlobalParam
-    from youbotloc.drivers.transport import SerialTmclTransport
-    from youbotloc.errors import YoubotlocError
     modules = [1]
     baud = int(t.get("baudrate", 9600))
     name = f"{kind} TMCL module on {port} at {baud} baud"
@@ -116,7 +118,6 @@ def ethercat_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check
     """EtherCAT: pysoem installed, the interface exists, this process has CAP_NET_RAW."""
     if same_link_as_base(kind, spec, cfg):
         return []
-    from youbotloc.drivers.ethercat import PERMISSION_HINT, has_cap_net_raw
     t = _transport(spec)
     iface = str(t.get("interface", "eth0"))
     out = []
@@ -131,44 +132,9 @@ def ethercat_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check
                          "('ip link' lists them)"))
     else:
         out.append(Check(f"{kind} EtherCAT interface {iface}", "ok"))
-    if has_cap_net_raw():
+    if ethercat.has_cap_net_raw():
         out.append(Check(f"{kind} EtherCAT CAP_NET_RAW", "ok"))
     else:
         out.append(Check(f"{kind} EtherCAT CAP_NET_RAW", "fail",
-                         "this process cannot open raw sockets", PERMISSION_HINT))
+                         "this process cannot open raw sockets", ethercat.PERMISSION_HINT))
     return out
-
-
-def shim_link_checks(kind: str, spec: PluginSpec, cfg: Config, *,
-                     timeout_s: float = 1.0) -> list[Check]:
-    """The shim on the youBot PC answers a HELLO with this key (nothing is streamed)."""
-    if same_link_as_base(kind, spec, cfg):
-        return []
-    return [_shim_check(kind, spec, timeout_s)]
-
-
-def _shim_check(kind: str, spec: PluginSpec, timeout_s: float) -> Check:
-    from youbotloc.drivers import shim
-    from youbotloc.registry import DeviceContext, create
-    host = str(spec.params.get("host", "127.0.0.1"))
-    port = spec.params.get("port", shim.DEFAULT_PORT)
-    name = f"{kind} shim at {host}:{port}"
-    try:
-        dev = create(kind, spec, DeviceContext())
-        return Check(name, "ok", dev.link.probe(timeout_s))
-    except YoubotlocError as err:
-        return Check(name, "fail", str(err),
-                     "start 'youbotloc shim --bind <youBot PC address> --key PATH' on the youBot "
-                     "PC with the same key file as the 'key' param here, and check the firewall "
-                     f"for UDP port {port}")
-
-
-def ros2_link_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
-    """ROS 2: rclpy and the message packages import."""
-    if same_link_as_base(kind, spec, cfg):
-        return []
-    from youbotloc.drivers.ros2 import HINT, Ros2Base
-    reason = Ros2Base.check_available()
-    if reason:
-        return [Check(f"{kind} ROS 2", "fail", reason, HINT)]
-    return [Check(f"{kind} ROS 2", "ok")]

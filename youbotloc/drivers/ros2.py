@@ -39,6 +39,7 @@ from youbotloc.clock import REMOTE
 from youbotloc.config import Config as Setup
 from youbotloc.config import PluginSpec
 from youbotloc.doctor import Check
+from youbotloc.drivers.doctor import same_link_as_base
 from youbotloc.errors import DeviceIOError, DeviceTimeoutError, PluginError, UsageError
 from youbotloc.interfaces import ArmDriver, BaseDriver
 from youbotloc.types import ARM_JOINTS, BaseSample, JointState, Odometry, WheelState
@@ -436,7 +437,6 @@ class _Ros2Device:
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        from youbotloc.drivers.doctor import ros2_link_checks
         return ros2_link_checks(kind, spec, cfg)
 
     def _stamp(self, msg: Any) -> tuple[int, str]:
@@ -545,3 +545,13 @@ class Ros2Arm(_Ros2Device, ArmDriver):
     def describe(self) -> dict[str, Any]:
         return {"plugin": "Ros2Arm", "joint_states_topic": self.config.joint_states_topic,
                 **self._counters()}
+
+
+def ros2_link_checks(kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
+    """``youbotloc doctor`` for a ROS 2 section: rclpy and the message packages import."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
+    reason = Ros2Base.check_available()
+    if reason:
+        return [Check(f"{kind} ROS 2", "fail", reason, HINT)]
+    return [Check(f"{kind} ROS 2", "ok")]

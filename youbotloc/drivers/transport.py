@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, ClassVar, Protocol, TypeVar
 
-from youbotloc.drivers import tmcl
+from youbotloc.drivers import ethercat, tmcl
 from youbotloc.drivers.tmcl import TmclReply, TmclRequest
 from youbotloc.errors import (
     DeviceIOError,
@@ -494,7 +494,6 @@ class CanTransportConfig:
 def __getattr__(name: str) -> Any:
     # EtherCAT lives in its own module (it needs pysoem); re-exported lazily.
     if name in ("EthercatTransport", "EthercatMaster", "EthercatTransportConfig"):
-        from youbotloc.drivers import ethercat
         return {"EthercatTransport": ethercat.EthercatMaster,
                 "EthercatMaster": ethercat.EthercatMaster,
                 "EthercatTransportConfig": ethercat.EthercatConfig}[name]

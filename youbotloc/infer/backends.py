@@ -28,6 +28,7 @@ import numpy as np
 
 from youbotloc.errors import ModelError, PluginError
 from youbotloc.files import cache_dir
+from youbotloc.model.export import export_onnx
 from youbotloc.model.io import ModelMeta, file_sha256, load_model, read_onnx
 from youbotloc.model.preprocess import decode_output, preprocess
 
@@ -363,7 +364,6 @@ def _onnx_for(model_path: Path, sha256: str) -> Path | None:
     """The ONNX export of this torch file's content: a ``.onnx`` beside it that records the
     same source hash, else the cached export (made now when missing). None when it cannot
     be exported (the caller falls back to torch)."""
-    from youbotloc.model.export import export_onnx
     sibling = model_path.with_suffix(".onnx")
     if sibling.is_file():
         if _exported_from(sibling, sha256):

@@ -22,6 +22,7 @@ from youbotloc import registry
 from youbotloc.config import Config
 from youbotloc.doctor import Check, Status
 from youbotloc.errors import YoubotlocError
+from youbotloc.localize.doctor import check_map
 from youbotloc.model.io import ModelMeta
 
 SERVICE = "youbotloc.service"
@@ -165,7 +166,6 @@ def _unit_path(unit_dirs: Sequence[Path]) -> Path | None:
 def _capabilities(cfg: Config) -> set[str]:
     """The capabilities the configured base and arm plugins declare (``Device.capabilities``);
     a plugin that does not load declares none here (the plugin check reports it)."""
-    from youbotloc import registry
     out: set[str] = set()
     for kind, spec in (("base", cfg.base), ("arm", cfg.arm)):
         try:
@@ -260,7 +260,6 @@ def localizer_checks(cfg: Config) -> list[Check]:
     if lc.map is None:
         return [Check("runtime map", "fail", "runtime.localizer is enabled but names no map",
                       "set runtime.localizer.map (youbotloc map build DATASET --out MAP.npz)")]
-    from youbotloc.localize.doctor import check_map
     ok, detail = check_map(lc.map, lc.map_sha256)
     return [Check("runtime map", "ok" if ok else "fail", detail,
                   "" if ok else "rebuild it with 'youbotloc map build' and pin the new "

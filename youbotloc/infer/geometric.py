@@ -27,6 +27,7 @@ from youbotloc.geometry import compose
 from youbotloc.infer.fusion import OdomFusion, covariance_problem, pose_problem
 from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, latency_start
 from youbotloc.infer.summary import RunState
+from youbotloc.localize.api import GeometricFix
 from youbotloc.types import Frame, Pose2D, PoseEstimate
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
@@ -127,7 +128,6 @@ class GeometricThread:
             self.state.fail(err)
 
     def _failed(self, frame: Frame, err: Exception) -> GeometricFix:
-        from youbotloc.localize.api import GeometricFix
         with self.state.lock:
             n = self.counts["localizer_error"] + 1
         if n in (1, 10, 100) or n % 1000 == 0:

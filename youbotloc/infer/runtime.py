@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from youbotloc import registry
+from youbotloc.arm_pose.guard import PoseGuard
 from youbotloc.clock import Clock, participation, s_to_ns
 from youbotloc.config import Config
 from youbotloc.errors import (
@@ -64,6 +65,7 @@ from youbotloc.infer.odometry import OdometryFeed
 from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, Pipeline
 from youbotloc.infer.summary import RunState, RunSummary, StatusLine
 from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink
+from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.types import Frame, Pose2D, PoseEstimate
 from youbotloc.youbot.kinematics import (
     camera_in_base,
@@ -206,7 +208,6 @@ class Runtime:
         mode = self.rc.pose_guard.mode
         if mode == "off" or self.arm is None:
             return
-        from youbotloc.arm_pose.guard import PoseGuard
         ref = self.model.facts.arm_viewing_pose
         if ref is None:
             ref = tuple(self.cfg.arm_poses["viewing"])
@@ -435,7 +436,7 @@ def open_localizer(cfg: Config) -> Localizer:
     if lc.map is None:
         raise ModelError("runtime.localizer: no map file (set runtime.localizer.map or --map)")
     try:
-        from youbotloc.localize.localizer import MapLocalizer
+        pass
     except ImportError as err:
         raise PluginError(f"the map localizer is not available in this install: {err}") from err
     if lc.threads:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, ClassVar, Literal
 
+from youbotloc import registry
 from youbotloc.clock import Clock
 from youbotloc.doctor import Check
 from youbotloc.drivers.ros2 import QosWatch, import_ros, qos_profile, ros_unavailable, shared_node
@@ -360,7 +361,6 @@ class Ros2Sink(BackgroundSink):
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
         """TF is configured but cannot be published here (tf2_ros is missing): a warning.
         Bad params and a missing rclpy are the runtime's sink checks."""
-        from youbotloc import registry
         try:
             config = registry.plugin_config(cls, spec.params, cfg.source, (kind, "params"))
         except YoubotlocError:

@@ -26,11 +26,13 @@ from youbotloc.dataset.format import Dataset
 from youbotloc.files import check_output
 from youbotloc.geometry import camera_planar, inverse, planar_to_matrix
 from youbotloc.images import read_image
+from youbotloc.localize import calibrate as cal_mod
 from youbotloc.localize import points3d
 from youbotloc.localize.api import GeometricFix
 from youbotloc.localize.config import LocalizerConfig, MapConfig
 from youbotloc.localize.errors import MapError
 from youbotloc.localize.features import Extractor, global_descriptor, ratio_matches
+from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.localize.mapfile import VERSION, save_map
 from youbotloc.types import Pose2D
 
@@ -392,8 +394,6 @@ def _size_of(plan: _Plan) -> tuple[int, int]:
 def _calibrate(plan: _Plan, first: list[_Keyframe], meta: dict[str, Any], sel: np.ndarray,
                lcfg: LocalizerConfig, workers: int) -> dict[str, Any]:
     """Learn the gates: the first map (``first``) localizes the select rows ``sel``."""
-    from youbotloc.localize import calibrate as cal_mod
-    from youbotloc.localize.localizer import MapLocalizer
 
     arrays = _arrays(plan, first)
     ds = plan.ds

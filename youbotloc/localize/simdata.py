@@ -21,6 +21,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from youbotloc import registry
+from youbotloc.clock import SIM_EPOCH_NS, VirtualClock, s_to_ns
+from youbotloc.config import PluginSpec, default_config
 from youbotloc.dataset.format import (
     DEFAULT_BLOCK_PATTERN,
     DatasetWriter,
@@ -30,6 +33,9 @@ from youbotloc.dataset.format import (
     time_block_split,
 )
 from youbotloc.errors import DatasetError
+from youbotloc.geometry import wrap_angle
+from youbotloc.registry import DeviceContext
+from youbotloc.youbot.kinematics import camera_in_base, camera_pose_2d
 
 
 @dataclass(frozen=True)
@@ -50,12 +56,6 @@ class SimDataSpec:
 def make_sim_dataset(out: str | Path, spec: SimDataSpec | None = None, *,
                      overwrite: bool = False) -> Path:
     """Render ``spec.frames`` stereo frames along the sim route into a dataset at ``out``."""
-    from youbotloc import registry
-    from youbotloc.clock import SIM_EPOCH_NS, VirtualClock, s_to_ns
-    from youbotloc.config import PluginSpec, default_config
-    from youbotloc.geometry import wrap_angle
-    from youbotloc.registry import DeviceContext
-    from youbotloc.youbot.kinematics import camera_in_base, camera_pose_2d
 
     spec = spec or SimDataSpec()
     if spec.frames < 1 or not spec.period_s > 0:

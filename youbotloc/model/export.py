@@ -19,6 +19,7 @@ import numpy as np
 
 from youbotloc.errors import ModelError
 from youbotloc.files import atomic_path, check_output
+from youbotloc.model.io import META_KEY, SOURCE_KEY, file_sha256, load_model
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,6 @@ def _write_onnx(module: Any, sample: Any, tmp: Path, opset: int, meta_json: str,
     import onnx
     import torch
 
-    from youbotloc.model.io import META_KEY, SOURCE_KEY
     try:
         with torch.no_grad():
             torch.onnx.export(module, (sample,), str(tmp), input_names=[INPUT_NAME],
@@ -85,7 +85,6 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
     """
     import torch
 
-    from youbotloc.model.io import file_sha256, load_model
     onnx_path = Path(onnx_path)
     if onnx_path.exists() and not overwrite:
         raise ModelError(f"{onnx_path}: already exists (pass --overwrite to replace it)")

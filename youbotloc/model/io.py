@@ -27,8 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from youbotloc import files
+from youbotloc import __version__, files
 from youbotloc.errors import ModelError
+from youbotloc.model.imagenet import IMAGENET_MEAN, IMAGENET_STD
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch.nn as nn
@@ -47,9 +48,6 @@ LABEL_FRAMES = ("camera", "base")
 LABEL_UNITS = {"x": "cm", "y": "cm", "yaw": "deg"}
 #: network input sizes outside this range (pixels, each side) are refused as absurd
 MIN_INPUT_PX, MAX_INPUT_PX = 8, 8192
-#: mean/std of RGB on a 0..1 scale: ImageNet statistics (what pretrained backbones expect).
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 def _default_units() -> dict[str, str]:
@@ -320,7 +318,6 @@ def library_versions() -> dict[str, str]:
     import numpy
     import torch
 
-    from youbotloc import __version__
     out = {"youbotloc": __version__, "torch": torch.__version__, "numpy": numpy.__version__,
            "python": platform.python_version()}
     try:

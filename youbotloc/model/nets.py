@@ -32,6 +32,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from youbotloc.errors import ModelError, PluginError
+from youbotloc.model.imagenet import IMAGENET_MEAN, IMAGENET_STD
 
 Builder = Callable[[dict[str, Any], tuple[int, int], bool], "PoseNet | HybridNet"]
 
@@ -528,7 +529,6 @@ def default_normalisation(name: str, params: dict[str, Any] | None = None
     base = (params or {}).get("base", "cnn_bn") if name == "hybrid" else name
     if base == "efficientnet_lite0":
         return LITE_MEAN, LITE_STD
-    from youbotloc.model.io import IMAGENET_MEAN, IMAGENET_STD
     return IMAGENET_MEAN, IMAGENET_STD
 
 

@@ -34,10 +34,11 @@ from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import DatasetError, ModelError, UsageError
-from youbotloc.files import atomic_path
+from youbotloc.files import atomic_path, cache_dir
+from youbotloc.files import check_output as check
 from youbotloc.geometry import position_error_m, yaw_error_deg
 from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
-from youbotloc.model.io import ModelMeta, save_model
+from youbotloc.model.io import ModelMeta, load_model, save_model
 from youbotloc.model.preprocess import ASPECT_TOLERANCE, decode_output, encode_labels
 
 log = logging.getLogger(__name__)
@@ -221,7 +222,6 @@ def check_output(out: Path, need_bytes: int) -> None:
     Raises:
         UsageError: the folder cannot be written or has less than ``need_bytes`` free.
     """
-    from youbotloc.files import check_output as check
     check(out, what="the model", need_bytes=need_bytes)
 
 
@@ -234,7 +234,6 @@ def _save_or_rescue(write: Callable[[Path], Any], path: Path) -> None:
         return
     except OSError as err:
         reason = err.strerror or str(err)
-    from youbotloc.files import cache_dir
     rescue = cache_dir() / "rescued" / path.name
     try:
         rescue.parent.mkdir(parents=True, exist_ok=True)
@@ -649,7 +648,6 @@ def _finish_hybrid(out: Path, frames: np.ndarray, targets: np.ndarray, train_row
     return the saved model's (position m, yaw deg, loss) on the select rows: what it answers."""
     import torch
 
-    from youbotloc.model.io import load_model
     loaded = load_model(out, map_location=device)
     m: Any = loaded.module
     meta = loaded.meta

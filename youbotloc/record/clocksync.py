@@ -21,7 +21,11 @@ from youbotloc.config import Config
 from youbotloc.errors import SessionError, TimeSyncError, YoubotlocError
 from youbotloc.record.writers import DiskFullError
 from youbotloc.registry import DeviceContext
-from youbotloc.timesync.client import Measurement
+from youbotloc.timesync.client import Measurement, make_client
+from youbotloc.timesync.errors import KissOfDeathError
+from youbotloc.timesync.model import ClockModel
+from youbotloc.timesync.model import read_measurements as _read
+from youbotloc.timesync.model import write_measurement as _write
 from youbotloc.timesync.monitor import BurstClient, SyncMonitor
 
 log = logging.getLogger(__name__)
@@ -34,19 +38,16 @@ class LocalModel(Protocol):
 def fit_clock_model(ms: Sequence[Any]) -> LocalModel:
     """Refit the whole log with :meth:`youbotloc.timesync.model.ClockModel.fit` (robust
     offset + drift)."""
-    from youbotloc.timesync.model import ClockModel
     return ClockModel.fit(list(ms))
 
 
 def write_measurement(f: Any, m: Any) -> None:
     """Append one measurement to ``clock.jsonl`` (timesync's clock-log line format)."""
-    from youbotloc.timesync.model import write_measurement as _write
     _write(f, m)
 
 
 def read_measurements(path: str | Path) -> list[Any]:
     """The measurements in a ``clock.jsonl`` (a torn last line is skipped)."""
-    from youbotloc.timesync.model import read_measurements as _read
     try:
         return _read(path)
     except TimeSyncError as err:
@@ -90,7 +91,6 @@ class ClockLink:
     @classmethod
     def from_config(cls, cfg: Config, ctx: DeviceContext) -> ClockLink:
         """The link ``cfg.timesync`` asks for (``none``: stamps need no correction)."""
-        from youbotloc.timesync.client import make_client
         client = make_client(cfg.timesync, ctx)
         return cls(client, ctx.clock, cfg.timesync.interval_s, cfg.timesync.burst,
                    outlier_sigma=cfg.timesync.outlier_sigma)
@@ -150,7 +150,6 @@ class ClockLink:
                 self._on_full()
 
     def _failed(self, err: Exception) -> None:
-        from youbotloc.timesync.errors import KissOfDeathError
         if isinstance(err, KissOfDeathError):
             self._event("timesync", f"clock measurement stopped: {err}; the session keeps the "
                         f"{len(self.measurements)} measurements taken before it")

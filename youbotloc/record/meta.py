@@ -24,6 +24,7 @@ from youbotloc.clock import Clock, RealtimeClock
 from youbotloc.config import Config
 from youbotloc.interfaces import Camera
 from youbotloc.record import session as fmt
+from youbotloc.youbot.kinematics import camera_in_base, mount_from_config
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +128,6 @@ def start_meta(cfg: Config, out: Path, clock: Clock, devices: Mapping[str, Any],
         q: the arm's joint angles read at the start, or ``None``.
         drive: the route legs, or ``None``.
     """
-    from youbotloc.youbot.kinematics import camera_in_base, mount_from_config
     rc = cfg.recorder
     cam = devices.get("camera")
     cam_desc = cam.describe() if cam is not None else {}

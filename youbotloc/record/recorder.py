@@ -69,7 +69,7 @@ from youbotloc.record.writers import (
     JsonlAppender,
     write_json_atomic,
 )
-from youbotloc.registry import DeviceContext
+from youbotloc.registry import DeviceContext, create
 from youbotloc.types import BaseSample, JointState, reading_problem
 
 __all__ = ["Devices", "Recorder", "StatusCallback", "record_session"]
@@ -417,7 +417,6 @@ class Recorder:
         return base, arm
 
     def _make_devices(self) -> Devices:
-        from youbotloc.registry import create
         d = self.devices or Devices()
         use_base, use_arm = self.wanted()
         return Devices(

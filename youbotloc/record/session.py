@@ -47,6 +47,7 @@ import numpy as np
 
 from youbotloc.errors import SessionError
 from youbotloc.files import read_log, read_regular
+from youbotloc.record.clocksync import fit_clock_model, read_measurements
 from youbotloc.types import WHEEL_ORDER
 
 log = logging.getLogger(__name__)
@@ -313,7 +314,6 @@ class Session:
         path = self.path / CLOCK_FILE
         if not path.is_file():
             return []
-        from youbotloc.record.clocksync import read_measurements
         return read_measurements(path)
 
     def clock_model(self) -> Any:
@@ -322,7 +322,6 @@ class Session:
         ms = self.clock_measurements()
         if not ms:
             return None
-        from youbotloc.record.clocksync import fit_clock_model
         return fit_clock_model(ms)
 
     @property

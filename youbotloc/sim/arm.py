@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 from youbotloc.drivers.jointarm import JointArm, RawJoints
 from youbotloc.errors import ConfigError
 from youbotloc.registry import DeviceContext
+from youbotloc.sim import doctor as sim_doctor
 from youbotloc.sim.world import SimWorld, get_world
 from youbotloc.youbot import motors
 from youbotloc.youbot.limits import GEAR_RATIOS, INVERTED, TICK_LIMITS
@@ -78,8 +79,7 @@ class SimArm(JointArm[SimArmConfig]):
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        from youbotloc.sim.doctor import sim_checks
-        return sim_checks(kind, spec, cfg)
+        return sim_doctor.sim_checks(kind, spec, cfg)
 
     def __init__(self, config: SimArmConfig | None, ctx: DeviceContext) -> None:
         cfg = config or SimArmConfig()

@@ -20,6 +20,7 @@ import numpy as np
 from youbotloc.clock import s_to_ns
 from youbotloc.drivers.wheelbase import Quad, RawWheels, WheelBase, quad
 from youbotloc.registry import DeviceContext
+from youbotloc.sim import doctor as sim_doctor
 from youbotloc.sim.world import SimWorld, get_world
 from youbotloc.youbot import mecanum
 from youbotloc.youbot.mecanum import BaseGeometry
@@ -84,8 +85,7 @@ class SimBase(WheelBase[SimBaseConfig]):
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        from youbotloc.sim.doctor import sim_checks
-        return sim_checks(kind, spec, cfg)
+        return sim_doctor.sim_checks(kind, spec, cfg)
 
     def __init__(self, config: SimBaseConfig | None, ctx: DeviceContext) -> None:
         super().__init__(config or SimBaseConfig(), ctx)

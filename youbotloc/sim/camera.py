@@ -14,6 +14,7 @@ from youbotloc.clock import s_to_ns
 from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.errors import ConfigError
 from youbotloc.registry import DeviceContext
+from youbotloc.sim import doctor as sim_doctor
 from youbotloc.sim.render import ZED_BASELINE_M, ZED_HFOV_DEG, Imager, Intrinsics, Renderer
 from youbotloc.sim.world import SimWorld, get_world
 
@@ -55,8 +56,7 @@ class SimCamera(ThreadedCamera):
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        from youbotloc.sim.doctor import sim_checks
-        return sim_checks(kind, spec, cfg)
+        return sim_doctor.sim_checks(kind, spec, cfg)
 
     def __init__(self, config: SimCamera.Config | None, ctx: DeviceContext) -> None:
         self.config = cfg = config or SimCamera.Config()

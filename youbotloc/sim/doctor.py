@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import time
 
+from youbotloc import registry
+from youbotloc.clock import Clock, MonotonicClock, VirtualClock
 from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check, Status
 
@@ -24,8 +26,6 @@ def sim_checks(kind: str, spec: PluginSpec, cfg: Config) -> list[Check]:
         return []
     import numpy as np
 
-    from youbotloc import registry
-    from youbotloc.clock import Clock, MonotonicClock, VirtualClock
     from youbotloc.sim.world import SIM_EPOCH_NS, get_world
 
     out: list[Check] = []

@@ -9,14 +9,13 @@ clock the waits are virtual, so a burst of exchanges costs no real time.
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-from youbotloc.clock import s_to_ns
-
-if TYPE_CHECKING:
-    from youbotloc.sim.world import SimWorld
+from youbotloc.clock import Clock, DriftingClock, s_to_ns
+from youbotloc.config.sim import SimConfig
+from youbotloc.timesync.sntp import build_reply
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +23,18 @@ log = logging.getLogger(__name__)
 SERVER_HOLD_NS = 30_000
 #: stratum the simulated youBot PC reports (synchronised to something upstream)
 STRATUM = 3
+
+
+class NtpPeer(Protocol):
+    """What the transport needs of the world (:class:`youbotloc.sim.world.SimWorld`): the host
+    clock, the youBot PC's clock and the network settings."""
+
+    @property
+    def clock(self) -> Clock: ...
+    @property
+    def remote_clock(self) -> DriftingClock: ...
+    @property
+    def sim(self) -> SimConfig: ...
 
 
 class SimNtpTransport:
@@ -36,7 +47,7 @@ class SimNtpTransport:
 
     name = "sim"
 
-    def __init__(self, world: SimWorld, rng: np.random.Generator) -> None:
+    def __init__(self, world: NtpPeer, rng: np.random.Generator) -> None:
         self.world = world
         self.rng = rng
         self.exchanges = 0
@@ -54,8 +65,6 @@ class SimNtpTransport:
         Raises:
             youbotloc.timesync.errors.BadReplyError: ``request`` is not a client request.
         """
-        from youbotloc.timesync.sntp import build_reply  # timesync sits beside sim, not below
-
         clock = self.world.clock
         remote = self.world.remote_clock
         t_send = clock.now_ns()

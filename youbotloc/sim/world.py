@@ -30,10 +30,11 @@ import numpy as np
 
 from youbotloc.clock import NS_PER_S, SIM_EPOCH_NS, Clock, DriftingClock, s_to_ns
 from youbotloc.config import Config
-from youbotloc.config.arm import MountConfig
+from youbotloc.config.arm import DEFAULT_POSES, MountConfig
 from youbotloc.config.sim import SimConfig
 from youbotloc.errors import ConfigError
 from youbotloc.geometry import wrap_angle
+from youbotloc.sim.ntp import SimNtpTransport
 from youbotloc.sim.route import Route, make_route
 from youbotloc.sim.scene import Scene, build_scene
 from youbotloc.types import Pose2D
@@ -44,7 +45,6 @@ from youbotloc.youbot.mecanum import BaseGeometry
 
 if TYPE_CHECKING:
     from youbotloc.registry import DeviceContext
-    from youbotloc.sim.ntp import SimNtpTransport
 
 log = logging.getLogger(__name__)
 
@@ -296,8 +296,6 @@ class SimWorld:
 
     def __init__(self, sim: SimConfig, *, clock: Clock, mount: MountConfig | None = None,
                  arm_start: Sequence[float] | None = None) -> None:
-        from youbotloc.config.arm import DEFAULT_POSES
-
         self.sim = sim
         self.clock = clock
         self.mount = mount or MountConfig()
@@ -388,7 +386,6 @@ class SimWorld:
 
     def ntp_transport(self) -> SimNtpTransport:
         """A transport that answers SNTP requests as the youBot PC would."""
-        from youbotloc.sim.ntp import SimNtpTransport
         with self._lock:
             n = self._transports
             self._transports += 1

@@ -13,11 +13,11 @@ import logging
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from youbotloc.clock import Clock
+from youbotloc.clock import Clock, RealtimeClock
 from youbotloc.errors import TimeSyncError
 from youbotloc.timesync import sntp
 from youbotloc.timesync.errors import BadReplyError, KissOfDeathError, NoReplyError
-from youbotloc.timesync.transport import Transport
+from youbotloc.timesync.transport import Transport, make_transport
 
 if TYPE_CHECKING:
     from youbotloc.config import TimesyncConfig
@@ -193,8 +193,6 @@ def make_client(cfg: TimesyncConfig, ctx: DeviceContext) -> SntpClient | None:
     Raises:
         TimeSyncError: see :func:`~youbotloc.timesync.transport.make_transport`.
     """
-    from youbotloc.clock import RealtimeClock
-    from youbotloc.timesync.transport import make_transport
 
     transport = make_transport(cfg, ctx)
     if transport is None:

@@ -7,6 +7,7 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
+from youbotloc import registry
 from youbotloc.clock import Clock, MonotonicClock, RealtimeClock, VirtualClock
 from youbotloc.config import Config
 from youbotloc.doctor import Check
@@ -28,7 +29,6 @@ FIX_OFFSET = ("synchronise the clocks: chrony server on the Jetson, chrony clien
 
 def _sim_client(cfg: Config) -> tuple[SntpClient, Clock, Callable[[], None]]:
     """A client of the simulated youBot PC, made the way the sim plugins make their world."""
-    from youbotloc import registry
     clock = VirtualClock(RealtimeClock().now_ns())
     ctx = DeviceContext(cfg, clock)
     dev: Any = None

@@ -281,11 +281,3 @@ def offset_delay(t1: int, t2: int, t3: int, t4: int) -> tuple[int, int]:
     is ahead. ``delay = (t4 - t1) - (t3 - t2)``: the round trip without the server's hold time.
     """
     return ((t2 - t1) + (t3 - t4)) // 2, (t4 - t1) - (t3 - t2)
-
-
-def __getattr__(name: str) -> object:
-    # The client lives in client.py (it talks to a transport); it is also reachable here.
-    if name in ("SntpClient", "Measurement"):
-        from youbotloc.timesync import client
-        return getattr(client, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

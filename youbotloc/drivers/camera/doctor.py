@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from youbotloc import registry
 from youbotloc.config import Config, PluginSpec
 from youbotloc.doctor import Check
 from youbotloc.drivers.camera import discovery, zed
@@ -51,7 +52,6 @@ def doctor_checks(cfg: Config, *, sysfs_root: str | Path | None = None,
 
 
 def _needs_v4l2_device(plugin: str) -> bool:
-    from youbotloc import registry
     try:
         cls = registry.load("camera", plugin)
     except YoubotlocError:
@@ -62,7 +62,6 @@ def _needs_v4l2_device(plugin: str) -> bool:
 def plugin_params(cls: type, kind: str, spec: PluginSpec,
                   cfg: Config) -> tuple[Any, Check | None]:
     """The plugin's params parsed from ``spec``, or the failed check that says why not."""
-    from youbotloc import registry
     try:
         params = registry.plugin_config(cls, spec.params, cfg.source, (kind, "params"))
     except YoubotlocError as err:

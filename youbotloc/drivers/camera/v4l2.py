@@ -23,6 +23,7 @@ import numpy as np
 
 from youbotloc.clock import HOST_MONO, Clock, MonotonicClock, s_to_ns
 from youbotloc.drivers.camera import discovery, zed
+from youbotloc.drivers.camera import doctor as camera_doctor
 from youbotloc.drivers.camera.base import Captured, Eye, ThreadedCamera
 from youbotloc.errors import DeviceIOError, DeviceStatusError, PermissionDeniedError, ProtocolError
 
@@ -171,8 +172,7 @@ class V4l2Camera(ThreadedCamera):
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
         """A capture device at all, the configured node (or the ZED by its USB ids), its
         permissions, USB speed against the mode, the calibration file. Nothing is opened."""
-        from youbotloc.drivers.camera.doctor import v4l2_checks
-        return v4l2_checks(cls, kind, spec, cfg)
+        return camera_doctor.v4l2_checks(cls, kind, spec, cfg)
 
     @classmethod
     def check_available(cls) -> str | None:

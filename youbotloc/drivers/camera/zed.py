@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from youbotloc.errors import ConfigError, ProtocolError
+from youbotloc.types import parse_size as parse_wxh
 
 #: USB vendor id of Stereolabs.
 ZED_VENDOR_ID = 0x2B03
@@ -115,7 +116,6 @@ def parse_size(text: str) -> tuple[int, int] | None:
     """``"1280x720"`` -> ``(1280, 720)``; ``None`` when ``text`` is not a size."""
     if not _CUSTOM_RE.match(text):
         return None
-    from youbotloc.types import parse_size as parse_wxh
     return parse_wxh(text.replace(" ", ""), what="camera mode")
 
 

@@ -24,6 +24,7 @@ from typing import Any, ClassVar, Literal
 from youbotloc.config import Config as Setup
 from youbotloc.config import PluginSpec
 from youbotloc.doctor import Check
+from youbotloc.drivers.doctor import same_link_as_base
 from youbotloc.drivers.shim.protocol import (
     ARM_JOINTS,
     DEFAULT_PORT,
@@ -44,8 +45,9 @@ from youbotloc.drivers.shim.protocol import (
     load_key,
     printable,
 )
-from youbotloc.errors import DeviceIOError, DeviceTimeoutError, SafetyError
+from youbotloc.errors import DeviceIOError, DeviceTimeoutError, SafetyError, YoubotlocError
 from youbotloc.interfaces import ArmDriver, BaseDriver, Device
+from youbotloc.registry import DeviceContext, create
 from youbotloc.types import BaseSample, JointState
 
 log = logging.getLogger(__name__)
@@ -387,7 +389,6 @@ class _ShimDevice(Device):
 
     @classmethod
     def doctor_checks(cls, kind: str, spec: PluginSpec, cfg: Setup) -> list[Check]:
-        from youbotloc.drivers.doctor import shim_link_checks
         return shim_link_checks(kind, spec, cfg)
 
     def open(self) -> None:
@@ -454,3 +455,26 @@ class ShimArm(_ShimDevice, ArmDriver):
         if len(q) != self.joint_count or not all(math.isfinite(v) for v in q):
             raise SafetyError(f"arm command needs {self.joint_count} finite angles, got {q}")
         self.link.send(PacketType.ARM_CMD, encode_arm_cmd(q))
+
+
+def shim_link_checks(kind: str, spec: PluginSpec, cfg: Setup, *,
+                     timeout_s: float = 1.0) -> list[Check]:
+    """``youbotloc doctor`` for a shim section: the shim on the youBot PC answers a HELLO with
+    this key (nothing is streamed)."""
+    if same_link_as_base(kind, spec, cfg):
+        return []
+    return [_shim_check(kind, spec, timeout_s)]
+
+
+def _shim_check(kind: str, spec: PluginSpec, timeout_s: float) -> Check:
+    host = str(spec.params.get("host", "127.0.0.1"))
+    port = spec.params.get("port", DEFAULT_PORT)
+    name = f"{kind} shim at {host}:{port}"
+    try:
+        dev = create(kind, spec, DeviceContext())
+        return Check(name, "ok", dev.link.probe(timeout_s))
+    except YoubotlocError as err:
+        return Check(name, "fail", str(err),
+                     "start 'youbotloc shim --bind <youBot PC address> --key PATH' on the youBot "
+                     "PC with the same key file as the 'key' param here, and check the firewall "
+                     f"for UDP port {port}")
