@@ -41,9 +41,10 @@ def main() -> int:
     os.environ.setdefault("YOUBOTLOC_CACHE", str(Path(tmp.name) / "cache"))
     from youbotloc.dataset.format import Dataset
     from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
+    from youbotloc.model.loss import loss_weights, pose_loss
     from youbotloc.model.nets import build, default_normalisation
     from youbotloc.model.preprocess import encode_labels
-    from youbotloc.model.train import loss_weights, pick_device, pose_loss
+    from youbotloc.model.train import pick_device
 
     if args.dataset:
         root = Path(args.dataset)

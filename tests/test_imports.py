@@ -43,8 +43,8 @@ LAZY = {
         "torch: the model file's metadata (ModelMeta, read_meta, read_onnx) is read without "
         "torch, by the runtime on onnxruntime and by doctor",
     ("youbotloc.model.train", "youbotloc.model.nets"):
-        "torch: importing the training module (for its result types, side_paths) needs no "
-        "torch; train() does",
+        "torch: the training module is imported by the CLI and the demo before a run starts "
+        "(for TrainResult, fit_input_size); only a run needs torch",
     ("youbotloc.infer.doctor", "youbotloc.infer.backends"):
         "cv2: youbotloc doctor reads the model file's metadata first and loads the backend "
         "only to run it",

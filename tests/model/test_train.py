@@ -10,8 +10,10 @@ import torch
 from tests.conftest import tiny_config
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import ModelError, UsageError
+from youbotloc.model.checkpoints import side_paths
 from youbotloc.model.io import load_model, read_meta
-from youbotloc.model.train import loss_weights, pose_loss, side_paths, train
+from youbotloc.model.loss import loss_weights, pose_loss
+from youbotloc.model.train import train
 
 
 def test_loss_is_mean_absolute_error_in_cm_and_degrees() -> None:

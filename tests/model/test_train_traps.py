@@ -17,8 +17,9 @@ from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError, ModelError, UsageError
 from youbotloc.files import atomic_path
+from youbotloc.model.batches import check_batches, epoch_batches
 from youbotloc.model.io import ModelMeta
-from youbotloc.model.train import check_batches, epoch_batches, fit_input_size, train
+from youbotloc.model.train import fit_input_size, train
 
 if TYPE_CHECKING:
     from torch import nn

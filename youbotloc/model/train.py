@@ -15,7 +15,6 @@ Runs on the CPU, on CUDA with mixed precision, and on several GPUs under ``torch
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import logging
@@ -31,23 +30,36 @@ from typing import Any, cast
 import numpy as np
 
 from youbotloc.config.train import TrainConfig
-from youbotloc.dataset.format import Dataset
+from youbotloc.dataset.format import Dataset, Split
 from youbotloc.dataset.plot import require_matplotlib
 from youbotloc.errors import DatasetError, ModelError, UsageError
-from youbotloc.files import atomic_path, cache_dir
-from youbotloc.files import check_output as check
-from youbotloc.geometry import position_error_m, yaw_error_deg
+from youbotloc.model.batches import (
+    backbone_features,
+    check_batches,
+    epoch_batches,
+    predict,
+    run_batches,
+)
+from youbotloc.model.checkpoints import (
+    check_output,
+    load_state,
+    rng_state,
+    save_or_rescue,
+    save_state,
+    set_rng_state,
+    side_paths,
+)
+from youbotloc.model.curves import CURVES_NEED, plot_curves, write_log
 from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
-from youbotloc.model.io import ModelMeta, load_model, save_model
-from youbotloc.model.preprocess import ASPECT_TOLERANCE, decode_output, encode_labels
+from youbotloc.model.hybrid import finish_hybrid
+from youbotloc.model.io import ModelMeta, save_model
+from youbotloc.model.loss import label_stats, loss_weights, pose_loss, select_errors
+from youbotloc.model.preprocess import ASPECT_TOLERANCE, encode_labels
 
 log = logging.getLogger(__name__)
 
 #: relative decrease of the validation loss that counts as an improvement (early stopping)
 MIN_DELTA = 1e-4
-
-LOG_COLUMNS = ("epoch", "train_loss", "val_loss", "val_pos_err_m", "val_yaw_err_deg", "lr",
-               "seconds", "images_per_s", "best")
 
 
 @dataclass
@@ -65,13 +77,6 @@ class TrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def side_paths(out: Path) -> dict[str, Path]:
-    """The files written beside the model file."""
-    return {"last": out.with_name(out.name + ".last.pt"),
-            "log": out.with_name(out.name + ".log.csv"),
-            "curves": out.with_name(out.name + ".curves.png")}
-
-
 def pick_device(name: str) -> Any:
     """``auto`` -> CUDA when present, else CPU; ``cuda`` without a GPU is a UsageError."""
     import torch
@@ -82,32 +87,6 @@ def pick_device(name: str) -> Any:
     if name == "cuda" and "LOCAL_RANK" in os.environ:
         return torch.device("cuda", int(os.environ["LOCAL_RANK"]))
     return torch.device(name)
-
-
-def loss_weights(outputs: int) -> np.ndarray:
-    """Per-output weights of the L1 loss (sum / 3): cm, cm, deg or cm, cm, cos, sin."""
-    if outputs == 4:
-        k = 0.5 * 180.0 / math.pi
-        return np.array([1.0, 1.0, k, k], np.float32)
-    return np.ones(3, np.float32)
-
-
-def pose_loss(pred: Any, target: Any, weights: Any) -> Any:
-    """The thesis loss: mean absolute error, summed over outputs with ``weights`` and divided
-    by 3, so (x cm, y cm, yaw deg) gives the plain MAE of eq. 4.1 and cos/sin count as one yaw
-    term in degree-like units. Tensors (N, k); returns a scalar tensor."""
-    return ((pred - target).abs() * weights).sum(1).mean() / 3.0
-
-
-def label_stats(targets: np.ndarray, outputs: int) -> tuple[np.ndarray, np.ndarray]:
-    """Output affine from training targets: x, y centred and scaled; yaw left alone."""
-    off = np.zeros(outputs, np.float32)
-    scale = np.ones(outputs, np.float32)
-    off[:2] = targets[:, :2].mean(0)
-    scale[:2] = np.maximum(targets[:, :2].std(0), 1.0)
-    if outputs == 3:
-        scale[2] = 90.0
-    return off, scale
 
 
 class _Progress:
@@ -135,53 +114,6 @@ def _ddp_info() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     return world, rank
-
-
-def _run_batches(module: Any, frames: np.ndarray, targets: np.ndarray, rows: np.ndarray,
-                 mean: Any, std: Any, device: Any, batch: int) -> np.ndarray:
-    """Outputs (len(rows), k) of ``module`` in eval mode."""
-    return _predict(lambda x: module(to_input(x, mean, std)), frames, rows, device, batch,
-                    targets.shape[1])
-
-
-def _predict(fn: Callable[[Any], Any], data: np.ndarray, rows: np.ndarray, device: Any,
-             batch: int, k: int) -> np.ndarray:
-    """``fn`` on ``data[rows]`` in batches, no gradients: (len(rows), k) float32."""
-    import torch
-    outs = []
-    with torch.no_grad():
-        for s in range(0, len(rows), batch):
-            x = torch.from_numpy(np.ascontiguousarray(data[rows[s:s + batch]])).to(device)
-            outs.append(fn(x).float().cpu().numpy())
-    return np.concatenate(outs) if outs else np.zeros((0, k), np.float32)
-
-
-def epoch_batches(order: list[int], batch: int) -> list[list[int]]:
-    """``order`` cut into batches of ``batch``; a last batch of one joins the one before it
-    (batch normalisation cannot train on a single frame), so every frame is used."""
-    out = [order[i:i + batch] for i in range(0, len(order), batch)]
-    if len(out) > 1 and len(out[-1]) == 1:
-        last = out.pop()
-        out[-1] = out[-1] + last
-    return out
-
-
-def check_batches(n_train: int, batch: int, world: int, batch_norm: bool) -> None:
-    """Refuse, before the first epoch, a run that would form a batch of one with batch
-    normalisation (``ValueError: Expected more than 1 value per channel``).
-
-    Raises:
-        UsageError: too few training frames per process, or ``batch_size`` 1 with batch norm.
-    """
-    if not batch_norm:
-        return
-    per_rank = n_train // max(world, 1)
-    if batch < 2:
-        raise UsageError("train.batch_size 1 cannot train a network with batch normalisation "
-                         "(cnn_bn, hybrid on cnn_bn): use --batch-size 2 or more")
-    if per_rank < 2:
-        raise UsageError(f"{n_train} training frame(s) for {world} process(es): batch "
-                         "normalisation needs at least 2 per batch")
 
 
 def aspect_text(w: int, h: int) -> str:
@@ -215,113 +147,304 @@ def fit_input_size(cfg: TrainConfig, image_size: tuple[int, int], *, auto: bool)
                      f"--input-size {w}x{max(16, int(round(w * dh / dw)))} (or leave it out)")
 
 
-def check_output(out: Path, need_bytes: int) -> None:
-    """Before training: the model's folder exists or can be made, takes a file, and has room
-    (:func:`youbotloc.files.check_output`).
+@dataclass
+class TrainData:
+    """The dataset as training reads it: the split's train rows fit the network, its select
+    rows pick the best epoch; ``targets`` are the encoded labels of every row."""
 
-    Raises:
-        UsageError: the folder cannot be written or has less than ``need_bytes`` free.
-    """
-    check(out, what="the model", need_bytes=need_bytes)
+    ds: Dataset
+    split: Split
+    train_rows: np.ndarray
+    val_rows: np.ndarray
+    targets: np.ndarray
+
+    @property
+    def outputs(self) -> int:
+        return int(self.targets.shape[1])
 
 
-def _save_or_rescue(write: Callable[[Path], Any], path: Path) -> None:
-    """Write ``path`` with ``write`` (an atomic write: a failure leaves no temporary file);
-    on a failure keep the checkpoint in the cache folder instead and stop with one line saying
-    where it is."""
-    try:
-        write(path)
+@dataclass
+class Network:
+    """The network being trained: ``module`` (with the hybrid's bank), ``base_net`` (the pose
+    network inside a hybrid, else the module), ``net`` (what the loop calls: the module, or its
+    DistributedDataParallel wrapper), the architecture's resolved ``params``, and with a frozen
+    backbone its features of the fit rows, computed once."""
+
+    module: Any
+    base_net: Any
+    params: dict[str, Any]
+    frozen: bool
+    net: Any = None
+    mean: Any = None
+    std: Any = None
+    feats: np.ndarray | None = None
+
+
+@dataclass
+class Optimiser:
+    """Adam on the trainable parameters, the mixed-precision scaler and the loss weights."""
+
+    opt: Any
+    scaler: Any
+    use_amp: bool
+    weights: Any
+
+
+@dataclass
+class Progress:
+    """Where a run stands: the next epoch, the best select loss so far and its epoch, the
+    epochs since it improved, and one log row per epoch."""
+
+    start_epoch: int = 1
+    best_val: float = math.inf
+    best_epoch: int = 0
+    bad: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _resume_or_refuse(out: Path, paths: dict[str, Path], cfg: TrainConfig, *, resume: bool,
+                      overwrite: bool) -> tuple[dict[str, Any] | None, TrainConfig]:
+    """The resume state and its config (``epochs`` and ``patience`` from ``cfg``), or none;
+    an existing model file without ``overwrite`` or ``resume`` is refused."""
+    if resume:
+        state = load_state(paths["last"])
+        saved = TrainConfig(**state["config"])
+        return state, dataclasses.replace(saved, epochs=cfg.epochs, patience=cfg.patience)
+    if out.exists() and not overwrite:
+        raise UsageError(f"{out}: already exists (pass --overwrite, or --resume to continue)")
+    return None, cfg
+
+
+def _open_data(dataset: str | Path, cfg: TrainConfig, state: dict[str, Any] | None, *,
+               auto_input_size: bool) -> tuple[TrainData, TrainConfig]:
+    """The dataset, its split and its encoded labels, checked; the config with the input size
+    fitted to the images (a new run)."""
+    ds = Dataset.open(dataset)
+    if len(ds) == 0:
+        raise DatasetError(f"{dataset}: dataset has no frames")
+    sp = ds.split(cfg.split)
+    # model selection (early stopping, best checkpoint, the hybrid's settings) uses the
+    # select rows; test rows are never read here
+    train_rows, val_rows = sp.train, sp.select
+    if len(train_rows) == 0 or len(val_rows) == 0:
+        raise DatasetError(f"{dataset}: split {cfg.split!r} has {len(train_rows)} train and "
+                           f"{len(val_rows)} select frames; both must be non-empty (rebuild "
+                           "the dataset for a three-way split, or change --split-pattern)")
+    if state is not None and state.get("dataset_hash") != ds.manifest_hash:
+        raise UsageError(f"{dataset}: not the dataset this run started on (manifest differs)")
+    if state is None:
+        cfg = fit_input_size(cfg, ds.image_size, auto=auto_input_size)
+    lab = ds.labels
+    targets = encode_labels(lab["x_m"], lab["y_m"], lab["yaw_deg"], cfg.yaw_encoding)
+    bad_rows = np.flatnonzero(~np.isfinite(targets).all(axis=1))
+    if bad_rows.size:
+        raise DatasetError(f"{dataset}: {bad_rows.size} label row(s) are not finite (first: row "
+                           f"{int(bad_rows[0])}); rebuild the dataset")
+    return TrainData(ds, sp, train_rows, val_rows, targets), cfg
+
+
+def _build_network(cfg: TrainConfig, data: TrainData, *, pretrained: bool, world: int,
+                   rank: int, out: Path) -> Network:
+    """The network, built and its sizes checked before any frame is decoded; refuses a frozen
+    backbone that is not pretrained or under torchrun, a batch of one with batch normalisation,
+    and (rank 0) a model folder without room for the files."""
+    import torch
+
+    from youbotloc.model.nets import build, resolve_params
+    params = resolve_params(cfg.architecture, dict(cfg.arch_params))
+    params["outputs"] = data.outputs
+    torch.manual_seed(cfg.seed)
+    module = build(cfg.architecture, params, (cfg.input_width, cfg.input_height),
+                   pretrained=pretrained)
+    base_net: Any = getattr(module, "base", module)
+    frozen = cfg.freeze_backbone
+    if frozen and not getattr(base_net, "pretrained_backbone", False):
+        raise UsageError(f"train.freeze_backbone needs a pretrained backbone "
+                         f"(efficientnet_lite0, or hybrid with base efficientnet_lite0); "
+                         f"{cfg.architecture!r} has none")
+    if frozen and world > 1:
+        raise UsageError("train.freeze_backbone runs in one process (the head trains in "
+                         "minutes); start it without torchrun")
+    fixed = ({id(y) for b in base_net.backbone_modules() for y in b.modules()} if frozen
+             else set())
+    has_bn = any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and id(m) not in fixed
+                 for m in module.modules())
+    check_batches(len(data.train_rows), cfg.batch_size, world, has_bn)
+    n_param_bytes = sum(p.numel() * p.element_size() for p in module.parameters())
+    n_param_bytes += sum(b.numel() * b.element_size() for b in module.buffers())
+    if rank == 0:
+        # model + resume state (weights, two Adam moments) + the hybrid's bank, with margin
+        bank = len(data.train_rows) * 4 * (data.outputs + int(params.get("embed_dim") or 256))
+        check_output(out, 4 * n_param_bytes + bank + 16 * 2**20)
+    return Network(module, base_net, params, frozen)
+
+
+def _start_processes(world: int, device: Any) -> None:
+    """Under torchrun: join the process group (NCCL on CUDA, else gloo)."""
+    if world <= 1:
         return
-    except OSError as err:
-        reason = err.strerror or str(err)
-    rescue = cache_dir() / "rescued" / path.name
-    try:
-        rescue.parent.mkdir(parents=True, exist_ok=True)
-        write(rescue)
-    except OSError as err2:
-        raise ModelError(f"{path}: cannot write ({reason}), and not to {rescue} either "
-                         f"({err2.strerror or err2})") from err2
-    raise ModelError(f"{path}: cannot write ({reason}); the checkpoint was kept at {rescue}")
-
-
-def embed_rows(module: Any, frames: np.ndarray, rows: np.ndarray, mean: Any, std: Any,
-               device: Any, batch: int = 64) -> np.ndarray:
-    """Embeddings (len(rows), D) from ``module.embed`` in eval mode."""
     import torch
-    outs = []
-    module.eval()
-    with torch.no_grad():
-        for s in range(0, len(rows), batch):
-            x = torch.from_numpy(np.ascontiguousarray(frames[rows[s:s + batch]])).to(device)
-            outs.append(module.embed(to_input(x, mean, std)).float().cpu().numpy())
-    return np.concatenate(outs)
+    import torch.distributed as dist
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
 
 
-def _val_errors(pred: np.ndarray, targets: np.ndarray, meta: ModelMeta) -> tuple[float, float]:
-    p = decode_output(pred, meta)
-    t = decode_output(targets, meta)
-    pe = position_error_m(p[:, :2], t[:, :2])
-    ye = yaw_error_deg(np.rad2deg(p[:, 2]), np.rad2deg(t[:, 2]))
-    return float(pe.mean()), float(ye.mean())
-
-
-#: what the loss curves need, named in the error when matplotlib is missing
-CURVES_NEED = "training's loss curves (curves.png)"
-
-
-def _plot_curves(history: list[dict[str, float]], path: Path) -> None:
-    require_matplotlib(CURVES_NEED)
-    import matplotlib.pyplot as plt
-    ep = [h["epoch"] for h in history]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    a.plot(ep, [h["train_loss"] for h in history], "o-", label="train")
-    a.plot(ep, [h["val_loss"] for h in history], "o-", label="validation")
-    a.set_xlabel("epoch")
-    a.set_ylabel("loss (mean abs. error, cm / deg)")
-    a.legend()
-    a.grid(alpha=0.3)
-    b.plot(ep, [h["val_pos_err_m"] for h in history], "o-", color="C2")
-    b.set_xlabel("epoch")
-    b.set_ylabel("validation position error (m)", color="C2")
-    b2 = b.twinx()
-    b2.plot(ep, [h["val_yaw_err_deg"] for h in history], "s--", color="C3")
-    b2.set_ylabel("validation yaw error (deg)", color="C3")
-    b.grid(alpha=0.3)
-    fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
-    finally:
-        plt.close(fig)
-
-
-def _write_log(history: list[dict[str, float]], path: Path) -> None:
-    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
-        w = csv.DictWriter(f, fieldnames=LOG_COLUMNS)
-        w.writeheader()
-        for h in history:
-            w.writerow({k: h.get(k, "") for k in LOG_COLUMNS})
-
-
-def _rng_state() -> dict[str, Any]:
-    import random
-
+def _place(nw: Network, cfg: TrainConfig, data: TrainData, frames: np.ndarray, device: Any,
+           world: int) -> None:
+    """Normalisation and label statistics into the network, onto ``device`` (synchronised
+    batch norm and DistributedDataParallel under torchrun), and a frozen backbone's features
+    of the fit rows."""
     import torch
-    st: dict[str, Any] = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
-                          "python_version": random.getstate()[0]}
-    if torch.cuda.is_available():
-        st["cuda"] = torch.cuda.get_rng_state_all()
-    return st
+
+    from youbotloc.model.nets import default_normalisation
+    nw.mean, nw.std = default_normalisation(cfg.architecture, nw.params)
+    if nw.params.get("label_norm", True):
+        off, scale = label_stats(data.targets[data.train_rows], data.outputs)
+        nw.module.set_label_stats(torch.from_numpy(off), torch.from_numpy(scale))
+    nw.module.to(device)
+    if world > 1 and device.type == "cuda":
+        nw.module = torch.nn.SyncBatchNorm.convert_sync_batchnorm(nw.module)
+        nw.base_net = getattr(nw.module, "base", nw.module)
+    nw.net = nw.module
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+        nw.net = DDP(nw.module, device_ids=[device.index] if device.type == "cuda" else None)
+    if nw.frozen:
+        for m in nw.base_net.backbone_modules():
+            m.requires_grad_(False)
+        if cfg.augment:
+            log.warning("augment does not apply with freeze_backbone (the backbone's features "
+                        "are computed once); training the head without it")
+        nw.feats = backbone_features(nw.base_net, frames, data.split.fit_rows, nw.mean, nw.std,
+                                     device, max(cfg.batch_size, 32))
 
 
-def _set_rng_state(st: dict[str, Any]) -> None:
-    import random
-
+def _optimiser(nw: Network, cfg: TrainConfig, device: Any, outputs: int) -> Optimiser:
     import torch
-    torch.set_rng_state(st["torch"])
-    random.setstate((st["python_version"], tuple(st["python"]), None))
-    if "cuda" in st and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(st["cuda"])
+    trainable = [p for p in nw.module.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+    use_amp = cfg.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    weights = torch.from_numpy(loss_weights(outputs)).to(device)
+    return Optimiser(opt, scaler, use_amp, weights)
+
+
+def _model_meta(cfg: TrainConfig, nw: Network, data: TrainData, dataset: str | Path
+                ) -> ModelMeta:
+    """What the model file says of itself: architecture, input, normalisation, the dataset,
+    camera and split it was trained on."""
+    ds, sp = data.ds, data.split
+    split_info = {"kind": cfg.split, "params": ds.split_params(cfg.split),
+                  "rows": {"train": int(len(data.train_rows)), "select": int(len(data.val_rows)),
+                           "test": int(len(sp.test))}}
+    return ModelMeta(
+        architecture=cfg.architecture, arch_params={k: v for k, v in nw.params.items()
+                                                    if k != "outputs"},
+        input_width=cfg.input_width, input_height=cfg.input_height, mean=nw.mean, std=nw.std,
+        yaw_encoding=cfg.yaw_encoding, dataset_hash=ds.manifest_hash, camera=ds.camera,
+        arm_viewing_pose=(tuple(float(v) for v in ds.manifest["arm_viewing_pose"])
+                          if ds.manifest.get("arm_viewing_pose") is not None else None),
+        label_frame=str(ds.manifest.get("label_frame") or "camera"),
+        camera_in_base=(tuple(float(v) for v in np.asarray(ds.manifest["camera_in_base"],
+                                                           dtype=float).ravel())
+                        if ds.manifest.get("camera_in_base") is not None else None),
+        train={"config": dataclasses.asdict(cfg), "dataset": str(dataset),
+               "split": split_info, "train_frames": int(len(data.train_rows)),
+               "select_frames": int(len(data.val_rows)), "val_frames": int(len(data.val_rows))})
+
+
+def _restore(state: dict[str, Any] | None, nw: Network, optim: Optimiser) -> Progress:
+    """A new run's progress, or the resumed run's: weights, optimiser, scaler, RNG states."""
+    if state is None:
+        return Progress()
+    nw.module.load_state_dict(state["model"])
+    optim.opt.load_state_dict(state["optimizer"])
+    if optim.use_amp and state.get("scaler"):
+        optim.scaler.load_state_dict(state["scaler"])
+    pr = Progress(int(state["epoch"]) + 1, float(state["best_val"]), int(state["best_epoch"]),
+                  int(state["bad_epochs"]), [dict(hh) for hh in state["history"]])
+    set_rng_state(state["rng"])
+    log.info("resuming from epoch %d (best %.3f at epoch %d)", pr.start_epoch - 1, pr.best_val,
+             pr.best_epoch)
+    return pr
+
+
+def _train_epoch(nw: Network, optim: Optimiser, cfg: TrainConfig, fs: FrameSet, sampler: Any,
+                 loader_kw: dict[str, Any], epoch: int, device: Any, bar: _Progress,
+                 world: int) -> tuple[float, int]:
+    """One pass over the train rows in an order that depends only on (seed, epoch), so a
+    resumed run repeats it; (summed loss, frames seen)."""
+    import torch
+    if sampler is not None:
+        sampler.set_epoch(epoch)
+        order: list[int] = list(sampler)
+    else:  # a permutation that depends only on (seed, epoch): resume repeats it exactly
+        order = np.random.default_rng([cfg.seed, epoch]).permutation(len(fs)).tolist()
+    loader: Any = torch.utils.data.DataLoader(
+        cast(Any, fs), batch_sampler=epoch_batches(order, cfg.batch_size), **loader_kw)
+    aug = (Augment(cfg.brightness, cfg.contrast, cfg.shift, cfg.zoom,
+                   seed=cfg.seed * 100_003 + epoch) if cfg.augment and not nw.frozen else None)
+    nw.net.train()
+    if nw.frozen:
+        for m in nw.base_net.backbone_modules():
+            m.eval()
+    tot, n_seen = 0.0, 0
+    for bi, (xb, yb) in enumerate(loader):
+        xb = xb.to(device, non_blocking=True)
+        yb = yb.to(device, non_blocking=True)
+        with torch.autocast(device.type, dtype=torch.float16, enabled=optim.use_amp):
+            if nw.frozen:
+                pred = nw.base_net.last(nw.base_net.head(xb))
+            else:
+                pred = nw.net(to_input(xb, nw.mean, nw.std, aug))
+        loss = pose_loss(pred.float(), yb, optim.weights)
+        if not torch.isfinite(loss):
+            raise ModelError(f"the training loss is {loss.item()} at epoch {epoch}, batch "
+                             f"{bi + 1}: the labels are finite, so the optimiser diverged; "
+                             f"lower train.learning_rate (now {cfg.learning_rate:g})")
+        optim.opt.zero_grad(set_to_none=True)
+        optim.scaler.scale(loss).backward()
+        optim.scaler.step(optim.opt)
+        optim.scaler.update()
+        tot += float(loss.item()) * len(xb)
+        n_seen += len(xb)
+        if bi % 5 == 0:
+            bar.update(epoch, cfg.epochs, n_seen, len(fs) // world, tot / n_seen)
+    bar.close()
+    return tot, n_seen
+
+
+def _predict_select(nw: Network, data: TrainData, frames: np.ndarray, device: Any,
+                    batch: int) -> np.ndarray:
+    """The network's outputs on the select rows (eval mode, no gradients)."""
+    nw.module.eval()
+    if nw.feats is not None:
+        base = nw.base_net
+        return predict(lambda f: base.last(base.head(f)), nw.feats, data.val_rows, device,
+                       batch, data.outputs)
+    return run_batches(nw.module, frames, data.targets, data.val_rows, nw.mean, nw.std, device,
+                       batch)
+
+
+def _save_epoch(nw: Network, optim: Optimiser, pr: Progress, cfg: TrainConfig, meta: ModelMeta,
+                data: TrainData, paths: dict[str, Path], out: Path, epoch: int,
+                improved: bool, row: dict[str, float]) -> None:
+    """Rank 0 after an epoch: the model file when the select loss improved, the resume state
+    and the log."""
+    if improved:
+        best_meta = dataclasses.replace(meta, train={
+            **meta.train, "best_epoch": pr.best_epoch, "best_val_loss": pr.best_val,
+            "val_pos_err_m": row["val_pos_err_m"], "val_yaw_err_deg": row["val_yaw_err_deg"]})
+        save_or_rescue(functools.partial(save_model, module=nw.module, meta=best_meta), out)
+    last = {"model": nw.module.state_dict(), "optimizer": optim.opt.state_dict(),
+            "scaler": optim.scaler.state_dict() if optim.use_amp else {}, "epoch": epoch,
+            "best_val": pr.best_val, "best_epoch": pr.best_epoch, "bad_epochs": pr.bad,
+            "history": pr.history, "rng": rng_state(), "config": dataclasses.asdict(cfg),
+            "dataset_hash": data.ds.manifest_hash}
+    save_or_rescue(functools.partial(save_state, last), paths["last"])
+    write_log(pr.history, paths["log"])
 
 
 def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: bool = False,
@@ -348,166 +471,38 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
             resume, a batch of one with batch normalisation, a loss that is not finite.
     """
     require_matplotlib(CURVES_NEED)  # before any work: the curves are written at the end
-    import torch
-
-    from youbotloc.model.nets import build, default_normalisation
-
     t_start = time.monotonic()
     out = Path(out)
     paths = side_paths(out)
     world, rank = _ddp_info()
-    state: dict[str, Any] | None = None
-    if resume:
-        if not paths["last"].is_file():
-            raise UsageError(f"{paths['last']}: nothing to resume (no training state)")
-        try:
-            state = torch.load(paths["last"], map_location="cpu", weights_only=True)
-        except Exception as err:  # torch raises several kinds for a damaged file
-            raise ModelError(f"{paths['last']}: unreadable training state: {err}") from err
-        saved = TrainConfig(**state["config"])
-        cfg = dataclasses.replace(saved, epochs=cfg.epochs, patience=cfg.patience)
-    elif out.exists() and not overwrite:
-        raise UsageError(f"{out}: already exists (pass --overwrite, or --resume to continue)")
-
-    ds = Dataset.open(dataset)
-    if len(ds) == 0:
-        raise DatasetError(f"{dataset}: dataset has no frames")
-    sp = ds.split(cfg.split)
-    # model selection (early stopping, best checkpoint, the hybrid's settings) uses the
-    # select rows; test rows are never read here
-    train_rows, val_rows = sp.train, sp.select
-    if len(train_rows) == 0 or len(val_rows) == 0:
-        raise DatasetError(f"{dataset}: split {cfg.split!r} has {len(train_rows)} train and "
-                           f"{len(val_rows)} select frames; both must be non-empty (rebuild "
-                           "the dataset for a three-way split, or change --split-pattern)")
-    if state is not None and state.get("dataset_hash") != ds.manifest_hash:
-        raise UsageError(f"{dataset}: not the dataset this run started on (manifest differs)")
-    if state is None:
-        cfg = fit_input_size(cfg, ds.image_size, auto=auto_input_size)
-    lab = ds.labels
-    targets = encode_labels(lab["x_m"], lab["y_m"], lab["yaw_deg"], cfg.yaw_encoding)
-    bad_rows = np.flatnonzero(~np.isfinite(targets).all(axis=1))
-    if bad_rows.size:
-        raise DatasetError(f"{dataset}: {bad_rows.size} label row(s) are not finite (first: row "
-                           f"{int(bad_rows[0])}); rebuild the dataset")
-    outputs = targets.shape[1]
-
+    state, cfg = _resume_or_refuse(out, paths, cfg, resume=resume, overwrite=overwrite)
+    data, cfg = _open_data(dataset, cfg, state, auto_input_size=auto_input_size)
     device = pick_device(cfg.device)
-    w, h = cfg.input_width, cfg.input_height
-    from youbotloc.model.nets import resolve_params
-    params = resolve_params(cfg.architecture, dict(cfg.arch_params))
-    params["outputs"] = outputs
-    # the network is built (and its sizes checked) before any frame is decoded
-    torch.manual_seed(cfg.seed)
-    module = build(cfg.architecture, params, (w, h), pretrained=state is None)
-    base_net: Any = getattr(module, "base", module)
-    frozen = cfg.freeze_backbone
-    if frozen and not getattr(base_net, "pretrained_backbone", False):
-        raise UsageError(f"train.freeze_backbone needs a pretrained backbone "
-                         f"(efficientnet_lite0, or hybrid with base efficientnet_lite0); "
-                         f"{cfg.architecture!r} has none")
-    if frozen and world > 1:
-        raise UsageError("train.freeze_backbone runs in one process (the head trains in "
-                         "minutes); start it without torchrun")
-    fixed = ({id(y) for b in base_net.backbone_modules() for y in b.modules()} if frozen
-             else set())
-    has_bn = any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and id(m) not in fixed
-                 for m in module.modules())
-    check_batches(len(train_rows), cfg.batch_size, world, has_bn)
-    n_param_bytes = sum(p.numel() * p.element_size() for p in module.parameters())
-    n_param_bytes += sum(b.numel() * b.element_size() for b in module.buffers())
-    if rank == 0:
-        # model + resume state (weights, two Adam moments) + the hybrid's bank, with margin
-        bank = len(train_rows) * 4 * (outputs + int(params.get("embed_dim") or 256))
-        check_output(out, 4 * n_param_bytes + bank + 16 * 2**20)
-
+    nw = _build_network(cfg, data, pretrained=state is None, world=world, rank=rank, out=out)
     log.info("training %s (%dx%d, yaw %s%s) on %s: %d train, %d select frames (%s split; "
-             "%d test frames not read), %s", cfg.architecture, w, h, cfg.yaw_encoding,
-             ", frozen backbone" if frozen else "", dataset, len(train_rows), len(val_rows),
-             cfg.split, len(sp.test), device)
-    if world > 1:
-        import torch.distributed as dist
-        if not dist.is_initialized():
-            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        if device.type == "cuda":
-            torch.cuda.set_device(device)
+             "%d test frames not read), %s", cfg.architecture, cfg.input_width,
+             cfg.input_height, cfg.yaw_encoding, ", frozen backbone" if nw.frozen else "",
+             dataset, len(data.train_rows), len(data.val_rows), cfg.split,
+             len(data.split.test), device)
+    _start_processes(world, device)
+    frames = load_frames(data.ds, cfg.input_width, cfg.input_height, cache=cfg.cache)
+    _place(nw, cfg, data, frames, device, world)
+    optim = _optimiser(nw, cfg, device, data.outputs)
+    meta = _model_meta(cfg, nw, data, dataset)
+    pr = _restore(state, nw, optim)
+    stopped_early, n_before = _epochs(nw, optim, pr, cfg, meta, data, frames, device, paths,
+                                      out, world, rank, progress and rank == 0, on_epoch)
+    return _finish(nw, pr, data, frames, device, paths, out, world, rank, t_start,
+                   stopped_early, n_before)
 
-    frames = load_frames(ds, w, h, cache=cfg.cache)
-    yaw_encoding = cfg.yaw_encoding
-    mean, std = default_normalisation(cfg.architecture, params)
-    if params.get("label_norm", True):
-        off, scale = label_stats(targets[train_rows], outputs)
-        module.set_label_stats(torch.from_numpy(off), torch.from_numpy(scale))
-    module.to(device)
-    if world > 1 and device.type == "cuda":
-        module = torch.nn.SyncBatchNorm.convert_sync_batchnorm(module)
-        base_net = getattr(module, "base", module)
-    net: Any = module
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-        net = DDP(module, device_ids=[device.index] if device.type == "cuda" else None)
 
-    feats: np.ndarray | None = None
-    if frozen:
-        for m in base_net.backbone_modules():
-            m.requires_grad_(False)
-        if cfg.augment:
-            log.warning("augment does not apply with freeze_backbone (the backbone's features "
-                        "are computed once); training the head without it")
-        feats = backbone_features(base_net, frames, sp.fit_rows, mean, std, device,
-                                  max(cfg.batch_size, 32))
-    trainable = [p for p in module.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
-    use_amp = cfg.amp and device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    lw = torch.from_numpy(loss_weights(outputs)).to(device)
-
-    def forward(xb: Any, aug: Augment | None) -> Any:
-        if frozen:
-            return base_net.last(base_net.head(xb))
-        return net(to_input(xb, mean, std, aug))
-
-    def predict(rows: np.ndarray) -> np.ndarray:
-        module.eval()
-        if feats is not None:
-            return _predict(lambda f: base_net.last(base_net.head(f)), feats, rows, device,
-                            val_batch, outputs)
-        return _run_batches(module, frames, targets, rows, mean, std, device, val_batch)
-
-    split_info = {"kind": cfg.split, "params": ds.split_params(cfg.split),
-                  "rows": {"train": int(len(train_rows)), "select": int(len(val_rows)),
-                           "test": int(len(sp.test))}}
-    meta = ModelMeta(
-        architecture=cfg.architecture, arch_params={k: v for k, v in params.items()
-                                                    if k != "outputs"},
-        input_width=w, input_height=h, mean=mean, std=std, yaw_encoding=yaw_encoding,
-        dataset_hash=ds.manifest_hash, camera=ds.camera,
-        arm_viewing_pose=(tuple(float(v) for v in ds.manifest["arm_viewing_pose"])
-                          if ds.manifest.get("arm_viewing_pose") is not None else None),
-        label_frame=str(ds.manifest.get("label_frame") or "camera"),
-        camera_in_base=(tuple(float(v) for v in np.asarray(ds.manifest["camera_in_base"],
-                                                           dtype=float).ravel())
-                        if ds.manifest.get("camera_in_base") is not None else None),
-        train={"config": dataclasses.asdict(cfg), "dataset": str(dataset),
-               "split": split_info, "train_frames": int(len(train_rows)),
-               "select_frames": int(len(val_rows)), "val_frames": int(len(val_rows))})
-
-    history: list[dict[str, float]] = []
-    start_epoch, best_val, best_epoch, bad = 1, math.inf, 0, 0
-    if state is not None:
-        module.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        if use_amp and state.get("scaler"):
-            scaler.load_state_dict(state["scaler"])
-        start_epoch = int(state["epoch"]) + 1
-        best_val, best_epoch, bad = float(state["best_val"]), int(state["best_epoch"]), \
-            int(state["bad_epochs"])
-        history = [dict(hh) for hh in state["history"]]
-        _set_rng_state(state["rng"])
-        log.info("resuming from epoch %d (best %.3f at epoch %d)", start_epoch - 1, best_val,
-                 best_epoch)
-
-    fs = FrameSet(feats if feats is not None else frames, targets, train_rows)
+def _epochs(nw: Network, optim: Optimiser, pr: Progress, cfg: TrainConfig, meta: ModelMeta,
+            data: TrainData, frames: np.ndarray, device: Any, paths: dict[str, Path], out: Path,
+            world: int, rank: int, progress: bool,
+            on_epoch: Callable[[dict[str, float]], None] | None) -> tuple[bool, int]:
+    """Epochs until ``cfg.epochs`` or ``patience`` epochs without improvement of the select
+    loss; (stopped early, epochs in the history before this run)."""
+    fs = FrameSet(nw.feats if nw.feats is not None else frames, data.targets, data.train_rows)
     loader_kw: dict[str, Any] = {"num_workers": cfg.workers,
                                  "pin_memory": device.type == "cuda"}
     sampler: Any = None
@@ -515,202 +510,66 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         from torch.utils.data.distributed import DistributedSampler
         sampler = DistributedSampler(cast(Any, fs), num_replicas=world, rank=rank, shuffle=True,
                                      seed=cfg.seed)
-    bar = _Progress(progress and rank == 0)
+    bar = _Progress(progress)
     stopped_early = False
     val_batch = max(cfg.batch_size, 64)
-    val_targets = targets[val_rows]
-    n_before = len(history)
-    epochs = range(start_epoch, cfg.epochs + 1) if bad < cfg.patience else range(0)
+    val_targets = data.targets[data.val_rows]
+    lw = loss_weights(data.outputs)
+    n_before = len(pr.history)
+    epochs = range(pr.start_epoch, cfg.epochs + 1) if pr.bad < cfg.patience else range(0)
     for epoch in epochs:
         t0 = time.monotonic()
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-            order: list[int] = list(sampler)
-        else:  # a permutation that depends only on (seed, epoch): resume repeats it exactly
-            order = np.random.default_rng([cfg.seed, epoch]).permutation(len(fs)).tolist()
-        loader: Any = torch.utils.data.DataLoader(
-            cast(Any, fs), batch_sampler=epoch_batches(order, cfg.batch_size), **loader_kw)
-        aug = (Augment(cfg.brightness, cfg.contrast, cfg.shift, cfg.zoom,
-                       seed=cfg.seed * 100_003 + epoch) if cfg.augment and not frozen else None)
-        net.train()
-        if frozen:
-            for m in base_net.backbone_modules():
-                m.eval()
-        tot, n_seen = 0.0, 0
-        for bi, (xb, yb) in enumerate(loader):
-            xb = xb.to(device, non_blocking=True)
-            yb = yb.to(device, non_blocking=True)
-            with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-                pred = forward(xb, aug)
-            loss = pose_loss(pred.float(), yb, lw)
-            if not torch.isfinite(loss):
-                raise ModelError(f"the training loss is {loss.item()} at epoch {epoch}, batch "
-                                 f"{bi + 1}: the labels are finite, so the optimiser diverged; "
-                                 f"lower train.learning_rate (now {cfg.learning_rate:g})")
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-            tot += float(loss.item()) * len(xb)
-            n_seen += len(xb)
-            if bi % 5 == 0:
-                bar.update(epoch, cfg.epochs, n_seen, len(fs) // world, tot / n_seen)
-        bar.close()
+        tot, n_seen = _train_epoch(nw, optim, cfg, fs, sampler, loader_kw, epoch, device, bar,
+                                   world)
         train_s = time.monotonic() - t0
-        pred = predict(val_rows)
-        val_loss = float((np.abs(pred - val_targets) * loss_weights(outputs)).sum(1).mean() / 3)
-        pos_e, yaw_e = _val_errors(pred, val_targets, meta)
+        pred = _predict_select(nw, data, frames, device, val_batch)
+        val_loss = float((np.abs(pred - val_targets) * lw).sum(1).mean() / 3)
+        pos_e, yaw_e = select_errors(pred, val_targets, meta)
         if not math.isfinite(val_loss):
             raise ModelError(f"the select loss is not finite at epoch {epoch}: the optimiser "
                              f"diverged; lower train.learning_rate (now {cfg.learning_rate:g})")
-        improved = not math.isfinite(best_val) or val_loss < best_val - MIN_DELTA * abs(best_val)
+        improved = not math.isfinite(pr.best_val) or \
+            val_loss < pr.best_val - MIN_DELTA * abs(pr.best_val)
         if improved:
-            best_val, best_epoch, bad = val_loss, epoch, 0
+            pr.best_val, pr.best_epoch, pr.bad = val_loss, epoch, 0
         else:
-            bad += 1
+            pr.bad += 1
         row = {"epoch": epoch, "train_loss": tot / max(n_seen, 1), "val_loss": val_loss,
                "val_pos_err_m": pos_e, "val_yaw_err_deg": yaw_e,
-               "lr": opt.param_groups[0]["lr"], "seconds": time.monotonic() - t0,
+               "lr": optim.opt.param_groups[0]["lr"], "seconds": time.monotonic() - t0,
                "images_per_s": n_seen / max(train_s, 1e-9), "best": int(improved)}
-        history.append(row)
+        pr.history.append(row)
         log.info("epoch %d/%d: train %.3f  select %.3f  select error %.3f m %.2f deg  "
                  "%.0f img/s%s", epoch, cfg.epochs, row["train_loss"], val_loss, pos_e, yaw_e,
                  row["images_per_s"], "  *best" if improved else "")
         if on_epoch is not None:
             on_epoch(row)
         if rank == 0:
-            if improved:
-                best_meta = dataclasses.replace(meta, train={
-                    **meta.train, "best_epoch": best_epoch, "best_val_loss": best_val,
-                    "val_pos_err_m": pos_e, "val_yaw_err_deg": yaw_e})
-                _save_or_rescue(functools.partial(save_model, module=module, meta=best_meta),
-                                out)
-            last = {"model": module.state_dict(), "optimizer": opt.state_dict(),
-                    "scaler": scaler.state_dict() if use_amp else {}, "epoch": epoch,
-                    "best_val": best_val, "best_epoch": best_epoch, "bad_epochs": bad,
-                    "history": history, "rng": _rng_state(), "config": dataclasses.asdict(cfg),
-                    "dataset_hash": ds.manifest_hash}
-            _save_or_rescue(functools.partial(_save_state, last), paths["last"])
-            _write_log(history, paths["log"])
-        if bad >= cfg.patience:
+            _save_epoch(nw, optim, pr, cfg, meta, data, paths, out, epoch, improved, row)
+        if pr.bad >= cfg.patience:
             stopped_early = epoch < cfg.epochs
             break
+    return stopped_early, n_before
+
+
+def _finish(nw: Network, pr: Progress, data: TrainData, frames: np.ndarray, device: Any,
+            paths: dict[str, Path], out: Path, world: int, rank: int, t_start: float,
+            stopped_early: bool, n_before: int) -> TrainResult:
+    """The curves, a hybrid's bank and settings, and what the saved model scores on the select
+    rows."""
+    history = pr.history
     if rank == 0 and history:
-        _plot_curves(history, paths["curves"])
-    best = next(hh for hh in history if hh["epoch"] == best_epoch) if best_epoch else history[-1]
+        plot_curves(history, paths["curves"])
+    best = next(hh for hh in history if hh["epoch"] == pr.best_epoch) if pr.best_epoch \
+        else history[-1]
     sel_pos, sel_yaw, sel_loss = (float(best["val_pos_err_m"]), float(best["val_yaw_err_deg"]),
-                                  float(best_val))
-    if rank == 0 and hasattr(module, "set_bank"):
-        sel_pos, sel_yaw, sel_loss = _finish_hybrid(out, frames, targets, train_rows, val_rows,
-                                                    device, feats)
+                                  float(pr.best_val))
+    if rank == 0 and hasattr(nw.module, "set_bank"):
+        sel_pos, sel_yaw, sel_loss = finish_hybrid(out, frames, data.targets, data.train_rows,
+                                                   data.val_rows, device, nw.feats)
     if world > 1:
         import torch.distributed as dist
         dist.barrier()
     seconds = time.monotonic() - t_start
-    return TrainResult(out, best_epoch, sel_loss, sel_pos, sel_yaw, len(history) - n_before,
+    return TrainResult(out, pr.best_epoch, sel_loss, sel_pos, sel_yaw, len(history) - n_before,
                        stopped_early, seconds, history)
-
-
-def _save_state(state: dict[str, Any], path: Path) -> None:
-    import torch
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
-
-
-def backbone_features(net: Any, frames: np.ndarray, rows: np.ndarray, mean: Any, std: Any,
-                      device: Any, batch: int = 32) -> np.ndarray:
-    """The frozen backbone's features of ``frames[rows]``, computed once: (N, D) float32 with
-    zeros in rows not asked for."""
-    t0 = time.monotonic()
-    for m in net.backbone_modules():
-        m.eval()
-    got = _predict(lambda x: net.features(to_input(x, mean, std)).flatten(1), frames, rows,
-                   device, batch, 0)
-    out = np.zeros((len(frames), got.shape[1]), np.float32)
-    out[rows] = got
-    dt = time.monotonic() - t0
-    log.info("frozen backbone: features of %d frames computed once in %.0f s (%.0f images/s)",
-             len(rows), dt, len(rows) / max(dt, 1e-9))
-    return out
-
-
-#: the hybrid's retrieval settings tried on the select rows: (mode, k) and blend
-HYBRID_MODES = (("soft", 1), ("soft", 3), ("soft", 5), ("soft", 10), ("rerank", 5),
-                ("rerank", 10), ("rerank", 20), ("rerank", 40))
-HYBRID_BLENDS = (0.0, 0.25, 0.5, 0.75, 1.0)
-
-
-def _finish_hybrid(out: Path, frames: np.ndarray, targets: np.ndarray, train_rows: np.ndarray,
-                   select_rows: np.ndarray, device: Any, feats: np.ndarray | None
-                   ) -> tuple[float, float, float]:
-    """Hybrid models: store the best checkpoint's training keys and poses in it, pick ``mode``,
-    ``k`` and ``blend`` on the select rows (``tune: true``; never on test rows), save, and
-    return the saved model's (position m, yaw deg, loss) on the select rows: what it answers."""
-    import torch
-
-    loaded = load_model(out, map_location=device)
-    m: Any = loaded.module
-    meta = loaded.meta
-    m.eval()
-
-    def keys_and_reg(rows: np.ndarray) -> tuple[Any, Any]:
-        ks, rs = [], []
-        with torch.no_grad():
-            for s in range(0, len(rows), 64):
-                r = rows[s:s + 64]
-                x = torch.from_numpy(np.ascontiguousarray(frames[r])).to(device)
-                xin = to_input(x, meta.mean, meta.std)
-                if feats is not None:
-                    f = m.base.head(torch.from_numpy(feats[r]).to(device))
-                else:
-                    f = m.base.embed(xin)
-                ks.append(m.key(xin, f).float())
-                rs.append(m.base.last(f).float())
-        return torch.cat(ks), torch.cat(rs)
-
-    if not getattr(m, "bank_size", 0):
-        keys, _ = keys_and_reg(train_rows)
-        m.set_bank(keys, torch.from_numpy(targets[train_rows]).to(device))
-        log.info("hybrid: stored %d training embeddings", len(train_rows))
-    sk, sreg = keys_and_reg(select_rows)
-    st = targets[select_rows]
-    lw = loss_weights(targets.shape[1])
-
-    def score() -> float:
-        with torch.no_grad():
-            pred = m.answer(sreg, sk).cpu().numpy()
-        return float((np.abs(pred - st) * lw).sum(1).mean() / 3)
-
-    reg_loss = float((np.abs(sreg.cpu().numpy() - st) * lw).sum(1).mean() / 3)
-    chosen = (m.mode, m.k, m.blend)
-    if bool(meta.arch_params.get("tune", True)):
-        best = (score(), chosen)  # the configured settings win ties
-        for mode, k in HYBRID_MODES:
-            for blend in HYBRID_BLENDS:
-                m.mode, m.k, m.blend = mode, k, blend
-                sc = score()
-                if sc < best[0] - 1e-9:
-                    best = (sc, (mode, k, blend))
-        chosen = best[1]
-        m.mode, m.k, m.blend = chosen
-        log.info("hybrid: picked mode %s, k %d, blend %.2f on the %d select frames (of %d "
-                 "settings)", chosen[0], chosen[1], chosen[2], len(select_rows),
-                 len(HYBRID_MODES) * len(HYBRID_BLENDS) + 1)
-    with torch.no_grad():
-        pred = m.answer(sreg, sk).cpu().numpy()
-    loss = float((np.abs(pred - st) * lw).sum(1).mean() / 3)
-    pos, yaw = _val_errors(pred, st, meta)
-    rpos, ryaw = _val_errors(sreg.cpu().numpy(), st, meta)
-    params = {**meta.arch_params, **m.arch_params_update(), "mode": chosen[0], "k": chosen[1],
-              "blend": chosen[2]}
-    train_info = {**meta.train, "regression_pos_err_m": rpos, "regression_yaw_err_deg": ryaw,
-                  "regression_val_loss": reg_loss, "val_pos_err_m": pos,
-                  "val_yaw_err_deg": yaw, "best_val_loss": loss,
-                  "answer": "hybrid retrieval blend (the saved model's output)",
-                  "tuned_on": "select"}
-    _save_or_rescue(lambda p: save_model(p, m, dataclasses.replace(
-        meta, arch_params=params, train=train_info)), out)
-    log.info("saved model (hybrid, %s k=%d blend %.2f) on the select frames: %.3f m, %.2f deg "
-             "(its regression head alone: %.3f m, %.2f deg)", chosen[0], chosen[1], chosen[2],
-             pos, yaw, rpos, ryaw)
-    return pos, yaw, loss
