@@ -48,7 +48,7 @@ from youbotloc.model.train import train
 from youbotloc.record.recorder import record_session
 from youbotloc.record.session import Session
 from youbotloc.registry import DeviceContext
-from youbotloc.sim.world import get_world
+from youbotloc.sim.world import SimWorld, get_world
 from youbotloc.types import PoseEstimate
 
 
@@ -215,182 +215,234 @@ def demo_config(base: Config | None, settings: DemoSettings) -> Config:
         sim=dataclasses.replace(cfg.sim, seed=settings.seed, realtime=False))
 
 
+@dataclass
+class DemoRun:
+    """What every stage of one demo run shares: the settings and config, the device context
+    and its simulated world, the files' paths, and the report the stages fill in."""
+
+    settings: DemoSettings
+    cfg: Config
+    ctx: DeviceContext
+    world: SimWorld
+    report: DemoReport
+    log: TextIO | None
+    progress: bool
+
+    @property
+    def session(self) -> Path:
+        return self.report.out / "session"
+
+    @property
+    def dataset(self) -> Path:
+        return self.report.out / "dataset"
+
+    @property
+    def model(self) -> Path:
+        return self.report.out / "model.pt"
+
+    @property
+    def evaldir(self) -> Path:
+        return self.report.out / "evaluation"
+
+    @property
+    def mapfile(self) -> Path:
+        return self.report.out / "map.npz"
+
+    def say(self, msg: str) -> None:
+        if self.log is not None:
+            print(msg, file=self.log, flush=True)
+
+    def stage(self, name: str, fn: Callable[[DemoRun], str]) -> None:
+        """Run one stage, print its one-line result and keep its wall-clock time."""
+        self.say(f"== {name}")
+        t0 = time.monotonic()
+        detail = fn(self)
+        self.report.stages.append(StageTime(name, time.monotonic() - t0, detail))
+        self.say(f"   {detail} ({time.monotonic() - t0:.1f} s)")
+
+
 def run_demo(out: str | Path, settings: DemoSettings, *, config: Config | None = None,
              log: TextIO | None = None, overwrite: bool = False,
              progress: bool = False) -> DemoReport:
     """Run the six stages into ``out`` and return what they measured."""
-
     out = Path(out)
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise UsageError(f"{out} already exists and is not empty (choose another --out or "
                          "pass --overwrite)")
     out.mkdir(parents=True, exist_ok=True)
     cfg = demo_config(config, settings)
-    report = DemoReport(out=out, settings=settings)
-
-    def say(msg: str) -> None:
-        if log is not None:
-            print(msg, file=log, flush=True)
-
-    def stage(name: str, fn: Callable[[], str]) -> None:
-        say(f"== {name}")
-        t0 = time.monotonic()
-        detail = fn()
-        report.stages.append(StageTime(name, time.monotonic() - t0, detail))
-        say(f"   {detail} ({time.monotonic() - t0:.1f} s)")
-
     ctx = DeviceContext.for_config(cfg)
-    world = get_world(ctx)
+    run = DemoRun(settings, cfg, ctx, get_world(ctx), DemoReport(out=out, settings=settings), log,
+                  progress)
+    run.stage("arm-pose go viewing", _arm_stage)
+    run.stage("record", _record_stage)
+    run.stage("dataset build", _dataset_stage)
+    run.stage("train", _train_stage)
+    if settings.localizer:
+        run.stage("map build", _map_stage)
+    run.stage("evaluate", _eval_stage)
+    if settings.localizer:
+        run.stage("run (CNN + map + fusion)", _live_stage(True, True))
+    else:
+        run.stage("run (fusion off)", _live_stage(False, False))
+        run.stage("run (fusion on)", _live_stage(True, False))
+    return _write_report(run)
 
-    # 1. the arm: start folded (rest), go to the viewing pose with the arm-pose logic.
-    def arm_stage() -> str:
-        with world.lock:
-            world.arm.reset(cfg.arm_poses["rest"], ctx.clock.now_ns())
-        arm = registry.create("arm", cfg.arm, ctx)
-        arm.open()
-        try:
-            result = move_to(arm, cfg.arm_poses["viewing"], cfg.arm_safety, ctx.clock)
-        finally:
-            arm.close()
-        return (f"arm at 'viewing' after {result.duration_s:.1f} s (virtual), residual "
-                f"{math.degrees(result.max_residual_rad):.2f} deg")
 
-    stage("arm-pose go viewing", arm_stage)
+def _arm_stage(run: DemoRun) -> str:
+    """1. The arm starts folded (rest) and goes to the viewing pose with the arm-pose logic."""
+    cfg, ctx, world = run.cfg, run.ctx, run.world
+    with world.lock:
+        world.arm.reset(cfg.arm_poses["rest"], ctx.clock.now_ns())
+    arm = registry.create("arm", cfg.arm, ctx)
+    arm.open()
+    try:
+        result = move_to(arm, cfg.arm_poses["viewing"], cfg.arm_safety, ctx.clock)
+    finally:
+        arm.close()
+    return (f"arm at 'viewing' after {result.duration_s:.1f} s (virtual), residual "
+            f"{math.degrees(result.max_residual_rad):.2f} deg")
 
-    session = out / "session"
-    dataset = out / "dataset"
-    model = out / "model.pt"
-    evaldir = out / "evaluation"
-    mapfile = out / "map.npz"
 
-    def record_stage() -> str:
-        record_session(cfg, ctx, session, settings.record_s, drive="route")
-        sess = Session.open(session)
-        fit = sess.clock_model()
-        report.timesync = {"measurements": len(sess.clock_measurements()),
+def _record_stage(run: DemoRun) -> str:
+    """2. A session recorded in virtual time, the youBot PC's clock measured."""
+    settings, session = run.settings, run.session
+    record_session(run.cfg, run.ctx, session, settings.record_s, drive="route")
+    sess = Session.open(session)
+    fit = sess.clock_model()
+    run.report.timesync = {"measurements": len(sess.clock_measurements()),
                            "fitted_offset_ms": getattr(fit, "offset_ns", 0) / 1e6,
                            "fitted_drift_ppm": getattr(fit, "drift_ppm", 0.0),
-                           "true_offset_ms": world.true_offset_ns() / 1e6}
-        return (f"{len(sess)} frames over {settings.record_s:.0f} s of virtual time, youBot-PC "
-                f"clock measured {len(sess.clock_measurements())} times -> {session}")
+                           "true_offset_ms": run.world.true_offset_ns() / 1e6}
+    return (f"{len(sess)} frames over {settings.record_s:.0f} s of virtual time, youBot-PC "
+            f"clock measured {len(sess.clock_measurements())} times -> {session}")
 
-    stage("record", record_stage)
 
-    def dataset_stage() -> str:
-        # with the map, frames are stored at the camera's size (the map needs the detail;
-        # training resizes to the network input itself)
-        size = None if settings.localizer else (settings.input_width, settings.input_height)
-        summary = build_dataset([session], dataset, label_source="ground_truth", to_camera=True,
-                                image_size=size, split_pattern=settings.split_pattern)
-        return summary.line()
+def _dataset_stage(run: DemoRun) -> str:
+    """3. The dataset, labelled from the simulator's ground truth at the camera pose."""
+    settings = run.settings
+    # with the map, frames are stored at the camera's size (the map needs the detail;
+    # training resizes to the network input itself)
+    size = None if settings.localizer else (settings.input_width, settings.input_height)
+    summary = build_dataset([run.session], run.dataset, label_source="ground_truth",
+                            to_camera=True, image_size=size,
+                            split_pattern=settings.split_pattern)
+    return summary.line()
 
-    stage("dataset build", dataset_stage)
 
-    def train_stage() -> str:
-        res = train(dataset, model, cfg.train, progress=progress)
-        return (f"{res.epochs_run} epochs, best {res.best_epoch}: select rows "
-                f"{res.val_pos_err_m:.3f} m / {res.val_yaw_err_deg:.1f} deg")
+def _train_stage(run: DemoRun) -> str:
+    """4. The pose CNN."""
+    res = train(run.dataset, run.model, run.cfg.train, progress=run.progress)
+    return (f"{res.epochs_run} epochs, best {res.best_epoch}: select rows "
+            f"{res.val_pos_err_m:.3f} m / {res.val_yaw_err_deg:.1f} deg")
 
-    stage("train", train_stage)
 
-    def map_stage() -> str:
-        ds = Dataset.open(dataset)
-        sp = ds.split("time_block")  # train + select: never a test row
-        info = build_map(ds, sp.fit_rows, mapfile, config=dataclasses.replace(
-            cfg.map, max_keyframes=min(cfg.map.max_keyframes, settings.map_max_keyframes)),
-            split_kind="time_block", select_rows=sp.select, localizer=cfg.localizer)
-        calibration = "\n   ".join(describe(info.calibration))
-        report.map = {"path": str(info.path), "sha256": info.sha256, "frames": info.frames,
+def _map_stage(run: DemoRun) -> str:
+    """5. The stereo map from the split's fit rows (train + select, never a test row)."""
+    cfg, mapfile = run.cfg, run.mapfile
+    ds = Dataset.open(run.dataset)
+    sp = ds.split("time_block")  # train + select: never a test row
+    info = build_map(ds, sp.fit_rows, mapfile, config=dataclasses.replace(
+        cfg.map, max_keyframes=min(cfg.map.max_keyframes, run.settings.map_max_keyframes)),
+        split_kind="time_block", select_rows=sp.select, localizer=cfg.localizer)
+    calibration = "\n   ".join(describe(info.calibration))
+    run.report.map = {"path": str(info.path), "sha256": info.sha256, "frames": info.frames,
                       "keyframes": info.keyframes, "points": info.points, "bytes": info.bytes,
                       "depth_source": info.depth_source,
                       "mb_per_1000_frames": info.mb_per_1000_frames,
                       "calibration": info.calibration}
-        return (f"{info.keyframes} keyframes, {info.points} points ({info.depth_source} depth) "
-                f"from {info.frames} fit frames, {info.bytes / 1e6:.1f} MB -> {mapfile}\n   "
-                + calibration)
+    return (f"{info.keyframes} keyframes, {info.points} points ({info.depth_source} depth) "
+            f"from {info.frames} fit frames, {info.bytes / 1e6:.1f} MB -> {mapfile}\n   "
+            + calibration)
 
-    if settings.localizer:
-        stage("map build", map_stage)
 
-    def eval_stage() -> str:
-        ev = evaluate(model, dataset, split="time_block", out_dir=evaldir,
-                      map_path=mapfile if settings.localizer else None)
-        report.evaluation = ev.report
-        m = ev.report["model"]
-        report.offline["CNN"] = PathErrors.from_summary(m)
-        lk = ev.report.get("baselines", {}).get("lookup_thumbnails_32x24")
-        text = (f"time-block test rows: CNN {m['position_m']['mean']:.3f} m / "
-                f"{m['yaw_deg']['mean']:.1f} deg")
-        methods, mp = ev.report.get("methods", {}), ev.report.get("map", {})
-        if settings.localizer and "geometric" in methods:
-            geo = PathErrors.from_summary(methods["geometric"], asked=mp.get("frames"))
-            report.offline["geometric (no prior)"] = geo
-            fb = (ev.report.get("fallback") or {}).get("source") or "none"
-            report.offline[f"published (fix, else {fb})"] = PathErrors.from_summary(
-                methods["fused"])
-            report.map["offline"] = mp
-            text += (f", geometric {geo.pos_mean_m:.3f} m / {geo.yaw_mean_deg:.2f} deg on "
-                     f"{geo.coverage:.0%} of frames")
-        if lk:
-            text += (f" (lookup baseline {lk['position_m']['mean']:.3f} m / "
-                     f"{lk['yaw_deg']['mean']:.1f} deg)")
-        return f"{text} -> {evaldir}"
+def _eval_stage(run: DemoRun) -> str:
+    """6. The time-block split's test rows: the CNN, the geometric localizer (single frames, no
+    prior) and the lookup baseline."""
+    report, localizer = run.report, run.settings.localizer
+    ev = evaluate(run.model, run.dataset, split="time_block", out_dir=run.evaldir,
+                  map_path=run.mapfile if localizer else None)
+    report.evaluation = ev.report
+    m = ev.report["model"]
+    report.offline["CNN"] = PathErrors.from_summary(m)
+    lk = ev.report.get("baselines", {}).get("lookup_thumbnails_32x24")
+    text = (f"time-block test rows: CNN {m['position_m']['mean']:.3f} m / "
+            f"{m['yaw_deg']['mean']:.1f} deg")
+    methods, mp = ev.report.get("methods", {}), ev.report.get("map", {})
+    if localizer and "geometric" in methods:
+        geo = PathErrors.from_summary(methods["geometric"], asked=mp.get("frames"))
+        report.offline["geometric (no prior)"] = geo
+        fb = (ev.report.get("fallback") or {}).get("source") or "none"
+        report.offline[f"published (fix, else {fb})"] = PathErrors.from_summary(
+            methods["fused"])
+        report.map["offline"] = mp
+        text += (f", geometric {geo.pos_mean_m:.3f} m / {geo.yaw_mean_deg:.2f} deg on "
+                 f"{geo.coverage:.0%} of frames")
+    if lk:
+        text += (f" (lookup baseline {lk['position_m']['mean']:.3f} m / "
+                 f"{lk['yaw_deg']['mean']:.1f} deg)")
+    return f"{text} -> {run.evaldir}"
 
-    stage("evaluate", eval_stage)
 
-    # 7. the live runtime on a fresh stretch of the route
-    def live_stage(fusion: bool, localizer: bool) -> Callable[[], str]:
-        def run() -> str:
-            poses: list[PoseEstimate] = []
-            rc = cfg.runtime
-            if localizer:
-                rc = dataclasses.replace(rc, localizer=dataclasses.replace(
-                    rc.localizer, enabled=True, map=mapfile,
-                    map_sha256=report.map.get("sha256")))
-            live_cfg = dataclasses.replace(cfg, runtime=rc, camera=PluginSpec(
-                "sim", {**cfg.camera.params, "fps": settings.live_fps}))
-            summary = run_live(live_cfg, ctx, model, seconds=settings.live_s, fusion=fusion,
-                               localizer=localizer, on_pose=poses.append)
-            if localizer:
-                report.live_summary = summary.to_dict()
-            groups: dict[str, list[PoseEstimate]] = {}
-            for p in poses:
-                groups.setdefault(p.source, []).append(p)
-                if p.source == "fused" and p.fix_source == "odometry":
-                    groups.setdefault("odometry only", []).append(p)
-            for source in sorted(groups):
-                sel = groups[source]
-                truth = [world.base_pose(p.t_ns) for p in sel]
-                pos = position_error_m(np.array([(p.x, p.y) for p in sel]),
-                                       np.array([(t.x, t.y) for t in truth]))
-                yaw = yaw_error_deg(np.degrees([p.yaw for p in sel]),
-                                    np.degrees([t.yaw for t in truth]))
-                comp = [p.compute_ns / 1e6 for p in sel if p.compute_ns > 0]
-                report.live.append(LiveErrors(
-                    fusion, source, len(sel), float(pos.mean()), float(np.median(pos)),
-                    float(yaw.mean()), summary.fps,
-                    float(np.mean([p.latency_ns for p in sel])) / 1e6, summary.dropped_stale,
-                    PathErrors.of(pos, yaw), float(np.mean(comp)) if comp else float("nan"),
-                    localizer))
-                if source == "cnn":
-                    for p, t in list(zip(sel, truth))[:: max(1, len(sel) // 5)]:
-                        say(f"   pose x={p.x:6.2f} y={p.y:5.2f} yaw={math.degrees(p.yaw):7.1f}"
-                            f"  truth x={t.x:6.2f} y={t.y:5.2f} "
-                            f"yaw={math.degrees(t.yaw):7.1f}")
-            return summary.line()
-        return run
+def _live_stage(fusion: bool, localizer: bool) -> Callable[[DemoRun], str]:
+    """7. The live runtime on a freshly driven stretch of the route, every path scored
+    against the simulator's truth."""
+    def stage(run: DemoRun) -> str:
+        cfg, settings, report = run.cfg, run.settings, run.report
+        poses: list[PoseEstimate] = []
+        rc = cfg.runtime
+        if localizer:
+            rc = dataclasses.replace(rc, localizer=dataclasses.replace(
+                rc.localizer, enabled=True, map=run.mapfile,
+                map_sha256=report.map.get("sha256")))
+        live_cfg = dataclasses.replace(cfg, runtime=rc, camera=PluginSpec(
+            "sim", {**cfg.camera.params, "fps": settings.live_fps}))
+        summary = run_live(live_cfg, run.ctx, run.model, seconds=settings.live_s,
+                           fusion=fusion, localizer=localizer, on_pose=poses.append)
+        if localizer:
+            report.live_summary = summary.to_dict()
+        _score_live(run, poses, summary, fusion, localizer)
+        return summary.line()
+    return stage
 
-    if settings.localizer:
-        stage("run (CNN + map + fusion)", live_stage(True, True))
-    else:
-        stage("run (fusion off)", live_stage(False, False))
-        stage("run (fusion on)", live_stage(True, False))
 
-    report.artefacts = {"session": str(session), "dataset": str(dataset), "model": str(model),
-                        "evaluation": str(evaldir),
-                        "trajectory plot": str(dataset / "trajectory.png")}
-    if settings.localizer:
-        report.artefacts["map"] = str(mapfile)
+def _score_live(run: DemoRun, poses: list[PoseEstimate], summary: Any, fusion: bool,
+                localizer: bool) -> None:
+    """The live poses by source (and the fused ones on odometry alone) against the truth."""
+    groups: dict[str, list[PoseEstimate]] = {}
+    for p in poses:
+        groups.setdefault(p.source, []).append(p)
+        if p.source == "fused" and p.fix_source == "odometry":
+            groups.setdefault("odometry only", []).append(p)
+    for source in sorted(groups):
+        sel = groups[source]
+        truth = [run.world.base_pose(p.t_ns) for p in sel]
+        pos = position_error_m(np.array([(p.x, p.y) for p in sel]),
+                               np.array([(t.x, t.y) for t in truth]))
+        yaw = yaw_error_deg(np.degrees([p.yaw for p in sel]),
+                            np.degrees([t.yaw for t in truth]))
+        comp = [p.compute_ns / 1e6 for p in sel if p.compute_ns > 0]
+        run.report.live.append(LiveErrors(
+            fusion, source, len(sel), float(pos.mean()), float(np.median(pos)),
+            float(yaw.mean()), summary.fps,
+            float(np.mean([p.latency_ns for p in sel])) / 1e6, summary.dropped_stale,
+            PathErrors.of(pos, yaw), float(np.mean(comp)) if comp else float("nan"),
+            localizer))
+        if source == "cnn":
+            for p, t in list(zip(sel, truth))[:: max(1, len(sel) // 5)]:
+                run.say(f"   pose x={p.x:6.2f} y={p.y:5.2f} yaw={math.degrees(p.yaw):7.1f}"
+                        f"  truth x={t.x:6.2f} y={t.y:5.2f} "
+                        f"yaw={math.degrees(t.yaw):7.1f}")
+
+
+def _write_report(run: DemoRun) -> DemoReport:
+    """The artefacts' paths and ``demo.json``."""
+    report, out = run.report, run.report.out
+    report.artefacts = {"session": str(run.session), "dataset": str(run.dataset),
+                        "model": str(run.model), "evaluation": str(run.evaldir),
+                        "trajectory plot": str(run.dataset / "trajectory.png")}
+    if run.settings.localizer:
+        report.artefacts["map"] = str(run.mapfile)
     (out / "demo.json").write_text(json.dumps(report.to_dict(), indent=1, default=str) + "\n")
     report.artefacts["report"] = str(out / "demo.json")
     return report

@@ -200,7 +200,7 @@ def test_window_and_size_parsing() -> None:
 def test_external_labels_from_a_bag_topic(rec: tuple[Path, FakeWorld], tmp_path: Path) -> None:
     """E.g. motion capture recorded into a bag: here the session's own exported ground truth,
     whose stamps are on host_mono like the frames."""
-    from youbotloc.record.bag import export_session
+    from youbotloc.record.bag_export import export_session
     sess, world = rec
     export_session(sess, tmp_path / "s.mcap")
     ext = ExternalLabels(tmp_path / "s.mcap", topic="/ground_truth")

@@ -11,7 +11,8 @@ import pytest
 
 from tests.fakes.record_world import FakeWorld, record_fake
 from youbotloc.errors import SessionError
-from youbotloc.record.bag import export_session, import_bag, list_topics
+from youbotloc.record.bag import import_bag, list_topics
+from youbotloc.record.bag_export import export_session
 from youbotloc.record.session import Session
 
 if TYPE_CHECKING:

@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from youbotloc.record.bag import export_session
+    from youbotloc.record.bag_export import export_session
     s = export_session(args.session, args.out, raw=args.raw, overwrite=args.overwrite)
     counts = ", ".join(f"{n} {k}" for k, n in s.messages.items())
     print(f"{s.out}: {counts}")

@@ -1,6 +1,7 @@
 """Sessions to and from ROS bags (``rosbags``: no ROS installation needed).
 
-Export (:func:`export_session`) writes a ROS 2 bag with MCAP storage and standard messages:
+Export (:func:`youbotloc.record.bag_export.export_session`) writes a ROS 2 bag with MCAP storage
+and standard messages:
 
 =================  ===================================  ====================================
 topic              type                                 stamp (header and bag time)
@@ -30,9 +31,7 @@ import contextlib
 import importlib
 import logging
 import math
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -44,9 +43,7 @@ import numpy as np
 from youbotloc import __version__
 from youbotloc.errors import PluginError, SessionError
 from youbotloc.record import session as fmt
-from youbotloc.record.session import Session
 from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
-from youbotloc.types import ARM_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -69,170 +66,12 @@ def require_bag(what: str) -> None:
                               f"{EXTRA_HINT}") from err
 
 
-def _typestore() -> Any:
+def typestore() -> Any:
+    """The ROS 2 message types (Humble's, which Jazzy's standard messages match)."""
     from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-def _stamp(ts: Any, t_ns: int) -> Any:
-    return ts.types["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000),
-                                                   nanosec=int(t_ns % 1_000_000_000))
-
-
-def _header(ts: Any, t_ns: int, frame_id: str) -> Any:
-    return ts.types["std_msgs/msg/Header"](stamp=_stamp(ts, t_ns), frame_id=frame_id)
-
-
-def _odometry_msg(ts: Any, t_ns: int, frame_id: str, child: str, x: float, y: float,
-                  yaw: float, vx: float = 0.0, vy: float = 0.0, wz: float = 0.0) -> Any:
-    T = ts.types
-    cov = np.zeros(36, dtype=np.float64)
-    pose = T["geometry_msgs/msg/Pose"](
-        position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
-                                                      w=math.cos(yaw / 2)))
-    twist = T["geometry_msgs/msg/Twist"](
-        linear=T["geometry_msgs/msg/Vector3"](x=float(vx), y=float(vy), z=0.0),
-        angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(wz)))
-    return T["nav_msgs/msg/Odometry"](
-        header=_header(ts, t_ns, frame_id), child_frame_id=child,
-        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
-        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()))
-
-
-@dataclass(frozen=True)
-class ExportSummary:
-    out: Path
-    messages: dict[str, int]
-
-
-def _local_times(sess: Session, t: np.ndarray, clock: str, t_local: np.ndarray | None
-                 ) -> np.ndarray:
-    fclock = str(sess.frames["clock"][0]) if sess.frames["clock"].size else "host_mono"
-    if clock == fclock or t.size == 0:
-        return t
-    model = sess.clock_model()
-    if model is not None:
-        return np.asarray(model.to_local_array(t), dtype=np.int64)
-    if t_local is not None and np.all(t_local >= 0):
-        return t_local
-    log.warning("%s: no clock measurements; %s stamps exported uncorrected", sess.path, clock)
-    return t
-
-
-def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
-                   overwrite: bool = False) -> ExportSummary:
-    """Write a session as a ROS 2 bag with MCAP storage.
-
-    Args:
-        session: the session folder.
-        out: ``FILE.mcap`` (one file) or a folder name (a rosbag2 bag).
-        raw: ``sensor_msgs/Image`` (bgr8, decoded) instead of ``CompressedImage``.
-        overwrite: replace an existing ``out``.
-    """
-    require_bag("bag export")
-    from rosbags.rosbag2 import Writer
-    from rosbags.rosbag2.enums import StoragePlugin
-
-    sess = Session.open(session)
-    out = Path(out)
-    if out.exists():
-        if not overwrite:
-            raise SessionError(f"{out}: already exists (choose another --out or --overwrite)")
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
-    if not sess.finished:
-        log.warning("session %s is unfinished; exporting what was written", sess.path)
-    ts = _typestore()
-    single = out.suffix == ".mcap"
-    bagdir = Path(tempfile.mkdtemp(prefix=".export-", dir=out.parent or ".")) / "bag" \
-        if single else out
-    counts: dict[str, int] = {}
-    events: list[tuple[int, int, str, int]] = []  # (t, order, kind, row)
-    fr = sess.frames
-    for i, t in enumerate(fr["t_ns"]):
-        events.append((int(t), 0, "image", i))
-    b = sess.base
-    tb = _local_times(sess, b["t_ns"], str(b["clock"][0]) if b["clock"].size else "",
-                      b["t_local_ns"])
-    for i, t in enumerate(tb):
-        events.append((int(t), 1, "odom", i))
-    j = sess.joints
-    tj = _local_times(sess, j["t_ns"], str(j["clock"][0]) if j["clock"].size else "",
-                      j["t_local_ns"])
-    for i, t in enumerate(tj):
-        events.append((int(t), 2, "joints", i))
-    g = sess.ground_truth
-    tg = np.zeros(0, np.int64)
-    if g is not None:
-        tg = _local_times(sess, g["t_ns"], str(g["clock"][0]) if g["clock"].size else "", None)
-        for i, t in enumerate(tg):
-            events.append((int(t), 3, "gt", i))
-    events.sort()
-    T = ts.types
-    try:
-        with Writer(bagdir, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-            img_type = "sensor_msgs/msg/Image" if raw else "sensor_msgs/msg/CompressedImage"
-            conns = {
-                "image": w.add_connection(RAW_IMAGE_TOPIC if raw else IMAGE_TOPIC, img_type,
-                                          typestore=ts),
-                "odom": w.add_connection(ODOM_TOPIC, "nav_msgs/msg/Odometry", typestore=ts),
-                "joints": w.add_connection(JOINTS_TOPIC, "sensor_msgs/msg/JointState",
-                                           typestore=ts),
-            }
-            if g is not None:
-                conns["gt"] = w.add_connection(GROUND_TRUTH_TOPIC, "nav_msgs/msg/Odometry",
-                                               typestore=ts)
-            for t, _, kind, i in events:
-                if kind == "image":
-                    path = sess.frame_path(i)
-                    data = path.read_bytes()
-                    if raw:
-                        import cv2
-                        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-                        if img is None:
-                            raise SessionError(f"{path}: cannot decode image")
-                        h, wd = img.shape[:2]
-                        msg = T["sensor_msgs/msg/Image"](
-                            header=_header(ts, t, "camera_optical_frame"), height=h, width=wd,
-                            encoding="bgr8", is_bigendian=0, step=wd * 3,
-                            data=np.ascontiguousarray(img).reshape(-1))
-                        mtype = "sensor_msgs/msg/Image"
-                    else:
-                        msg = T["sensor_msgs/msg/CompressedImage"](
-                            header=_header(ts, t, "camera_optical_frame"),
-                            format="png" if path.suffix == ".png" else "jpeg",
-                            data=np.frombuffer(data, dtype=np.uint8))
-                        mtype = "sensor_msgs/msg/CompressedImage"
-                elif kind == "odom":
-                    msg = _odometry_msg(ts, t, "odom", "base_footprint", b["x"][i], b["y"][i],
-                                        b["yaw"][i], b["vx"][i], b["vy"][i], b["wz"][i])
-                    mtype = "nav_msgs/msg/Odometry"
-                elif kind == "joints":
-                    msg = T["sensor_msgs/msg/JointState"](
-                        header=_header(ts, t, ""), name=list(ARM_JOINTS),
-                        position=np.array([j[f"q{k}"][i] for k in range(1, 6)]),
-                        velocity=np.array([j[f"v{k}"][i] for k in range(1, 6)]),
-                        effort=np.zeros(0))
-                    mtype = "sensor_msgs/msg/JointState"
-                else:
-                    assert g is not None
-                    msg = _odometry_msg(ts, t, "world", "base_footprint", g["x"][i], g["y"][i],
-                                        g["yaw"][i])
-                    mtype = "nav_msgs/msg/Odometry"
-                w.write(conns[kind], t, ts.serialize_cdr(msg, mtype))
-                counts[kind] = counts.get(kind, 0) + 1
-        if single:
-            mcaps = sorted(bagdir.glob("*.mcap"))
-            if len(mcaps) != 1:
-                raise SessionError(f"{bagdir}: expected one .mcap file, found {len(mcaps)}")
-            os.replace(mcaps[0], out)
-    finally:
-        if single:
-            shutil.rmtree(bagdir.parent, ignore_errors=True)
-    return ExportSummary(out, counts)
-
-
-# -- reading ---------------------------------------------------------------------------------
 def iter_messages(path: str | Path,
                   topics: Sequence[str]) -> Iterator[tuple[int, str, Any, str]]:
     """``(bag time ns, topic, message, msgtype)`` for ``topics`` of a ROS 1 or ROS 2 bag, in time
@@ -245,7 +84,7 @@ def iter_messages(path: str | Path,
         return
     from rosbags.highlevel import AnyReader
     try:
-        reader = AnyReader([p], default_typestore=_typestore())
+        reader = AnyReader([p], default_typestore=typestore())
         reader.open()
     except Exception as err:
         raise SessionError(f"{path}: cannot read bag: {err}") from err
@@ -360,7 +199,7 @@ class _McapFile:
 
 def _mcap_messages(path: Path, topics: Sequence[str]) -> Iterator[tuple[int, str, Any, str]]:
     from mcap.reader import make_reader
-    ts = _typestore()
+    ts = typestore()
     mf = _McapFile(path)
     try:
         _check_topics(path, topics, mf.topics())
@@ -606,7 +445,7 @@ def list_topics(path: str | Path) -> list[tuple[str, str, int]]:
             mf.close()
     from rosbags.highlevel import AnyReader
     try:
-        with AnyReader([p], default_typestore=_typestore()) as r:
+        with AnyReader([p], default_typestore=typestore()) as r:
             return sorted((c.topic, c.msgtype, int(c.msgcount)) for c in r.connections)
     except Exception as err:
         raise SessionError(f"{path}: cannot read bag: {err}") from err
