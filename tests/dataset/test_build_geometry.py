@@ -1,5 +1,5 @@
 """dataset build: geometry.csv, the right eye, intrinsics, labels that do not belong to the
-frames (issue 13 trap 4), non-finite labels, atomic output, split checks."""
+frames, non-finite labels, atomic output, split checks."""
 
 from __future__ import annotations
 

@@ -124,7 +124,7 @@ def _runtime_model(cfg: Path) -> str:
 
 
 def test_the_config_points_at_the_model_installed_last(tmp_path: Path) -> None:
-    """issue 14: --model m.pt after --model m.onnx kept robot.yaml on the old .onnx."""
+    """--model m.pt after --model m.onnx used to keep robot.yaml on the old .onnx."""
     root = tmp_path / "root"
     cfg = root / "etc/youbotloc/robot.yaml"
     models = root / "var/lib/youbotloc/models"

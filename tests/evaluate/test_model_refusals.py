@@ -1,5 +1,6 @@
-"""evaluate traps of issue 13 (10, 11, --predictions), issue 14 (no NaN in the report,
-unwritable output) and issue 17 item 4 (``--map``: CNN, geometric, fused and lookup side by side).
+"""evaluate's refusals and reports: models and datasets that do not match, ``--predictions``,
+no NaN in the report, unwritable output, and ``--map`` (CNN, geometric, fused and lookup side by
+side; a map built from a scored frame refused).
 """
 
 from __future__ import annotations

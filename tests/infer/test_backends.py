@@ -125,7 +125,7 @@ def _predicts_like_torch(m: RuntimeModel, pt: Path) -> bool:
 
 def test_a_replaced_model_with_an_older_mtime_never_runs_the_old_export(
         tmp_path: Path) -> None:
-    """issue 14: cp -p / rsync -a keep an older mtime; the stale export must not run."""
+    """cp -p / rsync -a keep an older mtime; the stale export must not run."""
     d = tmp_path / "models"
     d.mkdir()
     make_model_file(d / "model.pt", seed=1)
@@ -146,7 +146,7 @@ def test_a_replaced_model_with_an_older_mtime_never_runs_the_old_export(
 
 def test_two_models_of_the_same_name_get_their_own_exports(tmp_path: Path,
                                                           _own_cache: Path) -> None:
-    """issue 14: two folders holding a model.pt each used to share one cache file."""
+    """Two folders holding a model.pt each used to share one cache file."""
     paths = []
     for i in (1, 2):
         (tmp_path / f"ro{i}").mkdir()

@@ -211,7 +211,7 @@ def test_a_precise_fix_outweighs_the_config_cnn_covariance() -> None:
     (Pose2D(0, -2e4, 0), "absurd")])
 def test_bad_odometry_is_refused_counted_and_does_not_poison_later_poses(
         bad: Pose2D, reason: str) -> None:
-    """Issue 14: 0.1 s of NaN odometry used to leave every later fused pose NaN."""
+    """0.1 s of NaN odometry used to leave every later fused pose NaN."""
     f = OdomFusion(FusionConfig())
     f.add_odometry(0, Pose2D(0, 0, 0))
     f.add_fix(0, Pose2D(1.0, 2.0, 0.0))

@@ -1,6 +1,6 @@
 """The geometric localizer in the runtime, on a virtual clock: its own thread on the newest
 frame, priors from the fusion at capture time, counting by reason, staleness, path labels, the
-finite-number gate, and the camera offset warning (issue 13 item 13).
+finite-number gate, and the camera offset warning.
 
 The camera (:class:`~tests.infer.conftest.NumberedCamera`) and the base run on the injected
 :class:`~youbotloc.clock.VirtualClock`; the localizer is scripted and reports its compute time,
@@ -283,7 +283,7 @@ def test_non_finite_fixes_are_refused_by_reason() -> None:
 
 
 class NanBase(LineBase):
-    """Odometry that reads NaN between 0.4 s and 0.5 s (issue 14)."""
+    """Odometry that reads NaN between 0.4 s and 0.5 s."""
 
     def read(self) -> BaseSample:
         s = super().read()
@@ -384,7 +384,7 @@ def test_camera_frame_map_fixes_are_moved_to_the_base() -> None:
     assert prior.x == pytest.approx(want.x, abs=0.01)
 
 
-# -- issue 13 item 13: the camera offset of real frames -----------------------------------
+# -- the camera offset of real frames -------------------------------------------------------
 def camera_model_rig(yaml: str = "", stamp_source: str = "file") -> Rig:
     from youbotloc.config.arm import DEFAULT_POSES
     from youbotloc.youbot.kinematics import camera_in_base, mount_transform

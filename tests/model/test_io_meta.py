@@ -32,7 +32,7 @@ def test_a_good_document_round_trips() -> None:
 
 
 def test_a_newer_model_version_asks_for_an_upgrade() -> None:
-    # issue 15: version=99 with yaw_encoding="bogus" used to be accepted
+    # version=99 with yaw_encoding="bogus" used to be accepted
     for doc in ({**GOOD, "version": 2}, {**GOOD, "version": 99, "yaw_encoding": "bogus"},
                 {**GOOD, "version": 2, "input_width": "a new kind of size", "map": {}}):
         with pytest.raises(ModelError, match=r"m.onnx: model format version \d+ is newer than "

@@ -230,7 +230,7 @@ def test_doctor_checks_a_replay_source(tmp_path: Path) -> None:
     assert c["replay source"].detail == "1 frames, 15 fps"  # the pattern is the doctor's too
 
 
-# --- replay traps (issue 13) ------------------------------------------------------------------
+# --- replay refusals ---------------------------------------------------------------------------
 
 def test_pattern_picks_the_colour_frames_of_a_mixed_folder(tmp_path: Path,
                                                            caplog: pytest.LogCaptureFixture

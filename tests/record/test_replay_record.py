@@ -1,5 +1,5 @@
-"""Recording from a replay camera and a stereo camera (issue 13 traps 1-3 and 5, issue 17 item 5),
-and the refusals of issue 14 that happen before anything is recorded."""
+"""Recording from a replay camera and a stereo camera, and the refusals that happen before
+anything is recorded."""
 
 from __future__ import annotations
 

@@ -32,6 +32,9 @@ row *is*, whatever the manifest says or when the dataset was made, so a map or a
 name the frames it was built from and be refused on them (:meth:`Dataset.frame_hashes`; a
 version 1 or 2 dataset, without the column, has them computed from its files when asked).
 A frame that is a symbolic link is stored as its target (linked or copied), never as a link.
+
+Over 600 lines, on purpose: the writer, the reader and the split files are one file format,
+changed together and read together (the format's version is theirs).
 """
 
 from __future__ import annotations

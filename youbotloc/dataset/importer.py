@@ -18,6 +18,9 @@ direction becomes +z (:func:`youbotloc.geometry.gravity_alignment`) and projecte
 y, yaw with :func:`youbotloc.geometry.camera_planar`; the full ``T_map_cam`` goes in
 ``geometry.csv``. Frames and depth images are hard-linked or copied byte for byte, never
 re-encoded. Every frame not kept is counted by reason.
+
+Over 600 lines, on purpose: the readers of the foreign layouts (intrinsics, matrices, file lists,
+the TUM association) and the projection serve this one import and are tested through it.
 """
 
 from __future__ import annotations

@@ -174,7 +174,7 @@ class Runtime:
         return camera_pose_2d(t_bc)
 
     def _check_offset_source(self, frame: Frame) -> None:
-        """Issue 13: real frames moved by a simulated arm's camera offset, with no word.
+        """Warn of real frames moved by a simulated arm's camera offset, which would go unsaid.
 
         With ``camera_offset: auto``, frames that are not the simulator's (a replay, a real
         camera) beside a simulated arm mean the camera -> base offset is the simulated arm's,

@@ -2,13 +2,13 @@
 
 The camera thread puts :class:`FrameItem` s on a bounded queue; ``recorder.encode_workers``
 threads run :meth:`FrameEncoder.loop`: encode (or keep a replayed file's bytes as they are),
-write the frame file atomically (``NNNNNN.jpg.tmp`` then renamed), and only then append its row to
-``frames.csv``, so a listed frame is always complete.
+write the frame file atomically (:func:`youbotloc.files.atomic_path`: a hidden temporary beside it,
+then renamed; gone again if the write fails), and only then append its row to ``frames.csv``,
+so a listed frame is always complete.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import queue
 import threading
@@ -142,9 +142,7 @@ class FrameEncoder:
             try:
                 self.fs.write_file(self.out / name, data)
             except OSError as err:
-                if err.errno in (28, 122):  # ENOSPC, EDQUOT
-                    with contextlib.suppress(OSError):
-                        (self.out / (name + ".tmp")).unlink()
+                if err.errno in (28, 122):  # ENOSPC, EDQUOT (atomic_path removed its temporary)
                     self.request_stop("disk_full")
                     return False
                 raise SessionError(f"{name}: cannot write: {err}") from err

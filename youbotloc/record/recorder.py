@@ -21,6 +21,10 @@ simulated recording runs in virtual time):
 * the calling thread: status line, disk probe, periodic fsync, the stop condition.
 
 See :mod:`youbotloc.record.session` for the files.
+
+Over 600 lines, on purpose: what is left here is the threads' shared state (the open files,
+the stop flag, the counters, the gap records) and the loops that use it; each job that needs
+none of it has moved to the modules above.
 """
 
 from __future__ import annotations
@@ -188,8 +192,9 @@ class Recorder:
             (self.out / fmt.MARKER_FILE).write_text(
                 f"recording since host_mono {self.clock.now_ns()} pid {os.getpid()}\n")
         except (OSError, SessionError) as err:
-            # leave nothing half-made behind: no RECORDING marker, no .reserve
-            for name in (fmt.MARKER_FILE, RESERVE_FILE, RESERVE_FILE + ".tmp"):
+            # leave nothing half-made behind: no RECORDING marker, no .reserve (a failed write
+            # of it leaves no temporary: atomic_path removes its own)
+            for name in (fmt.MARKER_FILE, RESERVE_FILE):
                 with contextlib.suppress(OSError):
                     (self.out / name).unlink()
             with contextlib.suppress(OSError):

@@ -1,5 +1,6 @@
-"""Training traps of issue 13 (6-9, 12) and issue 14 (unwritable output, absurd sizes, NaN,
-truncated frames): each is refused before the first epoch or fixed, with a one-line error."""
+"""Training's refusals: a mismatched input size, a batch of one under batch normalisation, an
+unwritable output, absurd sizes, NaN losses and truncated frames: each is refused before the
+first epoch or fixed, with a one-line error."""
 
 from __future__ import annotations
 
