@@ -227,26 +227,17 @@ class DemoRun:
     report: DemoReport
     log: TextIO | None
     progress: bool
+    #: where each stage writes, under ``report.out``
+    session: Path = field(init=False)
+    dataset: Path = field(init=False)
+    model: Path = field(init=False)
+    evaldir: Path = field(init=False)
+    mapfile: Path = field(init=False)
 
-    @property
-    def session(self) -> Path:
-        return self.report.out / "session"
-
-    @property
-    def dataset(self) -> Path:
-        return self.report.out / "dataset"
-
-    @property
-    def model(self) -> Path:
-        return self.report.out / "model.pt"
-
-    @property
-    def evaldir(self) -> Path:
-        return self.report.out / "evaluation"
-
-    @property
-    def mapfile(self) -> Path:
-        return self.report.out / "map.npz"
+    def __post_init__(self) -> None:
+        out = self.report.out
+        self.session, self.dataset, self.model = out / "session", out / "dataset", out / "model.pt"
+        self.evaldir, self.mapfile = out / "evaluation", out / "map.npz"
 
     def say(self, msg: str) -> None:
         if self.log is not None:

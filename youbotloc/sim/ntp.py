@@ -29,12 +29,9 @@ class NtpPeer(Protocol):
     """What the transport needs of the world (:class:`youbotloc.sim.world.SimWorld`): the host
     clock, the youBot PC's clock and the network settings."""
 
-    @property
-    def clock(self) -> Clock: ...
-    @property
-    def remote_clock(self) -> DriftingClock: ...
-    @property
-    def sim(self) -> SimConfig: ...
+    clock: Clock
+    remote_clock: DriftingClock
+    sim: SimConfig
 
 
 class SimNtpTransport:
