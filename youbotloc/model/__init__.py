@@ -1,4 +1,5 @@
-"""The pose network: architectures, model files, preprocessing, training, evaluation, export.
+"""The pose network: architectures, model files, preprocessing, training, export (evaluation
+sits above it and the map: :mod:`youbotloc.evaluate`).
 
 Torch is imported only inside this package (and the runtime); the CLI imports it lazily.
 """
