@@ -1,6 +1,7 @@
-"""Import, train and evaluate end to end: a generated RGB-D sequence in the TUM RGB-D layout (a source world
-whose up is -y), ``dataset import``, ``train``, ``evaluate``; the errors are checked against a
-thumbnail lookup computed here, from the source files, without youbotloc's lookup code."""
+"""Import, train and evaluate end to end: a generated RGB-D sequence in the TUM RGB-D layout (a
+source world whose up is -y), ``dataset import``, ``train``, ``evaluate``; the errors are
+checked against a thumbnail lookup computed here, from the source files, without youbotloc's
+lookup code."""
 
 from __future__ import annotations
 
