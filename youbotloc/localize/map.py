@@ -394,7 +394,6 @@ def _size_of(plan: _Plan) -> tuple[int, int]:
 def _calibrate(plan: _Plan, first: list[_Keyframe], meta: dict[str, Any], sel: np.ndarray,
                lcfg: LocalizerConfig, workers: int) -> dict[str, Any]:
     """Learn the gates: the first map (``first``) localizes the select rows ``sel``."""
-
     arrays = _arrays(plan, first)
     ds = plan.ds
     truths = []

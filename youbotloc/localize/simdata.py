@@ -56,7 +56,6 @@ class SimDataSpec:
 def make_sim_dataset(out: str | Path, spec: SimDataSpec | None = None, *,
                      overwrite: bool = False) -> Path:
     """Render ``spec.frames`` stereo frames along the sim route into a dataset at ``out``."""
-
     spec = spec or SimDataSpec()
     if spec.frames < 1 or not spec.period_s > 0:
         raise DatasetError(f"sim dataset: need frames >= 1 and period_s > 0, got {spec}")

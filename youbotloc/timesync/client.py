@@ -193,7 +193,6 @@ def make_client(cfg: TimesyncConfig, ctx: DeviceContext) -> SntpClient | None:
     Raises:
         TimeSyncError: see :func:`~youbotloc.timesync.transport.make_transport`.
     """
-
     transport = make_transport(cfg, ctx)
     if transport is None:
         return None
