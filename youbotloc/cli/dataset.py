@@ -7,6 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
+from youbotloc.cli.common import config_from_args
 from youbotloc.config.dataset import (
     DatasetBuildConfig,
     ExternalLabelsConfig,
@@ -14,6 +15,7 @@ from youbotloc.config.dataset import (
     SplitConfig,
 )
 from youbotloc.config.flags import add_section_flags
+from youbotloc.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -97,7 +99,6 @@ def _split_flags(p: argparse.ArgumentParser, section: tuple[str, ...]) -> None:
 
 
 def run_import(args: argparse.Namespace) -> int:
-    from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.importer import (
         import_dataset,
         parse_distortion,
@@ -106,7 +107,6 @@ def run_import(args: argparse.Namespace) -> int:
         parse_transform,
         parse_up,
     )
-    from youbotloc.errors import UsageError
 
     cfg = config_from_args(args).dataset_import
     if args.tum_rgbd and args.images:
@@ -125,7 +125,6 @@ def run_import(args: argparse.Namespace) -> int:
 
 
 def run_build(args: argparse.Namespace) -> int:
-    from youbotloc.cli.common import config_from_args
     from youbotloc.dataset.build import Window, build_dataset
     from youbotloc.dataset.labels import ExternalLabels
 

@@ -6,9 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from youbotloc.cli.common import config_from_args
 from youbotloc.config import Config
 from youbotloc.config.demo import PRESETS, DemoConfig
 from youbotloc.config.flags import add_section_flags
+from youbotloc.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,7 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def demo_config_from_args(args: argparse.Namespace) -> Config:
     """The config with the preset (``--quick``, ``--preset``) set over the file and the
     derived flags over both."""
-    from youbotloc.cli.common import config_from_args
     preset = "quick" if args.quick else args.preset or "full"
     flag = "--quick" if args.quick else f"--preset {preset}"
     return config_from_args(args, [(("demo", k), v, flag) for k, v in PRESETS[preset].items()])
@@ -47,7 +48,6 @@ def demo_config_from_args(args: argparse.Namespace) -> Config:
 
 def run(args: argparse.Namespace) -> int:
     from youbotloc.demo import format_report, run_demo
-    from youbotloc.errors import UsageError
     from youbotloc.model.nets import ARCHITECTURES
 
     cfg = demo_config_from_args(args)

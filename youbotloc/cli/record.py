@@ -14,6 +14,7 @@ from youbotloc.cli.common import config_from_args, number
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.recorder import RecorderConfig
 from youbotloc.registry import DeviceContext
+from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +63,6 @@ def _status_printer(quiet: bool) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from youbotloc.record.recorder import record_session
-    from youbotloc.signals import stop_on_signals
 
     cfg = config_from_args(args)
     out = Path(args.out) if args.out else Path(cfg.recorder.out_dir) / time.strftime(

@@ -21,7 +21,9 @@ from youbotloc.config.runtime import (
     RuntimeConfig,
 )
 from youbotloc.errors import UsageError
+from youbotloc.files import atomic_path, check_output
 from youbotloc.registry import DeviceContext
+from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -117,9 +119,7 @@ def _localizer_flags(cfg: Config, args: argparse.Namespace) -> list[tuple[KeyPat
 
 
 def run(args: argparse.Namespace) -> int:
-    from youbotloc.files import atomic_path, check_output
     from youbotloc.infer.runtime import run_live
-    from youbotloc.signals import stop_on_signals
     cfg = _apply(args)
     if args.summary is not None:  # before the run, not after it
         check_output(args.summary, what="the run summary")

@@ -9,6 +9,7 @@ from youbotloc.cli.common import config_from_args, number
 from youbotloc.config import Config
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.train import TrainConfig
+from youbotloc.types import parse_size
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +43,6 @@ def train_config(args: argparse.Namespace) -> Config:
     flags (checked by the section's own rules)."""
     given = []
     if args.input_size:
-        from youbotloc.types import parse_size
         size = parse_size(args.input_size, what="--input-size", min_side=16)
         given = [(key, side, "--input-size") for key, side in zip(_SIZE_KEYS, size)]
     return config_from_args(args, given)

@@ -45,6 +45,7 @@ from youbotloc.dataset.labelling import (  # the labelling steps, named here for
     resolve_label_source,
 )
 from youbotloc.dataset.labels import ExternalLabels, frame_source
+from youbotloc.dataset.plot import plot_trajectory
 from youbotloc.errors import DatasetError, ImageError, UsageError
 from youbotloc.files import file_sha256
 from youbotloc.geometry import planar_to_matrix
@@ -481,7 +482,6 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
         manifest = build_manifest(summary, labelled, camera, cfg, external, windows, done)
         w.close()
         if cfg.plot:
-            from youbotloc.dataset.plot import plot_trajectory
             plot_trajectory(tmp / "trajectory.png", np.concatenate(done.times),
                             np.concatenate([a for a, _ in done.xy]),
                             np.concatenate([b for _, b in done.xy]),

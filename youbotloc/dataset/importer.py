@@ -62,6 +62,7 @@ from youbotloc.dataset.labels import (
     read_tum_poses,
     rotation_from_quaternion,
 )
+from youbotloc.dataset.plot import plot_trajectory, require_matplotlib
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.geometry import camera_planar, gravity_alignment, is_rigid
 
@@ -505,7 +506,6 @@ def import_dataset(out: str | Path, config: ImportConfig | None = None, *,
                           test_fraction=test_fraction, seed=seed, plot=plot)
     _check_camera(intrinsics, distortion, t_color_depth)
     if cfg.plot:
-        from youbotloc.dataset.plot import require_matplotlib
         require_matplotlib("the trajectory plot (--no-plot skips it)")
     up_v = np.asarray(up if up is not None else (0.0, 0.0, 1.0), np.float64)
     r_map_src = gravity_alignment(up_v)
@@ -533,7 +533,6 @@ def import_dataset(out: str | Path, config: ImportConfig | None = None, *,
         manifest = import_manifest(src, m, summary, cfg, _projection(src.format, up_v, r_map_src),
                                    intrinsics, distortion, t_color_depth)
         if cfg.plot:
-            from youbotloc.dataset.plot import plot_trajectory
             xy = m.pose[m.keep]
             plot_trajectory(tmp / "trajectory.png", t_k, src.poses.x[xy], src.poses.y[xy],
                             title=f"{out.name}: {summary.kept} frames, {src.format} poses")

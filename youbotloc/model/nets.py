@@ -28,6 +28,10 @@ Another package adds one with a single entry point, as it adds a driver::
 
 The training loop, the model file and the runtime do not change: a model file records the
 architecture's name and every param (:func:`resolve_params`), and :func:`build` makes it again.
+
+Over 600 lines, on purpose: the built-in networks are one family, changed together: they
+share the plugin base and its ``Config`` idiom, their layers and the lookup by name
+(:func:`build`, :func:`configure`, :func:`resolve_params`), and the hybrid wraps any of them.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ from youbotloc import registry
 from youbotloc.config import Config, TrainConfig
 from youbotloc.config.parse import KeyPath, Source, to_plain
 from youbotloc.errors import ConfigError, ModelError, PluginError
-from youbotloc.model.io import IMAGENET_MEAN, IMAGENET_STD
+from youbotloc.model.imagenet import IMAGENET_MEAN, IMAGENET_STD
 
 RGB = tuple[float, float, float]
 

@@ -21,6 +21,10 @@ simulated recording runs in virtual time):
 * the calling thread: status line, disk probe, periodic fsync, the stop condition.
 
 See :mod:`youbotloc.record.session` for the files.
+
+Over 600 lines, on purpose: what is left here is the threads' shared state (the open files,
+the stop flag, the counters, the gap records) and the loops that use it; each job that needs
+none of it has moved to the modules above.
 """
 
 from __future__ import annotations
@@ -69,7 +73,7 @@ from youbotloc.record.writers import (
     JsonlAppender,
     write_json_atomic,
 )
-from youbotloc.registry import DeviceContext
+from youbotloc.registry import DeviceContext, create
 from youbotloc.types import BaseSample, JointState, reading_problem
 
 __all__ = ["Devices", "Recorder", "StatusCallback", "record_session"]
@@ -188,8 +192,9 @@ class Recorder:
             (self.out / fmt.MARKER_FILE).write_text(
                 f"recording since host_mono {self.clock.now_ns()} pid {os.getpid()}\n")
         except (OSError, SessionError) as err:
-            # leave nothing half-made behind: no RECORDING marker, no .reserve
-            for name in (fmt.MARKER_FILE, RESERVE_FILE, RESERVE_FILE + ".tmp"):
+            # leave nothing half-made behind: no RECORDING marker, no .reserve (a failed write
+            # of it leaves no temporary: atomic_path removes its own)
+            for name in (fmt.MARKER_FILE, RESERVE_FILE):
                 with contextlib.suppress(OSError):
                     (self.out / name).unlink()
             with contextlib.suppress(OSError):
@@ -417,7 +422,6 @@ class Recorder:
         return base, arm
 
     def _make_devices(self) -> Devices:
-        from youbotloc.registry import create
         d = self.devices or Devices()
         use_base, use_arm = self.wanted()
         return Devices(

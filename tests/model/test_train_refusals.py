@@ -1,5 +1,6 @@
-"""Training traps of issue 13 (6-9, 12) and issue 14 (unwritable output, absurd sizes, NaN,
-truncated frames): each is refused before the first epoch or fixed, with a one-line error."""
+"""Training's refusals: a mismatched input size, a batch of one under batch normalisation, an
+unwritable output, absurd sizes, NaN losses and truncated frames: each is refused before the
+first epoch or fixed, with a one-line error."""
 
 from __future__ import annotations
 
@@ -11,14 +12,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pytest
 
+from tests.conftest import tiny_config
 from tests.fakes.pose_images import write_dataset
-from tests.model.conftest import tiny_config
 from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import DatasetError, ModelError, UsageError
 from youbotloc.files import atomic_path
+from youbotloc.model.batches import check_batches, epoch_batches
 from youbotloc.model.io import ModelMeta
-from youbotloc.model.train import check_batches, epoch_batches, fit_input_size, train
+from youbotloc.model.train import fit_input_size, train
 
 if TYPE_CHECKING:
     from torch import nn
