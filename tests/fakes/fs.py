@@ -1,6 +1,6 @@
 """A filesystem boundary that runs out of space (for the recorder's disk-full handling).
 
-:class:`FillingFileSystem` wraps the real :class:`youbotloc.record.writers.FileSystem`: writes
+:class:`FillingFileSystem` wraps the real :class:`youbotloc.writers.FileSystem`: writes
 go to the real files in ``tmp_path`` until ``budget`` bytes have been written, then every write
 raises ``OSError(ENOSPC)`` exactly where the kernel would (``write(2)`` on a file, or creating a
 frame file). ``free_bytes`` reports the budget left, or a fixed ``report_free`` to model a disk
@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
-from youbotloc.record.writers import FileSystem
+from youbotloc.writers import FileSystem
 
 if TYPE_CHECKING:
     from _typeshed import ReadableBuffer

@@ -28,7 +28,7 @@ from youbotloc.types import BaseSample, JointState, Odometry, Pose2D, WheelState
 if TYPE_CHECKING:
     from youbotloc.record.drive import DriveLeg
     from youbotloc.record.recorder import StatusCallback
-    from youbotloc.record.writers import FileSystem
+    from youbotloc.writers import FileSystem
 
 VIEWING_Q = (2.9496, 0.65, -1.85, 3.25, 2.9234)
 

@@ -18,8 +18,8 @@ from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.encode import FrameEncoder, FrameItem, encode_image
 from youbotloc.record.meta import Counters
-from youbotloc.record.writers import FileSystem
 from youbotloc.types import Frame
+from youbotloc.writers import FileSystem
 
 
 def _image() -> np.ndarray:

@@ -343,8 +343,8 @@ def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
     from youbotloc.drivers.camera.base import Captured, ThreadedCamera
     from youbotloc.record.clocksync import ClockLink
     from youbotloc.record.recorder import Devices, record_session
-    from youbotloc.record.writers import FileSystem
     from youbotloc.registry import DeviceContext
+    from youbotloc.writers import FileSystem
 
     stuck, release = threading.Event(), threading.Event()
 

@@ -12,7 +12,7 @@ from tests.fakes.record_world import VIEWING_Q, FakeWorld, record_fake
 from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.session import Session, read_table, unfinished_sessions
-from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender
+from youbotloc.writers import CsvAppender, FileSystem, JsonlAppender
 
 
 @pytest.fixture(scope="module")

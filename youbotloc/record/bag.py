@@ -43,7 +43,7 @@ from youbotloc import __version__
 from youbotloc.clock import utc_now_iso
 from youbotloc.errors import PluginError, SessionError
 from youbotloc.record import session as fmt
-from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
+from youbotloc.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
 
 log = logging.getLogger(__name__)
 

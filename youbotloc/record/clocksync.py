@@ -19,7 +19,6 @@ import numpy as np
 from youbotloc.clock import Clock
 from youbotloc.config import Config
 from youbotloc.errors import SessionError, TimeSyncError, YoubotlocError
-from youbotloc.record.writers import DiskFullError
 from youbotloc.registry import DeviceContext
 from youbotloc.timesync.client import Measurement, make_client
 from youbotloc.timesync.errors import KissOfDeathError
@@ -27,6 +26,7 @@ from youbotloc.timesync.model import ClockModel
 from youbotloc.timesync.model import read_measurements as _read
 from youbotloc.timesync.model import write_measurement as _write
 from youbotloc.timesync.monitor import BurstClient, SyncMonitor
+from youbotloc.writers import DiskFullError
 
 log = logging.getLogger(__name__)
 

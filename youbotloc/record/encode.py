@@ -24,8 +24,8 @@ from youbotloc.config.recorder import RecorderConfig
 from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.meta import Counters
-from youbotloc.record.writers import DiskFullError, FileSystem
 from youbotloc.types import Frame
+from youbotloc.writers import DiskFullError, FileSystem
 
 log = logging.getLogger(__name__)
 

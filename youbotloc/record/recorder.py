@@ -66,15 +66,16 @@ from youbotloc.record.encode import FrameEncoder, FrameItem
 from youbotloc.record.gaps import FALLBACK_TIMEOUT_S, CameraGaps
 from youbotloc.record.meta import Counters, end_meta, session_state, start_meta
 from youbotloc.record.status import RecordStatus
-from youbotloc.record.writers import (
+from youbotloc.registry import DeviceContext, create
+from youbotloc.types import BaseSample, JointState, reading_problem
+from youbotloc.writers import (
     CsvAppender,
     DiskFullError,
     FileSystem,
     JsonlAppender,
+    event_record,
     write_json_atomic,
 )
-from youbotloc.registry import DeviceContext, create
-from youbotloc.types import BaseSample, JointState, reading_problem
 
 __all__ = ["Devices", "Recorder", "StatusCallback", "record_session"]
 
@@ -228,8 +229,7 @@ class Recorder:
         if app is None:
             return
         try:
-            app.write({"t_ns": self.clock.now_ns(), "clock": self.clock.name, "kind": kind,
-                       "message": message, **extra})
+            app.write(event_record(self.clock, kind, message, **extra))
         except DiskFullError:
             self.request_stop("disk_full")
         except YoubotlocError as err:

@@ -1,4 +1,4 @@
-"""Append-only, crash-safe writers for session files, over a small filesystem boundary.
+"""Append-only, crash-safe writers for session and run files, over a small filesystem boundary.
 
 Every row is written and flushed to the OS as it arrives (so a ``kill -9`` loses nothing that
 was handed to a writer), and :meth:`FileSystem.fsync` is called on a timer by the recorder (so a
@@ -7,6 +7,11 @@ name and renamed, so a frame listed in ``frames.csv`` is always complete.
 
 :class:`FileSystem` is the one place that touches the disk; tests replace it with a fake that
 runs out of space (``tests/fakes/fs.py``), and a full disk surfaces as :class:`DiskFullError`.
+
+An ``events.jsonl`` line is one :func:`event_record`: the recorder writes one per session and
+``youbotloc run --events FILE`` one per run, through :class:`EventLogHandler`, which turns every
+log record that names an event kind (``log.warning(..., extra=event("odometry_gap", gap_s=1.5))``)
+into a line, so the journal and the events file are written from the same call.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
-from youbotloc.errors import SessionError
+from youbotloc.clock import Clock
+from youbotloc.errors import SessionError, YoubotlocError
 from youbotloc.files import atomic_path
 
 log = logging.getLogger(__name__)
@@ -169,3 +175,66 @@ def write_json_atomic(path: Path, doc: Any, fs: FileSystem | None = None) -> Non
         if _is_disk_full(err):
             raise DiskFullError(errno.ENOSPC, f"{path}: disk full") from err
         raise SessionError(f"{path}: cannot write: {err}") from err
+
+
+def event_record(clock: Clock, kind: str, message: str, **extra: Any) -> dict[str, Any]:
+    """One ``events.jsonl`` line: ``{"t_ns", "clock", "kind", "message", ...extra}``, stamped
+    now on ``clock`` (whose name travels with the stamp)."""
+    return {"t_ns": clock.now_ns(), "clock": clock.name, "kind": kind, "message": message,
+            **extra}
+
+
+#: the attribute of a :class:`logging.LogRecord` that makes it an event (see :func:`event`)
+EVENT_ATTR = "youbotloc_event"
+
+
+def event(kind: str, **extra: Any) -> dict[str, Any]:
+    """``extra=`` for a logging call that is also an event of ``kind`` with fields ``extra``."""
+    return {EVENT_ATTR: (kind, extra)}
+
+
+class EventLogHandler(logging.Handler):
+    """Writes every log record made with ``extra=event(kind, ...)`` as an :func:`event_record`
+    (its message the record's formatted message) to a JSON-lines file; other records pass by.
+
+    The file is appended to (a service's restarts add to one log) and flushed per line, so a
+    killed run keeps every event before the kill (a torn last line is skipped by
+    :func:`youbotloc.files.read_log`). A write that fails is counted (``failed``) and logged
+    once, never raised into the code that logged.
+    """
+
+    def __init__(self, path: Path, clock: Clock, fs: FileSystem | None = None) -> None:
+        super().__init__(logging.DEBUG)
+        self.clock = clock
+        try:
+            self._app: JsonlAppender | None = JsonlAppender(fs or FileSystem(), path)
+        except OSError as err:
+            raise SessionError(f"{path}: cannot open the events file: {err}") from err
+        self.written = 0
+        self.failed = 0
+
+    def note(self, kind: str, message: str, **extra: Any) -> None:
+        """Write one event directly (no log line): a run's start and stop."""
+        app = self._app
+        if app is None:
+            return
+        try:
+            app.write(event_record(self.clock, kind, message, **extra))
+            self.written += 1
+        except (YoubotlocError, OSError) as err:
+            self.failed += 1
+            if self.failed == 1:
+                log.warning("cannot write an event to %s: %s", app.path, err)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        tagged = getattr(record, EVENT_ATTR, None)  # a LogRecord's extras are attributes
+        if tagged is None:
+            return
+        kind, extra = tagged
+        self.note(kind, record.getMessage(), level=record.levelname.lower(), **extra)
+
+    def close(self) -> None:
+        if self._app is not None:
+            self._app.close()
+            self._app = None
+        super().close()

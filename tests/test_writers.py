@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import json
+import logging
 import math
 import tempfile
 from pathlib import Path
@@ -12,10 +14,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.fakes.fs import FillingFileSystem
+from youbotloc.clock import VirtualClock
 from youbotloc.errors import SessionError
 from youbotloc.record import session as fmt
 from youbotloc.record.session import read_table
-from youbotloc.record.writers import CsvAppender, DiskFullError, FileSystem, JsonlAppender
+from youbotloc.writers import (
+    CsvAppender,
+    DiskFullError,
+    EventLogHandler,
+    FileSystem,
+    JsonlAppender,
+    event,
+)
 
 #: one ground-truth row: t_ns, clock, x, y, yaw
 Row = tuple[int, str, float, float, float]
@@ -81,3 +91,55 @@ def test_enospc_becomes_disk_full_error(tmp_path: Path) -> None:
     assert info.value.errno == errno.ENOSPC
     a.close()
     assert fmt.read_jsonl(tmp_path / "e.jsonl") == [{"k": 1}]
+
+
+# -- events.jsonl through the log -------------------------------------------------------------
+
+def _events(path: Path) -> list[dict[str, object]]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_event_log_handler_writes_tagged_records_only(tmp_path: Path) -> None:
+    clock = VirtualClock(5_000_000_000, name="host_mono")
+    h = EventLogHandler(tmp_path / "events.jsonl", clock)
+    lg = logging.getLogger("youbotloc.test_events")
+    lg.addHandler(h)
+    lg.setLevel(logging.INFO)
+    try:
+        lg.warning("odometry gap: no base sample for %.3f s", 1.5,
+                   extra=event("odometry_gap", gap_s=1.5))
+        lg.warning("an ordinary warning")          # not an event: not in the file
+        clock.advance(250_000_000)
+        lg.info("back", extra=event("odometry_back"))
+        h.note("stop", "the run ended", reason="seconds")
+    finally:
+        lg.removeHandler(h)
+        h.close()
+    ev = _events(tmp_path / "events.jsonl")
+    # the expected lines are written out by hand from the record format of docs/record.md
+    assert ev == [
+        {"t_ns": 5_000_000_000, "clock": "host_mono", "kind": "odometry_gap",
+         "message": "odometry gap: no base sample for 1.500 s", "level": "warning", "gap_s": 1.5},
+        {"t_ns": 5_250_000_000, "clock": "host_mono", "kind": "odometry_back",
+         "message": "back", "level": "info"},
+        {"t_ns": 5_250_000_000, "clock": "host_mono", "kind": "stop",
+         "message": "the run ended", "reason": "seconds"},
+    ]
+    assert h.written == 3 and h.failed == 0
+
+
+def test_event_log_handler_appends_and_survives_a_full_disk(tmp_path: Path) -> None:
+    path = tmp_path / "events.jsonl"
+    path.write_text('{"kind": "earlier"}\n')
+    clock = VirtualClock(0)
+    h = EventLogHandler(path, clock, fs=FillingFileSystem(budget=120))
+    for i in range(5):                               # ~90 bytes each: the 2nd hits ENOSPC
+        h.note("gap", f"gap {i}")
+    h.close()
+    assert h.written == 1 and h.failed == 4          # counted, never raised
+    assert [e["kind"] for e in _events(path)] == ["earlier", "gap"]
+
+
+def test_event_log_handler_refuses_an_unwritable_path(tmp_path: Path) -> None:
+    with pytest.raises(SessionError, match="cannot open the events file"):
+        EventLogHandler(tmp_path / "no" / "such" / "events.jsonl", VirtualClock(0))
