@@ -40,6 +40,7 @@ import numpy as np
 from youbotloc.config.runtime import FusionConfig
 from youbotloc.geometry import compose, inverse, wrap_angle
 from youbotloc.types import Pose2D
+from youbotloc.writers import event
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +155,8 @@ class OdomFusion:
                 self.odometry_rejected[bad] += 1
                 n = sum(self.odometry_rejected.values())
                 if n in (1, 10, 100) or n % 1000 == 0:
-                    log.warning("odometry refused (%s; %d so far): %r", bad, n, odom)
+                    log.warning("odometry refused (%s; %d so far): %r", bad, n, odom,
+                                extra=event("odometry_refused", reason=bad, count=n))
                 return self._estimate_locked()
             if self._hist_t and t_ns <= self._hist_t[-1]:
                 if t_ns < self._hist_t[-1]:
@@ -262,7 +264,9 @@ class OdomFusion:
                            for src, t in self._newest_fix_t.items())
             if self._rejects_in_row >= self.config.reinit_after_rejects and not anchored:
                 log.warning("%d fixes in a row rejected (last from %s): restarting the filter",
-                            self._rejects_in_row, source)
+                            self._rejects_in_row, source,
+                            extra=event("filter_restart", rejected=self._rejects_in_row,
+                                        source=source))
                 self._init_locked(z, p, R)
                 self.reinits += 1
                 return FixResult("init", d2)
@@ -300,7 +304,7 @@ class OdomFusion:
         self.resets += 1
         if self.resets == 1:
             log.warning("the fusion state went non-finite (offset %r): reset, waiting for the "
-                        "next fix", o)
+                        "next fix", o, extra=event("filter_reset", resets=self.resets))
         else:
             log.debug("the fusion state went non-finite again (%d resets)", self.resets)
         self._offset = None

@@ -24,6 +24,7 @@ from youbotloc.infer.backends import RuntimeModel
 from youbotloc.infer.summary import RunState
 from youbotloc.interfaces import Camera
 from youbotloc.types import Frame, Pose2D, PoseEstimate
+from youbotloc.writers import event
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
 if TYPE_CHECKING:
@@ -217,7 +218,8 @@ class Pipeline:
             self.cnn_counts[reason] += 1
             n = self.cnn_counts[reason]
             if n in (1, 10, 100) or n % 1000 == 0:
-                log.warning("frame %d: %s (%d so far): not published", frame.seq, err, n)
+                log.warning("frame %d: %s (%d so far): not published", frame.seq, err, n,
+                            extra=event("cnn_rejected", reason=reason, count=n, seq=frame.seq))
             return None
         compute_ns = int((time.perf_counter() - c0) * 1e9)
         if self.cam_offset is not None:
