@@ -51,6 +51,45 @@ def parse_size(text: str, *, what: str = "size", min_side: int = 1,
         raise UsageError(f"{what} {text!r}: each side must be {min_side} to {max_side} px")
     return w, h
 
+def parse_hostport(text: str, *, default_port: int | None = None,
+                   default_host: str | None = None) -> tuple[str, int]:
+    """``HOST:PORT``, ``[V6]:PORT`` or ``[V6]`` / a bare IPv6 address / ``HOST`` (with
+    ``default_port``), or a bare ``PORT`` (with ``default_host``) to ``(host, port)``: the one
+    network address parser (NTP servers, UDP sinks, the live viewer).
+
+    Raises:
+        ValueError: no host, a missing ``]``, or a port that is not 1..65535 (the message says
+            which; callers put it in their own error).
+    """
+    text = str(text).strip()
+    if default_host is not None and text.isdigit():
+        host, port_s = default_host, text
+    elif text.startswith("["):
+        end = text.find("]")
+        if end < 0:
+            raise ValueError("missing ']'")
+        host, rest = text[1:end], text[end + 1:]
+        if rest and not rest.startswith(":"):
+            raise ValueError("expected [HOST]:PORT")
+        port_s = rest[1:]
+    elif text.count(":") == 1:
+        host, port_s = text.split(":")
+    else:
+        host, port_s = text, ""
+    if not host:
+        raise ValueError("no host")
+    if not port_s:
+        if default_port is None:
+            raise ValueError("no port (expected HOST:PORT)")
+        return host, default_port
+    if not port_s.isdigit():
+        raise ValueError(f"port {port_s!r} is not a number")
+    port = int(port_s)
+    if not 1 <= port <= 65535:
+        raise ValueError(f"port {port} must be 1..65535")
+    return host, port
+
+
 WHEEL_ORDER = ("LF", "RF", "LB", "RB")
 ARM_JOINTS = ("arm_joint_1", "arm_joint_2", "arm_joint_3", "arm_joint_4", "arm_joint_5")
 

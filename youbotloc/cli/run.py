@@ -22,19 +22,17 @@ from youbotloc.config.runtime import (
 )
 from youbotloc.errors import UsageError
 from youbotloc.registry import DeviceContext
+from youbotloc.types import parse_hostport
 
 log = logging.getLogger(__name__)
 
 
 def _udp(text: str) -> PluginSpec:
-    host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not host:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
     try:
-        number_ = number(int, min=1, max=65535)(port)
-    except argparse.ArgumentTypeError as err:
-        raise argparse.ArgumentTypeError(f"{text!r}: port {err}") from None
-    return PluginSpec("udp", {"host": host.strip("[]"), "port": number_})
+        host, port = parse_hostport(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}: {err}") from None
+    return PluginSpec("udp", {"host": host, "port": port})
 
 
 def register(sub: argparse._SubParsersAction) -> None:

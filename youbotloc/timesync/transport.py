@@ -8,6 +8,7 @@ import socket
 import time
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
+from youbotloc import types
 from youbotloc.errors import TimeSyncError
 from youbotloc.timesync.errors import NoReplyError
 from youbotloc.timesync.sntp import NTP_PORT
@@ -30,35 +31,16 @@ class Transport(Protocol):
 
 
 def parse_hostport(text: str, default_port: int = NTP_PORT) -> tuple[str, int]:
-    """``HOST``, ``HOST:PORT``, ``[V6]:PORT`` or a bare IPv6 address to ``(host, port)``.
+    """``HOST``, ``HOST:PORT``, ``[V6]:PORT`` or a bare IPv6 address to ``(host, port)``
+    (:func:`youbotloc.types.parse_hostport`).
 
     Raises:
         TimeSyncError: empty host or a bad port.
     """
-    text = text.strip()
-    host, port_s = text, ""
-    if text.startswith("["):
-        end = text.find("]")
-        if end < 0:
-            raise TimeSyncError(f"bad NTP server address {text!r}: missing ']'")
-        host, rest = text[1:end], text[end + 1:]
-        if rest:
-            if not rest.startswith(":"):
-                raise TimeSyncError(f"bad NTP server address {text!r}")
-            port_s = rest[1:]
-    elif text.count(":") == 1:
-        host, port_s = text.split(":")
-    if not host:
-        raise TimeSyncError(f"bad NTP server address {text!r}: no host")
-    if not port_s:
-        return host, default_port
     try:
-        port = int(port_s)
-    except ValueError:
-        raise TimeSyncError(f"bad NTP server port in {text!r}: not a number") from None
-    if not 1 <= port <= 65535:
-        raise TimeSyncError(f"bad NTP server port in {text!r}: must be 1..65535")
-    return host, port
+        return types.parse_hostport(text, default_port=default_port)
+    except ValueError as err:
+        raise TimeSyncError(f"bad NTP server address {text!r}: {err}") from None
 
 
 class UdpTransport:
