@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from youbotloc.types import parse_hostport
+
 
 @dataclass(frozen=True)
 class FusionConfig:
@@ -102,6 +104,46 @@ class LocalizerRuntimeConfig:
 
 
 @dataclass(frozen=True)
+class ViewerConfig:
+    """The Foxglove views of a run (``runtime.viewer``): a live WebSocket server, and what an
+    MCAP recording of the same topics (``run --mcap``) holds (docs/views.md).
+
+    Attributes:
+        address: serve a live Foxglove WebSocket at [HOST:]PORT (a bare port listens on
+            localhost only); none: no live viewer.
+        jpeg_rate_hz: camera images per second sent as JPEG, at most (runtime clock).
+        jpeg_quality: JPEG quality of those images, 1 to 100.
+        image_max_width: images wider than this are scaled down before encoding (0: as they
+            are); the inlier matches are scaled with them.
+        trail_length: poses kept in each pose trail.
+        scene_max_points: map points shown at most (an even subset of a larger map).
+        max_matches: inlier matches drawn per localized frame at most.
+    """
+
+    address: str | None = None
+    jpeg_rate_hz: float = field(default=5.0, metadata={"gt": 0.0, "max": 1000.0})
+    jpeg_quality: int = field(default=75, metadata={"min": 1, "max": 100})
+    image_max_width: int = field(default=0, metadata={"min": 0, "max": 8192})
+    trail_length: int = field(default=1000, metadata={"min": 2, "max": 1_000_000})
+    scene_max_points: int = field(default=50_000, metadata={"min": 0, "max": 10_000_000})
+    max_matches: int = field(default=500, metadata={"min": 0, "max": 100_000})
+
+    def __post_init__(self) -> None:
+        if self.address is not None:
+            self.host_port()
+
+    def host_port(self) -> tuple[str, int]:
+        """``(host, port)`` of ``address`` (``127.0.0.1`` for a bare port)."""
+        if self.address is None:
+            raise ValueError("address: no viewer address")
+        try:
+            return parse_hostport(self.address, default_host="127.0.0.1")
+        except ValueError as err:
+            raise ValueError(f"address: expected [HOST:]PORT, got {self.address!r}: {err}"
+                             ) from None
+
+
+@dataclass(frozen=True)
 class PoseGuardConfig:
     """Is the camera still where the model was trained from? ``refuse``: do not start (and
     withhold poses while the arm is away), ``warn``: log only, ``off``. YAML reads a bare
@@ -150,6 +192,7 @@ class RuntimeConfig:
         fusion: :class:`FusionConfig`.
         pose_guard: :class:`PoseGuardConfig`.
         localizer: :class:`LocalizerRuntimeConfig`.
+        viewer: :class:`ViewerConfig`.
     """
 
     model: Path = Path("models/model.pt")
@@ -166,3 +209,4 @@ class RuntimeConfig:
     threads: int = field(default=0, metadata={"min": 0, "max": 256})
     localizer: LocalizerRuntimeConfig = field(default_factory=LocalizerRuntimeConfig)
     camera_offset: Literal["auto", "model", "config", "none"] = "auto"
+    viewer: ViewerConfig = field(default_factory=ViewerConfig)

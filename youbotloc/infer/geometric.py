@@ -31,6 +31,7 @@ from youbotloc.types import Frame, Pose2D, PoseEstimate
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
 if TYPE_CHECKING:
+    from youbotloc.interfaces import RunObserver
     from youbotloc.localize.api import GeometricFix, Localizer
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,7 @@ class GeometricThread:
         publish: publishes one pose to every sink.
         withheld: True while the pose guard withholds poses.
         grab_timeout_s: how long one wait for a frame lasts (real time).
+        views: told every localization and its verdict.
     """
 
     #: how often the localizer looks for a new frame under a virtual clock
@@ -58,7 +60,8 @@ class GeometricThread:
     def __init__(self, localizer: Localizer, clock: Clock, rc: RuntimeConfig,
                  fusion: OdomFusion | None, state: RunState, geo_offset: Pose2D | None,
                  publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool],
-                 grab_timeout_s: float) -> None:
+                 grab_timeout_s: float, views: RunObserver | None = None) -> None:
+        self.views = views
         self.localizer, self.clock, self.rc, self.fusion = localizer, clock, rc, fusion
         self.state = state
         self.geo_offset = geo_offset
@@ -122,7 +125,9 @@ class GeometricThread:
                     ms = fix.compute_ms if fix.compute_ms > 0 else wall_ms
                     if self.clock.is_virtual:  # charge the compute time to virtual time
                         self.clock.sleep_until_ns(t_take + int(ms * 1e6))
-                    self.handle(frame, t_cap, t_recv, fix, ms)
+                    verdict = self.handle(frame, t_cap, t_recv, fix, ms)
+                    if self.views is not None:
+                        self.views.on_fix(frame, t_cap, fix, verdict)
         except BaseException as err:
             self.state.fail(err)
 
@@ -171,47 +176,52 @@ class GeometricThread:
             self.counts[reason] += 1
 
     def handle(self, frame: Frame, t_cap: int, t_recv: int, fix: GeometricFix,
-               compute_ms: float) -> None:
-        """Check one fix, feed it to the fusion, and publish it raw where asked."""
+               compute_ms: float) -> str:
+        """Check one fix, feed it to the fusion, and publish it raw where asked; the verdict:
+        ``fused``, ``accepted`` (not fused: no fusion, or beyond its gate) or the reason."""
         s, lc, lock = self.state.summary, self.rc.localizer, self.state.lock
         with lock:
             s.geometric_attempts += 1
             s.geometric_compute_ms.append(compute_ms)
         if not fix.accepted or fix.pose is None:
             self._reject(fix.reason or "rejected")
-            return
+            return fix.reason or "rejected"
         pose = fix.pose
         bad = pose_problem(pose, self.rc.fusion.max_abs_m)
         if bad is not None:
             self._reject(bad)
-            return
+            return bad
         if self.geo_offset is not None:
             pose = camera_to_base_2d(pose, self.geo_offset)
         now = self.clock.now_ns()
         t_lat = latency_start(now, t_cap, t_recv, self.max_plausible_age_ns)
         if now - t_lat > s_to_ns(lc.max_fix_age_s):
             self._reject("stale_age")
-            return
+            return "stale_age"
         cov = self.covariance(fix.cov)
         bad = covariance_problem(cov)
         if bad is not None:
             self._reject(bad)
-            return
+            return bad
+        verdict = "accepted"
         if self.fusion is not None:
             res = self.fusion.add_fix(t_cap, pose, cov, source="geometric")
             if res.reason is not None:
                 self._reject(res.reason)
+                verdict = res.reason
                 if res.reason not in ("gate",):
-                    return  # not a usable fix at all (bad covariance, out of order ...)
+                    return verdict  # not a usable fix at all (bad covariance, out of order ...)
             else:
+                verdict = "fused"
                 with lock:
                     s.geometric_fused += 1
         with lock:
             s.geometric += 1
         if self.withheld():
-            return
+            return verdict
         if self.fusion is None or self.rc.publish_raw:
             self.publish(PoseEstimate(
                 t_cap, self.clock.name, pose.x, pose.y, pose.yaw,
                 tuple(float(v) for v in cov.ravel()), max(0, now - t_lat), "geometric",
                 frame.seq, "geometric", int(compute_ms * 1e6)))
+        return verdict

@@ -17,7 +17,7 @@ from youbotloc.config.runtime import FusionConfig
 from youbotloc.errors import DeviceError
 from youbotloc.infer.fusion import OdomFusion
 from youbotloc.infer.summary import RunState
-from youbotloc.interfaces import BaseDriver, PoseSink
+from youbotloc.interfaces import BaseDriver, PoseSink, RunObserver
 from youbotloc.types import Pose2D, PoseEstimate
 
 log = logging.getLogger(__name__)
@@ -35,11 +35,15 @@ class OdometryFeed:
         sinks: told each ``map -> odom`` correction.
         publish: publishes one pose to every sink.
         withheld: True while the pose guard withholds poses.
+        views: told the odometry, the filter's ``map -> odom`` and the base's true pose where
+            the base knows it (the simulator).
     """
 
     def __init__(self, base: BaseDriver, fusion: OdomFusion, clock: Clock, cfg: FusionConfig,
                  state: RunState, sinks: Sequence[PoseSink],
-                 publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool]) -> None:
+                 publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool],
+                 views: RunObserver | None = None) -> None:
+        self.views = views
         self.base, self.fusion, self.clock, self.cfg = base, fusion, clock, cfg
         self.state = state
         self.sinks = sinks
@@ -87,6 +91,10 @@ class OdometryFeed:
                         rate.sleep()
                         continue
                     self._gap(sample.odometry.t_ns, sample.odometry.clock)
+                    if (self.views is not None and sample.ground_truth is not None
+                            and sample.ground_truth_t_ns is not None
+                            and sample.ground_truth_clock == self.clock.name):
+                        self.views.on_truth(sample.ground_truth_t_ns, sample.ground_truth)
                     self._step(sample.odometry.t_ns, sample.odometry.clock,
                                Pose2D(sample.odometry.x, sample.odometry.y,
                                       sample.odometry.yaw))
@@ -111,6 +119,8 @@ class OdometryFeed:
     def _step(self, t_ns: int, clock_name: str, odom: Pose2D) -> None:
         t = self.time_of(t_ns, clock_name)
         fused = self.fusion.add_odometry(t, odom)
+        if self.views is not None:
+            self.views.on_odometry(t, odom, None if fused is None else fused.map_odom)
         if fused is None or self.withheld():
             return
         now = self.clock.now_ns()

@@ -64,7 +64,7 @@ from youbotloc.infer.notify import Notifier
 from youbotloc.infer.odometry import OdometryFeed
 from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, Pipeline
 from youbotloc.infer.summary import RunState, RunSummary, StatusLine
-from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink, RunObserver
 from youbotloc.types import Frame, Pose2D, PoseEstimate
 from youbotloc.youbot.kinematics import (
     camera_in_base,
@@ -98,6 +98,8 @@ class Runtime:
         notifier: systemd notifier (default: from the environment).
         on_pose: called with every published pose (raw and fused), on the publishing thread.
         stop_event: set it to end the run cleanly.
+        views: told what the run does (frames, poses, odometry, fixes, STATUS): the
+            Foxglove views (:mod:`youbotloc.views`).
     """
 
     first_frame_timeout_s = 10.0
@@ -110,8 +112,10 @@ class Runtime:
                  arm: ArmDriver | None = None, fusion: bool = False,
                  localizer: Localizer | None = None, notifier: Notifier | None = None,
                  on_pose: PoseCallback | None = None,
-                 stop_event: threading.Event | None = None) -> None:
+                 stop_event: threading.Event | None = None,
+                 views: RunObserver | None = None) -> None:
         self.cfg = cfg
+        self.views = views
         self.rc = cfg.runtime
         self.clock = clock
         self.model = model
@@ -140,7 +144,7 @@ class Runtime:
                                   self._cam_offset, self.grab_timeout_s)
         self._geo = (GeometricThread(localizer, clock, self.rc, self.fusion, self._state,
                                      self._geo_offset, self._publish, self._withheld,
-                                     self.grab_timeout_s)
+                                     self.grab_timeout_s, views)
                      if localizer is not None else None)
 
     def _camera_offset(self, label_frame: str) -> Pose2D | None:
@@ -162,15 +166,21 @@ class Runtime:
         if how == "model" and facts.camera_in_base is None:
             raise ModelError("runtime.camera_offset is 'model' but the model file records no "
                              "camera_in_base (T_base_cam): use 'config'")
-        if how != "config" and facts.camera_in_base is not None:
-            t_bc = np.asarray(facts.camera_in_base, dtype=float).reshape(4, 4)
-            self._offset_from = "the model file's T_base_cam"
-        else:
-            q = (tuple(self.cfg.arm_poses["viewing"]) if how == "config" else
-                 facts.arm_viewing_pose or tuple(self.cfg.arm_poses["viewing"]))
-            t_bc = camera_in_base(q, mount_from_config(self.cfg.camera_mount))
-            self._offset_from = "the config's camera_mount at the viewing pose"
+        t_bc, self._offset_from = self._t_base_cam(how)
         return camera_pose_2d(t_bc)
+
+    def _t_base_cam(self, how: str = "auto") -> tuple[np.ndarray, str]:
+        """The camera's pose in the base (4x4) and where it came from: the model file's
+        ``T_base_cam`` (unless ``how`` is ``config``), else the config's mount at the viewing
+        pose (the model's, or the config's with ``how: config``)."""
+        facts = self.model.facts
+        if how != "config" and facts.camera_in_base is not None:
+            return (np.asarray(facts.camera_in_base, dtype=float).reshape(4, 4),
+                    "the model file's T_base_cam")
+        q = (tuple(self.cfg.arm_poses["viewing"]) if how == "config" else
+             facts.arm_viewing_pose or tuple(self.cfg.arm_poses["viewing"]))
+        return (camera_in_base(q, mount_from_config(self.cfg.camera_mount)),
+                "the config's camera_mount at the viewing pose")
 
     def _check_offset_source(self, frame: Frame) -> None:
         """Issue 13: real frames moved by a simulated arm's camera offset, with no word.
@@ -201,6 +211,8 @@ class Runtime:
                 log.warning("sink %s failed: %s", type(s).__name__, err)
         if self.on_pose is not None:
             self.on_pose(pose)
+        if self.views is not None:
+            self.views.on_pose(pose)
 
     # -- pose guard ----------------------------------------------------------------------
     def _guard_setup(self) -> None:
@@ -259,6 +271,8 @@ class Runtime:
             self._publish(pose)
 
     def _offer_geometric(self, frame: Frame, t_recv: int) -> None:
+        if self.views is not None:
+            self.views.on_frame(frame, self._pipeline.capture_time(frame, t_recv))
         if self._geo is not None:
             self._geo.offer(frame, self._pipeline.capture_time(frame, t_recv), t_recv)
 
@@ -298,6 +312,9 @@ class Runtime:
                     self.base.open()
                     stack.callback(self.base.close)
                 stack.callback(self._finish_notify)
+                if self.views is not None:
+                    self.views.open(offline=offline, t_base_cam=self._t_base_cam()[0])
+                    stack.callback(self.views.close)
                 self._start_odometry(stack)  # odometry flows before the first fix
                 self._start_localizer(stack)
                 with self.notifier.keepalive():
@@ -326,7 +343,8 @@ class Runtime:
     def _start_odometry(self, stack: ExitStack) -> None:
         if self.fusion is not None and self.base is not None:
             feed = OdometryFeed(self.base, self.fusion, self.clock, self.rc.fusion,
-                                self._state, self.sinks, self._publish, self._withheld)
+                                self._state, self.sinks, self._publish, self._withheld,
+                                self.views)
             self._state.start_thread(stack, feed.loop, "odometry")
 
     def _start_localizer(self, stack: ExitStack) -> None:
@@ -409,6 +427,8 @@ class Runtime:
                 txt = self._status_text(window, (now - window_t0) / 1e9)
                 self.notifier.status(txt)
                 log.info("%s", txt)
+                if self.views is not None:
+                    self.views.on_status(now, txt)
                 window, window_t0, next_status = [], now, now + status_ns
         else:
             s.stop_reason = s.stop_reason or "stopped"

@@ -84,6 +84,8 @@ class GeometricFix:
             (``retrieval``: the best-verified keyframe's pose; ``prior``) and that source's
             covariance as measured on the map's select rows (None when unmeasured). A
             fallback is never a fix: it is not fused and not counted as accepted.
+        inlier_uv: the chosen solution's PnP inliers as (N, 2) float32 pixel coordinates of
+            the frame as given (before undistortion), for drawing; None when unsolved.
     """
 
     accepted: bool
@@ -103,6 +105,21 @@ class GeometricFix:
     fallback: Pose2D | None = None
     fallback_source: str | None = None
     fallback_cov: np.ndarray | None = None
+    inlier_uv: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class MapGeometry:
+    """What a map looks like in 3D, for views: its keyframes and its points.
+
+    Attributes:
+        keyframes: (K, 4, 4) camera poses ``T_map_cam`` of the keyframes (camera: x right, y
+            down, z forward).
+        points: (N, 3) map points in metres, map frame.
+    """
+
+    keyframes: np.ndarray
+    points: np.ndarray
 
 
 class Localizer(Protocol):

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from youbotloc.geometry import camera_planar, wrap_angle
-from youbotloc.localize.api import GeometricFix, PlaceCheck
+from youbotloc.localize.api import GeometricFix, MapGeometry, PlaceCheck
 from youbotloc.localize.config import (
     Gates,
     LocalizerConfig,
@@ -96,6 +96,7 @@ class MapLocalizer:
             if calibrated is not None else None)
         self._fallback_cov = _fallback_cov(self.calibration, "retrieval")
         self._kf_label = arrays["kf_label"]
+        self._kf_t_map_cam = arrays["kf_t_map_cam"]
         self._retrieval = Retrieval(arrays["kf_global"])
         self._start = arrays["kf_start"]
         self._kp = arrays["kp"]
@@ -138,6 +139,10 @@ class MapLocalizer:
     @property
     def points(self) -> int:
         return len(self._kp)
+
+    def geometry(self) -> MapGeometry:
+        """The keyframes' camera poses and the map points, for views."""
+        return MapGeometry(self._kf_t_map_cam, self._xyz)
 
     def close(self) -> None:
         """Release the map's arrays."""
@@ -205,7 +210,7 @@ class MapLocalizer:
     def _localize_features(self, xy: np.ndarray, desc: np.ndarray, global_map: np.ndarray,
                            prior: Pose2D | None, prior_cov: np.ndarray | None) -> GeometricFix:
         cfg = self.config
-        xy = self.undistort(xy)
+        raw_xy, xy = xy, self.undistort(xy)
         gate = self._gate(prior_cov)
         order = self._retrieve(global_map, prior, gate)
         if len(xy) < self.gates.min_matches:
@@ -232,7 +237,7 @@ class MapLocalizer:
         local = None
         if best is not None and best.res.inliers < self.gates.local_map_below:
             local = self._local_map(best, xy, desc)
-        fix = self._decide(cands, prior, prior_cov, gate, len(cands), local)
+        fix = self._decide(cands, prior, prior_cov, gate, len(cands), local, raw_xy)
         return self._fallback(fix, order, cands, prior, prior_cov)
 
     def _fallback(self, fix: GeometricFix, order: np.ndarray, cands: list[_Candidate],
@@ -384,7 +389,8 @@ class MapLocalizer:
 
     def _decide(self, cands: list[_Candidate], prior: Pose2D | None,
                 prior_cov: np.ndarray | None, gate: tuple[float, float],
-                n_verified: int, local: _Candidate | None = None) -> GeometricFix:
+                n_verified: int, local: _Candidate | None = None,
+                raw_xy: np.ndarray | None = None) -> GeometricFix:
         """Choose by inliers, then apply every gate. ``local``, the local-map solution around
         the best place, replaces that place's own when it has more inliers and agrees with
         it; rivals are still weighed against the place's single-keyframe inliers (the same
@@ -417,7 +423,7 @@ class MapLocalizer:
             "inliers": res.inliers, "matches": best.matches, "reproj_px": res.reproj_px,
             "keyframe": best.keyframe, "candidates": n_verified, "places": tuple(places),
             "chosen": len(places) - 1 if best is local else cands.index(best),
-            "raw_cov": raw_cov}
+            "raw_cov": raw_cov, "inlier_uv": _inlier_uv(best, raw_xy)}
         g = self.gates
         if res.inliers < g.min_inliers:
             return GeometricFix(False, "too_few_inliers", **common)
@@ -456,6 +462,14 @@ class MapLocalizer:
                 floor_rad = math.radians(self.config.prior_min_deg) / 3
                 return chi2 <= self.config.prior_chi2 or (d <= floor_m and a <= floor_rad)
         return d <= gate[0] and a <= gate[1]
+
+
+def _inlier_uv(c: _Candidate, raw_xy: np.ndarray | None) -> np.ndarray | None:
+    """The pixels (as given) of ``c``'s PnP inliers: a few hundred points, for views."""
+    idx = c.res.inlier_idx
+    if raw_xy is None or c.pairs is None or idx is None:
+        return None
+    return np.asarray(raw_xy, np.float32)[c.pairs[idx.reshape(-1), 0]]
 
 
 def _check(c: _Candidate, local: bool = False) -> PlaceCheck:
