@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
@@ -19,8 +20,9 @@ from youbotloc.config.runtime import (
     LocalizerRuntimeConfig,
     PoseGuardConfig,
     RuntimeConfig,
+    ViewerConfig,
 )
-from youbotloc.errors import UsageError
+from youbotloc.errors import PluginError, UsageError
 from youbotloc.registry import DeviceContext
 from youbotloc.types import parse_hostport
 
@@ -58,6 +60,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                       renamed={"mode": "--pose-guard"}, check_at_parse=True)
     add_section_flags(p, LocalizerRuntimeConfig, ("runtime", "localizer"),
                       skip=("enabled", "map"), prefix="localizer-", check_at_parse=True)
+    add_section_flags(p, ViewerConfig, ("runtime", "viewer"), prefix="viewer-",
+                      renamed={"address": "--viewer"}, check_at_parse=True,
+                      title="Foxglove views (docs/views.md; need the viewer extra)")
+    p.add_argument("--mcap", metavar="FILE", type=Path,
+                   help="record the views' topics to this MCAP file (written atomically; an "
+                        "existing file is refused)")
     out = p.add_argument_group("sinks (any of these replace the configured sinks)")
     out.add_argument("--jsonl", metavar="PATH",
                      help="JSON lines to PATH ('-': stdout); an existing file is refused "
@@ -114,6 +122,25 @@ def _localizer_flags(cfg: Config, args: argparse.Namespace) -> list[tuple[KeyPat
     return given
 
 
+def _views(cfg: Config, mcap: Path | None) -> contextlib.AbstractContextManager[Any]:
+    """The Foxglove views asked for (``--viewer`` / ``runtime.viewer.address``, ``--mcap``),
+    checked before any work: the SDK installed, the file new and writable, the port free."""
+    vc = cfg.runtime.viewer
+    if vc.address is None and mcap is None:
+        return contextlib.nullcontext()
+    from youbotloc.files import check_output
+    from youbotloc.views.topics import sdk_problem
+    problem = sdk_problem()
+    if problem:
+        raise PluginError(problem)
+    if mcap is not None:
+        if mcap.exists():
+            raise UsageError(f"{mcap}: exists: the recording is refused (remove it first)")
+        check_output(mcap, what="the MCAP recording")
+    from youbotloc.views.writer import Views
+    return Views(vc, serve=vc.host_port() if vc.address is not None else None, mcap=mcap)
+
+
 def run(args: argparse.Namespace) -> int:
     from youbotloc.files import atomic_path, check_output
     from youbotloc.infer.runtime import run_live
@@ -123,9 +150,9 @@ def run(args: argparse.Namespace) -> int:
         check_output(args.summary, what="the run summary")
     ctx = DeviceContext.for_config(cfg)
     stop = threading.Event()
-    with stop_on_signals(stop):
+    with stop_on_signals(stop), _views(cfg, args.mcap) as views:
         summary = run_live(cfg, ctx, cfg.runtime.model, seconds=args.seconds,
-                           stop_event=stop)
+                           stop_event=stop, views=views)
     if args.summary is not None:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(args.summary) as tmp:

@@ -74,6 +74,7 @@ from youbotloc.youbot.kinematics import (
 
 if TYPE_CHECKING:
     from youbotloc.localize.api import Localizer
+    from youbotloc.localize.localizer import MapLocalizer
 
 __all__ = ["PoseCallback", "RunSummary", "Runtime", "open_localizer", "run_live"]
 
@@ -447,7 +448,7 @@ class Runtime:
         return self.summary
 
 
-def open_localizer(cfg: Config) -> Localizer:
+def open_localizer(cfg: Config) -> MapLocalizer:
     """The map localizer ``runtime.localizer`` names (its map checked against ``map_sha256``).
 
     ``threads`` sets OpenCV's thread count (process-wide) before the map is opened.
@@ -475,7 +476,8 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
              localizer: bool | None = None,
              on_pose: PoseCallback | None = None, backend: str | None = None,
              device: str | None = None, stop_event: threading.Event | None = None,
-             notifier: Notifier | None = None) -> RunSummary:
+             notifier: Notifier | None = None, views: RunObserver | None = None
+             ) -> RunSummary:
     """Load the model, make the devices and sinks the config names, and run the live loop.
 
     Args:
@@ -490,6 +492,7 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
         device: ``cpu``, ``cuda`` or ``auto`` (default ``runtime.device``).
         stop_event: set it from another thread (or a signal handler) to stop cleanly.
         notifier: the systemd notifier (default: from ``NOTIFY_SOCKET``).
+        views: told what the run does, and the map (the Foxglove views).
 
     Returns:
         the :class:`RunSummary` (poses, drops, fps, latency).
@@ -507,19 +510,21 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
     with notifier.keepalive():
         model = open_model(model_path if model_path is not None else rc.model,
                            backend or rc.backend, device or rc.device, rc.fp16, rc.threads)
-    loc: Localizer | None = None
+    loc: MapLocalizer | None = None
     try:
         if rc.localizer.enabled if localizer is None else localizer:
             loc = open_localizer(cfg)
             log.info("map %s (sha256 %s), %s frames", rc.localizer.map, loc.sha256,
                      loc.label_frame)
+            if views is not None:
+                views.on_map(loc.geometry())
         use_fusion = rc.fusion.enabled if fusion is None else fusion
         camera = registry.create("camera", cfg.camera, ctx)
         base = registry.create("base", cfg.base, ctx) if use_fusion else None
         arm = registry.create("arm", cfg.arm, ctx) if rc.pose_guard.mode != "off" else None
         rt = Runtime(cfg, ctx.clock, model, camera, sinks, base=base, arm=arm,
                      fusion=use_fusion, localizer=loc, notifier=notifier, on_pose=on_pose,
-                     stop_event=stop_event)
+                     stop_event=stop_event, views=views)
         summary = rt.run(seconds)
     finally:
         if loc is not None:

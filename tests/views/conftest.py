@@ -1,0 +1,116 @@
+"""Shared pieces for the views tests: a small real map of the simulated lab with its frames
+replayed on a virtual clock (as tests/infer/test_runtime_maplocalizer.py), a base whose
+samples carry the truth, and decoders of what the views write (protobuf by the schema the
+writer gives, JSON)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.infer.conftest import NumberedCamera, ValueBackend, value_facts
+from tests.infer.test_runtime_maplocalizer import FPS, BiasedTruthCNN, TruthBase
+from youbotloc.clock import VirtualClock
+from youbotloc.config import loads_config
+from youbotloc.infer.backends import RuntimeModel
+from youbotloc.infer.notify import Notifier
+from youbotloc.infer.runtime import Runtime
+from youbotloc.interfaces import RunObserver
+from youbotloc.localize.localizer import MapLocalizer
+from youbotloc.types import BaseSample, Pose2D
+
+pytest.importorskip("foxglove")
+
+
+@pytest.fixture(scope="session")
+def lab_map(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, Path, str]:
+    import cv2
+
+    from youbotloc.dataset.format import Dataset
+    from youbotloc.localize.map import build_map
+    from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
+    root = tmp_path_factory.mktemp("views-lab")
+    make_sim_dataset(root / "ds", SimDataSpec(frames=16, period_s=0.25, scale=0.5))
+    ds = Dataset.open(root / "ds")
+    rows = np.arange(len(ds))
+    info = build_map(ds, rows, root / "map.npz")
+    lab = ds.labels
+    images = [cv2.imread(str(ds.root / lab["image"][i]), cv2.IMREAD_COLOR) for i in rows]
+    truth = np.stack([lab["x_m"], lab["y_m"], np.radians(lab["yaw_deg"])], axis=1)[rows]
+    return images, truth, info.path, info.sha256
+
+
+class TruthSampleBase(TruthBase):
+    """:class:`TruthBase` whose samples also carry the truth (as the simulated base does)."""
+
+    def read(self) -> BaseSample:
+        s = super().read()
+        x, y, yaw = self.pose_at(s.odometry.t_ns)
+        return BaseSample(s.wheels, s.odometry, Pose2D(float(x), float(y), float(yaw)),
+                          s.odometry.t_ns, self.clock.name)
+
+
+@dataclass
+class Rig:
+    """A run of the runtime with the real map localizer, fusion and the truth."""
+
+    images: list[np.ndarray]
+    truth: np.ndarray
+    map_path: Path
+    sha: str
+
+    def run(self, views: RunObserver, *, seconds: float | None = None,
+            before: Callable[[MapLocalizer], None] | None = None) -> Any:
+        h, w = self.images[0].shape[:2]
+        clock = VirtualClock(1_000_000_000_000)
+        cam = NumberedCamera(clock, FPS, images=self.images)
+        base = TruthSampleBase(clock, cam, self.truth)
+        cfg = loads_config(
+            "runtime:\n  pose_guard: {mode: off}\n  fusion: {odom_rate_hz: 20}\n"
+            "  status_interval_s: 0.5\n"
+            f"  localizer: {{enabled: true, map: {self.map_path}, map_sha256: {self.sha}}}\n",
+            "test.yaml")
+        facts = value_facts(camera={"mode": "sim", "eye": "left", "width": w, "height": h})
+        inputs = [RuntimeModel(ValueBackend(), facts).preprocess(img) for img in self.images]
+        model = RuntimeModel(BiasedTruthCNN(inputs, self.truth), facts)
+        loc = MapLocalizer.open(self.map_path, expect_sha256=self.sha)
+        try:
+            views.on_map(loc.geometry())
+            if before is not None:
+                before(loc)
+            rt = Runtime(cfg, clock, model, cam, [], base=base, fusion=True, localizer=loc,
+                         notifier=Notifier({}), views=views)
+            return rt.run(seconds=seconds if seconds is not None
+                          else (len(self.images) - 1) / FPS)
+        finally:
+            loc.close()
+
+
+@pytest.fixture
+def rig(lab_map: tuple[Any, Any, Path, str]) -> Rig:
+    images, truth, path, sha = lab_map
+    return Rig(list(images), truth, path, sha)
+
+
+def decode(schema_name: str, schema_encoding: str, schema_data: bytes, payload: bytes) -> Any:
+    """One message decoded by the schema it came with: protobuf (a FileDescriptorSet) or
+    JSON (checked against the schema's declared properties)."""
+    if schema_encoding == "protobuf":
+        from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+        fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+        pool = descriptor_pool.DescriptorPool()
+        for f in fds.file:
+            pool.Add(f)
+        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+        return cls.FromString(payload)
+    assert schema_encoding == "jsonschema", schema_encoding
+    obj = json.loads(payload)
+    props = json.loads(schema_data)["properties"]
+    assert set(obj) <= set(props), (schema_name, set(obj) - set(props))
+    return obj
