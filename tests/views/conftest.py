@@ -5,6 +5,7 @@ writer gives, JSON)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,7 +26,9 @@ from youbotloc.interfaces import RunObserver
 from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.types import BaseSample, Pose2D
 
-pytest.importorskip("foxglove")
+#: without foxglove-sdk (the viewer extra) only the tests that need no SDK run
+collect_ignore = ([] if importlib.util.find_spec("foxglove") is not None else
+                  ["test_writer_live.py", "test_writer_mcap.py"])
 
 
 @pytest.fixture(scope="session")
