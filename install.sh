@@ -31,9 +31,9 @@ fi
 
 # plot and bag: the offline tools' matplotlib, rosbags and mcap (the Jetson runtime,
 # deploy/install.sh, installs without them)
-extras="onnx,plot,bag"
+extras="onnx,plot,bag,viewer"
 if [ "$action" = test ]; then
-    extras="onnx,plot,bag,test,bench,pretrained,ros2"
+    extras="onnx,plot,bag,viewer,test,bench,pretrained,ros2"
     # The time-sync tests run a real chrony server (and one under faketime); the service tests
     # use systemd-analyze. Install them where we may; without them those tests are skipped.
     missing=()

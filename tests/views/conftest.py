@@ -21,8 +21,8 @@ from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.infer.backends import RuntimeModel
 from youbotloc.infer.notify import Notifier
+from youbotloc.infer.observer import RunObserver
 from youbotloc.infer.runtime import Runtime
-from youbotloc.interfaces import RunObserver
 from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.types import BaseSample, Pose2D
 

@@ -31,7 +31,7 @@ from youbotloc.types import Frame, Pose2D, PoseEstimate
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
 if TYPE_CHECKING:
-    from youbotloc.interfaces import RunObserver
+    from youbotloc.infer.observer import RunObserver
     from youbotloc.localize.api import GeometricFix, Localizer
 
 log = logging.getLogger(__name__)

@@ -16,8 +16,9 @@ from youbotloc.clock import Clock, Rate, StampGaps, participation, s_to_ns
 from youbotloc.config.runtime import FusionConfig
 from youbotloc.errors import DeviceError
 from youbotloc.infer.fusion import OdomFusion
+from youbotloc.infer.observer import RunObserver
 from youbotloc.infer.summary import RunState
-from youbotloc.interfaces import BaseDriver, PoseSink, RunObserver
+from youbotloc.interfaces import BaseDriver, PoseSink
 from youbotloc.types import Pose2D, PoseEstimate
 
 log = logging.getLogger(__name__)

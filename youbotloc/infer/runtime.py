@@ -61,10 +61,11 @@ from youbotloc.infer.backends import RuntimeModel, open_model
 from youbotloc.infer.fusion import OdomFusion, pose_problem
 from youbotloc.infer.geometric import GeometricThread
 from youbotloc.infer.notify import Notifier
+from youbotloc.infer.observer import RunObserver
 from youbotloc.infer.odometry import OdometryFeed
 from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, Pipeline
 from youbotloc.infer.summary import RunState, RunSummary, StatusLine
-from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink, RunObserver
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink
 from youbotloc.types import Frame, Pose2D, PoseEstimate
 from youbotloc.youbot.kinematics import (
     camera_in_base,

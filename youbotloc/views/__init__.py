@@ -6,7 +6,7 @@
   schema messages.
 * :mod:`~youbotloc.views.writer`: :class:`~youbotloc.views.writer.LiveViewer` (a Foxglove
   WebSocket server) and :class:`~youbotloc.views.writer.McapViews` (one MCAP file, written
-  atomically), both a :class:`~youbotloc.interfaces.RunObserver` of the runtime.
+  atomically), both a :class:`~youbotloc.infer.observer.RunObserver` of the runtime.
 
 ``foxglove-sdk`` is the ``viewer`` extra: :func:`~youbotloc.views.topics.sdk_problem` says
 whether it is installed; the runtime itself never imports this package.

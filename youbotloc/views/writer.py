@@ -2,7 +2,7 @@
 context, served live (:class:`LiveViewer`), written to one MCAP file (:class:`McapViews`),
 or both (:class:`Views` with both).
 
-A :class:`Views` is a :class:`~youbotloc.interfaces.RunObserver`: the runtime calls it from its
+A :class:`Views` is a :class:`~youbotloc.infer.observer.RunObserver`: the runtime calls it from its
 threads, and each call only files the work under its topic class (one slot each: the newest
 wins, a replaced one is counted in :attr:`Views.dropped`). A worker thread encodes and sends
 it, so neither JPEG encoding nor a slow client ever holds up the runtime. After
