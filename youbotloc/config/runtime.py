@@ -116,6 +116,8 @@ class ViewerConfig:
         image_max_width: images wider than this are scaled down before encoding (0: as they
             are); the inlier matches are scaled with them.
         trail_length: poses kept in each pose trail.
+        trail_rate_hz: each trail is sent at most this often (the newest poses go at their
+            own rate).
         scene_max_points: map points shown at most (an even subset of a larger map).
         max_matches: inlier matches drawn per localized frame at most.
     """
@@ -125,6 +127,7 @@ class ViewerConfig:
     jpeg_quality: int = field(default=75, metadata={"min": 1, "max": 100})
     image_max_width: int = field(default=0, metadata={"min": 0, "max": 8192})
     trail_length: int = field(default=1000, metadata={"min": 2, "max": 1_000_000})
+    trail_rate_hz: float = field(default=2.0, metadata={"gt": 0.0, "max": 1000.0})
     scene_max_points: int = field(default=50_000, metadata={"min": 0, "max": 10_000_000})
     max_matches: int = field(default=500, metadata={"min": 0, "max": 100_000})
 

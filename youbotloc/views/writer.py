@@ -87,7 +87,10 @@ class Views:
         self._finished = False
         self._worker: threading.Thread | None = None
         self._synchronous = True
-        self._trails = {p: deque(maxlen=config.trail_length) for p in PATHS.values()}
+        self._trails: dict[str, deque[Any]] = {p: deque(maxlen=config.trail_length)
+                                               for p in PATHS.values()}
+        self._next_trail_ns = dict.fromkeys(PATHS.values(), -1)
+        self._trail_period_ns = int(1e9 / config.trail_rate_hz)
         self._truth: deque[tuple[int, Pose2D]] = deque(maxlen=TRUTH_HISTORY)
         self._keyframes: np.ndarray | None = None
         self._scene: tuple[Any, Any] | None = None
@@ -138,8 +141,11 @@ class Views:
         return int(self._server.port) if self._server is not None else 0
 
     # -- the worker ----------------------------------------------------------------------
-    def _submit(self, key: str, job: Callable[[], None]) -> None:
-        """File ``job`` under ``key`` (newest wins), or do it now when synchronous."""
+    def _submit(self, key: str, job: Callable[[], None], *topics: str) -> None:
+        """File ``job`` under ``key`` (newest wins), or do it now when synchronous; nothing
+        when none of ``topics`` (if given) has a taker."""
+        if topics and not any(self.wants(t) for t in topics):
+            return
         if self._synchronous:
             self._run(job)
             return
@@ -278,7 +284,7 @@ class Views:
         def status() -> None:
             self._log("/localize/status", convert.localize_status(frame.seq, fix, verdict), t_ns)
             self._log("/localize/candidates", convert.candidate_poses(t_ns, fix, kf), t_ns)
-        self._submit("localize", status)
+        self._submit("localize", status, "/localize/status", "/localize/candidates")
         if self._image_due(t_ns):
             self._submit("image", lambda: self._send_image(frame, t_ns, fix, verdict))
 
@@ -291,22 +297,33 @@ class Views:
         p = Pose2D(pose.x, pose.y, pose.yaw)
         self._add(path, pose.t_ns, p)
         if self._truth:
-            self._submit(f"error:{path}", lambda: self._send_error(path, pose.t_ns, p))
+            self._submit(f"error:{path}", lambda: self._send_error(path, pose.t_ns, p),
+                         "/eval/error")
         if not self._have_odom and pose.source in ("cnn", "geometric"):
-            self._submit("tf", lambda: self._send_tf(pose.t_ns, None, p))
+            self._submit("tf", lambda: self._send_tf(pose.t_ns, None, p), "/tf")
 
     def _add(self, path: str, t_ns: int, p: Pose2D) -> None:
+        """A pose of ``path``: the newest now, its trail at most at ``trail_rate_hz`` (the
+        trail keeps Foxglove poses, each made once)."""
         trail = self._trails[path]
-        with self._cond:
-            trail.append(p)
         frame = "odom" if path == "odom" else "map"
+        msg = convert.planar_pose(p)
+        with self._cond:
+            trail.append(msg)
+            due = t_ns >= self._next_trail_ns[path]
+            if due:
+                self._next_trail_ns[path] = t_ns + self._trail_period_ns
+        self._submit(f"pose:{path}", lambda: self._log(
+            f"/pose/{path}", convert.pose_in_frame(t_ns, p, frame), t_ns), f"/pose/{path}")
+        if not due:
+            return
 
-        def send() -> None:
+        def send_trail() -> None:
             with self._cond:
                 poses = list(trail)
-            self._log(f"/pose/{path}", convert.pose_in_frame(t_ns, p, frame), t_ns)
-            self._log(f"/trail/{path}", convert.poses_in_frame(t_ns, poses, frame), t_ns)
-        self._submit(f"pose:{path}", send)
+            self._log(f"/trail/{path}", fg_messages.PosesInFrame(
+                timestamp=convert.timestamp(t_ns), frame_id=frame, poses=poses), t_ns)
+        self._submit(f"trail:{path}", send_trail, f"/trail/{path}")
 
     def _send_error(self, path: str, t_ns: int, p: Pose2D) -> None:
         truth = self.truth_at(t_ns)
@@ -341,7 +358,7 @@ class Views:
             self._map_odom = map_odom
         self._add("odom", t_ns, odom)
         mo = self._map_odom
-        self._submit("tf", lambda: self._send_tf(t_ns, mo, odom))
+        self._submit("tf", lambda: self._send_tf(t_ns, mo, odom), "/tf")
 
     def _send_tf(self, t_ns: int, map_odom: Pose2D | None, base: Pose2D) -> None:
         items = []
@@ -362,7 +379,7 @@ class Views:
 
     def on_status(self, t_ns: int, text: str) -> None:
         self._submit("status", lambda: self._log("/status", convert.log_message(t_ns, text),
-                                                 t_ns))
+                                                 t_ns), "/status")
 
 
 class _Listener(ServerListener):
