@@ -16,7 +16,12 @@ import numpy as np
 import pytest
 
 from tests.infer.conftest import NumberedCamera, ValueBackend, value_facts
-from tests.infer.test_runtime_maplocalizer import FPS, BiasedTruthCNN, TruthBase
+from tests.infer.test_runtime_maplocalizer import (  # noqa: F401 - lab_map: a fixture
+    FPS,
+    BiasedTruthCNN,
+    TruthBase,
+    lab_map,
+)
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.infer.backends import RuntimeModel
@@ -29,24 +34,6 @@ from youbotloc.types import BaseSample, Pose2D
 #: without foxglove-sdk (the viewer extra) only the tests that need no SDK run
 collect_ignore = ([] if importlib.util.find_spec("foxglove") is not None else
                   ["test_writer_live.py", "test_writer_mcap.py"])
-
-
-@pytest.fixture(scope="session")
-def lab_map(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Any, Path, str]:
-    import cv2
-
-    from youbotloc.dataset.format import Dataset
-    from youbotloc.localize.map import build_map
-    from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
-    root = tmp_path_factory.mktemp("views-lab")
-    make_sim_dataset(root / "ds", SimDataSpec(frames=16, period_s=0.25, scale=0.5))
-    ds = Dataset.open(root / "ds")
-    rows = np.arange(len(ds))
-    info = build_map(ds, rows, root / "map.npz")
-    lab = ds.labels
-    images = [cv2.imread(str(ds.root / lab["image"][i]), cv2.IMREAD_COLOR) for i in rows]
-    truth = np.stack([lab["x_m"], lab["y_m"], np.radians(lab["yaw_deg"])], axis=1)[rows]
-    return images, truth, info.path, info.sha256
 
 
 class TruthSampleBase(TruthBase):
@@ -96,7 +83,7 @@ class Rig:
 
 
 @pytest.fixture
-def rig(lab_map: tuple[Any, Any, Path, str]) -> Rig:
+def rig(lab_map: tuple[Any, Any, Path, str]) -> Rig:  # noqa: F811 - the fixture
     images, truth, path, sha = lab_map
     return Rig(list(images), truth, path, sha)
 

@@ -63,7 +63,7 @@ TOPICS: tuple[Topic, ...] = (
           "the camera frame, JPEG, at most runtime.viewer.jpeg_rate_hz (the localized frames "
           "when the map localizer runs)"),
     Topic("/localize/matches", "foxglove.ImageAnnotations", "camera",
-          "the PnP inliers of a localized frame, circles on its image (same timestamp)"),
+          "the PnP inliers of a localized frame, points on its image (same timestamp)"),
     Topic("/localize/candidates", "foxglove.PosesInFrame", "map",
           "the camera poses of the places verified for a localized frame (retrieval "
           "candidates)"),
