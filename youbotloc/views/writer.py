@@ -19,6 +19,7 @@ topics: ``with McapViews(path, ViewerConfig()) as v: v.on_map(g); v.on_pose(p); 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import threading
@@ -248,7 +249,7 @@ class Views:
             return
         for name, msg in (("/map/scene", scene[0]), ("/map/points", scene[1])):
             if topic in (None, name):
-                self._submit(f"scene:{name}", lambda n=name, m=msg: self._log(n, m, 0))
+                self._submit(f"scene:{name}", functools.partial(self._log, name, msg, 0))
 
     def on_frame(self, frame: Frame, t_ns: int) -> None:
         """A frame the run took: sent at most at the JPEG rate while something takes images
