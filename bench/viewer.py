@@ -15,9 +15,11 @@ modes, interleaved in slices so a shared machine's load falls on all of them ali
   topic and reading all it is sent.
 
 Printed: CNN poses per second and geometric localizations per second of each mode (median of
-its slices) and their ratio to the baseline measured beside them; the target is a client
-costing at most 5 % of the pose rate (ratio >= 0.95). Also the messages the client got and the
-work the viewer dropped (newest wins).
+its slices), their ratio to the baseline (also the median of each round's ratio to the
+baseline slice beside it), the process's CPU time per pose (what other processes' load moves
+least) and the views thread's share of a core; the target is a client costing at most 5 % of
+the pose rate (ratio >= 0.95). Also the messages the client got and the work the viewer
+dropped (newest wins).
 """
 
 from __future__ import annotations
@@ -92,6 +94,7 @@ def main() -> int:
     import logging
     logging.getLogger("youbotloc").setLevel(logging.ERROR)  # the random network's refused fixes
 
+    from bench._timing import ThreadCpu, process_cpu_s
     from bench.runtime import prepare
     from tests.infer.conftest import LineBase, NumberedCamera
     from youbotloc.clock import MonotonicClock
@@ -134,7 +137,10 @@ def main() -> int:
                     views.on_map(loc.geometry())
                 rt = Runtime(cfg, clock, model, cam, [], base=base, fusion=True, localizer=loc,
                              notifier=Notifier({}), views=views)
-                s = rt.run(seconds=slice_s)
+                c0 = process_cpu_s()
+                with ThreadCpu() as cpu:
+                    s = rt.run(seconds=slice_s)
+                cpu_s = process_cpu_s() - c0
                 got: dict[str, Any] = {}
                 if proc is not None:
                     out, _ = proc.communicate("", timeout=10)
@@ -143,7 +149,9 @@ def main() -> int:
                     views.finish()
                     got["dropped"] = sum(views.dropped.values())
                     got["sent"] = sum(views.sent.values())
-                runs[mode].append({"fps": s.fps, "geo": s.geometric_rate_hz, **got})
+                runs[mode].append({"fps": s.fps, "geo": s.geometric_rate_hz,
+                                   "cpu_ms": 1e3 * cpu_s / max(s.poses, 1),
+                                   "views": cpu.cores().get("views", 0.0), **got})
         if loc is not None:
             loc.close()
     print(f"runtime: {FPS:.0f} fps camera, 672x376 frames, thesis network 336x188 on "
@@ -162,8 +170,12 @@ def main() -> int:
         paired = [r["fps"] / b["fps"] for r, b in zip(rs, runs["none"]) if b["fps"] > 0]
         per_round = " ".join(f"{x:.3f}" for x in paired)
         slices = " ".join(f"{r['fps']:.1f}" for r in rs)
-        line = (f"{mode:<7}: {fps:6.1f} poses/s = {fps / base_fps:.3f} of no viewer "
-                f"(per round {per_round}; slices {slices})")
+        cpu_ms = float(np.median([r["cpu_ms"] for r in rs]))
+        base_cpu = float(np.median([r["cpu_ms"] for r in runs["none"]]))
+        line = (f"{mode:<7}: {fps:6.1f} poses/s = {fps / base_fps:.3f} of no viewer, paired "
+                f"median {float(np.median(paired)):.3f} (per round {per_round}; slices "
+                f"{slices}); process CPU {cpu_ms:.1f} ms per pose = {cpu_ms / base_cpu:.3f}, "
+                f"views thread {float(np.median([r['views'] for r in rs])):.3f} cores")
         if map_path:
             line += f"; geometric {geo:.1f}/s = {geo / base_geo:.3f}" if base_geo else ""
         if mode != "none":
