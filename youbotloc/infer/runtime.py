@@ -62,6 +62,7 @@ from youbotloc.infer.backends import RuntimeModel, open_model
 from youbotloc.infer.fusion import OdomFusion, pose_problem
 from youbotloc.infer.geometric import GeometricThread
 from youbotloc.infer.notify import Notifier
+from youbotloc.infer.observer import RunObserver
 from youbotloc.infer.odometry import OdometryFeed
 from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, Pipeline
 from youbotloc.infer.summary import RunState, RunSummary, StatusLine
@@ -76,6 +77,7 @@ from youbotloc.youbot.kinematics import (
 
 if TYPE_CHECKING:
     from youbotloc.localize.api import Localizer
+    from youbotloc.localize.localizer import MapLocalizer
 
 __all__ = ["PoseCallback", "RunSummary", "Runtime", "open_localizer", "run_live"]
 
@@ -100,6 +102,8 @@ class Runtime:
         notifier: systemd notifier (default: from the environment).
         on_pose: called with every published pose (raw and fused), on the publishing thread.
         stop_event: set it to end the run cleanly.
+        views: told what the run does (frames, poses, odometry, fixes, STATUS): the
+            Foxglove views (:mod:`youbotloc.views`).
     """
 
     first_frame_timeout_s = 10.0
@@ -112,8 +116,10 @@ class Runtime:
                  arm: ArmDriver | None = None, fusion: bool = False,
                  localizer: Localizer | None = None, notifier: Notifier | None = None,
                  on_pose: PoseCallback | None = None,
-                 stop_event: threading.Event | None = None) -> None:
+                 stop_event: threading.Event | None = None,
+                 views: RunObserver | None = None) -> None:
         self.cfg = cfg
+        self.views = views
         self.rc = cfg.runtime
         self.clock = clock
         self.model = model
@@ -142,7 +148,7 @@ class Runtime:
                                   self._cam_offset, self.grab_timeout_s)
         self._geo = (GeometricThread(localizer, clock, self.rc, self.fusion, self._state,
                                      self._geo_offset, self._publish, self._withheld,
-                                     self.grab_timeout_s)
+                                     self.grab_timeout_s, views)
                      if localizer is not None else None)
 
     def _camera_offset(self, label_frame: str) -> Pose2D | None:
@@ -164,15 +170,21 @@ class Runtime:
         if how == "model" and facts.camera_in_base is None:
             raise ModelError("runtime.camera_offset is 'model' but the model file records no "
                              "camera_in_base (T_base_cam): use 'config'")
-        if how != "config" and facts.camera_in_base is not None:
-            t_bc = np.asarray(facts.camera_in_base, dtype=float).reshape(4, 4)
-            self._offset_from = "the model file's T_base_cam"
-        else:
-            q = (tuple(self.cfg.arm_poses["viewing"]) if how == "config" else
-                 facts.arm_viewing_pose or tuple(self.cfg.arm_poses["viewing"]))
-            t_bc = camera_in_base(q, mount_from_config(self.cfg.camera_mount))
-            self._offset_from = "the config's camera_mount at the viewing pose"
+        t_bc, self._offset_from = self._t_base_cam(how)
         return camera_pose_2d(t_bc)
+
+    def _t_base_cam(self, how: str = "auto") -> tuple[np.ndarray, str]:
+        """The camera's pose in the base (4x4) and where it came from: the model file's
+        ``T_base_cam`` (unless ``how`` is ``config``), else the config's mount at the viewing
+        pose (the model's, or the config's with ``how: config``)."""
+        facts = self.model.facts
+        if how != "config" and facts.camera_in_base is not None:
+            return (np.asarray(facts.camera_in_base, dtype=float).reshape(4, 4),
+                    "the model file's T_base_cam")
+        q = (tuple(self.cfg.arm_poses["viewing"]) if how == "config" else
+             facts.arm_viewing_pose or tuple(self.cfg.arm_poses["viewing"]))
+        return (camera_in_base(q, mount_from_config(self.cfg.camera_mount)),
+                "the config's camera_mount at the viewing pose")
 
     def _check_offset_source(self, frame: Frame) -> None:
         """Warn of real frames moved by a simulated arm's camera offset, which would go unsaid.
@@ -203,6 +215,8 @@ class Runtime:
                 log.warning("sink %s failed: %s", type(s).__name__, err)
         if self.on_pose is not None:
             self.on_pose(pose)
+        if self.views is not None:
+            self.views.on_pose(pose)
 
     # -- pose guard ----------------------------------------------------------------------
     def _guard_setup(self) -> None:
@@ -260,6 +274,8 @@ class Runtime:
             self._publish(pose)
 
     def _offer_geometric(self, frame: Frame, t_recv: int) -> None:
+        if self.views is not None:
+            self.views.on_frame(frame, self._pipeline.capture_time(frame, t_recv))
         if self._geo is not None:
             self._geo.offer(frame, self._pipeline.capture_time(frame, t_recv), t_recv)
 
@@ -299,6 +315,9 @@ class Runtime:
                     self.base.open()
                     stack.callback(self.base.close)
                 stack.callback(self._finish_notify)
+                if self.views is not None:
+                    self.views.open(offline=offline, t_base_cam=self._t_base_cam()[0])
+                    stack.callback(self.views.close)
                 self._start_odometry(stack)  # odometry flows before the first fix
                 self._start_localizer(stack)
                 with self.notifier.keepalive():
@@ -327,7 +346,8 @@ class Runtime:
     def _start_odometry(self, stack: ExitStack) -> None:
         if self.fusion is not None and self.base is not None:
             feed = OdometryFeed(self.base, self.fusion, self.clock, self.rc.fusion,
-                                self._state, self.sinks, self._publish, self._withheld)
+                                self._state, self.sinks, self._publish, self._withheld,
+                                self.views)
             self._state.start_thread(stack, feed.loop, "odometry")
 
     def _start_localizer(self, stack: ExitStack) -> None:
@@ -410,6 +430,8 @@ class Runtime:
                 txt = self._status_text(window, (now - window_t0) / 1e9)
                 self.notifier.status(txt)
                 log.info("%s", txt)
+                if self.views is not None:
+                    self.views.on_status(now, txt)
                 window, window_t0, next_status = [], now, now + status_ns
         else:
             s.stop_reason = s.stop_reason or "stopped"
@@ -428,7 +450,7 @@ class Runtime:
         return self.summary
 
 
-def open_localizer(cfg: Config) -> Localizer:
+def open_localizer(cfg: Config) -> MapLocalizer:
     """The map localizer ``runtime.localizer`` names (its map checked against ``map_sha256``).
 
     ``threads`` sets OpenCV's thread count (process-wide) before the map is opened.
@@ -456,7 +478,8 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
              localizer: bool | None = None,
              on_pose: PoseCallback | None = None, backend: str | None = None,
              device: str | None = None, stop_event: threading.Event | None = None,
-             notifier: Notifier | None = None) -> RunSummary:
+             notifier: Notifier | None = None, views: RunObserver | None = None
+             ) -> RunSummary:
     """Load the model, make the devices and sinks the config names, and run the live loop.
 
     Args:
@@ -471,6 +494,7 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
         device: ``cpu``, ``cuda`` or ``auto`` (default ``runtime.device``).
         stop_event: set it from another thread (or a signal handler) to stop cleanly.
         notifier: the systemd notifier (default: from ``NOTIFY_SOCKET``).
+        views: told what the run does, and the map (the Foxglove views).
 
     Returns:
         the :class:`RunSummary` (poses, drops, fps, latency).
@@ -488,19 +512,21 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
     with notifier.keepalive():
         model = open_model(model_path if model_path is not None else rc.model,
                            backend or rc.backend, device or rc.device, rc.fp16, rc.threads)
-    loc: Localizer | None = None
+    loc: MapLocalizer | None = None
     try:
         if rc.localizer.enabled if localizer is None else localizer:
             loc = open_localizer(cfg)
             log.info("map %s (sha256 %s), %s frames", rc.localizer.map, loc.sha256,
                      loc.label_frame)
+            if views is not None:
+                views.on_map(loc.geometry())
         use_fusion = rc.fusion.enabled if fusion is None else fusion
         camera = registry.create("camera", cfg.camera, ctx)
         base = registry.create("base", cfg.base, ctx) if use_fusion else None
         arm = registry.create("arm", cfg.arm, ctx) if rc.pose_guard.mode != "off" else None
         rt = Runtime(cfg, ctx.clock, model, camera, sinks, base=base, arm=arm,
                      fusion=use_fusion, localizer=loc, notifier=notifier, on_pose=on_pose,
-                     stop_event=stop_event)
+                     stop_event=stop_event, views=views)
         summary = rt.run(seconds)
     finally:
         if loc is not None:
