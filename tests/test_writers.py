@@ -6,6 +6,7 @@ import errno
 import json
 import logging
 import math
+import os
 import tempfile
 from pathlib import Path
 
@@ -141,5 +142,12 @@ def test_event_log_handler_appends_and_survives_a_full_disk(tmp_path: Path) -> N
 
 
 def test_event_log_handler_refuses_an_unwritable_path(tmp_path: Path) -> None:
+    (tmp_path / "a-file").write_text("")
     with pytest.raises(SessionError, match="cannot open the events file"):
-        EventLogHandler(tmp_path / "no" / "such" / "events.jsonl", VirtualClock(0))
+        EventLogHandler(tmp_path / "a-file" / "events.jsonl", VirtualClock(0))
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(SessionError, match="not a regular file"):
+        EventLogHandler(tmp_path / "fifo", VirtualClock(0))
+    h = EventLogHandler(tmp_path / "new" / "events.jsonl", VirtualClock(0))  # folders made
+    h.close()
+    assert (tmp_path / "new" / "events.jsonl").is_file()

@@ -206,7 +206,10 @@ class EventLogHandler(logging.Handler):
     def __init__(self, path: Path, clock: Clock, fs: FileSystem | None = None) -> None:
         super().__init__(logging.DEBUG)
         self.clock = clock
+        if path.exists() and not path.is_file():  # a FIFO would block the run, a folder fail
+            raise SessionError(f"{path}: not a regular file: cannot append the events there")
         try:
+            path.parent.mkdir(parents=True, exist_ok=True)
             self._app: JsonlAppender | None = JsonlAppender(fs or FileSystem(), path)
         except OSError as err:
             raise SessionError(f"{path}: cannot open the events file: {err}") from err

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 import pytest
 
-from youbotloc.cli import build_parser
+from tests.infer.conftest import make_model_file
+from youbotloc.cli import build_parser, main
 from youbotloc.cli.run import _apply
 from youbotloc.config import Config, PluginSpec
 from youbotloc.errors import UsageError
@@ -105,3 +108,30 @@ def test_a_missing_map_is_one_line_exit_2(tmp_path: Path, capsys: pytest.Capture
                "--seconds", "0.1", "--no-sinks", "--pose-guard", "off"])
     err = capsys.readouterr().err
     assert rc == 2 and "nope.npz" in err and "Traceback" not in err
+
+
+def test_events_file_gets_the_runs_start_and_stop_and_is_appended_to(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    model = make_model_file(tmp_path / "m.pt", width=672, height=376)
+    events = tmp_path / "logs" / "events.jsonl"
+    argv = ["run", "--model", str(model), "--seconds", "0.5", "--no-sinks", "--pose-guard",
+            "off", "--events", str(events)]
+    assert main(argv) == 0
+    assert main(argv) == 0  # a second run (a service restart) adds to the same file
+    ev = [json.loads(line) for line in events.read_text().splitlines()]
+    assert [e["kind"] for e in ev] == ["start", "stop", "start", "stop"]
+    assert ev[1]["reason"] == "time" and ev[1]["poses"] > 0
+    assert all(set(e) >= {"t_ns", "clock", "kind", "message"} for e in ev)
+
+
+def test_events_into_a_fifo_or_a_read_only_place_is_refused_before_the_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    model = make_model_file(tmp_path / "m.pt", width=672, height=376)
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "file").write_text("")
+    for bad in (tmp_path / "fifo", tmp_path / "file" / "events.jsonl"):
+        rc = main(["run", "--model", str(model), "--seconds", "0.5", "--no-sinks",
+                   "--pose-guard", "off", "--events", str(bad)])
+        err = capsys.readouterr().err
+        assert rc == 2 and str(bad) in err and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1

@@ -147,6 +147,11 @@ def run(args: argparse.Namespace) -> int:
     cfg = _apply(args)
     if args.summary is not None:  # before the run, not after it
         check_output(args.summary, what="the run summary")
+    events = cfg.runtime.events
+    if events is not None and events.exists() and not events.is_file():
+        raise UsageError(f"{events}: not a regular file: the events are appended to a file")
+    if events is not None and not events.exists():  # an existing file is appended to
+        check_output(events, what="the events file")
     ctx = DeviceContext.for_config(cfg)
     stop = threading.Event()
     with stop_on_signals(stop), _views(cfg, args.mcap) as views:

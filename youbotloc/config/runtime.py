@@ -196,6 +196,10 @@ class RuntimeConfig:
         pose_guard: :class:`PoseGuardConfig`.
         localizer: :class:`LocalizerRuntimeConfig`.
         viewer: :class:`ViewerConfig`.
+        events: append the run's events to this JSON-lines file (``events.jsonl``, the
+            recorder's format): start and stop, odometry read errors, gaps and recoveries,
+            refused odometry and network outputs, filter restarts, localizer and sink
+            failures, pose-guard read errors (docs/runtime.md). None: the journal only.
     """
 
     model: Path = Path("models/model.pt")
@@ -213,3 +217,4 @@ class RuntimeConfig:
     localizer: LocalizerRuntimeConfig = field(default_factory=LocalizerRuntimeConfig)
     camera_offset: Literal["auto", "model", "config", "none"] = "auto"
     viewer: ViewerConfig = field(default_factory=ViewerConfig)
+    events: Path | None = None

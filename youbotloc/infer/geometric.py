@@ -29,6 +29,7 @@ from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, latency_star
 from youbotloc.infer.summary import RunState
 from youbotloc.localize.api import GeometricFix
 from youbotloc.types import Frame, Pose2D, PoseEstimate
+from youbotloc.writers import event
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
 if TYPE_CHECKING:
@@ -137,7 +138,9 @@ class GeometricThread:
             n = self.counts["localizer_error"] + 1
         if n in (1, 10, 100) or n % 1000 == 0:
             log.warning("the localizer failed on frame %d (%d so far): %s: %s", frame.seq, n,
-                        type(err).__name__, err)
+                        type(err).__name__, err,
+                        extra=event("localizer_error", seq=frame.seq, count=n,
+                                    error=type(err).__name__))
         return GeometricFix(False, "localizer_error")
 
     def prior(self, t_cap: int) -> tuple[Pose2D | None, np.ndarray | None]:

@@ -20,6 +20,7 @@ from youbotloc.infer.observer import RunObserver
 from youbotloc.infer.summary import RunState
 from youbotloc.interfaces import BaseDriver, PoseSink
 from youbotloc.types import Pose2D, PoseEstimate
+from youbotloc.writers import event
 
 log = logging.getLogger(__name__)
 
@@ -83,14 +84,18 @@ class OdometryFeed:
                 while not stop.is_set():
                     try:
                         sample = self.base.read()
-                        errors_in_row = 0
                     except DeviceError as err:
                         errors_in_row += 1
                         if errors_in_row in (1, 10) or errors_in_row % 100 == 0:
                             log.warning("odometry read failed (%d in a row): %s",
-                                        errors_in_row, err)
+                                        errors_in_row, err,
+                                        extra=event("base_error", in_row=errors_in_row))
                         rate.sleep()
                         continue
+                    if errors_in_row:
+                        log.info("odometry back after %d failed reads", errors_in_row,
+                                 extra=event("base_back", failed_reads=errors_in_row))
+                        errors_in_row = 0
                     self._gap(sample.odometry.t_ns, sample.odometry.clock)
                     if (self.views is not None and sample.ground_truth is not None
                             and sample.ground_truth_t_ns is not None
@@ -111,7 +116,9 @@ class OdometryFeed:
             return
         gap_s = (gap[1] - gap[0]) / 1e9
         log.warning("odometry gap: no base sample for %.3f s (by the %s stamps); fusing on",
-                    gap_s, clock_name)
+                    gap_s, clock_name,
+                    extra=event("base_gap", gap_s=round(gap_s, 6), from_t_ns=gap[0],
+                                to_t_ns=gap[1], stamps_clock=clock_name))
         with self.state.lock:
             self.state.summary.odometry_gaps += 1
             self.state.summary.odometry_gap_max_s = max(self.state.summary.odometry_gap_max_s,

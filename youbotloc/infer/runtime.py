@@ -69,6 +69,7 @@ from youbotloc.infer.summary import RunState, RunSummary, StatusLine
 from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink
 from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.types import Frame, Pose2D, PoseEstimate
+from youbotloc.writers import EventLogHandler, event
 from youbotloc.youbot.kinematics import (
     camera_in_base,
     camera_pose_2d,
@@ -212,7 +213,8 @@ class Runtime:
             try:
                 s.publish(pose)
             except Exception as err:  # a broken third-party sink must not stop the loop
-                log.warning("sink %s failed: %s", type(s).__name__, err)
+                log.warning("sink %s failed: %s", type(s).__name__, err,
+                            extra=event("sink_error", sink=type(s).__name__))
         if self.on_pose is not None:
             self.on_pose(pose)
         if self.views is not None:
@@ -240,7 +242,8 @@ class Runtime:
         try:
             return self._guard.check_state(self.arm.read())
         except DeviceError as err:
-            log.warning("pose guard: cannot read the arm: %s", err)
+            log.warning("pose guard: cannot read the arm: %s", err,
+                        extra=event("arm_error"))
             return None
 
     def _guard_poll(self) -> None:
@@ -295,6 +298,7 @@ class Runtime:
                 part.grab_timeout_s = self.grab_timeout_s
                 part.max_plausible_age_ns = self.max_plausible_age_ns
         with ExitStack() as stack:
+            self._open_events(stack)
             # Under a virtual clock the run takes part from before the devices open, so a
             # capture thread cannot run time ahead while the sinks and the base open; it
             # leaves before they close, so their threads can wind down in virtual time.
@@ -331,6 +335,33 @@ class Runtime:
         if self._state.errors:
             raise self._state.errors[0]
         return self._summarise()
+
+    def _open_events(self, stack: ExitStack) -> None:
+        """``runtime.events``: the run's start and stop, and every warning its parts tag as an
+        event (``extra=event(...)``: gaps, read errors, refusals, restarts), appended to a
+        JSON-lines file while the run lasts. Events come from the log at INFO and above (the
+        command line's level)."""
+        if self.rc.events is None:
+            return
+        h = EventLogHandler(Path(self.rc.events), self.clock)
+        lg = logging.getLogger("youbotloc")
+        stack.callback(h.close)
+        lg.addHandler(h)
+        stack.callback(lg.removeHandler, h)
+
+        def stopped(_type: object, err: BaseException | None, _tb: object) -> None:
+            s = self.summary
+            if err is not None:
+                h.note("error", f"the run failed: {type(err).__name__}: {err}",
+                       error=type(err).__name__)
+            h.note("stop", f"the run stopped: {s.stop_reason or 'error'}",
+                   reason=s.stop_reason, poses=s.poses, fused=s.fused,
+                   odometry_gaps=s.odometry_gaps)
+
+        stack.push(stopped)
+        h.note("start", f"run: model {self.model.short_hash}, {self.model.backend.describe()}",
+               model_sha256=self.model.sha256, fusion=self.fusion is not None,
+               localizer=self._geo is not None)
 
     def _offline(self) -> bool:
         """Not bound to real time (virtual clock, or a replay that waits for the consumer):
