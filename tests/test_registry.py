@@ -12,8 +12,11 @@ import pytest
 
 from youbotloc import registry
 from youbotloc.config import PluginSpec, Source, loads_config
+from youbotloc.drivers.camera.base import ThreadedCamera
 from youbotloc.errors import ConfigError, PluginError
+from youbotloc.interfaces import Camera, CameraStats, PoseSink
 from youbotloc.registry import DeviceContext
+from youbotloc.types import Frame, PoseEstimate
 
 
 def test_unknown_kind_and_name() -> None:
@@ -44,11 +47,52 @@ class _EchoConfig:
     gain: float = field(default=1.0, metadata={"gt": 0})
 
 
-class _Echo:
+class _Echo(PoseSink):
     Config = _EchoConfig
 
     def __init__(self, config: _EchoConfig, ctx: DeviceContext) -> None:
         self.config, self.ctx = config, ctx
+
+    def publish(self, pose: PoseEstimate) -> None:
+        pass
+
+
+class _DuckCamera:
+    """Has a camera's methods but is no :class:`Camera`: nothing declares its events."""
+
+    def __init__(self, config: None, ctx: DeviceContext) -> None:
+        self.ctx = ctx
+
+    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> None:
+        return None
+
+
+def test_a_device_that_does_not_implement_its_interface_is_refused_where_it_is_made(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # one check, when the plugin is loaded: callers then use the interface without asking
+    monkeypatch.setitem(registry.BUILTINS["camera"], "duck", f"{__name__}:_DuckCamera")
+    with pytest.raises(PluginError, match=r"camera plugin 'duck' .*_DuckCamera\) does not "
+                       r"implement youbotloc\.interfaces\.Camera"):
+        registry.load_device("camera", "duck")
+    cfg = loads_config("camera:\n  plugin: duck\n", "r.yaml")
+    with pytest.raises(ConfigError, match=r"r\.yaml:2: camera\.plugin: .*does not implement"):
+        registry.create("camera", cfg.camera, DeviceContext(cfg))
+    info = {i.name: i for i in registry.available("camera")}["duck"]
+    assert not info.available and "does not implement" in info.reason
+
+
+def test_a_camera_gets_the_interface_defaults_for_events_and_end_of_stream() -> None:
+    class Bare(Camera):
+        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+            return None
+
+        @property
+        def stats(self) -> CameraStats:
+            return CameraStats()
+
+    cam = Bare()
+    assert cam.pop_events() == [] and cam.finished is False and Bare.reports_events is False
+    assert ThreadedCamera.reports_events is True
 
 
 def test_create_checks_params_with_file_and_line(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -125,15 +169,24 @@ def external_dist(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (src / "extcam_pkg" / "__init__.py").write_text(textwrap.dedent("""\
         from dataclasses import dataclass
 
+        from youbotloc.interfaces import Camera, CameraStats
+
         @dataclass(frozen=True)
         class Config:
             fps: float = 5.0
 
-        class ExtCam:
+        class ExtCam(Camera):
             Config = Config
 
             def __init__(self, config, ctx):
                 self.config = config
+
+            def latest(self, timeout_s=1.0, *, newer_than=-1):
+                return None
+
+            @property
+            def stats(self):
+                return CameraStats()
         """))
     (src / "pyproject.toml").write_text(textwrap.dedent("""\
         [build-system]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
@@ -127,10 +127,43 @@ class CameraStats:
     last_age_ns: int = 0
 
 
+@dataclass(frozen=True)
+class CameraEvent:
+    """Something the recorder should log (``events.jsonl``): a loss, a reconnect, the end.
+
+    ``kind`` is ``"disconnected"``, ``"reconnect_failed"``, ``"reconnected"``,
+    ``"stamp_fallback"`` or ``"end"``. ``gap_ns`` (on ``reconnect_failed`` and ``reconnected``)
+    is the outage so far, from the last frame before the loss; the exact gap between frames is
+    on the next frame's ``meta["gap_before_ns"]``.
+    """
+
+    t_ns: int
+    clock: str
+    kind: str
+    detail: str = ""
+    gap_ns: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 class Camera(Device):
-    """A camera whose capture runs on its own thread; consumers take the newest frame."""
+    """A camera whose capture runs on its own thread; consumers take the newest frame.
+
+    Besides frames and counters, callers (the recorder, the runtime) may ask every camera for
+    its events (:meth:`pop_events`) and whether its stream has ended (:attr:`finished`). The
+    defaults here are those of a live camera that reports nothing: no events, never finished.
+    A camera that reports its own losses and reconnects sets :attr:`reports_events`; one that
+    is a finite source (a replay) says when it is done through :attr:`finished`.
+    """
 
     kind = "camera"
+    #: :meth:`pop_events` reports the camera's losses (``disconnected``) and the first frame
+    #: after a reconnect carries ``meta["gap_before_ns"]``: the recorder takes its gap records
+    #: from the camera. False: the recorder's own fallback (:mod:`youbotloc.record.gaps`).
+    reports_events: ClassVar[bool] = False
+    #: the device is a V4L2 video node (``/dev/videoN``), which ``doctor`` checks for access.
+    uses_v4l2_device: ClassVar[bool] = False
 
     @abc.abstractmethod
     def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
@@ -142,6 +175,17 @@ class Camera(Device):
     @abc.abstractmethod
     def stats(self) -> CameraStats:
         """Counters so far."""
+
+    @property
+    def finished(self) -> bool:
+        """True once a finite source delivered its last frame and that frame was taken.
+        Default: a live camera, never finished."""
+        return False
+
+    def pop_events(self) -> list[CameraEvent]:
+        """Events since the last call (disconnects, reconnects, stamp fallbacks, end).
+        Default: a camera that reports none."""
+        return []
 
 
 class PoseSink(Device):

@@ -31,14 +31,19 @@ import importlib
 import importlib.metadata
 import threading
 from collections.abc import Callable, Iterable
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar, overload
 
 from youbotloc.clock import SIM_EPOCH_NS, Clock, MonotonicClock, VirtualClock
 from youbotloc.config import Config, KeyPath, PluginSpec, Source, default_config, parse
 from youbotloc.errors import PluginError
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, Device, PoseSink
 
 #: the kinds that are devices (made by :func:`create` with a :class:`DeviceContext`)
 DEVICE_KINDS = ("base", "arm", "camera", "sink")
+#: the interface a device plugin of each kind implements: :func:`load_device` refuses a class
+#: that does not subclass it, so no caller needs to ask a device what it can do
+DEVICE_INTERFACES: dict[str, type[Device]] = {
+    "base": BaseDriver, "arm": ArmDriver, "camera": Camera, "sink": PoseSink}
 KINDS = (*DEVICE_KINDS, "network", "features")
 
 #: Built-in plugins. (Base and arm samples from elsewhere, the youBot PC's shim and ROS 2, are
@@ -92,8 +97,19 @@ class NoParams:
 
 
 class DeviceContext:
-    """What every device plugin gets besides its own params: the clock, the whole config, and a
-    place for objects shared between plugins of one set-up (the simulated world, a shared bus).
+    """What every device plugin gets besides its own params (``Plugin(config, ctx)``), and all
+    a device may ask of it:
+
+    * :attr:`clock`: the host clock every local stamp is read on (virtual in a simulation);
+    * :attr:`config`: the whole set-up (a driver reads a neighbouring section, such as the arm
+      drivers' ``arm_safety``, from here);
+    * :meth:`shared` / :meth:`peek`: objects shared between the plugins of one set-up, made
+      once under a key: the simulated world (``"sim.world"``), an EtherCAT master
+      (``"ethercat:IFACE"``), a shim link (``"shim:HOST:PORT"``), a ROS 2 node
+      (``"ros2:NAME"``).
+
+    Every device constructor takes this one type (sinks, which tests also make alone, take it
+    or ``None``).
 
     Args:
         config: the set-up.
@@ -212,6 +228,44 @@ def _missing_hint(err: ImportError) -> str:
     return ""
 
 
+def unavailable(cls: type) -> str | None:
+    """Why the plugin class ``cls`` cannot run here (its ``check_available()``), or ``None``.
+
+    Every device has the classmethod (:meth:`youbotloc.interfaces.Device.check_available`);
+    a network or a feature kind may leave it out. This is the one place that asks."""
+    check = getattr(cls, "check_available", None)  # optional on networks and feature kinds
+    return check() if callable(check) else None
+
+
+@overload
+def load_device(kind: Literal["base"], name: str) -> type[BaseDriver]: ...
+@overload
+def load_device(kind: Literal["arm"], name: str) -> type[ArmDriver]: ...
+@overload
+def load_device(kind: Literal["camera"], name: str) -> type[Camera]: ...
+@overload
+def load_device(kind: Literal["sink"], name: str) -> type[PoseSink]: ...
+@overload
+def load_device(kind: str, name: str) -> type[Device]: ...
+def load_device(kind: str, name: str) -> type[Device]:
+    """:func:`load` for a device kind, refusing a class that does not implement the kind's
+    interface (:data:`DEVICE_INTERFACES`): the one place a plugin's shape is checked.
+
+    Raises:
+        PluginError: not a device kind, an unknown or broken plugin, or a class that is not a
+            subclass of the kind's interface (a camera must be a
+            :class:`~youbotloc.interfaces.Camera`, which declares its events and end of stream).
+    """
+    if kind not in DEVICE_KINDS:
+        raise PluginError(f"{kind!r} is not a device kind (devices: {', '.join(DEVICE_KINDS)})")
+    cls = load(kind, name)
+    want = DEVICE_INTERFACES[kind]
+    if not issubclass(cls, want):
+        raise PluginError(f"{kind} plugin {name!r} ({cls.__module__}.{cls.__qualname__}) does "
+                          f"not implement {want.__module__}.{want.__qualname__}: subclass it")
+    return cls
+
+
 def available(kind: str) -> list[PluginInfo]:
     """Every plugin of ``kind`` with whether it can be loaded here, and why not."""
     _check_kind(kind)
@@ -225,9 +279,8 @@ def available(kind: str) -> list[PluginInfo]:
             target = ep.value
             origin = ep.dist.name if ep.dist is not None else "entry point"
         try:
-            cls = load(kind, name)
-            check = getattr(cls, "check_available", None)
-            reason = check() if callable(check) else None
+            cls = load_device(kind, name) if kind in DEVICE_KINDS else load(kind, name)
+            reason = unavailable(cls)
             out.append(PluginInfo(kind, name, target, origin, reason is None, reason or ""))
         except PluginError as err:
             out.append(PluginInfo(kind, name, target, origin, False, str(err)))
@@ -236,7 +289,7 @@ def available(kind: str) -> list[PluginInfo]:
 
 def plugin_config(cls: type, params: dict[str, Any], src: Source, path: KeyPath) -> Any:
     """Check ``params`` against the plugin's ``Config`` dataclass."""
-    schema = getattr(cls, "Config", None)
+    schema = getattr(cls, "Config", None)  # the registry's boundary: a plugin may have none
     if schema is None:
         if params:
             raise src.error(path, f"plugin {cls.__name__} takes no params")
@@ -263,13 +316,28 @@ def configure(kind: str, name: str, params: dict[str, Any], src: Source, path: K
     except PluginError as err:
         raise src.error(path + (name_key,), str(err)) from err
     cfg = plugin_config(cls, params, src, path + (params_key,))
-    check = getattr(cls, "check_config", None)
+    check = getattr(cls, "check_config", None)  # optional hook (the hybrid network has one)
     if callable(check):
         check(cfg, src, path + (params_key,))
     return cls, cfg
 
 
-def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None = None) -> Any:
+@overload
+def create(kind: Literal["base"], spec: PluginSpec, ctx: DeviceContext,
+           path: KeyPath | None = None) -> BaseDriver: ...
+@overload
+def create(kind: Literal["arm"], spec: PluginSpec, ctx: DeviceContext,
+           path: KeyPath | None = None) -> ArmDriver: ...
+@overload
+def create(kind: Literal["camera"], spec: PluginSpec, ctx: DeviceContext,
+           path: KeyPath | None = None) -> Camera: ...
+@overload
+def create(kind: Literal["sink"], spec: PluginSpec, ctx: DeviceContext,
+           path: KeyPath | None = None) -> PoseSink: ...
+@overload
+def create(kind: str, spec: PluginSpec, ctx: DeviceContext,
+           path: KeyPath | None = None) -> Device: ...
+def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None = None) -> Device:
     """Make the device plugin a config section names, checking its params first.
 
     Args:
@@ -277,15 +345,26 @@ def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None
         spec: the section (plugin name and params).
         ctx: shared context (clock, config, shared objects).
         path: the key path of the section in the config file, for messages (default ``kind``).
+
+    Raises:
+        ConfigError: naming the section: an unknown or broken plugin, params that do not fit
+            its ``Config``, or a class that does not implement the kind's interface
+            (:func:`load_device`).
     """
     if kind not in DEVICE_KINDS:
         raise PluginError(f"{kind!r} is not a device kind (devices: {', '.join(DEVICE_KINDS)})")
     path = (kind,) if path is None else path
-    cls, cfg = configure(kind, spec.plugin, spec.params, ctx.config.source, path)
-    return cls(cfg, ctx)
+    src = ctx.config.source
+    try:
+        load_device(kind, spec.plugin)
+    except PluginError as err:
+        raise src.error(path + ("plugin",), str(err)) from err
+    cls, cfg = configure(kind, spec.plugin, spec.params, src, path)
+    dev: Device = cls(cfg, ctx)
+    return dev
 
 
-def create_sinks(ctx: DeviceContext) -> list[Any]:
+def create_sinks(ctx: DeviceContext) -> list[PoseSink]:
     """Every sink the config lists, in order."""
     return [create("sink", s, ctx, ("sinks", i)) for i, s in enumerate(ctx.config.sinks)]
 

@@ -4,8 +4,9 @@
   and from ``lose_at_s`` for ``down_s`` the device is gone (a capture raises
   :class:`DeviceIOError`, as V4L2 does when the cable is pulled, and connecting fails), so the
   base class's own reconnect, events and ``gap_before_ns`` run.
-* :class:`StallingCamera` is a bare third-party :class:`Camera` that reports nothing: in the
-  same window it simply has no frames.
+* :class:`StallingCamera` is a bare third-party :class:`Camera` that keeps the interface's
+  defaults (``reports_events = False``, no events, never finished): in the same window it
+  simply has no frames.
 """
 
 from __future__ import annotations
@@ -72,8 +73,9 @@ class UnpluggedCamera(ThreadedCamera):
 
 
 class StallingCamera(Camera):
-    """The same frames and outage, from a plugin without ``pop_events``: in the outage
-    :meth:`latest` just waits and returns ``None``."""
+    """The same frames and outage, from a plugin that reports no events (the interface's
+    ``pop_events`` and ``finished``): in the outage :meth:`latest` just waits and returns
+    ``None``."""
 
     def __init__(self, clock: Clock, *, fps: int = 25, lose_at_s: float = 2.0,
                  down_s: float = 1.5) -> None:

@@ -43,8 +43,7 @@ def config_checks(cfg: Config) -> list[Check]:
     out = []
     for kind, spec in _devices(cfg):
         try:
-            cls = registry.load(kind, spec.plugin)
-            reason = cls.check_available() if hasattr(cls, "check_available") else None
+            reason = registry.load_device(kind, spec.plugin).check_available()
         except Exception as err:  # doctor reports, never crashes
             out.append(Check(f"{kind} plugin {spec.plugin}", "fail", str(err), INSTALL_FIX))
             continue
@@ -64,14 +63,11 @@ def plugin_checks(registry_kind: str, section: str, spec: PluginSpec,
     as a failed check, so it cannot hide the others.
     """
     try:
-        cls = registry.load(registry_kind, spec.plugin)
+        cls = registry.load_device(registry_kind, spec.plugin)
     except Exception:  # reported by the load checks
         return []
-    hook = getattr(cls, "doctor_checks", None)
-    if not callable(hook):
-        return []
     try:
-        return list(hook(section, spec, cfg))
+        return list(cls.doctor_checks(section, spec, cfg))
     except Exception as err:  # a broken hook must not hide the other checks
         return [Check(f"{section} plugin {spec.plugin}", "fail",
                       f"the plugin's doctor check itself failed: {err}")]
@@ -115,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             checks = provider(cfg)
         except Exception as err:  # a broken check must not hide the others
-            checks = [Check(getattr(provider, "__module__", "check"), "fail",
+            checks = [Check(provider.__module__, "fail",
                             f"the check itself failed: {err}")]
         for c in checks:
             mark = {"ok": "ok  ", "warn": "warn", "fail": "FAIL", "skip": "skip"}[c.status]

@@ -140,11 +140,10 @@ def sink_checks(cfg: Config) -> list[Check]:
     for i, spec in enumerate(cfg.sinks):
         name = f"sink {spec.plugin} (sinks[{i}])"
         try:
-            cls = registry.load("sink", spec.plugin)
+            cls = registry.load_device("sink", spec.plugin)
             registry.plugin_config(cls, spec.params, cfg.source,  # the params are valid
                                    ("sinks", i, "params"))
-            check = getattr(cls, "check_available", None)
-            reason = check() if callable(check) else None
+            reason = cls.check_available()
         except Exception as err:  # doctor reports, never crashes
             out.append(Check(name, "fail", str(err), "fix the sink's plugin name or params"))
             continue
@@ -169,7 +168,7 @@ def _capabilities(cfg: Config) -> set[str]:
     out: set[str] = set()
     for kind, spec in (("base", cfg.base), ("arm", cfg.arm)):
         try:
-            out.update(getattr(registry.load(kind, spec.plugin), "capabilities", ()))
+            out.update(registry.load_device(kind, spec.plugin).capabilities)
         except YoubotlocError:
             continue
     return out

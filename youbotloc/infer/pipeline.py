@@ -20,7 +20,7 @@ import numpy as np
 
 from youbotloc.clock import Clock
 from youbotloc.errors import ModelError
-from youbotloc.infer.backends import RuntimeModel
+from youbotloc.infer.backends import OutputRejected, RuntimeModel
 from youbotloc.infer.summary import RunState
 from youbotloc.interfaces import Camera
 from youbotloc.types import Frame, Pose2D, PoseEstimate
@@ -134,7 +134,7 @@ class Pipeline:
 
     def camera_finished(self) -> bool:
         """A finite source (a replayed session or video) delivered its last frame."""
-        return bool(getattr(self.camera, "finished", False))
+        return self.camera.finished
 
     def capture_time(self, frame: Frame, t_recv: int) -> int:
         """The frame's capture time on the runtime's clock (receipt time for another clock)."""
@@ -213,7 +213,7 @@ class Pipeline:
         try:
             x, y, yaw = self.model.decode(out)
         except ModelError as err:  # decode's gate (OutputRejected: non_finite, absurd_position)
-            reason = str(getattr(err, "reason", "non_finite"))
+            reason = err.reason if isinstance(err, OutputRejected) else "non_finite"
             self.cnn_counts[reason] += 1
             n = self.cnn_counts[reason]
             if n in (1, 10, 100) or n % 1000 == 0:

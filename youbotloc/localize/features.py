@@ -110,7 +110,7 @@ def feature_kind(kind: str, n: int, fast: tuple[int, int],
                                          Source(name=f"features {kind!r}"))
     except (ConfigError, PluginError) as err:
         raise MapError(str(err)) from err
-    reason = cls.check_available() if hasattr(cls, "check_available") else None
+    reason = registry.unavailable(cls)
     if reason:
         raise MapError(reason)
     made = cls(config, n, fast)

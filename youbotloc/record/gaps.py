@@ -1,14 +1,18 @@
 """The session's camera gap records (``gap`` / ``gap_end`` in ``events.jsonl``), from one source.
 
-* A camera that reports its own events (``pop_events()``: every
+Which one a camera gets is what it declares, :attr:`Camera.reports_events
+<youbotloc.interfaces.Camera.reports_events>`; nobody asks the camera object what it has.
+
+* A camera that reports its own events (every
   :class:`~youbotloc.drivers.camera.base.ThreadedCamera`, so V4L2, ZED and replay) is the
-  source: its ``disconnected`` event opens the gap, and the first frame after the reconnect,
-  which carries ``meta["gap_before_ns"]`` (the time since the last frame before the loss),
-  closes it with that exact length. The recorder keeps no timer of its own for such a camera.
+  source: its ``disconnected`` event (:meth:`~youbotloc.interfaces.Camera.pop_events`) opens
+  the gap, and the first frame after the reconnect, which carries ``meta["gap_before_ns"]``
+  (the time since the last frame before the loss), closes it with that exact length. The
+  recorder keeps no timer of its own for such a camera.
 * A camera plugin that reports nothing (a third-party :class:`~youbotloc.interfaces.Camera`
-  without ``pop_events``) gets the fallback: a ``gap`` when no frame came for
-  :data:`FALLBACK_TIMEOUT_S`, a ``gap_end`` when one comes again, ``gap_s`` measured from the
-  ``gap`` event.
+  that keeps the interface's defaults: ``reports_events = False``, ``pop_events()`` empty)
+  gets the fallback: a ``gap`` when no frame came for :data:`FALLBACK_TIMEOUT_S`, a
+  ``gap_end`` when one comes again, ``gap_s`` measured from the ``gap`` event.
 
 Each record says which applied in ``source`` (``camera`` or ``recorder``).
 """
@@ -30,7 +34,8 @@ class CameraGaps:
     wait) into ``gap``/``gap_end`` events.
 
     Args:
-        reports_events: the camera has ``pop_events`` (see the module).
+        reports_events: the camera's :attr:`~youbotloc.interfaces.Camera.reports_events`
+            (see the module).
         clock: the recorder's clock (the fallback's gap length).
         event: the recorder's event writer, ``event(kind, message, **extra)``.
     """

@@ -259,13 +259,13 @@ class Recorder:
     def _camera_loop(self, cam: Camera) -> None:
         last = -1
         idx = 0
-        gaps = CameraGaps(callable(getattr(cam, "pop_events", None)), self.clock, self.event)
+        gaps = CameraGaps(cam.reports_events, self.clock, self.event)
         virtual = self.clock.is_virtual
         while not self._stop.is_set():
             self._camera_events(cam, gaps)
             f = cam.latest(FALLBACK_TIMEOUT_S, newer_than=last)
             if f is None:
-                if getattr(cam, "finished", False):  # a finite source (replay) has ended
+                if cam.finished:  # a finite source (replay) has ended
                     self._camera_events(cam, gaps)
                     self.event("camera_end", "the camera source ended; recording stops",
                                frames=idx)
@@ -303,10 +303,7 @@ class Recorder:
         """The camera's own events (disconnected, reconnect_failed, reconnected, stamp
         fallbacks) into ``events.jsonl``, as ``camera_<kind>``; a disconnect also opens a
         ``gap`` (:mod:`youbotloc.record.gaps`)."""
-        pop = getattr(cam, "pop_events", None)
-        if not callable(pop):
-            return
-        for ev in pop():
+        for ev in cam.pop_events():
             if ev.kind == "end":  # the recorder's own camera_end event says it, once
                 continue
             extra = {"camera_t_ns": ev.t_ns, "camera_clock": ev.clock}

@@ -1,5 +1,6 @@
 """The shared camera machinery: :class:`ThreadedCamera` (capture thread, newest-frame slot,
-statistics, reconnect with backoff, gap bookkeeping, events) and its records.
+statistics, reconnect with backoff, gap bookkeeping, events) and its records
+(:class:`~youbotloc.interfaces.CameraEvent` is the interface's, named here too).
 
 A backend implements three hooks: ``_connect()``, ``_capture()`` (one frame) and
 ``_disconnect()``. Capture times (``Frame.t_ns``) are on ``ctx.clock``. A backend that makes
@@ -24,10 +25,12 @@ import numpy as np
 
 from youbotloc.clock import Clock, participation, s_to_ns, sleep_until_or_stop
 from youbotloc.errors import DeviceIOError, YoubotlocError
-from youbotloc.interfaces import Camera, CameraStats
+from youbotloc.interfaces import Camera, CameraEvent, CameraStats
 from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
+
+__all__ = ["CameraEvent", "Captured", "CaptureStats", "Eye", "ThreadedCamera"]
 
 Eye = Literal["left", "right"]
 
@@ -57,26 +60,6 @@ class CaptureStats(CameraStats):
     stamps_dequeue: int = 0
     stamp_fallbacks: int = 0
     last_error: str = ""
-
-
-@dataclass(frozen=True)
-class CameraEvent:
-    """Something the recorder should log (``events.jsonl``): a loss, a reconnect, the end.
-
-    ``kind`` is ``"disconnected"``, ``"reconnect_failed"``, ``"reconnected"``,
-    ``"stamp_fallback"`` or ``"end"``. ``gap_ns`` (on ``reconnect_failed`` and ``reconnected``)
-    is the outage so far, from the last frame before the loss; the exact gap between frames is
-    on the next frame's ``meta["gap_before_ns"]``.
-    """
-
-    t_ns: int
-    clock: str
-    kind: str
-    detail: str = ""
-    gap_ns: int | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)
@@ -115,6 +98,8 @@ class ThreadedCamera(Camera):
             context).
     """
 
+    #: every threaded camera reports its losses and reconnects (:meth:`pop_events`).
+    reports_events = True
     #: how long a virtual-time waiter sleeps between looks at the slot (ns, on the clock).
     VIRTUAL_POLL_NS = 2_000_000
     #: wall seconds :meth:`close` waits for the capture thread.

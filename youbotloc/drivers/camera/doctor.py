@@ -53,10 +53,10 @@ def doctor_checks(cfg: Config, *, sysfs_root: str | Path | None = None,
 
 def _needs_v4l2_device(plugin: str) -> bool:
     try:
-        cls = registry.load("camera", plugin)
+        cls = registry.load_device("camera", plugin)
     except YoubotlocError:
         return False
-    return bool(getattr(cls, "uses_v4l2_device", False))
+    return cls.uses_v4l2_device
 
 
 def plugin_params(cls: type, kind: str, spec: PluginSpec,
