@@ -322,23 +322,12 @@ def configure(kind: str, name: str, params: dict[str, Any], src: Source, path: K
     return cls, cfg
 
 
-@overload
-def create(kind: Literal["base"], spec: PluginSpec, ctx: DeviceContext,
-           path: KeyPath | None = None) -> BaseDriver: ...
-@overload
-def create(kind: Literal["arm"], spec: PluginSpec, ctx: DeviceContext,
-           path: KeyPath | None = None) -> ArmDriver: ...
-@overload
-def create(kind: Literal["camera"], spec: PluginSpec, ctx: DeviceContext,
-           path: KeyPath | None = None) -> Camera: ...
-@overload
-def create(kind: Literal["sink"], spec: PluginSpec, ctx: DeviceContext,
-           path: KeyPath | None = None) -> PoseSink: ...
-@overload
-def create(kind: str, spec: PluginSpec, ctx: DeviceContext,
-           path: KeyPath | None = None) -> Device: ...
-def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None = None) -> Device:
+def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None = None) -> Any:
     """Make the device plugin a config section names, checking its params first.
+
+    Returns:
+        the device: an instance of the kind's interface (:data:`DEVICE_INTERFACES`), typed
+        ``Any`` so that a caller that made a known plugin may use its own methods.
 
     Args:
         kind: the device kind (:data:`DEVICE_KINDS`).
@@ -364,7 +353,7 @@ def create(kind: str, spec: PluginSpec, ctx: DeviceContext, path: KeyPath | None
     return dev
 
 
-def create_sinks(ctx: DeviceContext) -> list[PoseSink]:
+def create_sinks(ctx: DeviceContext) -> list[Any]:
     """Every sink the config lists, in order."""
     return [create("sink", s, ctx, ("sinks", i)) for i, s in enumerate(ctx.config.sinks)]
 

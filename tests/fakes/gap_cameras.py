@@ -17,6 +17,7 @@ from youbotloc.clock import NS_PER_S, Clock, s_to_ns
 from youbotloc.drivers.camera.base import Captured, ThreadedCamera
 from youbotloc.errors import DeviceIOError
 from youbotloc.interfaces import Camera, CameraStats
+from youbotloc.registry import DeviceContext
 from youbotloc.types import Frame
 
 
@@ -39,7 +40,7 @@ class UnpluggedCamera(ThreadedCamera):
     """Frames every ``1/fps`` s from the clock's time at construction; unplugged in
     ``[lose_at_s, lose_at_s + down_s)``. Reconnect backoff 0.25 s doubling to 1 s."""
 
-    def __init__(self, ctx: object, *, fps: int = 25, lose_at_s: float = 2.0,
+    def __init__(self, ctx: DeviceContext, *, fps: int = 25, lose_at_s: float = 2.0,
                  down_s: float = 1.5) -> None:
         super().__init__(ctx)
         self.o = _Outage(self.clock, fps, lose_at_s, down_s)

@@ -115,5 +115,8 @@ def test_a_sink_plugin_that_is_not_a_pose_sink_is_refused_at_start(
     cfg.write_text("camera: {plugin: sim}\nsinks:\n  - plugin: duck\n")
     assert main(["-c", str(cfg), "run", "--model", str(sim_model), "--seconds", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["youbotloc run: error: sink duck: DuckSink is not a "
-                   "youbotloc.interfaces.PoseSink subclass"]
+    # refused where the registry makes it (registry.load_device), naming the file and line
+    assert len(err) == 1
+    assert err[0].startswith("youbotloc run: error: ") and err[0].endswith(
+        "robot.yaml:3: sinks[0].plugin: sink plugin 'duck' (tests.infer.test_e2e_sim.DuckSink) "
+        "does not implement youbotloc.interfaces.PoseSink: subclass it")

@@ -42,6 +42,7 @@ from youbotloc.drivers.ethercat import (
 from youbotloc.drivers.tmcl import AxisParam, Command, MvpType
 from youbotloc.drivers.transport import TmclTransport, TmclTransportConfig
 from youbotloc.errors import DeviceIOError, DeviceStatusError
+from youbotloc.registry import DeviceContext
 
 
 @dataclass(frozen=True)
@@ -223,7 +224,7 @@ class EthercatAxes:
     set-points are sent every cycle by the master's thread until replaced.
     """
 
-    def __init__(self, params: EthercatAxesParams, ctx: Any) -> None:
+    def __init__(self, params: EthercatAxesParams, ctx: DeviceContext) -> None:
         self.params = params
         self.ctx = ctx
         #: the shared master while this group is open

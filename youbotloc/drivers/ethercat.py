@@ -43,6 +43,7 @@ from youbotloc.errors import (
     PluginError,
     ProtocolError,
 )
+from youbotloc.registry import DeviceContext
 from youbotloc.youbot.motors import KNOWN_MASK, ErrorFlags, fault_names
 
 log = logging.getLogger(__name__)
@@ -522,7 +523,7 @@ class EthercatMaster:
                 "stats": dict(vars(self.stats))}
 
 
-def shared_master(ctx: Any, config: EthercatConfig, *, pysoem_module: Any = None,
+def shared_master(ctx: DeviceContext, config: EthercatConfig, *, pysoem_module: Any = None,
                   check_permissions: bool = True) -> EthercatMaster:
     """The one :class:`EthercatMaster` of ``config.interface`` in this device context.
 

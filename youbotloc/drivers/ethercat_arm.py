@@ -22,6 +22,7 @@ from typing import Any, ClassVar, Literal
 from youbotloc.drivers.axes import EthercatAxes, EthercatPlugin
 from youbotloc.drivers.ethercat import ARM_SLAVE_NAMES, ControllerMode, EthercatConfig
 from youbotloc.drivers.jointarm import ArmJointsConfig, JointArm, RawJoints, need_five
+from youbotloc.registry import DeviceContext
 from youbotloc.youbot.motors import ErrorFlags
 
 
@@ -58,7 +59,7 @@ class EthercatArm(EthercatPlugin, JointArm[EthercatArmConfig]):
     #: encoder ticks beyond the range (and the 0 of the calibration stop) still accepted
     range_slack_ticks: ClassVar[int] = 1000
 
-    def __init__(self, config: EthercatArmConfig, ctx: Any) -> None:
+    def __init__(self, config: EthercatArmConfig, ctx: DeviceContext) -> None:
         super().__init__(config, ctx)
         self.axes = EthercatAxes(config, ctx)
 

@@ -15,6 +15,7 @@ from typing import Any
 from youbotloc.drivers.axes import EthercatAxes, EthercatPlugin
 from youbotloc.drivers.ethercat import BASE_SLAVE_NAMES, ControllerMode, EthercatConfig
 from youbotloc.drivers.wheelbase import Quad, RawWheels, WheelBase, WheelBaseConfig, quad
+from youbotloc.registry import DeviceContext
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +39,7 @@ class EthercatBase(EthercatPlugin, WheelBase[EthercatBaseConfig]):
 
     Config = EthercatBaseConfig
 
-    def __init__(self, config: EthercatBaseConfig, ctx: Any) -> None:
+    def __init__(self, config: EthercatBaseConfig, ctx: DeviceContext) -> None:
         super().__init__(config, ctx)
         self.axes = EthercatAxes(config, ctx)
 

@@ -25,9 +25,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
-from youbotloc.clock import Clock, MonotonicClock
+from youbotloc.clock import Clock
 from youbotloc.errors import DeviceIOError, SafetyError
 from youbotloc.interfaces import ArmDriver
+from youbotloc.registry import DeviceContext
 from youbotloc.types import JointState
 from youbotloc.youbot import motors
 from youbotloc.youbot.limits import (
@@ -117,10 +118,10 @@ class JointArm(ArmDriver, Generic[C]):
 
     Config: ClassVar[type[Any]] = ArmJointsConfig
 
-    def __init__(self, config: C, ctx: Any) -> None:
+    def __init__(self, config: C, ctx: DeviceContext) -> None:
         self.config: C = config
         self.ctx = ctx
-        self.clock: Clock = getattr(ctx, "clock", None) or MonotonicClock()
+        self.clock: Clock = ctx.clock
         self._open = False
         self._calibrated: tuple[bool, ...] = (False,) * 5
         self._reported_faults: tuple[int, ...] = (0,) * 5
@@ -177,9 +178,7 @@ class JointArm(ArmDriver, Generic[C]):
     def firmware_speed_rad_s(self) -> float:
         if self.config.max_speed_rad_s is not None:
             return self.config.max_speed_rad_s
-        cfg = getattr(self.ctx, "config", None)
-        safety = getattr(cfg, "arm_safety", None)
-        return 1.2 * (safety.max_speed_rad_s if safety is not None else 0.5)
+        return 1.2 * self.ctx.config.arm_safety.max_speed_rad_s
 
     # -- device -----------------------------------------------------------------------------
 

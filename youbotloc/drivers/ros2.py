@@ -42,6 +42,7 @@ from youbotloc.doctor import Check
 from youbotloc.drivers.doctor import same_link_as_base
 from youbotloc.errors import DeviceIOError, DeviceTimeoutError, PluginError, UsageError
 from youbotloc.interfaces import ArmDriver, BaseDriver
+from youbotloc.registry import DeviceContext
 from youbotloc.types import ARM_JOINTS, BaseSample, JointState, Odometry, WheelState
 from youbotloc.youbot.mecanum import BaseGeometry
 
@@ -283,9 +284,9 @@ class Ros2Node:
             self._shutdown_rclpy()
 
 
-def shared_node(ctx: Any, name: str) -> Ros2Node:
+def shared_node(ctx: DeviceContext | None, name: str) -> Ros2Node:
     """The context's :class:`Ros2Node` called ``name`` (a new one without a context)."""
-    if ctx is None or not hasattr(ctx, "shared"):
+    if ctx is None:
         return Ros2Node(name)
     node: Ros2Node = ctx.shared(f"ros2:{name}", lambda: Ros2Node(name))
     return node
@@ -378,7 +379,7 @@ class _Ros2Device:
     config: Any
     who = "ros2"
 
-    def __init__(self, config: Any, ctx: Any) -> None:
+    def __init__(self, config: Any, ctx: DeviceContext) -> None:
         self.config = config
         self.ctx = ctx
         self.node = shared_node(ctx, config.node_name)
@@ -451,7 +452,7 @@ class Ros2Base(_Ros2Device, BaseDriver):
     Config = Ros2BaseConfig
     who = "ros2 base"
 
-    def __init__(self, config: Ros2BaseConfig, ctx: Any) -> None:
+    def __init__(self, config: Ros2BaseConfig, ctx: DeviceContext) -> None:
         super().__init__(config, ctx)
         self._wheels: tuple[tuple[float, ...], tuple[float, ...]] | None = None
         self._lock = threading.Lock()

@@ -23,6 +23,7 @@ from youbotloc.drivers.axes import TmclAxes, TmclAxesParams, TmclCanPlugin, Tmcl
 from youbotloc.drivers.jointarm import ArmJointsConfig, ArmParams, JointArm, RawJoints, need_five
 from youbotloc.drivers.tmcl import CALIBRATED_FLAG_INDEX, USER_VARIABLE_BANK, AxisParam
 from youbotloc.drivers.transport import CanTransportConfig, SerialTransportConfig
+from youbotloc.registry import DeviceContext
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,7 @@ class TmclArm(JointArm[TC]):
     the firmware speed cap. Stop sends MVP ABS to the positions just read (hold).
     """
 
-    def __init__(self, config: TC, ctx: Any) -> None:
+    def __init__(self, config: TC, ctx: DeviceContext) -> None:
         super().__init__(config, ctx)
         self.axes = TmclAxes(config, self.clock)
 

@@ -28,6 +28,7 @@ from youbotloc.drivers.wheelbase import (
     WheelParams,
     quad,
 )
+from youbotloc.registry import DeviceContext
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class TmclBase(WheelBase[TC]):
     """Wheels on Trinamic modules spoken to with TMCL (see the module docstring); the
     transport comes from the config's ``transport`` block."""
 
-    def __init__(self, config: TC, ctx: Any) -> None:
+    def __init__(self, config: TC, ctx: DeviceContext) -> None:
         super().__init__(config, ctx)
         self.axes = TmclAxes(config, self.clock)
 

@@ -36,6 +36,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
 from youbotloc.errors import DeviceStatusError, SafetyError
 from youbotloc.interfaces import BaseDriver
+from youbotloc.registry import DeviceContext
 from youbotloc.types import BaseSample, Odometry, Pose2D, WheelState
 from youbotloc.youbot import mecanum
 from youbotloc.youbot.mecanum import BaseGeometry, OdometryIntegrator
@@ -126,7 +127,7 @@ class WheelBase(BaseDriver, Generic[C]):
 
     Config: ClassVar[type[Any]] = WheelBaseConfig
 
-    def __init__(self, config: C, ctx: Any) -> None:
+    def __init__(self, config: C, ctx: DeviceContext) -> None:
         self.config: C = config
         self.ctx = ctx
         self.clock: Clock = ctx.clock

@@ -201,7 +201,7 @@ class JsonLinesSink(BackgroundSink):
         append: bool = True
         sources: tuple[str, ...] = SOURCES
 
-    def __init__(self, config: Config, ctx: Any = None) -> None:
+    def __init__(self, config: Config, ctx: registry.DeviceContext | None = None) -> None:
         _check_sources(config.sources)
         super().__init__(config.sources)
         self.config = config
@@ -243,7 +243,7 @@ class UdpSink(BackgroundSink):
         port: int = field(default=5600, metadata={"min": 1, "max": 65535})
         sources: tuple[str, ...] = SOURCES
 
-    def __init__(self, config: Config, ctx: Any = None) -> None:
+    def __init__(self, config: Config, ctx: registry.DeviceContext | None = None) -> None:
         _check_sources(config.sources)
         super().__init__(config.sources)
         self.config = config
@@ -372,10 +372,10 @@ class Ros2Sink(BackgroundSink):
         return [Check(f"sink ros2 ({kind}) TF", "warn", TF_OFF,
                       "install what is named above for TF, or set tf: none")]
 
-    def __init__(self, config: Config, ctx: Any = None) -> None:
+    def __init__(self, config: Config, ctx: registry.DeviceContext | None = None) -> None:
         super().__init__(SOURCES)
         self.config = config
-        self._clock: Clock | None = getattr(ctx, "clock", None)
+        self._clock: Clock | None = ctx.clock if ctx is not None else None
         self._ros = shared_node(ctx, config.node_name)
         self._node: Any = None
         self._pubs: list[Any] = []

@@ -30,6 +30,7 @@ from youbotloc.drivers.camera.base import Captured, Eye, ThreadedCamera
 from youbotloc.drivers.camera.doctor import plugin_params
 from youbotloc.errors import ConfigError, SessionError, YoubotlocError
 from youbotloc.record.session import FRAMES_FILE, read_table
+from youbotloc.registry import DeviceContext
 from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
@@ -268,7 +269,7 @@ class ReplayCamera(ThreadedCamera):
 
     Config = ReplayCameraConfig
 
-    def __init__(self, config: ReplayCameraConfig, ctx: Any) -> None:
+    def __init__(self, config: ReplayCameraConfig, ctx: DeviceContext) -> None:
         super().__init__(ctx)
         self.config = config
         self._lockstep = not config.realtime

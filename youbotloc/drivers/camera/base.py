@@ -26,6 +26,7 @@ import numpy as np
 from youbotloc.clock import Clock, participation, s_to_ns, sleep_until_or_stop
 from youbotloc.errors import DeviceIOError, YoubotlocError
 from youbotloc.interfaces import Camera, CameraEvent, CameraStats
+from youbotloc.registry import DeviceContext
 from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
@@ -93,7 +94,7 @@ class ThreadedCamera(Camera):
     of :attr:`VIRTUAL_POLL_NS`.
 
     Args:
-        ctx: the device context; its clock stamps the frames.
+        ctx: the device context; its clock stamps the frames. ``None`` only with ``clock``.
         clock: a clock to use instead of ``ctx.clock`` (test and bench cameras with no
             context).
     """
@@ -105,9 +106,13 @@ class ThreadedCamera(Camera):
     #: wall seconds :meth:`close` waits for the capture thread.
     JOIN_TIMEOUT_S = 5.0
 
-    def __init__(self, ctx: Any, *, clock: Clock | None = None) -> None:
+    def __init__(self, ctx: DeviceContext | None, *, clock: Clock | None = None) -> None:
+        if clock is None:
+            if ctx is None:
+                raise TypeError(f"{type(self).__name__}: give a device context or a clock")
+            clock = ctx.clock
         self.ctx = ctx
-        self.clock: Clock = clock if clock is not None else ctx.clock
+        self.clock: Clock = clock
         self._cond = threading.Condition()
         self._frame: Frame | None = None
         self._seq = -1

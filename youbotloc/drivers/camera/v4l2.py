@@ -26,6 +26,7 @@ from youbotloc.drivers.camera import discovery, zed
 from youbotloc.drivers.camera import doctor as camera_doctor
 from youbotloc.drivers.camera.base import Captured, Eye, ThreadedCamera
 from youbotloc.errors import DeviceIOError, DeviceStatusError, PermissionDeniedError, ProtocolError
+from youbotloc.registry import DeviceContext
 
 if TYPE_CHECKING:
     from youbotloc.config import Config as Setup
@@ -146,7 +147,7 @@ class V4l2Camera(ThreadedCamera):
     #: :meth:`doctor_checks`
     uses_v4l2_device: ClassVar[bool] = True
 
-    def __init__(self, config: V4l2CameraConfig, ctx: Any, *,
+    def __init__(self, config: V4l2CameraConfig, ctx: DeviceContext, *,
                  capture_factory: CaptureFactory | None = None,
                  sysfs_root: str | Path = discovery.SYSFS_ROOT,
                  dev_root: str | Path = discovery.DEV_ROOT,

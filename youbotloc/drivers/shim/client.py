@@ -374,7 +374,7 @@ class ShimLink:
             return q.popleft()
 
 
-def _link(ctx: Any, config: ShimConfig) -> ShimLink:
+def _link(ctx: DeviceContext, config: ShimConfig) -> ShimLink:
     link: ShimLink = ctx.shared(f"shim:{config.host}:{config.port}", lambda: ShimLink(config))
     return link
 
@@ -382,7 +382,7 @@ def _link(ctx: Any, config: ShimConfig) -> ShimLink:
 class _ShimDevice(Device):
     """What the shim base and arm share: one use of the context's :class:`ShimLink`."""
 
-    def __init__(self, config: ShimConfig, ctx: Any) -> None:
+    def __init__(self, config: ShimConfig, ctx: DeviceContext) -> None:
         self.config = config
         self.link = _link(ctx, config)
         self._open = False
