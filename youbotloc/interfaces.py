@@ -86,6 +86,18 @@ class BaseDriver(Device):
         """Command a body twist (m/s, m/s, rad/s). Must be repeated before the command timeout."""
         raise NotImplementedError(f"{type(self).__name__} does not take velocity commands")
 
+    def velocity_limits(self) -> tuple[float, float] | None:
+        """``(max linear m/s, max angular rad/s)`` that :meth:`set_velocity` accepts, so a
+        drive plan can be refused before it starts; ``None`` (the default) when the base does
+        not say."""
+        return None
+
+    def read_rate_hz(self) -> float | None:
+        """The rate (Hz) the base is meant to be read at (the hardware drivers' and the sim's
+        ``rate_hz``), for a caller that serves its reads on; ``None`` (the default): no
+        preference."""
+        return None
+
     def stop(self) -> None:
         """Stop the wheels now."""
 

@@ -59,9 +59,10 @@ class _Base(BaseDriver):
         self.drivable = drivable
         self.sent: list[tuple[int, tuple[float, float, float]]] = []
         self.stopped = 0
-        if max_linear_m_s is not None:
-            from types import SimpleNamespace
-            self.config = SimpleNamespace(max_linear_m_s=max_linear_m_s, max_angular_rad_s=1.0)
+        self.max_linear_m_s = max_linear_m_s
+
+    def velocity_limits(self) -> tuple[float, float] | None:
+        return None if self.max_linear_m_s is None else (self.max_linear_m_s, 1.0)
 
     def read(self) -> BaseSample:
         raise NotImplementedError

@@ -21,15 +21,15 @@ from youbotloc.record.meta import (
 def test_camera_geometry_scales_with_the_stored_size() -> None:
     desc = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480,
             "stereo": True, "baseline_m": 0.12}
-    g = camera_geometry(None, desc, 0.5)
+    g = camera_geometry(desc, 0.5)
     # pixel centres: a centred principal point stays centred, (320 - 1) / 2
     assert g["intrinsics"] == {"fx": 250.0, "fy": 250.0, "cx": 159.5, "cy": 119.5,
                                "width": 320, "height": 240}
     assert g["stereo"] == {"baseline_m": 0.12}
-    assert camera_geometry(None, {"width": 640}, 1.0) == {}
+    assert camera_geometry({"width": 640}, 1.0) == {}
     # a right eye without a baseline records no stereo block; non-finite intrinsics none
-    assert camera_geometry(None, {"stereo": True}, 1.0) == {}
-    assert camera_geometry(None, {**desc, "fx": float("nan"), "stereo": False}, 1.0) == {}
+    assert camera_geometry({"stereo": True}, 1.0) == {}
+    assert camera_geometry({**desc, "fx": float("nan"), "stereo": False}, 1.0) == {}
 
 
 def test_session_state_by_stop_reason() -> None:

@@ -150,14 +150,13 @@ def test_bad_duration_is_refused_before_anything_is_made(tmp_path: Path, duratio
 
 @pytest.mark.parametrize("drive", ["vel:1e9,0,0", "vel:0,0,50", "vel:nan,0,0"])
 def test_a_drive_the_base_would_refuse_is_refused_up_front(tmp_path: Path, drive: str) -> None:
-    from types import SimpleNamespace
-
     from tests.fakes.record_world import FakeBase
 
     class LimitedBase(FakeBase):
-        """States its limits in its config, as the real drivers and the sim base do."""
+        """States its limits, as the real drivers and the sim base do (from their config)."""
 
-        config = SimpleNamespace(max_linear_m_s=0.8, max_angular_rad_s=1.5)
+        def velocity_limits(self) -> tuple[float, float]:
+            return 0.8, 1.5
 
     w = FakeWorld()
     base = LimitedBase(w)

@@ -29,6 +29,8 @@ from youbotloc.signals import stop_on_signals
 log = logging.getLogger(__name__)
 
 DEFAULT_NTP_PORT = 12300
+#: the base read rate when neither --rate nor the base plugin (BaseDriver.read_rate_hz) says
+DEFAULT_RATE_HZ = 100.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -120,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_arm:
         _check_plugin("arm", cfg.arm.plugin)
         arm = registry.create("arm", cfg.arm, ctx)
-    rate = args.rate or float(getattr(getattr(base, "config", None), "rate_hz", 100.0) or 100.0)
+    rate = args.rate or base.read_rate_hz() or DEFAULT_RATE_HZ
 
     stop = threading.Event()
     signals = contextlib.ExitStack()

@@ -277,6 +277,15 @@ class WheelBase(BaseDriver, Generic[C]):
 
     # -- commands ---------------------------------------------------------------------------
 
+    def read_rate_hz(self) -> float:
+        """The config's ``rate_hz`` (also :meth:`samples`' default)."""
+        return float(self.config.rate_hz)
+
+    def velocity_limits(self) -> tuple[float, float]:
+        """The config's ``max_linear_m_s`` and ``max_angular_rad_s``, which
+        :meth:`set_velocity` enforces."""
+        return float(self.config.max_linear_m_s), float(self.config.max_angular_rad_s)
+
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
         """Command a body twist (m/s, m/s, rad/s); repeat within ``command_timeout_s``.
 

@@ -55,13 +55,10 @@ def parse_drive(spec: str | Sequence[DriveLeg] | None, cfg: Config) -> list[Driv
 
 
 def drive_limits(base: BaseDriver) -> tuple[float, float] | None:
-    """(max linear m/s, max angular rad/s) the base accepts, when it says: its config's
-    ``max_linear_m_s``/``max_angular_rad_s`` (the real drivers and the simulated base)."""
-    cfg = getattr(base, "config", None)
-    lin, ang = getattr(cfg, "max_linear_m_s", None), getattr(cfg, "max_angular_rad_s", None)
-    if isinstance(lin, (int, float)) and isinstance(ang, (int, float)):
-        return float(lin), float(ang)
-    return None
+    """(max linear m/s, max angular rad/s) the base accepts, when it says
+    (:meth:`~youbotloc.interfaces.BaseDriver.velocity_limits`: the real drivers and the
+    simulated base take theirs from their config's ``max_linear_m_s``/``max_angular_rad_s``)."""
+    return base.velocity_limits()
 
 
 def check_drive(legs: list[DriveLeg] | None, base: BaseDriver | None) -> None:

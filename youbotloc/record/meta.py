@@ -21,7 +21,6 @@ import numpy as np
 from youbotloc import __version__
 from youbotloc.clock import Clock, RealtimeClock, utc_now_iso
 from youbotloc.config import Config
-from youbotloc.interfaces import Camera
 from youbotloc.record import session as fmt
 from youbotloc.youbot.kinematics import camera_in_base, mount_from_config
 
@@ -73,9 +72,9 @@ def versions() -> dict[str, str]:
     return out
 
 
-def camera_geometry(cam: Camera | None, desc: dict[str, Any], scale: float = 1.0
-                    ) -> dict[str, Any]:
-    """session.json ``camera`` keys for what the camera object reports: ``intrinsics``
+def camera_geometry(desc: dict[str, Any], scale: float = 1.0) -> dict[str, Any]:
+    """session.json ``camera`` keys for what the camera reports (``desc``, its
+    :meth:`~youbotloc.interfaces.Device.describe`): ``intrinsics``
     (``fx, fy, cx, cy, width, height`` of the recorded left eye, scaled by ``scale``) when it
     knows them, and ``stereo: {"baseline_m"}`` when its frames carry the right eye."""
     out: dict[str, Any] = {}
@@ -95,8 +94,6 @@ def camera_geometry(cam: Camera | None, desc: dict[str, Any], scale: float = 1.0
                              "width": w, "height": h}
     if desc.get("stereo") is True or desc.get("both_eyes") is True:
         b = desc.get("baseline_m")
-        if b is None:
-            b = getattr(getattr(cam, "config", None), "baseline_m", None)
         try:
             baseline = float(b)  # type: ignore[arg-type]
         except (TypeError, ValueError):
@@ -144,7 +141,7 @@ def start_meta(cfg: Config, out: Path, clock: Clock, devices: Mapping[str, Any],
                    "calibration": cam_desc.get("calibration"),
                    "image_format": rc.image_format,
                    "jpeg_quality": rc.jpeg_quality, "image_scale": rc.image_scale,
-                   **camera_geometry(cam, cam_desc, rc.image_scale)},
+                   **camera_geometry(cam_desc, rc.image_scale)},
         "arm": {"q": q, "q_at": "start"},
         "camera_mount": {"xyz": list(m.xyz), "rpy": list(m.rpy)},
         "camera_in_base": None if q is None else

@@ -37,7 +37,7 @@ import queue
 import shutil
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +52,7 @@ from youbotloc.clock import (
 )
 from youbotloc.config import Config
 from youbotloc.errors import SessionError, UsageError, YoubotlocError
-from youbotloc.interfaces import ArmDriver, BaseDriver, Camera
+from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, Device
 from youbotloc.record import session as fmt
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.drive import (
@@ -96,6 +96,16 @@ class Devices:
 
     def as_dict(self) -> dict[str, Any]:
         return {"base": self.base, "arm": self.arm, "camera": self.camera}
+
+
+@dataclass
+class _Running:
+    """What :meth:`Recorder.run` started, for its shut-down: opened devices, device and
+    drive threads, encoder workers."""
+
+    opened: list[Device] = field(default_factory=list)
+    threads: list[threading.Thread] = field(default_factory=list)
+    workers: list[threading.Thread] = field(default_factory=list)
 
 
 class Recorder:
@@ -151,7 +161,15 @@ class Recorder:
         self._last_status: tuple[int, int] = (0, 0)
         self._joint_q: list[list[float]] = []
         self._described: Devices | None = None
+        self._link: ClockLink | None = None  # made when the recording starts
         self._gaps = {name: StampGaps(self.rc.stream_gap_s) for name in ("base", "arm")}
+
+    @property
+    def link(self) -> ClockLink:
+        """The remote-clock measurer of the recording that runs (made by :meth:`run`)."""
+        if self._link is None:
+            raise SessionError("the recording has not started: no clock link yet")
+        return self._link
 
     # -- control -------------------------------------------------------------------------
     def request_stop(self, reason: str = "stopped") -> None:
@@ -454,7 +472,7 @@ class Recorder:
             free = self.fs.free_bytes(self.out)
         except OSError:
             free = 0
-        csv_bytes = sum(getattr(a, "bytes", 0) for a in self._app.values())
+        csv_bytes = sum(a.bytes for a in self._app.values())
         return RecordStatus((now - self._t0) / NS_PER_S, frames, fps, cam, rec,
                             self._queue.qsize(), base, joints, self.link.offset_ms,
                             nbytes + csv_bytes, free, refused)
@@ -472,88 +490,102 @@ class Recorder:
         dev = self._make_devices()
         check_drive(self.drive, dev.base)
         self._prepare_folder()
-        opened: list[Any] = []
-        threads: list[threading.Thread] = []
+        running = _Running()
         self._joint_q = []
         # the calling thread takes part in virtual time from the start, so threads spawned
         # one after the other all begin at the same simulated instant
         part = contextlib.ExitStack()
         part.enter_context(participation(self.clock))
         try:
-            if self._clock_link is None and dev.base is None and dev.arm is None:
-                # camera only: no remote (youBot PC) stamps to correct, nothing to measure
-                ts = self.cfg.timesync
-                self.link = ClockLink(None, self.clock, ts.interval_s, ts.burst)
-            else:
-                self.link = self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
-            for d in (dev.base, dev.arm, dev.camera):
-                if d is not None:
-                    d.open()
-                    opened.append(d)
-            if dev.base is not None:
-                first_sample(dev.base)
-            self._open_files(with_gt=dev.base is not None)
-            self.link.attach(self._app["clock"], self.event,
-                             lambda: self.request_stop("disk_full"))
-            self.meta = self._start_meta(dev)
-            write_json_atomic(self.out / fmt.META_FILE, self.meta, self.fs)
-            self._t0 = self.clock.now_ns()
-            self._last_status = (self._t0, 0)
-            self.event("start", "recording started", duration_s=duration_s)
-
-            def spawn(name: str, fn: Callable[[], None], participate: bool = True) -> None:
-                th = threading.Thread(target=self._guard, args=(name, fn, participate),
-                                      name=f"rec-{name}", daemon=True)
-                threads.append(th)
-                th.start()
-
-            workers: list[threading.Thread] = []
-            for i in range(self.rc.encode_workers):
-                th = threading.Thread(target=self._guard, args=(f"encode{i}", self._encoder.loop,
-                                                                 False),
-                                      name=f"rec-encode{i}", daemon=True)
-                workers.append(th)
-                th.start()
-            self.link.start()
-            cam, base, arm = dev.camera, dev.base, dev.arm
-            if cam is not None:
-                spawn("camera", lambda: self._camera_loop(cam))
-            if base is not None:
-                spawn("base", lambda: self._poll_loop("base", self.rc.base_rate_hz,
-                                                      lambda: self._read_base(base)))
-                if self.drive and self.drive_name == "route" and follows_own_route(base):
-                    self.event("drive", "the base follows its own route (sim.route); no "
-                               "velocity commands sent")
-                elif self.drive:
-                    legs = self.drive
-                    spawn("drive", lambda: drive_along(base, legs, self.clock, self._stop,
-                                                       self.event))
-            if arm is not None:
-                spawn("arm", lambda: self._poll_loop("arm", self.rc.arm_rate_hz,
-                                                     lambda: self._read_arm(arm)))
+            self._link = self._make_link(dev)
+            self._start(dev, running, duration_s)
+            self._spawn_threads(dev, running)
             self._main_loop(duration_s)
         finally:
-            self.request_stop(self.stop_reason or "stopped")
-            if hasattr(self, "link"):
-                self.link.halt()
-            part.close()  # sleepers must see the stop: time may jump freely now
-            for th in threads:
-                th.join(timeout=10.0)
-            if hasattr(self, "link"):
-                self.link.stop()
-            self._encoder.stop_workers(workers if "workers" in locals() else [])
-            for d in reversed(opened):
-                try:
-                    d.close()
-                except Exception as err:
-                    log.warning("closing %s failed: %s", type(d).__name__, err)
-            self._finish()
+            self._shut_down(running, part)
         if self._errors and self.stop_reason == "error":
             first = self._errors[0]
             if isinstance(first, YoubotlocError):
                 raise first
             raise SessionError(f"recording stopped by an error: {first}") from first
         return self.out
+
+    def _make_link(self, dev: Devices) -> ClockLink:
+        """The remote-clock measurer: the one given, else from ``timesync:``; none to measure
+        for a camera-only recording (no youBot PC stamps to correct)."""
+        if self._clock_link is None and dev.base is None and dev.arm is None:
+            ts = self.cfg.timesync
+            return ClockLink(None, self.clock, ts.interval_s, ts.burst)
+        return self._clock_link or ClockLink.from_config(self.cfg, self.ctx)
+
+    def _start(self, dev: Devices, running: _Running, duration_s: float | None) -> None:
+        """Open the devices (noted in ``running`` for the shut-down), take the base's first
+        sample, open the files and write the starting ``session.json``."""
+        for d in (dev.base, dev.arm, dev.camera):
+            if d is not None:
+                d.open()
+                running.opened.append(d)
+        if dev.base is not None:
+            first_sample(dev.base)
+        self._open_files(with_gt=dev.base is not None)
+        self.link.attach(self._app["clock"], self.event, lambda: self.request_stop("disk_full"))
+        self.meta = self._start_meta(dev)
+        write_json_atomic(self.out / fmt.META_FILE, self.meta, self.fs)
+        self._t0 = self.clock.now_ns()
+        self._last_status = (self._t0, 0)
+        self.event("start", "recording started", duration_s=duration_s)
+
+    def _spawn_threads(self, dev: Devices, running: _Running) -> None:
+        """The encoder workers, the clock link, and a thread per device (and the drive)."""
+        for i in range(self.rc.encode_workers):
+            th = threading.Thread(target=self._guard, args=(f"encode{i}", self._encoder.loop,
+                                                             False),
+                                  name=f"rec-encode{i}", daemon=True)
+            running.workers.append(th)
+            th.start()
+        self.link.start()
+
+        def spawn(name: str, fn: Callable[[], None]) -> None:
+            th = threading.Thread(target=self._guard, args=(name, fn, True),
+                                  name=f"rec-{name}", daemon=True)
+            running.threads.append(th)
+            th.start()
+
+        cam, base, arm = dev.camera, dev.base, dev.arm
+        if cam is not None:
+            spawn("camera", lambda: self._camera_loop(cam))
+        if base is not None:
+            spawn("base", lambda: self._poll_loop("base", self.rc.base_rate_hz,
+                                                  lambda: self._read_base(base)))
+            if self.drive and self.drive_name == "route" and follows_own_route(base):
+                self.event("drive", "the base follows its own route (sim.route); no "
+                           "velocity commands sent")
+            elif self.drive:
+                legs = self.drive
+                spawn("drive", lambda: drive_along(base, legs, self.clock, self._stop,
+                                                   self.event))
+        if arm is not None:
+            spawn("arm", lambda: self._poll_loop("arm", self.rc.arm_rate_hz,
+                                                 lambda: self._read_arm(arm)))
+
+    def _shut_down(self, running: _Running, part: contextlib.ExitStack) -> None:
+        """Stop everything :meth:`run` started, in order, whatever stage it reached, and
+        finish the session's files."""
+        self.request_stop(self.stop_reason or "stopped")
+        if self._link is not None:
+            self._link.halt()
+        part.close()  # sleepers must see the stop: time may jump freely now
+        for th in running.threads:
+            th.join(timeout=10.0)
+        if self._link is not None:
+            self._link.stop()
+        self._encoder.stop_workers(running.workers)
+        for d in reversed(running.opened):
+            try:
+                d.close()
+            except Exception as err:
+                log.warning("closing %s failed: %s", type(d).__name__, err)
+        self._finish()
 
     def _main_loop(self, duration_s: float | None) -> None:
         end = None if duration_s is None else self._t0 + s_to_ns(duration_s)
@@ -594,7 +626,7 @@ class Recorder:
         if not self.meta:  # failed before recording began: leave no half-made session behind
             shutil.rmtree(self.out, ignore_errors=True)
             return
-        link = getattr(self, "link", None)
+        link = self._link
         end_meta(self.meta, stop_reason=reason, counts=counts, joint_q=self._joint_q,
                  devices=None if self._described is None else self._described.as_dict(),
                  offset_ms=link.offset_ms if link is not None else None, clock=self.clock)

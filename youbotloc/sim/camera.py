@@ -141,4 +141,5 @@ class SimCamera(ThreadedCamera):
         i = self.intrinsics
         return {"plugin": "SimCamera", "fps": self.config.fps, "width": i.width,
                 "height": i.height, "fx": i.fx, "fy": i.fy, "cx": i.cx, "cy": i.cy,
-                "eye": self.config.eye, "stereo": self.config.stereo}
+                "eye": self.config.eye, "stereo": self.config.stereo,
+                **({"baseline_m": self.config.baseline_m} if self.config.stereo else {})}

@@ -113,7 +113,7 @@ class SntpClient:
         self.realtime_clock = realtime_clock
         self.mono_clock = mono_clock
         self.timeout_s = float(timeout_s)
-        self.server = server or str(getattr(transport, "name", "ntp"))
+        self.server = server or transport.name
 
     def _read_both(self) -> tuple[int, int]:
         """(realtime, monotonic) read together: the monotonic reading is the midpoint of two

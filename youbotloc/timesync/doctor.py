@@ -5,18 +5,18 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import Any
 
 from youbotloc import registry
 from youbotloc.clock import Clock, MonotonicClock, RealtimeClock, VirtualClock
 from youbotloc.config import Config
 from youbotloc.doctor import Check
 from youbotloc.errors import TimeSyncError, YoubotlocError
+from youbotloc.interfaces import Device
 from youbotloc.registry import DeviceContext
 from youbotloc.timesync.check import check
 from youbotloc.timesync.chrony import ChronyTracking, read_tracking
 from youbotloc.timesync.client import SntpClient
-from youbotloc.timesync.transport import SIM_WORLD_KEY, UdpTransport, parse_hostport
+from youbotloc.timesync.transport import SIM_WORLD_KEY, NtpPeerHost, UdpTransport, parse_hostport
 
 log = logging.getLogger(__name__)
 
@@ -31,19 +31,19 @@ def _sim_client(cfg: Config) -> tuple[SntpClient, Clock, Callable[[], None]]:
     """A client of the simulated youBot PC, made the way the sim plugins make their world."""
     clock = VirtualClock(RealtimeClock().now_ns())
     ctx = DeviceContext(cfg, clock)
-    dev: Any = None
+    dev: Device | None = None
     if ctx.peek(SIM_WORLD_KEY) is None:
         for kind, spec in (("base", cfg.base), ("arm", cfg.arm), ("camera", cfg.camera)):
             if spec.plugin == "sim":
                 dev = registry.create(kind, spec, ctx)
                 break
-    world = ctx.peek(SIM_WORLD_KEY)
+    world: NtpPeerHost | None = ctx.peek(SIM_WORLD_KEY)
     if world is None:
         raise TimeSyncError("timesync.remote is 'sim' but no device is simulated")
     transport = world.ntp_transport()
 
     def close() -> None:
-        if dev is not None and hasattr(dev, "close"):
+        if dev is not None:
             try:
                 dev.close()
             except Exception:

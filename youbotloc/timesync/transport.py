@@ -25,8 +25,19 @@ SIM_WORLD_KEY = "sim.world"
 class Transport(Protocol):
     """Anything that sends one NTP request and returns the reply (or ``None`` on timeout)."""
 
+    #: the server, for measurements and messages (``HOST:PORT``, ``sim``)
+    name: str
+
     def exchange(self, request: bytes, timeout_s: float) -> bytes | None:
         """Send ``request``; the reply's bytes, or ``None`` if none came in ``timeout_s``."""
+
+
+class NtpPeerHost(Protocol):
+    """What :func:`make_transport` asks of the object under :data:`SIM_WORLD_KEY` (the
+    simulated world, :class:`youbotloc.sim.world.SimWorld`): a transport to its youBot PC."""
+
+    def ntp_transport(self) -> Transport:
+        """A transport that answers SNTP requests as the youBot PC would."""
 
 
 def parse_hostport(text: str, default_port: int = NTP_PORT) -> tuple[str, int]:
@@ -147,17 +158,11 @@ def make_transport(cfg: TimesyncConfig, ctx: DeviceContext) -> Transport | None:
     if remote.lower() == "none":
         return None
     if remote.lower() == "sim":
-        world = ctx.peek(SIM_WORLD_KEY)
-        if world is None or not hasattr(world, "ntp_transport"):
+        world: NtpPeerHost | None = ctx.peek(SIM_WORLD_KEY)
+        if world is None:
             raise TimeSyncError(
                 "timesync.remote is 'sim' but this set-up has no simulated youBot PC (base/arm "
                 "are not 'sim'); set timesync.remote to HOST[:PORT] or 'none'")
-        transport: Transport = world.ntp_transport()
-        if not hasattr(transport, "name"):
-            try:
-                transport.name = "sim"  # type: ignore[attr-defined]
-            except AttributeError:
-                pass
-        return transport
+        return world.ntp_transport()
     host, port = parse_hostport(remote)
     return UdpTransport(host, port)

@@ -115,7 +115,7 @@ def test_rectified_eyes_report_their_intrinsics_and_the_baseline(world: V4l2Worl
                                                 "cy": p1[1, 2], "width": 1280, "height": 720})
     assert desc["baseline_m"] == pytest.approx(0.119907)
     from youbotloc.record.meta import camera_geometry  # what session.json gets from it
-    geo = camera_geometry(cam, desc)
+    geo = camera_geometry(desc)
     assert geo["stereo"] == {"baseline_m": pytest.approx(0.119907)}
     assert geo["intrinsics"]["fx"] == pytest.approx(p1[0, 0])
 
