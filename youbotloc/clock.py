@@ -263,7 +263,7 @@ def participation(clock: Clock) -> contextlib.AbstractContextManager[None]:
     while c is not None and c.is_virtual:
         if isinstance(c, VirtualClock):
             return c.participant()
-        c = getattr(c, "base", None)
+        c = c.base if isinstance(c, DriftingClock) else None
     return contextlib.nullcontext()
 
 

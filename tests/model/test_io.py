@@ -101,3 +101,56 @@ def test_bad_metadata_is_refused(tmp_path: Path) -> None:
     other = dataclasses.replace(meta, architecture="thesis", arch_params={})
     with pytest.raises(ModelError, match="do not fit"):
         load_model(write(other.to_json()))
+
+
+# One aspect-ratio bound (model.io.ASPECT_TOLERANCE) for training, evaluation and the runtime.
+# The sizes are the ZED's modes and common sensors; whether each is the input's shape follows
+# from their own ratios (336x188 is 1.787, 16:9 is 1.778, 16:10 is 1.6, 4:3 is 1.333).
+_SAME_SHAPE = [(672, 376), (336, 188), (1280, 720), (2208, 1242), (1920, 1080)]
+_OTHER_SHAPE = [(1280, 800), (640, 480), (752, 480), (376, 672)]
+
+
+@pytest.mark.parametrize("size", _SAME_SHAPE + _OTHER_SHAPE)
+def test_the_runtime_and_training_share_one_aspect_bound(size: tuple[int, int]) -> None:
+    from youbotloc.config import TrainConfig
+    from youbotloc.errors import UsageError
+    from youbotloc.model.train import fit_input_size
+
+    w, h = size
+    same = size in _SAME_SHAPE
+    model = _meta(input_width=336, input_height=188, camera={})  # no camera: aspect only
+    cfg = TrainConfig(input_width=336, input_height=188)
+    if same:
+        model.check_frame(w, h)
+        assert fit_input_size(cfg, size, auto=False) is cfg
+    else:
+        with pytest.raises(ModelError, match="aspect ratio"):
+            model.check_frame(w, h)
+        with pytest.raises(UsageError, match="does not match the dataset's images"):
+            fit_input_size(cfg, size, auto=False)
+
+
+def test_the_evaluation_refuses_by_the_same_bound(tmp_path: Path) -> None:
+    from youbotloc.evaluate.model import check_match
+    from youbotloc.model.io import ASPECT_TOLERANCE
+
+    class _Images:  # what check_match reads of a dataset
+        camera: dict[str, Any] = {}
+        root = tmp_path
+
+        def __init__(self, size: tuple[int, int]) -> None:
+            self.image_size = size
+
+    model = _meta(input_width=336, input_height=188, camera={})
+    for size in _SAME_SHAPE:
+        check_match(model, _Images(size))  # type: ignore[arg-type]
+    for size in _OTHER_SHAPE:
+        with pytest.raises(ModelError, match="different aspect ratios"):
+            check_match(model, _Images(size))  # type: ignore[arg-type]
+    # the edges: 336/188 = 1.78723, so 2 % either way is 1.75149 .. 1.82298 (by hand)
+    assert ASPECT_TOLERANCE == 0.02
+    for w in (1752, 1822):
+        check_match(model, _Images((w, 1000)))  # type: ignore[arg-type]
+    for w in (1751, 1823):
+        with pytest.raises(ModelError):
+            check_match(model, _Images((w, 1000)))  # type: ignore[arg-type]

@@ -43,8 +43,8 @@ from youbotloc.evaluate.report import (
 )
 from youbotloc.files import check_output
 from youbotloc.model.data import load_frames
-from youbotloc.model.io import load_model, read_onnx
-from youbotloc.model.preprocess import ASPECT_TOLERANCE, decode_output, normalise_rgb
+from youbotloc.model.io import load_model, read_onnx, same_aspect
+from youbotloc.model.preprocess import decode_output, normalise_rgb
 
 log = logging.getLogger(__name__)
 
@@ -65,9 +65,7 @@ def check_match(meta: Any, ds: Dataset) -> None:
                              f"{ds.root} has {have!r}")
     dw, dh = ds.image_size
     if dw and dh:
-        a_model = meta.input_width / meta.input_height
-        a_data = dw / dh
-        if abs(a_model - a_data) > ASPECT_TOLERANCE * a_model:
+        if not same_aspect(dw, dh, meta.input_width, meta.input_height):
             raise ModelError(f"model input {meta.input_width}x{meta.input_height} and dataset "
                              f"images {dw}x{dh} have different aspect ratios")
         if dw < meta.input_width or dh < meta.input_height:

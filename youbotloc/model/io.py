@@ -36,6 +36,28 @@ if TYPE_CHECKING:  # pragma: no cover
 
 log = logging.getLogger(__name__)
 
+#: How far (relative to the network input's) an image's aspect ratio may be and still count as
+#: the same shape: the one bound for training (:func:`youbotloc.model.train.fit_input_size`),
+#: evaluation (:func:`youbotloc.evaluate.model.check_match`) and the runtime
+#: (:meth:`ModelMeta.check_frame`, for a model that records no camera).
+#:
+#: Why 2 %: an image is resized to the input, so the two must have the same shape up to the
+#: rounding of whole pixels. A 336x188 input fed 672x376 (ZED VGA) is exact; 1280x720 (HD720,
+#: 16:9) is 0.5 % off because 189 rounds to 188; 2 % leaves room for any such rounding down to
+#: inputs ~50 px high. A 16:10 camera (10 % off) or 4:3 (25 %) is another picture squeezed into
+#: the input, which stretches every distance the network learnt: refused. (The runtime once
+#: allowed 15 %, which let 16:10 through.) Not a user setting: it is a property of resizing,
+#: not a preference; a model for another aspect is trained at it (``train --input-size``).
+ASPECT_TOLERANCE = 0.02
+
+
+def same_aspect(width: int, height: int, input_width: int, input_height: int) -> bool:
+    """True when ``width x height`` images fit a ``input_width x input_height`` network input
+    without distortion (within :data:`ASPECT_TOLERANCE` of the input's aspect ratio)."""
+    model_ar = input_width / input_height
+    return abs(width / height - model_ar) <= ASPECT_TOLERANCE * model_ar
+
+
 FORMAT = "youbotloc-model"
 VERSION = 1
 META_KEY = "youbotloc_meta"
@@ -184,8 +206,7 @@ class ModelMeta:
                 f"the model was trained on {cw}x{ch} {self.camera.get('eye', '')} frames "
                 f"(camera mode {self.camera.get('mode', '?')}) but the camera gives "
                 f"{width}x{height}: configure the camera like the recording, or retrain")
-        model_ar = self.input_width / self.input_height
-        if not cw and abs(width / height - model_ar) / model_ar > 0.15:
+        if not cw and not same_aspect(width, height, self.input_width, self.input_height):
             raise ModelError(f"camera frames {width}x{height} do not fit the model input "
                              f"{self.input_width}x{self.input_height} (aspect ratio)")
 

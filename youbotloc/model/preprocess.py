@@ -16,11 +16,6 @@ import numpy as np
 from youbotloc.errors import ModelError
 from youbotloc.geometry import wrap_rad
 
-#: allowed relative difference of aspect ratio between a model's input and a dataset's images
-#: (training fits the input to it, evaluation refuses a dataset outside it)
-ASPECT_TOLERANCE = 0.02
-
-
 class _MetaLike(Protocol):
     @property
     def input_width(self) -> int: ...

@@ -52,9 +52,9 @@ from youbotloc.model.checkpoints import (
 from youbotloc.model.curves import CURVES_NEED, plot_curves, write_log
 from youbotloc.model.data import Augment, FrameSet, load_frames, to_input
 from youbotloc.model.hybrid import finish_hybrid
-from youbotloc.model.io import ModelMeta, save_model
+from youbotloc.model.io import ModelMeta, same_aspect, save_model
 from youbotloc.model.loss import label_stats, loss_weights, pose_loss, select_errors
-from youbotloc.model.preprocess import ASPECT_TOLERANCE, encode_labels
+from youbotloc.model.preprocess import encode_labels
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +134,7 @@ def fit_input_size(cfg: TrainConfig, image_size: tuple[int, int], *, auto: bool)
     """
     dw, dh = image_size
     w, h = cfg.input_width, cfg.input_height
-    if not dw or not dh or abs(w / h - dw / dh) <= ASPECT_TOLERANCE * (w / h):
+    if not dw or not dh or same_aspect(dw, dh, w, h):
         return cfg
     if auto:
         nh = max(16, int(round(w * dh / dw / 2)) * 2)
