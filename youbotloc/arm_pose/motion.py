@@ -177,19 +177,9 @@ def move_to(arm: ArmDriver, target: Sequence[float], safety: ArmSafetyConfig, cl
             frames += 1
             state = arm.read()
             last_state = state
-            errors = error_report(state)
-            if errors:
-                raise DeviceStatusError(f"motor error flags during the move: {errors}")
-            q = np.asarray(state.position_rad, dtype=float)
+            q = _check_step(state, q_cmd, safety)
             if progress is not None:
                 progress(min(1.0, t / traj.duration_s) if traj.duration_s > 0 else 1.0, state)
-            lag = np.abs(q - q_cmd)
-            if safety.max_tracking_error_rad > 0 and np.max(lag) > safety.max_tracking_error_rad:
-                j = int(np.argmax(lag))
-                raise DeviceStatusError(
-                    f"{joint_name(j)} is {lag[j]:.3f} rad behind its trajectory (more than "
-                    f"arm_safety.max_tracking_error_rad = {safety.max_tracking_error_rad}): "
-                    "blocked or stalled, move stopped")
             if t >= traj.duration_s and np.all(np.abs(q - goal) <= tol):
                 break
             if now >= deadline:
@@ -207,6 +197,27 @@ def move_to(arm: ArmDriver, target: Sequence[float], safety: ArmSafetyConfig, cl
     final = tuple(float(x) for x in last_state.position_rad)
     residual = tuple(float(f - g) for f, g in zip(final, plan.target))
     return MoveResult(plan.target, final, residual, ns_to_s(clock.now_ns() - t0), frames, True)
+
+
+def _check_step(state: JointState, q_cmd: np.ndarray, safety: ArmSafetyConfig) -> np.ndarray:
+    """One read during a move: the joint angles, unless a motor reports an error or a joint
+    lags its set-point by more than ``max_tracking_error_rad`` (blocked or stalled).
+
+    Raises:
+        DeviceStatusError: error flags, or a joint that does not follow.
+    """
+    errors = error_report(state)
+    if errors:
+        raise DeviceStatusError(f"motor error flags during the move: {errors}")
+    q = np.asarray(state.position_rad, dtype=float)
+    lag = np.abs(q - q_cmd)
+    if safety.max_tracking_error_rad > 0 and np.max(lag) > safety.max_tracking_error_rad:
+        j = int(np.argmax(lag))
+        raise DeviceStatusError(
+            f"{joint_name(j)} is {lag[j]:.3f} rad behind its trajectory (more than "
+            f"arm_safety.max_tracking_error_rad = {safety.max_tracking_error_rad}): "
+            "blocked or stalled, move stopped")
+    return q
 
 
 def _safe_stop(arm: ArmDriver) -> None:

@@ -18,13 +18,16 @@ import logging
 import math
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from youbotloc import registry
 from youbotloc.cli.common import config_from_args, number
 from youbotloc.clock import REMOTE, RealtimeClock
 from youbotloc.errors import UsageError
 from youbotloc.signals import stop_on_signals
+
+if TYPE_CHECKING:
+    from youbotloc.drivers.shim import ShimServer
 
 log = logging.getLogger(__name__)
 
@@ -91,9 +94,8 @@ def _check_plugin(kind: str, name: str) -> None:
                          f"(tmcl_serial, tmcl_can, ethercat, sim), not {name!r}")
 
 
-def run(args: argparse.Namespace) -> int:
-    from youbotloc.drivers.shim import KEYGEN_HINT, ShimServer, is_loopback, load_key
-
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse out-of-range numbers with one line (exit 2); warn about a bind to every address."""
     if not 1 <= args.port <= 65535:
         raise UsageError(f"--port must be 1..65535, got {args.port}")
     if args.rate is not None and not 1.0 <= args.rate <= 2000.0:
@@ -105,6 +107,32 @@ def run(args: argparse.Namespace) -> int:
     if args.bind in ("0.0.0.0", "::", ""):
         log.warning("shim: binding %s listens on every interface; name the address of the "
                     "link to the Jetson instead", args.bind or "every address")
+
+
+def _serve(server: ShimServer, stop: threading.Event, duration_s: float | None) -> None:
+    """Wait until ``stop``, the duration or a server error; log the statistics every 10 s and
+    print them at the end."""
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    last_log = time.monotonic()
+    while not stop.is_set():
+        if server.error is not None:
+            raise server.error
+        if t_end is not None and time.monotonic() >= t_end:
+            break
+        stop.wait(0.1)
+        if time.monotonic() - last_log >= 10.0:
+            last_log = time.monotonic()
+            log.info("shim: %s", server.stats)
+    st = server.stats
+    why = ", ".join(f"{k} {v}" for k, v in sorted(st.rejected.items()))
+    print(f"shim: stopped ({st.base_sent} base and {st.arm_sent} arm samples, {st.bad} "
+          f"packets refused{': ' + why if why else ''})", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from youbotloc.drivers.shim import KEYGEN_HINT, ShimServer, is_loopback, load_key
+
+    _check_args(args)
     cfg = config_from_args(args)
     key_path = args.key if args.key is not None else cfg.shim.key
     key = load_key(key_path) if key_path else None
@@ -152,21 +180,7 @@ def run(args: argparse.Namespace) -> int:
               f"{' and ' + cfg.arm.plugin + ' arm' if arm else ''} on {host}:{port} at "
               f"{rate:g} Hz{ntp_text}, {'authenticated' if key else 'no key'}"
               f"{', commands allowed' if args.allow_commands else ''}", flush=True)
-        t_end = None if args.duration is None else time.monotonic() + args.duration
-        last_log = time.monotonic()
-        while not stop.is_set():
-            if server.error is not None:
-                raise server.error
-            if t_end is not None and time.monotonic() >= t_end:
-                break
-            stop.wait(0.1)
-            if time.monotonic() - last_log >= 10.0:
-                last_log = time.monotonic()
-                log.info("shim: %s", server.stats)
-        st = server.stats
-        why = ", ".join(f"{k} {v}" for k, v in sorted(st.rejected.items()))
-        print(f"shim: stopped ({st.base_sent} base and {st.arm_sent} arm samples, {st.bad} "
-              f"packets refused{': ' + why if why else ''})", flush=True)
+        _serve(server, stop, args.duration)
         return 0
     finally:
         if server is not None:

@@ -16,6 +16,7 @@ import numpy as np
 from youbotloc.errors import ModelError
 from youbotloc.geometry import wrap_rad
 
+
 class _MetaLike(Protocol):
     @property
     def input_width(self) -> int: ...

@@ -168,6 +168,28 @@ def _build_scene(seed: int, room_length_m: float, room_width_m: float, room_heig
     return _make_scene(sim)
 
 
+def _furniture(sim: SimConfig, rng: np.random.Generator,
+               palette: textures.Palette) -> list[Quad]:
+    """Cabinets, crates, lockers and bins against the long walls, away from the path and the
+    corridor ends (drawn from ``rng`` after the walls, floor and ceiling)."""
+    hw = sim.room_width_m / 2.0
+    quads: list[Quad] = []
+    n_boxes = int(rng.integers(4, 7))
+    depth_room = hw - sim.path_width_m / 2.0 - 0.45  # free band between path and wall
+    if depth_room > 0.15:
+        free = np.arange(1, max(2, int(sim.path_length_m // 1.6)))
+        slots = rng.choice(free, size=min(n_boxes, len(free)), replace=False)
+        for k, slot in enumerate(sorted(slots)):
+            kind = ["cabinet", "crate", "locker", "cabinet", "crate", "bin"][k % 6]
+            bw = {"cabinet": 0.8, "crate": 0.6, "locker": 0.5, "bin": 0.4}[kind]
+            bh = {"cabinet": 0.9, "crate": 0.5, "locker": 1.9, "bin": 0.6}[kind]
+            bd = min(depth_room, {"cabinet": 0.45, "crate": 0.5, "locker": 0.5, "bin": 0.4}[kind])
+            cx = float(slot * 1.6 + rng.uniform(-0.3, 0.3))
+            side = 1 if rng.random() < 0.5 else -1
+            quads += _box(cx, side * (hw - bd / 2 - 0.02), bw, bd, bh, kind, rng, palette)
+    return quads
+
+
 def _make_scene(sim: SimConfig) -> Scene:
     """Build the lab (see :func:`build_scene`).
 
@@ -236,21 +258,7 @@ def _make_scene(sim: SimConfig) -> Scene:
         quads.append(Quad(np.array([xa, y0, h]), np.array([xb - xa, 0.0, 0.0]),
                           np.array([0.0, y1 - y0, 0.0]), ce, True, "ceiling"))
 
-    # furniture against the long walls, away from the path and the corridor ends
-    n_boxes = int(rng.integers(4, 7))
-    depth_room = hw - sim.path_width_m / 2.0 - 0.45  # free band between path and wall
-    if depth_room > 0.15:
-        free = np.arange(1, max(2, int(sim.path_length_m // 1.6)))
-        slots = rng.choice(free, size=min(n_boxes, len(free)), replace=False)
-        for k, slot in enumerate(sorted(slots)):
-            kind = ["cabinet", "crate", "locker", "cabinet", "crate", "bin"][k % 6]
-            bw = {"cabinet": 0.8, "crate": 0.6, "locker": 0.5, "bin": 0.4}[kind]
-            bh = {"cabinet": 0.9, "crate": 0.5, "locker": 1.9, "bin": 0.6}[kind]
-            bd = min(depth_room, {"cabinet": 0.45, "crate": 0.5, "locker": 0.5, "bin": 0.4}[kind])
-            cx = float(slot * 1.6 + rng.uniform(-0.3, 0.3))
-            side = 1 if rng.random() < 0.5 else -1
-            quads += _box(cx, side * (hw - bd / 2 - 0.02), bw, bd, bh, kind, rng, palette)
-
+    quads += _furniture(sim, rng, palette)
     return Scene(quads=tuple(quads), x_range=(x0, x1), y_range=(y0, y1), height=h,
                  light_x=light_x)
 

@@ -37,6 +37,19 @@ CLOCK_LOG_VERSION = 1
 _MAD_TO_SIGMA = 1.4826
 
 
+def _robust_start(xs: np.ndarray, ys: np.ndarray, *, fit_slope: bool) -> tuple[float, float]:
+    """The fit's robust start ``(intercept, slope)``: the median of the slopes between points
+    half the set apart (0 when ``fit_slope`` is false), then the median intercept."""
+    b = 0.0
+    if fit_slope:
+        h = max(1, xs.size // 2)
+        dx = xs[h:] - xs[:-h]
+        ok = dx > 0
+        if ok.any():
+            b = float(np.median((ys[h:] - ys[:-h])[ok] / dx[ok]))
+    return float(np.median(ys - b * xs)), b
+
+
 def _robust_sigma(r: np.ndarray, floor: float) -> float:
     if r.size == 0:
         return floor
@@ -169,20 +182,10 @@ class ClockModel:
             xs = x[mask]
             return float(xs.max() - xs.min()) if xs.size else 0.0
 
-        # robust start
-        xs, ys = x[gate], y[gate]
-        k = xs.size
-        b = 0.0
-        if k >= 3 and span(gate) >= min_span_ns:
-            h = max(1, k // 2)
-            dx = xs[h:] - xs[:-h]
-            ok = dx > 0
-            if ok.any():
-                b = float(np.median((ys[h:] - ys[:-h])[ok] / dx[ok]))
-        a = float(np.median(ys - b * xs))
-
+        a, b = _robust_start(x[gate], y[gate],
+                             fit_slope=int(gate.sum()) >= 3 and span(gate) >= min_span_ns)
         keep = gate.copy()
-        for _ in range(max_iter):
+        for _ in range(max_iter):  # least squares on the points near the line, until stable
             r = y - (a + b * x)
             sigma = _robust_sigma(r[keep], sigma_floor_ns)
             new = gate & (np.abs(r) <= outlier_sigma * sigma)
@@ -212,16 +215,15 @@ class ClockModel:
         x_ref = x0 + int(round(xm))
         offset = y0 + int(round(a + b * (x_ref - x0)))
         ntp = np.array([m.offset_ns for m in ms], dtype=np.float64)[used]
-        model = cls(
+        if nu < n:
+            log.debug("clock model: %d of %d measurements rejected as outliers", n - nu, n)
+        return cls(
             offset_ns=offset, drift=float(b), ref_mono_ns=x_ref,
             uncertainty_ns=se_centre, residual_sigma_ns=resid_sigma,
             drift_sigma=drift_sigma, n_used=nu, n_total=n,
             ntp_offset_ns=int(round(float(np.mean(ntp)))) if nu else 0,
             t_first_mono_ns=int(x_int[0]), t_last_mono_ns=int(x_int[-1]),
             min_delay_ns=int(min_delay), asymmetry_bound_ns=int(min_delay // 2))
-        if nu < n:
-            log.debug("clock model: %d of %d measurements rejected as outliers", n - nu, n)
-        return model
 
     @staticmethod
     def _lsq(x: np.ndarray, y: np.ndarray, *, fit_slope: bool) -> tuple[float, float]:
