@@ -233,3 +233,14 @@ def test_plugin_spec_requires_name() -> None:
     with pytest.raises(ConfigError, match="must not be empty"):
         loads_config("camera:\n  plugin: ''\n", "r.yaml")
     assert PluginSpec("sim").params == {}
+
+
+def test_a_camera_says_whether_it_waits_for_its_consumer(tmp_path: Path) -> None:
+    from youbotloc.clock import MonotonicClock
+    from youbotloc.record.replay import ReplayCamera
+
+    ctx = DeviceContext(clock=MonotonicClock())
+    live = ReplayCamera(ReplayCamera.Config(path=str(tmp_path)), ctx)
+    held = ReplayCamera(ReplayCamera.Config(path=str(tmp_path), realtime=False), ctx)
+    assert not live.waits_for_consumer and held.waits_for_consumer
+    assert PoseSink.dropped == 0

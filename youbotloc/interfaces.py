@@ -199,6 +199,13 @@ class Camera(Device):
         Default: a camera that reports none."""
         return []
 
+    @property
+    def waits_for_consumer(self) -> bool:
+        """True when the camera holds each frame until it was taken instead of keeping to
+        real time (a replay with ``realtime: false``): a consumer loses nothing by being slow,
+        so it need not drop. Default: a live camera, false."""
+        return False
+
 
 class PoseSink(Device):
     """Where the runtime publishes poses."""
@@ -211,6 +218,9 @@ class PoseSink(Device):
     #: publish on the caller's thread instead of a background one; the runtime sets it before
     #: :meth:`open` when it replays a recording offline, so no pose is dropped.
     synchronous: bool = False
+    #: poses this sink dropped because it was busy (the run summary adds them up); a sink that
+    #: never drops keeps 0.
+    dropped: int = 0
 
     @abc.abstractmethod
     def publish(self, pose: PoseEstimate) -> None:

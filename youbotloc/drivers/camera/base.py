@@ -263,6 +263,11 @@ class ThreadedCamera(Camera):
         with self._cond:
             return self._finished and (self._frame is None or self._taken >= self._frame.seq)
 
+    @property
+    def waits_for_consumer(self) -> bool:
+        """True for a lockstep producer (each frame waits until it was handed out)."""
+        return self._lockstep
+
     def pop_events(self) -> list[CameraEvent]:
         """Events since the last call (disconnects, reconnects, stamp fallbacks, end)."""
         with self._cond:
