@@ -240,7 +240,7 @@ def test_a_camera_says_whether_it_waits_for_its_consumer(tmp_path: Path) -> None
     from youbotloc.record.replay import ReplayCamera
 
     ctx = DeviceContext(clock=MonotonicClock())
-    live = ReplayCamera(ReplayCamera.Config(path=str(tmp_path)), ctx)
-    held = ReplayCamera(ReplayCamera.Config(path=str(tmp_path), realtime=False), ctx)
+    live = ReplayCamera(ReplayCamera.Config(path=tmp_path), ctx)
+    held = ReplayCamera(ReplayCamera.Config(path=tmp_path, realtime=False), ctx)
     assert not live.waits_for_consumer and held.waits_for_consumer
     assert PoseSink.dropped == 0
