@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
@@ -86,6 +86,18 @@ class BaseDriver(Device):
         """Command a body twist (m/s, m/s, rad/s). Must be repeated before the command timeout."""
         raise NotImplementedError(f"{type(self).__name__} does not take velocity commands")
 
+    def velocity_limits(self) -> tuple[float, float] | None:
+        """``(max linear m/s, max angular rad/s)`` that :meth:`set_velocity` accepts, so a
+        drive plan can be refused before it starts; ``None`` (the default) when the base does
+        not say."""
+        return None
+
+    def read_rate_hz(self) -> float | None:
+        """The rate (Hz) the base is meant to be read at (the hardware drivers' and the sim's
+        ``rate_hz``), for a caller that serves its reads on; ``None`` (the default): no
+        preference."""
+        return None
+
     def stop(self) -> None:
         """Stop the wheels now."""
 
@@ -127,10 +139,43 @@ class CameraStats:
     last_age_ns: int = 0
 
 
+@dataclass(frozen=True)
+class CameraEvent:
+    """Something the recorder should log (``events.jsonl``): a loss, a reconnect, the end.
+
+    ``kind`` is ``"disconnected"``, ``"reconnect_failed"``, ``"reconnected"``,
+    ``"stamp_fallback"`` or ``"end"``. ``gap_ns`` (on ``reconnect_failed`` and ``reconnected``)
+    is the outage so far, from the last frame before the loss; the exact gap between frames is
+    on the next frame's ``meta["gap_before_ns"]``.
+    """
+
+    t_ns: int
+    clock: str
+    kind: str
+    detail: str = ""
+    gap_ns: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 class Camera(Device):
-    """A camera whose capture runs on its own thread; consumers take the newest frame."""
+    """A camera whose capture runs on its own thread; consumers take the newest frame.
+
+    Besides frames and counters, callers (the recorder, the runtime) may ask every camera for
+    its events (:meth:`pop_events`) and whether its stream has ended (:attr:`finished`). The
+    defaults here are those of a live camera that reports nothing: no events, never finished.
+    A camera that reports its own losses and reconnects sets :attr:`reports_events`; one that
+    is a finite source (a replay) says when it is done through :attr:`finished`.
+    """
 
     kind = "camera"
+    #: :meth:`pop_events` reports the camera's losses (``disconnected``) and the first frame
+    #: after a reconnect carries ``meta["gap_before_ns"]``: the recorder takes its gap records
+    #: from the camera. False: the recorder's own fallback (:mod:`youbotloc.record.gaps`).
+    reports_events: ClassVar[bool] = False
+    #: the device is a V4L2 video node (``/dev/videoN``), which ``doctor`` checks for access.
+    uses_v4l2_device: ClassVar[bool] = False
 
     @abc.abstractmethod
     def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
@@ -142,6 +187,24 @@ class Camera(Device):
     @abc.abstractmethod
     def stats(self) -> CameraStats:
         """Counters so far."""
+
+    @property
+    def finished(self) -> bool:
+        """True once a finite source delivered its last frame and that frame was taken.
+        Default: a live camera, never finished."""
+        return False
+
+    def pop_events(self) -> list[CameraEvent]:
+        """Events since the last call (disconnects, reconnects, stamp fallbacks, end).
+        Default: a camera that reports none."""
+        return []
+
+    @property
+    def waits_for_consumer(self) -> bool:
+        """True when the camera holds each frame until it was taken instead of keeping to
+        real time (a replay with ``realtime: false``): a consumer loses nothing by being slow,
+        so it need not drop. Default: a live camera, false."""
+        return False
 
 
 class PoseSink(Device):
@@ -155,6 +218,9 @@ class PoseSink(Device):
     #: publish on the caller's thread instead of a background one; the runtime sets it before
     #: :meth:`open` when it replays a recording offline, so no pose is dropped.
     synchronous: bool = False
+    #: poses this sink dropped because it was busy (the run summary adds them up); a sink that
+    #: never drops keeps 0.
+    dropped: int = 0
 
     @abc.abstractmethod
     def publish(self, pose: PoseEstimate) -> None:

@@ -36,6 +36,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 from youbotloc.clock import Clock, Rate, interval_clock, s_to_ns
 from youbotloc.errors import DeviceStatusError, SafetyError
 from youbotloc.interfaces import BaseDriver
+from youbotloc.registry import DeviceContext
 from youbotloc.types import BaseSample, Odometry, Pose2D, WheelState
 from youbotloc.youbot import mecanum
 from youbotloc.youbot.mecanum import BaseGeometry, OdometryIntegrator
@@ -126,7 +127,7 @@ class WheelBase(BaseDriver, Generic[C]):
 
     Config: ClassVar[type[Any]] = WheelBaseConfig
 
-    def __init__(self, config: C, ctx: Any) -> None:
+    def __init__(self, config: C, ctx: DeviceContext) -> None:
         self.config: C = config
         self.ctx = ctx
         self.clock: Clock = ctx.clock
@@ -275,6 +276,15 @@ class WheelBase(BaseDriver, Generic[C]):
         return {w: fault_names(f) for w, f in zip(_WHEELS, self._last_flags)}
 
     # -- commands ---------------------------------------------------------------------------
+
+    def read_rate_hz(self) -> float:
+        """The config's ``rate_hz`` (also :meth:`samples`' default)."""
+        return float(self.config.rate_hz)
+
+    def velocity_limits(self) -> tuple[float, float]:
+        """The config's ``max_linear_m_s`` and ``max_angular_rad_s``, which
+        :meth:`set_velocity` enforces."""
+        return float(self.config.max_linear_m_s), float(self.config.max_angular_rad_s)
 
     def set_velocity(self, vx: float, vy: float, wz: float) -> None:
         """Command a body twist (m/s, m/s, rad/s); repeat within ``command_timeout_s``.
