@@ -35,11 +35,7 @@ MAX_FUNCTION_LINES = 80
 LONG = "# long:"
 #: functions over the limit that another change is taking apart, each with who and why; an
 #: entry that is no longer over the limit fails (take it out)
-LONG_ALLOWED = {
-    # the runtime's loop is being reworked with the Foxglove views (infer/runtime.py belongs to
-    # that change); it gets its steps or its reason there
-    "youbotloc/infer/runtime.py:Runtime._run_loop",
-}
+LONG_ALLOWED: set[str] = set()
 
 
 def _functions(path: Path) -> list[tuple[str, int, int, int]]:

@@ -87,6 +87,20 @@ log = logging.getLogger(__name__)
 PoseCallback = Callable[[PoseEstimate], None]
 
 
+@dataclasses.dataclass
+class _Duties:
+    """When the loop's duties are next due (runtime clock, ns); the STATUS window's latencies."""
+
+    wd_ns: int
+    status_ns: int
+    guard_ns: int
+    next_wd: int
+    next_status: int
+    next_guard: int
+    window_t0: int
+    window: list[float] = dataclasses.field(default_factory=list)
+
+
 class Runtime:
     """The running pipeline over devices that are already made (not yet opened).
 
@@ -366,8 +380,7 @@ class Runtime:
     def _offline(self) -> bool:
         """Not bound to real time (virtual clock, or a replay that waits for the consumer):
         nothing is gained by dropping, so sinks write every pose."""
-        cam_cfg = getattr(self.camera, "config", None)
-        return self.clock.is_virtual or getattr(cam_cfg, "realtime", True) is False
+        return self.clock.is_virtual or self.camera.waits_for_consumer
 
     def _finish_notify(self) -> None:
         if not self._stopping_sent:
@@ -388,58 +401,27 @@ class Runtime:
 
     def _run_loop(self, first: tuple[Frame, int] | None, seconds: float | None,
                   stack: ExitStack) -> None:
+        """The first frame (checks, warm-up, READY), then one newest frame after another until
+        the time is up, the input ends or the run is stopped; the systemd duties between."""
         clock, rc, s, pipe = self.clock, self.rc, self.summary, self._pipeline
         wall0 = time.monotonic()
-        if first is None:
-            raise DeviceTimeoutError(f"the camera gave no frame in {self.first_frame_timeout_s:.0f}"
-                                     " s")
-        frame, t_recv = first
-        pipe.check_camera(frame)
-        self._check_offset_source(frame)
-        pipe.prepare(frame, self.localizer)
-        t_start = clock.now_ns()
+        t_start = self._first_frame(first)
         t_end = t_start + s_to_ns(seconds) if seconds is not None else None
-        x0, pre_s = pipe.first(frame, t_recv)
-        self._offer_geometric(frame, t_recv)
-        t_inf = time.perf_counter()
-        first_pose = pipe.process(frame, t_recv, x0)
-        pipe.seed_timing(pre_s, time.perf_counter() - t_inf)
-        self._handle_pose(first_pose)
-        self.notifier.ready(status=f"running: {self.model.backend.describe()}")
-
         overlap = rc.overlap and not clock.is_virtual
         mailbox = Mailbox()
         if overlap:
             self._state.start_thread(stack, lambda: pipe.grab_loop(mailbox), "grab")
-
-        wd_ns = self.notifier.watchdog_interval_ns if rc.watchdog else 0
-        status_ns = s_to_ns(rc.status_interval_s)
-        guard_ns = s_to_ns(rc.pose_guard.check_interval_s)
         stall_ns = s_to_ns(rc.stall_timeout_s)
-        now = clock.now_ns()
-        next_wd, next_status, next_guard = now, now + status_ns, now + guard_ns
-        last_frame_ns = now
-        window: list[float] = []
-        window_t0 = now
-        if wd_ns:
-            self.notifier.watchdog()
-            next_wd = now + wd_ns
+        duties = self._duties_from(clock.now_ns())
+        last_frame_ns = clock.now_ns()
         while not self.stop_event.is_set():
             now = clock.now_ns()
             if t_end is not None and now >= t_end:
                 s.stop_reason = "time"
                 break
-            if overlap:
-                item = mailbox.get(self.grab_timeout_s)
-                if item is None and mailbox.closed:
-                    if pipe.camera_finished():
-                        s.stop_reason = "end of input"
-                    break
-            else:
-                item = pipe.take_prepared()
-                if item is None and pipe.camera_finished():
-                    s.stop_reason = "end of input"
-                    break
+            ended, item = self._next_item(overlap, mailbox)
+            if ended:
+                break
             now = clock.now_ns()
             if item is not None:
                 frame, t_recv, buf = item
@@ -447,34 +429,87 @@ class Runtime:
                 pose = pipe.infer(frame, t_recv, buf, overlap=overlap)
                 self._handle_pose(pose)
                 if pose is not None:
-                    window.append(pose.latency_ns / 1e6)
+                    duties.window.append(pose.latency_ns / 1e6)
                 last_frame_ns = now = clock.now_ns()
             elif now - last_frame_ns > stall_ns:
                 raise DeviceTimeoutError(f"the camera gave no frame for {rc.stall_timeout_s:g} s")
-            if wd_ns and now >= next_wd:
-                self.notifier.watchdog()
-                next_wd = now + wd_ns
-            if now >= next_guard:
-                self._guard_poll()
-                next_guard = now + guard_ns
-            if now >= next_status:
-                txt = self._status_text(window, (now - window_t0) / 1e9)
-                self.notifier.status(txt)
-                log.info("%s", txt)
-                if self.views is not None:
-                    self.views.on_status(now, txt)
-                window, window_t0, next_status = [], now, now + status_ns
+            self._do_duties(now, duties)
         else:
             s.stop_reason = s.stop_reason or "stopped"
         self._finish_notify()
         s.seconds = (clock.now_ns() - t_start) / 1e9
         s.wall_seconds = time.monotonic() - wall0
 
+    def _first_frame(self, first: tuple[Frame, int] | None) -> int:
+        """Check the first frame against the model and the map, warm up on it, publish its
+        pose and tell systemd READY; returns the runtime clock's time the run starts at."""
+        if first is None:
+            raise DeviceTimeoutError(f"the camera gave no frame in {self.first_frame_timeout_s:.0f}"
+                                     " s")
+        pipe = self._pipeline
+        frame, t_recv = first
+        pipe.check_camera(frame)
+        self._check_offset_source(frame)
+        pipe.prepare(frame, self.localizer)
+        t_start = self.clock.now_ns()
+        x0, pre_s = pipe.first(frame, t_recv)
+        self._offer_geometric(frame, t_recv)
+        t_inf = time.perf_counter()
+        first_pose = pipe.process(frame, t_recv, x0)
+        pipe.seed_timing(pre_s, time.perf_counter() - t_inf)
+        self._handle_pose(first_pose)
+        self.notifier.ready(status=f"running: {self.model.backend.describe()}")
+        return t_start
+
+    def _next_item(self, overlap: bool, mailbox: Mailbox) -> tuple[bool, Any]:
+        """``(ended, item)``: the next prepared frame (None: none yet), or the input's end (the
+        stop reason set when the camera says it finished)."""
+        pipe = self._pipeline
+        if overlap:
+            item = mailbox.get(self.grab_timeout_s)
+            if item is None and mailbox.closed:
+                if pipe.camera_finished():
+                    self.summary.stop_reason = "end of input"
+                return True, None
+            return False, item
+        item = pipe.take_prepared()
+        if item is None and pipe.camera_finished():
+            self.summary.stop_reason = "end of input"
+            return True, None
+        return False, item
+
+    def _duties_from(self, now: int) -> _Duties:
+        rc = self.rc
+        status_ns, guard_ns = s_to_ns(rc.status_interval_s), s_to_ns(rc.pose_guard.check_interval_s)
+        d = _Duties(self.notifier.watchdog_interval_ns if rc.watchdog else 0, status_ns, guard_ns,
+                    next_wd=now, next_status=now + status_ns, next_guard=now + guard_ns,
+                    window_t0=now)
+        if d.wd_ns:
+            self.notifier.watchdog()
+            d.next_wd = now + d.wd_ns
+        return d
+
+    def _do_duties(self, now: int, d: _Duties) -> None:
+        """Between frames: the systemd watchdog, the arm pose guard and the STATUS line, each
+        when it is due."""
+        if d.wd_ns and now >= d.next_wd:
+            self.notifier.watchdog()
+            d.next_wd = now + d.wd_ns
+        if now >= d.next_guard:
+            self._guard_poll()
+            d.next_guard = now + d.guard_ns
+        if now >= d.next_status:
+            txt = self._status_text(d.window, (now - d.window_t0) / 1e9)
+            self.notifier.status(txt)
+            log.info("%s", txt)
+            if self.views is not None:
+                self.views.on_status(now, txt)
+            d.window, d.window_t0, d.next_status = [], now, now + d.status_ns
+
     def _summarise(self) -> RunSummary:
-        stats = getattr(self.camera, "stats", None)
         with self._state.lock:
             self.summary.finish(
-                camera_dropped=int(getattr(stats, "dropped", 0) or 0), fusion=self.fusion,
+                camera_dropped=self.camera.stats.dropped, fusion=self.fusion,
                 cnn_counts=self._pipeline.cnn_counts,
                 geometric_counts=self._geo.counts if self._geo is not None else {},
                 sinks=self.sinks)
@@ -533,9 +568,6 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
     rc = cfg.runtime
     sinks = [registry.create("sink", s, ctx, ("sinks", i)) for i, s in enumerate(cfg.sinks)]
     for spec, sink in zip(cfg.sinks, sinks):  # fail before the (slow) model load
-        if not isinstance(sink, PoseSink):
-            raise PluginError(f"sink {spec.plugin}: {type(sink).__name__} is not a "
-                              "youbotloc.interfaces.PoseSink subclass")
         reason = type(sink).check_available()
         if reason:
             raise PluginError(f"sink {spec.plugin}: {reason}")
