@@ -158,6 +158,19 @@ class CameraEvent:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def as_event(self) -> tuple[str, str, dict[str, Any]]:
+        """``(kind, message, extra)`` of its ``events.jsonl`` line, the recorder's and the
+        runtime's alike: ``camera_<kind>``, with the camera's own stamp and the gap so far."""
+        extra: dict[str, Any] = {"camera_t_ns": self.t_ns, "camera_clock": self.clock}
+        if self.gap_ns is not None:
+            extra["gap_s"] = self.gap_ns / 1e9
+        return f"camera_{self.kind}", self.detail or self.kind, extra
+
+    @property
+    def is_loss(self) -> bool:
+        """A disconnect or a failed reconnect: worth a warning."""
+        return self.kind in ("disconnected", "reconnect_failed")
+
 
 class Camera(Device):
     """A camera whose capture runs on its own thread; consumers take the newest frame.

@@ -368,3 +368,33 @@ def test_camera_labelled_model_publishes_base_poses() -> None:
         assert again.yaw == pytest.approx(math.radians(10), abs=1e-6)
         assert math.hypot(p.x - cam_x, p.y + cam_x) == pytest.approx(math.hypot(off.x, off.y),
                                                                      abs=1e-6)
+
+
+class LosingCamera(NumberedCamera):
+    """A camera that reports a loss and a return (its own events, as the V4L2 driver does)
+    after frame 10, then goes quiet after frame 20."""
+
+    def _capture(self) -> Any:
+        if self.n == 10:
+            self._event("disconnected", "device gone: /dev/video0")
+            self._event("reconnected", "back on /dev/video0", gap_ns=40 * MS)
+        return super()._capture()
+
+
+def test_the_runs_events_hold_the_cameras_events_and_a_failed_runs_error(
+        tmp_path: Path) -> None:
+    clock = VirtualClock()
+    events = tmp_path / "events.jsonl"
+    cam = LosingCamera(clock, stop_after=20)
+    rt, col = make_rt(cfg_with(f"runtime: {{stall_timeout_s: 0.3, events: '{events}'}}"),
+                      camera=cam, clock=clock)
+    with pytest.raises(DeviceTimeoutError):
+        rt.run(seconds=5)
+    ev = [json.loads(line) for line in events.read_text().splitlines()]
+    kinds = [e["kind"] for e in ev]
+    assert kinds == ["start", "camera_disconnected", "camera_reconnected", "error", "stop"]
+    lost, back = ev[1], ev[2]
+    assert lost["message"] == "camera: device gone: /dev/video0" and lost["level"] == "warning"
+    assert back["gap_s"] == 0.04 and back["level"] == "info"
+    assert lost["camera_clock"] == lost["clock"] == clock.name
+    assert ev[3]["error"] == "DeviceTimeoutError" and ev[4]["poses"] == 20

@@ -59,6 +59,7 @@ from youbotloc.errors import (
     SafetyError,
 )
 from youbotloc.infer.backends import RuntimeModel, open_model
+from youbotloc.infer.events import log_camera_events, open_run_events
 from youbotloc.infer.fusion import OdomFusion, pose_problem
 from youbotloc.infer.geometric import GeometricThread
 from youbotloc.infer.notify import Notifier
@@ -69,7 +70,7 @@ from youbotloc.infer.summary import RunState, RunSummary, StatusLine
 from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, PoseSink
 from youbotloc.localize.localizer import MapLocalizer
 from youbotloc.types import Frame, Pose2D, PoseEstimate
-from youbotloc.writers import EventLogHandler, event
+from youbotloc.writers import event
 from youbotloc.youbot.kinematics import (
     camera_in_base,
     camera_pose_2d,
@@ -351,31 +352,13 @@ class Runtime:
         return self._summarise()
 
     def _open_events(self, stack: ExitStack) -> None:
-        """``runtime.events``: the run's start and stop, and every warning its parts tag as an
-        event (``extra=event(...)``: gaps, read errors, refusals, restarts), appended to a
-        JSON-lines file while the run lasts. Events come from the log at INFO and above (the
-        command line's level)."""
-        if self.rc.events is None:
-            return
-        h = EventLogHandler(Path(self.rc.events), self.clock)
-        lg = logging.getLogger("youbotloc")
-        stack.callback(h.close)
-        lg.addHandler(h)
-        stack.callback(lg.removeHandler, h)
-
-        def stopped(_type: object, err: BaseException | None, _tb: object) -> None:
-            s = self.summary
-            if err is not None:
-                h.note("error", f"the run failed: {type(err).__name__}: {err}",
-                       error=type(err).__name__)
-            h.note("stop", f"the run stopped: {s.stop_reason or 'error'}",
-                   reason=s.stop_reason, poses=s.poses, fused=s.fused,
-                   odometry_gaps=s.odometry_gaps)
-
-        stack.push(stopped)
-        h.note("start", f"run: model {self.model.short_hash}, {self.model.backend.describe()}",
-               model_sha256=self.model.sha256, fusion=self.fusion is not None,
-               localizer=self._geo is not None)
+        """``runtime.events`` (:mod:`youbotloc.infer.events`), open while the run lasts."""
+        if self.rc.events is not None:
+            open_run_events(stack, Path(self.rc.events), self.clock, self.summary,
+                            f"run: model {self.model.short_hash}, "
+                            f"{self.model.backend.describe()}",
+                            model_sha256=self.model.sha256, fusion=self.fusion is not None,
+                            localizer=self._geo is not None)
 
     def _offline(self) -> bool:
         """Not bound to real time (virtual clock, or a replay that waits for the consumer):
@@ -495,6 +478,7 @@ class Runtime:
         if d.wd_ns and now >= d.next_wd:
             self.notifier.watchdog()
             d.next_wd = now + d.wd_ns
+        log_camera_events(self.camera)
         if now >= d.next_guard:
             self._guard_poll()
             d.next_guard = now + d.guard_ns

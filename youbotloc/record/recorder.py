@@ -324,10 +324,8 @@ class Recorder:
         for ev in cam.pop_events():
             if ev.kind == "end":  # the recorder's own camera_end event says it, once
                 continue
-            extra = {"camera_t_ns": ev.t_ns, "camera_clock": ev.clock}
-            if ev.gap_ns is not None:
-                extra["gap_s"] = ev.gap_ns / NS_PER_S
-            self.event(f"camera_{ev.kind}", ev.detail or ev.kind, **extra)
+            kind, message, extra = ev.as_event()
+            self.event(kind, message, **extra)
             gaps.camera_event(ev.kind, ev.t_ns, ev.detail)
 
     def _to_local(self, t_ns: int, clock: str) -> int:
