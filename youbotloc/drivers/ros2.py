@@ -331,7 +331,23 @@ class _Queue:
 
 
 @dataclass(frozen=True)
-class Ros2BaseConfig:
+class Ros2SubscriberConfig:
+    """The params the ``ros2`` base and arm plugins share: their node, the stamps they keep,
+    the read timeout, the queue of samples and the subscriptions' QoS."""
+
+    node_name: str = field(default="youbotloc", metadata={"min_len": 1})
+    stamp: Literal["header", "receive"] = "header"
+    read_timeout_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 600.0})
+    queue: int = field(default=512, metadata={"min": 1})
+    #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
+    mode: Literal["latest", "queue"] = "latest"
+    #: ``best_effort`` also takes best-effort publishers (a reliable one cannot)
+    qos: Reliability = "reliable"
+    qos_depth: int = field(default=50, metadata={"min": 1, "max": 10000})
+
+
+@dataclass(frozen=True)
+class Ros2BaseConfig(Ros2SubscriberConfig):
     """Params of the ``ros2`` base plugin."""
 
     odom_topic: str = field(default="/odom", metadata={"min_len": 1})
@@ -340,33 +356,15 @@ class Ros2BaseConfig:
     wheel_joints: tuple[str, str, str, str] = WHEEL_JOINTS
     #: undo the ROS wrapper's sign flip of LF and LB wheel positions
     negate_wheels: tuple[bool, bool, bool, bool] = (True, False, True, False)
-    node_name: str = field(default="youbotloc", metadata={"min_len": 1})
-    stamp: Literal["header", "receive"] = "header"
-    read_timeout_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 600.0})
-    queue: int = field(default=512, metadata={"min": 1})
-    #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
-    mode: Literal["latest", "queue"] = "latest"
-    #: ``best_effort`` also takes best-effort publishers (a reliable one cannot)
-    qos: Reliability = "reliable"
-    qos_depth: int = field(default=50, metadata={"min": 1, "max": 10000})
     geometry: BaseGeometry = field(default_factory=BaseGeometry)
 
 
 @dataclass(frozen=True)
-class Ros2ArmConfig:
+class Ros2ArmConfig(Ros2SubscriberConfig):
     """Params of the ``ros2`` arm plugin."""
 
     joint_states_topic: str = field(default="/joint_states", metadata={"min_len": 1})
     joints: tuple[str, ...] = field(default=ARM_JOINTS, metadata={"min_len": 5, "max_len": 5})
-    node_name: str = field(default="youbotloc", metadata={"min_len": 1})
-    stamp: Literal["header", "receive"] = "header"
-    read_timeout_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 600.0})
-    queue: int = field(default=512, metadata={"min": 1})
-    #: ``latest``: read() returns the newest unread message's sample; ``queue``: all, in order
-    mode: Literal["latest", "queue"] = "latest"
-    #: ``best_effort`` also takes best-effort publishers (a reliable one cannot)
-    qos: Reliability = "reliable"
-    qos_depth: int = field(default=50, metadata={"min": 1, "max": 10000})
 
 
 #: ``(message type, topic, callback)`` of one subscription
