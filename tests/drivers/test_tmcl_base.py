@@ -6,6 +6,7 @@ protocol; the tests look at the frames the modules received.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -73,7 +74,11 @@ def test_serial_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:
         assert samples[0].wheels.error_flags == (0, 0, 0, 0)
         # the transport of the driver's axis group, and its facts in describe()
         assert base.transport is base.axes.transport
-        assert base.describe()["port"] == base.transport.describe()["port"]
+        # the driver's stats and its bus's both stand: neither overwrites the other
+        d = base.describe()
+        assert d["link"]["port"] == base.transport.describe()["port"]
+        assert d["link"]["stats"]["requests"] > 0 and "requests" not in d["stats"]
+        assert d["stats"] == dataclasses.asdict(base.stats)
 
 
 def test_can_odometry_follows_scripted_motion(vclock: VirtualClock) -> None:

@@ -112,7 +112,9 @@ class TmclArm(JointArm[TC]):
         return tuple(v == 1 for v in flags)
 
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), **self.axes.describe()}
+        """The driver's own facts and ``stats``, and its bus's under ``link`` (the transport,
+        its port or channel and its own ``stats``: requests, timeouts, retries...)."""
+        return {**super().describe(), "link": self.axes.describe()}
 
 
 class TmclSerialArm(TmclSerialPlugin, TmclArm[TmclSerialArmConfig]):

@@ -83,7 +83,9 @@ class TmclBase(WheelBase[TC]):
         self.axes.stop()
 
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), **self.axes.describe()}
+        """The driver's own facts and ``stats``, and its bus's under ``link`` (the transport,
+        its port or channel and its own ``stats``: requests, timeouts, retries...)."""
+        return {**super().describe(), "link": self.axes.describe()}
 
 
 class TmclSerialBase(TmclSerialPlugin, TmclBase[TmclSerialBaseConfig]):
