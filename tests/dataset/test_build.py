@@ -5,15 +5,18 @@ from __future__ import annotations
 import math
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from tests.fakes.record_world import FakeWorld, record_fake
+from youbotloc.cli import main
 from youbotloc.dataset.build import Window, build_dataset, camera_poses_2d, parse_image_size
 from youbotloc.dataset.format import Dataset
 from youbotloc.dataset.labels import ExternalLabels
 from youbotloc.errors import DatasetError, UsageError
+from youbotloc.timesync.model import ClockModel
 from youbotloc.types import Pose2D
 from youbotloc.youbot.kinematics import base_to_camera_2d, camera_in_base, mount_transform
 
@@ -234,3 +237,21 @@ def test_a_config_and_keyword_arguments_build_the_same(rec: tuple[Path, FakeWorl
     ma, mb = (json.loads((tmp_path / d / "manifest.json").read_text()) for d in "ab")
     assert ma.pop("created_utc") and mb.pop("created_utc")
     assert ma == mb and ma["label_frame"] == "base" and ma["tolerance_s"] == 0.2
+
+
+def test_the_clock_refit_takes_timesync_outlier_sigma(rec: tuple[Path, FakeWorld], tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """``dataset build`` refits the session's clock model with the user's
+    ``timesync.outlier_sigma``, as the live monitor and ``timesync check`` fit it."""
+    seen: list[float] = []
+    fit = ClockModel.fit.__func__  # type: ignore[attr-defined]
+
+    def spy(cls: type[ClockModel], ms: Any, outlier_sigma: float = 3.0, **kw: Any) -> Any:
+        seen.append(outlier_sigma)
+        return fit(cls, ms, outlier_sigma, **kw)
+
+    monkeypatch.setattr(ClockModel, "fit", classmethod(spy))
+    sess, _ = rec
+    assert main(["--set", "timesync.outlier_sigma=1.75", "dataset", "build", str(sess),
+                 "--out", str(tmp_path / "d"), "--labels", "odometry"]) == 0
+    assert seen and set(seen) == {1.75}

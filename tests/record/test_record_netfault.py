@@ -83,7 +83,7 @@ def test_record_carries_on_through_a_faulted_link_with_the_gap_in_events(
     device_stats = sess.meta["device_stats"]["base"]
     assert device_stats["lost"] >= shim_path.to_client.lost and device_stats["drops"] == 1
     # the clock model from clock.jsonl: within 0.5 ms of the youBot PC's true offset
-    model = fit_clock_model(read_measurements(out / "clock.jsonl"))
+    model = fit_clock_model(read_measurements(out / "clock.jsonl"), TimesyncConfig().outlier_sigma)
     assert isinstance(model, ClockModel) and model.n_used >= 10
     rmm = RealtimeClock().now_ns() - MonotonicClock().now_ns()
     truth = remote.from_base(model.ref_mono_ns + rmm) - model.ref_mono_ns

@@ -26,6 +26,7 @@ from tests.fakes.netfault import FaultRelay, Faults, netem_on_loopback
 from tests.fakes.waiting import wait_until
 from youbotloc.cli import main
 from youbotloc.clock import DriftingClock, MonotonicClock, RealtimeClock
+from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.record.clocksync import ClockLink, fit_clock_model
 from youbotloc.timesync.client import SntpClient
 from youbotloc.timesync.model import ClockModel
@@ -84,7 +85,7 @@ def _recorder_model(relay: FaultRelay, n: int = 30) -> tuple[ClockLink, ClockMod
     finally:
         link.halt()
         link.stop()
-    model = fit_clock_model(link.measurements)
+    model = fit_clock_model(link.measurements, TimesyncConfig().outlier_sigma)
     assert isinstance(model, ClockModel)
     return link, model
 

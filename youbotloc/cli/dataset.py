@@ -128,13 +128,15 @@ def run_build(args: argparse.Namespace) -> int:
     from youbotloc.dataset.build import Window, build_dataset
     from youbotloc.dataset.labels import ExternalLabels
 
-    cfg = config_from_args(args).dataset_build
+    full = config_from_args(args)
+    cfg = full.dataset_build
     external = (ExternalLabels.from_config(Path(args.labels_file), cfg.external)
                 if args.labels_file else None)
     windows = [Window.parse(w, True) for w in args.keep] + \
         [Window.parse(w, False) for w in args.drop]
     summary = build_dataset(args.sessions, args.out, cfg, external=external, windows=windows,
-                            overwrite=args.overwrite)
+                            overwrite=args.overwrite,
+                            clock_outlier_sigma=full.timesync.outlier_sigma)
     if cfg.label_source == "auto":
         print(f"label source: {summary.label_source}")
     print(summary.format())

@@ -417,6 +417,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
                   config: DatasetBuildConfig | None = None, *,
                   external: ExternalLabels | None = None,
                   windows: Sequence[Window] | None = None, overwrite: bool = False,
+                  clock_outlier_sigma: float | None = None,
                   label_source: str | None = None, to_camera: bool | None = None,
                   image_size: tuple[int, int] | None = None, tolerance_s: float | None = None,
                   time_correction: bool | None = None, select_fraction: float | None = None,
@@ -444,6 +445,8 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
         external: the pose log for the ``external`` label source.
         windows: time windows (seconds since each session's first frame) to keep or drop.
         overwrite: allow writing into a non-empty ``out``.
+        clock_outlier_sigma: the refitted clock model's outlier gate (``timesync.outlier_sigma``;
+            default that key's default).
 
     Raises:
         DatasetError: no usable session, unreadable labels, or nothing kept.
@@ -459,7 +462,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
     if not sessions:
         raise UsageError("dataset build needs at least one session")
     windows = list(windows or [])
-    opened = [Session.open(p) for p in sessions]
+    opened = [Session.open(p, clock_outlier_sigma=clock_outlier_sigma) for p in sessions]
     out = Path(out)
     dfmt.check_out(out, overwrite=overwrite)
     source = resolve_label_source(cfg.label_source, opened, external)

@@ -35,10 +35,10 @@ class LocalModel(Protocol):
     def to_local_array(self, t_remote_ns: np.ndarray) -> np.ndarray: ...
 
 
-def fit_clock_model(ms: Sequence[Any]) -> LocalModel:
+def fit_clock_model(ms: Sequence[Any], outlier_sigma: float) -> LocalModel:
     """Refit the whole log with :meth:`youbotloc.timesync.model.ClockModel.fit` (robust
-    offset + drift)."""
-    return ClockModel.fit(list(ms))
+    offset + drift, ``timesync.outlier_sigma``)."""
+    return ClockModel.fit(list(ms), outlier_sigma)
 
 
 def write_measurement(f: Any, m: Any) -> None:

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.errors import SessionError
 from youbotloc.files import read_log, read_regular
 from youbotloc.record.clocksync import fit_clock_model, read_measurements
@@ -203,10 +204,14 @@ class Session:
         self.meta = meta
         self.finished = finished
         self.torn_rows = 0
+        #: the clock model's outlier gate when it is refitted (``timesync.outlier_sigma``)
+        self.clock_outlier_sigma = TimesyncConfig().outlier_sigma
 
     @classmethod
-    def open(cls, path: str | Path) -> Session:
-        """Open a session folder; :class:`SessionError` if it is not one."""
+    def open(cls, path: str | Path, *, clock_outlier_sigma: float | None = None) -> Session:
+        """Open a session folder; :class:`SessionError` if it is not one.
+        ``clock_outlier_sigma``: the outlier gate of :meth:`clock_model`'s refit (default
+        ``timesync.outlier_sigma``'s)."""
         p = Path(path)
         if not p.is_dir():
             raise SessionError(f"{p}: no such session folder")
@@ -230,7 +235,10 @@ class Session:
                                    f"this youbotloc reads ({VERSION}); upgrade youbotloc")
         finished = not (p / MARKER_FILE).exists() and meta.get("state") in (
             "finished", "disk_full", "error")
-        return cls(p, meta, finished)
+        sess = cls(p, meta, finished)
+        if clock_outlier_sigma is not None:
+            sess.clock_outlier_sigma = clock_outlier_sigma
+        return sess
 
     def __len__(self) -> int:
         """The number of frames."""
@@ -322,7 +330,7 @@ class Session:
         ms = self.clock_measurements()
         if not ms:
             return None
-        return fit_clock_model(ms)
+        return fit_clock_model(ms, self.clock_outlier_sigma)
 
     @property
     def arm_pose(self) -> tuple[float, float, float, float, float] | None:
