@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.fakes.entry_points import install
 from tests.localize import synth
+from tests.localize.test_features import WideOrbConfig
 from youbotloc.dataset.format import Dataset
 from youbotloc.evaluate.map import fix_stats, localize_rows
 from youbotloc.localize import points3d
@@ -163,3 +165,27 @@ def test_mono_map_by_triangulation(sim: dict) -> None:
     s = fix_stats(fixes, truth)
     assert s["accepted"] >= 2 and s["wrong_fixes"] == 0, s
     assert s["accepted_errors"]["position_m"]["median"] < 0.05
+
+
+def test_a_feature_kinds_params_are_built_into_the_map_and_used_by_its_queries(
+        sim: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``map.feature_params`` reaches the kind's ``Config`` when the map is built, is stored
+    in the map, and describes the queries as the map was described."""
+    install(monkeypatch, "features", "wide_orb", "tests.localize.test_features:WideOrbFeatures")
+    ds = sim["ds"]
+    path = sim["root"] / "wide.npz"
+    rows = sim["split"].fit_rows
+    build_map(ds, rows, path, config=MapConfig(features="wide_orb", feature_params={"patch": 41},
+                                              n_features=300, keyframe_dist_m=0.5))
+    loc = MapLocalizer.open(path)
+    try:
+        assert loc.map_config.feature_params == {"patch": 41}
+        assert loc._ext.features.config == WideOrbConfig(patch=41)
+        fixes = localize_rows(loc, ds, sim["split"].test[:10])
+        assert sum(f.accepted for f in fixes) >= 5
+    finally:
+        loc.close()
+    with pytest.raises(MapError, match=r"params\.patch: must be >= 5"):
+        build_map(ds, rows, sim["root"] / "bad.npz",
+                  config=MapConfig(features="wide_orb", feature_params={"patch": 2}))
+    assert not (sim["root"] / "bad.npz").exists()

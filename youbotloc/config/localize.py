@@ -122,6 +122,9 @@ class MapConfig:
     Attributes:
         features: the local feature kind, a ``features`` plugin: ``orb``, ``sift``, ``akaze``
             (where OpenCV has it) or one another package adds (``youbotloc plugins``).
+        feature_params: the feature kind's own params, checked against its ``Config`` (the
+            built-ins have none; a plugin's are listed by ``youbotloc plugins``). Stored in the
+            map, so queries are described as the map was.
         n_features: features kept per keyframe (before dropping those without 3D).
         grid: (columns, rows) of the bucketing grid that spreads the features over the image.
         depth_source: :data:`DEPTH_SOURCES`.
@@ -150,6 +153,7 @@ class MapConfig:
     """
 
     features: str = field(default="orb", metadata={"min_len": 1})
+    feature_params: dict[str, Any] = field(default_factory=dict)
     n_features: int = field(default=1000, metadata={"min": 50, "max": 100_000})
     grid: tuple[int, int] = field(default=(8, 5), metadata={"min": 1, "max": 1000})
     depth_source: Literal["auto", "depth", "stereo", "mono"] = "auto"

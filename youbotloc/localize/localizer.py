@@ -111,7 +111,8 @@ class MapLocalizer:
         mc = self.map_config
         self._ext = Extractor(mc.features, config.n_features,
                               tuple(mc.grid),  # type: ignore[arg-type]
-                              (mc.fast_threshold, mc.min_fast_threshold), mc.normalize)
+                              (mc.fast_threshold, mc.min_fast_threshold), mc.normalize,
+                              mc.feature_params)
         self._matcher = cv2.BFMatcher(self._ext.norm)
         if config.threads is not None:
             cv2.setNumThreads(int(config.threads))

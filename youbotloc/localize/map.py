@@ -227,7 +227,8 @@ def _extract(plan: _Plan, idx: list[int], workers: int) -> list[_Keyframe | None
     def tools() -> tuple[Extractor, points3d.StereoDepth | None, Any]:
         if not hasattr(local, "ext"):
             local.ext = Extractor(cfg.features, cfg.n_features, cfg.grid,
-                                  (cfg.fast_threshold, cfg.min_fast_threshold), cfg.normalize)
+                                  (cfg.fast_threshold, cfg.min_fast_threshold), cfg.normalize,
+                                  cfg.feature_params)
             local.stereo = points3d.StereoDepth(cfg.sgbm_disparities,
                                                 lr_check_px=cfg.lr_check_px) \
                 if plan.source == "stereo" else None
@@ -400,7 +401,7 @@ def _calibrate(plan: _Plan, first: list[_Keyframe], meta: dict[str, Any], sel: n
                                     None if g.t_map_cam is None else np.asarray(g.t_map_cam)))
     mc = plan.cfg
     ext = Extractor(mc.features, lcfg.n_features, mc.grid,
-                    (mc.fast_threshold, mc.min_fast_threshold), mc.normalize)
+                    (mc.fast_threshold, mc.min_fast_threshold), mc.normalize, mc.feature_params)
     feats = []
     for i in sel:  # each select row's features once, for every pass
         gray = _read(ds.image_path(int(i)))

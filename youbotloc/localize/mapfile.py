@@ -365,7 +365,9 @@ def check_header(path: Path | str, meta: dict[str, Any], arrays: dict[str, np.nd
     if isinstance(meta.get("features"), str):
         from youbotloc.localize.features import Extractor
         try:
-            want = Extractor(meta["features"], 1).empty_descriptors()
+            params = (meta.get("config") or {}).get("feature_params")
+            want = Extractor(meta["features"], 1, params=params if isinstance(params, dict)
+                             else None).empty_descriptors()
         except MapError as err:
             raise bad(str(err)) from err
         d = arrays["desc"]
