@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from youbotloc import registry
+from youbotloc import extras, registry
 from youbotloc.config import PluginSpec, Source, loads_config
 from youbotloc.errors import ConfigError, PluginError
 from youbotloc.registry import DeviceContext
@@ -33,7 +33,7 @@ def test_missing_module_is_reported_not_raised(monkeypatch: pytest.MonkeyPatch) 
 def test_missing_sdk_names_the_extra(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     (tmp_path / "needs_soem.py").write_text("import pysoem_not_here as pysoem\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(registry._EXTRAS, "pysoem_not_here", "ethercat")
+    monkeypatch.setitem(extras.EXTRAS, "pysoem_not_here", "ethercat")
     monkeypatch.setitem(registry.BUILTINS["base"], "soemtest", "needs_soem:X")
     with pytest.raises(PluginError, match=r"pip install 'youbotloc\[ethercat\]'"):
         registry.load("base", "soemtest")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 
 from tests.fakes.record_world import record_fake
 from youbotloc.cli import main
+from youbotloc.dataset.format import Dataset
 
 
 @pytest.fixture(scope="module")
@@ -138,15 +140,21 @@ def test_bag_commands_without_the_bag_extra_say_how_to_install_it(
     assert not (tmp_path / "t.mcap").exists() and not (tmp_path / "imp").exists()
 
 
-def test_a_plot_without_matplotlib_says_how_to_install_it(
-        session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+def test_without_matplotlib_the_dataset_is_built_and_the_plot_skipped_in_one_line(
+        session: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture,
         monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    """The plot is not the point of dataset build: one warning line, then the dataset."""
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
     out = tmp_path / "ds"
-    rc = main(["dataset", "build", str(session), "--out", str(out), "--keep", "0:1",
-               "--image-size", "32x24"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2
-    assert err == ["youbotloc dataset: error: the trajectory plot (--no-plot skips it) needs "
-                   "matplotlib, which is not installed: pip install 'youbotloc[plot]'"], err
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    with caplog.at_level(logging.WARNING):
+        rc = main(["dataset", "build", str(session), "--out", str(out), "--keep", "0:1",
+                   "--image-size", "32x24"])
+    assert rc == 0
+    assert [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING] == [
+        "the trajectory plot skipped: matplotlib is not installed (pip install "
+        "'youbotloc[plot]')"]
+    assert len(Dataset.open(out)) > 0
+    assert "plot" not in json.loads((out / "manifest.json").read_text())
+    assert not (out / "trajectory.png").exists()

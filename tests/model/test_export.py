@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -97,3 +98,29 @@ def test_export_to_an_unwritable_place_is_one_error_and_leaves_nothing(tmp_path:
     with pytest.raises(ModelError, match="cannot write the ONNX file"):
         export_onnx(p, tmp_path / "file" / "m.onnx")  # a file where a folder should be
     assert sorted(q.name for q in tmp_path.iterdir()) == ["file", "thesis.pt"]
+
+
+@pytest.mark.parametrize("hidden", ["onnx", "onnxruntime"])
+def test_export_without_its_extra_refuses_before_any_work(
+        tmp_path: Path, hidden: str, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """The export is the command's point: without onnx (to write) or onnxruntime (to check)
+    it refuses in one line naming the extra, before the model is even read."""
+    from youbotloc.cli import main
+
+    src = _model(tmp_path, "thesis")
+    monkeypatch.setitem(sys.modules, hidden, None)  # import HIDDEN -> ImportError
+    read: list[object] = []
+    monkeypatch.setattr("youbotloc.model.export.load_model", lambda *a: read.append(a))
+    out = tmp_path / "m.onnx"
+    assert main(["export", str(src), "--onnx", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"youbotloc export: error: export needs {hidden}, which is not installed: "
+                   "pip install 'youbotloc[onnx]'"], err
+    assert read == [] and not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == [
+        "thesis.pt"]
+    if hidden == "onnxruntime":  # --no-check needs no onnxruntime
+        monkeypatch.undo()
+        monkeypatch.setitem(sys.modules, "onnxruntime", None)
+        assert main(["export", str(src), "--onnx", str(out), "--no-check"]) == 0
+        assert out.is_file()

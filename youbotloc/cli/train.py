@@ -9,6 +9,7 @@ from youbotloc.cli.common import config_from_args, number
 from youbotloc.config import Config
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.train import TrainConfig
+from youbotloc.extras import require
 from youbotloc.types import parse_size
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ def input_size_given(cfg: Config) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     cfg = train_config(args)
+    require(["torch"], "train")  # before the dataset is read
     import torch
 
     from youbotloc.model.nets import check_train_config
@@ -72,5 +74,6 @@ def run(args: argparse.Namespace) -> int:
           f"(loss {res.best_val_loss:.3f}); "
           f"{res.epochs_run} epochs in {res.seconds:.0f} s"
           f"{', stopped early' if res.stopped_early else ''}")
-    print(f"model: {res.model_path}\nlog: {side['log']}\ncurves: {side['curves']}")
+    print(f"model: {res.model_path}\nlog: {side['log']}"
+          + (f"\ncurves: {side['curves']}" if side["curves"].is_file() else ""))
     return 0

@@ -45,7 +45,7 @@ from youbotloc.dataset.labelling import (  # the labelling steps, named here for
     resolve_label_source,
 )
 from youbotloc.dataset.labels import ExternalLabels, frame_source
-from youbotloc.dataset.plot import plot_trajectory
+from youbotloc.dataset.plot import can_plot, plot_trajectory
 from youbotloc.errors import DatasetError, ImageError, UsageError
 from youbotloc.files import file_sha256
 from youbotloc.geometry import planar_to_matrix
@@ -458,6 +458,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
                          plot=plot, workers=workers)
     if not sessions:
         raise UsageError("dataset build needs at least one session")
+    plotting = cfg.plot and can_plot("the trajectory plot")  # before any work
     windows = list(windows or [])
     opened = [Session.open(p) for p in sessions]
     out = Path(out)
@@ -481,7 +482,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
         summary.sessions = [lab.name for lab in labelled]
         manifest = build_manifest(summary, labelled, camera, cfg, external, windows, done)
         w.close()
-        if cfg.plot:
+        if plotting:
             plot_trajectory(tmp / "trajectory.png", np.concatenate(done.times),
                             np.concatenate([a for a, _ in done.xy]),
                             np.concatenate([b for _, b in done.xy]),

@@ -62,7 +62,7 @@ from youbotloc.dataset.labels import (
     read_tum_poses,
     rotation_from_quaternion,
 )
-from youbotloc.dataset.plot import plot_trajectory, require_matplotlib
+from youbotloc.dataset.plot import can_plot, plot_trajectory
 from youbotloc.errors import DatasetError, UsageError
 from youbotloc.geometry import camera_planar, gravity_alignment, is_rigid
 
@@ -505,8 +505,7 @@ def import_dataset(out: str | Path, config: ImportConfig | None = None, *,
                           split_pattern=split_pattern, select_fraction=select_fraction,
                           test_fraction=test_fraction, seed=seed, plot=plot)
     _check_camera(intrinsics, distortion, t_color_depth)
-    if cfg.plot:
-        require_matplotlib("the trajectory plot (--no-plot skips it)")
+    plotting = cfg.plot and can_plot("the trajectory plot")  # before any work
     up_v = np.asarray(up if up is not None else (0.0, 0.0, 1.0), np.float64)
     r_map_src = gravity_alignment(up_v)
     src = read_sources(cfg, r_map_src, images=images, pattern=pattern, poses=poses,
@@ -532,7 +531,7 @@ def import_dataset(out: str | Path, config: ImportConfig | None = None, *,
         summary.warnings = m.warnings
         manifest = import_manifest(src, m, summary, cfg, _projection(src.format, up_v, r_map_src),
                                    intrinsics, distortion, t_color_depth)
-        if cfg.plot:
+        if plotting:
             xy = m.pose[m.keep]
             plot_trajectory(tmp / "trajectory.png", t_k, src.poses.x[xy], src.poses.y[xy],
                             title=f"{out.name}: {summary.kept} frames, {src.format} poses")

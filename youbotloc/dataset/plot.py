@@ -1,8 +1,9 @@
 """The trajectory plot of a dataset: labelled positions coloured by time (matplotlib, Agg).
 
 matplotlib is the ``plot`` extra (``pip install 'youbotloc[plot]'``): the Jetson runtime
-installs without it. :func:`require_matplotlib` is the one check the offline tools make before
-they plot.
+installs without it. The offline tools check for it before any work: :func:`can_plot` where the
+plot is a by-product (``dataset build``, ``evaluate``, ``train``'s curves, the demo: skipped with
+a one-line warning), :func:`require_matplotlib` where a plot is asked for by itself.
 """
 
 from __future__ import annotations
@@ -12,20 +13,21 @@ from types import ModuleType
 
 import numpy as np
 
-from youbotloc.errors import PluginError
-
-EXTRA_HINT = "pip install 'youbotloc[plot]'"
+from youbotloc.extras import optional, require
 
 
 def require_matplotlib(what: str = "the trajectory plot (--no-plot skips it)") -> ModuleType:
     """matplotlib set to the Agg backend, or :class:`PluginError` naming the ``plot`` extra."""
-    try:
-        import matplotlib
-    except ImportError as err:
-        raise PluginError(f"{what} needs matplotlib, which is not installed: "
-                          f"{EXTRA_HINT}") from err
+    require(["matplotlib"], what)
+    import matplotlib
     matplotlib.use("Agg", force=False)
     return matplotlib
+
+
+def can_plot(what: str) -> bool:
+    """Whether matplotlib is there for ``what`` (a plot that is not the point of the command);
+    without it, one warning line says the plot is skipped and what to install."""
+    return optional(["matplotlib"], what)
 
 
 def plot_trajectory(path: str | Path, t_ns: np.ndarray, x: np.ndarray, y: np.ndarray, *,

@@ -24,7 +24,7 @@ import numpy as np
 from youbotloc.config.evaluate import EvaluateConfig
 from youbotloc.config.parse import replace_given
 from youbotloc.dataset.format import Dataset
-from youbotloc.dataset.plot import require_matplotlib
+from youbotloc.dataset.plot import can_plot
 from youbotloc.errors import ModelError, UsageError
 from youbotloc.evaluate.map import open_map, score_map
 from youbotloc.evaluate.metrics import (
@@ -221,8 +221,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
             parent = Path(predictions).parent if str(Path(predictions).parent) else Path(".")
             if prepare_output(parent):
                 made.append(parent)
-        if plots and out is not None:
-            require_matplotlib(PLOTS_NEED)  # before any work, not after the whole evaluation
+        # before any work, not after the whole evaluation
+        plots = plots and out is not None and can_plot(PLOTS_NEED)
         return _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
                          map_path, Path(predictions) if predictions is not None else None,
                          localizer)

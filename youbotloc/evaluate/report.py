@@ -113,8 +113,8 @@ def write_predictions(ev: Evaluation, ds: Dataset, path: Path) -> None:
         raise UsageError(f"{path}: cannot write ({err.strerror or err})") from err
 
 
-#: what the plots need, named in the error when matplotlib is missing
-PLOTS_NEED = "evaluate's plots (--no-plots skips them)"
+#: the plots, named in the warning when matplotlib is missing (they are skipped)
+PLOTS_NEED = "evaluate's plots"
 
 
 def write_plots(ev: Evaluation, out: Path) -> list[Path]:

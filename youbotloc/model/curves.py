@@ -13,7 +13,7 @@ LOG_COLUMNS = ("epoch", "train_loss", "val_loss", "val_pos_err_m", "val_yaw_err_
                "seconds", "images_per_s", "best")
 
 
-#: what the loss curves need, named in the error when matplotlib is missing
+#: the loss curves, named in the warning when matplotlib is missing (they are skipped)
 CURVES_NEED = "training's loss curves (curves.png)"
 
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from youbotloc.errors import ModelError
+from youbotloc.extras import require
 from youbotloc.files import atomic_path, check_output
 from youbotloc.model.io import META_KEY, SOURCE_KEY, file_sha256, load_model
 
@@ -83,16 +84,14 @@ def export_onnx(model_path: str | Path, onnx_path: str | Path, *, opset: int = D
         ModelError: the model cannot be read or exported, it changed while being exported,
             or the outputs differ beyond ``atol``.
     """
+    # every extra the export needs, before any work (the check's onnxruntime too)
+    require(["torch", "onnx", *(["onnxruntime"] if check else [])], "export")
     import torch
 
     onnx_path = Path(onnx_path)
     if onnx_path.exists() and not overwrite:
         raise ModelError(f"{onnx_path}: already exists (pass --overwrite to replace it)")
     check_output(onnx_path, what="the ONNX file", error=ModelError)  # before the export
-    try:
-        import onnx  # noqa: F401 - checked up front: the extra to install
-    except ImportError as err:  # pragma: no cover
-        raise ModelError("export needs onnx: pip install 'youbotloc[onnx]'") from err
     sha = file_sha256(model_path)
     if expect_sha256 is not None and sha != expect_sha256:
         raise ModelError(f"{model_path}: changed before it could be exported (sha256 {sha[:12]}, "

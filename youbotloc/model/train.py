@@ -31,7 +31,7 @@ import numpy as np
 
 from youbotloc.config.train import TrainConfig
 from youbotloc.dataset.format import Dataset, Split
-from youbotloc.dataset.plot import require_matplotlib
+from youbotloc.dataset.plot import can_plot
 from youbotloc.errors import DatasetError, ModelError, UsageError
 from youbotloc.model.batches import (
     backbone_features,
@@ -450,7 +450,7 @@ def _save_epoch(nw: Network, optim: Optimiser, pr: Progress, cfg: TrainConfig, m
 def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: bool = False,
           overwrite: bool = False, progress: bool = True,
           on_epoch: Callable[[dict[str, float]], None] | None = None,
-          auto_input_size: bool = False) -> TrainResult:
+          auto_input_size: bool = False, curves: bool | None = None) -> TrainResult:
     """Train a pose network on ``dataset`` and write the best model to ``out``.
 
     The split's ``train`` rows fit the network; its ``select`` rows pick the best epoch (early
@@ -464,16 +464,21 @@ def train(dataset: str | Path, out: str | Path, cfg: TrainConfig, *, resume: boo
         on_epoch: called with each epoch's log row (tests, notebooks).
         auto_input_size: no input size was asked for: use the dataset's aspect if the
             configured one differs (else a different aspect is refused).
+        curves: write ``OUT.curves.png`` (none: when matplotlib is installed, else a one-line
+            warning says they are skipped).
 
     Raises:
         DatasetError: the dataset or its split is unusable.
         ModelError / UsageError: bad architecture, existing or unwritable output, nothing to
             resume, a batch of one with batch normalisation, a loss that is not finite.
     """
-    require_matplotlib(CURVES_NEED)  # before any work: the curves are written at the end
+    if curves is None:  # before any work: the curves are written at the end
+        curves = can_plot(CURVES_NEED)
     t_start = time.monotonic()
     out = Path(out)
     paths = side_paths(out)
+    if not curves:
+        del paths["curves"]  # no matplotlib: no curves file (warned above)
     world, rank = _ddp_info()
     state, cfg = _resume_or_refuse(out, paths, cfg, resume=resume, overwrite=overwrite)
     data, cfg = _open_data(dataset, cfg, state, auto_input_size=auto_input_size)
@@ -558,7 +563,7 @@ def _finish(nw: Network, pr: Progress, data: TrainData, frames: np.ndarray, devi
     """The curves, a hybrid's bank and settings, and what the saved model scores on the select
     rows."""
     history = pr.history
-    if rank == 0 and history:
+    if rank == 0 and history and "curves" in paths:
         plot_curves(history, paths["curves"])
     best = next(hh for hh in history if hh["epoch"] == pr.best_epoch) if pr.best_epoch \
         else history[-1]

@@ -28,7 +28,6 @@ before it touches a file.
 from __future__ import annotations
 
 import contextlib
-import importlib
 import logging
 import math
 import shutil
@@ -41,7 +40,8 @@ import numpy as np
 
 from youbotloc import __version__
 from youbotloc.clock import utc_now_iso
-from youbotloc.errors import PluginError, SessionError
+from youbotloc.errors import SessionError
+from youbotloc.extras import require
 from youbotloc.record import session as fmt
 from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
 
@@ -53,17 +53,11 @@ ODOM_TOPIC = "/odom"
 JOINTS_TOPIC = "/joint_states"
 GROUND_TRUTH_TOPIC = "/ground_truth"
 BAG_CLOCK = "bag"
-EXTRA_HINT = "pip install 'youbotloc[bag]'"
 
 
 def require_bag(what: str) -> None:
     """Raise :class:`PluginError` naming the ``bag`` extra unless rosbags and mcap import."""
-    for name in ("rosbags", "mcap"):
-        try:
-            importlib.import_module(name)
-        except ImportError as err:
-            raise PluginError(f"{what} needs {name}, which is not installed: "
-                              f"{EXTRA_HINT}") from err
+    require(["rosbags", "mcap"], what)
 
 
 def typestore() -> Any:
