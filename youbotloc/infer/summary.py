@@ -86,9 +86,32 @@ class RunSummary:
                 if f.name not in ("latencies_ms", "_lat_sum", "_cnn_ms_sum",
                                   "geometric_compute_ms")}
 
+    @property
+    def cnn_compute_ms_so_far(self) -> float:
+        """The mean wall-clock compute of the CNN poses so far (``cnn_compute_ms_mean`` once
+        the run is finished)."""
+        return self._cnn_ms_sum / self.poses if self.poses else 0.0
+
+    @property
+    def clock_stood_still(self) -> bool:
+        """Every capture-to-publication latency was exactly zero: the runtime's clock did not
+        move while the network ran, as under a virtual clock (the simulated robot), where
+        latency says nothing and the wall-clock compute time is the figure to show."""
+        return self.poses > 0 and self.latency_max_ms == 0.0
+
+    def timing_text(self) -> str:
+        """``latency 12.0 ms mean / 15.1 ms p95, compute 9.8 ms per pose``, or under a
+        clock that stood still ``compute 26.2 ms per pose (wall clock; the runtime's clock is
+        virtual)``."""
+        compute = f"compute {self.cnn_compute_ms_so_far:.1f} ms per pose"
+        if self.clock_stood_still:
+            return f"{compute} (wall clock; the runtime's clock is virtual)"
+        return (f"latency {self.latency_mean_ms:.1f} ms mean / {self.latency_p95_ms:.1f} ms "
+                f"p95, {compute}")
+
     def line(self) -> str:
-        return (f"{self.poses} poses in {self.seconds:.1f} s ({self.fps:.1f} fps), latency "
-                f"{self.latency_mean_ms:.1f} ms mean / {self.latency_p95_ms:.1f} ms p95, "
+        return (f"{self.poses} poses in {self.seconds:.1f} s ({self.fps:.1f} fps), "
+                f"{self.timing_text()}, "
                 f"{self.dropped_stale} stale frames dropped, {self.fused} fused, "
                 f"{self.rejected_fixes} fixes rejected"
                 + (f", {self.geometric_line()}" if self.geometric_attempts else ""))
@@ -147,8 +170,11 @@ class StatusLine:
         fps = len(window) / window_s if window_s > 0 else 0.0
         lat = float(np.mean(window)) if window else 0.0
         p95 = float(np.percentile(window, 95)) if window else 0.0
-        txt = (f"{fps:.1f} fps, latency {lat:.1f} ms (p95 {p95:.1f}), "
-               f"{s.dropped_stale} stale dropped, model {model_hash}")
+        if window and max(window) == 0.0:  # the clock stood still (virtual): say the compute
+            timing = f"compute {s.cnn_compute_ms_so_far:.1f} ms per pose (wall clock)"
+        else:
+            timing = f"latency {lat:.1f} ms (p95 {p95:.1f})"
+        txt = (f"{fps:.1f} fps, {timing}, {s.dropped_stale} stale dropped, model {model_hash}")
         if fusion is not None:
             txt += f", fusion {'on' if fusion.initialized else 'waiting'}, " \
                    f"{s.rejected_fixes} fixes rejected"
