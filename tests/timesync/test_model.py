@@ -212,3 +212,26 @@ def test_noise_free_fit_recovers_truth(offset: int, drift_ppm: float, n: int,
     for t_host in (ms[0].t_mono_ns, host.now_ns()):
         t_r = remote.from_base(t_host)
         assert abs(m.to_local(t_r) - t_host) <= 50  # ns: rounding of the 200 us round trips
+
+
+def test_a_fit_is_compared_with_the_true_clock_at_one_instant() -> None:
+    """With 200 ppm of drift the offset moves 120 ms over the 10 minutes measured. The old
+    comparison (the fit's offset at its reference time against the true offset at the end,
+    as demo.json had it) reads that as an error of about 60 ms; at one instant the fit is off
+    by the measurement noise only."""
+    offset_ns, drift = 350_000_000, 200e-6
+    ms = scripted(301, offset_ns=offset_ns, drift=drift)  # every 2 s, noisy, with outliers
+
+    def true_offset(t: int) -> int:
+        return offset_ns + int(drift * (t - X0))
+
+    fit = ClockModel.fit(ms)
+    old_error_ms = (fit.offset_ns - true_offset(ms[-1].t_mono_ns)) / 1e6
+    assert abs(old_error_ms) > 50.0
+    check = fit.against(true_offset)
+    assert abs(check["offset_error_ms"]) < 0.005  # 5 us of noise on each measurement
+    assert check["true_drift_ppm"] == pytest.approx(200.0, abs=1e-3)
+    assert abs(check["drift_error_ppm"]) < 0.1
+    # the instant is the fit's reference time, inside the measured window
+    assert ms[0].t_mono_ns < check["at_host_mono_ns"] < ms[-1].t_mono_ns
+    assert check["true_offset_ms"] == pytest.approx(true_offset(check["at_host_mono_ns"]) / 1e6)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import IO, Any
@@ -128,6 +128,29 @@ class ClockModel:
         measured window's centre through the drift's uncertainty."""
         dt = float(int(t_local_ns) - self.ref_mono_ns)
         return math.hypot(self.uncertainty_ns, self.drift_sigma * dt)
+
+    def against(self, true_offset_ns: Callable[[int], int]) -> dict[str, float]:
+        """This fit against a known true clock (a simulator's), both taken at one instant:
+        :attr:`ref_mono_ns`. With drift, offsets at two different instants differ by the
+        drift times their distance, which is no error of the fit (20 ppm over 5 minutes: 6 ms).
+
+        Args:
+            true_offset_ns: the true remote-minus-``host_mono`` offset at a ``host_mono`` time.
+
+        Returns:
+            ``at_host_mono_ns``, the fitted and true offsets (ms) there and their difference
+            ``offset_error_ms``; the fitted and true drifts (ppm, the true one over the
+            measured window) and ``drift_error_ppm``.
+        """
+        t = self.ref_mono_ns
+        fitted, true = self.remote_minus_local_ns(t), int(true_offset_ns(t))
+        span = self.t_last_mono_ns - self.t_first_mono_ns
+        true_drift = ((true_offset_ns(self.t_last_mono_ns) - true_offset_ns(self.t_first_mono_ns))
+                      / span * 1e6 if span > 0 else float("nan"))
+        return {"at_host_mono_ns": t, "fitted_offset_ms": fitted / 1e6,
+                "true_offset_ms": true / 1e6, "offset_error_ms": (fitted - true) / 1e6,
+                "fitted_drift_ppm": self.drift_ppm, "true_drift_ppm": true_drift,
+                "drift_error_ppm": self.drift_ppm - true_drift}
 
     # -- fitting ----------------------------------------------------------------------------
 
