@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shlex
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,15 +32,19 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import yaml
 
 from youbotloc import registry
 from youbotloc.arm_pose.motion import move_to
 from youbotloc.config import Config, DemoConfig, PluginSpec, default_config
 from youbotloc.dataset.build import build_dataset
 from youbotloc.dataset.format import Dataset
+from youbotloc.dataset.plot import can_plot
 from youbotloc.errors import UsageError
 from youbotloc.evaluate.metrics import summarise
 from youbotloc.evaluate.model import evaluate
+from youbotloc.extras import require
+from youbotloc.files import atomic_path
 from youbotloc.geometry import position_error_m, yaw_error_deg
 from youbotloc.infer.runtime import run_live
 from youbotloc.localize.calibrate import describe
@@ -54,6 +59,14 @@ from youbotloc.types import PoseEstimate
 #: the sizes of each stage: the ``demo`` section (:class:`~youbotloc.config.DemoConfig`),
 #: with its presets ``quick()``, ``full()`` and ``accuracy()``
 DemoSettings = DemoConfig
+
+#: the set-up the demo ran with, in its output folder (``youbotloc -c OUT/config.yaml ...``)
+CONFIG_FILE = "config.yaml"
+#: the printed run command's live view: Foxglove's default WebSocket port, and how long it runs
+VIEWER_PORT = 8765
+NEXT_RUN_S = 60
+#: where the evaluation's MCAP file (the views of every test frame) is looked for
+EVALUATION_MCAP = ("evaluation.mcap", "evaluation/evaluation.mcap")
 
 
 @dataclass
@@ -123,6 +136,16 @@ class LiveErrors:
 
 
 @dataclass
+class NextStep:
+    """One thing to do next with what the demo made: a command line to run (``command``,
+    quoted for a POSIX shell) or a file to open in an app (``opens``)."""
+
+    what: str
+    command: str = ""
+    opens: str = ""
+
+
+@dataclass
 class DemoReport:
     out: Path
     settings: DemoSettings
@@ -136,15 +159,22 @@ class DemoReport:
     #: map facts (path, sha256, keyframes, size) and the geometric rejections offline / live
     map: dict[str, Any] = field(default_factory=dict)
     live_summary: dict[str, Any] = field(default_factory=dict)
+    #: the commands that work with what the demo made (printed at the end)
+    next: list[NextStep] = field(default_factory=list)
+    #: the set-up the demo ran with (``config.yaml`` holds it; not in ``demo.json``)
+    config: Config | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
+        d = dataclasses.asdict(dataclasses.replace(self, config=None))
+        d.pop("config")
         d["out"] = str(self.out)
         return d
 
 
 def demo_config(base: Config | None, settings: DemoSettings) -> Config:
-    """The simulated set-up the demo runs: every device ``sim``, the camera at ``fps``."""
+    """The simulated set-up the demo runs: every device ``sim``, the camera at ``fps``, and
+    each stage's section as the stage runs it (the labels, the split, the network, the map's
+    keyframe bound, the evaluation's split)."""
     cfg = base or default_config()
     for kind, spec in (("base", cfg.base), ("arm", cfg.arm), ("camera", cfg.camera)):
         if spec.plugin != "sim":
@@ -163,10 +193,20 @@ def demo_config(base: Config | None, settings: DemoSettings) -> Config:
         learning_rate=settings.learning_rate, augment=settings.augmenting, split="time_block",
         seed=settings.seed, device="cpu")
     recorder = dataclasses.replace(cfg.recorder, base_rate_hz=settings.base_rate_hz)
+    # with the map, frames are stored at the camera's size (the map needs the detail;
+    # training resizes to the network input itself)
+    dataset_build = dataclasses.replace(
+        cfg.dataset_build, label_source="ground_truth", base_frame=False,
+        image_size=None if settings.localizer else
+        f"{settings.input_width}x{settings.input_height}",
+        split=dataclasses.replace(cfg.dataset_build.split, pattern=settings.split_pattern))
     runtime = dataclasses.replace(cfg.runtime, backend="torch", device="cpu")
     return dataclasses.replace(
         cfg, camera=PluginSpec("sim", cam_params), sinks=[], train=train, runtime=runtime,
-        recorder=recorder,
+        recorder=recorder, dataset_build=dataset_build,
+        map=dataclasses.replace(cfg.map, max_keyframes=min(cfg.map.max_keyframes,
+                                                           settings.map_max_keyframes)),
+        evaluate=dataclasses.replace(cfg.evaluate, split="time_block", device="cpu"),
         sim=dataclasses.replace(cfg.sim, seed=settings.seed, realtime=False))
 
 
@@ -182,17 +222,21 @@ class DemoRun:
     report: DemoReport
     log: TextIO | None
     progress: bool
+    #: matplotlib is there: the dataset's, the training's and the evaluation's plots are made
+    plots: bool = True
     #: where each stage writes, under ``report.out``
     session: Path = field(init=False)
     dataset: Path = field(init=False)
     model: Path = field(init=False)
     evaldir: Path = field(init=False)
     mapfile: Path = field(init=False)
+    config: Path = field(init=False)
 
     def __post_init__(self) -> None:
         out = self.report.out
         self.session, self.dataset, self.model = out / "session", out / "dataset", out / "model.pt"
         self.evaldir, self.mapfile = out / "evaluation", out / "map.npz"
+        self.config = out / CONFIG_FILE
 
     def say(self, msg: str) -> None:
         if self.log is not None:
@@ -223,11 +267,15 @@ def run_demo(out: str | Path, settings: DemoSettings | None = None, *,
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise UsageError(f"{out} already exists and is not empty (choose another --out or "
                          "pass --overwrite)")
-    out.mkdir(parents=True, exist_ok=True)
     cfg = demo_config(config, settings)
+    # every extra the stages need, before the first one: without matplotlib the plots are
+    # skipped (one warning), not the demo; torch trains and runs the network
+    plots = can_plot("the demo's plots (trajectory, loss curves, evaluation)")
+    require(["torch"], "the demo")
+    out.mkdir(parents=True, exist_ok=True)
     ctx = DeviceContext.for_config(cfg)
     run = DemoRun(settings, cfg, ctx, get_world(ctx), DemoReport(out=out, settings=settings), log,
-                  progress)
+                  progress, plots)
     run.stage("arm-pose go viewing", _arm_stage)
     run.stage("record", _record_stage)
     run.stage("dataset build", _dataset_stage)
@@ -263,30 +311,27 @@ def _record_stage(run: DemoRun) -> str:
     settings, session = run.settings, run.session
     record_session(run.cfg, run.ctx, session, settings.record_s, drive="route")
     sess = Session.open(session)
-    fit = sess.clock_model()
+    fit = sess.clock_model()  # against the simulator's clock, both at one instant
     run.report.timesync = {"measurements": len(sess.clock_measurements()),
-                           "fitted_offset_ms": getattr(fit, "offset_ns", 0) / 1e6,
-                           "fitted_drift_ppm": getattr(fit, "drift_ppm", 0.0),
-                           "true_offset_ms": run.world.true_offset_ns() / 1e6}
+                           **(fit.against(run.world.true_offset_ns) if fit is not None else {})}
+    err = run.report.timesync.get("offset_error_ms")
     return (f"{len(sess)} frames over {settings.record_s:.0f} s of virtual time, youBot-PC "
-            f"clock measured {len(sess.clock_measurements())} times -> {session}")
+            f"clock measured {len(sess.clock_measurements())} times"
+            + (f" (the fit's offset {abs(err) * 1e3:.1f} us from the true one)"
+               if err is not None else "")
+            + f" -> {session}")
 
 
 def _dataset_stage(run: DemoRun) -> str:
     """3. The dataset, labelled from the simulator's ground truth at the camera pose."""
-    settings = run.settings
-    # with the map, frames are stored at the camera's size (the map needs the detail;
-    # training resizes to the network input itself)
-    size = None if settings.localizer else (settings.input_width, settings.input_height)
-    summary = build_dataset([run.session], run.dataset, label_source="ground_truth",
-                            to_camera=True, image_size=size,
-                            split_pattern=settings.split_pattern)
+    summary = build_dataset([run.session], run.dataset, run.cfg.dataset_build,
+                            plot=run.cfg.dataset_build.plot and run.plots)
     return summary.line()
 
 
 def _train_stage(run: DemoRun) -> str:
     """4. The pose CNN."""
-    res = train(run.dataset, run.model, run.cfg.train, progress=run.progress)
+    res = train(run.dataset, run.model, run.cfg.train, progress=run.progress, curves=run.plots)
     return (f"{res.epochs_run} epochs, best {res.best_epoch}: select rows "
             f"{res.val_pos_err_m:.3f} m / {res.val_yaw_err_deg:.1f} deg")
 
@@ -296,9 +341,8 @@ def _map_stage(run: DemoRun) -> str:
     cfg, mapfile = run.cfg, run.mapfile
     ds = Dataset.open(run.dataset)
     sp = ds.split("time_block")  # train + select: never a test row
-    info = build_map(ds, sp.fit_rows, mapfile, config=dataclasses.replace(
-        cfg.map, max_keyframes=min(cfg.map.max_keyframes, run.settings.map_max_keyframes)),
-        split_kind="time_block", select_rows=sp.select, localizer=cfg.localizer)
+    info = build_map(ds, sp.fit_rows, mapfile, config=cfg.map, split_kind="time_block",
+                     select_rows=sp.select, localizer=cfg.localizer)
     calibration = "\n   ".join(describe(info.calibration))
     run.report.map = {"path": str(info.path), "sha256": info.sha256, "frames": info.frames,
                       "keyframes": info.keyframes, "points": info.points, "bytes": info.bytes,
@@ -314,8 +358,9 @@ def _eval_stage(run: DemoRun) -> str:
     """6. The time-block split's test rows: the CNN, the geometric localizer (single frames, no
     prior) and the lookup baseline."""
     report, localizer = run.report, run.settings.localizer
-    ev = evaluate(run.model, run.dataset, split="time_block", out_dir=run.evaldir,
-                  map_path=run.mapfile if localizer else None)
+    ev = evaluate(run.model, run.dataset, run.cfg.evaluate, out_dir=run.evaldir,
+                  plots=run.cfg.evaluate.plots and run.plots,
+                  map_path=run.mapfile if localizer else None, localizer=run.cfg.localizer)
     report.evaluation = ev.report
     m = ev.report["model"]
     report.offline["CNN"] = PathErrors.from_summary(m)
@@ -342,22 +387,47 @@ def _live_stage(fusion: bool, localizer: bool) -> Callable[[DemoRun], str]:
     """7. The live runtime on a freshly driven stretch of the route, every path scored
     against the simulator's truth."""
     def stage(run: DemoRun) -> str:
-        cfg, settings, report = run.cfg, run.settings, run.report
+        settings, report = run.settings, run.report
         poses: list[PoseEstimate] = []
-        rc = cfg.runtime
-        if localizer:
-            rc = dataclasses.replace(rc, localizer=dataclasses.replace(
-                rc.localizer, enabled=True, map=run.mapfile,
-                map_sha256=report.map.get("sha256")))
-        live_cfg = dataclasses.replace(cfg, runtime=rc, camera=PluginSpec(
-            "sim", {**cfg.camera.params, "fps": settings.live_fps}))
-        summary = run_live(live_cfg, run.ctx, run.model, seconds=settings.live_s,
-                           fusion=fusion, localizer=localizer, on_pose=poses.append)
+        summary = run_live(live_config(run, fusion, localizer), run.ctx, run.model,
+                           seconds=settings.live_s, fusion=fusion, localizer=localizer,
+                           on_pose=poses.append)
         if localizer:
             report.live_summary = summary.to_dict()
         _score_live(run, poses, summary, fusion, localizer)
         return summary.line()
     return stage
+
+
+def live_config(run: DemoRun, fusion: bool, localizer: bool) -> Config:
+    """The set-up of a live stage: the demo's, with the camera at ``live_fps`` and the
+    runtime on the demo's model (and its map, pinned by its SHA-256)."""
+    cfg = run.cfg
+    rc = dataclasses.replace(cfg.runtime, model=run.model, fusion=dataclasses.replace(
+        cfg.runtime.fusion, enabled=fusion))
+    if localizer:
+        rc = dataclasses.replace(rc, localizer=dataclasses.replace(
+            rc.localizer, enabled=True, map=run.mapfile,
+            map_sha256=run.report.map.get("sha256")))
+    return dataclasses.replace(cfg, runtime=rc, camera=PluginSpec(
+        "sim", {**cfg.camera.params, "fps": run.settings.live_fps}))
+
+
+def effective_config(run: DemoRun) -> Config:
+    """The set-up the demo ran with, as ``config.yaml`` holds it: its last live stage's (the
+    camera at ``live_fps``, the runtime on the model and the map), the sections of every stage
+    before it as they ran (the recording's camera rate is ``demo.fps``)."""
+    return live_config(run, True, run.settings.localizer)
+
+
+def write_config(cfg: Config, path: Path) -> None:
+    """``cfg`` as a YAML file that ``youbotloc -c PATH`` reads back to the same set-up,
+    written atomically."""
+    head = (f"# The set-up `youbotloc demo` ran with (the live stage's camera rate; the "
+            f"recording's is demo.fps).\n# Use it with the demo's artefacts: youbotloc -c "
+            f"{shlex.quote(str(path))} run --seconds 60\n")
+    with atomic_path(path) as tmp:
+        tmp.write_text(head + yaml.safe_dump(cfg.to_dict(), sort_keys=False))
 
 
 def _score_live(run: DemoRun, poses: list[PoseEstimate], summary: Any, fusion: bool,
@@ -389,15 +459,59 @@ def _score_live(run: DemoRun, poses: list[PoseEstimate], summary: Any, fusion: b
                         f"yaw={math.degrees(t.yaw):7.1f}")
 
 
+def next_steps(run: DemoRun) -> list[NextStep]:
+    """The commands that work with what the demo made: run the model (and the map) on the
+    simulated robot with the live view, open the evaluation's MCAP file when there is one,
+    and retrain the network at twice the size (rebuilding the dataset first when its stored
+    frames are smaller than that)."""
+    def q(p: Path | str) -> str:
+        return shlex.quote(str(p))
+
+    st, out = run.settings, run.report.out
+    yb = f"youbotloc -c {q(run.config)}"
+    what = "the model and the map" if st.localizer else "the model"
+    steps = [NextStep(
+        f"run {what} on the simulated robot, the live view in Foxglove at "
+        f"ws://localhost:{VIEWER_PORT} (the viewer extra)",
+        f"{yb} run --model {q(run.model)}"
+        + (f" --map {q(run.mapfile)}" if st.localizer else "")
+        + f" --viewer {VIEWER_PORT} --seconds {NEXT_RUN_S}")]
+    mcap = next((out / n for n in EVALUATION_MCAP if (out / n).is_file()), None)
+    if mcap is not None:
+        steps.append(NextStep("browse the evaluation frame by frame in Foxglove (Open local "
+                              "file; the layout: deploy/foxglove/youbotloc.json)", opens=str(mcap)))
+    w, h = 2 * st.input_width, 2 * st.input_height
+    size, model = f"{w}x{h}", out / f"model-{w}x{h}.pt"
+    dw, dh = Dataset.open(run.dataset).image_size
+    dataset = run.dataset
+    if dw < w or dh < h:
+        dataset = out / f"dataset-{size}"
+        steps.append(NextStep(f"rebuild the dataset at {size} (its frames are {dw}x{dh})",
+                              f"{yb} dataset build {q(run.session)} --out {q(dataset)} "
+                              f"--image-size {size}"))
+    frames = "" if dataset != run.dataset else f"; the dataset's frames are {dw}x{dh}"
+    steps.append(NextStep(f"retrain the network at {size} (it was {st.input_width}x"
+                          f"{st.input_height}{frames})",
+                          f"{yb} train {q(dataset)} --out {q(model)} --input-size {size}"))
+    return steps
+
+
 def _write_report(run: DemoRun) -> DemoReport:
-    """The artefacts' paths and ``demo.json``."""
+    """The artefacts' paths, ``config.yaml`` (the set-up it ran with), the next commands and
+    ``demo.json``."""
     report, out = run.report, run.report.out
     report.artefacts = {"session": str(run.session), "dataset": str(run.dataset),
-                        "model": str(run.model), "evaluation": str(run.evaldir),
-                        "trajectory plot": str(run.dataset / "trajectory.png")}
+                        "model": str(run.model), "evaluation": str(run.evaldir)}
+    if (run.dataset / "trajectory.png").is_file():
+        report.artefacts["trajectory plot"] = str(run.dataset / "trajectory.png")
     if run.settings.localizer:
         report.artefacts["map"] = str(run.mapfile)
-    (out / "demo.json").write_text(json.dumps(report.to_dict(), indent=1, default=str) + "\n")
+    report.config = effective_config(run)
+    write_config(report.config, run.config)
+    report.artefacts["config"] = str(run.config)
+    report.next = next_steps(run)
+    with atomic_path(out / "demo.json") as tmp:
+        tmp.write_text(json.dumps(report.to_dict(), indent=1, default=str) + "\n")
     report.artefacts["report"] = str(out / "demo.json")
     return report
 
@@ -467,4 +581,9 @@ def format_report(r: DemoReport) -> str:
     lines += ["", "timings (wall clock):"]
     lines += [f"  {s.name:<26} {s.seconds:7.1f} s" for s in r.stages]
     lines.append(f"  {'total':<26} {sum(s.seconds for s in r.stages):7.1f} s")
+    if r.next:
+        lines += ["", "next: each command works with what this demo made:"]
+        for step in r.next:
+            lines.append(f"  {step.what}:")
+            lines.append(f"    $ {step.command}" if step.command else f"    {step.opens}")
     return "\n".join(lines)

@@ -9,25 +9,23 @@ from pathlib import Path
 
 import pytest
 
-from youbotloc.cli import main
+from tests.demo.conftest import QuickDemo
 from youbotloc.config import loads_config
 from youbotloc.errors import UsageError
 
 
 @pytest.mark.slow
-def test_quick_demo_runs_every_stage(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_quick_demo_runs_every_stage(quick_demo: QuickDemo) -> None:
     """The default: stereo recording, a map from the fit rows, and the live stage with CNN +
     map + fusion; the table shows every path and wall-clock compute times."""
-    out = tmp_path / "demo"
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+    out, text = quick_demo.out, quick_demo.text
     for stage in ("arm-pose go viewing", "record", "dataset build", "train", "map build",
                   "evaluate", "run (CNN + map + fusion)"):
         assert f"== {stage}" in text
     report = json.loads((out / "demo.json").read_text())
     assert [s["name"] for s in report["stages"]][0] == "arm-pose go viewing"
-    for key in ("session", "dataset", "model", "evaluation", "map"):
-        assert Path(report["artefacts"][key]).exists(), key
+    for key in ("session", "dataset", "model", "evaluation", "map", "config"):
+        assert (quick_demo.cwd / report["artefacts"][key]).exists(), key
     assert (out / "dataset" / "trajectory.png").is_file()
     assert (out / "evaluation" / "report.json").is_file()
     # both eyes were recorded and the dataset carries them with the intrinsics
@@ -36,10 +34,13 @@ def test_quick_demo_runs_every_stage(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert manifest["stereo"]["baseline_m"] > 0 and manifest["intrinsics"]["fx"] > 0
     assert report["map"]["keyframes"] > 0 and len(report["map"]["sha256"]) == 64
     # the youBot PC's clock was measured and the fit found the simulated offset and drift
+    # (350 ms and 20 ppm: the sim section's defaults), compared at one instant
     ts = report["timesync"]
     assert ts["measurements"] > 10
     assert abs(ts["fitted_offset_ms"] - 350.0) < 50.0  # the offset drifts by 20 ppm
+    assert abs(ts["true_drift_ppm"] - 20.0) < 1e-3
     assert abs(ts["fitted_drift_ppm"] - 20.0) < 2.0
+    assert abs(ts["offset_error_ms"]) < 0.1  # the simulated NTP link is symmetric
     live = {le["source"]: le for le in report["live"]}
     assert live["cnn"]["count"] > 10 and live["fused"]["count"] > live["cnn"]["count"]
     # compute time is wall clock even though the world runs in virtual time
