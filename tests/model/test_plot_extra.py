@@ -1,5 +1,6 @@
-"""Training and evaluation without the ``plot`` extra: the plots are not their point, so they
-are skipped with one warning, said before any work, and the rest is written."""
+"""Training and evaluation without an extra. The plots are not their point: without matplotlib they
+are skipped with one warning, said before any work, and the rest is written. Without torch a
+torch model file is refused in one line."""
 
 from __future__ import annotations
 
@@ -56,3 +57,14 @@ def test_evaluate_skips_the_plots_with_one_warning(tiny_model: Path, tiny_datase
     caplog.clear()
     evaluate(tiny_model, tiny_dataset, out_dir=tmp_path / "r2", plots=False)
     assert _warnings(caplog) == []  # no plot asked for: nothing to warn about
+
+
+def test_evaluate_without_torch_refuses_a_torch_model_in_one_line(
+        tiny_model: Path, tiny_dataset: Path, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from youbotloc.errors import PluginError
+
+    monkeypatch.setitem(sys.modules, "torch", None)  # import torch -> ImportError
+    with pytest.raises(PluginError, match=r"^evaluating a torch model file needs torch, "):
+        evaluate(tiny_model, tiny_dataset, out_dir=tmp_path / "r")
+    assert not (tmp_path / "r").exists()

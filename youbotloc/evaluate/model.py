@@ -41,6 +41,7 @@ from youbotloc.evaluate.report import (
     write_plots,
     write_predictions,
 )
+from youbotloc.extras import require
 from youbotloc.files import check_output
 from youbotloc.model.data import load_frames
 from youbotloc.model.io import load_model, read_onnx
@@ -131,7 +132,8 @@ def _open(model_path: Path, device: str) -> _Model:
         def infer(x: np.ndarray) -> np.ndarray:
             return np.asarray(sess.run(None, {name: x.astype(np.float32)})[0])
         return _Model(meta, meta, "onnx", infer, None, meta.architecture)
-    import torch  # only here: an ONNX file is evaluated without torch
+    require(["torch"], "evaluating a torch model file")  # an ONNX file needs no torch
+    import torch
 
     loaded = load_model(model_path, map_location=device)
     module: Any = loaded.module
