@@ -234,4 +234,5 @@ def test_a_fit_is_compared_with_the_true_clock_at_one_instant() -> None:
     assert abs(check["drift_error_ppm"]) < 0.1
     # the instant is the fit's reference time, inside the measured window
     assert ms[0].t_mono_ns < check["at_host_mono_ns"] < ms[-1].t_mono_ns
-    assert check["true_offset_ms"] == pytest.approx(true_offset(check["at_host_mono_ns"]) / 1e6)
+    at = int(check["at_host_mono_ns"])
+    assert check["true_offset_ms"] == pytest.approx(true_offset(at) / 1e6)
