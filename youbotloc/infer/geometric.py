@@ -29,9 +29,11 @@ from youbotloc.infer.pipeline import MAX_PLAUSIBLE_AGE_NS, Mailbox, latency_star
 from youbotloc.infer.summary import RunState
 from youbotloc.localize.api import GeometricFix
 from youbotloc.types import Frame, Pose2D, PoseEstimate
+from youbotloc.writers import event
 from youbotloc.youbot.kinematics import camera_to_base_2d
 
 if TYPE_CHECKING:
+    from youbotloc.infer.observer import RunObserver
     from youbotloc.localize.api import GeometricFix, Localizer
 
 log = logging.getLogger(__name__)
@@ -51,6 +53,7 @@ class GeometricThread:
         publish: publishes one pose to every sink.
         withheld: True while the pose guard withholds poses.
         grab_timeout_s: how long one wait for a frame lasts (real time).
+        views: told every localization and its verdict.
     """
 
     #: how often the localizer looks for a new frame under a virtual clock
@@ -59,7 +62,8 @@ class GeometricThread:
     def __init__(self, localizer: Localizer, clock: Clock, rc: RuntimeConfig,
                  fusion: OdomFusion | None, state: RunState, geo_offset: Pose2D | None,
                  publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool],
-                 grab_timeout_s: float) -> None:
+                 grab_timeout_s: float, views: RunObserver | None = None) -> None:
+        self.views = views
         self.localizer, self.clock, self.rc, self.fusion = localizer, clock, rc, fusion
         self.state = state
         self.geo_offset = geo_offset
@@ -123,7 +127,9 @@ class GeometricThread:
                     ms = fix.compute_ms if fix.compute_ms > 0 else wall_ms
                     if self.clock.is_virtual:  # charge the compute time to virtual time
                         self.clock.sleep_until_ns(t_take + int(ms * 1e6))
-                    self.handle(frame, t_cap, t_recv, fix, ms)
+                    verdict = self.handle(frame, t_cap, t_recv, fix, ms)
+                    if self.views is not None:
+                        self.views.on_fix(frame, t_cap, fix, verdict)
         except BaseException as err:
             self.state.fail(err)
 
@@ -132,7 +138,9 @@ class GeometricThread:
             n = self.counts["localizer_error"] + 1
         if n in (1, 10, 100) or n % 1000 == 0:
             log.warning("the localizer failed on frame %d (%d so far): %s: %s", frame.seq, n,
-                        type(err).__name__, err)
+                        type(err).__name__, err,
+                        extra=event("localizer_error", seq=frame.seq, count=n,
+                                    error=type(err).__name__))
         return GeometricFix(False, "localizer_error")
 
     def prior(self, t_cap: int) -> tuple[Pose2D | None, np.ndarray | None]:
@@ -171,47 +179,52 @@ class GeometricThread:
             self.counts[reason] += 1
 
     def handle(self, frame: Frame, t_cap: int, t_recv: int, fix: GeometricFix,
-               compute_ms: float) -> None:
-        """Check one fix, feed it to the fusion, and publish it raw where asked."""
+               compute_ms: float) -> str:
+        """Check one fix, feed it to the fusion, and publish it raw where asked; the verdict:
+        ``fused``, ``accepted`` (not fused: no fusion, or beyond its gate) or the reason."""
         s, lc, lock = self.state.summary, self.rc.localizer, self.state.lock
         with lock:
             s.geometric_attempts += 1
             s.geometric_compute_ms.append(compute_ms)
         if not fix.accepted or fix.pose is None:
             self._reject(fix.reason or "rejected")
-            return
+            return fix.reason or "rejected"
         pose = fix.pose
         bad = pose_problem(pose, self.rc.fusion.max_abs_m)
         if bad is not None:
             self._reject(bad)
-            return
+            return bad
         if self.geo_offset is not None:
             pose = camera_to_base_2d(pose, self.geo_offset)
         now = self.clock.now_ns()
         t_lat = latency_start(now, t_cap, t_recv, self.max_plausible_age_ns)
         if now - t_lat > s_to_ns(lc.max_fix_age_s):
             self._reject("stale_age")
-            return
+            return "stale_age"
         cov = self.covariance(fix.cov)
         bad = covariance_problem(cov)
         if bad is not None:
             self._reject(bad)
-            return
+            return bad
+        verdict = "accepted"
         if self.fusion is not None:
             res = self.fusion.add_fix(t_cap, pose, cov, source="geometric")
             if res.reason is not None:
                 self._reject(res.reason)
+                verdict = res.reason
                 if res.reason not in ("gate",):
-                    return  # not a usable fix at all (bad covariance, out of order ...)
+                    return verdict  # not a usable fix at all (bad covariance, out of order ...)
             else:
+                verdict = "fused"
                 with lock:
                     s.geometric_fused += 1
         with lock:
             s.geometric += 1
         if self.withheld():
-            return
+            return verdict
         if self.fusion is None or self.rc.publish_raw:
             self.publish(PoseEstimate(
                 t_cap, self.clock.name, pose.x, pose.y, pose.yaw,
                 tuple(float(v) for v in cov.ravel()), max(0, now - t_lat), "geometric",
                 frame.seq, "geometric", int(compute_ms * 1e6)))
+        return verdict

@@ -16,9 +16,11 @@ from youbotloc.clock import Clock, Rate, StampGaps, participation, s_to_ns
 from youbotloc.config.runtime import FusionConfig
 from youbotloc.errors import DeviceError
 from youbotloc.infer.fusion import OdomFusion
+from youbotloc.infer.observer import RunObserver
 from youbotloc.infer.summary import RunState
 from youbotloc.interfaces import BaseDriver, PoseSink
 from youbotloc.types import Pose2D, PoseEstimate
+from youbotloc.writers import event
 
 log = logging.getLogger(__name__)
 
@@ -35,11 +37,15 @@ class OdometryFeed:
         sinks: told each ``map -> odom`` correction.
         publish: publishes one pose to every sink.
         withheld: True while the pose guard withholds poses.
+        views: told the odometry, the filter's ``map -> odom`` and the base's true pose where
+            the base knows it (the simulator).
     """
 
     def __init__(self, base: BaseDriver, fusion: OdomFusion, clock: Clock, cfg: FusionConfig,
                  state: RunState, sinks: Sequence[PoseSink],
-                 publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool]) -> None:
+                 publish: Callable[[PoseEstimate], None], withheld: Callable[[], bool],
+                 views: RunObserver | None = None) -> None:
+        self.views = views
         self.base, self.fusion, self.clock, self.cfg = base, fusion, clock, cfg
         self.state = state
         self.sinks = sinks
@@ -78,15 +84,23 @@ class OdometryFeed:
                 while not stop.is_set():
                     try:
                         sample = self.base.read()
-                        errors_in_row = 0
                     except DeviceError as err:
                         errors_in_row += 1
                         if errors_in_row in (1, 10) or errors_in_row % 100 == 0:
                             log.warning("odometry read failed (%d in a row): %s",
-                                        errors_in_row, err)
+                                        errors_in_row, err,
+                                        extra=event("base_error", in_row=errors_in_row))
                         rate.sleep()
                         continue
+                    if errors_in_row:
+                        log.info("odometry back after %d failed reads", errors_in_row,
+                                 extra=event("base_back", failed_reads=errors_in_row))
+                        errors_in_row = 0
                     self._gap(sample.odometry.t_ns, sample.odometry.clock)
+                    if (self.views is not None and sample.ground_truth is not None
+                            and sample.ground_truth_t_ns is not None
+                            and sample.ground_truth_clock == self.clock.name):
+                        self.views.on_truth(sample.ground_truth_t_ns, sample.ground_truth)
                     self._step(sample.odometry.t_ns, sample.odometry.clock,
                                Pose2D(sample.odometry.x, sample.odometry.y,
                                       sample.odometry.yaw))
@@ -102,7 +116,9 @@ class OdometryFeed:
             return
         gap_s = (gap[1] - gap[0]) / 1e9
         log.warning("odometry gap: no base sample for %.3f s (by the %s stamps); fusing on",
-                    gap_s, clock_name)
+                    gap_s, clock_name,
+                    extra=event("base_gap", gap_s=round(gap_s, 6), from_t_ns=gap[0],
+                                to_t_ns=gap[1], stamps_clock=clock_name))
         with self.state.lock:
             self.state.summary.odometry_gaps += 1
             self.state.summary.odometry_gap_max_s = max(self.state.summary.odometry_gap_max_s,
@@ -111,6 +127,8 @@ class OdometryFeed:
     def _step(self, t_ns: int, clock_name: str, odom: Pose2D) -> None:
         t = self.time_of(t_ns, clock_name)
         fused = self.fusion.add_odometry(t, odom)
+        if self.views is not None:
+            self.views.on_odometry(t, odom, None if fused is None else fused.map_odom)
         if fused is None or self.withheld():
             return
         now = self.clock.now_ns()
