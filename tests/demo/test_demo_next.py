@@ -3,9 +3,7 @@ commands it prints, each run here as printed; the extras checked before the firs
 
 from __future__ import annotations
 
-import argparse
 import hashlib
-import importlib.util
 import logging
 import os
 import shlex
@@ -18,7 +16,6 @@ import pytest
 
 import youbotloc
 from tests.demo.conftest import QuickDemo
-from youbotloc.cli import build_parser
 from youbotloc.config import DemoConfig, default_config, load_config
 from youbotloc.errors import PluginError
 from youbotloc.model.io import read_meta
@@ -33,11 +30,6 @@ def _printed_commands(text: str) -> list[str]:
     return [ln.strip()[2:] for ln in block.splitlines() if ln.strip().startswith("$ ")]
 
 
-def _run_flags() -> set[str]:
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    return set(sub.choices["run"]._option_string_actions)
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -49,13 +41,9 @@ def _as_tested(argv: list[str]) -> list[str]:
     argv = list(argv)
     if argv[3] == "run":
         argv[argv.index("--seconds") + 1] = "2"  # a short run: the command, not its length
-        i = argv.index("--viewer")
-        if "--viewer" not in _run_flags() or importlib.util.find_spec("foxglove") is None:
-            # run --viewer comes with the views (the viewer extra); until they are here the
-            # rest of the command is run as printed
-            del argv[i:i + 2]
-        else:
-            argv[i + 1] = str(_free_port())  # the shared machine's 8765 may be taken
+        # the live view on (foxglove-sdk is in the test extra), on a free port: the shared
+        # machine's 8765 may be taken
+        argv[argv.index("--viewer") + 1] = str(_free_port())
     elif argv[3] == "train":
         argv += ["--epochs", "1"]  # one epoch shows the command works; four would take 20 s
     return argv
@@ -89,6 +77,7 @@ def test_every_printed_command_runs_as_printed(quick_demo: QuickDemo) -> None:
     # (the simulated robot runs in virtual time: no "latency 0.0 ms")
     assert "map demo-output/map.npz" in outputs[0] and "compute" in outputs[0], outputs[0]
     assert "latency 0.0 ms" not in outputs[0]
+    assert "live viewer on ws://127.0.0.1:" in outputs[0]
     meta = read_meta(quick_demo.out / "model-160x90.pt")
     assert meta.input_size == (160, 90)
 
