@@ -24,7 +24,7 @@ import numpy as np
 from youbotloc.config.evaluate import EvaluateConfig
 from youbotloc.config.parse import replace_given
 from youbotloc.dataset.format import Dataset
-from youbotloc.dataset.plot import require_matplotlib
+from youbotloc.dataset.plot import can_plot
 from youbotloc.errors import ModelError, UsageError
 from youbotloc.evaluate.map import open_map, score_map
 from youbotloc.evaluate.metrics import (
@@ -41,6 +41,7 @@ from youbotloc.evaluate.report import (
     write_plots,
     write_predictions,
 )
+from youbotloc.extras import require
 from youbotloc.files import check_output
 from youbotloc.model.data import load_frames
 from youbotloc.model.io import load_model, read_onnx, same_aspect
@@ -129,7 +130,8 @@ def _open(model_path: Path, device: str) -> _Model:
         def infer(x: np.ndarray) -> np.ndarray:
             return np.asarray(sess.run(None, {name: x.astype(np.float32)})[0])
         return _Model(meta, meta, "onnx", infer, None, meta.architecture)
-    import torch  # only here: an ONNX file is evaluated without torch
+    require(["torch"], "evaluating a torch model file")  # an ONNX file needs no torch
+    import torch
 
     loaded = load_model(model_path, map_location=device)
     module: Any = loaded.module
@@ -219,8 +221,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
             parent = Path(predictions).parent if str(Path(predictions).parent) else Path(".")
             if prepare_output(parent):
                 made.append(parent)
-        if plots and out is not None:
-            require_matplotlib(PLOTS_NEED)  # before any work, not after the whole evaluation
+        # before any work, not after the whole evaluation
+        plots = plots and out is not None and can_plot(PLOTS_NEED)
         return _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
                          map_path, Path(predictions) if predictions is not None else None,
                          localizer)
