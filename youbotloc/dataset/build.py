@@ -413,6 +413,17 @@ def _session_entry(lab: SessionLabels) -> dict[str, Any]:
             "session_json_sha256": file_sha256(meta) if meta.is_file() else None}
 
 
+def _plot(tmp: Path, out: Path, done: FramesWritten, summary: BuildSummary, count: int) -> str:
+    """The trajectory plot of the kept frames into the staged dataset; its file name."""
+    plot_trajectory(tmp / "trajectory.png", np.concatenate(done.times),
+                    np.concatenate([a for a, _ in done.xy]),
+                    np.concatenate([b for _, b in done.xy]),
+                    title=f"{out.name}: {count} frames, "
+                          f"{summary.label_source} labels ({summary.label_frame})")
+    summary.plot = out / "trajectory.png"
+    return "trajectory.png"
+
+
 def build_dataset(sessions: Sequence[str | Path], out: str | Path,
                   config: DatasetBuildConfig | None = None, *,
                   external: ExternalLabels | None = None,
@@ -486,13 +497,7 @@ def build_dataset(sessions: Sequence[str | Path], out: str | Path,
         manifest = build_manifest(summary, labelled, camera, cfg, external, windows, done)
         w.close()
         if plotting:
-            plot_trajectory(tmp / "trajectory.png", np.concatenate(done.times),
-                            np.concatenate([a for a, _ in done.xy]),
-                            np.concatenate([b for _, b in done.xy]),
-                            title=f"{out.name}: {w.count} frames, "
-                                  f"{summary.label_source} labels ({summary.label_frame})")
-            manifest["plot"] = "trajectory.png"
-            summary.plot = out / "trajectory.png"
+            manifest["plot"] = _plot(tmp, out, done, summary, w.count)
         w.write_manifest(manifest)
     summary.seconds = time.monotonic() - t_start
     return summary
