@@ -13,7 +13,14 @@ from hypothesis import strategies as st
 
 from tests.fakes.bad_inputs import png_bomb
 from youbotloc.errors import DatasetError, ImageError
-from youbotloc.images import parse_header, probe_image, read_image
+from youbotloc.images import (
+    decode_image,
+    encode_image,
+    parse_header,
+    probe_image,
+    read_image,
+    scale_image,
+)
 from youbotloc.types import MAX_IMAGE_SIDE
 
 FORMATS = {"png": ".png", "jpeg": ".jpg", "bmp": ".bmp", "webp": ".webp", "tiff": ".tif"}
@@ -112,3 +119,33 @@ def test_modes(tmp_path: Path) -> None:
     cv2.imwrite(str(p), np.zeros((10, 12, 3), np.uint8))
     assert read_image(p).shape == (10, 12, 3)
     assert read_image(p, "gray").shape == (10, 12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 120), st.integers(1, 90), st.integers(0, 255), st.integers(0, 2**32 - 1))
+def test_encode_png_is_lossless_and_jpeg_is_close_read_back_by_the_reader(
+        w: int, h: int, level: int, seed: int) -> None:
+    img = np.random.default_rng(seed).integers(0, 256, (h, w, 3), np.uint8)
+    assert np.array_equal(decode_image(encode_image(img, "png")), img)
+    flat = np.full((h, w, 3), level, np.uint8)  # JPEG keeps a flat image within a grey level
+    back = decode_image(encode_image(flat, "jpeg", 95))
+    assert back.shape == flat.shape and np.abs(back.astype(int) - level).max() <= 2
+
+
+def test_encode_scales_and_limits_the_width_and_says_by_how_much() -> None:
+    img = np.zeros((188, 336, 3), np.uint8)
+    assert decode_image(encode_image(img, "jpeg", 75, 0.5)).shape == (94, 168, 3)
+    assert decode_image(encode_image(img, "jpeg", max_width=100)).shape == (56, 100, 3)
+    small, s = scale_image(img, max_width=168)
+    assert small.shape == (94, 168, 3) and s == 0.5
+    same, s = scale_image(img, max_width=400)
+    assert same is img and s == 1.0
+    # quality is what JPEG spends its bytes on
+    noise = np.random.default_rng(1).integers(0, 256, (188, 336, 3), np.uint8)
+    assert len(encode_image(noise, "jpeg", 30)) < len(encode_image(noise, "jpeg", 95))
+
+
+def test_encode_refuses_an_unknown_format() -> None:
+    with pytest.raises(ImageError, match="cannot encode images as 'gif'") as err:
+        encode_image(np.zeros((4, 4, 3), np.uint8), "gif")
+    assert err.value.reason == "unencodable_image"

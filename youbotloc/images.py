@@ -14,12 +14,14 @@ build`` and ``map localize``:
   with a grey or smeared bottom and only a warning on stderr;
 * the decoded image must have the size its header declared.
 
+:func:`encode_image` is the one encoder (JPEG, PNG) of every image the package writes.
+
 :func:`probe_image` reads only the header and the last bytes (for the size and the
 truncation check of a whole folder of frames); :func:`read_image` decodes. Failures are
 :class:`~youbotloc.errors.ImageError` with a ``reason`` to count them under.
 
 Part of the core: imports nothing of the package but the errors, the file checks and the
-size bound; OpenCV is imported when an image is decoded.
+size bound; OpenCV is imported when an image is decoded or encoded.
 """
 
 from __future__ import annotations
@@ -313,3 +315,53 @@ def read_image(path: str | Path, mode: Mode = "color", *,
         raise ImageError("unreadable_image", f"{p}: cannot read the image: "
                                              f"{err.strerror or err}") from err
     return decode_image(data, str(p), mode, max_side=max_side)
+
+
+# -- writing ----------------------------------------------------------------------------------
+
+#: the formats :func:`encode_image` writes
+EncodeFormat = Literal["jpeg", "png"]
+
+
+def scale_image(image: Any, *, scale: float = 1.0, max_width: int = 0) -> tuple[Any, float]:
+    """The image resized by ``scale``, then scaled down to at most ``max_width`` pixels wide
+    (0: no limit), with area interpolation; returns it and the overall scale (to carry pixel
+    coordinates onto it). An image that needs neither is returned as it is."""
+    import cv2
+    import numpy as np
+
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    s = float(scale)
+    if max_width and w * s > max_width:
+        s = max_width / w
+    if s == 1.0:
+        return img, 1.0
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA), s
+
+
+def encode_image(image: Any, image_format: EncodeFormat | str = "jpeg", quality: int = 90,
+                 scale: float = 1.0, *, max_width: int = 0) -> bytes:
+    """The one image encoder: a BGR (or grey) image as JPEG (``quality`` 1..100) or PNG
+    (fast compression, lossless) bytes, resized first by :func:`scale_image`.
+
+    Raises:
+        ImageError: ``unencodable_image``: an unknown format, or OpenCV cannot encode it.
+    """
+    import cv2
+    import numpy as np
+
+    if image_format not in ("jpeg", "png"):
+        raise ImageError("unencodable_image", f"cannot encode images as {image_format!r} "
+                                              "(jpeg, png)")
+    img, _ = scale_image(image, scale=scale, max_width=max_width)
+    img = np.ascontiguousarray(img)
+    if image_format == "png":
+        ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ImageError("unencodable_image", f"could not encode a {img.shape} image as "
+                                              f"{image_format}")
+    return bytes(buf.tobytes())

@@ -49,7 +49,7 @@ from youbotloc.dataset.plot import plot_trajectory
 from youbotloc.errors import DatasetError, ImageError, UsageError
 from youbotloc.files import file_sha256
 from youbotloc.geometry import planar_to_matrix
-from youbotloc.images import probe_image, read_image
+from youbotloc.images import encode_image, probe_image, read_image
 from youbotloc.record.session import Session
 from youbotloc.types import parse_size
 
@@ -119,13 +119,7 @@ def _resize_to(src: Path, dst: Path, size: tuple[int, int]) -> None:
     img = read_image(src)
     small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    if dst.suffix == ".png":
-        ok, buf = cv2.imencode(".png", small)
-    else:
-        ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    if not ok:
-        raise DatasetError(f"{src}: cannot encode resized image")
-    dst.write_bytes(buf.tobytes())
+    dst.write_bytes(encode_image(small, "png" if dst.suffix == ".png" else "jpeg", 95))
 
 
 def parse_image_size(text: str) -> tuple[int, int]:

@@ -42,6 +42,7 @@ import numpy as np
 from youbotloc import __version__
 from youbotloc.clock import utc_now_iso
 from youbotloc.errors import PluginError, SessionError
+from youbotloc.images import encode_image
 from youbotloc.record import session as fmt
 from youbotloc.record.writers import CsvAppender, FileSystem, JsonlAppender, write_json_atomic
 
@@ -286,8 +287,7 @@ def _image_bytes(msg: Any, msgtype: str) -> tuple[bytes, str, int, int]:
             if "rgb" in fmt_ and "bgr" not in fmt_:  # e.g. "rgb8; jpeg compressed bgr8"
                 pass
             return data, ext, img.shape[1], img.shape[0]
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
-        return buf.tobytes(), "jpg", img.shape[1], img.shape[0]
+        return encode_image(img, "jpeg", 95), "jpg", img.shape[1], img.shape[0]
     h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).lower()
     buf = np.asarray(msg.data, dtype=np.uint8)
     chans = {"bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4, "mono8": 1}
@@ -301,8 +301,7 @@ def _image_bytes(msg: Any, msgtype: str) -> tuple[bytes, str, int, int]:
             "rgba8": cv2.COLOR_RGBA2BGR, "mono8": cv2.COLOR_GRAY2BGR}.get(enc)
     if conv is not None:
         img = cv2.cvtColor(img, conv)
-    ok, out = cv2.imencode(".jpg", np.ascontiguousarray(img), [cv2.IMWRITE_JPEG_QUALITY, 95])
-    return out.tobytes(), "jpg", w, h
+    return encode_image(img, "jpeg", 95), "jpg", w, h
 
 
 @dataclass(frozen=True)

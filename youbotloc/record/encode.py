@@ -18,33 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from youbotloc.config.recorder import RecorderConfig
 from youbotloc.errors import SessionError
+from youbotloc.images import encode_image
 from youbotloc.record import session as fmt
 from youbotloc.record.meta import Counters
 from youbotloc.record.writers import DiskFullError, FileSystem
 from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
-
-
-def encode_image(image: np.ndarray, image_format: str, jpeg_quality: int,
-                 scale: float = 1.0) -> bytes:
-    """Encode a BGR frame to JPEG or PNG bytes, resized by ``scale`` first."""
-    import cv2
-    if scale != 1.0:
-        h, w = image.shape[:2]
-        image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))),
-                           interpolation=cv2.INTER_AREA)
-    if image_format == "png":
-        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    else:
-        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-    if not ok:
-        raise SessionError(f"could not encode a {image.shape} frame as {image_format}")
-    return buf.tobytes()
 
 
 @dataclass

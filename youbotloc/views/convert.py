@@ -11,7 +11,6 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-import cv2
 import numpy as np
 from foxglove.messages import (
     ArrowPrimitive,
@@ -40,6 +39,7 @@ from foxglove.messages import (
 )
 
 from youbotloc.geometry import camera_planar, wrap_angle
+from youbotloc.images import encode_image, scale_image
 from youbotloc.localize.api import GeometricFix, MapGeometry
 from youbotloc.types import Pose2D
 from youbotloc.youbot.kinematics import matrix_to_rpy
@@ -114,17 +114,9 @@ def jpeg_image(t_ns: int, image_bgr: np.ndarray, *, quality: int, max_width: int
                frame_id: str = "camera") -> tuple[CompressedImage, float]:
     """The frame as JPEG, scaled down to ``max_width`` (0: as it is); returns the message and
     the scale applied (to draw pixel coordinates on it)."""
-    img = np.asarray(image_bgr)
-    scale = 1.0
-    if max_width and img.shape[1] > max_width:
-        scale = max_width / img.shape[1]
-        img = cv2.resize(img, (max_width, max(1, round(img.shape[0] * scale))),
-                         interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise ValueError(f"JPEG encoding failed for an image of shape {img.shape}")
-    return (CompressedImage(timestamp=timestamp(t_ns), frame_id=frame_id, data=buf.tobytes(),
+    img, scale = scale_image(image_bgr, max_width=max_width)
+    data = encode_image(img, "jpeg", quality)
+    return (CompressedImage(timestamp=timestamp(t_ns), frame_id=frame_id, data=data,
                             format="jpeg"), scale)
 
 
