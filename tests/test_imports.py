@@ -30,6 +30,7 @@ HEAVY = {
     "mcap": "the [bag] extra",
     "pysoem": "the [ethercat] extra",
     "rclpy": "ROS 2, installed apart",
+    "foxglove": "the [viewer] extra",
     "efficientnet_lite_pytorch": "the [pretrained] extra",
     "cv2": "a dependency, but a tenth of a second and 100 MB: kept out of the CLI's parser, "
            "doctor and the model file's metadata reader",
@@ -53,6 +54,9 @@ LAZY = {
     ("youbotloc.localize.mapfile", "youbotloc.localize.features"):
         "cv2: the map file's header and arrays are checked without OpenCV; only the "
         "descriptor kinds' sizes come from the feature module",
+    ("youbotloc.evaluate.views", "youbotloc.views.writer"):
+        "foxglove: evaluate runs without the viewer extra (evaluation.mcap is then skipped "
+        "with a warning); the SDK's writer only when the file is written",
     ("youbotloc.sim.doctor", "youbotloc.sim.world"):
         "cv2: the sim's doctor checks are imported with the sim plugins' hooks; the world "
         "(textures, rendering) only when they run",

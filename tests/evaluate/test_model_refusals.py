@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.util
 import json
 import math
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.fakes.map_localizer import FakeLocalizer
 from youbotloc.cli import main
 from youbotloc.dataset.format import Dataset
 from youbotloc.errors import UsageError
@@ -103,36 +105,6 @@ def test_unwritable_output_is_one_line_and_exit_2(tiny_model: Path, tiny_dataset
                  str(blocker / "eval")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len([e for e in err if "error" in e]) == 1
-
-
-class FakeLocalizer:
-    """Speaks the MapLocalizer API: the rows it was built from, and one planned answer per
-    localize() call (localize_rows calls it in row order)."""
-
-    def __init__(self, rows: np.ndarray, answers: list[GeometricFix], dataset_sha256: str,
-                 label_frame: str = "camera", calibration: dict[str, Any] | None = None
-                 ) -> None:
-        from youbotloc.config.localize import Gates, LocalizerConfig
-        self.config = LocalizerConfig()
-        self.calibration = calibration or {}
-        self.gates = Gates()
-        self.rows = np.asarray(rows, np.int64)
-        #: a map records the frame hashes of its rows (MapLocalizer.frame_hashes)
-        self.frame_hashes: np.ndarray | None = None
-        self.answers = list(answers)
-        self.dataset_sha256 = dataset_sha256
-        self.label_frame = label_frame
-        self.path = Path("fake.map")
-        self.sha256 = "f" * 64
-        self.image_size = (64, 48)
-        self.closed = False
-
-    def localize(self, image_bgr: np.ndarray, *, prior: Pose2D | None = None,
-                 prior_cov: np.ndarray | None = None) -> GeometricFix:
-        return self.answers.pop(0)
-
-    def close(self) -> None:
-        self.closed = True
 
 
 def _plan(ds: Dataset, test: np.ndarray) -> tuple[list[GeometricFix], np.ndarray]:
@@ -285,3 +257,8 @@ def test_evaluate_with_a_real_map(tmp_path: Path) -> None:
     assert doc["methods"]["fused"]["frames"] == len(sp.test)
     if m["accepted"]:
         assert doc["methods"]["geometric"]["position_m"]["median"] < 0.5
+    if importlib.util.find_spec("foxglove") is not None:  # the views of the real map
+        from tests.views.mcap_io import read_back
+        got = read_back(tmp_path / "e" / "evaluation.mcap")
+        assert len(got["/camera/image"]) == len(got["/localize/status"]) == len(sp.test)
+        assert len(got["/map/scene"]) == len(got["/map/points"]) == 1

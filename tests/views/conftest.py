@@ -6,7 +6,6 @@ writer gives, JSON)."""
 from __future__ import annotations
 
 import importlib.util
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from tests.infer.test_runtime_maplocalizer import (  # noqa: F401 - lab_map: a f
     TruthBase,
     lab_map,
 )
+from tests.views.mcap_io import decode, read_back  # noqa: F401 - for the tests here
 from youbotloc.clock import VirtualClock
 from youbotloc.config import loads_config
 from youbotloc.infer.backends import RuntimeModel
@@ -86,21 +86,3 @@ class Rig:
 def rig(lab_map: tuple[Any, Any, Path, str]) -> Rig:  # noqa: F811 - the fixture
     images, truth, path, sha = lab_map
     return Rig(list(images), truth, path, sha)
-
-
-def decode(schema_name: str, schema_encoding: str, schema_data: bytes, payload: bytes) -> Any:
-    """One message decoded by the schema it came with: protobuf (a FileDescriptorSet) or
-    JSON (checked against the schema's declared properties)."""
-    if schema_encoding == "protobuf":
-        from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-        fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
-        pool = descriptor_pool.DescriptorPool()
-        for f in fds.file:
-            pool.Add(f)
-        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
-        return cls.FromString(payload)
-    assert schema_encoding == "jsonschema", schema_encoding
-    obj = json.loads(payload)
-    props = json.loads(schema_data)["properties"]
-    assert set(obj) <= set(props), (schema_name, set(obj) - set(props))
-    return obj

@@ -22,7 +22,7 @@ from youbotloc.config.runtime import ViewerConfig
 from youbotloc.localize.api import MapGeometry
 from youbotloc.types import Frame
 from youbotloc.views import convert
-from youbotloc.views.topics import TOPICS
+from youbotloc.views.topics import EVALUATION_PATHS, TOPICS
 from youbotloc.views.writer import LiveViewer
 
 websockets_sync = pytest.importorskip("websockets.sync.client")
@@ -98,8 +98,10 @@ def test_a_client_decodes_every_topic_of_a_live_run(rig: Rig) -> None:
             wait_for(lambda: views.wants("/camera/image"))
             rig.run(views)
             views.close()  # what is filed is sent
-            client.until({t.name for t in TOPICS})
-            assert set(client.got) == {t.name for t in TOPICS}, views.dropped
+            written = {t.name for t in TOPICS} - {f"/{kind}/{p}" for p in EVALUATION_PATHS
+                                                  for kind in ("pose", "trail")}
+            client.until(written)
+            assert set(client.got) == written, views.dropped
             img = client.got["/camera/image"][-1]
             assert img.format == "jpeg" and img.data[:2] == b"\xff\xd8"
             ann = client.got["/localize/matches"][-1]

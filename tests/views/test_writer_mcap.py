@@ -10,22 +10,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
 
-from tests.views.conftest import Rig, decode
+from tests.views.conftest import Rig
+from tests.views.mcap_io import decode, read_back
 from youbotloc.config.runtime import ViewerConfig
-from youbotloc.views.topics import TOPICS
+from youbotloc.views.topics import EVALUATION_PATHS, TOPICS
 from youbotloc.views.writer import McapViews
 
 pytestmark = pytest.mark.timeout(300)
-
-
-def read_back(path: Path) -> dict[str, list[tuple[Any, Any, Any]]]:
-    out: dict[str, list[tuple[Any, Any, Any]]] = {}
-    with path.open("rb") as f:
-        for schema, channel, msg in make_reader(f).iter_messages():
-            out.setdefault(channel.topic, []).append((schema, channel, msg))
-    return out
 
 
 def test_a_run_recorded_has_every_topic_with_its_schema(rig: Rig, tmp_path: Path) -> None:
@@ -34,8 +26,11 @@ def test_a_run_recorded_has_every_topic_with_its_schema(rig: Rig, tmp_path: Path
         summary = rig.run(views)
     assert summary.geometric_fused >= 3
     got = read_back(path)
-    assert set(got) == {t.name for t in TOPICS}
+    evaluation_only = {f"/{kind}/{p}" for p in EVALUATION_PATHS for kind in ("pose", "trail")}
+    assert set(got) == {t.name for t in TOPICS} - evaluation_only
     for topic in TOPICS:
+        if topic.name in evaluation_only:
+            continue
         schema, channel, msg = got[topic.name][0]
         assert schema.name == topic.schema and channel.message_encoding == topic.encoding
         decoded = decode(schema.name, schema.encoding, schema.data, msg.data)
@@ -87,3 +82,21 @@ def test_a_failed_run_leaves_no_file(rig: Rig, tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="boom"), McapViews(path) as views:
         rig.run(views, before=fail)
     assert not path.exists() and not list(tmp_path.iterdir())
+
+
+def test_the_rate_limits_start_again_when_the_time_goes_back(tmp_path: Path) -> None:
+    """An evaluation's next session (or a looping replay) may start before the last frame's
+    time: its frames are not held back until the clock catches up."""
+    from youbotloc.types import Frame, PoseEstimate
+    path = tmp_path / "back.mcap"
+    img = np.zeros((8, 8, 3), np.uint8)
+    with McapViews(path, ViewerConfig(jpeg_rate_hz=5.0, trail_rate_hz=5.0)) as views:
+        views.open(offline=True, t_base_cam=None)
+        for t_s in (100.0, 100.1, 100.2, 40.0, 40.1, 40.3):  # 5 Hz: every 0.2 s at most
+            t_ns = int(t_s * 1e9)
+            views.on_frame(Frame(t_ns, "host_mono", 0, img, "file"), t_ns)
+            views.on_pose(PoseEstimate(t_ns, "host_mono", t_s, 0.0, 0.0, source="cnn"))
+    got = read_back(path)
+    sent = [m.log_time / 1e9 for _, _, m in got["/camera/image"]]  # read in time order
+    assert sent == pytest.approx([40.0, 40.3, 100.0, 100.2])
+    assert [m.log_time / 1e9 for _, _, m in got["/trail/cnn"]] == pytest.approx(sent)

@@ -9,6 +9,7 @@ from youbotloc.cli.common import config_from_args
 from youbotloc.config.evaluate import EvaluateConfig
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import LocalizerConfig
+from youbotloc.config.runtime import ViewerConfig
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,7 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "percentiles, shares within 5 cm/2 deg, 5 cm/5 deg and 10 cm/5 deg) beside "
                     "a nearest-neighbour lookup of the split's fit rows (train + select). With "
                     "--map, also the geometric localizer and the single-frame fusion on the "
-                    "same rows. Writes report.json, predictions.csv and plots to --out.")
+                    "same rows, and evaluation.mcap: every test frame with its matches, the "
+                    "truth and each path's pose, for Foxglove (docs/views.md). Writes "
+                    "report.json, predictions.csv and plots to --out.")
     p.add_argument("model", help="model file (.pt, or an exported .onnx)")
     p.add_argument("dataset", help="dataset folder")
     p.add_argument("--reference", metavar="DATASET",
@@ -32,10 +35,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--map", metavar="MAP", dest="map_path",
                    help="a map file (youbotloc map build): also score the geometric "
                         "localizer and the fusion on the same rows")
+    p.add_argument("--mcap", metavar="FILE",
+                   help="with --map: write the views here (default: OUT/evaluation.mcap "
+                        "while evaluate.views is on; needs the viewer extra)")
     p.add_argument("--json", action="store_true", help="print the JSON report to stdout")
     add_section_flags(p, EvaluateConfig, ("evaluate",))
     add_section_flags(p, LocalizerConfig, ("localizer",),
                       title="localizer settings with --map (flags override the config file)")
+    add_section_flags(p, ViewerConfig, ("runtime", "viewer"), prefix="viewer-",
+                      skip=("address", "jpeg_rate_hz"),
+                      title="the views in evaluation.mcap (runtime.viewer; every frame is "
+                            "imaged)")
     p.set_defaults(func=run)
 
 
@@ -48,11 +58,13 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(args.model + ".eval")
     ev = evaluate(args.model, args.dataset, cfg.evaluate, reference=args.reference,
                   out_dir=out, map_path=args.map_path, predictions=args.predictions,
-                  localizer=cfg.localizer)
+                  localizer=cfg.localizer, mcap=args.mcap, viewer=cfg.runtime.viewer)
     if args.json:
         print(json.dumps(ev.report, indent=1, sort_keys=True))
     else:
         print(format_report(ev.report))
         print(f"report: {out / 'report.json'}\npredictions: "
               f"{args.predictions or out / 'predictions.csv'}")
+        if ev.views is not None:
+            print(f"views: {ev.views} (Foxglove: open it with deploy/foxglove/youbotloc.json)")
     return 0

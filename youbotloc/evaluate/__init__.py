@@ -6,7 +6,9 @@
   geometric localizer and the fusion beside it).
 * :mod:`~youbotloc.evaluate.report`: ``report.json``, ``predictions.csv``, the plots and the
   terminal lines.
+* :mod:`~youbotloc.evaluate.views`: ``evaluation.mcap``, the evaluation frame by frame on the
+  Foxglove views' topics (:mod:`youbotloc.views`).
 
-This package imports the model (:mod:`youbotloc.model`) and the map (:mod:`youbotloc.localize`),
-which import neither each other nor it; only the CLI and the demo import it.
+This package imports the model (:mod:`youbotloc.model`), the map (:mod:`youbotloc.localize`)
+and the views, none of which imports it; only the CLI and the demo import it.
 """

@@ -41,6 +41,7 @@ from youbotloc.evaluate.report import (
     write_plots,
     write_predictions,
 )
+from youbotloc.evaluate.views import plan_views, write_views
 from youbotloc.files import check_output
 from youbotloc.model.data import load_frames
 from youbotloc.model.io import load_model, read_onnx
@@ -184,7 +185,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
              plots: bool | None = None, device: str | None = None, batch: int | None = None,
              map_path: str | Path | None = None,
              predictions: str | Path | None = None,
-             localizer: Any = None) -> Evaluation:
+             localizer: Any = None, mcap: str | Path | None = None,
+             viewer: Any = None) -> Evaluation:
     """Evaluate a model file on a dataset; write ``report.json`` and plots to ``out_dir``.
 
     Args:
@@ -203,6 +205,10 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
         predictions: where to write the per-frame CSV (default ``out_dir/predictions.csv``).
         localizer: the :class:`~youbotloc.config.localize.LocalizerConfig` the map runs with
             (default: the config's defaults, the map's calibrated gates).
+        mcap: with ``map_path``, write the views (:mod:`youbotloc.evaluate.views`) here
+            (default ``out_dir/evaluation.mcap`` while ``evaluate.views`` is on).
+        viewer: the :class:`~youbotloc.config.runtime.ViewerConfig` of those views (JPEG
+            quality and width, trails, points, matches; default its defaults).
     """
     cfg = replace_given(config or EvaluateConfig(), split=split, plots=plots, device=device,
                         batch=batch)
@@ -214,6 +220,7 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
     model = _open(model_path, device)  # a bad model file is refused before anything is made
     made: list[Path] = []
     pred_existed = predictions is not None and Path(predictions).exists()
+    mcap_existed = mcap is not None and Path(mcap).exists()
     try:
         if out is not None and prepare_output(out):
             made.append(out)
@@ -223,14 +230,19 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
                 made.append(parent)
         if plots and out is not None:
             require_matplotlib(PLOTS_NEED)  # before any work, not after the whole evaluation
-        return _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
-                         map_path, Path(predictions) if predictions is not None else None,
-                         localizer)
+        views = plan_views(enabled=cfg.views, map_path=map_path, out=out, mcap=mcap)
+        ev = _evaluate(model, model_path, dataset, split, reference, out, plots, batch,
+                       map_path, Path(predictions) if predictions is not None else None,
+                       localizer, views, viewer)
+        ev.views = views
+        return ev
     except BaseException:
         for d in made:  # nothing half-written: a folder this run made goes with it
             shutil.rmtree(d, ignore_errors=True)
         if predictions is not None and not pred_existed:  # never a file that was there
             Path(predictions).unlink(missing_ok=True)
+        if mcap is not None and not mcap_existed:
+            Path(mcap).unlink(missing_ok=True)
         raise
     finally:
         model.close()
@@ -239,7 +251,8 @@ def evaluate(model_path: str | Path, dataset: str | Path, config: EvaluateConfig
 def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
               reference: str | Path | None, out: Path | None, plots: bool, batch: int,
               map_path: str | Path | None, predictions: Path | None,
-              loc_cfg: Any = None) -> Evaluation:
+              loc_cfg: Any = None, views: Path | None = None,
+              viewer: Any = None) -> Evaluation:
     facts, meta = model.facts, model.meta
     ds = Dataset.open(dataset)
     check_match(facts, ds)
@@ -290,6 +303,8 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
                                cnn_sel)
             report.update(scored.report)
             ev.geo, ev.geo_fixes, ev.fused = scored.geo, scored.fixes, scored.fused
+            if views is not None:
+                write_views(views, ev, ds, localizer.geometry(), viewer)
     finally:
         if localizer is not None:
             localizer.close()

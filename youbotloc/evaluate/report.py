@@ -36,7 +36,7 @@ class Evaluation:
 
     ``pred`` rows may be non-finite (a broken model); ``pos_err``/``yaw_err`` are then NaN and
     the report counts them. ``lookup``, ``geo`` and ``fused`` are (N, 3) poses (NaN where
-    there is none) when computed.
+    there is none) when computed; ``views``: the ``evaluation.mcap`` written, if any.
     """
 
     rows: np.ndarray
@@ -50,6 +50,7 @@ class Evaluation:
     geo: np.ndarray | None = None
     geo_fixes: list[Any] = field(default_factory=list)
     fused: np.ndarray | None = None
+    views: Path | None = None
 
 
 def _clean(obj: Any) -> Any:

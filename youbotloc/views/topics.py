@@ -20,9 +20,13 @@ EXTRA_HINT = "pip install 'youbotloc[viewer]'"
 FRAMES = ("map", "odom", "base_link", "camera")
 
 #: pose paths: the runtime's ``PoseEstimate.source`` (``geometric`` shows as ``fix``), the
-#: base's odometry and the truth where it is known
+#: base's odometry, the truth where it is known, and an evaluation's fallback
 PATHS = {"cnn": "cnn", "geometric": "fix", "fused": "fused", "odometry": "odom",
-         "truth": "truth"}
+         "truth": "truth", "fallback": "fallback"}
+
+#: the paths only an evaluation writes (``evaluate --map``: the fallback answer of a frame the
+#: localizer refused); a run has no such pose
+EVALUATION_PATHS = ("fallback",)
 
 
 @dataclass(frozen=True)
@@ -108,7 +112,7 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "youbotloc.PoseError": {
         "type": "object",
         "properties": {
-            "source": {"type": "string", "description": "cnn, fix or fused"},
+            "source": {"type": "string", "description": "cnn, fix, fused or fallback"},
             "dx_m": {"type": "number"},
             "dy_m": {"type": "number"},
             "dyaw_rad": {"type": "number"},

@@ -61,6 +61,12 @@ def _channel(topic: Topic, ctx: foxglove.Context) -> foxglove.Channel:
                             context=ctx)
 
 
+def _due(last_ns: int | None, t_ns: int, period_ns: int) -> bool:
+    """A rate limit's test: nothing sent yet, a period since the last one, or the time went
+    back (an evaluation's next session, a replay looping): start again from ``t_ns``."""
+    return last_ns is None or t_ns >= last_ns + period_ns or t_ns < last_ns
+
+
 class Views:
     """The views' topics on one Foxglove context, fed through the runtime's hook.
 
@@ -90,16 +96,17 @@ class Views:
         self._synchronous = True
         self._trails: dict[str, deque[Any]] = {p: deque(maxlen=config.trail_length)
                                                for p in PATHS.values()}
-        self._next_trail_ns = dict.fromkeys(PATHS.values(), -1)
+        self._last_trail_ns: dict[str, int | None] = dict.fromkeys(PATHS.values())
         self._trail_period_ns = int(1e9 / config.trail_rate_hz)
         self._truth: deque[tuple[int, Pose2D]] = deque(maxlen=TRUTH_HISTORY)
         self._keyframes: np.ndarray | None = None
         self._scene: tuple[Any, Any] | None = None
+        self._scene_ns = 0
         self._t_base_cam: np.ndarray | None = None
         self._map_odom: Pose2D | None = None
         self._have_odom = False
         self._fix_images = False
-        self._next_image_ns: int | None = None
+        self._last_image_ns: int | None = None
         self._image_period_ns = int(1e9 / config.jpeg_rate_hz)
         self._server: Any = None
         self._writer: Any = None
@@ -235,11 +242,14 @@ class Views:
                  tb: TracebackType | None) -> None:
         self.finish(ok=exc_type is None)
 
-    def on_map(self, geometry: MapGeometry) -> None:
-        """The map: its scene now, and again to every later subscriber."""
+    def on_map(self, geometry: MapGeometry, t_ns: int = 0) -> None:
+        """The map: its scene now, and again to every later subscriber; stamped ``t_ns``
+        (a recording that knows its first time puts the scene there, not at 0)."""
         self._keyframes = np.asarray(geometry.keyframes, dtype=float).reshape(-1, 4, 4)
-        self._scene = (convert.map_scene(geometry),
-                       convert.map_points(geometry, max_points=self.config.scene_max_points))
+        self._scene_ns = max(0, int(t_ns))
+        self._scene = (convert.map_scene(geometry, t_ns=self._scene_ns),
+                       convert.map_points(geometry, t_ns=self._scene_ns,
+                                          max_points=self.config.scene_max_points))
         self.send_scene()
 
     def send_scene(self, topic: str | None = None) -> None:
@@ -249,7 +259,8 @@ class Views:
             return
         for name, msg in (("/map/scene", scene[0]), ("/map/points", scene[1])):
             if topic in (None, name):
-                self._submit(f"scene:{name}", functools.partial(self._log, name, msg, 0))
+                self._submit(f"scene:{name}", functools.partial(self._log, name, msg,
+                                                                 self._scene_ns))
 
     def on_frame(self, frame: Frame, t_ns: int) -> None:
         """A frame the run took: sent at most at the JPEG rate while something takes images
@@ -259,11 +270,11 @@ class Views:
         self._submit("image", lambda: self._send_image(frame, t_ns, None, ""))
 
     def _image_due(self, t_ns: int) -> bool:
-        if self._next_image_ns is not None and t_ns < self._next_image_ns:
+        if not _due(self._last_image_ns, t_ns, self._image_period_ns):
             return False
         if not self.wants("/camera/image"):
             return False
-        self._next_image_ns = t_ns + self._image_period_ns
+        self._last_image_ns = t_ns
         return True
 
     def _send_image(self, frame: Frame, t_ns: int, fix: GeometricFix | None,
@@ -311,9 +322,9 @@ class Views:
         msg = convert.planar_pose(p)
         with self._cond:
             trail.append(msg)
-            due = t_ns >= self._next_trail_ns[path]
+            due = _due(self._last_trail_ns[path], t_ns, self._trail_period_ns)
             if due:
-                self._next_trail_ns[path] = t_ns + self._trail_period_ns
+                self._last_trail_ns[path] = t_ns
         self._submit(f"pose:{path}", lambda: self._log(
             f"/pose/{path}", convert.pose_in_frame(t_ns, p, frame), t_ns), f"/pose/{path}")
         if not due:
