@@ -89,6 +89,53 @@ def test_cli_build_info_localize(sim: dict, capsys: pytest.CaptureFixture[str]) 
     assert "not a valid map" in err and "\n" not in err
 
 
+def test_cli_build_writes_the_map_as_a_scene(sim: dict, tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """``map build --mcap``: the keyframes on /map/scene, the points on /map/points, read back
+    with the mcap reader and compared with the map file's own arrays."""
+    pytest.importorskip("foxglove")
+    from tests.views.mcap_io import decoded, read_back
+    from youbotloc.cli import main
+    from youbotloc.views import topics
+
+    ds = str(sim["ds"].root)
+    out, scene = tmp_path / "m.npz", tmp_path / "scene" / "m.mcap"
+    assert main(["map", "build", ds, "--out", str(out), "--n-features", "300",
+                 "--keyframe-dist", "0.4", "--mcap", str(scene),
+                 "--viewer-scene-max-points", "500"]) == 0
+    assert f"scene: {scene}" in capsys.readouterr().out
+    got = read_back(scene)
+    assert set(got) == {"/map/scene", "/map/points"}
+    for name, entries in got.items():
+        schema, channel, _ = entries[0]
+        want = topics.BY_NAME[name]
+        assert (schema.name, channel.message_encoding, len(entries)) == (want.schema,
+                                                                         want.encoding, 1)
+    with np.load(out, allow_pickle=False) as z:  # the map file's arrays, read directly
+        kf, xyz = z["kf_t_map_cam"], z["xyz"].astype(np.float32)
+    arrows = decoded(got["/map/scene"])[0][1].entities[0].arrows
+    assert len(arrows) == len(kf)
+    for a, t in zip(arrows, kf):
+        assert (a.pose.position.x, a.pose.position.y, a.pose.position.z) == pytest.approx(
+            tuple(t[:3, 3]), abs=1e-9)
+    cloud = decoded(got["/map/points"])[0][1]
+    pts = np.frombuffer(cloud.data, np.float32).reshape(-1, 3)
+    assert 0 < len(pts) <= 500 < len(xyz) and cloud.frame_id == "map"
+    assert {tuple(p) for p in pts} <= {tuple(p) for p in xyz}
+    # an existing scene, or no SDK: refused in one line before the build
+    assert main(["map", "build", ds, "--out", str(tmp_path / "n.npz"), "--mcap",
+                 str(scene)]) == 2
+    assert "exists" in capsys.readouterr().err and not (tmp_path / "n.npz").exists()
+    monkeypatch.setattr(topics, "sdk_problem", lambda: "the Foxglove views need foxglove-sdk, "
+                        "which is not installed: pip install 'youbotloc[viewer]'")
+    assert main(["map", "build", ds, "--out", str(tmp_path / "n.npz"), "--mcap",
+                 str(tmp_path / "n.mcap")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "youbotloc[viewer]" in err and "\n" not in err
+    assert not (tmp_path / "n.npz").exists() and not (tmp_path / "n.mcap").exists()
+
+
 def test_build_refuses_a_dataset_without_intrinsics(tmp_path: Path) -> None:
     from youbotloc.dataset.format import DatasetWriter, LabelRow
 

@@ -9,6 +9,7 @@ from youbotloc.cli.common import config_from_args, number
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.localize import CalibrationConfig, LocalizerConfig, MapConfig
 from youbotloc.config.parse import to_plain
+from youbotloc.config.runtime import ViewerConfig
 from youbotloc.errors import UsageError
 from youbotloc.localize.calibrate import describe
 
@@ -31,6 +32,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="build from this split's fit rows (all: every row; such a map cannot "
                         "be scored on this dataset)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing map file")
+    b.add_argument("--mcap", metavar="FILE", type=Path,
+                   help="also write the map as a Foxglove scene to this MCAP file: keyframes "
+                        "on /map/scene, points on /map/points (docs/views.md; needs the "
+                        "viewer extra; an existing file is refused)")
     add_section_flags(b, MapConfig, ("map",),
                       deprecated={"keyframe-dist": "keyframe_dist_m",
                                   "keyframe-angle": "keyframe_angle_deg"})
@@ -40,6 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                             "ransac_method"),
                       title="localizer settings the calibration runs with (the same at "
                             "run time; flags override the config file)")
+    add_section_flags(b, ViewerConfig, ("runtime", "viewer"), prefix="viewer-",
+                      only=("scene_max_points",), title="the scene with --mcap (runtime.viewer)")
     b.set_defaults(func=run_build)
 
     i = msub.add_parser("info", help="what a map holds and what it was built from")
@@ -69,6 +76,9 @@ def run_build(args: argparse.Namespace) -> int:
     from youbotloc.localize.map import build_map
 
     cfg = config_from_args(args)  # every setting checked before any work
+    if args.mcap is not None:
+        from youbotloc.views.topics import check_new_recording
+        check_new_recording(args.mcap, "the map's scene")
     ds = Dataset.open(args.dataset)
     if args.split == "all":
         rows, select = np.arange(len(ds)), None
@@ -81,7 +91,27 @@ def run_build(args: argparse.Namespace) -> int:
     for line in describe(info.calibration):
         print(line)
     print(f"build time {info.seconds_per_1000_frames:.1f} s per 1000 frames")
+    if args.mcap is not None:
+        _write_scene(Path(args.out), args.mcap, cfg.runtime.viewer)
     return 0
+
+
+def _write_scene(map_path: Path, mcap: Path, viewer: ViewerConfig) -> None:
+    """The map's keyframes and points as the views' scene, in one MCAP file (atomic)."""
+    from youbotloc.localize.localizer import MapLocalizer
+    from youbotloc.views.writer import McapViews
+
+    loc = MapLocalizer.open(map_path)
+    try:
+        geometry = loc.geometry()
+    finally:
+        loc.close()
+    with McapViews(mcap, viewer) as views:
+        views.open(offline=True, t_base_cam=None)
+        views.on_map(geometry)
+    print(f"scene: {mcap} ({len(geometry.keyframes)} keyframes, "
+          f"{min(len(geometry.points), viewer.scene_max_points)} of {len(geometry.points)} "
+          "points; Foxglove: open it with deploy/foxglove/youbotloc.json)")
 
 
 def run_info(args: argparse.Namespace) -> int:

@@ -12,7 +12,11 @@ Frames: ``map`` (the map, and the poses' frame), ``odom`` (wheel odometry), ``ba
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
+
+from youbotloc.errors import PluginError, UsageError
+from youbotloc.files import check_output
 
 #: the extra that brings the SDK, and the line that says how to install it
 EXTRA_HINT = "pip install 'youbotloc[viewer]'"
@@ -121,6 +125,21 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
         },
     },
 }
+
+
+def check_new_recording(path: Path, what: str) -> None:
+    """Before any work: the SDK is installed, ``path`` is new and can be written.
+
+    Raises:
+        PluginError: foxglove-sdk is missing (the line names the extra).
+        UsageError: ``path`` exists or cannot be written.
+    """
+    problem = sdk_problem()
+    if problem:
+        raise PluginError(problem)
+    if path.exists():
+        raise UsageError(f"{path}: exists: {what} is refused (remove it first)")
+    check_output(path, what=what)
 
 
 def sdk_problem() -> str | None:
