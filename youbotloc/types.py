@@ -222,3 +222,39 @@ class PoseEstimate:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Any) -> PoseEstimate:
+        """A pose from :meth:`to_dict`'s object (a ``run --jsonl`` line); keys it does not
+        know are ignored (a newer writer's).
+
+        Raises:
+            ValueError: not an object, a missing key, or a value of the wrong type.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"a pose is a JSON object, not {type(d).__name__}")
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in d:
+                if f.name in ("t_ns", "clock", "x", "y", "yaw"):
+                    raise ValueError(f"a pose without {f.name!r}")
+                continue
+            v = d[f.name]
+
+            def number(c: Any) -> bool:
+                return isinstance(c, (int, float)) and not isinstance(c, bool)
+            if f.name in ("clock", "source", "fix_source"):
+                ok, want = isinstance(v, str), "a string"
+            elif f.name in ("x", "y", "yaw"):
+                ok, want = number(v), "a number"
+                v = float(v) if ok else v
+            elif f.name == "covariance":
+                ok = isinstance(v, list) and len(v) == 9 and all(number(c) for c in v)
+                want = "a list of 9 numbers"
+                v = tuple(float(c) for c in v) if ok else v
+            else:  # the int fields: times, frame_seq
+                ok, want = isinstance(v, int) and not isinstance(v, bool), "an integer"
+            if not ok:
+                raise ValueError(f"pose {f.name!r}: {str(v)[:40]!r} is not {want}")
+            out[f.name] = v
+        return cls(**out)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from youbotloc.cli.common import config_from_args
-from youbotloc.errors import UsageError
+from youbotloc.config.flags import add_section_flags
+from youbotloc.config.runtime import ViewerConfig
+from youbotloc.errors import PluginError, UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,6 +22,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--raw", action="store_true",
                    help="sensor_msgs/Image (bgr8) instead of CompressedImage")
     e.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    e.add_argument("--map", metavar="MAP", dest="map_path", type=Path,
+                   help="add the map as the Foxglove views' scene (/map/scene, /map/points), "
+                        "with the session's ground truth (/pose/truth); needs the viewer extra")
+    e.add_argument("--poses", metavar="JSONL", type=Path,
+                   help="add the poses of a run over this session (run --jsonl, replaying it "
+                        "with timestamps: source) on the views' topics (/pose/*, /trail/*, "
+                        "/eval/error against the ground truth); needs the viewer extra")
+    add_section_flags(e, ViewerConfig, ("runtime", "viewer"), prefix="viewer-",
+                      only=("trail_length", "trail_rate_hz", "scene_max_points"),
+                      title="the views with --map/--poses (runtime.viewer)")
     e.set_defaults(func=run_export)
     i = bsub.add_parser("import", help="ROS 1 .bag / ROS 2 bag -> session")
     i.add_argument("bag", metavar="BAG", help=".bag file, rosbag2 folder, or .mcap file")
@@ -37,8 +50,27 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from youbotloc.record.bag_export import export_session
-    s = export_session(args.session, args.out, raw=args.raw, overwrite=args.overwrite)
+    from youbotloc.record.bag import require_bag
+    from youbotloc.record.bag_export import export_session, read_poses
+    cfg = config_from_args(args)
+    geometry = poses = None
+    if args.map_path is not None or args.poses is not None:  # all checked before any work
+        from youbotloc.views.topics import sdk_problem
+        require_bag("bag export")
+        problem = sdk_problem()
+        if problem:
+            raise PluginError(problem)
+        if args.poses is not None:
+            poses = read_poses(args.poses)
+        if args.map_path is not None:
+            from youbotloc.localize.localizer import MapLocalizer
+            loc = MapLocalizer.open(args.map_path)
+            try:
+                geometry = loc.geometry()
+            finally:
+                loc.close()
+    s = export_session(args.session, args.out, raw=args.raw, overwrite=args.overwrite,
+                       geometry=geometry, poses=poses, viewer=cfg.runtime.viewer)
     counts = ", ".join(f"{n} {k}" for k, n in s.messages.items())
     print(f"{s.out}: {counts}")
     return 0

@@ -38,7 +38,7 @@ from youbotloc.files import check_output
 from youbotloc.images import read_image
 from youbotloc.localize.api import MapGeometry
 from youbotloc.types import Frame, Pose2D, PoseEstimate
-from youbotloc.views.topics import PATHS, sdk_problem
+from youbotloc.views import topics
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,7 @@ def plan_views(*, enabled: bool, map_path: str | Path | None, out: Path | None,
         raise UsageError(f"--mcap {mcap}: the evaluation's views need --map")
     if not enabled or map_path is None or (mcap is None and out is None):
         return None
-    problem = sdk_problem()
+    problem = topics.sdk_problem()
     if problem:
         if mcap is not None:
             raise PluginError(problem)
@@ -133,7 +133,7 @@ def write_views(path: Path, ev: Evaluation, ds: Dataset, geometry: MapGeometry,
                 v.on_pose(PoseEstimate(t_ns, "host_mono", pose.x, pose.y, pose.yaw,
                                        source=source, frame_seq=int(r)))
                 if truth is not None and source != "fallback":
-                    errors[PATHS[source]] = math.hypot(pose.x - truth.x, pose.y - truth.y)
+                    errors[topics.PATHS[source]] = math.hypot(pose.x - truth.x, pose.y - truth.y)
             v.on_status(t_ns, _status_line(int(r), str(lab["image"][r]), errors, verdict,
                                            fallback))
         v.close()

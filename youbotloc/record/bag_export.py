@@ -1,20 +1,35 @@
 """A session as a ROS 2 bag with MCAP storage (``youbotloc bag export``): the topics and
-stamps are in :mod:`youbotloc.record.bag`, which reads bags back."""
+stamps are in :mod:`youbotloc.record.bag`, which reads bags back.
+
+With a map (``--map``) and/or the poses of a run over the session (``--poses``, the JSON lines
+of ``run --jsonl``), the export adds the Foxglove views' topics (:mod:`youbotloc.views`, the
+same topics and schemas as a live run): the map's scene, the session's ground truth as
+``/pose/truth``, each pose path (``/pose/cnn``, ``/pose/fix``, ``/pose/fused`` with trails),
+``/tf`` and ``/eval/error`` against the truth. In a one-file export they join the bag's MCAP
+file (protobuf and JSON channels beside the ROS 2 CDR ones); in a rosbag2 folder they are a
+second file, ``views.mcap``, that the folder's ``metadata.yaml`` does not list.
+"""
 
 from __future__ import annotations
 
+import heapq
+import json
 import logging
 import math
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from youbotloc.errors import SessionError
+from youbotloc.config.runtime import ViewerConfig
+from youbotloc.errors import PluginError, SessionError
+from youbotloc.files import read_log
+from youbotloc.localize.api import MapGeometry
 from youbotloc.record.bag import (
     GROUND_TRUTH_TOPIC,
     IMAGE_TOPIC,
@@ -25,7 +40,8 @@ from youbotloc.record.bag import (
     typestore,
 )
 from youbotloc.record.session import Session
-from youbotloc.types import ARM_JOINTS
+from youbotloc.types import ARM_JOINTS, Pose2D, PoseEstimate
+from youbotloc.views import topics
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +103,9 @@ class _Event(NamedTuple):
 
 
 def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
-                   overwrite: bool = False) -> ExportSummary:
+                   overwrite: bool = False, geometry: MapGeometry | None = None,
+                   poses: Sequence[PoseEstimate] | None = None,
+                   viewer: ViewerConfig | None = None) -> ExportSummary:
     """Write a session as a ROS 2 bag with MCAP storage.
 
     Args:
@@ -95,12 +113,23 @@ def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
         out: ``FILE.mcap`` (one file) or a folder name (a rosbag2 bag).
         raw: ``sensor_msgs/Image`` (bgr8, decoded) instead of ``CompressedImage``.
         overwrite: replace an existing ``out``.
+        geometry, poses: a map's keyframes and points, and the poses of a run over this
+            session (:func:`read_poses`): either adds the views' topics (the module's
+            docstring; needs foxglove-sdk, refused in one line before any work without it).
+        viewer: the views' settings (``runtime.viewer``: trails, points).
     """
     require_bag("bag export")
+    views = geometry is not None or poses is not None
+    if views:
+        problem = topics.sdk_problem()
+        if problem:
+            raise PluginError(problem)
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
 
     sess = Session.open(session)
+    if views:
+        poses = _poses_in(sess, poses or [])
     out = Path(out)
     if out.exists():
         if not overwrite:
@@ -122,15 +151,158 @@ def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
                 msg, mtype = _message(sess, ts, ev, raw)
                 w.write(conns[ev.kind], ev.t_ns, ts.serialize_cdr(msg, mtype))
                 counts[ev.kind] = counts.get(ev.kind, 0) + 1
+        views_file = (bagdir.parent / "views.mcap" if single else out / "views.mcap")
+        if views:
+            sent = _write_views(views_file, sess, geometry, poses or [], viewer)
+            counts.update({f"views {k}": v for k, v in sorted(sent.items()) if v})
         if single:
             mcaps = sorted(bagdir.glob("*.mcap"))
             if len(mcaps) != 1:
                 raise SessionError(f"{bagdir}: expected one .mcap file, found {len(mcaps)}")
-            os.replace(mcaps[0], out)
+            if views:
+                merged = bagdir.parent / "merged.mcap"
+                merge_mcap([mcaps[0], views_file], merged)
+                os.replace(merged, out)
+            else:
+                os.replace(mcaps[0], out)
+    except BaseException:
+        if not single:
+            shutil.rmtree(out, ignore_errors=True)  # nothing half-written
+        raise
     finally:
         if single:
             shutil.rmtree(bagdir.parent, ignore_errors=True)
     return ExportSummary(out, counts)
+
+
+def read_poses(path: str | Path) -> list[PoseEstimate]:
+    """The poses of a ``run --jsonl`` file (:func:`youbotloc.infer.sinks.pose_record` lines),
+    in time order. A torn last line is dropped; poses with a non-finite number are left out
+    and counted in a warning.
+
+    Raises:
+        SessionError: missing, not the format (one line naming the file and line), or no pose.
+    """
+    skipped = 0
+
+    def parse(n: int, text: str) -> PoseEstimate | None:
+        nonlocal skipped
+        if not text.strip():
+            return None
+        pose = PoseEstimate.from_dict(json.loads(text))
+        if not all(math.isfinite(v) and abs(v) < 1e6 for v in (pose.x, pose.y, pose.yaw)):
+            skipped += 1
+            return None
+        return pose
+    try:
+        got = read_log(path, parse, error=SessionError)
+    except FileNotFoundError as err:
+        raise SessionError(f"{path}: no such poses file") from err
+    if got.torn:
+        log.warning("%s: the last line is cut off (the run was killed?); left out", path)
+    if skipped:
+        log.warning("%s: %d poses with a non-finite or absurd number left out", path, skipped)
+    if not got.items:
+        raise SessionError(f"{path}: no poses")
+    return sorted(got.items, key=lambda p: p.t_ns)
+
+
+def _poses_in(sess: Session, poses: Sequence[PoseEstimate]) -> list[PoseEstimate]:
+    """The poses on the session's clock and within its time (a warning counts the others);
+    refused when none is."""
+    if not poses:
+        return []
+    span = sess.span_ns()
+    clock = str(sess.frames["clock"][0]) if sess.frames["clock"].size else "host_mono"
+    if span is None:
+        raise SessionError(f"{sess.path}: no frames to put the poses beside")
+    clocks = {p.clock for p in poses}
+    if clock not in clocks:
+        raise SessionError(f"the poses are on the {', '.join(sorted(clocks))} clock, the "
+                           f"session {sess.path} on {clock}: run over the session's replay "
+                           "with timestamps: source")
+    inside = [p for p in poses if p.clock == clock and span[0] <= p.t_ns <= span[1]]
+    if not inside:
+        raise SessionError(f"none of the {len(poses)} poses falls within the session "
+                           f"{sess.path} ({span[0]} to {span[1]} ns on {clock}): poses of "
+                           "another run?")
+    if len(inside) < len(poses):
+        log.warning("%d of %d poses are outside the session's time or clock; left out",
+                    len(poses) - len(inside), len(poses))
+    return inside
+
+
+def _write_views(path: Path, sess: Session, geometry: MapGeometry | None,
+                 poses: Sequence[PoseEstimate], viewer: ViewerConfig | None) -> dict[str, int]:
+    """The views' topics of the session to one MCAP file: the map, the ground truth (local
+    times) and the poses, in time order."""
+    from youbotloc.views.writer import McapViews
+
+    g = sess.ground_truth
+    truth: list[tuple[int, int, Any]] = []
+    if g is not None:
+        tg = _local_times(sess, g["t_ns"], str(g["clock"][0]) if g["clock"].size else "", None)
+        truth = [(int(t), 0, Pose2D(float(x), float(y), float(yaw)))
+                 for t, x, y, yaw in zip(tg, g["x"], g["y"], g["yaw"])
+                 if math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)]
+    span = sess.span_ns()
+    start = min([t for t, _, _ in truth[:1]] + [p.t_ns for p in poses[:1]]
+                + ([span[0]] if span else []))
+    with McapViews(path, viewer or ViewerConfig()) as v:
+        v.open(offline=True, t_base_cam=None)
+        if geometry is not None:
+            v.on_map(geometry, t_ns=start)
+        # the truth before the poses of the same time: it measures them
+        items = heapq.merge(truth, ((p.t_ns, 1, p) for p in poses if p.source in topics.PATHS),
+                            key=lambda e: (e[0], e[1]))
+        for t_ns, kind, item in items:
+            if kind == 0:
+                v.on_truth(t_ns, item)
+            else:
+                v.on_pose(item)
+        v.close()
+        sent = dict(v.sent)
+    return sent
+
+
+def merge_mcap(inputs: Sequence[Path], out: Path) -> None:
+    """One MCAP file of the messages of ``inputs`` in log-time order (their schemas, channels
+    and metadata records; the first file's profile)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer as McapWriter
+
+    files = [open(p, "rb") for p in inputs]
+    try:
+        readers = [make_reader(f) for f in files]
+        with open(out, "wb") as fo:
+            w = McapWriter(fo)
+            w.start(profile=readers[0].get_header().profile, library="youbotloc")
+            ids: dict[tuple[int, str, int], int] = {}
+
+            def tagged(n: int, it: Iterator[Any]) -> Iterator[tuple[int, int, Any, Any, Any]]:
+                for schema, ch, msg in it:
+                    yield msg.log_time, n, schema, ch, msg
+            streams = [tagged(n, r.iter_messages(log_time_order=True))
+                       for n, r in enumerate(readers)]
+            for _t, n, schema, ch, msg in heapq.merge(*streams, key=lambda e: (e[0], e[1])):
+                sid = 0
+                if schema is not None:
+                    key = (n, "schema", schema.id)
+                    if key not in ids:
+                        ids[key] = w.register_schema(schema.name, schema.encoding, schema.data)
+                    sid = ids[key]
+                key = (n, "channel", ch.id)
+                if key not in ids:
+                    ids[key] = w.register_channel(ch.topic, ch.message_encoding, sid,
+                                                  dict(ch.metadata))
+                w.add_message(ids[key], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+            for r in readers:
+                for md in r.iter_metadata():
+                    w.add_metadata(md.name, dict(md.metadata))
+            w.finish()
+    finally:
+        for f in files:
+            f.close()
 
 
 def _events(sess: Session) -> list[_Event]:
