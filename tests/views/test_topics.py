@@ -40,6 +40,10 @@ def test_the_layout_opens_only_topics_the_views_write() -> None:
     assert {"/camera/image", "/localize/matches"} <= panels["Image!camera"]
     assert {"/map/scene", "/tf", "/trail/fused", "/trail/fix", "/trail/cnn"} <= panels["3D!map"]
     assert panels["Plot!error"] == {"/eval/error"} and panels["RosOut!status"] == {"/status"}
+    # every topic the views write is opened somewhere (but the raw odometry pose: its trail
+    # and /tf show it), the evaluation's fallback included
+    assert set(BY_NAME) - named == {"/pose/odom"}
+    assert {"/pose/fallback", "/trail/fallback"} <= panels["3D!map"]
     # every panel in the tree is configured, every configured panel is in the tree
     tree = json.dumps(layout["layout"])
     assert set(re.findall(r'"(\w+![\w-]+)"', tree)) == set(layout["configById"])
