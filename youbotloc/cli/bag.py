@@ -71,7 +71,10 @@ def run_export(args: argparse.Namespace) -> int:
                 loc.close()
     s = export_session(args.session, args.out, raw=args.raw, overwrite=args.overwrite,
                        geometry=geometry, poses=poses, viewer=cfg.runtime.viewer)
-    counts = ", ".join(f"{n} {k}" for k, n in s.messages.items())
+    counts = ", ".join(f"{n} {k}" for k, n in s.messages.items() if not k.startswith("views "))
+    views = {k: n for k, n in s.messages.items() if k.startswith("views ")}
+    if views:
+        counts += f"; views: {sum(views.values()):,} messages on {len(views)} topics"
     print(f"{s.out}: {counts}")
     return 0
 
