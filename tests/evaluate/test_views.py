@@ -68,10 +68,10 @@ def test_the_file_holds_every_frame_and_its_errors_equal_the_csv(
     assert f"views: {out / 'evaluation.mcap'}" in capsys.readouterr().out
     got = mcap_io.read_back(out / "evaluation.mcap")
     assert set(got) == {t.name for t in TOPICS} - NOT_WRITTEN
-    for t in TOPICS:  # each topic's schema, and one message of each decoded by it
-        if t.name in got:
-            schema, channel, msg = got[t.name][0]
-            assert (schema.name, channel.message_encoding) == (t.schema, t.encoding)
+    for topic in TOPICS:  # each topic's schema, and one message of each decoded by it
+        if topic.name in got:
+            schema, channel, msg = got[topic.name][0]
+            assert (schema.name, channel.message_encoding) == (topic.schema, topic.encoding)
             assert mcap_io.decode(schema.name, schema.encoding, schema.data, msg.data) is not None
 
     ds = Dataset.open(tiny_dataset)
@@ -84,7 +84,7 @@ def test_the_file_holds_every_frame_and_its_errors_equal_the_csv(
     assert [t for t, _ in images] == t_rows
     import cv2
     first = cv2.imdecode(np.frombuffer(images[0][1].data, np.uint8), cv2.IMREAD_COLOR)
-    assert first.shape[1::-1] == ds.image_size
+    assert first is not None and first.shape[1::-1] == ds.image_size
     # the map once, at the first frame's time (not at 0: the file spans the test rows)
     assert [t for t, _ in mcap_io.decoded(got["/map/scene"])] == [min(t_rows)]
     scene = mcap_io.decoded(got["/map/scene"])[0][1]

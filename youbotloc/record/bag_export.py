@@ -239,7 +239,7 @@ def _write_views(path: Path, sess: Session, geometry: MapGeometry | None,
     from youbotloc.views.writer import McapViews
 
     g = sess.ground_truth
-    truth: list[tuple[int, int, Any]] = []
+    truth: list[tuple[int, int, Pose2D | PoseEstimate]] = []
     if g is not None:
         tg = _local_times(sess, g["t_ns"], str(g["clock"][0]) if g["clock"].size else "", None)
         truth = [(int(t), 0, Pose2D(float(x), float(y), float(yaw)))
@@ -253,13 +253,14 @@ def _write_views(path: Path, sess: Session, geometry: MapGeometry | None,
         if geometry is not None:
             v.on_map(geometry, t_ns=start)
         # the truth before the poses of the same time: it measures them
-        items = heapq.merge(truth, ((p.t_ns, 1, p) for p in poses if p.source in topics.PATHS),
-                            key=lambda e: (e[0], e[1]))
-        for t_ns, kind, item in items:
-            if kind == 0:
-                v.on_truth(t_ns, item)
-            else:
+        shown: list[tuple[int, int, Pose2D | PoseEstimate]] = [
+            (p.t_ns, 1, p) for p in poses if p.source in topics.PATHS]
+        items = heapq.merge(truth, shown, key=lambda e: (e[0], e[1]))
+        for t_ns, _kind, item in items:
+            if isinstance(item, PoseEstimate):
                 v.on_pose(item)
+            else:
+                v.on_truth(t_ns, item)
         v.close()
         sent = dict(v.sent)
     return sent
