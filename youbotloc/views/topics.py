@@ -12,17 +12,26 @@ Frames: ``map`` (the map, and the poses' frame), ``odom`` (wheel odometry), ``ba
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-#: the extra that brings the SDK, and the line that says how to install it
-EXTRA_HINT = "pip install 'youbotloc[viewer]'"
+from youbotloc.errors import PluginError, UsageError
+from youbotloc.extras import install_hint, missing
+from youbotloc.files import check_output
+
+#: the line that says how to install the SDK (:mod:`youbotloc.extras`: the ``viewer`` extra)
+EXTRA_HINT = install_hint("foxglove")
 
 FRAMES = ("map", "odom", "base_link", "camera")
 
 #: pose paths: the runtime's ``PoseEstimate.source`` (``geometric`` shows as ``fix``), the
-#: base's odometry and the truth where it is known
+#: base's odometry, the truth where it is known, and an evaluation's fallback
 PATHS = {"cnn": "cnn", "geometric": "fix", "fused": "fused", "odometry": "odom",
-         "truth": "truth"}
+         "truth": "truth", "fallback": "fallback"}
+
+#: the paths only an evaluation writes (``evaluate --map``: the fallback answer of a frame the
+#: localizer refused); a run has no such pose
+EVALUATION_PATHS = ("fallback",)
 
 
 @dataclass(frozen=True)
@@ -108,7 +117,7 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "youbotloc.PoseError": {
         "type": "object",
         "properties": {
-            "source": {"type": "string", "description": "cnn, fix or fused"},
+            "source": {"type": "string", "description": "cnn, fix, fused or fallback"},
             "dx_m": {"type": "number"},
             "dy_m": {"type": "number"},
             "dyaw_rad": {"type": "number"},
@@ -119,10 +128,24 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
 }
 
 
+def check_new_recording(path: Path, what: str) -> None:
+    """Before any work: the SDK is installed, ``path`` is new and can be written.
+
+    Raises:
+        PluginError: foxglove-sdk is missing (the line names the extra).
+        UsageError: ``path`` exists or cannot be written.
+    """
+    problem = sdk_problem()
+    if problem:
+        raise PluginError(problem)
+    if path.exists():
+        raise UsageError(f"{path}: exists: {what} is refused (remove it first)")
+    check_output(path, what=what)
+
+
 def sdk_problem() -> str | None:
-    """``None`` when foxglove-sdk is importable, else the one line that says what to install."""
-    try:
-        import foxglove  # noqa: F401 - the optional SDK, imported only when views are asked for
-    except ImportError:
-        return f"the Foxglove views need foxglove-sdk, which is not installed: {EXTRA_HINT}"
-    return None
+    """``None`` when foxglove-sdk is importable, else the one line that says what to install
+    (the one extras check, :func:`youbotloc.extras.missing`)."""
+    if missing(["foxglove"]) is None:
+        return None
+    return f"the Foxglove views need foxglove-sdk, which is not installed: {EXTRA_HINT}"
