@@ -71,11 +71,10 @@ class Rig:
         model = RuntimeModel(BiasedTruthCNN(inputs, self.truth), facts)
         loc = MapLocalizer.open(self.map_path, expect_sha256=self.sha)
         try:
-            views.on_map(loc.geometry())
             if before is not None:
                 before(loc)
             rt = Runtime(cfg, clock, model, cam, [], base=base, fusion=True, localizer=loc,
-                         notifier=Notifier({}), views=views)
+                         notifier=Notifier({}), views=views, map_geometry=loc.geometry())
             return rt.run(seconds=seconds if seconds is not None
                           else (len(self.images) - 1) / FPS)
         finally:

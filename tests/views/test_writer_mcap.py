@@ -41,6 +41,12 @@ def test_a_run_recorded_has_every_topic_with_its_schema(rig: Rig, tmp_path: Path
     assert len(images) >= summary.geometric_attempts - 1
     stamps = {m.log_time for _, _, m in images}
     assert all(m.log_time in stamps for _, _, m in got["/localize/matches"])
+    # the map scene stands at the recording's start, the first frame's capture time (the
+    # camera's first capture: the clock's start plus its 1 ms phase), not at 0
+    first = min(m.log_time for _, _, m in images)
+    assert first == 1_000_000_000_000 + 1_000_000
+    assert [m.log_time for _, _, m in got["/map/scene"]] == [first]
+    assert [m.log_time for _, _, m in got["/map/points"]] == [first]
 
 
 def test_poses_and_errors_against_the_truth(rig: Rig, tmp_path: Path) -> None:

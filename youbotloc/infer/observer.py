@@ -31,8 +31,9 @@ class RunObserver(Protocol):
         """The run is over: flush and stop (idempotent)."""
         ...
 
-    def on_map(self, geometry: MapGeometry) -> None:
-        """The map the run localizes against (once, before :meth:`open`)."""
+    def on_map(self, geometry: MapGeometry, t_ns: int = 0) -> None:
+        """The map the run localizes against, once, at the first frame (``t_ns``: its capture
+        time, where a recording puts the scene)."""
         ...
 
     def on_frame(self, frame: Frame, t_ns: int) -> None:

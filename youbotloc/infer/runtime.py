@@ -78,7 +78,7 @@ from youbotloc.youbot.kinematics import (
 )
 
 if TYPE_CHECKING:
-    from youbotloc.localize.api import Localizer
+    from youbotloc.localize.api import Localizer, MapGeometry
     from youbotloc.localize.localizer import MapLocalizer
 
 __all__ = ["PoseCallback", "RunSummary", "Runtime", "open_localizer", "run_live"]
@@ -133,9 +133,11 @@ class Runtime:
                  localizer: Localizer | None = None, notifier: Notifier | None = None,
                  on_pose: PoseCallback | None = None,
                  stop_event: threading.Event | None = None,
-                 views: RunObserver | None = None) -> None:
+                 views: RunObserver | None = None,
+                 map_geometry: MapGeometry | None = None) -> None:
         self.cfg = cfg
         self.views = views
+        self._map_geometry = map_geometry  # told to the views at the first frame's time
         self.rc = cfg.runtime
         self.clock = clock
         self.model = model
@@ -434,6 +436,8 @@ class Runtime:
         pipe.check_camera(frame)
         self._check_offset_source(frame)
         pipe.prepare(frame, self.localizer)
+        if self.views is not None and self._map_geometry is not None:
+            self.views.on_map(self._map_geometry, frame.t_ns)  # a recording's scene at its start
         t_start = self.clock.now_ns()
         x0, pre_s = pipe.first(frame, t_recv)
         self._offer_geometric(frame, t_recv)
@@ -565,15 +569,14 @@ def run_live(cfg: Config, ctx: registry.DeviceContext, model_path: str | Path | 
             loc = open_localizer(cfg)
             log.info("map %s (sha256 %s), %s frames", rc.localizer.map, loc.sha256,
                      loc.label_frame)
-            if views is not None:
-                views.on_map(loc.geometry())
         use_fusion = rc.fusion.enabled if fusion is None else fusion
         camera = registry.create("camera", cfg.camera, ctx)
         base = registry.create("base", cfg.base, ctx) if use_fusion else None
         arm = registry.create("arm", cfg.arm, ctx) if rc.pose_guard.mode != "off" else None
         rt = Runtime(cfg, ctx.clock, model, camera, sinks, base=base, arm=arm,
                      fusion=use_fusion, localizer=loc, notifier=notifier, on_pose=on_pose,
-                     stop_event=stop_event, views=views)
+                     stop_event=stop_event, views=views,
+                     map_geometry=loc.geometry() if loc is not None and views else None)
         summary = rt.run(seconds)
     finally:
         if loc is not None:
