@@ -18,6 +18,7 @@ them), the queue's peak, resident memory (RSS), the process's CPU in cores, the 
 (eye images per second, and its ratio to 120), and the CPU time of each thread.
 
     python bench/record_hd720.py [--seconds 600] [--quality 90] [--workers 2] [--right-every 1]
+                                 [--queue 64]
 
 A 10-minute run writes about 20 GB (deleted at the end; ``--dir`` picks the disk).
 """
@@ -95,6 +96,8 @@ def main() -> int:
     ap.add_argument("--quality", type=int, default=None, help="JPEG quality (the config's)")
     ap.add_argument("--format", choices=("jpeg", "png"), default=None)
     ap.add_argument("--workers", type=int, default=None, help="encode workers (the config's)")
+    ap.add_argument("--queue", type=int, default=None,
+                    help="recorder.queue_frames: frames waiting to be encoded (the config's, 64)")
     ap.add_argument("--right-every", type=int, default=1,
                     help="the right eye of every Nth frame only (camera.params.right_every)")
     ap.add_argument("--rectify", action="store_true",
@@ -112,6 +115,8 @@ def main() -> int:
         changes["image_format"] = args.format
     if args.workers is not None:
         changes["encode_workers"] = args.workers
+    if args.queue is not None:
+        changes["queue_frames"] = args.queue
     rc = dataclasses.replace(rc, **changes)
     cfg = dataclasses.replace(cfg, recorder=rc)
     root = Path(tempfile.mkdtemp(prefix="ybl-hd720-", dir=args.dir))
