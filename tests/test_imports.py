@@ -57,9 +57,6 @@ LAZY = {
     ("youbotloc.evaluate.views", "youbotloc.views.writer"):
         "foxglove: evaluate runs without the viewer extra (evaluation.mcap is then skipped "
         "with a warning); the SDK's writer only when the file is written",
-    ("youbotloc.record.bag_export", "youbotloc.views.writer"):
-        "foxglove: a plain bag export runs without the viewer extra; the SDK's writer only "
-        "with --map or --poses",
     ("youbotloc.sim.doctor", "youbotloc.sim.world"):
         "cv2: the sim's doctor checks are imported with the sim plugins' hooks; the world "
         "(textures, rendering) only when they run",

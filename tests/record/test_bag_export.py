@@ -15,9 +15,10 @@ from youbotloc.cli import main
 from youbotloc.errors import SessionError
 from youbotloc.localize.api import MapGeometry
 from youbotloc.record.bag import import_bag, list_topics
-from youbotloc.record.bag_export import export_session, read_poses
+from youbotloc.record.bag_export import SessionTrack, ViewsWriter, export_session, read_poses
 from youbotloc.record.session import Session
 from youbotloc.types import PoseEstimate
+from youbotloc.views.writer import write_track
 
 pytest.importorskip("rosbags")
 pytest.importorskip("foxglove")
@@ -32,6 +33,13 @@ CNN_OFF_M, FIX_OFF_M = 0.1, 0.02
 @pytest.fixture(scope="module")
 def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return record_fake(tmp_path_factory.mktemp("bagv") / "s", 2.0, world=FakeWorld())
+
+
+def _views(geometry: MapGeometry) -> ViewsWriter:
+    """The views writer the CLI hands the export: the views package's, bound to a map."""
+    def write(path: Path, track: SessionTrack) -> dict[str, int]:
+        return write_track(path, track.truth, track.poses, geometry, track.start_ns)
+    return write
 
 
 def _poses_file(path: Path, sess: Session, *, clock: str = "host_mono",
@@ -63,7 +71,8 @@ def test_the_views_join_the_bag_with_their_schemas(session: Path, tmp_path: Path
     sess = Session.open(session)
     poses = read_poses(_poses_file(tmp_path / "poses.jsonl", sess))
     out = tmp_path / "s.mcap"
-    summary = export_session(session, out, geometry=MapGeometry(KEYFRAMES, POINTS), poses=poses)
+    summary = export_session(session, out, poses=poses,
+                             views=_views(MapGeometry(KEYFRAMES, POINTS)))
     assert {k: v for k, v in summary.messages.items() if not k.startswith("views")} == {
         "image": 61, "odom": 201, "joints": 21, "gt": 201}
     got = mcap_io.read_back(out)
@@ -97,7 +106,7 @@ def test_the_views_join_the_bag_with_their_schemas(session: Path, tmp_path: Path
 
 def test_a_folder_bag_gets_the_views_beside_it(session: Path, tmp_path: Path) -> None:
     from rosbags.highlevel import AnyReader
-    export_session(session, tmp_path / "bagdir", geometry=MapGeometry(KEYFRAMES, POINTS))
+    export_session(session, tmp_path / "bagdir", views=_views(MapGeometry(KEYFRAMES, POINTS)))
     got = mcap_io.read_back(tmp_path / "bagdir" / "views.mcap")
     assert {"/map/scene", "/map/points", "/pose/truth"} <= set(got)
     with AnyReader([tmp_path / "bagdir"]) as r:  # the rosbag2 folder as it was

@@ -51,9 +51,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_export(args: argparse.Namespace) -> int:
     from youbotloc.record.bag import require_bag
-    from youbotloc.record.bag_export import export_session, read_poses
+    from youbotloc.record.bag_export import (
+        SessionTrack,
+        ViewsWriter,
+        export_session,
+        read_poses,
+    )
     cfg = config_from_args(args)
     geometry = poses = None
+    views: ViewsWriter | None = None
     if args.map_path is not None or args.poses is not None:  # all checked before any work
         from youbotloc.views.topics import sdk_problem
         require_bag("bag export")
@@ -69,12 +75,18 @@ def run_export(args: argparse.Namespace) -> int:
                 geometry = loc.geometry()
             finally:
                 loc.close()
+        from youbotloc.views.writer import write_track
+
+        def write_views(path: Path, track: SessionTrack) -> dict[str, int]:
+            return write_track(path, track.truth, track.poses, geometry, track.start_ns,
+                               cfg.runtime.viewer)
+        views = write_views
     s = export_session(args.session, args.out, raw=args.raw, overwrite=args.overwrite,
-                       geometry=geometry, poses=poses, viewer=cfg.runtime.viewer)
+                       poses=poses, views=views)
     counts = ", ".join(f"{n} {k}" for k, n in s.messages.items() if not k.startswith("views "))
-    views = {k: n for k, n in s.messages.items() if k.startswith("views ")}
-    if views:
-        counts += f"; views: {sum(views.values()):,} messages on {len(views)} topics"
+    sent = {k: n for k, n in s.messages.items() if k.startswith("views ")}
+    if sent:
+        counts += f"; views: {sum(sent.values()):,} messages on {len(sent)} topics"
     print(f"{s.out}: {counts}")
     return 0
 

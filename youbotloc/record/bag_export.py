@@ -19,17 +19,15 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from youbotloc.config.runtime import ViewerConfig
-from youbotloc.errors import PluginError, SessionError
+from youbotloc.errors import SessionError
 from youbotloc.files import read_log
-from youbotloc.localize.api import MapGeometry
 from youbotloc.record.bag import (
     GROUND_TRUTH_TOPIC,
     IMAGE_TOPIC,
@@ -41,7 +39,6 @@ from youbotloc.record.bag import (
 )
 from youbotloc.record.session import Session
 from youbotloc.types import ARM_JOINTS, Pose2D, PoseEstimate
-from youbotloc.views import topics
 
 log = logging.getLogger(__name__)
 
@@ -102,10 +99,25 @@ class _Event(NamedTuple):
     row: int
 
 
+@dataclass(frozen=True)
+class SessionTrack:
+    """What a session gives its views: the ground truth on the frames' clock (``(t_ns,
+    pose)``, finite only), the run's poses within its time (:func:`read_poses`), and where the
+    session starts (ns, the frames' clock)."""
+
+    truth: list[tuple[int, Pose2D]]
+    poses: list[PoseEstimate]
+    start_ns: int
+
+
+#: writes a session's views to an MCAP file and returns the messages sent per topic (the views
+#: package's :func:`youbotloc.views.writer.write_track`, bound to a map and settings by the CLI)
+ViewsWriter = Callable[[Path, SessionTrack], dict[str, int]]
+
+
 def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
-                   overwrite: bool = False, geometry: MapGeometry | None = None,
-                   poses: Sequence[PoseEstimate] | None = None,
-                   viewer: ViewerConfig | None = None) -> ExportSummary:
+                   overwrite: bool = False, poses: Sequence[PoseEstimate] | None = None,
+                   views: ViewsWriter | None = None) -> ExportSummary:
     """Write a session as a ROS 2 bag with MCAP storage.
 
     Args:
@@ -113,23 +125,17 @@ def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
         out: ``FILE.mcap`` (one file) or a folder name (a rosbag2 bag).
         raw: ``sensor_msgs/Image`` (bgr8, decoded) instead of ``CompressedImage``.
         overwrite: replace an existing ``out``.
-        geometry, poses: a map's keyframes and points, and the poses of a run over this
-            session (:func:`read_poses`): either adds the views' topics (the module's
-            docstring; needs foxglove-sdk, refused in one line before any work without it).
-        viewer: the views' settings (``runtime.viewer``: trails, points).
+        poses: the poses of a run over this session (:func:`read_poses`), for ``views``.
+        views: adds the views' topics (the module's docstring): called with the views file
+            and the session's :class:`SessionTrack`. The recorder's layer does not know the
+            views: the caller (the CLI) hands the writer in, its SDK checked before.
     """
     require_bag("bag export")
-    views = geometry is not None or poses is not None
-    if views:
-        problem = topics.sdk_problem()
-        if problem:
-            raise PluginError(problem)
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
 
     sess = Session.open(session)
-    if views:
-        poses = _poses_in(sess, poses or [])
+    track = _track(sess, poses or []) if views is not None else None
     out = Path(out)
     if out.exists():
         if not overwrite:
@@ -152,14 +158,14 @@ def export_session(session: str | Path, out: str | Path, *, raw: bool = False,
                 w.write(conns[ev.kind], ev.t_ns, ts.serialize_cdr(msg, mtype))
                 counts[ev.kind] = counts.get(ev.kind, 0) + 1
         views_file = (bagdir.parent / "views.mcap" if single else out / "views.mcap")
-        if views:
-            sent = _write_views(views_file, sess, geometry, poses or [], viewer)
+        if views is not None and track is not None:
+            sent = views(views_file, track)
             counts.update({f"views {k}": v for k, v in sorted(sent.items()) if v})
         if single:
             mcaps = sorted(bagdir.glob("*.mcap"))
             if len(mcaps) != 1:
                 raise SessionError(f"{bagdir}: expected one .mcap file, found {len(mcaps)}")
-            if views:
+            if views is not None:
                 merged = bagdir.parent / "merged.mcap"
                 merge_mcap([mcaps[0], views_file], merged)
                 os.replace(merged, out)
@@ -232,38 +238,21 @@ def _poses_in(sess: Session, poses: Sequence[PoseEstimate]) -> list[PoseEstimate
     return inside
 
 
-def _write_views(path: Path, sess: Session, geometry: MapGeometry | None,
-                 poses: Sequence[PoseEstimate], viewer: ViewerConfig | None) -> dict[str, int]:
-    """The views' topics of the session to one MCAP file: the map, the ground truth (local
-    times) and the poses, in time order."""
-    from youbotloc.views.writer import McapViews
-
+def _track(sess: Session, poses: Sequence[PoseEstimate]) -> SessionTrack:
+    """The session's ground truth on the frames' clock (finite samples), the poses within its
+    time (:func:`_poses_in`), and its start."""
+    poses = _poses_in(sess, poses)
     g = sess.ground_truth
-    truth: list[tuple[int, int, Pose2D | PoseEstimate]] = []
+    truth: list[tuple[int, Pose2D]] = []
     if g is not None:
         tg = _local_times(sess, g["t_ns"], str(g["clock"][0]) if g["clock"].size else "", None)
-        truth = [(int(t), 0, Pose2D(float(x), float(y), float(yaw)))
+        truth = [(int(t), Pose2D(float(x), float(y), float(yaw)))
                  for t, x, y, yaw in zip(tg, g["x"], g["y"], g["yaw"])
                  if math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)]
     span = sess.span_ns()
-    start = min([t for t, _, _ in truth[:1]] + [p.t_ns for p in poses[:1]]
+    start = min([t for t, _ in truth[:1]] + [p.t_ns for p in poses[:1]]
                 + ([span[0]] if span else []))
-    with McapViews(path, viewer or ViewerConfig()) as v:
-        v.open(offline=True, t_base_cam=None)
-        if geometry is not None:
-            v.on_map(geometry, t_ns=start)
-        # the truth before the poses of the same time: it measures them
-        shown: list[tuple[int, int, Pose2D | PoseEstimate]] = [
-            (p.t_ns, 1, p) for p in poses if p.source in topics.PATHS]
-        items = heapq.merge(truth, shown, key=lambda e: (e[0], e[1]))
-        for t_ns, _kind, item in items:
-            if isinstance(item, PoseEstimate):
-                v.on_pose(item)
-            else:
-                v.on_truth(t_ns, item)
-        v.close()
-        sent = dict(v.sent)
-    return sent
+    return SessionTrack(truth, poses, start)
 
 
 def merge_mcap(inputs: Sequence[Path], out: Path) -> None:

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import heapq
 import json
 import logging
 import threading
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -422,3 +423,26 @@ class McapViews(Views):
 
     def __init__(self, path: str | Path, config: ViewerConfig | None = None) -> None:
         super().__init__(config or ViewerConfig(), mcap=path)
+
+
+def write_track(path: Path, truth: Sequence[tuple[int, Pose2D]], poses: Sequence[PoseEstimate],
+                geometry: MapGeometry | None, start_ns: int,
+                config: ViewerConfig | None = None) -> dict[str, int]:
+    """A recorded track's views to one MCAP file (``bag export --map/--poses``): the map's
+    scene at ``start_ns``, the ground truth and the poses of the view's paths, in time order
+    (the truth before a pose of the same time: it measures it). Returns the messages sent per
+    topic."""
+    with McapViews(path, config or ViewerConfig()) as v:
+        v.open(offline=True, t_base_cam=None)
+        if geometry is not None:
+            v.on_map(geometry, t_ns=start_ns)
+        items = heapq.merge([(t, 0, p) for t, p in truth],
+                            [(p.t_ns, 1, p) for p in poses if p.source in PATHS],
+                            key=lambda e: (e[0], e[1]))
+        for t_ns, kind, item in items:
+            if kind == 1:
+                v.on_pose(item)  # type: ignore[arg-type]
+            else:
+                v.on_truth(t_ns, item)  # type: ignore[arg-type]
+        v.close()
+        return dict(v.sent)
