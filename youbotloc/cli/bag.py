@@ -8,7 +8,7 @@ from pathlib import Path
 from youbotloc.cli.common import config_from_args
 from youbotloc.config.flags import add_section_flags
 from youbotloc.config.runtime import ViewerConfig
-from youbotloc.errors import PluginError, UsageError
+from youbotloc.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,11 +61,9 @@ def run_export(args: argparse.Namespace) -> int:
     geometry = poses = None
     views: ViewsWriter | None = None
     if args.map_path is not None or args.poses is not None:  # all checked before any work
-        from youbotloc.views.topics import sdk_problem
+        from youbotloc.views.topics import require_sdk
         require_bag("bag export")
-        problem = sdk_problem()
-        if problem:
-            raise PluginError(problem)
+        require_sdk()
         if args.poses is not None:
             poses = read_poses(args.poses)
         if args.map_path is not None:

@@ -22,7 +22,7 @@ from youbotloc.config.runtime import (
     RuntimeConfig,
     ViewerConfig,
 )
-from youbotloc.errors import PluginError, UsageError
+from youbotloc.errors import UsageError
 from youbotloc.files import atomic_path, check_output
 from youbotloc.registry import DeviceContext
 from youbotloc.signals import stop_on_signals
@@ -130,14 +130,11 @@ def _views(cfg: Config, mcap: Path | None) -> contextlib.AbstractContextManager[
     vc = cfg.runtime.viewer
     if vc.address is None and mcap is None:
         return contextlib.nullcontext()
-    from youbotloc.views.topics import sdk_problem
-    problem = sdk_problem()
-    if problem:
-        raise PluginError(problem)
+    from youbotloc.views.topics import check_new_recording, require_sdk
     if mcap is not None:
-        if mcap.exists():
-            raise UsageError(f"{mcap}: exists: the recording is refused (remove it first)")
-        check_output(mcap, what="the MCAP recording")
+        check_new_recording(mcap, "the MCAP recording")
+    else:
+        require_sdk()
     from youbotloc.views.writer import Views
     return Views(vc, serve=vc.host_port() if vc.address is not None else None, mcap=mcap)
 

@@ -135,12 +135,17 @@ def check_new_recording(path: Path, what: str) -> None:
         PluginError: foxglove-sdk is missing (the line names the extra).
         UsageError: ``path`` exists or cannot be written.
     """
-    problem = sdk_problem()
-    if problem:
-        raise PluginError(problem)
+    require_sdk()
     if path.exists():
         raise UsageError(f"{path}: exists: {what} is refused (remove it first)")
     check_output(path, what=what)
+
+
+def require_sdk() -> None:
+    """Before any work: :class:`PluginError` (the line of :func:`sdk_problem`) without the SDK."""
+    problem = sdk_problem()
+    if problem:
+        raise PluginError(problem)
 
 
 def sdk_problem() -> str | None:
