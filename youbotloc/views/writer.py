@@ -436,13 +436,13 @@ def write_track(path: Path, truth: Sequence[tuple[int, Pose2D]], poses: Sequence
         v.open(offline=True, t_base_cam=None)
         if geometry is not None:
             v.on_map(geometry, t_ns=start_ns)
-        items = heapq.merge([(t, 0, p) for t, p in truth],
-                            [(p.t_ns, 1, p) for p in poses if p.source in PATHS],
-                            key=lambda e: (e[0], e[1]))
-        for t_ns, kind, item in items:
-            if kind == 1:
-                v.on_pose(item)  # type: ignore[arg-type]
+        shown: list[tuple[int, int, Pose2D | PoseEstimate]] = [
+            (p.t_ns, 1, p) for p in poses if p.source in PATHS]
+        items = heapq.merge([(t, 0, p) for t, p in truth], shown, key=lambda e: (e[0], e[1]))
+        for t_ns, _kind, item in items:
+            if isinstance(item, PoseEstimate):
+                v.on_pose(item)
             else:
-                v.on_truth(t_ns, item)  # type: ignore[arg-type]
+                v.on_truth(t_ns, item)
         v.close()
         return dict(v.sent)
