@@ -18,7 +18,8 @@ them), the queue's peak, resident memory (RSS), the process's CPU in cores, the 
 (eye images per second, and its ratio to 120), and the CPU time of each thread.
 
     python bench/record_hd720.py [--seconds 600] [--quality 90] [--workers 2] [--right-every 1]
-                                 [--queue 64]
+                                 [--queue-s 1 | --queue 64]
+                                 [--writeback early|kernel]
 
 A 10-minute run writes about 20 GB (deleted at the end; ``--dir`` picks the disk).
 """
@@ -71,6 +72,33 @@ class Sample:
     queue: int
     rss_mb: float
     cpu_s: float
+    dirty_mb: float
+    io_full_s: float
+    mem_full_s: float
+
+
+def meminfo_mb(*keys: str) -> float:
+    """The sum of ``/proc/meminfo`` fields (MB): Dirty + Writeback, the pages not yet on disk."""
+    total = 0
+    with open("/proc/meminfo") as f:
+        for line in f:
+            name, value = line.split(":", 1)
+            if name in keys:
+                total += int(value.split()[0])
+    return total / 1024
+
+
+def pressure_full_s(kind: str) -> float:
+    """Seconds, since boot, in which every task of the machine was stalled on ``kind`` (io,
+    memory) by the kernel's pressure stall information (0 where the kernel has none)."""
+    try:
+        with open(f"/proc/pressure/{kind}") as f:
+            for line in f:
+                if line.startswith("full"):
+                    return int(line.rsplit("total=", 1)[1]) / 1e6
+    except (OSError, IndexError, ValueError):
+        pass
+    return 0.0
 
 
 def make_camera(root: Path, clock: MonotonicClock, pool: list[np.ndarray], rectify: bool,
@@ -97,7 +125,12 @@ def main() -> int:
     ap.add_argument("--format", choices=("jpeg", "png"), default=None)
     ap.add_argument("--workers", type=int, default=None, help="encode workers (the config's)")
     ap.add_argument("--queue", type=int, default=None,
-                    help="recorder.queue_frames: frames waiting to be encoded (the config's, 64)")
+                    help="recorder.queue_frames: a fixed queue, in frames (the config's: "
+                    "recorder.queue_s of frames)")
+    ap.add_argument("--queue-s", type=float, default=None,
+                    help="recorder.queue_s: the queue in seconds of frames (the config's, 1)")
+    ap.add_argument("--writeback", choices=("early", "kernel"), default=None,
+                    help="recorder.frame_writeback (the config's, early)")
     ap.add_argument("--right-every", type=int, default=1,
                     help="the right eye of every Nth frame only (camera.params.right_every)")
     ap.add_argument("--rectify", action="store_true",
@@ -117,6 +150,10 @@ def main() -> int:
         changes["encode_workers"] = args.workers
     if args.queue is not None:
         changes["queue_frames"] = args.queue
+    if args.queue_s is not None:
+        changes["queue_s"] = args.queue_s
+    if args.writeback is not None:
+        changes["frame_writeback"] = args.writeback
     rc = dataclasses.replace(rc, **changes)
     cfg = dataclasses.replace(cfg, recorder=rc)
     root = Path(tempfile.mkdtemp(prefix="ybl-hd720-", dir=args.dir))
@@ -124,7 +161,8 @@ def main() -> int:
     eyes = [np.ascontiguousarray(p[:, :EYE[0]]) for p in pool]
     print(f"HD720 stereo at {FPS} fps through the V4L2 driver: {EYE[0]}x{EYE[1]} per eye, "
           f"{rc.image_format}{f' q{rc.jpeg_quality}' if rc.image_format == 'jpeg' else ''}, "
-          f"{rc.encode_workers} encoders, {'rectified, ' if args.rectify else ''}"
+          f"{rc.encode_workers} encoders, queue {rc.queue_size(FPS)} frames, "
+          f"writeback {rc.frame_writeback}, {'rectified, ' if args.rectify else ''}"
           f"right eye every {args.right_every} frame(s), "
           f"{len(os.sched_getaffinity(0))} CPUs, load {os.getloadavg()[0]:.2f}")
     raw1 = raw_throughput(eyes, root / "raw1", 1, rc.jpeg_quality, rc.image_format)
@@ -144,6 +182,7 @@ def main() -> int:
     t0 = [0.0, 0.0]  # wall, cpu at the first status
     qmax = [0]
     next_print = [every]
+    psi0 = [pressure_full_s("io"), pressure_full_s("memory")]
 
     def status(st: Any) -> None:
         now = time.monotonic()
@@ -151,7 +190,8 @@ def main() -> int:
             t0[:] = [now, process_cpu_s()]
         cs = cam.stats
         s = Sample(now - t0[0], st.frames, st.rec_dropped, cs.dropped, cs.skipped, st.queue,
-                   rss_mb(), process_cpu_s() - t0[1])
+                   rss_mb(), process_cpu_s() - t0[1], meminfo_mb("Dirty", "Writeback"),
+                   pressure_full_s("io"), pressure_full_s("memory"))
         samples.append(s)
         qmax[0] = max(qmax[0], st.queue)
         if s.t_s + 0.5 >= next_print[0]:
@@ -161,7 +201,9 @@ def main() -> int:
                   f"cam dropped {s.cam_dropped} skipped {s.cam_skipped}  queue {s.queue:3d} "
                   f"(peak {qmax[0]})  RSS {s.rss_mb:5.0f} MB  CPU "
                   f"{(s.cpu_s - samples[-2].cpu_s) / dt if dt > 0 and len(samples) > 1 else 0:.2f}"
-                  f" cores  load {os.getloadavg()[0]:.2f}", flush=True)
+                  f" cores  dirty {s.dirty_mb:5.0f} MB  stalled io {s.io_full_s - psi0[0]:.1f} s"
+                  f" memory {s.mem_full_s - psi0[1]:.1f} s  load {os.getloadavg()[0]:.2f}",
+                  flush=True)
 
     out = root / "session"
     wall0, cpu0 = time.monotonic(), process_cpu_s()
@@ -174,6 +216,7 @@ def main() -> int:
     c = sess.meta["counts"]
     size = sum(p.stat().st_size for d in ("frames", "right") if (out / d).is_dir()
                for p in (out / d).iterdir())
+    gaps = [e for e in sess.events() if e["kind"] in ("base_gap", "arm_gap")]
     seq = sess.frames["seq"]
     # frames the driver delivered between the first and the last one recorded, not recorded
     # (recorder queue full, or replaced in the camera's slot before the recorder took them)
@@ -190,7 +233,7 @@ def main() -> int:
           f"frames written; the device handed out {len(dev.handed)} and lost "
           f"{dev.device_dropped} in its V4L2 buffers (camera dropped {c['cam_dropped']}); "
           f"recorder dropped {c['rec_dropped']}; frames missing between the first and last "
-          f"recorded {missing}; queue peak {qmax[0]} of {rc.queue_frames}")
+          f"recorded {missing}; queue peak {qmax[0]} of {rc.queue_size(FPS)}")
     print(f"encode rate {rate:.1f} eye images/s = {rate / 120:.3f} of the source's 120/s; "
           f"{size / wall / 2**20:.1f} MB/s, {size / max(images, 1) / 1024:.0f} KiB per image")
     if first and mid and samples:
@@ -204,6 +247,13 @@ def main() -> int:
           f"({cpu / max(images, 1) * 1e3:.2f} ms per eye image); load at the end "
           f"{os.getloadavg()[0]:.2f}")
     print(f"CPU per thread (cores): {threads.line()}")
+    if samples:
+        print(f"the machine: dirty + writeback pages at most {max(x.dirty_mb for x in samples):.0f}"
+              f" MB; all tasks stalled on io {samples[-1].io_full_s - psi0[0]:.1f} s, on memory "
+              f"{samples[-1].mem_full_s - psi0[1]:.1f} s (/proc/pressure)")
+    longest = max((e["gap_s"] for e in gaps), default=0.0)
+    print(f"stalls seen by the 100 Hz base and 10 Hz arm pollers (recorder.stream_gap_s "
+          f"{rc.stream_gap_s:g} s): {len(gaps)}, the longest {longest:.2f} s")
     return 0 if c["rec_dropped"] == 0 and missing == 0 else 1
 
 

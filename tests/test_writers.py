@@ -151,3 +151,63 @@ def test_event_log_handler_refuses_an_unwritable_path(tmp_path: Path) -> None:
     h = EventLogHandler(tmp_path / "new" / "events.jsonl", VirtualClock(0))  # folders made
     h.close()
     assert (tmp_path / "new" / "events.jsonl").is_file()
+
+
+def test_sync_does_not_hold_the_appenders_lock(tmp_path: Path) -> None:
+    """An fsync that takes seconds (heavy write-out) must not block the threads appending rows:
+    the base poller writes at 100 Hz through the same appender."""
+    import threading
+
+    entered, release = threading.Event(), threading.Event()
+
+    class SlowSync(FileSystem):
+        def fsync(self, fd: int) -> None:
+            entered.set()
+            assert release.wait(10.0)
+            super().fsync(fd)
+
+    a = CsvAppender(SlowSync(), tmp_path / "base.csv", ["t"])
+    written = threading.Event()
+
+    def rows() -> None:
+        a.write([1])
+        a.write([2])
+        written.set()
+
+    syncer, writer = threading.Thread(target=a.sync), threading.Thread(target=rows)
+    syncer.start()
+    try:
+        assert entered.wait(10.0)
+        writer.start()
+        # with the lock held through the fsync the rows would wait for the release
+        assert written.wait(10.0), "rows blocked behind the fsync"
+        assert syncer.is_alive()  # still in its fsync
+    finally:
+        release.set()
+        syncer.join(10.0)
+        writer.join(10.0)
+    a.close()
+    assert (tmp_path / "base.csv").read_text().split() == ["t", "1", "2"]
+
+
+def test_write_out_advises_the_kernel_and_keeps_the_bytes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[tuple[int, int, int]] = []
+    real = os.posix_fadvise
+
+    def record(fd: int, offset: int, length: int, advice: int) -> None:
+        calls.append((offset, length, advice))
+        real(fd, offset, length, advice)
+
+    monkeypatch.setattr(os, "posix_fadvise", record)
+    fs = FileSystem()
+    data = os.urandom(70_000)
+    fs.write_file(tmp_path / "a.jpg", data)
+    assert calls == []  # the kernel's writeback unless asked
+    fs.write_file(tmp_path / "b.jpg", data, write_out=True)
+    assert calls == [(0, 0, os.POSIX_FADV_DONTNEED)]
+    fs.drop_cached(tmp_path / "b.jpg")
+    fs.drop_cached(tmp_path / "gone.jpg")  # best effort: a missing file is fine
+    assert calls == [(0, 0, os.POSIX_FADV_DONTNEED)] * 2
+    assert (tmp_path / "a.jpg").read_bytes() == data == (tmp_path / "b.jpg").read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.jpg", "b.jpg"]  # no temporaries

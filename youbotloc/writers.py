@@ -16,6 +16,7 @@ into a line, so the journal and the events file are written from the same call.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import errno
 import io
@@ -50,10 +51,36 @@ class FileSystem:
         """Open ``path`` for appending bytes (created if missing)."""
         return open(path, "ab", buffering=0)
 
-    def write_file(self, path: Path, data: bytes) -> None:
-        """Write ``data`` to ``path`` atomically (temporary name, then rename)."""
+    def write_file(self, path: Path, data: bytes, *, write_out: bool = False) -> None:
+        """Write ``data`` to ``path`` atomically (temporary name, then rename).
+
+        With ``write_out`` the kernel is told at once that the file will not be read back
+        (``posix_fadvise(DONTNEED)``): its write-out to the device starts now, on this thread,
+        instead of in the kernel's periodic bursts of gigabytes of dirty pages, which stall
+        every writer of the process for seconds (see :meth:`drop_cached` for the pages left).
+        """
         with atomic_path(path, fsync=False) as tmp:  # synced on the recorder's schedule
-            tmp.write_bytes(data)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view):]
+                if write_out:
+                    _advise_dontneed(fd)
+            finally:
+                os.close(fd)
+
+    def drop_cached(self, path: Path) -> None:
+        """Drop ``path``'s clean pages from the page cache (a frame written a while ago: its
+        write-out has finished). Best effort: a file gone or a filesystem that cannot is fine."""
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK)
+        except OSError:
+            return
+        try:
+            _advise_dontneed(fd)
+        finally:
+            os.close(fd)
 
     def remove(self, path: Path) -> None:
         """Delete ``path`` (missing is fine)."""
@@ -66,9 +93,18 @@ class FileSystem:
         """Free space for an unprivileged user on the filesystem holding ``path``."""
         return int(shutil.disk_usage(path).free)
 
-    def fsync(self, f: IO[bytes]) -> None:
-        """Push ``f``'s data to the device."""
-        os.fsync(f.fileno())
+    def fsync(self, fd: int) -> None:
+        """Push the data of the open file ``fd`` to the device."""
+        os.fsync(fd)
+
+
+def _advise_dontneed(fd: int) -> None:
+    """``posix_fadvise(fd, 0, 0, DONTNEED)`` where the OS has it (Linux: start the write-out of
+    dirty pages, drop the clean ones); ignored where it fails or is missing."""
+    advise = getattr(os, "posix_fadvise", None)
+    if advise is not None:
+        with contextlib.suppress(OSError):
+            advise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
 
 
 class _Appender:
@@ -96,13 +132,26 @@ class _Appender:
             self.bytes += len(data)
 
     def sync(self) -> None:
-        """fsync the file (called periodically and at close)."""
+        """fsync the file (called periodically and at close).
+
+        The fsync runs on a duplicate of the file's descriptor, outside the lock: under heavy
+        write-out it can take seconds, and holding the lock through it would stall every thread
+        that appends a row (the 100 Hz base poller) for as long.
+        """
         with self._lock:
-            if self._f is not None:
-                try:
-                    self.fs.fsync(self._f)
-                except OSError as err:  # a failing fsync must not kill the recording
-                    log.warning("%s: fsync failed: %s", self.path, err)
+            if self._f is None:
+                return
+            try:
+                fd = os.dup(self._f.fileno())
+            except OSError as err:
+                log.warning("%s: fsync failed: %s", self.path, err)
+                return
+        try:
+            self.fs.fsync(fd)
+        except OSError as err:  # a failing fsync must not kill the recording
+            log.warning("%s: fsync failed: %s", self.path, err)
+        finally:
+            os.close(fd)
 
     def close(self) -> None:
         self.sync()

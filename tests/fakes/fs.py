@@ -52,9 +52,9 @@ class FillingFileSystem(FileSystem):
     def open_append(self, path: Path) -> IO[bytes]:
         return _LimitedFile(self, path)
 
-    def write_file(self, path: Path, data: bytes) -> None:
+    def write_file(self, path: Path, data: bytes, *, write_out: bool = False) -> None:
         self.take(len(data))
-        super().write_file(path, data)
+        super().write_file(path, data, write_out=write_out)
 
     def remove(self, path: Path) -> None:
         if path.exists():

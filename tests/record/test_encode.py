@@ -43,7 +43,7 @@ def test_png_is_lossless_and_jpeg_close_and_scale_resizes() -> None:
 
 
 class _DiskFull(FileSystem):
-    def write_file(self, path: Path, data: bytes) -> None:
+    def write_file(self, path: Path, data: bytes, *, write_out: bool = False) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
 
@@ -95,10 +95,37 @@ def test_a_full_disk_stops_and_other_write_errors_raise(tmp_path: Path) -> None:
     assert enc.write_files([("frames/000000.jpg", b"x")]) is False and stops == ["disk_full"]
 
     class _Broken(FileSystem):
-        def write_file(self, path: Path, data: bytes) -> None:
+        def write_file(self, path: Path, data: bytes, *, write_out: bool = False) -> None:
             raise OSError(errno.EIO, "I/O error")
 
     (tmp_path / "b").mkdir()
     enc2, *_ = _encoder(tmp_path / "b", fs=_Broken())
     with pytest.raises(SessionError, match="cannot write"):
         enc2.write_files([("frames/000000.jpg", b"x")])
+
+
+class _Recording(FileSystem):
+    def __init__(self) -> None:
+        self.write_out: list[bool] = []
+        self.dropped: list[str] = []
+
+    def write_file(self, path: Path, data: bytes, *, write_out: bool = False) -> None:
+        self.write_out.append(write_out)
+        super().write_file(path, data, write_out=write_out)
+
+    def drop_cached(self, path: Path) -> None:
+        self.dropped.append(path.name)
+
+
+@pytest.mark.parametrize("mode", ["early", "kernel"])
+def test_frame_writeback_drops_the_oldest_frames_pages(tmp_path: Path, mode: str) -> None:
+    from youbotloc.record.encode import DROP_AFTER
+
+    fs = _Recording()
+    enc, *_ = _encoder(tmp_path, fs=fs, frame_writeback=mode)
+    n = DROP_AFTER + 3
+    for i in range(n):
+        assert enc.write_files([(f"frames/{i:06d}.jpg", b"x")])
+    assert fs.write_out == [mode == "early"] * n
+    # the pages of a frame go once DROP_AFTER newer ones were written, oldest first
+    assert fs.dropped == (["000000.jpg", "000001.jpg", "000002.jpg"] if mode == "early" else [])

@@ -330,10 +330,13 @@ def test_hd720_stereo_from_the_v4l2_driver_decodes_to_the_camera_images(tmp_path
             assert errors[0] < 3.0 < errors[1]  # the scene it shows, not the other one
 
 
+@pytest.mark.parametrize("queue", [{"queue_frames": 2}, {"queue_s": 0.1, "fps": 20.0}],
+                         ids=["queue_frames", "queue_s_at_the_cameras_rate"])
 def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
-        tmp_path: Path) -> None:
+        tmp_path: Path, queue: dict[str, float]) -> None:
     """Load: the encoders stall (a slow disk) while the camera keeps delivering. In real time
-    the bounded queue (``queue_frames: 2``) then refuses frames: each is dropped, counted in
+    the bounded queue (``queue_frames: 2``, or ``queue_s: 0.1`` of a camera that negotiated
+    20 fps: 2 frames) then refuses frames: each is dropped, counted in
     ``rec_dropped`` and noted (``rec_drop`` events); nothing waits and memory stays bounded.
     Deterministic: the camera delivers each frame only once the recorder took the previous
     one, and frame 1 only once the encoder is stuck on frame 0."""
@@ -349,11 +352,11 @@ def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
     stuck, release = threading.Event(), threading.Event()
 
     class SlowDisk(FileSystem):
-        def write_file(self, path: Path, data: bytes) -> None:
+        def write_file(self, path: Path, data: bytes, *, write_out: bool = False) -> None:
             if path.parent.name == fmt.FRAMES_DIR:
                 stuck.set()
                 release.wait(10.0)
-            super().write_file(path, data)
+            super().write_file(path, data, write_out=write_out)
 
     class Burst(ThreadedCamera):
         def __init__(self, n: int) -> None:
@@ -362,7 +365,7 @@ def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
             self._lockstep = True
 
         def describe(self) -> dict[str, Any]:
-            return {"plugin": "Burst", "width": 32, "height": 24}
+            return {"plugin": "Burst", "width": 32, "height": 24, "fps": fps}
 
         def _connect(self) -> None:
             pass
@@ -379,7 +382,8 @@ def test_encoders_that_fall_behind_in_real_time_drop_frames_and_count_them(
             self.k += 1
             return Captured(np.full((24, 32, 3), self.k, np.uint8), self.clock.now_ns(), "sim")
 
-    cfg = recorder_config(queue_frames=2, encode_workers=1)
+    fps = queue.pop("fps", None)
+    cfg = recorder_config(**queue, encode_workers=1)
     clock = MonotonicClock()
     out = record_session(cfg, DeviceContext(cfg, clock), tmp_path / "s", 30.0,
                          devices=Devices(camera=Burst(10)), clock_link=ClockLink(None, clock),

@@ -9,6 +9,7 @@ so a listed frame is always complete.
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -27,6 +28,10 @@ from youbotloc.types import Frame
 from youbotloc.writers import DiskFullError, FileSystem
 
 log = logging.getLogger(__name__)
+
+#: frame files written before the oldest one's pages are dropped from the page cache: about
+#: 2 s at HD720 stereo 60 fps, long enough for its write-out (started as it was written) to end
+DROP_AFTER = 256
 
 
 @dataclass
@@ -68,6 +73,9 @@ class FrameEncoder:
         self.request_stop = request_stop
         self.draining = draining
         self._right_dir = False
+        # frame files written with recorder.frame_writeback = early, oldest first: their clean
+        # pages are dropped from the page cache once DROP_AFTER more have been written
+        self._written: collections.deque[Path] = collections.deque()
 
     def loop(self) -> None:
         """One worker: encode and write queued frames until it takes a ``None``."""
@@ -117,18 +125,32 @@ class FrameEncoder:
 
     def write_files(self, files: list[tuple[str, bytes]]) -> bool:
         """Write each (relative name, bytes) atomically; False on a full disk (stop)."""
+        early = self.rc.frame_writeback == "early"
         for name, data in files:
             if name.startswith(fmt.RIGHT_DIR + "/") and not self._right_dir:
                 (self.out / fmt.RIGHT_DIR).mkdir(exist_ok=True)
                 self._right_dir = True
             try:
-                self.fs.write_file(self.out / name, data)
+                self.fs.write_file(self.out / name, data, write_out=early)
             except OSError as err:
                 if err.errno in (28, 122):  # ENOSPC, EDQUOT (atomic_path removed its temporary)
                     self.request_stop("disk_full")
                     return False
                 raise SessionError(f"{name}: cannot write: {err}") from err
+            if early:
+                self._release(self.out / name)
         return True
+
+    def _release(self, path: Path) -> None:
+        """Note ``path`` as written; drop the page cache of the one written DROP_AFTER files
+        ago (by then its write-out, started as it was written, has finished)."""
+        self._written.append(path)  # deque appends and pops are atomic across the workers
+        if len(self._written) > DROP_AFTER:
+            try:
+                old = self._written.popleft()
+            except IndexError:  # another worker took it
+                return
+            self.fs.drop_cached(old)
 
     def stop_workers(self, workers: list[threading.Thread]) -> None:
         """Let the encoders finish the queue, then end them (a dead encoder cannot block)."""

@@ -51,6 +51,7 @@ from youbotloc.clock import (
     sleep_until_or_stop,
 )
 from youbotloc.config import Config
+from youbotloc.config.recorder import usable_fps
 from youbotloc.errors import SessionError, UsageError, YoubotlocError
 from youbotloc.interfaces import ArmDriver, BaseDriver, Camera, Device
 from youbotloc.record import session as fmt
@@ -150,7 +151,9 @@ class Recorder:
         self._stop = threading.Event()
         self.stop_reason = ""
         self._c = Counters()
-        self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=self.rc.queue_frames)
+        # sized by the camera's rate once it is open (_size_queue)
+        self.queue_capacity = self.rc.queue_size(None)
+        self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=self.queue_capacity)
         self._encoder = FrameEncoder(
             self.rc, self.out, self.fs, self._queue, self._c,
             lambda row: self._write("frames", row), self.request_stop,
@@ -525,6 +528,7 @@ class Recorder:
                 running.opened.append(d)
         if dev.base is not None:
             first_sample(dev.base)
+        self._size_queue(dev.camera)
         self._open_files(with_gt=dev.base is not None)
         self.link.attach(self._app["clock"], self.event, lambda: self.request_stop("disk_full"))
         self.meta = self._start_meta(dev)
@@ -532,6 +536,26 @@ class Recorder:
         self._t0 = self.clock.now_ns()
         self._last_status = (self._t0, 0)
         self.event("start", "recording started", duration_s=duration_s)
+
+    def _size_queue(self, camera: Camera | None) -> None:
+        """Bound the encode queue by the opened camera's negotiated rate (``recorder.queue_s``
+        of frames, or ``recorder.queue_frames``), before any frame is queued."""
+        fps = None
+        if camera is not None:
+            try:
+                fps = camera.describe().get("fps")
+            except Exception as err:  # a describe() that fails costs the rate, not the run
+                log.warning("camera describe() failed: %s: the queue holds %d frames", err,
+                            self.rc.queue_size(None))
+        size = self.rc.queue_size(fps)
+        # set before the worker and camera threads start; Queue reads it under its own lock
+        self._queue.maxsize = size
+        self.queue_capacity = size
+        rate = usable_fps(fps)
+        log.info("encode queue: %d frames (%s)", size,
+                 "recorder.queue_frames" if self.rc.queue_frames is not None
+                 else "the camera reports no frame rate" if rate is None
+                 else f"recorder.queue_s = {self.rc.queue_s:g} s at {rate:g} fps")
 
     def _spawn_threads(self, dev: Devices, running: _Running) -> None:
         """The encoder workers, the clock link, and a thread per device (and the drive)."""
