@@ -196,6 +196,18 @@ class Camera(Device):
         driver's clock) for one; ``None`` on timeout. Never returns a frame twice when
         ``newer_than`` is the last ``seq`` seen."""
 
+    def next_frame(self, timeout_s: float = 1.0, *, after: int = -1) -> Frame | None:
+        """The oldest frame with ``seq > after`` that the camera still holds (the last
+        :meth:`hold` frames), waiting up to ``timeout_s`` for one; ``None`` on timeout. A
+        consumer that wants every frame (the recorder) takes them in order with it and rides
+        out a late wake-up. Default: a camera that holds only its newest frame (:meth:`latest`).
+        """
+        return self.latest(timeout_s, newer_than=after)
+
+    def hold(self, frames: int) -> None:
+        """Keep the last ``frames`` frames (at least 1, the newest) for :meth:`next_frame`,
+        from now on. Default: a camera that cannot hold more, ignored."""
+
     @property
     @abc.abstractmethod
     def stats(self) -> CameraStats:

@@ -39,3 +39,14 @@ def test_queue_frames_overrides_the_rate(n: int, fps: float | None) -> None:
 def test_bad_values_are_refused(bad: dict[str, object]) -> None:
     with pytest.raises(ConfigError):
         parse_mapping(RecorderConfig, bad)
+
+
+@pytest.mark.parametrize(("hold_s", "fps", "frames"), [
+    (0.1, 60, 6),      # HD720 at 60 fps: 6 frames, 100 ms of a late recorder thread
+    (0.1, 100, 10),
+    (0.1, 15, 2),      # never fewer than 2
+    (0.1, None, 4),    # no rate reported
+    (0.1, math.nan, 4),
+])
+def test_the_frames_the_camera_holds(hold_s: float, fps: object, frames: int) -> None:
+    assert RecorderConfig(camera_hold_s=hold_s).camera_hold(fps) == frames

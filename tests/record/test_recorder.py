@@ -186,8 +186,8 @@ def test_an_encoder_failure_stops_the_recording_and_keeps_the_files(tmp_path: Pa
     from youbotloc.types import Frame
 
     class BadCamera(FakeCamera):
-        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-            f = super().latest(timeout_s, newer_than=newer_than)
+        def next_frame(self, timeout_s: float = 1.0, *, after: int = -1) -> Frame | None:
+            f = super().next_frame(timeout_s, after=after)
             if f is not None and f.seq == 20:
                 return Frame(f.t_ns, f.clock, f.seq, np.zeros((0, 0, 3), np.uint8), "sim")
             return f

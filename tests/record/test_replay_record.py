@@ -200,9 +200,9 @@ def test_camera_events_reach_events_jsonl(tmp_path: Path) -> None:
                     CameraEvent(w.clock.now_ns(), "host_mono", "reconnected",
                                 "after 2 attempt(s)", 1_500_000_000)]
 
-        def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
+        def next_frame(self, timeout_s: float = 1.0, *, after: int = -1) -> Frame | None:
             self.asked += 1
-            return super().latest(timeout_s, newer_than=newer_than)
+            return super().next_frame(timeout_s, after=after)
     out = record_fake(tmp_path / "s", 1.0, world=w, camera=Flaky(w))
     ev = {e["kind"]: e for e in Session.open(out).events()}
     assert ev["camera_disconnected"]["message"] == "unplugged"

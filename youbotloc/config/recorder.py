@@ -24,6 +24,11 @@ class RecorderConfig:
             counted.
         queue_frames: a fixed number of frames for the queue instead of ``queue_s`` (none: from
             ``queue_s``; also used, as 64, for a camera that reports no frame rate).
+        camera_hold_s: how late the recorder may take a frame from the camera without losing
+            it: the camera holds this much of its newest frames (at its negotiated rate, at
+            least 2; 4 for a camera that reports no rate), so a recorder thread that wakes late
+            on a busy machine takes every frame in order. Beyond, a frame is skipped, counted
+            (``cam_skipped``).
         base_rate_hz: how often the base's odometry is read.
         arm_rate_hz: how often the arm's joints are read.
         min_free_disk_mb: refuse to start with less free disk than this.
@@ -47,6 +52,7 @@ class RecorderConfig:
     encode_workers: int = field(default=2, metadata={"min": 1, "max": 32})
     queue_s: float = field(default=1.0, metadata={"gt": 0.0, "max": 60.0})
     queue_frames: int | None = field(default=None, metadata={"min": 2, "max": 10000})
+    camera_hold_s: float = field(default=0.1, metadata={"gt": 0.0, "max": 2.0})
     base_rate_hz: float = field(default=100.0, metadata={"gt": 0.0, "max": 2000.0})
     arm_rate_hz: float = field(default=10.0, metadata={"gt": 0.0, "max": 1000.0})
     min_free_disk_mb: float = field(default=500.0, metadata={"min": 0.0})
@@ -67,6 +73,15 @@ class RecorderConfig:
         return min(10000, max(2, math.ceil(self.queue_s * rate)))
 
 
+    def camera_hold(self, fps: object) -> int:
+        """Frames the camera holds for the recorder at ``fps``: ``camera_hold_s`` of frames
+        (at least 2), 4 when the camera reports no usable rate."""
+        rate = usable_fps(fps)
+        if rate is None:
+            return UNKNOWN_RATE_HOLD
+        return min(1000, max(2, math.ceil(self.camera_hold_s * rate)))
+
+
 def usable_fps(fps: object) -> float | None:
     """A camera's reported frame rate when it is a believable number, else ``None``."""
     if isinstance(fps, (int, float)) and not isinstance(fps, bool) and math.isfinite(fps) \
@@ -77,5 +92,7 @@ def usable_fps(fps: object) -> float | None:
 
 #: the queue's size, in frames, for a camera that reports no frame rate (a replay)
 UNKNOWN_RATE_FRAMES = 64
+#: the frames a camera that reports no frame rate holds for the recorder
+UNKNOWN_RATE_HOLD = 4
 #: a reported frame rate above this is not believed (the ZED's fastest mode is 100 fps)
 MAX_CAMERA_FPS = 1000.0

@@ -151,7 +151,7 @@ class Recorder:
         self._stop = threading.Event()
         self.stop_reason = ""
         self._c = Counters()
-        # sized by the camera's rate once it is open (_size_queue)
+        # sized by the camera's rate once it is open (_size_buffers)
         self.queue_capacity = self.rc.queue_size(None)
         self._queue: queue.Queue[FrameItem | None] = queue.Queue(maxsize=self.queue_capacity)
         self._encoder = FrameEncoder(
@@ -284,7 +284,7 @@ class Recorder:
         virtual = self.clock.is_virtual
         while not self._stop.is_set():
             self._camera_events(cam, gaps)
-            f = cam.latest(FALLBACK_TIMEOUT_S, newer_than=last)
+            f = cam.next_frame(FALLBACK_TIMEOUT_S, after=last)  # every frame, in order
             if f is None:
                 if cam.finished:  # a finite source (replay) has ended
                     self._camera_events(cam, gaps)
@@ -528,7 +528,7 @@ class Recorder:
                 running.opened.append(d)
         if dev.base is not None:
             first_sample(dev.base)
-        self._size_queue(dev.camera)
+        self._size_buffers(dev.camera)
         self._open_files(with_gt=dev.base is not None)
         self.link.attach(self._app["clock"], self.event, lambda: self.request_stop("disk_full"))
         self.meta = self._start_meta(dev)
@@ -537,25 +537,28 @@ class Recorder:
         self._last_status = (self._t0, 0)
         self.event("start", "recording started", duration_s=duration_s)
 
-    def _size_queue(self, camera: Camera | None) -> None:
-        """Bound the encode queue by the opened camera's negotiated rate (``recorder.queue_s``
-        of frames, or ``recorder.queue_frames``), before any frame is queued."""
-        fps = None
-        if camera is not None:
-            try:
-                fps = camera.describe().get("fps")
-            except Exception as err:  # a describe() that fails costs the rate, not the run
-                log.warning("camera describe() failed: %s: the queue holds %d frames", err,
-                            self.rc.queue_size(None))
+    def _size_buffers(self, camera: Camera | None) -> None:
+        """Size the encode queue (``recorder.queue_s`` of frames, or ``queue_frames``) and the
+        frames the camera holds for the camera loop (``recorder.camera_hold_s``) by the opened
+        camera's negotiated rate, before any frame is queued."""
+        if camera is None:
+            return
+        try:
+            fps = camera.describe().get("fps")
+        except Exception as err:  # a describe() that fails costs the rate, not the run
+            log.warning("camera describe() failed (%s): its frame rate is not known", err)
+            fps = None
         size = self.rc.queue_size(fps)
         # set before the worker and camera threads start; Queue reads it under its own lock
         self._queue.maxsize = size
         self.queue_capacity = size
+        hold = self.rc.camera_hold(fps)
+        camera.hold(hold)
         rate = usable_fps(fps)
-        log.info("encode queue: %d frames (%s)", size,
+        log.info("encode queue: %d frames (%s); the camera holds %d", size,
                  "recorder.queue_frames" if self.rc.queue_frames is not None
                  else "the camera reports no frame rate" if rate is None
-                 else f"recorder.queue_s = {self.rc.queue_s:g} s at {rate:g} fps")
+                 else f"recorder.queue_s = {self.rc.queue_s:g} s at {rate:g} fps", hold)
 
     def _spawn_threads(self, dev: Devices, running: _Running) -> None:
         """The encoder workers, the clock link, and a thread per device (and the drive)."""

@@ -31,7 +31,6 @@ from youbotloc.drivers.camera.doctor import plugin_params
 from youbotloc.errors import ConfigError, SessionError, YoubotlocError
 from youbotloc.record.session import FRAMES_FILE, read_table
 from youbotloc.registry import DeviceContext
-from youbotloc.types import Frame
 
 log = logging.getLogger(__name__)
 
@@ -307,10 +306,9 @@ class ReplayCamera(ThreadedCamera):
                           "the session was cut short or files were moved; they are skipped")]
         return [Check("replay source", "ok", f"{len(plan.items)} frames{idx}")]
 
-    def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
-        """As :meth:`ThreadedCamera.latest`; the first call starts the replay's time line."""
+    def _on_request(self) -> None:
+        """The first :meth:`latest` / :meth:`next_frame` starts the replay's time line."""
         self._asked.set()
-        return super().latest(timeout_s, newer_than=newer_than)
 
     def _wait_first_request(self) -> bool:
         """Hold the first frame until a consumer asks for one; True when stopped first."""

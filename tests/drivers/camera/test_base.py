@@ -166,6 +166,37 @@ def test_the_capture_thread_takes_part_before_open_returns() -> None:
     assert stats.new == 10 and stats.skipped == 9
 
 
+@pytest.mark.parametrize("hold", [1, 4])
+def test_a_late_consumer_takes_the_held_frames_in_order(hold: int) -> None:
+    """A recorder thread that wakes 1 s late on a busy machine, with 10 frames made meanwhile:
+    it gets the last ``hold`` of them oldest first, and the rest are counted as skipped."""
+    clock = VirtualClock(T0)
+    cam = Ticker(clock, 100_000_000)
+    cam.hold(hold)
+    with clock.participant():
+        cam.open()
+        clock.sleep(1.0)  # frames 0..9 made at 0.1 .. 1.0 s, none taken
+        got, last = [], -1
+        for _ in range(hold):
+            f = cam.next_frame(0.0, after=last)
+            assert f is not None
+            got.append(f.seq)
+            last = f.seq
+        newest = cam.next_frame(0.0, after=last)
+        stats = cam.stats
+        cam.close()
+    assert got == list(range(10 - hold, 10))
+    assert newest is None  # each held frame once, never twice
+    assert stats.new == 10 and stats.skipped == 10 - hold
+
+
+def test_hold_refuses_nonsense() -> None:
+    cam = Ticker(VirtualClock(T0), 100_000_000)
+    for bad in (0, -1, 10001):
+        with pytest.raises(ValueError, match="hold"):
+            cam.hold(bad)
+
+
 def test_latest_refuses_a_camera_never_opened_and_a_reopen_starts_empty() -> None:
     clock = VirtualClock(T0)
     cam = Ticker(clock, 100_000_000, n=2)

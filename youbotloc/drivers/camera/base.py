@@ -41,7 +41,8 @@ class CaptureStats(CameraStats):
     """:class:`CameraStats` plus what a capture thread can tell.
 
     Attributes:
-        skipped: frames captured but replaced by a newer one before any consumer took them.
+        skipped: frames captured but replaced by a newer one before any consumer took them
+            (with :meth:`ThreadedCamera.hold`: that left the held frames untaken).
         read_errors: failed reads (each one; a run of them means unplugged).
         decode_errors: buffers that were not a whole frame (counted in ``dropped`` too).
         gaps: reconnects after which frames flowed again; ``gap_ns_total`` their summed length.
@@ -114,7 +115,8 @@ class ThreadedCamera(Camera):
         self.ctx = ctx
         self.clock: Clock = clock
         self._cond = threading.Condition()
-        self._frame: Frame | None = None
+        self._frame: Frame | None = None  # the newest; also the last of _held
+        self._held: deque[Frame] = deque(maxlen=1)  # the frames next_frame can still give
         self._seq = -1
         self._taken = -1
         self._stats = CaptureStats()
@@ -151,6 +153,7 @@ class ThreadedCamera(Camera):
         self._finished = False
         with self._cond:
             self._frame = None  # a reopened camera hands out no frame from before
+            self._held.clear()
             self._due_ns = None
         self._connect()
         self._stats.connected = True
@@ -195,6 +198,13 @@ class ThreadedCamera(Camera):
             log.debug("%s: release failed: %s", type(self).__name__, err)
 
     # --- consumer side -----------------------------------------------------------------------
+    def hold(self, frames: int) -> None:
+        """Keep the last ``frames`` frames for :meth:`next_frame` (the frames held now stay)."""
+        if not 1 <= frames <= 10000:
+            raise ValueError(f"hold: {frames} frames (1 to 10000)")
+        with self._cond:
+            self._held = deque(self._held, maxlen=frames)
+
     def latest(self, timeout_s: float = 1.0, *, newer_than: int = -1) -> Frame | None:
         """The newest frame with ``seq > newer_than``, waiting up to ``timeout_s`` on the
         driver's clock; ``None`` on timeout or at the end of a finite source.
@@ -203,6 +213,18 @@ class ThreadedCamera(Camera):
             DeviceIOError: the camera was never opened.
             YoubotlocError: the capture thread stopped on an error it cannot recover from.
         """
+        return self._take(timeout_s, newer_than, oldest=False)
+
+    def next_frame(self, timeout_s: float = 1.0, *, after: int = -1) -> Frame | None:
+        """The oldest held frame with ``seq > after`` (see :meth:`hold`), waiting as
+        :meth:`latest` does; frames that left the held ones untaken are ``stats.skipped``."""
+        return self._take(timeout_s, after, oldest=True)
+
+    def _on_request(self) -> None:
+        """Hook: a consumer asks for a frame (a replay starts its time line on the first)."""
+
+    def _take(self, timeout_s: float, newer_than: int, oldest: bool) -> Frame | None:
+        self._on_request()
         if self._thread is None and not self._finished:
             raise DeviceIOError(f"{type(self).__name__}: the camera is not open")
         deadline = self.clock.now_ns() + s_to_ns(max(0.0, timeout_s))
@@ -238,6 +260,8 @@ class ThreadedCamera(Camera):
                     self._cond.wait(remaining / 1e9)
         with self._cond:
             f = self._frame
+            if oldest and f is not None and f.seq > newer_than:
+                f = next(h for h in self._held if h.seq > newer_than)  # _frame is held last
             if f is None or f.seq <= newer_than:
                 if self._fatal is not None:
                     err = self._fatal
@@ -392,11 +416,13 @@ class ThreadedCamera(Camera):
             if self._stop.is_set() and self._lockstep:
                 return
             self._seq += 1
-            if self._frame is not None and self._taken < self._frame.seq:
-                self._stats.skipped += 1
+            held = self._held
+            if len(held) == held.maxlen and held[0].seq > self._taken:
+                self._stats.skipped += 1  # the oldest held frame leaves, never taken
             self._frame = Frame(t_ns=cap.t_ns, clock=self._frame_clock(), seq=self._seq,
                                 image=cap.image, stamp_source=cap.stamp_source, right=cap.right,
                                 dropped_before=cap.dropped_before, meta=meta)
+            held.append(self._frame)
             self._stats.new += 1
             self._stats.dropped += cap.dropped_before
             if cap.stamp_source == "v4l2_buffer":
