@@ -131,7 +131,7 @@ def test_the_runtime_and_training_share_one_aspect_bound(size: tuple[int, int]) 
 
 
 def test_the_evaluation_refuses_by_the_same_bound(tmp_path: Path) -> None:
-    from youbotloc.evaluate.model import check_match
+    from youbotloc.model.data import check_match
     from youbotloc.model.io import ASPECT_TOLERANCE
 
     class _Images:  # what check_match reads of a dataset

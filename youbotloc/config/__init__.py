@@ -26,6 +26,7 @@ from youbotloc.config.dataset import (
 )
 from youbotloc.config.demo import DemoConfig
 from youbotloc.config.evaluate import EvaluateConfig
+from youbotloc.config.export import ExportConfig
 from youbotloc.config.localize import CalibrationConfig, Gates, LocalizerConfig, MapConfig
 from youbotloc.config.parse import (
     KeyPath,
@@ -45,8 +46,8 @@ from youbotloc.config.train import TrainConfig
 
 __all__ = [
     "ArmSafetyConfig", "CalibrationConfig", "Config", "DatasetBuildConfig", "DemoConfig",
-    "EvaluateConfig", "ExternalLabelsConfig", "Gates", "ImportConfig", "LocalizerConfig",
-    "MapConfig", "SplitConfig",
+    "EvaluateConfig", "ExportConfig", "ExternalLabelsConfig", "Gates", "ImportConfig",
+    "LocalizerConfig", "MapConfig", "SplitConfig",
     "FusionConfig", "KeyPath", "MountConfig", "PluginSpec",
     "PoseGuardConfig", "RecorderConfig", "RuntimeConfig", "ShimServiceConfig", "SimConfig",
     "Source",
@@ -88,6 +89,7 @@ class Config:
     map: MapConfig = field(default_factory=MapConfig)
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     demo: DemoConfig = field(default_factory=DemoConfig)
     shim: ShimServiceConfig = field(default_factory=ShimServiceConfig)

@@ -44,8 +44,8 @@ from youbotloc.evaluate.report import (
 from youbotloc.evaluate.views import plan_views, write_views
 from youbotloc.extras import require
 from youbotloc.files import check_output
-from youbotloc.model.data import load_frames
-from youbotloc.model.io import load_model, read_onnx, same_aspect
+from youbotloc.model.data import check_match, load_frames
+from youbotloc.model.io import load_model, read_onnx
 from youbotloc.model.preprocess import decode_output, normalise_rgb
 
 log = logging.getLogger(__name__)
@@ -54,25 +54,6 @@ def _meta_get(meta: Any, name: str, default: Any = None) -> Any:
     if isinstance(meta, dict):
         return meta.get(name, default)
     return getattr(meta, name, default)
-
-
-def check_match(meta: Any, ds: Dataset) -> None:
-    """Refuse a dataset whose camera mode/eye or image aspect differs from the model's."""
-    cam = ds.camera
-    mcam = _meta_get(meta, "camera") or {}
-    for key in ("mode", "eye"):
-        want, have = mcam.get(key), cam.get(key)
-        if want is not None and have is not None and str(want) != str(have):
-            raise ModelError(f"model was trained on camera {key} {want!r}, dataset "
-                             f"{ds.root} has {have!r}")
-    dw, dh = ds.image_size
-    if dw and dh:
-        if not same_aspect(dw, dh, meta.input_width, meta.input_height):
-            raise ModelError(f"model input {meta.input_width}x{meta.input_height} and dataset "
-                             f"images {dw}x{dh} have different aspect ratios")
-        if dw < meta.input_width or dh < meta.input_height:
-            log.warning("dataset images %dx%d are smaller than the model input %dx%d: upscaled",
-                        dw, dh, meta.input_width, meta.input_height)
 
 
 def choose_rows(meta: Any, ds: Dataset, split: str) -> tuple[np.ndarray, np.ndarray | None, str]:

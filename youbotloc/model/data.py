@@ -15,9 +15,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from youbotloc.dataset.format import Dataset
-from youbotloc.errors import ImageError
+from youbotloc.errors import ImageError, ModelError
 from youbotloc.files import atomic_path, cache_dir
 from youbotloc.images import read_image
+from youbotloc.model.io import ModelMeta, same_aspect
 from youbotloc.model.preprocess import resize_rgb
 
 log = logging.getLogger(__name__)
@@ -36,6 +37,26 @@ def cache_key(ds: Dataset) -> str:
     except OSError:
         pass
     return h.hexdigest()[:24]
+
+
+def check_match(meta: ModelMeta, ds: Dataset) -> None:
+    """Refuse a dataset whose camera mode/eye or image aspect differs from the model's (the
+    evaluation's and the int8 calibration's one check)."""
+    cam = ds.camera
+    mcam = meta.camera or {}
+    for key in ("mode", "eye"):
+        want, have = mcam.get(key), cam.get(key)
+        if want is not None and have is not None and str(want) != str(have):
+            raise ModelError(f"model was trained on camera {key} {want!r}, dataset "
+                             f"{ds.root} has {have!r}")
+    dw, dh = ds.image_size
+    if dw and dh:
+        if not same_aspect(dw, dh, meta.input_width, meta.input_height):
+            raise ModelError(f"model input {meta.input_width}x{meta.input_height} and dataset "
+                             f"images {dw}x{dh} have different aspect ratios")
+        if dw < meta.input_width or dh < meta.input_height:
+            log.warning("dataset images %dx%d are smaller than the model input %dx%d: upscaled",
+                        dw, dh, meta.input_width, meta.input_height)
 
 
 def _decode(ds: Dataset, i: int, width: int, height: int) -> np.ndarray:

@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 
 #: How far (relative to the network input's) an image's aspect ratio may be and still count as
 #: the same shape: the one bound for training (:func:`youbotloc.model.train.fit_input_size`),
-#: evaluation (:func:`youbotloc.evaluate.model.check_match`) and the runtime
+#: evaluation (:func:`youbotloc.model.data.check_match`) and the runtime
 #: (:meth:`ModelMeta.check_frame`, for a model that records no camera).
 #:
 #: Why 2 %: an image is resized to the input, so the two must have the same shape up to the
@@ -63,6 +63,10 @@ VERSION = 1
 META_KEY = "youbotloc_meta"
 #: ONNX ``metadata_props`` key: SHA-256 (hex) of the model file the ONNX was exported from.
 SOURCE_KEY = "youbotloc_source_sha256"
+#: ONNX ``metadata_props`` key of a quantized model (``youbotloc export --int8``): JSON of how
+#: it was quantized, calibrated and gated (:class:`Quantization`). Such a file records its
+#: source under this key, never under :data:`SOURCE_KEY`: it is another model, not the export.
+QUANT_KEY = "youbotloc_quantization"
 STATE_KEY = "state_dict"
 YAW_ENCODINGS = ("degrees", "cos_sin")
 LABEL_FRAMES = ("camera", "base")
@@ -268,12 +272,50 @@ def file_sha256(path: str | Path) -> str:
 
 
 @dataclass(frozen=True)
+class Quantization:
+    """How a quantized ONNX file was made (its :data:`QUANT_KEY` record), checked when read.
+
+    Attributes:
+        precision: ``int8``.
+        format: ``qdq`` or ``qoperator``.
+        record: the whole record: calibration (rows, method, the dataset's identity), the
+            held-out errors of fp32 and int8, the bounds, the source model's SHA-256.
+    """
+
+    precision: str
+    format: str
+    record: dict[str, Any]
+
+    @classmethod
+    def from_json(cls, text: str, where: str) -> Quantization:
+        try:
+            doc = json.loads(text)
+        except (json.JSONDecodeError, RecursionError) as err:
+            raise ModelError(f"{where}: {QUANT_KEY} is not valid JSON: {err}") from err
+        if not isinstance(doc, dict) or doc.get("precision") != "int8" or \
+                doc.get("format") not in ("qdq", "qoperator"):
+            raise ModelError(f"{where}: {QUANT_KEY} is not an int8 record this youbotloc "
+                             "reads (precision int8, format qdq or qoperator)")
+        return cls(doc["precision"], doc["format"], doc)
+
+    def describe(self) -> str:
+        """One line: ``int8 qdq, calibrated on 64 train rows of dataset 0123456789ab``."""
+        cal = self.record.get("calibration")
+        cal = cal if isinstance(cal, dict) else {}
+        ds = str(cal.get("dataset_manifest_sha256", ""))[:12] or "?"
+        return (f"{self.precision} {self.format}, calibrated on {cal.get('rows', '?')} "
+                f"{cal.get('role', 'train')} rows of dataset {ds}")
+
+
+@dataclass(frozen=True)
 class OnnxInfo:
     """What an ONNX file says about itself: its metadata and, when youbotloc exported it,
-    the SHA-256 of the model file it came from (None for files exported before that)."""
+    the SHA-256 of the model file it came from (None for files exported before that, and
+    for a quantized file: its source is in ``quantization``)."""
 
     meta: ModelMeta
     source_sha256: str | None
+    quantization: Quantization | None = None
 
 
 def _external_data_problem(proto: Any, path: Path) -> str | None:
@@ -322,7 +364,8 @@ def read_onnx(path: str | Path) -> OnnxInfo:
         raise ModelError(f"{path}: ONNX file has no {META_KEY!r} metadata "
                          "(export it with 'youbotloc export')")
     meta = ModelMeta.from_json(props[META_KEY], str(path))
-    return OnnxInfo(meta, props.get(SOURCE_KEY) or None)
+    quant = Quantization.from_json(props[QUANT_KEY], str(path)) if QUANT_KEY in props else None
+    return OnnxInfo(meta, props.get(SOURCE_KEY) or None, quant)
 
 
 @dataclass
