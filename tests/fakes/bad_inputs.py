@@ -374,6 +374,11 @@ def build_cases(ws: Path, *, ro_dir: Path | None = None, model: Path | None = No
                                       "--threads", "-2"], expect="--threads")
     c("export-opset-huge", num, ["export", "m.pt", "--onnx", "--opset", "99999"],
       expect="--opset")
+    int8 = ["export", "m.pt", "--int8", "--calibrate", str(ws)]
+    c("export-int8-rows-zero", num, [*int8, "--calibration-rows", "0"],
+      expect="--calibration-rows")
+    c("export-int8-yaw-bound-nan", num, [*int8, "--max-yaw-loss-deg", "nan"],
+      expect="--max-yaw-loss-deg")
     c("sim-rate-zero", num, ["sim", "--rate", "0"], expect="--rate")
     c("timesync-count-zero", num, ["timesync", "check", "sim", "--count", "0"],
       expect="--count")
@@ -395,12 +400,17 @@ def build_cases(ws: Path, *, ro_dir: Path | None = None, model: Path | None = No
       ["run", "--seconds", "1", "--summary", str(afile / "s.json")], expect="cannot write")
     c("import-out-under-a-file", "output paths", [*imp, "--out", str(afile / "d")],
       expect="cannot write")
+    c("export-int8-under-a-file", "output paths",
+      [*int8, "--onnx", str(afile / "m.int8.onnx")], expect="cannot write")
     if ro_dir is not None:
         c("run-summary-read-only", "output paths",
           ["run", "--seconds", "1", "--summary", str(ro_dir / "s.json")],
           expect="cannot write", absent=(ro_dir / "s.json",))
         c("import-out-read-only", "output paths", [*imp, "--out", str(ro_dir / "d")],
           expect="cannot write", absent=(ro_dir / "d",))
+        c("export-int8-read-only", "output paths",
+          [*int8, "--onnx", str(ro_dir / "m.int8.onnx")], expect="cannot write",
+          absent=(ro_dir / "m.int8.onnx",))
         c("sim-snapshot-read-only", "output paths",
           ["sim", "--seconds", "1", "--snapshot", str(ro_dir / "x.png")],
           expect="cannot write", absent=(ro_dir / "x.png",))

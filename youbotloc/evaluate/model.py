@@ -92,13 +92,15 @@ class _Model:
     embed: Callable[[np.ndarray], np.ndarray] | None
     architecture: str
     close: Callable[[], None] = lambda: None
+    quantization: str = ""  # how a quantized ONNX file was made (export --int8), else ""
 
 
 def _open(model_path: Path, device: str) -> _Model:
     if model_path.suffix.lower() == ".onnx":
         # the offline tool runs ONNX on the CPU with onnxruntime; read_onnx checks the
         # metadata and that external data stays beside the file (as the runtime does)
-        meta = read_onnx(model_path).meta
+        info = read_onnx(model_path)
+        meta = info.meta
         try:
             import onnxruntime as ort
             sess = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
@@ -111,7 +113,9 @@ def _open(model_path: Path, device: str) -> _Model:
 
         def infer(x: np.ndarray) -> np.ndarray:
             return np.asarray(sess.run(None, {name: x.astype(np.float32)})[0])
-        return _Model(meta, meta, "onnx", infer, None, meta.architecture)
+        quant = info.quantization
+        return _Model(meta, meta, "onnx", infer, None, meta.architecture,
+                      quantization=quant.describe() if quant is not None else "")
     require(["torch"], "evaluating a torch model file")  # an ONNX file needs no torch
     import torch
 
@@ -259,12 +263,16 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
         report: dict[str, Any] = {
             "model_file": str(model_path), "model_kind": model.kind, "dataset": str(dataset),
             "split": split, "architecture": model.architecture,
+            "model_precision": model.quantization.split(" ")[0] if model.quantization
+            else "fp32",
             "yaw_encoding": facts.yaw_encoding, "input": [w, h],
             "model_trained_on_this_dataset": _meta_get(meta, "dataset_hash") == ds.manifest_hash,
             "scored_rows": (f"the {len(rows)} test rows of the {split} split" if split != "all"
                             else f"all {len(rows)} frames"),
             "lookup_database": db_what,
             "model": summarise(pe, ye), "baselines": {}}
+        if model.quantization:
+            report["quantization"] = model.quantization
         skipped = _nonfinite(pred, truth)
         if skipped:
             report["not_scored"] = skipped

@@ -209,7 +209,9 @@ def format_report(rep: dict[str, Any]) -> str:
                       f"{fe['mean']:.3f} m" if fb.get("frames") and fe else ""))
         out.extend(describe(m.get("calibration") or {}))
     else:
-        out.append(line(f"model ({rep['architecture']})", rep["model"]))
+        prec = rep.get("model_precision", "fp32")
+        out.append(line(f"model ({rep['architecture']}{'' if prec == 'fp32' else ' ' + prec})",
+                        rep["model"]))
         for k, v in rep["baselines"].items():
             out.append(line(k, v))
     if "model_vs_lookup_position" in rep:

@@ -29,7 +29,7 @@ import numpy as np
 from youbotloc.errors import ModelError, PluginError
 from youbotloc.files import cache_dir
 from youbotloc.model.export import export_onnx
-from youbotloc.model.io import ModelMeta, file_sha256, load_model, read_onnx
+from youbotloc.model.io import ModelMeta, Quantization, file_sha256, load_model, read_onnx
 from youbotloc.model.preprocess import decode_output, preprocess
 
 log = logging.getLogger(__name__)
@@ -99,10 +99,18 @@ class FastPreprocessor:
 
 
 class Backend(abc.ABC):
-    """Runs the network on one preprocessed batch."""
+    """Runs the network on one preprocessed batch.
+
+    Attributes:
+        name: ``torch`` or ``onnxruntime``.
+        device: where it runs (``cpu``, ``cuda``, ``tensorrt``).
+        precision: the model file's: ``fp32``, or ``int8`` for a quantized ONNX file
+            (``youbotloc export --int8``), which :meth:`describe` names.
+    """
 
     name: str = ""
     device: str = "cpu"
+    precision: str = "fp32"
 
     @abc.abstractmethod
     def infer(self, x: np.ndarray) -> np.ndarray:
@@ -112,7 +120,9 @@ class Backend(abc.ABC):
         """Free the session/model."""
 
     def describe(self) -> str:
-        return f"{self.name} on {self.device}"
+        """``onnxruntime on cpu``; ``onnxruntime int8 on cpu`` for a quantized model."""
+        kind = self.name if self.precision == "fp32" else f"{self.name} {self.precision}"
+        return f"{kind} on {self.device}"
 
 
 class TorchBackend(Backend):
@@ -192,12 +202,16 @@ class OnnxBackend(Backend):
         device: ``cpu``, ``cuda`` or ``auto`` (TensorRT, then CUDA, when present).
         fp16: TensorRT fp16.
         threads: intra-op threads (0: onnxruntime's default).
+        precision: ``int8`` for a quantized file (its :class:`~youbotloc.model.io.Quantization`
+            record says so): it runs on onnxruntime's CPU kernels, the ones it was calibrated
+            and checked with, whatever ``device`` asks.
     """
 
     name = "onnxruntime"
 
     def __init__(self, model: str | Path | bytes, device: str = "auto", fp16: bool = True,
-                 threads: int = 0, cache_dir: Path | None = None) -> None:
+                 threads: int = 0, cache_dir: Path | None = None,
+                 precision: str = "fp32") -> None:
         try:
             import onnxruntime as ort
         except ImportError as err:
@@ -212,6 +226,11 @@ class OnnxBackend(Backend):
         so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if threads:
             so.intra_op_num_threads = threads
+        self.precision = precision
+        if precision == "int8" and device != "cpu":
+            log.info("an int8 model runs on onnxruntime's CPU kernels (device %s not used)",
+                     device)
+            device = "cpu"
         providers = onnx_providers(device, fp16, cache_dir)
         src = model if isinstance(model, bytes) else str(model)
         try:
@@ -271,12 +290,15 @@ class RuntimeModel:
         sha256: SHA-256 (hex) of that file: the model's identity (logged, in STATUS and in the
             run summary); ``short_hash`` is its first 12 digits.
         run_path: the file the backend runs (the ONNX export of a torch file, or ``path``).
+        quantization: how a quantized file (``export --int8``) was made, else None.
         rejected: network outputs refused so far, by :attr:`OutputRejected.reason`.
     """
 
     def __init__(self, backend: Backend, meta: ModelMeta, path: Path | None = None, *,
-                 sha256: str = "", run_path: Path | None = None) -> None:
+                 sha256: str = "", run_path: Path | None = None,
+                 quantization: Quantization | None = None) -> None:
         self.backend = backend
+        self.quantization = quantization
         self.meta = meta
         self.path = path
         self.sha256 = sha256
@@ -355,12 +377,18 @@ def onnx_cache_path(sha256: str) -> Path:
 
 
 def _exported_from(onnx_path: Path, sha256: str) -> bool:
-    """True when ``onnx_path`` is a youbotloc export of the model file with ``sha256``."""
+    """True when ``onnx_path`` is a youbotloc export of the model file with ``sha256``: its
+    fp32 export. A quantized file (``export --int8``) is another model, never taken for it."""
     try:
-        return read_onnx(onnx_path).source_sha256 == sha256
+        info = read_onnx(onnx_path)
     except ModelError as err:
         log.info("%s: not used: %s", onnx_path, err)
         return False
+    if info.quantization is not None:
+        log.info("%s: not used as the export of the torch file: it is a quantized model "
+                 "(%s); name it to run it", onnx_path, info.quantization.describe())
+        return False
+    return info.source_sha256 == sha256
 
 
 def _onnx_for(model_path: Path, sha256: str) -> Path | None:
@@ -433,12 +461,16 @@ def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
             raise ModelError(f"{p}: cannot export to ONNX for onnxruntime "
                              "(run 'youbotloc export' or use --backend torch)")
     model: RuntimeModel
+    quant: Quantization | None = None
     if onnx_path is not None:
         info = read_onnx(onnx_path)
         run_sha = sha if onnx_path == p else file_sha256(onnx_path)
-        ob = OnnxBackend(onnx_path, device, fp16, threads, cache_dir=_trt_cache(run_sha))
+        quant = info.quantization
+        ob = OnnxBackend(onnx_path, device, fp16, threads, cache_dir=_trt_cache(run_sha),
+                         precision=quant.precision if quant is not None else "fp32")
         check_network(ob, info.meta, onnx_path, ob.input_shape())
-        model = RuntimeModel(ob, info.meta, p, sha256=sha, run_path=onnx_path)
+        model = RuntimeModel(ob, info.meta, p, sha256=sha, run_path=onnx_path,
+                             quantization=quant)
     else:
         loaded = load_model(p)
         tb = TorchBackend(loaded.module, device, fp16, threads)
@@ -448,6 +480,7 @@ def open_model(path: str | Path, backend: str = "auto", device: str = "auto",
     if loaded_p and file_sha256(p) != sha:  # the bytes hashed are the bytes loaded
         model.close()
         raise ModelError(f"{p}: the file changed while it was being loaded: start again")
-    log.info("model %s sha256 %s on %s%s", p, sha, model.backend.describe(),
-             f", from its export {onnx_path}" if onnx_path is not None and onnx_path != p else "")
+    log.info("model %s sha256 %s on %s%s%s", p, sha, model.backend.describe(),
+             f", from its export {onnx_path}" if onnx_path is not None and onnx_path != p else "",
+             f" ({quant.describe()})" if quant is not None else "")
     return model

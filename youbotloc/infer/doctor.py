@@ -65,9 +65,10 @@ def model_checks(cfg: Config) -> list[Check]:
     try:
         meta = model.meta
         ran = f", runs {model.run_path}" if model.run_path != path else ""
+        quant = f" {model.quantization.describe()}" if model.quantization is not None else ""
         out = [Check(name, "ok", f"sha256 {model.short_hash}, {meta.architecture}, input "
                                  f"{meta.input_width}x{meta.input_height}, yaw "
-                                 f"{meta.yaw_encoding}, {model.backend.name}{ran}")]
+                                 f"{meta.yaw_encoding}, {model.backend.name}{quant}{ran}")]
     finally:
         model.close()
     return out + _camera_checks(cfg, meta)
