@@ -1,6 +1,7 @@
 """Benchmark: the live runtime fed by a ZED at VGA 100 fps through the V4L2 driver, onnxruntime.
 
     python bench/runtime_100fps.py [--seconds 10] [--rounds 3] [--threads 0] [--ort-profile]
+    python bench/runtime_100fps.py --int8     # the same for the int8 model, fp32 beside it
 
 The camera is the V4L2 fake of the tests (``tests/fakes/cv2_capture.py``: a ZED on a fake
 ``cv2.VideoCapture``, raw YUYV 1344x376 side-by-side buffers at 100 fps with
@@ -21,6 +22,12 @@ ones around it):
   the default) and sequential: poses per second against the source rate (100) and against the
   bare rate, capture-to-pose latency, frames not processed (stale), frames the device lost,
   and the CPU each thread used.
+
+With ``--int8`` the same runs are made twice, in two child processes: the fp32 export (the
+baseline) and its int8 quantization (``youbotloc.model.quantize``, the ``export:`` defaults,
+calibrated on the benchmark's generated frames: the speed does not depend on what calibrated
+it, its accuracy does, so this int8 file is for timing only), and the int8 live rate is printed
+against the source's 100/s and against the fp32 live rate measured in the same run.
 """
 
 from __future__ import annotations
@@ -145,6 +152,9 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=0,
                     help="onnxruntime intra-op threads (runtime.threads; 0: its default)")
     ap.add_argument("--ort-profile", action="store_true", help="onnxruntime's time per node")
+    ap.add_argument("--int8", action="store_true",
+                    help="also the int8 model (calibrated on the generated frames), fp32 "
+                         "as the baseline beside it")
     ap.add_argument("--child", nargs=2, metavar=("MODEL", "FRAMES"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -152,51 +162,84 @@ def main() -> int:
               args.ort_profile)
         return 0
     from bench.runtime import prepare
+    results: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as d:
-        _, onnx_path, frames, _ = prepare(Path(d), 24)
-        cmd = [sys.executable, __file__, "--seconds", str(args.seconds), "--rounds",
-               str(args.rounds), "--threads", str(args.threads), "--child", str(onnx_path),
-               str(frames)] + (["--ort-profile"] if args.ort_profile else [])
-        r = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if r.returncode != 0:
-        print(r.stderr, file=sys.stderr)
-        return 1
-    res = json.loads(r.stdout.strip().splitlines()[-1])
+        pt, onnx_path, frames, _ = prepare(Path(d), 24)
+        models = {"fp32": onnx_path}
+        if args.int8:
+            models["int8"] = _int8(pt, frames, Path(d) / "thesis.int8.onnx")
+        for name, path in models.items():
+            cmd = [sys.executable, __file__, "--seconds", str(args.seconds), "--rounds",
+                   str(args.rounds), "--threads", str(args.threads), "--child", str(path),
+                   str(frames)] + (["--ort-profile"] if args.ort_profile else [])
+            r = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if r.returncode != 0:
+                print(r.stderr, file=sys.stderr)
+                return 1
+            results[name] = json.loads(r.stdout.strip().splitlines()[-1])
+    live = {name: report(res, name if args.int8 else "") for name, res in results.items()}
+    if args.int8:
+        f, q = live["fp32"], live["int8"]
+        print(f"int8 against fp32, live ({OVERLAP}, median slice): {q:.1f} against {f:.1f} "
+              f"poses/s = {q / f:.2f}x; int8 reaches {q / FPS:.2f} of the source's {FPS}/s")
+    print(f"'{results['fp32']['native']}': threads Python did not start (onnxruntime's "
+          "intra-op pool, OpenCV's)")
+    return 0
+
+
+#: the live mode compared across models
+OVERLAP = "overlap"
+
+
+def _int8(pt: Path, frames: Path, out: Path) -> Path:
+    """The int8 file of ``pt``, calibrated on the generated frames (timing only)."""
+    from youbotloc.model.io import read_meta
+    from youbotloc.model.preprocess import preprocess
+    from youbotloc.model.quantize import quantize_for_timing
+    meta = read_meta(pt)
+    inputs = np.stack([preprocess(f, meta) for f in np.load(frames)["frames"]])
+    return quantize_for_timing(pt, out, inputs)
+
+
+def report(res: dict[str, Any], label: str) -> float:
+    """Print one model's figures; the median live poses/s of the overlap mode."""
     st = res["stages"]
-    print(f"ZED VGA 672x376 left eye at {FPS} fps through the V4L2 driver -> runtime -> thesis "
-          f"network 336x188, {res['backend']}, {res['ort_threads']} intra-op threads, "
+    tag = f"[{label}] " if label else ""
+    print(f"{tag}ZED VGA 672x376 left eye at {FPS} fps through the V4L2 driver -> runtime -> "
+          f"thesis network 336x188, {res['backend']}, {res['ort_threads']} intra-op threads, "
           f"{len(os.sched_getaffinity(0))} CPUs, load {os.getloadavg()[0]:.2f}")
     bares = [x["bare"] for m in res["runs"].values() for x in m]
     bare = float(np.median(bares))
-    print(f"baseline, forward pass alone: {1e3 / bare:.2f} ms = {bare:.1f} poses/s = "
+    print(f"{tag}baseline, forward pass alone: {1e3 / bare:.2f} ms = {bare:.1f} poses/s = "
           f"{bare / FPS:.2f} of the source's {FPS}/s (slices {min(bares):.1f} to "
           f"{max(bares):.1f})")
-    print(f"per frame (median ms, one call at a time): driver split + YUYV->BGR "
+    print(f"{tag}per frame (median ms, one call at a time): driver split + YUYV->BGR "
           f"{st['decode']:.2f}, preprocessing {st['preprocess']:.2f}, forward "
           f"{st['forward']:.2f}")
+    out = 0.0
     for mode, rs in res["runs"].items():
         fps = [x["fps"] for x in rs]
         k = int(np.argsort(fps)[len(fps) // 2])
         m = rs[k]
+        if mode == OVERLAP:
+            out = m["fps"]
         cpu = ", ".join(f"{n} {v:.2f}" for n, v in m["cpu"].items() if v >= 0.005)
-        print(f"live, {mode:<10}: {m['fps']:.1f} poses/s = {m['fps'] / FPS:.2f} of the source, "
-              f"{m['fps'] / m['bare']:.2f} of the bare rate beside it (slices "
+        print(f"{tag}live, {mode:<10}: {m['fps']:.1f} poses/s = {m['fps'] / FPS:.2f} of the "
+              f"source, {m['fps'] / m['bare']:.2f} of the bare rate beside it (slices "
               f"{' '.join(f'{x:.1f}' for x in fps)}); latency {m['lat_ms']:.1f} ms mean, "
               f"{m['p95_ms']:.1f} p95; of {m['handed']} frames the device handed out "
               f"{m['seen']} were taken, {m['stale']} stale, {m['lost']} lost in its buffers; "
               f"forward {m['cnn_ms']:.2f} ms in the loop")
         q = max(rs, key=lambda x: x["bare"])  # the quietest slice
-        print(f"  CPU per thread (cores): {cpu}; quietest slice: {q['fps']:.1f} poses/s with "
-              f"the bare rate {q['bare']:.1f} beside it ({q['fps'] / q['bare']:.2f})")
+        print(f"{tag}  CPU per thread (cores): {cpu}; quietest slice: {q['fps']:.1f} poses/s "
+              f"with the bare rate {q['bare']:.1f} beside it ({q['fps'] / q['bare']:.2f})")
     if res.get("profile"):
         prof = res["profile"]
         tot = sum(v for _, v in prof)
-        print(f"onnxruntime per node (mean ms of {tot:.2f} per forward pass):")
+        print(f"{tag}onnxruntime per node (mean ms of {tot:.2f} per forward pass):")
         for name, v in prof[:8]:
             print(f"  {v:7.3f} ms {100 * v / tot:5.1f}%  {name}")
-    print(f"'{res['native']}': threads Python did not start (onnxruntime's intra-op pool, "
-          "OpenCV's)")
-    return 0
+    return out
 
 
 if __name__ == "__main__":

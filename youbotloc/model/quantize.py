@@ -270,6 +270,25 @@ def _finish(int8: Path, tmp: Path, meta: ModelMeta, record: dict[str, Any]) -> N
     onnx.save(proto, str(tmp))
 
 
+def quantize_for_timing(model_path: str | Path, out: str | Path, inputs: np.ndarray,
+                        cfg: ExportConfig | None = None) -> Path:
+    """An int8 file of ``model_path`` calibrated on ``inputs`` (preprocessed ``(N, 3, H, W)``
+    frames, e.g. generated ones), with no held-out check: for benchmarks, whose speed does not
+    depend on what calibrated them. Its record says so (``calibration.role``: ``timing``)."""
+    cfg = cfg or ExportConfig()
+    model_path, out = Path(model_path), Path(out)
+    meta = read_meta(model_path)
+    with tempfile.TemporaryDirectory(prefix="youbotloc-int8-") as d:
+        _, int8 = quantize_file(model_path, Path(d), inputs, cfg)
+        record = {"precision": "int8", "format": cfg.quant_format,
+                  "source_sha256": file_sha256(model_path),
+                  "calibration": {"rows": len(inputs), "role": "timing",
+                                  "method": cfg.calibration_method}}
+        with atomic_path(out) as tmp:
+            _finish(int8, tmp, meta, record)
+    return out
+
+
 def quantize_onnx(model_path: str | Path, dataset: str | Path, out: str | Path | None = None,
                   cfg: ExportConfig | None = None, *, overwrite: bool = False
                   ) -> QuantizeResult:
