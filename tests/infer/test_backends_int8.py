@@ -64,7 +64,7 @@ def test_an_int8_sibling_is_never_taken_for_the_export(tiny_model: Path, tiny_da
     try:
         assert m.run_path == onnx_cache_path(_sha(pt)) != sibling  # exported afresh
         assert m.backend.precision == "fp32" and m.quantization is None
-        assert read_onnx(m.run_path).quantization is None
+        assert read_onnx(onnx_cache_path(_sha(pt))).quantization is None
     finally:
         m.close()
     assert _sha(sibling) == before  # left as it was
@@ -72,6 +72,7 @@ def test_an_int8_sibling_is_never_taken_for_the_export(tiny_model: Path, tiny_da
     shutil.copyfile(sibling, onnx_cache_path(_sha(pt)))
     m = open_model(pt)
     try:
-        assert m.quantization is None and read_onnx(m.run_path).quantization is None
+        assert m.run_path is not None and m.quantization is None
+        assert read_onnx(m.run_path).quantization is None
     finally:
         m.close()

@@ -55,3 +55,7 @@ class ExportConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)
+        bad = [op for op in self.quantize_ops if not (op.isidentifier() and op[:1].isupper())]
+        if bad:
+            raise ValueError(f"quantize_ops: ONNX operator names (Conv, Gemm, MatMul...), "
+                             f"got {bad!r}")

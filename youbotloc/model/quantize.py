@@ -104,10 +104,10 @@ def plan_rows(meta: ModelMeta, ds: Dataset, cfg: ExportConfig) -> Rows:
     Raises:
         ModelError: the split has no train rows, or no held-out rows.
     """
-    split = cfg.split
+    split: str = cfg.split
     if split == "auto":
-        trained = ((meta.train.get("config") or {}) if isinstance(meta.train, dict) else {})
-        split = str(trained.get("split") or "time_block")
+        trained = meta.train.get("config") or {}
+        split = str(trained.get("split") or "time_block") if isinstance(trained, dict) else ""
         if split not in ("time_block", "random"):
             split = "time_block"
     sp = ds.split(split)
