@@ -8,6 +8,14 @@ from typing import Literal
 from youbotloc.config.parse import check_fields
 
 
+#: the operators quantized by default: the convolutions and dense layers that hold the work,
+#: and the ones between them that are exact on integers (so no dequantize/quantize pair sits
+#: between two integer kernels). The label scaling after the last layer (Mul, Add) and a
+#: hybrid's retrieval (MatMul, Softmax, TopK) stay float.
+QUANTIZE_OPS = ("Conv", "Gemm", "Relu", "Clip", "MaxPool", "AveragePool", "GlobalAveragePool",
+                "Flatten", "Reshape")
+
+
 @dataclass(frozen=True)
 class ExportConfig:
     """How ``youbotloc export`` writes a model as ONNX (``export:``), and how ``--int8``
@@ -27,8 +35,9 @@ class ExportConfig:
         per_channel: one weight scale per output channel (else one per tensor).
         reduce_range: 7-bit weights: on a CPU without VNNI (AVX2) the u8 x s8 kernels
             saturate with 8-bit weights.
-        quantize_ops: the ONNX operators quantized; the others stay float (the hybrid's
-            retrieval, a MatMul against its bank of keys, by default).
+        quantize_ops: the ONNX operators quantized; the others stay float (by default the
+            label scaling after the last layer and a hybrid's retrieval, a MatMul against its
+            bank of keys).
         split: the dataset's split whose train rows calibrate and whose held-out rows
             (select, else test) gate: auto (the model's own training split, else time_block),
             time_block or random.
@@ -47,7 +56,7 @@ class ExportConfig:
     quant_format: Literal["qdq", "qoperator"] = "qdq"
     per_channel: bool = True
     reduce_range: bool = True
-    quantize_ops: tuple[str, ...] = field(default=("Conv", "Gemm"), metadata={"min_len": 1})
+    quantize_ops: tuple[str, ...] = field(default=QUANTIZE_OPS, metadata={"min_len": 1})
     split: Literal["auto", "time_block", "random"] = "auto"
     held_out_rows: int = field(default=0, metadata={"min": 0, "max": 10_000_000})
     max_position_loss_m: float = field(default=0.02, metadata={"min": 0.0, "max": 1000.0})
