@@ -7,7 +7,6 @@ from typing import Literal
 
 from youbotloc.config.parse import check_fields
 
-
 #: the operators quantized by default: the convolutions and dense layers that hold the work,
 #: and the ones between them that are exact on integers (so no dequantize/quantize pair sits
 #: between two integer kernels). The label scaling after the last layer (Mul, Add) and a
