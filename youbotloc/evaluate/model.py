@@ -44,8 +44,8 @@ from youbotloc.evaluate.report import (
 from youbotloc.evaluate.views import plan_views, write_views
 from youbotloc.extras import require
 from youbotloc.files import check_output
-from youbotloc.model.data import load_frames
-from youbotloc.model.io import load_model, read_onnx, same_aspect
+from youbotloc.model.data import check_match, load_frames
+from youbotloc.model.io import load_model, read_onnx
 from youbotloc.model.preprocess import decode_output, normalise_rgb
 
 log = logging.getLogger(__name__)
@@ -54,25 +54,6 @@ def _meta_get(meta: Any, name: str, default: Any = None) -> Any:
     if isinstance(meta, dict):
         return meta.get(name, default)
     return getattr(meta, name, default)
-
-
-def check_match(meta: Any, ds: Dataset) -> None:
-    """Refuse a dataset whose camera mode/eye or image aspect differs from the model's."""
-    cam = ds.camera
-    mcam = _meta_get(meta, "camera") or {}
-    for key in ("mode", "eye"):
-        want, have = mcam.get(key), cam.get(key)
-        if want is not None and have is not None and str(want) != str(have):
-            raise ModelError(f"model was trained on camera {key} {want!r}, dataset "
-                             f"{ds.root} has {have!r}")
-    dw, dh = ds.image_size
-    if dw and dh:
-        if not same_aspect(dw, dh, meta.input_width, meta.input_height):
-            raise ModelError(f"model input {meta.input_width}x{meta.input_height} and dataset "
-                             f"images {dw}x{dh} have different aspect ratios")
-        if dw < meta.input_width or dh < meta.input_height:
-            log.warning("dataset images %dx%d are smaller than the model input %dx%d: upscaled",
-                        dw, dh, meta.input_width, meta.input_height)
 
 
 def choose_rows(meta: Any, ds: Dataset, split: str) -> tuple[np.ndarray, np.ndarray | None, str]:
@@ -111,13 +92,15 @@ class _Model:
     embed: Callable[[np.ndarray], np.ndarray] | None
     architecture: str
     close: Callable[[], None] = lambda: None
+    quantization: str = ""  # how a quantized ONNX file was made (export --int8), else ""
 
 
 def _open(model_path: Path, device: str) -> _Model:
     if model_path.suffix.lower() == ".onnx":
         # the offline tool runs ONNX on the CPU with onnxruntime; read_onnx checks the
         # metadata and that external data stays beside the file (as the runtime does)
-        meta = read_onnx(model_path).meta
+        info = read_onnx(model_path)
+        meta = info.meta
         try:
             import onnxruntime as ort
             sess = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
@@ -130,7 +113,9 @@ def _open(model_path: Path, device: str) -> _Model:
 
         def infer(x: np.ndarray) -> np.ndarray:
             return np.asarray(sess.run(None, {name: x.astype(np.float32)})[0])
-        return _Model(meta, meta, "onnx", infer, None, meta.architecture)
+        quant = info.quantization
+        return _Model(meta, meta, "onnx", infer, None, meta.architecture,
+                      quantization=quant.describe() if quant is not None else "")
     require(["torch"], "evaluating a torch model file")  # an ONNX file needs no torch
     import torch
 
@@ -278,12 +263,16 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
         report: dict[str, Any] = {
             "model_file": str(model_path), "model_kind": model.kind, "dataset": str(dataset),
             "split": split, "architecture": model.architecture,
+            "model_precision": model.quantization.split(" ")[0] if model.quantization
+            else "fp32",
             "yaw_encoding": facts.yaw_encoding, "input": [w, h],
             "model_trained_on_this_dataset": _meta_get(meta, "dataset_hash") == ds.manifest_hash,
             "scored_rows": (f"the {len(rows)} test rows of the {split} split" if split != "all"
                             else f"all {len(rows)} frames"),
             "lookup_database": db_what,
             "model": summarise(pe, ye), "baselines": {}}
+        if model.quantization:
+            report["quantization"] = model.quantization
         skipped = _nonfinite(pred, truth)
         if skipped:
             report["not_scored"] = skipped
