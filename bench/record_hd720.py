@@ -19,7 +19,7 @@ them), the queue's peak, resident memory (RSS), the process's CPU in cores, the 
 
     python bench/record_hd720.py [--seconds 600] [--quality 90] [--workers 2] [--right-every 1]
                                  [--queue-s 1 | --queue 64]
-                                 [--writeback early|kernel]
+                                 [--writeback early|kernel] [--trace-memory N]
 
 A 10-minute run writes about 20 GB (deleted at the end; ``--dir`` picks the disk).
 """
@@ -34,6 +34,8 @@ import shutil
 import sys
 import tempfile
 import time
+import tracemalloc
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +138,9 @@ def main() -> int:
     ap.add_argument("--rectify", action="store_true",
                     help="rectify both eyes in the driver (camera.params.rectify)")
     ap.add_argument("--pool", type=int, default=8, help="distinct camera images (8)")
+    ap.add_argument("--trace-memory", type=int, default=0, metavar="N",
+                    help="trace Python allocations (tracemalloc, N frames per trace; slows the "
+                    "run) and print the sites whose memory grew from the first minute to the end")
     ap.add_argument("--dir", help="the disk to write on: a temporary folder is made in this "
                     "folder and removed at the end (default: the system's temporary folder)")
     args = ap.parse_args()
@@ -177,12 +182,16 @@ def main() -> int:
 
     clock = MonotonicClock()
     cam, dev = make_camera(root, clock, pool, args.rectify, args.right_every)
+    dev.handed = deque(maxlen=1024)  # the fake's log of every frame: its newest only, counted
     samples: list[Sample] = []
     every = args.every or max(1.0, args.seconds / 10)
     t0 = [0.0, 0.0]  # wall, cpu at the first status
     qmax = [0]
     next_print = [every]
     psi0 = [pressure_full_s("io"), pressure_full_s("memory")]
+    snaps: list[tracemalloc.Snapshot] = []
+    if args.trace_memory:
+        tracemalloc.start(args.trace_memory)
 
     def status(st: Any) -> None:
         now = time.monotonic()
@@ -194,6 +203,10 @@ def main() -> int:
                    pressure_full_s("io"), pressure_full_s("memory"))
         samples.append(s)
         qmax[0] = max(qmax[0], st.queue)
+        if args.trace_memory and len(snaps) < 2 and s.t_s >= (
+                min(60.0, args.seconds / 4) if not snaps else args.seconds - 2.0):
+            snaps.append(tracemalloc.take_snapshot().filter_traces(
+                [tracemalloc.Filter(False, tracemalloc.__file__)]))
         if s.t_s + 0.5 >= next_print[0]:
             next_print[0] += every
             dt = s.t_s - (samples[-2].t_s if len(samples) > 1 else 0.0)
@@ -230,7 +243,7 @@ def main() -> int:
     mid = samples[len(samples) // 2] if samples else None
     first = next((s for s in samples if s.t_s >= 5.0), samples[0] if samples else None)
     print(f"recorded {args.seconds:g} s: {c['frames']} left + {c.get('right_frames', 0)} right "
-          f"frames written; the device handed out {len(dev.handed)} and lost "
+          f"frames written; the device handed out {dev.handed_total} and lost "
           f"{dev.device_dropped} in its V4L2 buffers (camera dropped {c['cam_dropped']}); "
           f"recorder dropped {c['rec_dropped']}; frames missing between the first and last "
           f"recorded {missing}; queue peak {qmax[0]} of {rc.queue_size(FPS)}")
@@ -251,6 +264,14 @@ def main() -> int:
         print(f"the machine: dirty + writeback pages at most {max(x.dirty_mb for x in samples):.0f}"
               f" MB; all tasks stalled on io {samples[-1].io_full_s - psi0[0]:.1f} s, on memory "
               f"{samples[-1].mem_full_s - psi0[1]:.1f} s (/proc/pressure)")
+    if len(snaps) == 2:
+        grown = [d for d in snaps[1].compare_to(snaps[0], "traceback") if d.size_diff > 0]
+        total = sum(d.size_diff for d in snaps[1].compare_to(snaps[0], "filename"))
+        print(f"Python allocations from the first snapshot to the last: {total / 2**20:+.1f} MB "
+              f"in all; the sites that grew most:")
+        for d in grown[:8]:
+            where = " <- ".join(f"{Path(f.filename).name}:{f.lineno}" for f in d.traceback)
+            print(f"  {d.size_diff / 2**20:+7.2f} MB  {d.count_diff:+7d} blocks  {where}")
     longest = max((e["gap_s"] for e in gaps), default=0.0)
     print(f"stalls seen by the 100 Hz base and 10 Hz arm pollers (recorder.stream_gap_s "
           f"{rc.stream_gap_s:g} s): {len(gaps)}, the longest {longest:.2f} s")

@@ -124,7 +124,7 @@ def child(onnx_path: str, frames_path: str, seconds: float, rounds: int, threads
             with ThreadCpu() as cpu:
                 s = rt.run(seconds=duration)
         return {"fps": s.fps, "lat_ms": s.latency_mean_ms, "p95_ms": s.latency_p95_ms,
-                "seen": s.frames_seen, "stale": s.dropped_stale, "handed": len(dev.handed),
+                "seen": s.frames_seen, "stale": s.dropped_stale, "handed": dev.handed_total,
                 "lost": dev.device_dropped, "skipped": cam.stats.skipped,
                 "cnn_ms": s.cnn_compute_ms_mean, "cpu": cpu.cores()}
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import random
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,7 +110,10 @@ class FakeZed:
         self.repeat: set[int] = set()     # frames whose buffer is handed out twice
         self.short: set[int] = set()      # frames delivered with too few bytes
         self.fail_reads = 0               # next N reads fail (transient)
-        self.handed: list[Handed] = []
+        # every frame read() handed out, in order; a long benchmark keeps only the newest
+        # (handed = deque(maxlen=N)) and counts them all in handed_total
+        self.handed: deque[Handed] = deque()
+        self.handed_total = 0
         self.device_dropped = 0           # frames lost because every buffer was full
         self.opens = 0
         self._cache: dict[tuple[int, int], np.ndarray] = {}
@@ -340,6 +344,7 @@ class FakeVideoCapture:
                 self._repeat_pending = (k, t)
         self.pos_msec = (t + dev.stamp_offset_ns) / 1e6
         dev.handed.append(Handed(k, t, *dev.size))
+        dev.handed_total += 1
         raw = dev.yuyv(k, dev.size)
         if dev.fourcc == "MJPG":
             ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(raw, cv2.COLOR_YUV2BGR_YUYV))

@@ -72,7 +72,6 @@ class RecorderConfig:
             return UNKNOWN_RATE_FRAMES
         return min(10000, max(2, math.ceil(self.queue_s * rate)))
 
-
     def camera_hold(self, fps: object) -> int:
         """Frames the camera holds for the recorder at ``fps``: ``camera_hold_s`` of frames
         (at least 2), 4 when the camera reports no usable rate."""
