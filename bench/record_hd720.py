@@ -265,13 +265,13 @@ def main() -> int:
               f" MB; all tasks stalled on io {samples[-1].io_full_s - psi0[0]:.1f} s, on memory "
               f"{samples[-1].mem_full_s - psi0[1]:.1f} s (/proc/pressure)")
     if len(snaps) == 2:
-        grown = [d for d in snaps[1].compare_to(snaps[0], "traceback") if d.size_diff > 0]
-        total = sum(d.size_diff for d in snaps[1].compare_to(snaps[0], "filename"))
+        grown = [g for g in snaps[1].compare_to(snaps[0], "traceback") if g.size_diff > 0]
+        total = sum(g.size_diff for g in snaps[1].compare_to(snaps[0], "filename"))
         print(f"Python allocations from the first snapshot to the last: {total / 2**20:+.1f} MB "
               f"in all; the sites that grew most:")
-        for d in grown[:8]:
-            where = " <- ".join(f"{Path(f.filename).name}:{f.lineno}" for f in d.traceback)
-            print(f"  {d.size_diff / 2**20:+7.2f} MB  {d.count_diff:+7d} blocks  {where}")
+        for g in grown[:8]:
+            where = " <- ".join(f"{Path(f.filename).name}:{f.lineno}" for f in g.traceback)
+            print(f"  {g.size_diff / 2**20:+7.2f} MB  {g.count_diff:+7d} blocks  {where}")
     longest = max((e["gap_s"] for e in gaps), default=0.0)
     print(f"stalls seen by the 100 Hz base and 10 Hz arm pollers (recorder.stream_gap_s "
           f"{rc.stream_gap_s:g} s): {len(gaps)}, the longest {longest:.2f} s")
