@@ -65,9 +65,10 @@ def lookup(ds: Any, fit: np.ndarray, rows: np.ndarray) -> np.ndarray:
     import cv2
 
     from youbotloc.evaluate.metrics import lookup_baseline, thumbnails
+    from youbotloc.images import read_image
 
     def thumbs(r: np.ndarray) -> np.ndarray:  # one image at a time: no frame stack in memory
-        return np.concatenate([thumbnails(cv2.cvtColor(cv2.imread(str(ds.image_path(int(i)))),
+        return np.concatenate([thumbnails(cv2.cvtColor(read_image(ds.image_path(int(i))),
                                                        cv2.COLOR_BGR2RGB)[None])
                                for i in r])
     lab = ds.labels
@@ -94,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     from youbotloc.dataset.format import Dataset
     from youbotloc.evaluate.map import fix_stats, format_stats
     from youbotloc.geometry import position_error_m, yaw_error_deg
+    from youbotloc.images import read_image
     from youbotloc.localize.calibrate import describe
     from youbotloc.localize.localizer import MapLocalizer
     from youbotloc.localize.map import build_map
@@ -127,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line)
 
     rows = split.test
-    images = [cv2.imread(str(ds.image_path(int(i))), cv2.IMREAD_COLOR) for i in rows]
+    images = [read_image(ds.image_path(int(i))) for i in rows]
     lab = ds.labels
     truth = np.stack([lab["x_m"][rows], lab["y_m"][rows], lab["yaw_deg"][rows]], axis=1)
     lk = lookup(ds, split.fit_rows, rows)

@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.fakes.netfault import FaultRelay, Faults
 from tests.fakes.waiting import wait_until
 from youbotloc.clock import DriftingClock, MonotonicClock, RealtimeClock
+from youbotloc.config.timesync import TimesyncConfig
 from youbotloc.record.clocksync import ClockLink, fit_clock_model
 from youbotloc.timesync.check import check
 from youbotloc.timesync.client import SntpClient
@@ -110,7 +111,7 @@ def one(row: Row, seed: int) -> dict[str, float]:
         finally:
             link.halt()
             link.stop()
-        model = fit_clock_model(link.measurements)
+        model = fit_clock_model(link.measurements, TimesyncConfig().outlier_sigma)
         assert isinstance(model, ClockModel)
     return {"check": (r["offset_ns"] - truth) / MS,
             "min_delay": (r["min_delay_offset_ns"] - truth) / MS,

@@ -58,7 +58,7 @@ def frame_pool(n: int = 16, seed: int = 0, size: tuple[int, int] = (W, H)) -> li
             x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
             cv2.rectangle(img, (x, y), (x + round(60 * s), y + round(40 * s)),
                           tuple(int(c) for c in rng.integers(0, 255, 3)), -1)
-        img = cv2.add(img, rng.integers(0, 6, img.shape, dtype=np.uint8))
+        img = cv2.add(img, np.asarray(rng.integers(0, 6, img.shape, dtype=np.uint8)))
         out.append(np.roll(img, round(7 * s) * k, axis=1))
     return out
 

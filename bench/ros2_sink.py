@@ -82,7 +82,7 @@ def main() -> None:
         time.sleep(1.0)
     finally:
         sub.stop()
-    counts = next((r["counts"] for r in sub.records() if "counts" in r), {})
+    counts: dict[str, int] = next((r["counts"] for r in sub.records() if "counts" in r), {})
     got = counts.get("/bench/pose", 0)
     print(f"jsonl sink (file)          {jsonl:10.0f} poses/s")
     print(f"ros2 sink, no subscriber   {alone:10.0f} poses/s   ratio to jsonl {alone / jsonl:.2f}")

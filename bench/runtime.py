@@ -156,16 +156,14 @@ def prepare(tmp: Path, n_frames: int, with_map: bool = False) -> tuple[Path, Pat
     export_onnx(pt, onnx_path)
     map_path = ""
     if with_map:  # the map's own stereo frames, so that the localizer has work to verify
-        import cv2
-
         from youbotloc.dataset.format import Dataset
+        from youbotloc.images import read_image
         from youbotloc.localize.map import build_map
         from youbotloc.localize.simdata import SimDataSpec, make_sim_dataset
         make_sim_dataset(tmp / "ds", SimDataSpec(frames=n_frames, period_s=0.25))
         ds = Dataset.open(tmp / "ds")
         map_path = str(build_map(ds, np.arange(len(ds)), tmp / "map.npz").path)
-        frames = [cv2.imread(str(ds.root / name), cv2.IMREAD_COLOR)
-                  for name in ds.labels["image"]]
+        frames = [read_image(ds.root / name) for name in ds.labels["image"]]
     else:
         cfg = default_config()
         cam = SimCamera(None, DeviceContext.for_config(cfg))

@@ -17,6 +17,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, cast
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -91,9 +92,9 @@ def main() -> int:
             torch.cuda.synchronize()
 
     def run_pipeline() -> float:
-        loader = torch.utils.data.DataLoader(fs, batch_size=args.batch_size, sampler=order,
-                                             num_workers=args.workers,
-                                             pin_memory=dev.type == "cuda")
+        loader: Any = torch.utils.data.DataLoader(cast(Any, fs), batch_size=args.batch_size,
+                                                  sampler=order, num_workers=args.workers,
+                                                  pin_memory=dev.type == "cuda")
         t0 = time.perf_counter()
         for xb, yb in loader:
             step(to_input(xb.to(dev, non_blocking=True), mean, std, aug), yb.to(dev))
