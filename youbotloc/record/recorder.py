@@ -543,11 +543,7 @@ class Recorder:
         camera's negotiated rate, before any frame is queued."""
         if camera is None:
             return
-        try:
-            fps = camera.describe().get("fps")
-        except Exception as err:  # a describe() that fails costs the rate, not the run
-            log.warning("camera describe() failed (%s): its frame rate is not known", err)
-            fps = None
+        fps = camera.describe().get("fps")  # the session's metadata describes it next
         size = self.rc.queue_size(fps)
         # set before the worker and camera threads start; Queue reads it under its own lock
         self._queue.maxsize = size
