@@ -45,7 +45,7 @@ from youbotloc.evaluate.views import plan_views, write_views
 from youbotloc.extras import require
 from youbotloc.files import check_output
 from youbotloc.model.data import check_match, load_frames
-from youbotloc.model.io import load_model, read_onnx
+from youbotloc.model.io import Quantization, load_model, read_onnx
 from youbotloc.model.preprocess import decode_output, normalise_rgb
 
 log = logging.getLogger(__name__)
@@ -92,7 +92,7 @@ class _Model:
     embed: Callable[[np.ndarray], np.ndarray] | None
     architecture: str
     close: Callable[[], None] = lambda: None
-    quantization: str = ""  # how a quantized ONNX file was made (export --int8), else ""
+    quantization: Quantization | None = None  # a quantized ONNX file's (export --int8)
 
 
 def _open(model_path: Path, device: str) -> _Model:
@@ -113,9 +113,8 @@ def _open(model_path: Path, device: str) -> _Model:
 
         def infer(x: np.ndarray) -> np.ndarray:
             return np.asarray(sess.run(None, {name: x.astype(np.float32)})[0])
-        quant = info.quantization
         return _Model(meta, meta, "onnx", infer, None, meta.architecture,
-                      quantization=quant.describe() if quant is not None else "")
+                      quantization=info.quantization)
     require(["torch"], "evaluating a torch model file")  # an ONNX file needs no torch
     import torch
 
@@ -238,7 +237,7 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
               map_path: str | Path | None, predictions: Path | None,
               loc_cfg: Any = None, views: Path | None = None,
               viewer: Any = None) -> Evaluation:
-    facts, meta = model.facts, model.meta
+    facts, meta, quant = model.facts, model.meta, model.quantization
     ds = Dataset.open(dataset)
     check_match(facts, ds)
     rows, db_rows, split = choose_rows(meta, ds, split)
@@ -263,16 +262,15 @@ def _evaluate(model: _Model, model_path: Path, dataset: str | Path, split: str,
         report: dict[str, Any] = {
             "model_file": str(model_path), "model_kind": model.kind, "dataset": str(dataset),
             "split": split, "architecture": model.architecture,
-            "model_precision": model.quantization.split(" ")[0] if model.quantization
-            else "fp32",
+            "model_precision": "fp32" if quant is None else quant.precision,
             "yaw_encoding": facts.yaw_encoding, "input": [w, h],
             "model_trained_on_this_dataset": _meta_get(meta, "dataset_hash") == ds.manifest_hash,
             "scored_rows": (f"the {len(rows)} test rows of the {split} split" if split != "all"
                             else f"all {len(rows)} frames"),
             "lookup_database": db_what,
             "model": summarise(pe, ye), "baselines": {}}
-        if model.quantization:
-            report["quantization"] = model.quantization
+        if quant is not None:
+            report["quantization"] = quant.describe()
         skipped = _nonfinite(pred, truth)
         if skipped:
             report["not_scored"] = skipped
