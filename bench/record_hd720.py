@@ -17,9 +17,10 @@ buffers full: the capture thread was late) and skipped (replaced before the reco
 them), the queue's peak, resident memory (RSS), the process's CPU in cores, the encode rate
 (eye images per second, and its ratio to 120), and the CPU time of each thread.
 
-    python bench/record_hd720.py [--seconds 600] [--quality 90] [--workers 2] [--right-every 1]
-                                 [--queue-s 1 | --queue 64]
-                                 [--writeback early|kernel] [--trace-memory N]
+    python bench/record_hd720.py [--seconds 600] [--quality 90] [--encode-workers 2]
+                                 [--right-every 1] [--queue-s 1 | --queue-frames 64]
+                                 [--camera-hold-s 0.1] [--frame-writeback early|kernel]
+                                 [--trace-memory N]
 
 A 10-minute run writes about 20 GB (deleted at the end; ``--dir`` picks the disk).
 """
@@ -46,15 +47,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._timing import ThreadCpu, process_cpu_s
 from bench.recorder import BenchArm, BenchBase, frame_pool, raw_throughput, rss_mb
 from tests.fakes.cv2_capture import HD720, SAMPLE_CONF, FakeZed, plug_zed
+from youbotloc.cli.record import RENAMED
 from youbotloc.clock import MonotonicClock
-from youbotloc.config import default_config, parse_mapping
+from youbotloc.config import RecorderConfig, default_config, parse_mapping
+from youbotloc.config.flags import add_section_flags, apply_flags
 from youbotloc.drivers.camera.v4l2 import V4l2Camera, V4l2CameraConfig
+from youbotloc.errors import ConfigError
 from youbotloc.record.clocksync import ClockLink
 from youbotloc.record.recorder import Devices, record_session
 from youbotloc.record.session import Session
 from youbotloc.registry import DeviceContext
 
 FPS = 60
+#: the recorder: keys this benchmark takes as flags (the rest are the defaults)
+RECORDER_KEYS = ("image_format", "jpeg_quality", "encode_workers", "queue_s", "queue_frames",
+                 "camera_hold_s", "frame_writeback")
 EYE = (HD720[0] // 2, HD720[1])
 
 
@@ -123,16 +130,11 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=600.0, help="recording length (600)")
     ap.add_argument("--every", type=float, default=0.0,
                     help="print a line every S seconds (default: seconds / 10)")
-    ap.add_argument("--quality", type=int, default=None, help="JPEG quality (the config's)")
-    ap.add_argument("--format", choices=("jpeg", "png"), default=None)
-    ap.add_argument("--workers", type=int, default=None, help="encode workers (the config's)")
-    ap.add_argument("--queue", type=int, default=None,
-                    help="recorder.queue_frames: a fixed queue, in frames (the config's: "
-                    "recorder.queue_s of frames)")
-    ap.add_argument("--queue-s", type=float, default=None,
-                    help="recorder.queue_s: the queue in seconds of frames (the config's, 1)")
-    ap.add_argument("--writeback", choices=("early", "kernel"), default=None,
-                    help="recorder.frame_writeback (the config's, early)")
+    # the recorder's own flags, as `youbotloc record` has them (with its checks); the old
+    # spellings of this benchmark still work, with a warning
+    add_section_flags(ap, RecorderConfig, ("recorder",), only=RECORDER_KEYS, renamed=RENAMED,
+                      deprecated={"workers": "encode_workers", "queue": "queue_frames",
+                                  "writeback": "frame_writeback"}, check_at_parse=True)
     ap.add_argument("--right-every", type=int, default=1,
                     help="the right eye of every Nth frame only (camera.params.right_every)")
     ap.add_argument("--rectify", action="store_true",
@@ -144,22 +146,12 @@ def main() -> int:
     ap.add_argument("--dir", help="the disk to write on: a temporary folder is made in this "
                     "folder and removed at the end (default: the system's temporary folder)")
     args = ap.parse_args()
-    cfg = default_config()
-    rc = cfg.recorder
-    changes: dict[str, Any] = {"min_free_disk_mb": 100.0, "stop_free_disk_mb": 50.0}
-    if args.quality is not None:
-        changes["jpeg_quality"] = args.quality
-    if args.format is not None:
-        changes["image_format"] = args.format
-    if args.workers is not None:
-        changes["encode_workers"] = args.workers
-    if args.queue is not None:
-        changes["queue_frames"] = args.queue
-    if args.queue_s is not None:
-        changes["queue_s"] = args.queue_s
-    if args.writeback is not None:
-        changes["frame_writeback"] = args.writeback
-    rc = dataclasses.replace(rc, **changes)
+    try:
+        cfg = apply_flags(default_config(), args)
+    except ConfigError as err:
+        print(f"record_hd720: error: {err}", file=sys.stderr)
+        return 2
+    rc = dataclasses.replace(cfg.recorder, min_free_disk_mb=100.0, stop_free_disk_mb=50.0)
     cfg = dataclasses.replace(cfg, recorder=rc)
     root = Path(tempfile.mkdtemp(prefix="ybl-hd720-", dir=args.dir))
     pool = sbs_pool(args.pool)

@@ -18,6 +18,9 @@ from youbotloc.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
+#: the ``recorder:`` keys whose flag is not their derived name (the benchmarks use it too)
+RENAMED = {"image_format": "format", "jpeg_quality": "quality"}
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -39,8 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-arm", action="store_true",
                    help="record without the arm; a replay camera never starts the simulated arm")
     p.add_argument("--quiet", action="store_true", help="no live status line")
-    add_section_flags(p, RecorderConfig, ("recorder",),
-                      renamed={"image_format": "format", "jpeg_quality": "quality"})
+    add_section_flags(p, RecorderConfig, ("recorder",), renamed=RENAMED)
     p.set_defaults(func=run)
 
 
